@@ -1,0 +1,30 @@
+# Two entry points for a fresh machine: `make demo` and `make test`.
+# Each creates .venv on first use and installs what it needs into it.
+PYTHON ?= python3
+VENV := .venv
+PY := $(VENV)/bin/python
+PIP := $(PY) -m pip --quiet --disable-pip-version-check
+
+.PHONY: demo test lint bench clean
+
+$(VENV)/.installed: pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(PIP) install --upgrade pip
+	# torch first, pinned: 2.13.0 is a CPU build available locally; anything else pulls CUDA.
+	$(PIP) install torch==2.13.0
+	$(PIP) install -e ".[rl,dev]"
+	touch $@
+
+demo: $(VENV)/.installed
+	$(VENV)/bin/risknav demo
+
+test: $(VENV)/.installed
+	$(VENV)/bin/ruff check .
+	$(PY) -m pytest -q
+
+bench: $(VENV)/.installed
+	$(PY) benchmarks/bench_env.py
+	$(PY) benchmarks/bench_filter.py
+
+clean:
+	rm -rf $(VENV) build *.egg-info

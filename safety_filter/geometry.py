@@ -1,0 +1,134 @@
+"""Ellipses in the plane: the one shape type shared by the environment and the safety filter.
+
+An ellipse is ``E(c, Q) = {p : (p - c)^T Q (p - c) <= 1}`` with ``Q`` symmetric positive definite.
+The environment's true obstacles, the robot footprint, fitted obstacles and their conformal
+inflations are all :class:`Ellipse` objects, so there is one definition of "inside".
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+FloatArray = NDArray[np.float64]
+
+
+def rotation(angle: float) -> FloatArray:
+    """Return the 2x2 rotation matrix ``R(angle)``."""
+    c, s = np.cos(angle), np.sin(angle)
+    return np.array([[c, -s], [s, c]])
+
+
+@dataclass(frozen=True, eq=False)
+class Ellipse:
+    """The ellipse ``{p : (p - center)^T shape (p - center) <= 1}``.
+
+    Attributes:
+        center: ``(2,)`` centre in metres.
+        shape: ``(2, 2)`` symmetric positive-definite matrix ``Q`` in 1/m^2.
+    """
+
+    center: FloatArray
+    shape: FloatArray
+
+    def __post_init__(self) -> None:
+        center = np.asarray(self.center, dtype=np.float64).reshape(-1)
+        shape = np.asarray(self.shape, dtype=np.float64)
+        if center.shape != (2,) or not np.all(np.isfinite(center)):
+            raise ValueError(f"Ellipse center must be a finite (2,) array, got {self.center!r}")
+        if shape.shape != (2, 2) or not np.all(np.isfinite(shape)):
+            raise ValueError(f"Ellipse shape must be a finite (2, 2) array, got {self.shape!r}")
+        shape = 0.5 * (shape + shape.T)
+        if shape[0, 0] <= 0.0 or np.linalg.det(shape) <= 0.0:
+            raise ValueError(f"Ellipse shape must be positive definite, got {shape.tolist()}")
+        object.__setattr__(self, "center", center)
+        object.__setattr__(self, "shape", shape)
+
+    @classmethod
+    def from_axes(cls, center: ArrayLike, semi_axes: Sequence[float], angle: float = 0.0) -> Ellipse:
+        """Build an ellipse from its semi-axes (metres) and the angle of the first one (radians)."""
+        a, b = (float(v) for v in semi_axes)
+        if not (a > 0.0 and b > 0.0 and np.isfinite(a) and np.isfinite(b)):
+            raise ValueError(f"semi_axes must be finite and positive, got {semi_axes!r}")
+        rot = rotation(float(angle))
+        return cls(np.asarray(center, dtype=np.float64), rot @ np.diag([a**-2, b**-2]) @ rot.T)
+
+    @classmethod
+    def circle(cls, center: ArrayLike, radius: float) -> Ellipse:
+        """Build a disc of the given radius."""
+        return cls.from_axes(center, (radius, radius))
+
+    @property
+    def semi_axes(self) -> FloatArray:
+        """Semi-axes, largest first (metres)."""
+        eig = np.linalg.eigvalsh(self.shape)  # ascending eigenvalues -> descending axes
+        return 1.0 / np.sqrt(eig)
+
+    @property
+    def angle(self) -> float:
+        """Angle of the major axis in (-pi/2, pi/2]."""
+        _, vecs = np.linalg.eigh(self.shape)
+        major = vecs[:, 0]  # smallest eigenvalue of Q is the largest axis
+        ang = float(np.arctan2(major[1], major[0]))
+        if ang <= -np.pi / 2:
+            ang += np.pi
+        elif ang > np.pi / 2:
+            ang -= np.pi
+        return ang
+
+    @property
+    def area(self) -> float:
+        """Area ``pi / sqrt(det Q)`` in m^2."""
+        return float(np.pi / np.sqrt(np.linalg.det(self.shape)))
+
+    def evaluate(self, points: ArrayLike) -> FloatArray:
+        """Return the scaling function ``F(p) = (p - c)^T Q (p - c)`` for each row of ``points``."""
+        d = np.atleast_2d(np.asarray(points, dtype=np.float64)) - self.center
+        return np.einsum("ni,ij,nj->n", d, self.shape, d)
+
+    def contains(self, points: ArrayLike, tol: float = 1e-9) -> NDArray[np.bool_]:
+        """Return, per point, whether ``F(p) <= 1 + tol``."""
+        return self.evaluate(points) <= 1.0 + tol
+
+    def inflate(self, factor: float) -> Ellipse:
+        """Return ``{p : F(p) <= factor}``: every semi-axis grows by ``sqrt(factor)``.
+
+        This is the conformal inflation of the paper: ``Q_i = Q_hat_i / Delta``.
+        """
+        if not (np.isfinite(factor) and factor > 0.0):
+            raise ValueError(f"inflation factor must be finite and positive, got {factor!r}")
+        return Ellipse(self.center, self.shape / float(factor))
+
+    def boundary(self, num: int = 64) -> FloatArray:
+        """Return ``num`` points on the boundary, for plotting."""
+        t = np.linspace(0.0, 2.0 * np.pi, num)
+        # Q = L L^T  =>  boundary = c + L^{-T} (cos t, sin t)
+        chol = np.linalg.cholesky(self.shape)
+        circle = np.stack([np.cos(t), np.sin(t)])
+        return (self.center[:, None] + np.linalg.solve(chol.T, circle)).T
+
+    def __repr__(self) -> str:
+        a, b = self.semi_axes
+        return (
+            f"Ellipse(center=({self.center[0]:.4g}, {self.center[1]:.4g}), "
+            f"semi_axes=({a:.4g}, {b:.4g}), angle={self.angle:.4g})"
+        )
+
+
+def robot_ellipse(state: ArrayLike, semi_axes: Sequence[float]) -> Ellipse:
+    """Footprint of a robot at ``state = (px, py, theta)``: first semi-axis along the heading."""
+    state = np.asarray(state, dtype=np.float64)
+    return Ellipse.from_axes(state[:2], semi_axes, float(state[2]))
+
+
+def stack_ellipses(ellipses: Sequence[Ellipse]) -> tuple[FloatArray, FloatArray]:
+    """Return ``(centers (N, 2), shapes (N, 2, 2))`` for batched kernels."""
+    if len(ellipses) == 0:
+        return np.zeros((0, 2)), np.zeros((0, 2, 2))
+    return (
+        np.ascontiguousarray([e.center for e in ellipses]),
+        np.ascontiguousarray([e.shape for e in ellipses]),
+    )
