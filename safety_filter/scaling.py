@@ -122,25 +122,9 @@ def scaling_kernel(
     px, py, th = state[0], state[1], state[2]
     c = math.cos(th)
     s = math.sin(th)
-    ia2 = 1.0 / (semi_a * semi_a)
-    ib2 = 1.0 / (semi_b * semi_b)
-    # Q_R = R D R^T and its first two theta-derivatives (R' = [[-s, -c], [c, -s]], R'' = -R).
-    qr = np.empty((2, 2))
-    qr[0, 0] = c * c * ia2 + s * s * ib2
-    qr[1, 1] = s * s * ia2 + c * c * ib2
-    qr[0, 1] = qr[1, 0] = c * s * (ia2 - ib2)
-    qr1 = np.empty((2, 2))
-    qr1[0, 0] = -2.0 * c * s * (ia2 - ib2)
-    qr1[1, 1] = 2.0 * c * s * (ia2 - ib2)
-    qr1[0, 1] = qr1[1, 0] = (c * c - s * s) * (ia2 - ib2)
-    qr2 = np.empty((2, 2))
-    qr2[0, 0] = -2.0 * (c * c - s * s) * (ia2 - ib2)
-    qr2[1, 1] = 2.0 * (c * c - s * s) * (ia2 - ib2)
-    qr2[0, 1] = qr2[1, 0] = -4.0 * c * s * (ia2 - ib2)
+    qr, qr1, qr2 = _robot_shape_and_derivs(th, semi_a, semi_b)
     # p = mu_R + T y maps the unit disc onto the robot: T = R diag(a, b).
     t00, t01, t10, t11 = c * semi_a, -s * semi_b, s * semi_a, c * semi_b
-    jac = np.empty((3, 3))
-    rhs = np.empty((3, 3))
     for i in range(centers.shape[0]):
         qo = shapes[i]
         d0x = centers[i, 0] - px
@@ -182,65 +166,125 @@ def scaling_kernel(
         point[i, 1] = py + dy
         lam_out[i] = lam
         status[i] = SCALING_OK
-        # grad_x F_R at fixed p: (-2 Q_R d, d^T Q_R' d); envelope theorem: grad gamma = lam * that.
-        qd_x = qr[0, 0] * dx + qr[0, 1] * dy
-        qd_y = qr[1, 0] * dx + qr[1, 1] * dy
-        q1d_x = qr1[0, 0] * dx + qr1[0, 1] * dy
-        q1d_y = qr1[1, 0] * dx + qr1[1, 1] * dy
-        gf0 = -2.0 * qd_x
-        gf1 = -2.0 * qd_y
-        gf2 = dx * q1d_x + dy * q1d_y
-        if not derivatives:
-            continue
-        grad[i, 0] = lam * gf0
-        grad[i, 1] = lam * gf1
-        grad[i, 2] = lam * gf2
-        # Implicit differentiation of r1 = Q_O (p - mu_O) + lam Q_R d, r2 = F_R - 1 (MATH.md s.2).
-        jac[0, 0] = qo[0, 0] + lam * qr[0, 0]
-        jac[0, 1] = qo[0, 1] + lam * qr[0, 1]
-        jac[1, 0] = qo[1, 0] + lam * qr[1, 0]
-        jac[1, 1] = qo[1, 1] + lam * qr[1, 1]
-        jac[0, 2] = qd_x
-        jac[1, 2] = qd_y
-        jac[2, 0] = 2.0 * qd_x
-        jac[2, 1] = 2.0 * qd_y
-        jac[2, 2] = 0.0
-        # -d r1/dx |_(p, lam) = lam [Q_R, -Q_R' d];  -d r2/dx = -grad_x F_R
-        rhs[0, 0] = lam * qr[0, 0]
-        rhs[0, 1] = lam * qr[0, 1]
-        rhs[1, 0] = lam * qr[1, 0]
-        rhs[1, 1] = lam * qr[1, 1]
-        rhs[0, 2] = -lam * q1d_x
-        rhs[1, 2] = -lam * q1d_y
-        rhs[2, 0] = -gf0
-        rhs[2, 1] = -gf1
-        rhs[2, 2] = -gf2
-        sol = _solve3(jac, rhs)  # rows: dp_x/dx, dp_y/dx, dlam/dx
-        # Second derivatives of F_R at fixed p (x x) and mixed (x p).
-        q2dd = dx * (qr2[0, 0] * dx + qr2[0, 1] * dy) + dy * (qr2[1, 0] * dx + qr2[1, 1] * dy)
-        fxx = np.empty((3, 3))
-        fxx[0, 0] = 2.0 * qr[0, 0]
-        fxx[0, 1] = 2.0 * qr[0, 1]
-        fxx[1, 0] = 2.0 * qr[1, 0]
-        fxx[1, 1] = 2.0 * qr[1, 1]
-        fxx[0, 2] = fxx[2, 0] = -2.0 * q1d_x
-        fxx[1, 2] = fxx[2, 1] = -2.0 * q1d_y
-        fxx[2, 2] = q2dd
-        gfv = (gf0, gf1, gf2)
-        for r in range(3):
-            for k in range(3):
-                if r < 2:
-                    # d/dp of -2 (Q_R d)_r = -2 Q_R[r, :]
-                    mixed = -2.0 * (qr[r, 0] * sol[0, k] + qr[r, 1] * sol[1, k])
-                else:
-                    # d/dp of d^T Q_R' d = 2 (Q_R' d)^T
-                    mixed = 2.0 * (q1d_x * sol[0, k] + q1d_y * sol[1, k])
-                hess[i, r, k] = gfv[r] * sol[2, k] + lam * (fxx[r, k] + mixed)
-        for r in range(3):
-            for k in range(r + 1, 3):
-                avg = 0.5 * (hess[i, r, k] + hess[i, k, r])
-                hess[i, r, k] = avg
-                hess[i, k, r] = avg
+        if derivatives:
+            _derivatives_one(qo, qr, qr1, qr2, dx, dy, lam, grad[i], hess[i])
+
+
+@nb.njit(cache=True)
+def _robot_shape_and_derivs(theta: float, semi_a: float, semi_b: float):
+    """Return Q_R(theta) = R D R^T and its first two theta-derivatives (R' = R J, R'' = -R)."""
+    c = math.cos(theta)
+    s = math.sin(theta)
+    ia2 = 1.0 / (semi_a * semi_a)
+    ib2 = 1.0 / (semi_b * semi_b)
+    qr = np.empty((2, 2))
+    qr[0, 0] = c * c * ia2 + s * s * ib2
+    qr[1, 1] = s * s * ia2 + c * c * ib2
+    qr[0, 1] = qr[1, 0] = c * s * (ia2 - ib2)
+    qr1 = np.empty((2, 2))
+    qr1[0, 0] = -2.0 * c * s * (ia2 - ib2)
+    qr1[1, 1] = 2.0 * c * s * (ia2 - ib2)
+    qr1[0, 1] = qr1[1, 0] = (c * c - s * s) * (ia2 - ib2)
+    qr2 = np.empty((2, 2))
+    qr2[0, 0] = -2.0 * (c * c - s * s) * (ia2 - ib2)
+    qr2[1, 1] = 2.0 * (c * c - s * s) * (ia2 - ib2)
+    qr2[0, 1] = qr2[1, 0] = -4.0 * c * s * (ia2 - ib2)
+    return qr, qr1, qr2
+
+
+@nb.njit(cache=True)
+def _derivatives_one(
+    qo: np.ndarray,
+    qr: np.ndarray,
+    qr1: np.ndarray,
+    qr2: np.ndarray,
+    dx: float,
+    dy: float,
+    lam: float,
+    grad: np.ndarray,
+    hess: np.ndarray,
+) -> None:
+    """Gradient and Hessian of gamma in x from a KKT point (d = p* - mu_R, lam), in place."""
+    # grad_x F_R at fixed p: (-2 Q_R d, d^T Q_R' d); envelope theorem: grad gamma = lam * that.
+    qd_x = qr[0, 0] * dx + qr[0, 1] * dy
+    qd_y = qr[1, 0] * dx + qr[1, 1] * dy
+    q1d_x = qr1[0, 0] * dx + qr1[0, 1] * dy
+    q1d_y = qr1[1, 0] * dx + qr1[1, 1] * dy
+    gf0 = -2.0 * qd_x
+    gf1 = -2.0 * qd_y
+    gf2 = dx * q1d_x + dy * q1d_y
+    grad[0] = lam * gf0
+    grad[1] = lam * gf1
+    grad[2] = lam * gf2
+    # Implicit differentiation of r1 = Q_O (p - mu_O) + lam Q_R d, r2 = F_R - 1 (MATH.md s.2).
+    jac = np.empty((3, 3))
+    jac[0, 0] = qo[0, 0] + lam * qr[0, 0]
+    jac[0, 1] = qo[0, 1] + lam * qr[0, 1]
+    jac[1, 0] = qo[1, 0] + lam * qr[1, 0]
+    jac[1, 1] = qo[1, 1] + lam * qr[1, 1]
+    jac[0, 2] = qd_x
+    jac[1, 2] = qd_y
+    jac[2, 0] = 2.0 * qd_x
+    jac[2, 1] = 2.0 * qd_y
+    jac[2, 2] = 0.0
+    # -d r1/dx |_(p, lam) = lam [Q_R, -Q_R' d];  -d r2/dx = -grad_x F_R
+    rhs = np.empty((3, 3))
+    rhs[0, 0] = lam * qr[0, 0]
+    rhs[0, 1] = lam * qr[0, 1]
+    rhs[1, 0] = lam * qr[1, 0]
+    rhs[1, 1] = lam * qr[1, 1]
+    rhs[0, 2] = -lam * q1d_x
+    rhs[1, 2] = -lam * q1d_y
+    rhs[2, 0] = -gf0
+    rhs[2, 1] = -gf1
+    rhs[2, 2] = -gf2
+    sol = _solve3(jac, rhs)  # rows: dp_x/dx, dp_y/dx, dlam/dx
+    # Second derivatives of F_R at fixed p (x x) and mixed (x p).
+    q2dd = dx * (qr2[0, 0] * dx + qr2[0, 1] * dy) + dy * (qr2[1, 0] * dx + qr2[1, 1] * dy)
+    fxx = np.empty((3, 3))
+    fxx[0, 0] = 2.0 * qr[0, 0]
+    fxx[0, 1] = 2.0 * qr[0, 1]
+    fxx[1, 0] = 2.0 * qr[1, 0]
+    fxx[1, 1] = 2.0 * qr[1, 1]
+    fxx[0, 2] = fxx[2, 0] = -2.0 * q1d_x
+    fxx[1, 2] = fxx[2, 1] = -2.0 * q1d_y
+    fxx[2, 2] = q2dd
+    gfv = (gf0, gf1, gf2)
+    for r in range(3):
+        for k in range(3):
+            if r < 2:
+                # d/dp of -2 (Q_R d)_r = -2 Q_R[r, :]
+                mixed = -2.0 * (qr[r, 0] * sol[0, k] + qr[r, 1] * sol[1, k])
+            else:
+                # d/dp of d^T Q_R' d = 2 (Q_R' d)^T
+                mixed = 2.0 * (q1d_x * sol[0, k] + q1d_y * sol[1, k])
+            hess[r, k] = gfv[r] * sol[2, k] + lam * (fxx[r, k] + mixed)
+    for r in range(3):
+        for k in range(r + 1, 3):
+            avg = 0.5 * (hess[r, k] + hess[k, r])
+            hess[r, k] = avg
+            hess[k, r] = avg
+
+
+@nb.njit(cache=True)
+def derivatives_kernel(
+    centers: np.ndarray,
+    shapes: np.ndarray,
+    state: np.ndarray,
+    semi_a: float,
+    semi_b: float,
+    point: np.ndarray,
+    lam: np.ndarray,
+    grad: np.ndarray,
+    hess: np.ndarray,
+) -> None:
+    """Gradients and Hessians from KKT points found by another solver (the CVXPY references)."""
+    qr, qr1, qr2 = _robot_shape_and_derivs(state[2], semi_a, semi_b)
+    for i in range(centers.shape[0]):
+        _derivatives_one(
+            shapes[i], qr, qr1, qr2, point[i, 0] - state[0], point[i, 1] - state[1], lam[i],
+            grad[i], hess[i],
+        )
 
 
 @dataclass(frozen=True)
