@@ -1,0 +1,227 @@
+"""Configuration of :class:`risk_nav_env.env.RiskNavEnv`: defaults, presets and validation.
+
+All defaults live in :class:`EnvConfig` (units in the comments). The presets ``"default"`` and
+``"paper"`` are defined here in Python and mirrored key for key in ``configs/default.yaml`` and
+``configs/paper.yaml`` (a test checks that they agree), so the installed package does not need the
+``configs`` folder.
+
+:func:`load_env_config` accepts ``None``, a preset name, a YAML path, a dict of overrides
+(applied on top of ``"default"``, or on top of the preset named by the key ``base``) or an
+:class:`EnvConfig`.
+Unknown keys and out-of-range values raise :class:`ValueError` naming the key.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+INTEGRATORS = ("exact", "rk4")
+
+
+@dataclass(frozen=True)
+class EnvConfig:
+    """Every parameter of the RiskNav world, robot, sensor and reward (lengths in metres).
+
+    The defaults are the paper preset (see ``configs/paper.yaml`` for the reasoning behind each
+    choice the paper leaves open).
+    """
+
+    # --- world -------------------------------------------------------------------------------
+    arena_width: float = 20.0  # m, x extent; the arena is [0, arena_width] x [0, arena_height]
+    arena_height: float = 20.0  # m, y extent
+    start: tuple[float, float, float] = (2.0, 2.0, math.pi / 4)  # (m, m, rad) nominal start pose
+    goal: tuple[float, float] = (18.0, 18.0)  # m, nominal goal position
+    goal_tolerance: float = 0.5  # m, goal reached when the robot centre is this close
+    start_jitter: float = 0.0  # m, start position drawn uniformly in a square of this half-width
+    goal_jitter: float = 0.0  # m, goal drawn uniformly in a square of this half-width
+    # --- obstacles ---------------------------------------------------------------------------
+    num_obstacles_min: int = 8  # count per episode, drawn uniformly in [min, max]
+    num_obstacles_max: int = 12
+    circle_fraction: float = 0.3  # probability that an obstacle is a circle (equal semi-axes)
+    obstacle_semi_axis_min: float = 0.5  # m, each semi-axis uniform in [min, max]
+    obstacle_semi_axis_max: float = 2.0  # m
+    clearance_margin: float = 0.5  # m, start/goal keep (robot's largest semi-axis + this) free
+    placement_attempts: int = 200  # rejection-sampling draws per obstacle before giving up on it
+    # --- robot -------------------------------------------------------------------------------
+    robot_semi_axes: tuple[float, float] = (0.5, 0.3)  # m, (along, across) the heading
+    dt: float = 0.1  # s, control period
+    integrator: str = "exact"  # "exact" (closed-form unicycle arc) or "rk4"
+    v_max: float = 1.0  # m/s, v in [-v_max, v_max]
+    omega_max: float = 0.5  # rad/s, omega in [-omega_max, omega_max]
+    # --- lidar -------------------------------------------------------------------------------
+    lidar_num_rays: int = 64  # rays per scan, evenly spaced over the field of view
+    lidar_fov_deg: float = 360.0  # degrees, centred on the heading
+    lidar_max_range: float = 8.0  # m, a ray whose true range exceeds this returns nothing
+    range_noise_scale: float = 2.0 / 3.0  # m, mean (scale) of the additive exponential range noise
+    # --- reward and termination --------------------------------------------------------------
+    reward_progress: float = 1.0  # reward per metre of decrease in distance to goal
+    reward_goal: float = 10.0  # bonus on the step the goal is reached
+    reward_collision: float = -10.0  # added on the step of a collision (<= 0)
+    reward_step: float = 0.0  # added every step (<= 0, a time penalty)
+    terminate_on_collision: bool = True  # end the episode at the first collision
+    # --- rendering ---------------------------------------------------------------------------
+    render_size: int = 512  # px, side of the square rgb_array frame
+
+    def to_dict(self) -> dict[str, Any]:
+        """Return the config as a plain dict (tuples become lists), as written in the YAML files."""
+        return {
+            k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(self).items()
+        }
+
+
+_FIELDS = {f.name: f for f in dataclasses.fields(EnvConfig)}
+_TUPLE_LEN = {"start": 3, "goal": 2, "robot_semi_axes": 2}
+
+#: Named presets. ``"default"`` equals ``"paper"``: the paper's world is already fast enough
+#: (well above 5000 steps/s), so there is no reason for a second, smaller world by default.
+PRESETS: dict[str, EnvConfig] = {
+    "paper": EnvConfig(),
+    "default": EnvConfig(),
+}
+
+
+def _coerce(key: str, value: Any, default: Any) -> Any:
+    """Convert a raw (YAML or dict) value to the type of the field's default, or raise."""
+    if isinstance(default, bool):
+        if not isinstance(value, bool):
+            raise ValueError(f"config key {key!r} must be a bool, got {value!r}")
+        return value
+    if isinstance(default, int):
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or value != int(value):
+            raise ValueError(f"config key {key!r} must be an integer, got {value!r}")
+        return int(value)
+    if isinstance(default, float):
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ValueError(f"config key {key!r} must be a number, got {value!r}")
+        if not math.isfinite(float(value)):
+            raise ValueError(f"config key {key!r} must be finite, got {value!r}")
+        return float(value)
+    if isinstance(default, tuple):
+        n = _TUPLE_LEN[key]
+        if isinstance(value, (str, bytes)) or not hasattr(value, "__len__") or len(value) != n:
+            raise ValueError(f"config key {key!r} must be a sequence of {n} numbers, got {value!r}")
+        out = []
+        for v in value:
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                raise ValueError(f"config key {key!r} must hold finite numbers, got {value!r}")
+            out.append(float(v))
+        return tuple(out)
+    if isinstance(default, str):
+        if not isinstance(value, str):
+            raise ValueError(f"config key {key!r} must be a string, got {value!r}")
+        return value
+    raise TypeError(f"unhandled config field {key!r}")  # pragma: no cover
+
+
+def _check(cond: bool, key: str, msg: str, value: Any) -> None:
+    if not cond:
+        raise ValueError(f"config key {key!r} {msg}, got {value!r}")
+
+
+def validate_env_config(cfg: EnvConfig) -> EnvConfig:
+    """Check types and ranges of every field; return ``cfg`` or raise ValueError naming the key."""
+    for key, f in _FIELDS.items():
+        _coerce(key, getattr(cfg, key), f.default)
+    pos = ["arena_width", "arena_height", "goal_tolerance", "obstacle_semi_axis_min", "dt",
+           "v_max", "omega_max", "lidar_max_range"]
+    for key in pos:
+        _check(getattr(cfg, key) > 0.0, key, "must be > 0", getattr(cfg, key))
+    nonneg = ["start_jitter", "goal_jitter", "clearance_margin", "range_noise_scale",
+              "reward_progress", "reward_goal"]
+    for key in nonneg:
+        _check(getattr(cfg, key) >= 0.0, key, "must be >= 0", getattr(cfg, key))
+    for key in ["reward_collision", "reward_step"]:
+        _check(getattr(cfg, key) <= 0.0, key, "must be <= 0", getattr(cfg, key))
+    w, h = cfg.arena_width, cfg.arena_height
+    sx, sy, _ = cfg.start
+    _check(0.0 <= sx <= w and 0.0 <= sy <= h, "start", "must lie inside the arena", cfg.start)
+    gx, gy = cfg.goal
+    _check(0.0 <= gx <= w and 0.0 <= gy <= h, "goal", "must lie inside the arena", cfg.goal)
+    reach = cfg.goal_tolerance + math.sqrt(2.0) * (cfg.start_jitter + cfg.goal_jitter)
+    _check(math.hypot(gx - sx, gy - sy) > reach, "goal",
+           "must be farther from the start than goal_tolerance plus the jitters", cfg.goal)
+    _check(cfg.num_obstacles_min >= 0, "num_obstacles_min", "must be >= 0", cfg.num_obstacles_min)
+    _check(cfg.num_obstacles_max >= cfg.num_obstacles_min, "num_obstacles_max",
+           "must be >= num_obstacles_min", cfg.num_obstacles_max)
+    _check(0.0 <= cfg.circle_fraction <= 1.0, "circle_fraction", "must be in [0, 1]",
+           cfg.circle_fraction)
+    _check(cfg.obstacle_semi_axis_max >= cfg.obstacle_semi_axis_min, "obstacle_semi_axis_max",
+           "must be >= obstacle_semi_axis_min", cfg.obstacle_semi_axis_max)
+    _check(cfg.placement_attempts >= 1, "placement_attempts", "must be >= 1",
+           cfg.placement_attempts)
+    _check(all(a > 0.0 for a in cfg.robot_semi_axes), "robot_semi_axes", "must be > 0",
+           cfg.robot_semi_axes)
+    _check(cfg.integrator in INTEGRATORS, "integrator", f"must be one of {INTEGRATORS}",
+           cfg.integrator)
+    _check(cfg.lidar_num_rays >= 1, "lidar_num_rays", "must be >= 1", cfg.lidar_num_rays)
+    _check(0.0 < cfg.lidar_fov_deg <= 360.0, "lidar_fov_deg", "must be in (0, 360]",
+           cfg.lidar_fov_deg)
+    _check(cfg.render_size >= 64, "render_size", "must be >= 64", cfg.render_size)
+    return cfg
+
+
+def _from_mapping(overrides: Mapping[str, Any], source: str) -> EnvConfig:
+    overrides = dict(overrides)
+    base_name = overrides.pop("base", "default")
+    if not isinstance(base_name, str) or base_name not in PRESETS:
+        raise ValueError(
+            f"config key 'base' must name a preset {sorted(PRESETS)}, got {base_name!r} ({source})"
+        )
+    base = PRESETS[base_name]
+    changes = {}
+    for key, value in overrides.items():
+        if key not in _FIELDS:
+            raise ValueError(
+                f"unknown config key {key!r} ({source}); known keys: {sorted(_FIELDS)}"
+            )
+        changes[key] = _coerce(key, value, _FIELDS[key].default)
+    return validate_env_config(dataclasses.replace(base, **changes))
+
+
+def load_env_config(config: None | str | os.PathLike | Mapping[str, Any] | EnvConfig = None,
+                    ) -> EnvConfig:
+    """Resolve any accepted config form to a validated :class:`EnvConfig`.
+
+    Args:
+        config: ``None`` (the ``"default"`` preset), a preset name (``"default"``, ``"paper"``),
+            a path to a YAML file (a mapping of keys; an optional ``base`` key names the preset it
+            overrides), a dict of overrides (same rules), or an :class:`EnvConfig`.
+
+    Returns:
+        The validated configuration.
+
+    Raises:
+        ValueError: unknown preset, unknown key or out-of-range value (the message names the key).
+    """
+    if config is None:
+        return PRESETS["default"]
+    if isinstance(config, EnvConfig):
+        return validate_env_config(config)
+    if isinstance(config, Mapping):
+        return _from_mapping(config, "dict")
+    if isinstance(config, (str, os.PathLike)):
+        if isinstance(config, str) and config in PRESETS:
+            return PRESETS[config]
+        path = Path(config)
+        if path.suffix.lower() in (".yaml", ".yml") or path.exists():
+            if not path.is_file():
+                raise ValueError(f"config file {str(path)!r} does not exist")
+            with path.open() as fh:
+                data = yaml.safe_load(fh) or {}
+            if not isinstance(data, Mapping):
+                raise ValueError(f"config file {str(path)!r} must hold a mapping of keys")
+            return _from_mapping(data, str(path))
+        raise ValueError(f"unknown config preset {config!r}; presets: {sorted(PRESETS)}")
+    raise ValueError(f"config must be None, a preset name, a YAML path, a dict or an EnvConfig, "
+                     f"got {type(config).__name__}")
+
+
+__all__ = ["EnvConfig", "PRESETS", "load_env_config", "validate_env_config"]

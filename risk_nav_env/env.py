@@ -1,0 +1,311 @@
+"""The ``RiskNav-v0`` Gymnasium environment: elliptic unicycle robot, elliptic obstacles, lidar."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+from numpy.typing import NDArray
+
+from risk_nav_env.config import EnvConfig, load_env_config
+from risk_nav_env.dynamics import INTEGRATORS, wrap_angle
+from risk_nav_env.scene import Scene, generate_scene
+from risk_nav_env.sensor import Lidar, Scan
+from safety_filter.geometry import Ellipse, stack_ellipses
+from safety_filter.scaling import collision_cbf
+
+_OPTION_KEYS = ("start", "goal", "obstacles")
+
+
+class RiskNavEnv(gym.Env):
+    """An elliptic unicycle robot with a noisy lidar drives to a goal among elliptic obstacles.
+
+    ## Description
+
+    A mobile robot navigates a rectangular arena with randomly placed elliptic obstacles toward a
+    goal, sensing the obstacles only through a 2D lidar whose ranges carry exponential noise. This
+    is the simulation study of the conformal volume-CBF paper (``shared/paper``, section
+    "Simulation Results"). The robot is an ellipse with unicycle kinematics
+    ``px' = v cos(theta), py' = v sin(theta), theta' = omega``. Lengths are metres, angles
+    radians, time seconds. The arena border is not an obstacle: the robot centre is clamped to the
+    arena (it slides along the border) and the lidar does not see it.
+
+    ## Observation Space
+
+    A ``Box(low, high, (num_rays + 2,), float32)``; with the paper config ``num_rays = 64``:
+
+    | index    | observation                                | min | max | unit             |
+    |----------|--------------------------------------------|-----|-----|------------------|
+    | 0 .. n-1 | noisy range of ray k / `lidar_max_range`   | 0   | 1   | - (1.0 = no hit) |
+    | n        | goal x in the robot frame / arena diagonal | -1  | 1   | - (forward > 0)  |
+    | n+1      | goal y in the robot frame / arena diagonal | -1  | 1   | - (left > 0)     |
+
+    Ray ``k`` points at ``theta + relative_angles[k]`` (``env.unwrapped.lidar.relative_angles``;
+    for a 360 degree field of view ``-pi + 2 pi k / n``). A noisy range beyond the maximum range
+    is clipped to 1.0 in the observation (its point is still in ``info["point_cloud"]``).
+
+    ## Action Space
+
+    ``Box(-1, 1, (2,), float32)``: normalised ``(v, omega)``. The physical input is
+    ``u = clip(action, -1, 1) * control_limits`` with ``control_limits = (v_max, omega_max)``,
+    paper values ``(1.0 m/s, 0.5 rad/s)``.
+
+    ## Reward
+
+    ``r = reward_progress * (d_prev - d) + reward_goal * [goal reached] + reward_collision *
+    [collision] + reward_step``, with ``d`` the distance robot centre to goal (m). Defaults:
+    ``1.0`` per metre of progress, ``+10`` on reaching the goal, ``-10`` on a collision, ``0``
+    per step. The reward depends only on true quantities, never on the noisy sensor.
+
+    ## Starting State
+
+    The start pose ``(2, 2, pi/4)`` and goal ``(18, 18)`` (optionally jittered), and 8-12
+    obstacles with semi-axes uniform in ``[0.5, 2.0]`` m (30% circles), random orientation,
+    disjoint from each other and from discs of radius ``max(robot_semi_axes) + 0.5`` m around the
+    start and the goal. So a reset never starts in collision. ``reset(options=...)`` may fix the
+    scene: keys ``start`` (3,), ``goal`` (2,), ``obstacles`` (list of ``Ellipse``).
+
+    ## Episode End
+
+    Termination: the goal is reached (robot centre within ``goal_tolerance`` = 0.5 m of the goal),
+    or a collision (the robot ellipse meets a true obstacle: exact test, scaling factor
+    ``gamma <= 1``) when ``terminate_on_collision``. Truncation: only by the ``TimeLimit`` of the
+    registration, ``max_episode_steps=600`` (60 s at ``dt = 0.1`` s).
+
+    ## Info
+
+    At reset and every step, the protocol of ``docs/ARCHITECTURE.md``: ``robot_state`` (3,),
+    ``point_cloud`` (K, 2) noisy hits (world frame), ``point_labels`` (K,) obstacle index per hit,
+    ``true_points`` (K, 2) the noise-free hits of the same rays, ``cost`` (1.0 on collision else
+    0.0), ``collision`` and ``goal_reached`` (bool). Only deterministic values.
+
+    ## Arguments
+
+    ```python
+    >>> import gymnasium as gym
+    >>> import risk_nav_env
+    >>> env = gym.make("RiskNav-v0", config="paper", render_mode="rgb_array")
+    >>> env.unwrapped.control_limits
+    array([1. , 0.5])
+    >>> obs, info = env.reset(seed=0)
+    >>> obs.shape, info["robot_state"].shape
+    ((66,), (3,))
+
+    ```
+
+    ``config`` takes a preset name (``"default"``, ``"paper"``), a YAML path, a dict of overrides
+    (e.g. ``{"lidar_num_rays": 128}`` or ``{"base": "paper", "range_noise_scale": 0.3}``) or an
+    :class:`~risk_nav_env.config.EnvConfig`; see :func:`~risk_nav_env.config.load_env_config`.
+    ``render_mode`` is ``None``, ``"rgb_array"`` or ``"human"``.
+
+    ## Overlays
+
+    ``env.unwrapped.set_overlay(key, ellipses, color)`` registers ellipses (e.g. fitted or
+    inflated obstacles) that ``render()`` draws dashed in ``color``; ``clear_overlays()`` removes
+    them all. A wrapper calls these each step before the frame is drawn.
+
+    ## Version History
+
+    * v0: initial version.
+    """
+
+    metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 10}
+
+    def __init__(self, config: Any = None, render_mode: str | None = None):
+        self.config: EnvConfig = load_env_config(config)
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(
+                f"render_mode must be one of {self.metadata['render_modes']}, got {render_mode!r}"
+            )
+        self.render_mode = render_mode
+        cfg = self.config
+        self.robot_semi_axes: tuple[float, float] = (
+            float(cfg.robot_semi_axes[0]), float(cfg.robot_semi_axes[1]),
+        )
+        self.control_limits: NDArray[np.float64] = np.array([cfg.v_max, cfg.omega_max])
+        self.lidar = Lidar(cfg.lidar_num_rays, cfg.lidar_fov_deg, cfg.lidar_max_range,
+                           cfg.range_noise_scale)
+        self._integrate = INTEGRATORS[cfg.integrator]
+        self._diag = math.hypot(cfg.arena_width, cfg.arena_height)
+        n = cfg.lidar_num_rays
+        low = np.concatenate([np.zeros(n), [-1.0, -1.0]]).astype(np.float32)
+        high = np.ones(n + 2, dtype=np.float32)
+        self.observation_space = spaces.Box(low, high, dtype=np.float32)
+        self.action_space = spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
+
+        # Placeholder world until the first reset, so attribute access never fails.
+        self.state: NDArray[np.float64] = np.array(cfg.start, dtype=np.float64)
+        self.goal: NDArray[np.float64] = np.array(cfg.goal, dtype=np.float64)
+        self.obstacles: list[Ellipse] = []
+        self._centers, self._shapes = stack_ellipses([])
+        self._dist = 0.0
+        self._last_scan: Scan | None = None
+        self._collision = False
+        self._goal_reached = False
+        self._overlays: dict[str, tuple[list[Ellipse], Any]] = {}
+        self._renderer: Any = None
+
+    # ------------------------------------------------------------------------------------------
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[NDArray[np.float32], dict[str, Any]]:
+        """Draw a new scene (or take it from ``options``) and return the first observation."""
+        super().reset(seed=seed)
+        scene = generate_scene(self.config, self.np_random)
+        if options:
+            scene = self._apply_options(scene, options)
+        self.state = scene.start.copy()
+        self.state[2] = wrap_angle(float(self.state[2]))
+        self.goal = scene.goal.copy()
+        self.obstacles = list(scene.obstacles)
+        self._centers, self._shapes = stack_ellipses(self.obstacles)
+        self._dist = math.hypot(self.goal[0] - self.state[0], self.goal[1] - self.state[1])
+        self._collision = self._in_collision()
+        self._goal_reached = (not self._collision) and self._dist <= self.config.goal_tolerance
+        self._last_scan = self.lidar.scan(self.state, self._centers, self._shapes, self.np_random)
+        if self.render_mode == "human":
+            self.render()
+        return self._observation(), self._info()
+
+    def step(
+        self, action: Any
+    ) -> tuple[NDArray[np.float32], float, bool, bool, dict[str, Any]]:
+        """Apply ``action`` (normalised ``(v, omega)``) for ``dt`` seconds."""
+        a0, a1 = float(action[0]), float(action[1])
+        if not (math.isfinite(a0) and math.isfinite(a1)):
+            raise ValueError(f"action must be finite, got {action!r}")
+        cfg = self.config
+        v = min(max(a0, -1.0), 1.0) * cfg.v_max
+        omega = min(max(a1, -1.0), 1.0) * cfg.omega_max
+        px, py, th = self._integrate(
+            float(self.state[0]), float(self.state[1]), float(self.state[2]), v, omega, cfg.dt
+        )
+        px = min(max(px, 0.0), cfg.arena_width)
+        py = min(max(py, 0.0), cfg.arena_height)
+        self.state = np.array([px, py, wrap_angle(th)])
+        dist = math.hypot(self.goal[0] - px, self.goal[1] - py)
+        self._collision = self._in_collision()
+        self._goal_reached = (not self._collision) and dist <= cfg.goal_tolerance
+        reward = cfg.reward_progress * (self._dist - dist) + cfg.reward_step
+        if self._goal_reached:
+            reward += cfg.reward_goal
+        if self._collision:
+            reward += cfg.reward_collision
+        self._dist = dist
+        terminated = self._goal_reached or (self._collision and cfg.terminate_on_collision)
+        self._last_scan = self.lidar.scan(self.state, self._centers, self._shapes, self.np_random)
+        if self.render_mode == "human":
+            self.render()
+        return self._observation(), float(reward), bool(terminated), False, self._info()
+
+    # ------------------------------------------------------------------------------------------
+    def scan(
+        self, state: Sequence[float] | NDArray[np.float64] | None = None
+    ) -> tuple[NDArray[np.float64], NDArray[np.int64], NDArray[np.float64]]:
+        """Sense the obstacles from ``state`` (default: the robot's), noise from ``np_random``.
+
+        Returns:
+            ``(noisy_points (K, 2), labels (K,), true_points (K, 2))``, world frame.
+        """
+        pose = self.state if state is None else np.asarray(state, dtype=np.float64).reshape(3)
+        s = self.lidar.scan(pose, self._centers, self._shapes, self.np_random)
+        return s.noisy_points, s.labels, s.true_points
+
+    def set_overlay(self, key: str, ellipses: Sequence[Ellipse], color: Any = "tab:blue") -> None:
+        """Register (or replace) a named group of ellipses that ``render()`` draws dashed."""
+        self._overlays[str(key)] = (list(ellipses), color)
+
+    def clear_overlays(self) -> None:
+        """Remove every overlay."""
+        self._overlays.clear()
+
+    def render(self) -> NDArray[np.uint8] | None:
+        """Return an ``(H, W, 3)`` uint8 frame (``rgb_array``) or show it (``human``)."""
+        if self.render_mode is None:
+            gym.logger.warn("render() called without a render_mode; pass render_mode to gym.make")
+            return None
+        frame = self._draw()
+        if self.render_mode == "rgb_array":
+            return frame
+        self._renderer.show(frame, self.metadata["render_fps"])
+        return None
+
+    def close(self) -> None:
+        """Release the renderer."""
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+
+    # ------------------------------------------------------------------------------------------
+    def _draw(self) -> NDArray[np.uint8]:
+        from risk_nav_env.rendering import Renderer
+
+        cfg = self.config
+        if self._renderer is None:
+            self._renderer = Renderer(cfg.arena_width, cfg.arena_height, cfg.render_size)
+        s = self._last_scan
+        if s is None:
+            ends = np.zeros((0, 2))
+            noisy = np.zeros((0, 2))
+        else:
+            r = np.where(s.hit, np.minimum(s.noisy_ranges, cfg.lidar_max_range),
+                         cfg.lidar_max_range)
+            ends = self.state[:2] + r[:, None] * np.stack([np.cos(s.angles), np.sin(s.angles)], 1)
+            noisy = s.noisy_points
+        return self._renderer.draw(
+            self.state, self.robot_semi_axes, self.goal, cfg.goal_tolerance, self.obstacles,
+            self.state[:2], ends, noisy, self._overlays, self._collision,
+        )
+
+    def _apply_options(self, scene: Scene, options: dict[str, Any]) -> Scene:
+        unknown = set(options) - set(_OPTION_KEYS)
+        if unknown:
+            raise ValueError(f"unknown reset option(s) {sorted(unknown)}; known: {_OPTION_KEYS}")
+        start, goal, obstacles = scene.start, scene.goal, scene.obstacles
+        if "start" in options:
+            start = np.asarray(options["start"], dtype=np.float64).reshape(3)
+        if "goal" in options:
+            goal = np.asarray(options["goal"], dtype=np.float64).reshape(2)
+        if "obstacles" in options:
+            obstacles = list(options["obstacles"])
+            if not all(isinstance(o, Ellipse) for o in obstacles):
+                raise ValueError("reset option 'obstacles' must be a list of Ellipse")
+        return Scene(start, goal, obstacles)
+
+    def _in_collision(self) -> bool:
+        if self._centers.shape[0] == 0:
+            return False
+        res = collision_cbf(self.state, self.robot_semi_axes, self._centers, self._shapes,
+                            derivatives=False)
+        return bool(res.gamma.min() <= 1.0)
+
+    def _observation(self) -> NDArray[np.float32]:
+        n = self.lidar.num_rays
+        obs = np.empty(n + 2, dtype=np.float32)
+        s = self._last_scan
+        assert s is not None
+        np.minimum(s.noisy_ranges * (1.0 / self.config.lidar_max_range), 1.0, out=obs[:n],
+                   casting="unsafe")
+        dx = self.goal[0] - self.state[0]
+        dy = self.goal[1] - self.state[1]
+        c, sn = math.cos(self.state[2]), math.sin(self.state[2])
+        obs[n] = min(max((c * dx + sn * dy) / self._diag, -1.0), 1.0)
+        obs[n + 1] = min(max((-sn * dx + c * dy) / self._diag, -1.0), 1.0)
+        return obs
+
+    def _info(self) -> dict[str, Any]:
+        s = self._last_scan
+        assert s is not None
+        return {
+            "robot_state": self.state.copy(),
+            "point_cloud": s.noisy_points,
+            "point_labels": s.labels,
+            "true_points": s.true_points,
+            "cost": 1.0 if self._collision else 0.0,
+            "collision": self._collision,
+            "goal_reached": self._goal_reached,
+        }
