@@ -3,7 +3,10 @@
 A ray ``o + t d`` (``t >= 0``, ``||d|| = 1``) meets ``E(c, Q)`` where
 ``A t^2 + 2 B t + C = 0`` with ``A = d^T Q d``, ``B = d^T Q (o - c)``, ``C = F(o) - 1``.
 The first hit is the smaller root, clamped at 0 when the sensor itself is inside the ellipse.
-All rays against all obstacles are one set of ``(N, K)`` array operations: no Python loop.
+Two implementations of the same formula: :func:`ray_ellipse_ranges`, all rays against all obstacles
+as one set of ``(N, K)`` numpy operations (the readable reference, used by the tests), and the
+compiled :func:`_scan_kernel` that the env steps with (numpy's per-call overhead, not arithmetic,
+dominated the vectorised version: ~60 us per scan against ~3 us compiled).
 
 Noise model (paper: ``nu ~ exp(eta)``, ``eta = 2/3``): every hit's range gets an independent
 exponential draw of *scale* (mean) ``noise_scale`` metres added, so noisy points lie on the ray,
@@ -16,6 +19,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numba as nb
 import numpy as np
 from numpy.typing import NDArray
 
@@ -64,6 +68,61 @@ def ray_ellipse_ranges(
     return ranges, labels
 
 
+@nb.njit(cache=True)
+def _scan_kernel(
+    px: float, py: float, theta: float, rel: np.ndarray, centers: np.ndarray, shapes: np.ndarray,
+    max_range: float, noise: np.ndarray, angles: np.ndarray, noisy_ranges: np.ndarray,
+    labels: np.ndarray, true_pts: np.ndarray, noisy_pts: np.ndarray,
+) -> int:
+    """Cast every ray, noise the hits, write the hits compacted to the front; return their count.
+
+    ``noise`` has one draw per ray; only the hits use theirs. ``noisy_ranges`` is per ray
+    (``inf`` for no hit); ``labels``, ``true_pts`` and ``noisy_pts`` hold the hits in ray order.
+    """
+    n = centers.shape[0]
+    k = 0
+    for j in range(rel.shape[0]):
+        ang = theta + rel[j]
+        angles[j] = ang
+        ca = math.cos(ang)
+        sa = math.sin(ang)
+        best = math.inf
+        lab = -1
+        for i in range(n):
+            q00 = shapes[i, 0, 0]
+            q01 = shapes[i, 0, 1]
+            q11 = shapes[i, 1, 1]
+            ox = px - centers[i, 0]
+            oy = py - centers[i, 1]
+            g0 = q00 * ox + q01 * oy
+            g1 = q01 * ox + q11 * oy
+            c = ox * g0 + oy * g1 - 1.0
+            b = g0 * ca + g1 * sa
+            a = q00 * ca * ca + 2.0 * q01 * ca * sa + q11 * sa * sa
+            disc = b * b - a * c
+            if disc < 0.0:
+                continue
+            sq = math.sqrt(disc)
+            if sq - b < 0.0:  # both roots behind the sensor
+                continue
+            t = max(-(b + sq) / a, 0.0)
+            if t < best:
+                best = t
+                lab = i
+        if best <= max_range:
+            r = best + noise[j]
+            noisy_ranges[j] = r
+            labels[k] = lab
+            true_pts[k, 0] = px + best * ca
+            true_pts[k, 1] = py + best * sa
+            noisy_pts[k, 0] = px + r * ca
+            noisy_pts[k, 1] = py + r * sa
+            k += 1
+        else:
+            noisy_ranges[j] = math.inf
+    return k
+
+
 @dataclass(frozen=True)
 class Scan:
     """One lidar scan; arrays over the rays that hit (``K`` of them) unless said otherwise.
@@ -108,26 +167,28 @@ class Lidar:
             rel = np.linspace(-0.5 * fov, 0.5 * fov, self.num_rays)
         #: Ray angles relative to the heading, radians.
         self.relative_angles: FloatArray = np.asarray(rel, dtype=np.float64)
-        self._rows = np.arange(self.num_rays)
+        self._zeros = np.zeros(self.num_rays)
 
     def scan(self, state: FloatArray, centers: FloatArray, shapes: FloatArray,
              rng: np.random.Generator) -> Scan:
-        """Sense the obstacles from ``state = (px, py, theta)``, drawing noise from ``rng``."""
-        angles = self.relative_angles + state[2]
-        cos_a = np.cos(angles)
-        sin_a = np.sin(angles)
-        origin = state[:2]
-        ranges, labels = ray_ellipse_ranges(origin, cos_a, sin_a, centers, shapes)
-        hit = ranges <= self.max_range
-        idx = np.flatnonzero(hit)
-        true_r = ranges[idx]
-        if self.noise_scale > 0.0 and idx.size:
-            noisy_r = true_r + rng.exponential(self.noise_scale, size=idx.size)
+        """Sense the obstacles from ``state = (px, py, theta)``, drawing noise from ``rng``.
+
+        One exponential draw is taken per ray on every scan (hits use theirs, misses discard
+        theirs), so the noise of a ray does not depend on which other rays hit.
+        """
+        n = self.num_rays
+        if self.noise_scale > 0.0:
+            noise = rng.exponential(self.noise_scale, size=n)
         else:
-            noisy_r = true_r.copy()
-        dirs = np.stack((cos_a[idx], sin_a[idx]), axis=1)
-        true_points = origin + true_r[:, None] * dirs
-        noisy_points = origin + noisy_r[:, None] * dirs
-        noisy_ranges = np.full(self.num_rays, np.inf)
-        noisy_ranges[idx] = noisy_r
-        return Scan(noisy_points, labels[idx], true_points, noisy_ranges, hit, angles)
+            noise = self._zeros
+        angles = np.empty(n)
+        noisy_ranges = np.empty(n)
+        labels = np.empty(n, dtype=np.int64)
+        true_pts = np.empty((n, 2))
+        noisy_pts = np.empty((n, 2))
+        k = _scan_kernel(
+            float(state[0]), float(state[1]), float(state[2]), self.relative_angles, centers,
+            shapes, self.max_range, noise, angles, noisy_ranges, labels, true_pts, noisy_pts,
+        )
+        return Scan(noisy_pts[:k], labels[:k], true_pts[:k], noisy_ranges,
+                    noisy_ranges < math.inf, angles)
