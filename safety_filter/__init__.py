@@ -1,0 +1,79 @@
+"""Conformal, volume-CBF safety filter for risk-aware navigation (SOCP-SDP-QP stack).
+
+Public names are loaded on first use (PEP 562), so ``import safety_filter.geometry`` (the
+environment's only dependency on this package) does not pull in CVXPY, OSQP or numba kernels
+it does not need.
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING, Any
+
+_EXPORTS = {
+    "Ellipse": "safety_filter.geometry",
+    "robot_ellipse": "safety_filter.geometry",
+    "min_scaling": "safety_filter.scaling",
+    "collision_cbf": "safety_filter.scaling",
+    "ScalingResult": "safety_filter.scaling",
+    "fit_ellipse": "safety_filter.fitting",
+    "fit_ellipses": "safety_filter.fitting",
+    "group_points": "safety_filter.clustering",
+    "euclidean_clusters": "safety_filter.clustering",
+    "conformal_quantile": "safety_filter.conformal",
+    "Calibration": "safety_filter.conformal",
+    "load_calibration": "safety_filter.conformal",
+    "max_inscribed_ellipsoid": "safety_filter.volume",
+    "InscribedEllipsoid": "safety_filter.volume",
+    "volume_cbf": "safety_filter.volume_cbf",
+    "FilterQP": "safety_filter.qp",
+    "CPVolumeCBFFilter": "safety_filter.filter",
+    "FilterResult": "safety_filter.filter",
+    "CPVolumeCBFWrapper": "safety_filter.wrapper",
+}
+
+__all__ = [
+    "CPVolumeCBFFilter",
+    "CPVolumeCBFWrapper",
+    "Calibration",
+    "Ellipse",
+    "FilterQP",
+    "FilterResult",
+    "InscribedEllipsoid",
+    "ScalingResult",
+    "collision_cbf",
+    "conformal_quantile",
+    "euclidean_clusters",
+    "fit_ellipse",
+    "fit_ellipses",
+    "group_points",
+    "load_calibration",
+    "max_inscribed_ellipsoid",
+    "min_scaling",
+    "robot_ellipse",
+    "volume_cbf",
+]
+
+if TYPE_CHECKING:  # pragma: no cover
+    from safety_filter.clustering import euclidean_clusters, group_points
+    from safety_filter.conformal import Calibration, conformal_quantile, load_calibration
+    from safety_filter.filter import CPVolumeCBFFilter, FilterResult
+    from safety_filter.fitting import fit_ellipse, fit_ellipses
+    from safety_filter.geometry import Ellipse, robot_ellipse
+    from safety_filter.qp import FilterQP
+    from safety_filter.scaling import ScalingResult, collision_cbf, min_scaling
+    from safety_filter.volume import InscribedEllipsoid, max_inscribed_ellipsoid
+    from safety_filter.volume_cbf import volume_cbf
+    from safety_filter.wrapper import CPVolumeCBFWrapper
+
+
+def __getattr__(name: str) -> Any:
+    if name in _EXPORTS:
+        value = getattr(importlib.import_module(_EXPORTS[name]), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module 'safety_filter' has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return __all__

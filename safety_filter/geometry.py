@@ -48,7 +48,9 @@ class Ellipse:
         object.__setattr__(self, "shape", shape)
 
     @classmethod
-    def from_axes(cls, center: ArrayLike, semi_axes: Sequence[float], angle: float = 0.0) -> Ellipse:
+    def from_axes(
+        cls, center: ArrayLike, semi_axes: Sequence[float], angle: float = 0.0
+    ) -> Ellipse:
         """Build an ellipse from its semi-axes (metres) and the angle of the first one (radians)."""
         a, b = (float(v) for v in semi_axes)
         if not (a > 0.0 and b > 0.0 and np.isfinite(a) and np.isfinite(b)):

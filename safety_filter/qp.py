@@ -12,7 +12,7 @@ violation ``s`` (weight ``rho`` dominates), then the closest to ``u_ref``.
 
 Backends: ``"osqp"`` (the loop's path: one OSQP workspace whose sparsity pattern covers
 ``max_rows`` obstacle rows; unused rows are inert with infinite bounds; it grows when a step has
-more obstacles) and ``"clarabel"`` / ``"scs"`` through CVXPY (the reference, built once per row count).
+more obstacles) and ``"clarabel"`` / ``"scs"`` through CVXPY (reference; one per row count).
 """
 
 from __future__ import annotations
@@ -82,7 +82,9 @@ class FilterQP:
         if self.weight.shape != (2, 2) or np.any(np.linalg.eigvalsh(self.weight) <= 0):
             raise ValueError(f"weight must be a (2, 2) positive-definite matrix, got {weight!r}")
         if backend not in ("osqp", "clarabel", "scs"):
-            raise ValueError(f"unknown QP backend {backend!r}; expected 'osqp', 'clarabel' or 'scs'")
+            raise ValueError(
+                f"unknown QP backend {backend!r}; expected 'osqp', 'clarabel' or 'scs'"
+            )
         self.backend = backend
         self._max_rows = 0
         self._solver = None
@@ -118,9 +120,20 @@ class FilterQP:
         self._lower[_ROW_S] = 0.0
         solver = osqp.OSQP()
         solver.setup(
-            p_mat, np.zeros(_N_VAR), a_mat, self._lower, self._upper,
-            verbose=False, eps_abs=1e-9, eps_rel=1e-9, eps_prim_inf=1e-7, eps_dual_inf=1e-7,
-            polishing=True, polish_refine_iter=5, max_iter=20000, warm_starting=True,
+            p_mat,
+            np.zeros(_N_VAR),
+            a_mat,
+            self._lower,
+            self._upper,
+            verbose=False,
+            eps_abs=1e-9,
+            eps_rel=1e-9,
+            eps_prim_inf=1e-7,
+            eps_dual_inf=1e-7,
+            polishing=True,
+            polish_refine_iter=5,
+            max_iter=20000,
+            warm_starting=True,
         )
         self._solver = solver
         self._max_rows = max_rows
@@ -157,7 +170,9 @@ class FilterQP:
         status = res.info.status_val
         if status in (1, 2):  # solved, solved inaccurate
             z = res.x
-            return QPSolution(z[:2].copy(), max(float(z[2]), 0.0), max(float(z[3]), 0.0), QP_OPTIMAL)
+            return QPSolution(
+                z[:2].copy(), max(float(z[2]), 0.0), max(float(z[3]), 0.0), QP_OPTIMAL
+            )
         if status in (3, 4):
             return QPSolution(np.zeros(2), 0.0, 0.0, QP_INFEASIBLE)
         return QPSolution(np.zeros(2), 0.0, 0.0, QP_FAILED)
@@ -180,7 +195,9 @@ class FilterQP:
         }
         chol = np.linalg.cholesky(self.weight).T
         cons = [
-            u >= self.u_low, u <= self.u_high, eps >= 0,
+            u >= self.u_low,
+            u <= self.u_high,
+            eps >= 0,
             par["a_obs"] @ u - s <= par["b_obs"],
             par["c_vol"] @ u - eps <= par["d_vol"],
         ]
@@ -218,8 +235,10 @@ class FilterQP:
             return QPSolution(np.zeros(2), 0.0, 0.0, QP_FAILED)
         if prob.status in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE):
             return QPSolution(
-                np.asarray(u.value, dtype=float).copy(), max(float(eps.value), 0.0),
-                max(float(s.value), 0.0), QP_OPTIMAL,
+                np.asarray(u.value, dtype=float).copy(),
+                max(float(eps.value), 0.0),
+                max(float(s.value), 0.0),
+                QP_OPTIMAL,
             )
         if prob.status in (cp.INFEASIBLE, cp.INFEASIBLE_INACCURATE):
             return QPSolution(np.zeros(2), 0.0, 0.0, QP_INFEASIBLE)

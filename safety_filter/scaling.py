@@ -116,8 +116,13 @@ def scaling_kernel(
         state: (3,) robot state (px, py, theta).
         semi_a: robot semi-axis along the heading.
         semi_b: robot semi-axis across the heading.
-        derivatives: also fill ``grad`` (N, 3) and ``hess`` (N, 3, 3).
-        gamma, point, lam_out, grad, hess, status: output buffers.
+        derivatives: also fill ``grad`` and ``hess``.
+        gamma: (N,) output, scaling factors.
+        point: (N, 2) output, minimisers p*.
+        lam_out: (N,) output, multipliers.
+        grad: (N, 3) output, gradients in x.
+        hess: (N, 3, 3) output, Hessians in x.
+        status: (N,) output, ``SCALING_OK`` or ``SCALING_CENTER_INSIDE``.
     """
     px, py, th = state[0], state[1], state[2]
     c = math.cos(th)
@@ -282,8 +287,15 @@ def derivatives_kernel(
     qr, qr1, qr2 = _robot_shape_and_derivs(state[2], semi_a, semi_b)
     for i in range(centers.shape[0]):
         _derivatives_one(
-            shapes[i], qr, qr1, qr2, point[i, 0] - state[0], point[i, 1] - state[1], lam[i],
-            grad[i], hess[i],
+            shapes[i],
+            qr,
+            qr1,
+            qr2,
+            point[i, 0] - state[0],
+            point[i, 1] - state[1],
+            lam[i],
+            grad[i],
+            hess[i],
         )
 
 
@@ -333,8 +345,9 @@ def collision_cbf(
     centers: ArrayLike,
     shapes: ArrayLike,
     derivatives: bool = True,
+    backend: str = "native",
 ) -> CollisionCBFBatch:
-    """Evaluate gamma_i(x), its gradient and Hessian for every obstacle (native kernel).
+    """Evaluate gamma_i(x), its gradient and Hessian for every obstacle.
 
     Args:
         state: robot state (px, py, theta).
@@ -342,10 +355,13 @@ def collision_cbf(
         centers: (N, 2) obstacle centres.
         shapes: (N, 2, 2) obstacle shape matrices (inflated if the caller wants inflation).
         derivatives: compute gradient and Hessian.
+        backend: ``"native"``, or ``"clarabel"`` / ``"scs"`` to solve each SOCP with CVXPY (the
+            paper's way); derivatives then come from the reference KKT point by the same formulas.
     """
     centers = np.ascontiguousarray(centers, dtype=np.float64).reshape(-1, 2)
     shapes = np.ascontiguousarray(shapes, dtype=np.float64).reshape(-1, 2, 2)
     state = np.ascontiguousarray(state, dtype=np.float64)
+    a, b = float(semi_axes[0]), float(semi_axes[1])
     n = centers.shape[0]
     gamma = np.empty(n)
     point = np.empty((n, 2))
@@ -353,11 +369,29 @@ def collision_cbf(
     grad = np.zeros((n, 3))
     hess = np.zeros((n, 3, 3))
     status = np.empty(n, dtype=np.int64)
-    scaling_kernel(
-        centers, shapes, state, float(semi_axes[0]), float(semi_axes[1]), derivatives,
-        gamma, point, lam, grad, hess, status,
-    )
-    return CollisionCBFBatch(gamma, point, lam, grad, hess, status == SCALING_CENTER_INSIDE)
+    if backend == "native":
+        scaling_kernel(
+            centers, shapes, state, a, b, derivatives, gamma, point, lam, grad, hess, status
+        )
+        return CollisionCBFBatch(gamma, point, lam, grad, hess, status == SCALING_CENTER_INSIDE)
+    from safety_filter.geometry import robot_ellipse
+    from safety_filter.scaling_cvxpy import solve_scaling_cvxpy
+
+    robot = robot_ellipse(state, (a, b))
+    inside = np.zeros(n, dtype=bool)
+    for i in range(n):
+        res = solve_scaling_cvxpy(Ellipse(centers[i], shapes[i]), robot, solver=backend)
+        gamma[i], point[i], lam[i], inside[i] = (
+            res.gamma,
+            res.point,
+            res.multiplier,
+            res.center_inside,
+        )
+    if derivatives:
+        derivatives_kernel(centers, shapes, state, a, b, point, lam, grad, hess)
+        grad[inside] = 0.0
+        hess[inside] = 0.0
+    return CollisionCBFBatch(gamma, point, lam, grad, hess, inside)
 
 
 def _robot_pose(robot: Ellipse) -> tuple[FloatArray, tuple[float, float]]:
@@ -380,8 +414,11 @@ def min_scaling(obstacle: Ellipse, robot: Ellipse, backend: str = "native") -> S
         state, axes = _robot_pose(robot)
         res = collision_cbf(state, axes, obstacle.center[None], obstacle.shape[None], False)
         return ScalingResult(
-            float(res.gamma[0]), res.point[0].copy(), float(res.multiplier[0]),
-            bool(res.center_inside[0]), "native",
+            float(res.gamma[0]),
+            res.point[0].copy(),
+            float(res.multiplier[0]),
+            bool(res.center_inside[0]),
+            "native",
         )
     from safety_filter.scaling_cvxpy import solve_scaling_cvxpy
 

@@ -1,11 +1,11 @@
-"""CVXPY reference for the scaling SOCP (Clarabel or SCS): the paper's way, used to check the native path.
+"""CVXPY reference for the scaling SOCP (Clarabel or SCS): the paper's way, checking the native one.
 
 The problem is built once per solver with parameters (DPP) and only re-parameterised per call.
 """
 
 from __future__ import annotations
 
-from functools import lru_cache
+from functools import cache
 
 import cvxpy as cp
 import numpy as np
@@ -15,7 +15,7 @@ from safety_filter.scaling import ScalingResult
 from safety_filter.solver_options import cvxpy_solve_kwargs
 
 
-@lru_cache(maxsize=None)
+@cache
 def _problem() -> tuple[cp.Problem, cp.Variable, dict[str, cp.Parameter], cp.Constraint]:
     p = cp.Variable(2)
     lo = cp.Parameter((2, 2))  # L_O^T with Q_O = L_O L_O^T
@@ -30,7 +30,9 @@ def _problem() -> tuple[cp.Problem, cp.Variable, dict[str, cp.Parameter], cp.Con
     return prob, p, {"lo": lo, "ko": ko, "lr": lr, "kr": kr}, robot
 
 
-def solve_scaling_cvxpy(obstacle: Ellipse, robot: Ellipse, solver: str = "clarabel") -> ScalingResult:
+def solve_scaling_cvxpy(
+    obstacle: Ellipse, robot: Ellipse, solver: str = "clarabel"
+) -> ScalingResult:
     """Solve the scaling SOCP with CVXPY; ``solver`` is ``"clarabel"`` or ``"scs"``."""
     prob, p, par, robot_con = _problem()
     lo = np.linalg.cholesky(obstacle.shape).T
@@ -42,6 +44,9 @@ def solve_scaling_cvxpy(obstacle: Ellipse, robot: Ellipse, solver: str = "clarab
         raise RuntimeError(f"CVXPY/{solver} scaling SOCP ended with status {prob.status}")
     inside = bool(robot.evaluate(obstacle.center)[0] <= 1.0)
     return ScalingResult(
-        float(prob.value), np.asarray(p.value, dtype=float).copy(),
-        0.5 * float(np.ravel(robot_con.dual_value)[0]), inside, f"cvxpy-{solver}",
+        float(prob.value),
+        np.asarray(p.value, dtype=float).copy(),
+        0.5 * float(np.ravel(robot_con.dual_value)[0]),
+        inside,
+        f"cvxpy-{solver}",
     )

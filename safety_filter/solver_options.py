@@ -8,7 +8,13 @@ import cvxpy as cp
 
 #: Tight tolerances: the references check the native solvers to 1e-6.
 _SETTINGS: dict[str, dict[str, Any]] = {
-    "clarabel": {"solver": cp.CLARABEL, "tol_gap_abs": 1e-10, "tol_gap_rel": 1e-10, "tol_feas": 1e-10, "tol_ktratio": 1e-10},
+    "clarabel": {
+        "solver": cp.CLARABEL,
+        "tol_gap_abs": 1e-10,
+        "tol_gap_rel": 1e-10,
+        "tol_feas": 1e-10,
+        "tol_ktratio": 1e-10,
+    },
     # SCS at its defaults is what the paper ran; it is the speed reference, not an accuracy one.
     "scs": {"solver": cp.SCS},
 }
@@ -19,4 +25,6 @@ def cvxpy_solve_kwargs(solver: str) -> dict[str, Any]:
     try:
         return dict(_SETTINGS[solver.lower()])
     except KeyError:
-        raise ValueError(f"unknown CVXPY solver {solver!r}; expected one of {sorted(_SETTINGS)}") from None
+        raise ValueError(
+            f"unknown CVXPY solver {solver!r}; expected one of {sorted(_SETTINGS)}"
+        ) from None

@@ -1,0 +1,107 @@
+"""The volume CBF (shared/MATH.md section 3): V(x), h_v = V - V_0 and dV/dx by the chain rule.
+
+The feasible input set of the CBF-QP is the polytope ``U_F(x) = {u : A(x) u <= b(x)}`` with the
+input box on top and one row ``a_i = -L_g h_i``, ``b_i = kappa_i h_i`` per obstacle. ``V(x)`` is the
+area of the largest ellipse inside it. Its state gradient needs the SDP's sensitivities to each row
+(from its multipliers) and the rows' state derivatives, which need the Hessian of gamma_i.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from safety_filter.geometry import FloatArray
+from safety_filter.scaling import CollisionCBFBatch
+from safety_filter.volume import InscribedEllipsoid, max_inscribed_ellipsoid, volume_sensitivities
+
+
+def input_matrix(theta: float) -> FloatArray:
+    """Unicycle input matrix ``g(x)`` (3x2): x_dot = g(x) u with u = (v, omega)."""
+    return np.array([[np.cos(theta), 0.0], [np.sin(theta), 0.0], [0.0, 1.0]])
+
+
+def box_rows(u_low: FloatArray, u_high: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """The input box as rows ``A_m u <= b_m``."""
+    a_m = np.array([[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0]])
+    b_m = np.array([u_high[0], -u_low[0], u_high[1], -u_low[1]], dtype=float)
+    return a_m, b_m
+
+
+def cbf_rows(
+    theta: float, cbf: CollisionCBFBatch, gamma_0: float, kappa: float
+) -> tuple[FloatArray, FloatArray]:
+    """Obstacle rows of the CBF-QP: ``a_i = -L_g h_i`` (N, 2), ``b_i = kappa h_i`` (L_f h_i = 0)."""
+    lg = cbf.grad @ input_matrix(theta)
+    return -lg, kappa * (cbf.gamma - gamma_0)
+
+
+def cbf_rows_jacobian(
+    theta: float, cbf: CollisionCBFBatch, kappa: float
+) -> tuple[FloatArray, FloatArray]:
+    """State derivatives of the obstacle rows: da_i/dx (N, 2, 3) and db_i/dx (N, 3).
+
+    ``da_i/dx = -(g^T Hess gamma_i + [dg/dx]^T grad gamma_i)``; only dg/dtheta is non-zero.
+    """
+    g = input_matrix(theta)
+    da = -np.einsum("ji,njk->nik", g, cbf.hess)
+    # d/dtheta of (cos, sin) . grad_xy = (-sin, cos) . grad_xy
+    da[:, 0, 2] -= -np.sin(theta) * cbf.grad[:, 0] + np.cos(theta) * cbf.grad[:, 1]
+    return da, kappa * cbf.grad
+
+
+@dataclass(frozen=True)
+class VolumeCBF:
+    """Value and derivative of the volume CBF at one state.
+
+    Attributes:
+        volume: V(x), area of the largest ellipse in U_F(x) (0 when U_F is empty).
+        grad: dV/dx (3,), zeros when ``status`` is not optimal.
+        lg: L_g h_v = dV/dx g(x) (2,).
+        status: the SDP's status (``"optimal"``, ``"empty"``, ...).
+        ellipse: the SDP solution.
+    """
+
+    volume: float
+    grad: FloatArray
+    lg: FloatArray
+    status: str
+    ellipse: InscribedEllipsoid
+
+
+def volume_cbf(
+    state: FloatArray,
+    cbf: CollisionCBFBatch,
+    u_low: FloatArray,
+    u_high: FloatArray,
+    gamma_0: float,
+    kappa: float,
+    backend: str = "native",
+) -> VolumeCBF:
+    """Solve the inscribed-ellipse SDP on U_F(x) and differentiate its volume in x.
+
+    Args:
+        state: (3,) robot state.
+        cbf: collision CBFs of the obstacles at ``state`` (with Hessians).
+        u_low: (2,) lower input bounds.
+        u_high: (2,) upper input bounds.
+        gamma_0: CBF offset, h_i = gamma_i - gamma_0.
+        kappa: class-K gain of the obstacle rows.
+        backend: SDP backend (``"native"``, ``"clarabel"``, ``"scs"``).
+    """
+    theta = float(state[2])
+    a_m, b_m = box_rows(u_low, u_high)
+    a_obs, b_obs = cbf_rows(theta, cbf, gamma_0, kappa)
+    a_full = np.vstack([a_m, a_obs])
+    b_full = np.concatenate([b_m, b_obs])
+    sdp = max_inscribed_ellipsoid(a_full, b_full, backend=backend)
+    if sdp.status != "optimal":
+        return VolumeCBF(0.0, np.zeros(3), np.zeros(2), sdp.status, sdp)
+    dv_da, dv_db = volume_sensitivities(sdp, a_full)
+    da_dx, db_dx = cbf_rows_jacobian(theta, cbf, kappa)
+    k = a_m.shape[0]  # box rows do not depend on x
+    dv_dx = np.einsum("ni,nik->k", dv_da[k:], da_dx) + dv_db[k:] @ db_dx
+    volume = float(sdp.volume)
+    grad = -volume * dv_dx
+    return VolumeCBF(volume, grad, grad @ input_matrix(theta), "optimal", sdp)
