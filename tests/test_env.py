@@ -190,7 +190,7 @@ def test_start_jitter_keeps_reset_clear():
 
 def test_collision_terminates_with_cost_and_penalty():
     env = gym.make("RiskNav-v0")
-    wall = Ellipse.from_axes((5.0, 2.0), (0.5, 1.5))
+    wall = Ellipse.from_axes((5.05, 2.0), (0.5, 1.5))
     _, info = env.reset(seed=0, options={"start": (2.0, 2.0, 0.0), "goal": (18.0, 2.0),
                                          "obstacles": [wall]})
     assert not info["collision"]
@@ -202,9 +202,9 @@ def test_collision_terminates_with_cost_and_penalty():
             break
     assert term and info["collision"] and info["cost"] == 1.0 and not info["goal_reached"]
     assert rew == pytest.approx(0.1 - 10.0)
-    # contact happens when the robot's front (0.5 m) meets the wall's face (4.5 m): px >= 4.0
-    assert info["robot_state"][0] == pytest.approx(4.0, abs=0.1 + 1e-9)
-    assert steps == 20
+    # contact once the robot's front (px + 0.5) passes the wall's face (4.55): first at px = 4.1
+    assert info["robot_state"][0] == pytest.approx(4.1)
+    assert steps == 21
 
 
 def test_goal_reached_terminates_with_bonus():

@@ -1,0 +1,110 @@
+"""EnvConfig: presets mirrored in YAML, every accepted config form, errors that name the key."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from pathlib import Path
+
+import gymnasium as gym
+import pytest
+import yaml
+
+import risk_nav_env  # noqa: F401
+from risk_nav_env.config import PRESETS, EnvConfig, load_env_config
+
+CONFIGS = Path(__file__).resolve().parents[1] / "configs"
+
+
+@pytest.mark.parametrize("name", sorted(PRESETS))
+def test_yaml_presets_equal_python_presets(name):
+    data = yaml.safe_load((CONFIGS / f"{name}.yaml").read_text())
+    assert data == PRESETS[name].to_dict()  # every key, same values, nothing extra
+    assert load_env_config(CONFIGS / f"{name}.yaml") == PRESETS[name]
+    assert load_env_config(str(CONFIGS / f"{name}.yaml")) == PRESETS[name]
+
+
+def test_paper_preset_values():
+    cfg = PRESETS["paper"]
+    assert (cfg.arena_width, cfg.arena_height) == (20.0, 20.0)
+    assert cfg.start == (2.0, 2.0, math.pi / 4) and cfg.goal == (18.0, 18.0)
+    assert cfg.goal_tolerance == 0.5 and cfg.robot_semi_axes == (0.5, 0.3)
+    assert (cfg.num_obstacles_min, cfg.num_obstacles_max) == (8, 12)
+    assert (cfg.obstacle_semi_axis_min, cfg.obstacle_semi_axis_max) == (0.5, 2.0)
+    assert cfg.dt == 0.1 and cfg.integrator == "exact"
+    assert (cfg.v_max, cfg.omega_max) == (1.0, 0.5)
+    assert (cfg.lidar_num_rays, cfg.lidar_fov_deg, cfg.lidar_max_range) == (64, 360.0, 8.0)
+    assert cfg.range_noise_scale == pytest.approx(2.0 / 3.0)
+
+
+def test_accepted_forms(tmp_path):
+    assert load_env_config(None) == PRESETS["default"]
+    assert load_env_config("paper") == PRESETS["paper"]
+    cfg = load_env_config({"lidar_num_rays": 128, "start": [1, 1, 0]})
+    assert cfg.lidar_num_rays == 128 and cfg.start == (1.0, 1.0, 0.0)
+    assert load_env_config({"base": "paper", "dt": 0.05}).dt == 0.05
+    custom = EnvConfig(dt=0.2)
+    assert load_env_config(custom) is custom
+    path = tmp_path / "mine.yaml"
+    path.write_text("base: paper\nrange_noise_scale: 0.3\nintegrator: rk4\n")
+    cfg = load_env_config(path)
+    assert cfg.range_noise_scale == 0.3 and cfg.integrator == "rk4" and cfg.dt == 0.1
+    env = gym.make("RiskNav-v0", config={"lidar_num_rays": 16})
+    assert env.observation_space.shape == (18,)
+
+
+@pytest.mark.parametrize(
+    ("overrides", "key"),
+    [
+        ({"bogus": 1}, "bogus"),
+        ({"dt": 0.0}, "dt"),
+        ({"dt": -0.1}, "dt"),
+        ({"dt": "fast"}, "dt"),
+        ({"dt": float("nan")}, "dt"),
+        ({"lidar_num_rays": 0}, "lidar_num_rays"),
+        ({"lidar_num_rays": 6.5}, "lidar_num_rays"),
+        ({"lidar_num_rays": True}, "lidar_num_rays"),
+        ({"lidar_fov_deg": 400.0}, "lidar_fov_deg"),
+        ({"lidar_max_range": 0.0}, "lidar_max_range"),
+        ({"range_noise_scale": -1.0}, "range_noise_scale"),
+        ({"integrator": "euler"}, "integrator"),
+        ({"robot_semi_axes": [0.5]}, "robot_semi_axes"),
+        ({"robot_semi_axes": [0.5, -0.3]}, "robot_semi_axes"),
+        ({"start": [30.0, 2.0, 0.0]}, "start"),
+        ({"goal": [2.0, 2.2]}, "goal"),
+        ({"num_obstacles_min": -1}, "num_obstacles_min"),
+        ({"num_obstacles_min": 5, "num_obstacles_max": 4}, "num_obstacles_max"),
+        ({"circle_fraction": 1.5}, "circle_fraction"),
+        ({"obstacle_semi_axis_max": 0.1}, "obstacle_semi_axis_max"),
+        ({"reward_collision": 5.0}, "reward_collision"),
+        ({"terminate_on_collision": "yes"}, "terminate_on_collision"),
+        ({"render_size": 10}, "render_size"),
+        ({"base": "nope"}, "base"),
+    ],
+)
+def test_bad_configs_raise_naming_the_key(overrides, key):
+    with pytest.raises(ValueError, match=repr(key)):
+        load_env_config(overrides)
+
+
+def test_bad_config_through_gym_make():
+    with pytest.raises(ValueError, match="'dt'"):
+        gym.make("RiskNav-v0", config={"dt": -1})
+    with pytest.raises(ValueError, match="preset"):
+        gym.make("RiskNav-v0", config="papre")
+    with pytest.raises(ValueError, match="'lidar_fov_deg'"):
+        load_env_config(dataclasses.replace(PRESETS["paper"], lidar_fov_deg=0.0))
+
+
+def test_bad_yaml_file(tmp_path):
+    with pytest.raises(ValueError, match="does not exist"):
+        load_env_config(tmp_path / "missing.yaml")
+    path = tmp_path / "list.yaml"
+    path.write_text("- 1\n- 2\n")
+    with pytest.raises(ValueError, match="mapping"):
+        load_env_config(path)
+    path.write_text("lidar_num_rays: 32\nlidar_rays: 3\n")
+    with pytest.raises(ValueError, match="'lidar_rays'"):
+        load_env_config(path)
+    with pytest.raises(ValueError):
+        load_env_config(3.0)  # type: ignore[arg-type]
