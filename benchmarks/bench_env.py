@@ -1,6 +1,8 @@
 """Env steps per second: paper config, random actions, single process (a benchmark, not a test).
 
-Usage: ``python benchmarks/bench_env.py [--steps N]``. Prints a Markdown table.
+Usage: ``python benchmarks/bench_env.py [--steps N] [--repeats R]``. Prints a Markdown table with
+the best and the median of R timed runs (the best is the least disturbed by other processes on a
+shared machine; CPU steal shows as a low median).
 """
 
 from __future__ import annotations
@@ -17,17 +19,21 @@ from risk_nav_env import RiskNavEnv
 
 
 def run(env: gym.Env, steps: int, seed: int = 0) -> tuple[float, int]:
-    """Step ``env`` with random actions for ``steps`` steps; return (seconds, episodes)."""
+    """Step ``env`` with random actions for ``steps`` steps; return (seconds, episodes).
+
+    Actions are drawn uniformly in [-1, 1]^2 up front (``action_space.sample()`` alone costs
+    about 10 us per call, which would be measured as env time).
+    """
     env.reset(seed=seed)
-    env.action_space.seed(seed)
-    for _ in range(200):  # warm-up: numba kernels loaded, caches hot
-        _, _, term, trunc, _ = env.step(env.action_space.sample())
+    actions = np.random.default_rng(seed).uniform(-1.0, 1.0, (steps, 2)).astype(np.float32)
+    for act in actions[:200]:  # warm-up: numba kernels loaded, caches hot
+        _, _, term, trunc, _ = env.step(act)
         if term or trunc:
             env.reset()
     episodes = 0
     t0 = time.perf_counter()
-    for _ in range(steps):
-        _, _, term, trunc, _ = env.step(env.action_space.sample())
+    for act in actions:
+        _, _, term, trunc, _ = env.step(act)
         if term or trunc:
             env.reset()
             episodes += 1
@@ -37,6 +43,7 @@ def run(env: gym.Env, steps: int, seed: int = 0) -> tuple[float, int]:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--steps", type=int, default=20_000)
+    parser.add_argument("--repeats", type=int, default=3)
     args = parser.parse_args()
     ten = {"base": "paper", "num_obstacles_min": 10, "num_obstacles_max": 10}
     cases = [
@@ -51,15 +58,17 @@ def main() -> None:
          lambda: gym.make("RiskNav-v0", config={**ten, "lidar_num_rays": 256})),
     ]
     print(f"python {platform.python_version()}, numpy {np.__version__}, "
-          f"gymnasium {gym.__version__}, {args.steps} steps per row, random actions\n")
-    print("| config | env | steps/s | us/step | episodes |")
+          f"gymnasium {gym.__version__}, {args.steps} steps per run, best and median of "
+          f"{args.repeats} runs, random actions\n")
+    print("| config | env | steps/s (best) | steps/s (median) | us/step (best) |")
     print("|---|---|---:|---:|---:|")
     for name, kind, make in cases:
         env = make()
-        secs, episodes = run(env, args.steps)
+        secs = sorted(run(env, args.steps, seed)[0] for seed in range(args.repeats))
         env.close()
-        print(f"| {name} | {kind} | {args.steps / secs:,.0f} | {1e6 * secs / args.steps:.1f} "
-              f"| {episodes} |")
+        best, median = secs[0], secs[len(secs) // 2]
+        print(f"| {name} | {kind} | {args.steps / best:,.0f} | {args.steps / median:,.0f} "
+              f"| {1e6 * best / args.steps:.1f} |")
 
 
 if __name__ == "__main__":

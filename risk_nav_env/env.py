@@ -11,12 +11,12 @@ import numpy as np
 from gymnasium import spaces
 from numpy.typing import NDArray
 
+from risk_nav_env.collision import CollisionChecker
 from risk_nav_env.config import EnvConfig, load_env_config
 from risk_nav_env.dynamics import INTEGRATORS, wrap_angle
 from risk_nav_env.scene import Scene, generate_scene
 from risk_nav_env.sensor import Lidar, Scan
 from safety_filter.geometry import Ellipse, stack_ellipses
-from safety_filter.scaling import collision_cbf
 
 _OPTION_KEYS = ("start", "goal", "obstacles")
 
@@ -130,6 +130,7 @@ class RiskNavEnv(gym.Env):
         self.lidar = Lidar(cfg.lidar_num_rays, cfg.lidar_fov_deg, cfg.lidar_max_range,
                            cfg.range_noise_scale)
         self._integrate = INTEGRATORS[cfg.integrator]
+        self._collides = CollisionChecker(self.robot_semi_axes)
         self._diag = math.hypot(cfg.arena_width, cfg.arena_height)
         n = cfg.lidar_num_rays
         low = np.concatenate([np.zeros(n), [-1.0, -1.0]]).astype(np.float32)
@@ -163,13 +164,14 @@ class RiskNavEnv(gym.Env):
         self.goal = scene.goal.copy()
         self.obstacles = list(scene.obstacles)
         self._centers, self._shapes = stack_ellipses(self.obstacles)
+        self._collides.set_obstacles(self._centers, self._shapes)
         self._dist = math.hypot(self.goal[0] - self.state[0], self.goal[1] - self.state[1])
-        self._collision = self._in_collision()
+        self._collision = self._collides(self.state)
         self._goal_reached = (not self._collision) and self._dist <= self.config.goal_tolerance
-        self._last_scan = self.lidar.scan(self.state, self._centers, self._shapes, self.np_random)
+        obs = self._sense()
         if self.render_mode == "human":
             self.render()
-        return self._observation(), self._info()
+        return obs, self._info()
 
     def step(
         self, action: Any
@@ -188,7 +190,7 @@ class RiskNavEnv(gym.Env):
         py = min(max(py, 0.0), cfg.arena_height)
         self.state = np.array([px, py, wrap_angle(th)])
         dist = math.hypot(self.goal[0] - px, self.goal[1] - py)
-        self._collision = self._in_collision()
+        self._collision = self._collides(self.state)
         self._goal_reached = (not self._collision) and dist <= cfg.goal_tolerance
         reward = cfg.reward_progress * (self._dist - dist) + cfg.reward_step
         if self._goal_reached:
@@ -197,10 +199,10 @@ class RiskNavEnv(gym.Env):
             reward += cfg.reward_collision
         self._dist = dist
         terminated = self._goal_reached or (self._collision and cfg.terminate_on_collision)
-        self._last_scan = self.lidar.scan(self.state, self._centers, self._shapes, self.np_random)
+        obs = self._sense()
         if self.render_mode == "human":
             self.render()
-        return self._observation(), float(reward), bool(terminated), False, self._info()
+        return obs, float(reward), bool(terminated), False, self._info()
 
     # ------------------------------------------------------------------------------------------
     def scan(
@@ -276,20 +278,12 @@ class RiskNavEnv(gym.Env):
                 raise ValueError("reset option 'obstacles' must be a list of Ellipse")
         return Scene(start, goal, obstacles)
 
-    def _in_collision(self) -> bool:
-        if self._centers.shape[0] == 0:
-            return False
-        res = collision_cbf(self.state, self.robot_semi_axes, self._centers, self._shapes,
-                            derivatives=False)
-        return bool(res.gamma.min() <= 1.0)
-
-    def _observation(self) -> NDArray[np.float32]:
+    def _sense(self) -> NDArray[np.float32]:
+        """Scan from the current state and build the observation (ranges written in place)."""
         n = self.lidar.num_rays
         obs = np.empty(n + 2, dtype=np.float32)
-        s = self._last_scan
-        assert s is not None
-        np.minimum(s.noisy_ranges * (1.0 / self.config.lidar_max_range), 1.0, out=obs[:n],
-                   casting="unsafe")
+        self._last_scan = self.lidar.scan(self.state, self._centers, self._shapes,
+                                          self.np_random, normalised=obs[:n])
         dx = self.goal[0] - self.state[0]
         dy = self.goal[1] - self.state[1]
         c, sn = math.cos(self.state[2]), math.sin(self.state[2])

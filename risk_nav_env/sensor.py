@@ -17,7 +17,7 @@ noised.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from typing import NamedTuple
 
 import numba as nb
 import numpy as np
@@ -72,13 +72,15 @@ def ray_ellipse_ranges(
 def _scan_kernel(
     px: float, py: float, theta: float, rel: np.ndarray, centers: np.ndarray, shapes: np.ndarray,
     max_range: float, noise: np.ndarray, angles: np.ndarray, noisy_ranges: np.ndarray,
-    labels: np.ndarray, true_pts: np.ndarray, noisy_pts: np.ndarray,
+    labels: np.ndarray, true_pts: np.ndarray, noisy_pts: np.ndarray, normalised: np.ndarray,
 ) -> int:
     """Cast every ray, noise the hits, write the hits compacted to the front; return their count.
 
     ``noise`` has one draw per ray; only the hits use theirs. ``noisy_ranges`` is per ray
     (``inf`` for no hit); ``labels``, ``true_pts`` and ``noisy_pts`` hold the hits in ray order.
+    ``normalised`` (per ray, any float dtype) gets ``min(noisy range / max_range, 1)``, 1 for none.
     """
+    inv_range = 1.0 / max_range
     n = centers.shape[0]
     k = 0
     for j in range(rel.shape[0]):
@@ -112,6 +114,7 @@ def _scan_kernel(
         if best <= max_range:
             r = best + noise[j]
             noisy_ranges[j] = r
+            normalised[j] = min(r * inv_range, 1.0)
             labels[k] = lab
             true_pts[k, 0] = px + best * ca
             true_pts[k, 1] = py + best * sa
@@ -120,11 +123,11 @@ def _scan_kernel(
             k += 1
         else:
             noisy_ranges[j] = math.inf
+            normalised[j] = 1.0
     return k
 
 
-@dataclass(frozen=True)
-class Scan:
+class Scan(NamedTuple):
     """One lidar scan; arrays over the rays that hit (``K`` of them) unless said otherwise.
 
     Attributes:
@@ -132,16 +135,21 @@ class Scan:
         labels: (K,) obstacle index of each hit.
         true_points: (K, 2) noise-free hits of the same rays.
         noisy_ranges: (num_rays,) noisy range per ray, ``inf`` where the ray hit nothing.
-        hit: (num_rays,) whether each ray hit an obstacle within range.
         angles: (num_rays,) world-frame ray angles.
+        normalised: (num_rays,) ``min(noisy range / max_range, 1)``, 1.0 where nothing was hit.
     """
 
     noisy_points: FloatArray
     labels: IntArray
     true_points: FloatArray
     noisy_ranges: FloatArray
-    hit: NDArray[np.bool_]
     angles: FloatArray
+    normalised: NDArray[np.floating]
+
+    @property
+    def hit(self) -> NDArray[np.bool_]:
+        """(num_rays,) whether each ray hit an obstacle within range."""
+        return np.isfinite(self.noisy_ranges)
 
 
 class Lidar:
@@ -170,11 +178,13 @@ class Lidar:
         self._zeros = np.zeros(self.num_rays)
 
     def scan(self, state: FloatArray, centers: FloatArray, shapes: FloatArray,
-             rng: np.random.Generator) -> Scan:
+             rng: np.random.Generator, normalised: NDArray[np.floating] | None = None) -> Scan:
         """Sense the obstacles from ``state = (px, py, theta)``, drawing noise from ``rng``.
 
         One exponential draw is taken per ray on every scan (hits use theirs, misses discard
-        theirs), so the noise of a ray does not depend on which other rays hit.
+        theirs), so the noise of a ray does not depend on which other rays hit. ``normalised``,
+        if given, is a (num_rays,) buffer (e.g. a float32 view into an observation) that receives
+        the normalised ranges.
         """
         n = self.num_rays
         if self.noise_scale > 0.0:
@@ -186,9 +196,11 @@ class Lidar:
         labels = np.empty(n, dtype=np.int64)
         true_pts = np.empty((n, 2))
         noisy_pts = np.empty((n, 2))
+        if normalised is None:
+            normalised = np.empty(n)
         k = _scan_kernel(
             float(state[0]), float(state[1]), float(state[2]), self.relative_angles, centers,
             shapes, self.max_range, noise, angles, noisy_ranges, labels, true_pts, noisy_pts,
+            normalised,
         )
-        return Scan(noisy_pts[:k], labels[:k], true_pts[:k], noisy_ranges,
-                    noisy_ranges < math.inf, angles)
+        return Scan(noisy_pts[:k], labels[:k], true_pts[:k], noisy_ranges, angles, normalised)

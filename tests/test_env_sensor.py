@@ -168,3 +168,21 @@ def test_env_collision_flag_uses_exact_test():
     for x, expected in [(3.51, True), (3.499, False), (3.0, False), (4.5, True)]:
         _, info = env.reset(seed=0, options={"start": (x, 5.0, 0.0), "obstacles": [obs]})
         assert info["collision"] is expected
+
+
+def test_collision_prefilter_never_changes_the_answer():
+    from risk_nav_env.collision import CollisionChecker
+
+    rng = np.random.default_rng(1)
+    centers, shapes = stack_ellipses(_random_ellipses(rng, 8))
+    checker = CollisionChecker((0.5, 0.3))
+    checker.set_obstacles(centers, shapes)
+    hits = 0
+    for _ in range(3000):
+        state = np.array([*rng.uniform(-8, 8, 2), rng.uniform(-np.pi, np.pi)])
+        exact = bool(collision_cbf(state, (0.5, 0.3), centers, shapes, False).gamma.min() <= 1.0)
+        assert checker(state) == exact
+        hits += exact
+    assert 100 < hits < 2900
+    empty = CollisionChecker((0.5, 0.3))
+    assert not empty(np.zeros(3))
