@@ -18,7 +18,6 @@ if "RiskNav-v0" not in registry:
     register(
         id="RiskNav-v0",
         entry_point="risk_nav_env.env:RiskNavEnv",
-        vector_entry_point="risk_nav_env.vector:make_vector_env",
         max_episode_steps=MAX_EPISODE_STEPS,
     )
 

@@ -79,9 +79,12 @@ class RiskNavEnv(gym.Env):
     ## Info
 
     At reset and every step, the protocol of ``docs/ARCHITECTURE.md``: ``robot_state`` (3,),
-    ``point_cloud`` (K, 2) noisy hits (world frame), ``point_labels`` (K,) obstacle index per hit,
-    ``true_points`` (K, 2) the noise-free hits of the same rays, ``cost`` (1.0 on collision else
-    0.0), ``collision`` and ``goal_reached`` (bool). Only deterministic values.
+    ``point_cloud`` (n, 2) one row per ray, the noisy hit (world frame), ``point_labels`` (n,)
+    the obstacle index of each hit and ``-1`` for a ray with no return (its row then holds the
+    ray's end point at maximum range), ``true_points`` (n, 2) the noise-free hits of the same
+    rays, ``cost`` (1.0 on collision else 0.0), ``collision`` and ``goal_reached`` (bool). The hits
+    alone are ``info["point_cloud"][info["point_labels"] >= 0]``. Fixed shapes keep every
+    Gymnasium vector env working, wrappers included. Only deterministic values.
 
     ## Arguments
 
@@ -294,11 +297,22 @@ class RiskNavEnv(gym.Env):
     def _info(self) -> dict[str, Any]:
         s = self._last_scan
         assert s is not None
+        # One row per ray, so every info array has a fixed shape and Gymnasium's vector envs (with
+        # or without wrappers) can stack them. A ray with no return gets label -1 and the end point
+        # of the ray at maximum range, like a laser scanner's "no echo" reading.
+        hit = s.hit
+        r = self.lidar.max_range
+        ends = self.state[:2] + r * np.stack([np.cos(s.angles), np.sin(s.angles)], axis=1)
+        cloud, true_points = ends.copy(), ends
+        cloud[hit] = s.noisy_points
+        true_points[hit] = s.true_points
+        labels = np.full(hit.shape[0], -1, dtype=np.int64)
+        labels[hit] = s.labels
         return {
             "robot_state": self.state.copy(),
-            "point_cloud": s.noisy_points,
-            "point_labels": s.labels,
-            "true_points": s.true_points,
+            "point_cloud": cloud,
+            "point_labels": labels,
+            "true_points": true_points,
             "cost": 1.0 if self._collision else 0.0,
             "collision": self._collision,
             "goal_reached": self._goal_reached,

@@ -264,7 +264,8 @@ class CPVolumeCBFFilter:
         Args:
             state: (3,) robot state.
             points: (K, 2) noisy points, world frame.
-            labels: (K,) obstacle label per point, or None to cluster the points
+            labels: (K,) obstacle label per point (rows labelled ``-1`` are rays with no return
+                and are ignored), or None to cluster the points
                 (:func:`~safety_filter.clustering.euclidean_clusters` with ``cluster_radius``).
             u_ref: (2,) reference input.
             cluster_radius: linkage radius (metres) used when ``labels`` is None.
@@ -278,6 +279,13 @@ class CPVolumeCBFFilter:
         points = np.asarray(points, dtype=np.float64).reshape(-1, 2)
         if labels is None:
             labels = euclidean_clusters(points, cluster_radius)
+        else:
+            # Label -1 marks a ray with no return (the env's fixed-shape protocol): not a point.
+            labels = np.asarray(labels)
+            if labels.shape != (points.shape[0],):
+                raise ValueError(f"labels must have shape ({points.shape[0]},), got {labels.shape}")
+            keep = labels >= 0
+            points, labels = points[keep], labels[keep]
         fits = fit_ellipses(points, labels, min_semi_axis=self.min_semi_axis)
         self.timings["fit"] += time.perf_counter() - start
         return self._filter(state, fits.centers, fits.shapes, u_ref, start)

@@ -97,26 +97,39 @@ def test_make_vec_runs_100_steps():
 
 
 def _check_info(info: dict, env: RiskNavEnv) -> None:
-    assert set(info) == {"robot_state", "point_cloud", "point_labels", "true_points", "cost",
-                         "collision", "goal_reached"}
+    assert set(info) == {
+        "robot_state",
+        "point_cloud",
+        "point_labels",
+        "true_points",
+        "cost",
+        "collision",
+        "goal_reached",
+    }
     assert info["robot_state"].shape == (3,) and info["robot_state"].dtype == np.float64
-    k = info["point_cloud"].shape[0]
-    assert info["point_cloud"].shape == (k, 2) and info["point_cloud"].dtype == np.float64
-    assert info["true_points"].shape == (k, 2) and info["true_points"].dtype == np.float64
-    assert info["point_labels"].shape == (k,) and info["point_labels"].dtype == np.int64
-    assert np.all((info["point_labels"] >= 0) & (info["point_labels"] < len(env.obstacles)))
+    n = env.lidar.num_rays  # one row per ray, fixed shapes
+    assert info["point_cloud"].shape == (n, 2) and info["point_cloud"].dtype == np.float64
+    assert info["true_points"].shape == (n, 2) and info["true_points"].dtype == np.float64
+    assert info["point_labels"].shape == (n,) and info["point_labels"].dtype == np.int64
+    labels = info["point_labels"]
+    assert np.all((labels >= -1) & (labels < len(env.obstacles)))
+    hit = labels >= 0
+    np.testing.assert_array_equal(hit, env._last_scan.hit)
     assert isinstance(info["cost"], float) and isinstance(info["collision"], bool)
     assert isinstance(info["goal_reached"], bool)
     assert info["cost"] == (1.0 if info["collision"] else 0.0)
     # true points lie on the boundary of the obstacle they are labelled with
-    for p, lab in zip(info["true_points"], info["point_labels"], strict=True):
+    for p, lab in zip(info["true_points"][hit], labels[hit], strict=True):
         assert env.obstacles[lab].evaluate(p)[0] == pytest.approx(1.0, abs=1e-8)
     # noisy points lie on the same ray, no closer than the true point
     origin = info["robot_state"][:2]
     d_true = np.linalg.norm(info["true_points"] - origin, axis=1)
     d_noisy = np.linalg.norm(info["point_cloud"] - origin, axis=1)
-    assert np.all(d_noisy >= d_true - 1e-9)
-    assert np.all(d_true <= env.config.lidar_max_range + 1e-9)
+    assert np.all(d_noisy[hit] >= d_true[hit] - 1e-9)
+    assert np.all(d_true[hit] <= env.config.lidar_max_range + 1e-9)
+    # rays with no return hold the ray's end point at maximum range, in both arrays
+    np.testing.assert_allclose(d_noisy[~hit], env.config.lidar_max_range)
+    np.testing.assert_array_equal(info["point_cloud"][~hit], info["true_points"][~hit])
 
 
 def test_info_protocol_and_unwrapped_attributes():
@@ -151,7 +164,7 @@ def test_observation_layout():
     assert obs[n + 1] == pytest.approx((-s * dx + c * dy) / diag, rel=1e-6, abs=1e-7)
     hits = env._last_scan.hit
     assert np.all(obs[:n][~hits] == 1.0)
-    r = np.linalg.norm(info["point_cloud"] - st[:2], axis=1) / env.config.lidar_max_range
+    r = np.linalg.norm(info["point_cloud"][hits] - st[:2], axis=1) / env.config.lidar_max_range
     np.testing.assert_allclose(obs[:n][hits], np.minimum(r, 1.0), rtol=1e-6)
 
 
@@ -169,7 +182,7 @@ def test_reset_never_starts_in_collision():
         for i, ob in enumerate(env.obstacles):
             a, b = ob.semi_axes
             pose = np.array([*ob.center, ob.angle])
-            others = env.obstacles[:i] + env.obstacles[i + 1:]
+            others = env.obstacles[:i] + env.obstacles[i + 1 :]
             oc, osh = stack_ellipses(others)
             assert np.all(collision_cbf(pose, (a, b), oc, osh, False).gamma > 1.0)
         clear = max(env.robot_semi_axes) + env.config.clearance_margin
@@ -191,8 +204,9 @@ def test_start_jitter_keeps_reset_clear():
 def test_collision_terminates_with_cost_and_penalty():
     env = gym.make("RiskNav-v0")
     wall = Ellipse.from_axes((5.05, 2.0), (0.5, 1.5))
-    _, info = env.reset(seed=0, options={"start": (2.0, 2.0, 0.0), "goal": (18.0, 2.0),
-                                         "obstacles": [wall]})
+    _, info = env.reset(
+        seed=0, options={"start": (2.0, 2.0, 0.0), "goal": (18.0, 2.0), "obstacles": [wall]}
+    )
     assert not info["collision"]
     steps = 0
     for _ in range(100):
@@ -290,10 +304,11 @@ def test_bad_render_mode():
         RiskNavEnv(render_mode="rgb")
 
 
-def test_make_vec_ragged_point_clouds_and_async():
-    envs = gym.make_vec("RiskNav-v0", num_envs=2, asynchronous=True, config="paper")
+@pytest.mark.parametrize("mode", ["sync", "async"])
+def test_make_vec_stacks_point_clouds(mode):
+    envs = gym.make_vec("RiskNav-v0", num_envs=2, vectorization_mode=mode, config="paper")
     _, info = envs.reset(seed=0)
-    assert info["point_cloud"].dtype == object and info["point_cloud"][0].shape[1] == 2
+    assert info["point_cloud"].shape == (2, 64, 2) and info["point_labels"].shape == (2, 64)
     assert info["robot_state"].shape == (2, 3)
     envs.step(envs.action_space.sample())
     envs.close()

@@ -1,0 +1,212 @@
+"""The whole filter: native against CVXPY, the volume-CBF gradient, fallbacks and properties."""
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from safety_filter import CPVolumeCBFFilter, Ellipse
+from safety_filter.filter import STATUS_OPTIMAL, STATUSES
+from safety_filter.geometry import robot_ellipse
+from safety_filter.scaling import collision_cbf
+from safety_filter.volume_cbf import cbf_rows, input_matrix, volume_cbf
+
+AXES = (0.5, 0.3)
+U_LOW, U_HIGH = np.array([-1.0, -0.5]), np.array([1.0, 0.5])
+
+
+def random_scene(rng, n_obstacles, min_gamma=1.25, spread=3.0):
+    """Robot at a random pose, obstacles around it with every inflated gamma_i >= min_gamma."""
+    state = np.array([0.0, 0.0, rng.uniform(-np.pi, np.pi)])
+    obstacles = []
+    while len(obstacles) < n_obstacles:
+        ob = Ellipse.from_axes(
+            rng.uniform(-spread, spread, 2), rng.uniform(0.3, 1.2, 2), rng.uniform(0, np.pi)
+        )
+        gamma = collision_cbf(
+            state, AXES, ob.center[None], ob.shape[None], derivatives=False
+        ).gamma[0]
+        if gamma >= min_gamma:
+            obstacles.append(ob)
+    return state, obstacles
+
+
+def scene_cases(n, seed):
+    rng = np.random.default_rng(seed)
+    out = []
+    for _ in range(n):
+        state, obstacles = random_scene(rng, int(rng.integers(1, 7)))
+        out.append((state, obstacles, rng.uniform(U_LOW, U_HIGH) * 1.2))
+    return out
+
+
+@pytest.mark.parametrize("volume", [True, False])
+@pytest.mark.parametrize("case", scene_cases(40, 0))
+def test_native_filter_matches_cvxpy_clarabel(case, volume):
+    state, obstacles, u_ref = case
+    native = CPVolumeCBFFilter(AXES, volume_cbf=volume).filter(state, obstacles, u_ref)
+    ref = CPVolumeCBFFilter(AXES, volume_cbf=volume, backend="clarabel").filter(
+        state, obstacles, u_ref
+    )
+    assert native.status == ref.status == STATUS_OPTIMAL
+    np.testing.assert_allclose(native.u, ref.u, atol=1e-5)
+    np.testing.assert_allclose(native.h, ref.h, rtol=1e-6, atol=1e-8)
+    if volume:
+        assert native.volume == pytest.approx(ref.volume, rel=1e-6)
+
+
+def _volume(state, obstacles, delta=1.0):
+    centers = np.array([o.center for o in obstacles])
+    shapes = np.array([o.shape for o in obstacles]) / delta
+    cbf = collision_cbf(state, AXES, centers, shapes)
+    return volume_cbf(state, cbf, U_LOW, U_HIGH, 1.2, 3.3)
+
+
+def tight_scene(rng):
+    """A scene whose volume is constrained (some CBF row cuts the input box)."""
+    while True:
+        state, obstacles = random_scene(rng, int(rng.integers(1, 5)), min_gamma=1.3, spread=2.0)
+        vol = _volume(state, obstacles)
+        if (
+            vol.status == "optimal"
+            and vol.volume < 0.95 * np.pi * 0.5
+            and np.abs(vol.grad).max() > 1e-3
+        ):
+            return state, obstacles
+
+
+@pytest.mark.parametrize("seed", range(30))
+def test_volume_gradient_against_finite_differences(seed):
+    rng = np.random.default_rng(100 + seed)
+    state, obstacles = tight_scene(rng)
+    vol = _volume(state, obstacles)
+    step = 1e-6
+    fd = np.array(
+        [
+            (
+                _volume(state + step * e, obstacles).volume
+                - _volume(state - step * e, obstacles).volume
+            )
+            / (2 * step)
+            for e in np.eye(3)
+        ]
+    )
+    np.testing.assert_allclose(vol.grad, fd, rtol=1e-4, atol=1e-4)
+    # L_g h_v = dV/dx g(x)
+    np.testing.assert_allclose(vol.lg, fd @ input_matrix(state[2]), rtol=1e-4, atol=1e-4)
+
+
+def test_volume_is_the_full_box_ellipse_without_active_rows():
+    vol = _volume(np.zeros(3), [Ellipse.circle([30.0, 0.0], 1.0)])
+    assert vol.volume == pytest.approx(np.pi * 1.0 * 0.5, rel=1e-8)
+
+
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    seed=st.integers(0, 2**31 - 1),
+    n=st.integers(0, 8),
+    volume=st.booleans(),
+    min_gamma=st.sampled_from([0.2, 0.8, 1.05, 1.25, 3.0]),
+    u_scale=st.floats(0.0, 3.0),
+)
+def test_property_u_finite_inside_box_and_rows_hold(seed, n, volume, min_gamma, u_scale):
+    rng = np.random.default_rng(seed)
+    state, obstacles = random_scene(rng, n, min_gamma=min_gamma)
+    u_ref = rng.uniform(-1, 1, 2) * u_scale
+    filt = CPVolumeCBFFilter(AXES, volume_cbf=volume)
+    res = filt.filter(state, obstacles, u_ref)
+    assert res.status in STATUSES
+    assert np.all(np.isfinite(res.u))
+    assert np.all(res.u >= U_LOW - 1e-12) and np.all(res.u <= U_HIGH + 1e-12)
+    if res.status == STATUS_OPTIMAL and np.all(res.h >= 0):
+        cbf = collision_cbf(state, AXES, res.centers, res.shapes)
+        a, b = cbf_rows(state[2], cbf, filt.gamma_0, filt.kappa_obstacle)
+        assert np.all(a @ res.u <= b + 1e-6)
+
+
+def test_overlapping_obstacle_brakes_with_status():
+    filt = CPVolumeCBFFilter(AXES)
+    res = filt.filter([0.0, 0.0, 0.0], [Ellipse.circle([0.1, 0.0], 0.3)], [1.0, 0.0])
+    assert res.status == "overlap"
+    np.testing.assert_array_equal(res.u, np.zeros(2))
+
+
+def test_infeasible_qp_returns_relaxed_input_inside_box():
+    # Robot already inside the gamma_0 margin of obstacles on both sides and in front: h < 0 rows
+    # that no input in the box satisfies at kappa = 3.3.
+    state = np.zeros(3)
+    obstacles = [
+        Ellipse.circle([0.95, 0.0], 0.4),
+        Ellipse.circle([0.0, 0.62], 0.3),
+        Ellipse.circle([0.0, -0.62], 0.3),
+        Ellipse.circle([-0.95, 0.0], 0.4),
+    ]
+    for volume in (True, False):
+        res = CPVolumeCBFFilter(AXES, volume_cbf=volume).filter(state, obstacles, [1.0, 0.0])
+        assert res.h_min < 0
+        assert res.status == "relaxed"
+        assert np.all(np.isfinite(res.u)) and np.all(np.abs(res.u) <= U_HIGH + 1e-12)
+        brake = CPVolumeCBFFilter(AXES, volume_cbf=volume, fallback="brake").filter(
+            state, obstacles, [1.0, 0.0]
+        )
+        assert brake.status == "brake"
+        np.testing.assert_array_equal(brake.u, np.zeros(2))
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "name"),
+    [
+        ({"state": [0.0, np.nan, 0.0]}, "state"),
+        ({"state": [0.0, 0.0]}, "state"),
+        ({"u_ref": [np.inf, 0.0]}, "u_ref"),
+        ({"u_ref": [1.0, 0.0, 0.0]}, "u_ref"),
+    ],
+)
+def test_bad_arguments_raise_value_error_naming_them(kwargs, name):
+    args = {
+        "state": [0.0, 0.0, 0.0],
+        "obstacles": [Ellipse.circle([3.0, 0.0], 1.0)],
+        "u_ref": [1.0, 0.0],
+    }
+    args.update(kwargs)
+    with pytest.raises(ValueError, match=name):
+        CPVolumeCBFFilter(AXES).filter(**args)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "name"),
+    [
+        ({"delta": 0.5}, "delta"),
+        ({"backend": "gurobi"}, "backend"),
+        ({"kappa_volume": -1.0}, "kappa_volume"),
+        ({"fallback": "pray"}, "fallback"),
+    ],
+)
+def test_bad_parameters_raise(kwargs, name):
+    with pytest.raises(ValueError, match=name):
+        CPVolumeCBFFilter(AXES, **kwargs)
+
+
+def test_point_cloud_path_equals_fitted_ellipses_path():
+    from safety_filter import fit_ellipse
+
+    rng = np.random.default_rng(7)
+    ob = Ellipse.from_axes([2.5, 0.5], (0.8, 0.4), 0.3)
+    points = ob.boundary(20)[:10] + rng.normal(0, 0.01, (10, 2))
+    filt = CPVolumeCBFFilter(AXES, delta=1.3)
+    a = filt.filter_point_cloud([0.0, 0.0, 0.0], points, np.zeros(10, dtype=int), [1.0, 0.0])
+    b = filt.filter(
+        [0.0, 0.0, 0.0], [fit_ellipse(points, min_semi_axis=filt.min_semi_axis)], [1.0, 0.0]
+    )
+    np.testing.assert_allclose(a.u, b.u, atol=1e-9)
+    # unlabelled clouds are clustered
+    c = filt.filter_point_cloud([0.0, 0.0, 0.0], points, None, [1.0, 0.0])
+    np.testing.assert_allclose(c.u, a.u, atol=1e-9)
+
+
+def test_inflation_shrinks_h():
+    ob = Ellipse.from_axes([2.5, 0.0], (0.8, 0.4), 0.3)
+    plain = CPVolumeCBFFilter(AXES, delta=1.5, inflate=False).filter(np.zeros(3), [ob], [0.0, 0.0])
+    inflated = CPVolumeCBFFilter(AXES, delta=1.5).filter(np.zeros(3), [ob], [0.0, 0.0])
+    assert inflated.h[0] < plain.h[0]
+    assert robot_ellipse(np.zeros(3), AXES).evaluate(ob.center)[0] > 1
