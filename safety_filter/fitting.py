@@ -1,0 +1,655 @@
+"""Obstacle ellipses from point clouds: the paper's ``f_Fit``, a minimum-volume enclosing ellipse.
+
+``fit_ellipse(points)`` returns the minimum-area ellipse that contains every point (the
+Loewner-John ellipse, Boyd & Vandenberghe section 8.4.1), with a floor on each semi-axis. It runs
+for every visible obstacle at every control step, so it is a compiled kernel:
+
+1. Convex hull (Andrew's monotone chain): only hull vertices can touch the ellipse.
+2. An affine normalisation of the hull (principal axes, each range scaled to 1). The problem is
+   affine-equivariant, so this changes nothing in exact arithmetic, but it keeps the 3x3 moment
+   matrix well conditioned for thin, nearly collinear clouds (one face of an obstacle).
+3. The dual (D-optimal design) weights of the lifted points ``q_i = (y_i, 1)``: Todd-Yildirim /
+   Kumar-Yildirim iterations (Khachiyan's Frank-Wolfe method with Wolfe's away steps) find the
+   support, then an active-set Newton method on the support's face of the simplex converges
+   quadratically (Frank-Wolfe alone crawls when many points lie near the optimal boundary, which
+   noisy arcs of lidar hits often do). They stop when every point has ``g_i <= 3 (1 + tol)`` and
+   every support point ``g_i >= 3 (1 - tol)``, ``g_i = q_i^T M(u)^{-1} q_i``.
+4. The primal ellipse is read off the weights and rescaled so the farthest input point lies exactly
+   on the boundary (so containment never depends on the tolerance).
+5. Each semi-axis shorter than ``min_semi_axis`` is raised to it (centre and orientation kept).
+   Growing an axis only enlarges the set, so containment holds after the clamp.
+
+Degenerate clouds (documented here once; calibration and run time share this one code path, so the
+conformal factor ``Delta`` accounts for them):
+
+* **One point** (or all points coincident): the disc of radius ``min_semi_axis`` centred on it.
+* **Two points** (or every point on one line, i.e. a hull width below ``COLLINEAR_RTOL`` times its
+  length): the "segment ellipse": centre at the middle of the segment spanned by the points,
+  major semi-axis half the segment length along it, minor semi-axis zero; then the clamp above, so
+  the result is ``max(L/2, r_min) x r_min``, and a final rescale if a point lies off the line by
+  rounding. This is the limit of the minimum enclosing ellipse of the segment itself.
+* **Nearly collinear** clouds wider than that threshold go through the regular path; their minimum
+  enclosing ellipse is thin and the clamp gives it the minor semi-axis ``min_semi_axis``.
+
+The shape returned is always finite and positive definite, with eigenvalues at most
+``1 / min_semi_axis**2``. :func:`fit_ellipses` fits every labelled group of a cloud in one
+compiled call.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numba as nb
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from safety_filter.geometry import Ellipse, FloatArray
+
+#: Default floor on each semi-axis of a fitted ellipse, metres. A lidar hit is a point, and one or
+#: two hits (a far or small obstacle), or the hits of one flat face, span no area. The floor is a
+#: fit setting: the calibration records it and the filter must use the same value.
+DEFAULT_MIN_SEMI_AXIS = 0.1
+#: Stopping tolerance of the away-step iterations (relative, on ``g_i / 3``).
+DEFAULT_TOL = 1e-9
+#: Iteration cap; at the default tolerance typical obstacle clouds need a few tens of iterations.
+DEFAULT_MAX_ITER = 2000
+#: A hull whose width is below this fraction of its length is treated as a segment.
+COLLINEAR_RTOL = 1e-7
+
+# Lifted dimension for planar points: q = (y1, y2, 1).
+_D = 3.0
+# Frank-Wolfe hands over to Newton once both optimality gaps are below this.
+_FW_SWITCH = 1e-1
+
+
+@nb.njit(cache=True)
+def _sym_eig2(a: float, b: float, d: float) -> tuple[float, float, float, float]:
+    """Eigen-decomposition of [[a, b], [b, d]]: (l1, l2, cos phi, sin phi) with v1 = (c, s)."""
+    phi = 0.5 * math.atan2(2.0 * b, a - d)
+    c = math.cos(phi)
+    s = math.sin(phi)
+    l1 = a * c * c + 2.0 * b * c * s + d * s * s
+    l2 = a * s * s - 2.0 * b * c * s + d * c * c
+    return l1, l2, c, s
+
+
+@nb.njit(cache=True)
+def _cross(ox: float, oy: float, ax: float, ay: float, bx: float, by: float) -> float:
+    return (ax - ox) * (by - oy) - (ay - oy) * (bx - ox)
+
+
+@nb.njit(cache=True)
+def _convex_hull(x: np.ndarray) -> np.ndarray:
+    """Indices of the convex hull vertices (monotone chain, collinear points dropped)."""
+    n = x.shape[0]
+    # Lexicographic order (x, then y) from two stable sorts.
+    o1 = np.argsort(x[:, 1], kind="mergesort")
+    o2 = np.argsort(x[o1, 0], kind="mergesort")
+    order = o1[o2]
+    hull = np.empty(2 * n + 1, dtype=np.int64)
+    k = 0
+    for t in range(n):
+        i = order[t]
+        while k >= 2 and _cross(
+            x[hull[k - 2], 0], x[hull[k - 2], 1], x[hull[k - 1], 0], x[hull[k - 1], 1],
+            x[i, 0], x[i, 1],
+        ) <= 0.0:
+            k -= 1
+        hull[k] = i
+        k += 1
+    lower = k + 1
+    for t in range(n - 2, -1, -1):
+        i = order[t]
+        while k >= lower and _cross(
+            x[hull[k - 2], 0], x[hull[k - 2], 1], x[hull[k - 1], 0], x[hull[k - 1], 1],
+            x[i, 0], x[i, 1],
+        ) <= 0.0:
+            k -= 1
+        hull[k] = i
+        k += 1
+    # The last vertex repeats the first; with all points equal the chain is [p, p].
+    if k > 1:
+        k -= 1
+    if k == 2 and x[hull[0], 0] == x[hull[1], 0] and x[hull[0], 1] == x[hull[1], 1]:
+        k = 1
+    return hull[:k].copy()
+
+
+@nb.njit(cache=True)
+def _moments(y: np.ndarray, u: np.ndarray, minv: np.ndarray) -> None:
+    """Write ``M(u)^{-1}`` into ``minv``, ``M(u) = sum_i u_i q_i q_i^T`` with ``q_i = (y_i, 1)``."""
+    m00 = m01 = m02 = m11 = m12 = 0.0
+    for i in range(y.shape[0]):
+        w = u[i]
+        if w == 0.0:
+            continue
+        a = y[i, 0]
+        b = y[i, 1]
+        m00 += w * a * a
+        m01 += w * a * b
+        m02 += w * a
+        m11 += w * b * b
+        m12 += w * b
+    m22 = 0.0
+    for i in range(y.shape[0]):
+        m22 += u[i]
+    c00 = m11 * m22 - m12 * m12
+    c01 = m02 * m12 - m01 * m22
+    c02 = m01 * m12 - m02 * m11
+    c11 = m00 * m22 - m02 * m02
+    c12 = m01 * m02 - m00 * m12
+    c22 = m00 * m11 - m01 * m01
+    inv = 1.0 / (m00 * c00 + m01 * c01 + m02 * c02)
+    minv[0, 0] = c00 * inv
+    minv[0, 1] = minv[1, 0] = c01 * inv
+    minv[0, 2] = minv[2, 0] = c02 * inv
+    minv[1, 1] = c11 * inv
+    minv[1, 2] = minv[2, 1] = c12 * inv
+    minv[2, 2] = c22 * inv
+
+
+@nb.njit(cache=True)
+def _bilinear(minv: np.ndarray, a0: float, a1: float, b0: float, b1: float) -> float:
+    """``q_a^T M^{-1} q_b`` for lifted points ``q = (y0, y1, 1)``."""
+    return (
+        a0 * (minv[0, 0] * b0 + minv[0, 1] * b1 + minv[0, 2])
+        + a1 * (minv[1, 0] * b0 + minv[1, 1] * b1 + minv[1, 2])
+        + (minv[2, 0] * b0 + minv[2, 1] * b1 + minv[2, 2])
+    )
+
+
+@nb.njit(cache=True)
+def _mvee_weights(y: np.ndarray, tol: float, max_iter: int) -> tuple[np.ndarray, int]:
+    """Optimal design weights ``u`` of the lifted points ``(y_i, 1)``; returns (u, iterations).
+
+    Phase 1, Todd-Yildirim away-step Frank-Wolfe from uniform weights, is cheap per iteration
+    and finds the support quickly, but crawls on clouds with many points near the optimal boundary.
+    Phase 2 is an active-set Newton method on the support's face of the simplex (the dual objective
+    ``log det M(u)`` is self-concordant, so damped Newton steps are safe; a weight driven to zero
+    leaves the support), with a Frank-Wolfe step bringing in any point still outside
+    ``g_i <= 3 (1 + tol)``. It converges quadratically once the support is right.
+    """
+    m = y.shape[0]
+    u = np.full(m, 1.0 / m)
+    g = np.empty(m)
+    minv = np.empty((3, 3))
+    sup = np.empty(m, dtype=np.int64)
+    hess = np.empty((m, m))
+    chol = np.empty((m, m))
+    r1 = np.empty(m)
+    r2 = np.empty(m)
+    du = np.empty(m)
+    it = 0
+    newton = False
+    while it < max_iter:
+        _moments(y, u, minv)
+        jmax = 0
+        kmin = -1
+        gmax = -1.0
+        gmin = 1e300
+        smax = -1.0
+        for i in range(m):
+            gi = _bilinear(minv, y[i, 0], y[i, 1], y[i, 0], y[i, 1])
+            g[i] = gi
+            if gi > gmax:
+                gmax = gi
+                jmax = i
+            if u[i] > 0.0:
+                if gi < gmin:
+                    gmin = gi
+                    kmin = i
+                smax = max(smax, gi)
+        eps_plus = gmax / _D - 1.0
+        eps_minus = 1.0 - gmin / _D
+        if eps_plus <= tol and eps_minus <= tol:
+            break
+        it += 1
+        if not newton and max(eps_plus, eps_minus) < _FW_SWITCH:
+            newton = True
+        # On the optimum of the support's face every support point has g_i = 3.
+        if newton and max(smax / _D - 1.0, eps_minus) > 0.1 * tol:
+            ns = 0
+            for i in range(m):
+                if u[i] > 0.0:
+                    sup[ns] = i
+                    ns += 1
+            for a in range(ns):
+                ia = sup[a]
+                for b in range(a + 1):
+                    ib = sup[b]
+                    kab = _bilinear(minv, y[ia, 0], y[ia, 1], y[ib, 0], y[ib, 1])
+                    hess[a, b] = kab * kab
+            # A tiny ridge keeps the factorisation defined when the support has more than six
+            # points (the Hessian then has rank six; any optimal weights will do).
+            ridge = 0.0
+            for a in range(ns):
+                ridge = max(ridge, hess[a, a])
+            for a in range(ns):
+                hess[a, a] += 1e-12 * ridge
+            if _cholesky(hess, chol, ns):
+                for a in range(ns):
+                    r1[a] = g[sup[a]]
+                    r2[a] = 1.0
+                _chol_solve(chol, ns, r1)
+                _chol_solve(chol, ns, r2)
+                s1 = 0.0
+                s2 = 0.0
+                for a in range(ns):
+                    s1 += r1[a]
+                    s2 += r2[a]
+                nu = s1 / s2
+                dec = 0.0
+                for a in range(ns):
+                    du[a] = r1[a] - nu * r2[a]
+                    dec += du[a] * g[sup[a]]
+                # dec = du^T (K o K) du, the squared Newton decrement (since sum du = 0).
+                lam = math.sqrt(max(dec, 0.0))
+                step = 1.0 if lam <= 0.25 else 1.0 / (1.0 + lam)
+                drop = -1
+                for a in range(ns):
+                    if du[a] < 0.0 and -u[sup[a]] / du[a] < step:
+                        step = -u[sup[a]] / du[a]
+                        drop = sup[a]
+                for a in range(ns):
+                    u[sup[a]] += step * du[a]
+                if drop >= 0:
+                    u[drop] = 0.0
+                for a in range(ns):
+                    if u[sup[a]] < 0.0:
+                        u[sup[a]] = 0.0
+                continue
+        if eps_plus >= eps_minus:
+            lam = (gmax - _D) / (_D * (gmax - 1.0))
+            for i in range(m):
+                u[i] *= 1.0 - lam
+            u[jmax] += lam
+        else:
+            uk = u[kmin]
+            lam = (_D - gmin) / (_D * (gmin - 1.0))
+            drop = False
+            if uk < 1.0 and lam >= uk / (1.0 - uk):
+                lam = uk / (1.0 - uk)
+                drop = True
+            for i in range(m):
+                u[i] *= 1.0 + lam
+            if drop:
+                u[kmin] = 0.0
+            else:
+                u[kmin] -= lam
+                if u[kmin] < 0.0:
+                    u[kmin] = 0.0
+    return u, it
+
+
+@nb.njit(cache=True)
+def _cholesky(a: np.ndarray, l_out: np.ndarray, n: int) -> bool:
+    """Lower Cholesky factor of the leading ``n x n`` block of ``a`` (lower triangle read)."""
+    for j in range(n):
+        d = a[j, j]
+        for k in range(j):
+            d -= l_out[j, k] * l_out[j, k]
+        if not d > 1e-13 * a[j, j]:
+            return False
+        ljj = math.sqrt(d)
+        l_out[j, j] = ljj
+        for r in range(j + 1, n):
+            v = a[r, j]
+            for k in range(j):
+                v -= l_out[r, k] * l_out[j, k]
+            l_out[r, j] = v / ljj
+    return True
+
+
+@nb.njit(cache=True)
+def _chol_solve(l_in: np.ndarray, n: int, b: np.ndarray) -> None:
+    """Solve ``L L^T x = b`` in place for the leading ``n`` entries."""
+    for j in range(n):
+        v = b[j]
+        for k in range(j):
+            v -= l_in[j, k] * b[k]
+        b[j] = v / l_in[j, j]
+    for j in range(n - 1, -1, -1):
+        v = b[j]
+        for k in range(j + 1, n):
+            v -= l_in[k, j] * b[k]
+        b[j] = v / l_in[j, j]
+
+
+@nb.njit(cache=True)
+def _max_scaling(x: np.ndarray, cx: float, cy: float, q00: float, q01: float, q11: float) -> float:
+    worst = 0.0
+    for i in range(x.shape[0]):
+        dx = x[i, 0] - cx
+        dy = x[i, 1] - cy
+        f = q00 * dx * dx + 2.0 * q01 * dx * dy + q11 * dy * dy
+        if f > worst:
+            worst = f
+    return worst
+
+
+@nb.njit(cache=True)
+def _fit_one(x: np.ndarray, r_min: float, tol: float, max_iter: int, out: np.ndarray) -> int:
+    """Fit one cloud ``x (n, 2)``; writes (cx, cy, q00, q01, q11) to ``out``; returns iterations."""
+    n = x.shape[0]
+    inv_r2 = 1.0 / (r_min * r_min)
+    hull = _convex_hull(x)
+    h = hull.shape[0]
+    it = 0
+    if h == 1:
+        out[0] = x[hull[0], 0]
+        out[1] = x[hull[0], 1]
+        out[2] = inv_r2
+        out[3] = 0.0
+        out[4] = inv_r2
+        return 0
+    # Principal frame of the hull vertices: v1 along the largest spread.
+    mx = 0.0
+    my = 0.0
+    for t in range(h):
+        mx += x[hull[t], 0]
+        my += x[hull[t], 1]
+    mx /= h
+    my /= h
+    sxx = sxy = syy = 0.0
+    for t in range(h):
+        dx = x[hull[t], 0] - mx
+        dy = x[hull[t], 1] - my
+        sxx += dx * dx
+        sxy += dx * dy
+        syy += dy * dy
+    _, _, c, s = _sym_eig2(sxx, sxy, syy)
+    # Ranges of the projections on v1 = (c, s) and v2 = (-s, c), over all points.
+    smin = tmin = 1e300
+    smax = tmax = -1e300
+    for i in range(n):
+        dx = x[i, 0] - mx
+        dy = x[i, 1] - my
+        sp = c * dx + s * dy
+        tp = -s * dx + c * dy
+        smin = min(smin, sp)
+        smax = max(smax, sp)
+        tmin = min(tmin, tp)
+        tmax = max(tmax, tp)
+    slen = smax - smin
+    tlen = tmax - tmin
+    if tlen > slen:
+        # Symmetric clouds: turn the frame a quarter turn so that v1 has the longer range.
+        c, s = -s, c
+        smin, smax, tmin, tmax = tmin, tmax, -smax, -smin
+        slen, tlen = tlen, slen
+    s0 = 0.5 * (smin + smax)
+    t0 = 0.5 * (tmin + tmax)
+    cx = mx + c * s0 - s * t0
+    cy = my + s * s0 + c * t0
+    if h == 2 or tlen <= COLLINEAR_RTOL * slen:
+        # Segment ellipse: major semi-axis slen / 2 along v1, minor zero (clamped below).
+        a = 0.5 * slen
+        l1 = 1.0 / (a * a) if a > r_min else inv_r2
+        l2 = inv_r2
+    else:
+        # Normalised hull coordinates y = ((s - s0) / slen, (t - t0) / tlen), both ranges 1.
+        y = np.empty((h, 2))
+        for t in range(h):
+            dx = x[hull[t], 0] - cx
+            dy = x[hull[t], 1] - cy
+            y[t, 0] = (c * dx + s * dy) / slen
+            y[t, 1] = (-s * dx + c * dy) / tlen
+        u, it = _mvee_weights(y, tol, max_iter)
+        ey0 = ey1 = 0.0
+        for t in range(h):
+            ey0 += u[t] * y[t, 0]
+            ey1 += u[t] * y[t, 1]
+        p00 = p01 = p11 = 0.0
+        for t in range(h):
+            d0 = y[t, 0] - ey0
+            d1 = y[t, 1] - ey1
+            p00 += u[t] * d0 * d0
+            p01 += u[t] * d0 * d1
+            p11 += u[t] * d1 * d1
+        # Ellipse in y: A = Sigma^{-1} / 2; rescaled below, so the factor 1/2 is cosmetic.
+        det = p00 * p11 - p01 * p01
+        a00 = 0.5 * p11 / det
+        a01 = -0.5 * p01 / det
+        a11 = 0.5 * p00 / det
+        # Back to x: y = D R^T (x - centre), D = diag(1/slen, 1/tlen), R = [v1 v2].
+        # Q = R D A D R^T; with B = D A D in the (v1, v2) frame.
+        b00 = a00 / (slen * slen)
+        b01 = a01 / (slen * tlen)
+        b11 = a11 / (tlen * tlen)
+        cx = cx + c * ey0 * slen - s * ey1 * tlen
+        cy = cy + s * ey0 * slen + c * ey1 * tlen
+        q00 = c * c * b00 - 2.0 * c * s * b01 + s * s * b11
+        q01 = c * s * b00 + (c * c - s * s) * b01 - c * s * b11
+        q11 = s * s * b00 + 2.0 * c * s * b01 + c * c * b11
+        worst = _max_scaling(x, cx, cy, q00, q01, q11)
+        q00 /= worst
+        q01 /= worst
+        q11 /= worst
+        l1, l2, c, s = _sym_eig2(q00, q01, q11)
+        l1 = min(l1, inv_r2)
+        l2 = min(l2, inv_r2)
+    q00 = l1 * c * c + l2 * s * s
+    q01 = (l1 - l2) * c * s
+    q11 = l1 * s * s + l2 * c * c
+    # Rounding (or points just off the segment's line): put the farthest point on the boundary.
+    worst = _max_scaling(x, cx, cy, q00, q01, q11)
+    if worst > 1.0:
+        q00 /= worst
+        q01 /= worst
+        q11 /= worst
+    out[0] = cx
+    out[1] = cy
+    out[2] = q00
+    out[3] = q01
+    out[4] = q11
+    return it
+
+
+@nb.njit(cache=True)
+def _fit_groups(
+    x: np.ndarray, offsets: np.ndarray, r_min: float, tol: float, max_iter: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Fit the groups ``x[offsets[g]:offsets[g + 1]]``; returns centres, shapes, iterations."""
+    ng = offsets.shape[0] - 1
+    centers = np.empty((ng, 2))
+    shapes = np.empty((ng, 2, 2))
+    iters = np.empty(ng, dtype=np.int64)
+    out = np.empty(5)
+    for g in range(ng):
+        iters[g] = _fit_one(x[offsets[g] : offsets[g + 1]], r_min, tol, max_iter, out)
+        centers[g, 0] = out[0]
+        centers[g, 1] = out[1]
+        shapes[g, 0, 0] = out[2]
+        shapes[g, 0, 1] = out[3]
+        shapes[g, 1, 0] = out[3]
+        shapes[g, 1, 1] = out[4]
+    return centers, shapes, iters
+
+
+@nb.njit(cache=True)
+def _fit_single(
+    x: np.ndarray, r_min: float, tol: float, max_iter: int
+) -> tuple[np.ndarray, np.ndarray]:
+    out = np.empty(5)
+    _fit_one(x, r_min, tol, max_iter, out)
+    center = np.array([out[0], out[1]])
+    shape = np.array([[out[2], out[3]], [out[3], out[4]]])
+    return center, shape
+
+
+def _check_points(points: ArrayLike, name: str = "points") -> FloatArray:
+    try:
+        x = np.ascontiguousarray(points, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{name} must be a numeric (K, 2) array: {exc}") from None
+    if x.ndim != 2 or x.shape[1] != 2:
+        raise ValueError(f"{name} must have shape (K, 2), got {x.shape}")
+    if x.shape[0] == 0:
+        raise ValueError(f"{name} is empty: an ellipse needs at least one point")
+    if not np.isfinite(x).all():
+        raise ValueError(f"{name} must be finite (found NaN or inf)")
+    return x
+
+
+def _check_settings(min_semi_axis: float, tol: float, max_iter: int) -> tuple[float, float, int]:
+    try:
+        r_min, tol_f, iters = float(min_semi_axis), float(tol), int(max_iter)
+    except (TypeError, ValueError):
+        raise ValueError(
+            f"min_semi_axis, tol and max_iter must be numbers, got "
+            f"{min_semi_axis!r}, {tol!r}, {max_iter!r}"
+        ) from None
+    if not (math.isfinite(r_min) and r_min > 0.0):
+        raise ValueError(f"min_semi_axis must be finite and positive, got {min_semi_axis!r}")
+    if not (math.isfinite(tol_f) and 0.0 < tol_f < 1.0):
+        raise ValueError(f"tol must be in (0, 1), got {tol!r}")
+    if iters < 1:
+        raise ValueError(f"max_iter must be >= 1, got {max_iter!r}")
+    return r_min, tol_f, iters
+
+
+def fit_ellipse_arrays(
+    points: ArrayLike,
+    min_semi_axis: float = DEFAULT_MIN_SEMI_AXIS,
+    tol: float = DEFAULT_TOL,
+    max_iter: int = DEFAULT_MAX_ITER,
+) -> tuple[FloatArray, FloatArray]:
+    """Like :func:`fit_ellipse`, but return ``(center (2,), shape (2, 2))`` arrays."""
+    x = _check_points(points)
+    return _fit_single(x, *_check_settings(min_semi_axis, tol, max_iter))
+
+
+def fit_ellipse(
+    points: ArrayLike,
+    min_semi_axis: float = DEFAULT_MIN_SEMI_AXIS,
+    tol: float = DEFAULT_TOL,
+    max_iter: int = DEFAULT_MAX_ITER,
+) -> Ellipse:
+    """Minimum-area enclosing ellipse of a point cloud, each semi-axis at least ``min_semi_axis``.
+
+    Args:
+        points: ``(K, 2)`` points in metres, ``K >= 1``, finite.
+        min_semi_axis: floor on each semi-axis (metres); fixes the degenerate cases (one point,
+            two points, collinear points; see the module docstring).
+        tol: relative stopping tolerance of the iterations; the area is within about ``tol`` of
+            the optimum, and containment is exact whatever the tolerance.
+        max_iter: iteration cap (the result still contains every point if it is reached).
+
+    Returns:
+        The fitted :class:`~safety_filter.geometry.Ellipse`; every input point has
+        ``F(p) <= 1`` up to rounding.
+
+    Raises:
+        ValueError: if ``points`` is empty, not ``(K, 2)`` or not finite, or a setting is invalid.
+    """
+    center, shape = fit_ellipse_arrays(points, min_semi_axis, tol, max_iter)
+    return Ellipse(center, shape)
+
+
+@dataclass(frozen=True, eq=False)
+class FittedEllipses:
+    """Ellipses fitted to each labelled group of a point cloud (from :func:`fit_ellipses`).
+
+    Attributes:
+        labels: ``(N,)`` int64 group labels, ascending.
+        centers: ``(N, 2)`` centres, metres.
+        shapes: ``(N, 2, 2)`` shape matrices ``Q``, 1/m^2.
+        counts: ``(N,)`` number of points in each group.
+    """
+
+    labels: NDArray[np.int64]
+    centers: FloatArray
+    shapes: FloatArray
+    counts: NDArray[np.int64]
+
+    def __len__(self) -> int:
+        return int(self.labels.shape[0])
+
+    def ellipses(self) -> list[Ellipse]:
+        """Return the fits as :class:`~safety_filter.geometry.Ellipse` objects, in label order."""
+        return [Ellipse(c, q) for c, q in zip(self.centers, self.shapes, strict=True)]
+
+
+def fit_ellipses(
+    points: ArrayLike,
+    labels: ArrayLike,
+    min_semi_axis: float = DEFAULT_MIN_SEMI_AXIS,
+    tol: float = DEFAULT_TOL,
+    max_iter: int = DEFAULT_MAX_ITER,
+) -> FittedEllipses:
+    """Fit one ellipse per label in one compiled call (what the filter does every step).
+
+    Args:
+        points: ``(K, 2)`` points (may be empty).
+        labels: ``(K,)`` integer group of each point; negative labels mean "no obstacle" and are
+            dropped (the convention of :func:`~safety_filter.clustering.euclidean_clusters`).
+        min_semi_axis: as in :func:`fit_ellipse`.
+        tol: as in :func:`fit_ellipse`.
+        max_iter: as in :func:`fit_ellipse`.
+
+    Returns:
+        A :class:`FittedEllipses`; group ``g`` is identical to ``fit_ellipse`` of its points.
+
+    Raises:
+        ValueError: on a bad shape, non-finite points, non-integer labels or invalid settings.
+    """
+    from safety_filter.clustering import sort_groups
+
+    x, lab = _check_points_labels(points, labels)
+    settings = _check_settings(min_semi_axis, tol, max_iter)
+    xs, uniq, offsets = sort_groups(x, lab)
+    if uniq.shape[0] == 0:
+        return FittedEllipses(
+            uniq, np.zeros((0, 2)), np.zeros((0, 2, 2)), np.zeros(0, dtype=np.int64)
+        )
+    centers, shapes, _ = _fit_groups(xs, offsets, *settings)
+    return FittedEllipses(uniq, centers, shapes, np.diff(offsets))
+
+
+def _check_points_labels(points: ArrayLike, labels: ArrayLike) -> tuple[FloatArray, NDArray]:
+    x = np.ascontiguousarray(points, dtype=np.float64)
+    if x.ndim != 2 or x.shape[1] != 2:
+        if x.size == 0:
+            x = x.reshape(0, 2)
+        else:
+            raise ValueError(f"points must have shape (K, 2), got {x.shape}")
+    if not np.isfinite(x).all():
+        raise ValueError("points must be finite (found NaN or inf)")
+    lab = np.asarray(labels)
+    if lab.ndim != 1 or lab.shape[0] != x.shape[0]:
+        raise ValueError(f"labels must have shape ({x.shape[0]},), got {lab.shape}")
+    if lab.size and not np.issubdtype(lab.dtype, np.integer):
+        raise ValueError(f"labels must be integers, got dtype {lab.dtype}")
+    return x, lab.astype(np.int64, copy=False)
+
+
+def fit_ellipse_cvxpy(points: ArrayLike, solver: str = "clarabel") -> Ellipse:
+    """Reference minimum-volume enclosing ellipse by CVXPY's log-det (no semi-axis floor).
+
+    ``min -log det A  s.t.  ||A p_i + b|| <= 1``, the ellipse ``{p : ||A p + b|| <= 1}``, so
+    ``Q = A^2`` and ``c = -A^{-1} b`` (Boyd & Vandenberghe section 8.4.1). For tests and
+    benchmarks; needs at least three affinely independent points.
+
+    Args:
+        points: ``(K, 2)`` points.
+        solver: ``"clarabel"`` or ``"scs"`` (settings from :mod:`safety_filter.solver_options`).
+
+    Returns:
+        The reference ellipse.
+    """
+    import cvxpy as cp
+
+    from safety_filter.solver_options import cvxpy_solve_kwargs
+
+    x = _check_points(points)
+    a = cp.Variable((2, 2), PSD=True)
+    b = cp.Variable(2)
+    cons = [cp.norm(a @ x[i] + b) <= 1.0 for i in range(x.shape[0])]
+    prob = cp.Problem(cp.Minimize(-cp.log_det(a)), cons)
+    prob.solve(**cvxpy_solve_kwargs(solver))
+    if prob.status not in ("optimal", "optimal_inaccurate"):
+        raise RuntimeError(f"CVXPY MVEE reference failed: {prob.status}")
+    av = 0.5 * (a.value + a.value.T)
+    return Ellipse(-np.linalg.solve(av, b.value), av @ av)
