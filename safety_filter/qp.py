@@ -166,7 +166,7 @@ class FilterQP:
         upper[_ROW_S] = np.inf if relaxed else 0.0
         self._q[:2] = -2.0 * (self.weight @ u_ref)
         self._solver.update(q=self._q, l=lower, u=upper, Ax=dense[self._rows, self._cols])
-        res = self._solver.solve()
+        res = self._solver.solve(raise_error=False)
         status = res.info.status_val
         if status in (1, 2):  # solved, solved inaccurate
             z = res.x
