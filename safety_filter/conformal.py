@@ -296,6 +296,13 @@ class Calibration:
             rank=k, score_summary=summary, **metadata,
         )
 
+    @property
+    def min_semi_axis(self) -> float:
+        """The fit's semi-axis floor (metres) of the scores; the filter must fit with it."""
+        from safety_filter.fitting import DEFAULT_MIN_SEMI_AXIS
+
+        return float(self.fit.get("min_semi_axis", DEFAULT_MIN_SEMI_AXIS))
+
     def inflate(self, ellipse: Ellipse) -> Ellipse:
         """The inflated obstacle ``{p : F_hat(p) <= delta}``."""
         return ellipse.inflate(self.delta)

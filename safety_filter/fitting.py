@@ -49,8 +49,12 @@ from safety_filter.geometry import Ellipse, FloatArray
 
 #: Default floor on each semi-axis of a fitted ellipse, metres. A lidar hit is a point, and one or
 #: two hits (a far or small obstacle), or the hits of one flat face, span no area. The floor is a
-#: fit setting: the calibration records it and the filter must use the same value.
-DEFAULT_MIN_SEMI_AXIS = 0.1
+#: fit setting: the calibration records it and the filter must use the same value. 0.5 m is the
+#: smallest obstacle semi-axis of the paper preset. With 64 rays most far obstacles show one to
+#: three hits, and the scores of those elements scale like ``1 / floor**2``: with a small floor
+#: they dominate the single conformal quantile (paper config: Delta = 82 at 0.1 m, 12 at 0.3 m,
+#: 5.2 at 0.5 m; see ``risknav calibrate --min-semi-axis``).
+DEFAULT_MIN_SEMI_AXIS = 0.5
 #: Stopping tolerance of the away-step iterations (relative, on ``g_i / 3``).
 DEFAULT_TOL = 1e-9
 #: Iteration cap; at the default tolerance typical obstacle clouds need a few tens of iterations.
