@@ -6,8 +6,10 @@ The dual of the vector constraint ``norm(A H, axis=1) + A c <= b`` is exactly th
 ``lambda_j`` of the scalar form ``g_j = ||H a_j|| + a_j^T c - b_j`` (``A H`` has rows ``(H a_j)^T``
 because ``H`` is symmetric).
 
-The Chebyshev ball is a second, equally cached CVXPY LP (skipped with ``chebyshev=False``, e.g. when
-timing the SDP alone): it decides ``"empty"`` the same way the native backend does.
+All-zero rows (padding) get multiplier 0, as in the native backend (with ``b_j = 0`` the row reads
+``0 <= 0`` and its dual is arbitrary). The Chebyshev disc is a second, equally cached CVXPY LP
+(skipped with ``chebyshev=False``, e.g. when timing the SDP alone): it decides ``"empty"`` the same
+way the native backend does.
 """
 
 from __future__ import annotations
@@ -137,6 +139,8 @@ def solve_volume_cvxpy(
     hv = np.asarray(h.value, dtype=float)
     hv = 0.5 * (hv + hv.T)
     lam = np.asarray(rows.dual_value, dtype=float).reshape(m).copy()
+    # an all-zero row with b_j = 0 reads 0 <= 0: any multiplier fits, the native convention is 0
+    lam[~np.any(a_arr != 0.0, axis=1)] = 0.0
     return InscribedEllipsoid(
         np.asarray(c.value, dtype=float).copy(), hv, float(prob.value), lam,
         float(np.pi * np.linalg.det(hv)), status, cheb_c, cheb_r, iters, backend,
