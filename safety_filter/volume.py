@@ -64,7 +64,8 @@ STATUS_OPTIMAL = "optimal"
 STATUS_EMPTY = "empty"
 #: The rows do not bound the set (some direction is unconstrained); the ellipse would be unbounded.
 STATUS_UNBOUNDED = "unbounded"
-#: The iteration limit was reached; the last (feasible) iterate is returned.
+#: The iteration limit was reached; the last iterate is returned (H definite, rows possibly
+#: violated by the remaining primal residual).
 STATUS_MAX_ITER = "max_iter"
 #: The Newton system broke down (should not happen on valid input); the last iterate is returned.
 STATUS_NUMERICAL = "numerical_error"
@@ -640,7 +641,7 @@ def volume_kernel(A: np.ndarray, b: np.ndarray, radius_tol: float, tol: float,
         bj = b[j]
         if not (math.isfinite(a1) and math.isfinite(a2) and math.isfinite(bj)):
             return _INVALID, center, shape, math.nan, lam_out, 0.0, cheb, math.nan, 0
-        n = math.sqrt(a1 * a1 + a2 * a2)
+        n = math.hypot(a1, a2)
         if n == 0.0:
             if bj < 0.0:
                 empty_row = True
@@ -873,9 +874,14 @@ def volume_sensitivities(result: InscribedEllipsoid, A: ArrayLike) -> tuple[Floa
         ``(dv_dA, dv_db)``: (m, 2) rows ``lambda_j (H^2 a_j / ||H a_j|| + c)^T`` and (m,)
         ``-lambda_j``; zero rows and rows with ``lambda_j = 0`` contribute zero. For the volume,
         ``dV = -V dv*``.
+
+    Raises:
+        ValueError: ``A`` does not match the result's row count.
     """
     a_arr = np.ascontiguousarray(A, dtype=np.float64)
-    m = a_arr.shape[0]
+    m = result.multipliers.shape[0]
+    if a_arr.shape != (m, 2):
+        raise ValueError(f"A must have shape ({m}, 2) to match the result, got {a_arr.shape}")
     d_a = np.empty((m, 2))
     d_b = np.empty(m)
     sensitivities_kernel(a_arr, result.center, result.shape, result.multipliers, d_a, d_b)
