@@ -475,15 +475,88 @@ def _fit_groups(
 @nb.njit(cache=True)
 def _fit_single(
     x: np.ndarray, r_min: float, tol: float, max_iter: int
-) -> tuple[np.ndarray, np.ndarray]:
+) -> tuple[np.ndarray, np.ndarray, bool]:
+    """Fit one cloud; returns (center, shape, ok), ``ok`` False if a point is not finite."""
+    center = np.empty(2)
+    shape = np.empty((2, 2))
+    for i in range(x.shape[0]):
+        if not (math.isfinite(x[i, 0]) and math.isfinite(x[i, 1])):
+            return center, shape, False
     out = np.empty(5)
     _fit_one(x, r_min, tol, max_iter, out)
-    center = np.array([out[0], out[1]])
-    shape = np.array([[out[2], out[3]], [out[3], out[4]]])
-    return center, shape
+    center[0] = out[0]
+    center[1] = out[1]
+    shape[0, 0] = out[2]
+    shape[0, 1] = out[3]
+    shape[1, 0] = out[3]
+    shape[1, 1] = out[4]
+    return center, shape, True
+
+
+#: Status of :func:`_fit_labelled`.
+_OK, _NOT_FINITE, _SPARSE_LABELS = 0, 1, 2
+
+
+@nb.njit(cache=True)
+def _fit_labelled(
+    x: np.ndarray, labels: np.ndarray, r_min: float, tol: float, max_iter: int
+) -> tuple[int, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Group by label (a counting sort, negative labels dropped) and fit every group.
+
+    Returns (status, labels, counts, centers, shapes); status ``_SPARSE_LABELS`` asks the caller
+    to sort itself (labels too large for a counting sort), ``_NOT_FINITE`` flags a bad point.
+    """
+    k = x.shape[0]
+    empty_i = np.zeros(0, dtype=np.int64)
+    empty_c = np.zeros((0, 2))
+    empty_s = np.zeros((0, 2, 2))
+    top = -1
+    for i in range(k):
+        if labels[i] > top:
+            top = labels[i]
+    if top < 0:
+        return _OK, empty_i, empty_i, empty_c, empty_s
+    if top > 4 * k + 1024:
+        return _SPARSE_LABELS, empty_i, empty_i, empty_c, empty_s
+    count = np.zeros(top + 1, dtype=np.int64)
+    for i in range(k):
+        lab = labels[i]
+        if lab >= 0:
+            if not (math.isfinite(x[i, 0]) and math.isfinite(x[i, 1])):
+                return _NOT_FINITE, empty_i, empty_i, empty_c, empty_s
+            count[lab] += 1
+    ng = 0
+    for lab in range(top + 1):
+        if count[lab] > 0:
+            ng += 1
+    uniq = np.empty(ng, dtype=np.int64)
+    counts = np.empty(ng, dtype=np.int64)
+    slot = np.empty(top + 1, dtype=np.int64)
+    offsets = np.empty(ng + 1, dtype=np.int64)
+    offsets[0] = 0
+    g = 0
+    for lab in range(top + 1):
+        if count[lab] > 0:
+            uniq[g] = lab
+            counts[g] = count[lab]
+            slot[lab] = g
+            offsets[g + 1] = offsets[g] + count[lab]
+            g += 1
+    pos = offsets[:-1].copy()
+    xs = np.empty((offsets[ng], 2))
+    for i in range(k):
+        lab = labels[i]
+        if lab >= 0:
+            j = pos[slot[lab]]
+            xs[j, 0] = x[i, 0]
+            xs[j, 1] = x[i, 1]
+            pos[slot[lab]] = j + 1
+    centers, shapes, _ = _fit_groups(xs, offsets, r_min, tol, max_iter)
+    return _OK, uniq, counts, centers, shapes
 
 
 def _check_points(points: ArrayLike, name: str = "points") -> FloatArray:
+    """Shape checks; finiteness is checked inside the kernels."""
     try:
         x = np.ascontiguousarray(points, dtype=np.float64)
     except (TypeError, ValueError) as exc:
@@ -492,8 +565,6 @@ def _check_points(points: ArrayLike, name: str = "points") -> FloatArray:
         raise ValueError(f"{name} must have shape (K, 2), got {x.shape}")
     if x.shape[0] == 0:
         raise ValueError(f"{name} is empty: an ellipse needs at least one point")
-    if not np.isfinite(x).all():
-        raise ValueError(f"{name} must be finite (found NaN or inf)")
     return x
 
 
@@ -522,7 +593,10 @@ def fit_ellipse_arrays(
 ) -> tuple[FloatArray, FloatArray]:
     """Like :func:`fit_ellipse`, but return ``(center (2,), shape (2, 2))`` arrays."""
     x = _check_points(points)
-    return _fit_single(x, *_check_settings(min_semi_axis, tol, max_iter))
+    center, shape, ok = _fit_single(x, *_check_settings(min_semi_axis, tol, max_iter))
+    if not ok:
+        raise ValueError("points must be finite (found NaN or inf)")
+    return center, shape
 
 
 def fit_ellipse(
@@ -549,7 +623,7 @@ def fit_ellipse(
         ValueError: if ``points`` is empty, not ``(K, 2)`` or not finite, or a setting is invalid.
     """
     center, shape = fit_ellipse_arrays(points, min_semi_axis, tol, max_iter)
-    return Ellipse(center, shape)
+    return Ellipse.from_trusted(center, shape)  # finite and positive definite by construction
 
 
 @dataclass(frozen=True, eq=False)
@@ -573,7 +647,9 @@ class FittedEllipses:
 
     def ellipses(self) -> list[Ellipse]:
         """Return the fits as :class:`~safety_filter.geometry.Ellipse` objects, in label order."""
-        return [Ellipse(c, q) for c, q in zip(self.centers, self.shapes, strict=True)]
+        return [
+            Ellipse.from_trusted(self.centers[i], self.shapes[i]) for i in range(len(self))
+        ]
 
 
 def fit_ellipses(
@@ -597,19 +673,25 @@ def fit_ellipses(
         A :class:`FittedEllipses`; group ``g`` is identical to ``fit_ellipse`` of its points.
 
     Raises:
-        ValueError: on a bad shape, non-finite points, non-integer labels or invalid settings.
+        ValueError: on a bad shape, non-finite points (where ``labels >= 0``), non-integer
+            labels or invalid settings.
     """
-    from safety_filter.clustering import sort_groups
-
     x, lab = _check_points_labels(points, labels)
     settings = _check_settings(min_semi_axis, tol, max_iter)
-    xs, uniq, offsets = sort_groups(x, lab)
-    if uniq.shape[0] == 0:
-        return FittedEllipses(
-            uniq, np.zeros((0, 2)), np.zeros((0, 2, 2)), np.zeros(0, dtype=np.int64)
-        )
-    centers, shapes, _ = _fit_groups(xs, offsets, *settings)
-    return FittedEllipses(uniq, centers, shapes, np.diff(offsets))
+    status, uniq, counts, centers, shapes = _fit_labelled(x, lab, *settings)
+    if status == _SPARSE_LABELS:
+        from safety_filter.clustering import sort_groups
+
+        keep = lab >= 0
+        if not np.isfinite(x[keep]).all():
+            status = _NOT_FINITE
+        else:
+            xs, uniq, offsets = sort_groups(x, lab)
+            centers, shapes, _ = _fit_groups(xs, offsets, *settings)
+            counts = np.diff(offsets)
+    if status == _NOT_FINITE:
+        raise ValueError("points must be finite (found NaN or inf) where labels >= 0")
+    return FittedEllipses(uniq, centers, shapes, counts)
 
 
 def _check_points_labels(points: ArrayLike, labels: ArrayLike) -> tuple[FloatArray, NDArray]:
@@ -619,14 +701,14 @@ def _check_points_labels(points: ArrayLike, labels: ArrayLike) -> tuple[FloatArr
             x = x.reshape(0, 2)
         else:
             raise ValueError(f"points must have shape (K, 2), got {x.shape}")
-    if not np.isfinite(x).all():
-        raise ValueError("points must be finite (found NaN or inf)")
     lab = np.asarray(labels)
     if lab.ndim != 1 or lab.shape[0] != x.shape[0]:
         raise ValueError(f"labels must have shape ({x.shape[0]},), got {lab.shape}")
-    if lab.size and not np.issubdtype(lab.dtype, np.integer):
-        raise ValueError(f"labels must be integers, got dtype {lab.dtype}")
-    return x, lab.astype(np.int64, copy=False)
+    if lab.dtype != np.int64:
+        if lab.size and not np.issubdtype(lab.dtype, np.integer):
+            raise ValueError(f"labels must be integers, got dtype {lab.dtype}")
+        lab = lab.astype(np.int64)
+    return x, np.ascontiguousarray(lab)
 
 
 def fit_ellipse_cvxpy(points: ArrayLike, solver: str = "clarabel") -> Ellipse:

@@ -59,6 +59,19 @@ class Ellipse:
         return cls(np.asarray(center, dtype=np.float64), rot @ np.diag([a**-2, b**-2]) @ rot.T)
 
     @classmethod
+    def from_trusted(cls, center: FloatArray, shape: FloatArray) -> Ellipse:
+        """Build without validation, for kernels whose output is valid by construction.
+
+        ``center`` must be a finite ``(2,)`` float64 array and ``shape`` a finite, symmetric,
+        positive-definite ``(2, 2)`` float64 array (the fitting kernel guarantees both). Skips
+        the checks of the constructor, which cost more than the fit itself.
+        """
+        obj = object.__new__(cls)
+        object.__setattr__(obj, "center", center)
+        object.__setattr__(obj, "shape", shape)
+        return obj
+
+    @classmethod
     def circle(cls, center: ArrayLike, radius: float) -> Ellipse:
         """Build a disc of the given radius."""
         return cls.from_axes(center, (radius, radius))

@@ -273,3 +273,21 @@ def test_clusters_then_fits_recover_separated_obstacles():
     fits = fit_ellipses(pts, labels, min_semi_axis=TINY)
     areas = sorted(e.area for e in fits.ellipses())
     assert areas == pytest.approx(sorted([fit_ellipse(a, TINY).area, fit_ellipse(b, TINY).area]))
+
+
+def test_fit_ellipses_large_labels_and_nan_rows():
+    rng = np.random.default_rng(6)
+    a, b = lidar_like_cloud(rng, 8), lidar_like_cloud(rng, 5)
+    pts = np.concatenate([a, b])
+    small = fit_ellipses(pts, np.r_[np.zeros(8, int), np.ones(5, int)])
+    big = fit_ellipses(pts, np.r_[np.full(8, 10**12), np.full(5, 3)])  # not a counting sort
+    np.testing.assert_array_equal(big.labels, [3, 10**12])
+    np.testing.assert_allclose(big.shapes[::-1], small.shapes)
+    # a ray with no return (label -1) may hold anything; a labelled point must be finite
+    pts_nan = np.concatenate([pts, [[np.nan, 0.0]]])
+    ok = fit_ellipses(pts_nan, np.r_[np.zeros(8, int), np.ones(5, int), -1])
+    np.testing.assert_allclose(ok.shapes, small.shapes)
+    for lab in (np.r_[np.zeros(8, int), np.ones(5, int), 2],
+                np.r_[np.zeros(8, int), np.ones(5, int), 10**12]):
+        with pytest.raises(ValueError, match="finite"):
+            fit_ellipses(pts_nan, lab)
