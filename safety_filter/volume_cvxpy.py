@@ -10,10 +10,16 @@ All-zero rows (padding) get multiplier 0, as in the native backend (with ``b_j =
 ``0 <= 0`` and its dual is arbitrary). The Chebyshev disc is a second, equally cached CVXPY LP
 (skipped with ``chebyshev=False``, e.g. when timing the SDP alone): it decides ``"empty"`` the same
 way the native backend does.
+
+Accuracy (measured against the native solver, whose KKT residuals are ~1e-13): ~4e-9 in v*,
+~3e-6 in c and H, ~3e-5 relative in the multipliers with Clarabel at the shared tight tolerances.
+When Clarabel stalls just short of them (``AlmostSolved``, a relative gap of ~2e-10) the solve is
+retried once at ten times the tolerances.
 """
 
 from __future__ import annotations
 
+import warnings
 from functools import cache
 
 import cvxpy as cp
@@ -115,8 +121,16 @@ def solve_volume_cvxpy(
     prob, a_par, b_par, c, h, rows = _sdp(m)
     a_par.value = a_arr
     b_par.value = b_arr
+    kwargs = cvxpy_solve_kwargs(solver)
     try:
-        prob.solve(**cvxpy_solve_kwargs(solver))
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", UserWarning)  # "may be inaccurate": the status says it
+            prob.solve(**kwargs)
+            if prob.status == cp.OPTIMAL_INACCURATE and kwargs["solver"] == cp.CLARABEL:
+                # Clarabel sometimes stalls at a relative gap of ~2e-10 on the log-det cones (status
+                # AlmostSolved) against the shared 1e-10; one retry at 1e-9 then says "optimal"
+                prob.solve(**{key: (10.0 * val if key.startswith("tol_") else val)
+                              for key, val in kwargs.items()})
     except cp.SolverError:
         status = STATUS_NUMERICAL
     else:
