@@ -674,8 +674,8 @@ def volume_kernel(A: np.ndarray, b: np.ndarray, radius_tol: float, tol: float,
     for q in range(k):
         bp[q] = (bn[q] - an[q, 0] * x0 - an[q, 1] * y0) / r
         bmin = min(bmin, bp[q])
-    if not (bmin > 0.0):
-        return _NUMERICAL, center, shape, math.nan, lam_out, 0.0, cheb, r, 0
+    if not (bmin > 0.0):  # the centre rounded outside: a polygon at the noise level of its data
+        return _NUMERICAL, center, shape, math.inf, lam_out, 0.0, cheb, r, 0
     # affine rescale y = mu + T z with T the polygon's moment ellipse, grown until it touches a row:
     # in z the polygon holds the unit disc and is about as long as wide, whatever its aspect ratio
     order = np.empty(k, dtype=np.int64)
@@ -784,8 +784,11 @@ class InscribedEllipsoid:
         volume: ``pi det H*`` (0 for an empty set, ``inf`` for an unbounded one).
         status: ``"optimal"``, ``"empty"``, ``"unbounded"``, ``"max_iter"``, ``"numerical_error"``
             (native), or ``"optimal_inaccurate"`` (CVXPY backends).
-        chebyshev_center: (2,) centre of the largest inscribed disc (native: exact LP vertex).
-        chebyshev_radius: its radius (``<= radius_tol`` means empty; ``inf`` when unbounded).
+        chebyshev_center: (2,) centre of the largest inscribed disc (native: an exact LP vertex).
+            For an empty polygon it is the point of least worst violation
+            ``max_j (a_j^T x - b_j) / ||a_j||`` (zeros when the rows do not bound the set).
+        chebyshev_radius: its radius (``<= radius_tol`` means empty, negative when the rows
+            conflict, ``-inf`` for a zero row with ``b_j < 0``, ``inf`` when unbounded).
         iterations: interior-point iterations (native) or the reference solver's count.
         backend: ``"native"``, ``"cvxpy-clarabel"`` or ``"cvxpy-scs"``.
     """

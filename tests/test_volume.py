@@ -349,6 +349,9 @@ def test_empty_polygon(A, b):
     assert res.volume == 0.0 and res.value == math.inf
     assert np.all(res.multipliers == 0.0) and np.all(res.shape == 0.0)
     assert res.chebyshev_radius <= 1e-10
+    # the radius is still the LP optimum (negative: the least worst violation of the rows)
+    _, r_ref = chebyshev_cvxpy(A, b)
+    assert res.chebyshev_radius == pytest.approx(r_ref, abs=1e-8)
 
 
 def test_empty_below_radius_tolerance_and_reference_agrees():
