@@ -25,6 +25,7 @@ _EXPORTS = {
     "load_calibration": "safety_filter.conformal",
     "max_inscribed_ellipsoid": "safety_filter.volume",
     "InscribedEllipsoid": "safety_filter.volume",
+    "volume_sensitivities": "safety_filter.volume",
     "volume_cbf": "safety_filter.volume_cbf",
     "FilterQP": "safety_filter.qp",
     "CPVolumeCBFFilter": "safety_filter.filter",
@@ -52,6 +53,7 @@ __all__ = [
     "min_scaling",
     "robot_ellipse",
     "volume_cbf",
+    "volume_sensitivities",
 ]
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -62,7 +64,11 @@ if TYPE_CHECKING:  # pragma: no cover
     from safety_filter.geometry import Ellipse, robot_ellipse
     from safety_filter.qp import FilterQP
     from safety_filter.scaling import ScalingResult, collision_cbf, min_scaling
-    from safety_filter.volume import InscribedEllipsoid, max_inscribed_ellipsoid
+    from safety_filter.volume import (
+        InscribedEllipsoid,
+        max_inscribed_ellipsoid,
+        volume_sensitivities,
+    )
     from safety_filter.volume_cbf import volume_cbf
     from safety_filter.wrapper import CPVolumeCBFWrapper
 

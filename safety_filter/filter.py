@@ -340,7 +340,7 @@ class CPVolumeCBFFilter:
                 backend=self._sdp_backend,
             )
             volume = vol.volume
-            if vol.status == "optimal":
+            if vol.ellipse.ok:
                 volume_grad = vol.grad
                 # L_f h_v + L_g h_v u >= -kappa_v h_v - eps  <=>  -L_g h_v u - eps <= kappa_v h_v
                 volume_row = (-vol.lg, self.kappa_volume * (volume - self.volume_0))

@@ -96,7 +96,7 @@ def volume_cbf(
     a_full = np.vstack([a_m, a_obs])
     b_full = np.concatenate([b_m, b_obs])
     sdp = max_inscribed_ellipsoid(a_full, b_full, backend=backend)
-    if sdp.status != "optimal":
+    if not sdp.ok:
         return VolumeCBF(0.0, np.zeros(3), np.zeros(2), sdp.status, sdp)
     dv_da, dv_db = volume_sensitivities(sdp, a_full)
     da_dx, db_dx = cbf_rows_jacobian(theta, cbf, kappa)
@@ -104,4 +104,4 @@ def volume_cbf(
     dv_dx = np.einsum("ni,nik->k", dv_da[k:], da_dx) + dv_db[k:] @ db_dx
     volume = float(sdp.volume)
     grad = -volume * dv_dx
-    return VolumeCBF(volume, grad, grad @ input_matrix(theta), "optimal", sdp)
+    return VolumeCBF(volume, grad, grad @ input_matrix(theta), sdp.status, sdp)
