@@ -35,7 +35,13 @@ from risk_nav_env import RiskNavEnv, load_env_config
 from risk_nav_env.collision import CollisionChecker
 from risk_nav_env.config import EnvConfig
 from safety_filter.clustering import sort_groups
-from safety_filter.conformal import Calibration, empirical_coverage, nonconformity_scores
+from safety_filter.conformal import (
+    Calibration,
+    empirical_coverage,
+    hit_bin_index,
+    mondrian_quantiles,
+    nonconformity_scores,
+)
 from safety_filter.fitting import DEFAULT_MIN_SEMI_AXIS, DEFAULT_TOL, fit_ellipses
 from safety_filter.geometry import stack_ellipses
 
@@ -228,6 +234,7 @@ def calibrate(
     tol: float = DEFAULT_TOL,
     poses_per_scene: int = 1,
     pose_mode: str = "uniform",
+    hit_bins: tuple[int, ...] | list[int] | None = None,
     config_name: str | None = None,
     progress: bool = True,
 ) -> tuple[Calibration, CalibrationSet, CalibrationSet | None]:
@@ -245,6 +252,9 @@ def calibrate(
         tol: fit tolerance recorded in the artifact.
         poses_per_scene: scans per scene.
         pose_mode: ``"uniform"`` or ``"rollout"``.
+        hit_bins: optional lower edges of hit-count bins (e.g. ``(1, 2, 3, 5, 9)``) for the
+            Mondrian extension, one factor per bin (``safety_filter.conformal.mondrian_quantiles``);
+            ``delta`` stays the paper's single factor either way.
         config_name: name to record for the config (default: ``config`` if it is a string).
         progress: show tqdm progress bars.
 
@@ -286,6 +296,12 @@ def calibrate(
             "fraction_single_hit": float(np.mean(cal_set.counts == 1)),
         },
     )
+    if hit_bins:
+        deltas, sizes = mondrian_quantiles(
+            cal_set.scores, cal_set.counts, list(hit_bins), alpha, variant, confidence_delta
+        )
+        cal.hit_bins, cal.hit_bin_deltas, cal.hit_bin_n = list(hit_bins), deltas, sizes
+        cal.__post_init__()
     if hold_set is not None:
         cov = empirical_coverage(hold_set.scores, cal.delta)
         std = binomial_std(alpha, len(hold_set))
@@ -293,6 +309,21 @@ def calibrate(
             "n": len(hold_set), "seed_stream": 1, "coverage": cov,
             "binomial_std": std, "nominal": 1.0 - alpha,
         }
+        if cal.hit_bins is not None:
+            d = cal.delta_for_hits(hold_set.counts)
+            b = hit_bin_index(hold_set.counts, cal.hit_bins)
+            cal.holdout["coverage_hit_bins"] = float(np.mean(hold_set.scores <= d))
+            cal.holdout["coverage_by_hit_bin"] = [
+                float(np.mean(hold_set.scores[b == i] <= cal.hit_bin_deltas[i]))
+                if np.any(b == i) else None
+                for i in range(len(cal.hit_bins))
+            ]
+            cal.holdout["n_by_hit_bin"] = [int(np.sum(b == i)) for i in range(len(cal.hit_bins))]
+            # the single factor, bin by bin: where the one-size inflation over- and under-covers
+            cal.holdout["coverage_single_delta_by_hit_bin"] = [
+                float(np.mean(hold_set.scores[b == i] <= cal.delta)) if np.any(b == i) else None
+                for i in range(len(cal.hit_bins))
+            ]
     return cal, cal_set, hold_set
 
 

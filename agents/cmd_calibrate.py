@@ -60,6 +60,9 @@ def add_parser(
                    help="floor on fitted semi-axes, metres (the filter must use the same)")
     p.add_argument("--pose-mode", choices=("uniform", "rollout"), default="uniform",
                    help="robot poses: uniform collision-free, or along go-to-goal rollouts")
+    p.add_argument("--hit-bins", default="1,2,3,5,9",
+                   help="lower edges of hit-count bins for the Mondrian factors (an extension; "
+                        "'' disables); Delta stays the paper's single factor")
     p.add_argument("--poses-per-scene", type=int, default=1, help="scans per scene (uniform)")
     p.add_argument("--out", default=DEFAULT_OUT, help="JSON artifact path")
     p.add_argument("--plot", default=None,
@@ -78,6 +81,12 @@ def run(args: argparse.Namespace) -> int:
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    try:
+        hit_bins = [int(v) for v in args.hit_bins.split(",") if v.strip()] or None
+    except ValueError:
+        print(f"error: --hit-bins expects integers like 1,2,3,5,9, got {args.hit_bins!r}",
+              file=sys.stderr)
+        return 2
     config: Any = args.config
     name = str(args.config)
     if overrides:
@@ -90,7 +99,8 @@ def run(args: argparse.Namespace) -> int:
             variant=args.variant,
             confidence_delta=args.confidence_delta if args.variant == "conditional" else None,
             min_semi_axis=args.min_semi_axis, poses_per_scene=args.poses_per_scene,
-            pose_mode=args.pose_mode, config_name=name, progress=not args.no_progress,
+            pose_mode=args.pose_mode, hit_bins=hit_bins, config_name=name,
+            progress=not args.no_progress,
         )
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
@@ -112,6 +122,21 @@ def run(args: argparse.Namespace) -> int:
         h = cal.holdout
         print(f"held-out coverage {h['coverage']:.4f} on n = {h['n']} "
               f"(nominal {h['nominal']:.3f}, binomial std {h['binomial_std']:.4f})")
+    if cal.hit_bins is not None:
+        edges = [*cal.hit_bins, None]
+        print("by hits (Mondrian extension; the filter uses Delta unless it opts in):")
+        for i, d in enumerate(cal.hit_bin_deltas or []):
+            lo, hi = edges[i], edges[i + 1]
+            span = f"{lo}" if hi == lo + 1 else (f"{lo}+" if hi is None else f"{lo}-{hi - 1}")
+            line = f"  hits {span:>5}: Delta = {d:8.4f}  (n = {cal.hit_bin_n[i]})"
+            if cal.holdout:
+                cov = cal.holdout["coverage_by_hit_bin"][i]
+                one = cal.holdout["coverage_single_delta_by_hit_bin"][i]
+                if cov is not None:
+                    line += f"  held-out coverage {cov:.4f} (single Delta: {one:.4f})"
+            print(line)
+        if cal.holdout:
+            print(f"  held-out coverage, all bins: {cal.holdout['coverage_hit_bins']:.4f}")
     print(f"wrote             {out}")
     if not args.no_plot:
         plot = Path(args.plot) if args.plot else out.with_suffix(".png")

@@ -16,6 +16,11 @@ set, the coverage of ``s_(k)`` is ``Beta(k, n + 1 - k)`` distributed; the smalle
 ``confidence_delta``-quantile is ``>= 1 - alpha`` makes the coverage ``>= 1 - alpha`` with
 probability ``>= 1 - confidence_delta`` over the draw of the calibration set.
 
+An extension, not in the paper (group-conditional, "Mondrian" conformal prediction): one factor
+per bin of the number of hits (:func:`mondrian_quantiles`, :meth:`Calibration.delta_for_hits`).
+With a sparse lidar the single factor is set by the far obstacles that show one or two hits, and
+over-inflates the near ones that matter; per-bin factors cover every bin at ``1 - alpha``.
+
 :class:`Calibration` is the artifact (JSON): ``Delta`` with everything needed to reproduce it and
 to use it consistently (the fit settings, the env config). ``load_calibration("paper")`` loads the
 one shipped for ``configs/paper.yaml``.
@@ -32,7 +37,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from numpy.typing import ArrayLike
+from numpy.typing import ArrayLike, NDArray
 
 from safety_filter.geometry import Ellipse, FloatArray
 
@@ -207,6 +212,75 @@ def empirical_coverage(scores: ArrayLike, delta: float) -> float:
     return float(np.mean(s <= float(delta)))
 
 
+def hit_bin_index(counts: ArrayLike, edges: ArrayLike) -> NDArray[np.int64]:
+    """Bin of each hit count: bin ``b`` holds ``edges[b] <= count < edges[b + 1]`` (last: open).
+
+    Args:
+        counts: number of hits of each element (``>= 1``).
+        edges: ascending lower edges, ``edges[0] == 1``.
+
+    Returns:
+        ``(N,)`` bin indices.
+    """
+    e = np.asarray(edges, dtype=np.int64)
+    return np.searchsorted(e, np.asarray(counts, dtype=np.int64), side="right") - 1
+
+
+def _check_edges(edges: ArrayLike) -> NDArray[np.int64]:
+    e = np.asarray(edges, dtype=np.int64).reshape(-1)
+    if e.size == 0 or e[0] != 1 or np.any(np.diff(e) <= 0):
+        raise ValueError(f"hit_bins must be ascending integers starting at 1, got {edges!r}")
+    return e
+
+
+def mondrian_quantiles(
+    scores: ArrayLike,
+    counts: ArrayLike,
+    edges: ArrayLike,
+    alpha: float,
+    variant: str = "marginal",
+    confidence_delta: float | None = None,
+) -> tuple[list[float], list[int]]:
+    """Group-conditional (Mondrian) conformal quantiles, the groups being hit-count bins.
+
+    Within each bin the elements are exchangeable, so ``Delta_b`` covers a new element of bin
+    ``b`` with probability ``>= 1 - alpha``, and hence any new element. Far obstacles (one or
+    two hits) get a large factor, near ones (many hits) a small one, instead of one factor that
+    the sparse fits dominate.
+
+    Args:
+        scores: ``(n,)`` scores.
+        counts: ``(n,)`` hits of each element.
+        edges: bin lower edges (see :func:`hit_bin_index`).
+        alpha: miscoverage level.
+        variant: as in :func:`conformal_quantile`.
+        confidence_delta: as in :func:`conformal_quantile`.
+
+    Returns:
+        ``(deltas, sizes)``, one entry per bin.
+
+    Raises:
+        ValueError: when a bin holds too few elements for ``alpha`` (the message names it).
+    """
+    s = _check_scores(scores)
+    e = _check_edges(edges)
+    b = hit_bin_index(counts, e)
+    if b.shape != s.shape or np.any(b < 0):
+        raise ValueError("counts must match scores and be >= 1")
+    deltas, sizes = [], []
+    for i in range(e.size):
+        sb = s[b == i]
+        hi = "inf" if i + 1 == e.size else str(e[i + 1])
+        if sb.size == 0:
+            raise ValueError(f"hit bin [{e[i]}, {hi}) is empty; use fewer hit bins")
+        try:
+            deltas.append(conformal_quantile(sb, alpha, variant, confidence_delta))
+        except ValueError as exc:
+            raise ValueError(f"hit bin [{e[i]}, {hi}) with {sb.size} elements: {exc}") from None
+        sizes.append(int(sb.size))
+    return deltas, sizes
+
+
 @dataclass
 class Calibration:
     """A conformal calibration: the inflation factor and how it was made.
@@ -226,6 +300,10 @@ class Calibration:
         sampling: how elements were drawn (scenes, poses, ...), for the record.
         holdout: coverage measured on a fresh held-out set (``n``, ``seed``, ``coverage``, ...).
         score_summary: a few quantiles of the calibration scores.
+        hit_bins: optional Mondrian extension (not in the paper): lower edges of hit-count bins.
+        hit_bin_deltas: the conformal factor of each bin (:func:`mondrian_quantiles`); use
+            :meth:`delta_for_hits`. ``delta`` stays the paper's single factor.
+        hit_bin_n: calibration elements per bin.
         format_version: JSON layout version.
     """
 
@@ -242,6 +320,9 @@ class Calibration:
     sampling: dict[str, Any] = field(default_factory=dict)
     holdout: dict[str, Any] | None = None
     score_summary: dict[str, float] = field(default_factory=dict)
+    hit_bins: list[int] | None = None
+    hit_bin_deltas: list[float] | None = None
+    hit_bin_n: list[int] | None = None
     format_version: int = FORMAT_VERSION
 
     def __post_init__(self) -> None:
@@ -256,6 +337,15 @@ class Calibration:
             raise ValueError(f"variant must be one of {VARIANTS}, got {self.variant!r}")
         if self.variant == "conditional" and self.confidence_delta is None:
             raise ValueError("variant 'conditional' needs confidence_delta")
+        if (self.hit_bins is None) != (self.hit_bin_deltas is None) or (
+            self.hit_bins is not None and len(self.hit_bins) != len(self.hit_bin_deltas or [])
+        ):
+            raise ValueError("hit_bins and hit_bin_deltas must be given together, same length")
+        if self.hit_bins is not None:
+            self.hit_bins = [int(v) for v in _check_edges(self.hit_bins)]
+            self.hit_bin_deltas = [float(v) for v in self.hit_bin_deltas or []]
+            if not all(math.isfinite(v) and v >= 1.0 for v in self.hit_bin_deltas):
+                raise ValueError(f"hit_bin_deltas must be >= 1, got {self.hit_bin_deltas}")
         if int(self.format_version) > FORMAT_VERSION:
             raise ValueError(
                 f"calibration format_version {self.format_version} is newer than this code "
@@ -302,6 +392,23 @@ class Calibration:
         from safety_filter.fitting import DEFAULT_MIN_SEMI_AXIS
 
         return float(self.fit.get("min_semi_axis", DEFAULT_MIN_SEMI_AXIS))
+
+    def delta_for_hits(self, counts: ArrayLike, mondrian: bool = True) -> FloatArray:
+        """Inflation factor per fitted obstacle from its number of hits.
+
+        Args:
+            counts: hits of each fitted obstacle (``FittedEllipses.counts``).
+            mondrian: use the hit-bin factors when the calibration has them; otherwise (or if
+                False) every obstacle gets the single ``delta``.
+
+        Returns:
+            ``(N,)`` factors; divide each fitted shape by its factor.
+        """
+        c = np.asarray(counts, dtype=np.int64).reshape(-1)
+        if not mondrian or self.hit_bins is None or self.hit_bin_deltas is None:
+            return np.full(c.shape, self.delta)
+        b = hit_bin_index(np.maximum(c, 1), self.hit_bins)
+        return np.asarray(self.hit_bin_deltas, dtype=np.float64)[b]
 
     def inflate(self, ellipse: Ellipse) -> Ellipse:
         """The inflated obstacle ``{p : F_hat(p) <= delta}``."""

@@ -13,6 +13,8 @@ from safety_filter.clustering import sort_groups
 from safety_filter.conformal import (
     conformal_rank,
     empirical_coverage,
+    hit_bin_index,
+    mondrian_quantiles,
     nonconformity_score,
     nonconformity_scores,
     shipped_calibrations,
@@ -193,6 +195,29 @@ def test_calibration_set_is_reproducible():
     assert len(r) == 30 and np.all(r.scores >= 1.0)
 
 
+# ---------------------------------------------------------------------------- Mondrian extension
+def test_mondrian_quantiles_per_hit_bin():
+    rng = np.random.default_rng(8)
+    counts = rng.integers(1, 20, 3000)
+    scores = 1 + rng.exponential(10.0 / counts)  # fewer hits, larger scores
+    edges = [1, 2, 3, 5, 9]
+    np.testing.assert_array_equal(hit_bin_index([1, 2, 3, 4, 5, 8, 9, 100], edges),
+                                  [0, 1, 2, 2, 3, 3, 4, 4])
+    deltas, sizes = mondrian_quantiles(scores, counts, edges, 0.1)
+    b = hit_bin_index(counts, edges)
+    for i in range(len(edges)):
+        assert sizes[i] == np.sum(b == i)
+        assert deltas[i] == conformal_quantile(scores[b == i], 0.1)
+    assert deltas == sorted(deltas, reverse=True)
+    cal = Calibration(delta=2.0, alpha=0.1, n=3000, hit_bins=edges, hit_bin_deltas=deltas)
+    np.testing.assert_allclose(cal.delta_for_hits([1, 4, 30]), [deltas[0], deltas[2], deltas[4]])
+    np.testing.assert_allclose(cal.delta_for_hits([1, 4], mondrian=False), [2.0, 2.0])
+    with pytest.raises(ValueError, match=r"hit bin \[1, 2\) with 3 elements"):
+        mondrian_quantiles(scores[:40], counts[:40], edges, 0.05)
+    with pytest.raises(ValueError, match="hit_bins"):
+        Calibration(delta=2.0, alpha=0.1, n=10, hit_bins=[0, 3], hit_bin_deltas=[1.0, 1.0])
+
+
 # ---------------------------------------------------------------------------- the artifact
 def test_calibration_round_trip(tmp_path):
     rng = np.random.default_rng(4)
@@ -235,6 +260,12 @@ def test_shipped_paper_calibration():
     from safety_filter.fitting import DEFAULT_MIN_SEMI_AXIS
 
     assert cal.min_semi_axis == DEFAULT_MIN_SEMI_AXIS
+    # the Mondrian extension rides along: one factor per hit bin, each with held-out coverage
+    assert cal.hit_bins is not None and len(cal.hit_bin_deltas) == len(cal.hit_bins)
+    assert sum(cal.hit_bin_n) == cal.n
+    for cov, n_bin in zip(cal.holdout["coverage_by_hit_bin"], cal.holdout["n_by_hit_bin"],
+                          strict=True):
+        assert cov >= 0.95 - 3 * np.sqrt(0.05 * 0.95 / n_bin)
     with pytest.raises(ValueError, match="no shipped calibration"):
         load_calibration("no-such-calibration")
 
@@ -248,7 +279,7 @@ def test_cli_writes_artifact_and_histogram(tmp_path, capsys):
     out = tmp_path / "cal.json"
     args = parser.parse_args(["calibrate", "--n", "60", "--n-holdout", "60", "--alpha", "0.2",
                               "--seed", "3", "--out", str(out), "--no-progress",
-                              "--set", "range_noise_scale=0.3"])
+                              "--set", "range_noise_scale=0.3", "--hit-bins", ""])
     assert cmd_calibrate.run(args) == 0
     text = capsys.readouterr().out
     assert "Delta" in text and "held-out coverage" in text
