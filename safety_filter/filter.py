@@ -338,6 +338,7 @@ class CPVolumeCBFFilter:
                 self.gamma_0,
                 self.kappa_obstacle,
                 backend=self._sdp_backend,
+                rows=(a_obs, b_obs),
             )
             volume = vol.volume
             if vol.ellipse.ok:

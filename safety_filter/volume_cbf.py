@@ -78,6 +78,7 @@ def volume_cbf(
     gamma_0: float,
     kappa: float,
     backend: str = "native",
+    rows: tuple[FloatArray, FloatArray] | None = None,
 ) -> VolumeCBF:
     """Solve the inscribed-ellipse SDP on U_F(x) and differentiate its volume in x.
 
@@ -89,10 +90,11 @@ def volume_cbf(
         gamma_0: CBF offset, h_i = gamma_i - gamma_0.
         kappa: class-K gain of the obstacle rows.
         backend: SDP backend (``"native"``, ``"clarabel"``, ``"scs"``).
+        rows: the obstacle rows ``cbf_rows(...)`` if the caller has them already.
     """
     theta = float(state[2])
     a_m, b_m = box_rows(u_low, u_high)
-    a_obs, b_obs = cbf_rows(theta, cbf, gamma_0, kappa)
+    a_obs, b_obs = cbf_rows(theta, cbf, gamma_0, kappa) if rows is None else rows
     a_full = np.vstack([a_m, a_obs])
     b_full = np.concatenate([b_m, b_obs])
     sdp = max_inscribed_ellipsoid(a_full, b_full, backend=backend)
