@@ -49,7 +49,7 @@ def add_parser(
                    help="override an env config key (repeatable), e.g. range_noise_scale=0.3")
     p.add_argument("--n", type=int, default=5000, help="calibration elements")
     p.add_argument("--n-holdout", type=int, default=None,
-                   help="held-out elements for the coverage check (default: --n; 0 skips it)")
+                   help="held-out elements (None: as many as --n; 0 skips the check)")
     p.add_argument("--alpha", type=float, default=0.05, help="miscoverage level")
     p.add_argument("--seed", type=int, default=0, help="master seed")
     p.add_argument("--variant", choices=("marginal", "conditional"), default="marginal",
@@ -66,7 +66,7 @@ def add_parser(
     p.add_argument("--poses-per-scene", type=int, default=1, help="scans per scene (uniform)")
     p.add_argument("--out", default=DEFAULT_OUT, help="JSON artifact path")
     p.add_argument("--plot", default=None,
-                   help="histogram PNG path (default: the --out path with .png)")
+                   help="histogram PNG path (None: the --out path with .png)")
     p.add_argument("--no-plot", action="store_true", help="do not write the histogram")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     return p
