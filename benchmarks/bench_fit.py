@@ -36,7 +36,7 @@ def synthetic_table() -> None:
         t_arr = best_us(lambda c=clouds: [fit_ellipse_arrays(x) for x in c], 5) / len(clouds)
         xs = np.ascontiguousarray(np.concatenate(clouds))
         off = np.arange(0, xs.shape[0] + 1, k, dtype=np.int64)
-        t_ker = best_us(lambda: _fit_groups(xs, off, 0.5, 1e-9, 2000), 5) / len(clouds)
+        t_ker = best_us(lambda x=xs, o=off: _fit_groups(x, o, 0.5, 1e-9, 2000), 5) / len(clouds)
         iters = _fit_groups(xs, off, 0.5, 1e-9, 2000)[2]
         print(f"{k:>6} | {t_fit:>9.2f}us | {t_arr:>6.2f}us | {t_ker:>6.2f}us | "
               f"{iters.mean():>4.1f}/{iters.max():<4d}")
