@@ -29,7 +29,9 @@ integrator: exact            # closed-form unicycle arc; "rk4" selectable
 v_max: 1.0                   # m/s, paper: v in [-1, 1]
 omega_max: 0.5               # rad/s, paper: omega in [-0.5, 0.5]
 # --- lidar ---------------------------------------------------------------------------------
-lidar_num_rays: 64
+lidar_num_rays: 360          # 1 degree apart. Choice: with 64 rays an obstacle shows ~5 hits, the fits
+                             # are thin and the conformal factor is Delta = 5.3 (axes x2.3); with
+                             # 360 rays Delta is about 1.8, near the paper's 1.346 (README table).
 lidar_fov_deg: 360.0
 lidar_max_range: 8.0         # m
 range_noise_scale: 0.6666666666666666  # m. Paper: nu ~ exp(eta), eta = 2/3. We read eta as the

@@ -57,7 +57,7 @@ class EnvConfig:
     v_max: float = 1.0  # m/s, v in [-v_max, v_max]
     omega_max: float = 0.5  # rad/s, omega in [-omega_max, omega_max]
     # --- lidar -------------------------------------------------------------------------------
-    lidar_num_rays: int = 64  # rays per scan, evenly spaced over the field of view
+    lidar_num_rays: int = 360  # rays per scan (1 degree apart at 360 deg), evenly spaced
     lidar_fov_deg: float = 360.0  # degrees, centred on the heading
     lidar_max_range: float = 8.0  # m, a ray whose true range exceeds this returns nothing
     range_noise_scale: float = 2.0 / 3.0  # m, mean (scale) of the additive exponential range noise

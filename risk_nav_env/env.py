@@ -36,7 +36,7 @@ class RiskNavEnv(gym.Env):
 
     ## Observation Space
 
-    A ``Box(low, high, (num_rays + 2,), float32)``; with the paper config ``num_rays = 64``:
+    A ``Box(low, high, (num_rays + 2,), float32)``; with the paper config ``num_rays = 360``:
 
     | index    | observation                                | min | max | unit             |
     |----------|--------------------------------------------|-----|-----|------------------|
@@ -96,7 +96,7 @@ class RiskNavEnv(gym.Env):
     array([1. , 0.5])
     >>> obs, info = env.reset(seed=0)
     >>> obs.shape, info["robot_state"].shape
-    ((66,), (3,))
+    ((362,), (3,))
 
     ```
 

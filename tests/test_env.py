@@ -87,11 +87,11 @@ def test_different_seeds_differ():
 def test_make_vec_runs_100_steps():
     envs = gym.make_vec("RiskNav-v0", num_envs=4)
     obs, _ = envs.reset(seed=0)
-    assert obs.shape == (4, 66)
+    assert obs.shape == (4, 362)
     envs.action_space.seed(0)
     for _ in range(100):
         obs, rew, term, trunc, _ = envs.step(envs.action_space.sample())
-        assert obs.shape == (4, 66) and rew.shape == (4,)
+        assert obs.shape == (4, 362) and rew.shape == (4,)
         assert np.all(np.isfinite(obs))
     envs.close()
 
@@ -140,7 +140,7 @@ def test_info_protocol_and_unwrapped_attributes():
     assert u.robot_semi_axes == (0.5, 0.3)
     assert np.array_equal(u.control_limits, [1.0, 0.5])
     assert u.goal.shape == (2,) and u.state.shape == (3,)
-    assert u.config.lidar_num_rays == 64
+    assert u.config.lidar_num_rays == 360
     _check_info(info, u)
     assert not info["collision"] and not info["goal_reached"]
     env.action_space.seed(3)
@@ -308,7 +308,7 @@ def test_bad_render_mode():
 def test_make_vec_stacks_point_clouds(mode):
     envs = gym.make_vec("RiskNav-v0", num_envs=2, vectorization_mode=mode, config="paper")
     _, info = envs.reset(seed=0)
-    assert info["point_cloud"].shape == (2, 64, 2) and info["point_labels"].shape == (2, 64)
+    assert info["point_cloud"].shape == (2, 360, 2) and info["point_labels"].shape == (2, 360)
     assert info["robot_state"].shape == (2, 3)
     envs.step(envs.action_space.sample())
     envs.close()

@@ -33,7 +33,7 @@ def test_paper_preset_values():
     assert (cfg.obstacle_semi_axis_min, cfg.obstacle_semi_axis_max) == (0.5, 2.0)
     assert cfg.dt == 0.1 and cfg.integrator == "exact"
     assert (cfg.v_max, cfg.omega_max) == (1.0, 0.5)
-    assert (cfg.lidar_num_rays, cfg.lidar_fov_deg, cfg.lidar_max_range) == (64, 360.0, 8.0)
+    assert (cfg.lidar_num_rays, cfg.lidar_fov_deg, cfg.lidar_max_range) == (360, 360.0, 8.0)
     assert cfg.range_noise_scale == pytest.approx(2.0 / 3.0)
 
 
