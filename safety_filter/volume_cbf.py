@@ -95,15 +95,20 @@ def volume_cbf(
     theta = float(state[2])
     a_m, b_m = box_rows(u_low, u_high)
     a_obs, b_obs = cbf_rows(theta, cbf, gamma_0, kappa) if rows is None else rows
-    a_full = np.vstack([a_m, a_obs])
-    b_full = np.concatenate([b_m, b_obs])
+    # Presolve: a row that no input of the box can violate (max over the box of a_i u < b_i) is
+    # inactive, with multiplier 0 and no influence on V or dV/dx. Dropping it keeps far obstacles,
+    # whose rows are tiny against a large b_i, out of the SDP's row normalisation.
+    u_abs = np.maximum(np.abs(u_low), np.abs(u_high))
+    cuts = np.abs(a_obs) @ u_abs >= b_obs
+    a_full = np.vstack([a_m, a_obs[cuts]])
+    b_full = np.concatenate([b_m, b_obs[cuts]])
     sdp = max_inscribed_ellipsoid(a_full, b_full, backend=backend)
     if not sdp.ok:
         return VolumeCBF(0.0, np.zeros(3), np.zeros(2), sdp.status, sdp)
     dv_da, dv_db = volume_sensitivities(sdp, a_full)
     da_dx, db_dx = cbf_rows_jacobian(theta, cbf, kappa)
     k = a_m.shape[0]  # box rows do not depend on x
-    dv_dx = np.einsum("ni,nik->k", dv_da[k:], da_dx) + dv_db[k:] @ db_dx
+    dv_dx = np.einsum("ni,nik->k", dv_da[k:], da_dx[cuts]) + dv_db[k:] @ db_dx[cuts]
     volume = float(sdp.volume)
     grad = -volume * dv_dx
     return VolumeCBF(volume, grad, grad @ input_matrix(theta), sdp.status, sdp)
