@@ -1,0 +1,358 @@
+"""The paper's Table 1 as a benchmark: trials x methods, paired seeds, parallel workers.
+
+Trial ``i`` of every method resets the env with seed ``S + i`` (same scene, same first scan), so
+method differences are paired. Every trial builds a fresh env and filter (the QP solvers
+warm-start from their previous solve, so reusing them across trials would make a trial depend on
+the ones a worker ran before); results are therefore identical for any number of workers.
+
+Filter settings shared by every filtered method (the paper leaves them open, see
+``docs`` / the README): QP weight ``M = diag(1, qp_weight_omega)`` and ``fallback``. With the
+identity weight the go-to-goal law deadlocks in front of most obstacles on its line (a known
+property of CBF-QPs on a unicycle); ``M = diag(1, 0.1)``, cheaper turning than braking, removes
+most of those deadlocks.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import multiprocessing as mp
+import os
+import platform
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from agents.evaluation import (
+    METHODS,
+    CalibrationChoice,
+    EpisodeResult,
+    make_env,
+    parse_methods,
+    resolve_calibration,
+    run_episode,
+    summarize,
+)
+
+#: The paper's Table 1 (success rate, runtime per trial in seconds, CVXPY + SCS on a laptop).
+PAPER_TABLE = {
+    "proposed": {"success_rate": 0.961, "runtime_per_trial_s": 29.93},
+    "no-cp": {"success_rate": 0.907, "runtime_per_trial_s": 29.35},
+    "no-volume": {"success_rate": 0.946, "runtime_per_trial_s": 26.38},
+}
+
+#: Default omega weight of the filter QP weight ``M = diag(1, w)``.
+DEFAULT_QP_WEIGHT_OMEGA = 0.1
+
+
+@dataclass
+class BenchmarkSettings:
+    """One benchmark run.
+
+    Attributes:
+        config: env config (preset name or YAML path).
+        methods: method names (see :data:`agents.evaluation.METHODS`).
+        trials: trials per method.
+        seed: trial ``i`` uses env seed ``seed + i``.
+        workers: processes (1: in this process).
+        backend: filter backend (``native``, ``scs``, ``clarabel``).
+        policy: ``go-to-goal``, ``ppo`` (shipped model) or a path to an SB3 ``.zip``.
+        fallback: filter fallback when the QP is infeasible (``relaxed`` or ``brake``).
+        qp_weight_omega: ``w`` in the QP weight ``M = diag(1, w)``.
+        calibration: calibration name or path (:func:`safety_filter.load_calibration`).
+        delta: override the calibration's Delta (None: use the calibration).
+        deterministic: deterministic policy actions (PPO).
+        k_omega: heading gain of the go-to-goal law (1/s).
+        k_p: speed gain of the go-to-goal law (1/s).
+    """
+
+    config: str = "paper"
+    methods: list[str] = field(default_factory=lambda: ["proposed", "no-cp", "no-volume"])
+    trials: int = 100
+    seed: int = 0
+    workers: int = 1
+    backend: str = "native"
+    policy: str = "go-to-goal"
+    fallback: str = "relaxed"
+    qp_weight_omega: float = DEFAULT_QP_WEIGHT_OMEGA
+    calibration: str = "paper"
+    delta: float | None = None
+    deterministic: bool = True
+    k_omega: float = 1.0
+    k_p: float = 1.0
+
+
+# One policy and one calibration per worker process, loaded on first use (PPO loads torch).
+_POLICY_CACHE: dict[str, Any] = {}
+_CALIBRATION_CACHE: dict[tuple[str, float | None], CalibrationChoice] = {}
+
+
+def get_calibration(settings: BenchmarkSettings) -> CalibrationChoice:
+    """The settings' Delta (and the calibration object, for its fit settings), cached."""
+    key = (settings.calibration, settings.delta)
+    if key not in _CALIBRATION_CACHE:
+        import warnings
+
+        with warnings.catch_warnings():
+            # The main process has already warned (run_benchmark resolves it first).
+            warnings.simplefilter("ignore" if mp.parent_process() else "default")
+            _CALIBRATION_CACHE[key] = resolve_calibration(settings.calibration, settings.delta)
+    return _CALIBRATION_CACHE[key]
+
+
+def _worker_init() -> None:
+    try:
+        import torch
+
+        torch.set_num_threads(1)
+    except ImportError:  # pragma: no cover - torch is optional
+        pass
+
+
+def build_env(settings: BenchmarkSettings, method: str, render_mode: str | None = None) -> Any:
+    """The env of ``method`` with the benchmark's filter settings."""
+    extra: dict[str, Any] = {}
+    if METHODS[method].filtered:
+        extra["weight"] = np.diag([1.0, settings.qp_weight_omega])
+    return make_env(
+        settings.config,
+        method,
+        get_calibration(settings),
+        backend=settings.backend,
+        fallback=settings.fallback,
+        render_mode=render_mode,
+        **extra,
+    )
+
+
+def get_policy(settings: BenchmarkSettings, env: Any) -> Any:
+    """The settings' policy (cached per process, except the go-to-goal law which is stateless)."""
+    from agents.policies import GoToGoalConfig, GoToGoalPolicy, load_policy
+
+    if settings.policy == "go-to-goal":
+        return GoToGoalPolicy.from_env(env, GoToGoalConfig(settings.k_omega, settings.k_p))
+    if settings.policy not in _POLICY_CACHE:
+        _POLICY_CACHE[settings.policy] = load_policy(settings.policy, env)
+    return _POLICY_CACHE[settings.policy]
+
+
+def run_trial(settings: BenchmarkSettings, method: str, trial: int) -> EpisodeResult:
+    """Trial ``trial`` of ``method``: a fresh env and filter, env seed ``settings.seed + trial``."""
+    env = build_env(settings, method)
+    try:
+        policy = get_policy(settings, env)
+        return run_episode(
+            env, policy, settings.seed + trial, deterministic=settings.deterministic
+        )
+    finally:
+        env.close()
+
+
+def _task(job: tuple[dict[str, Any], str, int]) -> tuple[str, int, EpisodeResult]:
+    raw, method, trial = job
+    return method, trial, run_trial(BenchmarkSettings(**raw), method, trial)
+
+
+def run_benchmark(settings: BenchmarkSettings, progress: bool = True) -> dict[str, Any]:
+    """Run every (method, trial) pair and return the results dict (see :func:`write_results`)."""
+    from tqdm.auto import tqdm
+
+    parse_methods(settings.methods)  # validate names early
+    get_calibration(settings)
+    if settings.trials < 1:
+        raise ValueError(f"trials must be >= 1, got {settings.trials}")
+    # Interleave methods so a partial run (and the progress bar's estimate) covers all of them.
+    jobs = [(asdict(settings), m, i) for i in range(settings.trials) for m in settings.methods]
+    episodes: dict[str, list[EpisodeResult | None]] = {
+        m: [None] * settings.trials for m in settings.methods
+    }
+    start = time.perf_counter()
+    bar = tqdm(total=len(jobs), desc="benchmark", unit="trial", disable=not progress)
+    if settings.workers <= 1:
+        _worker_init()
+        for job in jobs:
+            method, trial, res = _task(job)
+            episodes[method][trial] = res
+            bar.update()
+    else:
+        ctx = mp.get_context("spawn")
+        with ctx.Pool(settings.workers, initializer=_worker_init) as pool:
+            for method, trial, res in pool.imap_unordered(_task, jobs, chunksize=1):
+                episodes[method][trial] = res
+                bar.update()
+    bar.close()
+    wall = time.perf_counter() - start
+    done = {m: [e for e in eps if e is not None] for m, eps in episodes.items()}
+    return assemble_results(settings, done, wall)
+
+
+def _mcnemar_p(b: int, c: int) -> float:
+    """Exact two-sided McNemar p-value for ``b`` and ``c`` discordant pairs."""
+    n = b + c
+    if n == 0:
+        return 1.0
+    k = min(b, c)
+    tail = sum(math.comb(n, i) for i in range(k + 1)) / 2.0**n
+    return min(1.0, 2.0 * tail)
+
+
+def paired_comparison(a: list[EpisodeResult], b: list[EpisodeResult]) -> dict[str, Any]:
+    """Success of ``a`` against ``b`` on the same seeds: the four cells and McNemar's p."""
+    cells = {"both": 0, "only_first": 0, "only_second": 0, "neither": 0}
+    for ea, eb in zip(a, b, strict=True):
+        key = (
+            "both" if ea.success and eb.success
+            else "only_first" if ea.success
+            else "only_second" if eb.success
+            else "neither"
+        )
+        cells[key] += 1
+    cells["mcnemar_p"] = _mcnemar_p(cells["only_first"], cells["only_second"])
+    return cells
+
+
+def assemble_results(
+    settings: BenchmarkSettings, episodes: dict[str, list[EpisodeResult]], wall_s: float
+) -> dict[str, Any]:
+    """The results dict: settings, per-method summaries, paired comparisons, per-trial rows."""
+    summaries = {m: {"label": METHODS[m].label, **summarize(eps)} for m, eps in episodes.items()}
+    paired = {}
+    if "proposed" in episodes:
+        for m, eps in episodes.items():
+            if m != "proposed":
+                paired[f"proposed_vs_{m}"] = paired_comparison(episodes["proposed"], eps)
+    cal = get_calibration(settings)
+    return {
+        "settings": {**asdict(settings), "delta": cal.delta, "delta_source": cal.source},
+        "machine": {
+            "platform": platform.platform(),
+            "python": platform.python_version(),
+            "cpus": os.cpu_count(),
+        },
+        "wall_clock_s": wall_s,
+        "methods": summaries,
+        "paired": paired,
+        "paper": {m: v for m, v in PAPER_TABLE.items() if m in episodes},
+        "trials": {m: [e.to_dict() for e in eps] for m, eps in episodes.items()},
+    }
+
+
+def _pct(x: float) -> str:
+    return f"{x:.3f}"
+
+
+def format_table(results: dict[str, Any]) -> str:
+    """A Markdown table of the per-method summaries."""
+    head = (
+        "| method | success [95% CI] | collision | timeout | fallback (trials / steps) "
+        "| runtime/trial (s) | runtime/step (ms) | filter/step (ms) | mean steps |"
+    )
+    lines = [head, "|" + "---|" * 9]
+    for m, s in results["methods"].items():
+        lo, hi = s["success_ci95"]
+        lines.append(
+            f"| {m} | {_pct(s['success_rate'])} [{lo:.3f}, {hi:.3f}] "
+            f"| {_pct(s['collision_rate'])} | {_pct(s['timeout_rate'])} "
+            f"| {_pct(s['fallback_rate'])} / {_pct(s['fallback_step_fraction'])} "
+            f"| {s['runtime_per_trial_s']:.2f} | {s['runtime_per_step_ms']:.2f} "
+            f"| {s['filter_per_step_ms']:.2f} | {s['mean_steps']:.0f} |"
+        )
+    return "\n".join(lines)
+
+
+def format_markdown(results: dict[str, Any], command: str | None = None) -> str:
+    """The whole ``results.md``: settings, the table, status counts, paired tests, the paper."""
+    st = results["settings"]
+    out = ["# RiskNav benchmark", ""]
+    if command:
+        out += ["```", command, "```", ""]
+    out.append(
+        f"config `{st['config']}`, {st['trials']} trials per method (env seeds {st['seed']}.."
+        f"{st['seed'] + st['trials'] - 1}, paired), policy `{st['policy']}`, backend "
+        f"`{st['backend']}`, fallback `{st['fallback']}`, QP weight M = diag(1, "
+        f"{st['qp_weight_omega']}), Delta = {st['delta']:.4f} ({st['delta_source']}), "
+        f"{st['workers']} worker(s), wall clock {results['wall_clock_s']:.0f} s."
+    )
+    out += ["", format_table(results), ""]
+    out.append(
+        "success / collision / timeout: fractions of trials (collision with the true obstacles; "
+        "timeout: 600 steps without either). fallback: fraction of trials with at least one "
+        "step whose filter QP was not solved as posed / fraction of all steps. Runtimes are "
+        "wall clock per trial and per step (policy + filter + env); filter/step is the filter "
+        "alone."
+    )
+    out += ["", "Filter statuses (steps):", ""]
+    for m, s in results["methods"].items():
+        if s["status_counts"]:
+            out.append(f"- {m}: " + ", ".join(f"{k} {v}" for k, v in s["status_counts"].items()))
+    if results["paired"]:
+        out += ["", "Paired success (same seeds), McNemar exact test:", ""]
+        for key, c in results["paired"].items():
+            other = key.split("_vs_")[1]
+            out.append(
+                f"- proposed vs {other}: both {c['both']}, only proposed {c['only_first']}, "
+                f"only {other} {c['only_second']}, neither {c['neither']}, "
+                f"p = {c['mcnemar_p']:.3g}"
+            )
+    if results["paper"]:
+        out += ["", "Paper (Table 1, CVXPY + SCS on an i9-13900HX laptop):", ""]
+        for m, v in results["paper"].items():
+            out.append(
+                f"- {m}: success {v['success_rate']:.3f}, runtime/trial "
+                f"{v['runtime_per_trial_s']:.2f} s"
+            )
+    return "\n".join(out) + "\n"
+
+
+def command_line(settings: BenchmarkSettings, out: str | os.PathLike) -> str:
+    """The ``risknav benchmark`` command that reproduces ``settings`` (written into results)."""
+    import shlex
+
+    parts = [
+        "risknav", "benchmark", "--config", str(settings.config),
+        "--methods", ",".join(settings.methods), "--trials", str(settings.trials),
+        "--seed", str(settings.seed), "--workers", str(settings.workers),
+        "--backend", settings.backend, "--policy", str(settings.policy),
+        "--fallback", settings.fallback, "--qp-weight-omega", f"{settings.qp_weight_omega:g}",
+        "--calibration", str(settings.calibration),
+    ]
+    if settings.policy == "go-to-goal":
+        parts += ["--k-omega", f"{settings.k_omega:g}", "--k-p", f"{settings.k_p:g}"]
+    if settings.delta is not None:
+        parts += ["--delta", f"{settings.delta:g}"]
+    parts += ["--out", str(out)]
+    return " ".join(shlex.quote(p) for p in parts)
+
+
+def write_results(
+    results: dict[str, Any], out: str | os.PathLike, command: str | None = None
+) -> tuple[Path, Path]:
+    """Write ``results.json`` and ``results.md`` into ``out``; return both paths."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    js, md = out / "results.json", out / "results.md"
+    payload = dict(results)
+    if command:
+        payload["command"] = command
+    js.write_text(json.dumps(payload, indent=1) + "\n")
+    md.write_text(format_markdown(results, command))
+    return js, md
+
+
+__all__ = [
+    "DEFAULT_QP_WEIGHT_OMEGA",
+    "PAPER_TABLE",
+    "BenchmarkSettings",
+    "assemble_results",
+    "build_env",
+    "command_line",
+    "format_markdown",
+    "format_table",
+    "paired_comparison",
+    "run_benchmark",
+    "run_trial",
+    "write_results",
+]

@@ -1,0 +1,80 @@
+"""``risknav benchmark``: the paper's Table 1 (trials x methods, paired seeds, parallel)."""
+
+from __future__ import annotations
+
+import argparse
+from typing import Any
+
+from agents.cmd_common import add_filter_arguments
+
+
+def add_parser(subparsers: Any, name: str, help_text: str) -> argparse.ArgumentParser:
+    """Register ``risknav benchmark``."""
+    p = subparsers.add_parser(
+        name,
+        help=help_text,
+        description=(
+            "Run TRIALS seeded episodes per method (trial i uses env seed SEED+i for every "
+            "method, so differences are paired) and report per method the success rate with a "
+            "95%% Wilson interval, the collision rate (true obstacles), the fallback rate (QP "
+            "not solved as posed), the timeout rate and the runtime per trial and per step. "
+            "Methods: proposed (conformal inflation + volume CBF), no-cp (Compared method 1, "
+            "Delta = 1), no-volume (Compared method 2, no volume CBF), unfiltered. Writes "
+            "OUT/results.json and OUT/results.md and prints the table."
+        ),
+    )
+    p.add_argument("--config", default="paper", help="env preset or YAML path (default: paper)")
+    p.add_argument(
+        "--methods",
+        default="proposed,no-cp,no-volume,unfiltered",
+        help="comma-separated methods (default: proposed,no-cp,no-volume,unfiltered)",
+    )
+    p.add_argument("--trials", type=int, default=100, help="trials per method (default: 100)")
+    p.add_argument("--seed", type=int, default=0, help="env seed of trial 0 (default: 0)")
+    p.add_argument("--workers", type=int, default=1, help="worker processes (default: 1)")
+    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument(
+        "--policy",
+        default="go-to-goal",
+        help="go-to-goal, ppo (the shipped model) or a path to an SB3 .zip (default: go-to-goal)",
+    )
+    p.add_argument("--k-omega", type=float, default=1.0, help="go-to-goal heading gain (1.0)")
+    p.add_argument("--k-p", type=float, default=1.0, help="go-to-goal speed gain (1.0)")
+    add_filter_arguments(p)
+    p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    return p
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the benchmark, write the results, print the table."""
+    from agents.benchmark import (
+        BenchmarkSettings,
+        command_line,
+        format_table,
+        run_benchmark,
+        write_results,
+    )
+    from agents.evaluation import parse_methods
+
+    methods = [m.name for m in parse_methods(args.methods)]
+    settings = BenchmarkSettings(
+        config=args.config,
+        methods=methods,
+        trials=args.trials,
+        seed=args.seed,
+        workers=args.workers,
+        backend=args.backend,
+        policy=args.policy,
+        fallback=args.fallback,
+        qp_weight_omega=args.qp_weight_omega,
+        calibration=args.calibration,
+        delta=args.delta,
+        k_omega=args.k_omega,
+        k_p=args.k_p,
+    )
+    results = run_benchmark(settings, progress=not args.no_progress)
+    command = command_line(settings, args.out)
+    js, md = write_results(results, args.out, command)
+    print(format_table(results))
+    print(f"\nwrote {js} and {md}")
+    return 0

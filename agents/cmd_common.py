@@ -1,0 +1,35 @@
+"""Command-line arguments shared by several ``risknav`` subcommands."""
+
+from __future__ import annotations
+
+import argparse
+
+
+def add_filter_arguments(p: argparse.ArgumentParser) -> None:
+    """The safety-filter settings: backend, fallback, QP weight, calibration."""
+    p.add_argument(
+        "--backend",
+        choices=("native", "scs", "clarabel"),
+        default="native",
+        help="filter solvers: native (compiled SOCP/SDP + OSQP) or CVXPY with SCS / Clarabel "
+        "(the paper's way) (default: native)",
+    )
+    p.add_argument(
+        "--fallback",
+        choices=("relaxed", "brake"),
+        default="relaxed",
+        help="what the filter does when its QP is infeasible (default: relaxed)",
+    )
+    p.add_argument(
+        "--qp-weight-omega",
+        type=float,
+        default=0.1,
+        help="w in the QP weight M = diag(1, w): below 1 the filter prefers turning to braking "
+        "(default: 0.1)",
+    )
+    p.add_argument(
+        "--calibration", default="paper", help="calibration name or JSON path (default: paper)"
+    )
+    p.add_argument(
+        "--delta", type=float, default=None, help="override the calibration's Delta"
+    )

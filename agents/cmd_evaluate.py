@@ -1,0 +1,77 @@
+"""``risknav evaluate``: success and collision rates of one policy, shielded or not."""
+
+from __future__ import annotations
+
+import argparse
+from typing import Any
+
+from agents.cmd_common import add_filter_arguments
+
+
+def add_parser(subparsers: Any, name: str, help_text: str) -> argparse.ArgumentParser:
+    """Register ``risknav evaluate``."""
+    p = subparsers.add_parser(
+        name,
+        help=help_text,
+        description=(
+            "Run EPISODES seeded episodes (env seeds SEED, SEED+1, ...) of a policy, through the "
+            "safety filter (--shielded: the proposed method) or directly (--no-shielded), and "
+            "print its success, collision, timeout and fallback rates. The same loop and "
+            "statistics as `risknav benchmark`."
+        ),
+    )
+    p.add_argument(
+        "--policy",
+        default="go-to-goal",
+        help="go-to-goal, ppo (the shipped shielded model) or a path to an SB3 .zip",
+    )
+    p.add_argument(
+        "--shielded",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="through the safety filter (default: yes)",
+    )
+    p.add_argument("--episodes", type=int, default=100, help="episodes (default: 100)")
+    p.add_argument("--seed", type=int, default=0, help="env seed of episode 0 (default: 0)")
+    p.add_argument("--workers", type=int, default=1, help="processes (default: 1)")
+    p.add_argument("--config", default="paper", help="env preset or YAML path (default: paper)")
+    p.add_argument(
+        "--stochastic", action="store_true", help="sample PPO actions (default: deterministic)"
+    )
+    p.add_argument("--out", default=None, help="also write OUT/results.json and OUT/results.md")
+    add_filter_arguments(p)
+    p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    return p
+
+
+def run(args: argparse.Namespace) -> int:
+    """Evaluate and print the summary."""
+    from agents.benchmark import BenchmarkSettings, format_table, run_benchmark, write_results
+
+    settings = BenchmarkSettings(
+        config=args.config,
+        methods=["proposed" if args.shielded else "unfiltered"],
+        trials=args.episodes,
+        seed=args.seed,
+        workers=args.workers,
+        backend=args.backend,
+        policy=args.policy,
+        fallback=args.fallback,
+        qp_weight_omega=args.qp_weight_omega,
+        calibration=args.calibration,
+        delta=args.delta,
+        deterministic=not args.stochastic,
+    )
+    results = run_benchmark(settings, progress=not args.no_progress)
+    shield = "shielded (proposed filter)" if args.shielded else "unshielded"
+    print(f"policy {args.policy}, {shield}, {args.episodes} episodes from seed {args.seed}\n")
+    print(format_table(results))
+    if args.out:
+        command = (
+            f"risknav evaluate --policy {args.policy} --{'' if args.shielded else 'no-'}shielded "
+            f"--episodes {args.episodes} --seed {args.seed} --config {args.config} "
+            f"--out {args.out}"
+        )
+        js, md = write_results(results, args.out, command)
+        print(f"\nwrote {js} and {md}")
+    return 0

@@ -1,0 +1,61 @@
+"""``risknav latency``: per-step latency of the whole filter, native against CVXPY + SCS."""
+
+from __future__ import annotations
+
+import argparse
+from typing import Any
+
+
+def add_parser(subparsers: Any, name: str, help_text: str) -> argparse.ArgumentParser:
+    """Register ``risknav latency``."""
+    p = subparsers.add_parser(
+        name,
+        help=help_text,
+        description=(
+            "Time one step of the whole safety filter (ellipse fits, one scaling SOCP per "
+            "obstacle with derivatives, the volume SDP and the QP) on labelled lidar clouds of "
+            "RiskNav scenes with N obstacles around the robot, for each backend on the same "
+            "inputs (native: compiled kernels + OSQP; scs / clarabel: every problem through "
+            "CVXPY, the paper's way). Prints median and p90 per step."
+        ),
+    )
+    p.add_argument(
+        "--obstacles", default="2,4,8,16", help="obstacle counts, comma separated (2,4,8,16)"
+    )
+    p.add_argument(
+        "--backends", default="native,scs", help="backends, comma separated (native,scs)"
+    )
+    p.add_argument("--samples", type=int, default=200, help="timed steps per count, native (200)")
+    p.add_argument(
+        "--cvxpy-samples", type=int, default=30, help="timed steps per count, CVXPY backends (30)"
+    )
+    p.add_argument("--seed", type=int, default=0, help="scene and noise seed (0)")
+    p.add_argument("--out", default=None, help="also write OUT/latency.json and OUT/latency.md")
+    p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    return p
+
+
+def run(args: argparse.Namespace) -> int:
+    """Measure and print the table."""
+    import json
+    from pathlib import Path
+
+    from agents.latency import format_latency_table, measure_latency
+
+    data = measure_latency(
+        counts=tuple(int(v) for v in args.obstacles.split(",") if v.strip()),
+        backends=tuple(v.strip() for v in args.backends.split(",") if v.strip()),
+        samples=args.samples,
+        cvxpy_samples=args.cvxpy_samples,
+        seed=args.seed,
+        progress=not args.no_progress,
+    )
+    table = format_latency_table(data)
+    print(table)
+    if args.out:
+        out = Path(args.out)
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "latency.json").write_text(json.dumps(data, indent=1) + "\n")
+        (out / "latency.md").write_text("# Filter latency per step\n\n" + table + "\n")
+        print(f"\nwrote {out / 'latency.json'} and {out / 'latency.md'}")
+    return 0

@@ -1,0 +1,69 @@
+"""``risknav train``: train PPO on RiskNav-v0, shielded by the safety filter or not."""
+
+from __future__ import annotations
+
+import argparse
+from typing import Any
+
+
+def add_parser(subparsers: Any, name: str, help_text: str) -> argparse.ArgumentParser:
+    """Register ``risknav train``."""
+    p = subparsers.add_parser(
+        name,
+        help=help_text,
+        description=(
+            "Train PPO (stable-baselines3, MlpPolicy) on RiskNav-v0. With --shielded every action "
+            "goes through the safety filter (proposed method; PPO learns from the action it "
+            "sampled). Writes DIR/model.zip, DIR/best_model.zip, DIR/monitor.csv (return, "
+            "length, collision and goal flag per training episode), DIR/evaluations.npz and "
+            "DIR/train.json."
+        ),
+    )
+    p.add_argument("--config", default="paper", help="env preset or YAML path (default: paper)")
+    p.add_argument("--timesteps", type=int, default=200_000, help="env steps (default: 200000)")
+    p.add_argument("--seed", type=int, default=0, help="seed of PPO and the envs (default: 0)")
+    p.add_argument(
+        "--shielded",
+        action=argparse.BooleanOptionalAction,
+        default=False,
+        help="train through the safety filter (default: no)",
+    )
+    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--n-envs", type=int, default=4, help="parallel envs in one process (4)")
+    p.add_argument("--n-steps", type=int, default=512, help="rollout steps per env (512)")
+    p.add_argument("--batch-size", type=int, default=128, help="minibatch size (128)")
+    p.add_argument(
+        "--net-arch", default="64,64", help="hidden layer sizes, comma separated (64,64)"
+    )
+    p.add_argument(
+        "--eval-freq", type=int, default=20_000, help="steps between evaluations (0: none)"
+    )
+    p.add_argument("--eval-episodes", type=int, default=10, help="episodes per evaluation (10)")
+    p.add_argument("--delta", type=float, default=None, help="override the calibrated Delta")
+    p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    return p
+
+
+def run(args: argparse.Namespace) -> int:
+    """Train and report where the model is."""
+    from agents.evaluation import resolve_calibration
+    from agents.training import TrainSettings, train_ppo
+
+    settings = TrainSettings(
+        config=args.config,
+        timesteps=args.timesteps,
+        seed=args.seed,
+        shielded=args.shielded,
+        n_envs=args.n_envs,
+        n_steps=args.n_steps,
+        batch_size=args.batch_size,
+        net_arch=[int(v) for v in args.net_arch.split(",") if v.strip()],
+        eval_freq=args.eval_freq,
+        eval_episodes=args.eval_episodes,
+    )
+    path = train_ppo(
+        settings, args.out, progress=not args.no_progress,
+        calibration=resolve_calibration(delta=args.delta),
+    )
+    print(f"model: {path}")
+    return 0

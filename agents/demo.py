@@ -1,0 +1,159 @@
+"""``risknav demo``: a small run of the paper's experiment with its table and Figures 2 and 3.
+
+1. A benchmark of the paper's three methods and the unfiltered law (:mod:`agents.benchmark`),
+   go-to-goal policy, shipped calibration; plus the shipped shielded PPO policy on the same
+   seeds when stable-baselines3 and the model are available.
+2. Two illustrative scenes picked from those trials (case 1: the proposed method reaches the goal
+   where Compared method 1 collides; case 2: where Compared method 2 does not reach it; the
+   first trial otherwise), replayed with recording.
+3. ``trajectories.png`` (Figure 2: paths of the three methods in both scenes) and ``volume.png``
+   (Figure 3: V(x) over time, for every method; for Compared method 2, whose QP has no volume
+   row, V is measured by a probe filter that never acts).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from agents.benchmark import (
+    BenchmarkSettings,
+    build_env,
+    get_calibration,
+    get_policy,
+    run_benchmark,
+    write_results,
+)
+from agents.evaluation import METHODS, EpisodeResult, run_episode
+from agents.policies import SHIPPED_PPO
+
+PAPER_METHODS = ["proposed", "no-cp", "no-volume"]
+
+
+def pick_cases(trials: dict[str, list[dict[str, Any]]]) -> list[int]:
+    """Two seeds that show the paper's two failure modes (see the module docstring)."""
+    seeds = [t["seed"] for t in trials["proposed"]]
+    by = {m: {t["seed"]: t for t in rows} for m, rows in trials.items()}
+
+    def ok(m: str, s: int) -> bool:
+        return m in by and by[m][s]["success"]
+
+    def crashed(m: str, s: int) -> bool:
+        return m in by and by[m][s]["collision"]
+
+    case1 = [s for s in seeds if ok("proposed", s) and crashed("no-cp", s)]
+    case2 = [s for s in seeds if ok("proposed", s) and "no-volume" in by and not ok("no-volume", s)]
+    fallback = [s for s in seeds if ok("proposed", s)] or seeds
+    # Prefer a scene that shows both failures, then one of each, then anything the proposed
+    # method solves.
+    both = [s for s in case1 if s in case2]
+    first = (both or case1 or fallback)[0]
+    second = next((s for s in case2 + case1 + fallback if s != first), first)
+    return [first, second]
+
+
+def record_scene(settings: BenchmarkSettings, seed: int, methods: list[str]) -> dict[str, Any]:
+    """Replay ``seed`` for each method with recording; return what the figures need."""
+    from safety_filter import CPVolumeCBFFilter
+
+    cal = get_calibration(settings)
+    episodes: dict[str, EpisodeResult] = {}
+    scene: dict[str, Any] = {"seed": seed}
+    for method in methods:
+        env = build_env(settings, method)
+        base = env.unwrapped
+        probe = None
+        spec = METHODS[method]
+        if spec.filtered and not spec.volume_cbf:
+            probe = CPVolumeCBFFilter(
+                robot_semi_axes=base.robot_semi_axes,
+                inflate=spec.inflate,
+                input_low=-base.control_limits,
+                input_high=base.control_limits,
+                **cal.wrapper_kwargs(),
+            )
+        episodes[method] = run_episode(
+            env, get_policy(settings, env), seed, record=True, volume_probe=probe
+        )
+        cfg = base.config
+        scene.update(
+            obstacles=list(base.obstacles),
+            start=np.asarray(cfg.start) if episodes[method].trajectory is None
+            else episodes[method].trajectory[0],
+            goal=np.asarray(base.goal),
+            arena=(cfg.arena_width, cfg.arena_height),
+            goal_tolerance=cfg.goal_tolerance,
+            robot_semi_axes=base.robot_semi_axes,
+            dt=cfg.dt,
+        )
+        env.close()
+    scene["episodes"] = episodes
+    return scene
+
+
+def run_demo(
+    out: str | os.PathLike,
+    trials: int = 40,
+    seed: int = 0,
+    workers: int | None = None,
+    config: str = "paper",
+    with_ppo: bool = True,
+    progress: bool = True,
+    **settings_kwargs: Any,
+) -> dict[str, Any]:
+    """Run the demo; write ``results.json``, ``results.md``, ``trajectories.png``, ``volume.png``.
+
+    Returns:
+        The benchmark results dict, with ``figures`` (paths) and ``cases`` (seeds) added.
+    """
+    from agents.figures import plot_trajectories, plot_volumes
+
+    out = Path(out)
+    if workers is None:
+        workers = min(2, os.cpu_count() or 1)
+    settings = BenchmarkSettings(
+        config=config,
+        methods=PAPER_METHODS + ["unfiltered"],
+        trials=trials,
+        seed=seed,
+        workers=workers,
+        **settings_kwargs,
+    )
+    results = run_benchmark(settings, progress=progress)
+    if with_ppo and _ppo_available():
+        ppo = dataclasses.replace(settings, methods=["proposed"], policy="ppo")
+        extra = run_benchmark(ppo, progress=progress)
+        results["methods"]["ppo+proposed"] = {
+            **extra["methods"]["proposed"],
+            "label": "shipped PPO, shielded (proposed filter)",
+        }
+        results["trials"]["ppo+proposed"] = extra["trials"]["proposed"]
+        results["wall_clock_s"] += extra["wall_clock_s"]
+    cases = pick_cases(results["trials"])
+    scenes = [record_scene(settings, s, PAPER_METHODS) for s in cases]
+    fig2 = plot_trajectories(
+        scenes, out / "trajectories.png",
+        title="Paths of the three methods (go-to-goal law, RiskNav-v0 paper config)",
+    )
+    fig3 = plot_volumes(scenes, out / "volume.png", dt=scenes[0]["dt"])
+    results["cases"] = cases
+    results["figures"] = [str(fig2), str(fig3)]
+    write_results(results, out, command=f"risknav demo --trials {trials} --seed {seed} --out {out}")
+    return results
+
+
+def _ppo_available() -> bool:
+    if not SHIPPED_PPO.is_file():
+        return False
+    try:
+        import stable_baselines3  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+__all__ = ["PAPER_METHODS", "pick_cases", "record_scene", "run_demo"]

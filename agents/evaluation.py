@@ -1,0 +1,372 @@
+"""One evaluation loop for every policy and every method (filtered or not).
+
+A *method* is how the policy's actions reach the env: through the safety filter with the paper's
+settings (``proposed``), without conformal inflation (``no-cp``, the paper's Compared method 1),
+without the volume CBF (``no-volume``, Compared method 2), or directly (``unfiltered``).
+:func:`make_env` builds the env of a method, :func:`run_episode` runs one seeded episode with any
+policy that has SB3's ``predict`` and returns an :class:`EpisodeResult`.
+
+Outcomes use the true obstacles only: ``collision`` is the env's exact test (the robot ellipse
+meets a true obstacle), ``success`` is reaching the goal without a collision, ``timeout`` is the
+``TimeLimit`` truncation without either (e.g. a robot the filter holds still).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+import warnings
+from collections import Counter
+from dataclasses import dataclass, field
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from numpy.typing import NDArray
+
+import risk_nav_env  # noqa: F401  (registers RiskNav-v0)
+
+#: The paper's conformal factor (shared/paper, "Simulation Results"), used only when the shipped
+#: calibration cannot be loaded.
+PAPER_DELTA = 1.346
+
+
+@dataclass(frozen=True)
+class Method:
+    """How actions reach the env.
+
+    Attributes:
+        name: command-line name.
+        label: name in tables and figures.
+        filtered: whether the safety filter is in the loop.
+        inflate: conformal inflation of the fitted obstacles (False: Delta = 1).
+        volume_cbf: the volume-CBF row of the QP.
+    """
+
+    name: str
+    label: str
+    filtered: bool = True
+    inflate: bool = True
+    volume_cbf: bool = True
+
+    def filter_kwargs(self) -> dict[str, Any]:
+        """Keyword arguments of :class:`~safety_filter.filter.CPVolumeCBFFilter` for the method."""
+        return {"inflate": self.inflate, "volume_cbf": self.volume_cbf}
+
+
+#: The methods of the paper's Table 1, plus the unfiltered policy.
+METHODS: dict[str, Method] = {
+    "proposed": Method("proposed", "Proposed (CP + volume CBF)"),
+    "no-cp": Method("no-cp", "Compared 1 (no CP, Delta = 1)", inflate=False),
+    "no-volume": Method("no-volume", "Compared 2 (no volume CBF)", volume_cbf=False),
+    "unfiltered": Method("unfiltered", "Unfiltered", filtered=False),
+}
+
+
+def parse_methods(text: str | list[str]) -> list[Method]:
+    """Parse ``"proposed,no-cp"`` (or a list of names) into methods, in the given order.
+
+    Raises:
+        ValueError: an unknown or repeated name.
+    """
+    names = [n.strip() for n in text.split(",")] if isinstance(text, str) else list(text)
+    names = [n for n in names if n]
+    unknown = [n for n in names if n not in METHODS]
+    if unknown or not names:
+        raise ValueError(f"unknown method(s) {unknown}; choose from {list(METHODS)}")
+    if len(set(names)) != len(names):
+        raise ValueError(f"method repeated in {names}")
+    return [METHODS[n] for n in names]
+
+
+@dataclass(frozen=True)
+class CalibrationChoice:
+    """The conformal factor the filtered methods use, and where it came from.
+
+    Attributes:
+        delta: Delta.
+        source: ``"calibration:<name>"`` or ``"paper value (stand-in)"`` or ``"--delta"``.
+        calibration: the loaded :class:`~safety_filter.conformal.Calibration`, or None.
+    """
+
+    delta: float
+    source: str
+    calibration: Any = None
+
+    def wrapper_kwargs(self) -> dict[str, Any]:
+        """Keyword arguments for :class:`~safety_filter.wrapper.CPVolumeCBFWrapper`."""
+        if self.calibration is not None:
+            return {"calibration": self.calibration}
+        return {"delta": self.delta}
+
+
+def resolve_calibration(name: str = "paper", delta: float | None = None) -> CalibrationChoice:
+    """Load the calibration ``name``; an explicit ``delta`` overrides it.
+
+    If the calibration cannot be loaded (not produced yet), warn and use the paper's
+    Delta = 1.346 so that the comparison still runs; the choice is recorded in the results.
+    """
+    if delta is not None:
+        return CalibrationChoice(float(delta), "--delta")
+    try:
+        from safety_filter import load_calibration
+
+        cal = load_calibration(name)
+    except (ImportError, FileNotFoundError, OSError, ValueError, KeyError) as exc:
+        warnings.warn(
+            f"calibration {name!r} not available ({exc}); using the paper's Delta = {PAPER_DELTA}",
+            stacklevel=2,
+        )
+        return CalibrationChoice(PAPER_DELTA, "paper value (stand-in)")
+    return CalibrationChoice(float(cal.delta), f"calibration:{name}", cal)
+
+
+def make_env(
+    config: Any,
+    method: Method | str,
+    calibration: CalibrationChoice | None = None,
+    backend: str = "native",
+    fallback: str = "relaxed",
+    render_mode: str | None = None,
+    **filter_kwargs: Any,
+) -> gym.Env:
+    """``RiskNav-v0`` with the method's safety filter (if any) around it.
+
+    Args:
+        config: env config (preset name, YAML path, dict or EnvConfig).
+        method: a :class:`Method` or its name.
+        calibration: the Delta to use (default: :func:`resolve_calibration`).
+        backend: filter backend (``"native"``, ``"scs"``, ``"clarabel"``).
+        fallback: filter fallback when its QP is infeasible (``"relaxed"`` or ``"brake"``).
+        render_mode: passed to ``gym.make``.
+        **filter_kwargs: more :class:`~safety_filter.filter.CPVolumeCBFFilter` arguments.
+    """
+    if isinstance(method, str):
+        method = METHODS[method]
+    env = gym.make("RiskNav-v0", config=config, render_mode=render_mode)
+    if not method.filtered:
+        return env
+    from safety_filter import CPVolumeCBFWrapper
+
+    cal = calibration or resolve_calibration()
+    kwargs = {**cal.wrapper_kwargs(), **method.filter_kwargs(), **filter_kwargs}
+    return CPVolumeCBFWrapper(env, backend=backend, fallback=fallback, **kwargs)
+
+
+def find_filter(env: gym.Env) -> Any:
+    """The :class:`~safety_filter.filter.CPVolumeCBFFilter` inside ``env``, or None."""
+    while True:
+        sf = getattr(env, "safety_filter", None)
+        if sf is not None and hasattr(sf, "filter_point_cloud"):
+            return sf
+        if not hasattr(env, "env"):
+            return None
+        env = env.env
+
+
+@dataclass
+class EpisodeResult:
+    """One episode.
+
+    Attributes:
+        seed: the env seed.
+        success: the goal was reached without a collision.
+        collision: the robot met a true obstacle.
+        timeout: truncated by the time limit without success or collision.
+        steps: env steps taken.
+        episode_return: sum of rewards.
+        runtime_s: wall clock of the whole episode (reset, policy, filter, env).
+        filter_s: wall clock spent in the safety filter.
+        fallback_steps: steps whose filter status was not ``optimal``.
+        status_counts: filter status -> number of steps.
+        h_min: smallest collision-CBF value the filter saw (inflated obstacles; inf if none).
+        trajectory: (steps + 1, 3) robot states when recorded, else None.
+        volumes: (steps,) V(x) per step when recorded (from the filter, or the probe), else None.
+        statuses: filter status per step when recorded, else None.
+        collision_point: (3,) the state at the collision, else None.
+    """
+
+    seed: int
+    success: bool
+    collision: bool
+    timeout: bool
+    steps: int
+    episode_return: float
+    runtime_s: float
+    filter_s: float
+    fallback_steps: int
+    status_counts: dict[str, int] = field(default_factory=dict)
+    h_min: float = math.inf
+    trajectory: NDArray[np.float64] | None = None
+    volumes: NDArray[np.float64] | None = None
+    statuses: list[str] | None = None
+    collision_point: NDArray[np.float64] | None = None
+
+    def to_dict(self) -> dict[str, Any]:
+        """The scalar fields as JSON-friendly values (recorded arrays are left out)."""
+        return {
+            "seed": self.seed,
+            "success": self.success,
+            "collision": self.collision,
+            "timeout": self.timeout,
+            "steps": self.steps,
+            "return": round(self.episode_return, 6),
+            "runtime_s": round(self.runtime_s, 6),
+            "filter_s": round(self.filter_s, 6),
+            "fallback_steps": self.fallback_steps,
+            "status_counts": dict(self.status_counts),
+            "h_min": None if math.isinf(self.h_min) else round(self.h_min, 6),
+        }
+
+
+def run_episode(
+    env: gym.Env,
+    policy: Any,
+    seed: int,
+    options: dict[str, Any] | None = None,
+    deterministic: bool = True,
+    record: bool = False,
+    volume_probe: Any = None,
+) -> EpisodeResult:
+    """Run one episode of ``policy`` in ``env`` (filtered or not) from ``reset(seed=seed)``.
+
+    Args:
+        env: a ``RiskNav-v0`` env, possibly wrapped by the safety filter.
+        policy: anything with SB3's ``predict``.
+        seed: env seed (scene and sensor noise).
+        options: reset options (``start``, ``goal``, ``obstacles``).
+        deterministic: passed to ``predict``.
+        record: keep the trajectory, the statuses and V(x) per step.
+        volume_probe: a :class:`~safety_filter.filter.CPVolumeCBFFilter` with ``volume_cbf=True``
+            run beside the loop (it never acts) to record V(x) for methods whose own filter does
+            not compute it (the paper's Figure 3 shows V for every method).
+    """
+    sf = find_filter(env)
+    filter_before = sf.timings["total"] if sf is not None else 0.0
+    start = time.perf_counter()
+    obs, info = env.reset(seed=seed, options=options)
+    traj = [info["robot_state"].copy()] if record else None
+    volumes: list[float] | None = [] if record else None
+    statuses: list[str] | None = [] if record else None
+    counts: Counter[str] = Counter()
+    state = None
+    episode_start = np.ones((1,), dtype=bool)
+    total, steps, h_min = 0.0, 0, math.inf
+    collision = success = truncated_end = False
+    collision_point = None
+    while True:
+        action, state = policy.predict(
+            obs, state=state, episode_start=episode_start, deterministic=deterministic
+        )
+        episode_start = np.zeros((1,), dtype=bool)
+        if volume_probe is not None and volumes is not None:
+            probe = volume_probe.filter_point_cloud(
+                info["robot_state"], info["point_cloud"], info["point_labels"], np.zeros(2)
+            )
+            volumes.append(probe.volume)
+        obs, reward, terminated, truncated, info = env.step(np.asarray(action).reshape(2))
+        steps += 1
+        total += float(reward)
+        report = info.get("safety_filter")
+        if report is not None:
+            counts[report["status"]] += 1
+            h_min = min(h_min, float(report["h_min"]))
+            if statuses is not None:
+                statuses.append(report["status"])
+            if volume_probe is None and volumes is not None:
+                volumes.append(float(report["volume"]))
+        if traj is not None:
+            traj.append(info["robot_state"].copy())
+        if info["collision"] and not collision:
+            collision = True
+            collision_point = info["robot_state"].copy()
+        success = success or (bool(info["goal_reached"]) and not collision)
+        if terminated or truncated:
+            truncated_end = bool(truncated) and not terminated
+            break
+    runtime = time.perf_counter() - start
+    filter_s = (sf.timings["total"] - filter_before) if sf is not None else 0.0
+    fallback_steps = sum(n for s, n in counts.items() if s != "optimal")
+    return EpisodeResult(
+        seed=int(seed),
+        success=success,
+        collision=collision,
+        timeout=truncated_end and not success and not collision,
+        steps=steps,
+        episode_return=total,
+        runtime_s=runtime,
+        filter_s=filter_s,
+        fallback_steps=fallback_steps,
+        status_counts=dict(counts),
+        h_min=h_min,
+        trajectory=np.array(traj) if traj is not None else None,
+        volumes=np.array(volumes) if volumes is not None else None,
+        statuses=statuses,
+        collision_point=collision_point,
+    )
+
+
+def wilson_interval(successes: int, n: int, z: float = 1.959963984540054) -> tuple[float, float]:
+    """95% Wilson score interval of a binomial proportion (``(0, 1)`` when ``n = 0``)."""
+    if n <= 0:
+        return 0.0, 1.0
+    p = successes / n
+    denom = 1.0 + z * z / n
+    centre = (p + z * z / (2 * n)) / denom
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
+    return max(0.0, centre - half), min(1.0, centre + half)
+
+
+def summarize(episodes: list[EpisodeResult]) -> dict[str, Any]:
+    """Per-method statistics of a list of episodes (rates, intervals, runtimes, statuses)."""
+    n = len(episodes)
+    if n == 0:
+        raise ValueError("no episodes to summarise")
+    succ = sum(e.success for e in episodes)
+    coll = sum(e.collision for e in episodes)
+    tout = sum(e.timeout for e in episodes)
+    any_fb = sum(e.fallback_steps > 0 for e in episodes)
+    steps = sum(e.steps for e in episodes)
+    runtime = sum(e.runtime_s for e in episodes)
+    filt = sum(e.filter_s for e in episodes)
+    statuses: Counter[str] = Counter()
+    for e in episodes:
+        statuses.update(e.status_counts)
+    lo, hi = wilson_interval(succ, n)
+    clo, chi = wilson_interval(coll, n)
+    succ_steps = [e.steps for e in episodes if e.success]
+    return {
+        "trials": n,
+        "success_rate": succ / n,
+        "success_ci95": [lo, hi],
+        "collision_rate": coll / n,
+        "collision_ci95": [clo, chi],
+        "timeout_rate": tout / n,
+        "fallback_rate": any_fb / n,
+        "fallback_step_fraction": (
+            sum(e.fallback_steps for e in episodes) / steps if steps else 0.0
+        ),
+        "status_counts": dict(sorted(statuses.items())),
+        "mean_steps": steps / n,
+        "mean_steps_success": (sum(succ_steps) / len(succ_steps)) if succ_steps else None,
+        "mean_return": sum(e.episode_return for e in episodes) / n,
+        "runtime_per_trial_s": runtime / n,
+        "runtime_per_step_ms": 1e3 * runtime / steps if steps else 0.0,
+        "filter_per_step_ms": 1e3 * filt / steps if steps else 0.0,
+    }
+
+
+__all__ = [
+    "METHODS",
+    "PAPER_DELTA",
+    "CalibrationChoice",
+    "EpisodeResult",
+    "Method",
+    "find_filter",
+    "make_env",
+    "parse_methods",
+    "resolve_calibration",
+    "run_episode",
+    "summarize",
+    "wilson_interval",
+]

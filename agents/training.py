@@ -1,0 +1,240 @@
+"""PPO (stable-baselines3) on ``RiskNav-v0``, with or without the safety filter in the loop.
+
+``train_ppo`` writes to its output folder:
+
+- ``model.zip``: the final policy (``best_model.zip``: the best periodic evaluation);
+- ``monitor.csv``: one row per training episode (return ``r``, length ``l``, time ``t``, and the
+  ``collision`` and ``goal_reached`` flags of its last step), from SB3's ``Monitor``;
+- ``evaluations.npz``: SB3's ``EvalCallback`` log (timesteps, returns, lengths);
+- ``train.json``: the settings and the wall-clock time.
+
+With ``shielded=True`` the env is wrapped by :class:`~safety_filter.wrapper.CPVolumeCBFWrapper`
+(the proposed method); PPO learns from the action it sampled (the wrapper keeps it, and applies
+the filtered one). Reward: the env's (``reward_*`` keys of the config), no shaping of our own.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from agents.evaluation import CalibrationChoice, make_env, resolve_calibration
+
+#: Info keys that ``Monitor`` copies into ``monitor.csv`` at the end of each episode.
+MONITOR_KEYWORDS = ("collision", "goal_reached")
+
+
+@dataclass
+class TrainSettings:
+    """Everything that defines a PPO run.
+
+    Attributes:
+        config: env config (preset, YAML path or dict).
+        timesteps: environment steps in total (over all parallel envs).
+        seed: seeds PPO, the envs (``seed + i``) and the evaluation env (``seed + 10_000``).
+        shielded: train through the safety filter (proposed method).
+        n_envs: parallel envs (in one process, ``DummyVecEnv``).
+        n_steps: rollout length per env per update.
+        batch_size: minibatch size.
+        n_epochs: passes over each rollout.
+        learning_rate: Adam step size.
+        gamma: discount.
+        ent_coef: entropy bonus.
+        net_arch: hidden layer sizes of the policy and value networks.
+        eval_freq: environment steps between evaluations (0: none).
+        eval_episodes: episodes per evaluation.
+        qp_weight_omega: omega weight of the filter QP (see ``agents.benchmark``).
+        fallback: filter fallback.
+        device: torch device.
+    """
+
+    config: Any = "paper"
+    timesteps: int = 200_000
+    seed: int = 0
+    shielded: bool = True
+    n_envs: int = 4
+    n_steps: int = 512
+    batch_size: int = 128
+    n_epochs: int = 10
+    learning_rate: float = 3e-4
+    gamma: float = 0.99
+    ent_coef: float = 0.0
+    net_arch: list[int] = field(default_factory=lambda: [64, 64])
+    eval_freq: int = 20_000
+    eval_episodes: int = 10
+    qp_weight_omega: float = 0.1
+    fallback: str = "relaxed"
+    device: str = "cpu"
+
+
+def _env_factory(
+    settings: TrainSettings, calibration: CalibrationChoice, monitor_path: str | None
+) -> Any:
+    from stable_baselines3.common.monitor import Monitor
+
+    def make() -> Any:
+        method = "proposed" if settings.shielded else "unfiltered"
+        env = make_env(
+            settings.config,
+            method,
+            calibration,
+            fallback=settings.fallback,
+            **_filter_weight(settings, method),
+        )
+        return Monitor(env, monitor_path, info_keywords=MONITOR_KEYWORDS)
+
+    return make
+
+
+def _filter_weight(settings: TrainSettings, method: str) -> dict[str, Any]:
+    if method == "unfiltered":
+        return {}
+    return {"weight": np.diag([1.0, settings.qp_weight_omega])}
+
+
+class _ProgressBar:
+    """A tqdm bar over training timesteps (SB3's own bar needs ``rich``)."""
+
+    def __new__(cls, total: int, enabled: bool) -> Any:
+        from stable_baselines3.common.callbacks import BaseCallback
+        from tqdm.auto import tqdm
+
+        class Bar(BaseCallback):
+            def _on_training_start(self) -> None:
+                self.bar = tqdm(total=total, unit="step", desc="train", disable=not enabled)
+
+            def _on_step(self) -> bool:
+                self.bar.update(self.training_env.num_envs)
+                return True
+
+            def _on_training_end(self) -> None:
+                self.bar.close()
+
+        return Bar()
+
+
+def train_ppo(
+    settings: TrainSettings,
+    out: str | os.PathLike,
+    progress: bool = True,
+    calibration: CalibrationChoice | None = None,
+) -> Path:
+    """Train PPO and write the model and logs into ``out``; return the model path."""
+    import torch
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.callbacks import CallbackList, EvalCallback
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    torch.set_num_threads(1)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    cal = calibration or resolve_calibration()
+    # Each env writes its own Monitor file (monitor_i.monitor.csv); they are merged at the end.
+    fns = [
+        _env_factory(settings, cal, str(out / f"monitor_{i}")) for i in range(settings.n_envs)
+    ]
+    venv = DummyVecEnv(fns)
+    venv.seed(settings.seed)
+    callbacks: list[Any] = [_ProgressBar(settings.timesteps, progress)]
+    if settings.eval_freq > 0:
+        eval_env = DummyVecEnv([_env_factory(settings, cal, None)])
+        eval_env.seed(settings.seed + 10_000)
+        callbacks.append(
+            EvalCallback(
+                eval_env,
+                n_eval_episodes=settings.eval_episodes,
+                eval_freq=max(1, settings.eval_freq // settings.n_envs),
+                log_path=str(out),
+                best_model_save_path=str(out),
+                deterministic=True,
+                verbose=0,
+            )
+        )
+    model = PPO(
+        "MlpPolicy",
+        venv,
+        n_steps=settings.n_steps,
+        batch_size=settings.batch_size,
+        n_epochs=settings.n_epochs,
+        learning_rate=settings.learning_rate,
+        gamma=settings.gamma,
+        ent_coef=settings.ent_coef,
+        policy_kwargs={"net_arch": list(settings.net_arch)},
+        seed=settings.seed,
+        device=settings.device,
+        verbose=0,
+    )
+    start = time.perf_counter()
+    model.learn(total_timesteps=settings.timesteps, callback=CallbackList(callbacks))
+    wall = time.perf_counter() - start
+    path = out / "model.zip"
+    model.save(str(path))
+    venv.close()
+    _merge_monitors(out, settings.n_envs, str(out / "monitor.csv"))
+    meta = {
+        "settings": asdict(settings),
+        "delta": cal.delta,
+        "delta_source": cal.source,
+        "wall_clock_s": wall,
+        "steps_per_s": settings.timesteps / wall if wall > 0 else None,
+    }
+    meta["settings"]["config"] = str(settings.config)
+    (out / "train.json").write_text(json.dumps(meta, indent=2) + "\n")
+    return path
+
+
+def save_for_shipping(model: Any, path: str | os.PathLike) -> Path:
+    """Save ``model`` without its optimizer moments (a third of the size; enough to predict).
+
+    The Adam state is replaced by a fresh one for the save only, so the saved policy can still
+    be loaded, evaluated and trained further (from fresh moments).
+    """
+    optimizer = model.policy.optimizer
+    model.policy.optimizer = type(optimizer)(model.policy.parameters(), **optimizer.defaults)
+    try:
+        model.save(str(path))
+    finally:
+        model.policy.optimizer = optimizer
+    return Path(path)
+
+
+def _merge_monitors(out: Path, n_envs: int, merged: str) -> None:
+    """Merge ``monitor_i.monitor.csv`` into one ``monitor.csv`` ordered by wall time ``t``."""
+    header = None
+    rows: list[tuple[float, int, str]] = []
+    for i in range(n_envs):
+        path = out / f"monitor_{i}.monitor.csv"
+        if not path.exists():
+            continue
+        lines = path.read_text().splitlines()
+        header = lines[:2]
+        cols = lines[1].split(",")
+        t_col = cols.index("t")
+        for line in lines[2:]:
+            rows.append((float(line.split(",")[t_col]), i, line))
+        path.unlink()
+    if header is None:
+        return
+    rows.sort()
+    text = "\n".join(header + [line for _, _, line in rows])
+    Path(merged).write_text(text + "\n")
+
+
+def read_monitor(path: str | os.PathLike) -> dict[str, np.ndarray]:
+    """Read a ``monitor.csv`` into arrays ``r``, ``l``, ``t``, ``collision``, ``goal_reached``."""
+    lines = Path(path).read_text().splitlines()
+    cols = lines[1].split(",")
+    data: dict[str, list[float]] = {c: [] for c in cols}
+    for line in lines[2:]:
+        for c, v in zip(cols, line.split(","), strict=True):
+            data[c].append(1.0 if v == "True" else 0.0 if v == "False" else float(v))
+    return {c: np.asarray(v) for c, v in data.items()}
+
+
+__all__ = ["MONITOR_KEYWORDS", "TrainSettings", "read_monitor", "save_for_shipping", "train_ppo"]
