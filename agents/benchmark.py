@@ -228,6 +228,7 @@ def assemble_results(
     return {
         "settings": {**asdict(settings), "delta": cal.delta, "delta_source": cal.source},
         "machine": {
+            "git_commit": _git_commit(),
             "platform": platform.platform(),
             "python": platform.python_version(),
             "cpus": os.cpu_count(),
@@ -238,6 +239,19 @@ def assemble_results(
         "paper": {m: v for m, v in PAPER_TABLE.items() if m in episodes},
         "trials": {m: [e.to_dict() for e in eps] for m, eps in episodes.items()},
     }
+
+
+def _git_commit() -> str | None:
+    import subprocess
+
+    try:
+        out = subprocess.run(
+            ["git", "rev-parse", "HEAD"], capture_output=True, text=True, timeout=5,
+            cwd=Path(__file__).resolve().parent,
+        )
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return out.stdout.strip() or None
 
 
 def _pct(x: float) -> str:
@@ -284,10 +298,15 @@ def format_markdown(results: dict[str, Any], command: str | None = None) -> str:
         "wall clock per trial and per step (policy + filter + env); filter/step is the filter "
         "alone."
     )
-    out += ["", "Filter statuses (steps):", ""]
+    out += ["", "Filter statuses (steps), and the share of fallback steps at which some collision "
+            "CBF h_i was already negative:", ""]
     for m, s in results["methods"].items():
         if s["status_counts"]:
-            out.append(f"- {m}: " + ", ".join(f"{k} {v}" for k, v in s["status_counts"].items()))
+            neg = s.get("fallback_steps_h_negative")
+            tail = "" if neg is None else f" (h_min < 0 at {neg:.3f} of the fallback steps)"
+            out.append(
+                f"- {m}: " + ", ".join(f"{k} {v}" for k, v in s["status_counts"].items()) + tail
+            )
     if results["paired"]:
         out += ["", "Paired success (same seeds), McNemar exact test:", ""]
         for key, c in results["paired"].items():

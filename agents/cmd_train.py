@@ -36,6 +36,11 @@ def add_parser(subparsers: Any, name: str, help_text: str) -> argparse.ArgumentP
         "--net-arch", default="64,64", help="hidden layer sizes, comma separated (64,64)"
     )
     p.add_argument(
+        "--log-std-init", type=float, default=-1.0, help="initial log std of the policy (-1)"
+    )
+    p.add_argument("--ent-coef", type=float, default=0.0, help="entropy bonus (0)")
+    p.add_argument("--learning-rate", type=float, default=3e-4, help="Adam step size (3e-4)")
+    p.add_argument(
         "--eval-freq", type=int, default=20_000, help="steps between evaluations (0: none)"
     )
     p.add_argument("--eval-episodes", type=int, default=10, help="episodes per evaluation (10)")
@@ -58,6 +63,9 @@ def run(args: argparse.Namespace) -> int:
         n_steps=args.n_steps,
         batch_size=args.batch_size,
         net_arch=[int(v) for v in args.net_arch.split(",") if v.strip()],
+        log_std_init=args.log_std_init,
+        ent_coef=args.ent_coef,
+        learning_rate=args.learning_rate,
         eval_freq=args.eval_freq,
         eval_episodes=args.eval_episodes,
     )

@@ -178,6 +178,8 @@ class EpisodeResult:
         runtime_s: wall clock of the whole episode (reset, policy, filter, env).
         filter_s: wall clock spent in the safety filter.
         fallback_steps: steps whose filter status was not ``optimal``.
+        fallback_h_negative: fallback steps at which some collision CBF was already negative
+            (the fitted, inflated obstacle reached into the gamma_0 margin between two steps).
         status_counts: filter status -> number of steps.
         h_min: smallest collision-CBF value the filter saw (inflated obstacles; inf if none).
         trajectory: (steps + 1, 3) robot states when recorded, else None.
@@ -195,6 +197,7 @@ class EpisodeResult:
     runtime_s: float
     filter_s: float
     fallback_steps: int
+    fallback_h_negative: int = 0
     status_counts: dict[str, int] = field(default_factory=dict)
     h_min: float = math.inf
     trajectory: NDArray[np.float64] | None = None
@@ -214,6 +217,7 @@ class EpisodeResult:
             "runtime_s": round(self.runtime_s, 6),
             "filter_s": round(self.filter_s, 6),
             "fallback_steps": self.fallback_steps,
+            "fallback_h_negative": self.fallback_h_negative,
             "status_counts": dict(self.status_counts),
             "h_min": None if math.isinf(self.h_min) else round(self.h_min, 6),
         }
@@ -251,7 +255,7 @@ def run_episode(
     counts: Counter[str] = Counter()
     state = None
     episode_start = np.ones((1,), dtype=bool)
-    total, steps, h_min = 0.0, 0, math.inf
+    total, steps, h_min, fb_neg = 0.0, 0, math.inf, 0
     collision = success = truncated_end = False
     collision_point = None
     while True:
@@ -270,6 +274,8 @@ def run_episode(
         report = info.get("safety_filter")
         if report is not None:
             counts[report["status"]] += 1
+            if report["status"] != "optimal" and report["h_min"] < 0:
+                fb_neg += 1
             h_min = min(h_min, float(report["h_min"]))
             if statuses is not None:
                 statuses.append(report["status"])
@@ -297,6 +303,7 @@ def run_episode(
         runtime_s=runtime,
         filter_s=filter_s,
         fallback_steps=fallback_steps,
+        fallback_h_negative=fb_neg,
         status_counts=dict(counts),
         h_min=h_min,
         trajectory=np.array(traj) if traj is not None else None,
@@ -332,6 +339,7 @@ def summarize(episodes: list[EpisodeResult]) -> dict[str, Any]:
     statuses: Counter[str] = Counter()
     for e in episodes:
         statuses.update(e.status_counts)
+    fb_steps = sum(e.fallback_steps for e in episodes)
     lo, hi = wilson_interval(succ, n)
     clo, chi = wilson_interval(coll, n)
     succ_steps = [e.steps for e in episodes if e.success]
@@ -343,8 +351,9 @@ def summarize(episodes: list[EpisodeResult]) -> dict[str, Any]:
         "collision_ci95": [clo, chi],
         "timeout_rate": tout / n,
         "fallback_rate": any_fb / n,
-        "fallback_step_fraction": (
-            sum(e.fallback_steps for e in episodes) / steps if steps else 0.0
+        "fallback_step_fraction": fb_steps / steps if steps else 0.0,
+        "fallback_steps_h_negative": (
+            sum(e.fallback_h_negative for e in episodes) / fb_steps if fb_steps else None
         ),
         "status_counts": dict(sorted(statuses.items())),
         "mean_steps": steps / n,

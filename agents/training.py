@@ -3,6 +3,7 @@
 ``train_ppo`` writes to its output folder:
 
 - ``model.zip``: the final policy (``best_model.zip``: the best periodic evaluation);
+- ``policy.zip``: the final policy without the optimizer state (what ``agents/models`` ships);
 - ``monitor.csv``: one row per training episode (return ``r``, length ``l``, time ``t``, and the
   ``collision`` and ``goal_reached`` flags of its last step), from SB3's ``Monitor``;
 - ``evaluations.npz``: SB3's ``EvalCallback`` log (timesteps, returns, lengths);
@@ -47,6 +48,9 @@ class TrainSettings:
         gamma: discount.
         ent_coef: entropy bonus.
         net_arch: hidden layer sizes of the policy and value networks.
+        log_std_init: initial log standard deviation of the Gaussian policy. SB3's default 0
+            (std 1 on a [-1, 1] action box) makes the first policies bang-bang random walks
+            that rarely reach the goal; -1 (std 0.37) explores around a smooth policy.
         eval_freq: environment steps between evaluations (0: none).
         eval_episodes: episodes per evaluation.
         qp_weight_omega: omega weight of the filter QP (see ``agents.benchmark``).
@@ -66,6 +70,7 @@ class TrainSettings:
     gamma: float = 0.99
     ent_coef: float = 0.0
     net_arch: list[int] = field(default_factory=lambda: [64, 64])
+    log_std_init: float = -1.0
     eval_freq: int = 20_000
     eval_episodes: int = 10
     qp_weight_omega: float = 0.1
@@ -165,7 +170,10 @@ def train_ppo(
         learning_rate=settings.learning_rate,
         gamma=settings.gamma,
         ent_coef=settings.ent_coef,
-        policy_kwargs={"net_arch": list(settings.net_arch)},
+        policy_kwargs={
+            "net_arch": list(settings.net_arch),
+            "log_std_init": settings.log_std_init,
+        },
         seed=settings.seed,
         device=settings.device,
         verbose=0,
@@ -175,6 +183,7 @@ def train_ppo(
     wall = time.perf_counter() - start
     path = out / "model.zip"
     model.save(str(path))
+    save_for_shipping(model, out / "policy.zip")
     venv.close()
     _merge_monitors(out, settings.n_envs, str(out / "monitor.csv"))
     meta = {
