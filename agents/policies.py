@@ -145,6 +145,64 @@ class GoToGoalPolicy:
         return action, state
 
 
+#: Distance scale of the near-goal feature ``min(d / GOAL_NEAR_SCALE, 1)`` (metres).
+GOAL_NEAR_SCALE = 5.0
+#: Entries :func:`goal_features` adds to the observation (4 goal features replace 2).
+EXTRA_FEATURES = 2
+
+
+def goal_features(observation: Any, arena_diagonal: float) -> NDArray[np.float32]:
+    """PPO's input: the lidar part unchanged, the goal as bearing and two distance scales.
+
+    The env gives the goal as ``(x, y) / arena_diagonal`` in the robot frame, so half a metre
+    (the goal tolerance) is 0.018 of the input range: too fine for a small network to learn the
+    final approach. This returns ``[lidar..., cos(b), sin(b), min(d / 5 m, 1), d / diagonal]``
+    with ``b`` the goal bearing and ``d`` its distance. Works on one observation or a batch.
+    """
+    obs = np.asarray(observation, dtype=np.float32)
+    goal = obs[..., -2:].astype(np.float64) * arena_diagonal
+    dist = np.hypot(goal[..., 0], goal[..., 1])
+    bearing = np.arctan2(goal[..., 1], goal[..., 0])
+    extra = np.stack(
+        [np.cos(bearing), np.sin(bearing), np.minimum(dist / GOAL_NEAR_SCALE, 1.0),
+         dist / arena_diagonal],
+        axis=-1,
+    ).astype(np.float32)
+    return np.concatenate([obs[..., :-2], extra], axis=-1)
+
+
+def arena_diagonal(env: Any) -> float:
+    """The arena diagonal (m) of a (possibly wrapped) ``RiskNav-v0`` env."""
+    cfg = env.unwrapped.config
+    return math.hypot(cfg.arena_width, cfg.arena_height)
+
+
+class PPOPolicy:
+    """An SB3 model trained on :func:`goal_features`, fed the env's raw observations.
+
+    Args:
+        model: the SB3 model (its observation space has the feature layout).
+        arena_diagonal: the env's arena diagonal, metres.
+    """
+
+    def __init__(self, model: Any, arena_diagonal: float) -> None:
+        self.model = model
+        self.arena_diagonal = float(arena_diagonal)
+
+    def predict(
+        self,
+        observation: Any,
+        state: Any = None,
+        episode_start: Any = None,
+        deterministic: bool = False,
+    ) -> tuple[NDArray[np.float32], Any]:
+        """SB3's ``predict`` on the features of ``observation``."""
+        feats = goal_features(observation, self.arena_diagonal)
+        return self.model.predict(
+            feats, state=state, episode_start=episode_start, deterministic=deterministic
+        )
+
+
 def load_policy(spec: str | os.PathLike, env: Any, device: str = "cpu") -> Policy:
     """Resolve a policy spec: ``"go-to-goal"``, ``"ppo"`` (the shipped model) or a ``.zip`` path.
 
@@ -166,15 +224,30 @@ def load_policy(spec: str | os.PathLike, env: Any, device: str = "cpu") -> Polic
         )
     from stable_baselines3 import PPO
 
-    return PPO.load(str(path), device=device)
+    model = PPO.load(str(path), device=device)
+    n_model = model.observation_space.shape[0]
+    n_env = env.observation_space.shape[0]
+    if n_model == n_env + EXTRA_FEATURES:  # trained by agents.training, on goal features
+        return PPOPolicy(model, arena_diagonal(env))
+    if n_model != n_env:
+        raise ValueError(
+            f"policy {str(path)!r} expects observations of size {n_model}; the env gives {n_env}"
+            f" (a different lidar_num_rays?)"
+        )
+    return model
 
 
 __all__ = [
     "POLICY_NAMES",
     "SHIPPED_PPO",
     "GoToGoalConfig",
+    "EXTRA_FEATURES",
+    "GOAL_NEAR_SCALE",
     "GoToGoalPolicy",
+    "PPOPolicy",
     "Policy",
+    "arena_diagonal",
+    "goal_features",
     "go_to_goal_input",
     "load_policy",
     "wrap_to_pi",

@@ -11,7 +11,10 @@
 
 With ``shielded=True`` the env is wrapped by :class:`~safety_filter.wrapper.CPVolumeCBFWrapper`
 (the proposed method); PPO learns from the action it sampled (the wrapper keeps it, and applies
-the filtered one). Reward: the env's (``reward_*`` keys of the config), no shaping of our own.
+the filtered one). Reward: the env's (``reward_*`` keys of the config; ``configs/ppo.yaml`` adds
+a small time penalty). PPO sees :func:`agents.policies.goal_features` of the observation (the goal
+as bearing and distance), through :class:`GoalFeatures`; :func:`agents.policies.load_policy`
+recognises such models by their input size and applies the same transform.
 """
 
 from __future__ import annotations
@@ -23,9 +26,11 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
 
 from agents.evaluation import CalibrationChoice, make_env, resolve_calibration
+from agents.policies import EXTRA_FEATURES, arena_diagonal, goal_features
 
 #: Info keys that ``Monitor`` copies into ``monitor.csv`` at the end of each episode.
 MONITOR_KEYWORDS = ("collision", "goal_reached")
@@ -78,6 +83,25 @@ class TrainSettings:
     device: str = "cpu"
 
 
+class GoalFeatures(gym.ObservationWrapper):
+    """Observation wrapper applying :func:`agents.policies.goal_features` (PPO's input)."""
+
+    def __init__(self, env: gym.Env) -> None:
+        super().__init__(env)
+        self.diagonal = arena_diagonal(env)
+        low, high = env.observation_space.low, env.observation_space.high
+        n = low.shape[0] - 2
+        self.observation_space = gym.spaces.Box(
+            np.concatenate([low[:n], [-1.0, -1.0, 0.0, 0.0]]).astype(np.float32),
+            np.concatenate([high[:n], np.ones(2 + EXTRA_FEATURES)]).astype(np.float32),
+            dtype=np.float32,
+        )
+
+    def observation(self, observation: Any) -> Any:
+        """The features of ``observation``."""
+        return goal_features(observation, self.diagonal)
+
+
 def _env_factory(
     settings: TrainSettings, calibration: CalibrationChoice, monitor_path: str | None
 ) -> Any:
@@ -92,7 +116,7 @@ def _env_factory(
             fallback=settings.fallback,
             **_filter_weight(settings, method),
         )
-        return Monitor(env, monitor_path, info_keywords=MONITOR_KEYWORDS)
+        return GoalFeatures(Monitor(env, monitor_path, info_keywords=MONITOR_KEYWORDS))
 
     return make
 
@@ -246,4 +270,23 @@ def read_monitor(path: str | os.PathLike) -> dict[str, np.ndarray]:
     return {c: np.asarray(v) for c, v in data.items()}
 
 
-__all__ = ["MONITOR_KEYWORDS", "TrainSettings", "read_monitor", "save_for_shipping", "train_ppo"]
+def plot_runs(runs: dict[str, str | os.PathLike], out: str | os.PathLike, window: int = 50) -> Path:
+    """Training curves (return, collisions, goals per episode) of run folders, as one PNG.
+
+    Example: ``plot_runs({"shielded": "runs/shielded", "unshielded": "runs/plain"}, "c.png")``.
+    """
+    from agents.figures import plot_training_curves
+
+    monitors = {name: read_monitor(Path(d) / "monitor.csv") for name, d in runs.items()}
+    return plot_training_curves(monitors, out, window=window)
+
+
+__all__ = [
+    "MONITOR_KEYWORDS",
+    "GoalFeatures",
+    "TrainSettings",
+    "plot_runs",
+    "read_monitor",
+    "save_for_shipping",
+    "train_ppo",
+]

@@ -52,6 +52,18 @@ def test_policy_from_observation_matches_the_law_from_the_state():
     assert batch.shape == (2, 2)
 
 
+def test_goal_features():
+    from agents.policies import goal_features
+
+    obs = np.zeros(10, dtype=np.float32)
+    obs[:8] = 0.5
+    obs[8:] = np.array([0.0, 2.0]) / 28.0  # goal 2 m to the left
+    f = goal_features(obs, 28.0)
+    assert f.shape == (12,) and np.allclose(f[:8], 0.5)
+    assert np.allclose(f[8:], [0.0, 1.0, 0.4, 2.0 / 28.0], atol=1e-6)
+    assert goal_features(np.stack([obs, obs]), 28.0).shape == (2, 12)
+
+
 def test_go_to_goal_law_signs():
     # Goal straight ahead: full speed, no turn. Goal to the left: turn left (omega > 0).
     assert np.allclose(go_to_goal_input((0, 0, 0), (5, 0)), [5.0, 0.0])
@@ -113,7 +125,7 @@ def test_summarize_rates():
 
 def test_ppo_trains_saves_reloads_and_predicts(tmp_path):
     pytest.importorskip("stable_baselines3")
-    from agents.policies import load_policy
+    from agents.policies import PPOPolicy, load_policy
     from agents.training import TrainSettings, read_monitor, train_ppo
 
     settings = TrainSettings(
@@ -127,6 +139,7 @@ def test_ppo_trains_saves_reloads_and_predicts(tmp_path):
     assert (tmp_path / "evaluations.npz").is_file()
     env = make_env("paper", "unfiltered")
     policy = load_policy(path, env)
+    assert isinstance(policy, PPOPolicy)  # trained on goal features, fed raw observations
     obs, _ = env.reset(seed=0)
     action, _ = policy.predict(obs, deterministic=True)
     assert action.shape == (2,) and np.all(np.abs(action) <= 1.0)
