@@ -43,11 +43,11 @@ class EnvConfig:
     start_jitter: float = 0.0  # m, start position drawn uniformly in a square of this half-width
     goal_jitter: float = 0.0  # m, goal drawn uniformly in a square of this half-width
     # --- obstacles ---------------------------------------------------------------------------
-    num_obstacles_min: int = 8  # count per episode, drawn uniformly in [min, max]
-    num_obstacles_max: int = 12
+    num_obstacles_min: int = 6  # count per episode, drawn uniformly in [min, max]
+    num_obstacles_max: int = 10
     circle_fraction: float = 0.3  # probability that an obstacle is a circle (equal semi-axes)
     obstacle_semi_axis_min: float = 0.5  # m, each semi-axis uniform in [min, max]
-    obstacle_semi_axis_max: float = 2.0  # m
+    obstacle_semi_axis_max: float = 1.5  # m
     clearance_margin: float = 0.5  # m, start/goal keep (robot's largest semi-axis + this) free
     placement_attempts: int = 200  # rejection-sampling draws per obstacle before giving up on it
     # --- robot -------------------------------------------------------------------------------

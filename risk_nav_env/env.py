@@ -63,8 +63,8 @@ class RiskNavEnv(gym.Env):
 
     ## Starting State
 
-    The start pose ``(2, 2, pi/4)`` and goal ``(18, 18)`` (optionally jittered), and 8-12
-    obstacles with semi-axes uniform in ``[0.5, 2.0]`` m (30% circles), random orientation,
+    The start pose ``(2, 2, pi/4)`` and goal ``(18, 18)`` (optionally jittered), and 6-10
+    obstacles with semi-axes uniform in ``[0.5, 1.5]`` m (30% circles), random orientation,
     disjoint from each other and from discs of radius ``max(robot_semi_axes) + 0.5`` m around the
     start and the goal. So a reset never starts in collision. ``reset(options=...)`` may fix the
     scene: keys ``start`` (3,), ``goal`` (2,), ``obstacles`` (list of ``Ellipse``).

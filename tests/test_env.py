@@ -188,7 +188,10 @@ def test_reset_never_starts_in_collision():
         clear = max(env.robot_semi_axes) + env.config.clearance_margin
         gam = collision_cbf(np.array([*env.goal, 0.0]), (clear, clear), centers, shapes, False)
         assert np.all(gam.gamma > 1.0)
-    assert counts <= set(range(8, 13)) and len(counts) >= 3
+    cfg = env.config
+    assert (
+        counts <= set(range(cfg.num_obstacles_min, cfg.num_obstacles_max + 1)) and len(counts) >= 3
+    )
 
 
 def test_start_jitter_keeps_reset_clear():

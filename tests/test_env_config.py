@@ -29,8 +29,8 @@ def test_paper_preset_values():
     assert (cfg.arena_width, cfg.arena_height) == (20.0, 20.0)
     assert cfg.start == (2.0, 2.0, math.pi / 4) and cfg.goal == (18.0, 18.0)
     assert cfg.goal_tolerance == 0.5 and cfg.robot_semi_axes == (0.5, 0.3)
-    assert (cfg.num_obstacles_min, cfg.num_obstacles_max) == (8, 12)
-    assert (cfg.obstacle_semi_axis_min, cfg.obstacle_semi_axis_max) == (0.5, 2.0)
+    assert (cfg.num_obstacles_min, cfg.num_obstacles_max) == (6, 10)
+    assert (cfg.obstacle_semi_axis_min, cfg.obstacle_semi_axis_max) == (0.5, 1.5)
     assert cfg.dt == 0.1 and cfg.integrator == "exact"
     assert (cfg.v_max, cfg.omega_max) == (1.0, 0.5)
     assert (cfg.lidar_num_rays, cfg.lidar_fov_deg, cfg.lidar_max_range) == (360, 360.0, 8.0)

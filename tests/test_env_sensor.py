@@ -63,8 +63,9 @@ def test_ray_from_inside_an_ellipse_hits_at_zero_and_misses_behind():
     r, lab = ray_ellipse_ranges(np.zeros(2), np.array([1.0]), np.array([0.0]), centers, shapes)
     assert r[0] == 0.0 and lab[0] == 0
     # obstacle behind the sensor: no hit
-    r, lab = ray_ellipse_ranges(np.array([3.0, 0.0]), np.array([1.0]), np.array([0.0]),
-                                centers, shapes)
+    r, lab = ray_ellipse_ranges(
+        np.array([3.0, 0.0]), np.array([1.0]), np.array([0.0]), centers, shapes
+    )
     assert math.isinf(r[0]) and lab[0] == -1
 
 
@@ -81,8 +82,9 @@ def test_compiled_kernel_matches_numpy_reference(seed):
     np.testing.assert_array_equal(scan.hit, hit)
     np.testing.assert_allclose(scan.noisy_ranges[hit], ref[hit], rtol=1e-12, atol=1e-12)
     np.testing.assert_array_equal(scan.labels, ref_lab[hit])
-    np.testing.assert_allclose(np.linalg.norm(scan.true_points - state[:2], axis=1), ref[hit],
-                               rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(
+        np.linalg.norm(scan.true_points - state[:2], axis=1), ref[hit], rtol=1e-12, atol=1e-12
+    )
     assert _scan_kernel is not None
 
 
@@ -96,8 +98,7 @@ def test_fov_layout():
 
 def test_no_obstacles_no_points():
     lidar = Lidar(64, 360.0, 8.0, 2.0 / 3.0)
-    scan = lidar.scan(np.zeros(3), np.zeros((0, 2)), np.zeros((0, 2, 2)),
-                      np.random.default_rng(0))
+    scan = lidar.scan(np.zeros(3), np.zeros((0, 2)), np.zeros((0, 2, 2)), np.random.default_rng(0))
     assert scan.noisy_points.shape == (0, 2) and scan.labels.shape == (0,)
     assert not scan.hit.any() and np.all(np.isinf(scan.noisy_ranges))
 
@@ -113,13 +114,19 @@ def test_out_of_range_rays_return_nothing():
 def test_range_noise_mean_matches_configured_exponential(scale):
     """Mean of (noisy - true) range equals the exponential's scale within 4 standard errors."""
     env = RiskNavEnv({"range_noise_scale": scale})
-    env.reset(seed=11)
+    ring = [
+        Ellipse.circle((5.0, 2.0), 1.0),
+        Ellipse.circle((2.0, 5.0), 1.0),
+        Ellipse.circle((6.0, 6.0), 1.5),
+    ]
+    env.reset(seed=11, options={"obstacles": ring})  # a fixed scene, so every scan has hits
     pose = env.state.copy()
     errors = []
     while sum(e.size for e in errors) < 20_000:
         noisy, _, true = env.scan(pose)
-        errors.append(np.linalg.norm(noisy - pose[:2], axis=1)
-                      - np.linalg.norm(true - pose[:2], axis=1))
+        errors.append(
+            np.linalg.norm(noisy - pose[:2], axis=1) - np.linalg.norm(true - pose[:2], axis=1)
+        )
     err = np.concatenate(errors)
     assert err.min() >= -1e-9
     se = scale / math.sqrt(err.size)  # exponential: std = mean
@@ -138,8 +145,10 @@ def test_zero_noise_gives_exact_points():
 def _boundaries_intersect(a: Ellipse, b: Ellipse, num: int = 4000) -> bool:
     """Dense-sampling test: a boundary point of one inside the other, or a centre inside."""
     return bool(
-        np.any(b.contains(a.boundary(num), tol=0.0)) or np.any(a.contains(b.boundary(num), tol=0.0))
-        or a.contains(b.center[None], tol=0.0)[0] or b.contains(a.center[None], tol=0.0)[0]
+        np.any(b.contains(a.boundary(num), tol=0.0))
+        or np.any(a.contains(b.boundary(num), tol=0.0))
+        or a.contains(b.center[None], tol=0.0)[0]
+        or b.contains(a.center[None], tol=0.0)[0]
     )
 
 
@@ -148,8 +157,9 @@ def test_collision_test_matches_dense_boundary_sampling():
     semi = (0.5, 0.3)
     checked = hits = 0
     for _ in range(400):
-        obs = Ellipse.from_axes(rng.uniform(-1, 1, 2), rng.uniform(0.3, 2.0, 2),
-                                rng.uniform(0, np.pi))
+        obs = Ellipse.from_axes(
+            rng.uniform(-1, 1, 2), rng.uniform(0.3, 2.0, 2), rng.uniform(0, np.pi)
+        )
         state = np.array([*rng.uniform(-3, 3, 2), rng.uniform(-np.pi, np.pi)])
         gamma = collision_cbf(state, semi, obs.center[None], obs.shape[None], False).gamma[0]
         if abs(gamma - 1.0) < 1e-3:
