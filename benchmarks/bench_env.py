@@ -46,16 +46,16 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=3)
     args = parser.parse_args()
     ten = {"base": "paper", "num_obstacles_min": 10, "num_obstacles_max": 10}
+    ten64 = {**ten, "lidar_num_rays": 64}
     cases = [
-        ("paper (8-12 obstacles, 64 rays)", "unwrapped", lambda: RiskNavEnv("paper")),
-        ("paper (8-12 obstacles, 64 rays)", "gym.make", lambda: gym.make("RiskNav-v0",
-                                                                        config="paper")),
-        ("10 obstacles, 64 rays", "unwrapped", lambda: RiskNavEnv(ten)),
-        ("10 obstacles, 64 rays", "gym.make", lambda: gym.make("RiskNav-v0", config=ten)),
+        ("paper (6-10 obstacles, 360 rays)", "unwrapped", lambda: RiskNavEnv("paper")),
+        ("paper (6-10 obstacles, 360 rays)", "gym.make",
+         lambda: gym.make("RiskNav-v0", config="paper")),
+        ("10 obstacles, 360 rays", "gym.make", lambda: gym.make("RiskNav-v0", config=ten)),
+        ("10 obstacles, 64 rays", "unwrapped", lambda: RiskNavEnv(ten64)),
+        ("10 obstacles, 64 rays", "gym.make", lambda: gym.make("RiskNav-v0", config=ten64)),
         ("10 obstacles, 64 rays, rk4", "gym.make",
-         lambda: gym.make("RiskNav-v0", config={**ten, "integrator": "rk4"})),
-        ("10 obstacles, 256 rays", "gym.make",
-         lambda: gym.make("RiskNav-v0", config={**ten, "lidar_num_rays": 256})),
+         lambda: gym.make("RiskNav-v0", config={**ten64, "integrator": "rk4"})),
     ]
     print(f"python {platform.python_version()}, numpy {np.__version__}, "
           f"gymnasium {gym.__version__}, {args.steps} steps per run, best and median of "
