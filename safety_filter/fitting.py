@@ -46,6 +46,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from safety_filter.geometry import Ellipse, FloatArray
+from safety_filter.scaling import sym_eig2
 
 #: Default floor on each semi-axis of a fitted ellipse, metres. A lidar hit is a point, and one or
 #: two hits (a far or small obstacle), or the hits of one flat face, span no area. The floor is a
@@ -66,17 +67,6 @@ COLLINEAR_RTOL = 1e-7
 _D = 3.0
 # Frank-Wolfe hands over to Newton once both optimality gaps are below this.
 _FW_SWITCH = 1e-1
-
-
-@nb.njit(cache=True)
-def _sym_eig2(a: float, b: float, d: float) -> tuple[float, float, float, float]:
-    """Eigen-decomposition of [[a, b], [b, d]]: (l1, l2, cos phi, sin phi) with v1 = (c, s)."""
-    phi = 0.5 * math.atan2(2.0 * b, a - d)
-    c = math.cos(phi)
-    s = math.sin(phi)
-    l1 = a * c * c + 2.0 * b * c * s + d * s * s
-    l2 = a * s * s - 2.0 * b * c * s + d * c * c
-    return l1, l2, c, s
 
 
 @nb.njit(cache=True)
@@ -363,7 +353,7 @@ def _fit_one(x: np.ndarray, r_min: float, tol: float, max_iter: int, out: np.nda
         sxx += dx * dx
         sxy += dx * dy
         syy += dy * dy
-    _, _, c, s = _sym_eig2(sxx, sxy, syy)
+    _, _, c, s = sym_eig2(sxx, sxy, syy)
     # Ranges of the projections on v1 = (c, s) and v2 = (-s, c), over all points.
     smin = tmin = 1e300
     smax = tmax = -1e300
@@ -431,7 +421,7 @@ def _fit_one(x: np.ndarray, r_min: float, tol: float, max_iter: int, out: np.nda
         q00 /= worst
         q01 /= worst
         q11 /= worst
-        l1, l2, c, s = _sym_eig2(q00, q01, q11)
+        l1, l2, c, s = sym_eig2(q00, q01, q11)
         l1 = min(l1, inv_r2)
         l2 = min(l2, inv_r2)
     q00 = l1 * c * c + l2 * s * s

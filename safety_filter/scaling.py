@@ -34,8 +34,11 @@ _NEWTON_TOL = 1e-14
 
 
 @nb.njit(cache=True)
-def _sym_eig2(a: float, b: float, d: float) -> tuple[float, float, float, float]:
-    """Eigen-decomposition of [[a, b], [b, d]]: (q1, q2, cos phi, sin phi), v1 = (c, s)."""
+def sym_eig2(a: float, b: float, d: float) -> tuple[float, float, float, float]:
+    """Eigen-decomposition of [[a, b], [b, d]]: (q1, q2, cos phi, sin phi), v1 = (c, s).
+
+    Compiled; shared by the scaling kernel and the ellipse fit.
+    """
     phi = 0.5 * math.atan2(2.0 * b, a - d)
     c = math.cos(phi)
     s = math.sin(phi)
@@ -154,7 +157,7 @@ def scaling_kernel(
                 grad[i, :] = 0.0
                 hess[i, :, :] = 0.0
             continue
-        q1, q2, vc, vs = _sym_eig2(qa, qb, qd)
+        q1, q2, vc, vs = sym_eig2(qa, qb, qd)
         z1 = vc * m1 + vs * m2
         z2 = -vs * m1 + vc * m2
         lam = _solve_secular(q1, q2, z1, z2)
