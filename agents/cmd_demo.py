@@ -26,7 +26,7 @@ def add_parser(subparsers: Any, name: str, help_text: str) -> argparse.ArgumentP
     p.add_argument("--seed", type=int, default=0, help="env seed of trial 0 (default: 0)")
     p.add_argument("--workers", type=int, default=None, help="processes (default: min(2, CPUs))")
     p.add_argument("--config", default="paper", help="env preset or YAML path (default: paper)")
-    p.add_argument("--out", default="demo_output", help="output folder (default: demo_output)")
+    p.add_argument("--out", default="out/demo", help="output folder (default: out/demo)")
     p.add_argument(
         "--no-ppo", action="store_true", help="skip the shipped PPO policy's row"
     )
