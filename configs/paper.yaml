@@ -14,9 +14,10 @@ goal_tolerance: 0.5          # m, robot centre within this of the goal ends the 
 start_jitter: 0.0            # m, half-width of a uniform square around the start (0: fixed)
 goal_jitter: 0.0             # m, same for the goal
 # --- obstacles -----------------------------------------------------------------------------
-num_obstacles_min: 6         # choice: 6 to 10 obstacles per episode, uniform count. Denser worlds
-                             # (configs/dense.yaml: 8-12 of up to 2 m) trap the paper's go-to-goal law
-                             # behind obstacles (CBF deadlocks) far more often than its 96% success implies.
+num_obstacles_min: 6         # choice: 6 to 10 obstacles per episode, uniform count. With 8-12 of
+                             # up to 2 m the filtered go-to-goal law deadlocked behind obstacles in
+                             # 2 of 3 trials, far from the paper's 96% success (configs/dense.yaml
+                             # is a harder world still, for the paper's failure modes).
 num_obstacles_max: 10
 circle_fraction: 0.3         # a fraction of the obstacles are circles ("circles included")
 obstacle_semi_axis_min: 0.5  # m, each semi-axis uniform in [0.5, 1.5]
