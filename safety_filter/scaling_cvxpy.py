@@ -14,6 +14,14 @@ from safety_filter.geometry import Ellipse
 from safety_filter.scaling import ScalingResult
 from safety_filter.solver_options import cvxpy_solve_kwargs
 
+_CLARABEL_TIGHT = {
+    "tol_gap_abs": 1e-12,
+    "tol_gap_rel": 1e-12,
+    "max_iter": 400,
+    "reduced_tol_gap_abs": 1e-9,
+    "reduced_tol_gap_rel": 1e-9,
+}
+
 
 @cache
 def _problem() -> tuple[cp.Problem, cp.Variable, dict[str, cp.Parameter], cp.Constraint]:
@@ -39,7 +47,12 @@ def solve_scaling_cvxpy(
     lr = np.linalg.cholesky(robot.shape).T
     par["lo"].value, par["ko"].value = lo, lo @ obstacle.center
     par["lr"].value, par["kr"].value = lr, lr @ robot.center
-    prob.solve(**cvxpy_solve_kwargs(solver))
+    kwargs = cvxpy_solve_kwargs(solver)
+    if solver == "clarabel":
+        # This tiny SOCP takes a tighter gap: Clarabel's multiplier is then accurate to < 1e-6
+        # relative (at the shared 1e-10 it was only ~5e-6), which the native check needs.
+        kwargs.update(_CLARABEL_TIGHT)
+    prob.solve(**kwargs)
     if prob.status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE):
         raise RuntimeError(f"CVXPY/{solver} scaling SOCP ended with status {prob.status}")
     inside = bool(robot.evaluate(obstacle.center)[0] <= 1.0)

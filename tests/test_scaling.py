@@ -36,10 +36,7 @@ def test_native_matches_clarabel(case):
     native = min_scaling(obstacle, robot, backend="native")
     ref = min_scaling(obstacle, robot, backend="clarabel")
     assert native.gamma == pytest.approx(ref.gamma, rel=1e-6)
-    # Clarabel's duals of this SOCP carry ~1e-6 relative error themselves (measured: the lambda
-    # recovered from its primal point by stationarity is off by the same amount); the native
-    # multiplier is checked exactly by the KKT test below.
-    assert native.multiplier == pytest.approx(ref.multiplier, rel=2e-5)
+    assert native.multiplier == pytest.approx(ref.multiplier, rel=1e-6)
     np.testing.assert_allclose(native.point, ref.point, atol=1e-5)
 
 
