@@ -3,9 +3,9 @@
 1. A benchmark of the paper's three methods and the unfiltered law (:mod:`agents.benchmark`),
    go-to-goal policy, shipped calibration; plus the shipped shielded PPO policy on the same
    seeds when stable-baselines3 and the model are available.
-2. Two illustrative scenes picked from those trials (case 1: the proposed method reaches the goal
-   where Compared method 1 collides; case 2: where Compared method 2 does not reach it; the
-   first trial otherwise), replayed with recording.
+2. Two illustrative scenes picked from those trials (:func:`pick_cases`: the paper's failure
+   modes if they occur, else scenes on which the methods' outcomes differ), replayed with
+   recording.
 3. ``trajectories.png`` (Figure 2: paths of the three methods in both scenes) and ``volume.png``
    (Figure 3: V(x) over time, for every method; for Compared method 2, whose QP has no volume
    row, V is measured by a probe filter that never acts).
@@ -35,25 +35,32 @@ PAPER_METHODS = ["proposed", "no-cp", "no-volume"]
 
 
 def pick_cases(trials: dict[str, list[dict[str, Any]]]) -> list[int]:
-    """Two seeds that show the paper's two failure modes (see the module docstring)."""
+    """Two seeds whose outcomes tell the methods apart, the paper's failure modes first.
+
+    Order of preference: the proposed method reaches the goal where Compared method 1 collides
+    (case 1) or where Compared method 2 does not reach it (case 2); then any seed on which the
+    three methods' outcomes differ; then seeds the proposed method solves; then the first trial.
+    """
     seeds = [t["seed"] for t in trials["proposed"]]
     by = {m: {t["seed"]: t for t in rows} for m, rows in trials.items()}
 
-    def ok(m: str, s: int) -> bool:
-        return m in by and by[m][s]["success"]
+    def outcome(m: str, s: int) -> str:
+        t = by[m][s]
+        return "goal" if t["success"] else "collision" if t["collision"] else "timeout"
 
-    def crashed(m: str, s: int) -> bool:
-        return m in by and by[m][s]["collision"]
+    def has(m: str) -> bool:
+        return m in by
 
-    case1 = [s for s in seeds if ok("proposed", s) and crashed("no-cp", s)]
-    case2 = [s for s in seeds if ok("proposed", s) and "no-volume" in by and not ok("no-volume", s)]
-    fallback = [s for s in seeds if ok("proposed", s)] or seeds
-    # Prefer a scene that shows both failures, then one of each, then anything the proposed
-    # method solves.
-    both = [s for s in case1 if s in case2]
-    first = (both or case1 or fallback)[0]
-    second = next((s for s in case2 + case1 + fallback if s != first), first)
-    return [first, second]
+    fails_cp = [s for s in seeds if has("no-cp") and outcome("proposed", s) == "goal"
+                and outcome("no-cp", s) == "collision"]
+    fails_vol = [s for s in seeds if has("no-volume") and outcome("proposed", s) == "goal"
+                 and outcome("no-volume", s) != "goal"]
+    paper = [m for m in PAPER_METHODS if has(m)]
+    differ = [s for s in seeds if len({outcome(m, s) for m in paper}) > 1]
+    solved = [s for s in seeds if outcome("proposed", s) == "goal"]
+    first = (fails_cp or fails_vol or differ or solved or seeds)[0]
+    rest = [s for s in fails_vol + fails_cp + differ + solved + seeds if s != first]
+    return [first, rest[0] if rest else first]
 
 
 def record_scene(settings: BenchmarkSettings, seed: int, methods: list[str]) -> dict[str, Any]:
@@ -124,7 +131,7 @@ def run_demo(
         **settings_kwargs,
     )
     results = run_benchmark(settings, progress=progress)
-    if with_ppo and _ppo_available():
+    if with_ppo and _ppo_available(settings):
         ppo = dataclasses.replace(settings, methods=["proposed"], policy="ppo")
         extra = run_benchmark(ppo, progress=progress)
         results["methods"]["ppo+proposed"] = {
@@ -137,7 +144,8 @@ def run_demo(
     scenes = [record_scene(settings, s, PAPER_METHODS) for s in cases]
     fig2 = plot_trajectories(
         scenes, out / "trajectories.png",
-        title="Paths of the three methods (go-to-goal law, RiskNav-v0 paper config)",
+        title=f"Paths of the three methods (go-to-goal law, RiskNav-v0 config {config}, "
+        f"Delta = {results['settings']['delta']:.3f})",
     )
     fig3 = plot_volumes(scenes, out / "volume.png", dt=scenes[0]["dt"])
     results["cases"] = cases
@@ -146,12 +154,14 @@ def run_demo(
     return results
 
 
-def _ppo_available() -> bool:
+def _ppo_available(settings: BenchmarkSettings) -> bool:
+    """The shipped model exists, SB3 is installed, and the model fits this config's lidar."""
     if not SHIPPED_PPO.is_file():
         return False
     try:
-        import stable_baselines3  # noqa: F401
-    except ImportError:
+        env = build_env(settings, "unfiltered")
+        get_policy(dataclasses.replace(settings, policy="ppo"), env)
+    except (ImportError, ValueError):  # no SB3, or a config with another lidar_num_rays
         return False
     return True
 

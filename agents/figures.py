@@ -140,15 +140,19 @@ def plot_volumes(
                 continue
             t = dt * np.arange(1, len(ep.volumes) + 1)
             color = COLORS.get(method, "k")
-            ax.plot(t, ep.volumes, "-", color=color, lw=1.4,
+            # Per step V jumps to 0 whenever fresh sensor noise pushes some h_i below zero (an
+            # empty feasible set), so draw the raw trace faintly and its 1 s mean on top.
+            ax.plot(t, ep.volumes, "-", color=color, lw=0.6, alpha=0.35)
+            smooth = _rolling(np.asarray(ep.volumes), max(1, round(1.0 / dt)))
+            ax.plot(t, smooth, "-", color=color, lw=2.0,
                     label=f"{_label(method)}: {_outcome(ep)}")
             end = "x" if ep.collision else "o" if ep.success else "s"
-            ax.plot(t[-1], ep.volumes[-1], end, color=color, ms=8, mew=2)
+            ax.plot(t[-1], smooth[-1], end, color=color, ms=8, mew=2)
         ax.axhline(volume_0, color="k", ls="--", lw=0.8, label=f"V_0 = {volume_0}")
         ax.set_yscale("symlog", linthresh=1e-2)
         ax.set_ylim(bottom=0.0)
         ax.set_xlabel("time (s)")
-        ax.set_ylabel("V(x)")
+        ax.set_ylabel("V(x) (faint: per step; bold: 1 s mean)")
         ax.set_title(f"({'ab'[k] if k < 2 else k}) case {k + 1}: scene seed {case['seed']}")
         ax.legend(fontsize=8, loc="lower left")
         ax.grid(alpha=0.3)

@@ -127,11 +127,11 @@ def measure_latency(
     rows = []
     bar = tqdm(total=len(counts) * len(backends), desc="latency", disable=not progress)
     for n in counts:
-        inputs_all = make_inputs(n, max(samples, cvxpy_samples) + 3, seed)
+        inputs_all = make_inputs(n, max(samples, cvxpy_samples) + 10, seed)
         for backend in backends:
             k = samples if backend == "native" else cvxpy_samples
             filt = CPVolumeCBFFilter(backend=backend, **cal.wrapper_kwargs())
-            stats = time_filter(filt, inputs_all[: k + 3], warmup=3)
+            stats = time_filter(filt, inputs_all[: k + 10], warmup=10)
             rows.append({"obstacles": n, "backend": backend, **stats})
             bar.update()
     bar.close()
