@@ -5,8 +5,8 @@ method differences are paired. Every trial builds a fresh env and filter (the QP
 warm-start from their previous solve, so reusing them across trials would make a trial depend on
 the ones a worker ran before); results are therefore identical for any number of workers.
 
-Filter settings shared by every filtered method (the paper leaves them open, see
-``docs`` / the README): QP weight ``M = diag(1, qp_weight_omega)`` and ``fallback``. With the
+Filter settings shared by every filtered method (the paper leaves them open; see
+results/REPRODUCTION.md): QP weight ``M = diag(1, qp_weight_omega)`` and ``fallback``. With the
 identity weight the go-to-goal law deadlocks in front of most obstacles on its line (a known
 property of CBF-QPs on a unicycle); ``M = diag(1, 0.1)``, cheaper turning than braking, removes
 most of those deadlocks.

@@ -101,18 +101,21 @@ class CalibrationChoice:
 
 
 def resolve_calibration(name: str = "paper", delta: float | None = None) -> CalibrationChoice:
-    """Load the calibration ``name``; an explicit ``delta`` overrides it.
+    """Load the calibration ``name`` (a shipped name or a JSON path); ``delta`` overrides it.
 
-    If the calibration cannot be loaded (not produced yet), warn and use the paper's
-    Delta = 1.346 so that the comparison still runs; the choice is recorded in the results.
+    Only if the shipped ``"paper"`` calibration is missing (a checkout without it) does this warn
+    and use the paper's Delta = 1.346; the choice is recorded in the results. Any other name or
+    path that cannot be loaded raises.
     """
     if delta is not None:
         return CalibrationChoice(float(delta), "--delta")
-    try:
-        from safety_filter import load_calibration
+    from safety_filter import load_calibration
 
+    try:
         cal = load_calibration(name)
-    except (ImportError, FileNotFoundError, OSError, ValueError, KeyError) as exc:
+    except (FileNotFoundError, OSError, ValueError, KeyError) as exc:
+        if name != "paper":
+            raise
         warnings.warn(
             f"calibration {name!r} not available ({exc}); using the paper's Delta = {PAPER_DELTA}",
             stacklevel=2,
