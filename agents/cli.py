@@ -1,6 +1,6 @@
 """The ``risknav`` command line: one subcommand per module ``agents/cmd_<name>.py``.
 
-Each command module exposes ``add_parser(subparsers)`` (returning its parser) and
+Each command module exposes ``add_parser(subparsers, name, help_text)`` (returning its parser) and
 ``run(args) -> int``; modules are imported only when their command runs, so ``risknav --help``
 stays fast.
 """
