@@ -24,8 +24,6 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from agents.evaluation import (
     METHODS,
     CalibrationChoice,
@@ -67,6 +65,10 @@ class BenchmarkSettings:
         deterministic: deterministic policy actions (PPO).
         k_omega: heading gain of the go-to-goal law (1/s).
         k_p: speed gain of the go-to-goal law (1/s).
+        noise_seeds: 0: trial ``i`` is scene (and noise) seed ``seed + i``. ``K > 0``: the
+            paper's protocol, where only the noise varies: trials come in groups of ``K`` on one
+            scene each (scene seed ``seed + i // K``), each with its own noise seed
+            (``NOISE_SEED_BASE + i``).
     """
 
     config: str = "paper"
@@ -83,6 +85,28 @@ class BenchmarkSettings:
     deterministic: bool = True
     k_omega: float = 1.0
     k_p: float = 1.0
+    noise_seeds: int = 0
+
+
+#: Noise seeds of the fixed-scene protocol start here (away from the scene seeds).
+NOISE_SEED_BASE = 1_000_000
+
+
+def scene_options(config: Any, scene_seed: int) -> dict[str, Any]:
+    """The scene of ``reset(seed=scene_seed)`` as reset options (obstacles, start, goal)."""
+    from risk_nav_env import RiskNavEnv
+
+    env = RiskNavEnv(config=config)
+    env.reset(seed=int(scene_seed))
+    return {"obstacles": list(env.obstacles), "start": env.state.copy(), "goal": env.goal.copy()}
+
+
+def trial_seeds(settings: BenchmarkSettings, trial: int) -> tuple[int, dict[str, Any] | None]:
+    """The reset seed of ``trial`` and, in the fixed-scene protocol, its scene as options."""
+    if settings.noise_seeds <= 0:
+        return settings.seed + trial, None
+    scene = settings.seed + trial // settings.noise_seeds
+    return NOISE_SEED_BASE + trial, scene_options(settings.config, scene)
 
 
 # One policy and one calibration per worker process, loaded on first use (PPO loads torch).
@@ -116,15 +140,13 @@ def build_env(settings: BenchmarkSettings, method: str, render_mode: str | None 
     """The env of ``method`` with the benchmark's filter settings."""
     extra: dict[str, Any] = {}
     if METHODS[method].filtered:
-        extra["weight"] = np.diag([1.0, settings.qp_weight_omega])
+        extra = {
+            "qp_weight": (1.0, settings.qp_weight_omega),
+            "backend": settings.backend,
+            "fallback": settings.fallback,
+        }
     return make_env(
-        settings.config,
-        method,
-        get_calibration(settings),
-        backend=settings.backend,
-        fallback=settings.fallback,
-        render_mode=render_mode,
-        **extra,
+        settings.config, method, get_calibration(settings), render_mode=render_mode, **extra
     )
 
 
@@ -142,11 +164,11 @@ def get_policy(settings: BenchmarkSettings, env: Any) -> Any:
 def run_trial(settings: BenchmarkSettings, method: str, trial: int) -> EpisodeResult:
     """Trial ``trial`` of ``method``: a fresh env and filter, env seed ``settings.seed + trial``."""
     env = build_env(settings, method)
+    seed, options = trial_seeds(settings, trial)
     try:
         policy = get_policy(settings, env)
-        return run_episode(
-            env, policy, settings.seed + trial, deterministic=settings.deterministic
-        )
+        return run_episode(env, policy, seed, options=options,
+                           deterministic=settings.deterministic)
     finally:
         env.close()
 
@@ -164,6 +186,8 @@ def run_benchmark(settings: BenchmarkSettings, progress: bool = True) -> dict[st
     get_calibration(settings)
     if settings.trials < 1:
         raise ValueError(f"trials must be >= 1, got {settings.trials}")
+    if settings.noise_seeds < 0:
+        raise ValueError(f"noise_seeds must be >= 0, got {settings.noise_seeds}")
     # Interleave methods so a partial run (and the progress bar's estimate) covers all of them.
     jobs = [(asdict(settings), m, i) for i in range(settings.trials) for m in settings.methods]
     episodes: dict[str, list[EpisodeResult | None]] = {
@@ -220,13 +244,20 @@ def assemble_results(
     """The results dict: settings, per-method summaries, paired comparisons, per-trial rows."""
     summaries = {m: {"label": METHODS[m].label, **summarize(eps)} for m, eps in episodes.items()}
     paired = {}
-    if "proposed" in episodes:
-        for m, eps in episodes.items():
-            if m != "proposed":
-                paired[f"proposed_vs_{m}"] = paired_comparison(episodes["proposed"], eps)
+    for first in ("recommended", "proposed"):
+        if first in episodes:
+            for m, eps in episodes.items():
+                if m != first and not (first == "proposed" and m == "recommended"):
+                    paired[f"{first}_vs_{m}"] = paired_comparison(episodes[first], eps)
     cal = get_calibration(settings)
+    sources = {}
+    if "recommended" in episodes:
+        from agents.evaluation import calibration_path
+
+        sources["recommended"] = calibration_path(settings.calibration, "recommended")
     return {
-        "settings": {**asdict(settings), "delta": cal.delta, "delta_source": cal.source},
+        "settings": {**asdict(settings), "delta": cal.delta, "delta_source": cal.source,
+                     "calibration_files": sources},
         "machine": {
             "git_commit": _git_commit(),
             "platform": platform.platform(),
@@ -283,9 +314,15 @@ def format_markdown(results: dict[str, Any], command: str | None = None) -> str:
     out = ["# RiskNav benchmark", ""]
     if command:
         out += ["```", command, "```", ""]
+    k = st.get("noise_seeds", 0)
+    seeds = (
+        f"env seeds {st['seed']}..{st['seed'] + st['trials'] - 1}" if not k else
+        f"fixed-scene protocol: scene seeds {st['seed']}..{st['seed'] + (st['trials'] - 1) // k}, "
+        f"{k} noise seeds each"
+    )
     out.append(
-        f"config `{st['config']}`, {st['trials']} trials per method (env seeds {st['seed']}.."
-        f"{st['seed'] + st['trials'] - 1}, paired), policy `{st['policy']}`, backend "
+        f"config `{st['config']}`, {st['trials']} trials per method ({seeds}, paired), "
+        f"policy `{st['policy']}`, backend "
         f"`{st['backend']}`, fallback `{st['fallback']}`, QP weight M = diag(1, "
         f"{st['qp_weight_omega']}), Delta = {st['delta']:.4f} ({st['delta_source']}), "
         f"{st['workers']} worker(s), wall clock {results['wall_clock_s']:.0f} s."
@@ -310,9 +347,9 @@ def format_markdown(results: dict[str, Any], command: str | None = None) -> str:
     if results["paired"]:
         out += ["", "Paired success (same seeds), McNemar exact test:", ""]
         for key, c in results["paired"].items():
-            other = key.split("_vs_")[1]
+            first, other = key.split("_vs_")
             out.append(
-                f"- proposed vs {other}: both {c['both']}, only proposed {c['only_first']}, "
+                f"- {first} vs {other}: both {c['both']}, only {first} {c['only_first']}, "
                 f"only {other} {c['only_second']}, neither {c['neither']}, "
                 f"p = {c['mcnemar_p']:.3g}"
             )
@@ -342,6 +379,8 @@ def command_line(settings: BenchmarkSettings, out: str | os.PathLike) -> str:
         parts += ["--k-omega", f"{settings.k_omega:g}", "--k-p", f"{settings.k_p:g}"]
     if settings.delta is not None:
         parts += ["--delta", f"{settings.delta:g}"]
+    if settings.noise_seeds:
+        parts += ["--noise-seeds", str(settings.noise_seeds)]
     parts += ["--out", str(out)]
     return " ".join(shlex.quote(p) for p in parts)
 

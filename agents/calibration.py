@@ -37,9 +37,10 @@ from risk_nav_env.config import EnvConfig
 from safety_filter.clustering import sort_groups
 from safety_filter.conformal import (
     Calibration,
+    GroupSpec,
+    center_distances,
     empirical_coverage,
-    hit_bin_index,
-    mondrian_quantiles,
+    group_coverage,
     nonconformity_scores,
 )
 from safety_filter.fitting import DEFAULT_MIN_SEMI_AXIS, DEFAULT_TOL, fit_ellipses
@@ -64,6 +65,8 @@ class CalibrationSet:
         obstacle: ``(N,)`` obstacle index in its scene.
         scene_seed: ``(N,)`` the ``env.reset`` seed of its scene.
         pose: ``(N, 3)`` the robot pose of its scan.
+        fit_counts: ``(N,)`` points behind each fit, if they differ from the element's current
+            hits (scan fusion); None: the hits (``counts``).
     """
 
     scores: NDArray[np.float64]
@@ -75,14 +78,20 @@ class CalibrationSet:
     obstacle: NDArray[np.int64]
     scene_seed: NDArray[np.int64]
     pose: NDArray[np.float64]
+    fit_counts: NDArray[np.int64] | None = None
 
     def __len__(self) -> int:
         return int(self.scores.shape[0])
 
     @property
     def counts(self) -> NDArray[np.int64]:
-        """Number of hits of each element."""
-        return np.diff(self.offsets)
+        """Number of points behind each element's fit (its hits unless fusion added some)."""
+        return np.diff(self.offsets) if self.fit_counts is None else self.fit_counts
+
+    @property
+    def distances(self) -> NDArray[np.float64]:
+        """Distance from the robot centre to each fitted centre (the Mondrian grouping)."""
+        return center_distances(self.pose, self.centers)
 
 
 def _collision_free_pose(
@@ -234,7 +243,7 @@ def calibrate(
     tol: float = DEFAULT_TOL,
     poses_per_scene: int = 1,
     pose_mode: str = "uniform",
-    hit_bins: tuple[int, ...] | list[int] | None = None,
+    group_spec: GroupSpec | None = None,
     config_name: str | None = None,
     progress: bool = True,
 ) -> tuple[Calibration, CalibrationSet, CalibrationSet | None]:
@@ -252,9 +261,9 @@ def calibrate(
         tol: fit tolerance recorded in the artifact.
         poses_per_scene: scans per scene.
         pose_mode: ``"uniform"`` or ``"rollout"``.
-        hit_bins: optional lower edges of hit-count bins (e.g. ``(1, 2, 3, 5, 9)``) for the
-            Mondrian extension, one factor per bin (``safety_filter.conformal.mondrian_quantiles``);
-            ``delta`` stays the paper's single factor either way.
+        group_spec: optional Mondrian grouping (distance x hits); one factor per group
+            (``safety_filter.conformal.mondrian_calibration``); ``delta`` stays the paper's
+            single factor either way.
         config_name: name to record for the config (default: ``config`` if it is a string).
         progress: show tqdm progress bars.
 
@@ -296,12 +305,13 @@ def calibrate(
             "fraction_single_hit": float(np.mean(cal_set.counts == 1)),
         },
     )
-    if hit_bins:
-        deltas, sizes = mondrian_quantiles(
-            cal_set.scores, cal_set.counts, list(hit_bins), alpha, variant, confidence_delta
+    if group_spec is not None:
+        cal = Calibration.from_scores(
+            cal_set.scores, alpha, variant=variant, confidence_delta=confidence_delta,
+            group_spec=group_spec, distances=cal_set.distances, counts=cal_set.counts,
+            **{k: getattr(cal, k) for k in ("seed", "env_config", "env_config_name", "fit",
+                                             "sampling")},
         )
-        cal.hit_bins, cal.hit_bin_deltas, cal.hit_bin_n = list(hit_bins), deltas, sizes
-        cal.__post_init__()
     if hold_set is not None:
         cov = empirical_coverage(hold_set.scores, cal.delta)
         std = binomial_std(alpha, len(hold_set))
@@ -309,21 +319,10 @@ def calibrate(
             "n": len(hold_set), "seed_stream": 1, "coverage": cov,
             "binomial_std": std, "nominal": 1.0 - alpha,
         }
-        if cal.hit_bins is not None:
-            d = cal.delta_for_hits(hold_set.counts)
-            b = hit_bin_index(hold_set.counts, cal.hit_bins)
-            cal.holdout["coverage_hit_bins"] = float(np.mean(hold_set.scores <= d))
-            cal.holdout["coverage_by_hit_bin"] = [
-                float(np.mean(hold_set.scores[b == i] <= cal.hit_bin_deltas[i]))
-                if np.any(b == i) else None
-                for i in range(len(cal.hit_bins))
-            ]
-            cal.holdout["n_by_hit_bin"] = [int(np.sum(b == i)) for i in range(len(cal.hit_bins))]
-            # the single factor, bin by bin: where the one-size inflation over- and under-covers
-            cal.holdout["coverage_single_delta_by_hit_bin"] = [
-                float(np.mean(hold_set.scores[b == i] <= cal.delta)) if np.any(b == i) else None
-                for i in range(len(cal.hit_bins))
-            ]
+        if cal.groups is not None:
+            cal.holdout.update(
+                group_coverage(hold_set.scores, hold_set.distances, hold_set.counts, cal)
+            )
     return cal, cal_set, hold_set
 
 

@@ -18,7 +18,8 @@ def add_parser(subparsers: Any, name: str, help_text: str) -> argparse.ArgumentP
             "method, so differences are paired) and report per method the success rate with a "
             "95%% Wilson interval, the collision rate (true obstacles), the fallback rate (QP "
             "not solved as posed), the timeout rate and the runtime per trial and per step. "
-            "Methods: proposed (conformal inflation + volume CBF), no-cp (Compared method 1, "
+            "Methods: recommended (this package's stack, FilterConfig preset 'recommended'), "
+            "proposed (the paper: conformal inflation + volume CBF), no-cp (Compared method 1, "
             "Delta = 1), no-volume (Compared method 2, no volume CBF), unfiltered. Writes "
             "OUT/results.json and OUT/results.md and prints the table."
         ),
@@ -26,8 +27,8 @@ def add_parser(subparsers: Any, name: str, help_text: str) -> argparse.ArgumentP
     p.add_argument("--config", default="paper", help="env preset or YAML path (default: paper)")
     p.add_argument(
         "--methods",
-        default="proposed,no-cp,no-volume,unfiltered",
-        help="comma-separated methods (default: proposed,no-cp,no-volume,unfiltered)",
+        default="recommended,proposed,no-cp,no-volume,unfiltered",
+        help="comma-separated methods (default: recommended,proposed,no-cp,no-volume,unfiltered)",
     )
     p.add_argument("--trials", type=int, default=100, help="trials per method (default: 100)")
     p.add_argument("--seed", type=int, default=0, help="env seed of trial 0 (default: 0)")
@@ -40,6 +41,11 @@ def add_parser(subparsers: Any, name: str, help_text: str) -> argparse.ArgumentP
     )
     p.add_argument("--k-omega", type=float, default=1.0, help="go-to-goal heading gain (1.0)")
     p.add_argument("--k-p", type=float, default=1.0, help="go-to-goal speed gain (1.0)")
+    p.add_argument(
+        "--noise-seeds", type=int, default=0,
+        help="0: every trial a new scene. K > 0: the paper's protocol, only the noise varies: "
+        "TRIALS / K fixed scenes with K noise seeds each (default: 0)",
+    )
     add_filter_arguments(p)
     p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     return p
@@ -71,6 +77,7 @@ def run(args: argparse.Namespace) -> int:
         delta=args.delta,
         k_omega=args.k_omega,
         k_p=args.k_p,
+        noise_seeds=args.noise_seeds,
     )
     results = run_benchmark(settings, progress=not args.no_progress)
     command = command_line(settings, args.out)

@@ -1,12 +1,20 @@
-"""``risknav calibrate``: conformal calibration of the perception (the inflation factor Delta).
+"""``risknav calibrate``: conformal calibration of the perception for the filter presets.
 
-Draws ``--n`` calibration elements from the environment (see :mod:`agents.calibration`), takes
-the conformal quantile of their scores, measures the coverage on a fresh held-out set drawn with
-other scene seeds, prints both, and writes the JSON artifact and a histogram of the scores.
+For the ``paper`` preset: draws ``--n`` elements from random collision-free poses (see
+:mod:`agents.calibration`), takes the conformal quantile of their scores (the paper's single
+Delta), measures the coverage on a fresh held-out set drawn with other scene seeds (overall and
+per distance x hits group, to show where one Delta over- and under-covers), and writes the JSON
+artifact and a histogram of the scores.
+
+For the ``recommended`` preset: iterated closed-loop calibration (:mod:`agents.closed_loop`): the
+factors per group and the jitter margin, from rollouts of the filter itself.
+
+``--out DIR`` writes ``DIR/paper.json`` and ``DIR/recommended.json`` (what ``risknav benchmark
+--calibration DIR`` reads); ``--out FILE.json`` with one ``--preset`` writes that file.
 
 Example (remakes the shipped ``safety_filter/calibrations/paper.json``)::
 
-    risknav calibrate --config paper --n 5000 --alpha 0.05 --seed 0 --out PATH.json
+    risknav calibrate --config paper --preset paper --n 5000 --alpha 0.05 --seed 0 --out PATH.json
 """
 
 from __future__ import annotations
@@ -17,7 +25,8 @@ import time
 from pathlib import Path
 from typing import Any
 
-DEFAULT_OUT = "calibration.json"
+DEFAULT_OUT = "calibration"
+PRESETS = ("paper", "recommended")
 
 
 def _parse_set(items: list[str] | None) -> dict[str, Any]:
@@ -47,7 +56,14 @@ def add_parser(
     p.add_argument("--config", default="paper", help="env preset name or YAML path")
     p.add_argument("--set", action="append", metavar="KEY=VALUE",
                    help="override an env config key (repeatable), e.g. range_noise_scale=0.3")
-    p.add_argument("--n", type=int, default=5000, help="calibration elements")
+    p.add_argument("--preset", choices=(*PRESETS, "all"), default="all",
+                   help="which filter preset to calibrate")
+    p.add_argument("--n", type=int, default=20000,
+                   help="calibration elements (per round for the closed-loop calibration)")
+    p.add_argument("--rounds", type=int, default=4,
+                   help="closed-loop recalibration rounds at most (recommended)")
+    p.add_argument("--stride", type=int, default=10,
+                   help="steps between recorded sightings (recommended)")
     p.add_argument("--n-holdout", type=int, default=None,
                    help="held-out elements (None: as many as --n; 0 skips the check)")
     p.add_argument("--alpha", type=float, default=0.05, help="miscoverage level")
@@ -60,11 +76,11 @@ def add_parser(
                    help="floor on fitted semi-axes, metres (the filter must use the same)")
     p.add_argument("--pose-mode", choices=("uniform", "rollout"), default="uniform",
                    help="robot poses: uniform collision-free, or along go-to-goal rollouts")
-    p.add_argument("--hit-bins", default="1,2,3,5,9",
-                   help="lower edges of hit-count bins for the Mondrian factors (an extension; "
-                        "'' disables); Delta stays the paper's single factor")
+    p.add_argument("--no-groups", action="store_true",
+                   help="paper preset: no per-group factors or coverage (only the single Delta)")
     p.add_argument("--poses-per-scene", type=int, default=1, help="scans per scene (uniform)")
-    p.add_argument("--out", default=DEFAULT_OUT, help="JSON artifact path")
+    p.add_argument("--out", default=DEFAULT_OUT,
+                   help="output folder (one JSON per preset), or a .json path with one --preset")
     p.add_argument("--plot", default=None,
                    help="histogram PNG path (None: the --out path with .png)")
     p.add_argument("--no-plot", action="store_true", help="do not write the histogram")
@@ -73,42 +89,73 @@ def add_parser(
 
 
 def run(args: argparse.Namespace) -> int:
-    """Run the calibration; returns the exit code."""
-    from agents.calibration import calibrate, plot_scores
-
+    """Run the calibration(s); returns the exit code."""
     try:
         overrides = _parse_set(args.set)
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    try:
-        hit_bins = [int(v) for v in args.hit_bins.split(",") if v.strip()] or None
-    except ValueError:
-        print(f"error: --hit-bins expects integers like 1,2,3,5,9, got {args.hit_bins!r}",
-              file=sys.stderr)
+    presets = PRESETS if args.preset == "all" else (args.preset,)
+    out = Path(args.out)
+    if out.suffix == ".json" and len(presets) > 1:
+        print("error: --out FILE.json needs one --preset (paper or recommended); give a folder "
+              "to write both", file=sys.stderr)
         return 2
     config: Any = args.config
     name = str(args.config)
     if overrides:
         config = {"base": args.config, **overrides}
         name = f"{args.config}+" + ",".join(f"{k}={v}" for k, v in overrides.items())
+    for preset in presets:
+        path = out if out.suffix == ".json" else out / f"{preset}.json"
+        runner = _run_paper if preset == "paper" else _run_recommended
+        try:
+            code = runner(args, config, name, path)
+        except ValueError as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return 2
+        if code:
+            return code
+    return 0
+
+
+def _print_groups(cal: Any) -> None:
+    from safety_filter.conformal import GroupSpec
+
+    if cal.groups is None:
+        return
+    spec = GroupSpec.from_dict(cal.groups)
+    h = cal.holdout or {}
+    print("by group (distance robot -> fitted centre x points behind the fit):")
+    for g in range(spec.num_groups):
+        line = (f"  {spec.label(g):<24} Delta = {cal.group_deltas[g]:8.4f}  "
+                f"(n = {cal.group_n[g]}{', fallback' if cal.group_fallback[g] else ''})")
+        cov = (h.get("coverage_by_group") or [None] * spec.num_groups)[g]
+        if cov is not None:
+            one = h["coverage_single_delta_by_group"][g]
+            line += (f"  held-out {cov:.4f} on {h['n_by_group'][g]} (single Delta: {one:.4f})")
+        print(line)
+    if "coverage_groups" in h:
+        print(f"  held-out coverage with per-group factors: {h['coverage_groups']:.4f}")
+
+
+def _run_paper(args: argparse.Namespace, config: Any, name: str, path: Path) -> int:
+    from agents.calibration import calibrate, plot_scores
+    from agents.closed_loop import DEFAULT_GROUPS
+
     start = time.perf_counter()
-    try:
-        cal, cal_set, hold_set = calibrate(
-            config, n=args.n, alpha=args.alpha, seed=args.seed, n_holdout=args.n_holdout,
-            variant=args.variant,
-            confidence_delta=args.confidence_delta if args.variant == "conditional" else None,
-            min_semi_axis=args.min_semi_axis, poses_per_scene=args.poses_per_scene,
-            pose_mode=args.pose_mode, hit_bins=hit_bins, config_name=name,
-            progress=not args.no_progress,
-        )
-    except ValueError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
+    cal, cal_set, hold_set = calibrate(
+        config, n=args.n, alpha=args.alpha, seed=args.seed, n_holdout=args.n_holdout,
+        variant=args.variant,
+        confidence_delta=args.confidence_delta if args.variant == "conditional" else None,
+        min_semi_axis=args.min_semi_axis, poses_per_scene=args.poses_per_scene,
+        pose_mode=args.pose_mode, group_spec=None if args.no_groups else DEFAULT_GROUPS,
+        config_name=name, progress=not args.no_progress,
+    )
     elapsed = time.perf_counter() - start
-    out = cal.save(args.out)
+    written = cal.save(path)
     counts = cal_set.counts
-    print(f"config            {name}")
+    print(f"[paper] config    {name}")
     print(f"elements          n = {cal.n} (mean {counts.mean():.2f} hits, "
           f"{100 * (counts == 1).mean():.1f}% single-hit), seed = {cal.seed}")
     print(f"fit               min_semi_axis = {cal.fit['min_semi_axis']:g} m")
@@ -122,25 +169,45 @@ def run(args: argparse.Namespace) -> int:
         h = cal.holdout
         print(f"held-out coverage {h['coverage']:.4f} on n = {h['n']} "
               f"(nominal {h['nominal']:.3f}, binomial std {h['binomial_std']:.4f})")
-    if cal.hit_bins is not None:
-        edges = [*cal.hit_bins, None]
-        print("by hits (Mondrian extension; the filter uses Delta unless it opts in):")
-        for i, d in enumerate(cal.hit_bin_deltas or []):
-            lo, hi = edges[i], edges[i + 1]
-            span = f"{lo}" if hi == lo + 1 else (f"{lo}+" if hi is None else f"{lo}-{hi - 1}")
-            line = f"  hits {span:>5}: Delta = {d:8.4f}  (n = {cal.hit_bin_n[i]})"
-            if cal.holdout:
-                cov = cal.holdout["coverage_by_hit_bin"][i]
-                one = cal.holdout["coverage_single_delta_by_hit_bin"][i]
-                if cov is not None:
-                    line += f"  held-out coverage {cov:.4f} (single Delta: {one:.4f})"
-            print(line)
-        if cal.holdout:
-            print(f"  held-out coverage, all bins: {cal.holdout['coverage_hit_bins']:.4f}")
-    print(f"wrote             {out}")
+    _print_groups(cal)
+    print(f"wrote             {written}")
     if not args.no_plot:
-        plot = Path(args.plot) if args.plot else out.with_suffix(".png")
+        plot = Path(args.plot) if args.plot else written.with_suffix(".png")
         plot_scores(cal, cal_set, str(plot), hold_set)
         print(f"wrote             {plot}")
+    print(f"time              {elapsed:.1f} s")
+    return 0
+
+
+def _run_recommended(args: argparse.Namespace, config: Any, name: str, path: Path) -> int:
+    from agents.closed_loop import calibrate_closed_loop
+
+    start = time.perf_counter()
+    cal, history = calibrate_closed_loop(
+        config, "recommended", n=args.n, alpha=args.alpha, seed=args.seed,
+        n_holdout=args.n_holdout, stride=args.stride, max_rounds=args.rounds,
+        config_name=name, progress=not args.no_progress,
+    )
+    elapsed = time.perf_counter() - start
+    written = cal.save(path)
+    print(f"[recommended] config {name}: closed-loop calibration, {len(history) - 1} round(s)")
+    for h in history:
+        o = h["outcomes"]
+        print(f"  round {h['round']}: pooled Delta {h['delta']:.4f}, jitter margin "
+              f"{h['jitter_margin']:.4f}, {h['episodes']} episodes (goal {o['goal']}, "
+              f"collision {o['collision']}, timeout {o['timeout']})")
+    if cal.holdout:
+        h = cal.holdout
+        print(f"held-out          {h['n']} elements from {h['episodes']} episodes; coverage with "
+              f"the pooled Delta {h['coverage']:.4f}")
+    _print_groups(cal)
+    if cal.jitter:
+        j = cal.jitter
+        cov = j.get("holdout_coverage")
+        print(f"jitter margin     eps = {cal.jitter_margin:.4f} (n = {j['n']}, level "
+              f"{j['level']:.2f}; held-out coverage "
+              f"{'-' if cov is None else f'{cov:.4f}'}; p90 |change of h| "
+              f"{j['p90_abs_change']:.3f})")
+    print(f"wrote             {written}")
     print(f"time              {elapsed:.1f} s")
     return 0

@@ -28,8 +28,12 @@ def add_filter_arguments(p: argparse.ArgumentParser) -> None:
         "(default: 0.1)",
     )
     p.add_argument(
-        "--calibration", default="paper", help="calibration name or JSON path (default: paper)"
+        "--calibration", default="paper",
+        help="calibration set: a shipped name ('paper': paper.json for the paper's methods, "
+        "paper-recommended.json for recommended), a folder written by 'risknav calibrate' "
+        "(FOLDER/paper.json, FOLDER/recommended.json) or one JSON file (default: paper)",
     )
     p.add_argument(
-        "--delta", type=float, default=None, help="override the calibration's Delta"
+        "--delta", type=float, default=None,
+        help="override the paper methods' Delta (recommended keeps its calibration)",
     )

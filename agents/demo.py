@@ -78,10 +78,10 @@ def record_scene(settings: BenchmarkSettings, seed: int, methods: list[str]) -> 
         if spec.filtered and not spec.volume_cbf:
             probe = CPVolumeCBFFilter(
                 robot_semi_axes=base.robot_semi_axes,
-                inflate=spec.inflate,
                 input_low=-base.control_limits,
                 input_high=base.control_limits,
-                **cal.wrapper_kwargs(),
+                dt=base.config.dt,
+                **{**spec.filter_kwargs(), "volume_cbf": True, **cal.wrapper_kwargs(spec.preset)},
             )
         episodes[method] = run_episode(
             env, get_policy(settings, env), seed, record=True, volume_probe=probe

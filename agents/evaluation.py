@@ -14,10 +14,12 @@ meets a true obstacle), ``success`` is reaching the goal without a collision, ``
 from __future__ import annotations
 
 import math
+import os
 import time
 import warnings
 from collections import Counter
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
@@ -25,6 +27,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 import risk_nav_env  # noqa: F401  (registers RiskNav-v0)
+from safety_filter.filter import SOLVED_AS_POSED
 
 #: The paper's conformal factor (shared/paper, "Simulation Results"), used only when the shipped
 #: calibration cannot be loaded.
@@ -39,26 +42,39 @@ class Method:
         name: command-line name.
         label: name in tables and figures.
         filtered: whether the safety filter is in the loop.
-        inflate: conformal inflation of the fitted obstacles (False: Delta = 1).
-        volume_cbf: the volume-CBF row of the QP.
+        preset: the :data:`~safety_filter.config.FILTER_PRESETS` name the filter starts from.
+        overrides: :class:`~safety_filter.config.FilterConfig` keys changed from the preset.
     """
 
     name: str
     label: str
     filtered: bool = True
-    inflate: bool = True
-    volume_cbf: bool = True
+    preset: str = "paper"
+    overrides: tuple[tuple[str, Any], ...] = ()
+
+    @property
+    def inflate(self) -> bool:
+        """Whether the method applies conformal inflation."""
+        return bool(dict(self.overrides).get("inflate", True))
+
+    @property
+    def volume_cbf(self) -> bool:
+        """Whether the method has the volume-CBF row."""
+        return bool(dict(self.overrides).get("volume_cbf", True))
 
     def filter_kwargs(self) -> dict[str, Any]:
         """Keyword arguments of :class:`~safety_filter.filter.CPVolumeCBFFilter` for the method."""
-        return {"inflate": self.inflate, "volume_cbf": self.volume_cbf}
+        return {"config": self.preset, **dict(self.overrides)}
 
 
-#: The methods of the paper's Table 1, plus the unfiltered policy.
+#: The methods of the paper's Table 1, this package's recommended stack, and no filter.
 METHODS: dict[str, Method] = {
+    "recommended": Method("recommended", "Recommended (this package)", preset="recommended"),
     "proposed": Method("proposed", "Proposed (CP + volume CBF)"),
-    "no-cp": Method("no-cp", "Compared 1 (no CP, Delta = 1)", inflate=False),
-    "no-volume": Method("no-volume", "Compared 2 (no volume CBF)", volume_cbf=False),
+    "no-cp": Method("no-cp", "Compared 1 (no CP, Delta = 1)", overrides=(("inflate", False),)),
+    "no-volume": Method(
+        "no-volume", "Compared 2 (no volume CBF)", overrides=(("volume_cbf", False),)
+    ),
     "unfiltered": Method("unfiltered", "Unfiltered", filtered=False),
 }
 
@@ -79,40 +95,72 @@ def parse_methods(text: str | list[str]) -> list[Method]:
     return [METHODS[n] for n in names]
 
 
-@dataclass(frozen=True)
+def calibration_path(spec: str, preset: str) -> str:
+    """The calibration a filter preset uses from a calibration *set* ``spec``.
+
+    ``spec`` is a folder written by ``risknav calibrate`` (``<folder>/<preset>.json``), a shipped
+    name (``"paper"``: the paper preset uses ``paper``, ``recommended`` uses
+    ``paper-recommended``), or a ``.json`` file, used by every preset (the filter refuses it if
+    its perception settings do not match the preset's).
+    """
+    path = Path(spec)
+    if path.is_dir():
+        return str(path / f"{preset}.json")
+    if spec.endswith(".json") or "/" in spec or os.sep in spec:
+        return spec
+    return spec if preset == "paper" else f"{spec}-{preset}"
+
+
+@dataclass
 class CalibrationChoice:
-    """The conformal factor the filtered methods use, and where it came from.
+    """The conformal calibration of every filtered method, and where it came from.
 
     Attributes:
-        delta: Delta.
-        source: ``"calibration:<name>"`` or ``"paper value (stand-in)"`` or ``"--delta"``.
-        calibration: the loaded :class:`~safety_filter.conformal.Calibration`, or None.
+        spec: the calibration set (see :func:`calibration_path`).
+        delta: the pooled Delta of the paper preset's calibration (or the ``--delta`` override).
+        source: ``"calibration:<spec>"``, ``"paper value (stand-in)"`` or ``"--delta"``.
+        calibration: the paper preset's loaded calibration, or None.
+        override: True when ``delta`` replaces the paper preset's calibration.
     """
 
+    spec: str
     delta: float
     source: str
     calibration: Any = None
+    override: bool = False
+    _loaded: dict[str, Any] = field(default_factory=dict, repr=False)
 
-    def wrapper_kwargs(self) -> dict[str, Any]:
+    def load(self, preset: str) -> Any:
+        """The calibration of ``preset`` from this set (cached)."""
+        if preset == "paper" and self.calibration is not None:
+            return self.calibration
+        if preset not in self._loaded:
+            from safety_filter import load_calibration
+
+            self._loaded[preset] = load_calibration(calibration_path(self.spec, preset))
+        return self._loaded[preset]
+
+    def wrapper_kwargs(self, preset: str = "paper") -> dict[str, Any]:
         """Keyword arguments for :class:`~safety_filter.wrapper.CPVolumeCBFWrapper`."""
-        if self.calibration is not None:
-            return {"calibration": self.calibration}
-        return {"delta": self.delta}
+        if preset == "paper" and (self.override or self.calibration is None):
+            return {"calibration": None, "delta": self.delta}
+        return {"calibration": self.load(preset)}
 
 
 def resolve_calibration(name: str = "paper", delta: float | None = None) -> CalibrationChoice:
-    """Load the calibration ``name`` (a shipped name or a JSON path); ``delta`` overrides it.
+    """Load the calibration set ``name`` (a shipped name, a folder or a JSON path).
 
+    ``delta`` overrides the paper preset's Delta (the recommended preset keeps its own groups).
     Only if the shipped ``"paper"`` calibration is missing (a checkout without it) does this warn
     and use the paper's Delta = 1.346; the choice is recorded in the results. Any other name or
     path that cannot be loaded raises.
     """
     if delta is not None:
-        return CalibrationChoice(float(delta), "--delta")
+        return CalibrationChoice(name, float(delta), "--delta", override=True)
     from safety_filter import load_calibration
 
     try:
-        cal = load_calibration(name)
+        cal = load_calibration(calibration_path(name, "paper"))
     except (FileNotFoundError, OSError, ValueError, KeyError) as exc:
         if name != "paper":
             raise
@@ -120,16 +168,14 @@ def resolve_calibration(name: str = "paper", delta: float | None = None) -> Cali
             f"calibration {name!r} not available ({exc}); using the paper's Delta = {PAPER_DELTA}",
             stacklevel=2,
         )
-        return CalibrationChoice(PAPER_DELTA, "paper value (stand-in)")
-    return CalibrationChoice(float(cal.delta), f"calibration:{name}", cal)
+        return CalibrationChoice(name, PAPER_DELTA, "paper value (stand-in)")
+    return CalibrationChoice(name, float(cal.delta), f"calibration:{name}", cal)
 
 
 def make_env(
     config: Any,
     method: Method | str,
     calibration: CalibrationChoice | None = None,
-    backend: str = "native",
-    fallback: str = "relaxed",
     render_mode: str | None = None,
     **filter_kwargs: Any,
 ) -> gym.Env:
@@ -138,11 +184,10 @@ def make_env(
     Args:
         config: env config (preset name, YAML path, dict or EnvConfig).
         method: a :class:`Method` or its name.
-        calibration: the Delta to use (default: :func:`resolve_calibration`).
-        backend: filter backend (``"native"``, ``"scs"``, ``"clarabel"``).
-        fallback: filter fallback when its QP is infeasible (``"relaxed"`` or ``"brake"``).
+        calibration: the calibration set (default: :func:`resolve_calibration`).
         render_mode: passed to ``gym.make``.
-        **filter_kwargs: more :class:`~safety_filter.filter.CPVolumeCBFFilter` arguments.
+        **filter_kwargs: more :class:`~safety_filter.filter.CPVolumeCBFFilter` arguments
+            (FilterConfig keys such as ``backend``, ``fallback``, ``qp_weight``).
     """
     if isinstance(method, str):
         method = METHODS[method]
@@ -152,8 +197,8 @@ def make_env(
     from safety_filter import CPVolumeCBFWrapper
 
     cal = calibration or resolve_calibration()
-    kwargs = {**cal.wrapper_kwargs(), **method.filter_kwargs(), **filter_kwargs}
-    return CPVolumeCBFWrapper(env, backend=backend, fallback=fallback, **kwargs)
+    kwargs = {**method.filter_kwargs(), **cal.wrapper_kwargs(method.preset), **filter_kwargs}
+    return CPVolumeCBFWrapper(env, **kwargs)
 
 
 def find_filter(env: gym.Env) -> Any:
@@ -183,6 +228,7 @@ class EpisodeResult:
         fallback_steps: steps whose filter status was not ``optimal``.
         fallback_h_negative: fallback steps at which some collision CBF was already negative
             (the fitted, inflated obstacle reached into the gamma_0 margin between two steps).
+        deadlock_activations: deadlocks the filter detected (and escaped) in the episode.
         status_counts: filter status -> number of steps.
         h_min: smallest collision-CBF value the filter saw (inflated obstacles; inf if none).
         trajectory: (steps + 1, 3) robot states when recorded, else None.
@@ -201,6 +247,7 @@ class EpisodeResult:
     filter_s: float
     fallback_steps: int
     fallback_h_negative: int = 0
+    deadlock_activations: int = 0
     status_counts: dict[str, int] = field(default_factory=dict)
     h_min: float = math.inf
     trajectory: NDArray[np.float64] | None = None
@@ -221,6 +268,7 @@ class EpisodeResult:
             "filter_s": round(self.filter_s, 6),
             "fallback_steps": self.fallback_steps,
             "fallback_h_negative": self.fallback_h_negative,
+            "deadlock_activations": self.deadlock_activations,
             "status_counts": dict(self.status_counts),
             "h_min": None if math.isinf(self.h_min) else round(self.h_min, 6),
         }
@@ -258,7 +306,7 @@ def run_episode(
     counts: Counter[str] = Counter()
     state = None
     episode_start = np.ones((1,), dtype=bool)
-    total, steps, h_min, fb_neg = 0.0, 0, math.inf, 0
+    total, steps, h_min, fb_neg, deadlocks = 0.0, 0, math.inf, 0, 0
     collision = success = truncated_end = False
     collision_point = None
     while True:
@@ -277,9 +325,10 @@ def run_episode(
         report = info.get("safety_filter")
         if report is not None:
             counts[report["status"]] += 1
-            if report["status"] != "optimal" and report["h_min"] < 0:
+            if report["fallback"] and report["h_min"] < 0:
                 fb_neg += 1
             h_min = min(h_min, float(report["h_min"]))
+            deadlocks = int(report.get("deadlock_activations", 0))
             if statuses is not None:
                 statuses.append(report["status"])
             if volume_probe is None and volumes is not None:
@@ -295,7 +344,7 @@ def run_episode(
             break
     runtime = time.perf_counter() - start
     filter_s = (sf.timings["total"] - filter_before) if sf is not None else 0.0
-    fallback_steps = sum(n for s, n in counts.items() if s != "optimal")
+    fallback_steps = sum(n for s, n in counts.items() if s not in SOLVED_AS_POSED)
     return EpisodeResult(
         seed=int(seed),
         success=success,
@@ -307,6 +356,7 @@ def run_episode(
         filter_s=filter_s,
         fallback_steps=fallback_steps,
         fallback_h_negative=fb_neg,
+        deadlock_activations=deadlocks,
         status_counts=dict(counts),
         h_min=h_min,
         trajectory=np.array(traj) if traj is not None else None,
@@ -359,6 +409,7 @@ def summarize(episodes: list[EpisodeResult]) -> dict[str, Any]:
             sum(e.fallback_h_negative for e in episodes) / fb_steps if fb_steps else None
         ),
         "status_counts": dict(sorted(statuses.items())),
+        "deadlock_activations_per_trial": sum(e.deadlock_activations for e in episodes) / n,
         "mean_steps": steps / n,
         "mean_steps_success": (sum(succ_steps) / len(succ_steps)) if succ_steps else None,
         "mean_return": sum(e.episode_return for e in episodes) / n,

@@ -130,7 +130,7 @@ def measure_latency(
         inputs_all = make_inputs(n, max(samples, cvxpy_samples) + 10, seed)
         for backend in backends:
             k = samples if backend == "native" else cvxpy_samples
-            filt = CPVolumeCBFFilter(backend=backend, **cal.wrapper_kwargs())
+            filt = CPVolumeCBFFilter(config="paper", backend=backend, **cal.wrapper_kwargs())
             stats = time_filter(filt, inputs_all[: k + 10], warmup=10)
             rows.append({"obstacles": n, "backend": backend, **stats})
             bar.update()

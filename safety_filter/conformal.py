@@ -16,10 +16,23 @@ set, the coverage of ``s_(k)`` is ``Beta(k, n + 1 - k)`` distributed; the smalle
 ``confidence_delta``-quantile is ``>= 1 - alpha`` makes the coverage ``>= 1 - alpha`` with
 probability ``>= 1 - confidence_delta`` over the draw of the calibration set.
 
-An extension, not in the paper (group-conditional, "Mondrian" conformal prediction): one factor
-per bin of the number of hits (:func:`mondrian_quantiles`, :meth:`Calibration.delta_for_hits`).
-With a sparse lidar the single factor is set by the far obstacles that show one or two hits, and
-over-inflates the near ones that matter; per-bin factors cover every bin at ``1 - alpha``.
+An extension, not in the paper: group-conditional ("Mondrian") conformal prediction (Vovk 2012;
+shared/MATH.md section 8). A :class:`GroupSpec`, fixed before looking at any outcome, puts each
+element in a group computed from the fit alone: the bin of the distance from the robot centre to
+the *fitted* obstacle centre (:func:`center_distances`), optionally crossed with the bin of the
+number of hits. :func:`mondrian_calibration` takes one conformal quantile per group,
+``Delta_g = s_(k_g)`` among the ``n_g`` scores of group ``g``. Elements of one group are
+exchangeable among themselves (the grouping depends on the fit, never on the true points), so
+
+    ``Prob(covered | group g) >= 1 - alpha`` for every group ``g`` that is not a fallback,
+
+and the marginal coverage follows. A single factor cannot do this: with a sparse lidar it is set
+by the far obstacles with few, noisy hits, under-covers them anyway and over-inflates the near
+ones that matter. A group whose quantile is undefined (``n_g`` too small for ``alpha``, or empty)
+gets a conservative *fallback* factor, the largest of the pooled ``Delta``, every defined group's
+``Delta_g`` and the group's own largest score, and is flagged; no guarantee is claimed for it.
+:meth:`Calibration.delta_for` gives each fitted obstacle its factor; :func:`group_coverage`
+measures held-out coverage per group.
 
 :class:`Calibration` is the artifact (JSON): ``Delta`` with everything needed to reproduce it and
 to use it consistently (the fit settings, the env config). ``load_calibration("paper")`` loads the
@@ -44,7 +57,15 @@ from safety_filter.geometry import Ellipse, FloatArray
 #: Variants of :func:`conformal_quantile`.
 VARIANTS = ("marginal", "conditional")
 #: Version of the JSON layout written by :meth:`Calibration.save`.
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
+# Version 1 stored a hit-count-only Mondrian extension; :meth:`Calibration.from_dict` converts it.
+_V1_HIT_KEYS = ("hit_bins", "hit_bin_deltas", "hit_bin_n")
+_V1_HOLDOUT_KEYS = {
+    "coverage_hit_bins": "coverage_groups",
+    "coverage_by_hit_bin": "coverage_by_group",
+    "n_by_hit_bin": "n_by_group",
+    "coverage_single_delta_by_hit_bin": "coverage_single_delta_by_group",
+}
 # ceil() of a product that should be an integer must not round up because of float error.
 _CEIL_SLACK = 1e-9
 
@@ -212,73 +233,320 @@ def empirical_coverage(scores: ArrayLike, delta: float) -> float:
     return float(np.mean(s <= float(delta)))
 
 
-def hit_bin_index(counts: ArrayLike, edges: ArrayLike) -> NDArray[np.int64]:
-    """Bin of each hit count: bin ``b`` holds ``edges[b] <= count < edges[b + 1]`` (last: open).
+def center_distances(robot_position: ArrayLike, centers: ArrayLike) -> FloatArray:
+    """Distance (metres) from the robot centre to each fitted obstacle centre.
+
+    The grouping variable of :class:`GroupSpec`; calibration and filter must both use this one.
 
     Args:
-        counts: number of hits of each element (``>= 1``).
-        edges: ascending lower edges, ``edges[0] == 1``.
+        robot_position: the robot centre ``(x, y)`` or pose ``(x, y, theta)`` (extra entries are
+            ignored), or one per obstacle, ``(N, 2)`` or ``(N, 3)`` (e.g. ``CalibrationSet.pose``).
+        centers: ``(N, 2)`` fitted centres (``FittedEllipses.centers``).
 
     Returns:
-        ``(N,)`` bin indices.
+        ``(N,)`` distances.
     """
-    e = np.asarray(edges, dtype=np.int64)
-    return np.searchsorted(e, np.asarray(counts, dtype=np.int64), side="right") - 1
+    r = np.asarray(robot_position, dtype=np.float64)
+    c = np.asarray(centers, dtype=np.float64).reshape(-1, 2)
+    if r.ndim == 1 and r.shape[0] >= 2:
+        r = r[:2]
+    elif r.ndim == 2 and r.shape[0] == c.shape[0] and r.shape[1] >= 2:
+        r = r[:, :2]
+    else:
+        raise ValueError(
+            f"robot_position must be (2,), (3,) or (N, 2|3) with N = {c.shape[0]}, got {r.shape}"
+        )
+    return np.linalg.norm(c - r, axis=1)
 
 
-def _check_edges(edges: ArrayLike) -> NDArray[np.int64]:
-    e = np.asarray(edges, dtype=np.int64).reshape(-1)
-    if e.size == 0 or e[0] != 1 or np.any(np.diff(e) <= 0):
-        raise ValueError(f"hit_bins must be ascending integers starting at 1, got {edges!r}")
-    return e
+def _bin_span(edges: tuple[float, ...] | tuple[int, ...], b: int, integer: bool) -> str:
+    lo = edges[b]
+    if b + 1 == len(edges):
+        return f"{lo:g}+"
+    hi = edges[b + 1]
+    if integer:  # counts are integers: show the closed range lo..hi-1
+        return f"{lo}" if hi - 1 == lo else f"{lo}-{hi - 1}"
+    return f"{lo:g}-{hi:g}"
 
 
-def mondrian_quantiles(
+@dataclass(frozen=True)
+class GroupSpec:
+    """A Mondrian grouping of fitted obstacles: distance bins, optionally crossed with hit bins.
+
+    Bin ``b`` of an edge list holds ``edges[b] <= value < edges[b + 1]``; the last bin is open.
+    Group ``g = distance_bin * len(hit_edges) + hit_bin``. The grouping uses only what the filter
+    knows at run time (the fit), so it can be fixed before any outcome is seen.
+
+    Attributes:
+        distance_edges: ascending lower edges (metres) of the bins of the distance from the robot
+            centre to the fitted obstacle centre, starting at ``0.0``, e.g. ``(0.0, 2.0, 3.0)``.
+        hit_edges: ascending integer lower edges of hit-count bins, starting at ``1``; the
+            default ``(1,)`` does not split by hits.
+    """
+
+    distance_edges: tuple[float, ...] = (0.0,)
+    hit_edges: tuple[int, ...] = (1,)
+
+    def __post_init__(self) -> None:
+        try:
+            d = tuple(float(v) for v in np.asarray(self.distance_edges, dtype=np.float64).ravel())
+        except (TypeError, ValueError):
+            raise ValueError(
+                f"distance_edges must be a sequence of numbers, got {self.distance_edges!r}"
+            ) from None
+        if (
+            len(d) == 0 or d[0] != 0.0 or not all(math.isfinite(v) for v in d)
+            or np.any(np.diff(d) <= 0.0)
+        ):
+            raise ValueError(
+                f"distance_edges must be finite, strictly ascending and start at 0.0, "
+                f"got {self.distance_edges!r}"
+            )
+        try:
+            raw = np.asarray(self.hit_edges, dtype=np.float64).ravel()
+        except (TypeError, ValueError):
+            raise ValueError(
+                f"hit_edges must be a sequence of integers, got {self.hit_edges!r}"
+            ) from None
+        if (
+            raw.size == 0 or not np.all(np.isfinite(raw)) or np.any(raw != np.round(raw))
+            or raw[0] != 1 or np.any(np.diff(raw) <= 0)
+        ):
+            raise ValueError(
+                f"hit_edges must be strictly ascending integers starting at 1, "
+                f"got {self.hit_edges!r}"
+            )
+        object.__setattr__(self, "distance_edges", d)
+        object.__setattr__(self, "hit_edges", tuple(int(v) for v in raw))
+
+    @property
+    def num_groups(self) -> int:
+        """Number of groups, ``len(distance_edges) * len(hit_edges)``."""
+        return len(self.distance_edges) * len(self.hit_edges)
+
+    def index(self, distances: ArrayLike, counts: ArrayLike) -> NDArray[np.int64]:
+        """Group of each fitted obstacle.
+
+        Args:
+            distances: ``(N,)`` robot-centre to fitted-centre distances (metres, ``>= 0``; see
+                :func:`center_distances`).
+            counts: ``(N,)`` hits of each fitted obstacle (``>= 1``; ``FittedEllipses.counts``).
+
+        Returns:
+            ``(N,)`` group indices in ``0..num_groups - 1``.
+
+        Raises:
+            ValueError: if the lengths differ, a distance is negative or not finite, or a count is
+                below 1.
+        """
+        d = np.asarray(distances, dtype=np.float64).reshape(-1)
+        c = np.asarray(counts, dtype=np.float64).reshape(-1)
+        if d.shape != c.shape:
+            raise ValueError(
+                f"distances and counts must have the same length, got {d.size} and {c.size}"
+            )
+        if not np.all(np.isfinite(d)) or np.any(d < 0.0):
+            raise ValueError("distances must be finite and >= 0")
+        if not np.all(np.isfinite(c)) or np.any(c < 1):
+            raise ValueError("counts must be >= 1")
+        db = np.searchsorted(np.asarray(self.distance_edges), d, side="right") - 1
+        hb = np.searchsorted(np.asarray(self.hit_edges, dtype=np.float64), c, side="right") - 1
+        return (db * len(self.hit_edges) + hb).astype(np.int64)
+
+    def label(self, g: int) -> str:
+        """Readable name of group ``g``, e.g. ``"d 2-3 m, hits 5+"``.
+
+        The distance part is left out when there is one distance bin, the hit part when there is
+        one hit bin (``"all"`` when both are).
+        """
+        g = int(g)
+        if not 0 <= g < self.num_groups:
+            raise ValueError(f"group index must be in 0..{self.num_groups - 1}, got {g}")
+        db, hb = divmod(g, len(self.hit_edges))
+        parts = []
+        if len(self.distance_edges) > 1:
+            parts.append(f"d {_bin_span(self.distance_edges, db, False)} m")
+        if len(self.hit_edges) > 1:
+            parts.append(f"hits {_bin_span(self.hit_edges, hb, True)}")
+        return ", ".join(parts) or "all"
+
+    def labels(self) -> list[str]:
+        """:meth:`label` of every group, in group order."""
+        return [self.label(g) for g in range(self.num_groups)]
+
+    def to_dict(self) -> dict[str, list[float] | list[int]]:
+        """A JSON-ready dict (lists)."""
+        return {"distance_edges": list(self.distance_edges), "hit_edges": list(self.hit_edges)}
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> GroupSpec:
+        """Build from :meth:`to_dict` output; unknown keys raise an error naming them."""
+        if not isinstance(data, dict):
+            raise ValueError(f"groups must be a dict, got {type(data).__name__}")
+        unknown = set(data) - {"distance_edges", "hit_edges"}
+        if unknown:
+            raise ValueError(
+                f"unknown groups key(s) {sorted(unknown)}; known: ['distance_edges', 'hit_edges']"
+            )
+        return cls(
+            distance_edges=tuple(data.get("distance_edges", (0.0,))),
+            hit_edges=tuple(data.get("hit_edges", (1,))),
+        )
+
+
+@dataclass(frozen=True, eq=False)
+class GroupDeltas:
+    """Per-group conformal factors from :func:`mondrian_calibration` (arrays are read-only).
+
+    Attributes:
+        deltas: ``(G,)`` factor of each group; a fallback group's is the conservative one.
+        n: ``(G,)`` calibration elements per group.
+        fallback: ``(G,)`` True where the group's quantile is undefined (too few elements for
+            ``alpha``, or none) and the fallback factor is used; no guarantee holds there.
+        pooled_delta: the single factor of all scores (the paper's ``Delta``).
+    """
+
+    deltas: FloatArray
+    n: NDArray[np.int64]
+    fallback: NDArray[np.bool_]
+    pooled_delta: float
+
+
+def _check_group_inputs(
+    scores: ArrayLike, distances: ArrayLike, counts: ArrayLike, spec: GroupSpec
+) -> tuple[FloatArray, NDArray[np.int64]]:
+    if not isinstance(spec, GroupSpec):
+        raise ValueError(f"spec must be a GroupSpec, got {type(spec).__name__}")
+    s = _check_scores(scores)
+    d = np.asarray(distances, dtype=np.float64).reshape(-1)
+    c = np.asarray(counts).reshape(-1)
+    if d.shape != s.shape or c.shape != s.shape:
+        raise ValueError(
+            f"scores, distances and counts must have the same length, got {s.size}, {d.size} "
+            f"and {c.size}"
+        )
+    return s, spec.index(d, c)
+
+
+def mondrian_calibration(
     scores: ArrayLike,
+    distances: ArrayLike,
     counts: ArrayLike,
-    edges: ArrayLike,
+    spec: GroupSpec,
     alpha: float,
     variant: str = "marginal",
     confidence_delta: float | None = None,
-) -> tuple[list[float], list[int]]:
-    """Group-conditional (Mondrian) conformal quantiles, the groups being hit-count bins.
+) -> GroupDeltas:
+    """Group-conditional (Mondrian) conformal factors, one per group of ``spec``.
 
-    Within each bin the elements are exchangeable, so ``Delta_b`` covers a new element of bin
-    ``b`` with probability ``>= 1 - alpha``, and hence any new element. Far obstacles (one or
-    two hits) get a large factor, near ones (many hits) a small one, instead of one factor that
-    the sparse fits dominate.
+    ``Delta_g`` is :func:`conformal_quantile` of the scores of group ``g``. The elements of one
+    group are exchangeable (the group is a function of the fit, fixed in advance), hence
+    ``Prob(covered | group g) >= 1 - alpha`` for a new element of every non-fallback group (for
+    ``"conditional"``: with probability ``>= 1 - confidence_delta`` over the calibration set, for
+    each group separately; a union bound over the groups gives all at once).
+
+    Fallback rule (a group with too few elements for ``alpha``, or none; it never raises):
+    ``Delta_g = max(pooled Delta, every defined group's Delta, the group's own largest score)``
+    and ``fallback[g] = True``. This is at least every factor the data supports elsewhere and
+    covers every calibration element of the group, but it carries no finite-sample guarantee
+    (none exists for so few elements): collect more data or merge bins if it matters.
 
     Args:
-        scores: ``(n,)`` scores.
+        scores: ``(n,)`` nonconformity scores.
+        distances: ``(n,)`` robot-centre to fitted-centre distance of each element (metres).
         counts: ``(n,)`` hits of each element.
-        edges: bin lower edges (see :func:`hit_bin_index`).
+        spec: the grouping.
         alpha: miscoverage level.
         variant: as in :func:`conformal_quantile`.
         confidence_delta: as in :func:`conformal_quantile`.
 
     Returns:
-        ``(deltas, sizes)``, one entry per bin.
+        The :class:`GroupDeltas`.
 
     Raises:
-        ValueError: when a bin holds too few elements for ``alpha`` (the message names it).
+        ValueError: bad arguments, or too few scores in all for ``alpha`` (the pooled quantile
+            is undefined; the message says how many are needed).
     """
-    s = _check_scores(scores)
-    e = _check_edges(edges)
-    b = hit_bin_index(counts, e)
-    if b.shape != s.shape or np.any(b < 0):
-        raise ValueError("counts must match scores and be >= 1")
-    deltas, sizes = [], []
-    for i in range(e.size):
-        sb = s[b == i]
-        hi = "inf" if i + 1 == e.size else str(e[i + 1])
-        if sb.size == 0:
-            raise ValueError(f"hit bin [{e[i]}, {hi}) is empty; use fewer hit bins")
+    s, gi = _check_group_inputs(scores, distances, counts, spec)
+    try:
+        pooled = conformal_quantile(s, alpha, variant, confidence_delta)
+    except ValueError as exc:
+        raise ValueError(f"pooled calibration set of {s.size} elements: {exc}") from None
+    num = spec.num_groups
+    deltas = np.full(num, np.nan)
+    sizes = np.bincount(gi, minlength=num).astype(np.int64)
+    fallback = np.zeros(num, dtype=bool)
+    for g in range(num):
+        sg = s[gi == g]
+        if sg.size == 0:
+            fallback[g] = True
+            continue
         try:
-            deltas.append(conformal_quantile(sb, alpha, variant, confidence_delta))
-        except ValueError as exc:
-            raise ValueError(f"hit bin [{e[i]}, {hi}) with {sb.size} elements: {exc}") from None
-        sizes.append(int(sb.size))
-    return deltas, sizes
+            conformal_rank(sg.size, alpha, variant, confidence_delta)
+        except ValueError:
+            fallback[g] = True
+            continue
+        deltas[g] = conformal_quantile(sg, alpha, variant, confidence_delta)
+    if fallback.any():
+        floor = max(pooled, float(np.max(deltas[~fallback], initial=pooled)))
+        for g in np.flatnonzero(fallback):
+            deltas[g] = max(floor, float(np.max(s[gi == g], initial=floor)))
+    for arr in (deltas, sizes, fallback):
+        arr.setflags(write=False)
+    return GroupDeltas(deltas=deltas, n=sizes, fallback=fallback, pooled_delta=pooled)
+
+
+def group_coverage(
+    scores: ArrayLike, distances: ArrayLike, counts: ArrayLike, cal: Calibration
+) -> dict[str, Any]:
+    """Held-out coverage per group of a grouped calibration (fills ``Calibration.holdout``).
+
+    Args:
+        scores: ``(n,)`` scores of held-out elements (drawn independently of the calibration).
+        distances: ``(n,)`` their robot-centre to fitted-centre distances.
+        counts: ``(n,)`` their hits.
+        cal: a calibration with groups.
+
+    Returns:
+        A JSON-ready dict: ``n``; ``coverage`` (the single ``delta``); ``coverage_groups`` (each
+        element with its group's factor, :meth:`Calibration.delta_for`); per group, in group order,
+        ``group_labels``, ``n_by_group``, ``coverage_by_group`` (group factor),
+        ``coverage_single_delta_by_group`` (the single ``delta``, for comparison),
+        ``binomial_std_by_group`` (``sqrt(alpha (1 - alpha) / n_g)``) and ``group_fallback``;
+        per-group entries are ``None`` for a group with no held-out element.
+
+    Raises:
+        ValueError: if ``cal`` has no groups, or the arrays do not match.
+    """
+    spec = cal.group_spec
+    if spec is None or cal.group_deltas is None:
+        raise ValueError("group_coverage needs a calibration with groups")
+    s, gi = _check_group_inputs(scores, distances, counts, spec)
+    per = np.asarray(cal.group_deltas, dtype=np.float64)[gi]
+    a = cal.alpha
+    by_group, single, sizes, stds = [], [], [], []
+    for g in range(spec.num_groups):
+        sg = s[gi == g]
+        sizes.append(int(sg.size))
+        if sg.size == 0:
+            by_group.append(None)
+            single.append(None)
+            stds.append(None)
+            continue
+        by_group.append(float(np.mean(sg <= cal.group_deltas[g])))
+        single.append(float(np.mean(sg <= cal.delta)))
+        stds.append(math.sqrt(a * (1.0 - a) / sg.size))
+    return {
+        "n": int(s.size),
+        "coverage": float(np.mean(s <= cal.delta)),
+        "coverage_groups": float(np.mean(s <= per)),
+        "group_labels": spec.labels(),
+        "n_by_group": sizes,
+        "coverage_by_group": by_group,
+        "coverage_single_delta_by_group": single,
+        "binomial_std_by_group": stds,
+        "group_fallback": list(cal.group_fallback or [False] * spec.num_groups),
+    }
 
 
 @dataclass
@@ -300,11 +568,18 @@ class Calibration:
         sampling: how elements were drawn (scenes, poses, ...), for the record.
         holdout: coverage measured on a fresh held-out set (``n``, ``seed``, ``coverage``, ...).
         score_summary: a few quantiles of the calibration scores.
-        hit_bins: optional Mondrian extension (not in the paper): lower edges of hit-count bins.
-        hit_bin_deltas: the conformal factor of each bin (:func:`mondrian_quantiles`); use
-            :meth:`delta_for_hits`. ``delta`` stays the paper's single factor.
-        hit_bin_n: calibration elements per bin.
-        format_version: JSON layout version.
+        groups: optional Mondrian extension (not in the paper): the :class:`GroupSpec` as a dict
+            (:meth:`GroupSpec.to_dict`). ``delta`` stays the pooled (paper's) single factor.
+        group_deltas: the factor of each group (:func:`mondrian_calibration`); use
+            :meth:`delta_for`.
+        group_n: calibration elements per group (``None`` if unknown).
+        group_fallback: per group, whether its factor is the conservative fallback (too few
+            elements for ``alpha``); no coverage guarantee holds there. Defaults to all False.
+        jitter_margin: conformal bound eps on the one-step drop of a near obstacle's h below its
+            linear prediction (the filter's jitter-robust rows); ``None`` if not calibrated.
+        jitter: how ``jitter_margin`` was made (level, n, held-out coverage, ...).
+        format_version: JSON layout version (a loaded version-1 file is converted to the current
+            layout and reports the current version).
     """
 
     delta: float
@@ -320,12 +595,21 @@ class Calibration:
     sampling: dict[str, Any] = field(default_factory=dict)
     holdout: dict[str, Any] | None = None
     score_summary: dict[str, float] = field(default_factory=dict)
-    hit_bins: list[int] | None = None
-    hit_bin_deltas: list[float] | None = None
-    hit_bin_n: list[int] | None = None
+    groups: dict[str, Any] | None = None
+    group_deltas: list[float] | None = None
+    group_n: list[int] | None = None
+    group_fallback: list[bool] | None = None
+    jitter_margin: float | None = None
+    jitter: dict[str, Any] | None = None
     format_version: int = FORMAT_VERSION
 
     def __post_init__(self) -> None:
+        if self.jitter_margin is not None:
+            self.jitter_margin = float(self.jitter_margin)
+            if not (math.isfinite(self.jitter_margin) and self.jitter_margin >= 0.0):
+                raise ValueError(
+                    f"jitter_margin must be finite and >= 0, got {self.jitter_margin!r}"
+                )
         self.delta = float(self.delta)
         if not (math.isfinite(self.delta) and self.delta >= 1.0):
             raise ValueError(f"delta must be finite and >= 1, got {self.delta!r}")
@@ -337,20 +621,41 @@ class Calibration:
             raise ValueError(f"variant must be one of {VARIANTS}, got {self.variant!r}")
         if self.variant == "conditional" and self.confidence_delta is None:
             raise ValueError("variant 'conditional' needs confidence_delta")
-        if (self.hit_bins is None) != (self.hit_bin_deltas is None) or (
-            self.hit_bins is not None and len(self.hit_bins) != len(self.hit_bin_deltas or [])
-        ):
-            raise ValueError("hit_bins and hit_bin_deltas must be given together, same length")
-        if self.hit_bins is not None:
-            self.hit_bins = [int(v) for v in _check_edges(self.hit_bins)]
-            self.hit_bin_deltas = [float(v) for v in self.hit_bin_deltas or []]
-            if not all(math.isfinite(v) and v >= 1.0 for v in self.hit_bin_deltas):
-                raise ValueError(f"hit_bin_deltas must be >= 1, got {self.hit_bin_deltas}")
+        self._check_groups()
         if int(self.format_version) > FORMAT_VERSION:
             raise ValueError(
                 f"calibration format_version {self.format_version} is newer than this code "
                 f"({FORMAT_VERSION})"
             )
+
+    def _check_groups(self) -> None:
+        if self.groups is None:
+            if any(v is not None for v in (self.group_deltas, self.group_n, self.group_fallback)):
+                raise ValueError("group_deltas, group_n and group_fallback need groups")
+            return
+        if isinstance(self.groups, GroupSpec):
+            self.groups = self.groups.to_dict()
+        spec = GroupSpec.from_dict(self.groups)
+        self.groups = spec.to_dict()
+        num = spec.num_groups
+        if self.group_deltas is None or len(self.group_deltas) != num:
+            raise ValueError(
+                f"group_deltas must give one factor per group ({num}), got {self.group_deltas!r}"
+            )
+        self.group_deltas = [float(v) for v in self.group_deltas]
+        if not all(math.isfinite(v) and v >= 1.0 for v in self.group_deltas):
+            raise ValueError(f"group_deltas must be finite and >= 1, got {self.group_deltas}")
+        if self.group_n is not None:
+            if len(self.group_n) != num or any(int(v) < 0 for v in self.group_n):
+                raise ValueError(f"group_n must give {num} counts >= 0, got {self.group_n!r}")
+            self.group_n = [int(v) for v in self.group_n]
+        if self.group_fallback is None:
+            self.group_fallback = [False] * num
+        if len(self.group_fallback) != num:
+            raise ValueError(
+                f"group_fallback must give one flag per group ({num}), got {self.group_fallback!r}"
+            )
+        self.group_fallback = [bool(v) for v in self.group_fallback]
 
     @classmethod
     def from_scores(
@@ -359,6 +664,10 @@ class Calibration:
         alpha: float,
         variant: str = "marginal",
         confidence_delta: float | None = None,
+        *,
+        group_spec: GroupSpec | None = None,
+        distances: ArrayLike | None = None,
+        counts: ArrayLike | None = None,
         **metadata: Any,
     ) -> Calibration:
         """Calibrate from scores: ``delta = conformal_quantile(scores, alpha, ...)``.
@@ -368,6 +677,10 @@ class Calibration:
             alpha: miscoverage level.
             variant: as in :func:`conformal_quantile`.
             confidence_delta: as in :func:`conformal_quantile`.
+            group_spec: optional Mondrian grouping; then ``distances`` and ``counts`` are needed
+                and the group fields come from :func:`mondrian_calibration`.
+            distances: ``(n,)`` robot-centre to fitted-centre distances (with ``group_spec``).
+            counts: ``(n,)`` hits per element (with ``group_spec``).
             **metadata: further fields (``seed``, ``env_config``, ``fit``, ...).
 
         Returns:
@@ -376,6 +689,16 @@ class Calibration:
         s = _check_scores(scores)
         k = conformal_rank(s.shape[0], alpha, variant, confidence_delta)
         delta = float(np.partition(s, k - 1)[k - 1])
+        if group_spec is not None:
+            if distances is None or counts is None:
+                raise ValueError("group_spec needs distances and counts")
+            gd = mondrian_calibration(
+                s, distances, counts, group_spec, alpha, variant, confidence_delta
+            )
+            metadata.update(
+                groups=group_spec.to_dict(), group_deltas=gd.deltas.tolist(),
+                group_n=gd.n.tolist(), group_fallback=gd.fallback.tolist(),
+            )
         qs = (0.5, 0.9, 0.95, 0.99)
         summary = {"min": float(s.min()), "max": float(s.max()), "mean": float(s.mean())}
         summary.update({f"q{round(100 * q)}": float(np.quantile(s, q)) for q in qs})
@@ -393,22 +716,38 @@ class Calibration:
 
         return float(self.fit.get("min_semi_axis", DEFAULT_MIN_SEMI_AXIS))
 
-    def delta_for_hits(self, counts: ArrayLike, mondrian: bool = True) -> FloatArray:
-        """Inflation factor per fitted obstacle from its number of hits.
+    @property
+    def group_spec(self) -> GroupSpec | None:
+        """The :class:`GroupSpec` of :attr:`groups` (``None`` without groups)."""
+        return None if self.groups is None else GroupSpec.from_dict(self.groups)
+
+    def delta_for(
+        self, distances: ArrayLike, counts: ArrayLike, mondrian: bool = True
+    ) -> FloatArray:
+        """Inflation factor of each fitted obstacle.
 
         Args:
-            counts: hits of each fitted obstacle (``FittedEllipses.counts``).
-            mondrian: use the hit-bin factors when the calibration has them; otherwise (or if
-                False) every obstacle gets the single ``delta``.
+            distances: ``(N,)`` robot-centre to fitted-centre distances (:func:`center_distances`).
+            counts: ``(N,)`` hits of each fitted obstacle (``FittedEllipses.counts``, ``>= 1``).
+            mondrian: use the group factors when the calibration has them; otherwise (or if
+                False) every obstacle gets the pooled ``delta``.
 
         Returns:
             ``(N,)`` factors; divide each fitted shape by its factor.
+
+        Raises:
+            ValueError: as :meth:`GroupSpec.index` (lengths differ, bad distance or count).
         """
-        c = np.asarray(counts, dtype=np.int64).reshape(-1)
-        if not mondrian or self.hit_bins is None or self.hit_bin_deltas is None:
-            return np.full(c.shape, self.delta)
-        b = hit_bin_index(np.maximum(c, 1), self.hit_bins)
-        return np.asarray(self.hit_bin_deltas, dtype=np.float64)[b]
+        d = np.asarray(distances, dtype=np.float64).reshape(-1)
+        c = np.asarray(counts).reshape(-1)
+        spec = self.group_spec if mondrian else None
+        if spec is None or self.group_deltas is None:
+            if d.shape != c.shape:
+                raise ValueError(
+                    f"distances and counts must have the same length, got {d.size} and {c.size}"
+                )
+            return np.full(d.shape, self.delta)
+        return np.asarray(self.group_deltas, dtype=np.float64)[spec.index(d, c)]
 
     def inflate(self, ellipse: Ellipse) -> Ellipse:
         """The inflated obstacle ``{p : F_hat(p) <= delta}``."""
@@ -420,7 +759,18 @@ class Calibration:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> Calibration:
-        """Build from :meth:`to_dict` output; unknown keys raise an error naming them."""
+        """Build from :meth:`to_dict` output; unknown keys raise an error naming them.
+
+        A version-1 dict (``format_version`` 1) may hold the old hit-count bins ``hit_bins``,
+        ``hit_bin_deltas``, ``hit_bin_n``: they become ``groups`` with one distance bin,
+        ``distance_edges = (0.0,)``, and ``hit_edges = hit_bins`` (no fallback groups), and the
+        old per-bin ``holdout`` keys are renamed to the per-group ones of :func:`group_coverage`
+        (``coverage_by_hit_bin`` -> ``coverage_by_group``, ...). Any older version is returned
+        with the current ``format_version``.
+        """
+        data = dict(data)
+        if int(data.get("format_version", 1)) < 2:
+            data = _upgrade_v1(data)
         known = set(cls.__dataclass_fields__)
         unknown = set(data) - known
         if unknown:
@@ -452,6 +802,24 @@ class Calibration:
         if not isinstance(data, dict):
             raise ValueError(f"calibration file {str(p)!r} must hold a JSON object")
         return cls.from_dict(data)
+
+
+def _upgrade_v1(data: dict[str, Any]) -> dict[str, Any]:
+    """Convert a version-1 calibration dict with hit-count bins to the current layout."""
+    bins, deltas, sizes = (data.pop(k, None) for k in _V1_HIT_KEYS)
+    if bins is not None:
+        if deltas is None:
+            raise ValueError("version-1 calibration has hit_bins but no hit_bin_deltas")
+        data["groups"] = GroupSpec((0.0,), tuple(bins)).to_dict()
+        data["group_deltas"] = list(deltas)
+        data["group_n"] = None if sizes is None else list(sizes)
+        data["group_fallback"] = [False] * len(bins)
+    elif deltas is not None or sizes is not None:
+        raise ValueError("version-1 calibration has hit_bin_deltas/hit_bin_n but no hit_bins")
+    if isinstance(data.get("holdout"), dict):
+        data["holdout"] = {_V1_HOLDOUT_KEYS.get(k, k): v for k, v in data["holdout"].items()}
+    data["format_version"] = FORMAT_VERSION
+    return data
 
 
 def _jsonable(obj: Any) -> Any:

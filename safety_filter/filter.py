@@ -1,14 +1,20 @@
 """``CPVolumeCBFFilter``: the paper's whole safety stack as one gym-free object.
 
-Per step: (fit ellipses to the labelled point cloud), inflate them by the conformal factor Delta,
-solve one scaling SOCP per obstacle with exact derivatives (collision CBFs), solve the
-inscribed-ellipse SDP on the feasible input polytope (volume CBF), and solve the filter QP.
+Per step: (denoise and fuse the labelled point cloud, fit ellipses), inflate each by its
+conformal factor, solve one scaling SOCP per obstacle with exact derivatives (collision CBFs),
+solve the inscribed-ellipse SDP on the feasible input polytope (volume CBF), and solve the
+filter QP. Every setting comes from one :class:`~safety_filter.config.FilterConfig`: the
+``"paper"`` preset is the paper's method exactly, ``"recommended"`` (the default) adds the
+measured improvements (see the config module).
 
 Statuses (``FilterResult.status``); every one returns a finite input inside the box:
 
 =================== ==========================================================================
-``optimal``         the paper's QP (eq. safety_feasibility_qp, or eq. safety_qp without the
-                    volume CBF) was solved.
+``optimal``         the QP was solved as posed (with the robust rows when they are on).
+``escape``          as ``optimal``, but the reference was the deadlock monitor's circulation
+                    reference instead of ``u_ref`` (a detected deadlock; ``deadlock`` mode).
+``robust_dropped``  the jitter-robust rows left no feasible input; the paper's rows were
+                    feasible and their QP (without the volume row) was solved.
 ``relaxed``         the paper's QP is infeasible (a discrete step pushed some h_i below zero so
                     the CBF rows and the box conflict): the input of the *relaxed* QP, which lets
                     every obstacle row be violated by one shared slack ``s`` at a cost of
@@ -22,23 +28,33 @@ Statuses (``FilterResult.status``); every one returns a finite input inside the 
                     no solution (the paper's Compared method 2 "unable to reach the goal").
 ``solver_failure``  the QP solver failed on both the paper's and the relaxed QP: brake.
 =================== ==========================================================================
+
+State: with scan fusion or deadlock handling on, consecutive calls are one trajectory (the
+fusion keeps recent scans, the monitor recent positions). :meth:`CPVolumeCBFFilter.reset` starts
+a new one; the wrapper calls it on every ``env.reset``. The paper preset keeps no state.
 """
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
-from numpy.typing import ArrayLike
+from numpy.typing import ArrayLike, NDArray
 
+from safety_filter.config import FilterConfig, load_filter_config
+from safety_filter.deadlock import INTERVENTION_TOL
 from safety_filter.geometry import Ellipse, FloatArray, stack_ellipses
 from safety_filter.qp import QP_INFEASIBLE, QP_OPTIMAL, FilterQP
 from safety_filter.scaling import collision_cbf
-from safety_filter.volume_cbf import cbf_rows, volume_cbf
+from safety_filter.volume_cbf import input_matrix, volume_cbf
 
 STATUS_OPTIMAL = "optimal"
+STATUS_ESCAPE = "escape"
+STATUS_ROBUST_DROPPED = "robust_dropped"
 STATUS_RELAXED = "relaxed"
 STATUS_VOLUME_FAILURE = "volume_failure"
 STATUS_OVERLAP = "overlap"
@@ -47,18 +63,23 @@ STATUS_BRAKE = "brake"
 #: Every status the filter can report.
 STATUSES = (
     STATUS_OPTIMAL,
+    STATUS_ESCAPE,
+    STATUS_ROBUST_DROPPED,
     STATUS_RELAXED,
     STATUS_BRAKE,
     STATUS_VOLUME_FAILURE,
     STATUS_OVERLAP,
     STATUS_SOLVER_FAILURE,
 )
+#: Statuses at which the QP was solved as posed (no fallback).
+SOLVED_AS_POSED = (STATUS_OPTIMAL, STATUS_ESCAPE)
 
 _BACKENDS = {
     "native": ("native", "native", "osqp"),
     "clarabel": ("clarabel",) * 3,
     "scs": ("scs",) * 3,
 }
+_UNSET: Any = object()
 
 
 @dataclass(frozen=True)
@@ -76,6 +97,12 @@ class FilterResult:
         violation: shared CBF-row violation of the relaxed QP (0 unless ``relaxed``).
         centers: (N, 2) inflated obstacle centres used.
         shapes: (N, 2, 2) inflated obstacle shapes used.
+        deltas: (N,) conformal factor applied to each obstacle (1 without inflation).
+        fitted_shapes: (N, 2, 2) shapes before inflation (the fits).
+        labels: (N,) obstacle labels of the fits (``-1`` when obstacles were given directly).
+        counts: (N,) points behind each fit (0 when obstacles were given directly).
+        u_ref: (2,) the reference the QP projected (the circulation reference when escaping).
+        lgh: (N, 2) ``L_g h_i`` (the rows are ``a_i = -L_g h_i``).
     """
 
     u: FloatArray
@@ -88,11 +115,17 @@ class FilterResult:
     violation: float
     centers: FloatArray = field(repr=False)
     shapes: FloatArray = field(repr=False)
+    deltas: FloatArray = field(repr=False)
+    fitted_shapes: FloatArray = field(repr=False)
+    labels: NDArray[np.int64] = field(repr=False)
+    counts: NDArray[np.int64] = field(repr=False)
+    u_ref: FloatArray = field(repr=False)
+    lgh: FloatArray = field(repr=False)
 
     @property
     def fallback(self) -> bool:
-        """True unless the paper's QP was solved as posed."""
-        return self.status != STATUS_OPTIMAL
+        """True unless the QP was solved as posed."""
+        return self.status not in SOLVED_AS_POSED
 
     @property
     def h_min(self) -> float:
@@ -104,6 +137,11 @@ class FilterResult:
         """The inflated obstacles as ellipses."""
         return [Ellipse(c, q) for c, q in zip(self.centers, self.shapes, strict=True)]
 
+    @property
+    def fitted_obstacles(self) -> list[Ellipse]:
+        """The fitted (un-inflated) obstacles as ellipses."""
+        return [Ellipse(c, q) for c, q in zip(self.centers, self.fitted_shapes, strict=True)]
+
 
 def _as_vector(value: ArrayLike, size: int, name: str) -> FloatArray:
     arr = np.asarray(value, dtype=np.float64)
@@ -114,98 +152,142 @@ def _as_vector(value: ArrayLike, size: int, name: str) -> FloatArray:
     return arr
 
 
+def _rays_cyclic(points: FloatArray, origin: FloatArray) -> bool:
+    """Whether a ray-ordered scan wraps around (360 degrees: last ray next to the first)."""
+    if points.shape[0] < 3:
+        return False
+    d = points[[0, 1, -1]] - origin
+    ang = np.arctan2(d[:, 1], d[:, 0])
+    step = (ang[1] - ang[0] + math.pi) % (2 * math.pi) - math.pi
+    gap = (ang[0] - ang[2] + math.pi) % (2 * math.pi) - math.pi
+    return abs(gap - step) <= 1e-6 + 1e-3 * abs(step)
+
+
 class CPVolumeCBFFilter:
     """Conformal, volume-CBF safety filter for a unicycle robot with an elliptical footprint.
 
     Args:
         robot_semi_axes: robot semi-axes (along, across the heading), metres.
-        delta: conformal inflation factor Delta (every obstacle axis grows by sqrt(Delta)).
-        inflate: apply ``delta``; ``False`` is the paper's "Compared method 1" (Delta = 1).
-        volume_cbf: add the volume-CBF row; ``False`` is "Compared method 2" (eq. safety_qp).
-        backend: ``"native"`` (compiled SOCP and SDP, OSQP) or ``"clarabel"`` / ``"scs"`` (every
-            problem through CVXPY, the paper's way).
-        kappa_obstacle: class-K gain kappa_i of the collision CBFs.
-        kappa_volume: class-K gain kappa_v of the volume CBF.
-        gamma_0: CBF offset, ``h_i = gamma_i - gamma_0``.
-        volume_0: volume offset, ``h_v = V - V_0``.
-        input_low: (2,) lower bounds of (v, omega).
+        config: a :class:`~safety_filter.config.FilterConfig`, a preset name (``"paper"``,
+            ``"recommended"``), a YAML path or a dict (see
+            :func:`~safety_filter.config.load_filter_config`); default ``"recommended"``.
+        calibration: overrides ``config.calibration``: a
+            :class:`~safety_filter.conformal.Calibration`, a name, a path, or None (no
+            calibration: ``delta`` or 1).
+        input_low: (2,) lower bounds of (v, omega), physical units.
         input_high: (2,) upper bounds of (v, omega).
-        weight: (2, 2) QP weight M (identity by default).
-        fallback: ``"relaxed"`` or ``"brake"`` when the paper's QP is infeasible.
-        min_semi_axis: floor on fitted semi-axes (must equal the calibration's), metres.
-        calibration: a :class:`~safety_filter.conformal.Calibration` (or a name/path for
-            :func:`~safety_filter.conformal.load_calibration`); sets ``delta``, ``min_semi_axis``.
+        dt: control period (s), for the jitter-robust rows and the deadlock monitor's timings.
+        weight: (2, 2) QP weight M; overrides ``config.qp_weight`` (a diagonal).
+        **overrides: :class:`~safety_filter.config.FilterConfig` keys (``inflate=False``,
+            ``volume_cbf=False``, ``backend="scs"``, ``delta=1.3``, ...).
+
+    Raises:
+        ValueError: an invalid setting (naming it), an explicit ``delta`` together with a
+            calibration, or a calibration whose perception settings differ from the config's.
     """
 
     def __init__(
         self,
         robot_semi_axes: tuple[float, float] = (0.5, 0.3),
-        delta: float = 1.0,
-        inflate: bool = True,
-        volume_cbf: bool = True,
-        backend: str = "native",
-        kappa_obstacle: float = 3.3,
-        kappa_volume: float = 1.1,
-        gamma_0: float = 1.2,
-        volume_0: float = 0.01,
+        config: Any = None,
+        *,
+        calibration: Any = _UNSET,
         input_low: ArrayLike = (-1.0, -0.5),
         input_high: ArrayLike = (1.0, 0.5),
+        dt: float = 0.1,
         weight: ArrayLike | None = None,
-        fallback: str = "relaxed",
-        min_semi_axis: float | None = None,
-        calibration: object | None = None,
+        **overrides: Any,
     ) -> None:
+        from safety_filter.conformal import Calibration, load_calibration
         from safety_filter.fitting import DEFAULT_MIN_SEMI_AXIS
 
-        if calibration is not None:
-            from safety_filter.conformal import Calibration, load_calibration
-
-            cal = (
-                calibration
-                if isinstance(calibration, Calibration)
-                else load_calibration(calibration)
-            )
-            delta = cal.delta
-            min_semi_axis = cal.min_semi_axis if min_semi_axis is None else min_semi_axis
-            self.calibration = cal
-        else:
-            self.calibration = None
-        if backend not in _BACKENDS:
-            raise ValueError(f"unknown backend {backend!r}; expected one of {sorted(_BACKENDS)}")
-        if fallback not in ("relaxed", "brake"):
-            raise ValueError(f"fallback must be 'relaxed' or 'brake', got {fallback!r}")
-        for name, value in (
-            ("delta", delta),
-            ("kappa_obstacle", kappa_obstacle),
-            ("kappa_volume", kappa_volume),
-            ("gamma_0", gamma_0),
-            ("volume_0", volume_0),
+        cal_object = None
+        if calibration is not _UNSET:
+            if isinstance(calibration, Calibration):
+                if overrides.get("delta") is not None:
+                    raise ValueError(
+                        "delta and calibration conflict: an explicit delta replaces the "
+                        "calibration; pass calibration=None to use it"
+                    )
+                cal_object = calibration
+                overrides["calibration"] = "<in-memory Calibration>"
+            else:
+                overrides["calibration"] = calibration
+        cfg = load_filter_config(config, **overrides)
+        if cal_object is None and cfg.calibration is not None:
+            cal_object = load_calibration(cfg.calibration)
+        self.config: FilterConfig = cfg
+        self.calibration = cal_object
+        if cfg.calibration_mode == "mondrian" and (
+            cal_object is None or getattr(cal_object, "groups", None) is None
         ):
-            if not (np.isfinite(value) and value > 0):
-                raise ValueError(f"{name} must be finite and positive, got {value!r}")
-        if delta < 1.0:
-            raise ValueError(f"delta must be >= 1 (a conformal score is at least 1), got {delta!r}")
+            raise ValueError(
+                "filter config 'calibration_mode' is 'mondrian' but the calibration "
+                f"{cfg.calibration!r} has no groups; recalibrate with groups or use 'marginal'"
+            )
         self.robot_semi_axes = (float(robot_semi_axes[0]), float(robot_semi_axes[1]))
-        if min(self.robot_semi_axes) <= 0:
+        if not (min(self.robot_semi_axes) > 0 and all(map(math.isfinite, self.robot_semi_axes))):
             raise ValueError(f"robot_semi_axes must be positive, got {robot_semi_axes!r}")
-        self.delta = float(delta)
-        self.inflate = bool(inflate)
-        self.use_volume_cbf = bool(volume_cbf)
-        self.backend = backend
-        self.kappa_obstacle = float(kappa_obstacle)
-        self.kappa_volume = float(kappa_volume)
-        self.gamma_0 = float(gamma_0)
-        self.volume_0 = float(volume_0)
+        if not (math.isfinite(dt) and dt > 0):
+            raise ValueError(f"dt must be finite and > 0, got {dt!r}")
+        self.dt = float(dt)
         self.u_low = _as_vector(input_low, 2, "input_low")
         self.u_high = _as_vector(input_high, 2, "input_high")
         if np.any(self.u_low > 0) or np.any(self.u_high < 0):
             raise ValueError("the input box must contain u = 0 (input_low <= 0 <= input_high)")
-        self.fallback = fallback
-        self.min_semi_axis = (
-            DEFAULT_MIN_SEMI_AXIS if min_semi_axis is None else float(min_semi_axis)
-        )
-        self._socp_backend, self._sdp_backend, qp_backend = _BACKENDS[backend]
-        self.qp = FilterQP(self.u_low, self.u_high, weight, backend=qp_backend)
+        # Delta and the perception settings: the calibration's, which the config must match.
+        if cal_object is not None:
+            self.delta = float(cal_object.delta)
+            fit = dict(cal_object.fit)
+            for key in ("ray_window", "fusion_scans", "fit_depth"):
+                got, want = float(fit.get(key, 0)), float(getattr(cfg, key))
+                if got != want:
+                    raise ValueError(
+                        f"filter config {key!r} = {want} differs from the calibration's {got}: "
+                        "the conformal factors hold only for the perception they were made with"
+                    )
+            cal_floor = float(fit.get("min_semi_axis", DEFAULT_MIN_SEMI_AXIS))
+            self.min_semi_axis = cal_floor if cfg.min_semi_axis is None else cfg.min_semi_axis
+        else:
+            self.delta = 1.0 if cfg.delta is None else float(cfg.delta)
+            self.min_semi_axis = (
+                DEFAULT_MIN_SEMI_AXIS if cfg.min_semi_axis is None else cfg.min_semi_axis
+            )
+        self.jitter_margin = 0.0
+        if cfg.robust_rows:
+            margin = cfg.jitter_margin
+            if margin is None:
+                margin = getattr(cal_object, "jitter_margin", None)
+            if margin is None:
+                raise ValueError(
+                    "filter config 'robust_rows' needs a jitter margin: set 'jitter_margin' or "
+                    f"use a calibration that has one (calibration {cfg.calibration!r} has none)"
+                )
+            self.jitter_margin = float(margin)
+        self.inflate = cfg.inflate
+        self.use_volume_cbf = cfg.volume_cbf
+        self.backend = cfg.backend
+        self.kappa_obstacle = cfg.kappa_obstacle
+        self.kappa_volume = cfg.kappa_volume
+        self.gamma_0 = cfg.gamma_0
+        self.volume_0 = cfg.volume_0
+        self.fallback = cfg.fallback
+        w = np.diag(cfg.qp_weight) if weight is None else np.asarray(weight, dtype=float)
+        self._socp_backend, self._sdp_backend, qp_backend = _BACKENDS[cfg.backend]
+        self.qp = FilterQP(self.u_low, self.u_high, w, backend=qp_backend)
+        self._fusion = None
+        if cfg.ray_window > 0 or cfg.fusion_scans > 0:
+            from safety_filter.denoise import ScanFusion
+
+            self._fusion = ScanFusion(cfg.fusion_scans, cfg.ray_window)
+        self._monitor = None
+        if cfg.deadlock == "circulation":
+            from safety_filter.deadlock import DeadlockMonitor
+
+            self._monitor = DeadlockMonitor(
+                round(cfg.deadlock_window / self.dt), cfg.deadlock_distance,
+                round(cfg.escape_duration / self.dt), cfg.escape_speed, cfg.escape_gain,
+            )
         #: Cumulative wall-clock seconds per stage and the number of calls (never put in ``info``).
         self.timings: dict[str, float] = {
             "fit": 0.0,
@@ -218,8 +300,44 @@ class CPVolumeCBFFilter:
 
     @property
     def effective_delta(self) -> float:
-        """The inflation actually applied (1 when ``inflate`` is False)."""
+        """The pooled inflation (1 when ``inflate`` is False); per obstacle see ``deltas``."""
         return self.delta if self.inflate else 1.0
+
+    @property
+    def deadlock_activations(self) -> int:
+        """Deadlocks detected since the last :meth:`reset` (0 without deadlock handling)."""
+        return 0 if self._monitor is None else self._monitor.activations
+
+    def reset(self) -> None:
+        """Start a new trajectory: forget fused scans and the deadlock monitor's history."""
+        if self._fusion is not None:
+            self._fusion.reset()
+        if self._monitor is not None:
+            self._monitor.reset()
+
+    def obstacle_deltas(self, state: FloatArray, centers: FloatArray,
+                        counts: NDArray[np.int64] | None) -> FloatArray:
+        """The conformal factor of each fitted obstacle (its group's, or the pooled Delta).
+
+        Args:
+            state: (3,) robot state (the distance to each fitted centre picks its group).
+            centers: (N, 2) fitted centres.
+            counts: (N,) hits behind each fit, or None when unknown (obstacles given directly:
+                the largest factor over the hit bins of the distance bin, a conservative choice).
+        """
+        n = centers.shape[0]
+        if not self.inflate:
+            return np.ones(n)
+        cal = self.calibration
+        if self.config.calibration_mode != "mondrian" or cal is None or n == 0:
+            return np.full(n, self.delta)
+        dist = np.hypot(centers[:, 0] - state[0], centers[:, 1] - state[1])
+        if counts is not None:
+            return np.asarray(cal.delta_for(dist, counts), dtype=np.float64)
+        hit_edges = list(cal.groups.get("hit_edges", [1]))
+        every = [np.asarray(cal.delta_for(dist, np.full(n, e)), dtype=np.float64)
+                 for e in hit_edges]
+        return np.max(every, axis=0)
 
     # ------------------------------------------------------------------ entry points
     def filter(
@@ -249,7 +367,34 @@ class CPVolumeCBFFilter:
             shapes = np.asarray(obstacles[1], dtype=np.float64).reshape(-1, 2, 2)
         else:
             centers, shapes = stack_ellipses(list(obstacles))
-        return self._filter(state, centers, shapes, u_ref, time.perf_counter())
+        n = centers.shape[0]
+        return self._filter(state, centers, shapes, u_ref, time.perf_counter(),
+                            np.full(n, -1, dtype=np.int64), None)
+
+    def perceive(
+        self, state: FloatArray, points: FloatArray, labels: NDArray[np.int64]
+    ) -> tuple[FloatArray, NDArray[np.int64]]:
+        """Denoise and fuse a ray-ordered labelled scan (no-op for the paper's raw fits).
+
+        Returns the points (same rows) and labels the fit uses; rows labelled ``-1`` stay.
+        """
+        if points.shape[0] == 0:
+            return points, labels
+        if self._fusion is not None:
+            cyclic = _rays_cyclic(points, state[:2])
+            points = self._fusion.update(points, labels, state[:2], cyclic)
+        depth = self.config.fit_depth
+        if depth > 0.0:
+            # The range noise only lengthens a ray, and an obstacle has depth behind the face the
+            # lidar sees: a point ``depth`` behind each hit lets the fit grow away from the robot
+            # instead of by a semi-axis floor centred on the visible face (which bulges towards
+            # the robot and closes gaps).
+            hit = labels >= 0
+            d = points[hit] - state[:2]
+            r = np.maximum(np.hypot(d[:, 0], d[:, 1]), 1e-9)
+            points = np.vstack([points, points[hit] + depth * d / r[:, None]])
+            labels = np.concatenate([labels, labels[hit]])
+        return points, labels
 
     def filter_point_cloud(
         self,
@@ -263,10 +408,12 @@ class CPVolumeCBFFilter:
 
         Args:
             state: (3,) robot state.
-            points: (K, 2) noisy points, world frame.
+            points: (K, 2) noisy points, world frame. With ``ray_window`` or ``fusion_scans``
+                on, one row per ray in ray order from the robot centre (the env's protocol).
             labels: (K,) obstacle label per point (rows labelled ``-1`` are rays with no return
                 and are ignored), or None to cluster the points
-                (:func:`~safety_filter.clustering.euclidean_clusters` with ``cluster_radius``).
+                (:func:`~safety_filter.clustering.euclidean_clusters` with ``cluster_radius``;
+                the ray filter and scan fusion need labels and are skipped).
             u_ref: (2,) reference input.
             cluster_radius: linkage radius (metres) used when ``labels`` is None.
         """
@@ -280,26 +427,32 @@ class CPVolumeCBFFilter:
         if labels is None:
             labels = euclidean_clusters(points, cluster_radius)
         else:
-            # Label -1 marks a ray with no return (the env's fixed-shape protocol): not a point.
             labels = np.asarray(labels)
             if labels.shape != (points.shape[0],):
                 raise ValueError(f"labels must have shape ({points.shape[0]},), got {labels.shape}")
+            labels = labels.astype(np.int64, copy=False)
+            points, labels = self.perceive(state, points, labels)
+            # Label -1 marks a ray with no return (the env's fixed-shape protocol): not a point.
             keep = labels >= 0
             points, labels = points[keep], labels[keep]
         fits = fit_ellipses(points, labels, min_semi_axis=self.min_semi_axis)
         self.timings["fit"] += time.perf_counter() - start
-        return self._filter(state, fits.centers, fits.shapes, u_ref, start)
+        return self._filter(state, fits.centers, fits.shapes, u_ref, start, fits.labels,
+                            fits.counts)
 
     # ------------------------------------------------------------------ the stack
     def _filter(
         self,
         state: FloatArray,
         centers: FloatArray,
-        shapes: FloatArray,
-        u_ref: FloatArray,
+        fitted: FloatArray,
+        u_agent: FloatArray,
         start: float,
+        labels: NDArray[np.int64],
+        counts: NDArray[np.int64] | None,
     ) -> FilterResult:
-        shapes = shapes / self.effective_delta
+        deltas = self.obstacle_deltas(state, centers, counts)
+        shapes = fitted / deltas[:, None, None]
         t0 = time.perf_counter()
         cbf = collision_cbf(
             state,
@@ -312,23 +465,49 @@ class CPVolumeCBFFilter:
         t1 = time.perf_counter()
         self.timings["socp"] += t1 - t0
         h = cbf.gamma - self.gamma_0
+        lgh = cbf.grad @ input_matrix(float(state[2]))
         volume, volume_grad = 0.0, np.zeros(3)
+        u_ref = u_agent
+        escaping = False
+        if self._monitor is not None and not np.any(cbf.center_inside):
+            circ = self._monitor.reference(
+                state, cbf.grad[:, :2], h, centers, self.u_low, self.u_high
+            )
+            if circ is not None:
+                u_ref, escaping = circ, True
+        counts_out = np.zeros(centers.shape[0], dtype=np.int64) if counts is None else counts
 
         def result(
             u: FloatArray, status: str, slack: float = 0.0, violation: float = 0.0
         ) -> FilterResult:
+            u = np.clip(u, self.u_low, self.u_high)  # solver tolerance only; the box is a QP row
+            if self._monitor is not None:
+                changed = float(np.max(np.abs(u - u_agent))) > INTERVENTION_TOL
+                self._monitor.update(state, changed or status not in SOLVED_AS_POSED)
+            if escaping and status == STATUS_OPTIMAL:
+                status = STATUS_ESCAPE
             self.timings["total"] += time.perf_counter() - start
             self.calls += 1
-            u = np.clip(u, self.u_low, self.u_high)  # solver tolerance only; the box is a QP row
             return FilterResult(
-                u, status, h, cbf.gamma, volume, volume_grad, slack, violation, centers, shapes
+                u, status, h, cbf.gamma, volume, volume_grad, slack, violation, centers, shapes,
+                deltas, fitted, labels, counts_out, u_ref, lgh,
             )
 
         if np.any(cbf.center_inside):
             return result(np.zeros(2), STATUS_OVERLAP)
-        a_obs, b_obs = cbf_rows(float(state[2]), cbf, self.gamma_0, self.kappa_obstacle)
+        a_obs, b_obs = -lgh, self.kappa_obstacle * h  # the CBF rows, L_f h_i = 0
+        b_paper = b_obs
+        gains = None
+        if self.config.robust_rows:
+            # Discrete-time jitter-robust row: the next scan's h must stay above the conformal
+            # bound eps on the one-step jitter, h + dt L_g h u >= eps, i.e. a u <= (h - eps)/dt.
+            b_robust = (h - self.jitter_margin) / self.dt
+            use = b_robust < b_obs
+            b_obs = np.where(use, b_robust, b_obs)
+            gains = np.where(use, 1.0 / self.dt, self.kappa_obstacle)
         volume_row = None
         status = STATUS_OPTIMAL
+        empty = False
         if self.use_volume_cbf:
             vol = volume_cbf(
                 state,
@@ -339,6 +518,7 @@ class CPVolumeCBFFilter:
                 self.kappa_obstacle,
                 backend=self._sdp_backend,
                 rows=(a_obs, b_obs),
+                row_gains=gains,
             )
             volume = vol.volume
             if vol.ellipse.ok:
@@ -347,12 +527,20 @@ class CPVolumeCBFFilter:
                 volume_row = (-vol.lg, self.kappa_volume * (volume - self.volume_0))
             elif vol.status != "empty":
                 status = STATUS_VOLUME_FAILURE
+            else:
+                empty = True
         t2 = time.perf_counter()
         self.timings["sdp"] += t2 - t1
-        infeasible = self.use_volume_cbf and volume_row is None and status == STATUS_OPTIMAL
         sol = None
-        if not infeasible:  # an empty polytope makes the paper's QP infeasible: skip it
+        if not empty:  # an empty polytope makes the QP infeasible: skip it
             sol = self.qp.solve(u_ref, a_obs, b_obs, volume_row)
+        if (sol is None or sol.status == QP_INFEASIBLE) and gains is not None:
+            # The robust rows conflict; the paper's rows (a superset of inputs) may not.
+            sol = self.qp.solve(u_ref, a_obs, b_paper, None)
+            if sol.status == QP_OPTIMAL:
+                self.timings["qp"] += time.perf_counter() - t2
+                return result(sol.u, STATUS_ROBUST_DROPPED, sol.slack, sol.violation)
+            b_obs = b_paper
         if sol is None or sol.status != QP_OPTIMAL:
             if self.fallback == "brake" and (sol is None or sol.status == QP_INFEASIBLE):
                 self.timings["qp"] += time.perf_counter() - t2

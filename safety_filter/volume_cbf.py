@@ -79,6 +79,7 @@ def volume_cbf(
     kappa: float,
     backend: str = "native",
     rows: tuple[FloatArray, FloatArray] | None = None,
+    row_gains: FloatArray | None = None,
 ) -> VolumeCBF:
     """Solve the inscribed-ellipse SDP on U_F(x) and differentiate its volume in x.
 
@@ -91,6 +92,9 @@ def volume_cbf(
         kappa: class-K gain of the obstacle rows.
         backend: SDP backend (``"native"``, ``"clarabel"``, ``"scs"``).
         rows: the obstacle rows ``cbf_rows(...)`` if the caller has them already.
+        row_gains: (N,) per-row gain ``k_i`` with ``b_i = k_i (h_i - const)``, so that
+            ``db_i/dx = k_i grad gamma_i`` (default: ``kappa`` for every row). The filter's
+            jitter-robust rows use ``1 / dt`` where they bind.
     """
     theta = float(state[2])
     a_m, b_m = box_rows(u_low, u_high)
@@ -107,6 +111,8 @@ def volume_cbf(
         return VolumeCBF(0.0, np.zeros(3), np.zeros(2), sdp.status, sdp)
     dv_da, dv_db = volume_sensitivities(sdp, a_full)
     da_dx, db_dx = cbf_rows_jacobian(theta, cbf, kappa)
+    if row_gains is not None:
+        db_dx = np.asarray(row_gains, dtype=float)[:, None] * cbf.grad
     k = a_m.shape[0]  # box rows do not depend on x
     dv_dx = np.einsum("ni,nik->k", dv_da[k:], da_dx[cuts]) + dv_db[k:] @ db_dx[cuts]
     volume = float(sdp.volume)

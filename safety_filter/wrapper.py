@@ -16,7 +16,7 @@ from typing import Any, SupportsFloat
 import gymnasium as gym
 import numpy as np
 
-from safety_filter.filter import CPVolumeCBFFilter, FilterResult
+from safety_filter.filter import _UNSET, CPVolumeCBFFilter, FilterResult
 
 _INFO_KEYS = ("robot_state", "point_cloud", "point_labels")
 
@@ -39,30 +39,34 @@ class CPVolumeCBFWrapper(gym.Wrapper):
 
     Args:
         env: the env to wrap (``RiskNav-v0`` or any env with the protocol).
-        calibration: a :class:`~safety_filter.conformal.Calibration`, a name such as ``"paper"``,
-            or a path; sets Delta. ``None`` keeps ``delta`` from ``filter_kwargs`` (default 1).
+        config: the filter settings: a :class:`~safety_filter.config.FilterConfig`, a preset
+            name (``"recommended"``, the default, or ``"paper"``), a YAML path or a dict.
+        calibration: overrides the config's calibration: a
+            :class:`~safety_filter.conformal.Calibration`, a name such as ``"paper"``, a path,
+            or None (no calibration: the config's ``delta``, default 1).
         draw_overlays: draw fitted and inflated ellipses on rendered frames (only when the env has
             a render mode).
-        **filter_kwargs: passed to :class:`~safety_filter.filter.CPVolumeCBFFilter` (e.g.
-            ``inflate=False``, ``volume_cbf=False``, ``backend="scs"``). The robot semi-axes and the
-            input box default to the env's.
+        **overrides: :class:`~safety_filter.config.FilterConfig` keys (e.g. ``inflate=False``,
+            ``volume_cbf=False``, ``backend="scs"``), or ``weight`` (a (2, 2) QP weight). The
+            robot semi-axes, the input box and the control period come from the env.
 
     Example:
         >>> import gymnasium as gym, risk_nav_env
         >>> from safety_filter import CPVolumeCBFWrapper
-        >>> env = CPVolumeCBFWrapper(gym.make("RiskNav-v0", config="paper"), calibration="paper")
+        >>> env = CPVolumeCBFWrapper(gym.make("RiskNav-v0", config="paper"))
         >>> obs, info = env.reset(seed=0)
         >>> obs, reward, terminated, truncated, info = env.step(env.action_space.sample())
         >>> sorted(info["safety_filter"])[:3]
-        ['agent_action', 'applied_action', 'h_min']
+        ['agent_action', 'applied_action', 'deadlock_activations']
     """
 
     def __init__(
         self,
         env: gym.Env,
-        calibration: object | None = None,
+        config: Any = None,
+        calibration: Any = _UNSET,
         draw_overlays: bool = True,
-        **filter_kwargs: Any,
+        **overrides: Any,
     ) -> None:
         super().__init__(env)
         base = env.unwrapped
@@ -77,10 +81,15 @@ class CPVolumeCBFWrapper(gym.Wrapper):
                 f"CPVolumeCBFWrapper needs a Box action space of shape (2,), got {env.action_space}"
             )
         self.limits = np.asarray(base.control_limits, dtype=np.float64)
-        filter_kwargs.setdefault("robot_semi_axes", tuple(base.robot_semi_axes))
-        filter_kwargs.setdefault("input_low", -self.limits)
-        filter_kwargs.setdefault("input_high", self.limits)
-        self.safety_filter = CPVolumeCBFFilter(calibration=calibration, **filter_kwargs)
+        overrides.setdefault("robot_semi_axes", tuple(base.robot_semi_axes))
+        overrides.setdefault("input_low", -self.limits)
+        overrides.setdefault("input_high", self.limits)
+        env_config = getattr(base, "config", None)
+        if env_config is not None and hasattr(env_config, "dt"):
+            overrides.setdefault("dt", float(env_config.dt))
+        if calibration is not _UNSET:
+            overrides["calibration"] = calibration
+        self.safety_filter = CPVolumeCBFFilter(config=config, **overrides)
         self.draw_overlays = draw_overlays
         self._last_info: dict[str, Any] | None = None
         self.last_result: FilterResult | None = None
@@ -89,6 +98,7 @@ class CPVolumeCBFWrapper(gym.Wrapper):
         """Reset the env and keep its ``info`` for the first filtered step."""
         obs, info = self.env.reset(seed=seed, options=options)
         _check_info(info)
+        self.safety_filter.reset()
         self._last_info = info
         self.last_result = None
         return obs, info
@@ -122,6 +132,7 @@ class CPVolumeCBFWrapper(gym.Wrapper):
             "volume": result.volume,
             "num_obstacles": int(result.h.shape[0]),
             "slack": result.slack,
+            "deadlock_activations": self.safety_filter.deadlock_activations,
         }
         self._last_info = info
         self.last_result = result
@@ -131,8 +142,5 @@ class CPVolumeCBFWrapper(gym.Wrapper):
         base = self.env.unwrapped
         if not hasattr(base, "set_overlay"):
             return
-        delta = self.safety_filter.effective_delta
-        inflated = result.obstacles
-        fitted = [e.inflate(1.0 / delta) for e in inflated] if delta != 1.0 else inflated
-        base.set_overlay("fitted", fitted, FITTED_COLOR)
-        base.set_overlay("inflated", inflated, INFLATED_COLOR)
+        base.set_overlay("fitted", result.fitted_obstacles, FITTED_COLOR)
+        base.set_overlay("inflated", result.obstacles, INFLATED_COLOR)

@@ -11,10 +11,13 @@ from scipy import stats
 from safety_filter import Calibration, Ellipse, conformal_quantile, fit_ellipses, load_calibration
 from safety_filter.clustering import sort_groups
 from safety_filter.conformal import (
+    FORMAT_VERSION,
+    GroupSpec,
+    center_distances,
     conformal_rank,
     empirical_coverage,
-    hit_bin_index,
-    mondrian_quantiles,
+    group_coverage,
+    mondrian_calibration,
     nonconformity_score,
     nonconformity_scores,
     shipped_calibrations,
@@ -196,26 +199,236 @@ def test_calibration_set_is_reproducible():
 
 
 # ---------------------------------------------------------------------------- Mondrian extension
-def test_mondrian_quantiles_per_hit_bin():
-    rng = np.random.default_rng(8)
-    counts = rng.integers(1, 20, 3000)
-    scores = 1 + rng.exponential(10.0 / counts)  # fewer hits, larger scores
-    edges = [1, 2, 3, 5, 9]
-    np.testing.assert_array_equal(hit_bin_index([1, 2, 3, 4, 5, 8, 9, 100], edges),
+SPEC = GroupSpec(distance_edges=(0.0, 2.0, 3.0, 4.0, 6.0), hit_edges=(1, 5))
+
+
+def grouped_elements(rng, n):
+    """Scores ``1 + Exp(scale)``, the scale growing with distance and shrinking with hits."""
+    d = rng.uniform(0.0, 8.0, n)
+    c = rng.integers(1, 20, n)
+    scale = 0.05 * (1.0 + d) ** 2 * np.where(c < 5, 2.0, 1.0)
+    return 1.0 + rng.exponential(scale), d, c
+
+
+def test_group_spec_index_on_boundaries():
+    d = [0.0, 1.999, 2.0, 2.5, 3.0, 3.999, 4.0, 6.0, 100.0]
+    np.testing.assert_array_equal(SPEC.index(d, np.ones(9, int)), [0, 0, 2, 2, 4, 4, 6, 8, 8])
+    np.testing.assert_array_equal(SPEC.index(d, np.full(9, 5)), [1, 1, 3, 3, 5, 5, 7, 9, 9])
+    np.testing.assert_array_equal(SPEC.index([6.0] * 4, [1, 4, 5, 1000]), [8, 8, 9, 9])
+    hits = GroupSpec(hit_edges=(1, 2, 3, 5, 9))  # one distance bin: hit bins alone
+    np.testing.assert_array_equal(hits.index(np.zeros(8), [1, 2, 3, 4, 5, 8, 9, 100]),
                                   [0, 1, 2, 2, 3, 3, 4, 4])
-    deltas, sizes = mondrian_quantiles(scores, counts, edges, 0.1)
-    b = hit_bin_index(counts, edges)
-    for i in range(len(edges)):
-        assert sizes[i] == np.sum(b == i)
-        assert deltas[i] == conformal_quantile(scores[b == i], 0.1)
-    assert deltas == sorted(deltas, reverse=True)
-    cal = Calibration(delta=2.0, alpha=0.1, n=3000, hit_bins=edges, hit_bin_deltas=deltas)
-    np.testing.assert_allclose(cal.delta_for_hits([1, 4, 30]), [deltas[0], deltas[2], deltas[4]])
-    np.testing.assert_allclose(cal.delta_for_hits([1, 4], mondrian=False), [2.0, 2.0])
-    with pytest.raises(ValueError, match=r"hit bin \[1, 2\) with 3 elements"):
-        mondrian_quantiles(scores[:40], counts[:40], edges, 0.05)
+    assert SPEC.num_groups == 10 and hits.num_groups == 5 and GroupSpec().num_groups == 1
+    assert SPEC.index([], []).shape == (0,) and SPEC.index([1.0], [3]).dtype == np.int64
+    assert SPEC.label(3) == "d 2-3 m, hits 5+"
+    assert SPEC.label(8) == "d 6+ m, hits 1-4"
+    assert hits.labels() == ["hits 1", "hits 2", "hits 3-4", "hits 5-8", "hits 9+"]
+    assert GroupSpec((0.0, 2.5)).labels() == ["d 0-2.5 m", "d 2.5+ m"]
+    assert GroupSpec().label(0) == "all"
+    with pytest.raises(ValueError, match="group index"):
+        SPEC.label(10)
+    with pytest.raises(ValueError, match="same length"):
+        SPEC.index([1.0, 2.0], [1])
+    with pytest.raises(ValueError, match="distances"):
+        SPEC.index([-0.1], [1])
+    with pytest.raises(ValueError, match="distances"):
+        SPEC.index([np.nan], [1])
+    with pytest.raises(ValueError, match="counts"):
+        SPEC.index([1.0], [0])
+    centers = [[4.0, 5.0], [1.0, 1.0]]
+    np.testing.assert_allclose(center_distances([1.0, 1.0, 0.3], centers), [5.0, 0.0])
+    np.testing.assert_allclose(center_distances([[1.0, 1.0, 0.3], [0.0, 1.0, 2.0]], centers),
+                               [5.0, 1.0])
+    with pytest.raises(ValueError, match="robot_position"):
+        center_distances([[1.0, 1.0]] * 3, centers)
+
+
+@pytest.mark.parametrize("kwargs,field", [
+    ({"distance_edges": ()}, "distance_edges"),
+    ({"distance_edges": (1.0, 2.0)}, "distance_edges"),
+    ({"distance_edges": (0.0, 2.0, 2.0)}, "distance_edges"),
+    ({"distance_edges": (0.0, 3.0, 2.0)}, "distance_edges"),
+    ({"distance_edges": (0.0, np.inf)}, "distance_edges"),
+    ({"distance_edges": (0.0, "far")}, "distance_edges"),
+    ({"hit_edges": ()}, "hit_edges"),
+    ({"hit_edges": (0, 2)}, "hit_edges"),
+    ({"hit_edges": (2,)}, "hit_edges"),
+    ({"hit_edges": (1, 1)}, "hit_edges"),
+    ({"hit_edges": (1, 2.5)}, "hit_edges"),
+])
+def test_group_spec_validation_names_the_field(kwargs, field):
+    with pytest.raises(ValueError, match=field):
+        GroupSpec(**kwargs)
+
+
+def test_group_spec_dict_round_trip():
+    spec = GroupSpec([0, 2, 3.5], [1, 4])  # lists and ints are normalised
+    assert spec.distance_edges == (0.0, 2.0, 3.5) and spec.hit_edges == (1, 4)
+    assert json.loads(json.dumps(spec.to_dict())) == {"distance_edges": [0.0, 2.0, 3.5],
+                                                      "hit_edges": [1, 4]}
+    assert GroupSpec.from_dict(spec.to_dict()) == spec
+    assert hash(GroupSpec.from_dict(spec.to_dict())) == hash(spec)
+    with pytest.raises(ValueError, match="bogus"):
+        GroupSpec.from_dict({**spec.to_dict(), "bogus": 1})
+
+
+def test_mondrian_per_group_coverage():
+    rng = np.random.default_rng(8)
+    alpha = 0.1
+    # many calibration elements, so the held-out binomial std dominates the spread of coverage
+    s, d, c = grouped_elements(rng, 100000)
+    gd = mondrian_calibration(s, d, c, SPEC, alpha)
+    gi = SPEC.index(d, c)
+    assert not gd.fallback.any() and gd.n.sum() == 100000
+    assert gd.pooled_delta == conformal_quantile(s, alpha)
+    for g in range(SPEC.num_groups):
+        assert gd.n[g] == np.sum(gi == g)
+        assert gd.deltas[g] == conformal_quantile(s[gi == g], alpha)
+    # a fresh held-out draw: every group covered at 1 - alpha (up to 3 binomial std)
+    hs, hd, hc = grouped_elements(rng, 15000)
+    hg = SPEC.index(hd, hc)
+    single = {}
+    for g in range(SPEC.num_groups):
+        sg = hs[hg == g]
+        assert sg.size >= 200
+        std = np.sqrt(alpha * (1 - alpha) / sg.size)
+        assert np.mean(sg <= gd.deltas[g]) >= 1 - alpha - 3 * std, SPEC.label(g)
+        single[SPEC.label(g)] = (np.mean(sg <= gd.pooled_delta), std)
+    # the pooled Delta over-covers the near, well-hit group and under-covers the far, sparse one
+    cov, std = single["d 0-2 m, hits 5+"]
+    assert cov > 1 - alpha + 3 * std
+    cov, std = single["d 6+ m, hits 1-4"]
+    assert cov < 1 - alpha - 3 * std
+    # the same through the artifact and group_coverage
+    cal = Calibration.from_scores(s, alpha, group_spec=SPEC, distances=d, counts=c)
+    assert cal.delta == gd.pooled_delta and cal.group_deltas == gd.deltas.tolist()
+    assert cal.group_n == gd.n.tolist() and cal.group_fallback == [False] * 10
+    rep = group_coverage(hs, hd, hc, cal)
+    json.dumps(rep)
+    assert rep["n"] == 15000 and rep["group_labels"] == SPEC.labels()
+    assert rep["coverage"] == empirical_coverage(hs, cal.delta)
+    assert rep["coverage_groups"] == np.mean(hs <= cal.delta_for(hd, hc))
+    assert rep["coverage_groups"] >= 1 - alpha - 3 * np.sqrt(alpha * (1 - alpha) / 15000)
+    assert sum(rep["n_by_group"]) == 15000
+    for g, (cov, one, n_g, std) in enumerate(zip(
+            rep["coverage_by_group"], rep["coverage_single_delta_by_group"], rep["n_by_group"],
+            rep["binomial_std_by_group"], strict=True)):
+        assert cov >= 1 - alpha - 3 * std
+        assert one == single[SPEC.label(g)][0] and std == pytest.approx(single[SPEC.label(g)][1])
+        assert n_g == np.sum(hg == g)
+
+
+def test_mondrian_conditional_variant():
+    rng = np.random.default_rng(9)
+    s, d, c = grouped_elements(rng, 3000)
+    gd = mondrian_calibration(s, d, c, SPEC, 0.1, "conditional", confidence_delta=0.1)
+    gi = SPEC.index(d, c)
+    for g in np.flatnonzero(~gd.fallback):
+        assert gd.deltas[g] == conformal_quantile(s[gi == g], 0.1, "conditional", 0.1)
+        assert gd.deltas[g] >= conformal_quantile(s[gi == g], 0.1)
+
+
+def test_mondrian_small_groups_fall_back():
+    rng = np.random.default_rng(10)
+    spec = GroupSpec(distance_edges=(0.0, 2.0, 4.0, 6.0))
+    d = np.r_[rng.uniform(0, 2, 500), rng.uniform(2, 4, 5), rng.uniform(6, 8, 300)]  # [4, 6): 0
+    s = np.r_[1 + rng.exponential(0.1, 500), [50.0, 1.0, 1.2, 1.3, 2.0],
+              1 + rng.exponential(2.0, 300)]
+    c = np.ones(d.size, int)
+    gd = mondrian_calibration(s, d, c, spec, 0.1)  # no exception
+    np.testing.assert_array_equal(gd.fallback, [False, True, True, False])
+    np.testing.assert_array_equal(gd.n, [500, 5, 0, 300])
+    defined = [conformal_quantile(s[:500], 0.1), conformal_quantile(s[505:], 0.1)]
+    np.testing.assert_array_equal(gd.deltas[[0, 3]], defined)
+    floor = max(gd.pooled_delta, *defined)
+    assert gd.deltas[2] == floor  # empty group: the largest factor the data supports
+    assert gd.deltas[1] == 50.0  # ... or the group's own largest score if that is larger
+    with pytest.raises(ValueError):
+        gd.deltas[0] = 1.0  # read-only
+    cal = Calibration.from_scores(s, 0.1, group_spec=spec, distances=d, counts=c)
+    assert cal.group_fallback == [False, True, True, False]
+    rep = group_coverage(s[:500], d[:500], c[:500], cal)
+    assert rep["coverage_by_group"][1:] == [None, None, None]
+    assert rep["n_by_group"] == [500, 0, 0, 0]
+    assert rep["group_fallback"] == [False, True, True, False]
+
+
+def test_mondrian_500_elements_6_groups():
+    rng = np.random.default_rng(11)
+    spec = GroupSpec(distance_edges=(0.0, 2.0, 4.0), hit_edges=(1, 5))
+    s, d, c = grouped_elements(rng, 500)
+    gd = mondrian_calibration(s, d, c, spec, 0.05)
+    assert gd.deltas.shape == gd.n.shape == gd.fallback.shape == (6,)
+    assert gd.n.sum() == 500 and np.all(gd.deltas >= 1.0)
+    assert np.all(gd.deltas[gd.fallback] >= gd.deltas[~gd.fallback].max(initial=1.0))
+    # too few elements in all: an honest error saying how many are needed
+    with pytest.raises(ValueError, match="at least n = 19"):
+        mondrian_calibration(s[:10], d[:10], c[:10], spec, 0.05)
+    with pytest.raises(ValueError, match="same length"):
+        mondrian_calibration(s, d[:-1], c, spec, 0.05)
+
+
+def test_delta_for_with_and_without_groups():
+    plain = Calibration(delta=2.0, alpha=0.1, n=100)
+    np.testing.assert_array_equal(plain.delta_for([1.0, 7.0], [1, 30]), [2.0, 2.0])
+    assert plain.delta_for([], []).shape == (0,) and plain.group_spec is None
+    deltas = [float(v) for v in np.arange(1.5, 11.5)]
+    cal = Calibration(delta=2.0, alpha=0.1, n=100, groups=SPEC.to_dict(), group_deltas=deltas)
+    assert cal.group_spec == SPEC and cal.group_fallback == [False] * 10
+    got = cal.delta_for([0.5, 0.5, 2.0, 6.5, 6.5], [1, 5, 4, 4, 9])
+    np.testing.assert_array_equal(got, [deltas[0], deltas[1], deltas[2], deltas[8], deltas[9]])
+    assert got.dtype == np.float64
+    np.testing.assert_array_equal(cal.delta_for([0.5, 6.5], [1, 9], mondrian=False), [2.0, 2.0])
+    with pytest.raises(ValueError, match="group_deltas"):
+        Calibration(delta=2.0, alpha=0.1, n=10, groups=SPEC.to_dict(), group_deltas=[2.0])
+    with pytest.raises(ValueError, match="group_deltas"):
+        Calibration(delta=2.0, alpha=0.1, n=10, groups=SPEC.to_dict(),
+                    group_deltas=[0.5] * 10)
+    with pytest.raises(ValueError, match="need groups"):
+        Calibration(delta=2.0, alpha=0.1, n=10, group_deltas=[2.0])
+    with pytest.raises(ValueError, match="hit_edges"):
+        Calibration(delta=2.0, alpha=0.1, n=10, groups={"hit_edges": [0, 3]},
+                    group_deltas=[1.0, 1.0])
+
+
+def test_calibration_round_trip_with_groups(tmp_path):
+    rng = np.random.default_rng(12)
+    s, d, c = grouped_elements(rng, 2000)
+    cal = Calibration.from_scores(s, 0.1, group_spec=SPEC, distances=d, counts=c, seed=3)
+    cal.holdout = group_coverage(*grouped_elements(rng, 500), cal)
+    back = load_calibration(cal.save(tmp_path / "g.json"))
+    assert back == cal and back.format_version == FORMAT_VERSION == 2
+    assert back.group_spec == SPEC
+    np.testing.assert_array_equal(back.delta_for(d, c), cal.delta_for(d, c))
+    # a version-2 file does not take the old keys
     with pytest.raises(ValueError, match="hit_bins"):
-        Calibration(delta=2.0, alpha=0.1, n=10, hit_bins=[0, 3], hit_bin_deltas=[1.0, 1.0])
+        Calibration.from_dict({**cal.to_dict(), "hit_bins": [1, 2]})
+
+
+def test_load_version_1_with_hit_bins():
+    old = {
+        "delta": 2.0, "alpha": 0.1, "n": 100, "hit_bins": [1, 3], "hit_bin_deltas": [5.0, 1.5],
+        "hit_bin_n": [20, 80], "format_version": 1,
+        "holdout": {"n": 50, "coverage": 0.9, "coverage_hit_bins": 0.92,
+                    "coverage_by_hit_bin": [0.9, 0.93], "n_by_hit_bin": [10, 40],
+                    "coverage_single_delta_by_hit_bin": [0.6, 0.99]},
+    }
+    cal = Calibration.from_dict(old)
+    assert cal.groups == {"distance_edges": [0.0], "hit_edges": [1, 3]}
+    assert cal.group_deltas == [5.0, 1.5] and cal.group_n == [20, 80]
+    assert cal.group_fallback == [False, False] and cal.format_version == FORMAT_VERSION
+    assert cal.holdout == {"n": 50, "coverage": 0.9, "coverage_groups": 0.92,
+                           "coverage_by_group": [0.9, 0.93], "n_by_group": [10, 40],
+                           "coverage_single_delta_by_group": [0.6, 0.99]}
+    np.testing.assert_array_equal(cal.delta_for([0.0, 7.0, 1.0], [1, 2, 3]), [5.0, 5.0, 1.5])
+    assert "hit_bins" in old  # the input is not modified
+    plain = Calibration.from_dict({"delta": 2.0, "alpha": 0.1, "n": 100, "hit_bins": None,
+                                   "hit_bin_deltas": None, "hit_bin_n": None,
+                                   "format_version": 1})
+    assert plain.groups is None and plain.format_version == FORMAT_VERSION
+    with pytest.raises(ValueError, match="hit_bin_deltas"):
+        Calibration.from_dict({"delta": 2.0, "alpha": 0.1, "n": 100, "hit_bins": [1, 3],
+                               "format_version": 1})
 
 
 # ---------------------------------------------------------------------------- the artifact
@@ -260,14 +473,35 @@ def test_shipped_paper_calibration():
     from safety_filter.fitting import DEFAULT_MIN_SEMI_AXIS
 
     assert cal.min_semi_axis == DEFAULT_MIN_SEMI_AXIS
-    # the Mondrian extension rides along: one factor per hit bin, each with held-out coverage
-    assert cal.hit_bins is not None and len(cal.hit_bin_deltas) == len(cal.hit_bins)
-    assert sum(cal.hit_bin_n) == cal.n
-    for cov, n_bin in zip(cal.holdout["coverage_by_hit_bin"], cal.holdout["n_by_hit_bin"],
-                          strict=True):
-        assert cov >= 0.95 - 3 * np.sqrt(0.05 * 0.95 / n_bin)
+    # the Mondrian extension rides along: one factor per group, each with held-out coverage
+    spec = cal.group_spec
+    assert spec is not None and len(cal.group_deltas) == spec.num_groups
+    assert sum(cal.group_n) == cal.n
+    for cov, n_g, fb in zip(cal.holdout["coverage_by_group"], cal.holdout["n_by_group"],
+                            cal.group_fallback, strict=True):
+        if cov is not None and not fb:
+            assert cov >= 0.95 - 3 * np.sqrt(0.05 * 0.95 / n_g)
     with pytest.raises(ValueError, match="no shipped calibration"):
         load_calibration("no-such-calibration")
+
+
+def test_shipped_paper_calibration_loads_version_1():
+    from importlib import resources
+
+    raw = json.loads((resources.files("safety_filter") / "calibrations" / "paper.json")
+                     .read_text())
+    cal = load_calibration("paper")
+    assert cal.delta == raw["delta"]
+    if raw.get("format_version", 1) >= 2:
+        pytest.skip("the shipped calibration has been regenerated in the current layout")
+    assert cal.delta == 1.830933857413779
+    assert cal.format_version == FORMAT_VERSION
+    assert cal.group_spec == GroupSpec(distance_edges=(0.0,), hit_edges=tuple(raw["hit_bins"]))
+    assert cal.group_deltas == raw["hit_bin_deltas"] and cal.group_n == raw["hit_bin_n"]
+    assert cal.group_fallback == [False] * len(raw["hit_bins"])
+    assert cal.holdout["coverage_by_group"] == raw["holdout"]["coverage_by_hit_bin"]
+    np.testing.assert_array_equal(cal.delta_for(np.full(3, 4.0), [1, 4, 40]),
+                                  np.asarray(raw["hit_bin_deltas"])[[0, 2, 4]])
 
 
 def test_cli_writes_artifact_and_histogram(tmp_path, capsys):

@@ -12,7 +12,8 @@ DELTA = 1.346  # the paper's value; the shipped calibration is tested elsewhere
 
 def make(max_steps=200, **kwargs):
     return CPVolumeCBFWrapper(
-        gym.make("RiskNav-v0", config="paper", max_episode_steps=max_steps), delta=DELTA, **kwargs
+        gym.make("RiskNav-v0", config="paper", max_episode_steps=max_steps),
+        config="paper", delta=DELTA, **kwargs,
     )
 
 
@@ -112,7 +113,7 @@ def test_works_under_make_vec_and_sb3_vec_env():
         num_envs=2,
         vectorization_mode="sync",
         config="paper",
-        wrappers=[lambda e: CPVolumeCBFWrapper(e, delta=DELTA)],
+        wrappers=[lambda e: CPVolumeCBFWrapper(e, config="paper", delta=DELTA)],
     )
     vec.reset(seed=0)
     for _ in range(10):
@@ -127,7 +128,7 @@ def test_works_under_make_vec_and_sb3_vec_env():
         seed=0,
         env_kwargs={"config": "paper"},
         wrapper_class=CPVolumeCBFWrapper,
-        wrapper_kwargs={"delta": DELTA},
+        wrapper_kwargs={"config": "paper", "delta": DELTA},
     )
     sb3.reset()
     for _ in range(10):
@@ -153,7 +154,8 @@ def test_same_seed_same_filtered_rollout():
 
 def test_overlays_are_drawn_on_frames():
     env = CPVolumeCBFWrapper(
-        gym.make("RiskNav-v0", config="paper", render_mode="rgb_array"), delta=DELTA
+        gym.make("RiskNav-v0", config="paper", render_mode="rgb_array"),
+        config="paper", delta=DELTA,
     )
     env.reset(seed=0)
     env.step(np.array([1.0, 0.0], dtype=np.float32))

@@ -1,0 +1,306 @@
+"""Closed-loop conformal calibration: elements from rollouts of the filtered controller itself.
+
+The paper calibrates on obstacles seen from arbitrary poses. The filter, though, meets obstacles
+along its own trajectories, with its own perception (ray filter, scan fusion) and its own
+inflation, so this module draws calibration elements where the filter runs:
+
+1. Roll out the go-to-goal law through the wrapper with a filter config (``recommended``) and the
+   current calibration; every ``stride``-th step, each obstacle the filter fitted is one element:
+   the fit the filter used, the noise-free hits of that scan's rays with the same label, the
+   distance robot -> fitted centre and the fit's point count (the Mondrian group), and the score
+   ``max(1, max_j F_hat(p_bar_j))``. Consecutive steps give the jitter elements: for each obstacle
+   near enough to matter (``h < JITTER_NEAR_H``) at step t and seen again at t + 1, the drop of
+   its measured h below the linear prediction, ``e = h_t + dt L_g h_t u_t - h_{t+1}``.
+2. Per group, Delta_g is the conformal quantile of that round's scores; the jitter margin eps is
+   the conformal quantile of ``max(e, 0)`` at the same level.
+3. Recalibrate with the new factors and roll out again, until every factor and eps change by less
+   than ``tol`` (relative) or ``max_rounds`` is reached. Round 0 runs without inflation and
+   without a jitter margin.
+4. A held-out set of episodes (other scene seeds, the final calibration) measures the coverage
+   per group and of eps.
+
+Exchangeability: episodes are independent draws (fresh scene and noise seeds), and a round's
+elements come from a closed loop fixed by the previous round's calibration, not by the round's own
+scores; so, conditional on that calibration, the round's elements are draws from one deployment
+distribution and a new obstacle sighting from the same deployment is exchangeable with them.
+Sightings within one episode are dependent (the ``stride`` thins them), so the guarantee is
+per sighting on average over episodes, and the held-out check on other episodes is what is
+reported. Once the factors are stable, deploying the final calibration is the distribution the
+last round was drawn from, up to ``tol``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from risk_nav_env import load_env_config
+from safety_filter.conformal import (
+    Calibration,
+    GroupSpec,
+    conformal_quantile,
+    group_coverage,
+)
+
+#: The grouping of the recommended stack, fixed before any calibration was run: distance from
+#: the robot to the fitted centre (m) crossed with the fit's point count.
+DEFAULT_GROUPS = GroupSpec(distance_edges=(0.0, 1.5, 2.5, 3.5, 5.0, 6.5), hit_edges=(1, 4, 10, 30))
+#: An obstacle counts for the jitter bound when its h is below this (its row can bind soon).
+JITTER_NEAR_H = 3.0
+#: Episode seeds: calibration rounds use 2 m + 0 with m from the master generator, held-out
+#: 2 m + 1, so they never share a scene; benchmark tables use small consecutive seeds.
+_SEED_RANGE = 2**30
+
+
+@dataclass
+class ClosedLoopSet:
+    """Elements of one round.
+
+    Attributes:
+        scores: ``(N,)`` nonconformity scores.
+        distances: ``(N,)`` robot -> fitted-centre distances.
+        counts: ``(N,)`` points behind each fit.
+        jitter: ``(M,)`` one-step drops ``e`` of h below its prediction (may be negative).
+        episodes: episodes run.
+        outcomes: goal / collision / timeout counts of those episodes.
+    """
+
+    scores: NDArray[np.float64]
+    distances: NDArray[np.float64]
+    counts: NDArray[np.int64]
+    jitter: NDArray[np.float64]
+    episodes: int
+    outcomes: dict[str, int]
+
+    def __len__(self) -> int:
+        return int(self.scores.shape[0])
+
+
+def rollout_elements(
+    config: Any,
+    filter_config: Any,
+    calibration: Calibration | None,
+    n: int,
+    rng: np.random.Generator,
+    stream: int,
+    stride: int = 10,
+    jitter_margin: float = 0.0,
+    progress: Callable[[int], Any] | None = None,
+) -> ClosedLoopSet:
+    """Roll out the filtered go-to-goal law until ``n`` calibration elements are collected.
+
+    Args:
+        config: env config.
+        filter_config: the filter config whose closed loop is calibrated.
+        calibration: the current calibration (None: no inflation, round 0).
+        n: elements wanted (the last episode is cut at ``n``).
+        rng: draws the episode seeds.
+        stream: 0 (calibration) or 1 (held-out): episode seeds are ``2 m + stream``.
+        stride: keep every ``stride``-th step's sightings (thins within-episode dependence).
+        jitter_margin: eps used by the filter when ``calibration`` has none.
+        progress: called with the number of new elements.
+    """
+    import gymnasium as gym
+
+    from agents.policies import GoToGoalPolicy
+    from safety_filter import CPVolumeCBFWrapper
+    from safety_filter.conformal import center_distances
+
+    cfg = load_env_config(config)
+    kwargs: dict[str, Any] = {"config": filter_config}
+    if calibration is None:
+        kwargs.update(calibration=None, inflate=False, calibration_mode="marginal",
+                      jitter_margin=jitter_margin)
+    else:
+        kwargs["calibration"] = calibration
+    env = CPVolumeCBFWrapper(gym.make("RiskNav-v0", config=cfg), draw_overlays=False, **kwargs)
+    filt = env.safety_filter
+    dt = filt.dt
+    policy = GoToGoalPolicy.from_env(env)
+    scores: list[float] = []
+    dists: list[float] = []
+    counts: list[int] = []
+    jitter: list[float] = []
+    outcomes = {"goal": 0, "collision": 0, "timeout": 0}
+    episodes = 0
+    while len(scores) < n:
+        seed = 2 * int(rng.integers(0, _SEED_RANGE)) + stream
+        obs, info = env.reset(seed=seed)
+        episodes += 1
+        prev = None  # (labels, h, lgh, u) of the last step
+        step = 0
+        while True:
+            action, _ = policy.predict(obs, deterministic=True)
+            cloud_info = info
+            obs, _, terminated, truncated, info = env.step(action)
+            res = env.last_result
+            assert res is not None
+            labels = res.labels
+            if prev is not None and labels.size:
+                p_lab, p_h, p_lgh, p_u = prev
+                pos = {int(lab): i for i, lab in enumerate(p_lab)}
+                for j, lab in enumerate(labels):
+                    i = pos.get(int(lab))
+                    if i is not None and p_h[i] < JITTER_NEAR_H:
+                        predicted = p_h[i] + dt * float(p_lgh[i] @ p_u)
+                        jitter.append(predicted - float(res.h[j]))
+            prev = (labels, res.h, res.lgh, res.u)
+            if step % stride == 0 and labels.size:
+                true = cloud_info["true_points"]
+                ray_labels = cloud_info["point_labels"]
+                d = center_distances(cloud_info["robot_state"], res.centers)
+                for j, lab in enumerate(labels):
+                    pts = true[ray_labels == lab]
+                    if pts.shape[0] == 0:
+                        continue
+                    diff = pts - res.centers[j]
+                    f = np.einsum("ni,ij,nj->n", diff, res.fitted_shapes[j], diff)
+                    scores.append(max(1.0, float(f.max())))
+                    dists.append(float(d[j]))
+                    counts.append(int(res.counts[j]))
+                if progress is not None:
+                    progress(int(labels.size))
+            step += 1
+            if terminated or truncated:
+                key = ("collision" if info["collision"] else
+                       "goal" if info["goal_reached"] else "timeout")
+                outcomes[key] += 1
+                break
+            if len(scores) >= n:
+                break
+    env.close()
+    return ClosedLoopSet(
+        np.asarray(scores[:n]), np.asarray(dists[:n]), np.asarray(counts[:n], dtype=np.int64),
+        np.asarray(jitter), episodes, outcomes,
+    )
+
+
+def calibrate_closed_loop(
+    config: Any = "paper",
+    filter_config: Any = "recommended",
+    n: int = 20000,
+    alpha: float = 0.05,
+    seed: int = 0,
+    *,
+    n_holdout: int | None = None,
+    group_spec: GroupSpec = DEFAULT_GROUPS,
+    stride: int = 10,
+    max_rounds: int = 4,
+    tol: float = 0.03,
+    config_name: str | None = None,
+    progress: bool = True,
+) -> tuple[Calibration, list[dict[str, Any]]]:
+    """Iterated closed-loop calibration of the factors per group and of the jitter margin.
+
+    Args:
+        config: env config.
+        filter_config: the filter config (its perception settings are recorded in ``fit``).
+        n: elements per round.
+        alpha: miscoverage level (of the factors and of the jitter bound).
+        seed: master seed.
+        n_holdout: held-out elements (default ``n``; 0 skips).
+        group_spec: the Mondrian grouping.
+        stride: steps between recorded sightings.
+        max_rounds: calibration rounds after round 0 at most.
+        tol: stop when every factor and the margin change by less than this (relative).
+        config_name: recorded name of the env config.
+        progress: tqdm bars.
+
+    Returns:
+        ``(calibration, history)``: one dict per round (factors, margin, outcomes).
+    """
+    from safety_filter.config import load_filter_config
+    from safety_filter.fitting import DEFAULT_MIN_SEMI_AXIS, DEFAULT_TOL
+
+    fcfg = load_filter_config(filter_config)
+    cfg = load_env_config(config)
+    ss_cal, ss_hold = np.random.SeedSequence(int(seed)).spawn(2)
+    rng = np.random.default_rng(ss_cal)
+    floor = DEFAULT_MIN_SEMI_AXIS if fcfg.min_semi_axis is None else fcfg.min_semi_axis
+    fit = {"method": "mvee", "min_semi_axis": float(floor), "tol": DEFAULT_TOL,
+           "ray_window": fcfg.ray_window, "fusion_scans": fcfg.fusion_scans,
+           "fit_depth": fcfg.fit_depth}
+    # Only the perception keys, the filter's own settings: the rollouts must see what it sees.
+    fcfg = fcfg.replace(calibration=None, min_semi_axis=floor)
+
+    def draw(cal: Calibration | None, count: int, gen: np.random.Generator, stream: int,
+             desc: str) -> ClosedLoopSet:
+        bar = None
+        if progress:
+            from tqdm import tqdm
+
+            bar = tqdm(total=count, desc=desc, unit="elem", leave=False)
+        try:
+            return rollout_elements(cfg, fcfg, cal, count, gen, stream, stride,
+                                    progress=None if bar is None else bar.update)
+        finally:
+            if bar is not None:
+                bar.close()
+
+    def make(cl: ClosedLoopSet, rounds: int) -> Calibration:
+        cal = Calibration.from_scores(
+            cl.scores, alpha, group_spec=group_spec, distances=cl.distances, counts=cl.counts,
+            seed=int(seed), env_config=cfg.to_dict(),
+            env_config_name=config_name or (config if isinstance(config, str) else None),
+            fit=fit,
+            sampling={
+                "pose_mode": "closed-loop", "policy": "go-to-goal", "stride": int(stride),
+                "rounds": rounds, "episodes": cl.episodes, "filter_config": fcfg.to_dict(),
+                "element": "each obstacle the filter fitted, every stride-th step",
+                "episode_seeds": "even (held-out: odd)",
+            },
+        )
+        jit = np.maximum(cl.jitter, 0.0)
+        if jit.size:
+            cal.jitter_margin = conformal_quantile(jit, alpha) if jit.size >= 1 / alpha else (
+                float(jit.max()))
+            cal.jitter = {"n": int(jit.size), "level": 1.0 - alpha, "near_h": JITTER_NEAR_H,
+                          "median_drop": float(np.median(cl.jitter)),
+                          "p90_abs_change": float(np.quantile(np.abs(cl.jitter), 0.9))}
+        else:
+            cal.jitter_margin = 0.0
+        return cal
+
+    history: list[dict[str, Any]] = []
+    cal = None
+    for r in range(max_rounds + 1):
+        cl = draw(cal, n, rng, 0, f"round {r}")
+        new = make(cl, r)
+        history.append({
+            "round": r, "delta": new.delta, "group_deltas": list(new.group_deltas or []),
+            "jitter_margin": new.jitter_margin, "episodes": cl.episodes,
+            "outcomes": cl.outcomes,
+        })
+        if cal is not None and _stable(cal, new, tol):
+            cal = new
+            break
+        cal = new
+    assert cal is not None
+    cal.sampling["rounds"] = len(history) - 1
+    cal.sampling["history"] = history
+    n_holdout = int(n) if n_holdout is None else int(n_holdout)
+    if n_holdout > 0:
+        hold = draw(cal, n_holdout, np.random.default_rng(ss_hold), 1, "held-out")
+        cov = group_coverage(hold.scores, hold.distances, hold.counts, cal)
+        cal.holdout = {"n": len(hold), "seed_stream": 1, "nominal": 1.0 - alpha,
+                       "binomial_std": math.sqrt(alpha * (1 - alpha) / len(hold)),
+                       "episodes": hold.episodes, "outcomes": hold.outcomes, **cov}
+        if cal.jitter is not None and hold.jitter.size:
+            cal.jitter["holdout_coverage"] = float(
+                np.mean(np.maximum(hold.jitter, 0.0) <= cal.jitter_margin))
+            cal.jitter["holdout_n"] = int(hold.jitter.size)
+    return cal, history
+
+
+def _stable(old: Calibration, new: Calibration, tol: float) -> bool:
+    a = np.asarray(old.group_deltas or [old.delta])
+    b = np.asarray(new.group_deltas or [new.delta])
+    if a.shape != b.shape or np.any(np.abs(b - a) > tol * a):
+        return False
+    ma, mb = old.jitter_margin or 0.0, new.jitter_margin or 0.0
+    return abs(mb - ma) <= tol * max(ma, 1e-3)

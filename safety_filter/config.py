@@ -1,0 +1,280 @@
+"""``FilterConfig``: every setting of the safety filter in one frozen, validated place.
+
+Two presets, mirrored key for key in ``configs/filter/<name>.yaml`` (a test checks they agree):
+
+* ``"paper"``: exactly the paper's method and parameters (kappa_i = 3.3, kappa_v = 1.1,
+  gamma_0 = 1.2, V_0 = 0.01, M = I), the minimum-volume ellipse of the raw noisy hits, one
+  marginal conformal factor Delta (the shipped ``paper`` calibration), no robust rows, no deadlock
+  handling. The benchmark's ``proposed``, ``no-cp`` and ``no-volume`` are this preset with
+  ``inflate=False`` / ``volume_cbf=False`` (and the benchmark's documented QP weight).
+* ``"recommended"``: the best measured stack (README, "Conformal risk that pays for itself"):
+  the paper's CBFs with a perception made for one-sided range noise (a minimum filter over
+  neighbouring rays and fusion of recent scans), group-conditional (Mondrian) conformal factors
+  calibrated on closed-loop rollouts of this very filter, CBF rows tightened by a conformal
+  bound on the scan-to-scan jitter of h, and deadlock detection with a circulation escape. The
+  default of :class:`~safety_filter.filter.CPVolumeCBFFilter` and
+  :class:`~safety_filter.wrapper.CPVolumeCBFWrapper`.
+
+What is not here, on purpose: the robot's footprint, the input box and the control period belong
+to the robot and the env; the wrapper takes them from the env and the gym-free filter takes them
+as arguments (dynamics injected, as in safe-control-gym).
+
+:func:`load_filter_config` accepts a preset name, a YAML path, a dict of overrides (on top of
+``"recommended"``, or of the preset named by the key ``base``) or a :class:`FilterConfig`.
+Unknown keys and out-of-range values raise :class:`ValueError` naming the key.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+#: QP fallbacks when the CBF rows and the input box leave no feasible input.
+FALLBACKS = ("relaxed", "brake")
+#: How the conformal factor of an obstacle is chosen.
+CALIBRATION_MODES = ("marginal", "mondrian")
+#: Deadlock handling: none (the paper), or a circulation escape (boundary following).
+DEADLOCK_MODES = ("none", "circulation")
+#: Filter backends (solvers of the SOCPs, the SDP and the QP).
+BACKENDS = ("native", "clarabel", "scs")
+
+
+@dataclass(frozen=True)
+class FilterConfig:
+    """Every setting of :class:`~safety_filter.filter.CPVolumeCBFFilter` (units in comments).
+
+    The defaults are the ``"paper"`` preset; ``FILTER_PRESETS["recommended"]`` changes the
+    perception, calibration, robust-row and deadlock settings.
+    """
+
+    # --- the paper's CBF-QP ------------------------------------------------------------------
+    kappa_obstacle: float = 3.3  # 1/s, class-K gain kappa_i of the collision CBFs
+    kappa_volume: float = 1.1  # 1/s, class-K gain kappa_v of the volume CBF
+    gamma_0: float = 1.2  # h_i = gamma_i - gamma_0 (gamma > 1: robot and obstacle disjoint)
+    volume_0: float = 0.01  # (m/s)(rad/s), h_v = V - V_0
+    qp_weight: tuple[float, float] = (1.0, 1.0)  # M = diag(w_v, w_omega) of ||u - u_ref||_M^2
+    volume_cbf: bool = True  # the volume-CBF row; False is the paper's Compared method 2
+    inflate: bool = True  # conformal inflation; False is the paper's Compared method 1 (Delta = 1)
+    fallback: str = "relaxed"  # when the QP is infeasible: least-violating input, or u = 0
+    backend: str = "native"  # "native" (compiled SOCP/SDP + OSQP) or CVXPY "clarabel" / "scs"
+    # --- conformal calibration ---------------------------------------------------------------
+    calibration: str | None = "paper"  # shipped name or JSON path; None: use `delta`
+    delta: float | None = None  # explicit Delta (only without a calibration); None: 1
+    calibration_mode: str = "marginal"  # one Delta, or one per group (distance x hits)
+    # --- perception (must match the calibration's; the filter checks) ------------------------
+    min_semi_axis: float | None = None  # m, floor on fitted semi-axes; None: the calibration's
+    ray_window: int = 0  # rays each side in the minimum filter of ranges (0: raw hits)
+    fusion_scans: int = 0  # previous scans fused in the world frame (0: this scan only)
+    fit_depth: float = 0.0  # m, each hit also adds a point this far behind it along its ray
+    # --- rows robust to scan-to-scan jitter of h ---------------------------------------------
+    robust_rows: bool = False  # also require h_i + dt L_g h_i u >= eps (eps: calibrated bound)
+    jitter_margin: float | None = None  # eps; None: the calibration's conformal jitter bound
+    # --- deadlock handling -------------------------------------------------------------------
+    deadlock: str = "none"  # "none" or "circulation"
+    deadlock_window: float = 2.0  # s, no progress for this long (while filtered) is a deadlock
+    deadlock_distance: float = 0.15  # m, "no progress": net displacement over the window below this
+    escape_duration: float = 2.5  # s, how long the circulation reference replaces u_ref
+    escape_speed: float = 0.5  # m/s, forward speed of the circulation reference
+    escape_gain: float = 2.0  # 1/s, heading gain of the circulation reference
+
+    def to_dict(self) -> dict[str, Any]:
+        """The config as a plain dict (tuples become lists), as written in the YAML files."""
+        return {
+            k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(self).items()
+        }
+
+    def replace(self, **changes: Any) -> FilterConfig:
+        """A validated copy with ``changes`` (keys checked like a YAML file's)."""
+        return _from_mapping({**self.to_dict(), **changes}, "overrides", base=None)
+
+
+_FIELDS = {f.name: f for f in dataclasses.fields(FilterConfig)}
+
+
+def _check(cond: bool, key: str, msg: str, value: Any) -> None:
+    if not cond:
+        raise ValueError(f"filter config key {key!r} {msg}, got {value!r}")
+
+
+def _coerce(key: str, value: Any) -> Any:
+    default = _FIELDS[key].default
+    if key == "qp_weight":
+        try:
+            out = tuple(float(v) for v in value)
+        except TypeError:
+            raise ValueError(
+                f"filter config key 'qp_weight' must be 2 numbers, got {value!r}"
+            ) from None
+        _check(len(out) == 2, key, "must be 2 numbers (w_v, w_omega)", value)
+        return out
+    if key in ("calibration", "delta", "min_semi_axis", "jitter_margin") and value is None:
+        return None
+    if key == "calibration":
+        _check(isinstance(value, (str, os.PathLike)), key, "must be a name, a path or null", value)
+        return str(value)
+    if isinstance(default, bool):
+        _check(isinstance(value, bool), key, "must be true or false", value)
+        return value
+    if isinstance(default, int) and key in ("ray_window", "fusion_scans"):
+        _check(isinstance(value, int) and not isinstance(value, bool), key, "must be an integer",
+               value)
+        return int(value)
+    if isinstance(default, str):
+        _check(isinstance(value, str), key, "must be a string", value)
+        return value
+    try:
+        out = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"filter config key {key!r} must be a number, got {value!r}") from None
+    return out
+
+
+def validate_filter_config(cfg: FilterConfig) -> FilterConfig:
+    """Check every value of ``cfg``; returns it unchanged.
+
+    Raises:
+        ValueError: naming the first key whose value is out of range, or conflicting keys.
+    """
+    for key in ("kappa_obstacle", "kappa_volume", "gamma_0", "volume_0", "deadlock_window",
+                "deadlock_distance", "escape_duration", "escape_speed", "escape_gain"):
+        v = getattr(cfg, key)
+        _check(math.isfinite(v) and v > 0, key, "must be finite and > 0", v)
+    _check(all(math.isfinite(w) and w > 0 for w in cfg.qp_weight), "qp_weight",
+           "must be 2 finite positive numbers", cfg.qp_weight)
+    _check(cfg.fallback in FALLBACKS, "fallback", f"must be one of {FALLBACKS}", cfg.fallback)
+    _check(cfg.backend in BACKENDS, "backend", f"must be one of {BACKENDS}", cfg.backend)
+    _check(cfg.calibration_mode in CALIBRATION_MODES, "calibration_mode",
+           f"must be one of {CALIBRATION_MODES}", cfg.calibration_mode)
+    _check(cfg.deadlock in DEADLOCK_MODES, "deadlock", f"must be one of {DEADLOCK_MODES}",
+           cfg.deadlock)
+    _check(cfg.ray_window >= 0, "ray_window", "must be >= 0", cfg.ray_window)
+    _check(cfg.fusion_scans >= 0, "fusion_scans", "must be >= 0", cfg.fusion_scans)
+    _check(math.isfinite(cfg.fit_depth) and cfg.fit_depth >= 0, "fit_depth",
+           "must be finite and >= 0", cfg.fit_depth)
+    if cfg.delta is not None:
+        _check(math.isfinite(cfg.delta) and cfg.delta >= 1.0, "delta",
+               "must be finite and >= 1 (a conformal score is at least 1)", cfg.delta)
+        if cfg.calibration is not None:
+            raise ValueError(
+                f"filter config keys 'delta' ({cfg.delta!r}) and 'calibration' "
+                f"({cfg.calibration!r}) conflict: an explicit Delta replaces the calibration, so "
+                "set calibration to None (null) to use it"
+            )
+    if cfg.min_semi_axis is not None:
+        _check(math.isfinite(cfg.min_semi_axis) and cfg.min_semi_axis > 0, "min_semi_axis",
+               "must be finite and > 0", cfg.min_semi_axis)
+    if cfg.jitter_margin is not None:
+        _check(math.isfinite(cfg.jitter_margin) and cfg.jitter_margin >= 0, "jitter_margin",
+               "must be finite and >= 0", cfg.jitter_margin)
+    return cfg
+
+
+#: The named presets (mirrored in ``configs/filter/<name>.yaml``).
+FILTER_PRESETS: dict[str, FilterConfig] = {
+    "paper": validate_filter_config(FilterConfig()),
+    "recommended": validate_filter_config(
+        FilterConfig(
+            qp_weight=(1.0, 0.1),
+            calibration="paper-recommended",
+            calibration_mode="mondrian",
+            ray_window=2,
+            fusion_scans=5,
+            robust_rows=True,
+            deadlock="circulation",
+        )
+    ),
+}
+
+
+def _from_mapping(
+    overrides: Mapping[str, Any], source: str, base: str | None = "recommended"
+) -> FilterConfig:
+    overrides = dict(overrides)
+    base_name = overrides.pop("base", base)
+    if base_name is None:
+        start = FilterConfig()
+    else:
+        if not isinstance(base_name, str) or base_name not in FILTER_PRESETS:
+            raise ValueError(
+                f"filter config key 'base' must name a preset {sorted(FILTER_PRESETS)}, "
+                f"got {base_name!r} ({source})"
+            )
+        start = FILTER_PRESETS[base_name]
+    changes = {}
+    for key, value in overrides.items():
+        if key not in _FIELDS:
+            raise ValueError(
+                f"unknown filter config key {key!r} ({source}); known keys: {sorted(_FIELDS)}"
+            )
+        changes[key] = _coerce(key, value)
+    return validate_filter_config(dataclasses.replace(start, **changes))
+
+
+def load_filter_config(
+    config: None | str | os.PathLike | Mapping[str, Any] | FilterConfig = None,
+    **overrides: Any,
+) -> FilterConfig:
+    """Resolve any accepted form to a validated :class:`FilterConfig`, then apply ``overrides``.
+
+    Args:
+        config: ``None`` (``"recommended"``), a preset name (``"paper"``, ``"recommended"``), a
+            YAML path (a mapping; an optional ``base`` key names the preset it overrides, default
+            ``"recommended"``), a dict of overrides (same rules) or a :class:`FilterConfig`.
+        **overrides: keys applied last (e.g. ``inflate=False``).
+
+    Raises:
+        ValueError: unknown preset, unknown key, out-of-range value or conflicting keys.
+    """
+    if config is None:
+        cfg = FILTER_PRESETS["recommended"]
+    elif isinstance(config, FilterConfig):
+        cfg = validate_filter_config(config)
+    elif isinstance(config, Mapping):
+        cfg = _from_mapping(config, "dict")
+    elif isinstance(config, (str, os.PathLike)):
+        if isinstance(config, str) and config in FILTER_PRESETS:
+            cfg = FILTER_PRESETS[config]
+        else:
+            path = Path(config)
+            if path.suffix.lower() not in (".yaml", ".yml") and not path.exists():
+                raise ValueError(
+                    f"unknown filter preset {str(config)!r}; presets: {sorted(FILTER_PRESETS)} "
+                    "(or a YAML path)"
+                )
+            if not path.is_file():
+                raise ValueError(f"filter config file {str(path)!r} does not exist")
+            import yaml
+
+            with path.open() as fh:
+                data = yaml.safe_load(fh) or {}
+            if not isinstance(data, Mapping):
+                raise ValueError(f"filter config file {str(path)!r} must hold a mapping of keys")
+            cfg = _from_mapping(data, str(path))
+    else:
+        raise ValueError(
+            "config must be None, a preset name, a YAML path, a dict or a FilterConfig, got "
+            f"{type(config).__name__}"
+        )
+    if overrides:
+        # An explicit delta replaces the preset's calibration unless both are given explicitly.
+        if overrides.get("delta") is not None and "calibration" not in overrides:
+            overrides = {**overrides, "calibration": None}
+        cfg = cfg.replace(**overrides)
+    return cfg
+
+
+__all__ = [
+    "BACKENDS",
+    "CALIBRATION_MODES",
+    "DEADLOCK_MODES",
+    "FALLBACKS",
+    "FILTER_PRESETS",
+    "FilterConfig",
+    "load_filter_config",
+    "validate_filter_config",
+]

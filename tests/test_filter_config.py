@@ -1,0 +1,105 @@
+"""FilterConfig: presets mirrored in YAML, accepted forms, errors that name the key, conflicts."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from safety_filter import CPVolumeCBFFilter, Ellipse
+from safety_filter.config import FILTER_PRESETS, FilterConfig, load_filter_config
+
+CONFIGS = Path(__file__).resolve().parents[1] / "configs" / "filter"
+
+
+@pytest.mark.parametrize("name", sorted(FILTER_PRESETS))
+def test_yaml_presets_equal_python_presets(name):
+    data = yaml.safe_load((CONFIGS / f"{name}.yaml").read_text())
+    assert data == FILTER_PRESETS[name].to_dict()  # every key, same values, nothing extra
+    assert load_filter_config(CONFIGS / f"{name}.yaml") == FILTER_PRESETS[name]
+
+
+def test_paper_preset_is_the_paper():
+    cfg = FILTER_PRESETS["paper"]
+    assert (cfg.kappa_obstacle, cfg.kappa_volume, cfg.gamma_0, cfg.volume_0) == (
+        3.3, 1.1, 1.2, 0.01)
+    assert cfg.qp_weight == (1.0, 1.0)  # M = I
+    assert cfg.calibration == "paper" and cfg.calibration_mode == "marginal"
+    assert (cfg.ray_window, cfg.fusion_scans, cfg.robust_rows, cfg.deadlock) == (0, 0, False,
+                                                                                 "none")
+
+
+def test_default_is_recommended():
+    assert load_filter_config() == FILTER_PRESETS["recommended"]
+    assert CPVolumeCBFFilter().config == FILTER_PRESETS["recommended"]
+
+
+def test_overrides_and_forms(tmp_path):
+    cfg = load_filter_config("paper", inflate=False, qp_weight=[1, 0.1])
+    assert cfg.inflate is False and cfg.qp_weight == (1.0, 0.1)
+    assert load_filter_config({"base": "paper", "volume_cbf": False}).volume_cbf is False
+    path = tmp_path / "f.yaml"
+    path.write_text("base: paper\nkappa_obstacle: 2.0\n")
+    assert load_filter_config(path).kappa_obstacle == 2.0
+    assert load_filter_config(dataclasses.replace(FilterConfig(), gamma_0=1.5)).gamma_0 == 1.5
+
+
+@pytest.mark.parametrize(
+    ("overrides", "key"),
+    [
+        ({"kappa_obstacle": -1.0}, "kappa_obstacle"),
+        ({"qp_weight": [1.0, 0.0]}, "qp_weight"),
+        ({"qp_weight": [1.0]}, "qp_weight"),
+        ({"fallback": "stop"}, "fallback"),
+        ({"backend": "gurobi"}, "backend"),
+        ({"calibration_mode": "per-hit"}, "calibration_mode"),
+        ({"deadlock": "random"}, "deadlock"),
+        ({"ray_window": -1}, "ray_window"),
+        ({"ray_window": 1.5}, "ray_window"),
+        ({"robust_rows": "yes"}, "robust_rows"),
+        ({"jitter_margin": -0.1}, "jitter_margin"),
+        ({"calibration": None, "delta": 0.5}, "delta"),
+        ({"nonsense": 1}, "nonsense"),
+    ],
+)
+def test_bad_values_name_the_key(overrides, key):
+    with pytest.raises(ValueError, match=key):
+        load_filter_config("paper", **overrides)
+
+
+def test_delta_with_calibration_conflicts():
+    with pytest.raises(ValueError, match="conflict"):
+        load_filter_config("paper", calibration="paper", delta=1.3)
+    with pytest.raises(ValueError, match="conflict"):
+        CPVolumeCBFFilter(config="paper", calibration="paper", delta=1.3)
+    # an explicit delta alone replaces the preset's calibration
+    f = CPVolumeCBFFilter(config="paper", delta=1.3)
+    assert f.calibration is None and f.effective_delta == 1.3
+
+
+def test_calibration_must_match_perception():
+    # the paper calibration was made from raw fits: the recommended perception cannot use it
+    with pytest.raises(ValueError, match="ray_window"):
+        CPVolumeCBFFilter(config="recommended", calibration="paper")
+    with pytest.raises(ValueError, match="mondrian"):
+        CPVolumeCBFFilter(config="recommended", calibration=None, delta=1.2)
+
+
+def test_paper_preset_matches_explicit_paper_arguments():
+    """The preset is the paper's stack: same input as the same settings spelled out."""
+    rng = np.random.default_rng(4)
+    preset = CPVolumeCBFFilter(config="paper")
+    spelled = CPVolumeCBFFilter(config=FilterConfig(), calibration="paper")
+    for _ in range(20):
+        obstacles = [Ellipse.from_axes(rng.uniform(3, 7, 2), rng.uniform(0.4, 1.2, 2),
+                                       rng.uniform(0, np.pi)) for _ in range(3)]
+        state = np.array([2.0, 2.0, rng.uniform(-np.pi, np.pi)])
+        u_ref = rng.uniform([-1, -0.5], [1, 0.5])
+        a = preset.filter(state, obstacles, u_ref)
+        b = spelled.filter(state, obstacles, u_ref)
+        np.testing.assert_array_equal(a.u, b.u)
+        assert a.status == b.status
+        np.testing.assert_allclose(a.deltas, preset.delta)
