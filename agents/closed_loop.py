@@ -49,7 +49,9 @@ from safety_filter.conformal import (
 
 #: The grouping of the recommended stack, fixed before any calibration was run: distance from
 #: the robot to the fitted centre (m) crossed with the fit's point count.
-DEFAULT_GROUPS = GroupSpec(distance_edges=(0.0, 1.5, 2.5, 3.5, 5.0, 6.5), hit_edges=(1, 4, 10, 30))
+DEFAULT_GROUPS = GroupSpec(distance_edges=(0.0, 1.5, 2.5, 3.5, 5.0, 6.5), hit_edges=(1, 10))
+#: Groups with fewer elements than this do not enter the stopping rule (their factor is noisy).
+STABLE_MIN_N = 200
 #: An obstacle counts for the jitter bound when its h is below this (its row can bind soon).
 JITTER_NEAR_H = 3.0
 #: Episode seeds: calibration rounds use 2 m + 0 with m from the master generator, held-out
@@ -298,9 +300,11 @@ def calibrate_closed_loop(
 
 
 def _stable(old: Calibration, new: Calibration, tol: float) -> bool:
-    a = np.asarray(old.group_deltas or [old.delta])
-    b = np.asarray(new.group_deltas or [new.delta])
-    if a.shape != b.shape or np.any(np.abs(b - a) > tol * a):
+    a = np.asarray([old.delta, *(old.group_deltas or [])])
+    b = np.asarray([new.delta, *(new.group_deltas or [])])
+    big = np.asarray([True, *(min(x, y) >= STABLE_MIN_N
+                              for x, y in zip(old.group_n or [], new.group_n or []))])
+    if a.shape != b.shape or np.any(np.abs(b - a)[big] > tol * a[big]):
         return False
     ma, mb = old.jitter_margin or 0.0, new.jitter_margin or 0.0
     return abs(mb - ma) <= tol * max(ma, 1e-3)

@@ -7,7 +7,11 @@ filter cancels the push, and the robot stands still. The remedy here is the circ
 Bug algorithms: once a deadlock is detected, the reference is replaced for a fixed time by one
 that drives along the tangent of the binding obstacle's level set of gamma, always in the same
 rotational direction for the rest of the episode (a direction that flips lets the robot oscillate
-between two deadlocks). The filtered QP still certifies every input of the escape.
+between two deadlocks). The tangent is that of the *binding cluster*: the normals of every
+obstacle with a small h, weighted by ``1 / h^2``, so that in a pocket between two obstacles the
+robot follows the pair's outline instead of turning from one into the other. A deadlock close to
+the previous one doubles the escape time (the first was too short to get round). The filtered QP
+still certifies every input of the escape.
 
 Detection uses only what the filter sees, so it works for any policy: the robot's net
 displacement over the last ``window`` steps is below ``distance`` while the filter changed the
@@ -27,6 +31,10 @@ from safety_filter.geometry import FloatArray
 INTERVENTION_TOL = 0.05
 #: Share of the window's steps that must be interventions for a standstill to be a deadlock.
 INTERVENTION_SHARE = 0.5
+#: Obstacles with h below this shape the escape's tangent (a pocket between two is one cluster).
+BINDING_H = 2.0
+#: A deadlock within this distance (m) of the previous one doubles the escape (up to 8x).
+REPEAT_RADIUS = 1.5
 
 
 def _wrap(angle: float) -> float:
@@ -61,6 +69,8 @@ class DeadlockMonitor:
         self.escape_left = 0
         self.direction = 0  # +1 counter-clockwise, -1 clockwise around obstacles; 0: not chosen
         self.activations = 0
+        self._last_deadlock: FloatArray | None = None
+        self._repeats = 0
 
     @property
     def escaping(self) -> bool:
@@ -89,10 +99,13 @@ class DeadlockMonitor:
         if not self.escaping or h.size == 0:
             return None
         i = int(np.argmin(h))
-        n = grad_xy[i]
+        norms = np.maximum(np.linalg.norm(grad_xy, axis=1), 1e-12)
+        near = h < max(BINDING_H, float(h[i]))
+        w = np.where(near, 1.0 / np.maximum(h, 0.05) ** 2, 0.0)
+        n = (w[:, None] * grad_xy / norms[:, None]).sum(axis=0)
         norm = math.hypot(float(n[0]), float(n[1]))
-        if norm == 0.0:
-            return None
+        if norm < 1e-9:  # normals cancel (a symmetric pocket): the nearest obstacle's
+            n, norm = grad_xy[i], float(norms[i])
         tangent = np.array([-n[1], n[0]]) / norm  # counter-clockwise around obstacle i
         if self.direction == 0:
             self.direction = self._choose_direction(state, tangent, h, centers, i)
@@ -135,7 +148,12 @@ class DeadlockMonitor:
         moved = float(np.linalg.norm(self._positions[-1] - self._positions[0]))
         share = sum(self._interventions) / len(self._interventions)
         if moved < self.distance and share >= INTERVENTION_SHARE:
-            self.escape_left = self.escape_steps
+            here = self._positions[-1]
+            repeat = (self._last_deadlock is not None
+                      and float(np.linalg.norm(here - self._last_deadlock)) < REPEAT_RADIUS)
+            self._repeats = min(self._repeats + 1, 3) if repeat else 0
+            self._last_deadlock = here.copy()
+            self.escape_left = self.escape_steps * 2**self._repeats
             self.activations += 1
             self._positions.clear()
             self._interventions.clear()

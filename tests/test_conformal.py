@@ -513,14 +513,41 @@ def test_cli_writes_artifact_and_histogram(tmp_path, capsys):
     out = tmp_path / "cal.json"
     args = parser.parse_args(["calibrate", "--n", "60", "--n-holdout", "60", "--alpha", "0.2",
                               "--seed", "3", "--out", str(out), "--no-progress",
-                              "--set", "range_noise_scale=0.3", "--hit-bins", ""])
+                              "--set", "range_noise_scale=0.3", "--preset", "paper"])
     assert cmd_calibrate.run(args) == 0
     text = capsys.readouterr().out
     assert "Delta" in text and "held-out coverage" in text
     cal = load_calibration(out)
     assert cal.n == 60 and cal.env_config["range_noise_scale"] == 0.3
     assert out.with_suffix(".png").stat().st_size > 0
-    bad = parser.parse_args(["calibrate", "--n", "5", "--alpha", "0.05", "--out",
+    # 60 elements over 12 groups: most groups get the documented conservative factor, no error
+    assert cal.groups is not None and any(cal.group_fallback)
+    assert all(d >= cal.delta for d, f in zip(cal.group_deltas, cal.group_fallback) if f)
+    bad = parser.parse_args(["calibrate", "--preset", "paper", "--n", "5", "--alpha", "0.05",
+                             "--out",
                              str(tmp_path / "x.json"), "--no-progress", "--no-plot"])
     assert cmd_calibrate.run(bad) == 2  # too few elements for alpha: a clear error, not a crash
     assert "exceeds" in capsys.readouterr().err
+
+
+def test_cli_recommended_small_n_writes_a_usable_calibration(tmp_path, capsys):
+    """``risknav calibrate --n 500``: closed-loop, per-group factors and the jitter margin."""
+    from agents import cmd_calibrate
+    from safety_filter import CPVolumeCBFFilter
+
+    parser = argparse.ArgumentParser()
+    sub = parser.add_subparsers(dest="command")
+    cmd_calibrate.add_parser(sub, "calibrate", "help")
+    args = parser.parse_args(["calibrate", "--n", "500", "--n-holdout", "300", "--rounds", "1",
+                              "--seed", "2", "--out", str(tmp_path), "--no-progress",
+                              "--no-plot"])
+    assert cmd_calibrate.run(args) == 0
+    text = capsys.readouterr().out
+    assert "[recommended]" in text and "jitter margin" in text
+    cal = load_calibration(tmp_path / "recommended.json")
+    assert cal.groups is not None and len(cal.group_deltas) == len(cal.group_n)
+    assert cal.jitter_margin is not None and cal.jitter_margin >= 0.0
+    assert cal.fit["ray_window"] == 2 and cal.sampling["pose_mode"] == "closed-loop"
+    assert load_calibration(tmp_path / "paper.json").variant == "marginal"
+    filt = CPVolumeCBFFilter(calibration=str(tmp_path / "recommended.json"))
+    assert filt.jitter_margin == cal.jitter_margin

@@ -26,11 +26,19 @@ GAP_SCENE = {
 }
 
 
-def run(config, seed=0, steps=600, **kwargs):
+# The same pair 0.2 m apart: no way through, the robot must go round the pair.
+WALL_SCENE = {
+    **GAP_SCENE,
+    "obstacles": [Ellipse.from_axes((7.0, 8.9), (1.0, 1.0), 0.0),
+                  Ellipse.from_axes((7.0, 11.1), (1.0, 1.0), 0.0)],
+}
+
+
+def run(config, seed=0, steps=600, scene=GAP_SCENE, **kwargs):
     env = CPVolumeCBFWrapper(gym.make("RiskNav-v0", config="paper", max_episode_steps=steps),
                              config=config, **kwargs)
     policy = GoToGoalPolicy.from_env(env)
-    obs, info = env.reset(seed=seed, options=GAP_SCENE)
+    obs, info = env.reset(seed=seed, options=scene)
     statuses = []
     while True:
         action, _ = policy.predict(obs)
@@ -49,11 +57,13 @@ def test_gap_scene_paper_stalls_recommended_passes():
     assert env.safety_filter.config.deadlock == "circulation"
 
 
-def test_deadlock_handling_is_what_passes_the_gap():
-    """Same recommended stack with deadlock handling off: it stalls where the full one passes."""
-    info, statuses, _ = run("recommended", deadlock="none")
+def test_deadlock_handling_goes_round_a_wall():
+    """A closed gap: without deadlock handling the stack stalls, with it the robot goes round."""
+    info, statuses, _ = run("recommended", scene=WALL_SCENE, deadlock="none")
     assert not info["goal_reached"] and not info["collision"]
-    info, statuses, env = run("recommended")
+    assert STATUS_ESCAPE not in statuses
+    info, statuses, env = run("recommended", scene=WALL_SCENE)
+    assert info["goal_reached"] and not info["collision"]
     assert statuses.count(STATUS_ESCAPE) > 0 and env.safety_filter.deadlock_activations >= 1
 
 
@@ -86,8 +96,11 @@ def test_monitor_detects_standstill_only_when_filtered():
     state = np.array([1.0, 1.0, 0.0])
     started = [mon.update(state, intervened=False) for _ in range(50)]
     assert not any(started)  # a robot that stops by itself is not deadlocked
-    started = [mon.update(state, intervened=True) for _ in range(21)]
-    assert started[-1] and mon.escaping and mon.activations == 1
+    for k in range(21):
+        if mon.update(state, intervened=True):
+            break
+    # half of the window's 20 steps filtered, and no progress: a deadlock
+    assert k == 9 and mon.escaping and mon.activations == 1
     # the circulation reference follows the tangent of the binding obstacle
     grad = np.array([[-1.0, 0.0]])  # obstacle ahead (+x): gamma grows towards -x
     u = mon.reference(state, grad, np.array([0.1]), np.array([[2.0, 1.0]]), np.array([-1, -0.5]),

@@ -1,5 +1,5 @@
 # Filter preset 'paper': exactly the paper's method and parameters (M = I).
-# Mirrors safety_filter.config.FILTER_PRESETS['paper'] key for key (tests/test_filter_config.py).
+# Mirrors safety_filter.config.FILTER_PRESETS['paper'] key for key (benchmarks/write_filter_yaml.py).
 kappa_obstacle: 3.3  # 1/s, class-K gain kappa_i of the collision CBFs
 kappa_volume: 1.1  # 1/s, class-K gain kappa_v of the volume CBF
 gamma_0: 1.2  # h_i = gamma_i - gamma_0 (gamma > 1: robot and obstacle disjoint)
@@ -15,6 +15,7 @@ calibration_mode: marginal  # one Delta, or one per group (distance x hits)
 min_semi_axis: null  # m, floor on fitted semi-axes; None: the calibration's
 ray_window: 0  # rays each side in the minimum filter of ranges (0: raw hits)
 fusion_scans: 0  # previous scans fused in the world frame (0: this scan only)
+fit_depth: 0.0  # m, each hit also adds a point this far behind it along its ray
 robust_rows: false  # also require h_i + dt L_g h_i u >= eps (eps: calibrated bound)
 jitter_margin: null  # eps; None: the calibration's conformal jitter bound
 deadlock: none  # "none" or "circulation"

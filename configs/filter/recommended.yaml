@@ -1,5 +1,5 @@
-# Filter preset 'recommended': the best measured stack (README, 'Conformal risk that pays for itself').
-# Mirrors safety_filter.config.FILTER_PRESETS['recommended'] key for key (tests/test_filter_config.py).
+# Filter preset 'recommended': the best measured stack (README, issue 8).
+# Mirrors safety_filter.config.FILTER_PRESETS['recommended'] key for key (benchmarks/write_filter_yaml.py).
 kappa_obstacle: 3.3  # 1/s, class-K gain kappa_i of the collision CBFs
 kappa_volume: 1.1  # 1/s, class-K gain kappa_v of the volume CBF
 gamma_0: 1.2  # h_i = gamma_i - gamma_0 (gamma > 1: robot and obstacle disjoint)
@@ -12,9 +12,10 @@ backend: native  # "native" (compiled SOCP/SDP + OSQP) or CVXPY "clarabel" / "sc
 calibration: paper-recommended  # shipped name or JSON path; None: use `delta`
 delta: null  # explicit Delta (only without a calibration); None: 1
 calibration_mode: mondrian  # one Delta, or one per group (distance x hits)
-min_semi_axis: null  # m, floor on fitted semi-axes; None: the calibration's
+min_semi_axis: 0.2  # m, floor on fitted semi-axes; None: the calibration's
 ray_window: 2  # rays each side in the minimum filter of ranges (0: raw hits)
 fusion_scans: 5  # previous scans fused in the world frame (0: this scan only)
+fit_depth: 1.0  # m, each hit also adds a point this far behind it along its ray
 robust_rows: true  # also require h_i + dt L_g h_i u >= eps (eps: calibrated bound)
 jitter_margin: null  # eps; None: the calibration's conformal jitter bound
 deadlock: circulation  # "none" or "circulation"
