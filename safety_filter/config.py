@@ -74,6 +74,7 @@ class FilterConfig:
     # --- rows robust to scan-to-scan jitter of h ---------------------------------------------
     robust_rows: bool = False  # also require h_i + dt L_g h_i u >= eps (eps: calibrated bound)
     jitter_margin: float | None = None  # eps; None: the calibration's conformal jitter bound
+    workspace_rows: bool = False  # keep-in CBF rows for the workspace walls (the env's arena)
     # --- deadlock handling -------------------------------------------------------------------
     deadlock: str = "none"  # "none" or "circulation"
     deadlock_window: float = 2.0  # s, no progress for this long (while filtered) is a deadlock
@@ -188,6 +189,7 @@ FILTER_PRESETS: dict[str, FilterConfig] = {
             fusion_scans=5,
             robust_rows=True,
             deadlock="circulation",
+            workspace_rows=True,
         )
     ),
 }

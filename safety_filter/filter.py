@@ -49,7 +49,7 @@ from safety_filter.config import FilterConfig, load_filter_config
 from safety_filter.deadlock import INTERVENTION_TOL
 from safety_filter.geometry import Ellipse, FloatArray, stack_ellipses
 from safety_filter.qp import QP_INFEASIBLE, QP_OPTIMAL, FilterQP
-from safety_filter.scaling import collision_cbf
+from safety_filter.scaling import CollisionCBFBatch, collision_cbf
 from safety_filter.volume_cbf import input_matrix, volume_cbf
 
 STATUS_OPTIMAL = "optimal"
@@ -280,6 +280,7 @@ class CPVolumeCBFFilter:
             from safety_filter.denoise import ScanFusion
 
             self._fusion = ScanFusion(cfg.fusion_scans, cfg.ray_window)
+        self.workspace: FloatArray | None = None
         self._monitor = None
         if cfg.deadlock == "circulation":
             from safety_filter.deadlock import DeadlockMonitor
@@ -496,7 +497,6 @@ class CPVolumeCBFFilter:
         if np.any(cbf.center_inside):
             return result(np.zeros(2), STATUS_OVERLAP)
         a_obs, b_obs = -lgh, self.kappa_obstacle * h  # the CBF rows, L_f h_i = 0
-        b_paper = b_obs
         gains = None
         if self.config.robust_rows:
             # Discrete-time jitter-robust row: the next scan's h must stay above the conformal
@@ -505,13 +505,25 @@ class CPVolumeCBFFilter:
             use = b_robust < b_obs
             b_obs = np.where(use, b_robust, b_obs)
             gains = np.where(use, 1.0 / self.dt, self.kappa_obstacle)
+        rows_cbf = cbf
+        if self.workspace is not None:
+            # Keep-in rows for the workspace walls (exact, so never jitter-robust).
+            walls = _workspace_cbf(state, self.workspace, max(self.robot_semi_axes),
+                                   self.gamma_0)
+            rows_cbf = _concat_cbf(cbf, walls)
+            a_w = -(walls.grad @ input_matrix(float(state[2])))
+            b_w = self.kappa_obstacle * (walls.gamma - self.gamma_0)
+            a_obs, b_obs = np.vstack([a_obs, a_w]), np.concatenate([b_obs, b_w])
+            if gains is not None:
+                gains = np.concatenate([gains, np.full(4, self.kappa_obstacle)])
+        b_paper = np.concatenate([self.kappa_obstacle * h, b_obs[h.size:]])
         volume_row = None
         status = STATUS_OPTIMAL
         empty = False
         if self.use_volume_cbf:
             vol = volume_cbf(
                 state,
-                cbf,
+                rows_cbf,
                 self.u_low,
                 self.u_high,
                 self.gamma_0,
@@ -553,8 +565,46 @@ class CPVolumeCBFFilter:
         self.timings["qp"] += time.perf_counter() - t2
         return result(sol.u, status, sol.slack, sol.violation)
 
+    def set_workspace(self, bounds: ArrayLike | None) -> None:
+        """The rectangle ``(x_min, y_min, x_max, y_max)`` the robot must stay in (or None).
+
+        Used only when ``config.workspace_rows`` is on; the wrapper sets the env's arena.
+        """
+        if bounds is None or not self.config.workspace_rows:
+            self.workspace = None
+            return
+        b = _as_vector(bounds, 4, "workspace")
+        if not (b[0] < b[2] and b[1] < b[3]):
+            raise ValueError(f"workspace must be (x_min, y_min, x_max, y_max), got {b.tolist()}")
+        self.workspace = b
+
     def reset_timings(self) -> None:
         """Zero the timing counters."""
         for key in self.timings:
             self.timings[key] = 0.0
         self.calls = 0
+
+
+def _workspace_cbf(
+    state: FloatArray, bounds: FloatArray, radius: float, gamma_0: float
+) -> CollisionCBFBatch:
+    """Wall CBFs of the rectangle ``bounds``, in the obstacle rows' form ``h = gamma - gamma_0``.
+
+    ``h_w`` is the distance from the robot centre to the wall minus ``radius`` (a disc around the
+    robot ellipse): linear in the position, so its gradient is the inward normal and its Hessian
+    zero.
+    """
+    px, py = float(state[0]), float(state[1])
+    normals = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
+    dist = np.array([px - bounds[0], py - bounds[1], bounds[2] - px, bounds[3] - py])
+    return CollisionCBFBatch(
+        gamma=dist - radius + gamma_0, point=np.zeros((4, 2)), multiplier=np.zeros(4),
+        grad=normals, hess=np.zeros((4, 3, 3)), center_inside=np.zeros(4, dtype=bool),
+    )
+
+
+def _concat_cbf(a: CollisionCBFBatch, b: CollisionCBFBatch) -> CollisionCBFBatch:
+    return CollisionCBFBatch(
+        *(np.concatenate([getattr(a, k), getattr(b, k)]) for k in
+          ("gamma", "point", "multiplier", "grad", "hess", "center_inside"))
+    )

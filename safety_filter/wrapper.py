@@ -90,6 +90,11 @@ class CPVolumeCBFWrapper(gym.Wrapper):
         if calibration is not _UNSET:
             overrides["calibration"] = calibration
         self.safety_filter = CPVolumeCBFFilter(config=config, **overrides)
+        if env_config is not None and hasattr(env_config, "arena_width"):
+            # The arena is a wall the robot cannot cross (the env clamps its position there).
+            self.safety_filter.set_workspace(
+                (0.0, 0.0, float(env_config.arena_width), float(env_config.arena_height))
+            )
         self.draw_overlays = draw_overlays
         self._last_info: dict[str, Any] | None = None
         self.last_result: FilterResult | None = None

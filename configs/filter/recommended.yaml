@@ -18,6 +18,7 @@ fusion_scans: 5  # previous scans fused in the world frame (0: this scan only)
 fit_depth: 1.0  # m, each hit also adds a point this far behind it along its ray
 robust_rows: true  # also require h_i + dt L_g h_i u >= eps (eps: calibrated bound)
 jitter_margin: null  # eps; None: the calibration's conformal jitter bound
+workspace_rows: true  # keep-in CBF rows for the workspace walls (the env's arena)
 deadlock: circulation  # "none" or "circulation"
 deadlock_window: 2.0  # s, no progress for this long (while filtered) is a deadlock
 deadlock_distance: 0.15  # m, "no progress": net displacement over the window below this
