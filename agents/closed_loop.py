@@ -302,9 +302,12 @@ def calibrate_closed_loop(
 def _stable(old: Calibration, new: Calibration, tol: float) -> bool:
     a = np.asarray([old.delta, *(old.group_deltas or [])])
     b = np.asarray([new.delta, *(new.group_deltas or [])])
+    if a.shape != b.shape:
+        return False
+    n_old, n_new = old.group_n or [], new.group_n or []
     big = np.asarray([True, *(min(x, y) >= STABLE_MIN_N
-                              for x, y in zip(old.group_n or [], new.group_n or []))])
-    if a.shape != b.shape or np.any(np.abs(b - a)[big] > tol * a[big]):
+                              for x, y in zip(n_old, n_new, strict=True))])
+    if np.any(np.abs(b - a)[big] > tol * a[big]):
         return False
     ma, mb = old.jitter_margin or 0.0, new.jitter_margin or 0.0
     return abs(mb - ma) <= tol * max(ma, 1e-3)

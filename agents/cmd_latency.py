@@ -23,7 +23,9 @@ def add_parser(subparsers: Any, name: str, help_text: str) -> argparse.ArgumentP
         "--obstacles", default="2,4,8,16", help="obstacle counts, comma separated (2,4,8,16)"
     )
     p.add_argument(
-        "--backends", default="native,scs", help="backends, comma separated (native,scs)"
+        "--backends", default="native,recommended,scs",
+        help="paper-preset backends (native, scs, clarabel) and recommended (the recommended "
+        "preset, native solvers), comma separated (default: native,recommended,scs)"
     )
     p.add_argument("--samples", type=int, default=200, help="timed steps per count, native (200)")
     p.add_argument(

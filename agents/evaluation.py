@@ -76,6 +76,23 @@ METHODS: dict[str, Method] = {
         "no-volume", "Compared 2 (no volume CBF)", overrides=(("volume_cbf", False),)
     ),
     "unfiltered": Method("unfiltered", "Unfiltered", filtered=False),
+    # Ablations of the recommended stack (one component off each; same calibration).
+    "recommended-no-volume": Method(
+        "recommended-no-volume", "Recommended without the volume CBF", preset="recommended",
+        overrides=(("volume_cbf", False),),
+    ),
+    "recommended-no-robust": Method(
+        "recommended-no-robust", "Recommended without jitter-robust rows", preset="recommended",
+        overrides=(("robust_rows", False),),
+    ),
+    "recommended-no-deadlock": Method(
+        "recommended-no-deadlock", "Recommended without deadlock handling",
+        preset="recommended", overrides=(("deadlock", "none"),),
+    ),
+    "recommended-marginal": Method(
+        "recommended-marginal", "Recommended with one pooled Delta (no groups)",
+        preset="recommended", overrides=(("calibration_mode", "marginal"),),
+    ),
 }
 
 

@@ -57,50 +57,80 @@ def make_inputs(n: int, samples: int, seed: int = 0, config: Any = "paper"
     rng = np.random.default_rng(seed + 1000 * n)
     obstacles = make_scene(n, rng)
     env = gym.make("RiskNav-v0", config=config)
-    env.reset(seed=seed, options={"obstacles": obstacles, "start": (10.0, 10.0, 0.0)})
-    base = env.unwrapped
     out = []
+    # A slow walk through the scene: consecutive samples are consecutive scans (0.05 m and a few
+    # degrees apart), as the recommended preset's scan fusion expects, in the env's protocol
+    # (one row per ray, label -1 for no return).
+    state = np.array([10.0, 10.0, rng.uniform(-math.pi, math.pi)])
+    env.reset(seed=seed, options={"obstacles": obstacles, "start": state})
     for _ in range(samples):
-        state = np.array([10.0 + rng.uniform(-0.3, 0.3), 10.0 + rng.uniform(-0.3, 0.3),
-                          rng.uniform(-math.pi, math.pi)])
-        points, labels, _ = base.scan(state)
+        _, _, _, _, info = env.step(np.array([0.0, rng.uniform(-0.3, 0.3)], dtype=np.float32))
+        state = info["robot_state"]
+        if np.hypot(state[0] - 10.0, state[1] - 10.0) > 0.3:  # stay near the centre
+            env.reset(seed=seed, options={"obstacles": obstacles, "start": (10.0, 10.0, state[2])})
         u_ref = np.array([rng.uniform(0.5, 1.0), rng.uniform(-0.5, 0.5)])
-        out.append((state, points, labels, u_ref))
+        out.append((state.copy(), info["point_cloud"], info["point_labels"], u_ref))
     env.close()
+    return out
+
+
+def time_filters(filters: dict[str, Any], inputs: list[tuple[np.ndarray, ...]], warmup: int = 3
+                 ) -> dict[str, dict[str, Any]]:
+    """Time ``filt.filter_point_cloud`` of every filter on each input, interleaved.
+
+    The filters take turns on every input, so a change of machine load hits all of them alike
+    (their ratio is what the table reports). Per-call ms and the stage means, per filter.
+    """
+    for state, points, labels, u_ref in inputs[:warmup]:
+        for filt in filters.values():
+            filt.filter_point_cloud(state, points, labels, u_ref)
+    for filt in filters.values():
+        filt.reset_timings()
+    times: dict[str, list[float]] = {k: [] for k in filters}
+    statuses: dict[str, dict[str, int]] = {k: {} for k in filters}
+    fitted: dict[str, list[int]] = {k: [] for k in filters}
+    for state, points, labels, u_ref in inputs[warmup:]:
+        for name, filt in filters.items():
+            t0 = time.perf_counter()
+            res = filt.filter_point_cloud(state, points, labels, u_ref)
+            times[name].append(time.perf_counter() - t0)
+            statuses[name][res.status] = statuses[name].get(res.status, 0) + 1
+            fitted[name].append(res.h.shape[0])
+    out = {}
+    for name, filt in filters.items():
+        ms = 1e3 * np.asarray(times[name])
+        calls = max(filt.calls, 1)
+        out[name] = {
+            "median_ms": float(np.median(ms)),
+            "p90_ms": float(np.percentile(ms, 90)),
+            "mean_ms": float(ms.mean()),
+            "stages_ms": {k: 1e3 * v / calls for k, v in filt.timings.items()},
+            "statuses": statuses[name],
+            "obstacles_fitted": float(np.mean(fitted[name])),
+            "samples": len(times[name]),
+        }
     return out
 
 
 def time_filter(filt: Any, inputs: list[tuple[np.ndarray, ...]], warmup: int = 3
                 ) -> dict[str, Any]:
-    """Time ``filt.filter_point_cloud`` on each input; per-call ms and the stage means."""
-    for state, points, labels, u_ref in inputs[:warmup]:
-        filt.filter_point_cloud(state, points, labels, u_ref)
-    filt.reset_timings()
-    times = []
-    statuses: dict[str, int] = {}
-    fitted = []
-    for state, points, labels, u_ref in inputs[warmup:]:
-        t0 = time.perf_counter()
-        res = filt.filter_point_cloud(state, points, labels, u_ref)
-        times.append(time.perf_counter() - t0)
-        statuses[res.status] = statuses.get(res.status, 0) + 1
-        fitted.append(res.h.shape[0])
-    ms = 1e3 * np.asarray(times)
-    calls = max(filt.calls, 1)
-    return {
-        "median_ms": float(np.median(ms)),
-        "p90_ms": float(np.percentile(ms, 90)),
-        "mean_ms": float(ms.mean()),
-        "stages_ms": {k: 1e3 * v / calls for k, v in filt.timings.items()},
-        "statuses": statuses,
-        "obstacles_fitted": float(np.mean(fitted)),
-        "samples": len(times),
-    }
+    """Time one filter (see :func:`time_filters`)."""
+    return time_filters({"filter": filt}, inputs, warmup)["filter"]
+
+
+def _make_filter(backend: str, cal: Any) -> Any:
+    from safety_filter import CPVolumeCBFFilter
+
+    if backend == "recommended":  # the recommended preset, native solvers
+        filt = CPVolumeCBFFilter(config="recommended", **cal.wrapper_kwargs("recommended"))
+        filt.set_workspace((0.0, 0.0, 20.0, 20.0))  # the paper arena, as the wrapper does
+        return filt
+    return CPVolumeCBFFilter(config="paper", backend=backend, **cal.wrapper_kwargs())
 
 
 def measure_latency(
     counts: tuple[int, ...] = DEFAULT_COUNTS,
-    backends: tuple[str, ...] = ("native", "scs"),
+    backends: tuple[str, ...] = ("native", "recommended", "scs"),
     samples: int = 200,
     cvxpy_samples: int = 30,
     seed: int = 0,
@@ -111,7 +141,8 @@ def measure_latency(
 
     Args:
         counts: obstacle counts.
-        backends: filter backends.
+        backends: filter backends of the paper preset (``native``, ``scs``, ``clarabel``), and
+            ``recommended``: the recommended preset with the native solvers.
         samples: timed calls per count for the native backend.
         cvxpy_samples: timed calls per count for the CVXPY backends (slow).
         seed: seeds the scenes, poses and sensor noise.
@@ -121,19 +152,25 @@ def measure_latency(
     from tqdm.auto import tqdm
 
     from agents.evaluation import resolve_calibration
-    from safety_filter import CPVolumeCBFFilter
 
     cal = resolve_calibration(calibration)
     rows = []
-    bar = tqdm(total=len(counts) * len(backends), desc="latency", disable=not progress)
+    fast = [b for b in backends if b in ("native", "recommended")]
+    slow = [b for b in backends if b not in fast]
+    bar = tqdm(total=len(counts) * (bool(fast) + len(slow)), desc="latency",
+               disable=not progress)
     for n in counts:
         inputs_all = make_inputs(n, max(samples, cvxpy_samples) + 10, seed)
-        for backend in backends:
-            k = samples if backend == "native" else cvxpy_samples
-            filt = CPVolumeCBFFilter(config="paper", backend=backend, **cal.wrapper_kwargs())
-            stats = time_filter(filt, inputs_all[: k + 10], warmup=10)
-            rows.append({"obstacles": n, "backend": backend, **stats})
+        stats = {}
+        if fast:
+            stats.update(time_filters({b: _make_filter(b, cal) for b in fast},
+                                      inputs_all[: samples + 10], warmup=10))
             bar.update()
+        for backend in slow:
+            stats[backend] = time_filter(_make_filter(backend, cal),
+                                         inputs_all[: cvxpy_samples + 10], warmup=10)
+            bar.update()
+        rows += [{"obstacles": n, "backend": b, **stats[b]} for b in backends]
     bar.close()
     return {
         "rows": rows,
@@ -164,7 +201,8 @@ def format_latency_table(data: dict[str, Any]) -> str:
             cells += [f"{r['median_ms']:.3f}", f"{r['p90_ms']:.3f}"]
         if "native" in backends and len(backends) > 1:
             base = by[(n, "native")]["median_ms"]
-            cells += [f"{by[(n, b)]['median_ms'] / base:.0f}x" for b in backends if b != "native"]
+            cells += [f"{by[(n, b)]['median_ms'] / base:.{2 if b == 'recommended' else 0}f}x"
+                      for b in backends if b != "native"]
         lines.append("| " + " | ".join(cells) + " |")
     stage_lines = ["", "Mean per stage (ms): fit / SOCPs + derivatives / SDP + dV/dx / QP", ""]
     for r in data["rows"]:
@@ -177,4 +215,4 @@ def format_latency_table(data: dict[str, Any]) -> str:
 
 
 __all__ = ["DEFAULT_COUNTS", "format_latency_table", "make_inputs", "make_scene",
-           "measure_latency", "time_filter"]
+           "measure_latency", "time_filter", "time_filters"]

@@ -435,3 +435,91 @@ class ScanFusion:
             # the deque's maxlen drops the oldest scan.
             hist.append((new_pts, new_lab))
         return out
+
+
+@nb.njit(cache=True)
+def _outline_kernel(
+    points: np.ndarray, labels: np.ndarray, ox: float, oy: float, depth: float
+) -> tuple[np.ndarray, np.ndarray]:
+    k_pts = labels.shape[0]
+    n_lab = 0
+    for i in range(k_pts):
+        if labels[i] + 1 > n_lab:
+            n_lab = labels[i] + 1
+    # Unit ray directions, and each label's mean direction (sum of unit vectors).
+    ux = np.empty(k_pts)
+    uy = np.empty(k_pts)
+    acc = np.zeros((n_lab, 6))  # sum x, sum y, min key, max key, argmin, argmax
+    for i in range(k_pts):
+        dx, dy = points[i, 0] - ox, points[i, 1] - oy
+        r = math.sqrt(dx * dx + dy * dy)
+        r = r if r > 1e-12 else 1e-12
+        ux[i], uy[i] = dx / r, dy / r
+        lab = labels[i]
+        if lab >= 0:
+            acc[lab, 0] += ux[i]
+            acc[lab, 1] += uy[i]
+    for lab in range(n_lab):
+        acc[lab, 2], acc[lab, 3], acc[lab, 4], acc[lab, 5] = np.inf, -np.inf, -1.0, -1.0
+    # The outermost rays: least and greatest sine of the bearing relative to the mean direction
+    # (monotonic within +-90 degrees, which any obstacle seen from outside spans), wherever the
+    # scan's index wraps round.
+    for i in range(k_pts):
+        lab = labels[i]
+        if lab < 0:
+            continue
+        key = acc[lab, 0] * uy[i] - acc[lab, 1] * ux[i]
+        if key < acc[lab, 2]:
+            acc[lab, 2], acc[lab, 4] = key, i
+        if key > acc[lab, 3]:
+            acc[lab, 3], acc[lab, 5] = key, i
+    count = 0
+    for lab in range(n_lab):
+        if acc[lab, 4] >= 0:
+            count += 1 if acc[lab, 4] == acc[lab, 5] else 2
+    out = np.empty((count, 2))
+    out_lab = np.empty(count, dtype=np.int64)
+    k = 0
+    for lab in range(n_lab):
+        if acc[lab, 4] < 0:
+            continue
+        for side in range(2):
+            if side == 1 and acc[lab, 5] == acc[lab, 4]:
+                break
+            j = int(acc[lab, 4 + side])
+            out[k, 0] = points[j, 0] + depth * ux[j]
+            out[k, 1] = points[j, 1] + depth * uy[j]
+            out_lab[k] = lab
+            k += 1
+    return out, out_lab
+
+
+def depth_points(
+    points: ArrayLike, labels: ArrayLike, origin: ArrayLike, depth: float
+) -> tuple[FloatArray, NDArray[np.int64]]:
+    """Points ``depth`` metres behind the two outermost hits of each obstacle, along their rays.
+
+    An obstacle has depth behind the face the lidar sees. The minimum-volume ellipse of the hits
+    alone is thin along that face, and a floor on its minor semi-axis grows it symmetrically,
+    half of it towards the robot (into the free space of a gap). Adding these points lets the
+    fit grow away from the robot instead. For a face that bulges towards the robot (any convex
+    obstacle seen from outside) the same points pushed back behind every hit would lie inside
+    the convex hull of the hits and these two, so two per obstacle are enough.
+
+    Args:
+        points: ``(K, 2)`` hits (rows labelled ``-1`` are ignored).
+        labels: ``(K,)`` non-negative obstacle labels, ``-1`` for no return.
+        origin: ``(2,)`` sensor position.
+        depth: metres behind each outermost hit, ``>= 0``.
+
+    Returns:
+        ``(extra_points (M, 2), extra_labels (M,))``, one or two per label.
+    """
+    x = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 2)
+    lab = np.ascontiguousarray(labels, dtype=np.int64).reshape(-1)
+    if lab.shape[0] != x.shape[0]:
+        raise ValueError(f"labels must have shape ({x.shape[0]},), got {lab.shape}")
+    o = np.asarray(origin, dtype=np.float64).reshape(2)
+    if not (math.isfinite(depth) and depth >= 0.0):
+        raise ValueError(f"depth must be finite and >= 0, got {depth!r}")
+    return _outline_kernel(x, lab, float(o[0]), float(o[1]), float(depth))

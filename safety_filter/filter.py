@@ -253,6 +253,12 @@ class CPVolumeCBFFilter:
             self.min_semi_axis = (
                 DEFAULT_MIN_SEMI_AXIS if cfg.min_semi_axis is None else cfg.min_semi_axis
             )
+        if cal_object is not None and cal_object.groups is not None:
+            spec = cal_object.group_spec
+            self._distance_edges = np.asarray(spec.distance_edges, dtype=np.float64)
+            self._hit_edges = np.asarray(spec.hit_edges, dtype=np.int64)
+            self._group_table = np.asarray(cal_object.group_deltas, dtype=np.float64).reshape(
+                len(spec.distance_edges), len(spec.hit_edges))
         self.jitter_margin = 0.0
         if cfg.robust_rows:
             margin = cfg.jitter_margin
@@ -281,6 +287,8 @@ class CPVolumeCBFFilter:
 
             self._fusion = ScanFusion(cfg.fusion_scans, cfg.ray_window)
         self.workspace: FloatArray | None = None
+        self._v_abs = float(max(abs(self.u_low[0]), abs(self.u_high[0])))
+        self._cyclic: dict[int, bool] = {}
         self._monitor = None
         if cfg.deadlock == "circulation":
             from safety_filter.deadlock import DeadlockMonitor
@@ -333,12 +341,14 @@ class CPVolumeCBFFilter:
         if self.config.calibration_mode != "mondrian" or cal is None or n == 0:
             return np.full(n, self.delta)
         dist = np.hypot(centers[:, 0] - state[0], centers[:, 1] - state[1])
-        if counts is not None:
-            return np.asarray(cal.delta_for(dist, counts), dtype=np.float64)
-        hit_edges = list(cal.groups.get("hit_edges", [1]))
-        every = [np.asarray(cal.delta_for(dist, np.full(n, e)), dtype=np.float64)
-                 for e in hit_edges]
-        return np.max(every, axis=0)
+        # The calibration's group lookup (GroupSpec.index), with its tables cached: it runs for
+        # every obstacle at every step.
+        d_bin = np.searchsorted(self._distance_edges, dist, side="right") - 1
+        table = self._group_table  # (distance bins, hit bins)
+        if counts is None:
+            return table[d_bin].max(axis=1)
+        h_bin = np.searchsorted(self._hit_edges, np.maximum(counts, 1), side="right") - 1
+        return table[d_bin, h_bin]
 
     # ------------------------------------------------------------------ entry points
     def filter(
@@ -382,19 +392,21 @@ class CPVolumeCBFFilter:
         if points.shape[0] == 0:
             return points, labels
         if self._fusion is not None:
-            cyclic = _rays_cyclic(points, state[:2])
+            # The ray layout of a sensor does not change: whether it wraps round is read once.
+            cyclic = self._cyclic.get(points.shape[0])
+            if cyclic is None:
+                cyclic = self._cyclic[points.shape[0]] = _rays_cyclic(points, state[:2])
             points = self._fusion.update(points, labels, state[:2], cyclic)
         depth = self.config.fit_depth
         if depth > 0.0:
-            # The range noise only lengthens a ray, and an obstacle has depth behind the face the
-            # lidar sees: a point ``depth`` behind each hit lets the fit grow away from the robot
-            # instead of by a semi-axis floor centred on the visible face (which bulges towards
-            # the robot and closes gaps).
-            hit = labels >= 0
-            d = points[hit] - state[:2]
-            r = np.maximum(np.hypot(d[:, 0], d[:, 1]), 1e-9)
-            points = np.vstack([points, points[hit] + depth * d / r[:, None]])
-            labels = np.concatenate([labels, labels[hit]])
+            # An obstacle has depth behind the face the lidar sees: points behind its outermost
+            # hits let the fit grow away from the robot instead of by a semi-axis floor centred
+            # on the visible face (which bulges towards the robot and closes gaps).
+            from safety_filter.denoise import depth_points
+
+            extra, extra_labels = depth_points(points, labels, state[:2], depth)
+            points = np.concatenate([points, extra])
+            labels = np.concatenate([labels, extra_labels])
         return points, labels
 
     def filter_point_cloud(
@@ -506,16 +518,19 @@ class CPVolumeCBFFilter:
             b_obs = np.where(use, b_robust, b_obs)
             gains = np.where(use, 1.0 / self.dt, self.kappa_obstacle)
         rows_cbf = cbf
+        walls = None
         if self.workspace is not None:
-            # Keep-in rows for the workspace walls (exact, so never jitter-robust).
+            # Keep-in rows for the workspace walls (exact, so never jitter-robust). A wall row
+            # that no input of the box can violate (|a| <= v_max < b) changes nothing: skipped.
             walls = _workspace_cbf(state, self.workspace, max(self.robot_semi_axes),
-                                   self.gamma_0)
+                                   self.gamma_0, self._v_abs / self.kappa_obstacle)
+        if walls is not None:
             rows_cbf = _concat_cbf(cbf, walls)
             a_w = -(walls.grad @ input_matrix(float(state[2])))
             b_w = self.kappa_obstacle * (walls.gamma - self.gamma_0)
             a_obs, b_obs = np.vstack([a_obs, a_w]), np.concatenate([b_obs, b_w])
             if gains is not None:
-                gains = np.concatenate([gains, np.full(4, self.kappa_obstacle)])
+                gains = np.concatenate([gains, np.full(walls.gamma.size, self.kappa_obstacle)])
         b_paper = np.concatenate([self.kappa_obstacle * h, b_obs[h.size:]])
         volume_row = None
         status = STATUS_OPTIMAL
@@ -585,21 +600,28 @@ class CPVolumeCBFFilter:
         self.calls = 0
 
 
+_WALL_NORMALS = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
+
+
 def _workspace_cbf(
-    state: FloatArray, bounds: FloatArray, radius: float, gamma_0: float
-) -> CollisionCBFBatch:
+    state: FloatArray, bounds: FloatArray, radius: float, gamma_0: float, reach: float
+) -> CollisionCBFBatch | None:
     """Wall CBFs of the rectangle ``bounds``, in the obstacle rows' form ``h = gamma - gamma_0``.
 
     ``h_w`` is the distance from the robot centre to the wall minus ``radius`` (a disc around the
     robot ellipse): linear in the position, so its gradient is the inward normal and its Hessian
-    zero.
+    zero. Only walls with ``h_w <= reach`` (``reach = v_max / kappa``: rows an input of the box
+    could violate) are returned; None if there are none.
     """
     px, py = float(state[0]), float(state[1])
-    normals = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
-    dist = np.array([px - bounds[0], py - bounds[1], bounds[2] - px, bounds[3] - py])
+    h = np.array([px - bounds[0], py - bounds[1], bounds[2] - px, bounds[3] - py]) - radius
+    near = h <= reach
+    if not near.any():
+        return None
+    k = int(near.sum())
     return CollisionCBFBatch(
-        gamma=dist - radius + gamma_0, point=np.zeros((4, 2)), multiplier=np.zeros(4),
-        grad=normals, hess=np.zeros((4, 3, 3)), center_inside=np.zeros(4, dtype=bool),
+        gamma=h[near] + gamma_0, point=np.zeros((k, 2)), multiplier=np.zeros(k),
+        grad=_WALL_NORMALS[near], hess=np.zeros((k, 3, 3)), center_inside=np.zeros(k, dtype=bool),
     )
 
 
