@@ -65,6 +65,8 @@ class BenchmarkSettings:
         deterministic: deterministic policy actions (PPO).
         k_omega: heading gain of the go-to-goal law (1/s).
         k_p: speed gain of the go-to-goal law (1/s).
+        reuse: a results folder of an earlier run whose trials of the same methods, settings and
+            seeds are taken instead of re-run (see :func:`reusable_trials`).
         noise_seeds: 0: trial ``i`` is scene (and noise) seed ``seed + i``. ``K > 0``: the
             paper's protocol, where only the noise varies: trials come in groups of ``K`` on one
             scene each (scene seed ``seed + i // K``), each with its own noise seed
@@ -86,6 +88,43 @@ class BenchmarkSettings:
     k_omega: float = 1.0
     k_p: float = 1.0
     noise_seeds: int = 0
+    reuse: str | None = None
+
+
+#: Settings that must match for a method's trials to be reused from an earlier run.
+_REUSE_KEYS = ("config", "seed", "backend", "policy", "fallback", "qp_weight_omega",
+               "calibration", "delta", "deterministic", "k_omega", "k_p", "noise_seeds")
+
+
+def reusable_trials(settings: BenchmarkSettings) -> tuple[dict[str, list[EpisodeResult]], str]:
+    """Trials of ``settings.methods`` found in ``settings.reuse`` with identical settings.
+
+    A method is reused only if the earlier run has at least ``trials`` of its trials and every
+    setting in ``_REUSE_KEYS`` is equal; the earlier run's commit is recorded. Reuse rests on the
+    method's code being unchanged since, which the caller vouches for (the README says how it
+    was checked).
+    """
+    from agents.evaluation import episode_from_dict
+
+    path = Path(str(settings.reuse)) / "results.json"
+    try:
+        old = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        raise ValueError(f"--reuse: cannot read {path}: {exc}") from None
+    st = dict(old.get("settings", {}))
+    st.setdefault("noise_seeds", 0)
+    # results.json records the Delta in use; only a --delta override is a setting
+    st["delta"] = st.get("delta") if st.get("delta_source") == "--delta" else None
+    mine = asdict(settings)
+    clash = [k for k in _REUSE_KEYS if st.get(k) != mine[k]]
+    if clash:
+        raise ValueError(f"--reuse {settings.reuse}: settings differ in {clash}")
+    taken = {}
+    for m in settings.methods:
+        rows = old.get("trials", {}).get(m, [])
+        if len(rows) >= settings.trials:
+            taken[m] = [episode_from_dict(r) for r in rows[: settings.trials]]
+    return taken, str(old.get("machine", {}).get("git_commit"))
 
 
 #: Noise seeds of the fixed-scene protocol start here (away from the scene seeds).
@@ -189,9 +228,11 @@ def run_benchmark(settings: BenchmarkSettings, progress: bool = True) -> dict[st
     if settings.noise_seeds < 0:
         raise ValueError(f"noise_seeds must be >= 0, got {settings.noise_seeds}")
     # Interleave methods so a partial run (and the progress bar's estimate) covers all of them.
-    jobs = [(asdict(settings), m, i) for i in range(settings.trials) for m in settings.methods]
+    reused, reused_commit = reusable_trials(settings) if settings.reuse else ({}, None)
+    jobs = [(asdict(settings), m, i) for i in range(settings.trials) for m in settings.methods
+            if m not in reused]
     episodes: dict[str, list[EpisodeResult | None]] = {
-        m: [None] * settings.trials for m in settings.methods
+        m: list(reused[m]) if m in reused else [None] * settings.trials for m in settings.methods
     }
     start = time.perf_counter()
     bar = tqdm(total=len(jobs), desc="benchmark", unit="trial", disable=not progress)
@@ -210,7 +251,11 @@ def run_benchmark(settings: BenchmarkSettings, progress: bool = True) -> dict[st
     bar.close()
     wall = time.perf_counter() - start
     done = {m: [e for e in eps if e is not None] for m, eps in episodes.items()}
-    return assemble_results(settings, done, wall)
+    results = assemble_results(settings, done, wall)
+    if reused:
+        results["reused"] = {m: {"from": settings.reuse, "git_commit": reused_commit}
+                             for m in reused}
+    return results
 
 
 def _mcnemar_p(b: int, c: int) -> float:
@@ -328,6 +373,11 @@ def format_markdown(results: dict[str, Any], command: str | None = None) -> str:
         f"{st['workers']} worker(s), wall clock {results['wall_clock_s']:.0f} s."
     )
     out += ["", format_table(results), ""]
+    for m, r in results.get("reused", {}).items():
+        out.append(f"- {m}: trials reused from `{r['from']}` (commit {r['git_commit']}); its "
+                   "code path was checked unchanged on those seeds.")
+    if results.get("reused"):
+        out.append("")
     out.append(
         "success / collision / timeout: fractions of trials (collision with the true obstacles; "
         "timeout: 600 steps without either). fallback: fraction of trials with at least one "
@@ -381,6 +431,8 @@ def command_line(settings: BenchmarkSettings, out: str | os.PathLike) -> str:
         parts += ["--delta", f"{settings.delta:g}"]
     if settings.noise_seeds:
         parts += ["--noise-seeds", str(settings.noise_seeds)]
+    if settings.reuse:
+        parts += ["--reuse", str(settings.reuse)]
     parts += ["--out", str(out)]
     return " ".join(shlex.quote(p) for p in parts)
 

@@ -46,6 +46,11 @@ def add_parser(subparsers: Any, name: str, help_text: str) -> argparse.ArgumentP
         help="0: every trial a new scene. K > 0: the paper's protocol, only the noise varies: "
         "TRIALS / K fixed scenes with K noise seeds each (default: 0)",
     )
+    p.add_argument(
+        "--reuse", default=None, metavar="DIR",
+        help="take the trials of methods already in DIR/results.json (same settings and seeds) "
+        "instead of re-running them",
+    )
     add_filter_arguments(p)
     p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     return p
@@ -78,6 +83,7 @@ def run(args: argparse.Namespace) -> int:
         k_omega=args.k_omega,
         k_p=args.k_p,
         noise_seeds=args.noise_seeds,
+        reuse=args.reuse,
     )
     results = run_benchmark(settings, progress=not args.no_progress)
     command = command_line(settings, args.out)

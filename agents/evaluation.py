@@ -291,6 +291,20 @@ class EpisodeResult:
         }
 
 
+def episode_from_dict(row: dict[str, Any]) -> EpisodeResult:
+    """Rebuild an :class:`EpisodeResult` from :meth:`EpisodeResult.to_dict` (a results.json row)."""
+    return EpisodeResult(
+        seed=int(row["seed"]), success=bool(row["success"]), collision=bool(row["collision"]),
+        timeout=bool(row["timeout"]), steps=int(row["steps"]),
+        episode_return=float(row["return"]), runtime_s=float(row["runtime_s"]),
+        filter_s=float(row["filter_s"]), fallback_steps=int(row["fallback_steps"]),
+        fallback_h_negative=int(row.get("fallback_h_negative", 0)),
+        deadlock_activations=int(row.get("deadlock_activations", 0)),
+        status_counts=dict(row.get("status_counts", {})),
+        h_min=math.inf if row.get("h_min") is None else float(row["h_min"]),
+    )
+
+
 def run_episode(
     env: gym.Env,
     policy: Any,
@@ -442,6 +456,7 @@ __all__ = [
     "CalibrationChoice",
     "EpisodeResult",
     "Method",
+    "episode_from_dict",
     "find_filter",
     "make_env",
     "parse_methods",
