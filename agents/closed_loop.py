@@ -70,6 +70,7 @@ class ClosedLoopSet:
         jitter: ``(M,)`` one-step drops ``e`` of h below its prediction (may be negative).
         episodes: episodes run.
         outcomes: goal / collision / timeout counts of those episodes.
+        episode: ``(N,)`` index of the episode each element came from (for clustered errors).
     """
 
     scores: NDArray[np.float64]
@@ -78,6 +79,7 @@ class ClosedLoopSet:
     jitter: NDArray[np.float64]
     episodes: int
     outcomes: dict[str, int]
+    episode: NDArray[np.int64] | None = None
 
     def __len__(self) -> int:
         return int(self.scores.shape[0])
@@ -127,6 +129,7 @@ def rollout_elements(
     scores: list[float] = []
     dists: list[float] = []
     counts: list[int] = []
+    episode_of: list[int] = []
     jitter: list[float] = []
     outcomes = {"goal": 0, "collision": 0, "timeout": 0}
     episodes = 0
@@ -165,6 +168,7 @@ def rollout_elements(
                     scores.append(max(1.0, float(f.max())))
                     dists.append(float(d[j]))
                     counts.append(int(res.counts[j]))
+                    episode_of.append(episodes - 1)
                 if progress is not None:
                     progress(int(labels.size))
             step += 1
@@ -178,8 +182,22 @@ def rollout_elements(
     env.close()
     return ClosedLoopSet(
         np.asarray(scores[:n]), np.asarray(dists[:n]), np.asarray(counts[:n], dtype=np.int64),
-        np.asarray(jitter), episodes, outcomes,
+        np.asarray(jitter), episodes, outcomes, np.asarray(episode_of[:n], dtype=np.int64),
     )
+
+
+def clustered_coverage_std(covered: NDArray[np.bool_], episode: NDArray[np.int64]) -> float:
+    """Standard error of a coverage rate whose elements are grouped in episodes.
+
+    Sightings within an episode are dependent, so the binomial ``sqrt(p (1 - p) / n)`` is too
+    small; the cluster-robust (sandwich) estimate sums the residuals per episode first:
+    ``sqrt(sum_e (sum_{i in e} (x_i - p))^2) / n``.
+    """
+    x = np.asarray(covered, dtype=np.float64)
+    if x.size == 0:
+        return float("nan")
+    resid = np.bincount(np.asarray(episode), weights=x - x.mean())
+    return float(np.sqrt(np.sum(resid**2)) / x.size)
 
 
 def calibrate_closed_loop(
@@ -289,6 +307,12 @@ def calibrate_closed_loop(
     if n_holdout > 0:
         hold = draw(cal, n_holdout, np.random.default_rng(ss_hold), 1, "held-out")
         cov = group_coverage(hold.scores, hold.distances, hold.counts, cal)
+        groups = group_spec.index(hold.distances, hold.counts)
+        covered = hold.scores <= cal.delta_for(hold.distances, hold.counts)
+        cov["clustered_std_by_group"] = [
+            clustered_coverage_std(covered[groups == g], hold.episode[groups == g])
+            if np.any(groups == g) else None for g in range(group_spec.num_groups)
+        ]
         cal.holdout = {"n": len(hold), "seed_stream": 1, "nominal": 1.0 - alpha,
                        "binomial_std": math.sqrt(alpha * (1 - alpha) / len(hold)),
                        "episodes": hold.episodes, "outcomes": hold.outcomes, **cov}

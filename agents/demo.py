@@ -1,6 +1,7 @@
 """``risknav demo``: a small run of the paper's experiment with its table and Figures 2 and 3.
 
-1. A benchmark of the paper's three methods and the unfiltered law (:mod:`agents.benchmark`),
+1. A benchmark of the recommended stack, the paper's three methods and the unfiltered law
+   (:mod:`agents.benchmark`),
    go-to-goal policy, shipped calibration; plus the shipped shielded PPO policy on the same
    seeds when stable-baselines3 and the model are available.
 2. Two illustrative scenes picked from those trials (:func:`pick_cases`: the paper's failure
@@ -124,7 +125,7 @@ def run_demo(
         workers = min(2, os.cpu_count() or 1)
     settings = BenchmarkSettings(
         config=config,
-        methods=PAPER_METHODS + ["unfiltered"],
+        methods=["recommended", *PAPER_METHODS, "unfiltered"],
         trials=trials,
         seed=seed,
         workers=workers,
@@ -141,10 +142,11 @@ def run_demo(
         results["trials"]["ppo+proposed"] = extra["trials"]["proposed"]
         results["wall_clock_s"] += extra["wall_clock_s"]
     cases = pick_cases(results["trials"])
-    scenes = [record_scene(settings, s, PAPER_METHODS) for s in cases]
+    scenes = [record_scene(settings, s, [*PAPER_METHODS, "recommended"]) for s in cases]
     fig2 = plot_trajectories(
         scenes, out / "trajectories.png",
-        title=f"Paths of the three methods (go-to-goal law, RiskNav-v0 config {config}, "
+        title=f"Paths of the paper's three methods and the recommended stack (go-to-goal law, "
+        f"RiskNav-v0 config {config}, "
         f"Delta = {results['settings']['delta']:.3f})",
     )
     fig3 = plot_volumes(scenes, out / "volume.png", dt=scenes[0]["dt"])

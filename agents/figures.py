@@ -25,6 +25,7 @@ COLORS = {
     "no-volume": "tab:green",
     "unfiltered": "tab:gray",
     "ppo+proposed": "tab:purple",
+    "recommended": "tab:orange",
 }
 
 

@@ -522,7 +522,8 @@ def test_cli_writes_artifact_and_histogram(tmp_path, capsys):
     assert out.with_suffix(".png").stat().st_size > 0
     # 60 elements over 12 groups: most groups get the documented conservative factor, no error
     assert cal.groups is not None and any(cal.group_fallback)
-    assert all(d >= cal.delta for d, f in zip(cal.group_deltas, cal.group_fallback) if f)
+    pairs = zip(cal.group_deltas, cal.group_fallback, strict=True)
+    assert all(d >= cal.delta for d, f in pairs if f)
     bad = parser.parse_args(["calibrate", "--preset", "paper", "--n", "5", "--alpha", "0.05",
                              "--out",
                              str(tmp_path / "x.json"), "--no-progress", "--no-plot"])

@@ -314,3 +314,52 @@ def test_fusion_respects_the_edges_of_a_non_cyclic_fov(shift_deg, unchanged):
     expected = np.full(k, 2.0)
     expected[unchanged] = 6.0
     np.testing.assert_allclose(r, expected, rtol=1e-12)
+
+
+def _depth_reference(points, labels, origin, depth):
+    """Slow reference: per label, the hits of extreme bearing about the mean direction."""
+    out, out_lab = [], []
+    for lab in sorted(set(labels[labels >= 0].tolist())):
+        d = points[labels == lab] - origin
+        u = d / np.linalg.norm(d, axis=1, keepdims=True)
+        m = u.sum(axis=0)
+        rel = np.arctan2(m[0] * u[:, 1] - m[1] * u[:, 0], u @ m)
+        for j in dict.fromkeys([int(np.argmin(rel)), int(np.argmax(rel))]):
+            out.append(points[labels == lab][j] + depth * u[j])
+            out_lab.append(lab)
+    return np.array(out).reshape(-1, 2), np.array(out_lab, dtype=np.int64)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_depth_points_match_reference_on_env_scans(seed):
+    from safety_filter.denoise import depth_points
+
+    env = gym.make("RiskNav-v0", config="paper")
+    _, info = env.reset(seed=seed)
+    pts, lab, origin = info["point_cloud"], info["point_labels"], info["robot_state"][:2]
+    got, got_lab = depth_points(pts, lab, origin, 1.0)
+    ref, ref_lab = _depth_reference(pts, lab, origin, 1.0)
+    np.testing.assert_array_equal(got_lab, ref_lab)
+    np.testing.assert_allclose(got, ref, atol=1e-12)
+    # each extra point lies exactly 1 m behind a hit of its label, on that hit's ray
+    for p, q in zip(got, got_lab, strict=True):
+        hits = pts[lab == q]
+        r_hit = np.linalg.norm(hits - origin, axis=1)
+        k = int(np.argmin(np.linalg.norm(hits + (hits - origin) / r_hit[:, None] - p, axis=1)))
+        assert np.linalg.norm(p - origin) == pytest.approx(r_hit[k] + 1.0)
+
+
+def test_depth_points_wrap_round_the_scan_and_validate():
+    from safety_filter.denoise import depth_points
+
+    # one obstacle straddling the first and last rays of a 360-degree scan (bearing 0)
+    ang = np.deg2rad([0.0, 1.0, 2.0, 357.0, 358.0, 359.0])
+    pts = 3.0 * np.stack([np.cos(ang), np.sin(ang)], axis=1)
+    got, got_lab = depth_points(pts, np.zeros(6, dtype=np.int64), [0.0, 0.0], 0.5)
+    bearings = np.sort(np.rad2deg(np.arctan2(got[:, 1], got[:, 0])))
+    np.testing.assert_allclose(bearings, [-3.0, 2.0], atol=1e-9)  # 357 deg and 2 deg
+    np.testing.assert_allclose(np.linalg.norm(got, axis=1), 3.5)
+    with pytest.raises(ValueError, match="depth"):
+        depth_points(pts, np.zeros(6, dtype=np.int64), [0.0, 0.0], -1.0)
+    with pytest.raises(ValueError, match="labels"):
+        depth_points(pts, np.zeros(5, dtype=np.int64), [0.0, 0.0], 1.0)

@@ -15,6 +15,11 @@ AXES = (0.5, 0.3)
 U_LOW, U_HIGH = np.array([-1.0, -0.5]), np.array([1.0, 0.5])
 
 
+def paper_filter(**kwargs):
+    """The paper's stack (preset "paper") without a calibration: Delta = 1 unless given."""
+    return CPVolumeCBFFilter(AXES, "paper", calibration=None, **kwargs)
+
+
 def random_scene(rng, n_obstacles, min_gamma=1.25, spread=3.0):
     """Robot at a random pose, obstacles around it with every inflated gamma_i >= min_gamma."""
     state = np.array([0.0, 0.0, rng.uniform(-np.pi, np.pi)])
@@ -44,8 +49,8 @@ def scene_cases(n, seed):
 @pytest.mark.parametrize("case", scene_cases(40, 0))
 def test_native_filter_matches_cvxpy_clarabel(case, volume):
     state, obstacles, u_ref = case
-    native = CPVolumeCBFFilter(AXES, "paper", calibration=None, volume_cbf=volume).filter(state, obstacles, u_ref)
-    ref = CPVolumeCBFFilter(AXES, "paper", calibration=None, volume_cbf=volume, backend="clarabel").filter(
+    native = paper_filter(volume_cbf=volume).filter(state, obstacles, u_ref)
+    ref = paper_filter(volume_cbf=volume, backend="clarabel").filter(
         state, obstacles, u_ref
     )
     assert native.status == ref.status == STATUS_OPTIMAL
@@ -113,7 +118,7 @@ def test_property_u_finite_inside_box_and_rows_hold(seed, n, volume, min_gamma, 
     rng = np.random.default_rng(seed)
     state, obstacles = random_scene(rng, n, min_gamma=min_gamma)
     u_ref = rng.uniform(-1, 1, 2) * u_scale
-    filt = CPVolumeCBFFilter(AXES, "paper", calibration=None, volume_cbf=volume)
+    filt = paper_filter(volume_cbf=volume)
     res = filt.filter(state, obstacles, u_ref)
     assert res.status in STATUSES
     assert np.all(np.isfinite(res.u))
@@ -125,7 +130,7 @@ def test_property_u_finite_inside_box_and_rows_hold(seed, n, volume, min_gamma, 
 
 
 def test_overlapping_obstacle_brakes_with_status():
-    filt = CPVolumeCBFFilter(AXES, "paper", calibration=None)
+    filt = paper_filter()
     res = filt.filter([0.0, 0.0, 0.0], [Ellipse.circle([0.1, 0.0], 0.3)], [1.0, 0.0])
     assert res.status == "overlap"
     np.testing.assert_array_equal(res.u, np.zeros(2))
@@ -142,11 +147,11 @@ def test_infeasible_qp_returns_relaxed_input_inside_box():
         Ellipse.circle([-0.95, 0.0], 0.4),
     ]
     for volume in (True, False):
-        res = CPVolumeCBFFilter(AXES, "paper", calibration=None, volume_cbf=volume).filter(state, obstacles, [1.0, 0.0])
+        res = paper_filter(volume_cbf=volume).filter(state, obstacles, [1.0, 0.0])
         assert res.h_min < 0
         assert res.status == "relaxed"
         assert np.all(np.isfinite(res.u)) and np.all(np.abs(res.u) <= U_HIGH + 1e-12)
-        brake = CPVolumeCBFFilter(AXES, "paper", calibration=None, volume_cbf=volume, fallback="brake").filter(
+        brake = paper_filter(volume_cbf=volume, fallback="brake").filter(
             state, obstacles, [1.0, 0.0]
         )
         assert brake.status == "brake"
@@ -170,7 +175,7 @@ def test_bad_arguments_raise_value_error_naming_them(kwargs, name):
     }
     args.update(kwargs)
     with pytest.raises(ValueError, match=name):
-        CPVolumeCBFFilter(AXES, "paper", calibration=None).filter(**args)
+        paper_filter().filter(**args)
 
 
 @pytest.mark.parametrize(
@@ -184,7 +189,7 @@ def test_bad_arguments_raise_value_error_naming_them(kwargs, name):
 )
 def test_bad_parameters_raise(kwargs, name):
     with pytest.raises(ValueError, match=name):
-        CPVolumeCBFFilter(AXES, "paper", calibration=None, **kwargs)
+        paper_filter(**kwargs)
 
 
 def test_point_cloud_path_equals_fitted_ellipses_path():
@@ -193,7 +198,7 @@ def test_point_cloud_path_equals_fitted_ellipses_path():
     rng = np.random.default_rng(7)
     ob = Ellipse.from_axes([2.5, 0.5], (0.8, 0.4), 0.3)
     points = ob.boundary(20)[:10] + rng.normal(0, 0.01, (10, 2))
-    filt = CPVolumeCBFFilter(AXES, "paper", calibration=None, delta=1.3)
+    filt = paper_filter(delta=1.3)
     a = filt.filter_point_cloud([0.0, 0.0, 0.0], points, np.zeros(10, dtype=int), [1.0, 0.0])
     b = filt.filter(
         [0.0, 0.0, 0.0], [fit_ellipse(points, min_semi_axis=filt.min_semi_axis)], [1.0, 0.0]
@@ -206,7 +211,7 @@ def test_point_cloud_path_equals_fitted_ellipses_path():
 
 def test_inflation_shrinks_h():
     ob = Ellipse.from_axes([2.5, 0.0], (0.8, 0.4), 0.3)
-    plain = CPVolumeCBFFilter(AXES, "paper", calibration=None, delta=1.5, inflate=False).filter(np.zeros(3), [ob], [0.0, 0.0])
-    inflated = CPVolumeCBFFilter(AXES, "paper", calibration=None, delta=1.5).filter(np.zeros(3), [ob], [0.0, 0.0])
+    plain = paper_filter(delta=1.5, inflate=False).filter(np.zeros(3), [ob], [0.0, 0.0])
+    inflated = paper_filter(delta=1.5).filter(np.zeros(3), [ob], [0.0, 0.0])
     assert inflated.h[0] < plain.h[0]
     assert robot_ellipse(np.zeros(3), AXES).evaluate(ob.center)[0] > 1

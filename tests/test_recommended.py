@@ -96,11 +96,9 @@ def test_monitor_detects_standstill_only_when_filtered():
     state = np.array([1.0, 1.0, 0.0])
     started = [mon.update(state, intervened=False) for _ in range(50)]
     assert not any(started)  # a robot that stops by itself is not deadlocked
-    for k in range(21):
-        if mon.update(state, intervened=True):
-            break
+    first = next(k for k in range(21) if mon.update(state, intervened=True))
     # half of the window's 20 steps filtered, and no progress: a deadlock
-    assert k == 9 and mon.escaping and mon.activations == 1
+    assert first == 9 and mon.escaping and mon.activations == 1
     # the circulation reference follows the tangent of the binding obstacle
     grad = np.array([[-1.0, 0.0]])  # obstacle ahead (+x): gamma grows towards -x
     u = mon.reference(state, grad, np.array([0.1]), np.array([[2.0, 1.0]]), np.array([-1, -0.5]),
@@ -140,3 +138,21 @@ def test_mondrian_factors_follow_distance():
     unknown = filt.obstacle_deltas(np.zeros(3), centers, None)
     assert np.all(unknown >= d - 1e-12)
     assert math.isfinite(float(unknown.max()))
+
+
+def test_workspace_rows_keep_the_robot_in_the_arena():
+    filt = CPVolumeCBFFilter(AXES, "paper", calibration=None, volume_cbf=False,
+                             workspace_rows=True)
+    filt.set_workspace((0.0, 0.0, 20.0, 20.0))
+    state = np.array([0.6, 10.0, math.pi])  # 0.1 m from the wall at x = 0 (disc radius 0.5)
+    res = filt.filter(state, [], np.array([1.0, 0.0]))
+    # the wall row: d/dt (px - 0.5) = -v >= -kappa (px - 0.5)  =>  v <= 3.3 * 0.1
+    assert res.u[0] <= 3.3 * 0.1 + 1e-6 and res.status == "optimal"
+    far = filt.filter(np.array([10.0, 10.0, math.pi]), [], np.array([1.0, 0.0]))
+    np.testing.assert_allclose(far.u, [1.0, 0.0], atol=1e-6)  # far walls: no row at all
+    plain = CPVolumeCBFFilter(AXES, "paper", calibration=None, volume_cbf=False)
+    plain.set_workspace((0.0, 0.0, 20.0, 20.0))  # the paper preset has no wall rows
+    np.testing.assert_allclose(plain.filter(state, [], np.array([1.0, 0.0])).u, [1.0, 0.0],
+                               atol=1e-6)
+    with pytest.raises(ValueError, match="workspace"):
+        filt.set_workspace((1.0, 0.0, 0.0, 1.0))

@@ -1,0 +1,71 @@
+"""Held-out, per-group coverage of a closed-loop calibration, on fresh episodes.
+
+Draws ``--n`` new sightings from rollouts of the recommended filter with the calibration (episode
+seeds from ``--seed``, odd: never a calibration episode) and prints, per group, the coverage, the
+binomial standard deviation and the episode-clustered one (sightings of one episode are
+dependent, so the binomial one is too small), and whether the group meets
+``coverage >= 1 - alpha - 3 std`` with either.
+
+    python benchmarks/bench_coverage.py --calibration paper-recommended --config paper --n 20000
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+
+import numpy as np
+
+from agents.closed_loop import clustered_coverage_std, rollout_elements
+from safety_filter.config import load_filter_config
+from safety_filter.conformal import GroupSpec, load_calibration
+
+
+def main() -> None:
+    """Print the table (and write JSON with --out)."""
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--calibration", default="paper-recommended")
+    p.add_argument("--config", default="paper")
+    p.add_argument("--n", type=int, default=20000)
+    p.add_argument("--seed", type=int, default=777)
+    p.add_argument("--out", default=None)
+    args = p.parse_args()
+    cal = load_calibration(args.calibration)
+    fcfg = load_filter_config("recommended").replace(
+        calibration=None, min_semi_axis=cal.fit["min_semi_axis"])
+    hold = rollout_elements(args.config, fcfg, cal, args.n, np.random.default_rng(args.seed), 1,
+                            int(cal.sampling.get("stride", 10)))
+    spec = GroupSpec.from_dict(cal.groups)
+    groups = spec.index(hold.distances, hold.counts)
+    covered = hold.scores <= cal.delta_for(hold.distances, hold.counts)
+    a = cal.alpha
+    rows = []
+    print(f"{args.calibration} on {args.config}: {len(hold)} sightings from {hold.episodes} "
+          f"episodes, outcomes {hold.outcomes}; overall coverage {covered.mean():.4f}")
+    print("| group | n | coverage | binomial std | clustered std | >= 1-a-3 std (binomial / "
+          "clustered) |")
+    print("|---|---|---|---|---|---|")
+    for g in range(spec.num_groups):
+        m = groups == g
+        n = int(m.sum())
+        if n == 0:
+            continue
+        c = float(covered[m].mean())
+        sb = math.sqrt(a * (1 - a) / n)
+        sc = clustered_coverage_std(covered[m], hold.episode[m])
+        ok_b, ok_c = c >= 1 - a - 3 * sb, c >= 1 - a - 3 * sc
+        rows.append({"group": spec.label(g), "n": n, "coverage": c, "binomial_std": sb,
+                     "clustered_std": sc, "fallback": bool(cal.group_fallback[g])})
+        flag = "" if n >= 200 else " (n < 200)"
+        print(f"| {spec.label(g)}{' (fallback)' if cal.group_fallback[g] else ''} | {n} | "
+              f"{c:.4f} | {sb:.4f} | {sc:.4f} | {'yes' if ok_b else 'NO'} / "
+              f"{'yes' if ok_c else 'NO'}{flag} |")
+    if args.out:
+        with open(args.out, "w") as fh:
+            json.dump({"settings": vars(args), "episodes": hold.episodes,
+                       "outcomes": hold.outcomes, "rows": rows}, fh, indent=1)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,59 @@
+"""Benchmark protocols: fixed scenes with varied noise, reuse of earlier trials, the ablations."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from agents.benchmark import (
+    NOISE_SEED_BASE,
+    BenchmarkSettings,
+    run_benchmark,
+    trial_seeds,
+    write_results,
+)
+from agents.evaluation import METHODS, calibration_path, episode_from_dict, parse_methods
+
+
+def test_noise_protocol_fixes_the_scene_and_varies_the_noise():
+    st = BenchmarkSettings(config="paper", trials=6, seed=3, noise_seeds=3)
+    seeds, scenes = zip(*(trial_seeds(st, i) for i in range(6)), strict=True)
+    assert list(seeds) == [NOISE_SEED_BASE + i for i in range(6)]
+    same = [np.array([o.center for o in s["obstacles"]]) for s in scenes]
+    for i in (1, 2):
+        np.testing.assert_array_equal(same[0], same[i])  # trials 0-2: scene seed 3
+    assert not np.array_equal(same[0], same[3])  # trial 3: scene seed 4
+    assert trial_seeds(dataclasses.replace(st, noise_seeds=0), 2) == (5, None)
+
+
+def test_reuse_takes_identical_trials_and_refuses_other_settings(tmp_path):
+    st = BenchmarkSettings(config="paper", methods=["no-cp", "unfiltered"], trials=2, seed=7)
+    first = run_benchmark(st, progress=False)
+    write_results(first, tmp_path)
+    again = run_benchmark(dataclasses.replace(st, reuse=str(tmp_path)), progress=False)
+    assert set(again["reused"]) == {"no-cp", "unfiltered"}
+    assert again["trials"] == first["trials"]
+    rebuilt = [episode_from_dict(r) for r in first["trials"]["no-cp"]]
+    assert [e.to_dict() for e in rebuilt] == first["trials"]["no-cp"]
+    with pytest.raises(ValueError, match="qp_weight_omega"):
+        run_benchmark(dataclasses.replace(st, reuse=str(tmp_path), qp_weight_omega=1.0),
+                      progress=False)
+
+
+def test_methods_and_calibration_sets():
+    names = [m.name for m in parse_methods("recommended,proposed,no-cp,no-volume,unfiltered")]
+    assert names == ["recommended", "proposed", "no-cp", "no-volume", "unfiltered"]
+    assert METHODS["proposed"].filter_kwargs() == {"config": "paper"}
+    assert METHODS["no-cp"].filter_kwargs() == {"config": "paper", "inflate": False}
+    assert METHODS["recommended-no-volume"].filter_kwargs() == {
+        "config": "recommended", "volume_cbf": False}
+    assert calibration_path("paper", "paper") == "paper"
+    assert calibration_path("paper", "recommended") == "paper-recommended"
+    assert calibration_path("x/cal.json", "recommended") == "x/cal.json"
+
+
+def test_calibration_folder_per_preset(tmp_path):
+    (tmp_path / "paper.json").write_text("{}")
+    assert calibration_path(str(tmp_path), "recommended") == str(tmp_path / "recommended.json")
