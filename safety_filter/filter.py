@@ -80,6 +80,9 @@ _BACKENDS = {
     "scs": ("scs",) * 3,
 }
 _UNSET: Any = object()
+#: Largest coordinate (m) the filter accepts: far beyond any arena, well inside float range, so
+#: squared distances in the kernels cannot overflow.
+MAX_COORDINATE = 1e9
 
 
 @dataclass(frozen=True)
@@ -150,6 +153,39 @@ def _as_vector(value: ArrayLike, size: int, name: str) -> FloatArray:
     if not np.all(np.isfinite(arr)):
         raise ValueError(f"{name} must be finite, got {arr.tolist()}")
     return arr
+
+
+def _check_state(state: ArrayLike) -> FloatArray:
+    x = _as_vector(state, 3, "state")
+    if max(abs(x[0]), abs(x[1])) > MAX_COORDINATE:
+        raise ValueError(f"state position must be within {MAX_COORDINATE:g} m of the origin, "
+                         f"got {x[:2].tolist()}")
+    return x
+
+
+def _check_obstacle_arrays(centers: ArrayLike, shapes: ArrayLike) -> tuple[FloatArray, FloatArray]:
+    """Validate the ``(centers (N, 2), shapes (N, 2, 2))`` form of the obstacles."""
+    c = np.asarray(centers, dtype=np.float64)
+    q = np.asarray(shapes, dtype=np.float64)
+    if c.ndim == 1 and c.size == 2:
+        c = c[None]
+    if q.ndim == 2 and q.shape == (2, 2):
+        q = q[None]
+    if c.ndim != 2 or c.shape[1] != 2:
+        raise ValueError(f"obstacle centers must have shape (N, 2), got {c.shape}")
+    if q.shape != (c.shape[0], 2, 2):
+        raise ValueError(f"obstacle shapes must have shape ({c.shape[0]}, 2, 2) to match the "
+                         f"centers, got {q.shape}")
+    if not (np.isfinite(c).all() and np.isfinite(q).all()):
+        raise ValueError("obstacle centers and shapes must be finite")
+    if c.size and np.abs(c).max() > MAX_COORDINATE:
+        raise ValueError(f"obstacle centers must be within {MAX_COORDINATE:g} m of the origin")
+    if c.shape[0]:
+        sym = np.abs(q - q.transpose(0, 2, 1)).max(axis=(1, 2)) <= 1e-9 * np.abs(q).max(axis=(1, 2))
+        det = q[:, 0, 0] * q[:, 1, 1] - q[:, 0, 1] * q[:, 1, 0]
+        if not (sym.all() and np.all(q[:, 0, 0] > 0) and np.all(det > 0)):
+            raise ValueError("obstacle shapes must be symmetric positive definite")
+    return np.ascontiguousarray(c), np.ascontiguousarray(q)
 
 
 def _rays_cyclic(points: FloatArray, origin: FloatArray) -> bool:
@@ -367,15 +403,14 @@ class CPVolumeCBFFilter:
         Raises:
             ValueError: if ``state`` or ``u_ref`` has the wrong shape or is not finite.
         """
-        state = _as_vector(state, 3, "state")
+        state = _check_state(state)
         u_ref = _as_vector(u_ref, 2, "u_ref")
         if (
             isinstance(obstacles, tuple)
             and len(obstacles) == 2
             and not isinstance(obstacles[0], Ellipse)
         ):
-            centers = np.asarray(obstacles[0], dtype=np.float64).reshape(-1, 2)
-            shapes = np.asarray(obstacles[1], dtype=np.float64).reshape(-1, 2, 2)
+            centers, shapes = _check_obstacle_arrays(obstacles[0], obstacles[1])
         else:
             centers, shapes = stack_ellipses(list(obstacles))
         n = centers.shape[0]
@@ -433,7 +468,7 @@ class CPVolumeCBFFilter:
         from safety_filter.clustering import euclidean_clusters
         from safety_filter.fitting import fit_ellipses
 
-        state = _as_vector(state, 3, "state")
+        state = _check_state(state)
         u_ref = _as_vector(u_ref, 2, "u_ref")
         start = time.perf_counter()
         points = np.asarray(points, dtype=np.float64).reshape(-1, 2)
@@ -464,6 +499,9 @@ class CPVolumeCBFFilter:
         labels: NDArray[np.int64],
         counts: NDArray[np.int64] | None,
     ) -> FilterResult:
+        # The reference is projected onto the input box first (the QP's solution for any u_ref
+        # inside it is unchanged), so no magnitude reaches the solver that could spoil it.
+        u_agent = np.clip(u_agent, self.u_low, self.u_high)
         deltas = self.obstacle_deltas(state, centers, counts)
         shapes = fitted / deltas[:, None, None]
         t0 = time.perf_counter()

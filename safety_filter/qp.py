@@ -164,15 +164,25 @@ class FilterQP:
             dense[_ROW_VOL, 2] = -1.0
             upper[_ROW_VOL] = volume_row[1]
         upper[_ROW_S] = np.inf if relaxed else 0.0
+        if not np.isfinite(u_ref).all():
+            return QPSolution(np.zeros(2), 0.0, 0.0, QP_FAILED)
         self._q[:2] = -2.0 * (self.weight @ u_ref)
-        self._solver.update(q=self._q, l=lower, u=upper, Ax=dense[self._rows, self._cols])
+        ax = dense[self._rows, self._cols]
+        # Non-finite data would poison the workspace (OSQP keeps it in its warm start and every
+        # later solve fails): refuse it here, before it reaches the solver.
+        if not (np.isfinite(self._q).all() and np.isfinite(ax).all()
+                and not np.isnan(upper).any() and np.all(upper > -np.inf)):
+            return QPSolution(np.zeros(2), 0.0, 0.0, QP_FAILED)
+        self._solver.update(q=self._q, l=lower, u=upper, Ax=ax)
         res = self._solver.solve(raise_error=False)
         status = res.info.status_val
-        if status in (1, 2):  # solved, solved inaccurate
-            z = res.x
+        z = res.x
+        if status in (1, 2) and z is not None and np.isfinite(z).all():  # solved (inaccurate)
             return QPSolution(
                 z[:2].copy(), max(float(z[2]), 0.0), max(float(z[3]), 0.0), QP_OPTIMAL
             )
+        # A failed solve leaves its iterate as the next warm start: start the next one cold.
+        self._solver.warm_start(x=np.zeros(_N_VAR), y=np.zeros(lower.shape[0]))
         if status in (3, 4):
             return QPSolution(np.zeros(2), 0.0, 0.0, QP_INFEASIBLE)
         return QPSolution(np.zeros(2), 0.0, 0.0, QP_FAILED)
@@ -262,6 +272,7 @@ class FilterQP:
             volume_row: ``(c, d)`` of the volume row ``c^T u - eps <= d``, or None to omit it.
             relaxed: solve the relaxed QP (the infeasibility fallback).
         """
+        u_ref = np.asarray(u_ref, dtype=float).reshape(2)
         a_obs = np.asarray(a_obs, dtype=float).reshape(-1, 2)
         b_obs = np.asarray(b_obs, dtype=float).reshape(-1)
         if self.backend == "osqp":

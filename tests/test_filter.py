@@ -215,3 +215,42 @@ def test_inflation_shrinks_h():
     inflated = paper_filter(delta=1.5).filter(np.zeros(3), [ob], [0.0, 0.0])
     assert inflated.h[0] < plain.h[0]
     assert robot_ellipse(np.zeros(3), AXES).evaluate(ob.center)[0] > 1
+
+
+def test_bad_calls_leave_no_state_behind():
+    """Calls that once poisoned the OSQP workspace, then good calls: equal to a fresh filter's."""
+    ob = Ellipse.from_axes([4.0, 3.0], (1.0, 0.5), 0.3)
+    used, fresh = paper_filter(), paper_filter()
+    bad = [
+        ([2.0, 2.0, 0.8], [ob], [1e308, 1e308]),
+        ([2.0, 2.0, 0.8], [ob], [-1e300, 1e300]),
+        ([2.0, 2.0, 0.8], [ob], [np.finfo(float).max, 1.0]),
+    ]
+    for state, obstacles, u_ref in bad:
+        res = used.filter(state, obstacles, u_ref)
+        assert np.all(np.isfinite(res.u)) and np.all(np.abs(res.u) <= U_HIGH + 1e-9)
+    for case in scene_cases(10, 3):
+        a, b = used.filter(*case), fresh.filter(*case)
+        assert a.status == b.status
+        np.testing.assert_allclose(a.u, b.u, atol=1e-7)
+
+
+@pytest.mark.parametrize(
+    ("obstacles", "match"),
+    [
+        ((np.tile([[6.0, 6.0]], (2, 1)), np.eye(2)[None]), "shapes"),  # more centres than shapes
+        ((np.array([[6.0, np.nan]]), np.eye(2)[None]), "finite"),
+        ((np.array([[6.0, 6.0]]), -np.eye(2)[None]), "positive definite"),
+        ((np.array([[6.0, 6.0]]), np.zeros((1, 2, 2))), "positive definite"),
+        ((np.array([6.0, 6.0, 1.0]), np.eye(2)[None]), "centers"),
+        ((np.array([[4.0, 1e160]]), np.eye(2)[None]), "within"),
+    ],
+)
+def test_obstacle_arrays_are_validated(obstacles, match):
+    with pytest.raises(ValueError, match=match):
+        paper_filter().filter([2.0, 2.0, 0.8], obstacles, [1.0, 0.0])
+
+
+def test_absurd_positions_are_refused():
+    with pytest.raises(ValueError, match="state position"):
+        paper_filter().filter([1e308, 1e308, 0.8], [], [1.0, 0.0])
