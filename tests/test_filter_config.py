@@ -103,3 +103,42 @@ def test_paper_preset_matches_explicit_paper_arguments():
         np.testing.assert_array_equal(a.u, b.u)
         assert a.status == b.status
         np.testing.assert_allclose(a.deltas, preset.delta)
+
+
+def test_paper_preset_is_the_papers_qp_assembled_by_hand():
+    """The preset's input equals eq. safety_feasibility_qp built from the stack's own pieces.
+
+    Robust rows, wall rows, groups, fusion and deadlock handling are all off in the preset, so
+    its input is the paper's QP (M = I, the shipped Delta) on the same fits: nothing new leaks in.
+    """
+    from safety_filter.qp import FilterQP
+    from safety_filter.scaling import collision_cbf
+    from safety_filter.volume_cbf import cbf_rows, volume_cbf
+
+    rng = np.random.default_rng(11)
+    filt = CPVolumeCBFFilter((0.5, 0.3), config="paper")
+    filt.set_workspace((0.0, 0.0, 20.0, 20.0))  # ignored: the preset has no wall rows
+    delta = filt.delta
+    assert delta == pytest.approx(1.830933857413779)
+    qp = FilterQP(np.array([-1.0, -0.5]), np.array([1.0, 0.5]), np.eye(2))
+    for _ in range(25):
+        obstacles = [Ellipse.from_axes(rng.uniform(2.5, 6, 2), rng.uniform(0.4, 1.0, 2),
+                                       rng.uniform(0, np.pi)) for _ in range(3)]
+        state = np.array([1.0, 1.0, rng.uniform(-np.pi, np.pi)])
+        u_ref = rng.uniform([-1, -0.5], [1, 0.5])
+        got = filt.filter(state, obstacles, u_ref)
+        centers = np.array([o.center for o in obstacles])
+        shapes = np.array([o.shape for o in obstacles]) / delta
+        cbf = collision_cbf(state, (0.5, 0.3), centers, shapes)
+        if np.any(cbf.center_inside):
+            continue
+        a, b = cbf_rows(state[2], cbf, 1.2, 3.3)
+        vol = volume_cbf(state, cbf, np.array([-1.0, -0.5]), np.array([1.0, 0.5]), 1.2, 3.3)
+        row = (-vol.lg, 1.1 * (vol.volume - 0.01)) if vol.ellipse.ok else None
+        sol = qp.solve(u_ref, a, b, row)
+        if sol.status != "optimal":
+            assert got.status != "optimal"
+            continue
+        assert got.status == "optimal"
+        np.testing.assert_allclose(got.u, np.clip(sol.u, [-1, -0.5], [1, 0.5]), atol=1e-7)
+        np.testing.assert_allclose(got.h, cbf.gamma - 1.2, rtol=1e-12)
