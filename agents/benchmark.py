@@ -15,7 +15,6 @@ most of those deadlocks.
 from __future__ import annotations
 
 import json
-import math
 import multiprocessing as mp
 import os
 import platform
@@ -259,13 +258,13 @@ def run_benchmark(settings: BenchmarkSettings, progress: bool = True) -> dict[st
 
 
 def _mcnemar_p(b: int, c: int) -> float:
-    """Exact two-sided McNemar p-value for ``b`` and ``c`` discordant pairs."""
+    """Exact two-sided McNemar p-value for ``b`` and ``c`` discordant pairs (scipy's binomtest)."""
+    from scipy.stats import binomtest
+
     n = b + c
     if n == 0:
         return 1.0
-    k = min(b, c)
-    tail = sum(math.comb(n, i) for i in range(k + 1)) / 2.0**n
-    return min(1.0, 2.0 * tail)
+    return float(binomtest(min(b, c), n, 0.5).pvalue)
 
 
 def paired_comparison(a: list[EpisodeResult], b: list[EpisodeResult]) -> dict[str, Any]:

@@ -57,3 +57,17 @@ def test_methods_and_calibration_sets():
 def test_calibration_folder_per_preset(tmp_path):
     (tmp_path / "paper.json").write_text("{}")
     assert calibration_path(str(tmp_path), "recommended") == str(tmp_path / "recommended.json")
+
+
+def test_statistics_hold_at_large_n():
+    from agents.benchmark import _mcnemar_p
+    from agents.evaluation import wilson_interval
+
+    assert _mcnemar_p(600, 600) == pytest.approx(1.0)  # overflowed with math.comb / 2**n
+    assert _mcnemar_p(20000, 19000) < 1e-6
+    assert _mcnemar_p(3, 32) == pytest.approx(2 * sum(
+        __import__("math").comb(35, i) for i in range(4)) / 2**35)
+    lo, hi = wilson_interval(976, 1000)
+    assert lo == pytest.approx(0.9645, abs=5e-4) and hi == pytest.approx(0.9838, abs=5e-4)
+    lo, hi = wilson_interval(10**6 - 10, 10**6)
+    assert 0.99998 < lo < hi <= 1.0
