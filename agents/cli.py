@@ -2,7 +2,8 @@
 
 Each command module exposes ``add_parser(subparsers, name, help_text)`` (returning its parser) and
 ``run(args) -> int``; modules are imported only when their command runs, so ``risknav --help``
-stays fast.
+stays fast. A ``ValueError`` from any command (bad input: the message names it) becomes
+``error: ...`` on stderr and exit status 2, never a traceback.
 """
 
 from __future__ import annotations
@@ -42,7 +43,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.command is None:
         parser.print_help()
         return 2
-    return int(importlib.import_module(COMMANDS[args.command][0]).run(args) or 0)
+    try:
+        return int(importlib.import_module(COMMANDS[args.command][0]).run(args) or 0)
+    except ValueError as exc:  # bad input (a config key, a method, a calibration file, ...)
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

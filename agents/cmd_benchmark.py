@@ -58,6 +58,8 @@ def add_parser(subparsers: Any, name: str, help_text: str) -> argparse.ArgumentP
 
 def run(args: argparse.Namespace) -> int:
     """Run the benchmark, write the results, print the table."""
+    from pathlib import Path
+
     from agents.benchmark import (
         BenchmarkSettings,
         command_line,
@@ -66,8 +68,20 @@ def run(args: argparse.Namespace) -> int:
         write_results,
     )
     from agents.evaluation import parse_methods
+    from risk_nav_env import load_env_config
 
     methods = [m.name for m in parse_methods(args.methods)]
+    if args.trials < 1 or args.workers < 1 or args.noise_seeds < 0:
+        raise ValueError("--trials and --workers must be >= 1 and --noise-seeds >= 0, got "
+                         f"{args.trials}, {args.workers}, {args.noise_seeds}")
+    load_env_config(args.config)  # a bad config fails now, not in a worker
+    out = Path(args.out)
+    try:  # an unwritable --out fails now, not after the whole run
+        out.mkdir(parents=True, exist_ok=True)
+        (out / ".write_test").touch()
+        (out / ".write_test").unlink()
+    except OSError as exc:
+        raise ValueError(f"--out {args.out!r} is not writable: {exc}") from None
     settings = BenchmarkSettings(
         config=args.config,
         methods=methods,

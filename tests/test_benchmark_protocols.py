@@ -71,3 +71,22 @@ def test_statistics_hold_at_large_n():
     assert lo == pytest.approx(0.9645, abs=5e-4) and hi == pytest.approx(0.9838, abs=5e-4)
     lo, hi = wilson_interval(10**6 - 10, 10**6)
     assert 0.99998 < lo < hi <= 1.0
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["benchmark", "--methods", "proposed,bogus", "--out", "OUT"],
+        ["benchmark", "--trials", "-1", "--out", "OUT"],
+        ["benchmark", "--workers", "0", "--out", "OUT"],
+        ["benchmark", "--config", "no/such.yaml", "--out", "OUT"],
+        ["benchmark", "--calibration", "no-such-calibration", "--trials", "1", "--out", "OUT"],
+    ],
+)
+def test_cli_bad_input_is_a_clean_error(argv, tmp_path, capsys):
+    from agents.cli import main
+
+    argv = [str(tmp_path / "out") if a == "OUT" else a for a in argv]
+    assert main([*argv, "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: ") and "Traceback" not in err
