@@ -28,28 +28,44 @@ _EXPORTS = {
     "volume_sensitivities": "safety_filter.volume",
     "volume_cbf": "safety_filter.volume_cbf",
     "FilterQP": "safety_filter.qp",
+    "FilterConfig": "safety_filter.config",
+    "FILTER_PRESETS": "safety_filter.config",
+    "load_filter_config": "safety_filter.config",
+    "ScanFusion": "safety_filter.denoise",
+    "min_filter_ranges": "safety_filter.denoise",
+    "depth_points": "safety_filter.denoise",
+    "DeadlockMonitor": "safety_filter.deadlock",
+    "GroupSpec": "safety_filter.conformal",
     "CPVolumeCBFFilter": "safety_filter.filter",
     "FilterResult": "safety_filter.filter",
     "CPVolumeCBFWrapper": "safety_filter.wrapper",
 }
 
 __all__ = [
+    "FILTER_PRESETS",
     "CPVolumeCBFFilter",
     "CPVolumeCBFWrapper",
     "Calibration",
+    "DeadlockMonitor",
     "Ellipse",
+    "FilterConfig",
     "FilterQP",
     "FilterResult",
+    "GroupSpec",
     "InscribedEllipsoid",
     "ScalingResult",
+    "ScanFusion",
     "collision_cbf",
     "conformal_quantile",
+    "depth_points",
     "euclidean_clusters",
     "fit_ellipse",
     "fit_ellipses",
     "group_points",
     "load_calibration",
+    "load_filter_config",
     "max_inscribed_ellipsoid",
+    "min_filter_ranges",
     "min_scaling",
     "robot_ellipse",
     "volume_cbf",
@@ -58,7 +74,15 @@ __all__ = [
 
 if TYPE_CHECKING:  # pragma: no cover
     from safety_filter.clustering import euclidean_clusters, group_points
-    from safety_filter.conformal import Calibration, conformal_quantile, load_calibration
+    from safety_filter.config import FILTER_PRESETS, FilterConfig, load_filter_config
+    from safety_filter.conformal import (
+        Calibration,
+        GroupSpec,
+        conformal_quantile,
+        load_calibration,
+    )
+    from safety_filter.deadlock import DeadlockMonitor
+    from safety_filter.denoise import ScanFusion, depth_points, min_filter_ranges
     from safety_filter.filter import CPVolumeCBFFilter, FilterResult
     from safety_filter.fitting import fit_ellipse, fit_ellipses
     from safety_filter.geometry import Ellipse, robot_ellipse
