@@ -34,6 +34,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 #: QP fallbacks when the CBF rows and the input box leave no feasible input.
 FALLBACKS = ("relaxed", "brake")
 #: How the conformal factor of an obstacle is chosen.
@@ -105,9 +107,11 @@ def _check(cond: bool, key: str, msg: str, value: Any) -> None:
 def _coerce(key: str, value: Any) -> Any:
     default = _FIELDS[key].default
     if key == "qp_weight":
+        if isinstance(value, (str, bytes)) or not hasattr(value, "__iter__"):
+            raise ValueError(f"filter config key 'qp_weight' must be 2 numbers, got {value!r}")
         try:
             out = tuple(float(v) for v in value)
-        except TypeError:
+        except (TypeError, ValueError):
             raise ValueError(
                 f"filter config key 'qp_weight' must be 2 numbers, got {value!r}"
             ) from None
@@ -122,17 +126,16 @@ def _coerce(key: str, value: Any) -> Any:
         _check(isinstance(value, bool), key, "must be true or false", value)
         return value
     if isinstance(default, int) and key in ("ray_window", "fusion_scans"):
-        _check(isinstance(value, int) and not isinstance(value, bool), key, "must be an integer",
-               value)
+        _check(isinstance(value, (int, np.integer)) and not isinstance(value, bool), key,
+               "must be an integer", value)
         return int(value)
     if isinstance(default, str):
         _check(isinstance(value, str), key, "must be a string", value)
         return value
-    try:
-        out = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"filter config key {key!r} must be a number, got {value!r}") from None
-    return out
+    # Numbers only: a string or a bool where a number belongs is a mistake, not a conversion.
+    _check(isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool),
+           key, "must be a number", value)
+    return float(value)
 
 
 def validate_filter_config(cfg: FilterConfig) -> FilterConfig:

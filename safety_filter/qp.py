@@ -79,7 +79,8 @@ class FilterQP:
         self.u_low = np.asarray(u_low, dtype=float)
         self.u_high = np.asarray(u_high, dtype=float)
         self.weight = np.eye(2) if weight is None else np.asarray(weight, dtype=float)
-        if self.weight.shape != (2, 2) or np.any(np.linalg.eigvalsh(self.weight) <= 0):
+        if (self.weight.shape != (2, 2) or not np.isfinite(self.weight).all()
+                or np.any(np.linalg.eigvalsh(self.weight) <= 0)):
             raise ValueError(f"weight must be a (2, 2) positive-definite matrix, got {weight!r}")
         if backend not in ("osqp", "clarabel", "scs"):
             raise ValueError(

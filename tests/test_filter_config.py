@@ -63,6 +63,10 @@ def test_overrides_and_forms(tmp_path):
         ({"jitter_margin": -0.1}, "jitter_margin"),
         ({"calibration": None, "delta": 0.5}, "delta"),
         ({"nonsense": 1}, "nonsense"),
+        ({"kappa_obstacle": "2"}, "kappa_obstacle"),
+        ({"gamma_0": True}, "gamma_0"),
+        ({"qp_weight": "ab"}, "qp_weight"),
+        ({"qp_weight": [1.0, float("nan")]}, "qp_weight"),
     ],
 )
 def test_bad_values_name_the_key(overrides, key):
@@ -142,3 +146,12 @@ def test_paper_preset_is_the_papers_qp_assembled_by_hand():
         assert got.status == "optimal"
         np.testing.assert_allclose(got.u, np.clip(sol.u, [-1, -0.5], [1, 0.5]), atol=1e-7)
         np.testing.assert_allclose(got.h, cbf.gamma - 1.2, rtol=1e-12)
+
+
+def test_numpy_scalars_accepted_and_bad_weights_refused():
+    cfg = load_filter_config("paper", ray_window=np.int64(3), kappa_obstacle=np.float32(2.0))
+    assert cfg.ray_window == 3 and cfg.kappa_obstacle == 2.0
+    with pytest.raises(ValueError, match="weight"):
+        CPVolumeCBFFilter(config="paper", weight=np.array([[1.0, 0.0], [0.0, np.nan]]))
+    with pytest.raises(ValueError, match="robot_semi_axes"):
+        CPVolumeCBFFilter((float("nan"), 0.3), config="paper")
