@@ -3,6 +3,7 @@
 import argparse
 import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -485,16 +486,13 @@ def test_shipped_paper_calibration():
         load_calibration("no-such-calibration")
 
 
-def test_shipped_paper_calibration_loads_version_1():
-    from importlib import resources
-
-    raw = json.loads((resources.files("safety_filter") / "calibrations" / "paper.json")
-                     .read_text())
-    cal = load_calibration("paper")
-    assert cal.delta == raw["delta"]
-    if raw.get("format_version", 1) >= 2:
-        pytest.skip("the shipped calibration has been regenerated in the current layout")
-    assert cal.delta == 1.830933857413779
+def test_version_1_calibration_file_loads():
+    """The shipped paper calibration as first written (format 1, hit bins) still loads."""
+    path = Path(__file__).parent / "data" / "calibration_v1_paper.json"
+    raw = json.loads(path.read_text())
+    assert raw.get("format_version", 1) == 1
+    cal = load_calibration(path)
+    assert cal.delta == 1.830933857413779 == load_calibration("paper").delta
     assert cal.format_version == FORMAT_VERSION
     assert cal.group_spec == GroupSpec(distance_edges=(0.0,), hit_edges=tuple(raw["hit_bins"]))
     assert cal.group_deltas == raw["hit_bin_deltas"] and cal.group_n == raw["hit_bin_n"]
