@@ -302,25 +302,15 @@ def _check_count(name: str, value: object) -> int:
 def _check_scan(
     points: ArrayLike, labels: ArrayLike, origin: ArrayLike
 ) -> tuple[FloatArray, NDArray[np.int64], float, float]:
-    x = np.ascontiguousarray(points, dtype=np.float64)
-    if x.ndim != 2 or x.shape[1] != 2:
-        if x.size == 0:
-            x = x.reshape(0, 2)
-        else:
-            raise ValueError(f"points must have shape (K, 2), got {x.shape}")
-    lab = np.asarray(labels)
-    if lab.ndim != 1 or lab.shape[0] != x.shape[0]:
-        raise ValueError(f"labels must have shape ({x.shape[0]},), got {lab.shape}")
-    if lab.dtype != np.int64:
-        if lab.size and not np.issubdtype(lab.dtype, np.integer):
-            raise ValueError(f"labels must be integers, got dtype {lab.dtype}")
-        lab = lab.astype(np.int64)
+    from safety_filter.fitting import _check_points_labels
+
+    x, lab = _check_points_labels(points, labels)  # the fit's own shape and label checks
     o = np.asarray(origin, dtype=np.float64)
     if o.shape != (2,):
         raise ValueError(f"origin must have shape (2,), got {o.shape}")
     if not np.isfinite(o).all():
         raise ValueError(f"origin must be finite, got {o.tolist()}")
-    return x, np.ascontiguousarray(lab), float(o[0]), float(o[1])
+    return x, lab, float(o[0]), float(o[1])
 
 
 def _not_finite() -> ValueError:
@@ -515,11 +505,7 @@ def depth_points(
     Returns:
         ``(extra_points (M, 2), extra_labels (M,))``, one or two per label.
     """
-    x = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 2)
-    lab = np.ascontiguousarray(labels, dtype=np.int64).reshape(-1)
-    if lab.shape[0] != x.shape[0]:
-        raise ValueError(f"labels must have shape ({x.shape[0]},), got {lab.shape}")
-    o = np.asarray(origin, dtype=np.float64).reshape(2)
+    x, lab, ox, oy = _check_scan(points, labels, origin)
     if not (math.isfinite(depth) and depth >= 0.0):
         raise ValueError(f"depth must be finite and >= 0, got {depth!r}")
-    return _outline_kernel(x, lab, float(o[0]), float(o[1]), float(depth))
+    return _outline_kernel(x, lab, ox, oy, float(depth))
