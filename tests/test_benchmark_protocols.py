@@ -90,3 +90,32 @@ def test_cli_bad_input_is_a_clean_error(argv, tmp_path, capsys):
     assert main([*argv, "--no-progress"]) == 2
     err = capsys.readouterr().err
     assert err.startswith("error: ") and "Traceback" not in err
+
+
+def test_clustered_std_reduces_to_binomial_and_grows_with_clusters():
+    from agents.closed_loop import clustered_coverage_std
+
+    rng = np.random.default_rng(0)
+    x = rng.random(4000) < 0.95
+    p = x.mean()
+    own = clustered_coverage_std(x, np.arange(4000))  # every element its own episode
+    assert own == pytest.approx(np.sqrt(p * (1 - p) / 4000), rel=1e-12)
+    # 40 episodes of 100 identical outcomes each: the effective sample is 40, not 4000
+    y = np.repeat(rng.random(40) < 0.95, 100)
+    clustered = clustered_coverage_std(y, np.repeat(np.arange(40), 100))
+    q = y.mean()
+    assert clustered == pytest.approx(np.sqrt(q * (1 - q) / 40), rel=1e-12)
+    assert clustered > 5 * np.sqrt(q * (1 - q) / 4000)
+
+
+def test_closed_loop_elements_are_the_filters_own_fits():
+    from agents.closed_loop import rollout_elements
+    from safety_filter.config import load_filter_config
+
+    cfg = load_filter_config("recommended").replace(calibration=None, min_semi_axis=0.2)
+    a = rollout_elements("paper", cfg, None, 60, np.random.default_rng(4), 0, stride=5)
+    b = rollout_elements("paper", cfg, None, 60, np.random.default_rng(4), 0, stride=5)
+    np.testing.assert_array_equal(a.scores, b.scores)  # one seeded generator: reproducible
+    assert len(a) == 60 and np.all(a.scores >= 1.0) and np.all(a.counts >= 1)
+    assert a.jitter.ndim == 1 and a.episode.shape == (60,)
+    assert np.all(np.diff(a.episode) >= 0)
