@@ -279,8 +279,10 @@ class CPVolumeCBFFilter:
                 got, want = float(fit.get(key, 0)), float(getattr(cfg, key))
                 if got != want:
                     raise ValueError(
-                        f"filter config {key!r} = {want} differs from the calibration's {got}: "
-                        "the conformal factors hold only for the perception they were made with"
+                        f"filter config {key!r} = {want:g} differs from the calibration's "
+                        f"{got:g}: the conformal factors hold only for the perception they were "
+                        "made with (the 'paper' calibration goes with config='paper'; the "
+                        "'recommended' preset has its own, e.g. 'paper-recommended')"
                     )
             cal_floor = float(fit.get("min_semi_axis", DEFAULT_MIN_SEMI_AXIS))
             self.min_semi_axis = cal_floor if cfg.min_semi_axis is None else cfg.min_semi_axis
