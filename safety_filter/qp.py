@@ -182,8 +182,9 @@ class FilterQP:
             return QPSolution(
                 z[:2].copy(), max(float(z[2]), 0.0), max(float(z[3]), 0.0), QP_OPTIMAL
             )
-        # A failed solve leaves its iterate as the next warm start: start the next one cold.
-        self._solver.warm_start(x=np.zeros(_N_VAR), y=np.zeros(lower.shape[0]))
+        if z is None or not np.isfinite(z).all():
+            # A non-finite iterate would be the next warm start and spoil every later solve.
+            self._solver.warm_start(x=np.zeros(_N_VAR), y=np.zeros(lower.shape[0]))
         if status in (3, 4):
             return QPSolution(np.zeros(2), 0.0, 0.0, QP_INFEASIBLE)
         return QPSolution(np.zeros(2), 0.0, 0.0, QP_FAILED)
