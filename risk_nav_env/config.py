@@ -21,6 +21,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import yaml
 
 INTEGRATORS = ("exact", "rk4")
@@ -94,12 +95,14 @@ def _coerce(key: str, value: Any, default: Any) -> Any:
         if not isinstance(value, bool):
             raise ValueError(f"config key {key!r} must be a bool, got {value!r}")
         return value
+    real = (int, float, np.integer, np.floating)  # numpy scalars are numbers too
     if isinstance(default, int):
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or value != int(value):
+        if (isinstance(value, (bool, np.bool_)) or not isinstance(value, real)
+                or not math.isfinite(float(value)) or value != int(value)):
             raise ValueError(f"config key {key!r} must be an integer, got {value!r}")
         return int(value)
     if isinstance(default, float):
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
+        if isinstance(value, (bool, np.bool_)) or not isinstance(value, real):
             raise ValueError(f"config key {key!r} must be a number, got {value!r}")
         if not math.isfinite(float(value)):
             raise ValueError(f"config key {key!r} must be finite, got {value!r}")
@@ -110,7 +113,8 @@ def _coerce(key: str, value: Any, default: Any) -> Any:
             raise ValueError(f"config key {key!r} must be a sequence of {n} numbers, got {value!r}")
         out = []
         for v in value:
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            if (isinstance(v, (bool, np.bool_)) or not isinstance(v, real)
+                    or not math.isfinite(float(v))):
                 raise ValueError(f"config key {key!r} must hold finite numbers, got {value!r}")
             out.append(float(v))
         return tuple(out)
@@ -138,6 +142,16 @@ def validate_env_config(cfg: EnvConfig) -> EnvConfig:
               "reward_progress", "reward_goal"]
     for key in nonneg:
         _check(getattr(cfg, key) >= 0.0, key, "must be >= 0", getattr(cfg, key))
+    # Physically absurd values pass the signs above but break the world (a 1e300 m arena
+    # overflows the scene sampler, a 1e300 m/s robot every solver): bounded, the key named.
+    for key, limit in (("arena_width", 1e4), ("arena_height", 1e4), ("v_max", 100.0),
+                       ("omega_max", 100.0), ("lidar_max_range", 1e4), ("dt", 10.0),
+                       ("range_noise_scale", 1e3), ("obstacle_semi_axis_max", 1e3)):
+        _check(getattr(cfg, key) <= limit, key, f"must be <= {limit:g}", getattr(cfg, key))
+    _check(cfg.lidar_num_rays <= 100_000, "lidar_num_rays", "must be <= 100000",
+           cfg.lidar_num_rays)
+    _check(cfg.num_obstacles_max <= 10_000, "num_obstacles_max", "must be <= 10000",
+           cfg.num_obstacles_max)
     for key in ["reward_collision", "reward_step"]:
         _check(getattr(cfg, key) <= 0.0, key, "must be <= 0", getattr(cfg, key))
     w, h = cfg.arena_width, cfg.arena_height
@@ -212,10 +226,18 @@ def load_env_config(config: None | str | os.PathLike | Mapping[str, Any] | EnvCo
             return PRESETS[config]
         path = Path(config)
         if path.suffix.lower() in (".yaml", ".yml") or path.exists():
+            if path.is_dir():
+                raise ValueError(f"config file {str(path)!r} is a directory, not a YAML file")
             if not path.is_file():
                 raise ValueError(f"config file {str(path)!r} does not exist")
-            with path.open() as fh:
-                data = yaml.safe_load(fh) or {}
+            try:
+                with path.open() as fh:
+                    data = yaml.safe_load(fh) or {}
+            except yaml.YAMLError as exc:
+                mark = getattr(exc, "problem_mark", None)
+                where = f" at line {mark.line + 1}" if mark is not None else ""
+                raise ValueError(f"config file {str(path)!r} is not valid YAML{where}: "
+                                 f"{getattr(exc, 'problem', None) or exc}") from None
             if not isinstance(data, Mapping):
                 raise ValueError(f"config file {str(path)!r} must hold a mapping of keys")
             return _from_mapping(data, str(path))

@@ -180,7 +180,13 @@ class RiskNavEnv(gym.Env):
         self, action: Any
     ) -> tuple[NDArray[np.float32], float, bool, bool, dict[str, Any]]:
         """Apply ``action`` (normalised ``(v, omega)``) for ``dt`` seconds."""
-        a0, a1 = float(action[0]), float(action[1])
+        if self._last_scan is None:
+            raise gym.error.ResetNeeded("call reset() before step()")
+        a = np.asarray(action)
+        if a.shape != (2,) or not (np.issubdtype(a.dtype, np.floating)
+                                   or np.issubdtype(a.dtype, np.integer)):
+            raise ValueError(f"action must be a real array of shape (2,), got {action!r}")
+        a0, a1 = float(a[0]), float(a[1])
         if not (math.isfinite(a0) and math.isfinite(a1)):
             raise ValueError(f"action must be finite, got {action!r}")
         cfg = self.config
@@ -271,10 +277,11 @@ class RiskNavEnv(gym.Env):
         if unknown:
             raise ValueError(f"unknown reset option(s) {sorted(unknown)}; known: {_OPTION_KEYS}")
         start, goal, obstacles = scene.start, scene.goal, scene.obstacles
+        cfg = self.config
         if "start" in options:
-            start = np.asarray(options["start"], dtype=np.float64).reshape(3)
+            start = _option_point(options["start"], 3, "start", cfg)
         if "goal" in options:
-            goal = np.asarray(options["goal"], dtype=np.float64).reshape(2)
+            goal = _option_point(options["goal"], 2, "goal", cfg)
         if "obstacles" in options:
             obstacles = list(options["obstacles"])
             if not all(isinstance(o, Ellipse) for o in obstacles):
@@ -317,3 +324,17 @@ class RiskNavEnv(gym.Env):
             "collision": self._collision,
             "goal_reached": self._goal_reached,
         }
+
+
+def _option_point(value: Any, size: int, name: str, cfg: EnvConfig) -> NDArray[np.float64]:
+    """A reset option ``start`` (x, y, theta) or ``goal`` (x, y): finite and inside the arena."""
+    try:
+        p = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ValueError(f"reset option {name!r} must be {size} numbers, got {value!r}") from None
+    if p.shape != (size,) or not np.isfinite(p).all():
+        raise ValueError(f"reset option {name!r} must be {size} finite numbers, got {value!r}")
+    if not (0.0 <= p[0] <= cfg.arena_width and 0.0 <= p[1] <= cfg.arena_height):
+        raise ValueError(f"reset option {name!r} must lie inside the arena "
+                         f"[0, {cfg.arena_width}] x [0, {cfg.arena_height}], got {value!r}")
+    return p

@@ -315,3 +315,28 @@ def test_make_vec_stacks_point_clouds(mode):
     assert info["robot_state"].shape == (2, 3)
     envs.step(envs.action_space.sample())
     envs.close()
+
+
+def test_step_validation_and_reset_needed():
+    env = gym.make("RiskNav-v0", config="paper").unwrapped
+    with pytest.raises(gym.error.ResetNeeded):
+        env.step(np.zeros(2, dtype=np.float32))
+    env.reset(seed=0)
+    for bad in (np.zeros(3), np.zeros(1), np.array([1 + 1j, 0]), np.array(["a", "b"]),
+                [np.nan, 0.0]):
+        with pytest.raises(ValueError, match="action"):
+            env.step(bad)
+    env.step(np.array([1, 0]))  # integers are real numbers
+
+
+@pytest.mark.parametrize(
+    ("options", "match"),
+    [({"goal": [np.nan, 3.0]}, "goal"), ({"start": [1e9, 2.0, 0.0]}, "start"),
+     ({"start": [1.0, 2.0]}, "start"), ({"goal": "far"}, "goal")],
+)
+def test_reset_options_are_validated(options, match):
+    env = gym.make("RiskNav-v0", config="paper").unwrapped
+    with pytest.raises(ValueError, match=match):
+        env.reset(seed=0, options=options)
+    obs, _ = env.reset(seed=0, options={"goal": [15.0, 15.0]})  # a valid one still works
+    assert np.all(np.isfinite(obs))

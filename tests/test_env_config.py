@@ -7,6 +7,7 @@ import math
 from pathlib import Path
 
 import gymnasium as gym
+import numpy as np
 import pytest
 import yaml
 
@@ -108,3 +109,31 @@ def test_bad_yaml_file(tmp_path):
         load_env_config(path)
     with pytest.raises(ValueError):
         load_env_config(3.0)  # type: ignore[arg-type]
+
+
+def test_numpy_scalars_accepted_for_numeric_keys():
+    cfg = load_env_config({"base": "paper", "lidar_num_rays": np.int64(64),
+                           "dt": np.float32(0.05)})
+    assert cfg.lidar_num_rays == 64 and isinstance(cfg.lidar_num_rays, int)
+    assert cfg.dt == pytest.approx(0.05)
+
+
+@pytest.mark.parametrize(
+    ("key", "value"),
+    [("arena_width", 1e300), ("v_max", 1e300), ("lidar_num_rays", 10**7),
+     ("lidar_max_range", 1e9), ("lidar_num_rays", float("inf"))],
+)
+def test_absurd_values_are_refused_with_the_key_named(key, value):
+    with pytest.raises(ValueError, match=key):
+        load_env_config({"base": "paper", key: value})
+
+
+def test_yaml_errors_name_the_file_and_line(tmp_path):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("base: paper\ndt: [0.1\n")
+    with pytest.raises(ValueError, match=r"bad\.yaml.*line"):
+        load_env_config(bad)
+    folder = tmp_path / "cfg.yaml"
+    folder.mkdir()
+    with pytest.raises(ValueError, match="is a directory"):
+        load_env_config(folder)
