@@ -61,6 +61,7 @@ import numba as nb
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from safety_filter.fitting import _check_points_labels
 from safety_filter.geometry import FloatArray
 
 # A bearing exactly half a spacing from two rays belongs to both; this slack keeps rounding from
@@ -302,8 +303,6 @@ def _check_count(name: str, value: object) -> int:
 def _check_scan(
     points: ArrayLike, labels: ArrayLike, origin: ArrayLike
 ) -> tuple[FloatArray, NDArray[np.int64], float, float]:
-    from safety_filter.fitting import _check_points_labels
-
     x, lab = _check_points_labels(points, labels)  # the fit's own shape and label checks
     o = np.asarray(origin, dtype=np.float64)
     if o.shape != (2,):

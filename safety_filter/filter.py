@@ -324,6 +324,10 @@ class CPVolumeCBFFilter:
             from safety_filter.denoise import ScanFusion
 
             self._fusion = ScanFusion(cfg.fusion_scans, cfg.ray_window)
+        if cfg.fit_depth > 0:  # imported once here, not on every step
+            from safety_filter.denoise import depth_points
+
+            self._depth_points = depth_points
         self.workspace: FloatArray | None = None
         self._v_abs = float(max(abs(self.u_low[0]), abs(self.u_high[0])))
         self._cyclic: dict[int, bool] = {}
@@ -439,9 +443,7 @@ class CPVolumeCBFFilter:
             # An obstacle has depth behind the face the lidar sees: points behind its outermost
             # hits let the fit grow away from the robot instead of by a semi-axis floor centred
             # on the visible face (which bulges towards the robot and closes gaps).
-            from safety_filter.denoise import depth_points
-
-            extra, extra_labels = depth_points(points, labels, state[:2], depth)
+            extra, extra_labels = self._depth_points(points, labels, state[:2], depth)
             points = np.concatenate([points, extra])
             labels = np.concatenate([labels, extra_labels])
         return points, labels
