@@ -21,6 +21,9 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "train": ("agents.cmd_train", "train PPO, with or without the safety filter"),
     "evaluate": ("agents.cmd_evaluate", "evaluate a policy, shielded or not"),
     "latency": ("agents.cmd_latency", "per-step latency of the filter, native vs CVXPY"),
+    "export-policy": (
+        "agents.cmd_export_policy", "convert an SB3 .zip to the safe policy format (.json + .npz)"
+    ),
 }
 
 

@@ -37,7 +37,9 @@ def add_parser(subparsers: Any, name: str, help_text: str) -> argparse.ArgumentP
     p.add_argument(
         "--policy",
         default="go-to-goal",
-        help="go-to-goal, ppo (the shipped model) or a path to an SB3 .zip (default: go-to-goal)",
+        help="go-to-goal, ppo (the shipped model), a safe policy file (.json or .npz, see "
+        "`risknav export-policy`; loads without unpickling) or an SB3 .zip (UNSAFE: unpickled, "
+        "can run code; only files you trust) (default: go-to-goal)",
     )
     p.add_argument("--k-omega", type=float, default=1.0, help="go-to-goal heading gain (1.0)")
     p.add_argument("--k-p", type=float, default=1.0, help="go-to-goal speed gain (1.0)")

@@ -15,7 +15,8 @@ def add_parser(subparsers: Any, name: str, help_text: str) -> argparse.ArgumentP
         help=help_text,
         description=(
             "On the shipped defaults (paper config, shipped calibration, go-to-goal law and the "
-            "shipped shielded PPO policy): a small benchmark of the paper's three methods "
+            "shipped shielded PPO policy, agents/models/ppo_shielded.json + .npz, loaded without "
+            "unpickling or torch): a small benchmark of the paper's three methods "
             "(proposed, no-cp = Compared method 1, no-volume = Compared method 2) and the "
             "unfiltered law, its table printed, and in OUT: results.json, results.md, "
             "trajectories.png (the paper's Figure 2) and volume.png (Figure 3: V(x) over time "

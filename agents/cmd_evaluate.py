@@ -23,7 +23,9 @@ def add_parser(subparsers: Any, name: str, help_text: str) -> argparse.ArgumentP
     p.add_argument(
         "--policy",
         default="go-to-goal",
-        help="go-to-goal, ppo (the shipped shielded model) or a path to an SB3 .zip",
+        help="go-to-goal, ppo (the shipped shielded model), a safe policy file (.json or .npz, "
+        "see `risknav export-policy`; loads without unpickling) or an SB3 .zip (UNSAFE: "
+        "unpickled, can run code; only files you trust) (default: go-to-goal)",
     )
     p.add_argument(
         "--shielded",

@@ -14,9 +14,10 @@ def add_parser(subparsers: Any, name: str, help_text: str) -> argparse.ArgumentP
         description=(
             "Train PPO (stable-baselines3, MlpPolicy) on RiskNav-v0. With --shielded every action "
             "goes through the safety filter (proposed method; PPO learns from the action it "
-            "sampled). Writes DIR/model.zip, DIR/best_model.zip, DIR/monitor.csv (return, "
-            "length, collision and goal flag per training episode), DIR/evaluations.npz and "
-            "DIR/train.json."
+            "sampled). Writes DIR/model.zip, DIR/best_model.zip, DIR/policy.zip (no optimizer "
+            "state), DIR/policy.json + DIR/policy.npz (the final policy in the safe format, "
+            "for --policy without unpickling), DIR/monitor.csv (return, length, collision and "
+            "goal flag per training episode), DIR/evaluations.npz and DIR/train.json."
         ),
     )
     p.add_argument("--config", default="paper", help="env preset or YAML path (default: paper)")
@@ -74,4 +75,5 @@ def run(args: argparse.Namespace) -> int:
         calibration=resolve_calibration(delta=args.delta),
     )
     print(f"model: {path}")
+    print(f"safe policy (no unpickling): {path.parent / 'policy.json'} + policy.npz")
     return 0

@@ -24,11 +24,18 @@ from typing import Any, Protocol
 import numpy as np
 from numpy.typing import NDArray
 
-#: The shipped shielded PPO policy (trained by ``risknav train --shielded``, see agents/models/).
-SHIPPED_PPO = Path(__file__).resolve().parent / "models" / "ppo_shielded.zip"
+#: The shipped shielded PPO policy (trained by ``risknav train --shielded``, see agents/models/),
+#: in the safe format of :mod:`agents.policy_format`: this spec plus ``ppo_shielded.npz``.
+SHIPPED_PPO = Path(__file__).resolve().parent / "models" / "ppo_shielded.json"
+#: The same policy as the SB3 ``.zip`` it was exported from (``risknav export-policy
+#: agents/models/ppo_shielded.zip agents/models/ppo_shielded --config configs/ppo.yaml``); kept
+#: to re-export and to test the export, never loaded by ``"ppo"``.
+SHIPPED_PPO_ZIP = SHIPPED_PPO.with_suffix(".zip")
 
-#: Policy names the command line accepts besides a path to an SB3 ``.zip``.
+#: Policy names the command line accepts besides a path to a policy file.
 POLICY_NAMES = ("go-to-goal", "ppo")
+#: Suffixes of the safe policy format (:mod:`agents.policy_format`: loads without unpickling).
+SAFE_POLICY_SUFFIXES = (".json", ".npz")
 
 
 class Policy(Protocol):
@@ -151,20 +158,23 @@ GOAL_NEAR_SCALE = 5.0
 EXTRA_FEATURES = 2
 
 
-def goal_features(observation: Any, arena_diagonal: float) -> NDArray[np.float32]:
+def goal_features(
+    observation: Any, arena_diagonal: float, near_scale: float = GOAL_NEAR_SCALE
+) -> NDArray[np.float32]:
     """PPO's input: the lidar part unchanged, the goal as bearing and two distance scales.
 
     The env gives the goal as ``(x, y) / arena_diagonal`` in the robot frame, so half a metre
     (the goal tolerance) is 0.018 of the input range: too fine for a small network to learn the
     final approach. This returns ``[lidar..., cos(b), sin(b), min(d / 5 m, 1), d / diagonal]``
-    with ``b`` the goal bearing and ``d`` its distance. Works on one observation or a batch.
+    with ``b`` the goal bearing and ``d`` its distance (``near_scale`` replaces the 5 m).
+    Works on one observation or a batch.
     """
     obs = np.asarray(observation, dtype=np.float32)
     goal = obs[..., -2:].astype(np.float64) * arena_diagonal
     dist = np.hypot(goal[..., 0], goal[..., 1])
     bearing = np.arctan2(goal[..., 1], goal[..., 0])
     extra = np.stack(
-        [np.cos(bearing), np.sin(bearing), np.minimum(dist / GOAL_NEAR_SCALE, 1.0),
+        [np.cos(bearing), np.sin(bearing), np.minimum(dist / near_scale, 1.0),
          dist / arena_diagonal],
         axis=-1,
     ).astype(np.float32)
@@ -204,27 +214,43 @@ class PPOPolicy:
 
 
 def load_policy(spec: str | os.PathLike, env: Any, device: str = "cpu") -> Policy:
-    """Resolve a policy spec: ``"go-to-goal"``, ``"ppo"`` (the shipped model) or a ``.zip`` path.
+    """Resolve a policy spec: ``"go-to-goal"``, ``"ppo"`` (the shipped model) or a file.
+
+    ``"ppo"`` and ``.json`` / ``.npz`` files are read in the safe format of
+    :mod:`agents.policy_format` (no unpickling; needs neither torch nor stable-baselines3). A
+    ``.zip`` is loaded by stable-baselines3's ``PPO.load``, which UNPICKLES it: a crafted file
+    runs arbitrary code, so load only ``.zip`` files you trust (a one-line warning says so on
+    stderr); ``risknav export-policy`` converts one to the safe format.
 
     Args:
         spec: the policy name or path.
         env: the (possibly wrapped) env the policy will act in (for the go-to-goal scales).
-        device: torch device for PPO.
+        device: torch device for an SB3 ``.zip``.
 
     Raises:
-        FileNotFoundError: a PPO path that does not exist.
+        ValueError: a missing file, a directory, an unknown file type, an invalid safe file
+            (see :func:`agents.policy_format.load_safe_policy`) or a policy whose observation
+            size does not fit the env.
     """
     if str(spec) == "go-to-goal":
         return GoToGoalPolicy.from_env(env)
     path = SHIPPED_PPO if str(spec) == "ppo" else Path(spec)
-    if not path.is_file():
-        raise FileNotFoundError(
-            f"policy {str(spec)!r}: no such file {str(path)!r} (expected one of {POLICY_NAMES} or "
-            "a stable-baselines3 .zip)"
-        )
-    from stable_baselines3 import PPO
+    if path.is_dir():
+        raise ValueError(f"policy {str(spec)!r} is a directory, not a policy file")
+    suffix = path.suffix.lower()
+    if suffix in SAFE_POLICY_SUFFIXES:
+        from agents.policy_format import load_safe_policy
 
-    model = PPO.load(str(path), device=device)
+        return load_safe_policy(path, env)
+    if suffix != ".zip":
+        raise ValueError(
+            f"policy {str(spec)!r}: expected one of {POLICY_NAMES}, a safe policy file "
+            f"({' or '.join(SAFE_POLICY_SUFFIXES)}) or a stable-baselines3 .zip (unpickled: "
+            "trusted files only)"
+        )
+    from agents.policy_format import load_sb3_zip
+
+    model = load_sb3_zip(path, device=device)
     n_model = model.observation_space.shape[0]
     n_env = env.observation_space.shape[0]
     if n_model == n_env + EXTRA_FEATURES:  # trained by agents.training, on goal features
@@ -239,7 +265,9 @@ def load_policy(spec: str | os.PathLike, env: Any, device: str = "cpu") -> Polic
 
 __all__ = [
     "POLICY_NAMES",
+    "SAFE_POLICY_SUFFIXES",
     "SHIPPED_PPO",
+    "SHIPPED_PPO_ZIP",
     "GoToGoalConfig",
     "EXTRA_FEATURES",
     "GOAL_NEAR_SCALE",

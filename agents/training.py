@@ -3,7 +3,9 @@
 ``train_ppo`` writes to its output folder:
 
 - ``model.zip``: the final policy (``best_model.zip``: the best periodic evaluation);
-- ``policy.zip``: the final policy without the optimizer state (what ``agents/models`` ships);
+- ``policy.zip``: the final policy without the optimizer state;
+- ``policy.json`` + ``policy.npz``: the final policy's actor in the safe format of
+  :mod:`agents.policy_format` (loads without unpickling or torch; what ``agents/models`` ships);
 - ``monitor.csv``: one row per training episode (return ``r``, length ``l``, time ``t``, and the
   ``collision`` and ``goal_reached`` flags of its last step), from SB3's ``Monitor``;
 - ``evaluations.npz``: SB3's ``EvalCallback`` log (timesteps, returns, lengths);
@@ -208,6 +210,13 @@ def train_ppo(
     path = out / "model.zip"
     model.save(str(path))
     save_for_shipping(model, out / "policy.zip")
+    from agents.policy_format import export_policy
+
+    export_policy(
+        model, out / "policy", env_config=settings.config,
+        metadata={"timesteps": settings.timesteps, "seed": settings.seed,
+                  "shielded": settings.shielded},
+    )
     venv.close()
     _merge_monitors(out, settings.n_envs, str(out / "monitor.csv"))
     meta = {

@@ -1,0 +1,50 @@
+"""``risknav export-policy``: convert an SB3 ``.zip`` to the safe policy format (.json + .npz)."""
+
+from __future__ import annotations
+
+import argparse
+from typing import Any
+
+
+def add_parser(subparsers: Any, name: str, help_text: str) -> argparse.ArgumentParser:
+    """Register ``risknav export-policy``."""
+    p = subparsers.add_parser(
+        name,
+        help=help_text,
+        description=(
+            "Write the actor of a stable-baselines3 PPO model as OUT.json (spec: format version, "
+            "layer sizes, activation, observation preprocessing, action bounds) and OUT.npz "
+            "(the weights), a format that --policy loads without unpickling and without torch "
+            "(agents/policy_format.py). The export is checked against the model's deterministic "
+            "actions. Reading IN.zip unpickles it (it can run code): convert only files you "
+            "trust. Needs stable-baselines3."
+        ),
+    )
+    p.add_argument("input", metavar="IN.zip", help="the SB3 model (trusted: it is unpickled)")
+    p.add_argument(
+        "output", metavar="OUT", help="output name: writes OUT.json and OUT.npz (a .json or .npz "
+        "suffix is dropped)"
+    )
+    p.add_argument(
+        "--config", default=None,
+        help="the env config the model was trained on (preset or YAML path), recorded in the "
+        "spec with its SHA-256 (informational)",
+    )
+    p.add_argument(
+        "--raw-observations", action="store_true",
+        help="the model takes the env's raw observations, not agents.policies.goal_features "
+        "(default: goal features, as `risknav train` makes them)",
+    )
+    return p
+
+
+def run(args: argparse.Namespace) -> int:
+    """Export and report the files written."""
+    from agents.policy_format import export_policy
+
+    spec = export_policy(
+        args.input, args.output, env_config=args.config,
+        preprocessing="none" if args.raw_observations else "goal_features",
+    )
+    print(f"wrote {spec} and {spec.with_suffix('.npz')}")
+    return 0

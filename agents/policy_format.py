@@ -1,0 +1,694 @@
+"""A policy file format that loads without unpickling: a JSON spec plus an ``.npz`` of weights.
+
+A stable-baselines3 ``.zip`` is a pickle (``data`` holds cloudpickled objects, ``policy.pth`` a
+torch pickle): loading a crafted one runs its code. An exported policy is two files with the same
+stem, written by :func:`export_policy` and read by :func:`load_safe_policy`:
+
+``NAME.json``, the spec (format version 1)::
+
+    {
+      "format": "risknav-policy",
+      "format_version": 1,
+      "weights": {"file": "NAME.npz", "sha256": "<hex digest of NAME.npz>"},
+      "observation": {"size": 362, "preprocessing": "goal_features", "goal_near_scale": 5.0},
+      "network": {"input_size": 364, "hidden_sizes": [64, 64], "activation": "tanh",
+                  "output_size": 2},
+      "action": {"squash": "clip", "low": [-1.0, -1.0], "high": [1.0, 1.0]},
+      "distribution": "diag_gaussian",
+      "training": {...}
+    }
+
+- ``observation.size``: entries of the env's observation. ``preprocessing`` is
+  ``"goal_features"`` (:func:`agents.policies.goal_features`, what ``agents.training`` trains
+  on: ``input_size = size + 2``; ``goal_near_scale`` in metres) or ``"none"`` (raw observations).
+- ``network``: the actor, ``x -> act(W_0 x + b_0) -> ... -> W_L h + b_L`` (``activation``:
+  ``"tanh"`` or ``"relu"``), the output being the mean action (SB3's deterministic action).
+- ``action.squash``: ``"clip"`` (SB3's default: the mean clipped to ``[low, high]``) or
+  ``"tanh"`` (SB3's ``squash_output``: ``tanh``, then rescaled from ``[-1, 1]`` to
+  ``[low, high]``).
+- ``distribution``: ``"diag_gaussian"`` (``log_std`` is stored; ``deterministic=False`` samples
+  ``mean + exp(log_std) * N(0, 1)`` before the squash) or ``"none"`` (deterministic only).
+- ``training``: free-form and informational, never checked on load: the algorithm, the
+  stable-baselines3 version, the source file and its SHA-256, and the training env config as
+  given (``env_config``) with :func:`env_config_sha256` of it.
+
+``NAME.npz`` (read with ``np.load(..., allow_pickle=False)``) holds exactly the arrays
+``weight_i`` (``(out, in)``, torch's layout) and ``bias_i`` (``(out,)``) for ``i = 0 .. L`` (``L``
+= number of hidden layers; layer ``L`` is the action layer), plus ``log_std`` (``(output_size,)``)
+when ``distribution`` is ``"diag_gaussian"``; float32 or float64, all finite. Every shape and
+dtype is checked against the spec from the ``.npy`` headers before any data is read, and the
+archive's SHA-256 against the spec, so a spec and weights that do not belong together are
+rejected. Inference is plain numpy: loading needs neither torch nor stable-baselines3 (exporting
+does, since it reads an SB3 model).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import json
+import math
+import os
+import sys
+import zipfile
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from agents.policies import EXTRA_FEATURES, GOAL_NEAR_SCALE, arena_diagonal, goal_features
+
+#: Value of the spec's ``format`` key.
+FORMAT_NAME = "risknav-policy"
+#: The spec version this module writes and reads.
+FORMAT_VERSION = 1
+#: Observation transforms a spec may name (see :func:`agents.policies.goal_features`).
+PREPROCESSING = ("goal_features", "none")
+#: Hidden-layer activations a spec may name.
+ACTIVATIONS = ("tanh", "relu")
+#: Action squashes a spec may name.
+SQUASHES = ("clip", "tanh")
+#: Action distributions a spec may name.
+DISTRIBUTIONS = ("diag_gaussian", "none")
+#: Upper bound on the network's parameter count (a spec declaring more is rejected before any
+#: array is read: a crafted file must not make the loader allocate gigabytes).
+MAX_PARAMETERS = 10_000_000
+#: Upper bound on the spec's size in bytes (it is a few hundred bytes; ``training`` is free-form).
+MAX_SPEC_BYTES = 1_000_000
+#: Largest action difference :func:`export_policy` accepts between SB3 and the exported arrays.
+EXPORT_TOLERANCE = 1e-5
+
+_SECTIONS = {
+    "weights": ("file", "sha256"),
+    "observation": ("size", "preprocessing", "goal_near_scale"),
+    "network": ("input_size", "hidden_sizes", "activation", "output_size"),
+    "action": ("squash", "low", "high"),
+}
+_TOP_KEYS = ("format", "format_version", *_SECTIONS, "distribution", "training")
+_ACTIVATION_FNS = {
+    "tanh": np.tanh,
+    "relu": lambda x: np.maximum(x, 0.0),
+}
+
+
+def env_config_sha256(config: Any) -> str:
+    """SHA-256 of a resolved env config: of ``json.dumps(to_dict(), sort_keys=True)``, compact.
+
+    Args:
+        config: anything :func:`risk_nav_env.load_env_config` accepts.
+    """
+    from risk_nav_env import load_env_config
+
+    text = json.dumps(load_env_config(config).to_dict(), sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+def unpickle_warning(path: str | os.PathLike) -> str:
+    """The one-line warning printed when an SB3 ``.zip`` is loaded."""
+    return (
+        f"warning: loading {str(path)!r} with stable-baselines3 unpickles it, which can run "
+        "arbitrary code: load only .zip files you trust (`risknav export-policy` converts one "
+        "to the safe .json + .npz format)"
+    )
+
+
+def load_sb3_zip(path: str | os.PathLike, device: str = "cpu") -> Any:
+    """Load an SB3 PPO ``.zip``. UNSAFE on untrusted files: it unpickles (warns on stderr).
+
+    Raises:
+        ValueError: ``path`` is missing, a directory or not a ``.zip``.
+    """
+    path = Path(path)
+    if path.is_dir():
+        raise ValueError(f"policy file {str(path)!r} is a directory, not a stable-baselines3 .zip")
+    if not path.is_file():
+        raise ValueError(f"policy file {str(path)!r} does not exist")
+    if path.suffix.lower() != ".zip":
+        raise ValueError(f"policy file {str(path)!r} is not a stable-baselines3 .zip")
+    from stable_baselines3 import PPO
+
+    print(unpickle_warning(path), file=sys.stderr)
+    return PPO.load(str(path), device=device)
+
+
+def _spec_paths(path: str | os.PathLike) -> tuple[Path, Path]:
+    """``(NAME.json, NAME.npz)`` for ``NAME``, ``NAME.json`` or ``NAME.npz``."""
+    path = Path(path)
+    base = path.with_suffix("") if path.suffix.lower() in (".json", ".npz") else path
+    return base.with_name(base.name + ".json"), base.with_name(base.name + ".npz")
+
+
+# --- export ----------------------------------------------------------------------------------
+
+
+def _activation_name(module: Any) -> str:
+    from torch import nn
+
+    for name, cls in (("tanh", nn.Tanh), ("relu", nn.ReLU)):
+        if type(module) is cls:
+            return name
+    raise ValueError(
+        f"unsupported activation {type(module).__name__} (the safe format supports {ACTIVATIONS})"
+    )
+
+
+def _actor_arrays(model: Any) -> tuple[list[NDArray[Any]], str, str, str, NDArray[Any] | None]:
+    """The actor's layers ``[W_0, b_0, ...]``, activation, squash, distribution and log_std."""
+    from gymnasium import spaces
+    from stable_baselines3.common.distributions import (
+        DiagGaussianDistribution,
+        StateDependentNoiseDistribution,
+    )
+    from stable_baselines3.common.policies import ActorCriticPolicy
+    from stable_baselines3.common.torch_layers import FlattenExtractor
+    from torch import nn
+
+    policy = getattr(model, "policy", model)
+    if not isinstance(policy, ActorCriticPolicy):
+        raise ValueError(
+            f"only SB3 ActorCriticPolicy (PPO/A2C MlpPolicy) models can be exported, got "
+            f"{type(policy).__name__}"
+        )
+    obs_space, act_space = policy.observation_space, policy.action_space
+    if not (isinstance(obs_space, spaces.Box) and len(obs_space.shape) == 1):
+        raise ValueError(f"the observation space must be a 1-D Box, got {obs_space}")
+    if not (isinstance(act_space, spaces.Box) and len(act_space.shape) == 1):
+        raise ValueError(f"the action space must be a 1-D Box, got {act_space}")
+    extractor = getattr(policy, "pi_features_extractor", policy.features_extractor)
+    if type(extractor) is not FlattenExtractor:
+        raise ValueError(
+            f"unsupported features extractor {type(extractor).__name__} (only FlattenExtractor)"
+        )
+    arrays: list[NDArray[Any]] = []
+    activations: set[str] = set()
+    expect_linear = True
+    for module in policy.mlp_extractor.policy_net:
+        if expect_linear != isinstance(module, nn.Linear):
+            raise ValueError("the actor must alternate Linear layers and activations")
+        if isinstance(module, nn.Linear):
+            arrays += [_numpy(module.weight), _numpy(module.bias)]
+        else:
+            activations.add(_activation_name(module))
+        expect_linear = not expect_linear
+    if not expect_linear:
+        raise ValueError("the actor's last hidden Linear layer has no activation")
+    if len(activations) > 1:
+        raise ValueError(f"the actor mixes activations {sorted(activations)}")
+    activation = activations.pop() if activations else "tanh"
+    if not isinstance(policy.action_net, nn.Linear):
+        raise ValueError("the action head must be one Linear layer")
+    arrays += [_numpy(policy.action_net.weight), _numpy(policy.action_net.bias)]
+    dist = policy.action_dist
+    if isinstance(dist, DiagGaussianDistribution) and not policy.squash_output:
+        return arrays, activation, "clip", "diag_gaussian", _numpy(policy.log_std)
+    if isinstance(dist, StateDependentNoiseDistribution):  # gSDE: the mode is the mean
+        return arrays, activation, "tanh" if policy.squash_output else "clip", "none", None
+    raise ValueError(f"unsupported action distribution {type(dist).__name__}")
+
+
+def _numpy(tensor: Any) -> NDArray[Any]:
+    return tensor.detach().cpu().numpy().copy()
+
+
+def _write_npz(path: Path, arrays: Mapping[str, NDArray[Any]]) -> None:
+    """``np.savez`` with fixed timestamps, so the same weights give the same bytes (and hash)."""
+    with zipfile.ZipFile(path, "w", compression=zipfile.ZIP_STORED) as zf:
+        for name, array in arrays.items():
+            info = zipfile.ZipInfo(f"{name}.npy", date_time=(1980, 1, 1, 0, 0, 0))
+            with zf.open(info, "w", force_zip64=True) as fh:
+                np.lib.format.write_array(fh, np.ascontiguousarray(array), allow_pickle=False)
+
+
+def export_policy(
+    sb3_model_or_path: Any,
+    out_path: str | os.PathLike,
+    *,
+    preprocessing: str = "goal_features",
+    env_config: Any = None,
+    metadata: Mapping[str, Any] | None = None,
+) -> Path:
+    """Write an SB3 model's actor as ``OUT.json`` + ``OUT.npz`` (the safe format, module doc).
+
+    The export is checked: SB3's deterministic actions and the exported arrays' must agree within
+    :data:`EXPORT_TOLERANCE` on 64 observations drawn from the model's observation space.
+
+    Args:
+        sb3_model_or_path: an SB3 PPO model (or its policy), or a path to its ``.zip``. A path is
+            loaded with ``PPO.load``, which unpickles: trusted files only.
+        out_path: ``OUT``, ``OUT.json`` or ``OUT.npz``; both files are written.
+        preprocessing: the observation transform the model was trained behind:
+            ``"goal_features"`` (every model ``agents.training`` makes) or ``"none"``.
+        env_config: the training env config (preset, YAML path, dict), recorded with its
+            :func:`env_config_sha256` under ``training`` (informational).
+        metadata: more JSON-serialisable entries for ``training``.
+
+    Returns:
+        The path of the JSON spec.
+
+    Raises:
+        ValueError: an unsupported model (the message says what), a bad ``preprocessing`` or
+            ``out_path``, or an export that does not reproduce the model's actions.
+    """
+    import stable_baselines3
+
+    if preprocessing not in PREPROCESSING:
+        raise ValueError(f"preprocessing must be one of {PREPROCESSING}, got {preprocessing!r}")
+    spec_path, weights_path = _spec_paths(out_path)
+    for p in (spec_path, weights_path):
+        if p.is_dir():
+            raise ValueError(f"output {str(p)!r} is a directory; give a file name")
+    training: dict[str, Any] = {"algorithm": "PPO", "sb3_version": stable_baselines3.__version__}
+    if isinstance(sb3_model_or_path, (str, os.PathLike)):
+        source = Path(sb3_model_or_path)
+        model = load_sb3_zip(source)
+        training["source"] = source.name
+        training["source_sha256"] = hashlib.sha256(source.read_bytes()).hexdigest()
+    else:
+        model = sb3_model_or_path
+    if env_config is not None:
+        training["env_config"] = (
+            dict(env_config) if isinstance(env_config, Mapping)
+            else env_config.to_dict() if hasattr(env_config, "to_dict") else str(env_config)
+        )
+        training["env_config_sha256"] = env_config_sha256(env_config)
+    training.update(metadata or {})
+
+    layers, activation, squash, distribution, log_std = _actor_arrays(model)
+    policy = getattr(model, "policy", model)
+    n_in = int(policy.observation_space.shape[0])
+    n_env = n_in - EXTRA_FEATURES if preprocessing == "goal_features" else n_in
+    if n_env < 2:
+        raise ValueError(f"a model with {n_in} inputs cannot take {preprocessing!r} features")
+    arrays = {}
+    for i in range(len(layers) // 2):
+        arrays[f"weight_{i}"], arrays[f"bias_{i}"] = layers[2 * i], layers[2 * i + 1]
+    if log_std is not None:
+        arrays["log_std"] = log_std
+    observation: dict[str, Any] = {"size": n_env, "preprocessing": preprocessing}
+    if preprocessing == "goal_features":
+        observation["goal_near_scale"] = GOAL_NEAR_SCALE
+    spec: dict[str, Any] = {
+        "format": FORMAT_NAME,
+        "format_version": FORMAT_VERSION,
+        "weights": {"file": weights_path.name, "sha256": ""},
+        "observation": observation,
+        "network": {
+            "input_size": n_in,
+            "hidden_sizes": [int(w.shape[0]) for w in layers[0:-2:2]],
+            "activation": activation,
+            "output_size": int(layers[-2].shape[0]),
+        },
+        "action": {
+            "squash": squash,
+            "low": [float(v) for v in policy.action_space.low],
+            "high": [float(v) for v in policy.action_space.high],
+        },
+        "distribution": distribution,
+        "training": training,
+    }
+    safe = SafePolicy(_check_spec(spec, spec_path, check_hash=False), arrays, None)
+    _check_export(policy, safe)
+
+    spec_path.parent.mkdir(parents=True, exist_ok=True)
+    _write_npz(weights_path, arrays)
+    spec["weights"]["sha256"] = hashlib.sha256(weights_path.read_bytes()).hexdigest()
+    try:
+        text = json.dumps(spec, indent=2, allow_nan=False)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"metadata must be JSON-serialisable and finite: {exc}") from None
+    spec_path.write_text(text + "\n")
+    return spec_path
+
+
+def _check_export(policy: Any, safe: SafePolicy) -> None:
+    space = policy.observation_space
+    rng = np.random.default_rng(0)
+    low = np.where(np.isfinite(space.low), space.low, -10.0)
+    high = np.where(np.isfinite(space.high), space.high, 10.0)
+    feats = rng.uniform(low, high, size=(64, space.shape[0])).astype(np.float32)
+    expected, _ = policy.predict(feats, deterministic=True)
+    diff = float(np.max(np.abs(safe.actions_from_features(feats) - expected)))
+    if not diff <= EXPORT_TOLERANCE:
+        raise ValueError(
+            f"the exported policy does not reproduce the model (max action difference {diff:.2e}"
+            f" > {EXPORT_TOLERANCE}): an architecture the safe format does not describe?"
+        )
+
+
+# --- load ------------------------------------------------------------------------------------
+
+
+def _field(spec: Mapping[str, Any], key: str, where: str, path: Path) -> Any:
+    if key not in spec:
+        raise ValueError(f"policy spec {str(path)!r}: missing field {where}{key!r}")
+    return spec[key]
+
+
+def _positive_int(value: Any, field: str, path: Path) -> int:
+    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+        raise ValueError(f"policy spec {str(path)!r}: {field} must be a positive integer, "
+                         f"got {value!r}")
+    return value
+
+
+def _choice(value: Any, choices: tuple[str, ...], field: str, path: Path) -> str:
+    if value not in choices:
+        raise ValueError(f"policy spec {str(path)!r}: {field} must be one of {choices}, "
+                         f"got {value!r}")
+    return str(value)
+
+
+def _finite_list(value: Any, n: int, field: str, path: Path) -> NDArray[np.float32]:
+    ok = isinstance(value, list) and len(value) == n and all(
+        isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+        for v in value
+    )
+    if not ok:
+        raise ValueError(f"policy spec {str(path)!r}: {field} must be a list of {n} finite "
+                         f"numbers, got {value!r}")
+    return np.asarray(value, dtype=np.float32)
+
+
+def _check_spec(raw: Any, path: Path, check_hash: bool = True) -> dict[str, Any]:
+    """Validate a parsed spec; return it normalised (sizes as ints, bounds as arrays)."""
+    if not isinstance(raw, dict):
+        raise ValueError(f"policy spec {str(path)!r} must hold a JSON object")
+    fmt = _field(raw, "format", "", path)
+    if fmt != FORMAT_NAME:
+        raise ValueError(f"policy spec {str(path)!r}: format must be {FORMAT_NAME!r}, got {fmt!r}")
+    version = _field(raw, "format_version", "", path)
+    if type(version) is not int or version != FORMAT_VERSION:
+        raise ValueError(f"policy spec {str(path)!r}: format_version {version!r} is not supported "
+                         f"(this risknav reads version {FORMAT_VERSION})")
+    unknown = sorted(set(raw) - set(_TOP_KEYS))
+    if unknown:
+        raise ValueError(f"policy spec {str(path)!r}: unknown field(s) {unknown}")
+    for section, keys in _SECTIONS.items():
+        value = _field(raw, section, "", path)
+        if not isinstance(value, dict):
+            raise ValueError(f"policy spec {str(path)!r}: {section} must be a JSON object")
+        unknown = sorted(set(value) - set(keys))
+        if unknown:
+            raise ValueError(f"policy spec {str(path)!r}: unknown field(s) {unknown} in {section}")
+    w, obs, net, act = raw["weights"], raw["observation"], raw["network"], raw["action"]
+    weights_file = _field(w, "file", "weights.", path)
+    if (not isinstance(weights_file, str) or Path(weights_file).name != weights_file
+            or not weights_file.endswith(".npz") or "\\" in weights_file):
+        raise ValueError(f"policy spec {str(path)!r}: weights.file must be the name of an .npz "
+                         f"beside the spec (no directories), got {weights_file!r}")
+    sha = _field(w, "sha256", "weights.", path)
+    if check_hash and not (isinstance(sha, str) and len(sha) == 64):
+        raise ValueError(f"policy spec {str(path)!r}: weights.sha256 must be a SHA-256 hex "
+                         f"digest, got {sha!r}")
+    pre = _choice(_field(obs, "preprocessing", "observation.", path), PREPROCESSING,
+                  "observation.preprocessing", path)
+    size = _positive_int(_field(obs, "size", "observation.", path), "observation.size", path)
+    near = None
+    if pre == "goal_features":
+        near = _field(obs, "goal_near_scale", "observation.", path)
+        if (isinstance(near, bool) or not isinstance(near, (int, float))
+                or not (math.isfinite(near) and near > 0)):
+            raise ValueError(f"policy spec {str(path)!r}: observation.goal_near_scale must be "
+                             f"finite and positive, got {near!r}")
+        if size < 2:
+            raise ValueError(f"policy spec {str(path)!r}: observation.size must be >= 2 (the "
+                             f"goal) for goal_features, got {size}")
+    n_in = _positive_int(_field(net, "input_size", "network.", path), "network.input_size", path)
+    expected_in = size + EXTRA_FEATURES if pre == "goal_features" else size
+    if n_in != expected_in:
+        raise ValueError(f"policy spec {str(path)!r}: network.input_size {n_in} does not fit "
+                         f"observation.size {size} with preprocessing {pre!r} ({expected_in})")
+    hidden = _field(net, "hidden_sizes", "network.", path)
+    if not isinstance(hidden, list):
+        raise ValueError(f"policy spec {str(path)!r}: network.hidden_sizes must be a list")
+    hidden = [_positive_int(h, "network.hidden_sizes[]", path) for h in hidden]
+    activation = _choice(_field(net, "activation", "network.", path), ACTIVATIONS,
+                         "network.activation", path)
+    n_out = _positive_int(_field(net, "output_size", "network.", path), "network.output_size",
+                          path)
+    sizes = [n_in, *hidden, n_out]
+    n_params = sum((a + 1) * b for a, b in zip(sizes[:-1], sizes[1:], strict=True))
+    if n_params > MAX_PARAMETERS:
+        raise ValueError(f"policy spec {str(path)!r}: network has {n_params} parameters, more "
+                         f"than the limit {MAX_PARAMETERS}")
+    squash = _choice(_field(act, "squash", "action.", path), SQUASHES, "action.squash", path)
+    low = _finite_list(_field(act, "low", "action.", path), n_out, "action.low", path)
+    high = _finite_list(_field(act, "high", "action.", path), n_out, "action.high", path)
+    if not np.all(low < high):
+        raise ValueError(f"policy spec {str(path)!r}: action.low must be below action.high")
+    distribution = _choice(_field(raw, "distribution", "", path), DISTRIBUTIONS, "distribution",
+                           path)
+    training = raw.get("training", {})
+    if not isinstance(training, dict):
+        raise ValueError(f"policy spec {str(path)!r}: training must be a JSON object")
+    shapes = {}
+    for i, (a, b) in enumerate(zip(sizes[:-1], sizes[1:], strict=True)):
+        shapes[f"weight_{i}"], shapes[f"bias_{i}"] = (b, a), (b,)
+    if distribution == "diag_gaussian":
+        shapes["log_std"] = (n_out,)
+    return {
+        "path": path, "weights_file": weights_file, "sha256": sha, "preprocessing": pre,
+        "size": size, "goal_near_scale": near, "sizes": sizes, "activation": activation,
+        "squash": squash, "low": low, "high": high, "distribution": distribution,
+        "training": training, "shapes": shapes,
+    }
+
+
+def _read_spec(spec_path: Path) -> dict[str, Any]:
+    if spec_path.stat().st_size > MAX_SPEC_BYTES:
+        raise ValueError(f"policy spec {str(spec_path)!r} is larger than {MAX_SPEC_BYTES} bytes")
+    try:
+        raw = json.loads(spec_path.read_text(), parse_constant=_reject_constant)
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise ValueError(f"policy spec {str(spec_path)!r} is not valid JSON: {exc}") from None
+    return _check_spec(raw, spec_path)
+
+
+def _reject_constant(name: str) -> None:
+    raise json.JSONDecodeError(f"{name} is not allowed", name, 0)
+
+
+def _read_npy_header(fp: Any) -> tuple[tuple[int, ...], np.dtype[Any]]:
+    version = np.lib.format.read_magic(fp)
+    if version == (1, 0):
+        shape, _, dtype = np.lib.format.read_array_header_1_0(fp)
+    elif version == (2, 0):
+        shape, _, dtype = np.lib.format.read_array_header_2_0(fp)
+    else:
+        raise ValueError(f".npy version {version} is not supported")
+    return tuple(shape), dtype
+
+
+def _read_weights(spec: dict[str, Any], weights_path: Path) -> dict[str, NDArray[np.float64]]:
+    """The spec's arrays from ``weights_path``: hash, names, header shapes/dtypes, finiteness."""
+    name = str(weights_path)
+    if weights_path.is_dir():
+        raise ValueError(f"policy weights {name!r} is a directory, not an .npz file")
+    if not weights_path.is_file():
+        raise ValueError(f"policy weights {name!r} (weights.file of {str(spec['path'])!r}) does "
+                         "not exist")
+    shapes = spec["shapes"]
+    # float64 data plus generous per-array zip and .npy headers: more is not these arrays.
+    limit = sum(8 * math.prod(s) + 4096 for s in shapes.values()) + 65536
+    if weights_path.stat().st_size > limit:
+        raise ValueError(f"policy weights {name!r} is larger than the spec's arrays can be "
+                         f"({limit} bytes)")
+    data = weights_path.read_bytes()  # hash and parse the same bytes
+    digest = hashlib.sha256(data).hexdigest()
+    if digest != spec["sha256"]:
+        raise ValueError(f"policy weights {name!r}: SHA-256 {digest} does not match weights.sha256"
+                         f" {spec['sha256']} of {str(spec['path'])!r}")
+    try:
+        npz = np.load(io.BytesIO(data), allow_pickle=False)
+    except (ValueError, OSError, EOFError, zipfile.BadZipFile) as exc:
+        raise ValueError(f"policy weights {name!r} is not a readable .npz: {exc}") from None
+    if not isinstance(npz, np.lib.npyio.NpzFile):
+        raise ValueError(f"policy weights {name!r} is a single .npy array, not an .npz archive")
+    with npz:
+        members = set(npz.zip.namelist())
+        expected = {f"{k}.npy" for k in shapes}
+        if members != expected:
+            missing = sorted(m[:-4] for m in expected - members)
+            extra = sorted(members - expected)
+            raise ValueError(f"policy weights {name!r}: arrays do not match the spec (missing "
+                             f"{missing}, unexpected {extra})")
+        arrays = {}
+        for key, shape in shapes.items():
+            try:
+                with npz.zip.open(f"{key}.npy") as fp:
+                    got, dtype = _read_npy_header(fp)
+            except (ValueError, zipfile.BadZipFile) as exc:
+                raise ValueError(f"policy weights {name!r}: array {key!r}: {exc}") from None
+            if got != shape:
+                raise ValueError(f"policy weights {name!r}: array {key!r} has shape {got}, the "
+                                 f"spec needs {shape}")
+            if dtype not in (np.dtype(np.float32), np.dtype(np.float64)):
+                raise ValueError(f"policy weights {name!r}: array {key!r} has dtype {dtype}, "
+                                 "expected float32 or float64")
+            try:
+                array = npz[key]
+            except (ValueError, OSError, zipfile.BadZipFile) as exc:
+                raise ValueError(f"policy weights {name!r}: array {key!r}: {exc}") from None
+            if not np.all(np.isfinite(array)):
+                raise ValueError(f"policy weights {name!r}: array {key!r} has non-finite values")
+            arrays[key] = array
+    return arrays
+
+
+class SafePolicy:
+    """An exported actor in plain numpy, with SB3's ``predict`` on the env's raw observations.
+
+    Deterministic actions equal ``PPOPolicy(model).predict(obs, deterministic=True)`` of the SB3
+    model it came from (to float32 rounding). Build it with :func:`load_safe_policy`.
+
+    Args:
+        spec: a validated spec (from ``_check_spec``).
+        arrays: the spec's arrays.
+        diagonal: the env's arena diagonal (m), for ``goal_features``; None: unknown (only
+            :meth:`actions_from_features` works).
+        seed: seeds the sampling of ``predict(..., deterministic=False)``.
+    """
+
+    def __init__(
+        self,
+        spec: dict[str, Any],
+        arrays: Mapping[str, NDArray[Any]],
+        diagonal: float | None,
+        seed: int | None = None,
+    ) -> None:
+        self.spec = spec
+        self.arena_diagonal = diagonal
+        n_layers = len(spec["sizes"]) - 1
+        # Computed in float64 and rounded once: closer to torch's float32 than float32 numpy.
+        self._layers = [
+            (np.asarray(arrays[f"weight_{i}"], dtype=np.float64).T.copy(),
+             np.asarray(arrays[f"bias_{i}"], dtype=np.float64))
+            for i in range(n_layers)
+        ]
+        log_std = arrays.get("log_std")
+        self._std = None if log_std is None else np.exp(np.asarray(log_std, dtype=np.float64))
+        self._activation = _ACTIVATION_FNS[spec["activation"]]
+        self._rng = np.random.default_rng(seed)
+
+    @property
+    def observation_size(self) -> int:
+        """Entries of the env observation the policy takes."""
+        return int(self.spec["size"])
+
+    def _mean(self, feats: NDArray[Any]) -> NDArray[np.float64]:
+        h = np.asarray(feats, dtype=np.float64)
+        for weight_t, bias in self._layers[:-1]:
+            h = self._activation(h @ weight_t + bias)
+        weight_t, bias = self._layers[-1]
+        return h @ weight_t + bias
+
+    def _squash(self, raw: NDArray[np.float64]) -> NDArray[np.float32]:
+        low, high = self.spec["low"], self.spec["high"]
+        if self.spec["squash"] == "tanh":
+            out = low + 0.5 * (np.tanh(raw) + 1.0) * (high - low)
+        else:
+            out = np.clip(raw, low, high)
+        return np.asarray(out, dtype=np.float32)
+
+    def actions_from_features(
+        self, feats: Any, deterministic: bool = True
+    ) -> NDArray[np.float32]:
+        """Actions ``(n, output_size)`` for network inputs ``(n, input_size)`` (no preprocessing).
+
+        Raises:
+            ValueError: ``deterministic=False`` for a spec without a sampling distribution.
+        """
+        raw = self._mean(feats)
+        if not deterministic:
+            if self._std is None:
+                raise ValueError(f"policy {str(self.spec['path'])!r} has no sampling "
+                                 "distribution (distribution: none); use deterministic actions")
+            raw = raw + self._std * self._rng.standard_normal(raw.shape)
+        return self._squash(raw)
+
+    def predict(
+        self,
+        observation: Any,
+        state: Any = None,
+        episode_start: Any = None,
+        deterministic: bool = False,
+    ) -> tuple[NDArray[np.float32], Any]:
+        """SB3's ``predict``: actions ``(output_size,)`` or ``(n, output_size)``, and ``state``.
+
+        Raises:
+            ValueError: an observation that is not ``(size,)`` or ``(n, size)``.
+        """
+        obs = np.asarray(observation, dtype=np.float32)
+        n = self.observation_size
+        if obs.ndim not in (1, 2) or obs.shape[-1] != n:
+            raise ValueError(f"observation of shape {obs.shape}; policy "
+                             f"{str(self.spec['path'])!r} takes ({n},) or (batch, {n})")
+        if self.spec["preprocessing"] == "goal_features":
+            if self.arena_diagonal is None:
+                raise ValueError("goal_features need the env's arena diagonal")
+            feats = goal_features(obs, self.arena_diagonal, self.spec["goal_near_scale"])
+        else:
+            feats = obs
+        actions = self.actions_from_features(feats.reshape(-1, feats.shape[-1]), deterministic)
+        return (actions[0] if obs.ndim == 1 else actions), state
+
+
+def load_safe_policy(path: str | os.PathLike, env: Any, seed: int | None = None) -> SafePolicy:
+    """Load a policy in the safe format (no unpickling, no torch): ``NAME.json`` or ``NAME.npz``.
+
+    Args:
+        path: the spec ``NAME.json`` or its weights ``NAME.npz`` (the other is found beside it).
+        env: the (possibly wrapped) ``RiskNav-v0`` env the policy will act in; its observation
+            size must match the spec, and its arena diagonal scales ``goal_features``.
+        seed: seeds the sampling of ``predict(..., deterministic=False)``.
+
+    Raises:
+        ValueError: naming the file and the field: a missing file or a directory, invalid JSON,
+            a wrong ``format`` or ``format_version``, a missing or bad field, weights whose
+            SHA-256 differs from the spec, missing or unexpected arrays, a shape or dtype that
+            does not match the spec, non-finite weights, or an env with another observation size.
+    """
+    path = Path(path)
+    if path.is_dir():
+        raise ValueError(f"policy file {str(path)!r} is a directory, not a .json spec or .npz")
+    if path.suffix.lower() not in (".json", ".npz"):
+        raise ValueError(f"policy file {str(path)!r}: expected a .json spec or its .npz weights")
+    spec_path, weights_path = _spec_paths(path)
+    if not path.is_file():
+        raise ValueError(f"policy file {str(path)!r} does not exist")
+    if spec_path.is_dir():
+        raise ValueError(f"policy spec {str(spec_path)!r} is a directory, not a .json file")
+    if not spec_path.is_file():
+        raise ValueError(f"policy spec {str(spec_path)!r} (the spec of {str(path)!r}) does not "
+                         "exist")
+    spec = _read_spec(spec_path)
+    if path.suffix.lower() == ".npz" and spec["weights_file"] != path.name:
+        raise ValueError(f"policy spec {str(spec_path)!r}: weights.file is "
+                         f"{spec['weights_file']!r}, not {path.name!r}")
+    arrays = _read_weights(spec, spec_path.with_name(spec["weights_file"]))
+    n_env = int(env.observation_space.shape[0])
+    if n_env != spec["size"]:
+        raise ValueError(f"policy spec {str(spec_path)!r}: observation.size is {spec['size']}; "
+                         f"the env gives {n_env} (a different lidar_num_rays?)")
+    return SafePolicy(spec, arrays, arena_diagonal(env), seed)
+
+
+__all__ = [
+    "ACTIVATIONS",
+    "DISTRIBUTIONS",
+    "EXPORT_TOLERANCE",
+    "FORMAT_NAME",
+    "FORMAT_VERSION",
+    "MAX_PARAMETERS",
+    "MAX_SPEC_BYTES",
+    "PREPROCESSING",
+    "SQUASHES",
+    "SafePolicy",
+    "env_config_sha256",
+    "export_policy",
+    "load_safe_policy",
+    "load_sb3_zip",
+    "unpickle_warning",
+]
