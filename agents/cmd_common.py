@@ -4,15 +4,17 @@ from __future__ import annotations
 
 import argparse
 
+from safety_filter.backends import BACKENDS
+
 
 def add_filter_arguments(p: argparse.ArgumentParser) -> None:
     """The safety-filter settings: backend, fallback, QP weight, calibration."""
     p.add_argument(
         "--backend",
-        choices=("native", "scs", "clarabel"),
+        choices=BACKENDS,
         default="native",
-        help="filter solvers: native (compiled SOCP/SDP + OSQP) or CVXPY with SCS / Clarabel "
-        "(the paper's way) (default: native)",
+        help="filter solvers: native (compiled SOCP, SDP and exact QP), osqp (native with the QP "
+        "in OSQP) or CVXPY with Clarabel / SCS (the paper's way) (default: native)",
     )
     p.add_argument(
         "--fallback",

@@ -36,6 +36,8 @@ from typing import Any
 
 import numpy as np
 
+from safety_filter.backends import BACKENDS
+
 #: QP fallbacks when the CBF rows and the input box leave no feasible input.
 FALLBACKS = ("relaxed", "brake")
 #: How the conformal factor of an obstacle is chosen.
@@ -43,7 +45,6 @@ CALIBRATION_MODES = ("marginal", "mondrian")
 #: Deadlock handling: none (the paper), or a circulation escape (boundary following).
 DEADLOCK_MODES = ("none", "circulation")
 #: Filter backends (solvers of the SOCPs, the SDP and the QP).
-BACKENDS = ("native", "clarabel", "scs")
 
 
 @dataclass(frozen=True)
@@ -63,7 +64,7 @@ class FilterConfig:
     volume_cbf: bool = True  # the volume-CBF row; False is the paper's Compared method 2
     inflate: bool = True  # conformal inflation; False is the paper's Compared method 1 (Delta = 1)
     fallback: str = "relaxed"  # when the QP is infeasible: least-violating input, or u = 0
-    backend: str = "native"  # "native" (compiled SOCP/SDP + OSQP) or CVXPY "clarabel" / "scs"
+    backend: str = "native"  # safety_filter.backends: "native", "osqp", "clarabel", "scs"
     # --- conformal calibration ---------------------------------------------------------------
     calibration: str | None = "paper"  # shipped name or JSON path; None: use `delta`
     delta: float | None = None  # explicit Delta (only without a calibration); None: 1

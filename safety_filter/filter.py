@@ -26,7 +26,8 @@ Statuses (``FilterResult.status``); every one returns a finite input inside the 
 ``brake``           as ``relaxed``, but with ``fallback="brake"``: the filter stops the robot
                     (``u = 0``), the behaviour of a controller that simply halts when its QP has
                     no solution (the paper's Compared method 2 "unable to reach the goal").
-``solver_failure``  the QP solver failed on both the paper's and the relaxed QP: brake.
+``solver_failure``  the QP solver failed on both the paper's and the relaxed QP, or a CVXPY
+                    reference failed on a scaling SOCP: brake (no backend raises on data).
 =================== ==========================================================================
 
 State: with scan fusion or deadlock handling on, consecutive calls are one trajectory (the
@@ -45,9 +46,10 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from safety_filter.backends import get_backend
 from safety_filter.config import FilterConfig, load_filter_config
 from safety_filter.deadlock import INTERVENTION_TOL
-from safety_filter.geometry import Ellipse, FloatArray, stack_ellipses
+from safety_filter.geometry import Ellipse, FloatArray, floor_semi_axes, stack_ellipses
 from safety_filter.qp import QP_INFEASIBLE, QP_OPTIMAL, FilterQP
 from safety_filter.scaling import CollisionCBFBatch, collision_cbf
 from safety_filter.volume_cbf import input_matrix, volume_cbf
@@ -74,11 +76,9 @@ STATUSES = (
 #: Statuses at which the QP was solved as posed (no fallback).
 SOLVED_AS_POSED = (STATUS_OPTIMAL, STATUS_ESCAPE)
 
-_BACKENDS = {
-    "native": ("native", "native", "osqp"),
-    "clarabel": ("clarabel",) * 3,
-    "scs": ("scs",) * 3,
-}
+#: Smallest obstacle semi-axis (m) the CBFs see, after inflation; smaller ones are raised to it.
+OBSTACLE_AXIS_FLOOR = 1e-3
+
 _UNSET: Any = object()
 #: Largest coordinate (m) the filter accepts: far beyond any arena, well inside float range, so
 #: squared distances in the kernels cannot overflow.
@@ -317,7 +317,7 @@ class CPVolumeCBFFilter:
         self.volume_0 = cfg.volume_0
         self.fallback = cfg.fallback
         w = np.diag(cfg.qp_weight) if weight is None else np.asarray(weight, dtype=float)
-        self._socp_backend, self._sdp_backend, qp_backend = _BACKENDS[cfg.backend]
+        self._socp_backend, self._sdp_backend, qp_backend = get_backend(cfg.backend)
         self.qp = FilterQP(self.u_low, self.u_high, w, backend=qp_backend)
         self._fusion = None
         if cfg.ray_window > 0 or cfg.fusion_scans > 0:
@@ -507,7 +507,10 @@ class CPVolumeCBFFilter:
         # inside it is unchanged), so no magnitude reaches the solver that could spoil it.
         u_agent = np.clip(u_agent, self.u_low, self.u_high)
         deltas = self.obstacle_deltas(state, centers, counts)
-        shapes = fitted / deltas[:, None, None]
+        # Semi-axes below OBSTACLE_AXIS_FLOOR are raised to it (conservative: the floored ellipse
+        # contains the given one): a 1e-6 m obstacle would give h ~ 1e6 and CBF rows too badly
+        # scaled for any QP solver, for no safety gain.
+        shapes = floor_semi_axes(fitted / deltas[:, None, None], OBSTACLE_AXIS_FLOOR)
         t0 = time.perf_counter()
         cbf = collision_cbf(
             state,
@@ -524,7 +527,8 @@ class CPVolumeCBFFilter:
         volume, volume_grad = 0.0, np.zeros(3)
         u_ref = u_agent
         escaping = False
-        if self._monitor is not None and not np.any(cbf.center_inside):
+        if (self._monitor is not None and not np.any(cbf.center_inside)
+                and np.isfinite(h).all()):
             circ = self._monitor.reference(
                 state, cbf.grad[:, :2], h, centers, self.u_low, self.u_high
             )
@@ -550,6 +554,8 @@ class CPVolumeCBFFilter:
 
         if np.any(cbf.center_inside):
             return result(np.zeros(2), STATUS_OVERLAP)
+        if not np.isfinite(h).all():  # a CVXPY reference SOCP failed (the native one cannot)
+            return result(np.zeros(2), STATUS_SOLVER_FAILURE)
         a_obs, b_obs = -lgh, self.kappa_obstacle * h  # the CBF rows, L_f h_i = 0
         gains = None
         if self.config.robust_rows:
@@ -672,3 +678,30 @@ def _concat_cbf(a: CollisionCBFBatch, b: CollisionCBFBatch) -> CollisionCBFBatch
         *(np.concatenate([getattr(a, k), getattr(b, k)]) for k in
           ("gamma", "point", "multiplier", "grad", "hess", "center_inside"))
     )
+
+
+def warm_up() -> None:
+    """Compile (or load from numba's cache) every kernel of the native stack, once per process.
+
+    The first call of each compiled kernel pays its compile or cache load (10-300 ms); timings
+    call this first so they report steady-state cost, and report the warm-up apart.
+    """
+    global _WARM
+    if _WARM:
+        return
+    from safety_filter.fitting import fit_ellipses
+
+    rng = np.random.default_rng(0)
+    obstacles = [Ellipse.from_axes((3.0, 0.5), (0.6, 0.4), 0.3),
+                 Ellipse.from_axes((2.0, -0.8), (0.5, 0.5), 0.0)]
+    for preset in ("paper", "recommended"):
+        filt = CPVolumeCBFFilter((0.3, 0.2), config=preset)
+        filt.set_workspace((-5.0, -5.0, 10.0, 10.0))
+        for state in ([0.0, 0.0, 0.0], [1.6, -0.6, 0.0]):  # clear, then inside: relaxed path
+            filt.filter(state, obstacles, [1.0, 0.3])
+    points = rng.normal(size=(40, 2)) * 0.2 + [3.0, 0.0]
+    fit_ellipses(points, np.zeros(40, dtype=np.int64), min_semi_axis=0.2)
+    _WARM = True
+
+
+_WARM = False

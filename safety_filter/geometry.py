@@ -147,3 +147,24 @@ def stack_ellipses(ellipses: Sequence[Ellipse]) -> tuple[FloatArray, FloatArray]
         np.ascontiguousarray([e.center for e in ellipses]),
         np.ascontiguousarray([e.shape for e in ellipses]),
     )
+
+
+def floor_semi_axes(shapes: FloatArray, min_semi_axis: float) -> FloatArray:
+    """Shape matrices whose semi-axes are at least ``min_semi_axis`` (same axes, same centre).
+
+    A semi-axis ``r`` is an eigenvalue ``r**-2`` of the shape matrix, so the floor caps the
+    eigenvalues at ``min_semi_axis**-2``. The floored ellipse contains the original one, so the
+    floor is conservative. Shapes already within the floor are returned unchanged (same object
+    when none needs it).
+    """
+    cap = min_semi_axis ** -2
+    a, b, d = shapes[:, 0, 0], shapes[:, 0, 1], shapes[:, 1, 1]
+    half_gap = np.hypot(0.5 * (a - d), b)
+    need = 0.5 * (a + d) + half_gap > cap
+    if not need.any():
+        return shapes
+    vals, vecs = np.linalg.eigh(shapes[need])
+    vals = np.minimum(vals, cap)
+    out = shapes.copy()
+    out[need] = np.einsum("nij,nj,nkj->nik", vecs, vals, vecs)
+    return out

@@ -10,14 +10,17 @@ With ``s_max = 0`` this is the paper's QP. The *relaxed* QP (``s_max = inf``) is
 fallback when the paper's QP is infeasible: it returns the input of least worst-case CBF-row
 violation ``s`` (weight ``rho`` dominates), then the closest to ``u_ref``.
 
-Backends: ``"osqp"`` (the loop's path: one OSQP workspace whose sparsity pattern covers
-``max_rows`` obstacle rows; unused rows are inert with infinite bounds; it grows when a step has
-more obstacles) and ``"clarabel"`` / ``"scs"`` through CVXPY (reference; one per row count).
+Backends: ``"exact"`` (the native path: the dual active-set method of
+:mod:`safety_filter.qp_exact`, exact up to rounding, in compiled code), ``"osqp"`` (one OSQP
+workspace whose sparsity pattern covers ``max_rows`` obstacle rows; unused rows are inert with
+infinite bounds; it grows when a step has more obstacles) and ``"clarabel"`` / ``"scs"`` through
+CVXPY (references; one problem per row count). Every backend returns a :class:`QPSolution`, never
+raises on data, and keeps no state from a failed solve.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import scipy.sparse as sp
@@ -40,6 +43,9 @@ _ROW_VOL = 4
 _ROW_OBS = 5
 
 
+QP_BACKENDS = ("exact", "osqp", "clarabel", "scs")
+
+
 @dataclass(frozen=True)
 class QPSolution:
     """Result of one filter QP.
@@ -49,12 +55,25 @@ class QPSolution:
         slack: eps, the relaxation of the volume row.
         violation: s, the worst CBF-row violation allowed (0 unless relaxed).
         status: ``"optimal"``, ``"infeasible"`` or ``"failed"``.
+        row_multipliers: (N,) multipliers of the obstacle rows as passed (0 for rows the presolve
+            dropped); empty unless optimal.
+        volume_multiplier: multiplier of the volume row (0 without it).
+        box_multipliers: (4,) multipliers of ``u >= u_low`` (2) then ``u <= u_high`` (2).
+        objective: ``||u - u_ref||_M^2 + eps^2 (+ rho s^2)`` at the solution (NaN unless optimal).
     """
 
     u: FloatArray
     slack: float
     violation: float
     status: str
+    row_multipliers: FloatArray = field(default_factory=lambda: np.zeros(0))
+    volume_multiplier: float = 0.0
+    box_multipliers: FloatArray = field(default_factory=lambda: np.zeros(4))
+    objective: float = float("nan")
+
+
+def _failed(status: str) -> QPSolution:
+    return QPSolution(np.zeros(2), 0.0, 0.0, status)
 
 
 class FilterQP:
@@ -64,7 +83,7 @@ class FilterQP:
         u_low: (2,) lower input bounds (physical units).
         u_high: (2,) upper input bounds.
         weight: (2, 2) symmetric positive-definite ``M``.
-        backend: ``"osqp"``, ``"clarabel"`` or ``"scs"``.
+        backend: one of :data:`QP_BACKENDS` (``"exact"`` is the native path).
         max_rows: obstacle rows the OSQP workspace is built for (it grows on demand).
     """
 
@@ -73,7 +92,7 @@ class FilterQP:
         u_low: FloatArray,
         u_high: FloatArray,
         weight: FloatArray | None = None,
-        backend: str = "osqp",
+        backend: str = "exact",
         max_rows: int = 16,
     ) -> None:
         self.u_low = np.asarray(u_low, dtype=float)
@@ -82,16 +101,73 @@ class FilterQP:
         if (self.weight.shape != (2, 2) or not np.isfinite(self.weight).all()
                 or np.any(np.linalg.eigvalsh(self.weight) <= 0)):
             raise ValueError(f"weight must be a (2, 2) positive-definite matrix, got {weight!r}")
-        if backend not in ("osqp", "clarabel", "scs"):
-            raise ValueError(
-                f"unknown QP backend {backend!r}; expected 'osqp', 'clarabel' or 'scs'"
-            )
+        if backend not in QP_BACKENDS:
+            raise ValueError(f"unknown QP backend {backend!r}; expected one of {QP_BACKENDS}")
         self.backend = backend
         self._max_rows = 0
         self._solver = None
         self._cvxpy: dict[int, tuple] = {}
         if backend == "osqp":
             self._setup_osqp(max_rows)
+        # The exact solver's G^{-1} for z = (u, eps, s): block-diagonal (2M, 2, 2 rho).
+        self._g_inv = np.zeros((4, 4))
+        self._g_inv[:2, :2] = np.linalg.inv(2.0 * self.weight)
+        self._g_inv[2, 2] = 0.5
+        self._g_inv[3, 3] = 0.5 / RELAXATION_WEIGHT
+
+    # ------------------------------------------------------------------ exact
+    def _solve_exact(
+        self,
+        u_ref: FloatArray,
+        a_obs: FloatArray,
+        b_obs: FloatArray,
+        volume_row: tuple[FloatArray, float] | None,
+        relaxed: bool,
+    ) -> QPSolution:
+        from safety_filter.qp_exact import GI_INFEASIBLE, GI_OPTIMAL, gi_solve
+
+        n_obs = a_obs.shape[0]
+        has_vol = volume_row is not None
+        # z = (v, omega[, eps][, s]); rows n^T z >= c: box (4), eps >= 0, s >= 0, volume, obstacles.
+        i_eps = 2 if has_vol else -1
+        i_s = 2 + has_vol if relaxed else -1
+        dim = 2 + has_vol + relaxed
+        m = 4 + has_vol + relaxed + has_vol + n_obs
+        normals = np.zeros((m, dim))
+        rhs = np.empty(m)
+        normals[0, 0] = normals[1, 1] = 1.0
+        normals[2, 0] = normals[3, 1] = -1.0
+        rhs[:2], rhs[2:4] = self.u_low, -self.u_high
+        k = 4
+        if has_vol:
+            normals[k, i_eps], rhs[k] = 1.0, 0.0
+            k += 1
+        if relaxed:
+            normals[k, i_s], rhs[k] = 1.0, 0.0
+            k += 1
+        k_vol = k
+        if has_vol:  # c^T u - eps <= d
+            normals[k, :2], normals[k, i_eps], rhs[k] = -volume_row[0], 1.0, -volume_row[1]
+            k += 1
+        normals[k:, :2], rhs[k:] = -a_obs, -b_obs  # a^T u - s <= b
+        if relaxed:
+            normals[k:, i_s] = 1.0
+        idx = [0, 1] + ([2] if has_vol else []) + ([3] if relaxed else [])
+        g_inv = np.ascontiguousarray(self._g_inv[np.ix_(idx, idx)])
+        z0 = np.zeros(dim)
+        z0[:2] = u_ref  # the unconstrained minimiser of ||u - u_ref||_M^2 + eps^2 + rho s^2
+        z = np.empty(dim)
+        lam = np.empty(m)
+        status, _ = gi_solve(g_inv, z0, normals, rhs, z, lam, 50 + 4 * m)
+        if status == GI_INFEASIBLE:
+            return _failed(QP_INFEASIBLE)
+        if status != GI_OPTIMAL or not np.isfinite(z).all():
+            return _failed(QP_FAILED)
+        return self._solution(
+            u_ref, z[:2].copy(), float(z[i_eps]) if has_vol else 0.0,
+            float(z[i_s]) if relaxed else 0.0, lam[k:], float(lam[k_vol]) if has_vol else 0.0,
+            lam[:4].copy(),
+        )
 
     # ------------------------------------------------------------------ OSQP
     def _setup_osqp(self, max_rows: int) -> None:
@@ -165,29 +241,38 @@ class FilterQP:
             dense[_ROW_VOL, 2] = -1.0
             upper[_ROW_VOL] = volume_row[1]
         upper[_ROW_S] = np.inf if relaxed else 0.0
-        if not np.isfinite(u_ref).all():
-            return QPSolution(np.zeros(2), 0.0, 0.0, QP_FAILED)
         self._q[:2] = -2.0 * (self.weight @ u_ref)
         ax = dense[self._rows, self._cols]
-        # Non-finite data would poison the workspace (OSQP keeps it in its warm start and every
-        # later solve fails): refuse it here, before it reaches the solver.
-        if not (np.isfinite(self._q).all() and np.isfinite(ax).all()
-                and not np.isnan(upper).any() and np.all(upper > -np.inf)):
-            return QPSolution(np.zeros(2), 0.0, 0.0, QP_FAILED)
+        if not np.isfinite(self._q).all():  # finite u_ref, but 2 M u_ref overflowed
+            return _failed(QP_FAILED)
         self._solver.update(q=self._q, l=lower, u=upper, Ax=ax)
         res = self._solver.solve(raise_error=False)
         status = res.info.status_val
         z = res.x
         if status in (1, 2) and z is not None and np.isfinite(z).all():  # solved (inaccurate)
-            return QPSolution(
-                z[:2].copy(), max(float(z[2]), 0.0), max(float(z[3]), 0.0), QP_OPTIMAL
+            y = res.y  # OSQP's sign convention: > 0 at an active upper bound, < 0 at a lower one
+            return self._solution(
+                u_ref, z[:2].copy(), float(z[2]), float(z[3]), y[_ROW_OBS : _ROW_OBS + n],
+                float(y[_ROW_VOL]) if volume_row is not None else 0.0,
+                np.concatenate([np.maximum(-y[:2], 0.0), np.maximum(y[:2], 0.0)]),
             )
-        if z is None or not np.isfinite(z).all():
-            # A non-finite iterate would be the next warm start and spoil every later solve.
-            self._solver.warm_start(x=np.zeros(_N_VAR), y=np.zeros(lower.shape[0]))
+        # A failed solve's iterate would be the next warm start and could spoil later solves.
+        self._solver.warm_start(x=np.zeros(_N_VAR), y=np.zeros(lower.shape[0]))
         if status in (3, 4):
-            return QPSolution(np.zeros(2), 0.0, 0.0, QP_INFEASIBLE)
-        return QPSolution(np.zeros(2), 0.0, 0.0, QP_FAILED)
+            return _failed(QP_INFEASIBLE)
+        return _failed(QP_FAILED)
+
+    def _solution(
+        self, u_ref: FloatArray, u: FloatArray, eps: float, viol: float, rows: FloatArray,
+        vol: float, box: FloatArray,
+    ) -> QPSolution:
+        eps, viol = max(eps, 0.0), max(viol, 0.0)
+        du = u - u_ref
+        return QPSolution(
+            u, eps, viol, QP_OPTIMAL, np.maximum(np.asarray(rows, dtype=float), 0.0),
+            max(vol, 0.0), box,
+            float(du @ self.weight @ du + eps**2 + RELAXATION_WEIGHT * viol**2),
+        )
 
     # ------------------------------------------------------------------ CVXPY
     def _cvxpy_problem(self, n: int, relaxed: bool) -> tuple:
@@ -231,7 +316,7 @@ class FilterQP:
     ) -> QPSolution:
         import cvxpy as cp
 
-        from safety_filter.solver_options import cvxpy_solve_kwargs
+        from safety_filter.solver_options import SOLVER_ERRORS, cvxpy_solve_kwargs
 
         n = a_obs.shape[0]
         prob, u, eps, s, par = self._cvxpy_problem(n, relaxed)
@@ -243,18 +328,19 @@ class FilterQP:
         par["d_vol"].value = 1.0 if volume_row is None else float(volume_row[1])
         try:
             prob.solve(**cvxpy_solve_kwargs(self.backend))
-        except cp.SolverError:
-            return QPSolution(np.zeros(2), 0.0, 0.0, QP_FAILED)
-        if prob.status in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE):
-            return QPSolution(
-                np.asarray(u.value, dtype=float).copy(),
-                max(float(eps.value), 0.0),
-                max(float(s.value), 0.0),
-                QP_OPTIMAL,
+        except SOLVER_ERRORS:
+            return _failed(QP_FAILED)
+        if prob.status in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE) and u.value is not None:
+            cons = prob.constraints
+            return self._solution(
+                u_ref, np.asarray(u.value, dtype=float).copy(), float(eps.value), float(s.value),
+                np.ravel(cons[3].dual_value)[:n], float(np.ravel(cons[4].dual_value)[0])
+                if volume_row is not None else 0.0,
+                np.concatenate([np.ravel(cons[0].dual_value), np.ravel(cons[1].dual_value)]),
             )
         if prob.status in (cp.INFEASIBLE, cp.INFEASIBLE_INACCURATE):
-            return QPSolution(np.zeros(2), 0.0, 0.0, QP_INFEASIBLE)
-        return QPSolution(np.zeros(2), 0.0, 0.0, QP_FAILED)
+            return _failed(QP_INFEASIBLE)
+        return _failed(QP_FAILED)
 
     # ------------------------------------------------------------------ API
     def solve(
@@ -277,6 +363,30 @@ class FilterQP:
         u_ref = np.asarray(u_ref, dtype=float).reshape(2)
         a_obs = np.asarray(a_obs, dtype=float).reshape(-1, 2)
         b_obs = np.asarray(b_obs, dtype=float).reshape(-1)
-        if self.backend == "osqp":
-            return self._solve_osqp(u_ref, a_obs, b_obs, volume_row, relaxed)
-        return self._solve_cvxpy(u_ref, a_obs, b_obs, volume_row, relaxed)
+        # Non-finite data would poison a warm-started workspace (OSQP keeps it and every later
+        # solve fails): refused here, for every backend. b = +inf is an inert row, b = -inf an
+        # impossible one (reported as failed, as a solver would).
+        if not (np.isfinite(u_ref).all() and np.isfinite(a_obs).all()
+                and not np.isnan(b_obs).any() and np.all(b_obs > -np.inf)
+                and (volume_row is None
+                     or (np.isfinite(volume_row[0]).all() and np.isfinite(volume_row[1])))):
+            return _failed(QP_FAILED)
+        # Exact presolve: a row that holds for every input of the box (its largest value over the
+        # box is at most b) can never bind, with or without the slack s >= 0. Far obstacles give
+        # such rows with entries of 1e6 and more, which only spoil the solver's scaling.
+        worst = np.maximum(a_obs * self.u_low, a_obs * self.u_high).sum(axis=1)
+        binding = ~(worst <= b_obs)
+        n_all = b_obs.shape[0]
+        if not binding.all():
+            a_obs, b_obs = a_obs[binding], b_obs[binding]
+        if self.backend == "exact":
+            sol = self._solve_exact(u_ref, a_obs, b_obs, volume_row, relaxed)
+        elif self.backend == "osqp":
+            sol = self._solve_osqp(u_ref, a_obs, b_obs, volume_row, relaxed)
+        else:
+            sol = self._solve_cvxpy(u_ref, a_obs, b_obs, volume_row, relaxed)
+        if sol.status != QP_OPTIMAL or sol.row_multipliers.shape[0] == n_all:
+            return sol
+        full = np.zeros(n_all)
+        full[binding] = sol.row_multipliers
+        return replace(sol, row_multipliers=full)

@@ -360,6 +360,7 @@ def collision_cbf(
         derivatives: compute gradient and Hessian.
         backend: ``"native"``, or ``"clarabel"`` / ``"scs"`` to solve each SOCP with CVXPY (the
             paper's way); derivatives then come from the reference KKT point by the same formulas.
+            A reference that fails gives NaN for that obstacle (never an exception).
     """
     centers = np.ascontiguousarray(centers, dtype=np.float64).reshape(-1, 2)
     shapes = np.ascontiguousarray(shapes, dtype=np.float64).reshape(-1, 2, 2)
@@ -383,7 +384,11 @@ def collision_cbf(
     robot = robot_ellipse(state, (a, b))
     inside = np.zeros(n, dtype=bool)
     for i in range(n):
-        res = solve_scaling_cvxpy(Ellipse(centers[i], shapes[i]), robot, solver=backend)
+        try:
+            res = solve_scaling_cvxpy(Ellipse(centers[i], shapes[i]), robot, solver=backend)
+        except RuntimeError:  # the reference failed: NaN, which the filter reports as a status
+            gamma[i], point[i], lam[i] = np.nan, np.nan, np.nan
+            continue
         gamma[i], point[i], lam[i], inside[i] = (
             res.gamma,
             res.point,

@@ -12,7 +12,7 @@ import numpy as np
 
 from safety_filter.geometry import Ellipse
 from safety_filter.scaling import ScalingResult
-from safety_filter.solver_options import cvxpy_solve_kwargs
+from safety_filter.solver_options import SOLVER_ERRORS, cvxpy_solve_kwargs
 
 _CLARABEL_TIGHT = {
     "tol_gap_abs": 1e-12,
@@ -25,41 +25,56 @@ _CLARABEL_TIGHT = {
 
 @cache
 def _problem() -> tuple[cp.Problem, cp.Variable, dict[str, cp.Parameter], cp.Constraint]:
-    p = cp.Variable(2)
-    lo = cp.Parameter((2, 2))  # L_O^T with Q_O = L_O L_O^T
-    ko = cp.Parameter(2)  # L_O^T mu_O
-    lr = cp.Parameter((2, 2))
-    kr = cp.Parameter(2)
-    robot = cp.norm(lr @ p - kr) <= 1.0
+    # In robot-normalised coordinates q = L_R^T (p - mu_R) the robot is the unit disc, and the
+    # objective is divided by ||L_O^T (mu_O - mu_R)||^2 (the scaling of the robot centre): both
+    # are exact changes of variables, and they keep the data near 1 for obstacles 1e6 m away or
+    # 1e-3 m small, where the raw problem's gamma of 1e18 defeats the solvers' tolerances.
+    q = cp.Variable(2)
+    a_par = cp.Parameter((2, 2))  # L_O^T L_R^{-T} / ||k||
+    k_par = cp.Parameter(2)  # L_O^T (mu_O - mu_R) / ||k||
+    robot = cp.norm(q) <= 1.0
     # The robot constraint as a norm: Clarabel's dual is then about ten times more accurate than
     # with a squared norm. The multiplier of F_R <= 1 is half the dual of ||.|| <= 1.
-    prob = cp.Problem(cp.Minimize(cp.sum_squares(lo @ p - ko)), [robot])
+    prob = cp.Problem(cp.Minimize(cp.sum_squares(a_par @ q - k_par)), [robot])
     assert prob.is_dpp()
-    return prob, p, {"lo": lo, "ko": ko, "lr": lr, "kr": kr}, robot
+    return prob, q, {"a": a_par, "k": k_par}, robot
 
 
 def solve_scaling_cvxpy(
     obstacle: Ellipse, robot: Ellipse, solver: str = "clarabel"
 ) -> ScalingResult:
-    """Solve the scaling SOCP with CVXPY; ``solver`` is ``"clarabel"`` or ``"scs"``."""
-    prob, p, par, robot_con = _problem()
+    """Solve the scaling SOCP with CVXPY; ``solver`` is ``"clarabel"`` or ``"scs"``.
+
+    Raises:
+        RuntimeError: the solver failed or did not reach an optimal status
+            (:func:`~safety_filter.scaling.collision_cbf` turns this into NaN, never an exception).
+    """
+    prob, q, par, robot_con = _problem()
     lo = np.linalg.cholesky(obstacle.shape).T
     lr = np.linalg.cholesky(robot.shape).T
-    par["lo"].value, par["ko"].value = lo, lo @ obstacle.center
-    par["lr"].value, par["kr"].value = lr, lr @ robot.center
+    lr_inv_t = np.linalg.inv(lr)  # p = mu_R + L_R^{-1} q
+    k = lo @ (obstacle.center - robot.center)
+    norm_k = float(np.linalg.norm(k))
+    scale = norm_k if norm_k > 0.0 else 1.0
+    par["a"].value = (lo @ lr_inv_t) / scale
+    par["k"].value = k / scale
     kwargs = cvxpy_solve_kwargs(solver)
     if solver == "clarabel":
         # This tiny SOCP takes a tighter gap: Clarabel's multiplier is then accurate to < 1e-6
         # relative (at the shared 1e-10 it was only ~5e-6), which the native check needs.
         kwargs.update(_CLARABEL_TIGHT)
-    prob.solve(**kwargs)
-    if prob.status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE):
+    try:
+        prob.solve(**kwargs)
+    except SOLVER_ERRORS as exc:
+        raise RuntimeError(f"CVXPY/{solver} scaling SOCP failed: {exc}") from exc
+    if prob.status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE) or q.value is None:
         raise RuntimeError(f"CVXPY/{solver} scaling SOCP ended with status {prob.status}")
     inside = bool(robot.evaluate(obstacle.center)[0] <= 1.0)
+    s2 = scale * scale
     return ScalingResult(
-        float(prob.value),
-        np.asarray(p.value, dtype=float).copy(),
-        0.5 * float(np.ravel(robot_con.dual_value)[0]),
+        float(prob.value) * s2,
+        robot.center + lr_inv_t @ np.asarray(q.value, dtype=float),
+        0.5 * float(np.ravel(robot_con.dual_value)[0]) * s2,
         inside,
         f"cvxpy-{solver}",
     )

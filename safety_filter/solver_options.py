@@ -20,10 +20,21 @@ _SETTINGS: dict[str, dict[str, Any]] = {
 }
 
 
+#: What a CVXPY solve may raise on hard data (CVXPY's own error, the solvers' arithmetic and value
+#: errors, Clarabel's RuntimeError): every reference catches these and reports a status instead.
+SOLVER_ERRORS: tuple[type[BaseException], ...] = (
+    cp.SolverError, ArithmeticError, ValueError, RuntimeError,
+)
+
+
 def cvxpy_solve_kwargs(solver: str) -> dict[str, Any]:
-    """Keyword arguments for ``Problem.solve`` for a named reference solver."""
+    """Keyword arguments for ``Problem.solve`` for a named reference solver.
+
+    Warm starts are off: a reference's answer then depends on its input only, never on the
+    calls before it (a warm-started SCS returned different inexact answers after other calls).
+    """
     try:
-        return dict(_SETTINGS[solver.lower()])
+        return {**_SETTINGS[solver.lower()], "warm_start": False}
     except KeyError:
         raise ValueError(
             f"unknown CVXPY solver {solver!r}; expected one of {sorted(_SETTINGS)}"

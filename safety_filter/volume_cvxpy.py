@@ -26,7 +26,7 @@ import cvxpy as cp
 import numpy as np
 from numpy.typing import ArrayLike
 
-from safety_filter.solver_options import cvxpy_solve_kwargs
+from safety_filter.solver_options import SOLVER_ERRORS, cvxpy_solve_kwargs
 from safety_filter.volume import (
     STATUS_EMPTY,
     STATUS_INACCURATE,
@@ -77,11 +77,16 @@ def chebyshev_cvxpy(
     a_par.value = a_arr / safe[:, None]
     b_par.value = b_arr / safe
     n_par.value = (nrm > 0.0).astype(float)
-    prob.solve(**cvxpy_solve_kwargs(solver))
+    try:
+        prob.solve(**cvxpy_solve_kwargs(solver))
+    except SOLVER_ERRORS:
+        return np.full(2, np.nan), np.nan
     if prob.status in (cp.UNBOUNDED, cp.UNBOUNDED_INACCURATE):
         return np.zeros(2), np.inf
     if prob.status in (cp.INFEASIBLE, cp.INFEASIBLE_INACCURATE):
         return np.zeros(2), -np.inf
+    if x.value is None or r.value is None:
+        return np.full(2, np.nan), np.nan
     return np.asarray(x.value, dtype=float).copy(), float(r.value)
 
 
@@ -113,6 +118,11 @@ def solve_volume_cvxpy(
     cheb_c, cheb_r = np.full(2, np.nan), np.nan
     if chebyshev:
         cheb_c, cheb_r = chebyshev_cvxpy(a_arr, b_arr, solver)
+        if np.isnan(cheb_r):
+            return InscribedEllipsoid(
+                np.zeros(2), np.zeros((2, 2)), np.nan, np.zeros(m), np.nan, STATUS_NUMERICAL,
+                cheb_c, cheb_r, 0, backend,
+            )
         if cheb_r <= radius_tol:
             return InscribedEllipsoid(
                 np.zeros(2), np.zeros((2, 2)), np.inf, np.zeros(m), 0.0, STATUS_EMPTY, cheb_c,
@@ -131,7 +141,7 @@ def solve_volume_cvxpy(
                 # AlmostSolved) against the shared 1e-10; one retry at 1e-9 then says "optimal"
                 prob.solve(**{key: (10.0 * val if key.startswith("tol_") else val)
                               for key, val in kwargs.items()})
-    except cp.SolverError:
+    except SOLVER_ERRORS:
         status = STATUS_NUMERICAL
     else:
         status = {

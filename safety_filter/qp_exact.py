@@ -1,0 +1,312 @@
+"""An exact dual active-set solver (Goldfarb-Idnani) for the filter's tiny strictly convex QPs.
+
+    min  1/2 z^T G z + g^T z   s.t.  n_i^T z >= c_i   (i = 1..m)
+
+with ``G`` positive definite and ``z`` of dimension 2 to 4 (the input, the volume-row slack and,
+relaxed, the shared violation). The dual active-set method (Goldfarb and Idnani, Math. Prog. 27,
+1983) starts at the unconstrained minimiser and adds the most violated row at a time, dropping
+rows whose multiplier would turn negative; it ends in finitely many steps at the exact optimum
+(up to rounding: every iterate solves the KKT system of its active set exactly) or proves the
+rows infeasible. With at most ``dim(z)`` active rows, each step solves a system of at most 4 x 4:
+a solve takes microseconds, against about 0.1 ms of Python for OSQP's update and solve.
+
+Rows are normalised (``||n_i|| = 1``) before the solve, so the tolerances are in the units of
+``z`` whatever the rows' scale; the multipliers are returned for the caller's rows.
+"""
+
+from __future__ import annotations
+
+import numba as nb
+import numpy as np
+
+GI_OPTIMAL = 0
+GI_INFEASIBLE = 1
+GI_MAX_ITER = 2
+
+#: A row is violated when n^T z - c < -FEAS_TOL * max(1, |c|) (normalised rows).
+FEAS_TOL = 1e-11
+
+
+@nb.njit(cache=True)
+def _solve_small(s: np.ndarray, w: np.ndarray, q: int) -> np.ndarray:
+    """Solve ``s[:q, :q] r = w[:q]`` by Gaussian elimination with partial pivoting."""
+    m = s[:q, :q].copy()
+    r = w[:q].copy()
+    for k in range(q):
+        p = k
+        for i in range(k + 1, q):
+            if abs(m[i, k]) > abs(m[p, k]):
+                p = i
+        if p != k:
+            for j in range(q):
+                m[k, j], m[p, j] = m[p, j], m[k, j]
+            r[k], r[p] = r[p], r[k]
+        piv = m[k, k]
+        if piv == 0.0:
+            piv = 1e-300
+        for i in range(k + 1, q):
+            f = m[i, k] / piv
+            for j in range(k, q):
+                m[i, j] -= f * m[k, j]
+            r[i] -= f * r[k]
+    for k in range(q - 1, -1, -1):
+        acc = r[k]
+        for j in range(k + 1, q):
+            acc -= m[k, j] * r[j]
+        piv = m[k, k]
+        r[k] = acc / (piv if piv != 0.0 else 1e-300)
+    return r
+
+
+@nb.njit(cache=True)
+def _polish(
+    g_inv: np.ndarray, z0: np.ndarray, nrm: np.ndarray, c: np.ndarray, active: np.ndarray,
+    q: int, z: np.ndarray, u: np.ndarray,
+) -> None:
+    """Replace ``z`` and the active multipliers ``u[:q]`` by the exact KKT point of the set."""
+    n = z0.shape[0]
+    low = np.linalg.cholesky(g_inv)
+    bt = np.empty((n, q))  # B^T = L^T N^T
+    r = np.empty(q)
+    for k in range(q):
+        row = active[k]
+        acc_r = c[row]
+        for a in range(n):
+            acc_r -= nrm[row, a] * z0[a]
+            acc = 0.0
+            for b in range(n):
+                acc += low[b, a] * nrm[row, b]
+            bt[a, k] = acc
+        r[k] = acc_r
+    # Modified Gram-Schmidt with one re-orthogonalisation: B^T = Q R.
+    qm = bt.copy()
+    rm = np.zeros((q, q))
+    for k in range(q):
+        for _ in range(2):
+            for j in range(k):
+                d = 0.0
+                for a in range(n):
+                    d += qm[a, j] * qm[a, k]
+                rm[j, k] += d
+                for a in range(n):
+                    qm[a, k] -= d * qm[a, j]
+        nk = 0.0
+        for a in range(n):
+            nk += qm[a, k] * qm[a, k]
+        nk = np.sqrt(nk)
+        if nk <= 1e-14:
+            return  # a dependent active set (cannot happen in exact arithmetic): keep the steps'
+        rm[k, k] = nk
+        for a in range(n):
+            qm[a, k] /= nk
+    # t = R^{-T} r (forward substitution), y = Q t, u = R^{-1} t (back substitution).
+    t = np.empty(q)
+    for k in range(q):
+        acc = r[k]
+        for j in range(k):
+            acc -= rm[j, k] * t[j]
+        t[k] = acc / rm[k, k]
+    mult = np.empty(q)
+    for k in range(q - 1, -1, -1):
+        acc = t[k]
+        for j in range(k + 1, q):
+            acc -= rm[k, j] * mult[j]
+        mult[k] = acc / rm[k, k]
+    for k in range(q):
+        if not (mult[k] >= -1e-9 * (1.0 + abs(u[k]))):
+            return  # rounding made the set look non-optimal: keep the steps' answer
+    y = np.empty(n)
+    for a in range(n):
+        acc = 0.0
+        for k in range(q):
+            acc += qm[a, k] * t[k]
+        y[a] = acc
+    for a in range(n):
+        acc = z0[a]
+        for b in range(n):
+            acc += low[a, b] * y[b]
+        z[a] = acc
+    for k in range(q):
+        u[k] = mult[k]
+
+
+@nb.njit(cache=True)
+def gi_solve(
+    g_inv: np.ndarray,
+    z0: np.ndarray,
+    normals: np.ndarray,
+    rhs: np.ndarray,
+    z: np.ndarray,
+    lam: np.ndarray,
+    max_iter: int,
+) -> tuple[int, int]:
+    """Solve the QP above; write the solution to ``z`` and the row multipliers to ``lam``.
+
+    Args:
+        g_inv: (n, n) inverse of ``G``.
+        z0: (n,) unconstrained minimiser ``-G^{-1} g``.
+        normals: (m, n) rows ``n_i`` (any scale; rows of zeros are skipped if satisfied).
+        rhs: (m,) right-hand sides ``c_i``.
+        z: (n,) output.
+        lam: (m,) output multipliers (>= 0; zero for inactive rows).
+        max_iter: bound on the number of active-set changes.
+
+    Returns:
+        ``(status, iterations)``, status ``GI_OPTIMAL``, ``GI_INFEASIBLE`` or ``GI_MAX_ITER``.
+    """
+    n = z0.shape[0]
+    m = rhs.shape[0]
+    # Normalised copies: the tolerances below are then in the units of z.
+    nrm = np.empty((m, n))
+    c = np.empty(m)
+    scale = np.empty(m)
+    for i in range(m):
+        acc = 0.0
+        for j in range(n):
+            acc += normals[i, j] * normals[i, j]
+        s_i = np.sqrt(acc)
+        scale[i] = s_i
+        inv = 1.0 / s_i if s_i > 0.0 else 0.0
+        for j in range(n):
+            nrm[i, j] = normals[i, j] * inv
+        c[i] = rhs[i] * inv if s_i > 0.0 else rhs[i]
+    for j in range(n):
+        z[j] = z0[j]
+    for i in range(m):
+        lam[i] = 0.0
+    active = np.empty(n, dtype=np.int64)
+    u = np.zeros(n + 1)  # multipliers of the active rows, then of the row being added
+    q = 0
+    gn = np.empty(n)  # G^{-1} n_p
+    ginv_n = np.empty((n, n))  # G^{-1} N (columns: active rows)
+    s_mat = np.empty((n, n))
+    w = np.empty(n)
+    step = np.empty(n)
+    it = 0
+    while True:
+        # 1. The most violated row (normalised residual); none: optimal.
+        p = -1
+        worst = 0.0
+        for i in range(m):
+            if scale[i] == 0.0:
+                if c[i] > FEAS_TOL:
+                    return GI_INFEASIBLE, it  # 0 >= c > 0 cannot hold
+                continue
+            res = -c[i]
+            for j in range(n):
+                res += nrm[i, j] * z[j]
+            tol = FEAS_TOL * max(1.0, abs(c[i]))
+            if res < -tol and res < worst:
+                worst = res
+                p = i
+        if p < 0:
+            break
+        u[q] = 0.0
+        # 2. Move towards row p until it holds (full step) or an active multiplier reaches 0.
+        while True:
+            it += 1
+            if it > max_iter:
+                return GI_MAX_ITER, it
+            for a in range(n):
+                acc = 0.0
+                for b in range(n):
+                    acc += g_inv[a, b] * nrm[p, b]
+                gn[a] = acc
+            r = np.zeros(q)
+            if q > 0:
+                for k in range(q):
+                    row = active[k]
+                    for a in range(n):
+                        acc = 0.0
+                        for b in range(n):
+                            acc += g_inv[a, b] * nrm[row, b]
+                        ginv_n[a, k] = acc
+                for k in range(q):
+                    acc_w = 0.0
+                    for a in range(n):
+                        acc_w += nrm[active[k], a] * gn[a]
+                    w[k] = acc_w
+                    for k2 in range(q):
+                        acc = 0.0
+                        for a in range(n):
+                            acc += nrm[active[k], a] * ginv_n[a, k2]
+                        s_mat[k, k2] = acc
+                r = _solve_small(s_mat, w, q)
+            step_norm = 0.0
+            gn_norm = 0.0
+            for a in range(n):
+                acc = gn[a]
+                for k in range(q):
+                    acc -= ginv_n[a, k] * r[k]
+                step[a] = acc
+                step_norm += acc * acc
+                gn_norm += gn[a] * gn[a]
+            # Partial step: the first active multiplier to reach zero.
+            t1 = np.inf
+            drop = -1
+            for k in range(q):
+                if r[k] > 0.0:
+                    t = u[k] / r[k]
+                    if t < t1:
+                        t1 = t
+                        drop = k
+            # Full step: row p holds with equality.
+            t2 = np.inf
+            # With n rows active the step is zero in exact arithmetic (row p is then dependent).
+            if q < n and step_norm > 1e-24 * max(gn_norm, 1e-300):
+                res = -c[p]
+                curv = 0.0
+                for j in range(n):
+                    res += nrm[p, j] * z[j]
+                    curv += step[j] * nrm[p, j]
+                if curv > 0.0:
+                    t2 = max(-res / curv, 0.0)
+            if t1 == np.inf and t2 == np.inf:
+                return GI_INFEASIBLE, it
+            t = t2 if t2 <= t1 else t1
+            if t2 < np.inf:
+                for j in range(n):
+                    z[j] += t * step[j]
+            for k in range(q):
+                u[k] -= t * r[k]
+            u[q] += t
+            if t2 <= t1:  # full step: row p joins the active set
+                active[q] = p
+                q += 1
+                break
+            # Partial step: drop the row whose multiplier reached zero, then retry row p.
+            u_p = u[q]
+            for k in range(drop, q - 1):
+                active[k] = active[k + 1]
+                u[k] = u[k + 1]
+            q -= 1
+            u[q] = u_p
+    # Polish: re-solve the final active set's KKT system from scratch, which removes the
+    # rounding the steps accumulated. In whitened coordinates z = z0 + L y (L L^T = G^{-1}) it is
+    # min ||y|| s.t. B y = r (B = N L, r = c - N z0), solved by a QR of B^T: the condition number
+    # is that of B, not its square as in the normal equations the steps use.
+    if q > 0:
+        _polish(g_inv, z0, nrm, c, active, q, z, u)
+    for k in range(q):
+        row = active[k]
+        lam[row] = max(u[k], 0.0) / scale[row]
+    return GI_OPTIMAL, it
+
+
+def solve_dense(
+    g: np.ndarray, lin: np.ndarray, normals: np.ndarray, rhs: np.ndarray, max_iter: int = 200
+) -> tuple[int, np.ndarray, np.ndarray]:
+    """Convenience wrapper: ``min 1/2 z^T g z + lin^T z  s.t.  normals z >= rhs``.
+
+    Returns ``(status, z, multipliers)``; for tests and one-off use (the filter keeps its own
+    buffers).
+    """
+    g = np.ascontiguousarray(g, dtype=np.float64)
+    g_inv = np.linalg.inv(g)
+    z0 = -g_inv @ np.asarray(lin, dtype=np.float64)
+    normals = np.ascontiguousarray(normals, dtype=np.float64).reshape(-1, g.shape[0])
+    rhs = np.ascontiguousarray(rhs, dtype=np.float64).reshape(-1)
+    z = np.empty(g.shape[0])
+    lam = np.empty(rhs.shape[0])
+    status, _ = gi_solve(g_inv, z0, normals, rhs, z, lam, max_iter)
+    return int(status), z, lam
