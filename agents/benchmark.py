@@ -172,6 +172,11 @@ def _worker_init() -> None:
         torch.set_num_threads(1)
     except ImportError:  # pragma: no cover - torch is optional
         pass
+    from safety_filter.filter import warm_up
+
+    # Compile (or load) every kernel before the first trial: otherwise the first trials of each
+    # process pay it and the per-step times of the methods they happen to run look slower.
+    warm_up()
 
 
 def build_env(settings: BenchmarkSettings, method: str, render_mode: str | None = None) -> Any:

@@ -152,6 +152,9 @@ def measure_latency(
     from tqdm.auto import tqdm
 
     from agents.evaluation import resolve_calibration
+    from safety_filter.filter import warm_up
+
+    warm_up()  # every kernel compiled or loaded before anything is timed
 
     cal = resolve_calibration(calibration)
     rows = []

@@ -72,6 +72,9 @@ class QPSolution:
     objective: float = float("nan")
 
 
+_NO_ROW = np.zeros(2)
+
+
 def _failed(status: str) -> QPSolution:
     return QPSolution(np.zeros(2), 0.0, 0.0, status)
 
@@ -124,50 +127,21 @@ class FilterQP:
         volume_row: tuple[FloatArray, float] | None,
         relaxed: bool,
     ) -> QPSolution:
-        from safety_filter.qp_exact import GI_INFEASIBLE, GI_OPTIMAL, gi_solve
+        from safety_filter.qp_exact import GI_INFEASIBLE, GI_OPTIMAL, filter_qp_kernel
 
-        n_obs = a_obs.shape[0]
         has_vol = volume_row is not None
-        # z = (v, omega[, eps][, s]); rows n^T z >= c: box (4), eps >= 0, s >= 0, volume, obstacles.
-        i_eps = 2 if has_vol else -1
-        i_s = 2 + has_vol if relaxed else -1
-        dim = 2 + has_vol + relaxed
-        m = 4 + has_vol + relaxed + has_vol + n_obs
-        normals = np.zeros((m, dim))
-        rhs = np.empty(m)
-        normals[0, 0] = normals[1, 1] = 1.0
-        normals[2, 0] = normals[3, 1] = -1.0
-        rhs[:2], rhs[2:4] = self.u_low, -self.u_high
-        k = 4
-        if has_vol:
-            normals[k, i_eps], rhs[k] = 1.0, 0.0
-            k += 1
-        if relaxed:
-            normals[k, i_s], rhs[k] = 1.0, 0.0
-            k += 1
-        k_vol = k
-        if has_vol:  # c^T u - eps <= d
-            normals[k, :2], normals[k, i_eps], rhs[k] = -volume_row[0], 1.0, -volume_row[1]
-            k += 1
-        normals[k:, :2], rhs[k:] = -a_obs, -b_obs  # a^T u - s <= b
-        if relaxed:
-            normals[k:, i_s] = 1.0
-        idx = [0, 1] + ([2] if has_vol else []) + ([3] if relaxed else [])
-        g_inv = np.ascontiguousarray(self._g_inv[np.ix_(idx, idx)])
-        z0 = np.zeros(dim)
-        z0[:2] = u_ref  # the unconstrained minimiser of ||u - u_ref||_M^2 + eps^2 + rho s^2
-        z = np.empty(dim)
-        lam = np.empty(m)
-        status, _ = gi_solve(g_inv, z0, normals, rhs, z, lam, 50 + 4 * m)
+        out = np.empty(9)
+        row_lam = np.empty(b_obs.shape[0])
+        status = filter_qp_kernel(
+            self.u_low, self.u_high, self._g_inv, u_ref, np.ascontiguousarray(a_obs), b_obs,
+            np.asarray(volume_row[0], dtype=float) if has_vol else _NO_ROW,
+            float(volume_row[1]) if has_vol else 0.0, has_vol, relaxed, out, row_lam,
+        )
         if status == GI_INFEASIBLE:
             return _failed(QP_INFEASIBLE)
-        if status != GI_OPTIMAL or not np.isfinite(z).all():
+        if status != GI_OPTIMAL or not np.isfinite(out[:4]).all():
             return _failed(QP_FAILED)
-        return self._solution(
-            u_ref, z[:2].copy(), float(z[i_eps]) if has_vol else 0.0,
-            float(z[i_s]) if relaxed else 0.0, lam[k:], float(lam[k_vol]) if has_vol else 0.0,
-            lam[:4].copy(),
-        )
+        return self._solution(u_ref, out[:2].copy(), out[2], out[3], row_lam, out[8], out[4:8])
 
     # ------------------------------------------------------------------ OSQP
     def _setup_osqp(self, max_rows: int) -> None:
@@ -373,15 +347,16 @@ class FilterQP:
             return _failed(QP_FAILED)
         # Exact presolve: a row that holds for every input of the box (its largest value over the
         # box is at most b) can never bind, with or without the slack s >= 0. Far obstacles give
-        # such rows with entries of 1e6 and more, which only spoil the solver's scaling.
+        # such rows with entries of 1e6 and more, which only spoil the solver's scaling. (The
+        # compiled exact path does the same inside its kernel.)
+        if self.backend == "exact":
+            return self._solve_exact(u_ref, a_obs, b_obs, volume_row, relaxed)
         worst = np.maximum(a_obs * self.u_low, a_obs * self.u_high).sum(axis=1)
         binding = ~(worst <= b_obs)
         n_all = b_obs.shape[0]
         if not binding.all():
             a_obs, b_obs = a_obs[binding], b_obs[binding]
-        if self.backend == "exact":
-            sol = self._solve_exact(u_ref, a_obs, b_obs, volume_row, relaxed)
-        elif self.backend == "osqp":
+        if self.backend == "osqp":
             sol = self._solve_osqp(u_ref, a_obs, b_obs, volume_row, relaxed)
         else:
             sol = self._solve_cvxpy(u_ref, a_obs, b_obs, volume_row, relaxed)

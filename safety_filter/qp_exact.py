@@ -310,3 +310,92 @@ def solve_dense(
     lam = np.empty(rhs.shape[0])
     status, _ = gi_solve(g_inv, z0, normals, rhs, z, lam, max_iter)
     return int(status), z, lam
+
+
+@nb.njit(cache=True)
+def filter_qp_kernel(
+    u_low: np.ndarray,
+    u_high: np.ndarray,
+    g_inv4: np.ndarray,
+    u_ref: np.ndarray,
+    a_obs: np.ndarray,
+    b_obs: np.ndarray,
+    vol_c: np.ndarray,
+    vol_d: float,
+    has_vol: bool,
+    relaxed: bool,
+    out: np.ndarray,
+    row_lam: np.ndarray,
+) -> int:
+    """The filter QP of :mod:`safety_filter.qp` in one compiled call: presolve, rows, solve.
+
+    ``z = (u[, eps][, s])``. Rows no input of the box can violate are dropped (exact); their
+    multipliers are 0. ``out`` receives ``(v, omega, eps, s, lam_box x 4, lam_vol)``; ``row_lam``
+    the obstacle rows' multipliers. Returns a ``GI_*`` status.
+    """
+    n_obs = b_obs.shape[0]
+    keep = np.empty(n_obs, dtype=np.int64)
+    n_keep = 0
+    for i in range(n_obs):
+        worst = 0.0
+        for j in range(2):
+            worst += max(a_obs[i, j] * u_low[j], a_obs[i, j] * u_high[j])
+        if not (worst <= b_obs[i]):
+            keep[n_keep] = i
+            n_keep += 1
+    i_eps = 2 if has_vol else -1
+    i_s = (3 if has_vol else 2) if relaxed else -1
+    dim = 2 + int(has_vol) + int(relaxed)
+    m = 4 + 2 * int(has_vol) + int(relaxed) + n_keep
+    normals = np.zeros((m, dim))
+    rhs = np.zeros(m)
+    normals[0, 0] = 1.0
+    normals[1, 1] = 1.0
+    normals[2, 0] = -1.0
+    normals[3, 1] = -1.0
+    rhs[0], rhs[1], rhs[2], rhs[3] = u_low[0], u_low[1], -u_high[0], -u_high[1]
+    k = 4
+    if has_vol:
+        normals[k, i_eps] = 1.0
+        k += 1
+    if relaxed:
+        normals[k, i_s] = 1.0
+        k += 1
+    k_vol = k
+    if has_vol:  # c^T u - eps <= d
+        normals[k, 0], normals[k, 1], normals[k, i_eps] = -vol_c[0], -vol_c[1], 1.0
+        rhs[k] = -vol_d
+        k += 1
+    k_obs = k
+    for r in range(n_keep):
+        i = keep[r]
+        normals[k + r, 0], normals[k + r, 1] = -a_obs[i, 0], -a_obs[i, 1]
+        if relaxed:
+            normals[k + r, i_s] = 1.0
+        rhs[k + r] = -b_obs[i]
+    idx = np.empty(dim, dtype=np.int64)
+    idx[0], idx[1] = 0, 1
+    if has_vol:
+        idx[i_eps] = 2
+    if relaxed:
+        idx[i_s] = 3
+    g_inv = np.empty((dim, dim))
+    for a in range(dim):
+        for b in range(dim):
+            g_inv[a, b] = g_inv4[idx[a], idx[b]]
+    z0 = np.zeros(dim)
+    z0[0], z0[1] = u_ref[0], u_ref[1]
+    z = np.empty(dim)
+    lam = np.empty(m)
+    status, _ = gi_solve(g_inv, z0, normals, rhs, z, lam, 50 + 4 * m)
+    out[0], out[1] = z[0], z[1]
+    out[2] = z[i_eps] if has_vol else 0.0
+    out[3] = z[i_s] if relaxed else 0.0
+    for j in range(4):
+        out[4 + j] = lam[j]
+    out[8] = lam[k_vol] if has_vol else 0.0
+    for i in range(n_obs):
+        row_lam[i] = 0.0
+    for r in range(n_keep):
+        row_lam[keep[r]] = lam[k_obs + r]
+    return status

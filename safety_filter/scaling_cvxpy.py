@@ -58,17 +58,24 @@ def solve_scaling_cvxpy(
     scale = norm_k if norm_k > 0.0 else 1.0
     par["a"].value = (lo @ lr_inv_t) / scale
     par["k"].value = k / scale
-    kwargs = cvxpy_solve_kwargs(solver)
-    if solver == "clarabel":
-        # This tiny SOCP takes a tighter gap: Clarabel's multiplier is then accurate to < 1e-6
-        # relative (at the shared 1e-10 it was only ~5e-6), which the native check needs.
-        kwargs.update(_CLARABEL_TIGHT)
-    try:
-        prob.solve(**kwargs)
-    except SOLVER_ERRORS as exc:
-        raise RuntimeError(f"CVXPY/{solver} scaling SOCP failed: {exc}") from exc
-    if prob.status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE) or q.value is None:
-        raise RuntimeError(f"CVXPY/{solver} scaling SOCP ended with status {prob.status}")
+    shared = cvxpy_solve_kwargs(solver)
+    # This tiny SOCP takes a tighter gap with Clarabel: its multiplier is then accurate to < 1e-6
+    # relative (at the shared 1e-10 it was only ~5e-6), which the native check needs. The tight
+    # settings fail on about 1 in 1,000 fuzzed cases that the solver's defaults solve: a ladder.
+    ladder = [{**shared, **_CLARABEL_TIGHT}, shared] if solver == "clarabel" else [shared]
+    ladder.append({"solver": shared["solver"], "warm_start": False})
+    error = "not solved"
+    for kwargs in ladder:
+        try:
+            prob.solve(**kwargs)
+        except SOLVER_ERRORS as exc:
+            error = f"failed: {exc}"
+            continue
+        if prob.status in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE) and q.value is not None:
+            break
+        error = f"ended with status {prob.status}"
+    else:
+        raise RuntimeError(f"CVXPY/{solver} scaling SOCP {error}")
     inside = bool(robot.evaluate(obstacle.center)[0] <= 1.0)
     s2 = scale * scale
     return ScalingResult(
