@@ -43,11 +43,13 @@ from __future__ import annotations
 
 import json
 import math
+import numbers
 import os
+from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field
 from importlib import resources
 from pathlib import Path
-from typing import Any
+from typing import Any, NoReturn
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -68,6 +70,111 @@ _V1_HOLDOUT_KEYS = {
 }
 # ceil() of a product that should be an integer must not round up because of float error.
 _CEIL_SLACK = 1e-9
+#: Largest inflation factor a :class:`Calibration` holds (pooled ``delta`` and every group's).
+#: ``Delta`` scales every semi-axis by ``sqrt(Delta)``: 1e6 is a 1000-fold growth, a 1 cm fit
+#: becoming a 10 m obstacle. Real factors are far below it (the shipped calibrations: 1.15 to
+#: 3.6, the largest score 15.5), so a larger value can only come from a corrupted or mis-scaled
+#: file. The bound is a dimensionless ratio, so it does not depend on the environment's size, and
+#: it keeps ``Q = Q_hat / Delta`` far from underflow.
+MAX_DELTA = 1e6
+#: The settings a calibration's ``fit`` block may hold (the filter applies each of them).
+_FIT_KEYS = ("method", "min_semi_axis", "tol", "ray_window", "fusion_scans", "fit_depth")
+
+
+def _is_real(value: Any) -> bool:
+    # bool is an int to Python, not a number to a calibration file; strings are never numbers.
+    return isinstance(value, numbers.Real) and not isinstance(value, (bool, np.bool_))
+
+
+def _is_integer(value: Any) -> bool:
+    return isinstance(value, numbers.Integral) and not isinstance(value, (bool, np.bool_))
+
+
+def _show(value: Any) -> str:
+    text = repr(value)
+    if len(text) > 60:
+        text = text[:57] + "..."
+    return f"{type(value).__name__} {text}"
+
+
+def _fail(name: str, problem: str) -> NoReturn:
+    raise ValueError(f"calibration field {name!r} {problem}")
+
+
+def _real(
+    value: Any,
+    name: str,
+    lo: float | None = None,
+    hi: float | None = None,
+    *,
+    lo_open: bool = False,
+    hi_open: bool = False,
+) -> float:
+    """A finite number within the bounds, as a float; else ValueError naming ``name``."""
+    if not _is_real(value):
+        _fail(name, f"must be a number, got {_show(value)}")
+    try:
+        v = float(value)
+    except OverflowError:  # an int too large for a float
+        v = math.inf
+    if not math.isfinite(v):
+        _fail(name, f"must be finite, got {_show(value)}")
+    too_low = lo is not None and (v <= lo if lo_open else v < lo)
+    too_high = hi is not None and (v >= hi if hi_open else v > hi)
+    if too_low or too_high:
+        if hi is None:
+            want = f"{'>' if lo_open else '>='} {lo:g}"
+        else:
+            want = f"in {'(' if lo_open else '['}{lo:g}, {hi:g}{')' if hi_open else ']'}"
+        _fail(name, f"must be {want}, got {v!r}")
+    return v
+
+
+def _integer(value: Any, name: str, lo: int) -> int:
+    """An integer ``>= lo`` (not a bool, not a float such as ``5.0``); else ValueError."""
+    if not _is_integer(value):
+        _fail(name, f"must be an integer, got {_show(value)}")
+    v = int(value)
+    if v < lo:
+        _fail(name, f"must be >= {lo}, got {v}")
+    return v
+
+
+def _sequence(value: Any, name: str, length: int | None = None) -> list[Any]:
+    """A list (JSON array; a tuple or array from Python), optionally of a given length."""
+    if isinstance(value, np.ndarray):
+        value = value.tolist()
+    if not isinstance(value, (list, tuple)):
+        _fail(name, f"must be a list (JSON array), got {_show(value)}")
+    if length is not None and len(value) != length:
+        _fail(name, f"must have {length} entries, got {len(value)}")
+    return list(value)
+
+
+def _mapping(value: Any, name: str) -> dict[str, Any]:
+    """A dict (JSON object), shallow-copied."""
+    if not isinstance(value, Mapping):
+        _fail(name, f"must be an object (JSON {{...}}), got {_show(value)}")
+    return dict(value)
+
+
+def _check_fit(value: Any) -> dict[str, Any]:
+    fit = _mapping(value, "fit")
+    unknown = sorted(str(k) for k in fit if k not in _FIT_KEYS)
+    if unknown:
+        _fail("fit", f"has unknown key(s) {unknown}: the filter cannot apply a fit setting it "
+                     f"does not know; known: {list(_FIT_KEYS)}")
+    if "method" in fit and not isinstance(fit["method"], str):
+        _fail("fit.method", f"must be a string, got {_show(fit['method'])}")
+    for key in ("min_semi_axis", "tol"):
+        if key in fit:
+            fit[key] = _real(fit[key], f"fit.{key}", 0.0, lo_open=True)
+    for key in ("ray_window", "fusion_scans"):
+        if key in fit:
+            fit[key] = _integer(fit[key], f"fit.{key}", 0)
+    if "fit_depth" in fit:
+        fit["fit_depth"] = _real(fit["fit_depth"], "fit.fit_depth", 0.0)
+    return fit
 
 
 def _check_alpha(alpha: float) -> float:
@@ -288,6 +395,15 @@ class GroupSpec:
     hit_edges: tuple[int, ...] = (1,)
 
     def __post_init__(self) -> None:
+        for name in ("distance_edges", "hit_edges"):
+            values = getattr(self, name)
+            try:
+                items = np.asarray(values, dtype=object).ravel().tolist()
+            except (TypeError, ValueError):
+                items = [values]
+            bad = [v for v in items if not _is_real(v)]
+            if bad:  # np.asarray would take True as 1 and "2.5" as 2.5
+                raise ValueError(f"{name} must hold numbers only, got {bad[0]!r} in {values!r}")
         try:
             d = tuple(float(v) for v in np.asarray(self.distance_edges, dtype=np.float64).ravel())
         except (TypeError, ValueError):
@@ -388,10 +504,15 @@ class GroupSpec:
             raise ValueError(
                 f"unknown groups key(s) {sorted(unknown)}; known: ['distance_edges', 'hit_edges']"
             )
-        return cls(
-            distance_edges=tuple(data.get("distance_edges", (0.0,))),
-            hit_edges=tuple(data.get("hit_edges", (1,))),
-        )
+        edges = {}
+        for key, default in (("distance_edges", (0.0,)), ("hit_edges", (1,))):
+            value = data.get(key, default)
+            if isinstance(value, np.ndarray):
+                value = value.tolist()
+            if not isinstance(value, (list, tuple)):
+                raise ValueError(f"groups {key} must be a list, got {_show(value)}")
+            edges[key] = tuple(value)
+        return cls(**edges)
 
 
 @dataclass(frozen=True, eq=False)
@@ -553,6 +674,26 @@ def group_coverage(
 class Calibration:
     """A conformal calibration: the inflation factor and how it was made.
 
+    Validation: every field is checked on construction, so a loaded file (:meth:`from_dict`,
+    :func:`load_calibration`) and a Python-built calibration obey the same rules, and a violation
+    raises ``ValueError`` naming the field. Numbers must be numbers: ``True`` and ``"2.0"`` are
+    refused, and an integer field refuses ``5.0``. Bounds:
+
+    - ``delta`` and each of ``group_deltas``: finite, ``1 <= Delta <= MAX_DELTA`` (1e6; scores are
+      ``>= 1`` by construction and ``Delta < 1`` would shrink the fitted ellipses; see
+      :data:`MAX_DELTA` for the upper bound).
+    - ``alpha`` and ``confidence_delta``: in ``(0, 1)``; ``confidence_delta`` is required by the
+      ``"conditional"`` variant.
+    - ``n``: an integer ``>= 1``; ``rank``: an integer in ``1..n``; ``seed``: an integer ``>= 0``.
+    - ``groups``: a valid :class:`GroupSpec` (edges strictly ascending, distances from 0.0,
+      integer hit edges from 1); ``group_deltas`` (required with groups), ``group_n`` (summing to
+      ``n``) and ``group_fallback`` (booleans) have one entry per group.
+    - ``jitter_margin``: finite, ``>= 0``.
+    - ``fit``: an object with only the keys the filter applies (``method``, ``min_semi_axis`` and
+      ``tol`` ``> 0``, ``ray_window`` and ``fusion_scans`` integers ``>= 0``, ``fit_depth >= 0``).
+    - ``env_config``, ``sampling``, ``holdout``, ``jitter``: objects (records; contents not
+      checked); ``score_summary``: an object of finite numbers.
+
     Attributes:
         delta: the inflation factor ``Delta >= 1`` (``Q = Q_hat / Delta``).
         alpha: miscoverage level.
@@ -604,58 +745,97 @@ class Calibration:
     format_version: int = FORMAT_VERSION
 
     def __post_init__(self) -> None:
-        if self.jitter_margin is not None:
-            self.jitter_margin = float(self.jitter_margin)
-            if not (math.isfinite(self.jitter_margin) and self.jitter_margin >= 0.0):
-                raise ValueError(
-                    f"jitter_margin must be finite and >= 0, got {self.jitter_margin!r}"
-                )
-        self.delta = float(self.delta)
-        if not (math.isfinite(self.delta) and self.delta >= 1.0):
-            raise ValueError(f"delta must be finite and >= 1, got {self.delta!r}")
-        self.alpha = _check_alpha(self.alpha)
-        self.n = int(self.n)
-        if self.n < 1:
-            raise ValueError(f"n must be >= 1, got {self.n}")
-        if self.variant not in VARIANTS:
-            raise ValueError(f"variant must be one of {VARIANTS}, got {self.variant!r}")
-        if self.variant == "conditional" and self.confidence_delta is None:
-            raise ValueError("variant 'conditional' needs confidence_delta")
-        self._check_groups()
-        if int(self.format_version) > FORMAT_VERSION:
-            raise ValueError(
-                f"calibration format_version {self.format_version} is newer than this code "
-                f"({FORMAT_VERSION})"
+        # Every field is checked (type, finiteness, range), so a Calibration that exists is one
+        # the filter can use; from_dict, hence every loaded file, goes through here.
+        self.delta = _real(self.delta, "delta", 1.0, MAX_DELTA)
+        self.alpha = _real(self.alpha, "alpha", 0.0, 1.0, lo_open=True, hi_open=True)
+        self.n = _integer(self.n, "n", 1)
+        if not isinstance(self.variant, str) or self.variant not in VARIANTS:
+            _fail("variant", f"must be one of {list(VARIANTS)}, got {_show(self.variant)}")
+        if self.confidence_delta is not None:
+            self.confidence_delta = _real(
+                self.confidence_delta, "confidence_delta", 0.0, 1.0, lo_open=True, hi_open=True
             )
+        elif self.variant == "conditional":
+            _fail("confidence_delta", "must be a number in (0, 1) for variant 'conditional', "
+                                      "got None")
+        if self.rank is not None:
+            self.rank = _integer(self.rank, "rank", 1)
+            if self.rank > self.n:
+                _fail("rank", f"must be <= n = {self.n}, got {self.rank}")
+        if self.seed is not None:
+            self.seed = _integer(self.seed, "seed", 0)
+        self.env_config = _mapping(self.env_config, "env_config")
+        if self.env_config_name is not None and not isinstance(self.env_config_name, str):
+            _fail("env_config_name", f"must be a string or null, got {_show(self.env_config_name)}")
+        self.fit = _check_fit(self.fit)
+        self.sampling = _mapping(self.sampling, "sampling")
+        if self.holdout is not None:
+            self.holdout = _mapping(self.holdout, "holdout")
+        summary = _mapping(self.score_summary, "score_summary")
+        self.score_summary = {k: _real(v, f"score_summary.{k}") for k, v in summary.items()}
+        self._check_groups()
+        if self.jitter_margin is not None:
+            self.jitter_margin = _real(self.jitter_margin, "jitter_margin", 0.0)
+        if self.jitter is not None:
+            self.jitter = _mapping(self.jitter, "jitter")
+        self.format_version = _integer(self.format_version, "format_version", 1)
+        if self.format_version > FORMAT_VERSION:
+            _fail("format_version", f"is {self.format_version}, newer than this code "
+                                    f"({FORMAT_VERSION})")
 
     def _check_groups(self) -> None:
         if self.groups is None:
-            if any(v is not None for v in (self.group_deltas, self.group_n, self.group_fallback)):
-                raise ValueError("group_deltas, group_n and group_fallback need groups")
+            given = [k for k in ("group_deltas", "group_n", "group_fallback")
+                     if getattr(self, k) is not None]
+            if given:
+                _fail("groups", f"is null but {', '.join(given)} given: group_deltas, group_n "
+                                "and group_fallback need groups")
             return
         if isinstance(self.groups, GroupSpec):
             self.groups = self.groups.to_dict()
-        spec = GroupSpec.from_dict(self.groups)
+        groups = _mapping(self.groups, "groups")
+        for key in ("distance_edges", "hit_edges"):
+            if key in groups:
+                name = f"groups.{key}"
+                for i, v in enumerate(_sequence(groups[key], name)):
+                    if key == "hit_edges":
+                        _integer(v, f"{name}[{i}]", 1)
+                    else:
+                        _real(v, f"{name}[{i}]", 0.0)
+        try:
+            spec = GroupSpec.from_dict(groups)
+        except ValueError as exc:
+            _fail("groups", f"is invalid: {exc}")
         self.groups = spec.to_dict()
         num = spec.num_groups
-        if self.group_deltas is None or len(self.group_deltas) != num:
-            raise ValueError(
-                f"group_deltas must give one factor per group ({num}), got {self.group_deltas!r}"
-            )
-        self.group_deltas = [float(v) for v in self.group_deltas]
-        if not all(math.isfinite(v) and v >= 1.0 for v in self.group_deltas):
-            raise ValueError(f"group_deltas must be finite and >= 1, got {self.group_deltas}")
+        shape = (f"one per group: {len(spec.distance_edges)} distance x "
+                 f"{len(spec.hit_edges)} hit bins")
+        if self.group_deltas is None:
+            _fail("group_deltas", f"must give {num} factors ({shape}) with groups, got None")
+        deltas = _sequence(self.group_deltas, "group_deltas")
+        if len(deltas) != num:
+            _fail("group_deltas", f"must give {num} factors ({shape}), got {len(deltas)}")
+        self.group_deltas = [
+            _real(v, f"group_deltas[{g}]", 1.0, MAX_DELTA) for g, v in enumerate(deltas)
+        ]
         if self.group_n is not None:
-            if len(self.group_n) != num or any(int(v) < 0 for v in self.group_n):
-                raise ValueError(f"group_n must give {num} counts >= 0, got {self.group_n!r}")
-            self.group_n = [int(v) for v in self.group_n]
+            sizes = _sequence(self.group_n, "group_n")
+            if len(sizes) != num:
+                _fail("group_n", f"must give {num} counts ({shape}), got {len(sizes)}")
+            self.group_n = [_integer(v, f"group_n[{g}]", 0) for g, v in enumerate(sizes)]
+            if sum(self.group_n) != self.n:
+                _fail("group_n", f"must sum to n = {self.n} (every element is in one group), "
+                                 f"got {sum(self.group_n)}")
         if self.group_fallback is None:
             self.group_fallback = [False] * num
-        if len(self.group_fallback) != num:
-            raise ValueError(
-                f"group_fallback must give one flag per group ({num}), got {self.group_fallback!r}"
-            )
-        self.group_fallback = [bool(v) for v in self.group_fallback]
+        flags = _sequence(self.group_fallback, "group_fallback")
+        if len(flags) != num:
+            _fail("group_fallback", f"must give {num} flags ({shape}), got {len(flags)}")
+        for g, v in enumerate(flags):
+            if not isinstance(v, (bool, np.bool_)):
+                _fail(f"group_fallback[{g}]", f"must be true or false, got {_show(v)}")
+        self.group_fallback = [bool(v) for v in flags]
 
     @classmethod
     def from_scores(
@@ -758,28 +938,51 @@ class Calibration:
         return _jsonable(asdict(self))
 
     @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> Calibration:
-        """Build from :meth:`to_dict` output; unknown keys raise an error naming them.
+    def from_dict(cls, data: Mapping[str, Any]) -> Calibration:
+        """Build from :meth:`to_dict` output (a parsed calibration file), validating every field.
+
+        Required keys: ``delta``, ``alpha``, ``n`` and ``format_version`` (1 or 2; a file without
+        it is refused rather than guessed). Every field is checked as in the class docstring
+        (*Validation*); a violation raises ``ValueError`` naming the field, e.g.
+        ``group_deltas[3]`` or ``fit.min_semi_axis``.
+
+        Unknown keys are refused, not warned about: at the top level, in ``groups`` and in
+        ``fit`` (a fit setting the filter does not know is one it cannot apply, so the conformal
+        factor would not hold). A misspelt key would otherwise fall back to a default without a
+        word. The record blocks ``env_config``, ``sampling``, ``holdout``, ``jitter`` are free-form
+        objects (only their type is checked); ``score_summary`` holds finite numbers.
 
         A version-1 dict (``format_version`` 1) may hold the old hit-count bins ``hit_bins``,
         ``hit_bin_deltas``, ``hit_bin_n``: they become ``groups`` with one distance bin,
         ``distance_edges = (0.0,)``, and ``hit_edges = hit_bins`` (no fallback groups), and the
         old per-bin ``holdout`` keys are renamed to the per-group ones of :func:`group_coverage`
-        (``coverage_by_hit_bin`` -> ``coverage_by_group``, ...). Any older version is returned
-        with the current ``format_version``.
+        (``coverage_by_hit_bin`` -> ``coverage_by_group``, ...). The result has the current
+        ``format_version``.
+
+        Raises:
+            ValueError: if ``data`` is not a dict, a key is missing or unknown, or a field is
+                invalid; the message names the key.
         """
+        if not isinstance(data, Mapping):
+            raise ValueError(f"calibration must be a JSON object (a dict), got {_show(data)}")
         data = dict(data)
-        if int(data.get("format_version", 1)) < 2:
+        missing = [k for k in ("delta", "alpha", "n", "format_version") if k not in data]
+        if missing:
+            hint = (" (format_version: 1 or 2, written by Calibration.save)"
+                    if "format_version" in missing else "")
+            raise ValueError(f"calibration is missing key(s) {missing}{hint}")
+        version = data["format_version"]
+        if not _is_integer(version) or not 1 <= version <= FORMAT_VERSION:
+            _fail("format_version", f"must be one of {list(range(1, FORMAT_VERSION + 1))} (the "
+                                    f"layouts this code reads), got {_show(version)}")
+        if version < 2:
             data = _upgrade_v1(data)
         known = set(cls.__dataclass_fields__)
-        unknown = set(data) - known
+        unknown = sorted(str(k) for k in data if k not in known)
         if unknown:
             raise ValueError(
-                f"unknown calibration key(s) {sorted(unknown)}; known: {sorted(known)}"
+                f"calibration has unknown key(s) {unknown}; known: {sorted(known)}"
             )
-        missing = {"delta", "alpha", "n"} - set(data)
-        if missing:
-            raise ValueError(f"calibration is missing key(s) {sorted(missing)}")
         return cls(**data)
 
     def save(self, path: str | os.PathLike) -> Path:
@@ -791,17 +994,63 @@ class Calibration:
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> Calibration:
-        """Read a calibration written by :meth:`save`."""
+        """Read and validate a calibration written by :meth:`save` (see :meth:`from_dict`).
+
+        Raises:
+            ValueError: naming the file, if it is missing, a directory, unreadable, not UTF-8,
+                not valid JSON (with line and column), has a key twice in one object, holds no
+                JSON object, or fails :meth:`from_dict` (then the field is named too).
+        """
         p = Path(path)
+        where = f"calibration file {str(p)!r}"
+        if p.is_dir():
+            raise ValueError(f"{where} is a directory, not a JSON file")
         try:
-            data = json.loads(p.read_text())
+            text = p.read_text(encoding="utf-8")
         except FileNotFoundError:
-            raise ValueError(f"calibration file {str(p)!r} does not exist") from None
+            raise ValueError(f"{where} does not exist") from None
+        except UnicodeDecodeError as exc:
+            raise ValueError(f"{where} is not UTF-8 text: {exc}") from None
+        except OSError as exc:
+            raise ValueError(f"{where} cannot be read: {exc.strerror or exc}") from None
+        try:
+            data = json.loads(text, object_pairs_hook=_unique_keys)
         except json.JSONDecodeError as exc:
-            raise ValueError(f"calibration file {str(p)!r} is not valid JSON: {exc}") from None
+            raise ValueError(
+                f"{where} is not valid JSON: {exc.msg} at line {exc.lineno}, column {exc.colno}"
+            ) from None
+        except ValueError as exc:  # a duplicate key, from _unique_keys
+            raise ValueError(f"{where}: {exc}") from None
         if not isinstance(data, dict):
-            raise ValueError(f"calibration file {str(p)!r} must hold a JSON object")
-        return cls.from_dict(data)
+            raise ValueError(
+                f"{where} must hold a JSON object at the top level, got {_json_type(data)}"
+            )
+        try:
+            return cls.from_dict(data)
+        except ValueError as exc:
+            raise ValueError(f"{where}: {str(exc).removeprefix('calibration ')}") from None
+
+
+def _unique_keys(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
+    # json keeps the last of repeated keys silently; in a calibration that hides an edit.
+    out: dict[str, Any] = {}
+    for key, value in pairs:
+        if key in out:
+            raise ValueError(f"key {key!r} appears twice in one JSON object")
+        out[key] = value
+    return out
+
+
+def _json_type(value: Any) -> str:
+    if value is None:
+        return "null"
+    if isinstance(value, bool):
+        return "a boolean"
+    if isinstance(value, (int, float)):
+        return "a number"
+    if isinstance(value, str):
+        return "a string"
+    return "an array" if isinstance(value, list) else type(value).__name__
 
 
 def _upgrade_v1(data: dict[str, Any]) -> dict[str, Any]:
@@ -809,13 +1058,26 @@ def _upgrade_v1(data: dict[str, Any]) -> dict[str, Any]:
     bins, deltas, sizes = (data.pop(k, None) for k in _V1_HIT_KEYS)
     if bins is not None:
         if deltas is None:
-            raise ValueError("version-1 calibration has hit_bins but no hit_bin_deltas")
-        data["groups"] = GroupSpec((0.0,), tuple(bins)).to_dict()
-        data["group_deltas"] = list(deltas)
-        data["group_n"] = None if sizes is None else list(sizes)
+            _fail("hit_bin_deltas", "is missing: version-1 calibration has hit_bins but no "
+                                    "hit_bin_deltas")
+        bins = [_integer(v, f"hit_bins[{i}]", 1) for i, v in enumerate(_sequence(bins, "hit_bins"))]
+        try:
+            spec = GroupSpec((0.0,), tuple(bins))
+        except ValueError as exc:
+            _fail("hit_bins", f"is invalid: {exc}")
+        deltas = _sequence(deltas, "hit_bin_deltas", len(bins))
+        data["groups"] = spec.to_dict()
+        data["group_deltas"] = [
+            _real(v, f"hit_bin_deltas[{i}]", 1.0, MAX_DELTA) for i, v in enumerate(deltas)
+        ]
+        data["group_n"] = None if sizes is None else [
+            _integer(v, f"hit_bin_n[{i}]", 0)
+            for i, v in enumerate(_sequence(sizes, "hit_bin_n", len(bins)))
+        ]
         data["group_fallback"] = [False] * len(bins)
     elif deltas is not None or sizes is not None:
-        raise ValueError("version-1 calibration has hit_bin_deltas/hit_bin_n but no hit_bins")
+        _fail("hit_bins", "is missing: version-1 calibration has hit_bin_deltas/hit_bin_n but "
+                          "no hit_bins")
     if isinstance(data.get("holdout"), dict):
         data["holdout"] = {_V1_HOLDOUT_KEYS.get(k, k): v for k, v in data["holdout"].items()}
     data["format_version"] = FORMAT_VERSION
@@ -852,7 +1114,9 @@ def load_calibration(path_or_name: str | os.PathLike) -> Calibration:
         The :class:`Calibration`.
 
     Raises:
-        ValueError: if no such shipped calibration or file exists, or the file is invalid.
+        ValueError: if no such shipped calibration or file exists, or the file is invalid (see
+            :meth:`Calibration.load`); the message names the file and, for a bad field, the
+            field.
     """
     if isinstance(path_or_name, str) and os.sep not in path_or_name and "/" not in path_or_name:
         if not path_or_name.endswith(".json"):

@@ -3,16 +3,20 @@
 import argparse
 import json
 import math
+import re
 from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from scipy import stats
 
 from safety_filter import Calibration, Ellipse, conformal_quantile, fit_ellipses, load_calibration
 from safety_filter.clustering import sort_groups
 from safety_filter.conformal import (
     FORMAT_VERSION,
+    MAX_DELTA,
     GroupSpec,
     center_distances,
     conformal_rank,
@@ -550,3 +554,261 @@ def test_cli_recommended_small_n_writes_a_usable_calibration(tmp_path, capsys):
     assert load_calibration(tmp_path / "paper.json").variant == "marginal"
     filt = CPVolumeCBFFilter(calibration=str(tmp_path / "recommended.json"))
     assert filt.jitter_margin == cal.jitter_margin
+
+
+# ---------------------------------------------------------------------------- file validation
+SHIPPED_DIR = Path(__file__).parent.parent / "safety_filter" / "calibrations"
+V1_FIXTURE = Path(__file__).parent / "data" / "calibration_v1_paper.json"
+_DROP = object()  # remove the key
+
+
+def _edited(base: dict, where: str, value):
+    """A deep copy of ``base`` with ``where`` (``"fit.tol"``, ``"group_deltas.3"``) set.
+
+    ``value`` may be ``_DROP`` (delete the key) or a function of the old value.
+    """
+    data = json.loads(json.dumps(base))
+    *parents, last = where.split(".")
+    node = data
+    for key in parents:
+        node = node[int(key)] if isinstance(node, list) else node[key]
+    if isinstance(node, list):
+        last = int(last)
+    if value is _DROP:
+        del node[last]
+    else:
+        node[last] = value(node[last]) if callable(value) else value
+    return data
+
+
+def _bad(where, value, field, base="paper", id=None):
+    return pytest.param(base, where, value, field, id=id or f"{base}:{where}={value!r:.20}")
+
+
+BAD_FIELDS = [
+    # delta: a finite number in [1, MAX_DELTA]
+    _bad("delta", "2.0", "delta"), _bad("delta", True, "delta"), _bad("delta", 1e300, "delta"),
+    _bad("delta", 1.1e6, "delta"), _bad("delta", 0.5, "delta"), _bad("delta", 0.0, "delta"),
+    _bad("delta", math.nan, "delta"), _bad("delta", math.inf, "delta"),
+    _bad("delta", -math.inf, "delta"), _bad("delta", 10**400, "delta", id="delta=10**400"),
+    _bad("delta", None, "delta"), _bad("delta", [1.8], "delta"), _bad("delta", _DROP, "delta"),
+    # alpha in (0, 1); n a positive integer; rank in 1..n; seed >= 0
+    _bad("alpha", 0.0, "alpha"), _bad("alpha", 1.0, "alpha"), _bad("alpha", -0.1, "alpha"),
+    _bad("alpha", "0.05", "alpha"), _bad("alpha", True, "alpha"), _bad("alpha", math.nan, "alpha"),
+    _bad("alpha", _DROP, "alpha"),
+    _bad("n", 0, "n"), _bad("n", -5, "n"), _bad("n", 5000.0, "n"), _bad("n", 5000.5, "n"),
+    _bad("n", "5000", "n"), _bad("n", True, "n"), _bad("n", None, "n"), _bad("n", _DROP, "n"),
+    _bad("rank", 0, "rank"), _bad("rank", 5001, "rank"), _bad("rank", 4751.0, "rank"),
+    _bad("rank", "4751", "rank"), _bad("rank", False, "rank"),
+    _bad("seed", -1, "seed"), _bad("seed", 0.5, "seed"), _bad("seed", "0", "seed"),
+    _bad("seed", True, "seed"),
+    # variant and its confidence level
+    _bad("variant", "bogus", "variant"), _bad("variant", 1, "variant"),
+    _bad("variant", None, "variant"), _bad("variant", "conditional", "confidence_delta"),
+    _bad("confidence_delta", 0.0, "confidence_delta"),
+    _bad("confidence_delta", 1.5, "confidence_delta"),
+    _bad("confidence_delta", "0.1", "confidence_delta"),
+    _bad("confidence_delta", True, "confidence_delta"),
+    # the layout version: required, 1 or 2
+    _bad("format_version", _DROP, "format_version"), _bad("format_version", 0, "format_version"),
+    _bad("format_version", 3, "format_version"), _bad("format_version", "2", "format_version"),
+    _bad("format_version", True, "format_version"),
+    _bad("format_version", 2.0, "format_version"),
+    _bad("format_version", None, "format_version"),
+    # the fit block: an object of settings the filter applies
+    _bad("fit", None, "fit"), _bad("fit", [], "fit"), _bad("fit", "mvee", "fit"),
+    _bad("fit.bogus_setting", 1, "fit"), _bad("fit.method", 3, "fit.method"),
+    _bad("fit.min_semi_axis", "0.5", "fit.min_semi_axis"),
+    _bad("fit.min_semi_axis", 0.0, "fit.min_semi_axis"),
+    _bad("fit.min_semi_axis", -0.5, "fit.min_semi_axis"),
+    _bad("fit.min_semi_axis", math.nan, "fit.min_semi_axis"),
+    _bad("fit.min_semi_axis", True, "fit.min_semi_axis"),
+    _bad("fit.min_semi_axis", None, "fit.min_semi_axis"),
+    _bad("fit.tol", 0.0, "fit.tol"), _bad("fit.tol", "1e-9", "fit.tol"),
+    _bad("fit.ray_window", 1.5, "fit.ray_window"), _bad("fit.ray_window", -1, "fit.ray_window"),
+    _bad("fit.ray_window", True, "fit.ray_window"),
+    _bad("fit.fusion_scans", "5", "fit.fusion_scans"),
+    _bad("fit.fusion_scans", -2, "fit.fusion_scans"),
+    _bad("fit.fit_depth", -1.0, "fit.fit_depth"), _bad("fit.fit_depth", math.inf, "fit.fit_depth"),
+    # record blocks: objects
+    _bad("env_config", None, "env_config"), _bad("env_config", [], "env_config"),
+    _bad("env_config", "paper", "env_config"), _bad("env_config_name", 3, "env_config_name"),
+    _bad("sampling", None, "sampling"), _bad("sampling", [], "sampling"),
+    _bad("holdout", [], "holdout"), _bad("holdout", "x", "holdout"),
+    _bad("jitter", [], "jitter"), _bad("jitter", 0.5, "jitter"),
+    _bad("score_summary", None, "score_summary"),
+    _bad("score_summary.q95", "1.83", "score_summary.q95"),
+    _bad("score_summary.q95", math.nan, "score_summary.q95"),
+    _bad("score_summary.q95", True, "score_summary.q95"),
+    # groups: a valid GroupSpec, and tables with one entry per group (6 x 2 = 12)
+    _bad("groups", [], "groups"), _bad("groups", "d", "groups"), _bad("groups.bogus", 1, "groups"),
+    _bad("groups.distance_edges", "0,1.5", "groups.distance_edges"),
+    _bad("groups.distance_edges", None, "groups.distance_edges"),
+    _bad("groups.distance_edges", [0.0, 2.5, 1.5, 3.5, 5.0, 6.5], "groups", id="edges-descend"),
+    _bad("groups.distance_edges", [0.0, 1.5, 1.5, 3.5, 5.0, 6.5], "groups", id="edges-repeat"),
+    _bad("groups.distance_edges", [0.5, 1.5, 2.5, 3.5, 5.0, 6.5], "groups", id="edges-not-at-0"),
+    _bad("groups.distance_edges.1", "1.5", "groups.distance_edges[1]"),
+    _bad("groups.distance_edges.1", True, "groups.distance_edges[1]"),
+    _bad("groups.distance_edges.5", math.inf, "groups.distance_edges[5]"),
+    _bad("groups.hit_edges.1", 10.0, "groups.hit_edges[1]"),
+    _bad("groups.hit_edges.1", "10", "groups.hit_edges[1]"),
+    _bad("groups.hit_edges.0", 0, "groups.hit_edges[0]"),
+    _bad("groups.hit_edges", [1, 1], "groups"), _bad("groups.hit_edges", 10, "groups.hit_edges"),
+    _bad("groups", None, "groups", id="group-tables-without-groups"),
+    _bad("group_deltas", None, "group_deltas"), _bad("group_deltas", "3.5", "group_deltas"),
+    _bad("group_deltas", lambda old: old[:-1], "group_deltas", id="group_deltas-11-of-12"),
+    _bad("group_deltas", lambda old: old + [2.0], "group_deltas", id="group_deltas-13-of-12"),
+    _bad("group_deltas.3", 0.5, "group_deltas[3]"),
+    _bad("group_deltas.3", math.nan, "group_deltas[3]"),
+    _bad("group_deltas.3", "1.1", "group_deltas[3]"),
+    _bad("group_deltas.3", True, "group_deltas[3]"),
+    _bad("group_deltas.3", 1e300, "group_deltas[3]"),
+    _bad("group_deltas.3", None, "group_deltas[3]"),
+    _bad("group_n", lambda old: old[:-1], "group_n", id="group_n-11-of-12"),
+    _bad("group_n.3", -1, "group_n[3]"), _bad("group_n.3", 174.0, "group_n[3]"),
+    _bad("group_n.3", True, "group_n[3]"), _bad("group_n.3", "174", "group_n[3]"),
+    _bad("group_n.3", 175, "group_n", id="group_n-sum-not-n"),
+    _bad("group_fallback", lambda old: old[:-1], "group_fallback", id="group_fallback-11-of-12"),
+    _bad("group_fallback.0", "true", "group_fallback[0]"),
+    _bad("group_fallback.0", 1, "group_fallback[0]"),
+    _bad("group_fallback.0", None, "group_fallback[0]"),
+    # the jitter margin: finite, >= 0
+    _bad("jitter_margin", -0.1, "jitter_margin"), _bad("jitter_margin", "0.2", "jitter_margin"),
+    _bad("jitter_margin", math.nan, "jitter_margin"),
+    _bad("jitter_margin", math.inf, "jitter_margin"),
+    _bad("jitter_margin", True, "jitter_margin"),
+    # unknown keys are refused
+    _bad("bogus", 1, "bogus"), _bad("hit_bins", [1, 2], "hit_bins"),
+    # version 1: the old hit-bin fields
+    _bad("format_version", _DROP, "format_version", base="v1"),
+    _bad("hit_bins", "1,2", "hit_bins", base="v1"),
+    _bad("hit_bins", _DROP, "hit_bins", base="v1"),
+    _bad("hit_bins", [2, 3, 5, 9, 12], "hit_bins", base="v1"),
+    _bad("hit_bins.1", 2.0, "hit_bins[1]", base="v1"),
+    _bad("hit_bins.1", True, "hit_bins[1]", base="v1"),
+    _bad("hit_bin_deltas", _DROP, "hit_bin_deltas", base="v1"),
+    _bad("hit_bin_deltas", lambda old: old[:-1], "hit_bin_deltas", base="v1",
+         id="v1:hit_bin_deltas-4-of-5"),
+    _bad("hit_bin_deltas.0", "15.4", "hit_bin_deltas[0]", base="v1"),
+    _bad("hit_bin_deltas.0", 0.9, "hit_bin_deltas[0]", base="v1"),
+    _bad("hit_bin_n.4", -1, "hit_bin_n[4]", base="v1"),
+    _bad("hit_bin_n", lambda old: old[:-1], "hit_bin_n", base="v1", id="v1:hit_bin_n-4-of-5"),
+    _bad("holdout", [], "holdout", base="v1"),
+    _bad("delta", "1.83", "delta", base="v1"),
+]
+
+
+@pytest.fixture(scope="module")
+def valid_files():
+    return {"paper": json.loads((SHIPPED_DIR / "paper.json").read_text()),
+            "v1": json.loads(V1_FIXTURE.read_text())}
+
+
+@pytest.mark.parametrize("base,where,value,field", BAD_FIELDS)
+def test_bad_calibration_file_names_the_file_and_the_field(valid_files, tmp_path, base, where,
+                                                           value, field):
+    data = _edited(valid_files[base], where, value)
+    path = tmp_path / "bad.json"
+    path.write_text(json.dumps(data))  # NaN / Infinity as Python's json writes them
+    with pytest.raises(ValueError) as info:
+        load_calibration(path)
+    message = str(info.value)
+    assert str(path) in message and f"'{field}'" in message, message
+    with pytest.raises(ValueError, match=re.escape(f"'{field}'")):  # the same without a file
+        Calibration.from_dict(data)
+
+
+@pytest.mark.parametrize("content,expected", [
+    pytest.param(None, "does not exist", id="missing"),
+    pytest.param("", "line 1, column 1", id="empty"),
+    pytest.param('{"delta": 1.8,\n "alpha": 0.05,\n}\n', "line 3", id="trailing-comma"),
+    pytest.param("{'delta': 1.8}", "line 1", id="single-quotes"),
+    pytest.param("[1.8]", "an array", id="array"),
+    pytest.param("null", "null", id="null"),
+    pytest.param('"paper"', "a string", id="string"),
+    pytest.param('{"delta": 1.8, "delta": 100.0, "alpha": 0.05, "n": 10, "format_version": 2}',
+                 "'delta' appears twice", id="duplicate-key"),
+    pytest.param(b"\xff\xfe{}", "UTF-8", id="not-utf8"),
+])
+def test_unreadable_calibration_file_names_the_file(tmp_path, content, expected):
+    path = tmp_path / "bad.json"
+    if isinstance(content, bytes):
+        path.write_bytes(content)
+    elif content is not None:
+        path.write_text(content)
+    with pytest.raises(ValueError, match=re.escape(expected)) as info:
+        load_calibration(path)
+    assert str(path) in str(info.value)
+
+
+def test_calibration_path_that_is_a_directory(tmp_path, monkeypatch):
+    (tmp_path / "cal.json").mkdir()
+    with pytest.raises(ValueError, match="is a directory"):
+        load_calibration(tmp_path / "cal.json")
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "cals").mkdir()
+    with pytest.raises(ValueError, match="'cals' is a directory"):
+        load_calibration("cals")  # a bare name that is no shipped calibration
+
+
+@pytest.mark.parametrize("name", shipped_calibrations())
+def test_shipped_calibrations_load_unchanged_and_round_trip(name, tmp_path):
+    raw = json.loads((SHIPPED_DIR / f"{name}.json").read_text())
+    cal = load_calibration(name)
+    assert cal.to_dict() == raw  # validation rejects nothing and rewrites nothing
+    assert Calibration.from_dict(cal.to_dict()) == cal
+    assert load_calibration(cal.save(tmp_path / f"{name}.json")) == cal
+    if name == "paper":
+        assert cal.delta == 1.830933857413779
+
+
+def test_version_1_fixture_round_trips(tmp_path):
+    cal = load_calibration(V1_FIXTURE)
+    assert cal.delta == 1.830933857413779 and cal.format_version == FORMAT_VERSION
+    assert load_calibration(cal.save(tmp_path / "v2.json")) == cal
+
+
+def test_python_constructor_is_as_strict_as_the_file():
+    with pytest.raises(ValueError, match="'delta'"):
+        Calibration(delta="2.0", alpha=0.1, n=100)
+    with pytest.raises(ValueError, match="'n'"):
+        Calibration(delta=2.0, alpha=0.1, n=True)
+    with pytest.raises(ValueError, match="'fit'"):
+        Calibration(delta=2.0, alpha=0.1, n=100, fit=None)
+    with pytest.raises(ValueError, match="distance_edges"):
+        GroupSpec(distance_edges=(0.0, True))
+    with pytest.raises(ValueError, match="hit_edges"):
+        GroupSpec(hit_edges=("1",))
+    # numpy scalars are numbers
+    cal = Calibration(delta=np.float64(2.0), alpha=np.float32(0.25), n=np.int64(100),
+                      rank=np.int32(76))
+    assert type(cal.delta) is float and type(cal.n) is int and type(cal.rank) is int
+
+
+_JSON = st.recursive(
+    st.none() | st.booleans() | st.integers(-10, 10**6) | st.floats() | st.text(max_size=5),
+    lambda inner: st.lists(inner, max_size=3) | st.dictionaries(st.text(max_size=5), inner,
+                                                                max_size=3),
+    max_leaves=6,
+)
+_PLACES = ["delta", "alpha", "n", "variant", "confidence_delta", "rank", "seed", "env_config",
+           "env_config_name", "fit", "fit.min_semi_axis", "fit.tol", "sampling", "holdout",
+           "score_summary", "score_summary.q95", "groups", "groups.distance_edges",
+           "groups.hit_edges", "groups.distance_edges.1", "group_deltas", "group_deltas.0",
+           "group_n", "group_n.0", "group_fallback", "group_fallback.0", "jitter_margin",
+           "jitter", "format_version"]
+
+
+@settings(max_examples=150)
+@given(where=st.sampled_from(_PLACES), value=_JSON)
+def test_any_edit_loads_or_raises_value_error(valid_files, where, value):
+    """No edited file gets past the loader half-checked or fails with another exception."""
+    try:
+        cal = Calibration.from_dict(_edited(valid_files["paper"], where, value))
+    except ValueError:
+        return
+    assert math.isfinite(cal.delta) and 1.0 <= cal.delta <= MAX_DELTA and 0 < cal.alpha < 1
+    assert type(cal.n) is int and cal.n >= 1
+    assert len(cal.group_deltas) == len(cal.group_n) == cal.group_spec.num_groups
+    assert all(math.isfinite(d) and 1.0 <= d <= MAX_DELTA for d in cal.group_deltas)
+    assert isinstance(cal.fit, dict) and isinstance(cal.env_config, dict)
