@@ -231,6 +231,8 @@ def run_benchmark(settings: BenchmarkSettings, progress: bool = True) -> dict[st
         raise ValueError(f"trials must be >= 1, got {settings.trials}")
     if settings.noise_seeds < 0:
         raise ValueError(f"noise_seeds must be >= 0, got {settings.noise_seeds}")
+    if settings.seed < 0:  # trial seeds are seed + i, and numpy refuses negative seeds
+        raise ValueError(f"seed must be >= 0, got {settings.seed}")
     # Interleave methods so a partial run (and the progress bar's estimate) covers all of them.
     reused, reused_commit = reusable_trials(settings) if settings.reuse else ({}, None)
     jobs = [(asdict(settings), m, i) for i in range(settings.trials) for m in settings.methods

@@ -2,8 +2,12 @@
 
 Each command module exposes ``add_parser(subparsers, name, help_text)`` (returning its parser) and
 ``run(args) -> int``; modules are imported only when their command runs, so ``risknav --help``
-stays fast. A ``ValueError`` from any command (bad input: the message names it) becomes
-``error: ...`` on stderr and exit status 2, never a traceback.
+stays fast. Every command checks all its arguments before any work (the shared checks are in
+:mod:`agents.cmd_common`; an output folder is created and test-written first), so bad input fails
+at once, not in a worker or after a long run. A ``ValueError`` from any command (bad input: the
+message names the flag) becomes one ``error: ...`` line on stderr and exit status 2, never a
+traceback. Values argparse itself cannot parse (``--trials abc``) exit 2 with argparse's usage
+message.
 """
 
 from __future__ import annotations

@@ -3,9 +3,20 @@
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 from typing import Any
 
-from agents.cmd_common import add_filter_arguments
+from agents.cmd_common import (
+    add_filter_arguments,
+    check_config,
+    check_filter_arguments,
+    check_float,
+    check_non_negative_int,
+    check_out_dir,
+    check_policy,
+    check_positive_int,
+    check_seed,
+)
 
 
 def add_parser(subparsers: Any, name: str, help_text: str) -> argparse.ArgumentParser:
@@ -58,10 +69,31 @@ def add_parser(subparsers: Any, name: str, help_text: str) -> argparse.ArgumentP
     return p
 
 
+def check_arguments(args: argparse.Namespace) -> list[str]:
+    """Check every argument before any work (``ValueError`` naming the flag); the methods."""
+    from agents.evaluation import METHODS, parse_methods
+
+    try:
+        methods = [m.name for m in parse_methods(args.methods)]
+    except ValueError as exc:
+        raise ValueError(f"--methods: {exc}") from None
+    check_positive_int("--trials", args.trials)
+    check_seed(args.seed)
+    check_positive_int("--workers", args.workers)
+    check_non_negative_int("--noise-seeds", args.noise_seeds)
+    check_float("--k-omega", args.k_omega, above=0.0)
+    check_float("--k-p", args.k_p, above=0.0)
+    check_config(args.config)  # a bad config fails now, not in a worker
+    check_policy(args.policy, args.config)
+    check_filter_arguments(args, [METHODS[m].preset for m in methods if METHODS[m].filtered])
+    if args.reuse is not None and not (Path(args.reuse) / "results.json").is_file():
+        raise ValueError(f"--reuse {args.reuse!r}: no results.json in it")
+    check_out_dir(args.out)  # last: an unwritable --out fails now, not after the whole run
+    return methods
+
+
 def run(args: argparse.Namespace) -> int:
     """Run the benchmark, write the results, print the table."""
-    from pathlib import Path
-
     from agents.benchmark import (
         BenchmarkSettings,
         command_line,
@@ -69,21 +101,8 @@ def run(args: argparse.Namespace) -> int:
         run_benchmark,
         write_results,
     )
-    from agents.evaluation import parse_methods
-    from risk_nav_env import load_env_config
 
-    methods = [m.name for m in parse_methods(args.methods)]
-    if args.trials < 1 or args.workers < 1 or args.noise_seeds < 0:
-        raise ValueError("--trials and --workers must be >= 1 and --noise-seeds >= 0, got "
-                         f"{args.trials}, {args.workers}, {args.noise_seeds}")
-    load_env_config(args.config)  # a bad config fails now, not in a worker
-    out = Path(args.out)
-    try:  # an unwritable --out fails now, not after the whole run
-        out.mkdir(parents=True, exist_ok=True)
-        (out / ".write_test").touch()
-        (out / ".write_test").unlink()
-    except OSError as exc:
-        raise ValueError(f"--out {args.out!r} is not writable: {exc}") from None
+    methods = check_arguments(args)
     settings = BenchmarkSettings(
         config=args.config,
         methods=methods,

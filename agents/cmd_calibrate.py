@@ -88,24 +88,67 @@ def add_parser(
     return p
 
 
-def run(args: argparse.Namespace) -> int:
-    """Run the calibration(s); returns the exit code."""
-    try:
-        overrides = _parse_set(args.set)
-    except ValueError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
+def check_arguments(args: argparse.Namespace) -> tuple[tuple[str, ...], Any, str, Path]:
+    """Check every argument before any work (``ValueError`` naming the flag).
+
+    Returns:
+        The presets to calibrate, the env config (with the ``--set`` overrides), its name, and
+        the ``--out`` path.
+    """
+    from agents.cmd_common import (
+        check_config,
+        check_float,
+        check_fraction,
+        check_non_negative_int,
+        check_out_dir,
+        check_out_file,
+        check_positive_int,
+        check_seed,
+    )
+
+    overrides = _parse_set(args.set)
     presets = PRESETS if args.preset == "all" else (args.preset,)
     out = Path(args.out)
     if out.suffix == ".json" and len(presets) > 1:
-        print("error: --out FILE.json needs one --preset (paper or recommended); give a folder "
-              "to write both", file=sys.stderr)
-        return 2
+        raise ValueError("--out FILE.json needs one --preset (paper or recommended); give a "
+                         "folder to write both")
     config: Any = args.config
     name = str(args.config)
     if overrides:
         config = {"base": args.config, **overrides}
         name = f"{args.config}+" + ",".join(f"{k}={v}" for k, v in overrides.items())
+    check_config(config, "--config/--set" if overrides else "--config")
+    check_positive_int("--n", args.n)
+    check_positive_int("--rounds", args.rounds)
+    check_positive_int("--stride", args.stride)
+    if args.n_holdout is not None:
+        check_non_negative_int("--n-holdout", args.n_holdout)
+    check_fraction("--alpha", args.alpha)
+    check_seed(args.seed)
+    check_fraction("--confidence-delta", args.confidence_delta)
+    check_float("--min-semi-axis", args.min_semi_axis, above=0.0)
+    check_positive_int("--poses-per-scene", args.poses_per_scene)
+    if "paper" in presets:  # too few elements for --alpha: say so now, not after sampling them
+        from safety_filter.conformal import conformal_rank
+
+        conformal_rank(args.n, args.alpha, args.variant,
+                       args.confidence_delta if args.variant == "conditional" else None)
+    if args.plot and not args.no_plot and "paper" in presets:
+        check_out_file(args.plot, "--plot")
+    if out.suffix == ".json":
+        check_out_file(out)
+    else:
+        check_out_dir(out)
+    return presets, config, name, out
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the calibration(s); returns the exit code."""
+    try:
+        presets, config, name, out = check_arguments(args)
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
     for preset in presets:
         path = out if out.suffix == ".json" else out / f"{preset}.json"
         runner = _run_paper if preset == "paper" else _run_recommended

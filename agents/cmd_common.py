@@ -1,10 +1,253 @@
-"""Command-line arguments shared by several ``risknav`` subcommands."""
+"""Command-line arguments shared by several ``risknav`` subcommands, and their checks.
+
+Every subcommand checks its arguments before any work (see :mod:`agents.cli`): the ``check_*``
+helpers here raise a ``ValueError`` whose message names the flag (``"--trials must be a
+positive integer, got -1"``), which the CLI prints as one ``error: ...`` line with exit status 2.
+They import heavy modules only when called, so ``risknav --help`` stays light.
+"""
 
 from __future__ import annotations
 
 import argparse
+import math
+import os
+import tempfile
+from collections.abc import Iterable
+from pathlib import Path
+from typing import Any
 
 from safety_filter.backends import BACKENDS
+
+
+def check_positive_int(name: str, value: int) -> int:
+    """``value`` if it is an integer >= 1, else a ``ValueError`` naming ``name``."""
+    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+        raise ValueError(f"{name} must be a positive integer, got {value!r}")
+    return value
+
+
+def check_non_negative_int(name: str, value: int) -> int:
+    """``value`` if it is an integer >= 0, else a ``ValueError`` naming ``name``."""
+    if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+        raise ValueError(f"{name} must be a non-negative integer, got {value!r}")
+    return value
+
+
+def check_seed(value: int, name: str = "--seed") -> int:
+    """A seed: an integer >= 0 (numpy and Gymnasium refuse negative seeds)."""
+    if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+        raise ValueError(f"{name} must be an integer >= 0 (numpy refuses negative seeds), "
+                         f"got {value!r}")
+    return value
+
+
+def check_float(
+    name: str,
+    value: float,
+    *,
+    above: float | None = None,
+    at_least: float | None = None,
+    below: float | None = None,
+) -> float:
+    """``value`` if it is finite and inside the given bounds, else a ``ValueError``.
+
+    Args:
+        name: the flag, for the message.
+        value: the number.
+        above: exclusive lower bound.
+        at_least: inclusive lower bound.
+        below: exclusive upper bound.
+    """
+    ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+    ok = ok and (above is None or value > above) and (at_least is None or value >= at_least)
+    ok = ok and (below is None or value < below)
+    if not ok:
+        parts = []
+        if above is not None:
+            parts.append(f"> {above:g}")
+        if at_least is not None:
+            parts.append(f">= {at_least:g}")
+        if below is not None:
+            parts.append(f"< {below:g}")
+        bounds = f" {' and '.join(parts)}" if parts else ""
+        raise ValueError(f"{name} must be a finite number{bounds}, got {value!r}")
+    return float(value)
+
+
+def check_fraction(name: str, value: float) -> float:
+    """``value`` if it is in the open interval (0, 1) (a level such as ``--alpha``)."""
+    if not (isinstance(value, (int, float)) and math.isfinite(value) and 0.0 < value < 1.0):
+        raise ValueError(f"{name} must be in (0, 1), got {value!r}")
+    return float(value)
+
+
+def check_delta(value: float | None, name: str = "--delta") -> float | None:
+    """A Delta override: None or finite and >= 1 (a conformal score is at least 1)."""
+    if value is None:
+        return None
+    if not (math.isfinite(value) and value >= 1.0):
+        raise ValueError(f"{name} must be a finite number >= 1 (a conformal score is at least "
+                         f"1), got {value!r}")
+    return float(value)
+
+
+def parse_int_list(name: str, text: str, *, allow_empty: bool = False) -> tuple[int, ...]:
+    """``"2,4,8"`` as positive integers; junk, zero, negative or (unless allowed) none fail."""
+    values = []
+    for item in (v.strip() for v in str(text).split(",")):
+        if not item:
+            continue
+        try:
+            value = int(item)
+        except ValueError:
+            value = 0
+        if value < 1:
+            raise ValueError(f"{name} must be a comma-separated list of positive integers, "
+                             f"got {text!r} (bad item {item!r})")
+        values.append(value)
+    if not values and not allow_empty:
+        raise ValueError(f"{name} must list at least one positive integer, got {text!r}")
+    return tuple(values)
+
+
+def parse_name_list(name: str, text: str, choices: Iterable[str]) -> tuple[str, ...]:
+    """``"a,b"`` as names from ``choices`` (in order, no repeats, at least one)."""
+    allowed = tuple(choices)
+    names = tuple(v.strip() for v in str(text).split(",") if v.strip())
+    unknown = [n for n in names if n not in allowed]
+    if unknown or not names:
+        raise ValueError(f"{name}: unknown name(s) {unknown} in {text!r}; choose from "
+                         f"{list(allowed)}")
+    if len(set(names)) != len(names):
+        raise ValueError(f"{name}: a name is repeated in {text!r}")
+    return names
+
+
+def check_config(config: Any, name: str = "--config") -> Any:
+    """Load the env config (preset, YAML path or dict of overrides) now; returns the EnvConfig.
+
+    A missing or invalid file, a directory or a bad key fails here instead of in a worker.
+    """
+    from risk_nav_env import load_env_config
+
+    try:
+        return load_env_config(config)
+    except ValueError as exc:
+        raise ValueError(f"{name}: {exc}") from None
+
+
+def _probe_folder(folder: Path) -> None:
+    """Make ``folder`` and write and remove a probe file in it (``OSError`` if impossible)."""
+    folder.mkdir(parents=True, exist_ok=True)
+    fd, probe = tempfile.mkstemp(prefix=".risknav-write-test-", dir=folder)
+    try:
+        os.write(fd, b"ok")
+    finally:
+        os.close(fd)
+        os.unlink(probe)
+
+
+def check_out_dir(path: str | os.PathLike, name: str = "--out") -> Path:
+    """Create the output folder ``path`` and test-write a file in it (removed again).
+
+    An output that cannot be written (under a regular file, a read-only folder, a full disk)
+    then fails before a long run instead of after it.
+    """
+    out = Path(path)
+    try:
+        _probe_folder(out)
+    except OSError as exc:
+        raise ValueError(f"{name} {str(path)!r} is not a writable directory: {exc}") from None
+    return out
+
+
+def check_out_file(path: str | os.PathLike, name: str = "--out") -> Path:
+    """``path`` is to be written as a file: not a folder; its folder is made and writable."""
+    target = Path(path)
+    if target.is_dir():
+        raise ValueError(f"{name} {str(path)!r} is a directory; give a file name")
+    try:
+        _probe_folder(target.parent)
+    except OSError as exc:
+        raise ValueError(f"{name} {str(path)!r}: its directory is not writable: {exc}") from None
+    return target
+
+
+def check_policy(spec: str, config: Any, name: str = "--policy") -> None:
+    """``go-to-goal``, ``ppo`` or a policy file that exists and has a known type.
+
+    A safe policy file (``.json`` / ``.npz``, and the shipped ``ppo``) is loaded against the
+    config's env (cheap: no torch, no unpickling), so a broken file or one whose observation
+    size does not fit fails now. An SB3 ``.zip`` is not unpickled here; it must be a zip archive
+    and stable-baselines3 must be installed.
+    """
+    import zipfile
+
+    from agents.policies import POLICY_NAMES, SAFE_POLICY_SUFFIXES, SHIPPED_PPO
+
+    spec = str(spec)
+    if spec == "go-to-goal":
+        return
+    path = SHIPPED_PPO if spec == "ppo" else Path(spec)
+    safe = " or ".join(SAFE_POLICY_SUFFIXES)
+    kinds = f"{' or '.join(POLICY_NAMES)}, a safe policy file ({safe}) or a stable-baselines3 .zip"
+    if path.is_dir():
+        raise ValueError(f"{name} {spec!r} is a directory; expected {kinds}")
+    if not path.is_file():
+        raise ValueError(f"{name} {spec!r}: no such file; expected {kinds}")
+    suffix = path.suffix.lower()
+    if suffix in SAFE_POLICY_SUFFIXES:
+        import gymnasium as gym
+
+        import risk_nav_env  # noqa: F401  (registers RiskNav-v0)
+        from agents.policies import load_policy
+
+        env = gym.make("RiskNav-v0", config=config)
+        try:
+            load_policy(spec, env)
+        except ValueError as exc:
+            raise ValueError(f"{name} {spec!r}: {exc}") from None
+        finally:
+            env.close()
+    elif suffix == ".zip":
+        if not zipfile.is_zipfile(path):
+            raise ValueError(f"{name} {spec!r} is not a zip archive (a stable-baselines3 model)")
+        check_sb3_installed(f"{name} {spec!r} (a stable-baselines3 .zip)")
+    else:
+        raise ValueError(f"{name} {spec!r}: unknown file type {suffix or '(none)'!r}; "
+                         f"expected {kinds}")
+
+
+def check_sb3_installed(what: str) -> None:
+    """A ``ValueError`` if stable-baselines3 is missing (``what`` says who needs it)."""
+    import importlib.util
+
+    if importlib.util.find_spec("stable_baselines3") is None:
+        raise ValueError(f"{what} needs stable-baselines3 (pip install 'risknav[rl]')")
+
+
+def check_calibration(spec: str, delta: float | None, presets: Iterable[str] = ("paper",)
+                      ) -> None:
+    """Load the calibration set ``spec`` for every filter preset in ``presets`` now.
+
+    With a ``--delta`` override the paper preset does not read the set (the recommended one
+    still does), exactly as the run will.
+    """
+    from agents.evaluation import resolve_calibration
+
+    try:
+        cal = resolve_calibration(spec, delta)
+        for preset in dict.fromkeys(presets):
+            cal.wrapper_kwargs(preset)
+    except (ValueError, OSError, KeyError) as exc:
+        raise ValueError(f"--calibration {spec!r}: {exc}") from None
+
+
+def check_filter_arguments(args: argparse.Namespace, presets: Iterable[str] = ("paper",)) -> None:
+    """Check the options of :func:`add_filter_arguments` (``presets``: the presets run)."""
+    check_float("--qp-weight-omega", args.qp_weight_omega, above=0.0)
+    check_delta(args.delta)
+    check_calibration(args.calibration, args.delta, presets)
 
 
 def add_filter_arguments(p: argparse.ArgumentParser) -> None:

@@ -5,7 +5,14 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
-from agents.cmd_common import add_filter_arguments
+from agents.cmd_common import (
+    add_filter_arguments,
+    check_config,
+    check_filter_arguments,
+    check_out_dir,
+    check_positive_int,
+    check_seed,
+)
 
 
 def add_parser(subparsers: Any, name: str, help_text: str) -> argparse.ArgumentParser:
@@ -36,8 +43,20 @@ def add_parser(subparsers: Any, name: str, help_text: str) -> argparse.ArgumentP
     return p
 
 
+def check_arguments(args: argparse.Namespace) -> None:
+    """Check every argument before any work (``ValueError`` naming the flag)."""
+    check_positive_int("--trials", args.trials)
+    check_seed(args.seed)
+    if args.workers is not None:
+        check_positive_int("--workers", args.workers)
+    check_config(args.config)
+    check_filter_arguments(args, ("paper", "recommended"))  # the demo runs both presets
+    check_out_dir(args.out)
+
+
 def run(args: argparse.Namespace) -> int:
     """Run the demo and print the table and the output files."""
+    check_arguments(args)
     from agents.benchmark import format_table
     from agents.demo import run_demo
 

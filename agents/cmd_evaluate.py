@@ -5,7 +5,15 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
-from agents.cmd_common import add_filter_arguments
+from agents.cmd_common import (
+    add_filter_arguments,
+    check_config,
+    check_filter_arguments,
+    check_out_dir,
+    check_policy,
+    check_positive_int,
+    check_seed,
+)
 
 
 def add_parser(subparsers: Any, name: str, help_text: str) -> argparse.ArgumentParser:
@@ -46,8 +54,21 @@ def add_parser(subparsers: Any, name: str, help_text: str) -> argparse.ArgumentP
     return p
 
 
+def check_arguments(args: argparse.Namespace) -> None:
+    """Check every argument before any work (``ValueError`` naming the flag)."""
+    check_positive_int("--episodes", args.episodes)
+    check_seed(args.seed)
+    check_positive_int("--workers", args.workers)
+    check_config(args.config)
+    check_policy(args.policy, args.config)
+    check_filter_arguments(args)
+    if args.out is not None:
+        check_out_dir(args.out)  # written after the run: fail now, not then
+
+
 def run(args: argparse.Namespace) -> int:
     """Evaluate and print the summary."""
+    check_arguments(args)
     from agents.benchmark import BenchmarkSettings, format_table, run_benchmark, write_results
 
     settings = BenchmarkSettings(

@@ -3,7 +3,11 @@
 from __future__ import annotations
 
 import argparse
+import zipfile
+from pathlib import Path
 from typing import Any
+
+from agents.cmd_common import check_config, check_out_file, check_sb3_installed
 
 
 def add_parser(subparsers: Any, name: str, help_text: str) -> argparse.ArgumentParser:
@@ -38,8 +42,28 @@ def add_parser(subparsers: Any, name: str, help_text: str) -> argparse.ArgumentP
     return p
 
 
+def check_arguments(args: argparse.Namespace) -> None:
+    """Check every argument before any work (``ValueError`` naming the argument)."""
+    src = Path(args.input)
+    if src.is_dir():
+        raise ValueError(f"IN.zip {args.input!r} is a directory, not a stable-baselines3 .zip")
+    if not src.is_file():
+        raise ValueError(f"IN.zip {args.input!r} does not exist")
+    if src.suffix.lower() != ".zip" or not zipfile.is_zipfile(src):
+        raise ValueError(f"IN.zip {args.input!r} is not a stable-baselines3 .zip")
+    if args.config is not None:
+        check_config(args.config)
+    check_sb3_installed("risknav export-policy")
+    base = Path(args.output)  # OUT, OUT.json or OUT.npz: both files are written
+    if base.suffix.lower() in (".json", ".npz"):
+        base = base.with_suffix("")
+    for suffix in (".json", ".npz"):
+        check_out_file(base.with_name(base.name + suffix), name="OUT")
+
+
 def run(args: argparse.Namespace) -> int:
     """Export and report the files written."""
+    check_arguments(args)
     from agents.policy_format import export_policy
 
     spec = export_policy(

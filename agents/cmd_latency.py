@@ -5,6 +5,14 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
+from agents.cmd_common import (
+    check_out_dir,
+    check_positive_int,
+    check_seed,
+    parse_int_list,
+    parse_name_list,
+)
+
 
 def add_parser(subparsers: Any, name: str, help_text: str) -> argparse.ArgumentParser:
     """Register ``risknav latency``."""
@@ -23,9 +31,10 @@ def add_parser(subparsers: Any, name: str, help_text: str) -> argparse.ArgumentP
         "--obstacles", default="2,4,8,16", help="obstacle counts, comma separated (2,4,8,16)"
     )
     p.add_argument(
-        "--backends", default="native,recommended,scs",
-        help="paper-preset backends (native, scs, clarabel) and recommended (the recommended "
-        "preset, native solvers), comma separated (default: native,recommended,scs)"
+        "--backends", default="native,osqp,recommended,scs",
+        help="paper-preset backends (native, osqp, clarabel, scs) and recommended (the "
+        "recommended preset, native solvers), comma separated (default: native,osqp,recommended,"
+        "scs)"
     )
     p.add_argument("--samples", type=int, default=200, help="timed steps per count, native (200)")
     p.add_argument(
@@ -37,6 +46,34 @@ def add_parser(subparsers: Any, name: str, help_text: str) -> argparse.ArgumentP
     return p
 
 
+def check_arguments(args: argparse.Namespace) -> tuple[tuple[int, ...], tuple[str, ...]]:
+    """Check every argument before any work (``ValueError`` naming the flag).
+
+    Returns:
+        The obstacle counts and the backends.
+    """
+    import numpy as np
+
+    from agents.latency import make_scene
+    from safety_filter.backends import BACKENDS
+
+    counts = parse_int_list("--obstacles", args.obstacles)
+    if len(set(counts)) != len(counts):
+        raise ValueError(f"--obstacles: a count is repeated in {args.obstacles!r}")
+    backends = parse_name_list("--backends", args.backends, (*BACKENDS, "recommended"))
+    check_positive_int("--samples", args.samples)
+    check_positive_int("--cvxpy-samples", args.cvxpy_samples)
+    check_seed(args.seed)
+    for n in counts:  # the scene of each count, drawn as agents.latency.make_inputs draws it
+        try:
+            make_scene(n, np.random.default_rng(args.seed + 1000 * n))
+        except RuntimeError:
+            raise ValueError(f"--obstacles: {n} obstacles do not fit around the robot") from None
+    if args.out is not None:
+        check_out_dir(args.out)  # written after the run: fail now, not then
+    return counts, backends
+
+
 def run(args: argparse.Namespace) -> int:
     """Measure and print the table."""
     import json
@@ -44,9 +81,10 @@ def run(args: argparse.Namespace) -> int:
 
     from agents.latency import format_latency_table, measure_latency
 
+    counts, backends = check_arguments(args)
     data = measure_latency(
-        counts=tuple(int(v) for v in args.obstacles.split(",") if v.strip()),
-        backends=tuple(v.strip() for v in args.backends.split(",") if v.strip()),
+        counts=counts,
+        backends=backends,
         samples=args.samples,
         cvxpy_samples=args.cvxpy_samples,
         seed=args.seed,

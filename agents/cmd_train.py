@@ -5,6 +5,18 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
+from agents.cmd_common import (
+    check_config,
+    check_delta,
+    check_float,
+    check_non_negative_int,
+    check_out_dir,
+    check_positive_int,
+    check_sb3_installed,
+    check_seed,
+    parse_int_list,
+)
+
 
 def add_parser(subparsers: Any, name: str, help_text: str) -> argparse.ArgumentParser:
     """Register ``risknav train``."""
@@ -50,8 +62,35 @@ def add_parser(subparsers: Any, name: str, help_text: str) -> argparse.ArgumentP
     return p
 
 
+def check_arguments(args: argparse.Namespace) -> list[int]:
+    """Check every argument before any work (``ValueError`` naming the flag); the net layers."""
+    check_positive_int("--timesteps", args.timesteps)
+    check_seed(args.seed)
+    check_positive_int("--n-envs", args.n_envs)
+    check_positive_int("--n-steps", args.n_steps)
+    check_positive_int("--batch-size", args.batch_size)
+    # PPO normalises advantages over a minibatch and over the rollout: both need 2 samples.
+    if args.batch_size < 2:
+        raise ValueError(f"--batch-size must be at least 2, got {args.batch_size}")
+    if args.n_steps * args.n_envs < 2:
+        raise ValueError(f"--n-steps x --n-envs must be at least 2, got {args.n_steps} x "
+                         f"{args.n_envs}")
+    net_arch = list(parse_int_list("--net-arch", args.net_arch, allow_empty=True))
+    check_float("--log-std-init", args.log_std_init)
+    check_float("--ent-coef", args.ent_coef, at_least=0.0)
+    check_float("--learning-rate", args.learning_rate, above=0.0)
+    check_non_negative_int("--eval-freq", args.eval_freq)
+    check_positive_int("--eval-episodes", args.eval_episodes)
+    check_delta(args.delta)
+    check_config(args.config)
+    check_sb3_installed("risknav train")
+    check_out_dir(args.out)
+    return net_arch
+
+
 def run(args: argparse.Namespace) -> int:
     """Train and report where the model is."""
+    net_arch = check_arguments(args)
     from agents.evaluation import resolve_calibration
     from agents.training import TrainSettings, train_ppo
 
@@ -63,7 +102,7 @@ def run(args: argparse.Namespace) -> int:
         n_envs=args.n_envs,
         n_steps=args.n_steps,
         batch_size=args.batch_size,
-        net_arch=[int(v) for v in args.net_arch.split(",") if v.strip()],
+        net_arch=net_arch,
         log_std_init=args.log_std_init,
         ent_coef=args.ent_coef,
         learning_rate=args.learning_rate,

@@ -130,7 +130,7 @@ def _make_filter(backend: str, cal: Any) -> Any:
 
 def measure_latency(
     counts: tuple[int, ...] = DEFAULT_COUNTS,
-    backends: tuple[str, ...] = ("native", "recommended", "scs"),
+    backends: tuple[str, ...] = ("native", "osqp", "recommended", "scs"),
     samples: int = 200,
     cvxpy_samples: int = 30,
     seed: int = 0,
@@ -141,7 +141,8 @@ def measure_latency(
 
     Args:
         counts: obstacle counts.
-        backends: filter backends of the paper preset (``native``, ``scs``, ``clarabel``), and
+        backends: filter backends of the paper preset (``native``, ``osqp``: native with the QP
+            in OSQP, ``scs``, ``clarabel``), and
             ``recommended``: the recommended preset with the native solvers.
         samples: timed calls per count for the native backend.
         cvxpy_samples: timed calls per count for the CVXPY backends (slow).
@@ -158,7 +159,7 @@ def measure_latency(
 
     cal = resolve_calibration(calibration)
     rows = []
-    fast = [b for b in backends if b in ("native", "recommended")]
+    fast = [b for b in backends if b in ("native", "osqp", "recommended")]
     slow = [b for b in backends if b not in fast]
     bar = tqdm(total=len(counts) * (bool(fast) + len(slow)), desc="latency",
                disable=not progress)
