@@ -78,7 +78,10 @@ MAX_PARAMETERS = 10_000_000
 #: Upper bound on the spec's size in bytes (it is a few hundred bytes; ``training`` is free-form).
 MAX_SPEC_BYTES = 1_000_000
 #: Largest action difference :func:`export_policy` accepts between SB3 and the exported arrays.
-EXPORT_TOLERANCE = 1e-5
+#: torch runs in float32: on observations drawn over the whole observation box its rounding
+#: reached 2.8e-5 for the unshielded run's policy (4e-7 for the shipped one), while a layer the
+#: format does not describe changes actions by 1e-1 and more.
+EXPORT_TOLERANCE = 1e-4
 
 _SECTIONS = {
     "weights": ("file", "sha256"),
