@@ -4,20 +4,34 @@
 Loewner-John ellipse, Boyd & Vandenberghe section 8.4.1), with a floor on each semi-axis. It runs
 for every visible obstacle at every control step, so it is a compiled kernel:
 
-1. Convex hull (Andrew's monotone chain): only hull vertices can touch the ellipse.
-2. An affine normalisation of the hull (principal axes, each range scaled to 1). The problem is
+1. Normalised coordinates: the centre of the bounding box is subtracted and the points divided
+   by its half-width, so every later step works on ``[-1, 1]^2`` whatever the scale of the cloud
+   (a cloud whose half-width exceeds ``MAX_EXTENT`` raises, as ``det Q`` would underflow).
+2. Convex hull (Andrew's monotone chain, ``O(n log n)``, after the Akl-Toussaint filter drops the
+   points inside the octagon of extremes): only hull vertices can touch the ellipse.
+3. An affine normalisation of the hull (principal axes, each range scaled to 1). The problem is
    affine-equivariant, so this changes nothing in exact arithmetic, but it keeps the 3x3 moment
    matrix well conditioned for thin, nearly collinear clouds (one face of an obstacle).
-3. The dual (D-optimal design) weights of the lifted points ``q_i = (y_i, 1)``: Todd-Yildirim /
+4. The dual (D-optimal design) weights of the lifted points ``q_i = (y_i, 1)``: Todd-Yildirim /
    Kumar-Yildirim iterations (Khachiyan's Frank-Wolfe method with Wolfe's away steps) find the
    support, then an active-set Newton method on the support's face of the simplex converges
    quadratically (Frank-Wolfe alone crawls when many points lie near the optimal boundary, which
    noisy arcs of lidar hits often do). They stop when every point has ``g_i <= 3 (1 + tol)`` and
-   every support point ``g_i >= 3 (1 - tol)``, ``g_i = q_i^T M(u)^{-1} q_i``.
-4. The primal ellipse is read off the weights and rescaled so the farthest input point lies exactly
-   on the boundary (so containment never depends on the tolerance).
-5. Each semi-axis shorter than ``min_semi_axis`` is raised to it (centre and orientation kept).
-   Growing an axis only enlarges the set, so containment holds after the clamp.
+   every support point ``g_i >= 3 (1 - tol)``, ``g_i = q_i^T M(u)^{-1} q_i``. A hull of more than
+   64 vertices (all points of a cloud on an ellipse are vertices) is solved on a core set: an
+   inscribed polygon of its vertices plus the extremes, grown by the worst violators of the test
+   above (checked on every vertex) until there are none, so the accuracy is that of the full
+   problem and the cost grows linearly with the hull.
+5. The primal ellipse is read off the weights and rescaled so the farthest input point lies exactly
+   on the boundary (so containment never depends on the tolerance). Its semi-axes come from the
+   larger eigenvalue and the determinant (the smaller eigenvalue as ``det / larger``), which stay
+   accurate for thin ellipses.
+6. Floors, back in metres: each semi-axis shorter than ``min_semi_axis`` is raised to it, and the
+   minor one to at least ``major / MAX_ASPECT_RATIO`` (1e6), so that ``Q`` is well conditioned
+   (centre and orientation kept). Growing an axis only enlarges the set, so containment holds.
+7. ``Q`` is built from the semi-axes and scaled, if needed, so that ``F(p) <= 1`` for every point
+   with a margin over the rounding of any float64 evaluation of ``F`` (about ``1e-15`` times the
+   condition number of ``Q``; it matters only for very thin ellipses).
 
 Degenerate clouds (documented here once; calibration and run time share this one code path, so the
 conformal factor ``Delta`` accounts for them):
@@ -26,14 +40,19 @@ conformal factor ``Delta`` accounts for them):
 * **Two points** (or every point on one line, i.e. a hull width below ``COLLINEAR_RTOL`` times its
   length): the "segment ellipse": centre at the middle of the segment spanned by the points,
   major semi-axis half the segment length along it, minor semi-axis zero; then the clamp above, so
-  the result is ``max(L/2, r_min) x r_min``, and a final rescale if a point lies off the line by
-  rounding. This is the limit of the minimum enclosing ellipse of the segment itself.
+  the result is ``max(L/2, r_min) x max(r_min, L / (2 MAX_ASPECT_RATIO))``, and a final rescale
+  if a point lies off the line by rounding. This is the limit of the minimum enclosing ellipse of
+  the segment itself.
 * **Nearly collinear** clouds wider than that threshold go through the regular path; their minimum
-  enclosing ellipse is thin and the clamp gives it the minor semi-axis ``min_semi_axis``.
+  enclosing ellipse is thin and the clamp gives it the minor semi-axis ``min_semi_axis`` (or
+  ``major / MAX_ASPECT_RATIO`` if that is larger).
 
 The shape returned is always finite and positive definite, with eigenvalues at most
-``1 / min_semi_axis**2``. :func:`fit_ellipses` fits every labelled group of a cloud in one
-compiled call.
+``1 / min_semi_axis**2`` and a condition number at most ``MAX_ASPECT_RATIO**2``, for any cloud of
+finite points spanning at most ``MAX_EXTENT``; ``min_semi_axis`` must lie in
+``[SMALLEST_MIN_SEMI_AXIS, MAX_EXTENT]`` (1e-9 m to 1e75 m). Time grows like ``n log n`` (10^5
+points on an ellipse, all hull vertices, take tens of milliseconds). :func:`fit_ellipses` fits
+every labelled group of a cloud in one compiled call.
 """
 
 from __future__ import annotations
@@ -63,10 +82,34 @@ DEFAULT_MAX_ITER = 2000
 #: A hull whose width is below this fraction of its length is treated as a segment.
 COLLINEAR_RTOL = 1e-7
 
+#: Smallest accepted ``min_semi_axis``, metres (a nanometre): ``1 / min_semi_axis**2`` then stays
+#: far from overflow in the shape matrix and in every ``F(p)`` computed with it.
+SMALLEST_MIN_SEMI_AXIS = 1e-9
+#: Largest half-width of a cloud's bounding box (and largest ``min_semi_axis``), metres. Beyond
+#: it ``det Q`` (1/m^4, the area's) would underflow, and with it the positive-definiteness check
+#: of :class:`~safety_filter.geometry.Ellipse`: such clouds raise ``ValueError``.
+MAX_EXTENT = 1e75
+#: Largest ratio of the semi-axes of a fit: the minor semi-axis is raised to at least
+#: ``major / MAX_ASPECT_RATIO``. A thinner ellipse has a shape matrix whose smaller eigenvalue is
+#: lost in the rounding of the larger one (not positive definite, or not containing its points).
+MAX_ASPECT_RATIO = 1e6
+
 # Lifted dimension for planar points: q = (y1, y2, 1).
 _D = 3.0
 # Frank-Wolfe hands over to Newton once both optimality gaps are below this.
 _FW_SWITCH = 1e-1
+# Clouds with more points than this go through the Akl-Toussaint filter before the hull.
+_HULL_FILTER = 32
+# Core sets (see _mvee_core): hulls with more vertices than _CORE_START start from an inscribed
+# polygon of _CORE_POLYGON vertices plus eight extremes, take the worst _CORE_ADD violators per
+# round, and stop growing at _CORE_MAX points.
+_CORE_START = 64
+_CORE_POLYGON = 32
+_CORE_ADD = 32
+_CORE_MAX = 1024
+# Rounding bound of a float64 evaluation of F(p) relative to the sum of its terms' magnitudes
+# (differences, products and sums, for this kernel and for any other evaluation, e.g. numpy's).
+_F_RTOL = 16 * 2.0**-53
 
 
 @nb.njit(cache=True)
@@ -75,13 +118,88 @@ def _cross(ox: float, oy: float, ax: float, ay: float, bx: float, by: float) -> 
 
 
 @nb.njit(cache=True)
+def _lex_order(x: np.ndarray, idx: np.ndarray) -> np.ndarray:
+    """``idx`` sorted by (x, then y): one quicksort on x, then each run of equal x by y."""
+    order = idx[np.argsort(x[idx, 0])]
+    m = order.shape[0]
+    t = 0
+    while t < m:
+        e = t + 1
+        while e < m and x[order[e], 0] == x[order[t], 0]:
+            e += 1
+        if e - t > 16:  # a long run (points on a vertical line): sort it
+            run = order[t:e].copy()
+            order[t:e] = run[np.argsort(x[run, 1])]
+        else:
+            for a in range(t + 1, e):  # insertion sort of a short run
+                v = order[a]
+                b = a - 1
+                while b >= t and x[order[b], 1] > x[v, 1]:
+                    order[b + 1] = order[b]
+                    b -= 1
+                order[b + 1] = v
+        t = e
+    return order
+
+
+@nb.njit(cache=True)
 def _convex_hull(x: np.ndarray) -> np.ndarray:
-    """Indices of the convex hull vertices (monotone chain, collinear points dropped)."""
+    """Indices of the convex hull vertices, in boundary order (monotone chain, ``O(n log n)``).
+
+    Collinear points are dropped. Points well inside the octagon of the extremes along eight
+    directions cannot be vertices and are dropped before the sort (Akl-Toussaint), which leaves
+    few points of a random cloud; a cloud on an ellipse keeps all of them.
+    """
     n = x.shape[0]
-    # Lexicographic order (x, then y) from two stable sorts.
-    o1 = np.argsort(x[:, 1], kind="mergesort")
-    o2 = np.argsort(x[o1, 0], kind="mergesort")
-    order = o1[o2]
+    keep = np.arange(n)
+    if n > _HULL_FILTER:
+        ext = np.zeros(8, dtype=np.int64)  # max along 0, 45, ..., 315 degrees: in boundary order
+        for i in range(n):
+            px = x[i, 0]
+            py = x[i, 1]
+            for d in range(8):
+                j = ext[d]
+                qx = x[j, 0]
+                qy = x[j, 1]
+                if d == 0:
+                    better = px > qx
+                elif d == 1:
+                    better = px + py > qx + qy
+                elif d == 2:
+                    better = py > qy
+                elif d == 3:
+                    better = py - px > qy - qx
+                elif d == 4:
+                    better = px < qx
+                elif d == 5:
+                    better = px + py < qx + qy
+                elif d == 6:
+                    better = py < qy
+                else:
+                    better = px - py > qx - qy
+                if better:
+                    ext[d] = i
+        span = max(x[ext[0], 0] - x[ext[4], 0], x[ext[2], 1] - x[ext[6], 1])
+        margin = 1e-12 * span * span  # far above the rounding of the cross products
+        m = 0
+        for i in range(n):
+            inside = True
+            edges = 0
+            for d in range(8):
+                a = ext[d]
+                b = ext[(d + 1) % 8]
+                if x[a, 0] == x[b, 0] and x[a, 1] == x[b, 1]:
+                    continue
+                edges += 1
+                if _cross(x[a, 0], x[a, 1], x[b, 0], x[b, 1], x[i, 0], x[i, 1]) <= margin:
+                    inside = False
+                    break
+            if not inside or edges < 3:
+                keep[m] = i
+                m += 1
+        keep = keep[:m]
+    order = _lex_order(x, keep)
+    n = order.shape[0]
     hull = np.empty(2 * n + 1, dtype=np.int64)
     k = 0
     for t in range(n):
@@ -278,6 +396,84 @@ def _mvee_weights(y: np.ndarray, tol: float, max_iter: int) -> tuple[np.ndarray,
 
 
 @nb.njit(cache=True)
+def _mvee_core(y: np.ndarray, tol: float, max_iter: int) -> tuple[np.ndarray, int]:
+    """Optimal design weights of the lifted hull vertices, solved on a core set if the hull is big.
+
+    A hull of at most ``_CORE_START`` vertices goes to :func:`_mvee_weights` whole. A bigger one
+    (every point of a cloud on an ellipse is a vertex) starts from a core set: every few vertices
+    in boundary order (an inscribed polygon) and the extremes along four directions (the
+    Kumar-Yildirim initial core set). The weights are solved on the core set, ``g_i`` is checked
+    on every vertex, and the worst ``_CORE_ADD`` of those with ``g_i > 3 (1 + tol)`` join it;
+    this repeats until none is left. The stopping test is then the one of the full problem, so the
+    accuracy is the same, and each iteration costs the core set's size, not the hull's. The core
+    set is capped at ``_CORE_MAX`` points (like ``max_iter``, the fit still contains every point).
+    """
+    h = y.shape[0]
+    if h <= _CORE_START:
+        return _mvee_weights(y, tol, max_iter)
+    member = np.zeros(h, dtype=np.bool_)
+    idx = np.empty(min(h, _CORE_MAX), dtype=np.int64)
+    k = 0
+    step = (h + _CORE_POLYGON - 1) // _CORE_POLYGON
+    for t in range(0, h, step):
+        member[t] = True
+        idx[k] = t
+        k += 1
+    for d in range(4):
+        da = 1.0 if d != 1 else 0.0
+        db = 0.0 if d == 0 else (1.0 if d != 3 else -1.0)
+        lo = hi = 0
+        for t in range(h):
+            p = da * y[t, 0] + db * y[t, 1]
+            if p < da * y[lo, 0] + db * y[lo, 1]:
+                lo = t
+            if p > da * y[hi, 0] + db * y[hi, 1]:
+                hi = t
+        for t in (lo, hi):
+            if not member[t]:
+                member[t] = True
+                idx[k] = t
+                k += 1
+    minv = np.empty((3, 3))
+    g = np.empty(h)
+    it = 0
+    while True:
+        ys = np.empty((k, 2))
+        for a in range(k):
+            ys[a, 0] = y[idx[a], 0]
+            ys[a, 1] = y[idx[a], 1]
+        us, its = _mvee_weights(ys, tol, max(max_iter - it, 1))
+        it += its
+        _moments(ys, us, minv)
+        bound = _D * (1.0 + tol)
+        nv = 0
+        for t in range(h):
+            gt = _bilinear(minv, y[t, 0], y[t, 1], y[t, 0], y[t, 1])
+            g[t] = gt
+            if gt > bound and not member[t]:
+                nv += 1
+        room = idx.shape[0] - k
+        if nv == 0 or it >= max_iter or room == 0:
+            break
+        viol = np.empty(nv, dtype=np.int64)
+        nv = 0
+        for t in range(h):
+            if g[t] > bound and not member[t]:
+                viol[nv] = t
+                nv += 1
+        if nv > min(_CORE_ADD, room):
+            viol = viol[np.argsort(-g[viol])[: min(_CORE_ADD, room)]]
+        for t in viol:
+            member[t] = True
+            idx[k] = t
+            k += 1
+    u = np.zeros(h)
+    for a in range(k):
+        u[idx[a]] = us[a]
+    return u, it
+
+
+@nb.njit(cache=True)
 def _cholesky(a: np.ndarray, l_out: np.ndarray, n: int) -> bool:
     """Lower Cholesky factor of the leading ``n x n`` block of ``a`` (lower triangle read)."""
     for j in range(n):
@@ -312,124 +508,160 @@ def _chol_solve(l_in: np.ndarray, n: int, b: np.ndarray) -> None:
 
 
 @nb.njit(cache=True)
-def _max_scaling(x: np.ndarray, cx: float, cy: float, q00: float, q01: float, q11: float) -> float:
-    worst = 0.0
-    for i in range(x.shape[0]):
-        dx = x[i, 0] - cx
-        dy = x[i, 1] - cy
-        f = q00 * dx * dx + 2.0 * q01 * dx * dy + q11 * dy * dy
-        if f > worst:
-            worst = f
-    return worst
-
-
-@nb.njit(cache=True)
 def _fit_one(x: np.ndarray, r_min: float, tol: float, max_iter: int, out: np.ndarray) -> int:
-    """Fit one cloud ``x (n, 2)``; writes (cx, cy, q00, q01, q11) to ``out``; returns iterations."""
+    """Fit one cloud ``x (n, 2)``; writes (cx, cy, q00, q01, q11) to ``out``.
+
+    Returns the iterations, or -1 (nothing written) if the cloud spans more than ``MAX_EXTENT``.
+    """
     n = x.shape[0]
-    inv_r2 = 1.0 / (r_min * r_min)
-    hull = _convex_hull(x)
-    h = hull.shape[0]
-    it = 0
-    if h == 1:
-        out[0] = x[hull[0], 0]
-        out[1] = x[hull[0], 1]
-        out[2] = inv_r2
-        out[3] = 0.0
-        out[4] = inv_r2
-        return 0
-    # Principal frame of the hull vertices: v1 along the largest spread.
-    mx = 0.0
-    my = 0.0
-    for t in range(h):
-        mx += x[hull[t], 0]
-        my += x[hull[t], 1]
-    mx /= h
-    my /= h
-    sxx = sxy = syy = 0.0
-    for t in range(h):
-        dx = x[hull[t], 0] - mx
-        dy = x[hull[t], 1] - my
-        sxx += dx * dx
-        sxy += dx * dy
-        syy += dy * dy
-    _, _, c, s = sym_eig2(sxx, sxy, syy)
-    # Ranges of the projections on v1 = (c, s) and v2 = (-s, c), over all points.
-    smin = tmin = 1e300
-    smax = tmax = -1e300
+    xlo = xhi = x[0, 0]
+    ylo = yhi = x[0, 1]
     for i in range(n):
-        dx = x[i, 0] - mx
-        dy = x[i, 1] - my
-        sp = c * dx + s * dy
-        tp = -s * dx + c * dy
-        smin = min(smin, sp)
-        smax = max(smax, sp)
-        tmin = min(tmin, tp)
-        tmax = max(tmax, tp)
-    slen = smax - smin
-    tlen = tmax - tmin
-    if tlen > slen:
-        # Symmetric clouds: turn the frame a quarter turn so that v1 has the longer range.
-        c, s = -s, c
-        smin, smax, tmin, tmax = tmin, tmax, -smax, -smin
-        slen, tlen = tlen, slen
-    s0 = 0.5 * (smin + smax)
-    t0 = 0.5 * (tmin + tmax)
-    cx = mx + c * s0 - s * t0
-    cy = my + s * s0 + c * t0
-    if h == 2 or tlen <= COLLINEAR_RTOL * slen:
-        # Segment ellipse: major semi-axis slen / 2 along v1, minor zero (clamped below).
-        a = 0.5 * slen
-        l1 = 1.0 / (a * a) if a > r_min else inv_r2
-        l2 = inv_r2
-    else:
-        # Normalised hull coordinates y = ((s - s0) / slen, (t - t0) / tlen), both ranges 1.
-        y = np.empty((h, 2))
+        xlo = min(xlo, x[i, 0])
+        xhi = max(xhi, x[i, 0])
+        ylo = min(ylo, x[i, 1])
+        yhi = max(yhi, x[i, 1])
+    # Normalised coordinates z = (x - x0) / ext in [-1, 1]^2: nothing below overflows or
+    # underflows, whatever the scale of the cloud (halves first: no overflow near 1e308).
+    x0 = 0.5 * xlo + 0.5 * xhi
+    y0 = 0.5 * ylo + 0.5 * yhi
+    ext = max(0.5 * xhi - 0.5 * xlo, 0.5 * yhi - 0.5 * ylo)
+    if not ext <= MAX_EXTENT:
+        return -1
+    it = 0
+    # The ellipse is built as centre (in z), semi-axes a >= b (in z units), major axis (ec, es).
+    cz0 = cz1 = 0.0
+    a = b = 0.0
+    ec = 1.0
+    es = 0.0
+    if ext > 0.0:  # else one point (or all coincident): the disc of the floor radius
+        z = np.empty((n, 2))
+        for i in range(n):
+            z[i, 0] = (x[i, 0] - x0) / ext
+            z[i, 1] = (x[i, 1] - y0) / ext
+        hull = _convex_hull(z)
+        h = hull.shape[0]
+        # Principal frame of the hull vertices: v1 = (c, s) along the largest spread.
+        mx = 0.0
+        my = 0.0
         for t in range(h):
-            dx = x[hull[t], 0] - cx
-            dy = x[hull[t], 1] - cy
-            y[t, 0] = (c * dx + s * dy) / slen
-            y[t, 1] = (-s * dx + c * dy) / tlen
-        u, it = _mvee_weights(y, tol, max_iter)
-        ey0 = ey1 = 0.0
+            mx += z[hull[t], 0]
+            my += z[hull[t], 1]
+        mx /= h
+        my /= h
+        sxx = sxy = syy = 0.0
         for t in range(h):
-            ey0 += u[t] * y[t, 0]
-            ey1 += u[t] * y[t, 1]
-        p00 = p01 = p11 = 0.0
-        for t in range(h):
-            d0 = y[t, 0] - ey0
-            d1 = y[t, 1] - ey1
-            p00 += u[t] * d0 * d0
-            p01 += u[t] * d0 * d1
-            p11 += u[t] * d1 * d1
-        # Ellipse in y: A = Sigma^{-1} / 2; rescaled below, so the factor 1/2 is cosmetic.
-        det = p00 * p11 - p01 * p01
-        a00 = 0.5 * p11 / det
-        a01 = -0.5 * p01 / det
-        a11 = 0.5 * p00 / det
-        # Back to x: y = D R^T (x - centre), D = diag(1/slen, 1/tlen), R = [v1 v2].
-        # Q = R D A D R^T; with B = D A D in the (v1, v2) frame.
-        b00 = a00 / (slen * slen)
-        b01 = a01 / (slen * tlen)
-        b11 = a11 / (tlen * tlen)
-        cx = cx + c * ey0 * slen - s * ey1 * tlen
-        cy = cy + s * ey0 * slen + c * ey1 * tlen
-        q00 = c * c * b00 - 2.0 * c * s * b01 + s * s * b11
-        q01 = c * s * b00 + (c * c - s * s) * b01 - c * s * b11
-        q11 = s * s * b00 + 2.0 * c * s * b01 + c * c * b11
-        worst = _max_scaling(x, cx, cy, q00, q01, q11)
-        q00 /= worst
-        q01 /= worst
-        q11 /= worst
-        l1, l2, c, s = sym_eig2(q00, q01, q11)
-        l1 = min(l1, inv_r2)
-        l2 = min(l2, inv_r2)
-    q00 = l1 * c * c + l2 * s * s
-    q01 = (l1 - l2) * c * s
-    q11 = l1 * s * s + l2 * c * c
-    # Rounding (or points just off the segment's line): put the farthest point on the boundary.
-    worst = _max_scaling(x, cx, cy, q00, q01, q11)
-    if worst > 1.0:
+            dx = z[hull[t], 0] - mx
+            dy = z[hull[t], 1] - my
+            sxx += dx * dx
+            sxy += dx * dy
+            syy += dy * dy
+        _, _, c, s = sym_eig2(sxx, sxy, syy)
+        # Ranges of the projections on v1 = (c, s) and v2 = (-s, c), over all points.
+        smin = tmin = math.inf
+        smax = tmax = -math.inf
+        for i in range(n):
+            dx = z[i, 0] - mx
+            dy = z[i, 1] - my
+            sp = c * dx + s * dy
+            tp = -s * dx + c * dy
+            smin = min(smin, sp)
+            smax = max(smax, sp)
+            tmin = min(tmin, tp)
+            tmax = max(tmax, tp)
+        slen = smax - smin
+        tlen = tmax - tmin
+        if tlen > slen:
+            # Symmetric clouds: turn the frame a quarter turn so that v1 has the longer range.
+            c, s = -s, c
+            smin, smax, tmin, tmax = tmin, tmax, -smax, -smin
+            slen, tlen = tlen, slen
+        # Centre of the ellipse in frame coordinates (relative to (mx, my)).
+        sc = 0.5 * (smin + smax)
+        tc = 0.5 * (tmin + tmax)
+        if h <= 2 or tlen <= COLLINEAR_RTOL * slen:
+            # Segment ellipse: major semi-axis slen / 2 along v1, minor zero (floored below).
+            a = 0.5 * slen
+            ec = c
+            es = s
+        else:
+            # Normalised hull coordinates y = ((s - sc) / slen, (t - tc) / tlen), both ranges 1.
+            y = np.empty((h, 2))
+            for t in range(h):
+                dx = z[hull[t], 0] - mx
+                dy = z[hull[t], 1] - my
+                y[t, 0] = (c * dx + s * dy - sc) / slen
+                y[t, 1] = (-s * dx + c * dy - tc) / tlen
+            u, it = _mvee_core(y, tol, max_iter)
+            ey0 = ey1 = 0.0
+            for t in range(h):
+                ey0 += u[t] * y[t, 0]
+                ey1 += u[t] * y[t, 1]
+            p00 = p01 = p11 = 0.0
+            for t in range(h):
+                d0 = y[t, 0] - ey0
+                d1 = y[t, 1] - ey1
+                p00 += u[t] * d0 * d0
+                p01 += u[t] * d0 * d1
+                p11 += u[t] * d1 * d1
+            # Ellipse in y: (y - ey)^T A (y - ey) <= 1, A = Sigma^{-1} / worst, well conditioned
+            # (both ranges are 1), scaled so that the farthest input point lies on the boundary.
+            det = p00 * p11 - p01 * p01
+            a00 = p11 / det
+            a01 = -p01 / det
+            a11 = p00 / det
+            worst = 0.0
+            for i in range(n):
+                dx = z[i, 0] - mx
+                dy = z[i, 1] - my
+                d0 = (c * dx + s * dy - sc) / slen - ey0
+                d1 = (-s * dx + c * dy - tc) / tlen - ey1
+                worst = max(worst, a00 * d0 * d0 + 2.0 * a01 * d0 * d1 + a11 * d1 * d1)
+            a00 /= worst
+            a01 /= worst
+            a11 /= worst
+            # In frame coordinates B = D A D, D = diag(1 / slen, 1 / tlen): its larger
+            # eigenvalue and eigenvector are well conditioned; the smaller one is det B over the
+            # larger (no cancellation, however thin the ellipse).
+            b00 = a00 / (slen * slen)
+            b01 = a01 / (slen * tlen)
+            b11 = a11 / (tlen * tlen)
+            _, _, cp, sp = sym_eig2(b00, b01, b11)
+            lmax = 0.5 * (b00 + b11 + math.hypot(b00 - b11, 2.0 * b01))
+            lmin = (a00 * a11 - a01 * a01) / (slen * tlen) ** 2 / lmax
+            a = 1.0 / math.sqrt(lmin)
+            b = 1.0 / math.sqrt(lmax)
+            # The major axis is normal to the eigenvector (cp, sp) of lmax, in the (v1, v2) frame.
+            ec = -sp * c - cp * s
+            es = -sp * s + cp * c
+            sc += slen * ey0
+            tc += tlen * ey1
+        cz0 = mx + c * sc - s * tc
+        cz1 = my + s * sc + c * tc
+    # Back to metres, then the floors: each semi-axis at least r_min, and the minor one at least
+    # major / MAX_ASPECT_RATIO, so that Q is well conditioned. Both only enlarge the ellipse.
+    cx = x0 + ext * cz0
+    cy = y0 + ext * cz1
+    a = max(a * ext, r_min)
+    b = max(b * ext, r_min, a / MAX_ASPECT_RATIO)
+    ia2 = 1.0 / (a * a)
+    ib2 = 1.0 / (b * b)
+    q00 = ia2 * ec * ec + ib2 * es * es
+    q01 = (ia2 - ib2) * ec * es
+    q11 = ia2 * es * es + ib2 * ec * ec
+    # Containment of the rounded Q, as any float64 evaluation of F sees it: a margin of
+    # _F_RTOL times the sum of the magnitudes of the terms of F covers both the rounding of Q
+    # and of the evaluation. It only matters for thin ellipses (the terms cancel there).
+    for _ in range(4):
+        worst = 0.0
+        for i in range(n):
+            dx = x[i, 0] - cx
+            dy = x[i, 1] - cy
+            f = q00 * dx * dx + 2.0 * q01 * dx * dy + q11 * dy * dy
+            mag = q00 * dx * dx + 2.0 * abs(q01 * dx * dy) + q11 * dy * dy
+            worst = max(worst, f + _F_RTOL * mag)
+        if worst <= 1.0:
+            break
         q00 /= worst
         q01 /= worst
         q11 /= worst
@@ -462,29 +694,30 @@ def _fit_groups(
     return centers, shapes, iters
 
 
+#: Status of :func:`_fit_single` and :func:`_fit_labelled`.
+_OK, _NOT_FINITE, _SPARSE_LABELS, _TOO_LARGE = 0, 1, 2, 3
+
+
 @nb.njit(cache=True)
 def _fit_single(
     x: np.ndarray, r_min: float, tol: float, max_iter: int
-) -> tuple[np.ndarray, np.ndarray, bool]:
-    """Fit one cloud; returns (center, shape, ok), ``ok`` False if a point is not finite."""
+) -> tuple[np.ndarray, np.ndarray, int]:
+    """Fit one cloud; returns (center, shape, status): a point not finite, or too large a cloud."""
     center = np.empty(2)
     shape = np.empty((2, 2))
     for i in range(x.shape[0]):
         if not (math.isfinite(x[i, 0]) and math.isfinite(x[i, 1])):
-            return center, shape, False
+            return center, shape, _NOT_FINITE
     out = np.empty(5)
-    _fit_one(x, r_min, tol, max_iter, out)
+    if _fit_one(x, r_min, tol, max_iter, out) < 0:
+        return center, shape, _TOO_LARGE
     center[0] = out[0]
     center[1] = out[1]
     shape[0, 0] = out[2]
     shape[0, 1] = out[3]
     shape[1, 0] = out[3]
     shape[1, 1] = out[4]
-    return center, shape, True
-
-
-#: Status of :func:`_fit_labelled`.
-_OK, _NOT_FINITE, _SPARSE_LABELS = 0, 1, 2
+    return center, shape, _OK
 
 
 @nb.njit(cache=True)
@@ -494,7 +727,8 @@ def _fit_labelled(
     """Group by label (a counting sort, negative labels dropped) and fit every group.
 
     Returns (status, labels, counts, centers, shapes); status ``_SPARSE_LABELS`` asks the caller
-    to sort itself (labels too large for a counting sort), ``_NOT_FINITE`` flags a bad point.
+    to sort itself (labels too large for a counting sort), ``_NOT_FINITE`` flags a bad point,
+    ``_TOO_LARGE`` a group spanning more than ``MAX_EXTENT``.
     """
     k = x.shape[0]
     empty_i = np.zeros(0, dtype=np.int64)
@@ -541,8 +775,17 @@ def _fit_labelled(
             xs[j, 0] = x[i, 0]
             xs[j, 1] = x[i, 1]
             pos[slot[lab]] = j + 1
-    centers, shapes, _ = _fit_groups(xs, offsets, r_min, tol, max_iter)
+    centers, shapes, iters = _fit_groups(xs, offsets, r_min, tol, max_iter)
+    for g in range(ng):
+        if iters[g] < 0:
+            return _TOO_LARGE, empty_i, empty_i, empty_c, empty_s
     return _OK, uniq, counts, centers, shapes
+
+
+_TOO_LARGE_MESSAGE = (
+    f"points span more than {MAX_EXTENT:g} m from the centre of their bounding box: the shape "
+    f"matrix of the ellipse, in 1/m^2, would underflow"
+)
 
 
 def _check_points(points: ArrayLike, name: str = "points") -> FloatArray:
@@ -566,8 +809,11 @@ def _check_settings(min_semi_axis: float, tol: float, max_iter: int) -> tuple[fl
             f"min_semi_axis, tol and max_iter must be numbers, got "
             f"{min_semi_axis!r}, {tol!r}, {max_iter!r}"
         ) from None
-    if not (math.isfinite(r_min) and r_min > 0.0):
-        raise ValueError(f"min_semi_axis must be finite and positive, got {min_semi_axis!r}")
+    if not (math.isfinite(r_min) and SMALLEST_MIN_SEMI_AXIS <= r_min <= MAX_EXTENT):
+        raise ValueError(
+            f"min_semi_axis must be finite, in [{SMALLEST_MIN_SEMI_AXIS:g}, {MAX_EXTENT:g}] m, "
+            f"got {min_semi_axis!r}"
+        )
     if not (math.isfinite(tol_f) and 0.0 < tol_f < 1.0):
         raise ValueError(f"tol must be in (0, 1), got {tol!r}")
     if iters < 1:
@@ -583,9 +829,11 @@ def fit_ellipse_arrays(
 ) -> tuple[FloatArray, FloatArray]:
     """Like :func:`fit_ellipse`, but return ``(center (2,), shape (2, 2))`` arrays."""
     x = _check_points(points)
-    center, shape, ok = _fit_single(x, *_check_settings(min_semi_axis, tol, max_iter))
-    if not ok:
+    center, shape, status = _fit_single(x, *_check_settings(min_semi_axis, tol, max_iter))
+    if status == _NOT_FINITE:
         raise ValueError("points must be finite (found NaN or inf)")
+    if status == _TOO_LARGE:
+        raise ValueError(_TOO_LARGE_MESSAGE)
     return center, shape
 
 
@@ -599,7 +847,8 @@ def fit_ellipse(
 
     Args:
         points: ``(K, 2)`` points in metres, ``K >= 1``, finite.
-        min_semi_axis: floor on each semi-axis (metres); fixes the degenerate cases (one point,
+        min_semi_axis: floor on each semi-axis (metres), in ``[1e-9, 1e75]``
+            (``SMALLEST_MIN_SEMI_AXIS``, ``MAX_EXTENT``); fixes the degenerate cases (one point,
             two points, collinear points; see the module docstring).
         tol: relative stopping tolerance of the iterations; the area is within about ``tol`` of
             the optimum, and containment is exact whatever the tolerance.
@@ -607,10 +856,11 @@ def fit_ellipse(
 
     Returns:
         The fitted :class:`~safety_filter.geometry.Ellipse`; every input point has
-        ``F(p) <= 1`` up to rounding.
+        ``F(p) <= 1`` up to rounding, its semi-axis ratio is at most ``MAX_ASPECT_RATIO``.
 
     Raises:
-        ValueError: if ``points`` is empty, not ``(K, 2)`` or not finite, or a setting is invalid.
+        ValueError: if ``points`` is empty, not ``(K, 2)``, not finite or spans more than
+            ``MAX_EXTENT`` from the centre of its bounding box, or a setting is invalid.
     """
     center, shape = fit_ellipse_arrays(points, min_semi_axis, tol, max_iter)
     return Ellipse.from_trusted(center, shape)  # finite and positive definite by construction
@@ -663,8 +913,8 @@ def fit_ellipses(
         A :class:`FittedEllipses`; group ``g`` is identical to ``fit_ellipse`` of its points.
 
     Raises:
-        ValueError: on a bad shape, non-finite points (where ``labels >= 0``), non-integer
-            labels or invalid settings.
+        ValueError: on a bad shape, non-finite points (where ``labels >= 0``), a group spanning
+            more than ``MAX_EXTENT``, non-integer labels or invalid settings.
     """
     x, lab = _check_points_labels(points, labels)
     settings = _check_settings(min_semi_axis, tol, max_iter)
@@ -677,10 +927,14 @@ def fit_ellipses(
             status = _NOT_FINITE
         else:
             xs, uniq, offsets = sort_groups(x, lab)
-            centers, shapes, _ = _fit_groups(xs, offsets, *settings)
+            centers, shapes, iters = _fit_groups(xs, offsets, *settings)
             counts = np.diff(offsets)
+            if (iters < 0).any():
+                status = _TOO_LARGE
     if status == _NOT_FINITE:
         raise ValueError("points must be finite (found NaN or inf) where labels >= 0")
+    if status == _TOO_LARGE:
+        raise ValueError(_TOO_LARGE_MESSAGE + " (in one labelled group)")
     return FittedEllipses(uniq, centers, shapes, counts)
 
 

@@ -4,12 +4,19 @@ import warnings
 
 import numpy as np
 import pytest
-from hypothesis import given
+from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from safety_filter import euclidean_clusters, fit_ellipse, fit_ellipses, group_points
-from safety_filter.fitting import DEFAULT_MIN_SEMI_AXIS, fit_ellipse_cvxpy
+from safety_filter import Ellipse, euclidean_clusters, fit_ellipse, fit_ellipses, group_points
+from safety_filter.fitting import (
+    DEFAULT_MIN_SEMI_AXIS,
+    MAX_ASPECT_RATIO,
+    MAX_EXTENT,
+    SMALLEST_MIN_SEMI_AXIS,
+    _fit_groups,
+    fit_ellipse_cvxpy,
+)
 
 TINY = 1e-6  # a floor that never binds on the clouds below: the pure minimum-volume ellipse
 
@@ -42,9 +49,13 @@ def random_clouds(seed, n):
 def assert_valid(e, points, r_min):
     q = e.shape
     assert np.all(np.isfinite(q)) and np.all(np.isfinite(e.center))
+    np.testing.assert_array_equal(q, q.T)
     eig = np.linalg.eigvalsh(q)
     assert eig[0] > 0.0
+    Ellipse(e.center, q)  # the validating constructor agrees: finite, positive definite
     assert eig[1] <= (1.0 + 1e-9) / r_min**2  # every semi-axis >= r_min
+    # minor >= major / cap (eigvalsh gets the small eigenvalue to eps * cap**2 relative)
+    assert eig[1] <= (1.0 + 1e-3) * MAX_ASPECT_RATIO**2 * eig[0]
     assert np.all(e.contains(points, tol=1e-9))
 
 
@@ -183,6 +194,136 @@ def test_property_finite_positive_definite_and_containing(points, r_min):
     assert_valid(e, points, r_min)
 
 
+def rotation(angle):
+    c, s = np.cos(angle), np.sin(angle)
+    return np.array([[c, -s], [s, c]])
+
+
+@settings(max_examples=150, deadline=None)
+@given(
+    n=st.integers(1, 500),
+    log_scale=st.floats(-6, 12),
+    log_aspect=st.floats(0, 8),
+    angle=st.floats(0, np.pi),
+    log_offset=st.floats(-1, 6),
+    kind=st.sampled_from(["gauss", "ellipse", "uniform", "grid"]),
+    r_min=st.sampled_from([SMALLEST_MIN_SEMI_AXIS, 1e-3, 0.5]),
+    seed=st.integers(0, 2**32 - 1),
+)
+def test_property_any_scale_and_aspect(n, log_scale, log_aspect, angle, log_offset, kind, r_min,
+                                       seed):
+    # scales 1e-6..1e12 m, aspect ratios up to 1e8, centres up to 1e6 sizes from the origin
+    rng = np.random.default_rng(seed)
+    if kind == "gauss":
+        u = rng.normal(size=(n, 2))
+    elif kind == "ellipse":  # every point a hull vertex: the core-set path from n = 65
+        t = rng.uniform(0, 2 * np.pi, n)
+        u = np.c_[np.cos(t), np.sin(t)]
+    elif kind == "uniform":
+        u = rng.uniform(-1, 1, (n, 2))
+    else:  # duplicates and collinear triples
+        u = rng.integers(-3, 4, (n, 2)).astype(float)
+    u[:, 1] /= 10.0**log_aspect
+    scale = 10.0**log_scale
+    offset = scale * 10.0**log_offset * rng.normal(size=2)
+    pts = scale * u @ rotation(angle).T + offset
+    e = fit_ellipse(pts, min_semi_axis=r_min)
+    assert_valid(e, pts, r_min)
+
+
+def test_scale_invariance_up_to_the_extent_limit():
+    rng = np.random.default_rng(8)
+    base = rng.normal(size=(40, 2)) @ np.array([[1.0, 0.3], [0.0, 0.2]])
+    ref = fit_ellipse(base, min_semi_axis=SMALLEST_MIN_SEMI_AXIS)
+    for scale in (1e-6, 1e3, 1e12, 1e40, 1e74):
+        e = fit_ellipse(base * scale, min_semi_axis=SMALLEST_MIN_SEMI_AXIS)
+        assert_valid(e, base * scale, SMALLEST_MIN_SEMI_AXIS)
+        np.testing.assert_allclose(e.center / scale, ref.center, rtol=1e-9, atol=1e-9)
+        np.testing.assert_allclose(e.shape * scale**2, ref.shape, rtol=1e-8)
+
+
+def test_huge_coordinates():
+    rng = np.random.default_rng(9)
+    base = rng.normal(size=(30, 2))
+    for pts in (1e20 + base * 1e6, -1e60 + base * 1e50, base * MAX_EXTENT / 4.0):
+        e = fit_ellipse(pts, min_semi_axis=0.5)
+        assert_valid(e, pts, 0.5)
+        assert np.isfinite(e.area)
+    far = fit_ellipse(np.full((3, 2), 1e300), min_semi_axis=0.5)  # one point, far away
+    np.testing.assert_allclose(far.center, [1e300, 1e300])
+    np.testing.assert_allclose(far.semi_axes, [0.5, 0.5])
+    # spanning more than MAX_EXTENT, det Q would underflow: an error, not NaN
+    for pts in (base * 1e154, 1e154 + base * 1e140, [[-1.7e308, 0.0], [1.7e308, 1.0]],
+                [[0.0, 0.0], [0.0, 3 * MAX_EXTENT]]):
+        with pytest.raises(ValueError, match="points span"):
+            fit_ellipse(pts)
+        with pytest.raises(ValueError, match="points span"):
+            fit_ellipses(np.concatenate([np.zeros((2, 2)), pts]), [0, 0] + [1] * len(pts))
+
+
+def test_extreme_aspect_ratio_is_capped():
+    # a 1e12 m long, 1e4 m wide cloud (aspect 1e8) at an angle: the minor axis is raised
+    t = np.linspace(0, 2 * np.pi, 50, endpoint=False)
+    pts = np.c_[1e12 * np.cos(t), 1e4 * np.sin(t)] @ rotation(0.7).T + [3e12, -1e11]
+    e = fit_ellipse(pts, min_semi_axis=0.5)
+    assert_valid(e, pts, 0.5)
+    a, b = e.semi_axes
+    assert a == pytest.approx(1e12, rel=1e-2)
+    assert a / b == pytest.approx(MAX_ASPECT_RATIO, rel=1e-2)
+    assert e.angle == pytest.approx(0.7, abs=1e-9)
+
+
+def test_thin_rotated_ellipses_contain_their_points_as_numpy_evaluates_them():
+    # cond(Q) up to MAX_ASPECT_RATIO**2 = 1e12: F(p) loses ~1e-4 to rounding, which the fit's
+    # margin must cover for numpy's einsum as well as for its own evaluation
+    rng = np.random.default_rng(12)
+    for _ in range(200):
+        n = int(rng.integers(3, 120))
+        t = rng.uniform(0, 2 * np.pi, n)
+        u = np.c_[np.cos(t), np.sin(t) / 10.0 ** rng.uniform(4, 8)]
+        scale = 10.0 ** rng.uniform(-3, 6)
+        pts = scale * u @ rotation(rng.uniform(0, np.pi)).T + scale * rng.normal(size=2)
+        e = fit_ellipse(pts, min_semi_axis=SMALLEST_MIN_SEMI_AXIS)
+        assert_valid(e, pts, SMALLEST_MIN_SEMI_AXIS)
+
+
+# ---------------------------------------------------------------------------- large hulls
+def test_large_hulls_on_an_ellipse_give_that_ellipse():
+    rng = np.random.default_rng(10)
+    for n in (65, 1000, 20_000):  # every point a hull vertex and on the optimal boundary
+        t = rng.uniform(0, 2 * np.pi, n)
+        pts = np.c_[3 * np.cos(t), np.sin(t)] @ rotation(0.4).T + [5.0, -2.0]
+        e = fit_ellipse(pts, min_semi_axis=TINY)
+        assert_valid(e, pts, TINY)
+        assert e.area == pytest.approx(3 * np.pi, rel=1e-8)
+        np.testing.assert_allclose(e.center, [5.0, -2.0], atol=1e-8)
+        np.testing.assert_allclose(e.semi_axes, [3.0, 1.0], rtol=1e-8)
+
+
+@pytest.mark.parametrize("frac", [0.3, 0.55, 0.8])
+def test_large_hull_arcs_match_cvxpy(frac):
+    # 120 hull vertices whose optimal support is a few of them: the core set must grow
+    t = np.linspace(0, 2 * np.pi * frac, 120)
+    rng = np.random.default_rng(11)
+    pts = np.c_[3 * np.cos(t), np.sin(t)] * (1 + 1e-3 * rng.uniform(size=(120, 1)))
+    e = fit_ellipse(pts, min_semi_axis=TINY)
+    assert_valid(e, pts, TINY)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        ref = fit_ellipse_cvxpy(pts, solver="clarabel")
+    assert e.area == pytest.approx(ref.area, rel=1e-6)
+    np.testing.assert_allclose(e.center, ref.center, atol=1e-4 * np.sqrt(ref.area))
+
+
+def test_iteration_cap_on_a_large_hull_still_contains():
+    t = np.linspace(0, 2 * np.pi * 0.6, 3000)
+    pts = np.c_[3 * np.cos(t), np.sin(t)]
+    e = fit_ellipse(pts, min_semi_axis=TINY, max_iter=1)
+    assert_valid(e, pts, TINY)
+    iters = _fit_groups(pts, np.array([0, 3000]), TINY, 1e-9, 2000)[2]
+    assert 0 < iters[0] < 2000
+
+
 # ---------------------------------------------------------------------------- bad input
 @pytest.mark.parametrize(
     "points",
@@ -193,10 +334,17 @@ def test_bad_points_raise(points):
         fit_ellipse(points)
 
 
-@pytest.mark.parametrize("r_min", [0.0, -1.0, np.nan, np.inf])
+@pytest.mark.parametrize("r_min", [0.0, -1.0, np.nan, np.inf, 1e-300, 1e-10, 1e200])
 def test_bad_min_semi_axis_raises(r_min):
     with pytest.raises(ValueError, match="min_semi_axis"):
         fit_ellipse([[0.0, 0.0]], min_semi_axis=r_min)
+    with pytest.raises(ValueError, match="min_semi_axis"):
+        fit_ellipses([[0.0, 0.0]], [0], min_semi_axis=r_min)
+
+
+def test_smallest_floor_is_accepted():
+    e = fit_ellipse([[0.0, 0.0]], min_semi_axis=SMALLEST_MIN_SEMI_AXIS)
+    np.testing.assert_allclose(e.semi_axes, [SMALLEST_MIN_SEMI_AXIS] * 2)
 
 
 # ---------------------------------------------------------------------------- batched and grouping
