@@ -39,11 +39,13 @@ _EXPORTS = {
     "CPVolumeCBFFilter": "safety_filter.filter",
     "FilterResult": "safety_filter.filter",
     "CPVolumeCBFWrapper": "safety_filter.wrapper",
+    "CPVolumeCBFVectorWrapper": "safety_filter.vector_wrapper",
 }
 
 __all__ = [
     "FILTER_PRESETS",
     "CPVolumeCBFFilter",
+    "CPVolumeCBFVectorWrapper",
     "CPVolumeCBFWrapper",
     "Calibration",
     "DeadlockMonitor",
@@ -88,6 +90,7 @@ if TYPE_CHECKING:  # pragma: no cover
     from safety_filter.geometry import Ellipse, robot_ellipse
     from safety_filter.qp import FilterQP
     from safety_filter.scaling import ScalingResult, collision_cbf, min_scaling
+    from safety_filter.vector_wrapper import CPVolumeCBFVectorWrapper
     from safety_filter.volume import (
         InscribedEllipsoid,
         max_inscribed_ellipsoid,

@@ -51,7 +51,24 @@ from safety_filter.config import FilterConfig, load_filter_config
 from safety_filter.deadlock import INTERVENTION_TOL
 from safety_filter.geometry import Ellipse, FloatArray, floor_semi_axes, stack_ellipses
 from safety_filter.qp import QP_INFEASIBLE, QP_OPTIMAL, FilterQP
-from safety_filter.scaling import CollisionCBFBatch, collision_cbf
+from safety_filter.scaling import SCALING_CENTER_INSIDE, CollisionCBFBatch, collision_cbf
+from safety_filter.stack_kernel import (
+    K_BRAKE,
+    K_OPTIMAL,
+    K_RELAXED,
+    K_ROBUST_DROPPED,
+    K_SOLVER_FAILURE,
+    K_VOLUME_FAILURE,
+    N_OUT,
+    O_SLACK,
+    O_VG0,
+    O_VG2,
+    O_VIOL,
+    O_VOLUME,
+    scaling_kernel_batch,
+    stack_kernel,
+    stack_kernel_batch,
+)
 from safety_filter.volume_cbf import input_matrix, volume_cbf
 
 STATUS_OPTIMAL = "optimal"
@@ -75,6 +92,12 @@ STATUSES = (
 )
 #: Statuses at which the QP was solved as posed (no fallback).
 SOLVED_AS_POSED = (STATUS_OPTIMAL, STATUS_ESCAPE)
+
+_KERNEL_STATUS = {
+    K_OPTIMAL: STATUS_OPTIMAL, K_ROBUST_DROPPED: STATUS_ROBUST_DROPPED, K_RELAXED: STATUS_RELAXED,
+    K_BRAKE: STATUS_BRAKE, K_VOLUME_FAILURE: STATUS_VOLUME_FAILURE,
+    K_SOLVER_FAILURE: STATUS_SOLVER_FAILURE,
+}
 
 #: Smallest obstacle semi-axis (m) the CBFs see, after inflation; smaller ones are raised to it.
 OBSTACLE_AXIS_FLOOR = 1e-3
@@ -319,6 +342,11 @@ class CPVolumeCBFFilter:
         w = np.diag(cfg.qp_weight) if weight is None else np.asarray(weight, dtype=float)
         self._socp_backend, self._sdp_backend, qp_backend = get_backend(cfg.backend)
         self.qp = FilterQP(self.u_low, self.u_high, w, backend=qp_backend)
+        # The native backend runs rows, SDP, QP and fallbacks in one compiled call
+        # (safety_filter.stack_kernel); the reference backends keep the step-by-step Python path.
+        self._compiled = qp_backend == "exact" and self._sdp_backend == "native"
+        self._params = np.array([cfg.gamma_0, cfg.kappa_obstacle, cfg.kappa_volume,
+                                 cfg.volume_0, self.jitter_margin, self.dt])
         self._fusion = None
         if cfg.ray_window > 0 or cfg.fusion_scans > 0:
             from safety_filter.denoise import ScanFusion
@@ -332,6 +360,8 @@ class CPVolumeCBFFilter:
         self._v_abs = float(max(abs(self.u_low[0]), abs(self.u_high[0])))
         self._cyclic: dict[int, bool] = {}
         self._monitor = None
+        #: Per-robot (fusion, monitor) of filter_batch / filter_point_cloud_batch.
+        self._trajectories: list[tuple[Any, Any]] = []
         if cfg.deadlock == "circulation":
             from safety_filter.deadlock import DeadlockMonitor
 
@@ -359,12 +389,28 @@ class CPVolumeCBFFilter:
         """Deadlocks detected since the last :meth:`reset` (0 without deadlock handling)."""
         return 0 if self._monitor is None else self._monitor.activations
 
-    def reset(self) -> None:
-        """Start a new trajectory: forget fused scans and the deadlock monitor's history."""
-        if self._fusion is not None:
-            self._fusion.reset()
-        if self._monitor is not None:
-            self._monitor.reset()
+    def reset(self, index: int | None = None) -> None:
+        """Start a new trajectory: forget fused scans and the deadlock monitor's history.
+
+        Args:
+            index: only robot ``index`` of the batch API (a vector env's sub-env that reset);
+                None: every trajectory, the single one and the batch's.
+        """
+        if index is not None:
+            if not 0 <= index < len(self._trajectories):
+                raise ValueError(f"index must be in [0, {len(self._trajectories)}), got {index}")
+            parts = self._trajectories[index]
+        else:
+            parts = (self._fusion, self._monitor,
+                     *(p for pair in self._trajectories for p in pair))
+        for part in parts:
+            if part is not None:
+                part.reset()
+
+    def batch_deadlock_activations(self) -> NDArray[np.int64]:
+        """Deadlocks per robot of the batch API since its last reset (zeros without handling)."""
+        return np.array([0 if m is None else m.activations for _, m in self._trajectories],
+                        dtype=np.int64)
 
     def obstacle_deltas(self, state: FloatArray, centers: FloatArray,
                         counts: NDArray[np.int64] | None) -> FloatArray:
@@ -376,13 +422,22 @@ class CPVolumeCBFFilter:
             counts: (N,) hits behind each fit, or None when unknown (obstacles given directly:
                 the largest factor over the hit bins of the distance bin, a conservative choice).
         """
+        return self._deltas(np.asarray(state)[:2], centers, counts)
+
+    def _deltas(self, positions: FloatArray, centers: FloatArray,
+                counts: NDArray[np.int64] | None) -> FloatArray:
+        """:meth:`obstacle_deltas` with one robot position per obstacle (or one for all).
+
+        ``counts`` entries below 1 mean "unknown" (as ``counts=None`` for those obstacles).
+        """
         n = centers.shape[0]
         if not self.inflate:
             return np.ones(n)
         cal = self.calibration
         if self.config.calibration_mode != "mondrian" or cal is None or n == 0:
             return np.full(n, self.delta)
-        dist = np.hypot(centers[:, 0] - state[0], centers[:, 1] - state[1])
+        rel = centers - positions
+        dist = np.hypot(rel[:, 0], rel[:, 1])
         # The calibration's group lookup (GroupSpec.index), with its tables cached: it runs for
         # every obstacle at every step.
         d_bin = np.searchsorted(self._distance_edges, dist, side="right") - 1
@@ -390,7 +445,11 @@ class CPVolumeCBFFilter:
         if counts is None:
             return table[d_bin].max(axis=1)
         h_bin = np.searchsorted(self._hit_edges, np.maximum(counts, 1), side="right") - 1
-        return table[d_bin, h_bin]
+        out = table[d_bin, h_bin]
+        unknown = counts < 1
+        if unknown.any():
+            out[unknown] = table[d_bin[unknown]].max(axis=1)
+        return out
 
     # ------------------------------------------------------------------ entry points
     def filter(
@@ -430,14 +489,18 @@ class CPVolumeCBFFilter:
 
         Returns the points (same rows) and labels the fit uses; rows labelled ``-1`` stay.
         """
+        return self._perceive(state, points, labels, self._fusion)
+
+    def _perceive(self, state: FloatArray, points: FloatArray, labels: NDArray[np.int64],
+                  fusion: Any) -> tuple[FloatArray, NDArray[np.int64]]:
         if points.shape[0] == 0:
             return points, labels
-        if self._fusion is not None:
+        if fusion is not None:
             # The ray layout of a sensor does not change: whether it wraps round is read once.
             cyclic = self._cyclic.get(points.shape[0])
             if cyclic is None:
                 cyclic = self._cyclic[points.shape[0]] = _rays_cyclic(points, state[:2])
-            points = self._fusion.update(points, labels, state[:2], cyclic)
+            points = fusion.update(points, labels, state[:2], cyclic)
         depth = self.config.fit_depth
         if depth > 0.0:
             # An obstacle has depth behind the face the lidar sees: points behind its outermost
@@ -540,11 +603,7 @@ class CPVolumeCBFFilter:
             u: FloatArray, status: str, slack: float = 0.0, violation: float = 0.0
         ) -> FilterResult:
             u = np.clip(u, self.u_low, self.u_high)  # solver tolerance only; the box is a QP row
-            if self._monitor is not None:
-                changed = float(np.max(np.abs(u - u_agent))) > INTERVENTION_TOL
-                self._monitor.update(state, changed or status not in SOLVED_AS_POSED)
-            if escaping and status == STATUS_OPTIMAL:
-                status = STATUS_ESCAPE
+            status = _after_step(self._monitor, state, u, u_agent, status, escaping)
             self.timings["total"] += time.perf_counter() - start
             self.calls += 1
             return FilterResult(
@@ -556,6 +615,27 @@ class CPVolumeCBFFilter:
             return result(np.zeros(2), STATUS_OVERLAP)
         if not np.isfinite(h).all():  # a CVXPY reference SOCP failed (the native one cannot)
             return result(np.zeros(2), STATUS_SOLVER_FAILURE)
+        walls = None
+        if self.workspace is not None:
+            # Keep-in rows for the workspace walls (exact, so never jitter-robust). A wall row
+            # that no input of the box can violate (|a| <= v_max < b) changes nothing: skipped.
+            walls = _workspace_cbf(state, self.workspace, max(self.robot_semi_axes),
+                                   self.gamma_0, self._v_abs / self.kappa_obstacle)
+        if self._compiled:
+            rows_cbf = cbf if walls is None else _concat_cbf(cbf, walls)
+            out = np.empty(N_OUT)
+            lgh_all = np.empty((rows_cbf.gamma.shape[0], 2))
+            code = stack_kernel(
+                float(state[2]), rows_cbf.gamma, rows_cbf.grad, rows_cbf.hess, h.shape[0],
+                u_ref, self.u_low, self.u_high, self.qp.g_inv, self._params,
+                self.use_volume_cbf, self.config.robust_rows, self.fallback == "brake", out,
+                lgh_all,
+            )
+            volume, volume_grad = float(out[O_VOLUME]), out[O_VG0:O_VG2 + 1].copy()
+            lgh = lgh_all[: h.shape[0]]  # the kernel's (the same as the batch path's, bit for bit)
+            self.timings["sdp"] += time.perf_counter() - t1  # rows + SDP + QP, one call
+            return result(out[:2].copy(), _KERNEL_STATUS[code], float(out[O_SLACK]),
+                          float(out[O_VIOL]))
         a_obs, b_obs = -lgh, self.kappa_obstacle * h  # the CBF rows, L_f h_i = 0
         gains = None
         if self.config.robust_rows:
@@ -566,12 +646,6 @@ class CPVolumeCBFFilter:
             b_obs = np.where(use, b_robust, b_obs)
             gains = np.where(use, 1.0 / self.dt, self.kappa_obstacle)
         rows_cbf = cbf
-        walls = None
-        if self.workspace is not None:
-            # Keep-in rows for the workspace walls (exact, so never jitter-robust). A wall row
-            # that no input of the box can violate (|a| <= v_max < b) changes nothing: skipped.
-            walls = _workspace_cbf(state, self.workspace, max(self.robot_semi_axes),
-                                   self.gamma_0, self._v_abs / self.kappa_obstacle)
         if walls is not None:
             rows_cbf = _concat_cbf(cbf, walls)
             a_w = -(walls.grad @ input_matrix(float(state[2])))
@@ -628,6 +702,227 @@ class CPVolumeCBFFilter:
         self.timings["qp"] += time.perf_counter() - t2
         return result(sol.u, status, sol.slack, sol.violation)
 
+    # ------------------------------------------------------------------ batches
+    def filter_batch(
+        self,
+        states: ArrayLike,
+        obstacles: Sequence[Sequence[Ellipse] | tuple[ArrayLike, ArrayLike]],
+        u_refs: ArrayLike,
+    ) -> list[FilterResult]:
+        """:meth:`filter` for B robots at once: one compiled call per stage for all of them.
+
+        Each robot ``e`` is its own trajectory (its own deadlock monitor; :meth:`reset` starts
+        all of them again); results equal B separate filters' (tested).
+
+        Args:
+            states: (B, 3) robot states.
+            obstacles: B obstacle sets, each as :meth:`filter` takes them.
+            u_refs: (B, 2) reference inputs.
+        """
+        states, u_refs = self._check_batch(states, u_refs, len(obstacles), "obstacles")
+        start = time.perf_counter()
+        centers, fitted = [], []
+        for obs in obstacles:
+            if isinstance(obs, tuple) and len(obs) == 2 and not isinstance(obs[0], Ellipse):
+                c, q = _check_obstacle_arrays(obs[0], obs[1])
+            else:
+                c, q = stack_ellipses(list(obs))
+            centers.append(c)
+            fitted.append(q)
+        labels = [np.full(c.shape[0], -1, dtype=np.int64) for c in centers]
+        return self._filter_batch(states, centers, fitted, u_refs, labels,
+                                  [None] * len(centers), start)
+
+    def filter_point_cloud_batch(
+        self,
+        states: ArrayLike,
+        points: Sequence[ArrayLike],
+        labels: Sequence[ArrayLike],
+        u_refs: ArrayLike,
+    ) -> list[FilterResult]:
+        """:meth:`filter_point_cloud` for B robots (labelled scans, one per robot), batched.
+
+        The perception (ray filter, scan fusion, fits) runs per robot with each robot's own
+        fused scans; the SOCPs, SDPs and QPs of all robots run in one compiled call each.
+        """
+        from safety_filter.fitting import fit_ellipses
+
+        states, u_refs = self._check_batch(states, u_refs, len(points), "points")
+        if len(labels) != len(points):
+            raise ValueError(f"labels must hold one array per robot ({len(points)}), "
+                             f"got {len(labels)}")
+        start = time.perf_counter()
+        trajectories = self._batch_trajectories(len(points))
+        centers, fitted, fit_labels, counts = [], [], [], []
+        for e, (pts, lab) in enumerate(zip(points, labels, strict=True)):
+            pts = np.asarray(pts, dtype=np.float64).reshape(-1, 2)
+            lab = np.asarray(lab)
+            if lab.shape != (pts.shape[0],):
+                raise ValueError(f"labels[{e}] must have shape ({pts.shape[0]},), got {lab.shape}")
+            pts, lab = self._perceive(states[e], pts, lab.astype(np.int64, copy=False),
+                                      trajectories[e][0])
+            keep = lab >= 0
+            fits = fit_ellipses(pts[keep], lab[keep], min_semi_axis=self.min_semi_axis)
+            centers.append(fits.centers)
+            fitted.append(fits.shapes)
+            fit_labels.append(fits.labels)
+            counts.append(fits.counts)
+        self.timings["fit"] += time.perf_counter() - start
+        return self._filter_batch(states, centers, fitted, u_refs, fit_labels, counts, start)
+
+    def _check_batch(self, states: ArrayLike, u_refs: ArrayLike, count: int, name: str
+                     ) -> tuple[FloatArray, FloatArray]:
+        x = np.asarray(states, dtype=np.float64)
+        u = np.asarray(u_refs, dtype=np.float64)
+        if x.ndim != 2 or x.shape[1] != 3:
+            raise ValueError(f"states must have shape (B, 3), got {x.shape}")
+        if u.shape != (x.shape[0], 2):
+            raise ValueError(f"u_refs must have shape ({x.shape[0]}, 2), got {u.shape}")
+        if count != x.shape[0]:
+            raise ValueError(f"{name} must hold one entry per state ({x.shape[0]}), got {count}")
+        for e in range(x.shape[0]):
+            _check_state(x[e])
+        if not np.isfinite(u).all():
+            raise ValueError("u_refs must be finite")
+        return np.ascontiguousarray(x), u
+
+    def _batch_trajectories(self, count: int) -> list[tuple[Any, Any]]:
+        """Per-robot (scan fusion, deadlock monitor) of the batch API, made on first use."""
+        if len(self._trajectories) != count:
+            from copy import deepcopy
+
+            fresh = (self._fusion, self._monitor)
+            for part in fresh:
+                if part is not None:
+                    part.reset()
+            self._trajectories = [deepcopy(fresh) for _ in range(count)]
+        return self._trajectories
+
+    def _filter_batch(
+        self,
+        states: FloatArray,
+        centers: list[FloatArray],
+        fitted: list[FloatArray],
+        u_refs: FloatArray,
+        labels: list[NDArray[np.int64]],
+        counts: list[NDArray[np.int64] | None],
+        start: float,
+    ) -> list[FilterResult]:
+        n_env = states.shape[0]
+        trajectories = self._batch_trajectories(n_env)
+        if not self._compiled:  # the reference backends: one robot at a time
+            out = []
+            own = self._monitor
+            try:
+                for e in range(n_env):
+                    self._monitor = trajectories[e][1]
+                    out.append(self._filter(states[e], centers[e], fitted[e], u_refs[e], start,
+                                            labels[e], counts[e]))
+            finally:
+                self._monitor = own
+            return out
+        u_agent = np.clip(u_refs, self.u_low, self.u_high)
+        sizes = np.array([c.shape[0] for c in centers], dtype=np.int64)
+        offsets = np.zeros(n_env + 1, dtype=np.int64)
+        np.cumsum(sizes, out=offsets[1:])
+        total = int(offsets[-1])
+        env_of = np.repeat(np.arange(n_env), sizes)  # the robot of each obstacle
+        all_centers = np.concatenate(centers) if total else np.zeros((0, 2))
+        all_fitted = np.concatenate(fitted) if total else np.zeros((0, 2, 2))
+        if all(c is None for c in counts):
+            all_counts = None
+        else:  # 0: unknown (obstacles given directly), as counts=None in filter()
+            all_counts = np.concatenate([np.zeros(k, dtype=np.int64) if c is None else c
+                                         for c, k in zip(counts, sizes, strict=True)])
+        all_deltas = self._deltas(states[env_of, :2], all_centers, all_counts)
+        shapes = floor_semi_axes(all_fitted / all_deltas[:, None, None], OBSTACLE_AXIS_FLOOR)
+        gamma, point, lam = np.empty(total), np.empty((total, 2)), np.empty(total)
+        grad, hess = np.zeros((total, 3)), np.zeros((total, 3, 3))
+        code = np.empty(total, dtype=np.int64)
+        t0 = time.perf_counter()
+        a_ax, b_ax = self.robot_semi_axes
+        scaling_kernel_batch(np.ascontiguousarray(all_centers), np.ascontiguousarray(shapes),
+                             states, offsets, float(a_ax), float(b_ax), gamma, point, lam, grad,
+                             hess, code)
+        t1 = time.perf_counter()
+        self.timings["socp"] += t1 - t0
+        inside = code == SCALING_CENTER_INSIDE
+        h_all = gamma - self.gamma_0
+        run = np.ones(n_env, dtype=bool)
+        run[env_of[inside]] = False  # an overlap brakes without a solve, as in filter()
+        # The deadlock monitors may replace a robot's reference (per robot, in Python).
+        u_eff = u_agent.copy()
+        escaping = np.zeros(n_env, dtype=bool)
+        for e, (_, monitor) in enumerate(trajectories):
+            if monitor is not None and run[e]:
+                sl = slice(offsets[e], offsets[e + 1])
+                circ = monitor.reference(states[e], grad[sl, :2], h_all[sl], centers[e],
+                                         self.u_low, self.u_high)
+                if circ is not None:
+                    u_eff[e], escaping[e] = circ, True
+        # Rows per robot: its obstacles, then its wall rows (as _workspace_cbf, for all robots).
+        near = np.zeros((n_env, 4), dtype=bool)
+        h_wall = np.zeros((n_env, 4))
+        if self.workspace is not None:
+            b = self.workspace
+            px, py = states[:, 0], states[:, 1]
+            h_wall = np.stack([px - b[0], py - b[1], b[2] - px, b[3] - py], axis=1) - max(
+                self.robot_semi_axes)
+            near = h_wall <= self._v_abs / self.kappa_obstacle
+        rows_per = sizes + near.sum(axis=1)
+        row_off = np.zeros(n_env + 1, dtype=np.int64)
+        np.cumsum(rows_per, out=row_off[1:])
+        n_rows = int(row_off[-1])
+        r_gamma = np.empty(n_rows)
+        r_grad = np.empty((n_rows, 3))
+        r_hess = np.zeros((n_rows, 3, 3))
+        dest = row_off[env_of] + (np.arange(total) - offsets[env_of])
+        r_gamma[dest], r_grad[dest], r_hess[dest] = gamma, grad, hess
+        if near.any():
+            e_w, j_w = np.nonzero(near)
+            rank = np.cumsum(near, axis=1)[e_w, j_w] - 1
+            dest_w = row_off[e_w] + sizes[e_w] + rank
+            r_gamma[dest_w] = h_wall[e_w, j_w] + self.gamma_0
+            r_grad[dest_w] = _WALL_NORMALS[j_w]
+        outs = np.zeros((n_env, N_OUT))
+        codes = np.full(n_env, -1, dtype=np.int64)
+        lgh_rows = np.empty((n_rows, 2))
+        stack_kernel_batch(states[:, 2].copy(), r_gamma, r_grad, r_hess, row_off, sizes, run,
+                           u_eff, self.u_low, self.u_high, self.qp.g_inv, self._params,
+                           self.use_volume_cbf, self.config.robust_rows,
+                           self.fallback == "brake", outs, codes, lgh_rows)
+        now = time.perf_counter()
+        self.timings["sdp"] += now - t1
+        u_all = np.clip(outs[:, :2], self.u_low, self.u_high)
+        u_all[~run] = 0.0  # an overlap: brake, no solve (as filter())
+        changed = np.abs(u_all - u_agent).max(axis=1) > INTERVENTION_TOL
+        results = []
+        for e in range(n_env):
+            sl = slice(offsets[e], offsets[e + 1])
+            n = int(sizes[e])
+            u = u_all[e]
+            if run[e]:
+                status = _KERNEL_STATUS[int(codes[e])]
+                lgh = lgh_rows[row_off[e] : row_off[e] + n]
+            else:
+                status = STATUS_OVERLAP
+                lgh = grad[sl] @ input_matrix(float(states[e, 2]))
+            monitor = trajectories[e][1]
+            if monitor is not None:
+                monitor.update(states[e], bool(changed[e]) or status not in SOLVED_AS_POSED)
+            if escaping[e] and status == STATUS_OPTIMAL:
+                status = STATUS_ESCAPE
+            results.append(FilterResult(
+                u, status, h_all[sl], gamma[sl], float(outs[e, O_VOLUME]),
+                outs[e, O_VG0:O_VG2 + 1].copy(), float(outs[e, O_SLACK]),
+                float(outs[e, O_VIOL]), centers[e], shapes[sl], all_deltas[sl], fitted[e],
+                labels[e], np.zeros(n, dtype=np.int64) if counts[e] is None else counts[e],
+                u_eff[e], lgh,
+            ))
+        self.timings["total"] += time.perf_counter() - start
+        self.calls += n_env
+        return results
+
     def set_workspace(self, bounds: ArrayLike | None) -> None:
         """The rectangle ``(x_min, y_min, x_max, y_max)`` the robot must stay in (or None).
 
@@ -646,6 +941,17 @@ class CPVolumeCBFFilter:
         for key in self.timings:
             self.timings[key] = 0.0
         self.calls = 0
+
+
+def _after_step(monitor: Any, state: FloatArray, u: FloatArray, u_agent: FloatArray,
+                status: str, escaping: bool) -> str:
+    """Feed the deadlock monitor the step's outcome; name an escape step."""
+    if monitor is not None:
+        changed = float(np.max(np.abs(u - u_agent))) > INTERVENTION_TOL
+        monitor.update(state, changed or status not in SOLVED_AS_POSED)
+    if escaping and status == STATUS_OPTIMAL:
+        return STATUS_ESCAPE
+    return status
 
 
 _WALL_NORMALS = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])

@@ -112,11 +112,11 @@ class FilterQP:
         self._cvxpy: dict[int, tuple] = {}
         if backend == "osqp":
             self._setup_osqp(max_rows)
-        # The exact solver's G^{-1} for z = (u, eps, s): block-diagonal (2M, 2, 2 rho).
-        self._g_inv = np.zeros((4, 4))
-        self._g_inv[:2, :2] = np.linalg.inv(2.0 * self.weight)
-        self._g_inv[2, 2] = 0.5
-        self._g_inv[3, 3] = 0.5 / RELAXATION_WEIGHT
+        #: The exact solver's G^{-1} for z = (u, eps, s): block-diagonal (2M, 2, 2 rho).
+        self.g_inv = np.zeros((4, 4))
+        self.g_inv[:2, :2] = np.linalg.inv(2.0 * self.weight)
+        self.g_inv[2, 2] = 0.5
+        self.g_inv[3, 3] = 0.5 / RELAXATION_WEIGHT
 
     # ------------------------------------------------------------------ exact
     def _solve_exact(
@@ -133,7 +133,7 @@ class FilterQP:
         out = np.empty(9)
         row_lam = np.empty(b_obs.shape[0])
         status = filter_qp_kernel(
-            self.u_low, self.u_high, self._g_inv, u_ref, np.ascontiguousarray(a_obs), b_obs,
+            self.u_low, self.u_high, self.g_inv, u_ref, np.ascontiguousarray(a_obs), b_obs,
             np.asarray(volume_row[0], dtype=float) if has_vol else _NO_ROW,
             float(volume_row[1]) if has_vol else 0.0, has_vol, relaxed, out, row_lam,
         )

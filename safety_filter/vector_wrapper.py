@@ -1,0 +1,151 @@
+"""``CPVolumeCBFVectorWrapper``: the safety filter for a whole ``gym.vector.VectorEnv`` at once.
+
+Every sub-env's action goes through one :meth:`CPVolumeCBFFilter.filter_point_cloud_batch` call
+(its SOCPs, SDPs and QPs in one compiled call each), with the same answers as one
+:class:`~safety_filter.wrapper.CPVolumeCBFWrapper` per sub-env (tested). Use it on the vector env::
+
+    envs = CPVolumeCBFVectorWrapper(gym.make_vec("RiskNav-v0", num_envs=16))
+
+The sub-envs must speak the RiskNav protocol (``robot_state``, ``point_cloud``,
+``point_labels`` in ``info``; ``control_limits`` and ``robot_semi_axes`` attributes). Each
+sub-env's filter trajectory (fused scans, deadlock monitor) restarts when that sub-env resets, in
+either of Gymnasium's autoreset modes (``NextStep``: on the step that resets it; ``SameStep``: on
+the step that ended it).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from safety_filter.filter import _UNSET, CPVolumeCBFFilter, FilterResult
+from safety_filter.wrapper import _INFO_KEYS
+
+
+def _same_for_all(env: gym.vector.VectorEnv, name: str) -> Any:
+    values = env.get_attr(name)
+    first = values[0]
+    for v in values[1:]:
+        if not np.array_equal(np.asarray(v, dtype=float), np.asarray(first, dtype=float)):
+            raise ValueError(f"every sub-env must have the same {name}; got {list(values)}")
+    return first
+
+
+class CPVolumeCBFVectorWrapper(gym.vector.VectorWrapper):
+    """Safety filter around a vector env whose sub-envs have the RiskNav sensing protocol.
+
+    Args:
+        env: a ``gym.vector.VectorEnv`` (e.g. from ``gym.make_vec``), autoreset ``NextStep``
+            (Gymnasium's default) or ``SameStep``.
+        config: filter preset name, YAML path, mapping or ``FilterConfig`` (default
+            ``"recommended"``), as :class:`~safety_filter.wrapper.CPVolumeCBFWrapper`.
+        calibration: calibration override.
+        **overrides: filter settings, as :class:`~safety_filter.wrapper.CPVolumeCBFWrapper`.
+
+    ``info["safety_filter"]`` holds one entry per sub-env: ``agent_action``, ``applied_action``
+    (num_envs, 2), ``status`` (strings), ``h_min``, ``volume``, ``num_obstacles``, ``slack``,
+    ``deadlock_activations``; ``info["_safety_filter"]`` is its all-true mask.
+    """
+
+    def __init__(self, env: gym.vector.VectorEnv, config: Any = None,
+                 calibration: Any = _UNSET, **overrides: Any) -> None:
+        super().__init__(env)
+        mode = env.metadata.get("autoreset_mode", gym.vector.AutoresetMode.NEXT_STEP)
+        mode = gym.vector.AutoresetMode(mode)
+        if mode == gym.vector.AutoresetMode.DISABLED:
+            raise ValueError("CPVolumeCBFVectorWrapper needs autoreset NextStep or SameStep")
+        self.autoreset_mode = mode
+        shape = env.single_action_space.shape
+        if not isinstance(env.single_action_space, gym.spaces.Box) or shape != (2,):
+            raise TypeError(f"CPVolumeCBFVectorWrapper needs a Box action space of shape (2,) "
+                            f"per sub-env, got {env.single_action_space}")
+        try:
+            self.limits = np.asarray(_same_for_all(env, "control_limits"), dtype=np.float64)
+            semi_axes = tuple(float(a) for a in _same_for_all(env, "robot_semi_axes"))
+        except AttributeError as exc:
+            raise TypeError(f"CPVolumeCBFVectorWrapper needs sub-envs with control_limits and "
+                            f"robot_semi_axes (the RiskNav protocol): {exc}") from None
+        overrides.setdefault("robot_semi_axes", semi_axes)
+        overrides.setdefault("input_low", -self.limits)
+        overrides.setdefault("input_high", self.limits)
+        env_config = env.get_attr("config")[0] if _has_attr(env, "config") else None
+        if env_config is not None and hasattr(env_config, "dt"):
+            overrides.setdefault("dt", float(env_config.dt))
+        if calibration is not _UNSET:
+            overrides["calibration"] = calibration
+        self.safety_filter = CPVolumeCBFFilter(config=config, **overrides)
+        if env_config is not None and hasattr(env_config, "arena_width"):
+            self.safety_filter.set_workspace(
+                (0.0, 0.0, float(env_config.arena_width), float(env_config.arena_height)))
+        self._info: dict[str, Any] | None = None
+        self._resets_next = np.zeros(self.num_envs, dtype=bool)
+        self.last_results: list[FilterResult] | None = None
+
+    def reset(self, *, seed: int | list[int] | None = None,
+              options: dict[str, Any] | None = None) -> tuple[Any, dict[str, Any]]:
+        """Reset every sub-env and every filter trajectory."""
+        obs, info = self.env.reset(seed=seed, options=options)
+        _check_vector_info(info)
+        self.safety_filter.reset()
+        self._info = info
+        self._resets_next[:] = False
+        self.last_results = None
+        return obs, info
+
+    def step(self, actions: Any) -> tuple[Any, Any, Any, Any, dict[str, Any]]:
+        """Filter every sub-env's normalised action in one batch, step with the safe ones."""
+        if self._info is None:
+            raise gym.error.ResetNeeded("call reset() before step()")
+        agent = np.asarray(actions, dtype=np.float64)
+        if agent.shape != (self.num_envs, 2):
+            raise ValueError(f"actions must have shape ({self.num_envs}, 2), got {agent.shape}")
+        if not np.isfinite(agent).all():
+            raise ValueError("actions must be finite")
+        info = self._info
+        u_refs = np.clip(agent, -1.0, 1.0) * self.limits
+        results = self.safety_filter.filter_point_cloud_batch(
+            info["robot_state"], list(info["point_cloud"]), list(info["point_labels"]), u_refs)
+        applied = np.clip(np.array([r.u for r in results]) / self.limits, -1.0, 1.0).astype(
+            np.float32)
+        obs, reward, terminated, truncated, info = self.env.step(applied)
+        _check_vector_info(info)
+        done = np.logical_or(terminated, truncated)
+        if self.autoreset_mode == gym.vector.AutoresetMode.NEXT_STEP:
+            restarted, self._resets_next = self._resets_next, done.copy()
+        else:  # SameStep: the info of a finished sub-env is already its next episode's
+            restarted = done
+        for e in np.flatnonzero(restarted):
+            self.safety_filter.reset(int(e))
+        info = dict(info)
+        info["safety_filter"] = {
+            "agent_action": agent.astype(np.float32),
+            "applied_action": applied,
+            "status": np.array([r.status for r in results], dtype=object),
+            "fallback": np.array([r.fallback for r in results]),
+            "h_min": np.array([r.h_min for r in results]),
+            "volume": np.array([r.volume for r in results]),
+            "num_obstacles": np.array([r.h.shape[0] for r in results]),
+            "slack": np.array([r.slack for r in results]),
+            "deadlock_activations": self.safety_filter.batch_deadlock_activations(),
+        }
+        info["_safety_filter"] = np.ones(self.num_envs, dtype=bool)
+        self._info = info
+        self.last_results = results
+        return obs, reward, terminated, truncated, info
+
+
+def _has_attr(env: gym.vector.VectorEnv, name: str) -> bool:
+    try:
+        env.get_attr(name)
+    except AttributeError:
+        return False
+    return True
+
+
+def _check_vector_info(info: dict[str, Any]) -> None:
+    missing = [key for key in _INFO_KEYS if key not in info]
+    if missing:
+        raise TypeError(f"CPVolumeCBFVectorWrapper needs info keys {list(_INFO_KEYS)} from every "
+                        f"sub-env's reset() and step(); missing {missing}")
