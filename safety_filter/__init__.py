@@ -15,7 +15,7 @@ _EXPORTS = {
     "robot_ellipse": "safety_filter.geometry",
     "min_scaling": "safety_filter.scaling",
     "collision_cbf": "safety_filter.scaling",
-    "ScalingResult": "safety_filter.scaling",
+    "ScalingResult": "safety_filter.results",
     "fit_ellipse": "safety_filter.fitting",
     "fit_ellipses": "safety_filter.fitting",
     "group_points": "safety_filter.clustering",
@@ -24,7 +24,7 @@ _EXPORTS = {
     "Calibration": "safety_filter.conformal",
     "load_calibration": "safety_filter.conformal",
     "max_inscribed_ellipsoid": "safety_filter.volume",
-    "InscribedEllipsoid": "safety_filter.volume",
+    "InscribedEllipsoid": "safety_filter.results",
     "volume_sensitivities": "safety_filter.volume",
     "volume_cbf": "safety_filter.volume_cbf",
     "FilterQP": "safety_filter.qp",
@@ -37,7 +37,7 @@ _EXPORTS = {
     "DeadlockMonitor": "safety_filter.deadlock",
     "GroupSpec": "safety_filter.conformal",
     "CPVolumeCBFFilter": "safety_filter.filter",
-    "FilterResult": "safety_filter.filter",
+    "FilterResult": "safety_filter.results",
     "CPVolumeCBFWrapper": "safety_filter.wrapper",
     "CPVolumeCBFVectorWrapper": "safety_filter.vector_wrapper",
 }
@@ -85,17 +85,14 @@ if TYPE_CHECKING:  # pragma: no cover
     )
     from safety_filter.deadlock import DeadlockMonitor
     from safety_filter.denoise import ScanFusion, depth_points, min_filter_ranges
-    from safety_filter.filter import CPVolumeCBFFilter, FilterResult
+    from safety_filter.filter import CPVolumeCBFFilter
     from safety_filter.fitting import fit_ellipse, fit_ellipses
     from safety_filter.geometry import Ellipse, robot_ellipse
     from safety_filter.qp import FilterQP
-    from safety_filter.scaling import ScalingResult, collision_cbf, min_scaling
+    from safety_filter.results import FilterResult, InscribedEllipsoid, ScalingResult
+    from safety_filter.scaling import collision_cbf, min_scaling
     from safety_filter.vector_wrapper import CPVolumeCBFVectorWrapper
-    from safety_filter.volume import (
-        InscribedEllipsoid,
-        max_inscribed_ellipsoid,
-        volume_sensitivities,
-    )
+    from safety_filter.volume import max_inscribed_ellipsoid, volume_sensitivities
     from safety_filter.volume_cbf import volume_cbf
     from safety_filter.wrapper import CPVolumeCBFWrapper
 

@@ -40,7 +40,6 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -51,7 +50,21 @@ from safety_filter.config import FilterConfig, load_filter_config
 from safety_filter.deadlock import INTERVENTION_TOL
 from safety_filter.geometry import Ellipse, FloatArray, floor_semi_axes, stack_ellipses
 from safety_filter.qp import QP_INFEASIBLE, QP_OPTIMAL, FilterQP
-from safety_filter.scaling import SCALING_CENTER_INSIDE, CollisionCBFBatch, collision_cbf
+from safety_filter.results import (
+    SOLVED_AS_POSED,
+    STATUS_BRAKE,
+    STATUS_ESCAPE,
+    STATUS_OPTIMAL,
+    STATUS_OVERLAP,
+    STATUS_RELAXED,
+    STATUS_ROBUST_DROPPED,
+    STATUS_SOLVER_FAILURE,
+    STATUS_VOLUME_FAILURE,
+    STATUSES,
+    CollisionCBFBatch,
+    FilterResult,
+)
+from safety_filter.scaling import SCALING_CENTER_INSIDE, collision_cbf
 from safety_filter.stack_kernel import (
     K_BRAKE,
     K_OPTIMAL,
@@ -69,29 +82,8 @@ from safety_filter.stack_kernel import (
     stack_kernel,
     stack_kernel_batch,
 )
+from safety_filter.status import SolverStatus
 from safety_filter.volume_cbf import input_matrix, volume_cbf
-
-STATUS_OPTIMAL = "optimal"
-STATUS_ESCAPE = "escape"
-STATUS_ROBUST_DROPPED = "robust_dropped"
-STATUS_RELAXED = "relaxed"
-STATUS_VOLUME_FAILURE = "volume_failure"
-STATUS_OVERLAP = "overlap"
-STATUS_SOLVER_FAILURE = "solver_failure"
-STATUS_BRAKE = "brake"
-#: Every status the filter can report.
-STATUSES = (
-    STATUS_OPTIMAL,
-    STATUS_ESCAPE,
-    STATUS_ROBUST_DROPPED,
-    STATUS_RELAXED,
-    STATUS_BRAKE,
-    STATUS_VOLUME_FAILURE,
-    STATUS_OVERLAP,
-    STATUS_SOLVER_FAILURE,
-)
-#: Statuses at which the QP was solved as posed (no fallback).
-SOLVED_AS_POSED = (STATUS_OPTIMAL, STATUS_ESCAPE)
 
 _KERNEL_STATUS = {
     K_OPTIMAL: STATUS_OPTIMAL, K_ROBUST_DROPPED: STATUS_ROBUST_DROPPED, K_RELAXED: STATUS_RELAXED,
@@ -106,67 +98,6 @@ _UNSET: Any = object()
 #: Largest coordinate (m) the filter accepts: far beyond any arena, well inside float range, so
 #: squared distances in the kernels cannot overflow.
 MAX_COORDINATE = 1e9
-
-
-@dataclass(frozen=True)
-class FilterResult:
-    """One step of the filter.
-
-    Attributes:
-        u: (2,) safe input (physical units), inside the input box.
-        status: one of :data:`STATUSES`.
-        h: (N,) collision CBF values ``gamma_i - gamma_0`` (inflated obstacles).
-        gamma: (N,) scaling factors.
-        volume: V(x), area of the largest ellipse in the feasible input set (0 if undefined).
-        volume_grad: dV/dx (3,) (zeros if the volume CBF is off or undefined).
-        slack: eps of the volume row.
-        violation: shared CBF-row violation of the relaxed QP (0 unless ``relaxed``).
-        centers: (N, 2) inflated obstacle centres used.
-        shapes: (N, 2, 2) inflated obstacle shapes used.
-        deltas: (N,) conformal factor applied to each obstacle (1 without inflation).
-        fitted_shapes: (N, 2, 2) shapes before inflation (the fits).
-        labels: (N,) obstacle labels of the fits (``-1`` when obstacles were given directly).
-        counts: (N,) points behind each fit (0 when obstacles were given directly).
-        u_ref: (2,) the reference the QP projected (the circulation reference when escaping).
-        lgh: (N, 2) ``L_g h_i`` (the rows are ``a_i = -L_g h_i``).
-    """
-
-    u: FloatArray
-    status: str
-    h: FloatArray
-    gamma: FloatArray
-    volume: float
-    volume_grad: FloatArray
-    slack: float
-    violation: float
-    centers: FloatArray = field(repr=False)
-    shapes: FloatArray = field(repr=False)
-    deltas: FloatArray = field(repr=False)
-    fitted_shapes: FloatArray = field(repr=False)
-    labels: NDArray[np.int64] = field(repr=False)
-    counts: NDArray[np.int64] = field(repr=False)
-    u_ref: FloatArray = field(repr=False)
-    lgh: FloatArray = field(repr=False)
-
-    @property
-    def fallback(self) -> bool:
-        """True unless the QP was solved as posed."""
-        return self.status not in SOLVED_AS_POSED
-
-    @property
-    def h_min(self) -> float:
-        """Smallest CBF value (inf without obstacles)."""
-        return float(self.h.min()) if self.h.size else float("inf")
-
-    @property
-    def obstacles(self) -> list[Ellipse]:
-        """The inflated obstacles as ellipses."""
-        return [Ellipse(c, q) for c, q in zip(self.centers, self.shapes, strict=True)]
-
-    @property
-    def fitted_obstacles(self) -> list[Ellipse]:
-        """The fitted (un-inflated) obstacles as ellipses."""
-        return [Ellipse(c, q) for c, q in zip(self.centers, self.fitted_shapes, strict=True)]
 
 
 def _as_vector(value: ArrayLike, size: int, name: str) -> FloatArray:
@@ -674,7 +605,7 @@ class CPVolumeCBFFilter:
                 volume_grad = vol.grad
                 # L_f h_v + L_g h_v u >= -kappa_v h_v - eps  <=>  -L_g h_v u - eps <= kappa_v h_v
                 volume_row = (-vol.lg, self.kappa_volume * (volume - self.volume_0))
-            elif vol.status != "empty":
+            elif vol.status != SolverStatus.EMPTY:
                 status = STATUS_VOLUME_FAILURE
             else:
                 empty = True
@@ -1011,3 +942,11 @@ def warm_up() -> None:
 
 
 _WARM = False
+
+
+__all__ = [
+    "MAX_COORDINATE", "OBSTACLE_AXIS_FLOOR", "SOLVED_AS_POSED", "STATUSES", "STATUS_BRAKE",
+    "STATUS_ESCAPE", "STATUS_OPTIMAL", "STATUS_OVERLAP", "STATUS_RELAXED", "STATUS_ROBUST_DROPPED",
+    "STATUS_SOLVER_FAILURE", "STATUS_VOLUME_FAILURE", "CPVolumeCBFFilter", "FilterResult",
+    "warm_up",
+]

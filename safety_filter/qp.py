@@ -20,19 +20,22 @@ raises on data, and keeps no state from a failed solve.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+from dataclasses import replace
 
 import numpy as np
 import scipy.sparse as sp
 
 from safety_filter.geometry import FloatArray
+from safety_filter.results import QPSolution
+from safety_filter.status import SolverStatus
 
 #: Weight of the shared violation slack in the relaxed QP.
 RELAXATION_WEIGHT = 1e3
 
-QP_OPTIMAL = "optimal"
-QP_INFEASIBLE = "infeasible"
-QP_FAILED = "failed"
+# The QP's statuses (safety_filter.status.SolverStatus), by their old names.
+QP_OPTIMAL = SolverStatus.OPTIMAL
+QP_INFEASIBLE = SolverStatus.INFEASIBLE
+QP_FAILED = SolverStatus.FAILED
 
 # Variable order z = (v, omega, eps, s); fixed rows, then the volume row, then obstacle rows.
 _N_VAR = 4
@@ -46,36 +49,10 @@ _ROW_OBS = 5
 QP_BACKENDS = ("exact", "osqp", "clarabel", "scs")
 
 
-@dataclass(frozen=True)
-class QPSolution:
-    """Result of one filter QP.
-
-    Attributes:
-        u: (2,) input.
-        slack: eps, the relaxation of the volume row.
-        violation: s, the worst CBF-row violation allowed (0 unless relaxed).
-        status: ``"optimal"``, ``"infeasible"`` or ``"failed"``.
-        row_multipliers: (N,) multipliers of the obstacle rows as passed (0 for rows the presolve
-            dropped); empty unless optimal.
-        volume_multiplier: multiplier of the volume row (0 without it).
-        box_multipliers: (4,) multipliers of ``u >= u_low`` (2) then ``u <= u_high`` (2).
-        objective: ``||u - u_ref||_M^2 + eps^2 (+ rho s^2)`` at the solution (NaN unless optimal).
-    """
-
-    u: FloatArray
-    slack: float
-    violation: float
-    status: str
-    row_multipliers: FloatArray = field(default_factory=lambda: np.zeros(0))
-    volume_multiplier: float = 0.0
-    box_multipliers: FloatArray = field(default_factory=lambda: np.zeros(4))
-    objective: float = float("nan")
-
-
 _NO_ROW = np.zeros(2)
 
 
-def _failed(status: str) -> QPSolution:
+def _failed(status: SolverStatus) -> QPSolution:
     return QPSolution(np.zeros(2), 0.0, 0.0, status)
 
 

@@ -16,13 +16,13 @@ Reference backends: CVXPY with Clarabel or SCS, built once with parameters (DPP)
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 import numba as nb
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
 from safety_filter.geometry import Ellipse, FloatArray
+from safety_filter.results import CollisionCBFBatch, ScalingResult
 
 #: Status codes of the native kernel, per obstacle.
 SCALING_OK = 0
@@ -300,46 +300,6 @@ def derivatives_kernel(
             grad[i],
             hess[i],
         )
-
-
-@dataclass(frozen=True)
-class ScalingResult:
-    """Solution of the scaling SOCP for one obstacle.
-
-    Attributes:
-        gamma: minimum scaling factor (``> 1`` means disjoint).
-        point: minimiser ``p*`` (on the robot's boundary unless ``center_inside``).
-        multiplier: ``lambda`` of the constraint ``F_R(p) <= 1`` in ``F_O + lambda (F_R - 1)``.
-        center_inside: the obstacle centre lies inside the robot (gamma = 0: a collision).
-        backend: which solver produced it.
-    """
-
-    gamma: float
-    point: FloatArray
-    multiplier: float
-    center_inside: bool
-    backend: str
-
-
-@dataclass(frozen=True)
-class CollisionCBFBatch:
-    """Collision CBF values and derivatives of N obstacles at one state.
-
-    Attributes:
-        gamma: (N,) scaling factors.
-        point: (N, 2) minimisers.
-        multiplier: (N,) multipliers.
-        grad: (N, 3) gradients of gamma in the state (zeros where ``center_inside``).
-        hess: (N, 3, 3) Hessians of gamma in the state (zeros where ``center_inside``).
-        center_inside: (N,) obstacle centre inside the robot (derivatives undefined).
-    """
-
-    gamma: FloatArray
-    point: FloatArray
-    multiplier: FloatArray
-    grad: FloatArray
-    hess: FloatArray
-    center_inside: NDArray[np.bool_]
 
 
 def collision_cbf(

@@ -11,7 +11,7 @@ import cvxpy as cp
 import numpy as np
 
 from safety_filter.geometry import Ellipse
-from safety_filter.scaling import ScalingResult
+from safety_filter.results import ScalingResult
 from safety_filter.solver_options import SOLVER_ERRORS, cvxpy_solve_kwargs
 
 _CLARABEL_TIGHT = {

@@ -42,13 +42,14 @@ row count with parameters (DPP).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 import numba as nb
 import numpy as np
 from numpy.typing import ArrayLike
 
 from safety_filter.geometry import FloatArray
+from safety_filter.results import InscribedEllipsoid
+from safety_filter.status import SolverStatus
 
 # Status codes of the native kernel and their names.
 _OPTIMAL = 0
@@ -59,21 +60,22 @@ _NUMERICAL = 4
 _INVALID = 5
 
 #: The solver converged to the requested tolerance.
-STATUS_OPTIMAL = "optimal"
+STATUS_OPTIMAL = SolverStatus.OPTIMAL
 #: The polygon has no interior: its Chebyshev radius is ``<= radius_tol`` (or a zero row has b < 0).
-STATUS_EMPTY = "empty"
+STATUS_EMPTY = SolverStatus.EMPTY
 #: The rows do not bound the set (some direction is unconstrained); the ellipse would be unbounded.
-STATUS_UNBOUNDED = "unbounded"
+STATUS_UNBOUNDED = SolverStatus.UNBOUNDED
 #: The iteration limit was reached; the last iterate is returned (H definite, rows possibly
 #: violated by the remaining primal residual).
-STATUS_MAX_ITER = "max_iter"
+STATUS_MAX_ITER = SolverStatus.MAX_ITER
 #: The Newton system broke down (should not happen on valid input); the last iterate is returned.
-STATUS_NUMERICAL = "numerical_error"
+STATUS_NUMERICAL = SolverStatus.NUMERICAL_ERROR
 #: Only from the CVXPY backends: the reference solver reported a solution of reduced accuracy.
-STATUS_INACCURATE = "optimal_inaccurate"
+STATUS_INACCURATE = SolverStatus.OPTIMAL_INACCURATE
 
 _STATUS_NAMES = (
-    STATUS_OPTIMAL, STATUS_EMPTY, STATUS_UNBOUNDED, STATUS_MAX_ITER, STATUS_NUMERICAL, "invalid",
+    STATUS_OPTIMAL, STATUS_EMPTY, STATUS_UNBOUNDED, STATUS_MAX_ITER, STATUS_NUMERICAL,
+    SolverStatus.FAILED,  # _INVALID: refused before this point (ValueError)
 )
 
 #: Backends accepted by :func:`max_inscribed_ellipsoid`.
@@ -769,45 +771,6 @@ def sensitivities_kernel(A: np.ndarray, center: np.ndarray, shape: np.ndarray, l
         d_a[j, 0] = lj * ((h11 * z1 + h12 * z2) / n + center[0])
         d_a[j, 1] = lj * ((h12 * z1 + h22 * z2) / n + center[1])
         d_b[j] = -lj
-
-
-@dataclass(frozen=True)
-class InscribedEllipsoid:
-    """Maximum-volume ellipse ``{H w + c : ||w|| <= 1}`` inside ``{u : A u <= b}``.
-
-    Attributes:
-        center: (2,) centre ``c*`` (zeros when there is no solution).
-        shape: (2, 2) symmetric positive-definite ``H*`` (zeros when there is no solution).
-        value: ``v* = -log det H*`` (``+inf`` for an empty set, ``-inf`` for an unbounded one).
-        multipliers: (m,) ``lambda_j >= 0`` of ``||H a_j|| + a_j^T c - b_j <= 0`` in the Lagrangian
-            ``-log det H + sum_j lambda_j g_j`` (zero for inactive and all-zero rows).
-        volume: ``pi det H*`` (0 for an empty set, ``inf`` for an unbounded one).
-        status: ``"optimal"``, ``"empty"``, ``"unbounded"``, ``"max_iter"``, ``"numerical_error"``
-            (native), or ``"optimal_inaccurate"`` (CVXPY backends).
-        chebyshev_center: (2,) centre of the largest inscribed disc (native: an exact LP vertex).
-            For an empty polygon it is the point of least worst violation
-            ``max_j (a_j^T x - b_j) / ||a_j||`` (zeros when the rows do not bound the set).
-        chebyshev_radius: its radius (``<= radius_tol`` means empty, negative when the rows
-            conflict, ``-inf`` for a zero row with ``b_j < 0``, ``inf`` when unbounded).
-        iterations: interior-point iterations (native) or the reference solver's count.
-        backend: ``"native"``, ``"cvxpy-clarabel"`` or ``"cvxpy-scs"``.
-    """
-
-    center: FloatArray
-    shape: FloatArray
-    value: float
-    multipliers: FloatArray
-    volume: float
-    status: str
-    chebyshev_center: FloatArray
-    chebyshev_radius: float
-    iterations: int
-    backend: str
-
-    @property
-    def ok(self) -> bool:
-        """True when the solution is usable (optimal, or optimal-inaccurate from a reference)."""
-        return self.status in (STATUS_OPTIMAL, STATUS_INACCURATE)
 
 
 def _as_rows(A: ArrayLike, b: ArrayLike) -> tuple[np.ndarray, np.ndarray]:

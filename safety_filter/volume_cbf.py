@@ -8,13 +8,11 @@ area of the largest ellipse inside it. Its state gradient needs the SDP's sensit
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 
 from safety_filter.geometry import FloatArray
-from safety_filter.scaling import CollisionCBFBatch
-from safety_filter.volume import InscribedEllipsoid, max_inscribed_ellipsoid, volume_sensitivities
+from safety_filter.results import CollisionCBFBatch, VolumeCBF
+from safety_filter.volume import max_inscribed_ellipsoid, volume_sensitivities
 
 
 def input_matrix(theta: float) -> FloatArray:
@@ -49,25 +47,6 @@ def cbf_rows_jacobian(
     # d/dtheta of (cos, sin) . grad_xy = (-sin, cos) . grad_xy
     da[:, 0, 2] -= -np.sin(theta) * cbf.grad[:, 0] + np.cos(theta) * cbf.grad[:, 1]
     return da, kappa * cbf.grad
-
-
-@dataclass(frozen=True)
-class VolumeCBF:
-    """Value and derivative of the volume CBF at one state.
-
-    Attributes:
-        volume: V(x), area of the largest ellipse in U_F(x) (0 when U_F is empty).
-        grad: dV/dx (3,), zeros when ``status`` is not optimal.
-        lg: L_g h_v = dV/dx g(x) (2,).
-        status: the SDP's status (``"optimal"``, ``"empty"``, ...).
-        ellipse: the SDP solution.
-    """
-
-    volume: float
-    grad: FloatArray
-    lg: FloatArray
-    status: str
-    ellipse: InscribedEllipsoid
 
 
 def volume_cbf(

@@ -26,15 +26,15 @@ import cvxpy as cp
 import numpy as np
 from numpy.typing import ArrayLike
 
+from safety_filter.results import InscribedEllipsoid
 from safety_filter.solver_options import SOLVER_ERRORS, cvxpy_solve_kwargs
-from safety_filter.volume import (
-    STATUS_EMPTY,
-    STATUS_INACCURATE,
-    STATUS_NUMERICAL,
-    STATUS_OPTIMAL,
-    STATUS_UNBOUNDED,
-    InscribedEllipsoid,
-)
+from safety_filter.status import SolverStatus
+
+STATUS_EMPTY = SolverStatus.EMPTY
+STATUS_INACCURATE = SolverStatus.OPTIMAL_INACCURATE
+STATUS_NUMERICAL = SolverStatus.NUMERICAL_ERROR
+STATUS_OPTIMAL = SolverStatus.OPTIMAL
+STATUS_UNBOUNDED = SolverStatus.UNBOUNDED
 
 _Problem = tuple[cp.Problem, cp.Parameter, cp.Parameter, cp.Variable, cp.Variable, cp.Constraint]
 _LP = tuple[cp.Problem, cp.Parameter, cp.Parameter, cp.Variable, cp.Variable, cp.Parameter]
