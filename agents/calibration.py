@@ -4,7 +4,7 @@ An element is one obstacle as the safety filter meets it at run time: a scene (`
 seed), a robot pose, one lidar scan from it, and for each obstacle that the scan hit, the
 noise-free hits ``P_bar`` together with the ellipse fitted to the noisy hits of the same rays
 (``safety_filter.fit_ellipses``, the filter's own code path and settings). Its score is
-``max(1, max_j F_hat(p_bar_j))`` (:mod:`safety_filter.conformal`).
+``max(1, max_j F_hat(p_bar_j))`` (:mod:`safety_filter.perception.conformal`).
 
 How poses are drawn (``pose_mode``):
 
@@ -34,8 +34,9 @@ from numpy.typing import NDArray
 from risk_nav_env import RiskNavEnv, load_env_config
 from risk_nav_env.collision import CollisionChecker
 from risk_nav_env.config import EnvConfig
-from safety_filter.clustering import sort_groups
-from safety_filter.conformal import (
+from safety_filter.geometry import stack_ellipses
+from safety_filter.perception.clustering import sort_groups
+from safety_filter.perception.conformal import (
     Calibration,
     GroupSpec,
     center_distances,
@@ -43,8 +44,7 @@ from safety_filter.conformal import (
     group_coverage,
     nonconformity_scores,
 )
-from safety_filter.fitting import DEFAULT_MIN_SEMI_AXIS, DEFAULT_TOL, fit_ellipses
-from safety_filter.geometry import stack_ellipses
+from safety_filter.perception.fitting import DEFAULT_MIN_SEMI_AXIS, DEFAULT_TOL, fit_ellipses
 
 POSE_MODES = ("uniform", "rollout")
 _MAX_POSE_DRAWS = 10_000
@@ -262,8 +262,8 @@ def calibrate(
         poses_per_scene: scans per scene.
         pose_mode: ``"uniform"`` or ``"rollout"``.
         group_spec: optional Mondrian grouping (distance x hits); one factor per group
-            (``safety_filter.conformal.mondrian_calibration``); ``delta`` stays the paper's
-            single factor either way.
+            (``safety_filter.perception.conformal.mondrian_calibration``); ``delta`` stays the
+            paper's single factor either way.
         config_name: name to record for the config (default: ``config`` if it is a string).
         progress: show tqdm progress bars.
 

@@ -40,7 +40,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from risk_nav_env import load_env_config
-from safety_filter.conformal import (
+from safety_filter.perception.conformal import (
     Calibration,
     GroupSpec,
     conformal_quantile,
@@ -113,7 +113,7 @@ def rollout_elements(
 
     from agents.policies import GoToGoalPolicy
     from safety_filter import CPVolumeCBFWrapper
-    from safety_filter.conformal import center_distances
+    from safety_filter.perception.conformal import center_distances
 
     cfg = load_env_config(config)
     kwargs: dict[str, Any] = {"config": filter_config}
@@ -235,7 +235,7 @@ def calibrate_closed_loop(
         ``(calibration, history)``: one dict per round (factors, margin, outcomes).
     """
     from safety_filter.config import load_filter_config
-    from safety_filter.fitting import DEFAULT_MIN_SEMI_AXIS, DEFAULT_TOL
+    from safety_filter.perception.fitting import DEFAULT_MIN_SEMI_AXIS, DEFAULT_TOL
 
     fcfg = load_filter_config(filter_config)
     cfg = load_env_config(config)

@@ -45,7 +45,7 @@ def add_parser(
     subparsers: Any, name: str = "calibrate", help_text: str | None = None
 ) -> argparse.ArgumentParser:
     """Register the ``calibrate`` subcommand; returns its parser."""
-    from safety_filter.fitting import DEFAULT_MIN_SEMI_AXIS
+    from safety_filter.perception.fitting import DEFAULT_MIN_SEMI_AXIS
 
     p = subparsers.add_parser(
         name,
@@ -129,7 +129,7 @@ def check_arguments(args: argparse.Namespace) -> tuple[tuple[str, ...], Any, str
     check_float("--min-semi-axis", args.min_semi_axis, above=0.0)
     check_positive_int("--poses-per-scene", args.poses_per_scene)
     if "paper" in presets:  # too few elements for --alpha: say so now, not after sampling them
-        from safety_filter.conformal import conformal_rank
+        from safety_filter.perception.conformal import conformal_rank
 
         conformal_rank(args.n, args.alpha, args.variant,
                        args.confidence_delta if args.variant == "conditional" else None)
@@ -163,7 +163,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _print_groups(cal: Any) -> None:
-    from safety_filter.conformal import GroupSpec
+    from safety_filter.perception.conformal import GroupSpec
 
     if cal.groups is None:
         return

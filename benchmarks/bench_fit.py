@@ -20,8 +20,13 @@ import timeit
 
 import numpy as np
 
-from safety_filter.clustering import euclidean_clusters
-from safety_filter.fitting import _fit_groups, fit_ellipse, fit_ellipse_arrays, fit_ellipses
+from safety_filter.perception.clustering import euclidean_clusters
+from safety_filter.perception.fitting import (
+    _fit_groups,
+    fit_ellipse,
+    fit_ellipse_arrays,
+    fit_ellipses,
+)
 
 
 def best_us(fn, number: int, repeat: int = 7) -> float:
@@ -127,7 +132,7 @@ def dense_blobs(rng: np.random.Generator, n: int) -> np.ndarray:
 
 
 def scale_table(sizes: list[int]) -> None:
-    from safety_filter.fitting import _convex_hull
+    from safety_filter.perception.fitting import _convex_hull
 
     rng = np.random.default_rng(2)
     fit_ellipse(on_ellipse(rng, 50))

@@ -16,8 +16,8 @@ import time
 
 import numpy as np
 
-from safety_filter.volume import max_inscribed_ellipsoid
-from safety_filter.volume_cvxpy import solve_volume_cvxpy
+from safety_filter.cbf.inscribed_ellipse import max_inscribed_ellipsoid
+from safety_filter.references.inscribed_ellipse_cvxpy import solve_volume_cvxpy
 
 BOX_A = np.array([[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0]])
 BOX_B = np.array([1.0, 1.0, 0.5, 0.5])

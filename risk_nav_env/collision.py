@@ -1,6 +1,6 @@
 """Exact robot-obstacle collision test: the scaling factor ``gamma <= 1``, with a cheap prefilter.
 
-The decision is :func:`safety_filter.scaling.collision_cbf` (robot and obstacle intersect iff
+The decision is :func:`safety_filter.cbf.scaling.collision_cbf` (robot and obstacle intersect iff
 ``gamma <= 1``), the one definition of contact the safety filter's CBF also uses. A bounding-circle
 test skips that call when no obstacle's circumscribed circle comes within the robot's: disjoint
 circles imply disjoint ellipses, so the prefilter never changes the answer, only the cost.
@@ -11,8 +11,8 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
+from safety_filter.cbf.scaling import collision_cbf
 from safety_filter.geometry import FloatArray
-from safety_filter.scaling import collision_cbf
 
 
 @nb.njit(cache=True)

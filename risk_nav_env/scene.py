@@ -1,9 +1,10 @@
 """Random scenes: start pose, goal and non-overlapping elliptic obstacles that keep both clear.
 
 Every test of "clear" and "overlap" uses the exact scaling factor of
-:func:`safety_filter.scaling.collision_cbf` (two ellipses are disjoint iff ``gamma > 1``), the same
-definition the collision check and the CBF use. The clearance around the start and the goal is a
-disc of radius ``max(robot_semi_axes) + clearance_margin``, which contains the robot at any heading.
+:func:`safety_filter.cbf.scaling.collision_cbf` (two ellipses are disjoint iff ``gamma > 1``), the
+same definition the collision check and the CBF use. The clearance around the start and the goal is
+a disc of radius ``max(robot_semi_axes) + clearance_margin``, which contains the robot at any
+heading.
 """
 
 from __future__ import annotations
@@ -14,8 +15,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from risk_nav_env.config import EnvConfig
+from safety_filter.cbf.scaling import collision_cbf
 from safety_filter.geometry import Ellipse, FloatArray, stack_ellipses
-from safety_filter.scaling import collision_cbf
 
 
 @dataclass(frozen=True)

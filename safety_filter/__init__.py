@@ -13,29 +13,29 @@ from typing import TYPE_CHECKING, Any
 _EXPORTS = {
     "Ellipse": "safety_filter.geometry",
     "robot_ellipse": "safety_filter.geometry",
-    "min_scaling": "safety_filter.scaling",
-    "collision_cbf": "safety_filter.scaling",
+    "min_scaling": "safety_filter.cbf.scaling",
+    "collision_cbf": "safety_filter.cbf.scaling",
     "ScalingResult": "safety_filter.results",
-    "fit_ellipse": "safety_filter.fitting",
-    "fit_ellipses": "safety_filter.fitting",
-    "group_points": "safety_filter.clustering",
-    "euclidean_clusters": "safety_filter.clustering",
-    "conformal_quantile": "safety_filter.conformal",
-    "Calibration": "safety_filter.conformal",
-    "load_calibration": "safety_filter.conformal",
-    "max_inscribed_ellipsoid": "safety_filter.volume",
+    "fit_ellipse": "safety_filter.perception.fitting",
+    "fit_ellipses": "safety_filter.perception.fitting",
+    "group_points": "safety_filter.perception.clustering",
+    "euclidean_clusters": "safety_filter.perception.clustering",
+    "conformal_quantile": "safety_filter.perception.conformal",
+    "Calibration": "safety_filter.perception.conformal",
+    "load_calibration": "safety_filter.perception.conformal",
+    "max_inscribed_ellipsoid": "safety_filter.cbf.inscribed_ellipse",
     "InscribedEllipsoid": "safety_filter.results",
-    "volume_sensitivities": "safety_filter.volume",
-    "volume_cbf": "safety_filter.volume_cbf",
-    "FilterQP": "safety_filter.qp",
+    "volume_sensitivities": "safety_filter.cbf.inscribed_ellipse",
+    "volume_cbf": "safety_filter.cbf.volume_cbf",
+    "FilterQP": "safety_filter.cbf.qp",
     "FilterConfig": "safety_filter.config",
     "FILTER_PRESETS": "safety_filter.config",
     "load_filter_config": "safety_filter.config",
-    "ScanFusion": "safety_filter.denoise",
-    "min_filter_ranges": "safety_filter.denoise",
-    "depth_points": "safety_filter.denoise",
+    "ScanFusion": "safety_filter.perception.denoise",
+    "min_filter_ranges": "safety_filter.perception.denoise",
+    "depth_points": "safety_filter.perception.denoise",
     "DeadlockMonitor": "safety_filter.deadlock",
-    "GroupSpec": "safety_filter.conformal",
+    "GroupSpec": "safety_filter.perception.conformal",
     "CPVolumeCBFFilter": "safety_filter.filter",
     "FilterResult": "safety_filter.results",
     "CPVolumeCBFWrapper": "safety_filter.wrapper",
@@ -75,25 +75,25 @@ __all__ = [
 ]
 
 if TYPE_CHECKING:  # pragma: no cover
-    from safety_filter.clustering import euclidean_clusters, group_points
+    from safety_filter.cbf.inscribed_ellipse import max_inscribed_ellipsoid, volume_sensitivities
+    from safety_filter.cbf.qp import FilterQP
+    from safety_filter.cbf.scaling import collision_cbf, min_scaling
+    from safety_filter.cbf.volume_cbf import volume_cbf
     from safety_filter.config import FILTER_PRESETS, FilterConfig, load_filter_config
-    from safety_filter.conformal import (
+    from safety_filter.deadlock import DeadlockMonitor
+    from safety_filter.filter import CPVolumeCBFFilter
+    from safety_filter.geometry import Ellipse, robot_ellipse
+    from safety_filter.perception.clustering import euclidean_clusters, group_points
+    from safety_filter.perception.conformal import (
         Calibration,
         GroupSpec,
         conformal_quantile,
         load_calibration,
     )
-    from safety_filter.deadlock import DeadlockMonitor
-    from safety_filter.denoise import ScanFusion, depth_points, min_filter_ranges
-    from safety_filter.filter import CPVolumeCBFFilter
-    from safety_filter.fitting import fit_ellipse, fit_ellipses
-    from safety_filter.geometry import Ellipse, robot_ellipse
-    from safety_filter.qp import FilterQP
+    from safety_filter.perception.denoise import ScanFusion, depth_points, min_filter_ranges
+    from safety_filter.perception.fitting import fit_ellipse, fit_ellipses
     from safety_filter.results import FilterResult, InscribedEllipsoid, ScalingResult
-    from safety_filter.scaling import collision_cbf, min_scaling
     from safety_filter.vector_wrapper import CPVolumeCBFVectorWrapper
-    from safety_filter.volume import max_inscribed_ellipsoid, volume_sensitivities
-    from safety_filter.volume_cbf import volume_cbf
     from safety_filter.wrapper import CPVolumeCBFWrapper
 
 

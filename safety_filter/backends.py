@@ -21,7 +21,7 @@ class Backend(NamedTuple):
 
     socp: str  # "native" or a CVXPY solver name
     sdp: str  # "native" or a CVXPY solver name
-    qp: str  # one of safety_filter.qp.QP_BACKENDS
+    qp: str  # one of safety_filter.cbf.qp.QP_BACKENDS
 
 
 REGISTRY: dict[str, Backend] = {

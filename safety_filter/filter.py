@@ -46,26 +46,9 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from safety_filter.backends import get_backend
-from safety_filter.config import FilterConfig, load_filter_config
-from safety_filter.deadlock import INTERVENTION_TOL
-from safety_filter.geometry import Ellipse, FloatArray, floor_semi_axes, stack_ellipses
-from safety_filter.qp import QP_INFEASIBLE, QP_OPTIMAL, FilterQP
-from safety_filter.results import (
-    SOLVED_AS_POSED,
-    STATUS_BRAKE,
-    STATUS_ESCAPE,
-    STATUS_OPTIMAL,
-    STATUS_OVERLAP,
-    STATUS_RELAXED,
-    STATUS_ROBUST_DROPPED,
-    STATUS_SOLVER_FAILURE,
-    STATUS_VOLUME_FAILURE,
-    STATUSES,
-    CollisionCBFBatch,
-    FilterResult,
-)
-from safety_filter.scaling import SCALING_CENTER_INSIDE, collision_cbf
-from safety_filter.stack_kernel import (
+from safety_filter.cbf.qp import QP_INFEASIBLE, QP_OPTIMAL, FilterQP
+from safety_filter.cbf.scaling import SCALING_CENTER_INSIDE, collision_cbf
+from safety_filter.cbf.stack_kernel import (
     K_BRAKE,
     K_OPTIMAL,
     K_RELAXED,
@@ -82,8 +65,25 @@ from safety_filter.stack_kernel import (
     stack_kernel,
     stack_kernel_batch,
 )
+from safety_filter.cbf.volume_cbf import input_matrix, volume_cbf
+from safety_filter.config import FilterConfig, load_filter_config
+from safety_filter.deadlock import INTERVENTION_TOL
+from safety_filter.geometry import Ellipse, FloatArray, floor_semi_axes, stack_ellipses
+from safety_filter.results import (
+    SOLVED_AS_POSED,
+    STATUS_BRAKE,
+    STATUS_ESCAPE,
+    STATUS_OPTIMAL,
+    STATUS_OVERLAP,
+    STATUS_RELAXED,
+    STATUS_ROBUST_DROPPED,
+    STATUS_SOLVER_FAILURE,
+    STATUS_VOLUME_FAILURE,
+    STATUSES,
+    CollisionCBFBatch,
+    FilterResult,
+)
 from safety_filter.status import SolverStatus
-from safety_filter.volume_cbf import input_matrix, volume_cbf
 
 _KERNEL_STATUS = {
     K_OPTIMAL: STATUS_OPTIMAL, K_ROBUST_DROPPED: STATUS_ROBUST_DROPPED, K_RELAXED: STATUS_RELAXED,
@@ -162,7 +162,7 @@ class CPVolumeCBFFilter:
             ``"recommended"``), a YAML path or a dict (see
             :func:`~safety_filter.config.load_filter_config`); default ``"recommended"``.
         calibration: overrides ``config.calibration``: a
-            :class:`~safety_filter.conformal.Calibration`, a name, a path, or None (no
+            :class:`~safety_filter.perception.conformal.Calibration`, a name, a path, or None (no
             calibration: ``delta`` or 1).
         input_low: (2,) lower bounds of (v, omega), physical units.
         input_high: (2,) upper bounds of (v, omega).
@@ -188,8 +188,8 @@ class CPVolumeCBFFilter:
         weight: ArrayLike | None = None,
         **overrides: Any,
     ) -> None:
-        from safety_filter.conformal import Calibration, load_calibration
-        from safety_filter.fitting import DEFAULT_MIN_SEMI_AXIS
+        from safety_filter.perception.conformal import Calibration, load_calibration
+        from safety_filter.perception.fitting import DEFAULT_MIN_SEMI_AXIS
 
         cal_object = None
         if calibration is not _UNSET:
@@ -274,17 +274,17 @@ class CPVolumeCBFFilter:
         self._socp_backend, self._sdp_backend, qp_backend = get_backend(cfg.backend)
         self.qp = FilterQP(self.u_low, self.u_high, w, backend=qp_backend)
         # The native backend runs rows, SDP, QP and fallbacks in one compiled call
-        # (safety_filter.stack_kernel); the reference backends keep the step-by-step Python path.
+        # (safety_filter.cbf.stack_kernel); the reference backends keep the step-by-step path.
         self._compiled = qp_backend == "exact" and self._sdp_backend == "native"
         self._params = np.array([cfg.gamma_0, cfg.kappa_obstacle, cfg.kappa_volume,
                                  cfg.volume_0, self.jitter_margin, self.dt])
         self._fusion = None
         if cfg.ray_window > 0 or cfg.fusion_scans > 0:
-            from safety_filter.denoise import ScanFusion
+            from safety_filter.perception.denoise import ScanFusion
 
             self._fusion = ScanFusion(cfg.fusion_scans, cfg.ray_window)
         if cfg.fit_depth > 0:  # imported once here, not on every step
-            from safety_filter.denoise import depth_points
+            from safety_filter.perception.denoise import depth_points
 
             self._depth_points = depth_points
         self.workspace: FloatArray | None = None
@@ -458,13 +458,13 @@ class CPVolumeCBFFilter:
                 on, one row per ray in ray order from the robot centre (the env's protocol).
             labels: (K,) obstacle label per point (rows labelled ``-1`` are rays with no return
                 and are ignored), or None to cluster the points
-                (:func:`~safety_filter.clustering.euclidean_clusters` with ``cluster_radius``;
-                the ray filter and scan fusion need labels and are skipped).
+                (:func:`~safety_filter.perception.clustering.euclidean_clusters` with
+                ``cluster_radius``; the ray filter and scan fusion need labels and are skipped).
             u_ref: (2,) reference input.
             cluster_radius: linkage radius (metres) used when ``labels`` is None.
         """
-        from safety_filter.clustering import euclidean_clusters
-        from safety_filter.fitting import fit_ellipses
+        from safety_filter.perception.clustering import euclidean_clusters
+        from safety_filter.perception.fitting import fit_ellipses
 
         state = _check_state(state)
         u_ref = _as_vector(u_ref, 2, "u_ref")
@@ -676,7 +676,7 @@ class CPVolumeCBFFilter:
         The perception (ray filter, scan fusion, fits) runs per robot with each robot's own
         fused scans; the SOCPs, SDPs and QPs of all robots run in one compiled call each.
         """
-        from safety_filter.fitting import fit_ellipses
+        from safety_filter.perception.fitting import fit_ellipses
 
         states, u_refs = self._check_batch(states, u_refs, len(points), "points")
         if len(labels) != len(points):
@@ -926,7 +926,7 @@ def warm_up() -> None:
     global _WARM
     if _WARM:
         return
-    from safety_filter.fitting import fit_ellipses
+    from safety_filter.perception.fitting import fit_ellipses
 
     rng = np.random.default_rng(0)
     obstacles = [Ellipse.from_axes((3.0, 0.5), (0.6, 0.4), 0.3),

@@ -42,8 +42,8 @@ class CPVolumeCBFWrapper(gym.Wrapper):
         config: the filter settings: a :class:`~safety_filter.config.FilterConfig`, a preset
             name (``"recommended"``, the default, or ``"paper"``), a YAML path or a dict.
         calibration: overrides the config's calibration: a
-            :class:`~safety_filter.conformal.Calibration`, a name such as ``"paper"``, a path,
-            or None (no calibration: the config's ``delta``, default 1).
+            :class:`~safety_filter.perception.conformal.Calibration`, a name such as
+            ``"paper"``, a path, or None (no calibration: the config's ``delta``, default 1).
         draw_overlays: draw fitted and inflated ellipses on rendered frames (only when the env has
             a render mode).
         **overrides: :class:`~safety_filter.config.FilterConfig` keys (e.g. ``inflate=False``,

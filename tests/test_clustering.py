@@ -6,7 +6,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from safety_filter import euclidean_clusters
-from safety_filter.clustering import _grid_fits
+from safety_filter.perception.clustering import _grid_fits
 
 
 def reference_clusters(points, radius, min_size=1):

@@ -13,8 +13,8 @@ from hypothesis import strategies as st
 from scipy import stats
 
 from safety_filter import Calibration, Ellipse, conformal_quantile, fit_ellipses, load_calibration
-from safety_filter.clustering import sort_groups
-from safety_filter.conformal import (
+from safety_filter.perception.clustering import sort_groups
+from safety_filter.perception.conformal import (
     FORMAT_VERSION,
     MAX_DELTA,
     GroupSpec,
@@ -475,7 +475,7 @@ def test_shipped_paper_calibration():
     keys = [k for k in env if k.startswith(("lidar_", "range_noise", "obstacle_", "arena_",
                                             "num_obstacles", "robot_semi_axes"))]
     assert {k: cal.env_config[k] for k in keys} == {k: env[k] for k in keys}
-    from safety_filter.fitting import DEFAULT_MIN_SEMI_AXIS
+    from safety_filter.perception.fitting import DEFAULT_MIN_SEMI_AXIS
 
     assert cal.min_semi_axis == DEFAULT_MIN_SEMI_AXIS
     # the Mondrian extension rides along: one factor per group, each with held-out coverage

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 import risk_nav_env  # noqa: F401  (registers RiskNav-v0)
-from safety_filter.denoise import ScanFusion, min_filter_ranges
+from safety_filter.perception.denoise import ScanFusion, min_filter_ranges
 
 
 def _ref_min_filter(points, labels, origin, window, cyclic):
@@ -332,7 +332,7 @@ def _depth_reference(points, labels, origin, depth):
 
 @pytest.mark.parametrize("seed", range(4))
 def test_depth_points_match_reference_on_env_scans(seed):
-    from safety_filter.denoise import depth_points
+    from safety_filter.perception.denoise import depth_points
 
     env = gym.make("RiskNav-v0", config="paper")
     _, info = env.reset(seed=seed)
@@ -350,7 +350,7 @@ def test_depth_points_match_reference_on_env_scans(seed):
 
 
 def test_depth_points_wrap_round_the_scan_and_validate():
-    from safety_filter.denoise import depth_points
+    from safety_filter.perception.denoise import depth_points
 
     # one obstacle straddling the first and last rays of a 360-degree scan (bearing 0)
     ang = np.deg2rad([0.0, 1.0, 2.0, 357.0, 358.0, 359.0])

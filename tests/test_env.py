@@ -11,8 +11,8 @@ import pytest
 
 import risk_nav_env
 from risk_nav_env import RiskNavEnv
+from safety_filter.cbf.scaling import collision_cbf
 from safety_filter.geometry import Ellipse, stack_ellipses
-from safety_filter.scaling import collision_cbf
 
 
 def test_registration_is_idempotent_and_module_path_works():

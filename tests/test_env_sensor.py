@@ -11,8 +11,8 @@ import pytest
 
 from risk_nav_env import RiskNavEnv
 from risk_nav_env.sensor import Lidar, _scan_kernel, ray_ellipse_ranges
+from safety_filter.cbf.scaling import collision_cbf
 from safety_filter.geometry import Ellipse, robot_ellipse, stack_ellipses
-from safety_filter.scaling import collision_cbf
 
 
 def _random_ellipses(rng: np.random.Generator, n: int) -> list[Ellipse]:

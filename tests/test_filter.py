@@ -6,10 +6,10 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from safety_filter import CPVolumeCBFFilter, Ellipse
+from safety_filter.cbf.scaling import collision_cbf
+from safety_filter.cbf.volume_cbf import cbf_rows, input_matrix, volume_cbf
 from safety_filter.filter import STATUS_OPTIMAL, STATUSES
 from safety_filter.geometry import robot_ellipse
-from safety_filter.scaling import collision_cbf
-from safety_filter.volume_cbf import cbf_rows, input_matrix, volume_cbf
 
 AXES = (0.5, 0.3)
 U_LOW, U_HIGH = np.array([-1.0, -0.5]), np.array([1.0, 0.5])

@@ -115,9 +115,9 @@ def test_paper_preset_is_the_papers_qp_assembled_by_hand():
     Robust rows, wall rows, groups, fusion and deadlock handling are all off in the preset, so
     its input is the paper's QP (M = I, the shipped Delta) on the same fits: nothing new leaks in.
     """
-    from safety_filter.qp import FilterQP
-    from safety_filter.scaling import collision_cbf
-    from safety_filter.volume_cbf import cbf_rows, volume_cbf
+    from safety_filter.cbf.qp import FilterQP
+    from safety_filter.cbf.scaling import collision_cbf
+    from safety_filter.cbf.volume_cbf import cbf_rows, volume_cbf
 
     rng = np.random.default_rng(11)
     filt = CPVolumeCBFFilter((0.5, 0.3), config="paper")

@@ -9,7 +9,7 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
 from safety_filter import Ellipse, euclidean_clusters, fit_ellipse, fit_ellipses, group_points
-from safety_filter.fitting import (
+from safety_filter.perception.fitting import (
     DEFAULT_MIN_SEMI_AXIS,
     MAX_ASPECT_RATIO,
     MAX_EXTENT,

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from safety_filter.qp import QP_FAILED, QP_OPTIMAL, FilterQP
+from safety_filter.cbf.qp import QP_FAILED, QP_OPTIMAL, FilterQP
 
 LOW, HIGH = np.array([-1.0, -0.5]), np.array([1.0, 0.5])
 
@@ -25,8 +25,8 @@ def test_non_finite_rows_fail_cleanly_and_leave_no_state():
 # ---------------------------------------------------------------------- exact QP vs OSQP/Clarabel
 import pytest  # noqa: E402
 
-from safety_filter.qp import QP_BACKENDS, QP_INFEASIBLE, RELAXATION_WEIGHT  # noqa: E402
-from safety_filter.qp_exact import GI_INFEASIBLE, GI_OPTIMAL, solve_dense  # noqa: E402
+from safety_filter.cbf.qp import QP_BACKENDS, QP_INFEASIBLE, RELAXATION_WEIGHT  # noqa: E402
+from safety_filter.cbf.qp_exact import GI_INFEASIBLE, GI_OPTIMAL, solve_dense  # noqa: E402
 
 WEIGHT = np.diag([1.0, 0.1])
 

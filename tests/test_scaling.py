@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 from safety_filter import Ellipse, min_scaling
+from safety_filter.cbf.scaling import collision_cbf
 from safety_filter.geometry import robot_ellipse
-from safety_filter.scaling import collision_cbf
 
 AXES = (0.5, 0.3)
 

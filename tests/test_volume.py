@@ -17,7 +17,7 @@ import math
 import numpy as np
 import pytest
 
-from safety_filter.volume import (
+from safety_filter.cbf.inscribed_ellipse import (
     STATUS_EMPTY,
     STATUS_OPTIMAL,
     STATUS_UNBOUNDED,
@@ -25,7 +25,11 @@ from safety_filter.volume import (
     max_inscribed_ellipsoid,
     volume_sensitivities,
 )
-from safety_filter.volume_cvxpy import _sdp, chebyshev_cvxpy, solve_volume_cvxpy
+from safety_filter.references.inscribed_ellipse_cvxpy import (
+    _sdp,
+    chebyshev_cvxpy,
+    solve_volume_cvxpy,
+)
 
 BOX_A = np.array([[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0]])
 BOX_B = np.array([1.0, 1.0, 0.5, 0.5])  # v in [-1, 1], omega in [-0.5, 0.5]

@@ -36,8 +36,8 @@ Native backend (the control loop's path), one compiled call without per-iteratio
    ``v* = v_z - log det T - 2 log r``. Each row's constraint function scales as
    ``g_j = ||a_j|| r ||T a~_j|| g_z,j``, so ``lambda_j = lambda_z,j / (||a_j|| r ||T a~_j||)``.
 
-Reference backends (:mod:`safety_filter.volume_cvxpy`): CVXPY with Clarabel or SCS, built once per
-row count with parameters (DPP).
+Reference backends (:mod:`safety_filter.references.inscribed_ellipse_cvxpy`): CVXPY with Clarabel
+or SCS, built once per row count with parameters (DPP).
 """
 from __future__ import annotations
 
@@ -823,7 +823,7 @@ def max_inscribed_ellipsoid(
             "native",
         )
     if backend in ("clarabel", "scs"):
-        from safety_filter.volume_cvxpy import solve_volume_cvxpy
+        from safety_filter.references.inscribed_ellipse_cvxpy import solve_volume_cvxpy
 
         return solve_volume_cvxpy(a_arr, b_arr, solver=backend, radius_tol=radius_tol)
     raise ValueError(f"unknown backend {backend!r}; expected one of {BACKENDS}")

@@ -11,7 +11,7 @@ fallback when the paper's QP is infeasible: it returns the input of least worst-
 violation ``s`` (weight ``rho`` dominates), then the closest to ``u_ref``.
 
 Backends: ``"exact"`` (the native path: the dual active-set method of
-:mod:`safety_filter.qp_exact`, exact up to rounding, in compiled code), ``"osqp"`` (one OSQP
+:mod:`safety_filter.cbf.qp_exact`, exact up to rounding, in compiled code), ``"osqp"`` (one OSQP
 workspace whose sparsity pattern covers ``max_rows`` obstacle rows; unused rows are inert with
 infinite bounds; it grows when a step has more obstacles) and ``"clarabel"`` / ``"scs"`` through
 CVXPY (references; one problem per row count). Every backend returns a :class:`QPSolution`, never
@@ -104,7 +104,7 @@ class FilterQP:
         volume_row: tuple[FloatArray, float] | None,
         relaxed: bool,
     ) -> QPSolution:
-        from safety_filter.qp_exact import GI_INFEASIBLE, GI_OPTIMAL, filter_qp_kernel
+        from safety_filter.cbf.qp_exact import GI_INFEASIBLE, GI_OPTIMAL, filter_qp_kernel
 
         has_vol = volume_row is not None
         out = np.empty(9)
@@ -267,7 +267,7 @@ class FilterQP:
     ) -> QPSolution:
         import cvxpy as cp
 
-        from safety_filter.solver_options import SOLVER_ERRORS, cvxpy_solve_kwargs
+        from safety_filter.references.solver_options import SOLVER_ERRORS, cvxpy_solve_kwargs
 
         n = a_obs.shape[0]
         prob, u, eps, s, par = self._cvxpy_problem(n, relaxed)

@@ -26,8 +26,8 @@ import cvxpy as cp
 import numpy as np
 from numpy.typing import ArrayLike
 
+from safety_filter.references.solver_options import SOLVER_ERRORS, cvxpy_solve_kwargs
 from safety_filter.results import InscribedEllipsoid
-from safety_filter.solver_options import SOLVER_ERRORS, cvxpy_solve_kwargs
 from safety_filter.status import SolverStatus
 
 STATUS_EMPTY = SolverStatus.EMPTY
@@ -103,13 +103,15 @@ def solve_volume_cvxpy(
     Args:
         A: (m, 2) rows.
         b: (m,) right-hand sides.
-        solver: reference solver name (settings from :mod:`safety_filter.solver_options`).
+        solver: reference solver name (settings from
+            :mod:`safety_filter.references.solver_options`).
         radius_tol: Chebyshev radius at or below which the set counts as empty (as native).
         chebyshev: also solve the Chebyshev LP (status ``"empty"`` from it, and the
             ``chebyshev_*`` fields); without it those fields are NaN and only the SDP is solved.
 
     Returns:
-        An :class:`~safety_filter.volume.InscribedEllipsoid` with ``backend="cvxpy-<solver>"``.
+        An :class:`~safety_filter.results.InscribedEllipsoid` with
+        ``backend="cvxpy-<solver>"``.
     """
     a_arr = np.asarray(A, dtype=np.float64)
     b_arr = np.asarray(b, dtype=np.float64)

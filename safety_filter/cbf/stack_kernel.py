@@ -15,9 +15,9 @@ import math
 import numba as nb
 import numpy as np
 
-from safety_filter.qp_exact import GI_INFEASIBLE, GI_OPTIMAL, filter_qp_kernel
-from safety_filter.scaling import scaling_kernel
-from safety_filter.volume import sensitivities_kernel, volume_kernel
+from safety_filter.cbf.inscribed_ellipse import sensitivities_kernel, volume_kernel
+from safety_filter.cbf.qp_exact import GI_INFEASIBLE, GI_OPTIMAL, filter_qp_kernel
+from safety_filter.cbf.scaling import scaling_kernel
 
 # Status codes (the filter maps them to its status names).
 K_OPTIMAL = 0
@@ -206,7 +206,7 @@ def scaling_kernel_batch(
     hess: np.ndarray,
     status: np.ndarray,
 ) -> None:
-    """:func:`~safety_filter.scaling.scaling_kernel` for many states.
+    """:func:`~safety_filter.cbf.scaling.scaling_kernel` for many states.
 
     Obstacles ``offsets[e]`` to ``offsets[e + 1]`` belong to state ``e``.
     """

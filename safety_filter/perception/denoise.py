@@ -61,8 +61,8 @@ import numba as nb
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from safety_filter.fitting import _check_points_labels
 from safety_filter.geometry import FloatArray
+from safety_filter.perception.fitting import _check_points_labels
 
 # A bearing exactly half a spacing from two rays belongs to both; this slack keeps rounding from
 # deciding between them (it is far below any geometric effect).

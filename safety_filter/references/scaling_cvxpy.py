@@ -11,8 +11,8 @@ import cvxpy as cp
 import numpy as np
 
 from safety_filter.geometry import Ellipse
+from safety_filter.references.solver_options import SOLVER_ERRORS, cvxpy_solve_kwargs
 from safety_filter.results import ScalingResult
-from safety_filter.solver_options import SOLVER_ERRORS, cvxpy_solve_kwargs
 
 _CLARABEL_TIGHT = {
     "tol_gap_abs": 1e-12,
@@ -47,7 +47,8 @@ def solve_scaling_cvxpy(
 
     Raises:
         RuntimeError: the solver failed or did not reach an optimal status
-            (:func:`~safety_filter.scaling.collision_cbf` turns this into NaN, never an exception).
+            (:func:`~safety_filter.cbf.scaling.collision_cbf` turns this into NaN, never an
+            exception).
     """
     prob, q, par, robot_con = _problem()
     lo = np.linalg.cholesky(obstacle.shape).T

@@ -704,8 +704,8 @@ class Calibration:
         seed: the seed the calibration set was drawn with (``None`` if unknown).
         env_config: the environment configuration the elements were drawn from (a plain dict).
         env_config_name: the preset or file name of that configuration, if any.
-        fit: the settings of :func:`~safety_filter.fitting.fit_ellipse` used (``min_semi_axis``,
-            ``tol``); the filter must fit with the same ones.
+        fit: the settings of :func:`~safety_filter.perception.fitting.fit_ellipse` used
+            (``min_semi_axis``, ``tol``); the filter must fit with the same ones.
         sampling: how elements were drawn (scenes, poses, ...), for the record.
         holdout: coverage measured on a fresh held-out set (``n``, ``seed``, ``coverage``, ...).
         score_summary: a few quantiles of the calibration scores.
@@ -892,7 +892,7 @@ class Calibration:
     @property
     def min_semi_axis(self) -> float:
         """The fit's semi-axis floor (metres) of the scores; the filter must fit with it."""
-        from safety_filter.fitting import DEFAULT_MIN_SEMI_AXIS
+        from safety_filter.perception.fitting import DEFAULT_MIN_SEMI_AXIS
 
         return float(self.fit.get("min_semi_axis", DEFAULT_MIN_SEMI_AXIS))
 

@@ -64,8 +64,8 @@ import numba as nb
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from safety_filter.cbf.scaling import sym_eig2
 from safety_filter.geometry import Ellipse, FloatArray
-from safety_filter.scaling import sym_eig2
 
 #: Default floor on each semi-axis of a fitted ellipse, metres. A lidar hit is a point, and one or
 #: two hits (a far or small obstacle), or the hits of one flat face, span no area. The floor is a
@@ -904,7 +904,8 @@ def fit_ellipses(
     Args:
         points: ``(K, 2)`` points (may be empty).
         labels: ``(K,)`` integer group of each point; negative labels mean "no obstacle" and are
-            dropped (the convention of :func:`~safety_filter.clustering.euclidean_clusters`).
+            dropped (the convention of
+            :func:`~safety_filter.perception.clustering.euclidean_clusters`).
         min_semi_axis: as in :func:`fit_ellipse`.
         tol: as in :func:`fit_ellipse`.
         max_iter: as in :func:`fit_ellipse`.
@@ -920,7 +921,7 @@ def fit_ellipses(
     settings = _check_settings(min_semi_axis, tol, max_iter)
     status, uniq, counts, centers, shapes = _fit_labelled(x, lab, *settings)
     if status == _SPARSE_LABELS:
-        from safety_filter.clustering import sort_groups
+        from safety_filter.perception.clustering import sort_groups
 
         keep = lab >= 0
         if not np.isfinite(x[keep]).all():
@@ -964,14 +965,15 @@ def fit_ellipse_cvxpy(points: ArrayLike, solver: str = "clarabel") -> Ellipse:
 
     Args:
         points: ``(K, 2)`` points.
-        solver: ``"clarabel"`` or ``"scs"`` (settings from :mod:`safety_filter.solver_options`).
+        solver: ``"clarabel"`` or ``"scs"`` (settings from
+            :mod:`safety_filter.references.solver_options`).
 
     Returns:
         The reference ellipse.
     """
     import cvxpy as cp
 
-    from safety_filter.solver_options import cvxpy_solve_kwargs
+    from safety_filter.references.solver_options import cvxpy_solve_kwargs
 
     x = _check_points(points)
     a = cp.Variable((2, 2), PSD=True)

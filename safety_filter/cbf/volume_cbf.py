@@ -10,9 +10,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from safety_filter.cbf.inscribed_ellipse import max_inscribed_ellipsoid, volume_sensitivities
 from safety_filter.geometry import FloatArray
 from safety_filter.results import CollisionCBFBatch, VolumeCBF
-from safety_filter.volume import max_inscribed_ellipsoid, volume_sensitivities
 
 
 def input_matrix(theta: float) -> FloatArray:

@@ -339,7 +339,7 @@ def collision_cbf(
         )
         return CollisionCBFBatch(gamma, point, lam, grad, hess, status == SCALING_CENTER_INSIDE)
     from safety_filter.geometry import robot_ellipse
-    from safety_filter.scaling_cvxpy import solve_scaling_cvxpy
+    from safety_filter.references.scaling_cvxpy import solve_scaling_cvxpy
 
     robot = robot_ellipse(state, (a, b))
     inside = np.zeros(n, dtype=bool)
@@ -388,6 +388,6 @@ def min_scaling(obstacle: Ellipse, robot: Ellipse, backend: str = "native") -> S
             bool(res.center_inside[0]),
             "native",
         )
-    from safety_filter.scaling_cvxpy import solve_scaling_cvxpy
+    from safety_filter.references.scaling_cvxpy import solve_scaling_cvxpy
 
     return solve_scaling_cvxpy(obstacle, robot, solver=backend)

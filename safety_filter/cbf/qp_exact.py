@@ -327,7 +327,7 @@ def filter_qp_kernel(
     out: np.ndarray,
     row_lam: np.ndarray,
 ) -> int:
-    """The filter QP of :mod:`safety_filter.qp` in one compiled call: presolve, rows, solve.
+    """The filter QP of :mod:`safety_filter.cbf.qp` in one compiled call: presolve, rows, solve.
 
     ``z = (u[, eps][, s])``. Rows no input of the box can violate are dropped (exact); their
     multipliers are 0. ``out`` receives ``(v, omega, eps, s, lam_box x 4, lam_vol)``; ``row_lam``
