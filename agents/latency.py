@@ -94,7 +94,8 @@ def time_filters(filters: dict[str, Any], inputs: list[tuple[np.ndarray, ...]], 
             t0 = time.perf_counter()
             res = filt.filter_point_cloud(state, points, labels, u_ref)
             times[name].append(time.perf_counter() - t0)
-            statuses[name][res.status] = statuses[name].get(res.status, 0) + 1
+            status = str(res.status)
+            statuses[name][status] = statuses[name].get(status, 0) + 1
             fitted[name].append(res.h.shape[0])
     out = {}
     for name, filt in filters.items():

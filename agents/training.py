@@ -11,12 +11,14 @@
 - ``evaluations.npz``: SB3's ``EvalCallback`` log (timesteps, returns, lengths);
 - ``train.json``: the settings and the wall-clock time.
 
-With ``shielded=True`` the env is wrapped by :class:`~safety_filter.wrapper.CPVolumeCBFWrapper`
-(the proposed method); PPO learns from the action it sampled (the wrapper keeps it, and applies
-the filtered one). Reward: the env's (``reward_*`` keys of the config; ``configs/ppo.yaml`` adds
-a small time penalty). PPO sees :func:`agents.policies.goal_features` of the observation (the goal
-as bearing and distance), through :class:`GoalFeatures`; :func:`agents.policies.load_policy`
-recognises such models by their input size and applies the same transform.
+With ``shielded=True`` the envs are filtered by :class:`~agents.sb3_shield.ShieldedVecEnv` with
+the proposed method (one batched filter for all of them; the same answers as a
+:class:`~safety_filter.wrapper.CPVolumeCBFWrapper` per env); PPO learns from the action it
+sampled (the shield applies the filtered one). Reward: the env's (``reward_*`` keys of the
+config; ``configs/ppo.yaml`` adds a small time penalty). PPO sees
+:func:`agents.policies.goal_features` of the observation (the goal as bearing and distance),
+through :class:`GoalFeatures`; :func:`agents.policies.load_policy` recognises such models by their
+input size and applies the same transform.
 """
 
 from __future__ import annotations
@@ -110,17 +112,28 @@ def _env_factory(
     from stable_baselines3.common.monitor import Monitor
 
     def make() -> Any:
-        method = "proposed" if settings.shielded else "unfiltered"
-        env = make_env(
-            settings.config,
-            method,
-            calibration,
-            fallback=settings.fallback,
-            **_filter_weight(settings, method),
-        )
+        # Unfiltered here: a shielded run filters all envs at once (_vec_env, ShieldedVecEnv).
+        env = make_env(settings.config, "unfiltered", calibration)
         return GoalFeatures(Monitor(env, monitor_path, info_keywords=MONITOR_KEYWORDS))
 
     return make
+
+
+def _vec_env(settings: TrainSettings, calibration: CalibrationChoice,
+             monitor_paths: list[str | None]) -> Any:
+    """The training (or evaluation) VecEnv; shielded: one batched filter for all its envs."""
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    venv = DummyVecEnv([_env_factory(settings, calibration, p) for p in monitor_paths])
+    if not settings.shielded:
+        return venv
+    from agents.evaluation import METHODS
+    from agents.sb3_shield import ShieldedVecEnv
+
+    method = METHODS["proposed"]
+    return ShieldedVecEnv(venv, **method.filter_kwargs(),
+                          **calibration.wrapper_kwargs(method.preset),
+                          fallback=settings.fallback, **_filter_weight(settings, "proposed"))
 
 
 def _filter_weight(settings: TrainSettings, method: str) -> dict[str, Any]:
@@ -160,21 +173,16 @@ def train_ppo(
     import torch
     from stable_baselines3 import PPO
     from stable_baselines3.common.callbacks import CallbackList, EvalCallback
-    from stable_baselines3.common.vec_env import DummyVecEnv
-
     torch.set_num_threads(1)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     cal = calibration or resolve_calibration()
     # Each env writes its own Monitor file (monitor_i.monitor.csv); they are merged at the end.
-    fns = [
-        _env_factory(settings, cal, str(out / f"monitor_{i}")) for i in range(settings.n_envs)
-    ]
-    venv = DummyVecEnv(fns)
+    venv = _vec_env(settings, cal, [str(out / f"monitor_{i}") for i in range(settings.n_envs)])
     venv.seed(settings.seed)
     callbacks: list[Any] = [_ProgressBar(settings.timesteps, progress)]
     if settings.eval_freq > 0:
-        eval_env = DummyVecEnv([_env_factory(settings, cal, None)])
+        eval_env = _vec_env(settings, cal, [None])
         eval_env.seed(settings.seed + 10_000)
         callbacks.append(
             EvalCallback(

@@ -652,14 +652,21 @@ class CPVolumeCBFFilter:
         """
         states, u_refs = self._check_batch(states, u_refs, len(obstacles), "obstacles")
         start = time.perf_counter()
-        centers, fitted = [], []
-        for obs in obstacles:
-            if isinstance(obs, tuple) and len(obs) == 2 and not isinstance(obs[0], Ellipse):
-                c, q = _check_obstacle_arrays(obs[0], obs[1])
-            else:
-                c, q = stack_ellipses(list(obs))
-            centers.append(c)
-            fitted.append(q)
+        arrays = [isinstance(o, tuple) and len(o) == 2 and not isinstance(o[0], Ellipse)
+                  for o in obstacles]
+        if not any(arrays):  # lists of Ellipse: stacked in one go, then split per robot
+            flat = [ob for obs in obstacles for ob in obs]
+            all_c, all_q = stack_ellipses(flat)
+            cut = np.cumsum([0, *(len(obs) for obs in obstacles)])
+            centers = [all_c[cut[e]:cut[e + 1]] for e in range(len(obstacles))]
+            fitted = [all_q[cut[e]:cut[e + 1]] for e in range(len(obstacles))]
+        else:
+            centers, fitted = [], []
+            for obs, is_arrays in zip(obstacles, arrays, strict=True):
+                c, q = (_check_obstacle_arrays(obs[0], obs[1]) if is_arrays
+                        else stack_ellipses(list(obs)))
+                centers.append(c)
+                fitted.append(q)
         labels = [np.full(c.shape[0], -1, dtype=np.int64) for c in centers]
         return self._filter_batch(states, centers, fitted, u_refs, labels,
                                   [None] * len(centers), start)
@@ -684,7 +691,7 @@ class CPVolumeCBFFilter:
                              f"got {len(labels)}")
         start = time.perf_counter()
         trajectories = self._batch_trajectories(len(points))
-        centers, fitted, fit_labels, counts = [], [], [], []
+        all_pts, all_lab, bases = [], [], [0]
         for e, (pts, lab) in enumerate(zip(points, labels, strict=True)):
             pts = np.asarray(pts, dtype=np.float64).reshape(-1, 2)
             lab = np.asarray(lab)
@@ -693,11 +700,19 @@ class CPVolumeCBFFilter:
             pts, lab = self._perceive(states[e], pts, lab.astype(np.int64, copy=False),
                                       trajectories[e][0])
             keep = lab >= 0
-            fits = fit_ellipses(pts[keep], lab[keep], min_semi_axis=self.min_semi_axis)
-            centers.append(fits.centers)
-            fitted.append(fits.shapes)
-            fit_labels.append(fits.labels)
-            counts.append(fits.counts)
+            # Robot e's labels are shifted past every earlier robot's, so one compiled fit call
+            # fits all robots' obstacles (each label's fit depends on its own points only).
+            all_pts.append(pts[keep])
+            all_lab.append(lab[keep] + bases[-1])
+            bases.append(bases[-1] + (int(lab[keep].max()) + 1 if keep.any() else 0))
+        fits = fit_ellipses(np.concatenate(all_pts), np.concatenate(all_lab),
+                            min_semi_axis=self.min_semi_axis)
+        # Fits come sorted by label, so each robot's are one contiguous run.
+        cut = np.searchsorted(fits.labels, bases)
+        centers = [fits.centers[cut[e]:cut[e + 1]] for e in range(len(points))]
+        fitted = [fits.shapes[cut[e]:cut[e + 1]] for e in range(len(points))]
+        fit_labels = [fits.labels[cut[e]:cut[e + 1]] - bases[e] for e in range(len(points))]
+        counts = [fits.counts[cut[e]:cut[e + 1]] for e in range(len(points))]
         self.timings["fit"] += time.perf_counter() - start
         return self._filter_batch(states, centers, fitted, u_refs, fit_labels, counts, start)
 
@@ -711,8 +726,11 @@ class CPVolumeCBFFilter:
             raise ValueError(f"u_refs must have shape ({x.shape[0]}, 2), got {u.shape}")
         if count != x.shape[0]:
             raise ValueError(f"{name} must hold one entry per state ({x.shape[0]}), got {count}")
-        for e in range(x.shape[0]):
-            _check_state(x[e])
+        if not np.isfinite(x).all():
+            bad = int(np.flatnonzero(~np.isfinite(x).all(axis=1))[0])
+            raise ValueError(f"state must be finite, got states[{bad}] = {x[bad].tolist()}")
+        if x.size and np.abs(x[:, :2]).max() > MAX_COORDINATE:
+            raise ValueError(f"state position must be within {MAX_COORDINATE:g} m of the origin")
         if not np.isfinite(u).all():
             raise ValueError("u_refs must be finite")
         return np.ascontiguousarray(x), u

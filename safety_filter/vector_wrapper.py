@@ -122,7 +122,7 @@ class CPVolumeCBFVectorWrapper(gym.vector.VectorWrapper):
         info["safety_filter"] = {
             "agent_action": agent.astype(np.float32),
             "applied_action": applied,
-            "status": np.array([r.status for r in results], dtype=object),
+            "status": np.array([str(r.status) for r in results], dtype=object),
             "fallback": np.array([r.fallback for r in results]),
             "h_min": np.array([r.h_min for r in results]),
             "volume": np.array([r.volume for r in results]),

@@ -131,7 +131,7 @@ class CPVolumeCBFWrapper(gym.Wrapper):
         info["safety_filter"] = {
             "agent_action": agent_action.astype(np.float32),
             "applied_action": applied,
-            "status": result.status,
+            "status": str(result.status),  # plain str in info (FilterStatus is a StrEnum)
             "fallback": result.fallback,
             "h_min": result.h_min,
             "volume": result.volume,
