@@ -132,7 +132,7 @@ def dense_blobs(rng: np.random.Generator, n: int) -> np.ndarray:
 
 
 def scale_table(sizes: list[int]) -> None:
-    from safety_filter.perception.fitting import _convex_hull
+    from safety_filter.kernels import convex_hull
 
     rng = np.random.default_rng(2)
     fit_ellipse(on_ellipse(rng, 50))
@@ -142,7 +142,7 @@ def scale_table(sizes: list[int]) -> None:
     for cloud in (on_ellipse, on_arc, random_cloud, noisy_arc):
         for n in sizes:
             pts = cloud(rng, n)
-            hull = _convex_hull(pts).shape[0]
+            hull = convex_hull(pts).shape[0]
             t = best_ms(lambda p=pts: fit_ellipse(p), 3)
             e = fit_ellipse(pts)
             assert e.contains(pts).all()

@@ -124,6 +124,8 @@ class QPSolution:
         volume_multiplier: multiplier of the volume row (0 without it).
         box_multipliers: (4,) multipliers of ``u >= u_low`` (2) then ``u <= u_high`` (2).
         objective: ``||u - u_ref||_M^2 + eps^2 (+ rho s^2)`` at the solution (NaN unless optimal).
+        primal_residual: the largest violation of a row or the box at the solution.
+        dual_residual: the largest entry of the Lagrangian's gradient in ``u`` (stationarity).
     """
 
     u: FloatArray
@@ -134,6 +136,8 @@ class QPSolution:
     volume_multiplier: float = 0.0
     box_multipliers: FloatArray = field(default_factory=lambda: np.zeros(4))
     objective: float = float("nan")
+    primal_residual: float = float("nan")
+    dual_residual: float = float("nan")
 
 
 @dataclass(frozen=True)

@@ -169,3 +169,19 @@ def test_dual_active_set_against_clarabel_on_generic_qps():
         elif status == GI_INFEASIBLE:
             assert prob.status in (cp.INFEASIBLE, cp.INFEASIBLE_INACCURATE)
     assert checked > 50
+
+
+def test_every_backend_reports_small_kkt_residuals():
+    rng = np.random.default_rng(21)
+    qps = [FilterQP(LOW, HIGH, WEIGHT, backend=name) for name in ("exact", "osqp", "clarabel")]
+    for _ in range(20):
+        a, b = _random_rows(rng, 5)
+        b = np.abs(b) + 0.05  # u = 0 is feasible
+        u_ref = rng.uniform(-2, 2, 2)
+        for qp in qps:
+            sol = qp.solve(u_ref, a, b)
+            assert sol.status == QP_OPTIMAL
+            tol = 1e-9 if qp.backend == "exact" else 1e-5
+            scale = 1 + np.abs(a).max() * (1 + sol.row_multipliers.max(initial=0.0))
+            assert sol.primal_residual <= tol * (1 + np.abs(a).max())
+            assert sol.dual_residual <= tol * scale, (qp.backend, sol.dual_residual)

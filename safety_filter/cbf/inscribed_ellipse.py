@@ -48,6 +48,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from safety_filter.geometry import FloatArray
+from safety_filter.kernels import convex_hull
 from safety_filter.results import InscribedEllipsoid
 from safety_filter.status import SolverStatus
 
@@ -219,7 +220,7 @@ def _is_unbounded(an: np.ndarray, k: int) -> bool:
 
 
 @nb.njit(cache=True, error_model="numpy")
-def _moment_ellipse(an: np.ndarray, bp: np.ndarray, k: int, order: np.ndarray, hull: np.ndarray,
+def _moment_ellipse(an: np.ndarray, bp: np.ndarray, k: int, hull: np.ndarray,
                     vx: np.ndarray, vy: np.ndarray, wx: np.ndarray,
                     wy: np.ndarray) -> tuple[float, float, float, float, float, bool]:
     """Centroid and principal second moments of the polygon ``{y : a_q^T y <= b'_q}``.
@@ -231,40 +232,21 @@ def _moment_ellipse(an: np.ndarray, bp: np.ndarray, k: int, order: np.ndarray, h
     principal frame of a first pass, so a polygon a billion times longer than wide still gets an
     accurate width. ``ok`` is False for degenerate input (the caller then starts from a disc).
     """
+    pts = np.empty((k, 2))
     for q in range(k):
         vx[q] = an[q, 0] / bp[q]
         vy[q] = an[q, 1] / bp[q]
-        order[q] = q
-    for i in range(1, k):  # insertion sort by (x, y): k is at most a few dozen
-        o = order[i]
-        j = i - 1
-        while j >= 0 and (vx[order[j]] > vx[o] or (vx[order[j]] == vx[o] and vy[order[j]] > vy[o])):
-            order[j + 1] = order[j]
-            j -= 1
-        order[j + 1] = o
-    h = 0  # Andrew's monotone chain, counter-clockwise, collinear points dropped
-    for t in range(k):
-        i = order[t]
-        while h >= 2:
-            p, q = hull[h - 2], hull[h - 1]
-            if (vx[q] - vx[p]) * (vy[i] - vy[p]) - (vy[q] - vy[p]) * (vx[i] - vx[p]) > 0.0:
-                break
-            h -= 1
-        hull[h] = i
-        h += 1
-    lo = h + 1
-    for t in range(k - 2, -1, -1):
-        i = order[t]
-        while h >= lo:
-            p, q = hull[h - 2], hull[h - 1]
-            if (vx[q] - vx[p]) * (vy[i] - vy[p]) - (vy[q] - vy[p]) * (vx[i] - vx[p]) > 0.0:
-                break
-            h -= 1
-        hull[h] = i
-        h += 1
-    nh = h - 1
+        pts[q, 0] = vx[q]
+        pts[q, 1] = vy[q]
+    # Andrew's monotone chain, counter-clockwise from the lowest point in (x, y) order, collinear
+    # points dropped (the shared kernel); closed by repeating the first vertex.
+    chain = convex_hull(pts)
+    nh = chain.shape[0]
     if nh < 3:
         return 0.0, 0.0, 0.0, 1.0, 1.0, False
+    for t in range(nh):
+        hull[t] = chain[t]
+    hull[nh] = chain[0]
     # polygon vertices: p_i . v = 1 = p_{i+1} . v
     for t in range(nh):
         i = hull[t]
@@ -680,13 +662,12 @@ def volume_kernel(A: np.ndarray, b: np.ndarray, radius_tol: float, tol: float,
         return _NUMERICAL, center, shape, math.inf, lam_out, 0.0, cheb, r, 0
     # affine rescale y = mu + T z with T the polygon's moment ellipse, grown until it touches a row:
     # in z the polygon holds the unit disc and is about as long as wide, whatever its aspect ratio
-    order = np.empty(k, dtype=np.int64)
     hull = np.empty(2 * k + 1, dtype=np.int64)
     vx = np.empty(k)
     vy = np.empty(k)
     wx = np.empty(k)
     wy = np.empty(k)
-    mx, my, phi, var1, var2, ok = _moment_ellipse(an, bp, k, order, hull, vx, vy, wx, wy)
+    mx, my, phi, var1, var2, ok = _moment_ellipse(an, bp, k, hull, vx, vy, wx, wy)
     cphi = math.cos(phi)
     sphi = math.sin(phi)
     sig1 = math.sqrt(var1)

@@ -327,18 +327,31 @@ class FilterQP:
         # such rows with entries of 1e6 and more, which only spoil the solver's scaling. (The
         # compiled exact path does the same inside its kernel.)
         if self.backend == "exact":
-            return self._solve_exact(u_ref, a_obs, b_obs, volume_row, relaxed)
-        worst = np.maximum(a_obs * self.u_low, a_obs * self.u_high).sum(axis=1)
-        binding = ~(worst <= b_obs)
-        n_all = b_obs.shape[0]
-        if not binding.all():
-            a_obs, b_obs = a_obs[binding], b_obs[binding]
-        if self.backend == "osqp":
-            sol = self._solve_osqp(u_ref, a_obs, b_obs, volume_row, relaxed)
+            sol = self._solve_exact(u_ref, a_obs, b_obs, volume_row, relaxed)
         else:
-            sol = self._solve_cvxpy(u_ref, a_obs, b_obs, volume_row, relaxed)
-        if sol.status != QP_OPTIMAL or sol.row_multipliers.shape[0] == n_all:
+            worst = np.maximum(a_obs * self.u_low, a_obs * self.u_high).sum(axis=1)
+            binding = ~(worst <= b_obs)
+            a_in, b_in = (a_obs, b_obs) if binding.all() else (a_obs[binding], b_obs[binding])
+            if self.backend == "osqp":
+                sol = self._solve_osqp(u_ref, a_in, b_in, volume_row, relaxed)
+            else:
+                sol = self._solve_cvxpy(u_ref, a_in, b_in, volume_row, relaxed)
+            if sol.status == QP_OPTIMAL and sol.row_multipliers.shape[0] != b_obs.shape[0]:
+                full = np.zeros(b_obs.shape[0])
+                full[binding] = sol.row_multipliers
+                sol = replace(sol, row_multipliers=full)
+        if sol.status != QP_OPTIMAL:
             return sol
-        full = np.zeros(n_all)
-        full[binding] = sol.row_multipliers
-        return replace(sol, row_multipliers=full)
+        return replace(sol, **self._residuals(sol, u_ref, a_obs, b_obs, volume_row))
+
+    def _residuals(self, sol: QPSolution, u_ref: FloatArray, a_obs: FloatArray, b_obs: FloatArray,
+                   volume_row: tuple[FloatArray, float] | None) -> dict[str, float]:
+        """KKT residuals of a solution, in the caller's rows (reported, not used to decide)."""
+        u, lam, box = sol.u, sol.row_multipliers, sol.box_multipliers
+        gaps = [a_obs @ u - sol.violation - b_obs, self.u_low - u, u - self.u_high]
+        grad = 2.0 * self.weight @ (u - u_ref) + a_obs.T @ lam - box[:2] + box[2:]
+        if volume_row is not None:
+            gaps.append(np.atleast_1d(volume_row[0] @ u - sol.slack - volume_row[1]))
+            grad = grad + sol.volume_multiplier * np.asarray(volume_row[0])
+        return {"primal_residual": float(max(0.0, *(g.max(initial=0.0) for g in gaps))),
+                "dual_residual": float(np.abs(grad).max())}
