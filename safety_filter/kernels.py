@@ -2,9 +2,13 @@
 
 ``convex_hull``: Andrew's monotone chain (``O(n log n)``) behind the ellipse fit (the hull of a
 cloud) and the inscribed-ellipse SDP's starting point (the hull of the polar points of its rows).
+``cholesky_factor`` / ``cholesky_solve``: the small dense Cholesky both Newton methods use (the
+fit's polish and the SDP's interior-point steps).
 """
 
 from __future__ import annotations
+
+import math
 
 import numba as nb
 import numpy as np
@@ -128,3 +132,44 @@ def convex_hull(x: np.ndarray) -> np.ndarray:
     if k == 2 and x[hull[0], 0] == x[hull[1], 0] and x[hull[0], 1] == x[hull[1], 1]:
         k = 1
     return hull[:k].copy()
+
+
+@nb.njit(cache=True, error_model="numpy")
+def cholesky_factor(a: np.ndarray, low: np.ndarray, n: int, rel_tol: float) -> bool:
+    """Lower Cholesky factor of the leading ``n x n`` block of symmetric ``a`` (lower triangle).
+
+    ``low`` receives the factor with the *reciprocals* of its diagonal on the diagonal (the solve
+    then multiplies instead of dividing). Returns False when a pivot is not above
+    ``rel_tol * a[j, j]`` (``rel_tol = 0``: not positive), i.e. the block is not (numerically)
+    positive definite. Used by the ellipse fit's Newton polish and the SDP's Newton system.
+    """
+    for i in range(n):
+        for j in range(i + 1):
+            v = a[i, j]
+            for t in range(j):
+                v -= low[i, t] * low[j, t]
+            if i == j:
+                if not (v > rel_tol * a[i, i]):
+                    return False
+                low[i, i] = 1.0 / math.sqrt(v)
+            else:
+                low[i, j] = v * low[j, j]
+    return True
+
+
+@nb.njit(cache=True, error_model="numpy")
+def cholesky_solve(low: np.ndarray, n: int, rhs: np.ndarray, out: np.ndarray) -> None:
+    """Solve ``L L^T out = rhs`` with the factor of :func:`cholesky_factor`.
+
+    ``out`` may be ``rhs`` (in place).
+    """
+    for i in range(n):
+        v = rhs[i]
+        for j in range(i):
+            v -= low[i, j] * out[j]
+        out[i] = v * low[i, i]
+    for i in range(n - 1, -1, -1):
+        v = out[i]
+        for j in range(i + 1, n):
+            v -= low[j, i] * out[j]
+        out[i] = v * low[i, i]

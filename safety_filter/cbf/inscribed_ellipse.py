@@ -48,7 +48,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from safety_filter.geometry import FloatArray
-from safety_filter.kernels import convex_hull
+from safety_filter.kernels import cholesky_factor, cholesky_solve, convex_hull
 from safety_filter.results import InscribedEllipsoid
 from safety_filter.status import SolverStatus
 
@@ -307,38 +307,6 @@ def _moment_ellipse(an: np.ndarray, bp: np.ndarray, k: int, hull: np.ndarray,
 
 
 @nb.njit(cache=True, error_model="numpy")
-def _factor5(kmat: np.ndarray, lmat: np.ndarray) -> bool:
-    """Cholesky factor of the symmetric 5x5 ``kmat`` (lower triangle), reciprocal diagonal."""
-    for i in range(5):
-        for j in range(i + 1):
-            v = kmat[i, j]
-            for t in range(j):
-                v -= lmat[i, t] * lmat[j, t]
-            if i == j:
-                if not (v > 0.0):
-                    return False
-                lmat[i, i] = 1.0 / math.sqrt(v)  # the diagonal holds reciprocals
-            else:
-                lmat[i, j] = v * lmat[j, j]
-    return True
-
-
-@nb.njit(cache=True, error_model="numpy")
-def _solve5(lmat: np.ndarray, rhs: np.ndarray, out: np.ndarray) -> None:
-    """Solve ``L L^T out = rhs`` with the Cholesky factor from :func:`_factor5`."""
-    for i in range(5):
-        v = rhs[i]
-        for j in range(i):
-            v -= lmat[i, j] * out[j]
-        out[i] = v * lmat[i, i]
-    for i in range(4, -1, -1):
-        v = out[i]
-        for j in range(i + 1, 5):
-            v -= lmat[j, i] * out[j]
-        out[i] = v * lmat[i, i]
-
-
-@nb.njit(cache=True, error_model="numpy")
 def _newton_direction(k: int, jac: np.ndarray, inv_s: np.ndarray, lam: np.ndarray, rp: np.ndarray,
                       rc: np.ndarray, rd: np.ndarray, lmat: np.ndarray, rhs: np.ndarray,
                       dx: np.ndarray, ds: np.ndarray, dlam: np.ndarray) -> None:
@@ -353,7 +321,7 @@ def _newton_direction(k: int, jac: np.ndarray, inv_s: np.ndarray, lam: np.ndarra
         w = (rc[q] - lam[q] * rp[q]) * inv_s[q]
         for i in range(5):
             rhs[i] += jac[q, i] * w
-    _solve5(lmat, rhs, dx)
+    cholesky_solve(lmat, 5, rhs, dx)
     for q in range(k):
         v = 0.0
         for i in range(5):
@@ -560,7 +528,7 @@ def _ipm(an: np.ndarray, bp: np.ndarray, k: int, tol: float, max_iter: int, x: n
                 ji = jac[q, i] * w
                 for j in range(i + 1):
                     kmat[i, j] += ji * jac[q, j]
-        if not _factor5(kmat, lmat):
+        if not cholesky_factor(kmat, lmat, 5, 0.0):
             status = _NUMERICAL
             break
         # predictor (affine scaling), then the corrector with its second-order term and centring

@@ -66,7 +66,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from safety_filter.cbf.scaling import sym_eig2
 from safety_filter.geometry import Ellipse, FloatArray
-from safety_filter.kernels import convex_hull
+from safety_filter.kernels import cholesky_factor, cholesky_solve, convex_hull
 
 #: Default floor on each semi-axis of a fitted ellipse, metres. A lidar hit is a point, and one or
 #: two hits (a far or small obstacle), or the hits of one flat face, span no area. The floor is a
@@ -222,12 +222,12 @@ def _mvee_weights(y: np.ndarray, tol: float, max_iter: int) -> tuple[np.ndarray,
                 ridge = max(ridge, hess[a, a])
             for a in range(ns):
                 hess[a, a] += 1e-12 * ridge
-            if _cholesky(hess, chol, ns):
+            if cholesky_factor(hess, chol, ns, 1e-13):
                 for a in range(ns):
                     r1[a] = g[sup[a]]
                     r2[a] = 1.0
-                _chol_solve(chol, ns, r1)
-                _chol_solve(chol, ns, r2)
+                cholesky_solve(chol, ns, r1, r1)
+                cholesky_solve(chol, ns, r2, r2)
                 s1 = 0.0
                 s2 = 0.0
                 for a in range(ns):
@@ -353,40 +353,6 @@ def _mvee_core(y: np.ndarray, tol: float, max_iter: int) -> tuple[np.ndarray, in
     for a in range(k):
         u[idx[a]] = us[a]
     return u, it
-
-
-@nb.njit(cache=True)
-def _cholesky(a: np.ndarray, l_out: np.ndarray, n: int) -> bool:
-    """Lower Cholesky factor of the leading ``n x n`` block of ``a`` (lower triangle read)."""
-    for j in range(n):
-        d = a[j, j]
-        for k in range(j):
-            d -= l_out[j, k] * l_out[j, k]
-        if not d > 1e-13 * a[j, j]:
-            return False
-        ljj = math.sqrt(d)
-        l_out[j, j] = ljj
-        for r in range(j + 1, n):
-            v = a[r, j]
-            for k in range(j):
-                v -= l_out[r, k] * l_out[j, k]
-            l_out[r, j] = v / ljj
-    return True
-
-
-@nb.njit(cache=True)
-def _chol_solve(l_in: np.ndarray, n: int, b: np.ndarray) -> None:
-    """Solve ``L L^T x = b`` in place for the leading ``n`` entries."""
-    for j in range(n):
-        v = b[j]
-        for k in range(j):
-            v -= l_in[j, k] * b[k]
-        b[j] = v / l_in[j, j]
-    for j in range(n - 1, -1, -1):
-        v = b[j]
-        for k in range(j + 1, n):
-            v -= l_in[k, j] * b[k]
-        b[j] = v / l_in[j, j]
 
 
 @nb.njit(cache=True)
