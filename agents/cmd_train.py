@@ -24,9 +24,10 @@ def add_parser(subparsers: Any, name: str, help_text: str) -> argparse.ArgumentP
         name,
         help=help_text,
         description=(
-            "Train PPO (stable-baselines3, MlpPolicy) on RiskNav-v0. With --shielded every action "
-            "goes through the safety filter (proposed method; PPO learns from the action it "
-            "sampled). Writes DIR/model.zip, DIR/best_model.zip, DIR/policy.zip (no optimizer "
+            "Train PPO or SAC (stable-baselines3, MlpPolicy) on RiskNav-v0. With --shielded every "
+            "action goes through the safety filter (--shield recommended or paper, all envs in "
+            "one batch; PPO learns from the action it sampled). TensorBoard logs in DIR/tb. "
+            "Writes DIR/model.zip, DIR/best_model.zip, DIR/policy.zip (no optimizer "
             "state), DIR/policy.json + DIR/policy.npz (the final policy in the safe format, "
             "for --policy without unpickling), DIR/monitor.csv (return, length, collision and "
             "goal flag per training episode), DIR/evaluations.npz and DIR/train.json."
@@ -57,6 +58,20 @@ def add_parser(subparsers: Any, name: str, help_text: str) -> argparse.ArgumentP
         "--eval-freq", type=int, default=20_000, help="steps between evaluations (0: none)"
     )
     p.add_argument("--eval-episodes", type=int, default=10, help="episodes per evaluation (10)")
+    p.add_argument("--algorithm", choices=("ppo", "sac"), default="ppo",
+                   help="learner (default: ppo; the PPO options above apply to PPO only)")
+    p.add_argument("--shield", choices=("recommended", "paper"), default="recommended",
+                   help="filter preset of --shielded: recommended, or paper (the proposed "
+                   "method) (default: recommended)")
+    p.add_argument("--intervention-penalty", type=float, default=0.0,
+                   help="reward penalty w ||a_applied - a_agent|| per step (default: 0)")
+    p.add_argument("--observe-filter", action="store_true",
+                   help="append the shield's (h_min, V) of the last step to the observation")
+    p.add_argument("--learner-action", choices=("agent", "applied"), default="agent",
+                   help="action the SAC replay buffer stores (default: agent; applied: the "
+                   "filtered one the env executed)")
+    p.add_argument("--tensorboard", action=argparse.BooleanOptionalAction, default=True,
+                   help="log to DIR/tb for TensorBoard (default: yes)")
     p.add_argument("--delta", type=float, default=None, help="override the calibrated Delta")
     p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     return p
@@ -82,6 +97,12 @@ def check_arguments(args: argparse.Namespace) -> list[int]:
     check_non_negative_int("--eval-freq", args.eval_freq)
     check_positive_int("--eval-episodes", args.eval_episodes)
     check_delta(args.delta)
+    check_float("--intervention-penalty", args.intervention_penalty, at_least=0.0)
+    if args.learner_action == "applied" and args.algorithm != "sac":
+        raise ValueError("--learner-action applied needs --algorithm sac (PPO learns from the "
+                         "action it sampled)")
+    if (args.intervention_penalty > 0 or args.observe_filter) and not args.shielded:
+        raise ValueError("--intervention-penalty and --observe-filter need --shielded")
     check_config(args.config)
     check_sb3_installed("risknav train")
     check_out_dir(args.out)
@@ -108,11 +129,18 @@ def run(args: argparse.Namespace) -> int:
         learning_rate=args.learning_rate,
         eval_freq=args.eval_freq,
         eval_episodes=args.eval_episodes,
+        algorithm=args.algorithm,
+        shield=args.shield,
+        intervention_penalty=args.intervention_penalty,
+        observe_filter=args.observe_filter,
+        learner_action=args.learner_action,
+        tensorboard=args.tensorboard,
     )
     path = train_ppo(
         settings, args.out, progress=not args.no_progress,
         calibration=resolve_calibration(delta=args.delta),
     )
     print(f"model: {path}")
-    print(f"safe policy (no unpickling): {path.parent / 'policy.json'} + policy.npz")
+    if args.algorithm == "ppo":
+        print(f"safe policy (no unpickling): {path.parent / 'policy.json'} + policy.npz")
     return 0

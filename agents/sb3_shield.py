@@ -5,7 +5,10 @@ sub-env with one :meth:`~safety_filter.filter.CPVolumeCBFFilter.filter_point_clo
 (fits, SOCPs, SDPs and QPs of all sub-envs in one compiled call each), instead of one
 :class:`~safety_filter.wrapper.CPVolumeCBFWrapper` per sub-env. The answers are the same (tested);
 only the Python overhead per sub-env goes. PPO still learns from its own actions (the rollout
-buffer keeps what the policy sampled); the applied action is in ``info["safety_filter"]``.
+buffer keeps what the policy sampled); the applied action is in ``info["safety_filter"]``, and
+:func:`applied_action_algorithm` (e.g. of SAC) stores it in the replay buffer instead
+(off-policy learning of what the env did). ``info["safety_filter"]["intervention_rate"]``
+closes every episode.
 
 The sub-envs must speak the RiskNav protocol and sit unfiltered under the ``VecEnv``
 (``DummyVecEnv`` or ``SubprocVecEnv``). The first info of a new episode is SB3's
@@ -16,11 +19,16 @@ from __future__ import annotations
 
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
 from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
 
 from safety_filter import CPVolumeCBFFilter
+from safety_filter.deadlock import INTERVENTION_TOL
 from safety_filter.wrapper import _INFO_KEYS
+
+#: Scale of the h_min feature: h_min / H_SCALE, clipped to [0, 1] (h beyond it is "far").
+H_SCALE = 5.0
 
 
 class ShieldedVecEnv(VecEnvWrapper):
@@ -28,13 +36,36 @@ class ShieldedVecEnv(VecEnvWrapper):
 
     Args:
         venv: the vector env (its sub-envs unfiltered).
+        intervention_penalty: ``w``: the reward of each step loses ``w ||a_applied - a_agent||``
+            (normalised actions; Krasowski et al. 2023's action-replacement penalty), so the agent
+            learns to propose what the shield accepts. 0: the env's reward unchanged.
+        observe_filter: append ``(clip(h_min / 5, 0, 1), clip(V, 0, 1))`` of the previous step's
+            filter result to each observation (zeros after a reset): what the shield saw.
         **filter_kwargs: :class:`~safety_filter.filter.CPVolumeCBFFilter` arguments (``config``,
             ``calibration``, ``weight``, FilterConfig keys); the robot's semi-axes, input box,
             ``dt`` and arena come from the sub-envs.
     """
 
-    def __init__(self, venv: VecEnv, **filter_kwargs: Any) -> None:
-        super().__init__(venv)
+    def __init__(self, venv: VecEnv, intervention_penalty: float = 0.0,
+                 observe_filter: bool = False, **filter_kwargs: Any) -> None:
+        if not (np.isfinite(intervention_penalty) and intervention_penalty >= 0.0):
+            raise ValueError(f"intervention_penalty must be finite and >= 0, got "
+                             f"{intervention_penalty!r}")
+        obs_space = venv.observation_space
+        if observe_filter:
+            if not (isinstance(obs_space, gym.spaces.Box) and len(obs_space.shape) == 1):
+                raise ValueError("observe_filter needs a flat Box observation space, got "
+                                 f"{obs_space}")
+            obs_space = gym.spaces.Box(
+                np.concatenate([obs_space.low, [0.0, 0.0]]).astype(np.float32),
+                np.concatenate([obs_space.high, [1.0, 1.0]]).astype(np.float32),
+                dtype=np.float32)
+        super().__init__(venv, observation_space=obs_space)
+        self.intervention_penalty = float(intervention_penalty)
+        self.observe_filter = bool(observe_filter)
+        self._interventions = np.zeros(venv.num_envs)
+        self._steps = np.zeros(venv.num_envs)
+        self._features = np.zeros((venv.num_envs, 2), dtype=np.float32)
         self.limits = np.asarray(venv.get_attr("control_limits")[0], dtype=np.float64)
         config = venv.get_attr("config")[0]
         filter_kwargs.setdefault("robot_semi_axes", tuple(venv.get_attr("robot_semi_axes")[0]))
@@ -57,7 +88,16 @@ class ShieldedVecEnv(VecEnvWrapper):
                 raise TypeError(f"ShieldedVecEnv needs info keys {list(_INFO_KEYS)} from every "
                                 f"sub-env's reset(); missing {missing}")
         self.safety_filter.reset()
-        return obs
+        self._interventions[:] = 0.0
+        self._steps[:] = 0.0
+        self._features[:] = 0.0
+        return self._observe(obs)
+
+    def _observe(self, obs: np.ndarray) -> np.ndarray:
+        """Append the last step's (h_min, V) features (scaled to [0, 1]) when asked for."""
+        if not self.observe_filter:
+            return obs
+        return np.concatenate([obs, self._features], axis=1).astype(np.float32)
 
     def step_async(self, actions: np.ndarray) -> None:
         """Filter every sub-env's action in one batch, then pass the safe ones down."""
@@ -79,6 +119,11 @@ class ShieldedVecEnv(VecEnvWrapper):
         obs, rewards, dones, infos = self.venv.step_wait()
         report = self._report
         activations = self.safety_filter.batch_deadlock_activations()
+        # Intervention size in normalised units (the agent's action clipped to the box first).
+        size = np.linalg.norm(report["applied"] - np.clip(report["agent"], -1.0, 1.0), axis=1)
+        rewards = rewards - self.intervention_penalty * size
+        self._steps += 1.0
+        self._interventions += size > INTERVENTION_TOL
         next_infos = []
         for e, info in enumerate(infos):
             r = report["results"][e]
@@ -87,11 +132,41 @@ class ShieldedVecEnv(VecEnvWrapper):
                 "status": str(r.status), "fallback": r.fallback, "h_min": r.h_min,
                 "volume": r.volume, "num_obstacles": int(r.h.shape[0]), "slack": r.slack,
                 "deadlock_activations": int(activations[e]),
+                "intervention": float(size[e]),
+                "intervention_penalty": float(self.intervention_penalty * size[e]),
             }
+            h = r.h_min if np.isfinite(r.h_min) else H_SCALE
+            self._features[e] = (min(max(h / H_SCALE, 0.0), 1.0), min(max(r.volume, 0.0), 1.0))
             if dones[e]:
+                info["safety_filter"]["intervention_rate"] = float(
+                    self._interventions[e] / self._steps[e])
+                self._interventions[e] = self._steps[e] = 0.0
+                self._features[e] = 0.0
                 self.safety_filter.reset(e)
                 next_infos.append(self.venv.reset_infos[e])
             else:
                 next_infos.append(info)
         self._infos = next_infos
-        return obs, rewards, dones, infos
+        return self._observe(obs), rewards, dones, infos
+
+
+def applied_action_algorithm(base: type) -> type:
+    """An SB3 off-policy class (SAC, TD3) whose replay buffer stores the *applied* action.
+
+    The shield moved the env by the filtered action, so the transition ``(s, a_applied, r, s')``
+    is what happened; storing the agent's action instead trains the critic on actions the env
+    never saw. The applied action comes from ``info["safety_filter"]["applied_action"]``.
+    """
+
+    class AppliedAction(base):  # type: ignore[misc, valid-type]
+        def _store_transition(self, replay_buffer, buffer_action, new_obs, reward, dones,
+                              infos):  # noqa: ANN001, ANN202 - SB3's signature
+            applied = [i.get("safety_filter", {}).get("applied_action") for i in infos]
+            if all(a is not None for a in applied):
+                # The action space is the [-1, 1] box: the buffer's scaled action is the action.
+                buffer_action = np.asarray(applied, dtype=np.float32).reshape(buffer_action.shape)
+            super()._store_transition(replay_buffer, buffer_action, new_obs, reward, dones, infos)
+
+    AppliedAction.__name__ = f"AppliedAction{base.__name__}"
+    AppliedAction.__qualname__ = AppliedAction.__name__
+    return AppliedAction

@@ -65,6 +65,15 @@ class TrainSettings:
         qp_weight_omega: omega weight of the filter QP (see ``agents.benchmark``).
         fallback: filter fallback.
         device: torch device.
+        algorithm: ``"ppo"`` or ``"sac"`` (the PPO hyperparameters above apply to PPO only).
+        shield: the filter preset of a shielded run: ``"recommended"`` (default) or ``"paper"``
+            (the paper's proposed method, as the first shielded runs used).
+        intervention_penalty: reward penalty per unit of intervention (see
+            :class:`~agents.sb3_shield.ShieldedVecEnv`).
+        observe_filter: append the shield's (h_min, V) features to the observation.
+        learner_action: ``"agent"`` (default) or ``"applied"`` (SAC stores the filtered action).
+        tensorboard: log to ``out/tb`` (TensorBoard), with success, collision, episode cost and
+            intervention rate per rollout.
     """
 
     config: Any = "paper"
@@ -85,6 +94,32 @@ class TrainSettings:
     qp_weight_omega: float = 0.1
     fallback: str = "relaxed"
     device: str = "cpu"
+    algorithm: str = "ppo"
+    shield: str = "recommended"
+    intervention_penalty: float = 0.0
+    observe_filter: bool = False
+    learner_action: str = "agent"
+    tensorboard: bool = True
+
+    def __post_init__(self) -> None:
+        for key, value, choices in (("algorithm", self.algorithm, ALGORITHMS),
+                                    ("shield", self.shield, SHIELDS),
+                                    ("learner_action", self.learner_action, LEARNER_ACTIONS)):
+            if value not in choices:
+                raise ValueError(f"{key} must be one of {choices}, got {value!r}")
+        if self.learner_action == "applied" and self.algorithm == "ppo":
+            raise ValueError("learner_action='applied' needs an off-policy algorithm (sac): PPO's "
+                             "update needs the log-probability of the action it sampled")
+        if not (np.isfinite(self.intervention_penalty) and self.intervention_penalty >= 0):
+            raise ValueError(f"intervention_penalty must be finite and >= 0, got "
+                             f"{self.intervention_penalty!r}")
+
+
+#: Learners ``risknav train`` knows; shields (filter presets: "paper" is the proposed method);
+#: which action an off-policy learner stores.
+ALGORITHMS = ("ppo", "sac")
+SHIELDS = ("paper", "recommended")
+LEARNER_ACTIONS = ("agent", "applied")
 
 
 class GoalFeatures(gym.ObservationWrapper):
@@ -130,8 +165,9 @@ def _vec_env(settings: TrainSettings, calibration: CalibrationChoice,
     from agents.evaluation import METHODS
     from agents.sb3_shield import ShieldedVecEnv
 
-    method = METHODS["proposed"]
-    return ShieldedVecEnv(venv, **method.filter_kwargs(),
+    method = METHODS["proposed" if settings.shield == "paper" else "recommended"]
+    return ShieldedVecEnv(venv, intervention_penalty=settings.intervention_penalty,
+                          observe_filter=settings.observe_filter, **method.filter_kwargs(),
                           **calibration.wrapper_kwargs(method.preset),
                           fallback=settings.fallback, **_filter_weight(settings, "proposed"))
 
@@ -163,16 +199,86 @@ class _ProgressBar:
         return Bar()
 
 
+def _make_model(settings: TrainSettings, venv: Any, tensorboard_log: str | None) -> Any:
+    """The SB3 learner of ``settings`` (PPO, or SAC, storing the applied action if asked)."""
+    common = {"seed": settings.seed, "device": settings.device, "verbose": 0,
+              "tensorboard_log": tensorboard_log, "gamma": settings.gamma,
+              "learning_rate": settings.learning_rate}
+    if settings.algorithm == "ppo":
+        from stable_baselines3 import PPO
+
+        return PPO("MlpPolicy", venv, n_steps=settings.n_steps, batch_size=settings.batch_size,
+                   n_epochs=settings.n_epochs, ent_coef=settings.ent_coef,
+                   policy_kwargs={"net_arch": list(settings.net_arch),
+                                  "log_std_init": settings.log_std_init}, **common)
+    from stable_baselines3 import SAC
+
+    from agents.sb3_shield import applied_action_algorithm
+
+    cls = applied_action_algorithm(SAC) if settings.learner_action == "applied" else SAC
+    return cls("MlpPolicy", venv, buffer_size=200_000, batch_size=256,
+               learning_starts=min(5_000, max(settings.timesteps // 10, 100)),
+               policy_kwargs={"net_arch": list(settings.net_arch)}, **common)
+
+
+class _SafetyMetrics:
+    """Per-episode success, collision, episode cost and intervention rate.
+
+    Logged as TensorBoard scalars (``safety/*``, when a TensorBoard log is on) and kept as the
+    rows of ``episodes.csv``.
+    """
+
+    def __new__(cls) -> Any:
+        from stable_baselines3.common.callbacks import BaseCallback
+
+        class SafetyMetrics(BaseCallback):
+            #: One row per finished training episode (written to ``episodes.csv``).
+            rows: list[tuple[int, float, float, float, float]]
+
+            def _on_training_start(self) -> None:
+                self.rows = []
+
+            def _on_step(self) -> bool:
+                for info, done in zip(self.locals["infos"], self.locals["dones"], strict=True):
+                    if not done:
+                        continue
+                    sf = info.get("safety_filter", {})
+                    self.rows.append((
+                        self.num_timesteps, float(info.get("goal_reached", False)),
+                        float(info.get("collision", False)),
+                        float(info.get("episode_cost", info.get("cost", 0.0))),
+                        float(sf.get("intervention_rate", float("nan"))),
+                    ))
+                    self.logger.record_mean("safety/success", float(info.get("goal_reached",
+                                                                               False)))
+                    self.logger.record_mean("safety/collision", float(info.get("collision",
+                                                                                 False)))
+                    ep = info.get("episode", {})
+                    self.logger.record_mean("safety/episode_cost",
+                                            float(info.get("episode_cost", info.get("cost", 0.0))))
+                    if "intervention_rate" in sf:
+                        self.logger.record_mean("safety/intervention_rate",
+                                                float(sf["intervention_rate"]))
+                    if "l" in ep:
+                        self.logger.record_mean("safety/episode_length", float(ep["l"]))
+                return True
+
+        return SafetyMetrics()
+
+
 def train_ppo(
     settings: TrainSettings,
     out: str | os.PathLike,
     progress: bool = True,
     calibration: CalibrationChoice | None = None,
 ) -> Path:
-    """Train PPO and write the model and logs into ``out``; return the model path."""
+    """Train ``settings.algorithm`` (PPO by default) and write the model and logs into ``out``.
+
+    Returns the model path.
+    """
     import torch
-    from stable_baselines3 import PPO
     from stable_baselines3.common.callbacks import CallbackList, EvalCallback
+
     torch.set_num_threads(1)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -195,36 +301,27 @@ def train_ppo(
                 verbose=0,
             )
         )
-    model = PPO(
-        "MlpPolicy",
-        venv,
-        n_steps=settings.n_steps,
-        batch_size=settings.batch_size,
-        n_epochs=settings.n_epochs,
-        learning_rate=settings.learning_rate,
-        gamma=settings.gamma,
-        ent_coef=settings.ent_coef,
-        policy_kwargs={
-            "net_arch": list(settings.net_arch),
-            "log_std_init": settings.log_std_init,
-        },
-        seed=settings.seed,
-        device=settings.device,
-        verbose=0,
-    )
+    metrics = _SafetyMetrics()
+    callbacks.append(metrics)
+    model = _make_model(settings, venv, str(out / "tb") if settings.tensorboard else None)
     start = time.perf_counter()
     model.learn(total_timesteps=settings.timesteps, callback=CallbackList(callbacks))
     wall = time.perf_counter() - start
     path = out / "model.zip"
     model.save(str(path))
-    save_for_shipping(model, out / "policy.zip")
-    from agents.policy_format import export_policy
+    with (out / "episodes.csv").open("w") as fh:
+        fh.write("timestep,success,collision,episode_cost,intervention_rate\n")
+        fh.writelines(",".join(f"{v:g}" for v in row) + "\n" for row in metrics.rows)
+    if settings.algorithm == "ppo":
+        save_for_shipping(model, out / "policy.zip")
+        from agents.policy_format import export_policy
 
-    export_policy(
-        model, out / "policy", env_config=settings.config,
-        metadata={"timesteps": settings.timesteps, "seed": settings.seed,
-                  "shielded": settings.shielded},
-    )
+        export_policy(
+            model, out / "policy", env_config=settings.config,
+            metadata={"timesteps": settings.timesteps, "seed": settings.seed,
+                      "shielded": settings.shielded, "shield": settings.shield,
+                      "intervention_penalty": settings.intervention_penalty},
+        )
     venv.close()
     _merge_monitors(out, settings.n_envs, str(out / "monitor.csv"))
     meta = {
