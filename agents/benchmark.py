@@ -221,8 +221,16 @@ def _task(job: tuple[dict[str, Any], str, int]) -> tuple[str, int, EpisodeResult
     return method, trial, run_trial(BenchmarkSettings(**raw), method, trial)
 
 
-def run_benchmark(settings: BenchmarkSettings, progress: bool = True) -> dict[str, Any]:
-    """Run every (method, trial) pair and return the results dict (see :func:`write_results`)."""
+def run_benchmark(
+    settings: BenchmarkSettings, progress: bool = True, progress_label: str = "benchmark"
+) -> dict[str, Any]:
+    """Run every (method, trial) pair and return the results dict (see :func:`write_results`).
+
+    Args:
+        settings: what to run.
+        progress: show a tqdm progress bar.
+        progress_label: the bar's description (the command that runs it).
+    """
     from tqdm.auto import tqdm
 
     parse_methods(settings.methods)  # validate names early
@@ -241,7 +249,7 @@ def run_benchmark(settings: BenchmarkSettings, progress: bool = True) -> dict[st
         m: list(reused[m]) if m in reused else [None] * settings.trials for m in settings.methods
     }
     start = time.perf_counter()
-    bar = tqdm(total=len(jobs), desc="benchmark", unit="trial", disable=not progress)
+    bar = tqdm(total=len(jobs), desc=progress_label, unit="trial", disable=not progress)
     if settings.workers <= 1:
         _worker_init()
         for job in jobs:

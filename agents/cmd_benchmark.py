@@ -27,7 +27,7 @@ def add_parser(subparsers: Any, name: str, help_text: str) -> argparse.ArgumentP
         description=(
             "Run TRIALS seeded episodes per method (trial i uses env seed SEED+i for every "
             "method, so differences are paired) and report per method the success rate with a "
-            "95%% Wilson interval, the collision rate (true obstacles), the fallback rate (QP "
+            "95% Wilson interval, the collision rate (true obstacles), the fallback rate (QP "
             "not solved as posed), the timeout rate and the runtime per trial and per step. "
             "Methods: recommended (this package's stack, FilterConfig preset 'recommended'), "
             "proposed (the paper: conformal inflation + volume CBF), no-cp (Compared method 1, "

@@ -85,7 +85,7 @@ def run(args: argparse.Namespace) -> int:
         delta=args.delta,
         deterministic=not args.stochastic,
     )
-    results = run_benchmark(settings, progress=not args.no_progress)
+    results = run_benchmark(settings, progress=not args.no_progress, progress_label="evaluate")
     shield = "shielded (proposed filter)" if args.shielded else "unshielded"
     print(f"policy {args.policy}, {shield}, {args.episodes} episodes from seed {args.seed}\n")
     print(format_table(results))

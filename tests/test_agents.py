@@ -148,3 +148,52 @@ def test_ppo_trains_saves_reloads_and_predicts(tmp_path):
     if (tmp_path / "monitor.csv").is_file():
         mon = read_monitor(tmp_path / "monitor.csv")
         assert set(mon) >= {"r", "l", "collision", "goal_reached"}
+
+
+def _figure_episode(rng, steps, outcome, recorded_volumes=True):
+    from agents.evaluation import EpisodeResult
+
+    xy = np.cumsum(rng.uniform(0.0, 0.1, size=(steps + 1, 2)), axis=0) + 2.0
+    trajectory = np.column_stack([xy, np.full(steps + 1, 0.8)])
+    volumes = rng.uniform(0.0, 1.5, steps) * (rng.random(steps) > 0.3)  # V = 0: infeasible
+    return EpisodeResult(
+        seed=0, success=outcome == "goal", collision=outcome == "collision",
+        timeout=outcome == "timeout", steps=steps, episode_return=0.0, runtime_s=0.0,
+        filter_s=0.0, fallback_steps=0, trajectory=trajectory,
+        volumes=volumes if recorded_volumes else None,
+        collision_point=trajectory[-1] if outcome == "collision" else None,
+    )
+
+
+def test_figures_write_pngs_from_a_tiny_results_dict(tmp_path):
+    pytest.importorskip("matplotlib")
+    from agents.figures import plot_trajectories, plot_volumes, window_stats
+
+    rng = np.random.default_rng(0)
+    scenes = [
+        {
+            "seed": seed, "obstacles": [Ellipse.from_axes([10.0, 10.0], [1.5, 0.7], 0.4)],
+            "start": np.array([2.0, 2.0, 0.8]), "goal": np.array([18.0, 18.0]),
+            "arena": (20.0, 20.0), "goal_tolerance": 0.5, "robot_semi_axes": (0.3, 0.2),
+            "dt": 0.1,
+            "episodes": {
+                "proposed": _figure_episode(rng, 30, "goal"),
+                "no-cp": _figure_episode(rng, 12, "collision"),
+                "no-volume": _figure_episode(rng, 40, "timeout"),
+                "unfiltered": _figure_episode(rng, 5, "collision", recorded_volumes=False),
+            },
+        }
+        for seed in (3, 7)
+    ]
+    fig2 = plot_trajectories(scenes, tmp_path / "a" / "trajectories.png", title="tiny")
+    fig3 = plot_volumes(scenes, tmp_path / "volume.png", dt=0.1)
+    # Several episodes per method: pooled statistics and faint per-episode traces.
+    many = [{"seed": 1, "episodes": {"proposed": [_figure_episode(rng, n, "goal")
+                                                  for n in (10, 25)]}}]
+    fig3b = plot_volumes(many, tmp_path / "volume_many.png", dt=0.1)
+    for path in (fig2, fig3, fig3b):
+        assert path.is_file() and path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+    stats = window_stats([np.array([1.0, 3.0, np.nan, 5.0]), np.array([2.0])], window=2)
+    assert np.allclose(stats["mean"], [1.5, 2.0, 3.0, 5.0])
+    assert np.allclose(stats["min"], [1.0, 1.0, 3.0, 5.0])

@@ -255,3 +255,29 @@ def test_out_check_leaves_the_folder_empty(tmp_path):
     assert list((tmp_path / "c").iterdir()) == []
     with pytest.raises(ValueError, match="--out .* is a directory"):
         check_out_file(tmp_path / "c")
+
+
+@pytest.mark.parametrize("name", [None, *COMMANDS])
+def test_help_has_no_doubled_percent(name, capsys):
+    # argparse %-formats help strings but prints descriptions verbatim: "%%" there shows as is.
+    with pytest.raises(SystemExit) as exc:
+        main(["--help"] if name is None else [name, "--help"])
+    assert exc.value.code == 0
+    text = capsys.readouterr().out
+    assert text and "%%" not in text
+
+
+def test_evaluate_progress_bar_says_evaluate(monkeypatch, capsys):
+    import agents.benchmark
+
+    labels = []
+    real = agents.benchmark.run_benchmark
+
+    def spy(settings, progress=True, progress_label="benchmark"):
+        labels.append(progress_label)
+        return real(settings, progress=progress, progress_label=progress_label)
+
+    monkeypatch.setattr(agents.benchmark, "run_benchmark", spy)
+    assert main(["evaluate", "--episodes", "1", "--no-shielded"]) == 0
+    assert labels == ["evaluate"]
+    assert "evaluate:" in capsys.readouterr().err
