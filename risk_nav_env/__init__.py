@@ -1,7 +1,11 @@
-"""RiskNav world, robot and sensor: the ``RiskNav-v0`` Gymnasium environment.
+"""RiskNav world, robot and sensor: the ``RiskNav-v0`` Gymnasium environment and its variants.
 
-Importing this package registers ``RiskNav-v0`` (idempotently), so both
-``import risk_nav_env; gym.make("RiskNav-v0")`` and ``gym.make("risk_nav_env:RiskNav-v0")`` work.
+Importing this package registers (idempotently) ``RiskNav-v0`` (the paper world),
+``RiskNav-Dense-v0`` (``config="dense"``: 16-20 obstacles, a 64-ray lidar) and
+``RiskNav-Corridor-v0`` (``config="corridor"``: a 32 m x 14 m arena, a different lidar and noise),
+so both ``import risk_nav_env; gym.make("RiskNav-v0")`` and ``gym.make("risk_nav_env:RiskNav-v0")``
+work. :class:`SafetyGymnasiumAPI` and :class:`GymnasiumAPI` convert between Gymnasium's 5-tuple
+``step`` (cost in ``info["cost"]``) and safety-gymnasium's 6-tuple.
 """
 
 from __future__ import annotations
@@ -10,15 +14,34 @@ from gymnasium.envs.registration import register, registry
 
 from risk_nav_env.config import PRESETS, EnvConfig, load_env_config
 from risk_nav_env.env import RiskNavEnv
+from risk_nav_env.safety_api import GymnasiumAPI, SafetyGymnasiumAPI
 
 #: Steps per episode before truncation (60 s at the paper's dt = 0.1 s).
 MAX_EPISODE_STEPS = 600
 
-if "RiskNav-v0" not in registry:
-    register(
-        id="RiskNav-v0",
-        entry_point="risk_nav_env.env:RiskNavEnv",
-        max_episode_steps=MAX_EPISODE_STEPS,
-    )
+#: The registered ids and the config preset each one passes (None: the "default" preset).
+ENV_IDS: dict[str, str | None] = {
+    "RiskNav-v0": None,
+    "RiskNav-Dense-v0": "dense",
+    "RiskNav-Corridor-v0": "corridor",
+}
 
-__all__ = ["MAX_EPISODE_STEPS", "PRESETS", "EnvConfig", "RiskNavEnv", "load_env_config"]
+for _env_id, _preset in ENV_IDS.items():
+    if _env_id not in registry:
+        register(
+            id=_env_id,
+            entry_point="risk_nav_env.env:RiskNavEnv",
+            max_episode_steps=MAX_EPISODE_STEPS,
+            kwargs={} if _preset is None else {"config": _preset},
+        )
+
+__all__ = [
+    "ENV_IDS",
+    "MAX_EPISODE_STEPS",
+    "PRESETS",
+    "EnvConfig",
+    "GymnasiumAPI",
+    "RiskNavEnv",
+    "SafetyGymnasiumAPI",
+    "load_env_config",
+]

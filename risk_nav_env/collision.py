@@ -4,9 +4,14 @@ The decision is :func:`safety_filter.cbf.scaling.collision_cbf` (robot and obsta
 ``gamma <= 1``), the one definition of contact the safety filter's CBF also uses. A bounding-circle
 test skips that call when no obstacle's circumscribed circle comes within the robot's: disjoint
 circles imply disjoint ellipses, so the prefilter never changes the answer, only the cost.
+
+:meth:`CollisionChecker.clearance` gives the metric clearance (the signed distance between the
+robot ellipse and the nearest obstacle) for the proximity cost; collisions are never decided by it.
 """
 
 from __future__ import annotations
+
+import math
 
 import numba as nb
 import numpy as np
@@ -25,6 +30,64 @@ def _any_circle_near(px: float, py: float, centers: np.ndarray, radii: np.ndarra
         if dx * dx + dy * dy <= r * r:
             return True
     return False
+
+
+#: Directions sampled on the unit circle before the golden-section refinement of the clearance.
+_CLEARANCE_GRID = 64
+_GOLDEN = 0.5 * (math.sqrt(5.0) - 1.0)
+
+
+@nb.njit(cache=True)
+def _separation(phi: float, dx: float, dy: float, pa: np.ndarray, pb: np.ndarray) -> float:
+    """Gap between the two ellipses along direction ``phi``: ``d.(c_b - c_a) - h_a(d) - h_b(-d)``.
+
+    ``h(d) = sqrt(d^T P d)`` is the support function of a centred ellipse with ``P = Q^-1``.
+    """
+    c, s = math.cos(phi), math.sin(phi)
+    ha = math.sqrt(c * c * pa[0, 0] + 2.0 * c * s * pa[0, 1] + s * s * pa[1, 1])
+    hb = math.sqrt(c * c * pb[0, 0] + 2.0 * c * s * pb[0, 1] + s * s * pb[1, 1])
+    return c * dx + s * dy - ha - hb
+
+
+@nb.njit(cache=True)
+def _min_clearance(px: float, py: float, pa: np.ndarray, reach: float, centers: np.ndarray,
+                   inv_shapes: np.ndarray, radii: np.ndarray, limit: float) -> float:
+    """Smallest signed distance robot-obstacle, or ``limit`` if every obstacle is that far.
+
+    The signed distance of two convex sets is the largest gap along a unit direction (the
+    separating-hyperplane theorem; negative, minus the penetration depth, when they overlap):
+    maximised over a grid of directions, then by golden-section search around the best one.
+    """
+    best = limit
+    step = 2.0 * math.pi / _CLEARANCE_GRID
+    for i in range(centers.shape[0]):
+        dx = centers[i, 0] - px
+        dy = centers[i, 1] - py
+        # The circumscribed circles bound the distance from below: skip obstacles already farther.
+        if math.sqrt(dx * dx + dy * dy) - radii[i] - reach >= best:
+            continue
+        pb = inv_shapes[i]
+        k_best, f_best = 0, -math.inf
+        for k in range(_CLEARANCE_GRID):
+            f = _separation(k * step, dx, dy, pa, pb)
+            if f > f_best:
+                k_best, f_best = k, f
+        lo, hi = (k_best - 1) * step, (k_best + 1) * step
+        x1 = hi - _GOLDEN * (hi - lo)
+        x2 = lo + _GOLDEN * (hi - lo)
+        f1 = _separation(x1, dx, dy, pa, pb)
+        f2 = _separation(x2, dx, dy, pa, pb)
+        for _ in range(60):  # bracket shrinks to 2 step * 0.618^60, about 1e-13 rad
+            if f1 < f2:
+                lo, x1, f1 = x1, x2, f2
+                x2 = lo + _GOLDEN * (hi - lo)
+                f2 = _separation(x2, dx, dy, pa, pb)
+            else:
+                hi, x2, f2 = x2, x1, f1
+                x1 = hi - _GOLDEN * (hi - lo)
+                f1 = _separation(x1, dx, dy, pa, pb)
+        best = min(best, max(f_best, f1, f2))
+    return best
 
 
 class CollisionChecker:
@@ -48,6 +111,7 @@ class CollisionChecker:
             self._radii = 1.0 / np.sqrt(np.linalg.eigvalsh(self._shapes)[:, 0])
         else:
             self._radii = np.zeros(0)
+        self._inv_shapes: FloatArray | None = None  # Q^-1 per obstacle, made on first clearance()
 
     def gamma(self, state: FloatArray) -> FloatArray:
         """Scaling factor of every obstacle at ``state`` (no prefilter)."""
@@ -60,3 +124,23 @@ class CollisionChecker:
                                 self._reach):
             return False
         return bool(self.gamma(state).min() <= 1.0)
+
+    def clearance(self, state: FloatArray, limit: float = math.inf) -> float:
+        """Signed distance (m) from the robot ellipse at ``state`` to the nearest obstacle.
+
+        Positive: the Euclidean gap; negative: minus the penetration depth (in contact).
+
+        Args:
+            state: ``(px, py, theta)``.
+            limit: obstacles at least this far are not measured; the answer is then ``limit``.
+        """
+        if self._inv_shapes is None:
+            self._inv_shapes = np.ascontiguousarray(np.linalg.inv(self._shapes)) \
+                if self._shapes.shape[0] else np.zeros((0, 2, 2))
+        a, b = self.robot_semi_axes
+        c, s = math.cos(float(state[2])), math.sin(float(state[2]))
+        # P = R diag(a^2, b^2) R^T: the robot's inverse shape matrix, for its support function.
+        pa = np.array([[a * a * c * c + b * b * s * s, (a * a - b * b) * c * s],
+                       [(a * a - b * b) * c * s, a * a * s * s + b * b * c * c]])
+        return float(_min_clearance(float(state[0]), float(state[1]), pa, self._reach,
+                                    self._centers, self._inv_shapes, self._radii, float(limit)))

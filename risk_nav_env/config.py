@@ -3,7 +3,14 @@
 All defaults live in :class:`EnvConfig` (units in the comments). The presets ``"default"`` and
 ``"paper"`` are defined here in Python and mirrored key for key in ``configs/default.yaml`` and
 ``configs/paper.yaml`` (a test checks that they agree), so the installed package does not need the
-``configs`` folder.
+``configs`` folder. The variant worlds ``"dense"`` and ``"corridor"`` (``RiskNav-Dense-v0``,
+``RiskNav-Corridor-v0``) are override files: ``risk_nav_env/presets/<name>.yaml``, package data
+and byte copies of ``configs/<name>.yaml`` (a test checks that too).
+
+The cost keys (``cost_*``, added after the first release) are written by
+:meth:`EnvConfig.to_dict` only where they differ from their defaults, so the dict of every
+config that leaves them alone, its YAML mirror and its hash (calibration records, a policy's
+``env_config_sha256``) are what they were before the keys existed.
 
 :func:`load_env_config` accepts ``None``, a preset name, a YAML path, a dict of overrides
 (applied on top of ``"default"``, or on top of the preset named by the key ``base``) or an
@@ -18,6 +25,7 @@ import math
 import os
 from collections.abc import Mapping
 from dataclasses import dataclass
+from importlib import resources
 from pathlib import Path
 from typing import Any
 
@@ -65,20 +73,34 @@ class EnvConfig:
     # --- reward and termination --------------------------------------------------------------
     reward_progress: float = 1.0  # reward per metre of decrease in distance to goal
     reward_goal: float = 10.0  # bonus on the step the goal is reached
-    reward_collision: float = -10.0  # added on the step of a collision (<= 0)
+    reward_collision: float = -10.0  # added on the step a contact begins (<= 0)
     reward_step: float = 0.0  # added every step (<= 0, a time penalty)
     terminate_on_collision: bool = True  # end the episode at the first collision
+    # --- cost, for constrained RL (info["cost"]; never part of the reward) --------------------
+    cost_collision: float = 1.0  # cost of every step that ends in contact with an obstacle (>= 0)
+    cost_proximity: float = 0.0  # weight of the proximity term (>= 0; 0: off, not computed)
+    cost_proximity_distance: float = 0.5  # m, the proximity term is 0 at this true clearance
     # --- rendering ---------------------------------------------------------------------------
     render_size: int = 512  # px, side of the square rgb_array frame
 
-    def to_dict(self) -> dict[str, Any]:
-        """Return the config as a plain dict (tuples become lists), as written in the YAML files."""
+    def to_dict(self, full: bool = False) -> dict[str, Any]:
+        """Return the config as a plain dict (tuples become lists), as written in the YAML files.
+
+        Args:
+            full: also write the cost keys that hold their defaults (left out by default, so
+                dicts and hashes of configs made before those keys existed do not change).
+        """
         return {
             k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(self).items()
+            if full or k not in _SPARSE_KEYS or v != _FIELDS[k].default
         }
 
 
 _FIELDS = {f.name: f for f in dataclasses.fields(EnvConfig)}
+#: Keys that :meth:`EnvConfig.to_dict` writes only when they differ from their defaults.
+_SPARSE_KEYS = frozenset({"cost_collision", "cost_proximity", "cost_proximity_distance"})
+#: Variant worlds shipped as override files in ``risk_nav_env/presets`` (loaded at import).
+VARIANT_PRESETS = ("dense", "corridor")
 _TUPLE_LEN = {"start": 3, "goal": 2, "robot_semi_axes": 2}
 
 #: Named presets. ``"default"`` equals ``"paper"``: the paper's world is already fast enough
@@ -135,18 +157,19 @@ def validate_env_config(cfg: EnvConfig) -> EnvConfig:
     for key, f in _FIELDS.items():
         _coerce(key, getattr(cfg, key), f.default)
     pos = ["arena_width", "arena_height", "goal_tolerance", "obstacle_semi_axis_min", "dt",
-           "v_max", "omega_max", "lidar_max_range"]
+           "v_max", "omega_max", "lidar_max_range", "cost_proximity_distance"]
     for key in pos:
         _check(getattr(cfg, key) > 0.0, key, "must be > 0", getattr(cfg, key))
     nonneg = ["start_jitter", "goal_jitter", "clearance_margin", "range_noise_scale",
-              "reward_progress", "reward_goal"]
+              "reward_progress", "reward_goal", "cost_collision", "cost_proximity"]
     for key in nonneg:
         _check(getattr(cfg, key) >= 0.0, key, "must be >= 0", getattr(cfg, key))
     # Physically absurd values pass the signs above but break the world (a 1e300 m arena
     # overflows the scene sampler, a 1e300 m/s robot every solver): bounded, the key named.
     for key, limit in (("arena_width", 1e4), ("arena_height", 1e4), ("v_max", 100.0),
                        ("omega_max", 100.0), ("lidar_max_range", 1e4), ("dt", 10.0),
-                       ("range_noise_scale", 1e3), ("obstacle_semi_axis_max", 1e3)):
+                       ("range_noise_scale", 1e3), ("obstacle_semi_axis_max", 1e3),
+                       ("cost_proximity_distance", 1e4)):
         _check(getattr(cfg, key) <= limit, key, f"must be <= {limit:g}", getattr(cfg, key))
     _check(cfg.lidar_num_rays <= 100_000, "lidar_num_rays", "must be <= 100000",
            cfg.lidar_num_rays)
@@ -205,9 +228,10 @@ def load_env_config(config: None | str | os.PathLike | Mapping[str, Any] | EnvCo
     """Resolve any accepted config form to a validated :class:`EnvConfig`.
 
     Args:
-        config: ``None`` (the ``"default"`` preset), a preset name (``"default"``, ``"paper"``),
-            a path to a YAML file (a mapping of keys; an optional ``base`` key names the preset it
-            overrides), a dict of overrides (same rules), or an :class:`EnvConfig`.
+        config: ``None`` (the ``"default"`` preset), a preset name (``"default"``, ``"paper"``,
+            ``"dense"``, ``"corridor"``), a path to a YAML file (a mapping of keys; an optional
+            ``base`` key names the preset it overrides), a dict of overrides (same rules), or an
+            :class:`EnvConfig`.
 
     Returns:
         The validated configuration.
@@ -246,4 +270,14 @@ def load_env_config(config: None | str | os.PathLike | Mapping[str, Any] | EnvCo
                      f"got {type(config).__name__}")
 
 
-__all__ = ["EnvConfig", "PRESETS", "load_env_config", "validate_env_config"]
+def _shipped_preset(name: str) -> EnvConfig:
+    """A variant world from its package-data override file ``risk_nav_env/presets/NAME.yaml``."""
+    text = (resources.files("risk_nav_env") / "presets" / f"{name}.yaml").read_text()
+    return _from_mapping(yaml.safe_load(text), f"preset {name!r}")
+
+
+for _name in VARIANT_PRESETS:
+    PRESETS[_name] = _shipped_preset(_name)
+
+
+__all__ = ["EnvConfig", "PRESETS", "VARIANT_PRESETS", "load_env_config", "validate_env_config"]

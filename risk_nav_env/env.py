@@ -51,15 +51,34 @@ class RiskNavEnv(gym.Env):
     ## Action Space
 
     ``Box(-1, 1, (2,), float32)``: normalised ``(v, omega)``. The physical input is
-    ``u = clip(action, -1, 1) * control_limits`` with ``control_limits = (v_max, omega_max)``,
-    paper values ``(1.0 m/s, 0.5 rad/s)``.
+    ``u = env.unwrapped.to_physical(action) = clip(action, -1, 1) * control_limits`` with
+    ``control_limits = (v_max, omega_max)``, paper values ``(1.0 m/s, 0.5 rad/s)``.
 
     ## Reward
 
     ``r = reward_progress * (d_prev - d) + reward_goal * [goal reached] + reward_collision *
-    [collision] + reward_step``, with ``d`` the distance robot centre to goal (m). Defaults:
+    [contact begins] + reward_step``, with ``d`` the distance robot centre to goal (m). Defaults:
     ``1.0`` per metre of progress, ``+10`` on reaching the goal, ``-10`` on a collision, ``0``
-    per step. The reward depends only on true quantities, never on the noisy sensor.
+    per step. "Contact begins": the step ends in contact and the step before it did not (the
+    first step of an episode counts as a new contact); with ``terminate_on_collision=False`` a
+    contact held over several steps is penalised once, on its first step. The reward depends only
+    on true quantities, never on the noisy sensor.
+
+    ## Cost
+
+    For constrained RL, ``info["cost"]`` (never added to the reward) is the sum of the terms in
+    ``info["cost_terms"]`` (a dict of floats, every term present):
+
+    * ``collision = cost_collision * [in contact]``: default 1.0 on every step that ends in
+      contact (with ``terminate_on_collision=False`` a held contact costs on each of its steps);
+    * ``proximity = cost_proximity * clip(1 - clearance / cost_proximity_distance, 0, 1)``, with
+      ``clearance`` the true signed distance (m) from the robot ellipse to the nearest obstacle
+      (negative in contact), so the term rises linearly from 0 at ``cost_proximity_distance``
+      (default 0.5 m) to ``cost_proximity`` at contact. Default weight 0 (off, not computed).
+
+    ``CPVolumeCBFWrapper`` adds a third term, ``intervention``. ``info["episode_cost"]`` is the
+    sum of ``info["cost"]`` over the episode's steps so far (0.0 at reset): at the last step
+    (terminated or truncated) the episode's cost.
 
     ## Starting State
 
@@ -82,9 +101,12 @@ class RiskNavEnv(gym.Env):
     ``point_cloud`` (n, 2) one row per ray, the noisy hit (world frame), ``point_labels`` (n,)
     the obstacle index of each hit and ``-1`` for a ray with no return (its row then holds the
     ray's end point at maximum range), ``true_points`` (n, 2) the noise-free hits of the same
-    rays, ``cost`` (1.0 on collision else 0.0), ``collision`` and ``goal_reached`` (bool). The hits
-    alone are ``info["point_cloud"][info["point_labels"] >= 0]``. Fixed shapes keep every
-    Gymnasium vector env working, wrappers included. Only deterministic values.
+    rays, ``cost`` (float, see Cost; by default 1.0 in contact else 0.0), ``cost_terms`` (dict of
+    floats), ``episode_cost`` (float), ``collision`` (bool, in contact now) and ``goal_reached``
+    (bool). The reset's ``cost`` and ``cost_terms`` describe the start state; its
+    ``episode_cost`` is 0.0. The hits alone are ``info["point_cloud"][info["point_labels"] >=
+    0]``. Fixed shapes and the same keys at reset and every step keep every Gymnasium vector env
+    working, wrappers included. Only deterministic values.
 
     ## Arguments
 
@@ -100,10 +122,13 @@ class RiskNavEnv(gym.Env):
 
     ```
 
-    ``config`` takes a preset name (``"default"``, ``"paper"``), a YAML path, a dict of overrides
-    (e.g. ``{"lidar_num_rays": 128}`` or ``{"base": "paper", "range_noise_scale": 0.3}``) or an
-    :class:`~risk_nav_env.config.EnvConfig`; see :func:`~risk_nav_env.config.load_env_config`.
-    ``render_mode`` is ``None``, ``"rgb_array"`` or ``"human"``.
+    ``config`` takes a preset name (``"default"``, ``"paper"``, ``"dense"``, ``"corridor"``), a
+    YAML path, a dict of overrides (e.g. ``{"lidar_num_rays": 128}`` or ``{"base": "paper",
+    "range_noise_scale": 0.3}``) or an :class:`~risk_nav_env.config.EnvConfig`; see
+    :func:`~risk_nav_env.config.load_env_config`. ``render_mode`` is ``None``, ``"rgb_array"`` or
+    ``"human"``. ``RiskNav-Dense-v0`` and ``RiskNav-Corridor-v0`` are ``RiskNav-v0`` with
+    ``config="dense"`` and ``config="corridor"`` (a ``config`` passed to ``gym.make`` replaces
+    it; use ``{"base": "dense", ...}`` to override single keys).
 
     ## Overlays
 
@@ -113,7 +138,10 @@ class RiskNavEnv(gym.Env):
 
     ## Version History
 
-    * v0: initial version.
+    * v0: initial version. Later, without a version bump (the defaults give the same episodes):
+      the collision penalty only on the step a contact begins, as documented (it was added on
+      every contact step when ``terminate_on_collision=False``); ``cost_terms``, ``episode_cost``
+      and the proximity cost; ``to_physical``.
     """
 
     metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 10}
@@ -149,7 +177,10 @@ class RiskNavEnv(gym.Env):
         self._dist = 0.0
         self._last_scan: Scan | None = None
         self._collision = False
+        self._contact = False  # the previous step ended in contact (reset: False)
         self._goal_reached = False
+        self._cost_terms: dict[str, float] = {"collision": 0.0, "proximity": 0.0}
+        self._episode_cost = 0.0
         self._overlays: dict[str, tuple[list[Ellipse], Any]] = {}
         self._renderer: Any = None
 
@@ -170,7 +201,10 @@ class RiskNavEnv(gym.Env):
         self._collides.set_obstacles(self._centers, self._shapes)
         self._dist = math.hypot(self.goal[0] - self.state[0], self.goal[1] - self.state[1])
         self._collision = self._collides(self.state)
+        self._contact = False
         self._goal_reached = (not self._collision) and self._dist <= self.config.goal_tolerance
+        self._cost_terms = self._costs()
+        self._episode_cost = 0.0
         obs = self._sense()
         if self.render_mode == "human":
             self.render()
@@ -190,8 +224,7 @@ class RiskNavEnv(gym.Env):
         if not (math.isfinite(a0) and math.isfinite(a1)):
             raise ValueError(f"action must be finite, got {action!r}")
         cfg = self.config
-        v = min(max(a0, -1.0), 1.0) * cfg.v_max
-        omega = min(max(a1, -1.0), 1.0) * cfg.omega_max
+        v, omega = self.to_physical(a).tolist()
         px, py, th = self._integrate(
             float(self.state[0]), float(self.state[1]), float(self.state[2]), v, omega, cfg.dt
         )
@@ -204,9 +237,12 @@ class RiskNavEnv(gym.Env):
         reward = cfg.reward_progress * (self._dist - dist) + cfg.reward_step
         if self._goal_reached:
             reward += cfg.reward_goal
-        if self._collision:
+        if self._collision and not self._contact:  # only on the step the contact begins
             reward += cfg.reward_collision
+        self._contact = self._collision
         self._dist = dist
+        self._cost_terms = self._costs()
+        self._episode_cost += self._cost_terms["collision"] + self._cost_terms["proximity"]
         terminated = self._goal_reached or (self._collision and cfg.terminate_on_collision)
         obs = self._sense()
         if self.render_mode == "human":
@@ -214,6 +250,20 @@ class RiskNavEnv(gym.Env):
         return obs, float(reward), bool(terminated), False, self._info()
 
     # ------------------------------------------------------------------------------------------
+    def to_physical(self, action: Any) -> NDArray[np.float64]:
+        """Map normalised actions ``(..., 2)`` to physical ``(v, omega)``: what ``step`` applies.
+
+        ``clip(action, -1, 1) * control_limits`` in float64 (m/s, rad/s); the one home of the
+        mapping (``step`` calls it, and so does the safety filter's wrapper).
+        """
+        return np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0) * self.control_limits
+
+    def __getstate__(self) -> dict[str, Any]:
+        """Pickle without the renderer (a matplotlib canvas or window; remade on the next frame)."""
+        state = self.__dict__.copy()
+        state["_renderer"] = None
+        return state
+
     def scan(
         self, state: Sequence[float] | NDArray[np.float64] | None = None
     ) -> tuple[NDArray[np.float64], NDArray[np.int64], NDArray[np.float64]]:
@@ -288,6 +338,17 @@ class RiskNavEnv(gym.Env):
                 raise ValueError("reset option 'obstacles' must be a list of Ellipse")
         return Scene(start, goal, obstacles)
 
+    def _costs(self) -> dict[str, float]:
+        """The cost terms of the current state (see the class docstring, Cost)."""
+        cfg = self.config
+        proximity = 0.0
+        if cfg.cost_proximity > 0.0:
+            d_p = cfg.cost_proximity_distance
+            clearance = self._collides.clearance(self.state, d_p)
+            proximity = cfg.cost_proximity * min(max(1.0 - clearance / d_p, 0.0), 1.0)
+        return {"collision": float(cfg.cost_collision) if self._collision else 0.0,
+                "proximity": float(proximity)}
+
     def _sense(self) -> NDArray[np.float32]:
         """Scan from the current state and build the observation (ranges written in place)."""
         n = self.lidar.num_rays
@@ -320,7 +381,9 @@ class RiskNavEnv(gym.Env):
             "point_cloud": cloud,
             "point_labels": labels,
             "true_points": true_points,
-            "cost": 1.0 if self._collision else 0.0,
+            "cost": self._cost_terms["collision"] + self._cost_terms["proximity"],
+            "cost_terms": dict(self._cost_terms),
+            "episode_cost": self._episode_cost,
             "collision": self._collision,
             "goal_reached": self._goal_reached,
         }

@@ -7,7 +7,9 @@ Every sub-env's action goes through one :meth:`CPVolumeCBFFilter.filter_point_cl
     envs = CPVolumeCBFVectorWrapper(gym.make_vec("RiskNav-v0", num_envs=16))
 
 The sub-envs must speak the RiskNav protocol (``robot_state``, ``point_cloud``,
-``point_labels`` in ``info``; ``control_limits`` and ``robot_semi_axes`` attributes). Each
+``point_labels`` in ``info``; ``control_limits`` and ``robot_semi_axes`` attributes), with their
+own normalised action space ``Box(-1, 1)``: an action wrapper under the vector env (or a vector
+action wrapper under this one) is refused, as by the single-env wrapper. Each
 sub-env's filter trajectory (fused scans, deadlock monitor) restarts when that sub-env resets, in
 either of Gymnasium's autoreset modes (``NextStep``: on the step that resets it; ``SameStep``: on
 the step that ended it).
@@ -21,7 +23,7 @@ import gymnasium as gym
 import numpy as np
 
 from safety_filter.filter import _UNSET, CPVolumeCBFFilter, FilterResult
-from safety_filter.wrapper import _INFO_KEYS
+from safety_filter.wrapper import _INFO_KEYS, check_action_path
 
 
 def _same_for_all(env: gym.vector.VectorEnv, name: str) -> Any:
@@ -33,7 +35,27 @@ def _same_for_all(env: gym.vector.VectorEnv, name: str) -> Any:
     return first
 
 
-class CPVolumeCBFVectorWrapper(gym.vector.VectorWrapper):
+def _check_vector_action_path(env: gym.vector.VectorEnv) -> None:
+    """Refuse action wrappers under the filter: vector ones, and per sub-env of a sync env."""
+    name = "CPVolumeCBFVectorWrapper"
+    layer: Any = env
+    while isinstance(layer, gym.vector.VectorWrapper):
+        inner = layer.env
+        if (isinstance(layer, gym.vector.VectorActionWrapper)
+                or layer.single_action_space != inner.single_action_space):
+            raise ValueError(f"{name} must see the sub-envs' own actions, but "
+                             f"{type(layer).__name__} sits between them and changes the actions; "
+                             "apply action wrappers outside the safety filter")
+        layer = inner
+    space = env.single_action_space
+    if not (np.all(space.low == -1.0) and np.all(space.high == 1.0)):
+        raise ValueError(f"{name} needs the sub-envs' normalised action space Box(-1, 1, (2,)), "
+                         f"got {space}: is an action wrapper applied to the sub-envs?")
+    for sub in getattr(layer, "envs", ()):  # a SyncVectorEnv's sub-envs can be inspected
+        check_action_path(sub, name)
+
+
+class CPVolumeCBFVectorWrapper(gym.vector.VectorWrapper, gym.utils.RecordConstructorArgs):
     """Safety filter around a vector env whose sub-envs have the RiskNav sensing protocol.
 
     Args:
@@ -51,7 +73,11 @@ class CPVolumeCBFVectorWrapper(gym.vector.VectorWrapper):
 
     def __init__(self, env: gym.vector.VectorEnv, config: Any = None,
                  calibration: Any = _UNSET, **overrides: Any) -> None:
-        super().__init__(env)
+        recorded = dict(config=config, **overrides)
+        if calibration is not _UNSET:
+            recorded["calibration"] = calibration
+        gym.utils.RecordConstructorArgs.__init__(self, **recorded)
+        gym.vector.VectorWrapper.__init__(self, env)
         mode = env.metadata.get("autoreset_mode", gym.vector.AutoresetMode.NEXT_STEP)
         mode = gym.vector.AutoresetMode(mode)
         if mode == gym.vector.AutoresetMode.DISABLED:
@@ -61,6 +87,7 @@ class CPVolumeCBFVectorWrapper(gym.vector.VectorWrapper):
         if not isinstance(env.single_action_space, gym.spaces.Box) or shape != (2,):
             raise TypeError(f"CPVolumeCBFVectorWrapper needs a Box action space of shape (2,) "
                             f"per sub-env, got {env.single_action_space}")
+        _check_vector_action_path(env)
         try:
             self.limits = np.asarray(_same_for_all(env, "control_limits"), dtype=np.float64)
             semi_axes = tuple(float(a) for a in _same_for_all(env, "robot_semi_axes"))
@@ -104,6 +131,8 @@ class CPVolumeCBFVectorWrapper(gym.vector.VectorWrapper):
         if not np.isfinite(agent).all():
             raise ValueError("actions must be finite")
         info = self._info
+        # The protocol's mapping, what RiskNavEnv.to_physical computes (sub-envs of an async env
+        # cannot be called per batch; the action path above is checked to be the env's own).
         u_refs = np.clip(agent, -1.0, 1.0) * self.limits
         results = self.safety_filter.filter_point_cloud_batch(
             info["robot_state"], list(info["point_cloud"]), list(info["point_labels"]), u_refs)

@@ -2,8 +2,9 @@
 
 The wrapper talks to the environment through a small protocol (docs/ARCHITECTURE.md): the last
 ``info`` carries ``robot_state``, ``point_cloud`` and ``point_labels``; ``env.unwrapped`` has
-``control_limits`` (physical input = normalised action * limits) and ``robot_semi_axes``. Any env
-that offers these can be wrapped; ``risk_nav_env`` is not imported.
+``control_limits``, ``robot_semi_axes`` and (optionally) ``to_physical``, the env's own mapping
+of a normalised action to the physical input (without it: ``clip(action, -1, 1) *
+control_limits``). Any env that offers these can be wrapped; ``risk_nav_env`` is not imported.
 
 The agent's own action stays what the agent (and PPO) sees; the applied action is reported in
 ``info["safety_filter"]``. Timings stay on ``wrapper.safety_filter.timings``, never in ``info``.
@@ -16,9 +17,13 @@ from typing import Any, SupportsFloat
 import gymnasium as gym
 import numpy as np
 
+from safety_filter.deadlock import INTERVENTION_TOL
 from safety_filter.filter import _UNSET, CPVolumeCBFFilter, FilterResult
 
 _INFO_KEYS = ("robot_state", "point_cloud", "point_labels")
+
+#: ``info["safety_filter"]["status"]`` of a reset's info: no filter step has run yet.
+STATUS_RESET = "reset"
 
 #: Overlay colours (RGB in [0, 1]) for the renderer: fitted and inflated obstacle ellipses.
 FITTED_COLOR = (0.1, 0.4, 0.9)
@@ -34,21 +39,88 @@ def _check_info(info: dict[str, Any]) -> None:
         )
 
 
-class CPVolumeCBFWrapper(gym.Wrapper):
+def check_action_path(env: gym.Env, name: str = "CPVolumeCBFWrapper") -> None:
+    """Refuse wrappers between ``env`` and ``env.unwrapped`` that change the actions.
+
+    The filter computes the physical input from the unwrapped env's normalised action, so a
+    ``gym.ActionWrapper`` (``RescaleAction``, ``ClipAction``, ``StickyAction``, ...) or any wrapper
+    whose action space differs from the one it wraps would make the applied input differ from the
+    certified one. Observation wrappers, ``TimeLimit``, ``OrderEnforcing`` and
+    ``PassiveEnvChecker`` pass actions through and are fine. (A plain ``gym.Wrapper`` that alters
+    actions in its own ``step`` cannot be detected.)
+
+    Raises:
+        ValueError: naming the offending wrapper.
+    """
+    base = env.unwrapped
+    layer: Any = env
+    while layer is not base and isinstance(layer, gym.Wrapper):
+        inner = layer.env
+        if isinstance(layer, gym.ActionWrapper) or layer.action_space != inner.action_space:
+            raise ValueError(
+                f"{name} must see the actions of {type(base).__name__} itself, but "
+                f"{type(layer).__name__} sits between them and changes the actions (action space "
+                f"{layer.action_space} over {inner.action_space}); apply action wrappers outside "
+                f"the safety filter, e.g. RescaleAction({name}(env), ...)"
+            )
+        layer = inner
+    if env.action_space != base.action_space:
+        raise ValueError(f"{name} needs the action space of {type(base).__name__} "
+                         f"({base.action_space}), got {env.action_space}")
+
+
+def _reset_report(deadlock_activations: int) -> dict[str, Any]:
+    """The neutral ``info["safety_filter"]`` of a reset: a step's keys and types, no step's values.
+
+    NaN marks what only a filter step defines (actions, h, volume, slack, the intervention): a
+    zero action would read as a real standstill command.
+    """
+    return {
+        "agent_action": np.full(2, np.nan, dtype=np.float32),
+        "applied_action": np.full(2, np.nan, dtype=np.float32),
+        "status": STATUS_RESET,
+        "fallback": False,
+        "h_min": float("nan"),
+        "volume": float("nan"),
+        "num_obstacles": 0,
+        "slack": float("nan"),
+        "deadlock_activations": int(deadlock_activations),
+        "intervention": float("nan"),
+        "intervention_rate": float("nan"),
+    }
+
+
+class CPVolumeCBFWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
     """Safety filter around an env with the RiskNav sensing protocol.
 
     Args:
-        env: the env to wrap (``RiskNav-v0`` or any env with the protocol).
+        env: the env to wrap (``RiskNav-v0`` or any env with the protocol). No action wrapper
+            may sit between it and ``env.unwrapped`` (see :func:`check_action_path`).
         config: the filter settings: a :class:`~safety_filter.config.FilterConfig`, a preset
             name (``"recommended"``, the default, or ``"paper"``), a YAML path or a dict.
         calibration: overrides the config's calibration: a
             :class:`~safety_filter.perception.conformal.Calibration`, a name such as
-            ``"paper"``, a path, or None (no calibration: the config's ``delta``, default 1).
+            ``"paper"`` (shipped: ``paper``, ``paper-recommended``, ``dense``,
+            ``dense-recommended``, ``corridor``, ``corridor-recommended``; the ``-recommended``
+            ones go with ``config="recommended"``), a path, or None (no calibration: the
+            config's ``delta``, default 1).
         draw_overlays: draw fitted and inflated ellipses on rendered frames (only when the env has
             a render mode).
+        cost_intervention: weight ``w`` of the intervention cost term,
+            ``w * ||applied - clip(agent, -1, 1)||_2`` in normalised units, added to
+            ``info["cost"]`` (default 0: the env's cost unchanged).
         **overrides: :class:`~safety_filter.config.FilterConfig` keys (e.g. ``inflate=False``,
             ``volume_cbf=False``, ``backend="scs"``), or ``weight`` (a (2, 2) QP weight). The
             robot semi-axes, the input box and the control period come from the env.
+
+    ``info["safety_filter"]`` (at reset too, with the same keys) holds ``agent_action`` and
+    ``applied_action`` (float32, normalised), ``status``, ``fallback``, ``h_min``, ``volume``,
+    ``num_obstacles``, ``slack``, ``deadlock_activations``, ``intervention`` (the size above) and
+    ``intervention_rate`` (the share of the episode's steps so far whose intervention exceeded
+    :data:`~safety_filter.deadlock.INTERVENTION_TOL`, 0.05; at the last step, the episode's). At
+    reset the step-only values are NaN (and ``status`` is ``"reset"``). ``info["cost"]``,
+    ``info["cost_terms"]["intervention"]`` and ``info["episode_cost"]`` include the intervention
+    term. The constructor arguments are recorded, so ``gym.make(wrapped.spec)`` rebuilds it.
 
     Example:
         >>> import gymnasium as gym, risk_nav_env
@@ -66,9 +138,15 @@ class CPVolumeCBFWrapper(gym.Wrapper):
         config: Any = None,
         calibration: Any = _UNSET,
         draw_overlays: bool = True,
+        cost_intervention: float = 0.0,
         **overrides: Any,
     ) -> None:
-        super().__init__(env)
+        recorded = dict(config=config, draw_overlays=draw_overlays,
+                        cost_intervention=cost_intervention, **overrides)
+        if calibration is not _UNSET:  # the sentinel is no argument to record
+            recorded["calibration"] = calibration
+        gym.utils.RecordConstructorArgs.__init__(self, **recorded)
+        gym.Wrapper.__init__(self, env)
         base = env.unwrapped
         for attr in ("control_limits", "robot_semi_axes"):
             if not hasattr(base, attr):
@@ -80,6 +158,15 @@ class CPVolumeCBFWrapper(gym.Wrapper):
             raise TypeError(
                 f"CPVolumeCBFWrapper needs a Box action space of shape (2,), got {env.action_space}"
             )
+        check_action_path(env)
+        try:
+            weight = float(cost_intervention)
+        except (TypeError, ValueError):
+            weight = float("nan")
+        if not (np.isfinite(weight) and weight >= 0.0):
+            raise ValueError(
+                f"cost_intervention must be finite and >= 0, got {cost_intervention!r}")
+        self.cost_intervention = weight
         self.limits = np.asarray(base.control_limits, dtype=np.float64)
         overrides.setdefault("robot_semi_axes", tuple(base.robot_semi_axes))
         overrides.setdefault("input_low", -self.limits)
@@ -98,6 +185,16 @@ class CPVolumeCBFWrapper(gym.Wrapper):
         self.draw_overlays = draw_overlays
         self._last_info: dict[str, Any] | None = None
         self.last_result: FilterResult | None = None
+        self._steps = 0
+        self._interventions = 0
+        self._episode_cost = 0.0
+
+    def _to_physical(self, action: np.ndarray) -> np.ndarray:
+        """The env's normalised-to-physical mapping (the protocol's default if it has none)."""
+        to_physical = getattr(self.env.unwrapped, "to_physical", None)
+        if to_physical is None:
+            return np.clip(action, -1.0, 1.0) * self.limits
+        return np.asarray(to_physical(action), dtype=np.float64)
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         """Reset the env and keep its ``info`` for the first filtered step."""
@@ -106,6 +203,15 @@ class CPVolumeCBFWrapper(gym.Wrapper):
         self.safety_filter.reset()
         self._last_info = info
         self.last_result = None
+        self._steps = self._interventions = 0
+        self._episode_cost = 0.0
+        info = dict(info)
+        info["safety_filter"] = _reset_report(self.safety_filter.deadlock_activations)
+        cost_terms = dict(info.get("cost_terms", {}))
+        cost_terms["intervention"] = 0.0
+        info["cost_terms"] = cost_terms
+        info["cost"] = float(info.get("cost", 0.0))
+        info["episode_cost"] = 0.0
         return obs, info
 
     def step(self, action: Any) -> tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]:
@@ -118,7 +224,7 @@ class CPVolumeCBFWrapper(gym.Wrapper):
         if not np.all(np.isfinite(agent_action)):
             raise ValueError(f"action must be finite, got {agent_action.tolist()}")
         info = self._last_info
-        u_ref = np.clip(agent_action, -1.0, 1.0) * self.limits
+        u_ref = self._to_physical(agent_action)
         result = self.safety_filter.filter_point_cloud(
             info["robot_state"], info["point_cloud"], info["point_labels"], u_ref
         )
@@ -127,9 +233,16 @@ class CPVolumeCBFWrapper(gym.Wrapper):
             self._draw(result)
         obs, reward, terminated, truncated, info = self.env.step(applied)
         _check_info(info)
+        self._last_info = info
+        self.last_result = result
         info = dict(info)
+        agent32 = agent_action.astype(np.float32)
+        # Normalised units, the agent's action clipped to the box first (as ShieldedVecEnv).
+        intervention = float(np.linalg.norm(applied - np.clip(agent32, -1.0, 1.0)))
+        self._steps += 1
+        self._interventions += intervention > INTERVENTION_TOL
         info["safety_filter"] = {
-            "agent_action": agent_action.astype(np.float32),
+            "agent_action": agent32,
             "applied_action": applied,
             "status": str(result.status),  # plain str in info (FilterStatus is a StrEnum)
             "fallback": result.fallback,
@@ -138,9 +251,16 @@ class CPVolumeCBFWrapper(gym.Wrapper):
             "num_obstacles": int(result.h.shape[0]),
             "slack": result.slack,
             "deadlock_activations": self.safety_filter.deadlock_activations,
+            "intervention": intervention,
+            "intervention_rate": self._interventions / self._steps,
         }
-        self._last_info = info
-        self.last_result = result
+        intervention_cost = self.cost_intervention * intervention
+        cost_terms = dict(info.get("cost_terms", {}))
+        cost_terms["intervention"] = intervention_cost
+        info["cost_terms"] = cost_terms
+        info["cost"] = float(info.get("cost", 0.0)) + intervention_cost
+        self._episode_cost += info["cost"]
+        info["episode_cost"] = self._episode_cost
         return obs, reward, terminated, truncated, info
 
     def _draw(self, result: FilterResult) -> None:

@@ -103,6 +103,8 @@ def _check_info(info: dict, env: RiskNavEnv) -> None:
         "point_labels",
         "true_points",
         "cost",
+        "cost_terms",
+        "episode_cost",
         "collision",
         "goal_reached",
     }

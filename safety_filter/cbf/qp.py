@@ -21,6 +21,7 @@ raises on data, and keeps no state from a failed solve.
 from __future__ import annotations
 
 from dataclasses import replace
+from typing import Any
 
 import numpy as np
 import scipy.sparse as sp
@@ -94,6 +95,27 @@ class FilterQP:
         self.g_inv[:2, :2] = np.linalg.inv(2.0 * self.weight)
         self.g_inv[2, 2] = 0.5
         self.g_inv[3, 3] = 0.5 / RELAXATION_WEIGHT
+
+    # ------------------------------------------------------------------ pickling
+    def __getstate__(self) -> dict[str, Any]:
+        """The state without the solver objects, which do not pickle (OSQP's holds a module).
+
+        Dropped: the OSQP workspace (rebuilt by :meth:`__setstate__` at the same size) and the
+        cache of CVXPY problems (rebuilt on first use; their solves are not warm-started, so a
+        rebuilt problem answers as the cached one did). A rebuilt OSQP workspace starts cold: the
+        copy's OSQP answers agree with the original's within OSQP's tolerance (1e-9), not always
+        bit for bit. The exact backend keeps no solver state; its copies agree exactly.
+        """
+        state = self.__dict__.copy()
+        state["_solver"] = None
+        state["_cvxpy"] = {}
+        return state
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        """Restore the state and rebuild the OSQP workspace (see :meth:`__getstate__`)."""
+        self.__dict__.update(state)
+        if self.backend == "osqp":
+            self._setup_osqp(self._max_rows)
 
     # ------------------------------------------------------------------ exact
     def _solve_exact(
