@@ -24,8 +24,7 @@ import numpy as np
 from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
 
 from safety_filter import CPVolumeCBFFilter
-from safety_filter.deadlock import INTERVENTION_TOL
-from safety_filter.wrapper import _INFO_KEYS
+from safety_filter.wrapper import _INFO_KEYS, INTERVENTION_RATE_TOL, intervention_size
 
 #: Scale of the h_min feature: h_min / H_SCALE, clipped to [0, 1] (h beyond it is "far").
 H_SCALE = 5.0
@@ -119,11 +118,10 @@ class ShieldedVecEnv(VecEnvWrapper):
         obs, rewards, dones, infos = self.venv.step_wait()
         report = self._report
         activations = self.safety_filter.batch_deadlock_activations()
-        # Intervention size in normalised units (the agent's action clipped to the box first).
-        size = np.linalg.norm(report["applied"] - np.clip(report["agent"], -1.0, 1.0), axis=1)
+        size = intervention_size(report["applied"], report["agent"])
         rewards = rewards - self.intervention_penalty * size
         self._steps += 1.0
-        self._interventions += size > INTERVENTION_TOL
+        self._interventions += size > INTERVENTION_RATE_TOL
         next_infos = []
         for e, info in enumerate(infos):
             r = report["results"][e]

@@ -23,7 +23,13 @@ import gymnasium as gym
 import numpy as np
 
 from safety_filter.filter import _UNSET, CPVolumeCBFFilter, FilterResult
-from safety_filter.wrapper import _INFO_KEYS, check_action_path
+from safety_filter.wrapper import (
+    _INFO_KEYS,
+    INTERVENTION_RATE_TOL,
+    _reset_report,
+    check_action_path,
+    intervention_size,
+)
 
 
 def _same_for_all(env: gym.vector.VectorEnv, name: str) -> Any:
@@ -118,7 +124,17 @@ class CPVolumeCBFVectorWrapper(gym.vector.VectorWrapper, gym.utils.RecordConstru
         self.safety_filter.reset()
         self._info = info
         self._resets_next[:] = False
+        self._steps = np.zeros(self.num_envs)
+        self._interventions = np.zeros(self.num_envs)
         self.last_results = None
+        info = dict(info)
+        # The same keys as a step's, neutral values (as CPVolumeCBFWrapper's reset).
+        neutral = _reset_report(0)
+        info["safety_filter"] = {k: np.stack([np.asarray(v)] * self.num_envs) if not
+                                 isinstance(v, str) else np.array([v] * self.num_envs,
+                                                                  dtype=object)
+                                 for k, v in neutral.items()}
+        info["_safety_filter"] = np.ones(self.num_envs, dtype=bool)
         return obs, info
 
     def step(self, actions: Any) -> tuple[Any, Any, Any, Any, dict[str, Any]]:
@@ -145,8 +161,13 @@ class CPVolumeCBFVectorWrapper(gym.vector.VectorWrapper, gym.utils.RecordConstru
             restarted, self._resets_next = self._resets_next, done.copy()
         else:  # SameStep: the info of a finished sub-env is already its next episode's
             restarted = done
+        size = intervention_size(applied, agent)
+        self._steps += 1.0
+        self._interventions += size > INTERVENTION_RATE_TOL
+        rate = self._interventions / self._steps
         for e in np.flatnonzero(restarted):
             self.safety_filter.reset(int(e))
+            self._steps[e] = self._interventions[e] = 0.0
         info = dict(info)
         info["safety_filter"] = {
             "agent_action": agent.astype(np.float32),
@@ -158,6 +179,8 @@ class CPVolumeCBFVectorWrapper(gym.vector.VectorWrapper, gym.utils.RecordConstru
             "num_obstacles": np.array([r.h.shape[0] for r in results]),
             "slack": np.array([r.slack for r in results]),
             "deadlock_activations": self.safety_filter.batch_deadlock_activations(),
+            "intervention": size.astype(np.float64),
+            "intervention_rate": rate,
         }
         info["_safety_filter"] = np.ones(self.num_envs, dtype=bool)
         self._info = info

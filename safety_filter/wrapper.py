@@ -17,7 +17,6 @@ from typing import Any, SupportsFloat
 import gymnasium as gym
 import numpy as np
 
-from safety_filter.deadlock import INTERVENTION_TOL
 from safety_filter.filter import _UNSET, CPVolumeCBFFilter, FilterResult
 
 _INFO_KEYS = ("robot_state", "point_cloud", "point_labels")
@@ -28,6 +27,19 @@ STATUS_RESET = "reset"
 #: Overlay colours (RGB in [0, 1]) for the renderer: fitted and inflated obstacle ellipses.
 FITTED_COLOR = (0.1, 0.4, 0.9)
 INFLATED_COLOR = (0.9, 0.5, 0.1)
+
+
+#: An intervention counts towards ``intervention_rate`` above this size (normalised actions).
+INTERVENTION_RATE_TOL = 0.05
+
+
+def intervention_size(applied: np.ndarray, agent: np.ndarray) -> np.ndarray:
+    """``||applied - clip(agent, -1, 1)||_2`` per row, in normalised units (float32 arithmetic).
+
+    The one definition the wrappers, the intervention cost and SB3's ``ShieldedVecEnv`` use.
+    """
+    agent32 = np.clip(np.asarray(agent, dtype=np.float32), -1.0, 1.0)
+    return np.linalg.norm(np.asarray(applied, dtype=np.float32) - agent32, axis=-1)
 
 
 def _check_info(info: dict[str, Any]) -> None:
@@ -117,7 +129,7 @@ class CPVolumeCBFWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
     ``applied_action`` (float32, normalised), ``status``, ``fallback``, ``h_min``, ``volume``,
     ``num_obstacles``, ``slack``, ``deadlock_activations``, ``intervention`` (the size above) and
     ``intervention_rate`` (the share of the episode's steps so far whose intervention exceeded
-    :data:`~safety_filter.deadlock.INTERVENTION_TOL`, 0.05; at the last step, the episode's). At
+    :data:`INTERVENTION_RATE_TOL`, 0.05; at the last step, the episode's). At
     reset the step-only values are NaN (and ``status`` is ``"reset"``). ``info["cost"]``,
     ``info["cost_terms"]["intervention"]`` and ``info["episode_cost"]`` include the intervention
     term. The constructor arguments are recorded, so ``gym.make(wrapped.spec)`` rebuilds it.
@@ -237,10 +249,9 @@ class CPVolumeCBFWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         self.last_result = result
         info = dict(info)
         agent32 = agent_action.astype(np.float32)
-        # Normalised units, the agent's action clipped to the box first (as ShieldedVecEnv).
-        intervention = float(np.linalg.norm(applied - np.clip(agent32, -1.0, 1.0)))
+        intervention = float(intervention_size(applied, agent32))
         self._steps += 1
-        self._interventions += intervention > INTERVENTION_TOL
+        self._interventions += intervention > INTERVENTION_RATE_TOL
         info["safety_filter"] = {
             "agent_action": agent32,
             "applied_action": applied,

@@ -193,3 +193,22 @@ def test_vector_wrapper_equals_one_wrapper_per_sub_env(mode):
     vec.close()
     for w in singles:
         w.close()
+
+
+def test_vector_wrapper_reset_info_has_the_step_keys():
+    import gymnasium as gym
+
+    import risk_nav_env  # noqa: F401 - registers RiskNav-v0
+    from safety_filter import CPVolumeCBFVectorWrapper
+
+    vec = CPVolumeCBFVectorWrapper(gym.make_vec("RiskNav-v0", num_envs=2, config="paper"),
+                                   config="paper")
+    _, info_reset = vec.reset(seed=[0, 1])
+    _, _, _, _, info_step = vec.step(np.zeros((2, 2), dtype=np.float32))
+    assert set(info_reset["safety_filter"]) == set(info_step["safety_filter"])
+    for key, value in info_reset["safety_filter"].items():
+        assert len(value) == 2, key
+    assert list(info_reset["safety_filter"]["status"]) == ["reset", "reset"]
+    assert np.all((info_step["safety_filter"]["intervention_rate"] >= 0)
+                  & (info_step["safety_filter"]["intervention_rate"] <= 1))
+    vec.close()
