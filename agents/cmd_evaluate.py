@@ -23,9 +23,9 @@ def add_parser(subparsers: Any, name: str, help_text: str) -> argparse.ArgumentP
         help=help_text,
         description=(
             "Run EPISODES seeded episodes (env seeds SEED, SEED+1, ...) of a policy, through the "
-            "safety filter (--shielded: the proposed method) or directly (--no-shielded), and "
-            "print its success, collision, timeout and fallback rates. The same loop and "
-            "statistics as `risknav benchmark`."
+            "safety filter (--shielded, with --shield recommended or paper) or directly "
+            "(--no-shielded), and print its success, collision, timeout and fallback rates. The "
+            "same loop and statistics as `risknav benchmark`."
         ),
     )
     p.add_argument(
@@ -41,6 +41,9 @@ def add_parser(subparsers: Any, name: str, help_text: str) -> argparse.ArgumentP
         default=True,
         help="through the safety filter (default: yes)",
     )
+    p.add_argument("--shield", choices=("recommended", "paper"), default="recommended",
+                   help="filter preset of --shielded: recommended, or paper (the proposed "
+                   "method) (default: recommended)")
     p.add_argument("--episodes", type=int, default=100, help="episodes (default: 100)")
     p.add_argument("--seed", type=int, default=0, help="env seed of episode 0 (default: 0)")
     p.add_argument("--workers", type=int, default=1, help="processes (default: 1)")
@@ -54,6 +57,13 @@ def add_parser(subparsers: Any, name: str, help_text: str) -> argparse.ArgumentP
     return p
 
 
+def _method(args: argparse.Namespace) -> str:
+    """The benchmark method of the run: the shield's preset, or unfiltered."""
+    if not args.shielded:
+        return "unfiltered"
+    return "recommended" if args.shield == "recommended" else "proposed"
+
+
 def check_arguments(args: argparse.Namespace) -> None:
     """Check every argument before any work (``ValueError`` naming the flag)."""
     check_positive_int("--episodes", args.episodes)
@@ -61,7 +71,7 @@ def check_arguments(args: argparse.Namespace) -> None:
     check_positive_int("--workers", args.workers)
     check_config(args.config)
     check_policy(args.policy, args.config)
-    check_filter_arguments(args)
+    check_filter_arguments(args, (args.shield,) if args.shielded else ())
     if args.out is not None:
         check_out_dir(args.out)  # written after the run: fail now, not then
 
@@ -73,7 +83,7 @@ def run(args: argparse.Namespace) -> int:
 
     settings = BenchmarkSettings(
         config=args.config,
-        methods=["proposed" if args.shielded else "unfiltered"],
+        methods=[_method(args)],
         trials=args.episodes,
         seed=args.seed,
         workers=args.workers,
@@ -86,12 +96,13 @@ def run(args: argparse.Namespace) -> int:
         deterministic=not args.stochastic,
     )
     results = run_benchmark(settings, progress=not args.no_progress, progress_label="evaluate")
-    shield = "shielded (proposed filter)" if args.shielded else "unshielded"
+    shield = f"shielded ({_method(args)} filter)" if args.shielded else "unshielded"
     print(f"policy {args.policy}, {shield}, {args.episodes} episodes from seed {args.seed}\n")
     print(format_table(results))
     if args.out:
         command = (
             f"risknav evaluate --policy {args.policy} --{'' if args.shielded else 'no-'}shielded "
+            f"{'--shield ' + args.shield + ' ' if args.shielded else ''}"
             f"--episodes {args.episodes} --seed {args.seed} --config {args.config} "
             f"--out {args.out}"
         )

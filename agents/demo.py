@@ -133,13 +133,14 @@ def run_demo(
     )
     results = run_benchmark(settings, progress=progress)
     if with_ppo and _ppo_available(settings):
-        ppo = dataclasses.replace(settings, methods=["proposed"], policy="ppo")
+        # The shipped policy was trained through the recommended shield: run it through that one.
+        ppo = dataclasses.replace(settings, methods=["recommended"], policy="ppo")
         extra = run_benchmark(ppo, progress=progress)
-        results["methods"]["ppo+proposed"] = {
-            **extra["methods"]["proposed"],
-            "label": "shipped PPO, shielded (proposed filter)",
+        results["methods"]["ppo+recommended"] = {
+            **extra["methods"]["recommended"],
+            "label": "shipped PPO, shielded (recommended filter)",
         }
-        results["trials"]["ppo+proposed"] = extra["trials"]["proposed"]
+        results["trials"]["ppo+recommended"] = extra["trials"]["recommended"]
         results["wall_clock_s"] += extra["wall_clock_s"]
     cases = pick_cases(results["trials"])
     scenes = [record_scene(settings, s, [*PAPER_METHODS, "recommended"]) for s in cases]

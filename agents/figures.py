@@ -24,7 +24,7 @@ COLORS = {
     "no-cp": "tab:red",
     "no-volume": "tab:green",
     "unfiltered": "tab:gray",
-    "ppo+proposed": "tab:purple",
+    "ppo+recommended": "tab:purple",
     "recommended": "tab:orange",
 }
 
@@ -34,7 +34,7 @@ STYLES: dict[str, dict[str, Any]] = {
     "no-volume": {"ls": "-", "lw": 6.0, "alpha": 0.4, "marker": "s", "zorder": 3.0},
     "recommended": {"ls": "-", "lw": 3.6, "alpha": 0.55, "marker": "D", "zorder": 3.2},
     "unfiltered": {"ls": ":", "lw": 1.8, "alpha": 0.9, "marker": "v", "zorder": 3.4},
-    "ppo+proposed": {"ls": "-.", "lw": 1.6, "alpha": 0.9, "marker": "P", "zorder": 3.5},
+    "ppo+recommended": {"ls": "-.", "lw": 1.6, "alpha": 0.9, "marker": "P", "zorder": 3.5},
     "no-cp": {"ls": (0, (5, 2.5)), "lw": 1.9, "alpha": 0.95, "marker": "^", "zorder": 3.6},
     "proposed": {"ls": "-", "lw": 1.5, "alpha": 1.0, "marker": "o", "zorder": 3.8},
 }
