@@ -23,8 +23,12 @@ import gymnasium as gym
 import numpy as np
 from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
 
-from safety_filter import CPVolumeCBFFilter
-from safety_filter.wrapper import _INFO_KEYS, INTERVENTION_RATE_TOL, intervention_size
+from safety_filter.wrapper import (
+    _INFO_KEYS,
+    INTERVENTION_RATE_TOL,
+    intervention_size,
+    protocol_filter,
+)
 
 #: Scale of the h_min feature: h_min / H_SCALE, clipped to [0, 1] (h beyond it is "far").
 H_SCALE = 5.0
@@ -66,14 +70,9 @@ class ShieldedVecEnv(VecEnvWrapper):
         self._steps = np.zeros(venv.num_envs)
         self._features = np.zeros((venv.num_envs, 2), dtype=np.float32)
         self.limits = np.asarray(venv.get_attr("control_limits")[0], dtype=np.float64)
-        config = venv.get_attr("config")[0]
-        filter_kwargs.setdefault("robot_semi_axes", tuple(venv.get_attr("robot_semi_axes")[0]))
-        filter_kwargs.setdefault("input_low", -self.limits)
-        filter_kwargs.setdefault("input_high", self.limits)
-        filter_kwargs.setdefault("dt", float(config.dt))
-        self.safety_filter = CPVolumeCBFFilter(**filter_kwargs)
-        self.safety_filter.set_workspace((0.0, 0.0, float(config.arena_width),
-                                          float(config.arena_height)))
+        config = filter_kwargs.pop("config", None)
+        self.safety_filter = protocol_filter(self.limits, venv.get_attr("robot_semi_axes")[0],
+                                             venv.get_attr("config")[0], config, **filter_kwargs)
         self._infos: list[dict[str, Any]] | None = None
         self._report: dict[str, Any] | None = None
 

@@ -4,8 +4,9 @@ Usage: ``python benchmarks/bench_throughput.py [--timesteps 20000] [--loop-steps
 [--out results/throughput]``. Two tables, same machine, same run:
 
 - SB3 PPO with 4 envs (``DummyVecEnv``, ``configs/ppo.yaml``, the settings of ``risknav train``):
-  environment steps per second of ``model.learn``, unshielded and shielded (the paper preset
-  through :class:`~agents.sb3_shield.ShieldedVecEnv`, as ``risknav train --shielded`` trains).
+  environment steps per second of ``model.learn``, unshielded and shielded through
+  :class:`~agents.sb3_shield.ShieldedVecEnv` with the paper and the recommended preset (as
+  ``risknav train --shielded [--shield paper]`` trains).
 - A plain vector loop (random forward-biased actions, 4 sub-envs of ``gym.make_vec``): steps per
   second unshielded, with one ``CPVolumeCBFWrapper`` per sub-env, and with one
   ``CPVolumeCBFVectorWrapper`` filtering all sub-envs in one batch; paper and recommended presets.
@@ -27,12 +28,14 @@ from pathlib import Path
 import numpy as np
 
 
-def sb3_steps_per_s(shielded: bool, timesteps: int, seed: int) -> float:
-    """Steps/s of ``risknav train``'s PPO (4 envs, no evaluation) for ``timesteps`` steps."""
+def sb3_steps_per_s(shield: str | None, timesteps: int, seed: int) -> float:
+    """Steps/s of ``risknav train``'s PPO (4 envs, no evaluation, no TensorBoard log) for
+    ``timesteps`` steps; ``shield``: None (unshielded), "paper" or "recommended"."""
     from agents.training import TrainSettings, train_ppo
 
     settings = TrainSettings(config="configs/ppo.yaml", timesteps=timesteps, seed=seed,
-                             shielded=shielded, eval_freq=0)
+                             shielded=shield is not None, shield=shield or "recommended",
+                             eval_freq=0, tensorboard=False)
     with tempfile.TemporaryDirectory() as tmp:
         train_ppo(settings, tmp, progress=False)
         meta = json.loads((Path(tmp) / "train.json").read_text())
@@ -85,11 +88,10 @@ def main(argv: list[str] | None = None) -> int:
                                                     args.loop_steps, args.envs, args.seed)
         print(f"loop {mode:8s} {preset:12s} {loop[f'{mode}/{preset}']:8.0f} steps/s", flush=True)
     sb3 = {}
-    for shielded in (False, True):
-        sb3["shielded" if shielded else "unshielded"] = sb3_steps_per_s(
-            shielded, args.timesteps, args.seed)
-        print(f"sb3 shielded={shielded}: {sb3['shielded' if shielded else 'unshielded']:.0f} "
-              "steps/s", flush=True)
+    for shield in (None, "paper", "recommended"):
+        key = shield or "unshielded"
+        sb3[key] = sb3_steps_per_s(shield, args.timesteps, args.seed)
+        print(f"sb3 {key}: {sb3[key]:.0f} steps/s", flush=True)
     base = loop["none/-"]
     lines = [
         f"SB3 PPO, {args.envs} envs (DummyVecEnv, configs/ppo.yaml), {args.timesteps} steps:",
@@ -97,8 +99,8 @@ def main(argv: list[str] | None = None) -> int:
         "| training | steps/s | vs unshielded |",
         "|---|---|---|",
         f"| unshielded | {sb3['unshielded']:.0f} | 1.00 |",
-        f"| shielded (paper preset, ShieldedVecEnv: one batch) | {sb3['shielded']:.0f} | "
-        f"{sb3['shielded'] / sb3['unshielded']:.2f} |",
+        *(f"| shielded ({p} preset, ShieldedVecEnv: one batch) | {sb3[p]:.0f} | "
+          f"{sb3[p] / sb3['unshielded']:.2f} |" for p in ("paper", "recommended")),
         "",
         f"Plain vector loop, {args.envs} sub-envs of `gym.make_vec`, {args.loop_steps} steps:",
         "",

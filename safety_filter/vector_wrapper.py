@@ -22,13 +22,14 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from safety_filter.filter import _UNSET, CPVolumeCBFFilter, FilterResult
+from safety_filter.filter import _UNSET, FilterResult
 from safety_filter.wrapper import (
     _INFO_KEYS,
     INTERVENTION_RATE_TOL,
     _reset_report,
     check_action_path,
     intervention_size,
+    protocol_filter,
 )
 
 
@@ -100,18 +101,11 @@ class CPVolumeCBFVectorWrapper(gym.vector.VectorWrapper, gym.utils.RecordConstru
         except AttributeError as exc:
             raise TypeError(f"CPVolumeCBFVectorWrapper needs sub-envs with control_limits and "
                             f"robot_semi_axes (the RiskNav protocol): {exc}") from None
-        overrides.setdefault("robot_semi_axes", semi_axes)
-        overrides.setdefault("input_low", -self.limits)
-        overrides.setdefault("input_high", self.limits)
         env_config = env.get_attr("config")[0] if _has_attr(env, "config") else None
-        if env_config is not None and hasattr(env_config, "dt"):
-            overrides.setdefault("dt", float(env_config.dt))
         if calibration is not _UNSET:
             overrides["calibration"] = calibration
-        self.safety_filter = CPVolumeCBFFilter(config=config, **overrides)
-        if env_config is not None and hasattr(env_config, "arena_width"):
-            self.safety_filter.set_workspace(
-                (0.0, 0.0, float(env_config.arena_width), float(env_config.arena_height)))
+        self.safety_filter = protocol_filter(self.limits, semi_axes, env_config, config,
+                                             **overrides)
         self._info: dict[str, Any] | None = None
         self._resets_next = np.zeros(self.num_envs, dtype=bool)
         self.last_results: list[FilterResult] | None = None

@@ -42,6 +42,27 @@ def intervention_size(applied: np.ndarray, agent: np.ndarray) -> np.ndarray:
     return np.linalg.norm(np.asarray(applied, dtype=np.float32) - agent32, axis=-1)
 
 
+def protocol_filter(limits: np.ndarray, robot_semi_axes: Any, env_config: Any,
+                    config: Any = None, **overrides: Any) -> CPVolumeCBFFilter:
+    """The filter for an env of the RiskNav protocol (the one home of this setup).
+
+    The robot's semi-axes, the input box ``[-limits, limits]``, ``dt`` and the arena walls come
+    from the env unless ``overrides`` name them; ``config`` and ``overrides`` are the filter's.
+    """
+    limits = np.asarray(limits, dtype=np.float64)
+    overrides.setdefault("robot_semi_axes", tuple(float(a) for a in robot_semi_axes))
+    overrides.setdefault("input_low", -limits)
+    overrides.setdefault("input_high", limits)
+    if env_config is not None and hasattr(env_config, "dt"):
+        overrides.setdefault("dt", float(env_config.dt))
+    filt = CPVolumeCBFFilter(config=config, **overrides)
+    if env_config is not None and hasattr(env_config, "arena_width"):
+        # The arena is a wall the robot cannot cross (the env clamps its position there).
+        filt.set_workspace(
+            (0.0, 0.0, float(env_config.arena_width), float(env_config.arena_height)))
+    return filt
+
+
 def _check_info(info: dict[str, Any]) -> None:
     missing = [key for key in _INFO_KEYS if key not in info]
     if missing:
@@ -180,20 +201,10 @@ class CPVolumeCBFWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
                 f"cost_intervention must be finite and >= 0, got {cost_intervention!r}")
         self.cost_intervention = weight
         self.limits = np.asarray(base.control_limits, dtype=np.float64)
-        overrides.setdefault("robot_semi_axes", tuple(base.robot_semi_axes))
-        overrides.setdefault("input_low", -self.limits)
-        overrides.setdefault("input_high", self.limits)
-        env_config = getattr(base, "config", None)
-        if env_config is not None and hasattr(env_config, "dt"):
-            overrides.setdefault("dt", float(env_config.dt))
         if calibration is not _UNSET:
             overrides["calibration"] = calibration
-        self.safety_filter = CPVolumeCBFFilter(config=config, **overrides)
-        if env_config is not None and hasattr(env_config, "arena_width"):
-            # The arena is a wall the robot cannot cross (the env clamps its position there).
-            self.safety_filter.set_workspace(
-                (0.0, 0.0, float(env_config.arena_width), float(env_config.arena_height))
-            )
+        self.safety_filter = protocol_filter(self.limits, base.robot_semi_axes,
+                                             getattr(base, "config", None), config, **overrides)
         self.draw_overlays = draw_overlays
         self._last_info: dict[str, Any] | None = None
         self.last_result: FilterResult | None = None
