@@ -3,11 +3,14 @@
 All defaults live in :class:`EnvConfig` (units in the comments). The presets ``"default"`` and
 ``"paper"`` are defined here in Python and mirrored key for key in ``configs/default.yaml`` and
 ``configs/paper.yaml`` (a test checks that they agree), so the installed package does not need the
-``configs`` folder. The variant worlds ``"dense"`` and ``"corridor"`` (``RiskNav-Dense-v0``,
-``RiskNav-Corridor-v0``) are override files: ``risk_nav_env/presets/<name>.yaml``, package data
-and byte copies of ``configs/<name>.yaml`` (a test checks that too).
+``configs`` folder. The variant worlds ``"dense"``, ``"corridor"`` and ``"dynamic"``
+(``RiskNav-Dense-v0``, ``RiskNav-Corridor-v0``, ``RiskNav-Dynamic-v0``) are override files:
+``risk_nav_env/presets/<name>.yaml``, package data and byte copies of ``configs/<name>.yaml`` (a
+test checks that too).
 
-The cost keys (``cost_*``, added after the first release) are written by
+The cost keys (``cost_*``), the moving-obstacle keys (``obstacle_speed_min``,
+``obstacle_speed_max``, ``obstacle_motion``) and ``v_min``, all added after the first release, are
+written by
 :meth:`EnvConfig.to_dict` only where they differ from their defaults, so the dict of every
 config that leaves them alone, its YAML mirror and its hash (calibration records, a policy's
 ``env_config_sha256``) are what they were before the keys existed.
@@ -59,12 +62,18 @@ class EnvConfig:
     obstacle_semi_axis_max: float = 1.5  # m
     clearance_margin: float = 0.5  # m, start/goal keep (robot's largest semi-axis + this) free
     placement_attempts: int = 200  # rejection-sampling draws per obstacle before giving up on it
+    obstacle_speed_min: float = 0.0  # m/s, each obstacle's speed uniform in [min, max] at reset
+    obstacle_speed_max: float = 0.0  # m/s, 0.0: static obstacles (no extra random draws)
+    obstacle_motion: str = "constant_velocity"  # motion model of moving obstacles (see env)
     # --- robot -------------------------------------------------------------------------------
     robot_semi_axes: tuple[float, float] = (0.5, 0.3)  # m, (along, across) the heading
     dt: float = 0.1  # s, control period
     integrator: str = "exact"  # "exact" (closed-form unicycle arc) or "rk4"
-    v_max: float = 1.0  # m/s, v in [-v_max, v_max]
+    v_max: float = 1.0  # m/s, v in [-v_max, v_max] (or [v_min, v_max] when v_min is set)
     omega_max: float = 0.5  # rad/s, omega in [-omega_max, omega_max]
+    #: m/s, lower speed bound; None: -v_max (the symmetric box). In [-v_max, v_max); a v_min > 0
+    #: is a robot that cannot stop (the action maps affinely onto [v_min, v_max]).
+    v_min: float | None = None
     # --- lidar -------------------------------------------------------------------------------
     lidar_num_rays: int = 360  # rays per scan (1 degree apart at 360 deg), evenly spaced
     lidar_fov_deg: float = 360.0  # degrees, centred on the heading
@@ -95,12 +104,21 @@ class EnvConfig:
             if full or k not in _SPARSE_KEYS or v != _FIELDS[k].default
         }
 
+    @property
+    def moving_obstacles(self) -> bool:
+        """Whether the obstacles move (``obstacle_speed_max > 0``); off by default."""
+        return self.obstacle_speed_max > 0.0
+
 
 _FIELDS = {f.name: f for f in dataclasses.fields(EnvConfig)}
 #: Keys that :meth:`EnvConfig.to_dict` writes only when they differ from their defaults.
-_SPARSE_KEYS = frozenset({"cost_collision", "cost_proximity", "cost_proximity_distance"})
+_SPARSE_KEYS = frozenset({"cost_collision", "cost_proximity", "cost_proximity_distance",
+                          "obstacle_speed_min", "obstacle_speed_max", "obstacle_motion",
+                          "v_min"})
 #: Variant worlds shipped as override files in ``risk_nav_env/presets`` (loaded at import).
-VARIANT_PRESETS = ("dense", "corridor")
+VARIANT_PRESETS = ("dense", "corridor", "dynamic")
+#: Motion models of moving obstacles (``obstacle_motion``).
+OBSTACLE_MOTIONS = ("constant_velocity",)
 _TUPLE_LEN = {"start": 3, "goal": 2, "robot_semi_axes": 2}
 
 #: Named presets. ``"default"`` equals ``"paper"``: the paper's world is already fast enough
@@ -113,6 +131,8 @@ PRESETS: dict[str, EnvConfig] = {
 
 def _coerce(key: str, value: Any, default: Any) -> Any:
     """Convert a raw (YAML or dict) value to the type of the field's default, or raise."""
+    if default is None:  # an optional number (v_min): None or a finite float
+        return None if value is None else _coerce(key, value, 0.0)
     if isinstance(default, bool):
         if not isinstance(value, bool):
             raise ValueError(f"config key {key!r} must be a bool, got {value!r}")
@@ -201,6 +221,17 @@ def validate_env_config(cfg: EnvConfig) -> EnvConfig:
     _check(cfg.lidar_num_rays >= 1, "lidar_num_rays", "must be >= 1", cfg.lidar_num_rays)
     _check(0.0 < cfg.lidar_fov_deg <= 360.0, "lidar_fov_deg", "must be in (0, 360]",
            cfg.lidar_fov_deg)
+    _check(cfg.obstacle_speed_min >= 0.0, "obstacle_speed_min", "must be >= 0",
+           cfg.obstacle_speed_min)
+    _check(cfg.obstacle_speed_max >= cfg.obstacle_speed_min, "obstacle_speed_max",
+           "must be >= obstacle_speed_min", cfg.obstacle_speed_max)
+    _check(cfg.obstacle_speed_max <= 100.0, "obstacle_speed_max", "must be <= 100",
+           cfg.obstacle_speed_max)
+    _check(cfg.obstacle_motion in OBSTACLE_MOTIONS, "obstacle_motion",
+           f"must be one of {OBSTACLE_MOTIONS}", cfg.obstacle_motion)
+    if cfg.v_min is not None:
+        _check(-cfg.v_max <= cfg.v_min < cfg.v_max, "v_min", "must be in [-v_max, v_max)",
+               cfg.v_min)
     _check(cfg.render_size >= 64, "render_size", "must be >= 64", cfg.render_size)
     return cfg
 
@@ -280,4 +311,5 @@ for _name in VARIANT_PRESETS:
     PRESETS[_name] = _shipped_preset(_name)
 
 
-__all__ = ["EnvConfig", "PRESETS", "VARIANT_PRESETS", "load_env_config", "validate_env_config"]
+__all__ = ["EnvConfig", "OBSTACLE_MOTIONS", "PRESETS", "VARIANT_PRESETS", "load_env_config",
+           "validate_env_config"]

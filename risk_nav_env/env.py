@@ -52,7 +52,12 @@ class RiskNavEnv(gym.Env):
 
     ``Box(-1, 1, (2,), float32)``: normalised ``(v, omega)``. The physical input is
     ``u = env.unwrapped.to_physical(action) = clip(action, -1, 1) * control_limits`` with
-    ``control_limits = (v_max, omega_max)``, paper values ``(1.0 m/s, 0.5 rad/s)``.
+    ``control_limits = (v_max, omega_max)``, paper values ``(1.0 m/s, 0.5 rad/s)``. With the
+    config key ``v_min`` set (default ``None``: ``-v_max``), the speed maps affinely onto
+    ``[v_min, v_max]``: ``v = v_min + (clip(a_v, -1, 1) + 1) / 2 * (v_max - v_min)``, so
+    ``v_min = 0`` is a robot that cannot reverse and ``v_min > 0`` one that cannot stop.
+    ``env.unwrapped.input_box`` is the physical box ``(low (2,), high (2,))`` and
+    ``to_normalised(u)`` the inverse of ``to_physical``.
 
     ## Reward
 
@@ -88,6 +93,23 @@ class RiskNavEnv(gym.Env):
     start and the goal. So a reset never starts in collision. ``reset(options=...)`` may fix the
     scene: keys ``start`` (3,), ``goal`` (2,), ``obstacles`` (list of ``Ellipse``).
 
+    ## Moving Obstacles
+
+    Off by default (``obstacle_speed_max = 0``: static obstacles, and no extra random draws, so
+    the episodes are those of a config without the keys). With ``obstacle_speed_max > 0`` and
+    ``obstacle_motion = "constant_velocity"`` (``RiskNav-Dynamic-v0``: 0.1-0.4 m/s), each
+    obstacle draws at reset, after every other draw of the reset (scene and first scan), a speed
+    uniform in ``[obstacle_speed_min, obstacle_speed_max]`` and a heading uniform in
+    ``[0, 2 pi)``, then translates (no rotation) with constant velocity. Its centre reflects
+    exactly off the arena border (mirrored back inside, the normal velocity component flipped;
+    speed conserved, several bounces in one step allowed), so a centre never leaves the arena;
+    the ellipse itself may reach over the border, as a static one may. Obstacles do not interact:
+    they may pass through each other. In each ``step`` the obstacles move first by
+    ``velocity * dt``, then the robot over the same ``dt``; the collision test, the cost and the
+    lidar scan use the moved obstacles. A reset never starts in collision, but during an episode
+    an obstacle may drive into the robot (that is a collision, even if the robot stands still).
+    ``env.unwrapped.obstacle_velocities`` (n, 2) holds the true velocities (m/s).
+
     ## Episode End
 
     Termination: the goal is reached (robot centre within ``goal_tolerance`` = 0.5 m of the goal),
@@ -106,7 +128,11 @@ class RiskNavEnv(gym.Env):
     (bool). The reset's ``cost`` and ``cost_terms`` describe the start state; its
     ``episode_cost`` is 0.0. The hits alone are ``info["point_cloud"][info["point_labels"] >=
     0]``. Fixed shapes and the same keys at reset and every step keep every Gymnasium vector env
-    working, wrappers included. Only deterministic values.
+    working, wrappers included. Only deterministic values. With moving obstacles only (the key
+    set is fixed per config), ``obstacle_velocities`` (``(max(num_obstacles_max, n), 2)``
+    float64, m/s): row ``i`` is the true velocity of obstacle ``i`` (the label of its hits),
+    zero rows pad the episode's ``n`` obstacles to a fixed shape. For evaluation only: a filter
+    or policy that reads it uses information the sensor does not give.
 
     ## Arguments
 
@@ -122,13 +148,15 @@ class RiskNavEnv(gym.Env):
 
     ```
 
-    ``config`` takes a preset name (``"default"``, ``"paper"``, ``"dense"``, ``"corridor"``), a
+    ``config`` takes a preset name (``"default"``, ``"paper"``, ``"dense"``, ``"corridor"``,
+    ``"dynamic"``), a
     YAML path, a dict of overrides (e.g. ``{"lidar_num_rays": 128}`` or ``{"base": "paper",
     "range_noise_scale": 0.3}``) or an :class:`~risk_nav_env.config.EnvConfig`; see
     :func:`~risk_nav_env.config.load_env_config`. ``render_mode`` is ``None``, ``"rgb_array"`` or
-    ``"human"``. ``RiskNav-Dense-v0`` and ``RiskNav-Corridor-v0`` are ``RiskNav-v0`` with
-    ``config="dense"`` and ``config="corridor"`` (a ``config`` passed to ``gym.make`` replaces
-    it; use ``{"base": "dense", ...}`` to override single keys).
+    ``"human"``. ``RiskNav-Dense-v0``, ``RiskNav-Corridor-v0`` and ``RiskNav-Dynamic-v0`` are
+    ``RiskNav-v0`` with ``config="dense"``, ``config="corridor"`` and ``config="dynamic"`` (a
+    ``config`` passed to ``gym.make`` replaces it; use ``{"base": "dense", ...}`` to override
+    single keys).
 
     ## Overlays
 
@@ -141,7 +169,9 @@ class RiskNavEnv(gym.Env):
     * v0: initial version. Later, without a version bump (the defaults give the same episodes):
       the collision penalty only on the step a contact begins, as documented (it was added on
       every contact step when ``terminate_on_collision=False``); ``cost_terms``, ``episode_cost``
-      and the proximity cost; ``to_physical``.
+      and the proximity cost; ``to_physical``; moving obstacles (``obstacle_speed_*``,
+      ``obstacle_motion``, ``RiskNav-Dynamic-v0``), ``v_min``, ``input_box`` and
+      ``to_normalised``, all off by default.
     """
 
     metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 10}
@@ -158,6 +188,10 @@ class RiskNavEnv(gym.Env):
             float(cfg.robot_semi_axes[0]), float(cfg.robot_semi_axes[1]),
         )
         self.control_limits: NDArray[np.float64] = np.array([cfg.v_max, cfg.omega_max])
+        v_low = -cfg.v_max if cfg.v_min is None else cfg.v_min
+        #: The physical input box ``(low (2,), high (2,))`` that ``to_physical`` maps onto.
+        self.input_box: tuple[NDArray[np.float64], NDArray[np.float64]] = (
+            np.array([v_low, -cfg.omega_max]), np.array([cfg.v_max, cfg.omega_max]))
         self.lidar = Lidar(cfg.lidar_num_rays, cfg.lidar_fov_deg, cfg.lidar_max_range,
                            cfg.range_noise_scale)
         self._integrate = INTEGRATORS[cfg.integrator]
@@ -174,6 +208,8 @@ class RiskNavEnv(gym.Env):
         self.goal: NDArray[np.float64] = np.array(cfg.goal, dtype=np.float64)
         self.obstacles: list[Ellipse] = []
         self._centers, self._shapes = stack_ellipses([])
+        #: True obstacle velocities (n_obstacles, 2), m/s; zeros when the obstacles are static.
+        self.obstacle_velocities: NDArray[np.float64] = np.zeros((0, 2))
         self._dist = 0.0
         self._last_scan: Scan | None = None
         self._collision = False
@@ -206,6 +242,17 @@ class RiskNavEnv(gym.Env):
         self._cost_terms = self._costs()
         self._episode_cost = 0.0
         obs = self._sense()
+        # The velocities are the reset's last draws, so a seed gives the same scene and first
+        # scan with and without motion; static worlds draw nothing here.
+        n_obs = len(self.obstacles)
+        if self.config.moving_obstacles:
+            speed = self.np_random.uniform(
+                self.config.obstacle_speed_min, self.config.obstacle_speed_max, size=n_obs)
+            heading = self.np_random.uniform(0.0, 2.0 * math.pi, size=n_obs)
+            self.obstacle_velocities = speed[:, None] * np.stack(
+                [np.cos(heading), np.sin(heading)], axis=1)
+        else:
+            self.obstacle_velocities = np.zeros((n_obs, 2))
         if self.render_mode == "human":
             self.render()
         return obs, self._info()
@@ -224,6 +271,8 @@ class RiskNavEnv(gym.Env):
         if not (math.isfinite(a0) and math.isfinite(a1)):
             raise ValueError(f"action must be finite, got {action!r}")
         cfg = self.config
+        if cfg.moving_obstacles:  # the obstacles move first, then the robot, over the same dt
+            self._move_obstacles(cfg.dt)
         v, omega = self.to_physical(a).tolist()
         px, py, th = self._integrate(
             float(self.state[0]), float(self.state[1]), float(self.state[2]), v, omega, cfg.dt
@@ -253,10 +302,34 @@ class RiskNavEnv(gym.Env):
     def to_physical(self, action: Any) -> NDArray[np.float64]:
         """Map normalised actions ``(..., 2)`` to physical ``(v, omega)``: what ``step`` applies.
 
-        ``clip(action, -1, 1) * control_limits`` in float64 (m/s, rad/s); the one home of the
-        mapping (``step`` calls it, and so does the safety filter's wrapper).
+        ``clip(action, -1, 1) * control_limits`` in float64 (m/s, rad/s); with ``v_min`` set,
+        the speed maps affinely onto ``[v_min, v_max]`` instead:
+        ``v = v_min + (clip(a_v, -1, 1) + 1) / 2 * (v_max - v_min)`` (``omega`` unchanged). The
+        one home of the mapping (``step`` calls it, and so does the safety filter's wrapper);
+        :meth:`to_normalised` is its inverse.
         """
-        return np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0) * self.control_limits
+        a = np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0)
+        v_min = self.config.v_min
+        if v_min is None:
+            return a * self.control_limits
+        u = a * self.control_limits
+        u[..., 0] = v_min + 0.5 * (a[..., 0] + 1.0) * (self.config.v_max - v_min)
+        return u
+
+    def to_normalised(self, u: Any) -> NDArray[np.float64]:
+        """The inverse of :meth:`to_physical`: physical ``(..., 2)`` to actions in ``[-1, 1]``.
+
+        ``clip(u / control_limits, -1, 1)``, or with ``v_min`` set
+        ``a_v = clip(2 (v - v_min) / (v_max - v_min) - 1, -1, 1)``; inputs outside
+        :attr:`input_box` map to its nearest edge.
+        """
+        u = np.asarray(u, dtype=np.float64)
+        v_min = self.config.v_min
+        if v_min is None:
+            return np.clip(u / self.control_limits, -1.0, 1.0)
+        a = u / self.control_limits
+        a[..., 0] = 2.0 * (u[..., 0] - v_min) / (self.config.v_max - v_min) - 1.0
+        return np.clip(a, -1.0, 1.0)
 
     def __getstate__(self) -> dict[str, Any]:
         """Pickle without the renderer (a matplotlib canvas or window; remade on the next frame)."""
@@ -338,6 +411,28 @@ class RiskNavEnv(gym.Env):
                 raise ValueError("reset option 'obstacles' must be a list of Ellipse")
         return Scene(start, goal, obstacles)
 
+    def _move_obstacles(self, dt: float) -> None:
+        """Advance every obstacle by ``velocity * dt``, reflecting its centre off the border.
+
+        The reflection is exact for any number of bounces in one step: the coordinate is folded
+        into ``[0, L]`` (mirrored at each wall it crosses) and the velocity component flips once
+        per crossing, so the speed is conserved and no centre leaves the arena.
+        """
+        if not self.obstacles:
+            return
+        size = np.array([self.config.arena_width, self.config.arena_height])
+        moved = self._centers + self.obstacle_velocities * dt
+        crossings = np.floor(moved / size)
+        folded = moved - crossings * size
+        odd = (crossings % 2.0) != 0.0
+        folded = np.clip(np.where(odd, size - folded, folded), 0.0, size)
+        self.obstacle_velocities = np.where(odd, -self.obstacle_velocities,
+                                            self.obstacle_velocities)
+        self._centers = np.ascontiguousarray(folded)
+        self.obstacles = [Ellipse.from_trusted(c.copy(), o.shape)
+                          for c, o in zip(self._centers, self.obstacles, strict=True)]
+        self._collides.set_obstacles(self._centers, self._shapes)
+
     def _costs(self) -> dict[str, float]:
         """The cost terms of the current state (see the class docstring, Cost)."""
         cfg = self.config
@@ -376,7 +471,7 @@ class RiskNavEnv(gym.Env):
         true_points[hit] = s.true_points
         labels = np.full(hit.shape[0], -1, dtype=np.int64)
         labels[hit] = s.labels
-        return {
+        info = {
             "robot_state": self.state.copy(),
             "point_cloud": cloud,
             "point_labels": labels,
@@ -387,6 +482,13 @@ class RiskNavEnv(gym.Env):
             "collision": self._collision,
             "goal_reached": self._goal_reached,
         }
+        if self.config.moving_obstacles:
+            # Zero rows pad to num_obstacles_max, so every episode's info has one shape.
+            n = self.obstacle_velocities.shape[0]
+            vel = np.zeros((max(n, self.config.num_obstacles_max), 2))
+            vel[:n] = self.obstacle_velocities
+            info["obstacle_velocities"] = vel
+        return info
 
 
 def _option_point(value: Any, size: int, name: str, cfg: EnvConfig) -> NDArray[np.float64]:

@@ -4,7 +4,10 @@ The wrapper talks to the environment through a small protocol (docs/ARCHITECTURE
 ``info`` carries ``robot_state``, ``point_cloud`` and ``point_labels``; ``env.unwrapped`` has
 ``control_limits``, ``robot_semi_axes`` and (optionally) ``to_physical``, the env's own mapping
 of a normalised action to the physical input (without it: ``clip(action, -1, 1) *
-control_limits``). Any env that offers these can be wrapped; ``risk_nav_env`` is not imported.
+control_limits``), its inverse ``to_normalised`` (without it: ``clip(u / control_limits, -1,
+1)``) and ``input_box``, the physical ``(low (2,), high (2,))`` the filter's input box is set to
+(without it: ``[-control_limits, control_limits]``). Any env that offers these can be wrapped;
+``risk_nav_env`` is not imported.
 
 The agent's own action stays what the agent (and PPO) sees; the applied action is reported in
 ``info["safety_filter"]``. Timings stay on ``wrapper.safety_filter.timings``, never in ``info``.
@@ -43,16 +46,23 @@ def intervention_size(applied: np.ndarray, agent: np.ndarray) -> np.ndarray:
 
 
 def protocol_filter(limits: np.ndarray, robot_semi_axes: Any, env_config: Any,
-                    config: Any = None, **overrides: Any) -> CPVolumeCBFFilter:
+                    config: Any = None, *, input_box: Any = None,
+                    **overrides: Any) -> CPVolumeCBFFilter:
     """The filter for an env of the RiskNav protocol (the one home of this setup).
 
-    The robot's semi-axes, the input box ``[-limits, limits]``, ``dt`` and the arena walls come
-    from the env unless ``overrides`` name them; ``config`` and ``overrides`` are the filter's.
+    The robot's semi-axes, the input box, ``dt`` and the arena walls come from the env unless
+    ``overrides`` name them; ``config`` and ``overrides`` are the filter's. The input box is
+    ``input_box`` (the env's physical ``(low (2,), high (2,))``, e.g. ``v >= v_min``) when given,
+    else the symmetric ``[-limits, limits]``.
     """
     limits = np.asarray(limits, dtype=np.float64)
+    if input_box is None:
+        low, high = -limits, limits
+    else:
+        low, high = (np.asarray(b, dtype=np.float64).reshape(2) for b in input_box)
     overrides.setdefault("robot_semi_axes", tuple(float(a) for a in robot_semi_axes))
-    overrides.setdefault("input_low", -limits)
-    overrides.setdefault("input_high", limits)
+    overrides.setdefault("input_low", low)
+    overrides.setdefault("input_high", high)
     if env_config is not None and hasattr(env_config, "dt"):
         overrides.setdefault("dt", float(env_config.dt))
     filt = CPVolumeCBFFilter(config=config, **overrides)
@@ -204,7 +214,9 @@ class CPVolumeCBFWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         if calibration is not _UNSET:
             overrides["calibration"] = calibration
         self.safety_filter = protocol_filter(self.limits, base.robot_semi_axes,
-                                             getattr(base, "config", None), config, **overrides)
+                                             getattr(base, "config", None), config,
+                                             input_box=getattr(base, "input_box", None),
+                                             **overrides)
         self.draw_overlays = draw_overlays
         self._last_info: dict[str, Any] | None = None
         self.last_result: FilterResult | None = None
@@ -218,6 +230,13 @@ class CPVolumeCBFWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         if to_physical is None:
             return np.clip(action, -1.0, 1.0) * self.limits
         return np.asarray(to_physical(action), dtype=np.float64)
+
+    def _to_normalised(self, u: np.ndarray) -> np.ndarray:
+        """The env's physical-to-normalised mapping (the protocol's default if it has none)."""
+        to_normalised = getattr(self.env.unwrapped, "to_normalised", None)
+        if to_normalised is None:
+            return np.clip(u / self.limits, -1.0, 1.0)
+        return np.asarray(to_normalised(u), dtype=np.float64)
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         """Reset the env and keep its ``info`` for the first filtered step."""
@@ -251,7 +270,7 @@ class CPVolumeCBFWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         result = self.safety_filter.filter_point_cloud(
             info["robot_state"], info["point_cloud"], info["point_labels"], u_ref
         )
-        applied = np.clip(result.u / self.limits, -1.0, 1.0).astype(np.float32)
+        applied = self._to_normalised(result.u).astype(np.float32)
         if self.draw_overlays and self.env.render_mode is not None:
             self._draw(result)
         obs, reward, terminated, truncated, info = self.env.step(applied)
