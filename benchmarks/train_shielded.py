@@ -1,7 +1,7 @@
 """Shielded learning study: PPO through the shield over seeds, unshielded PPO, one SAC run.
 
 Usage: ``python benchmarks/train_shielded.py [--timesteps 300000] [--seeds 0,1,2]
-[--episodes 200] [--workers 2] [--out results/ppo_shielded]``.
+[--episodes 200] [--workers 2] [--no-extras] [--out results/ppo_shielded]``.
 
 Runs (every run: ``configs/ppo.yaml``, 4 envs, the settings of ``risknav train``):
 
@@ -149,12 +149,15 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--episodes", type=int, default=200)
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--out", type=Path, default=Path("results/ppo_shielded"))
+    parser.add_argument("--no-extras", action="store_true",
+                        help="only the shielded and unshielded PPO runs (no penalty ablation, no SAC)")
     args = parser.parse_args(argv)
     seeds = [int(s) for s in args.seeds.split(",")]
     jobs = [(name, s, args.timesteps, str(args.out)) for s in seeds
             for name in ("shielded", "unshielded")]
-    jobs += [("shielded-nopenalty", seeds[0], args.timesteps, str(args.out)),
-             ("sac", seeds[0], min(args.timesteps, 100_000), str(args.out))]
+    if not args.no_extras:
+        jobs += [("shielded-nopenalty", seeds[0], args.timesteps, str(args.out)),
+                 ("sac", seeds[0], min(args.timesteps, 100_000), str(args.out))]
     ctx = mp.get_context("spawn")
     with ctx.Pool(args.workers) as pool:
         done = pool.map(_train, jobs, chunksize=1)
