@@ -150,7 +150,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--out", type=Path, default=Path("results/ppo_shielded"))
     parser.add_argument("--no-extras", action="store_true",
-                        help="only the shielded and unshielded PPO runs (no penalty ablation, no SAC)")
+                        help="only the shielded and unshielded PPO runs (no ablation, no SAC)")
     args = parser.parse_args(argv)
     seeds = [int(s) for s in args.seeds.split(",")]
     jobs = [(name, s, args.timesteps, str(args.out)) for s in seeds
