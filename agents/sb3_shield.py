@@ -26,6 +26,7 @@ from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
 from safety_filter.wrapper import (
     _INFO_KEYS,
     INTERVENTION_RATE_TOL,
+    check_symmetric_box,
     intervention_size,
     protocol_filter,
 )
@@ -70,6 +71,11 @@ class ShieldedVecEnv(VecEnvWrapper):
         self._steps = np.zeros(venv.num_envs)
         self._features = np.zeros((venv.num_envs, 2), dtype=np.float32)
         self.limits = np.asarray(venv.get_attr("control_limits")[0], dtype=np.float64)
+        try:
+            box = venv.get_attr("input_box")[0]
+        except AttributeError:
+            box = None
+        check_symmetric_box(box, self.limits, "ShieldedVecEnv")
         config = filter_kwargs.pop("config", None)
         self.safety_filter = protocol_filter(self.limits, venv.get_attr("robot_semi_axes")[0],
                                              venv.get_attr("config")[0], config, **filter_kwargs)

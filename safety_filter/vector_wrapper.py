@@ -28,6 +28,7 @@ from safety_filter.wrapper import (
     INTERVENTION_RATE_TOL,
     _reset_report,
     check_action_path,
+    check_symmetric_box,
     intervention_size,
     protocol_filter,
 )
@@ -101,6 +102,8 @@ class CPVolumeCBFVectorWrapper(gym.vector.VectorWrapper, gym.utils.RecordConstru
         except AttributeError as exc:
             raise TypeError(f"CPVolumeCBFVectorWrapper needs sub-envs with control_limits and "
                             f"robot_semi_axes (the RiskNav protocol): {exc}") from None
+        check_symmetric_box(env.get_attr("input_box")[0] if _has_attr(env, "input_box") else None,
+                            self.limits, "CPVolumeCBFVectorWrapper")
         env_config = env.get_attr("config")[0] if _has_attr(env, "config") else None
         if calibration is not _UNSET:
             overrides["calibration"] = calibration

@@ -73,6 +73,21 @@ def protocol_filter(limits: np.ndarray, robot_semi_axes: Any, env_config: Any,
     return filt
 
 
+def check_symmetric_box(input_box: Any, limits: np.ndarray, name: str) -> None:
+    """Refuse an env whose physical input box is not ``[-limits, limits]`` (e.g. ``v_min`` set).
+
+    The batched wrappers map actions with ``clip(a) * limits``; only ``CPVolumeCBFWrapper``
+    follows an env's own ``to_physical`` / ``to_normalised`` for an asymmetric box.
+    """
+    if input_box is None:
+        return
+    low, high = (np.asarray(b, dtype=np.float64).reshape(2) for b in input_box)
+    if not (np.array_equal(low, -limits) and np.array_equal(high, limits)):
+        raise ValueError(f"{name} supports only the symmetric input box [-limits, limits]; the "
+                         f"env's is {low.tolist()} .. {high.tolist()} (v_min set?): use "
+                         "CPVolumeCBFWrapper per env")
+
+
 def _check_info(info: dict[str, Any]) -> None:
     missing = [key for key in _INFO_KEYS if key not in info]
     if missing:

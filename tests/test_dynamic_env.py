@@ -316,3 +316,15 @@ def test_v_min_zero_reference_speed_not_negative_in_unicycle_kinematics():
     env = RiskNavEnv({"v_min": 0.0, **FAST})
     assert env.to_physical(np.array([-1.0, 0.0]))[0] == 0.0
     assert math.isclose(env.to_physical(np.array([0.0, 0.0]))[0], 0.5)
+
+
+def test_batched_wrappers_refuse_an_asymmetric_input_box():
+    import gymnasium as gym
+    import pytest
+
+    from safety_filter import CPVolumeCBFVectorWrapper
+
+    envs = gym.make_vec("RiskNav-v0", num_envs=2, config={"v_min": 0.0})
+    with pytest.raises(ValueError, match="symmetric input box"):
+        CPVolumeCBFVectorWrapper(envs, config="paper")
+    envs.close()

@@ -30,12 +30,6 @@ from safety_filter.references.solver_options import SOLVER_ERRORS, cvxpy_solve_k
 from safety_filter.results import InscribedEllipsoid
 from safety_filter.status import SolverStatus
 
-STATUS_EMPTY = SolverStatus.EMPTY
-STATUS_INACCURATE = SolverStatus.OPTIMAL_INACCURATE
-STATUS_NUMERICAL = SolverStatus.NUMERICAL_ERROR
-STATUS_OPTIMAL = SolverStatus.OPTIMAL
-STATUS_UNBOUNDED = SolverStatus.UNBOUNDED
-
 _Problem = tuple[cp.Problem, cp.Parameter, cp.Parameter, cp.Variable, cp.Variable, cp.Constraint]
 _LP = tuple[cp.Problem, cp.Parameter, cp.Parameter, cp.Variable, cp.Variable, cp.Parameter]
 
@@ -122,12 +116,12 @@ def solve_volume_cvxpy(
         cheb_c, cheb_r = chebyshev_cvxpy(a_arr, b_arr, solver)
         if np.isnan(cheb_r):
             return InscribedEllipsoid(
-                np.zeros(2), np.zeros((2, 2)), np.nan, np.zeros(m), np.nan, STATUS_NUMERICAL,
-                cheb_c, cheb_r, 0, backend,
+                np.zeros(2), np.zeros((2, 2)), np.nan, np.zeros(m), np.nan,
+                SolverStatus.NUMERICAL_ERROR, cheb_c, cheb_r, 0, backend,
             )
         if cheb_r <= radius_tol:
             return InscribedEllipsoid(
-                np.zeros(2), np.zeros((2, 2)), np.inf, np.zeros(m), 0.0, STATUS_EMPTY, cheb_c,
+                np.zeros(2), np.zeros((2, 2)), np.inf, np.zeros(m), 0.0, SolverStatus.EMPTY, cheb_c,
                 cheb_r, 0, backend,
             )
     prob, a_par, b_par, c, h, rows = _sdp(m)
@@ -144,20 +138,20 @@ def solve_volume_cvxpy(
                 prob.solve(**{key: (10.0 * val if key.startswith("tol_") else val)
                               for key, val in kwargs.items()})
     except SOLVER_ERRORS:
-        status = STATUS_NUMERICAL
+        status = SolverStatus.NUMERICAL_ERROR
     else:
         status = {
-            cp.OPTIMAL: STATUS_OPTIMAL,
-            cp.OPTIMAL_INACCURATE: STATUS_INACCURATE,
-            cp.INFEASIBLE: STATUS_EMPTY,
-            cp.INFEASIBLE_INACCURATE: STATUS_EMPTY,
-            cp.UNBOUNDED: STATUS_UNBOUNDED,
-            cp.UNBOUNDED_INACCURATE: STATUS_UNBOUNDED,
-        }.get(prob.status, STATUS_NUMERICAL)
+            cp.OPTIMAL: SolverStatus.OPTIMAL,
+            cp.OPTIMAL_INACCURATE: SolverStatus.OPTIMAL_INACCURATE,
+            cp.INFEASIBLE: SolverStatus.EMPTY,
+            cp.INFEASIBLE_INACCURATE: SolverStatus.EMPTY,
+            cp.UNBOUNDED: SolverStatus.UNBOUNDED,
+            cp.UNBOUNDED_INACCURATE: SolverStatus.UNBOUNDED,
+        }.get(prob.status, SolverStatus.NUMERICAL_ERROR)
     iters = int(prob.solver_stats.num_iters or 0) if prob.solver_stats is not None else 0
-    if status not in (STATUS_OPTIMAL, STATUS_INACCURATE):
-        value = {STATUS_EMPTY: np.inf, STATUS_UNBOUNDED: -np.inf}.get(status, np.nan)
-        volume = {STATUS_EMPTY: 0.0, STATUS_UNBOUNDED: np.inf}.get(status, np.nan)
+    if status not in (SolverStatus.OPTIMAL, SolverStatus.OPTIMAL_INACCURATE):
+        value = {SolverStatus.EMPTY: np.inf, SolverStatus.UNBOUNDED: -np.inf}.get(status, np.nan)
+        volume = {SolverStatus.EMPTY: 0.0, SolverStatus.UNBOUNDED: np.inf}.get(status, np.nan)
         return InscribedEllipsoid(
             np.zeros(2), np.zeros((2, 2)), value, np.zeros(m), volume, status, cheb_c, cheb_r,
             iters, backend,
