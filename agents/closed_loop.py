@@ -8,9 +8,14 @@ inflation, so this module draws calibration elements where the filter runs:
    current calibration; every ``stride``-th step, each obstacle the filter fitted is one element:
    the fit the filter used, the noise-free hits of that scan's rays with the same label, the
    distance robot -> fitted centre and the fit's point count (the Mondrian group), and the score
-   ``max(1, max_j F_hat(p_bar_j))``. Consecutive steps give the jitter elements: for each obstacle
-   near enough to matter (``h < JITTER_NEAR_H``) at step t and seen again at t + 1, the drop of
-   its measured h below the linear prediction, ``e = h_t + dt L_g h_t u_t - h_{t+1}``.
+   ``max(1, max_j F_hat(p_bar_j))``. With ``motion="tracked"`` (moving obstacles) the filter's
+   ellipse is its prediction for the next scan (the fit moved by the track's velocity over one
+   period) and the score is taken against the noise-free hits of the *next* scan: the conformal
+   prediction region of Lindemann et al. (2023), one step ahead. Consecutive steps give the
+   jitter elements: for each obstacle near enough to matter (``h < JITTER_NEAR_H``) at step t
+   and seen again at t + 1, the drop of its measured h below the linear prediction,
+   ``e = h_t + dt (L_g h_t u_t + dh_t/dt) - h_{t+1}`` (``dh/dt``: the obstacle's motion, 0 when
+   static).
 2. Per group, Delta_g is the conformal quantile of that round's scores; the jitter margin eps is
    the conformal quantile of ``max(e, 0)`` at the same level.
 3. Recalibrate with the new factors and roll out again, until every factor and eps change by less
@@ -125,6 +130,7 @@ def rollout_elements(
     env = CPVolumeCBFWrapper(gym.make("RiskNav-v0", config=cfg), draw_overlays=False, **kwargs)
     filt = env.safety_filter
     dt = filt.dt
+    ahead = filt.config.motion == "tracked"  # score the prediction against the next scan
     policy = GoToGoalPolicy.from_env(env)
     scores: list[float] = []
     dists: list[float] = []
@@ -137,7 +143,7 @@ def rollout_elements(
         seed = 2 * int(rng.integers(0, _SEED_RANGE)) + stream
         obs, info = env.reset(seed=seed)
         episodes += 1
-        prev = None  # (labels, h, lgh, u) of the last step
+        prev = None  # (labels, h, lgh, u, dh/dt) of the last step
         step = 0
         while True:
             action, _ = policy.predict(obs, deterministic=True)
@@ -147,17 +153,18 @@ def rollout_elements(
             assert res is not None
             labels = res.labels
             if prev is not None and labels.size:
-                p_lab, p_h, p_lgh, p_u = prev
+                p_lab, p_h, p_lgh, p_u, p_dh = prev
                 pos = {int(lab): i for i, lab in enumerate(p_lab)}
                 for j, lab in enumerate(labels):
                     i = pos.get(int(lab))
                     if i is not None and p_h[i] < JITTER_NEAR_H:
-                        predicted = p_h[i] + dt * float(p_lgh[i] @ p_u)
+                        predicted = p_h[i] + dt * (float(p_lgh[i] @ p_u) + float(p_dh[i]))
                         jitter.append(predicted - float(res.h[j]))
-            prev = (labels, res.h, res.lgh, res.u)
+            prev = (labels, res.h, res.lgh, res.u, res.dh_dt)
             if step % stride == 0 and labels.size:
-                true = cloud_info["true_points"]
-                ray_labels = cloud_info["point_labels"]
+                scan = info if ahead else cloud_info
+                true = scan["true_points"]
+                ray_labels = scan["point_labels"]
                 d = center_distances(cloud_info["robot_state"], res.centers)
                 for j, lab in enumerate(labels):
                     pts = true[ray_labels == lab]
@@ -245,6 +252,8 @@ def calibrate_closed_loop(
     fit = {"method": "mvee", "min_semi_axis": float(floor), "tol": DEFAULT_TOL,
            "ray_window": fcfg.ray_window, "fusion_scans": fcfg.fusion_scans,
            "fit_depth": fcfg.fit_depth}
+    if fcfg.motion == "tracked":  # the prediction region holds for this tracker only
+        fit.update(motion="tracked", track_window=fcfg.track_window)
     # Only the perception keys, the filter's own settings: the rollouts must see what it sees.
     fcfg = fcfg.replace(calibration=None, min_semi_axis=floor)
 

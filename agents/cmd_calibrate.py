@@ -7,7 +7,8 @@ per distance x hits group, to show where one Delta over- and under-covers), and 
 artifact and a histogram of the scores.
 
 For the ``recommended`` preset: iterated closed-loop calibration (:mod:`agents.closed_loop`): the
-factors per group and the jitter margin, from rollouts of the filter itself.
+factors per group and the jitter margin, from rollouts of the filter itself. The ``predictive``
+preset (moving obstacles) the same way, its scores those of the one-step prediction regions.
 
 ``--out DIR`` writes ``DIR/paper.json`` and ``DIR/recommended.json`` (what ``risknav benchmark
 --calibration DIR`` reads); ``--out FILE.json`` with one ``--preset`` writes that file.
@@ -26,7 +27,7 @@ from pathlib import Path
 from typing import Any
 
 DEFAULT_OUT = "calibration"
-PRESETS = ("paper", "recommended")
+PRESETS = ("paper", "recommended", "predictive")
 
 
 def _parse_set(items: list[str] | None) -> dict[str, Any]:
@@ -110,7 +111,7 @@ def check_arguments(args: argparse.Namespace) -> tuple[tuple[str, ...], Any, str
     presets = PRESETS if args.preset == "all" else (args.preset,)
     out = Path(args.out)
     if out.suffix == ".json" and len(presets) > 1:
-        raise ValueError("--out FILE.json needs one --preset (paper or recommended); give a "
+        raise ValueError("--out FILE.json needs one --preset (paper, recommended or predictive); give a "
                          "folder to write both")
     config: Any = args.config
     name = str(args.config)
@@ -151,9 +152,9 @@ def run(args: argparse.Namespace) -> int:
         return 2
     for preset in presets:
         path = out if out.suffix == ".json" else out / f"{preset}.json"
-        runner = _run_paper if preset == "paper" else _run_recommended
         try:
-            code = runner(args, config, name, path)
+            code = (_run_paper(args, config, name, path) if preset == "paper"
+                    else _run_closed_loop(args, config, name, path, preset))
         except ValueError as exc:
             print(f"error: {exc}", file=sys.stderr)
             return 2
@@ -222,18 +223,19 @@ def _run_paper(args: argparse.Namespace, config: Any, name: str, path: Path) -> 
     return 0
 
 
-def _run_recommended(args: argparse.Namespace, config: Any, name: str, path: Path) -> int:
+def _run_closed_loop(args: argparse.Namespace, config: Any, name: str, path: Path,
+                     preset: str) -> int:
     from agents.closed_loop import calibrate_closed_loop
 
     start = time.perf_counter()
     cal, history = calibrate_closed_loop(
-        config, "recommended", n=args.n, alpha=args.alpha, seed=args.seed,
+        config, preset, n=args.n, alpha=args.alpha, seed=args.seed,
         n_holdout=args.n_holdout, stride=args.stride, max_rounds=args.rounds,
         config_name=name, progress=not args.no_progress,
     )
     elapsed = time.perf_counter() - start
     written = cal.save(path)
-    print(f"[recommended] config {name}: closed-loop calibration, {len(history) - 1} round(s)")
+    print(f"[{preset}] config {name}: closed-loop calibration, {len(history) - 1} round(s)")
     for h in history:
         o = h["outcomes"]
         print(f"  round {h['round']}: pooled Delta {h['delta']:.4f}, jitter margin "

@@ -93,6 +93,14 @@ METHODS: dict[str, Method] = {
         "recommended-marginal", "Recommended with one pooled Delta (no groups)",
         preset="recommended", overrides=(("calibration_mode", "marginal"),),
     ),
+    # Moving obstacles: the recommended stack with tracks, one-step prediction regions and
+    # time-varying rows (FilterConfig preset "predictive"), and it without the volume CBF.
+    "predictive": Method("predictive", "Predictive (tracks + time-varying rows)",
+                         preset="predictive"),
+    "predictive-no-volume": Method(
+        "predictive-no-volume", "Predictive without the volume CBF", preset="predictive",
+        overrides=(("volume_cbf", False),),
+    ),
 }
 
 

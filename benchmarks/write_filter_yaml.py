@@ -17,6 +17,8 @@ from safety_filter import config as filter_config
 HEADERS = {
     "paper": "Filter preset 'paper': exactly the paper's method and parameters (M = I).",
     "recommended": "Filter preset 'recommended': the best measured stack (README, issue 8).",
+    "predictive": "Filter preset 'predictive': the recommended stack for moving obstacles "
+                  "(issue 12).",
 }
 
 

@@ -1,6 +1,6 @@
 """``FilterConfig``: every setting of the safety filter in one frozen, validated place.
 
-Two presets, mirrored key for key in ``configs/filter/<name>.yaml`` (a test checks they agree):
+Three presets, mirrored key for key in ``configs/filter/<name>.yaml`` (a test checks they agree):
 
 * ``"paper"``: exactly the paper's method and parameters (kappa_i = 3.3, kappa_v = 1.1,
   gamma_0 = 1.2, V_0 = 0.01, M = I), the minimum-volume ellipse of the raw noisy hits, one
@@ -14,6 +14,11 @@ Two presets, mirrored key for key in ``configs/filter/<name>.yaml`` (a test chec
   bound on the scan-to-scan jitter of h, and deadlock detection with a circulation escape. The
   default of :class:`~safety_filter.filter.CPVolumeCBFFilter` and
   :class:`~safety_filter.wrapper.CPVolumeCBFWrapper`.
+* ``"predictive"``: the recommended stack for moving obstacles (``RiskNav-Dynamic-v0``): no scan
+  fusion (fused scans smear a moving obstacle), per-obstacle tracks with a velocity estimate, the
+  fits moved one control period ahead and inflated by conformal factors calibrated on where the
+  obstacles really were one step later, and time-varying CBF rows
+  ``-L_g h_i u <= kappa h_i + dh_i/dt`` (``motion="tracked"``).
 
 What is not here, on purpose: the robot's footprint, the input box and the control period belong
 to the robot and the env; the wrapper takes them from the env and the gym-free filter takes them
@@ -44,7 +49,9 @@ FALLBACKS = ("relaxed", "brake")
 CALIBRATION_MODES = ("marginal", "mondrian")
 #: Deadlock handling: none (the paper), or a circulation escape (boundary following).
 DEADLOCK_MODES = ("none", "circulation")
-#: Filter backends (solvers of the SOCPs, the SDP and the QP).
+#: How obstacles move: assumed static (the paper), or tracked across scans, their next-step
+#: position predicted and their velocity in the CBF rows (time-varying CBFs).
+MOTION_MODES = ("static", "tracked")
 
 
 @dataclass(frozen=True)
@@ -85,6 +92,10 @@ class FilterConfig:
     escape_duration: float = 2.5  # s, how long the circulation reference replaces u_ref
     escape_speed: float = 0.5  # m/s, forward speed of the circulation reference
     escape_gain: float = 2.0  # 1/s, heading gain of the circulation reference
+    # --- moving obstacles --------------------------------------------------------------------
+    motion: str = "static"  # "static" (the paper) or "tracked": velocities, prediction, dh/dt
+    track_window: int = 8  # scans in each track's velocity fit (motion "tracked")
+    max_obstacle_speed: float = 2.0  # m/s, velocity estimates are capped at this speed
 
     def to_dict(self) -> dict[str, Any]:
         """The config as a plain dict (tuples become lists), as written in the YAML files."""
@@ -126,7 +137,7 @@ def _coerce(key: str, value: Any) -> Any:
     if isinstance(default, bool):
         _check(isinstance(value, bool), key, "must be true or false", value)
         return value
-    if isinstance(default, int) and key in ("ray_window", "fusion_scans"):
+    if isinstance(default, int) and key in ("ray_window", "fusion_scans", "track_window"):
         _check(isinstance(value, (int, np.integer)) and not isinstance(value, bool), key,
                "must be an integer", value)
         return int(value)
@@ -157,6 +168,18 @@ def validate_filter_config(cfg: FilterConfig) -> FilterConfig:
            f"must be one of {CALIBRATION_MODES}", cfg.calibration_mode)
     _check(cfg.deadlock in DEADLOCK_MODES, "deadlock", f"must be one of {DEADLOCK_MODES}",
            cfg.deadlock)
+    _check(cfg.motion in MOTION_MODES, "motion", f"must be one of {MOTION_MODES}", cfg.motion)
+    _check(cfg.track_window >= 2, "track_window", "must be >= 2", cfg.track_window)
+    _check(math.isfinite(cfg.max_obstacle_speed) and cfg.max_obstacle_speed > 0,
+           "max_obstacle_speed", "must be finite and > 0", cfg.max_obstacle_speed)
+    if cfg.motion == "tracked" and cfg.fusion_scans > 0:
+        # Fusion adds earlier scans' points in the world frame: a moving obstacle's would smear
+        # into a long streak, and its velocity estimate would see the streak's centre.
+        raise ValueError(
+            "filter config keys 'motion' ('tracked') and 'fusion_scans' "
+            f"({cfg.fusion_scans}) conflict: fusing scans smears moving obstacles; set "
+            "fusion_scans to 0"
+        )
     _check(cfg.ray_window >= 0, "ray_window", "must be >= 0", cfg.ray_window)
     _check(cfg.fusion_scans >= 0, "fusion_scans", "must be >= 0", cfg.fusion_scans)
     _check(math.isfinite(cfg.fit_depth) and cfg.fit_depth >= 0, "fit_depth",
@@ -194,6 +217,22 @@ FILTER_PRESETS: dict[str, FilterConfig] = {
             robust_rows=True,
             deadlock="circulation",
             workspace_rows=True,
+        )
+    ),
+    # The recommended stack for moving obstacles: no scan fusion (it smears a moving obstacle),
+    # tracks and next-step predictions, time-varying rows; calibrated on prediction scores.
+    "predictive": validate_filter_config(
+        FilterConfig(
+            qp_weight=(1.0, 0.1),
+            calibration="paper-predictive",
+            calibration_mode="mondrian",
+            min_semi_axis=0.2,
+            ray_window=2,
+            fit_depth=1.0,
+            robust_rows=True,
+            deadlock="circulation",
+            workspace_rows=True,
+            motion="tracked",
         )
     ),
 }

@@ -238,6 +238,18 @@ class CPVolumeCBFFilter:
                         "made with (the 'paper' calibration goes with config='paper'; the "
                         "'recommended' preset has its own, e.g. 'paper-recommended')"
                     )
+            # A prediction region holds for the tracker it was calibrated with (and a static
+            # fit's Delta says nothing about where an obstacle will be one step later).
+            got_motion = str(fit.get("motion", "static"))
+            if got_motion != cfg.motion or (
+                cfg.motion == "tracked" and int(fit.get("track_window", 0)) != cfg.track_window
+            ):
+                raise ValueError(
+                    f"filter config 'motion' = {cfg.motion!r} (track_window "
+                    f"{cfg.track_window}) differs from the calibration's {got_motion!r} (track_"
+                    f"window {fit.get('track_window')}): use a calibration made for it (e.g. "
+                    "'dynamic-predictive' for the 'predictive' preset)"
+                )
             cal_floor = float(fit.get("min_semi_axis", DEFAULT_MIN_SEMI_AXIS))
             self.min_semi_axis = cal_floor if cfg.min_semi_axis is None else cfg.min_semi_axis
         else:
@@ -291,8 +303,14 @@ class CPVolumeCBFFilter:
         self._v_abs = float(max(abs(self.u_low[0]), abs(self.u_high[0])))
         self._cyclic: dict[int, bool] = {}
         self._monitor = None
-        #: Per-robot (fusion, monitor) of filter_batch / filter_point_cloud_batch.
-        self._trajectories: list[tuple[Any, Any]] = []
+        self._tracker = None
+        if cfg.motion == "tracked":
+            from safety_filter.perception.tracking import ObstacleTracker
+
+            self._tracker = ObstacleTracker(self.dt, cfg.track_window,
+                                            max_speed=cfg.max_obstacle_speed)
+        #: Per-robot (fusion, monitor, tracker) of filter_batch / filter_point_cloud_batch.
+        self._trajectories: list[tuple[Any, Any, Any]] = []
         if cfg.deadlock == "circulation":
             from safety_filter.deadlock import DeadlockMonitor
 
@@ -321,7 +339,7 @@ class CPVolumeCBFFilter:
         return 0 if self._monitor is None else self._monitor.activations
 
     def reset(self, index: int | None = None) -> None:
-        """Start a new trajectory: forget fused scans and the deadlock monitor's history.
+        """Start a new trajectory: forget fused scans, obstacle tracks and the deadlock history.
 
         Args:
             index: only robot ``index`` of the batch API (a vector env's sub-env that reset);
@@ -332,15 +350,15 @@ class CPVolumeCBFFilter:
                 raise ValueError(f"index must be in [0, {len(self._trajectories)}), got {index}")
             parts = self._trajectories[index]
         else:
-            parts = (self._fusion, self._monitor,
-                     *(p for pair in self._trajectories for p in pair))
+            parts = (self._fusion, self._monitor, self._tracker,
+                     *(p for parts in self._trajectories for p in parts))
         for part in parts:
             if part is not None:
                 part.reset()
 
     def batch_deadlock_activations(self) -> NDArray[np.int64]:
         """Deadlocks per robot of the batch API since its last reset (zeros without handling)."""
-        return np.array([0 if m is None else m.activations for _, m in self._trajectories],
+        return np.array([0 if t[1] is None else t[1].activations for t in self._trajectories],
                         dtype=np.int64)
 
     def obstacle_deltas(self, state: FloatArray, centers: FloatArray,
@@ -388,6 +406,7 @@ class CPVolumeCBFFilter:
         state: ArrayLike,
         obstacles: Sequence[Ellipse] | tuple[ArrayLike, ArrayLike],
         u_ref: ArrayLike,
+        velocities: ArrayLike | None = None,
     ) -> FilterResult:
         """Return the safe input for ``u_ref`` at ``state`` given fitted (un-inflated) obstacles.
 
@@ -395,9 +414,14 @@ class CPVolumeCBFFilter:
             state: (3,) robot state (px, py, theta).
             obstacles: fitted obstacle ellipses, or a ``(centers (N, 2), shapes (N, 2, 2))`` pair.
             u_ref: (2,) reference input (v, omega), physical units.
+            velocities: (N, 2) obstacle velocities (m/s, world frame) for time-varying rows
+                ``-L_g h_i u <= kappa h_i + dh_i/dt`` (any config; None: static). The obstacles
+                are used where given (no prediction step; that is ``motion="tracked"``'s job in
+                :meth:`filter_point_cloud`).
 
         Raises:
-            ValueError: if ``state`` or ``u_ref`` has the wrong shape or is not finite.
+            ValueError: if ``state``, ``u_ref`` or ``velocities`` has the wrong shape or is not
+                finite.
         """
         state = _check_state(state)
         u_ref = _as_vector(u_ref, 2, "u_ref")
@@ -410,8 +434,14 @@ class CPVolumeCBFFilter:
         else:
             centers, shapes = stack_ellipses(list(obstacles))
         n = centers.shape[0]
+        drift = None
+        if velocities is not None:
+            drift = np.asarray(velocities, dtype=np.float64)
+            if drift.shape != (n, 2) or not np.isfinite(drift).all():
+                raise ValueError(f"velocities must be finite with shape ({n}, 2), got "
+                                 f"shape {drift.shape}")
         return self._filter(state, centers, shapes, u_ref, time.perf_counter(),
-                            np.full(n, -1, dtype=np.int64), None)
+                            np.full(n, -1, dtype=np.int64), None, drift)
 
     def perceive(
         self, state: FloatArray, points: FloatArray, labels: NDArray[np.int64]
@@ -470,7 +500,8 @@ class CPVolumeCBFFilter:
         u_ref = _as_vector(u_ref, 2, "u_ref")
         start = time.perf_counter()
         points = np.asarray(points, dtype=np.float64).reshape(-1, 2)
-        if labels is None:
+        clustered = labels is None
+        if clustered:
             labels = euclidean_clusters(points, cluster_radius)
         else:
             labels = np.asarray(labels)
@@ -482,9 +513,24 @@ class CPVolumeCBFFilter:
             keep = labels >= 0
             points, labels = points[keep], labels[keep]
         fits = fit_ellipses(points, labels, min_semi_axis=self.min_semi_axis)
+        centers, drift = self._predict(self._tracker, fits.centers,
+                                       None if clustered else fits.labels)
         self.timings["fit"] += time.perf_counter() - start
-        return self._filter(state, fits.centers, fits.shapes, u_ref, start, fits.labels,
-                            fits.counts)
+        return self._filter(state, centers, fits.shapes, u_ref, start, fits.labels,
+                            fits.counts, drift)
+
+    def _predict(self, tracker: Any, centers: FloatArray, labels: NDArray[np.int64] | None
+                 ) -> tuple[FloatArray, FloatArray | None]:
+        """With ``motion="tracked"``: the centres one step ahead and the velocities (drift).
+
+        The fits at time t are moved by their estimated velocity over one control period: the
+        calibration's conformal factor is the one that covers the true points at t + dt with the
+        ellipse so predicted (``agents.calibration``, prediction scores).
+        """
+        if tracker is None:
+            return centers, None
+        w = tracker.update(centers, labels)
+        return centers + w * self.dt, w
 
     # ------------------------------------------------------------------ the stack
     def _filter(
@@ -496,6 +542,7 @@ class CPVolumeCBFFilter:
         start: float,
         labels: NDArray[np.int64],
         counts: NDArray[np.int64] | None,
+        drift: FloatArray | None = None,
     ) -> FilterResult:
         # The reference is projected onto the input box first (the QP's solution for any u_ref
         # inside it is unchanged), so no magnitude reaches the solver that could spoil it.
@@ -529,6 +576,11 @@ class CPVolumeCBFFilter:
             if circ is not None:
                 u_ref, escaping = circ, True
         counts_out = np.zeros(centers.shape[0], dtype=np.int64) if counts is None else counts
+        n_obs = centers.shape[0]
+        velocities = np.zeros((n_obs, 2)) if drift is None else drift
+        # dh_i/dt from the obstacle's motion: gamma depends on p - mu only, so dgamma/dmu =
+        # -dgamma/dp (shared/MATH.md section 8).
+        dh_t = -np.einsum("nk,nk->n", cbf.grad[:, :2], velocities)
 
         def result(
             u: FloatArray, status: str, slack: float = 0.0, violation: float = 0.0
@@ -539,7 +591,7 @@ class CPVolumeCBFFilter:
             self.calls += 1
             return FilterResult(
                 u, status, h, cbf.gamma, volume, volume_grad, slack, violation, centers, shapes,
-                deltas, fitted, labels, counts_out, u_ref, lgh,
+                deltas, fitted, labels, counts_out, u_ref, lgh, velocities, dh_t,
             )
 
         if np.any(cbf.center_inside):
@@ -555,9 +607,13 @@ class CPVolumeCBFFilter:
         if self._compiled:
             rows_cbf = cbf if walls is None else _concat_cbf(cbf, walls)
             out = np.empty(N_OUT)
-            lgh_all = np.empty((rows_cbf.gamma.shape[0], 2))
+            n_rows = rows_cbf.gamma.shape[0]
+            lgh_all = np.empty((n_rows, 2))
+            drift_rows = np.zeros((n_rows, 2))
+            drift_rows[:n_obs] = velocities
             code = stack_kernel(
-                float(state[2]), rows_cbf.gamma, rows_cbf.grad, rows_cbf.hess, h.shape[0],
+                float(state[2]), rows_cbf.gamma, rows_cbf.grad, rows_cbf.hess, drift_rows,
+                h.shape[0],
                 u_ref, self.u_low, self.u_high, self.qp.g_inv, self._params,
                 self.use_volume_cbf, self.config.robust_rows, self.fallback == "brake", out,
                 lgh_all,
@@ -567,12 +623,13 @@ class CPVolumeCBFFilter:
             self.timings["sdp"] += time.perf_counter() - t1  # rows + SDP + QP, one call
             return result(out[:2].copy(), _KERNEL_STATUS[code], float(out[O_SLACK]),
                           float(out[O_VIOL]))
-        a_obs, b_obs = -lgh, self.kappa_obstacle * h  # the CBF rows, L_f h_i = 0
+        a_obs, b_obs = -lgh, self.kappa_obstacle * h + dh_t  # the CBF rows, L_f h_i = 0
         gains = None
         if self.config.robust_rows:
             # Discrete-time jitter-robust row: the next scan's h must stay above the conformal
-            # bound eps on the one-step jitter, h + dt L_g h u >= eps, i.e. a u <= (h - eps)/dt.
-            b_robust = (h - self.jitter_margin) / self.dt
+            # bound eps on the one-step jitter, h + dt (L_g h u + dh/dt) >= eps, i.e.
+            # a u <= (h - eps)/dt + dh/dt.
+            b_robust = (h - self.jitter_margin) / self.dt + dh_t
             use = b_robust < b_obs
             b_obs = np.where(use, b_robust, b_obs)
             gains = np.where(use, 1.0 / self.dt, self.kappa_obstacle)
@@ -584,7 +641,7 @@ class CPVolumeCBFFilter:
             a_obs, b_obs = np.vstack([a_obs, a_w]), np.concatenate([b_obs, b_w])
             if gains is not None:
                 gains = np.concatenate([gains, np.full(walls.gamma.size, self.kappa_obstacle)])
-        b_paper = np.concatenate([self.kappa_obstacle * h, b_obs[h.size:]])
+        b_paper = np.concatenate([self.kappa_obstacle * h + dh_t, b_obs[h.size:]])
         volume_row = None
         status = STATUS_OPTIMAL
         empty = False
@@ -599,12 +656,16 @@ class CPVolumeCBFFilter:
                 backend=self._sdp_backend,
                 rows=(a_obs, b_obs),
                 row_gains=gains,
+                drift=None if drift is None else np.vstack(
+                    [velocities, np.zeros((rows_cbf.gamma.size - n_obs, 2))]),
             )
             volume = vol.volume
             if vol.ellipse.ok:
                 volume_grad = vol.grad
-                # L_f h_v + L_g h_v u >= -kappa_v h_v - eps  <=>  -L_g h_v u - eps <= kappa_v h_v
-                volume_row = (-vol.lg, self.kappa_volume * (volume - self.volume_0))
+                # dV/dt + L_g h_v u >= -kappa_v h_v - eps
+                #   <=>  -L_g h_v u - eps <= kappa_v h_v + dV/dt  (dV/dt: the obstacles' motion)
+                volume_row = (-vol.lg, self.kappa_volume * (volume - self.volume_0)
+                              + vol.time_derivative)
             elif vol.status != SolverStatus.EMPTY:
                 status = STATUS_VOLUME_FAILURE
             else:
@@ -713,8 +774,14 @@ class CPVolumeCBFFilter:
         fitted = [fits.shapes[cut[e]:cut[e + 1]] for e in range(len(points))]
         fit_labels = [fits.labels[cut[e]:cut[e + 1]] - bases[e] for e in range(len(points))]
         counts = [fits.counts[cut[e]:cut[e + 1]] for e in range(len(points))]
+        drifts: list[FloatArray | None] = [None] * len(points)
+        if self._tracker is not None:
+            for e in range(len(points)):
+                centers[e], drifts[e] = self._predict(trajectories[e][2], centers[e],
+                                                      fit_labels[e])
         self.timings["fit"] += time.perf_counter() - start
-        return self._filter_batch(states, centers, fitted, u_refs, fit_labels, counts, start)
+        return self._filter_batch(states, centers, fitted, u_refs, fit_labels, counts, start,
+                                  drifts)
 
     def _check_batch(self, states: ArrayLike, u_refs: ArrayLike, count: int, name: str
                      ) -> tuple[FloatArray, FloatArray]:
@@ -735,12 +802,13 @@ class CPVolumeCBFFilter:
             raise ValueError("u_refs must be finite")
         return np.ascontiguousarray(x), u
 
-    def _batch_trajectories(self, count: int) -> list[tuple[Any, Any]]:
-        """Per-robot (scan fusion, deadlock monitor) of the batch API, made on first use."""
+    def _batch_trajectories(self, count: int) -> list[tuple[Any, Any, Any]]:
+        """Per-robot (scan fusion, deadlock monitor, tracker) of the batch API, made on first use.
+        """
         if len(self._trajectories) != count:
             from copy import deepcopy
 
-            fresh = (self._fusion, self._monitor)
+            fresh = (self._fusion, self._monitor, self._tracker)
             for part in fresh:
                 if part is not None:
                     part.reset()
@@ -756,8 +824,11 @@ class CPVolumeCBFFilter:
         labels: list[NDArray[np.int64]],
         counts: list[NDArray[np.int64] | None],
         start: float,
+        drifts: list[FloatArray | None] | None = None,
     ) -> list[FilterResult]:
         n_env = states.shape[0]
+        if drifts is None:
+            drifts = [None] * n_env
         trajectories = self._batch_trajectories(n_env)
         if not self._compiled:  # the reference backends: one robot at a time
             out = []
@@ -766,7 +837,7 @@ class CPVolumeCBFFilter:
                 for e in range(n_env):
                     self._monitor = trajectories[e][1]
                     out.append(self._filter(states[e], centers[e], fitted[e], u_refs[e], start,
-                                            labels[e], counts[e]))
+                                            labels[e], counts[e], drifts[e]))
             finally:
                 self._monitor = own
             return out
@@ -827,6 +898,11 @@ class CPVolumeCBFFilter:
         r_hess = np.zeros((n_rows, 3, 3))
         dest = row_off[env_of] + (np.arange(total) - offsets[env_of])
         r_gamma[dest], r_grad[dest], r_hess[dest] = gamma, grad, hess
+        all_drift = np.concatenate([np.zeros((k, 2)) if d is None else d
+                                    for d, k in zip(drifts, sizes, strict=True)]
+                                   ) if total else np.zeros((0, 2))
+        r_drift = np.zeros((n_rows, 2))
+        r_drift[dest] = all_drift
         if near.any():
             e_w, j_w = np.nonzero(near)
             rank = np.cumsum(near, axis=1)[e_w, j_w] - 1
@@ -836,7 +912,8 @@ class CPVolumeCBFFilter:
         outs = np.zeros((n_env, N_OUT))
         codes = np.full(n_env, -1, dtype=np.int64)
         lgh_rows = np.empty((n_rows, 2))
-        stack_kernel_batch(states[:, 2].copy(), r_gamma, r_grad, r_hess, row_off, sizes, run,
+        stack_kernel_batch(states[:, 2].copy(), r_gamma, r_grad, r_hess, r_drift, row_off, sizes,
+                           run,
                            u_eff, self.u_low, self.u_high, self.qp.g_inv, self._params,
                            self.use_volume_cbf, self.config.robust_rows,
                            self.fallback == "brake", outs, codes, lgh_rows)
@@ -866,7 +943,8 @@ class CPVolumeCBFFilter:
                 outs[e, O_VG0:O_VG2 + 1].copy(), float(outs[e, O_SLACK]),
                 float(outs[e, O_VIOL]), centers[e], shapes[sl], all_deltas[sl], fitted[e],
                 labels[e], np.zeros(n, dtype=np.int64) if counts[e] is None else counts[e],
-                u_eff[e], lgh,
+                u_eff[e], lgh, all_drift[sl],
+                -np.einsum("nk,nk->n", grad[sl, :2], all_drift[sl]),
             ))
         self.timings["total"] += time.perf_counter() - start
         self.calls += n_env

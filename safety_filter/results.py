@@ -150,6 +150,7 @@ class VolumeCBF:
         lg: L_g h_v = dV/dx g(x) (2,).
         status: the SDP's status (``"optimal"``, ``"empty"``, ...).
         ellipse: the SDP solution.
+        time_derivative: dV/dt at fixed x from the obstacles' motion (0 when static).
     """
 
     volume: float
@@ -157,6 +158,7 @@ class VolumeCBF:
     lg: FloatArray
     status: str
     ellipse: InscribedEllipsoid
+    time_derivative: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -180,6 +182,8 @@ class FilterResult:
         counts: (N,) points behind each fit (0 when obstacles were given directly).
         u_ref: (2,) the reference the QP projected (the circulation reference when escaping).
         lgh: (N, 2) ``L_g h_i`` (the rows are ``a_i = -L_g h_i``).
+        velocities: (N, 2) obstacle velocities in the rows (m/s; zeros: treated as static).
+        dh_dt: (N,) the rows' drift terms ``dh_i/dt = -grad_p gamma_i . w_i`` (zeros: static).
     """
 
     u: FloatArray
@@ -198,6 +202,8 @@ class FilterResult:
     counts: NDArray[np.int64] = field(repr=False)
     u_ref: FloatArray = field(repr=False)
     lgh: FloatArray = field(repr=False)
+    velocities: FloatArray | None = field(default=None, repr=False)
+    dh_dt: FloatArray | None = field(default=None, repr=False)
 
     @property
     def fallback(self) -> bool:

@@ -8,7 +8,7 @@ qp_weight: [1.0, 0.1]  # M = diag(w_v, w_omega) of ||u - u_ref||_M^2
 volume_cbf: true  # the volume-CBF row; False is the paper's Compared method 2
 inflate: true  # conformal inflation; False is the paper's Compared method 1 (Delta = 1)
 fallback: relaxed  # when the QP is infeasible: least-violating input, or u = 0
-backend: native  # "native" (compiled SOCP/SDP + OSQP) or CVXPY "clarabel" / "scs"
+backend: native  # safety_filter.backends: "native", "osqp", "clarabel", "scs"
 calibration: paper-recommended  # shipped name or JSON path; None: use `delta`
 delta: null  # explicit Delta (only without a calibration); None: 1
 calibration_mode: mondrian  # one Delta, or one per group (distance x hits)
@@ -25,3 +25,6 @@ deadlock_distance: 0.15  # m, "no progress": net displacement over the window be
 escape_duration: 2.5  # s, how long the circulation reference replaces u_ref
 escape_speed: 0.5  # m/s, forward speed of the circulation reference
 escape_gain: 2.0  # 1/s, heading gain of the circulation reference
+motion: static  # "static" (the paper) or "tracked": velocities, prediction, dh/dt
+track_window: 8  # scans in each track's velocity fit (motion "tracked")
+max_obstacle_speed: 2.0  # m/s, velocity estimates are capped at this speed

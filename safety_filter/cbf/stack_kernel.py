@@ -38,8 +38,8 @@ _SDP_MAX_ITER = 100
 P_GAMMA_0, P_KAPPA, P_KAPPA_V, P_VOLUME_0, P_JITTER, P_DT = range(6)
 N_PARAMS = 6
 # Layout of the float outputs.
-O_U0, O_U1, O_SLACK, O_VIOL, O_VOLUME, O_VG0, O_VG1, O_VG2 = range(8)
-N_OUT = 8
+O_U0, O_U1, O_SLACK, O_VIOL, O_VOLUME, O_VG0, O_VG1, O_VG2, O_VDT = range(9)
+N_OUT = 9
 
 
 @nb.njit(cache=True)
@@ -60,6 +60,7 @@ def stack_kernel(
     gamma: np.ndarray,
     grad: np.ndarray,
     hess: np.ndarray,
+    drift: np.ndarray,
     n_robust: int,
     u_ref: np.ndarray,
     u_low: np.ndarray,
@@ -80,6 +81,10 @@ def stack_kernel(
             rows apply), the rest walls.
         grad: (N, 3) their state gradients.
         hess: (N, 3, 3) their state Hessians.
+        drift: (N, 2) velocity of each row's obstacle (zeros: static). gamma depends on the
+            robot position p and the obstacle centre mu only through p - mu, so
+            d gamma / d mu = -d gamma / dp and the row gains the drift term
+            dh_i/dt = -grad_p gamma_i . w_i (shared/MATH.md section 8).
         n_robust: number of obstacle rows (before the wall rows).
         u_ref: (2,) reference (already inside the box).
         u_low: (2,) lower input bounds.
@@ -89,7 +94,7 @@ def stack_kernel(
         use_volume: add the volume-CBF row.
         robust: use the jitter-robust rows.
         brake: ``fallback="brake"`` (u = 0 when infeasible) instead of the relaxed QP.
-        out: (N_OUT,) u, slack, violation, volume, dV/dx.
+        out: (N_OUT,) u, slack, violation, volume, dV/dx, dV/dt.
         lgh: (N, 2) output, L_g h_i.
     """
     n = gamma.shape[0]
@@ -104,12 +109,14 @@ def stack_kernel(
         lgh[i, 1] = grad[i, 2]
         a[i, 0], a[i, 1] = -lgh[i, 0], -lgh[i, 1]
         h = gamma[i] - gamma_0
-        b_paper[i] = kappa * h
+        dh_t = -(grad[i, 0] * drift[i, 0] + grad[i, 1] * drift[i, 1])
+        b_paper[i] = kappa * h + dh_t
         b[i] = b_paper[i]
         gains[i] = kappa
         if robust and i < n_robust:
-            # h + dt L_g h u >= eps  <=>  a u <= (h - eps) / dt, where tighter than kappa h.
-            b_r = (h - params[P_JITTER]) / params[P_DT]
+            # h + dt (L_g h u + dh/dt) >= eps  <=>  a u <= (h - eps) / dt + dh/dt, where
+            # tighter than kappa h + dh/dt.
+            b_r = (h - params[P_JITTER]) / params[P_DT] + dh_t
             if b_r < b[i]:
                 b[i] = b_r
                 gains[i] = 1.0 / params[P_DT]
@@ -144,23 +151,31 @@ def stack_kernel(
             d_b = np.empty(m)
             sensitivities_kernel(a_full, sdp[1], sdp[2], sdp[4], d_a, d_b)
             dv = np.zeros(3)
+            dv_t = 0.0
             for r in range(n_cut):
                 i = cut[r]
-                # da_i/dx = -(g^T Hess_i + [dg/dtheta]^T grad_i e_theta^T); db_i/dx = k_i grad_i.
+                # da_i/dx = -(g^T Hess_i + [dg/dtheta]^T grad_i e_theta^T);
+                # db_i/dx = k_i grad_i - Hess_i[:2, :]^T w_i (the drift term's derivative).
                 for k in range(3):
                     da0 = -(c * hess[i, 0, k] + s * hess[i, 1, k])
                     da1 = -hess[i, 2, k]
                     if k == 2:
                         da0 -= -s * grad[i, 0] + c * grad[i, 1]
-                    dv[k] += d_a[4 + r, 0] * da0 + d_a[4 + r, 1] * da1
-                    dv[k] += d_b[4 + r] * gains[i] * grad[i, k]
+                    db = gains[i] * grad[i, k] - (hess[i, 0, k] * drift[i, 0]
+                                                  + hess[i, 1, k] * drift[i, 1])
+                    part = d_a[4 + r, 0] * da0 + d_a[4 + r, 1] * da1 + d_b[4 + r] * db
+                    dv[k] += part
+                    # The obstacle moving by w is the robot moving by -w: d/dt = -w . d/dp.
+                    if k < 2:
+                        dv_t -= drift[i, k] * part
             volume = sdp[5]
             out[O_VOLUME] = volume
             out[O_VG0], out[O_VG1], out[O_VG2] = -volume * dv[0], -volume * dv[1], -volume * dv[2]
-            # -L_g h_v u - eps <= kappa_v (V - V_0)
+            out[O_VDT] = -volume * dv_t
+            # L_g h_v u + dV/dt >= -kappa_v h_v - eps  <=>  -L_g h_v u - eps <= kappa_v h_v + dV/dt
             vol_c[0] = -(out[O_VG0] * c + out[O_VG1] * s)
             vol_c[1] = -out[O_VG2]
-            vol_d = params[P_KAPPA_V] * (volume - params[P_VOLUME_0])
+            vol_d = params[P_KAPPA_V] * (volume - params[P_VOLUME_0]) + out[O_VDT]
             has_vol = True
         elif sdp[0] != _SDP_EMPTY:
             status = K_VOLUME_FAILURE
@@ -224,6 +239,7 @@ def stack_kernel_batch(
     gamma: np.ndarray,
     grad: np.ndarray,
     hess: np.ndarray,
+    drift: np.ndarray,
     offsets: np.ndarray,
     n_robust: np.ndarray,
     run: np.ndarray,
@@ -247,6 +263,7 @@ def stack_kernel_batch(
         if not run[e]:
             continue
         lo, hi = offsets[e], offsets[e + 1]
-        codes[e] = stack_kernel(thetas[e], gamma[lo:hi], grad[lo:hi], hess[lo:hi], n_robust[e],
+        codes[e] = stack_kernel(thetas[e], gamma[lo:hi], grad[lo:hi], hess[lo:hi],
+                                drift[lo:hi], n_robust[e],
                                 u_refs[e], u_low, u_high, g_inv4, params, use_volume, robust,
                                 brake, out[e], lgh[lo:hi])

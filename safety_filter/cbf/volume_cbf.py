@@ -59,6 +59,7 @@ def volume_cbf(
     backend: str = "native",
     rows: tuple[FloatArray, FloatArray] | None = None,
     row_gains: FloatArray | None = None,
+    drift: FloatArray | None = None,
 ) -> VolumeCBF:
     """Solve the inscribed-ellipse SDP on U_F(x) and differentiate its volume in x.
 
@@ -74,6 +75,11 @@ def volume_cbf(
         row_gains: (N,) per-row gain ``k_i`` with ``b_i = k_i (h_i - const)``, so that
             ``db_i/dx = k_i grad gamma_i`` (default: ``kappa`` for every row). The filter's
             jitter-robust rows use ``1 / dt`` where they bind.
+        drift: (N, 2) velocity ``w_i`` of each row's obstacle (None: static). The rows then
+            carry ``b_i += dh_i/dt = -grad_p gamma_i . w_i`` (the caller's ``rows`` must include
+            it), whose state derivative is ``-Hess_i[:2, :]^T w_i``; and V gains the partial
+            time derivative ``dV/dt = -sum_i w_i . dV_i/dp`` (an obstacle moving by ``w`` is the
+            robot moving by ``-w``), returned as ``time_derivative``.
     """
     theta = float(state[2])
     a_m, b_m = box_rows(u_low, u_high)
@@ -92,8 +98,14 @@ def volume_cbf(
     da_dx, db_dx = cbf_rows_jacobian(theta, cbf, kappa)
     if row_gains is not None:
         db_dx = np.asarray(row_gains, dtype=float)[:, None] * cbf.grad
+    if drift is not None:
+        db_dx = db_dx - np.einsum("njk,nj->nk", cbf.hess[:, :2, :], drift)
     k = a_m.shape[0]  # box rows do not depend on x
-    dv_dx = np.einsum("ni,nik->k", dv_da[k:], da_dx[cuts]) + dv_db[k:] @ db_dx[cuts]
+    # Each cut row's share of dv*/dx, (rows, 3): their sum is dv*/dx.
+    parts = np.einsum("ni,nik->nk", dv_da[k:], da_dx[cuts]) + dv_db[k:, None] * db_dx[cuts]
     volume = float(sdp.volume)
-    grad = -volume * dv_dx
-    return VolumeCBF(volume, grad, grad @ input_matrix(theta), sdp.status, sdp)
+    grad = -volume * parts.sum(axis=0)
+    dv_dt = 0.0
+    if drift is not None:
+        dv_dt = float(volume * np.einsum("nk,nk->", parts[:, :2], drift[cuts]))
+    return VolumeCBF(volume, grad, grad @ input_matrix(theta), sdp.status, sdp, dv_dt)

@@ -78,7 +78,8 @@ _CEIL_SLACK = 1e-9
 #: it keeps ``Q = Q_hat / Delta`` far from underflow.
 MAX_DELTA = 1e6
 #: The settings a calibration's ``fit`` block may hold (the filter applies each of them).
-_FIT_KEYS = ("method", "min_semi_axis", "tol", "ray_window", "fusion_scans", "fit_depth")
+_FIT_KEYS = ("method", "min_semi_axis", "tol", "ray_window", "fusion_scans", "fit_depth",
+             "motion", "track_window")
 
 
 def _is_real(value: Any) -> bool:
@@ -174,6 +175,10 @@ def _check_fit(value: Any) -> dict[str, Any]:
             fit[key] = _integer(fit[key], f"fit.{key}", 0)
     if "fit_depth" in fit:
         fit["fit_depth"] = _real(fit["fit_depth"], "fit.fit_depth", 0.0)
+    if "motion" in fit and fit["motion"] not in ("static", "tracked"):
+        _fail("fit.motion", f"must be 'static' or 'tracked', got {_show(fit['motion'])}")
+    if "track_window" in fit:
+        fit["track_window"] = _integer(fit["track_window"], "fit.track_window", 2)
     return fit
 
 
