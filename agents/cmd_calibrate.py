@@ -111,8 +111,8 @@ def check_arguments(args: argparse.Namespace) -> tuple[tuple[str, ...], Any, str
     presets = PRESETS if args.preset == "all" else (args.preset,)
     out = Path(args.out)
     if out.suffix == ".json" and len(presets) > 1:
-        raise ValueError("--out FILE.json needs one --preset (paper, recommended or predictive); give a "
-                         "folder to write both")
+        raise ValueError("--out FILE.json needs one --preset (paper, recommended or "
+                         "predictive); give a folder to write several")
     config: Any = args.config
     name = str(args.config)
     if overrides:

@@ -803,8 +803,7 @@ class CPVolumeCBFFilter:
         return np.ascontiguousarray(x), u
 
     def _batch_trajectories(self, count: int) -> list[tuple[Any, Any, Any]]:
-        """Per-robot (scan fusion, deadlock monitor, tracker) of the batch API, made on first use.
-        """
+        """Per-robot (fusion, deadlock monitor, tracker) of the batch API, made on first use."""
         if len(self._trajectories) != count:
             from copy import deepcopy
 
