@@ -116,7 +116,7 @@ _SPARSE_KEYS = frozenset({"cost_collision", "cost_proximity", "cost_proximity_di
                           "obstacle_speed_min", "obstacle_speed_max", "obstacle_motion",
                           "v_min"})
 #: Variant worlds shipped as override files in ``risk_nav_env/presets`` (loaded at import).
-VARIANT_PRESETS = ("dense", "corridor", "dynamic")
+VARIANT_PRESETS = ("dense", "corridor", "dynamic", "nonstop")
 #: Motion models of moving obstacles (``obstacle_motion``).
 OBSTACLE_MOTIONS = ("constant_velocity",)
 _TUPLE_LEN = {"start": 3, "goal": 2, "robot_semi_axes": 2}

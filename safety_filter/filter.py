@@ -223,8 +223,14 @@ class CPVolumeCBFFilter:
         self.dt = float(dt)
         self.u_low = _as_vector(input_low, 2, "input_low")
         self.u_high = _as_vector(input_high, 2, "input_high")
-        if np.any(self.u_low > 0) or np.any(self.u_high < 0):
-            raise ValueError("the input box must contain u = 0 (input_low <= 0 <= input_high)")
+        if not np.all(self.u_low < self.u_high):
+            raise ValueError(f"input_low must be below input_high in every entry, got "
+                             f"{self.u_low.tolist()} and {self.u_high.tolist()}")
+        # A box without u = 0 (v >= v_min > 0: a robot that cannot stop) is allowed: every
+        # output is inside the box, "brake" then means the input nearest u = 0 (the slowest
+        # straight motion), and the CBF rows no longer have u = 0 as a feasible point, which
+        # is where the volume CBF's feasibility claim can matter (issue 12).
+        self.u_stop = np.clip(0.0, self.u_low, self.u_high)
         # Delta and the perception settings: the calibration's, which the config must match.
         if cal_object is not None:
             self.delta = float(cal_object.delta)
@@ -919,7 +925,7 @@ class CPVolumeCBFFilter:
         now = time.perf_counter()
         self.timings["sdp"] += now - t1
         u_all = np.clip(outs[:, :2], self.u_low, self.u_high)
-        u_all[~run] = 0.0  # an overlap: brake, no solve (as filter())
+        u_all[~run] = self.u_stop  # an overlap: brake, no solve (as filter())
         changed = np.abs(u_all - u_agent).max(axis=1) > INTERVENTION_TOL
         results = []
         for e in range(n_env):
