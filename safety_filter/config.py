@@ -233,6 +233,10 @@ FILTER_PRESETS: dict[str, FilterConfig] = {
             deadlock="circulation",
             workspace_rows=True,
             motion="tracked",
+            # 1.5 s: on tuning scenes (seeds 100000+) the median velocity error of this
+            # perception's tracks was 0.21 m/s with 8 scans, 0.10 with 15, 0.05 with 25 (whose
+            # lag after a reflection is 2.5 s).
+            track_window=15,
         )
     ),
 }

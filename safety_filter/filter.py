@@ -878,7 +878,7 @@ class CPVolumeCBFFilter:
         # The deadlock monitors may replace a robot's reference (per robot, in Python).
         u_eff = u_agent.copy()
         escaping = np.zeros(n_env, dtype=bool)
-        for e, (_, monitor) in enumerate(trajectories):
+        for e, (_, monitor, _) in enumerate(trajectories):
             if monitor is not None and run[e]:
                 sl = slice(offsets[e], offsets[e + 1])
                 circ = monitor.reference(states[e], grad[sl, :2], h_all[sl], centers[e],

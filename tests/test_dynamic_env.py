@@ -304,12 +304,40 @@ def test_wrapper_uses_the_env_input_box_and_respects_v_min():
     np.testing.assert_array_equal(sym.safety_filter.u_low, [-1.0, -0.5])
 
 
-def test_wrapper_refuses_a_robot_that_cannot_stop():
-    # The filter needs u = 0 inside its input box (its fallbacks stop the robot); a robot with
-    # v_min > 0 is an env-only feature until the filter supports it.
-    with pytest.raises(ValueError, match="must contain u = 0"):
-        CPVolumeCBFWrapper(gym.make("RiskNav-v0", config={"v_min": 0.2}), config="paper",
-                           calibration=None)
+@pytest.mark.parametrize("fallback", ["relaxed", "brake"])
+def test_the_filter_respects_v_min_of_a_robot_that_cannot_stop(fallback):
+    env = CPVolumeCBFWrapper(gym.make("RiskNav-NonStop-v0"), config="paper", calibration=None,
+                             fallback=fallback)
+    np.testing.assert_array_equal(env.safety_filter.u_low, [0.2, -0.5])
+    statuses = set()
+    rng = np.random.default_rng(3)
+    for seed in range(3):
+        env.reset(seed=seed)
+        for _ in range(200):
+            _, _, terminated, truncated, info = env.step(rng.uniform(-1, 1, 2).astype(np.float32))
+            u = env.last_result.u
+            assert 0.2 <= u[0] <= 1.0 and -0.5 <= u[1] <= 0.5
+            statuses.add(env.last_result.status)
+            if env.last_result.status == "brake":  # "brake": the input nearest u = 0
+                np.testing.assert_array_equal(u, [0.2, 0.0])
+            if terminated or truncated:
+                break
+    assert "optimal" in statuses
+
+
+def test_nonstop_preset_is_registered_and_mirrored():
+    shipped = resources.files("risk_nav_env") / "presets" / "nonstop.yaml"
+    assert shipped.read_bytes() == (ROOT / "configs" / "nonstop.yaml").read_bytes()
+    assert risk_nav_env.ENV_IDS["RiskNav-NonStop-v0"] == "nonstop"
+    cfg = gym.make("RiskNav-NonStop-v0").unwrapped.config
+    assert cfg == PRESETS["nonstop"] and cfg.v_min == 0.2 and not cfg.moving_obstacles
+
+
+def test_the_filter_refuses_an_empty_input_box():
+    from safety_filter import CPVolumeCBFFilter
+
+    with pytest.raises(ValueError, match="input_low must be below input_high"):
+        CPVolumeCBFFilter(config="paper", input_low=(0.5, -0.5), input_high=(0.5, 0.5))
 
 
 def test_v_min_zero_reference_speed_not_negative_in_unicycle_kinematics():
