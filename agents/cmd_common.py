@@ -243,8 +243,25 @@ def check_calibration(spec: str, delta: float | None, presets: Iterable[str] = (
         raise ValueError(f"--calibration {spec!r}: {exc}") from None
 
 
+def default_calibration(config: Any) -> str:
+    """The calibration set of an env preset: its own if one ships (``dynamic``), else ``paper``.
+
+    A world's conformal factors hold for its own obstacles and noise, so ``--config dense``
+    reads the shipped ``dense`` set unless ``--calibration`` names another; a YAML path or a
+    preset without a shipped set uses the paper world's.
+    """
+    from safety_filter.perception.conformal import shipped_calibrations
+
+    return config if isinstance(config, str) and config in shipped_calibrations() else "paper"
+
+
 def check_filter_arguments(args: argparse.Namespace, presets: Iterable[str] = ("paper",)) -> None:
-    """Check the options of :func:`add_filter_arguments` (``presets``: the presets run)."""
+    """Check the options of :func:`add_filter_arguments` (``presets``: the presets run).
+
+    A ``--calibration`` left unset becomes :func:`default_calibration` of ``--config``.
+    """
+    if args.calibration is None:
+        args.calibration = default_calibration(getattr(args, "config", "paper"))
     check_float("--qp-weight-omega", args.qp_weight_omega, above=0.0)
     check_delta(args.delta)
     check_calibration(args.calibration, args.delta, presets)
@@ -273,10 +290,12 @@ def add_filter_arguments(p: argparse.ArgumentParser) -> None:
         "(default: 0.1)",
     )
     p.add_argument(
-        "--calibration", default="paper",
+        "--calibration", default=None,
         help="calibration set: a shipped name ('paper': paper.json for the paper's methods, "
-        "paper-recommended.json for recommended), a folder written by 'risknav calibrate' "
-        "(FOLDER/paper.json, FOLDER/recommended.json) or one JSON file (default: paper)",
+        "paper-recommended.json for recommended, paper-predictive.json for predictive), a "
+        "folder written by 'risknav calibrate' (FOLDER/paper.json, FOLDER/recommended.json, "
+        "...) or one JSON file (default: the --config preset's own set if one ships: dense, "
+        "corridor, dynamic; else paper)",
     )
     p.add_argument(
         "--delta", type=float, default=None,

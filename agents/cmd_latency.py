@@ -32,8 +32,9 @@ def add_parser(subparsers: Any, name: str, help_text: str) -> argparse.ArgumentP
     )
     p.add_argument(
         "--backends", default="native,osqp,recommended,scs",
-        help="paper-preset backends (native, osqp, clarabel, scs) and recommended (the "
-        "recommended preset, native solvers), comma separated (default: native,osqp,recommended,"
+        help="paper-preset backends (native, osqp, clarabel, scs), recommended (the "
+        "recommended preset, native solvers) and predictive (the moving-obstacle preset), "
+        "comma separated (default: native,osqp,recommended,"
         "scs)"
     )
     p.add_argument("--samples", type=int, default=200, help="timed steps per count, native (200)")
@@ -60,7 +61,8 @@ def check_arguments(args: argparse.Namespace) -> tuple[tuple[int, ...], tuple[st
     counts = parse_int_list("--obstacles", args.obstacles)
     if len(set(counts)) != len(counts):
         raise ValueError(f"--obstacles: a count is repeated in {args.obstacles!r}")
-    backends = parse_name_list("--backends", args.backends, (*BACKENDS, "recommended"))
+    backends = parse_name_list("--backends", args.backends,
+                               (*BACKENDS, "recommended", "predictive"))
     check_positive_int("--samples", args.samples)
     check_positive_int("--cvxpy-samples", args.cvxpy_samples)
     check_seed(args.seed)

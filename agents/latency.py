@@ -126,6 +126,10 @@ def _make_filter(backend: str, cal: Any) -> Any:
         filt = CPVolumeCBFFilter(config="recommended", **cal.wrapper_kwargs("recommended"))
         filt.set_workspace((0.0, 0.0, 20.0, 20.0))  # the paper arena, as the wrapper does
         return filt
+    if backend == "predictive":  # moving obstacles: tracks, predictions, time-varying rows
+        filt = CPVolumeCBFFilter(config="predictive")  # its own (dynamic-world) calibration
+        filt.set_workspace((0.0, 0.0, 20.0, 20.0))
+        return filt
     return CPVolumeCBFFilter(config="paper", backend=backend, **cal.wrapper_kwargs())
 
 
@@ -144,7 +148,8 @@ def measure_latency(
         counts: obstacle counts.
         backends: filter backends of the paper preset (``native``, ``osqp``: native with the QP
             in OSQP, ``scs``, ``clarabel``), and
-            ``recommended``: the recommended preset with the native solvers.
+            ``recommended``: the recommended preset with the native solvers; ``predictive``:
+            the moving-obstacle preset (tracks, predictions, time-varying rows), native.
         samples: timed calls per count for the native backend.
         cvxpy_samples: timed calls per count for the CVXPY backends (slow).
         seed: seeds the scenes, poses and sensor noise.
@@ -160,7 +165,7 @@ def measure_latency(
 
     cal = resolve_calibration(calibration)
     rows = []
-    fast = [b for b in backends if b in ("native", "osqp", "recommended")]
+    fast = [b for b in backends if b in ("native", "osqp", "recommended", "predictive")]
     slow = [b for b in backends if b not in fast]
     bar = tqdm(total=len(counts) * (bool(fast) + len(slow)), desc="latency",
                disable=not progress)
@@ -188,6 +193,9 @@ def measure_latency(
     }
 
 
+_PRESET_ROWS = ("recommended", "predictive")
+
+
 def format_latency_table(data: dict[str, Any]) -> str:
     """Markdown: one row per obstacle count, median and p90 per backend, and the speed-up."""
     backends = data["settings"]["backends"]
@@ -206,7 +214,7 @@ def format_latency_table(data: dict[str, Any]) -> str:
             cells += [f"{r['median_ms']:.3f}", f"{r['p90_ms']:.3f}"]
         if "native" in backends and len(backends) > 1:
             base = by[(n, "native")]["median_ms"]
-            cells += [f"{by[(n, b)]['median_ms'] / base:.{2 if b == 'recommended' else 0}f}x"
+            cells += [f"{by[(n, b)]['median_ms'] / base:.{2 if b in _PRESET_ROWS else 0}f}x"
                       for b in backends if b != "native"]
         lines.append("| " + " | ".join(cells) + " |")
     stage_lines = ["", "Mean per stage (ms): fit / SOCPs + derivatives / SDP + dV/dx / QP", ""]

@@ -5,8 +5,9 @@
 # and a uniform heading, then moves with constant velocity and reflects off the arena border
 # (its centre is mirrored back, the normal velocity component flipped). Obstacles pass through
 # each other. The true velocities are in info["obstacle_velocities"] (evaluation only).
-# No calibration ships for this world: the paper's conformal factor assumes static obstacles
-# (and the recommended perception's scan fusion does too).
+# Its calibrations ship as `dynamic` (paper preset: the fit's scores, obstacles frozen at the
+# scan), `dynamic-recommended` and `dynamic-predictive` (one-step prediction regions of the
+# tracked, moving obstacles); `risknav benchmark --config dynamic` reads them by default.
 base: paper
 obstacle_speed_min: 0.1
 obstacle_speed_max: 0.4

@@ -224,7 +224,7 @@ FILTER_PRESETS: dict[str, FilterConfig] = {
     "predictive": validate_filter_config(
         FilterConfig(
             qp_weight=(1.0, 0.1),
-            calibration="paper-predictive",
+            calibration="dynamic-predictive",
             calibration_mode="mondrian",
             min_semi_axis=0.2,
             ray_window=2,

@@ -9,7 +9,7 @@ volume_cbf: true  # the volume-CBF row; False is the paper's Compared method 2
 inflate: true  # conformal inflation; False is the paper's Compared method 1 (Delta = 1)
 fallback: relaxed  # when the QP is infeasible: least-violating input, or u = 0
 backend: native  # safety_filter.backends: "native", "osqp", "clarabel", "scs"
-calibration: paper-predictive  # shipped name or JSON path; None: use `delta`
+calibration: dynamic-predictive  # shipped name or JSON path; None: use `delta`
 delta: null  # explicit Delta (only without a calibration); None: 1
 calibration_mode: mondrian  # one Delta, or one per group (distance x hits)
 min_semi_axis: 0.2  # m, floor on fitted semi-axes; None: the calibration's

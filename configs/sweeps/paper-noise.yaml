@@ -1,0 +1,12 @@
+# risknav sweep configs/sweeps/paper-noise.yaml: how the paper world's lidar range noise affects
+# the proposed filter against Compared method 1 (no conformal inflation). Small on purpose
+# (3 points x 2 methods x 10 trials, a few minutes on one core); raise `trials` for a study.
+# Format: see agents/sweep.py (or the README, "Running on Ray / sweeps").
+name: paper-noise
+config: paper
+methods: [proposed, no-cp]
+trials: 10
+seed: 0
+sweep:
+  # m, scale of the exponential range noise (the paper world's value: 0.667)
+  env.range_noise_scale: [0.33, 0.667, 1.0]
