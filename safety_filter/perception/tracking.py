@@ -15,12 +15,55 @@ remains is covered by the conformal prediction region (``agents.calibration``), 
 from __future__ import annotations
 
 import math
-from collections import deque
 
+import numba as nb
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 FloatArray = NDArray[np.float64]
+
+
+@nb.njit(cache=True)
+def _record_and_slopes(times, points, count, last, rows, centers, step, window, dt, max_speed,
+                       out):  # pragma: no cover - compiled
+    """Store each fit in its track's ring buffer, then each track's least-squares slope."""
+    for j in range(rows.size):
+        r = rows[j]
+        slot = count[r] % window
+        times[r, slot] = step
+        points[r, slot, 0], points[r, slot, 1] = centers[j, 0], centers[j, 1]
+        count[r] += 1
+        last[r] = step
+    _slopes(times, points, count, rows, window, dt, max_speed, out)
+
+
+@nb.njit(cache=True)
+def _slopes(times, points, count, rows, window, dt, max_speed, out):  # pragma: no cover
+    for j in range(rows.size):
+        r = rows[j]
+        k = min(count[r], window)
+        out[j, 0] = out[j, 1] = 0.0
+        if k < 2:
+            continue
+        t_bar = px = py = 0.0
+        for i in range(k):
+            t_bar += times[r, i] * dt
+            px += points[r, i, 0]
+            py += points[r, i, 1]
+        t_bar /= k
+        px /= k
+        py /= k
+        den = nx = ny = 0.0
+        for i in range(k):
+            tc = times[r, i] * dt - t_bar
+            den += tc * tc
+            nx += tc * (points[r, i, 0] - px)
+            ny += tc * (points[r, i, 1] - py)
+        wx, wy = nx / den, ny / den
+        speed = math.hypot(wx, wy)
+        if speed > max_speed:
+            wx, wy = wx * max_speed / speed, wy * max_speed / speed
+        out[j, 0], out[j, 1] = wx, wy
 
 
 class ObstacleTracker:
@@ -28,11 +71,15 @@ class ObstacleTracker:
 
     Args:
         dt: time between scans (s).
-        window: scans in the velocity fit (>= 2); a track unseen for this many scans is dropped.
+        window: samples in each track's velocity fit (>= 2): its last ``window`` sightings; a
+            track unseen for ``window`` scans is dropped.
         gate: metres; an unlabelled fit joins the nearest track whose predicted centre is closer
             than this, else it starts a track.
         max_speed: m/s; estimates faster than this are scaled down to it (a bound on what the
             world's obstacles can do, so that one bad fit cannot produce an absurd drift term).
+
+    The tracks live in fixed-width ring buffers (one row per track) so that one update of N
+    fits is a few vectorised numpy calls, not N Python loops: the filter runs it every step.
     """
 
     def __init__(self, dt: float, window: int = 8, gate: float = 1.0,
@@ -51,9 +98,16 @@ class ObstacleTracker:
     def reset(self) -> None:
         """Forget every track (a new episode)."""
         self._step = 0
-        self._labelled: dict[int, deque[tuple[int, FloatArray]]] = {}
-        self._anonymous: dict[int, deque[tuple[int, FloatArray]]] = {}
+        self._labelled: dict[int, int] = {}  # sensor label -> row
+        self._anonymous: dict[int, int] = {}  # track id -> row (fits without labels)
         self._next_id = 0
+        cap = 16
+        self._times = np.zeros((cap, self.window))  # scan index of each stored sighting
+        self._points = np.zeros((cap, self.window, 2))
+        self._count = np.zeros(cap, dtype=np.int64)  # sightings stored so far (ring position)
+        self._last = np.zeros(cap, dtype=np.int64)  # scan index of the latest sighting
+        self._free = list(range(cap - 1, -1, -1))
+        self._oldest = 0  # the oldest latest-sighting of a live track (skips most _forget scans)
 
     @property
     def num_tracks(self) -> int:
@@ -65,8 +119,8 @@ class ObstacleTracker:
 
         Args:
             centers: ``(N, 2)`` fitted centres, world frame.
-            labels: ``(N,)`` sensor labels (``>= 0``: matched by label), or None / ``-1`` entries
-                for fits matched by position.
+            labels: ``(N,)`` sensor labels (``>= 0``: matched by label, each at most once), or
+                None / ``-1`` entries for fits matched by position.
 
         A fit seen for the first time has velocity 0 (nothing to compare with yet).
         """
@@ -77,59 +131,79 @@ class ObstacleTracker:
         lab = np.full(n, -1, dtype=np.int64) if labels is None else np.asarray(labels)
         if lab.shape != (n,):
             raise ValueError(f"labels must have shape ({n},), got {lab.shape}")
+        known = lab[lab >= 0]
+        if known.size > 1 and np.unique(known).size != known.size:
+            raise ValueError("labels must not repeat (one fit per obstacle)")
         step = self._step
         self._step += 1
-        ids: list[deque[tuple[int, FloatArray]]] = [None] * n  # type: ignore[list-item]
-        for j in np.flatnonzero(lab >= 0):
-            ids[j] = self._labelled.setdefault(int(lab[j]), deque(maxlen=self.window))
-        free = [j for j in range(n) if lab[j] < 0]
-        if free:
-            self._associate(c, free, ids, step)
-        out = np.zeros((n, 2))
-        for j in range(n):
-            ids[j].append((step, c[j].copy()))
-            out[j] = self._velocity(ids[j])
+        rows = np.empty(n, dtype=np.int64)
+        for j, key in enumerate(lab.tolist()):
+            if key >= 0:
+                row = self._labelled.get(key)
+                if row is None:
+                    row = self._labelled[key] = self._new_row()
+                rows[j] = row
+        free = np.flatnonzero(lab < 0)
+        if free.size:
+            self._associate(c, free, rows, step)
+        out = np.empty((n, 2))
+        _record_and_slopes(self._times, self._points, self._count, self._last, rows, c, step,
+                           self.window, self.dt, self.max_speed, out)
         self._forget(step)
         return out
 
-    def _associate(self, c: FloatArray, free: list[int], ids: list, step: int) -> None:
+    def _new_row(self) -> int:
+        if not self._free:  # grow the ring buffers
+            cap = self._count.size
+            self._times = np.concatenate([self._times, np.zeros_like(self._times)])
+            self._points = np.concatenate([self._points, np.zeros_like(self._points)])
+            self._count = np.concatenate([self._count, np.zeros_like(self._count)])
+            self._last = np.concatenate([self._last, np.zeros_like(self._last)])
+            self._free = list(range(2 * cap - 1, cap - 1, -1))
+        row = self._free.pop()
+        self._count[row] = 0
+        return row
+
+    def _velocities(self, rows: NDArray[np.int64]) -> FloatArray:
+        """Least-squares slope of each track's stored sightings against time."""
+        out = np.empty((rows.size, 2))
+        _slopes(self._times, self._points, self._count, rows, self.window, self.dt,
+                self.max_speed, out)
+        return out
+
+    def _associate(self, c: FloatArray, free: NDArray[np.int64], rows: NDArray[np.int64],
+                   step: int) -> None:
         # Greedy nearest-first matching of unlabelled fits to predicted track centres.
-        tracks = list(self._anonymous.items())
-        pairs = []
-        for k, (_, track) in enumerate(tracks):
-            last_step, last = track[-1]
-            pred = last + self._velocity(track) * self.dt * (step - last_step)
-            for j in free:
-                d = float(np.hypot(*(c[j] - pred)))
-                if d < self.gate:
-                    pairs.append((d, j, k))
-        pairs.sort()
-        used_fit, used_track = set(), set()
-        for _, j, k in pairs:
-            if j in used_fit or k in used_track:
-                continue
-            used_fit.add(j)
-            used_track.add(k)
-            ids[j] = tracks[k][1]
-        for j in free:
-            if j not in used_fit:
-                ids[j] = self._anonymous[self._next_id] = deque(maxlen=self.window)
+        ids = list(self._anonymous)
+        used_fit: set[int] = set()
+        if ids:
+            t_rows = np.array([self._anonymous[i] for i in ids], dtype=np.int64)
+            last = self._points[t_rows, (self._count[t_rows] - 1) % self.window]
+            age = (step - self._last[t_rows]) * self.dt
+            pred = last + self._velocities(t_rows) * age[:, None]
+            d = np.hypot(*(c[free][:, None, :] - pred[None, :, :]).transpose(2, 0, 1))
+            used_track: set[int] = set()
+            for f, k in zip(*np.unravel_index(np.argsort(d, axis=None), d.shape), strict=True):
+                if d[f, k] >= self.gate:
+                    break
+                if f in used_fit or k in used_track:
+                    continue
+                used_fit.add(int(f))
+                used_track.add(int(k))
+                rows[free[f]] = t_rows[k]
+        for f, j in enumerate(free):
+            if f not in used_fit:
+                rows[j] = self._anonymous[self._next_id] = self._new_row()
                 self._next_id += 1
 
-    def _velocity(self, track: deque[tuple[int, FloatArray]]) -> FloatArray:
-        if len(track) < 2:
-            return np.zeros(2)
-        t = np.array([s for s, _ in track], dtype=np.float64) * self.dt
-        p = np.array([q for _, q in track])
-        tc = t - t.mean()
-        w = tc @ (p - p.mean(axis=0)) / (tc @ tc)
-        speed = float(np.hypot(w[0], w[1]))
-        return w * (self.max_speed / speed) if speed > self.max_speed else w
-
     def _forget(self, step: int) -> None:
+        if step - self._oldest < self.window:  # nothing can be stale yet
+            return
         for book in (self._labelled, self._anonymous):
-            for key in [k for k, tr in book.items() if step - tr[-1][0] >= self.window]:
-                del book[key]
+            for key in [k for k, r in book.items() if step - self._last[r] >= self.window]:
+                self._free.append(book.pop(key))
+        alive = [*self._labelled.values(), *self._anonymous.values()]
+        self._oldest = int(self._last[alive].min()) if alive else step
 
 
 __all__ = ["ObstacleTracker"]
