@@ -1,0 +1,137 @@
+"""Figure of the dynamic world: robot paths with the obstacles' tracks, and V(x) over time.
+
+Picks, from a dynamic-world benchmark's per-trial results, the first seed on which the predictive
+stack and its ablation without the volume CBF end differently (the case "where the volume CBF
+changes the outcome", issue 12); if there is none, the first seed on which the predictive stack
+reaches the goal and the static-assumption stack (``proposed``) collides. It re-runs that seed for
+the methods shown (the benchmark is deterministic per seed) and draws two panels: the arena with
+each obstacle's true path (thin grey, its final position outlined) and the robot paths, and V(x)
+per step (0 where the feasible set is empty).
+
+    python benchmarks/figure_dynamic.py --results results/dynamic_1000 --out docs/figures/dynamic.png
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+METHODS = ("predictive", "predictive-no-volume", "proposed")
+
+
+def pick_seed(results: dict[str, Any]) -> tuple[int, str]:
+    """The seed to draw and why it was chosen."""
+    trials = results["trials"]
+    outcome = {m: [("goal" if t["success"] else "collision" if t["collision"] else "timeout")
+                   for t in trials[m]] for m in trials}
+    seeds = [t["seed"] for t in trials["predictive"]]
+    if "predictive-no-volume" in outcome:
+        for i, (a, b) in enumerate(zip(outcome["predictive"], outcome["predictive-no-volume"],
+                                       strict=True)):
+            if a != b:
+                return seeds[i], f"predictive {a}, predictive-no-volume {b}"
+    for i, (a, b) in enumerate(zip(outcome["predictive"], outcome["proposed"], strict=True)):
+        if a == "goal" and b == "collision":
+            return seeds[i], "no seed where the volume CBF changes the outcome; predictive goal, " \
+                             "proposed collision"
+    raise SystemExit("no seed to draw")
+
+
+def rollout(config: str, method: str, seed: int, settings: dict[str, Any]) -> dict[str, Any]:
+    """One episode of the benchmark's trial ``seed`` with states, obstacle centres and V."""
+    from agents.benchmark import BenchmarkSettings, build_env, get_policy
+
+    st = BenchmarkSettings(**{k: settings[k] for k in (
+        "config", "backend", "policy", "fallback", "qp_weight_omega", "calibration")})
+    env = build_env(st, method)
+    policy = get_policy(st, env)
+    obs, info = env.reset(seed=seed)
+    base = env.unwrapped
+    states, centres, volumes = [info["robot_state"].copy()], [], []
+    centres.append(np.array([o.center for o in base.obstacles]))
+    while True:
+        action, _ = policy.predict(obs, deterministic=True)
+        obs, _, terminated, truncated, info = env.step(action)
+        states.append(info["robot_state"].copy())
+        centres.append(np.array([o.center for o in base.obstacles]))
+        res = getattr(env, "last_result", None)
+        volumes.append(np.nan if res is None else res.volume)
+        if terminated or truncated:
+            break
+    out = "goal" if info["goal_reached"] else "collision" if info["collision"] else "timeout"
+    final = list(base.obstacles)
+    env.close()
+    return {"states": np.array(states), "centres": np.array(centres), "volumes": np.array(volumes),
+            "outcome": out, "final": final, "goal": base.goal.copy(),
+            "arena": (base.config.arena_width, base.config.arena_height)}
+
+
+def draw(runs: dict[str, dict[str, Any]], seed: int, why: str, out: Path) -> Path:
+    """Two panels: paths with the obstacles' tracks, and V(x) over time."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.patches import Ellipse as Patch
+
+    colours = {"predictive": "#1b7837", "predictive-no-volume": "#762a83", "proposed": "#e08214"}
+    dashes = {"predictive": "-", "predictive-no-volume": "--", "proposed": ":"}
+    fig, (ax, av) = plt.subplots(1, 2, figsize=(13, 6), layout="constrained",
+                                 gridspec_kw={"width_ratios": [1.0, 1.1]})
+    first = next(iter(runs.values()))
+    width, height = first["arena"]
+    for k in range(first["centres"].shape[1]):  # the obstacles' true paths
+        ax.plot(first["centres"][:, k, 0], first["centres"][:, k, 1], color="0.55", lw=1.0)
+    for ob in first["final"]:
+        evals, evecs = np.linalg.eigh(ob.shape)
+        angle = np.degrees(np.arctan2(evecs[1, 0], evecs[0, 0]))
+        ax.add_patch(Patch(ob.center, 2 / np.sqrt(evals[0]), 2 / np.sqrt(evals[1]), angle=angle,
+                           fc="0.85", ec="0.4", lw=0.8))
+    for m, run in runs.items():
+        s = run["states"]
+        ax.plot(s[:, 0], s[:, 1], dashes[m], color=colours[m], lw=2.2,
+                label=f"{m}: {run['outcome']}")
+        if run["outcome"] == "collision":
+            ax.plot(*s[-1, :2], "x", color="red", ms=12, mew=3)
+        t = np.arange(run["volumes"].size) * 0.1
+        av.plot(t, run["volumes"], dashes[m], color=colours[m], lw=1.4, label=m)
+    ax.plot(*first["states"][0, :2], "ks", ms=8, label="start")
+    ax.plot(*first["goal"], "k*", ms=14, label="goal")
+    ax.set(xlim=(0, width), ylim=(0, height), aspect="equal",
+           title=f"dynamic world, seed {seed} (grey: obstacle paths; shaded: final positions)")
+    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.07), ncol=2, frameon=False)
+    av.axhline(0.01, color="k", ls="--", lw=0.8, label="V_0")
+    av.set(xlabel="time (s)", ylabel="V(x): area of the largest ellipse in U_F", yscale="symlog",
+           title=f"V(x) per step ({why})")
+    av.set_ylim(bottom=0)
+    av.legend(loc="upper center", bbox_to_anchor=(0.5, -0.1), ncol=4, frameon=False)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out
+
+
+def main() -> None:
+    """Pick the case, re-run it, draw it."""
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--results", default="results/dynamic_1000")
+    p.add_argument("--out", default="docs/figures/dynamic.png")
+    args = p.parse_args()
+    results = json.loads((Path(args.results) / "results.json").read_text())
+    seed, why = pick_seed(results)
+    runs = {m: rollout(results["settings"]["config"], m, seed, results["settings"])
+            for m in METHODS if m in results["trials"]}
+    for m, run in runs.items():
+        recorded = next(t for t in results["trials"][m] if t["seed"] == seed)
+        ok = ("goal" if recorded["success"] else "collision" if recorded["collision"]
+              else "timeout") == run["outcome"]
+        print(f"{m}: {run['outcome']} ({'as' if ok else 'NOT as'} in the benchmark)")
+    print(f"seed {seed}: {why}; wrote {draw(runs, seed, why, Path(args.out))}")
+
+
+if __name__ == "__main__":
+    main()

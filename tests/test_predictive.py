@@ -1,0 +1,77 @@
+"""The predictive preset (moving obstacles): its calibration, prediction coverage, CLI defaults
+and the paired collision test of the benchmark."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from agents.benchmark import paired_comparison
+from agents.evaluation import EpisodeResult
+from safety_filter import CPVolumeCBFFilter, load_calibration
+
+
+def test_predictive_preset_loads_its_own_calibration():
+    filt = CPVolumeCBFFilter(config="predictive")
+    assert filt.config.motion == "tracked" and filt.config.fusion_scans == 0
+    assert filt.calibration.fit["motion"] == "tracked"
+    assert filt.calibration.fit["track_window"] == filt.config.track_window == 15
+
+
+def test_a_calibration_for_another_tracker_or_a_static_fit_is_refused():
+    with pytest.raises(ValueError, match="track_window"):
+        CPVolumeCBFFilter(config="predictive", track_window=8)
+    with pytest.raises(ValueError, match="motion"):  # a static fit's factor, tracked motion
+        CPVolumeCBFFilter(config="paper", motion="tracked")
+
+
+def test_shipped_prediction_regions_cover_on_held_out_episodes():
+    cal = load_calibration("dynamic-predictive")
+    h = cal.holdout
+    assert h["n"] >= 5000
+    assert h["coverage"] >= 1 - cal.alpha - 3 * h["binomial_std"]
+    assert h["coverage_groups"] >= 1 - cal.alpha - 3 * h["binomial_std"]
+
+
+def test_prediction_regions_calibrated_in_closed_loop_cover_fresh_episodes():
+    from agents.closed_loop import calibrate_closed_loop
+
+    cal, _ = calibrate_closed_loop("dynamic", "predictive", n=400, alpha=0.1, seed=3,
+                                   n_holdout=400, max_rounds=1, progress=False)
+    h = cal.holdout
+    assert cal.fit["motion"] == "tracked"
+    # Sightings within an episode are dependent: the clustered standard error is the honest one.
+    std = max(h["binomial_std"], math.sqrt(0.1 * 0.9 / 400))
+    assert h["coverage"] >= 0.9 - 3 * std
+
+
+@pytest.mark.parametrize(("config", "want"), [
+    ("dynamic", "dynamic"), ("dense", "dense"), ("nonstop", "paper"), ("paper", "paper"),
+    ("configs/paper.yaml", "paper"),
+])
+def test_cli_calibration_defaults_to_the_worlds_own_set(config, want):
+    from agents.cmd_common import default_calibration
+
+    assert default_calibration(config) == want
+
+
+def _ep(seed: int, success: bool, collision: bool) -> EpisodeResult:
+    return EpisodeResult(seed, success, collision, not (success or collision), 10, 0.0, 0.0,
+                         0.0, 0)
+
+
+def test_paired_comparison_counts_discordant_collisions():
+    outcomes_a = [(True, False), (False, True), (False, True), (True, False), (False, False)]
+    outcomes_b = [(False, True), (False, True), (True, False), (True, False), (False, True)]
+    a = [_ep(i, *o) for i, o in enumerate(outcomes_a)]
+    b = [_ep(i, *o) for i, o in enumerate(outcomes_b)]
+    c = paired_comparison(a, b)
+    assert (c["only_first"], c["only_second"]) == (1, 1)
+    assert (c["collision_only_first"], c["collision_only_second"]) == (1, 2)
+    assert 0.0 < c["collision_mcnemar_p"] <= 1.0
+    many = paired_comparison([_ep(i, True, False) for i in range(30)],
+                             [_ep(i, False, True) for i in range(30)])
+    assert many["collision_only_second"] == 30 and many["collision_mcnemar_p"] < 1e-6
+    assert np.isclose(many["mcnemar_p"], many["collision_mcnemar_p"])
