@@ -8,7 +8,8 @@ the methods shown (the benchmark is deterministic per seed) and draws two panels
 each obstacle's true path (thin grey, its final position outlined) and the robot paths, and V(x)
 per step (0 where the feasible set is empty).
 
-    python benchmarks/figure_dynamic.py --results results/dynamic_1000 --out docs/figures/dynamic.png
+    python benchmarks/figure_dynamic.py --results results/dynamic_1000 \
+        --out docs/figures/dynamic.png
 """
 
 from __future__ import annotations
