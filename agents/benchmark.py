@@ -5,6 +5,9 @@ method differences are paired. Every trial builds a fresh env and filter (the QP
 warm-start from their previous solve, so reusing them across trials would make a trial depend on
 the ones a worker ran before); results are therefore identical for any number of workers.
 
+Where trials run is an engine (:mod:`agents.engine`): this process or a local process pool
+(``local``, the default) or Ray tasks on a cluster (``ray``); the per-trial results are the same.
+
 Filter settings shared by every filtered method (the paper leaves them open; see
 results/REPRODUCTION.md): QP weight ``M = diag(1, qp_weight_omega)`` and ``fallback``. With the
 identity weight the go-to-goal law deadlocks in front of most obstacles on its line (a known
@@ -15,7 +18,6 @@ most of those deadlocks.
 from __future__ import annotations
 
 import json
-import multiprocessing as mp
 import os
 import platform
 import time
@@ -23,6 +25,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
+from agents.engine import EngineSpec, check_engine, in_worker, run_jobs
 from agents.evaluation import (
     METHODS,
     CalibrationChoice,
@@ -70,6 +73,14 @@ class BenchmarkSettings:
             paper's protocol, where only the noise varies: trials come in groups of ``K`` on one
             scene each (scene seed ``seed + i // K``), each with its own noise seed
             (``NOISE_SEED_BASE + i``).
+        env_overrides: env config keys changed from ``config`` (``risknav sweep`` sets them; see
+            :func:`env_config`).
+        filter_overrides: :class:`~safety_filter.config.FilterConfig` keys changed in every
+            filtered method (``risknav sweep`` sets them).
+        engine: where trials run, ``local`` or ``ray`` (:mod:`agents.engine`); it does not
+            change the results, so it is no reuse key.
+        address: the Ray cluster (``engine="ray"``; None: a local one of ``workers`` CPUs).
+        chunk_size: trials per Ray task (None: automatic).
     """
 
     config: str = "paper"
@@ -88,11 +99,25 @@ class BenchmarkSettings:
     k_p: float = 1.0
     noise_seeds: int = 0
     reuse: str | None = None
+    env_overrides: dict[str, Any] = field(default_factory=dict)
+    filter_overrides: dict[str, Any] = field(default_factory=dict)
+    engine: str = "local"
+    address: str | None = None
+    chunk_size: int | None = None
+
+    def engine_spec(self) -> EngineSpec:
+        """Where the trials run (:class:`agents.engine.EngineSpec`)."""
+        return EngineSpec(self.engine, self.workers, self.address, self.chunk_size)
 
 
-#: Settings that must match for a method's trials to be reused from an earlier run.
+#: Settings that must match for a method's trials to be reused from an earlier run (not the
+#: engine, workers or chunking: they do not change a trial's result).
 _REUSE_KEYS = ("config", "seed", "backend", "policy", "fallback", "qp_weight_omega",
-               "calibration", "delta", "deterministic", "k_omega", "k_p", "noise_seeds")
+               "calibration", "delta", "deterministic", "k_omega", "k_p", "noise_seeds",
+               "env_overrides", "filter_overrides")
+
+#: Settings that results.json files written before they existed lack, with their value then.
+_LATER_KEYS = {"noise_seeds": 0, "env_overrides": {}, "filter_overrides": {}}
 
 
 def reusable_trials(settings: BenchmarkSettings) -> tuple[dict[str, list[EpisodeResult]], str]:
@@ -111,7 +136,8 @@ def reusable_trials(settings: BenchmarkSettings) -> tuple[dict[str, list[Episode
     except (OSError, json.JSONDecodeError) as exc:
         raise ValueError(f"--reuse: cannot read {path}: {exc}") from None
     st = dict(old.get("settings", {}))
-    st.setdefault("noise_seeds", 0)
+    for key, default in _LATER_KEYS.items():
+        st.setdefault(key, default)
     # results.json records the Delta in use; only a --delta override is a setting
     st["delta"] = st.get("delta") if st.get("delta_source") == "--delta" else None
     mine = asdict(settings)
@@ -130,6 +156,35 @@ def reusable_trials(settings: BenchmarkSettings) -> tuple[dict[str, list[Episode
 NOISE_SEED_BASE = 1_000_000
 
 
+def env_config(settings: BenchmarkSettings) -> Any:
+    """The env config of ``settings``: ``config`` itself, or with ``env_overrides`` applied.
+
+    With overrides it is a mapping of keys on a ``base`` preset (what a config YAML holds), so
+    it stays JSON-friendly and goes through :func:`risk_nav_env.load_env_config`'s checks.
+    """
+    if not settings.env_overrides:
+        return settings.config
+    return merge_env_overrides(settings.config, settings.env_overrides)
+
+
+def merge_env_overrides(config: Any, overrides: dict[str, Any]) -> dict[str, Any]:
+    """``config`` (a preset name or a YAML path) as a mapping, with ``overrides`` on top."""
+    from risk_nav_env.config import PRESETS
+
+    if isinstance(config, str) and config in PRESETS:
+        return {"base": config, **overrides}
+    if isinstance(config, dict):
+        return {**config, **overrides}
+    import yaml
+
+    from risk_nav_env import load_env_config
+
+    load_env_config(config)  # a bad path or file fails with the loader's message
+    with Path(config).open() as fh:
+        data = yaml.safe_load(fh) or {}
+    return {**data, **overrides}
+
+
 def scene_options(config: Any, scene_seed: int) -> dict[str, Any]:
     """The scene of ``reset(seed=scene_seed)`` as reset options (obstacles, start, goal)."""
     from risk_nav_env import RiskNavEnv
@@ -144,7 +199,7 @@ def trial_seeds(settings: BenchmarkSettings, trial: int) -> tuple[int, dict[str,
     if settings.noise_seeds <= 0:
         return settings.seed + trial, None
     scene = settings.seed + trial // settings.noise_seeds
-    return NOISE_SEED_BASE + trial, scene_options(settings.config, scene)
+    return NOISE_SEED_BASE + trial, scene_options(env_config(settings), scene)
 
 
 # One policy and one calibration per worker process, loaded on first use (PPO loads torch).
@@ -160,18 +215,26 @@ def get_calibration(settings: BenchmarkSettings) -> CalibrationChoice:
 
         with warnings.catch_warnings():
             # The main process has already warned (run_benchmark resolves it first).
-            warnings.simplefilter("ignore" if mp.parent_process() else "default")
+            warnings.simplefilter("ignore" if in_worker() else "default")
             _CALIBRATION_CACHE[key] = resolve_calibration(settings.calibration, settings.delta)
     return _CALIBRATION_CACHE[key]
 
 
-def _worker_init() -> None:
-    try:
-        import torch
+def _one_torch_thread() -> None:
+    """One torch thread per worker (parallel workers would oversubscribe the cores), if loaded.
 
-        torch.set_num_threads(1)
-    except ImportError:  # pragma: no cover - torch is optional
-        pass
+    Only an SB3 ``.zip`` policy needs torch; the go-to-goal law and the safe policy format do
+    not, and importing torch costs each worker seconds. :func:`get_policy` calls this again
+    after loading a policy, before its first prediction.
+    """
+    import sys
+
+    if "torch" in sys.modules:
+        sys.modules["torch"].set_num_threads(1)
+
+
+def _worker_init() -> None:
+    _one_torch_thread()
     from safety_filter.filter import warm_up
 
     # Compile (or load) every kernel before the first trial: otherwise the first trials of each
@@ -184,12 +247,13 @@ def build_env(settings: BenchmarkSettings, method: str, render_mode: str | None 
     extra: dict[str, Any] = {}
     if METHODS[method].filtered:
         extra = {
+            **settings.filter_overrides,
             "qp_weight": (1.0, settings.qp_weight_omega),
             "backend": settings.backend,
             "fallback": settings.fallback,
         }
     return make_env(
-        settings.config, method, get_calibration(settings), render_mode=render_mode, **extra
+        env_config(settings), method, get_calibration(settings), render_mode=render_mode, **extra
     )
 
 
@@ -201,6 +265,7 @@ def get_policy(settings: BenchmarkSettings, env: Any) -> Any:
         return GoToGoalPolicy.from_env(env, GoToGoalConfig(settings.k_omega, settings.k_p))
     if settings.policy not in _POLICY_CACHE:
         _POLICY_CACHE[settings.policy] = load_policy(settings.policy, env)
+        _one_torch_thread()
     return _POLICY_CACHE[settings.policy]
 
 
@@ -241,6 +306,7 @@ def run_benchmark(
         raise ValueError(f"noise_seeds must be >= 0, got {settings.noise_seeds}")
     if settings.seed < 0:  # trial seeds are seed + i, and numpy refuses negative seeds
         raise ValueError(f"seed must be >= 0, got {settings.seed}")
+    check_engine(settings.engine, settings.address, settings.chunk_size)
     # Interleave methods so a partial run (and the progress bar's estimate) covers all of them.
     reused, reused_commit = reusable_trials(settings) if settings.reuse else ({}, None)
     jobs = [(asdict(settings), m, i) for i in range(settings.trials) for m in settings.methods
@@ -250,19 +316,13 @@ def run_benchmark(
     }
     start = time.perf_counter()
     bar = tqdm(total=len(jobs), desc=progress_label, unit="trial", disable=not progress)
-    if settings.workers <= 1:
-        _worker_init()
-        for job in jobs:
-            method, trial, res = _task(job)
+    try:
+        for _, (method, trial, res) in run_jobs(_task, jobs, settings.engine_spec(),
+                                                initializer=_worker_init):
             episodes[method][trial] = res
             bar.update()
-    else:
-        ctx = mp.get_context("spawn")
-        with ctx.Pool(settings.workers, initializer=_worker_init) as pool:
-            for method, trial, res in pool.imap_unordered(_task, jobs, chunksize=1):
-                episodes[method][trial] = res
-                bar.update()
-    bar.close()
+    finally:
+        bar.close()
     wall = time.perf_counter() - start
     done = {m: [e for e in eps if e is not None] for m, eps in episodes.items()}
     results = assemble_results(settings, done, wall)
@@ -283,8 +343,13 @@ def _mcnemar_p(b: int, c: int) -> float:
 
 
 def paired_comparison(a: list[EpisodeResult], b: list[EpisodeResult]) -> dict[str, Any]:
-    """Success of ``a`` against ``b`` on the same seeds: the four cells and McNemar's p."""
-    cells = {"both": 0, "only_first": 0, "only_second": 0, "neither": 0}
+    """Success of ``a`` against ``b`` on the same seeds: the four cells and McNemar's p.
+
+    Also the discordant collision pairs (``collision_only_first``: seeds where only ``a``
+    collided) and their McNemar p (``collision_mcnemar_p``).
+    """
+    cells: dict[str, Any] = {"both": 0, "only_first": 0, "only_second": 0, "neither": 0}
+    c_first = c_second = 0
     for ea, eb in zip(a, b, strict=True):
         key = (
             "both" if ea.success and eb.success
@@ -293,7 +358,12 @@ def paired_comparison(a: list[EpisodeResult], b: list[EpisodeResult]) -> dict[st
             else "neither"
         )
         cells[key] += 1
+        c_first += bool(ea.collision and not eb.collision)
+        c_second += bool(eb.collision and not ea.collision)
     cells["mcnemar_p"] = _mcnemar_p(cells["only_first"], cells["only_second"])
+    cells["collision_only_first"] = c_first
+    cells["collision_only_second"] = c_second
+    cells["collision_mcnemar_p"] = _mcnemar_p(c_first, c_second)
     return cells
 
 
@@ -303,10 +373,11 @@ def assemble_results(
     """The results dict: settings, per-method summaries, paired comparisons, per-trial rows."""
     summaries = {m: {"label": METHODS[m].label, **summarize(eps)} for m, eps in episodes.items()}
     paired = {}
-    for first in ("recommended", "proposed"):
+    firsts = ("predictive", "recommended", "proposed")
+    for k, first in enumerate(firsts):
         if first in episodes:
             for m, eps in episodes.items():
-                if m != first and not (first == "proposed" and m == "recommended"):
+                if m != first and m not in firsts[:k]:
                     paired[f"{first}_vs_{m}"] = paired_comparison(episodes[first], eps)
     cal = get_calibration(settings)
     sources = {}
@@ -384,7 +455,8 @@ def format_markdown(results: dict[str, Any], command: str | None = None) -> str:
         f"policy `{st['policy']}`, backend "
         f"`{st['backend']}`, fallback `{st['fallback']}`, QP weight M = diag(1, "
         f"{st['qp_weight_omega']}), Delta = {st['delta']:.4f} ({st['delta_source']}), "
-        f"{st['workers']} worker(s), wall clock {results['wall_clock_s']:.0f} s."
+        f"{st['workers']} worker(s){' on Ray' if st.get('engine') == 'ray' else ''}, "
+        f"wall clock {results['wall_clock_s']:.0f} s."
     )
     out += ["", format_table(results), ""]
     for m, r in results.get("reused", {}).items():
@@ -416,6 +488,9 @@ def format_markdown(results: dict[str, Any], command: str | None = None) -> str:
                 f"- {first} vs {other}: both {c['both']}, only {first} {c['only_first']}, "
                 f"only {other} {c['only_second']}, neither {c['neither']}, "
                 f"p = {c['mcnemar_p']:.3g}"
+                + ("" if "collision_only_first" not in c else
+                   f"; collided only {first} {c['collision_only_first']}, only {other} "
+                   f"{c['collision_only_second']}, p = {c['collision_mcnemar_p']:.3g}")
             )
     if results["paper"]:
         out += ["", "Paper (Table 1, CVXPY + SCS on an i9-13900HX laptop):", ""]
@@ -439,6 +514,12 @@ def command_line(settings: BenchmarkSettings, out: str | os.PathLike) -> str:
         "--fallback", settings.fallback, "--qp-weight-omega", f"{settings.qp_weight_omega:g}",
         "--calibration", str(settings.calibration),
     ]
+    if settings.engine != "local":
+        parts += ["--engine", settings.engine]
+    if settings.address is not None:
+        parts += ["--address", settings.address]
+    if settings.chunk_size is not None:
+        parts += ["--chunk-size", str(settings.chunk_size)]
     if settings.policy == "go-to-goal":
         parts += ["--k-omega", f"{settings.k_omega:g}", "--k-p", f"{settings.k_p:g}"]
     if settings.delta is not None:
@@ -473,6 +554,7 @@ __all__ = [
     "assemble_results",
     "build_env",
     "command_line",
+    "env_config",
     "format_markdown",
     "format_table",
     "paired_comparison",

@@ -21,6 +21,7 @@ from collections.abc import Sequence
 COMMANDS: dict[str, tuple[str, str]] = {
     "demo": ("agents.cmd_demo", "the main job: a small paper benchmark, its table and figures"),
     "benchmark": ("agents.cmd_benchmark", "trials x methods, success/collision/fallback rates"),
+    "sweep": ("agents.cmd_sweep", "a grid of env/filter settings x methods x seeds, resumable"),
     "calibrate": ("agents.cmd_calibrate", "conformal calibration of the perception (Delta)"),
     "train": ("agents.cmd_train", "train PPO, with or without the safety filter"),
     "evaluate": ("agents.cmd_evaluate", "evaluate a policy, shielded or not"),

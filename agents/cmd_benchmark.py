@@ -17,6 +17,7 @@ from agents.cmd_common import (
     check_positive_int,
     check_seed,
 )
+from agents.engine import add_engine_arguments, check_engine
 
 
 def add_parser(subparsers: Any, name: str, help_text: str) -> argparse.ArgumentParser:
@@ -32,7 +33,8 @@ def add_parser(subparsers: Any, name: str, help_text: str) -> argparse.ArgumentP
             "Methods: recommended (this package's stack, FilterConfig preset 'recommended'), "
             "proposed (the paper: conformal inflation + volume CBF), no-cp (Compared method 1, "
             "Delta = 1), no-volume (Compared method 2, no volume CBF), unfiltered. Writes "
-            "OUT/results.json and OUT/results.md and prints the table."
+            "OUT/results.json and OUT/results.md and prints the table. --engine ray runs the "
+            "trials as Ray tasks (same per-trial results; a dead worker's trials are re-run)."
         ),
     )
     p.add_argument("--config", default="paper", help="env preset or YAML path (default: paper)")
@@ -43,7 +45,6 @@ def add_parser(subparsers: Any, name: str, help_text: str) -> argparse.ArgumentP
     )
     p.add_argument("--trials", type=int, default=100, help="trials per method (default: 100)")
     p.add_argument("--seed", type=int, default=0, help="env seed of trial 0 (default: 0)")
-    p.add_argument("--workers", type=int, default=1, help="worker processes (default: 1)")
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument(
         "--policy",
@@ -65,6 +66,7 @@ def add_parser(subparsers: Any, name: str, help_text: str) -> argparse.ArgumentP
         "instead of re-running them",
     )
     add_filter_arguments(p)
+    add_engine_arguments(p)
     p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     return p
 
@@ -80,6 +82,7 @@ def check_arguments(args: argparse.Namespace) -> list[str]:
     check_positive_int("--trials", args.trials)
     check_seed(args.seed)
     check_positive_int("--workers", args.workers)
+    check_engine(args.engine, args.address, args.chunk_size)
     check_non_negative_int("--noise-seeds", args.noise_seeds)
     check_float("--k-omega", args.k_omega, above=0.0)
     check_float("--k-p", args.k_p, above=0.0)
@@ -119,6 +122,9 @@ def run(args: argparse.Namespace) -> int:
         k_p=args.k_p,
         noise_seeds=args.noise_seeds,
         reuse=args.reuse,
+        engine=args.engine,
+        address=args.address,
+        chunk_size=args.chunk_size,
     )
     results = run_benchmark(settings, progress=not args.no_progress)
     command = command_line(settings, args.out)

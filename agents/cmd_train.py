@@ -16,6 +16,7 @@ from agents.cmd_common import (
     check_seed,
     parse_int_list,
 )
+from agents.engine import add_engine_arguments, check_engine
 
 
 def add_parser(subparsers: Any, name: str, help_text: str) -> argparse.ArgumentParser:
@@ -35,7 +36,13 @@ def add_parser(subparsers: Any, name: str, help_text: str) -> argparse.ArgumentP
     )
     p.add_argument("--config", default="paper", help="env preset or YAML path (default: paper)")
     p.add_argument("--timesteps", type=int, default=200_000, help="env steps (default: 200000)")
-    p.add_argument("--seed", type=int, default=0, help="seed of PPO and the envs (default: 0)")
+    p.add_argument("--seed", type=int, default=None, help="seed of PPO and the envs (default: 0)")
+    p.add_argument(
+        "--seeds", default=None,
+        help="comma-separated seeds (e.g. 0,1,2), instead of --seed: one run per seed, each "
+        "in OUT/seed_<s>, as jobs of --engine (local: one after the other, or --workers at a "
+        "time; ray: one Ray task per seed)",
+    )
     p.add_argument(
         "--shielded",
         action=argparse.BooleanOptionalAction,
@@ -73,14 +80,44 @@ def add_parser(subparsers: Any, name: str, help_text: str) -> argparse.ArgumentP
     p.add_argument("--tensorboard", action=argparse.BooleanOptionalAction, default=True,
                    help="log to DIR/tb for TensorBoard (default: yes)")
     p.add_argument("--delta", type=float, default=None, help="override the calibrated Delta")
+    add_engine_arguments(p, chunk_size=False)
     p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     return p
 
 
-def check_arguments(args: argparse.Namespace) -> list[int]:
-    """Check every argument before any work (``ValueError`` naming the flag); the net layers."""
+def parse_seeds(text: str, name: str = "--seeds") -> list[int]:
+    """``"0,1,2"`` as distinct seeds >= 0 (at least one); ``ValueError`` naming ``name``."""
+    seeds = []
+    for item in (v.strip() for v in str(text).split(",")):
+        if not item:
+            continue
+        try:
+            seed = int(item)
+        except ValueError:
+            seed = -1
+        if seed < 0:
+            raise ValueError(f"{name} must be a comma-separated list of integers >= 0, got "
+                             f"{text!r} (bad item {item!r})")
+        seeds.append(seed)
+    if not seeds:
+        raise ValueError(f"{name} must list at least one seed, got {text!r}")
+    if len(set(seeds)) != len(seeds):
+        raise ValueError(f"{name}: a seed is repeated in {text!r}")
+    return seeds
+
+
+def check_arguments(args: argparse.Namespace) -> tuple[list[int], list[int]]:
+    """Check every argument before any work (``ValueError`` naming the flag).
+
+    Returns the net layers and the seeds (``[--seed]`` without ``--seeds``).
+    """
     check_positive_int("--timesteps", args.timesteps)
-    check_seed(args.seed)
+    if args.seeds is not None and args.seed is not None:
+        raise ValueError("--seed and --seeds exclude each other (give the seeds in --seeds)")
+    seeds = parse_seeds(args.seeds) if args.seeds is not None else [
+        check_seed(0 if args.seed is None else args.seed)]
+    check_positive_int("--workers", args.workers)
+    check_engine(args.engine, args.address)
     check_positive_int("--n-envs", args.n_envs)
     check_positive_int("--n-steps", args.n_steps)
     check_positive_int("--batch-size", args.batch_size)
@@ -106,19 +143,19 @@ def check_arguments(args: argparse.Namespace) -> list[int]:
     check_config(args.config)
     check_sb3_installed("risknav train")
     check_out_dir(args.out)
-    return net_arch
+    return net_arch, seeds
 
 
 def run(args: argparse.Namespace) -> int:
     """Train and report where the model is."""
-    net_arch = check_arguments(args)
+    net_arch, seeds = check_arguments(args)
     from agents.evaluation import resolve_calibration
     from agents.training import TrainSettings, train_ppo
 
     settings = TrainSettings(
         config=args.config,
         timesteps=args.timesteps,
-        seed=args.seed,
+        seed=seeds[0],
         shielded=args.shielded,
         n_envs=args.n_envs,
         n_steps=args.n_steps,
@@ -136,11 +173,22 @@ def run(args: argparse.Namespace) -> int:
         learner_action=args.learner_action,
         tensorboard=args.tensorboard,
     )
-    path = train_ppo(
-        settings, args.out, progress=not args.no_progress,
-        calibration=resolve_calibration(delta=args.delta),
-    )
-    print(f"model: {path}")
-    if args.algorithm == "ppo":
-        print(f"safe policy (no unpickling): {path.parent / 'policy.json'} + policy.npz")
+    if args.seeds is None and args.engine == "local":  # one run, in this process, as always
+        paths = [train_ppo(settings, args.out, progress=not args.no_progress,
+                           calibration=resolve_calibration(delta=args.delta))]
+    else:
+        from pathlib import Path
+
+        from agents.engine import EngineSpec
+        from agents.training import train_seeds
+
+        folders = ([Path(args.out) / f"seed_{s}" for s in seeds] if args.seeds is not None
+                   else [Path(args.out)])
+        spec = EngineSpec(args.engine, args.workers, args.address)
+        paths = train_seeds(settings, seeds, folders, spec, delta=args.delta,
+                            progress=not args.no_progress)
+    for path in paths:
+        print(f"model: {path}")
+        if args.algorithm == "ppo":
+            print(f"safe policy (no unpickling): {path.parent / 'policy.json'} + policy.npz")
     return 0

@@ -26,7 +26,7 @@ from __future__ import annotations
 import json
 import os
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -336,6 +336,76 @@ def train_ppo(
     return path
 
 
+def _train_job(job: tuple[dict[str, Any], str, float | None, bool]) -> tuple[int, Any]:
+    """One seed's run (an engine job): train into ``folder`` or, packed, ship it back as a tar.
+
+    ``pack`` (Ray): train into a temporary folder and return it as a gzipped tar archive, since
+    a Ray worker may run on another machine than the one that wants the files.
+    """
+    raw, folder, delta, pack = job
+    settings = TrainSettings(**raw)
+    cal = resolve_calibration(delta=delta)
+    if not pack:
+        train_ppo(settings, folder, progress=False, calibration=cal)
+        return settings.seed, folder
+    import io
+    import tarfile
+    import tempfile
+
+    with tempfile.TemporaryDirectory(prefix="risknav-train-") as tmp:
+        train_ppo(settings, tmp, progress=False, calibration=cal)
+        buf = io.BytesIO()
+        with tarfile.open(fileobj=buf, mode="w:gz") as tar:
+            tar.add(tmp, arcname=".")
+        return settings.seed, buf.getvalue()
+
+
+def _unpack(archive: bytes, folder: Path) -> None:
+    import io
+    import tarfile
+
+    folder.mkdir(parents=True, exist_ok=True)
+    with tarfile.open(fileobj=io.BytesIO(archive), mode="r:gz") as tar:
+        if hasattr(tarfile, "data_filter"):  # Python >= 3.11.4: refuse links and odd paths
+            tar.extractall(folder, filter="data")
+        else:  # pragma: no cover - our own archive, made by _train_job
+            tar.extractall(folder)
+
+
+def train_seeds(
+    settings: TrainSettings,
+    seeds: list[int],
+    folders: list[str | os.PathLike],
+    spec: Any = None,
+    delta: float | None = None,
+    progress: bool = True,
+) -> list[Path]:
+    """Train ``settings`` once per seed (``folders[i]`` for ``seeds[i]``) on an engine.
+
+    Each seed is one job (:mod:`agents.engine`): in this process one after the other, in a
+    local process pool, or one Ray task each; a run writes the same files as
+    :func:`train_ppo`. Ray runs train into a temporary folder on their worker and send it back,
+    so the folders appear here even when the workers are other machines. Returns the model
+    paths, in the order of ``seeds``.
+    """
+    from tqdm.auto import tqdm
+
+    from agents.engine import EngineSpec, run_jobs
+
+    spec = spec or EngineSpec()
+    jobs = [(asdict(replace(settings, seed=s)), str(f), delta, spec.name == "ray")
+            for s, f in zip(seeds, folders, strict=True)]
+    bar = tqdm(total=len(jobs), desc="train seeds", unit="seed", disable=not progress)
+    try:
+        for i, (_, payload) in run_jobs(_train_job, jobs, replace(spec, chunk_size=1)):
+            if isinstance(payload, bytes):
+                _unpack(payload, Path(folders[i]))
+            bar.update()
+    finally:
+        bar.close()
+    return [Path(f) / "model.zip" for f in folders]
+
+
 def save_for_shipping(model: Any, path: str | os.PathLike) -> Path:
     """Save ``model`` without its optimizer moments (a third of the size; enough to predict).
 
@@ -403,4 +473,5 @@ __all__ = [
     "read_monitor",
     "save_for_shipping",
     "train_ppo",
+    "train_seeds",
 ]

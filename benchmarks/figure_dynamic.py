@@ -84,10 +84,11 @@ def draw(runs: dict[str, dict[str, Any]], seed: int, why: str, out: Path) -> Pat
     fig, (ax, av) = plt.subplots(1, 2, figsize=(13, 6), layout="constrained",
                                  gridspec_kw={"width_ratios": [1.0, 1.1]})
     first = next(iter(runs.values()))
+    longest = max(runs.values(), key=lambda r: r["centres"].shape[0])  # obstacles move alike
     width, height = first["arena"]
-    for k in range(first["centres"].shape[1]):  # the obstacles' true paths
-        ax.plot(first["centres"][:, k, 0], first["centres"][:, k, 1], color="0.55", lw=1.0)
-    for ob in first["final"]:
+    for k in range(longest["centres"].shape[1]):  # the obstacles' true paths
+        ax.plot(longest["centres"][:, k, 0], longest["centres"][:, k, 1], color="0.55", lw=1.0)
+    for ob in first["final"]:  # where they were when the first method's episode ended
         evals, evecs = np.linalg.eigh(ob.shape)
         angle = np.degrees(np.arctan2(evecs[1, 0], evecs[0, 0]))
         ax.add_patch(Patch(ob.center, 2 / np.sqrt(evals[0]), 2 / np.sqrt(evals[1]), angle=angle,
@@ -98,17 +99,19 @@ def draw(runs: dict[str, dict[str, Any]], seed: int, why: str, out: Path) -> Pat
                 label=f"{m}: {run['outcome']}")
         if run["outcome"] == "collision":
             ax.plot(*s[-1, :2], "x", color="red", ms=12, mew=3)
+        if m.endswith("no-volume"):
+            continue  # its filter has no volume row and computes no V
         t = np.arange(run["volumes"].size) * 0.1
         av.plot(t, run["volumes"], dashes[m], color=colours[m], lw=1.4, label=m)
     ax.plot(*first["states"][0, :2], "ks", ms=8, label="start")
     ax.plot(*first["goal"], "k*", ms=14, label="goal")
     ax.set(xlim=(0, width), ylim=(0, height), aspect="equal",
-           title=f"dynamic world, seed {seed} (grey: obstacle paths; shaded: final positions)")
+           title=f"seed {seed}: obstacle paths (grey), positions at the first end (shaded)")
     ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.07), ncol=2, frameon=False)
     av.axhline(0.01, color="k", ls="--", lw=0.8, label="V_0")
-    av.set(xlabel="time (s)", ylabel="V(x): area of the largest ellipse in U_F", yscale="symlog",
+    av.set(xlabel="time (s)", ylabel="V(x): area of the largest ellipse in U_F (0: empty)",
            title=f"V(x) per step ({why})")
-    av.set_ylim(bottom=0)
+    av.set_ylim(bottom=-0.02)
     av.legend(loc="upper center", bbox_to_anchor=(0.5, -0.1), ncol=4, frameon=False)
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out, dpi=110)
