@@ -20,6 +20,9 @@ demo: $(VENV)/.installed
 
 test: $(VENV)/.installed
 	$(VENV)/bin/ruff check .
+	# Compile the numba kernels once (cached on disk) before the tests start worker processes,
+	# which would otherwise each compile them anew on a fresh checkout.
+	$(PY) -c "from safety_filter.filter import warm_up; warm_up()"
 	$(PY) -m pytest -q
 
 bench: $(VENV)/.installed
