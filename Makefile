@@ -22,7 +22,7 @@ test: $(VENV)/.installed
 	$(VENV)/bin/ruff check .
 	# Compile the numba kernels once (cached on disk) before the tests start worker processes,
 	# which would otherwise each compile them anew on a fresh checkout.
-	$(PY) -c "from safety_filter.filter import warm_up; warm_up()"
+	$(PY) benchmarks/warm_kernels.py
 	$(PY) -m pytest -q
 
 bench: $(VENV)/.installed
