@@ -219,27 +219,16 @@ FILTER_PRESETS: dict[str, FilterConfig] = {
             workspace_rows=True,
         )
     ),
-    # The recommended stack for moving obstacles: no scan fusion (it smears a moving obstacle),
-    # tracks and next-step predictions, time-varying rows; calibrated on prediction scores.
-    "predictive": validate_filter_config(
-        FilterConfig(
-            qp_weight=(1.0, 0.1),
-            calibration="dynamic-predictive",
-            calibration_mode="mondrian",
-            min_semi_axis=0.2,
-            ray_window=2,
-            fit_depth=1.0,
-            robust_rows=True,
-            deadlock="circulation",
-            workspace_rows=True,
-            motion="tracked",
-            # 1.5 s: on tuning scenes (seeds 100000+) the median velocity error of this
-            # perception's tracks was 0.21 m/s with 8 scans, 0.10 with 15, 0.05 with 25 (whose
-            # lag after a reflection is 2.5 s).
-            track_window=15,
-        )
-    ),
 }
+# The recommended stack for moving obstacles: no scan fusion (it smears a moving obstacle),
+# tracks and next-step predictions, time-varying rows; calibrated on prediction scores. The
+# track window of 1.5 s: on tuning scenes (seeds 100000+) the median velocity error of this
+# perception's tracks was 0.21 m/s with 8 sightings, 0.10 with 15, 0.05 with 25 (whose lag
+# after a reflection is 2.5 s).
+FILTER_PRESETS["predictive"] = validate_filter_config(dataclasses.replace(
+    FILTER_PRESETS["recommended"], calibration="dynamic-predictive", fusion_scans=0,
+    motion="tracked", track_window=15,
+))
 
 
 def _from_mapping(
