@@ -35,6 +35,10 @@ RUNS: dict[str, dict[str, Any]] = {
     "shielded-nopenalty": {"shielded": True, "shield": "recommended"},
     "sac": {"shielded": True, "shield": "recommended", "algorithm": "sac",
             "learner_action": "applied"},
+    # Variants of the shielded run (issue 11: why shielded PPO times out more than unshielded).
+    "shielded-p0.5": {"shielded": True, "shield": "recommended", "intervention_penalty": 0.5},
+    "shielded-obs": {"shielded": True, "shield": "recommended", "intervention_penalty": 0.1,
+                     "observe_filter": True},
 }
 
 
@@ -73,8 +77,8 @@ class _SACPolicy:
                                   deterministic=deterministic)
 
 
-def _evaluate(job: tuple[str, int, str, int]) -> tuple[str, int, dict[str, float]]:
-    name, seed, run_dir, episodes = job
+def _evaluate(job: tuple[str, int, str, int, int]) -> tuple[str, int, dict[str, float]]:
+    name, seed, run_dir, episodes, first_seed = job
     import torch
 
     from agents.evaluation import make_env, resolve_calibration, run_episode
@@ -88,7 +92,7 @@ def _evaluate(job: tuple[str, int, str, int]) -> tuple[str, int, dict[str, float
         policy: Any = _SACPolicy(Path(run_dir) / "model.zip", env)
     else:
         policy = load_policy(Path(run_dir) / "policy.json", env)
-    res = [run_episode(env, policy, seed=k) for k in range(episodes)]
+    res = [run_episode(env, policy, seed=first_seed + k) for k in range(episodes)]
     env.close()
     return name, seed, {
         "success": float(np.mean([r.success for r in res])),
@@ -109,7 +113,8 @@ def _curves(out: Path, runs: dict[str, list[str]], timesteps: int) -> None:
     centres = 0.5 * (bins[1:] + bins[:-1])
     fig, axes = plt.subplots(1, 3, figsize=(13, 3.6), constrained_layout=True)
     colours = {"shielded": "tab:blue", "unshielded": "tab:red",
-               "shielded-nopenalty": "tab:green", "sac": "tab:purple"}
+               "shielded-nopenalty": "tab:green", "sac": "tab:purple",
+               "shielded-p0.5": "tab:orange", "shielded-obs": "tab:brown"}
     for name, dirs in runs.items():
         per_seed = {k: [] for k in ("success", "collision", "intervention_rate")}
         for d in dirs:
@@ -151,17 +156,25 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", type=Path, default=Path("results/ppo_shielded"))
     parser.add_argument("--no-extras", action="store_true",
                         help="only the shielded and unshielded PPO runs (no ablation, no SAC)")
+    parser.add_argument("--runs", default="shielded,unshielded",
+                        help=f"runs trained on every seed, from {', '.join(RUNS)}")
+    parser.add_argument("--eval-seed", type=int, default=0,
+                        help="first env seed of the evaluation episodes (tuning: 100000)")
     args = parser.parse_args(argv)
     seeds = [int(s) for s in args.seeds.split(",")]
-    jobs = [(name, s, args.timesteps, str(args.out)) for s in seeds
-            for name in ("shielded", "unshielded")]
+    names = args.runs.split(",")
+    unknown = sorted(set(names) - set(RUNS))
+    if unknown:
+        parser.error(f"--runs: unknown run(s) {unknown}; choose from {list(RUNS)}")
+    jobs = [(name, s, args.timesteps, str(args.out)) for s in seeds for name in names]
     if not args.no_extras:
         jobs += [("shielded-nopenalty", seeds[0], args.timesteps, str(args.out)),
                  ("sac", seeds[0], min(args.timesteps, 100_000), str(args.out))]
     ctx = mp.get_context("spawn")
     with ctx.Pool(args.workers) as pool:
         done = pool.map(_train, jobs, chunksize=1)
-        evals = pool.map(_evaluate, [(n, s, d, args.episodes) for n, s, d in done], chunksize=1)
+        evals = pool.map(_evaluate, [(n, s, d, args.episodes, args.eval_seed)
+                                     for n, s, d in done], chunksize=1)
     runs: dict[str, list[str]] = {}
     for n, _, d in done:
         runs.setdefault(n, []).append(d)
@@ -170,8 +183,10 @@ def main(argv: list[str] | None = None) -> int:
         results.setdefault(n, {})[str(s)] = metrics
     _curves(args.out, runs, args.timesteps)
     lines = [f"`python benchmarks/train_shielded.py --timesteps {args.timesteps} --seeds "
-             f"{args.seeds} --episodes {args.episodes} --out {args.out}`", "",
-             f"Deterministic evaluation on env seeds 0..{args.episodes - 1} of the paper world.",
+             f"{args.seeds} --episodes {args.episodes} --runs {args.runs} --eval-seed "
+             f"{args.eval_seed} --out {args.out}`", "",
+             f"Deterministic evaluation on env seeds {args.eval_seed}.."
+             f"{args.eval_seed + args.episodes - 1} of the paper world.",
              "", "| run | seed | success | collision | timeout | fallback step share |",
              "|---|---|---|---|---|---|"]
     for n in RUNS:

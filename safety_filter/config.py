@@ -96,6 +96,8 @@ class FilterConfig:
     motion: str = "static"  # "static" (the paper) or "tracked": velocities, prediction, dh/dt
     track_window: int = 8  # scans in each track's velocity fit (motion "tracked")
     max_obstacle_speed: float = 2.0  # m/s, velocity estimates are capped at this speed
+    sweep_horizon: float = 0.0  # s, a moving obstacle's region also covers its path this far ahead
+    evasion_horizon: float = 0.0  # s, look-ahead of the evasive reference (0: off)
 
     def to_dict(self) -> dict[str, Any]:
         """The config as a plain dict (tuples become lists), as written in the YAML files."""
@@ -172,6 +174,9 @@ def validate_filter_config(cfg: FilterConfig) -> FilterConfig:
     _check(cfg.track_window >= 2, "track_window", "must be >= 2", cfg.track_window)
     _check(math.isfinite(cfg.max_obstacle_speed) and cfg.max_obstacle_speed > 0,
            "max_obstacle_speed", "must be finite and > 0", cfg.max_obstacle_speed)
+    for key in ("sweep_horizon", "evasion_horizon"):
+        v = getattr(cfg, key)
+        _check(math.isfinite(v) and 0 <= v <= 60, key, "must be finite and in [0, 60] s", v)
     if cfg.motion == "tracked" and cfg.fusion_scans > 0:
         # Fusion adds earlier scans' points in the world frame: a moving obstacle's would smear
         # into a long streak, and its velocity estimate would see the streak's centre.

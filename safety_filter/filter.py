@@ -68,7 +68,13 @@ from safety_filter.cbf.stack_kernel import (
 from safety_filter.cbf.volume_cbf import input_matrix, volume_cbf
 from safety_filter.config import FilterConfig, load_filter_config
 from safety_filter.deadlock import INTERVENTION_TOL
-from safety_filter.geometry import Ellipse, FloatArray, floor_semi_axes, stack_ellipses
+from safety_filter.geometry import (
+    Ellipse,
+    FloatArray,
+    floor_semi_axes,
+    stack_ellipses,
+    sweep_ellipses,
+)
 from safety_filter.results import (
     SOLVED_AS_POSED,
     STATUS_BRAKE,
@@ -107,6 +113,16 @@ def _as_vector(value: ArrayLike, size: int, name: str) -> FloatArray:
     if not np.all(np.isfinite(arr)):
         raise ValueError(f"{name} must be finite, got {arr.tolist()}")
     return arr
+
+
+def _check_velocities(velocities: ArrayLike | None, n: int, name: str) -> FloatArray | None:
+    """``velocities`` as a finite (n, 2) array (None stays None), else a ValueError naming it."""
+    if velocities is None:
+        return None
+    drift = np.asarray(velocities, dtype=np.float64)
+    if drift.shape != (n, 2) or not np.isfinite(drift).all():
+        raise ValueError(f"{name} must be finite with shape ({n}, 2), got shape {drift.shape}")
+    return drift
 
 
 def _check_state(state: ArrayLike) -> FloatArray:
@@ -324,6 +340,14 @@ class CPVolumeCBFFilter:
                 round(cfg.deadlock_window / self.dt), cfg.deadlock_distance,
                 round(cfg.escape_duration / self.dt), cfg.escape_speed, cfg.escape_gain,
             )
+        self._evasion = None
+        #: Steps whose reference the evasion replaced (since construction).
+        self.evasions = 0
+        if cfg.evasion_horizon > 0:
+            from safety_filter.evasion import Evasion
+
+            self._evasion = Evasion(cfg.evasion_horizon, self.dt, max(self.robot_semi_axes),
+                                    self.u_low, self.u_high, np.diag(w))
         #: Cumulative wall-clock seconds per stage and the number of calls (never put in ``info``).
         self.timings: dict[str, float] = {
             "fit": 0.0,
@@ -440,12 +464,7 @@ class CPVolumeCBFFilter:
         else:
             centers, shapes = stack_ellipses(list(obstacles))
         n = centers.shape[0]
-        drift = None
-        if velocities is not None:
-            drift = np.asarray(velocities, dtype=np.float64)
-            if drift.shape != (n, 2) or not np.isfinite(drift).all():
-                raise ValueError(f"velocities must be finite with shape ({n}, 2), got "
-                                 f"shape {drift.shape}")
+        drift = _check_velocities(velocities, n, "velocities")
         return self._filter(state, centers, shapes, u_ref, time.perf_counter(),
                             np.full(n, -1, dtype=np.int64), None, drift)
 
@@ -558,6 +577,8 @@ class CPVolumeCBFFilter:
         # contains the given one): a 1e-6 m obstacle would give h ~ 1e6 and CBF rows too badly
         # scaled for any QP solver, for no safety gain.
         shapes = floor_semi_axes(fitted / deltas[:, None, None], OBSTACLE_AXIS_FLOOR)
+        if drift is not None:
+            centers, shapes = sweep_ellipses(centers, shapes, drift, self.config.sweep_horizon)
         t0 = time.perf_counter()
         cbf = collision_cbf(
             state,
@@ -587,6 +608,12 @@ class CPVolumeCBFFilter:
         # dh_i/dt from the obstacle's motion: gamma depends on p - mu only, so dgamma/dmu =
         # -dgamma/dp (shared/MATH.md section 8).
         dh_t = -np.einsum("nk,nk->n", cbf.grad[:, :2], velocities)
+        if self._evasion is not None and drift is not None and not np.any(cbf.center_inside):
+            evade = self._evasion.reference(state, u_ref, centers, shapes, velocities,
+                                            self.workspace)
+            if evade is not None:
+                u_ref = evade
+                self.evasions += 1
 
         def result(
             u: FloatArray, status: str, slack: float = 0.0, violation: float = 0.0
@@ -706,6 +733,7 @@ class CPVolumeCBFFilter:
         states: ArrayLike,
         obstacles: Sequence[Sequence[Ellipse] | tuple[ArrayLike, ArrayLike]],
         u_refs: ArrayLike,
+        velocities: Sequence[ArrayLike | None] | None = None,
     ) -> list[FilterResult]:
         """:meth:`filter` for B robots at once: one compiled call per stage for all of them.
 
@@ -716,6 +744,8 @@ class CPVolumeCBFFilter:
             states: (B, 3) robot states.
             obstacles: B obstacle sets, each as :meth:`filter` takes them.
             u_refs: (B, 2) reference inputs.
+            velocities: None, or B entries, each None or robot e's (N_e, 2) obstacle velocities
+                (as :meth:`filter`'s ``velocities``).
         """
         states, u_refs = self._check_batch(states, u_refs, len(obstacles), "obstacles")
         start = time.perf_counter()
@@ -735,8 +765,16 @@ class CPVolumeCBFFilter:
                 centers.append(c)
                 fitted.append(q)
         labels = [np.full(c.shape[0], -1, dtype=np.int64) for c in centers]
+        if velocities is None:
+            drifts = None
+        elif len(velocities) != len(centers):
+            raise ValueError(f"velocities must have {len(centers)} entries (one per robot), got "
+                             f"{len(velocities)}")
+        else:
+            drifts = [_check_velocities(v, c.shape[0], f"velocities[{e}]")
+                      for e, (v, c) in enumerate(zip(velocities, centers, strict=True))]
         return self._filter_batch(states, centers, fitted, u_refs, labels,
-                                  [None] * len(centers), start)
+                                  [None] * len(centers), start, drifts)
 
     def filter_point_cloud_batch(
         self,
@@ -861,6 +899,12 @@ class CPVolumeCBFFilter:
                                          for c, k in zip(counts, sizes, strict=True)])
         all_deltas = self._deltas(states[env_of, :2], all_centers, all_counts)
         shapes = floor_semi_axes(all_fitted / all_deltas[:, None, None], OBSTACLE_AXIS_FLOOR)
+        if any(d is not None for d in drifts):
+            moved = np.concatenate([np.zeros((k, 2)) if d is None else d
+                                    for d, k in zip(drifts, sizes, strict=True)])
+            all_centers, shapes = sweep_ellipses(all_centers, shapes, moved,
+                                                 self.config.sweep_horizon)
+            centers = [all_centers[offsets[e]:offsets[e + 1]] for e in range(n_env)]
         gamma, point, lam = np.empty(total), np.empty((total, 2)), np.empty(total)
         grad, hess = np.zeros((total, 3)), np.zeros((total, 3, 3))
         code = np.empty(total, dtype=np.int64)
@@ -885,6 +929,13 @@ class CPVolumeCBFFilter:
                                          self.u_low, self.u_high)
                 if circ is not None:
                     u_eff[e], escaping[e] = circ, True
+            if self._evasion is not None and drifts[e] is not None and run[e]:
+                sl = slice(offsets[e], offsets[e + 1])
+                evade = self._evasion.reference(states[e], u_eff[e], centers[e], shapes[sl],
+                                                drifts[e], self.workspace)
+                if evade is not None:
+                    u_eff[e] = evade
+                    self.evasions += 1
         # Rows per robot: its obstacles, then its wall rows (as _workspace_cbf, for all robots).
         near = np.zeros((n_env, 4), dtype=bool)
         h_wall = np.zeros((n_env, 4))

@@ -168,3 +168,33 @@ def floor_semi_axes(shapes: FloatArray, min_semi_axis: float) -> FloatArray:
     out = shapes.copy()
     out[need] = np.einsum("nij,nj,nkj->nik", vecs, vals, vecs)
     return out
+
+
+def sweep_ellipses(centers: FloatArray, shapes: FloatArray, velocities: FloatArray,
+                   horizon: float) -> tuple[FloatArray, FloatArray]:
+    """Outer ellipses of the regions ellipses sweep moving at ``velocities`` for ``horizon`` s.
+
+    Ellipse ``i`` is ``{x : (x - c_i)^T A_i (x - c_i) <= 1}``; moving at ``w_i`` for
+    ``t in [0, T]`` it covers the Minkowski sum of itself and the segment ``c_i + [0, T w_i]``.
+    With ``s = T w / 2`` the sum is centred at ``c + s`` and, for any ``p > 0``, lies in the
+    ellipse of covariance ``(1 + 1/p) A^-1 + (1 + p) s s^T`` (the outer ellipsoid of a sum of
+    two, Kurzhanski and Valyi 1997); ``p = sqrt(tr A^-1) / |s|`` gives the least trace.
+    Ellipses that do not move are returned unchanged (bit for bit).
+
+    Returns ``(centers (N, 2), shapes (N, 2, 2))``.
+    """
+    s = 0.5 * horizon * np.asarray(velocities, dtype=np.float64)
+    speed = np.sqrt(np.einsum("nk,nk->n", s, s))
+    moving = speed > 0.0
+    if horizon <= 0.0 or not moving.any():
+        return centers, shapes
+    out_c, out_a = centers.copy(), shapes.copy()
+    cov = np.linalg.inv(shapes[moving])
+    sm = s[moving]
+    p = np.sqrt(np.trace(cov, axis1=1, axis2=2)) / speed[moving]
+    cov = ((1.0 + 1.0 / p)[:, None, None] * cov
+           + (1.0 + p)[:, None, None] * np.einsum("ni,nj->nij", sm, sm))
+    out_a[moving] = np.linalg.inv(cov)
+    out_a[moving] = 0.5 * (out_a[moving] + np.transpose(out_a[moving], (0, 2, 1)))
+    out_c[moving] = centers[moving] + sm
+    return out_c, out_a

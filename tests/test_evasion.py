@@ -1,0 +1,112 @@
+"""The evasive reference for moving obstacles (``FilterConfig.evasion_horizon``).
+
+Checked: the look-ahead's arcs are the env's exact unicycle arcs; its clearance test is
+conservative (every contact the env's exact checker finds along a rollout is found no later);
+a reference running into a side-on obstacle is replaced by one that stays clear, a clear one is
+kept; and the filter's single, step-by-step and batched paths apply it alike.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from risk_nav_env.collision import CollisionChecker
+from risk_nav_env.dynamics import unicycle_exact
+from safety_filter import CPVolumeCBFFilter, Ellipse, FilterConfig
+from safety_filter.evasion import Evasion, contact_times, unicycle_positions
+
+AXES = (0.5, 0.3)
+LOW, HIGH = np.array([-1.0, -0.5]), np.array([1.0, 0.5])
+
+
+def test_the_arcs_are_the_envs_exact_unicycle():
+    rng = np.random.default_rng(0)
+    state = np.array([1.0, -2.0, 0.7])
+    inputs = np.c_[rng.uniform(-1, 1, 20), rng.uniform(-0.5, 0.5, 20)]
+    inputs[0, 1] = 0.0
+    times = 0.1 * np.arange(1, 31)
+    pos = unicycle_positions(state, inputs, times)
+    for k, (v, w) in enumerate(inputs):
+        x, y, th = state
+        for j in range(times.size):
+            x, y, th = unicycle_exact(x, y, th, v, w, 0.1)
+            np.testing.assert_allclose(pos[k, j], (x, y), atol=1e-9)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_the_clearance_check_is_conservative(seed):
+    """Any contact of the robot ellipse (exact checker) is predicted at that time or earlier."""
+    rng = np.random.default_rng(seed)
+    checker = CollisionChecker(AXES)
+    found = 0
+    for _ in range(40):
+        state = np.array([0.0, 0.0, rng.uniform(-np.pi, np.pi)])
+        n = 3
+        ang = rng.uniform(-np.pi, np.pi, n)
+        centers = rng.uniform(1.5, 3.0, (n, 1)) * np.c_[np.cos(ang), np.sin(ang)]
+        shapes = np.array([Ellipse.from_axes(c, rng.uniform(0.2, 1.0, 2), rng.uniform(0, np.pi))
+                           .shape for c in centers])
+        w = -0.5 * centers / np.linalg.norm(centers, axis=1, keepdims=True)  # closing in
+        w += rng.uniform(-0.2, 0.2, (n, 2))
+        u = np.array([[rng.uniform(-1, 1), rng.uniform(-0.5, 0.5)]])
+        predicted = contact_times(state, u, centers, shapes, w, max(AXES), 3.0, 0.1)[0]
+        x = state.copy()
+        for j in range(1, 31):
+            x = np.array(unicycle_exact(*x, *u[0], 0.1))
+            checker.set_obstacles(centers + 0.1 * j * w, shapes)
+            if checker(x):
+                found += 1
+                assert predicted <= 0.1 * j + 1e-9, (predicted, 0.1 * j)
+                break
+    assert found >= 10  # the scenes do collide
+
+
+def _side_approach():
+    """Robot at the origin heading +x; an obstacle 2 m to its left coming at 0.4 m/s."""
+    state = np.array([0.0, 0.0, 0.0])
+    centers = np.array([[0.0, 2.0]])
+    shapes = np.array([Ellipse.from_axes(centers[0], (0.6, 0.6), 0.0).shape])
+    return state, centers, shapes, np.array([[0.0, -0.4]])
+
+
+def test_a_reference_into_a_side_on_obstacle_is_replaced_by_one_that_stays_clear():
+    state, centers, shapes, w = _side_approach()
+    ev = Evasion(4.0, 0.1, max(AXES), LOW, HIGH, np.array([1.0, 0.1]))
+    stop = np.array([0.0, 0.0])  # standing still: the obstacle runs over the robot
+    assert np.isfinite(contact_times(state, stop[None], centers, shapes, w, 0.5, 4.0, 0.1)[0])
+    new = ev.reference(state, stop, centers, shapes, w)
+    assert new is not None
+    assert not np.isfinite(contact_times(state, new[None], centers, shapes, w, 0.5, 4.0, 0.1)[0])
+    # an obstacle moving away: the reference is kept
+    assert ev.reference(state, stop, centers, shapes, -w) is None
+
+
+def _filters(**kw):
+    make = [CPVolumeCBFFilter(AXES, "paper", calibration=None, input_low=LOW, input_high=HIGH,
+                              evasion_horizon=3.0, **kw) for _ in range(3)]
+    make[1]._compiled = False
+    return make
+
+
+def test_the_filter_evades_on_every_path_and_only_with_velocities():
+    state, centers, shapes, w = _side_approach()
+    single, python, batch = _filters()
+    u_ref = np.array([0.0, 0.0])
+    a = single.filter(state, (centers, shapes), u_ref, velocities=w)
+    p = python.filter(state, (centers, shapes), u_ref, velocities=w)
+    [b] = batch.filter_batch(state[None], [(centers, shapes)], u_ref[None], velocities=[w])
+    assert single.evasions == python.evasions == batch.evasions == 1
+    for r in (p, b):
+        np.testing.assert_allclose(r.u_ref, a.u_ref, atol=1e-12)
+        np.testing.assert_allclose(r.u, a.u, atol=1e-9)
+    assert np.abs(a.u_ref - u_ref).max() > 0.1
+    static = single.filter(state, (centers, shapes), u_ref)  # no velocities: no look-ahead
+    np.testing.assert_array_equal(static.u_ref, u_ref)
+    assert single.evasions == 1
+
+
+@pytest.mark.parametrize("bad", [-1.0, float("nan"), 61.0])
+def test_a_bad_horizon_is_refused_by_name(bad):
+    with pytest.raises(ValueError, match="evasion_horizon"):
+        FilterConfig().replace(evasion_horizon=bad)
