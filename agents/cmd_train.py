@@ -72,6 +72,10 @@ def add_parser(subparsers: Any, name: str, help_text: str) -> argparse.ArgumentP
                    "method) (default: recommended)")
     p.add_argument("--intervention-penalty", type=float, default=0.0,
                    help="reward penalty w ||a_applied - a_agent|| per step (default: 0)")
+    p.add_argument("--intervention-done", type=float, default=0.0, metavar="D",
+                   help="end the learner's episode (collision reward) when the shield changes "
+                        "the action by more than D (normalised units; SAILR's surrogate MDP; "
+                        "0: off)")
     p.add_argument("--observe-filter", action="store_true",
                    help="append the shield's (h_min, V) of the last step to the observation")
     p.add_argument("--learner-action", choices=("agent", "applied"), default="agent",
@@ -135,11 +139,14 @@ def check_arguments(args: argparse.Namespace) -> tuple[list[int], list[int]]:
     check_positive_int("--eval-episodes", args.eval_episodes)
     check_delta(args.delta)
     check_float("--intervention-penalty", args.intervention_penalty, at_least=0.0)
+    check_float("--intervention-done", args.intervention_done, at_least=0.0)
     if args.learner_action == "applied" and args.algorithm != "sac":
         raise ValueError("--learner-action applied needs --algorithm sac (PPO learns from the "
                          "action it sampled)")
-    if (args.intervention_penalty > 0 or args.observe_filter) and not args.shielded:
-        raise ValueError("--intervention-penalty and --observe-filter need --shielded")
+    if (args.intervention_penalty > 0 or args.observe_filter or args.intervention_done > 0) \
+            and not args.shielded:
+        raise ValueError("--intervention-penalty, --intervention-done and --observe-filter need "
+                         "--shielded")
     check_config(args.config)
     check_sb3_installed("risknav train")
     check_out_dir(args.out)
@@ -170,6 +177,7 @@ def run(args: argparse.Namespace) -> int:
         shield=args.shield,
         intervention_penalty=args.intervention_penalty,
         observe_filter=args.observe_filter,
+        intervention_done=args.intervention_done,
         learner_action=args.learner_action,
         tensorboard=args.tensorboard,
     )

@@ -93,13 +93,18 @@ METHODS: dict[str, Method] = {
         "recommended-marginal", "Recommended with one pooled Delta (no groups)",
         preset="recommended", overrides=(("calibration_mode", "marginal"),),
     ),
-    # Moving obstacles: the recommended stack with tracks, one-step prediction regions and
-    # time-varying rows (FilterConfig preset "predictive"), and it without the volume CBF.
-    "predictive": Method("predictive", "Predictive (tracks + time-varying rows)",
+    # Moving obstacles: the recommended stack with tracks, one-step prediction regions,
+    # time-varying rows and the look-ahead evasion (FilterConfig preset "predictive"), it without
+    # the volume CBF, and it without the evasion (the predictive preset before the evasion).
+    "predictive": Method("predictive", "Predictive (tracks + time-varying rows + evasion)",
                          preset="predictive"),
     "predictive-no-volume": Method(
         "predictive-no-volume", "Predictive without the volume CBF", preset="predictive",
         overrides=(("volume_cbf", False),),
+    ),
+    "predictive-no-evasion": Method(
+        "predictive-no-evasion", "Predictive without the look-ahead evasion",
+        preset="predictive", overrides=(("evasion_horizon", 0.0),),
     ),
 }
 

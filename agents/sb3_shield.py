@@ -45,16 +45,33 @@ class ShieldedVecEnv(VecEnvWrapper):
             learns to propose what the shield accepts. 0: the env's reward unchanged.
         observe_filter: append ``(clip(h_min / 5, 0, 1), clip(V, 0, 1))`` of the previous step's
             filter result to each observation (zeros after a reset): what the shield saw.
+        intervention_done: ``d > 0``: an intervention larger than ``d`` ends the *learner's*
+            episode there (``done`` with ``intervention_done_reward`` added), while the env goes
+            on under the shield: the surrogate MDP of Wagener, Boots and Cheng 2021 (SAILR), in
+            which the shield taking over is a terminal failure, so the agent learns to stay where
+            the shield need not act, as an unshielded agent learns to avoid collisions. Such an
+            end is marked ``info["safety_filter"]["learner_episode_end"]``; the env's own
+            episodes (Monitor, ``intervention_rate``, the filter's trajectory) are untouched.
+            0: off.
+        intervention_done_reward: reward added on such an end (default -10, the env's collision
+            reward).
         **filter_kwargs: :class:`~safety_filter.filter.CPVolumeCBFFilter` arguments (``config``,
             ``calibration``, ``weight``, FilterConfig keys); the robot's semi-axes, input box,
             ``dt`` and arena come from the sub-envs.
     """
 
     def __init__(self, venv: VecEnv, intervention_penalty: float = 0.0,
-                 observe_filter: bool = False, **filter_kwargs: Any) -> None:
+                 observe_filter: bool = False, intervention_done: float = 0.0,
+                 intervention_done_reward: float = -10.0, **filter_kwargs: Any) -> None:
         if not (np.isfinite(intervention_penalty) and intervention_penalty >= 0.0):
             raise ValueError(f"intervention_penalty must be finite and >= 0, got "
                              f"{intervention_penalty!r}")
+        if not (np.isfinite(intervention_done) and intervention_done >= 0.0):
+            raise ValueError(f"intervention_done must be finite and >= 0, got "
+                             f"{intervention_done!r}")
+        if not np.isfinite(intervention_done_reward):
+            raise ValueError(f"intervention_done_reward must be finite, got "
+                             f"{intervention_done_reward!r}")
         obs_space = venv.observation_space
         if observe_filter:
             if not (isinstance(obs_space, gym.spaces.Box) and len(obs_space.shape) == 1):
@@ -67,6 +84,8 @@ class ShieldedVecEnv(VecEnvWrapper):
         super().__init__(venv, observation_space=obs_space)
         self.intervention_penalty = float(intervention_penalty)
         self.observe_filter = bool(observe_filter)
+        self.intervention_done = float(intervention_done)
+        self.intervention_done_reward = float(intervention_done_reward)
         self._interventions = np.zeros(venv.num_envs)
         self._steps = np.zeros(venv.num_envs)
         self._features = np.zeros((venv.num_envs, 2), dtype=np.float32)
@@ -150,7 +169,17 @@ class ShieldedVecEnv(VecEnvWrapper):
             else:
                 next_infos.append(info)
         self._infos = next_infos
-        return self._observe(obs), rewards, dones, infos
+        obs = self._observe(obs)
+        if self.intervention_done > 0.0:
+            cut = (size > self.intervention_done) & ~dones
+            if cut.any():
+                # The learner's episode ends; the env's goes on from the same observation.
+                dones = dones | cut
+                rewards = rewards + self.intervention_done_reward * cut
+                for e in np.flatnonzero(cut):
+                    infos[e]["terminal_observation"] = obs[e].copy()
+                    infos[e]["safety_filter"]["learner_episode_end"] = True
+        return obs, rewards, dones, infos
 
 
 def applied_action_algorithm(base: type) -> type:

@@ -71,6 +71,9 @@ class TrainSettings:
         intervention_penalty: reward penalty per unit of intervention (see
             :class:`~agents.sb3_shield.ShieldedVecEnv`).
         observe_filter: append the shield's (h_min, V) features to the observation.
+        intervention_done: an intervention above this ends the learner's episode with the
+            collision reward (SAILR's surrogate MDP; :class:`agents.sb3_shield.ShieldedVecEnv`).
+            0: off.
         learner_action: ``"agent"`` (default) or ``"applied"`` (SAC stores the filtered action).
         tensorboard: log to ``out/tb`` (TensorBoard), with success, collision, episode cost and
             intervention rate per rollout.
@@ -98,6 +101,7 @@ class TrainSettings:
     shield: str = "recommended"
     intervention_penalty: float = 0.0
     observe_filter: bool = False
+    intervention_done: float = 0.0
     learner_action: str = "agent"
     tensorboard: bool = True
 
@@ -110,6 +114,9 @@ class TrainSettings:
         if self.learner_action == "applied" and self.algorithm == "ppo":
             raise ValueError("learner_action='applied' needs an off-policy algorithm (sac): PPO's "
                              "update needs the log-probability of the action it sampled")
+        if not (np.isfinite(self.intervention_done) and self.intervention_done >= 0):
+            raise ValueError(f"intervention_done must be finite and >= 0, got "
+                             f"{self.intervention_done!r}")
         if not (np.isfinite(self.intervention_penalty) and self.intervention_penalty >= 0):
             raise ValueError(f"intervention_penalty must be finite and >= 0, got "
                              f"{self.intervention_penalty!r}")
@@ -155,8 +162,11 @@ def _env_factory(
 
 
 def _vec_env(settings: TrainSettings, calibration: CalibrationChoice,
-             monitor_paths: list[str | None]) -> Any:
-    """The training (or evaluation) VecEnv; shielded: one batched filter for all its envs."""
+             monitor_paths: list[str | None], learner: bool = True) -> Any:
+    """The training (or, ``learner=False``, evaluation) VecEnv; shielded: one batched filter.
+
+    Only the learner's env ends episodes at large interventions (``intervention_done``).
+    """
     from stable_baselines3.common.vec_env import DummyVecEnv
 
     venv = DummyVecEnv([_env_factory(settings, calibration, p) for p in monitor_paths])
@@ -167,7 +177,9 @@ def _vec_env(settings: TrainSettings, calibration: CalibrationChoice,
 
     method = METHODS["proposed" if settings.shield == "paper" else "recommended"]
     return ShieldedVecEnv(venv, intervention_penalty=settings.intervention_penalty,
-                          observe_filter=settings.observe_filter, **method.filter_kwargs(),
+                          observe_filter=settings.observe_filter,
+                          intervention_done=settings.intervention_done if learner else 0.0,
+                          **method.filter_kwargs(),
                           **calibration.wrapper_kwargs(method.preset),
                           fallback=settings.fallback, **_filter_weight(settings, "proposed"))
 
@@ -240,9 +252,9 @@ class _SafetyMetrics:
 
             def _on_step(self) -> bool:
                 for info, done in zip(self.locals["infos"], self.locals["dones"], strict=True):
-                    if not done:
-                        continue
                     sf = info.get("safety_filter", {})
+                    if not done or sf.get("learner_episode_end", False):
+                        continue  # the env's episode goes on
                     self.rows.append((
                         self.num_timesteps, float(info.get("goal_reached", False)),
                         float(info.get("collision", False)),
@@ -288,7 +300,7 @@ def train_ppo(
     venv.seed(settings.seed)
     callbacks: list[Any] = [_ProgressBar(settings.timesteps, progress)]
     if settings.eval_freq > 0:
-        eval_env = _vec_env(settings, cal, [None])
+        eval_env = _vec_env(settings, cal, [None], learner=False)
         eval_env.seed(settings.seed + 10_000)
         callbacks.append(
             EvalCallback(

@@ -1,15 +1,18 @@
 """Figure of the dynamic world: robot paths with the obstacles' tracks, and V(x) over time.
 
-Picks, from a dynamic-world benchmark's per-trial results, the first seed on which the predictive
-stack and its ablation without the volume CBF end differently (the case "where the volume CBF
-changes the outcome", issue 12); if there is none, the first seed on which the predictive stack
-reaches the goal and the static-assumption stack (``proposed``) collides. It re-runs that seed for
+Picks, from a benchmark's per-trial results, a seed on which the first method (``--methods``)
+and its ablation without the volume CBF (``<method>-no-volume``) end differently (the case "where
+the volume CBF changes the outcome", issue 12): the first where the method reaches the goal and
+the ablation collides, else the first where they differ at all; if there is none, the first seed
+on which the first method reaches the goal and the last one collides. It re-runs that seed for
 the methods shown (the benchmark is deterministic per seed) and draws two panels: the arena with
 each obstacle's true path (thin grey, its final position outlined) and the robot paths, and V(x)
 per step (0 where the feasible set is empty).
 
     python benchmarks/figure_dynamic.py --results results/dynamic_1000 \
         --out docs/figures/dynamic.png
+    python benchmarks/figure_dynamic.py --results results/nonstop_1000 \
+        --methods recommended,recommended-no-volume --out docs/figures/nonstop.png
 """
 
 from __future__ import annotations
@@ -22,23 +25,31 @@ from typing import Any
 import numpy as np
 
 METHODS = ("predictive", "predictive-no-volume", "proposed")
+COLOURS = ("#1b7837", "#762a83", "#e08214")
+DASHES = ("-", "--", ":")
 
 
-def pick_seed(results: dict[str, Any]) -> tuple[int, str]:
+def _outcome(trial: dict[str, Any]) -> str:
+    return "goal" if trial["success"] else "collision" if trial["collision"] else "timeout"
+
+
+def pick_seed(results: dict[str, Any], methods: tuple[str, ...] = METHODS) -> tuple[int, str]:
     """The seed to draw and why it was chosen."""
     trials = results["trials"]
-    outcome = {m: [("goal" if t["success"] else "collision" if t["collision"] else "timeout")
-                   for t in trials[m]] for m in trials}
-    seeds = [t["seed"] for t in trials["predictive"]]
-    if "predictive-no-volume" in outcome:
-        for i, (a, b) in enumerate(zip(outcome["predictive"], outcome["predictive-no-volume"],
-                                       strict=True)):
-            if a != b:
-                return seeds[i], f"predictive {a}, predictive-no-volume {b}"
-    for i, (a, b) in enumerate(zip(outcome["predictive"], outcome["proposed"], strict=True)):
+    outcome = {m: [_outcome(t) for t in trials[m]] for m in methods if m in trials}
+    main, ablation = methods[0], f"{methods[0]}-no-volume"
+    seeds = [t["seed"] for t in trials[main]]
+    if ablation in outcome:
+        pairs = list(zip(outcome[main], outcome[ablation], strict=True))
+        helped = [i for i, (a, b) in enumerate(pairs) if a == "goal" and b == "collision"]
+        differ = [i for i, (a, b) in enumerate(pairs) if a != b]
+        for i in helped[:1] or differ[:1]:
+            return seeds[i], f"{main} {pairs[i][0]}, {ablation} {pairs[i][1]}"
+    last = methods[-1]
+    for i, (a, b) in enumerate(zip(outcome[main], outcome[last], strict=True)):
         if a == "goal" and b == "collision":
-            return seeds[i], "no seed where the volume CBF changes the outcome; predictive goal, " \
-                             "proposed collision"
+            return seeds[i], f"no seed where the volume CBF changes the outcome; {main} goal, " \
+                             f"{last} collision"
     raise SystemExit("no seed to draw")
 
 
@@ -79,8 +90,8 @@ def draw(runs: dict[str, dict[str, Any]], seed: int, why: str, out: Path) -> Pat
     import matplotlib.pyplot as plt
     from matplotlib.patches import Ellipse as Patch
 
-    colours = {"predictive": "#1b7837", "predictive-no-volume": "#762a83", "proposed": "#e08214"}
-    dashes = {"predictive": "-", "predictive-no-volume": "--", "proposed": ":"}
+    colours = dict(zip(runs, COLOURS, strict=False))
+    dashes = dict(zip(runs, DASHES, strict=False))
     fig, (ax, av) = plt.subplots(1, 2, figsize=(13, 6), layout="constrained",
                                  gridspec_kw={"width_ratios": [1.0, 1.1]})
     first = next(iter(runs.values()))
@@ -124,15 +135,18 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--results", default="results/dynamic_1000")
     p.add_argument("--out", default="docs/figures/dynamic.png")
+    p.add_argument("--methods", default=",".join(METHODS),
+                   help="up to three methods of the results; the first's -no-volume ablation "
+                        "picks the seed")
     args = p.parse_args()
+    methods = tuple(args.methods.split(","))[:3]
     results = json.loads((Path(args.results) / "results.json").read_text())
-    seed, why = pick_seed(results)
+    seed, why = pick_seed(results, methods)
     runs = {m: rollout(results["settings"]["config"], m, seed, results["settings"])
-            for m in METHODS if m in results["trials"]}
+            for m in methods if m in results["trials"]}
     for m, run in runs.items():
         recorded = next(t for t in results["trials"][m] if t["seed"] == seed)
-        ok = ("goal" if recorded["success"] else "collision" if recorded["collision"]
-              else "timeout") == run["outcome"]
+        ok = _outcome(recorded) == run["outcome"]
         print(f"{m}: {run['outcome']} ({'as' if ok else 'NOT as'} in the benchmark)")
     print(f"seed {seed}: {why}; wrote {draw(runs, seed, why, Path(args.out))}")
 

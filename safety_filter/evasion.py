@@ -16,8 +16,11 @@ scaled about its centre until it contains the Minkowski sum with that disc (scal
 ``radius`` in every direction). If the reference reaches contact within the horizon and another
 candidate stays clear longer, the reference is replaced by the nearest (in the QP's weight) of
 the candidates that stay clear longest. The CBF-QP still filters the replacement, so every
-applied input keeps the rows' certificate; the look-ahead only chooses where the robot tries to
-go, as the deadlock escape does.
+input the rows admit keeps their certificate; the look-ahead only chooses where the robot tries
+to go, as the deadlock escape does. Only when the rows admit no input (the relaxed fallback,
+which certifies nothing) and the chosen candidate stays clear over the whole horizon is that
+candidate applied as it is (status ``evade``): a look-ahead-clear input beats a least-violating
+one that ignores where the obstacles are going.
 """
 
 from __future__ import annotations
@@ -93,10 +96,11 @@ class Evasion:
 
     def reference(self, state: FloatArray, u_ref: FloatArray, centers: FloatArray,
                   shapes: FloatArray, velocities: FloatArray,
-                  bounds: FloatArray | None = None) -> FloatArray | None:
-        """The evasive reference, or None when ``u_ref`` stays clear (or nothing does better).
+                  bounds: FloatArray | None = None) -> tuple[FloatArray, bool] | None:
+        """The evasive reference and whether it stays clear over the whole horizon.
 
-        ``bounds``: the arena ``(x_min, y_min, x_max, y_max)`` (leaving it counts as contact).
+        None when ``u_ref`` stays clear (or nothing stays clear longer). ``bounds``: the
+        arena ``(x_min, y_min, x_max, y_max)`` (leaving it counts as contact).
         """
         inputs = np.vstack([u_ref[None, :], self.candidates])
         first = contact_times(state, inputs, centers, shapes, velocities, self.radius,
@@ -108,4 +112,4 @@ class Evasion:
             return None  # nothing stays clear longer than the reference: keep it
         pick = np.flatnonzero(first[1:] >= best)
         cost = ((self.candidates[pick] - u_ref) ** 2 * self.weight).sum(axis=1)
-        return self.candidates[pick[int(np.argmin(cost))]].copy()
+        return self.candidates[pick[int(np.argmin(cost))]].copy(), bool(np.isinf(best))

@@ -79,6 +79,7 @@ from safety_filter.results import (
     SOLVED_AS_POSED,
     STATUS_BRAKE,
     STATUS_ESCAPE,
+    STATUS_EVADE,
     STATUS_OPTIMAL,
     STATUS_OVERLAP,
     STATUS_RELAXED,
@@ -608,16 +609,19 @@ class CPVolumeCBFFilter:
         # dh_i/dt from the obstacle's motion: gamma depends on p - mu only, so dgamma/dmu =
         # -dgamma/dp (shared/MATH.md section 8).
         dh_t = -np.einsum("nk,nk->n", cbf.grad[:, :2], velocities)
+        evade_clear = False
         if self._evasion is not None and drift is not None and not np.any(cbf.center_inside):
             evade = self._evasion.reference(state, u_ref, centers, shapes, velocities,
                                             self.workspace)
             if evade is not None:
-                u_ref = evade
+                u_ref, evade_clear = evade
                 self.evasions += 1
 
         def result(
             u: FloatArray, status: str, slack: float = 0.0, violation: float = 0.0
         ) -> FilterResult:
+            if status == STATUS_RELAXED and evade_clear:
+                u, status = u_ref, STATUS_EVADE  # see safety_filter.evasion
             u = np.clip(u, self.u_low, self.u_high)  # solver tolerance only; the box is a QP row
             status = _after_step(self._monitor, state, u, u_agent, status, escaping)
             self.timings["total"] += time.perf_counter() - start
@@ -922,6 +926,7 @@ class CPVolumeCBFFilter:
         # The deadlock monitors may replace a robot's reference (per robot, in Python).
         u_eff = u_agent.copy()
         escaping = np.zeros(n_env, dtype=bool)
+        evade_clear = np.zeros(n_env, dtype=bool)
         for e, (_, monitor, _) in enumerate(trajectories):
             if monitor is not None and run[e]:
                 sl = slice(offsets[e], offsets[e + 1])
@@ -934,7 +939,7 @@ class CPVolumeCBFFilter:
                 evade = self._evasion.reference(states[e], u_eff[e], centers[e], shapes[sl],
                                                 drifts[e], self.workspace)
                 if evade is not None:
-                    u_eff[e] = evade
+                    u_eff[e], evade_clear[e] = evade
                     self.evasions += 1
         # Rows per robot: its obstacles, then its wall rows (as _workspace_cbf, for all robots).
         near = np.zeros((n_env, 4), dtype=bool)
@@ -977,7 +982,6 @@ class CPVolumeCBFFilter:
         self.timings["sdp"] += now - t1
         u_all = np.clip(outs[:, :2], self.u_low, self.u_high)
         u_all[~run] = self.u_stop  # an overlap: brake, no solve (as filter())
-        changed = np.abs(u_all - u_agent).max(axis=1) > INTERVENTION_TOL
         results = []
         for e in range(n_env):
             sl = slice(offsets[e], offsets[e + 1])
@@ -986,12 +990,15 @@ class CPVolumeCBFFilter:
             if run[e]:
                 status = _KERNEL_STATUS[int(codes[e])]
                 lgh = lgh_rows[row_off[e] : row_off[e] + n]
+                if status == STATUS_RELAXED and evade_clear[e]:
+                    u, status = np.clip(u_eff[e], self.u_low, self.u_high), STATUS_EVADE
             else:
                 status = STATUS_OVERLAP
                 lgh = grad[sl] @ input_matrix(float(states[e, 2]))
             monitor = trajectories[e][1]
             if monitor is not None:
-                monitor.update(states[e], bool(changed[e]) or status not in SOLVED_AS_POSED)
+                changed = float(np.max(np.abs(u - u_agent[e]))) > INTERVENTION_TOL
+                monitor.update(states[e], changed or status not in SOLVED_AS_POSED)
             if escaping[e] and status == STATUS_OPTIMAL:
                 status = STATUS_ESCAPE
             results.append(FilterResult(

@@ -24,6 +24,7 @@ STATUS_VOLUME_FAILURE = FilterStatus.VOLUME_FAILURE
 STATUS_OVERLAP = FilterStatus.OVERLAP
 STATUS_SOLVER_FAILURE = FilterStatus.SOLVER_FAILURE
 STATUS_BRAKE = FilterStatus.BRAKE
+STATUS_EVADE = FilterStatus.EVADE
 #: Every status the filter can report.
 STATUSES = tuple(FilterStatus)
 #: Statuses at which the QP was solved as posed (no fallback).

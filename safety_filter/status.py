@@ -36,6 +36,9 @@ class FilterStatus(StrEnum):
     ESCAPE = "escape"
     ROBUST_DROPPED = "robust_dropped"
     RELAXED = "relaxed"
+    #: The QP was infeasible; the look-ahead's input that stays clear of every predicted
+    #: obstacle over its horizon was applied instead of the relaxed QP's (``evasion_horizon``).
+    EVADE = "evade"
     BRAKE = "brake"
     VOLUME_FAILURE = "volume_failure"
     OVERLAP = "overlap"

@@ -75,8 +75,9 @@ def test_a_reference_into_a_side_on_obstacle_is_replaced_by_one_that_stays_clear
     ev = Evasion(4.0, 0.1, max(AXES), LOW, HIGH, np.array([1.0, 0.1]))
     stop = np.array([0.0, 0.0])  # standing still: the obstacle runs over the robot
     assert np.isfinite(contact_times(state, stop[None], centers, shapes, w, 0.5, 4.0, 0.1)[0])
-    new = ev.reference(state, stop, centers, shapes, w)
-    assert new is not None
+    choice = ev.reference(state, stop, centers, shapes, w)
+    assert choice is not None and choice[1]  # replaced, by a candidate that stays clear
+    new = choice[0]
     assert not np.isfinite(contact_times(state, new[None], centers, shapes, w, 0.5, 4.0, 0.1)[0])
     # an obstacle moving away: the reference is kept
     assert ev.reference(state, stop, centers, shapes, -w) is None
@@ -110,3 +111,27 @@ def test_the_filter_evades_on_every_path_and_only_with_velocities():
 def test_a_bad_horizon_is_refused_by_name(bad):
     with pytest.raises(ValueError, match="evasion_horizon"):
         FilterConfig().replace(evasion_horizon=bad)
+
+
+def test_when_no_input_keeps_the_rows_a_clear_look_ahead_input_replaces_the_relaxed_one():
+    rng = np.random.default_rng(0)
+    single, _, batch = _filters()
+    scenes, evaded = [], 0
+    for _ in range(400):  # obstacles closing in fast from every side, 0.9-1.6 m away
+        ang, d, r = rng.uniform(-np.pi, np.pi), rng.uniform(0.9, 1.6), rng.uniform(0.2, 0.5)
+        c = np.array([[d * np.cos(ang), d * np.sin(ang)]])
+        sh = np.array([Ellipse.from_axes(c[0], (r, r), 0.0).shape])
+        scenes.append((c, sh, -rng.uniform(0.5, 1.5) * c / d))
+    state = np.zeros(3)
+    results = batch.filter_batch(np.zeros((len(scenes), 3)), [(c, s) for c, s, _ in scenes],
+                                 np.zeros((len(scenes), 2)), velocities=[w for *_, w in scenes])
+    for (c, sh, w), b in zip(scenes, results, strict=True):
+        a = single.filter(state, (c, sh), np.zeros(2), velocities=w)
+        assert a.status == b.status
+        np.testing.assert_allclose(a.u, b.u, atol=1e-9)
+        if a.status == "evade":
+            evaded += 1
+            np.testing.assert_array_equal(a.u, a.u_ref)
+            assert np.isinf(contact_times(state, a.u[None], c, sh, w, 0.5, 3.0, 0.1)[0])
+            assert a.fallback
+    assert evaded >= 1

@@ -132,3 +132,32 @@ def test_training_settings_refuse_applied_action_for_ppo():
 
     with pytest.raises(ValueError, match="off-policy"):
         TrainSettings(algorithm="ppo", learner_action="applied")
+
+
+def test_intervention_done_ends_the_learners_episode_but_not_the_envs():
+    from agents.sb3_shield import ShieldedVecEnv
+
+    plain = ShieldedVecEnv(_venv(), config="paper")
+    cut = ShieldedVecEnv(_venv(), config="paper", intervention_done=0.3,
+                         intervention_done_reward=-5.0)
+    for v in (plain, cut):
+        v.seed(0)
+    plain.reset(), cut.reset()
+    rng = np.random.default_rng(1)
+    ends = 0
+    for _ in range(40):
+        actions = np.tile([1.0, 0.0], (2, 1)).astype(np.float32) + rng.normal(0, 0.3, (2, 2))
+        o1, r1, d1, i1 = plain.step(actions)
+        o2, r2, d2, i2 = cut.step(actions)
+        np.testing.assert_array_equal(o2, o1)  # the env goes on exactly as without the cut
+        for e, (b, da, db) in enumerate(zip(i2, d1, d2, strict=True)):
+            early = b["safety_filter"].get("learner_episode_end", False)
+            assert early == (b["safety_filter"]["intervention"] > 0.3 and not da)
+            assert db == (da or early)
+            if early:
+                ends += 1
+                np.testing.assert_array_equal(b["terminal_observation"], o2[e])
+                assert r2[e] == pytest.approx(r1[e] - 5.0)
+    assert ends > 0
+    with pytest.raises(ValueError, match="intervention_done"):
+        ShieldedVecEnv(_venv(), config="paper", intervention_done=-1.0)

@@ -29,4 +29,4 @@ motion: tracked  # "static" (the paper) or "tracked": velocities, prediction, dh
 track_window: 15  # scans in each track's velocity fit (motion "tracked")
 max_obstacle_speed: 2.0  # m/s, velocity estimates are capped at this speed
 sweep_horizon: 0.0  # s, a moving obstacle's region also covers its path this far ahead
-evasion_horizon: 0.0  # s, look-ahead of the evasive reference (0: off)
+evasion_horizon: 3.0  # s, look-ahead of the evasive reference (0: off)
