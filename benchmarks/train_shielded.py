@@ -39,6 +39,9 @@ RUNS: dict[str, dict[str, Any]] = {
     "shielded-p0.5": {"shielded": True, "shield": "recommended", "intervention_penalty": 0.5},
     "shielded-obs": {"shielded": True, "shield": "recommended", "intervention_penalty": 0.1,
                      "observe_filter": True},
+    # SAILR's surrogate MDP: an intervention above 0.5 ends the learner's episode (reward -10).
+    "shielded-sailr": {"shielded": True, "shield": "recommended", "intervention_penalty": 0.1,
+                       "intervention_done": 0.5},
 }
 
 
@@ -114,7 +117,8 @@ def _curves(out: Path, runs: dict[str, list[str]], timesteps: int) -> None:
     fig, axes = plt.subplots(1, 3, figsize=(13, 3.6), constrained_layout=True)
     colours = {"shielded": "tab:blue", "unshielded": "tab:red",
                "shielded-nopenalty": "tab:green", "sac": "tab:purple",
-               "shielded-p0.5": "tab:orange", "shielded-obs": "tab:brown"}
+               "shielded-p0.5": "tab:orange", "shielded-obs": "tab:brown",
+               "shielded-sailr": "tab:cyan"}
     for name, dirs in runs.items():
         per_seed = {k: [] for k in ("success", "collision", "intervention_rate")}
         for d in dirs:
