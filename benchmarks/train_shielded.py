@@ -1,14 +1,22 @@
 """Shielded learning study: PPO through the shield over seeds, unshielded PPO, one SAC run.
 
 Usage: ``python benchmarks/train_shielded.py [--timesteps 300000] [--seeds 0,1,2]
-[--episodes 200] [--workers 2] [--no-extras] [--out results/ppo_shielded]``.
+[--episodes 200] [--workers 2] [--no-extras] [--runs shielded,unshielded] [--eval-seed 0]
+[--out results/ppo_shielded]``.
 
 Runs (every run: ``configs/ppo.yaml``, 4 envs, the settings of ``risknav train``):
 
 - ``shielded``: PPO through the recommended shield with an intervention penalty of 0.1, per seed;
 - ``unshielded``: PPO without a shield, per seed (same steps: the comparison the target asks for);
 - ``shielded-nopenalty``: PPO through the recommended shield without the penalty, first seed;
-- ``sac``: SAC through the recommended shield, storing the applied action, first seed.
+- ``sac``: SAC through the recommended shield, storing the applied action, first seed;
+- ``shielded-p0.5``, ``shielded-obs``, ``shielded-sailr`` (``--runs``): the shielded run with a
+  penalty of 0.5, with the filter features observed, or with SAILR's surrogate episodes
+  (an intervention above 0.5 ends the learner's episode with reward -10).
+
+``--runs`` names the runs trained on every seed (default ``shielded,unshielded``);
+``--eval-seed`` the first env seed of the evaluation (tuning runs: 100000, away from the tables'
+0..199).
 
 Each trained policy is evaluated deterministically on env seeds 0..episodes-1 of the paper world,
 the way it was trained (shielded runs through the recommended filter, unshielded runs without

@@ -25,6 +25,9 @@ one that ignores where the obstacles are going.
 
 from __future__ import annotations
 
+import math
+
+import numba as nb
 import numpy as np
 
 from safety_filter.geometry import FloatArray
@@ -35,16 +38,52 @@ _OMEGA_LEVELS = (-1.0, 0.0, 1.0)
 
 
 def unicycle_positions(state: FloatArray, inputs: FloatArray, times: FloatArray) -> FloatArray:
-    """Positions (K, T, 2) of the unicycle holding each input (K, 2) for each time (T,)."""
-    x, y, th = float(state[0]), float(state[1]), float(state[2])
+    """Positions (K, T, 2) of the unicycle holding each input (K, 2) for each time (T,).
+
+    The exact arc in the env's form (``risk_nav_env.dynamics.unicycle_exact``): a chord of length
+    ``v t sinc(omega t / 2)`` along the mid-heading, with no singularity at ``omega = 0``.
+    """
     v, w = inputs[:, 0:1], inputs[:, 1:2]
-    t = times[None, :]
-    straight = np.abs(w) < 1e-9
-    w_safe = np.where(straight, 1.0, w)
-    ang = th + w * t
-    px = np.where(straight, x + v * t * np.cos(th), x + v / w_safe * (np.sin(ang) - np.sin(th)))
-    py = np.where(straight, y + v * t * np.sin(th), y - v / w_safe * (np.cos(ang) - np.cos(th)))
-    return np.stack([px, py], axis=-1)
+    half = 0.5 * w * times[None, :]
+    chord = v * times[None, :] * np.sinc(half / np.pi)
+    mid = float(state[2]) + half
+    return np.stack([state[0] + chord * np.cos(mid), state[1] + chord * np.sin(mid)], axis=-1)
+
+
+@nb.njit(cache=True)
+def _contact_kernel(x: float, y: float, th: float, inputs: FloatArray, dt: float, steps: int,
+                    centers: FloatArray, shapes: FloatArray, velocities: FloatArray,
+                    radius: float, bounds: FloatArray, use_bounds: bool) -> FloatArray:
+    n = centers.shape[0]
+    # Each obstacle scaled about its centre by 1 + radius / b (b: its smallest semi-axis), so
+    # that it contains its Minkowski sum with the robot's disc.
+    qa, qb, qc = np.empty(n), np.empty(n), np.empty(n)
+    for i in range(n):
+        a, b, c = shapes[i, 0, 0], shapes[i, 0, 1], shapes[i, 1, 1]
+        lam_max = 0.5 * (a + c) + math.sqrt(0.25 * (a - c) ** 2 + b * b)
+        s = 1.0 + radius * math.sqrt(lam_max)
+        qa[i], qb[i], qc[i] = a / (s * s), b / (s * s), c / (s * s)
+    out = np.full(inputs.shape[0], np.inf)
+    for k in range(inputs.shape[0]):
+        v, w = inputs[k, 0], inputs[k, 1]
+        for j in range(1, steps + 1):
+            t = dt * j
+            half = 0.5 * w * t
+            sinc = 1.0 if abs(half) < 1e-9 else math.sin(half) / half
+            px = x + v * t * sinc * math.cos(th + half)
+            py = y + v * t * sinc * math.sin(th + half)
+            hit = use_bounds and (px < bounds[0] + radius or py < bounds[1] + radius
+                                  or px > bounds[2] - radius or py > bounds[3] - radius)
+            for i in range(n):
+                if hit:
+                    break
+                d0 = px - centers[i, 0] - t * velocities[i, 0]
+                d1 = py - centers[i, 1] - t * velocities[i, 1]
+                hit = qa[i] * d0 * d0 + 2.0 * qb[i] * d0 * d1 + qc[i] * d1 * d1 <= 1.0
+            if hit:
+                out[k] = t
+                break
+    return out
 
 
 def contact_times(state: FloatArray, inputs: FloatArray, centers: FloatArray, shapes: FloatArray,
@@ -53,24 +92,17 @@ def contact_times(state: FloatArray, inputs: FloatArray, centers: FloatArray, sh
     """First predicted contact time (K,) of each constant input (``inf``: none within horizon).
 
     Contact: the disc of ``radius`` at the robot's position meets an obstacle (moving at its
-    velocity) or, with ``bounds = (x_min, y_min, x_max, y_max)``, leaves the arena.
+    velocity) or, with ``bounds = (x_min, y_min, x_max, y_max)``, leaves the arena. Checked at
+    every ``dt`` up to ``horizon`` (compiled; about 20 us for 16 inputs and 10 obstacles).
     """
     steps = max(int(round(horizon / dt)), 1)
-    times = dt * np.arange(1, steps + 1)
-    pos = unicycle_positions(state, inputs, times)  # (K, T, 2)
-    hit = np.zeros(pos.shape[:2], dtype=bool)
-    if centers.shape[0]:
-        minor = 1.0 / np.sqrt(np.linalg.eigvalsh(shapes)[:, -1])
-        scaled = shapes / ((1.0 + radius / minor) ** 2)[:, None, None]
-        moved = centers[None, :, :] + times[:, None, None] * velocities[None, :, :]  # (T, N, 2)
-        d = pos[:, :, None, :] - moved[None, :, :, :]  # (K, T, N, 2)
-        q = np.einsum("ktni,nij,ktnj->ktn", d, scaled, d)
-        hit |= (q <= 1.0).any(axis=2)
-    if bounds is not None:
-        hit |= ((pos[..., 0] < bounds[0] + radius) | (pos[..., 1] < bounds[1] + radius)
-                | (pos[..., 0] > bounds[2] - radius) | (pos[..., 1] > bounds[3] - radius))
-    first = np.where(hit.any(axis=1), times[np.argmax(hit, axis=1)], np.inf)
-    return first
+    box = np.zeros(4) if bounds is None else np.asarray(bounds, dtype=np.float64)
+    return _contact_kernel(float(state[0]), float(state[1]), float(state[2]),
+                           np.ascontiguousarray(inputs, dtype=np.float64), float(dt), steps,
+                           np.ascontiguousarray(centers, dtype=np.float64),
+                           np.ascontiguousarray(shapes, dtype=np.float64),
+                           np.ascontiguousarray(velocities, dtype=np.float64), float(radius),
+                           box, bounds is not None)
 
 
 class Evasion:
