@@ -332,7 +332,8 @@ def train_ppo(
             model, out / "policy", env_config=settings.config,
             metadata={"timesteps": settings.timesteps, "seed": settings.seed,
                       "shielded": settings.shielded, "shield": settings.shield,
-                      "intervention_penalty": settings.intervention_penalty},
+                      "intervention_penalty": settings.intervention_penalty,
+                      "intervention_done": settings.intervention_done},
         )
     venv.close()
     _merge_monitors(out, settings.n_envs, str(out / "monitor.csv"))
