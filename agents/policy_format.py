@@ -674,7 +674,9 @@ def load_safe_policy(path: str | os.PathLike, env: Any, seed: int | None = None)
     n_env = int(env.observation_space.shape[0])
     if n_env != spec["size"]:
         raise ValueError(f"policy spec {str(spec_path)!r}: observation.size is {spec['size']}; "
-                         f"the env gives {n_env} (a different lidar_num_rays?)")
+                         f"the env gives {n_env} (a different lidar_num_rays, or a policy trained "
+                         "with --observe-filter, whose two filter features no wrapper supplies "
+                         "yet?)")
     return SafePolicy(spec, arrays, arena_diagonal(env), seed)
 
 
