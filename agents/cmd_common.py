@@ -91,8 +91,14 @@ def check_delta(value: float | None, name: str = "--delta") -> float | None:
     return float(value)
 
 
-def parse_int_list(name: str, text: str, *, allow_empty: bool = False) -> tuple[int, ...]:
-    """``"2,4,8"`` as positive integers; junk, zero, negative or (unless allowed) none fail."""
+def parse_int_list(name: str, text: str, *, allow_empty: bool = False, minimum: int = 1,
+                   distinct: bool = False, label: str = "positive integer") -> tuple[int, ...]:
+    """``"2,4,8"`` as integers >= ``minimum`` (``label``: what one item is called).
+
+    Junk, smaller values, repeats (if ``distinct``) or (unless allowed) none fail with a
+    ``ValueError`` naming ``name``.
+    """
+    kind = "positive integers" if minimum == 1 else f"integers >= {minimum}"
     values = []
     for item in (v.strip() for v in str(text).split(",")):
         if not item:
@@ -100,13 +106,15 @@ def parse_int_list(name: str, text: str, *, allow_empty: bool = False) -> tuple[
         try:
             value = int(item)
         except ValueError:
-            value = 0
-        if value < 1:
-            raise ValueError(f"{name} must be a comma-separated list of positive integers, "
+            value = minimum - 1
+        if value < minimum:
+            raise ValueError(f"{name} must be a comma-separated list of {kind}, "
                              f"got {text!r} (bad item {item!r})")
         values.append(value)
     if not values and not allow_empty:
-        raise ValueError(f"{name} must list at least one positive integer, got {text!r}")
+        raise ValueError(f"{name} must list at least one {label}, got {text!r}")
+    if distinct and len(set(values)) != len(values):
+        raise ValueError(f"{name}: a {label} is repeated in {text!r}")
     return tuple(values)
 
 

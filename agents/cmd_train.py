@@ -91,23 +91,7 @@ def add_parser(subparsers: Any, name: str, help_text: str) -> argparse.ArgumentP
 
 def parse_seeds(text: str, name: str = "--seeds") -> list[int]:
     """``"0,1,2"`` as distinct seeds >= 0 (at least one); ``ValueError`` naming ``name``."""
-    seeds = []
-    for item in (v.strip() for v in str(text).split(",")):
-        if not item:
-            continue
-        try:
-            seed = int(item)
-        except ValueError:
-            seed = -1
-        if seed < 0:
-            raise ValueError(f"{name} must be a comma-separated list of integers >= 0, got "
-                             f"{text!r} (bad item {item!r})")
-        seeds.append(seed)
-    if not seeds:
-        raise ValueError(f"{name} must list at least one seed, got {text!r}")
-    if len(set(seeds)) != len(seeds):
-        raise ValueError(f"{name}: a seed is repeated in {text!r}")
-    return seeds
+    return list(parse_int_list(name, text, minimum=0, distinct=True, label="seed"))
 
 
 def check_arguments(args: argparse.Namespace) -> tuple[list[int], list[int]]:

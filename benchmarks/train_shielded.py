@@ -10,9 +10,9 @@ Runs (every run: ``configs/ppo.yaml``, 4 envs, the settings of ``risknav train``
 - ``unshielded``: PPO without a shield, per seed (same steps: the comparison the target asks for);
 - ``shielded-nopenalty``: PPO through the recommended shield without the penalty, first seed;
 - ``sac``: SAC through the recommended shield, storing the applied action, first seed;
-- ``shielded-p0.5``, ``shielded-obs``, ``shielded-sailr`` (``--runs``): the shielded run with a
-  penalty of 0.5, with the filter features observed, or with SAILR's surrogate episodes
-  (an intervention above 0.5 ends the learner's episode with reward -10).
+- ``shielded-p0.5``, ``shielded-sailr`` (``--runs``): the shielded run with a penalty of 0.5,
+  or with SAILR's surrogate episodes (an intervention above 0.5 ends the learner's episode with
+  reward -10).
 
 ``--runs`` names the runs trained on every seed (default ``shielded,unshielded``);
 ``--eval-seed`` the first env seed of the evaluation (tuning runs: 100000, away from the tables'
@@ -45,8 +45,6 @@ RUNS: dict[str, dict[str, Any]] = {
             "learner_action": "applied"},
     # Variants of the shielded run (issue 11: why shielded PPO times out more than unshielded).
     "shielded-p0.5": {"shielded": True, "shield": "recommended", "intervention_penalty": 0.5},
-    "shielded-obs": {"shielded": True, "shield": "recommended", "intervention_penalty": 0.1,
-                     "observe_filter": True},
     # SAILR's surrogate MDP: an intervention above 0.5 ends the learner's episode (reward -10).
     "shielded-sailr": {"shielded": True, "shield": "recommended", "intervention_penalty": 0.1,
                        "intervention_done": 0.5},
@@ -125,8 +123,7 @@ def _curves(out: Path, runs: dict[str, list[str]], timesteps: int) -> None:
     fig, axes = plt.subplots(1, 3, figsize=(13, 3.6), constrained_layout=True)
     colours = {"shielded": "tab:blue", "unshielded": "tab:red",
                "shielded-nopenalty": "tab:green", "sac": "tab:purple",
-               "shielded-p0.5": "tab:orange", "shielded-obs": "tab:brown",
-               "shielded-sailr": "tab:cyan"}
+               "shielded-p0.5": "tab:orange", "shielded-sailr": "tab:cyan"}
     for name, dirs in runs.items():
         per_seed = {k: [] for k in ("success", "collision", "intervention_rate")}
         for d in dirs:

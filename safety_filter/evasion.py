@@ -37,17 +37,17 @@ _V_LEVELS = (-1.0, -0.5, 0.0, 0.5, 1.0)
 _OMEGA_LEVELS = (-1.0, 0.0, 1.0)
 
 
-def unicycle_positions(state: FloatArray, inputs: FloatArray, times: FloatArray) -> FloatArray:
-    """Positions (K, T, 2) of the unicycle holding each input (K, 2) for each time (T,).
+@nb.njit(cache=True)
+def arc_position(x: float, y: float, th: float, v: float, w: float, t: float
+                 ) -> tuple[float, float]:
+    """Position of the unicycle holding ``(v, w)`` for ``t`` seconds from ``(x, y, th)``.
 
     The exact arc in the env's form (``risk_nav_env.dynamics.unicycle_exact``): a chord of length
-    ``v t sinc(omega t / 2)`` along the mid-heading, with no singularity at ``omega = 0``.
+    ``v t sinc(w t / 2)`` along the mid-heading, with no singularity at ``w = 0``.
     """
-    v, w = inputs[:, 0:1], inputs[:, 1:2]
-    half = 0.5 * w * times[None, :]
-    chord = v * times[None, :] * np.sinc(half / np.pi)
-    mid = float(state[2]) + half
-    return np.stack([state[0] + chord * np.cos(mid), state[1] + chord * np.sin(mid)], axis=-1)
+    half = 0.5 * w * t
+    sinc = 1.0 if abs(half) < 1e-9 else math.sin(half) / half
+    return x + v * t * sinc * math.cos(th + half), y + v * t * sinc * math.sin(th + half)
 
 
 @nb.njit(cache=True)
@@ -68,10 +68,7 @@ def _contact_kernel(x: float, y: float, th: float, inputs: FloatArray, dt: float
         v, w = inputs[k, 0], inputs[k, 1]
         for j in range(1, steps + 1):
             t = dt * j
-            half = 0.5 * w * t
-            sinc = 1.0 if abs(half) < 1e-9 else math.sin(half) / half
-            px = x + v * t * sinc * math.cos(th + half)
-            py = y + v * t * sinc * math.sin(th + half)
+            px, py = arc_position(x, y, th, v, w, t)
             hit = use_bounds and (px < bounds[0] + radius or py < bounds[1] + radius
                                   or px > bounds[2] - radius or py > bounds[3] - radius)
             for i in range(n):

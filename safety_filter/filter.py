@@ -928,14 +928,15 @@ class CPVolumeCBFFilter:
         escaping = np.zeros(n_env, dtype=bool)
         evade_clear = np.zeros(n_env, dtype=bool)
         for e, (_, monitor, _) in enumerate(trajectories):
-            if monitor is not None and run[e]:
-                sl = slice(offsets[e], offsets[e + 1])
+            if not run[e]:
+                continue
+            sl = slice(offsets[e], offsets[e + 1])
+            if monitor is not None:
                 circ = monitor.reference(states[e], grad[sl, :2], h_all[sl], centers[e],
                                          self.u_low, self.u_high)
                 if circ is not None:
                     u_eff[e], escaping[e] = circ, True
-            if self._evasion is not None and drifts[e] is not None and run[e]:
-                sl = slice(offsets[e], offsets[e + 1])
+            if self._evasion is not None and drifts[e] is not None:
                 evade = self._evasion.reference(states[e], u_eff[e], centers[e], shapes[sl],
                                                 drifts[e], self.workspace)
                 if evade is not None:

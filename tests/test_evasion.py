@@ -14,7 +14,7 @@ import pytest
 from risk_nav_env.collision import CollisionChecker
 from risk_nav_env.dynamics import unicycle_exact
 from safety_filter import CPVolumeCBFFilter, Ellipse, FilterConfig
-from safety_filter.evasion import Evasion, contact_times, unicycle_positions
+from safety_filter.evasion import Evasion, arc_position, contact_times
 
 AXES = (0.5, 0.3)
 LOW, HIGH = np.array([-1.0, -0.5]), np.array([1.0, 0.5])
@@ -25,13 +25,11 @@ def test_the_arcs_are_the_envs_exact_unicycle():
     state = np.array([1.0, -2.0, 0.7])
     inputs = np.c_[rng.uniform(-1, 1, 20), rng.uniform(-0.5, 0.5, 20)]
     inputs[0, 1] = 0.0
-    times = 0.1 * np.arange(1, 31)
-    pos = unicycle_positions(state, inputs, times)
-    for k, (v, w) in enumerate(inputs):
+    for v, w in inputs:
         x, y, th = state
-        for j in range(times.size):
+        for j in range(1, 31):
             x, y, th = unicycle_exact(x, y, th, v, w, 0.1)
-            np.testing.assert_allclose(pos[k, j], (x, y), atol=1e-9)
+            np.testing.assert_allclose(arc_position(*state, v, w, 0.1 * j), (x, y), atol=1e-9)
 
 
 @pytest.mark.parametrize("seed", range(4))

@@ -53,6 +53,20 @@ def _venv(n=2):
     return DummyVecEnv([lambda: gym.make("RiskNav-v0", config="paper", max_episode_steps=40)] * n)
 
 
+def _reset_pair(a, b):
+    for v in (a, b):
+        v.seed(0)
+    return a.reset(), b.reset()
+
+
+def _paired_steps(a, b, steps=40):
+    """Step both vector envs with the same noisy forward actions; yield both step results."""
+    rng = np.random.default_rng(1)
+    for _ in range(steps):
+        actions = np.tile([1.0, 0.0], (2, 1)).astype(np.float32) + rng.normal(0, 0.3, (2, 2))
+        yield a.step(actions), b.step(actions)
+
+
 def test_intervention_penalty_and_filter_features_change_what_the_learner_gets():
     from agents.sb3_shield import ShieldedVecEnv
 
@@ -60,17 +74,11 @@ def test_intervention_penalty_and_filter_features_change_what_the_learner_gets()
     shaped = ShieldedVecEnv(_venv(), config="paper", intervention_penalty=2.0,
                             observe_filter=True)
     assert shaped.observation_space.shape[0] == plain.observation_space.shape[0] + 2
-    for v in (plain, shaped):
-        v.seed(0)
-    o1, o2 = plain.reset(), shaped.reset()
+    o1, o2 = _reset_pair(plain, shaped)
     np.testing.assert_array_equal(o2[:, :-2], o1)
     np.testing.assert_array_equal(o2[:, -2:], 0.0)  # no filter result before the first step
-    rng = np.random.default_rng(1)
     penalised = 0
-    for _ in range(40):
-        actions = np.tile([1.0, 0.0], (2, 1)).astype(np.float32) + rng.normal(0, 0.3, (2, 2))
-        o1, r1, d1, i1 = plain.step(actions)
-        o2, r2, d2, i2 = shaped.step(actions)
+    for (_, r1, _, _), (o2, r2, d2, i2) in _paired_steps(plain, shaped):
         size = np.array([i["safety_filter"]["intervention"] for i in i2])
         np.testing.assert_allclose(r2, r1 - 2.0 * size, atol=1e-6)
         penalised += int((size > 0).sum())
@@ -140,15 +148,9 @@ def test_intervention_done_ends_the_learners_episode_but_not_the_envs():
     plain = ShieldedVecEnv(_venv(), config="paper")
     cut = ShieldedVecEnv(_venv(), config="paper", intervention_done=0.3,
                          intervention_done_reward=-5.0)
-    for v in (plain, cut):
-        v.seed(0)
-    plain.reset(), cut.reset()
-    rng = np.random.default_rng(1)
+    _reset_pair(plain, cut)
     ends = 0
-    for _ in range(40):
-        actions = np.tile([1.0, 0.0], (2, 1)).astype(np.float32) + rng.normal(0, 0.3, (2, 2))
-        o1, r1, d1, i1 = plain.step(actions)
-        o2, r2, d2, i2 = cut.step(actions)
+    for (o1, r1, d1, _), (o2, r2, d2, i2) in _paired_steps(plain, cut):
         np.testing.assert_array_equal(o2, o1)  # the env goes on exactly as without the cut
         for e, (b, da, db) in enumerate(zip(i2, d1, d2, strict=True)):
             early = b["safety_filter"].get("learner_episode_end", False)
