@@ -39,6 +39,12 @@ def add_parser(subparsers: Any, name: str, help_text: str) -> argparse.ArgumentP
         help="the model takes the env's raw observations, not agents.policies.goal_features "
         "(default: goal features, as `risknav train` makes them)",
     )
+    p.add_argument(
+        "--residual", choices=("none", "go-to-goal"), default="none",
+        help="the model was trained as a residual on the go-to-goal law (`risknav train "
+        "--residual go-to-goal`); recorded in the spec so the law is added back on load "
+        "(default: none)",
+    )
     return p
 
 
@@ -69,6 +75,7 @@ def run(args: argparse.Namespace) -> int:
     spec = export_policy(
         args.input, args.output, env_config=args.config,
         preprocessing="none" if args.raw_observations else "goal_features",
+        prior=args.residual,
     )
     print(f"wrote {spec} and {spec.with_suffix('.npz')}")
     return 0

@@ -81,6 +81,10 @@ def add_parser(subparsers: Any, name: str, help_text: str) -> argparse.ArgumentP
     p.add_argument("--learner-action", choices=("agent", "applied"), default="agent",
                    help="action the SAC replay buffer stores (default: agent; applied: the "
                    "filtered one the env executed)")
+    p.add_argument("--residual", choices=("none", "go-to-goal"), default="none",
+                   help="learn a residual on the go-to-goal law: the env (and the shield) gets "
+                   "clip(law + action, -1, 1); the exported policy adds the law back "
+                   "(default: none)")
     p.add_argument("--tensorboard", action=argparse.BooleanOptionalAction, default=True,
                    help="log to DIR/tb for TensorBoard (default: yes)")
     p.add_argument("--delta", type=float, default=None, help="override the calibrated Delta")
@@ -131,6 +135,8 @@ def check_arguments(args: argparse.Namespace) -> tuple[list[int], list[int]]:
             and not args.shielded:
         raise ValueError("--intervention-penalty, --intervention-done and --observe-filter need "
                          "--shielded")
+    if args.residual != "none" and (args.observe_filter or args.learner_action == "applied"):
+        raise ValueError("--residual excludes --observe-filter and --learner-action applied")
     check_config(args.config)
     check_sb3_installed("risknav train")
     check_out_dir(args.out)
@@ -163,6 +169,7 @@ def run(args: argparse.Namespace) -> int:
         observe_filter=args.observe_filter,
         intervention_done=args.intervention_done,
         learner_action=args.learner_action,
+        residual=args.residual,
         tensorboard=args.tensorboard,
     )
     if args.seeds is None and args.engine == "local":  # one run, in this process, as always

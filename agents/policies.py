@@ -181,6 +181,53 @@ def goal_features(
     return np.concatenate([obs[..., :-2], extra], axis=-1)
 
 
+def goal_entries_from_features(feats: Any) -> NDArray[np.float64]:
+    """The env's goal entries ``(x, y) / arena_diagonal`` back from :func:`goal_features`.
+
+    ``goal_features`` ends in ``[cos(b), sin(b), min(d / 5, 1), d / diagonal]``, so the goal is
+    ``(d / diagonal) (cos b, sin b)``: what the go-to-goal law reads (the last two entries).
+    """
+    f = np.asarray(feats, dtype=np.float64)
+    return f[..., -1:] * f[..., -4:-2]
+
+
+#: Nominal laws a residual policy may add its output to (``risknav train --residual``).
+PRIORS = ("none", "go-to-goal")
+
+
+class ResidualPolicy:
+    """``clip(prior(obs) + base(obs), -1, 1)``: a learned residual on the go-to-goal law.
+
+    Residual policy learning (Silver et al. 2018; with a CBF shield, Cheng et al. 2019's RL-CBF):
+    the network learns a correction to a nominal law, so an untrained network (SB3 initialises
+    the action layer near 0) already acts as the law. Built by
+    :func:`agents.policy_format.load_safe_policy` for a policy whose spec names a ``prior``.
+
+    Args:
+        base: the learned policy (SB3 ``predict`` on raw observations).
+        prior: the nominal law.
+    """
+
+    def __init__(self, base: Any, prior: GoToGoalPolicy) -> None:
+        self.base = base
+        self.prior = prior
+
+    def __getattr__(self, name: str) -> Any:  # spec, observation_size, ... of the base
+        return getattr(self.__dict__["base"], name)
+
+    def predict(
+        self,
+        observation: Any,
+        state: Any = None,
+        episode_start: Any = None,
+        deterministic: bool = False,
+    ) -> tuple[NDArray[np.float32], Any]:
+        """The base's action plus the law's, clipped to the normalised box."""
+        residual, state = self.base.predict(observation, state, episode_start, deterministic)
+        nominal, _ = self.prior.predict(observation)
+        return np.clip(nominal + residual, -1.0, 1.0).astype(np.float32), state
+
+
 def arena_diagonal(env: Any) -> float:
     """The arena diagonal (m) of a (possibly wrapped) ``RiskNav-v0`` env."""
     cfg = env.unwrapped.config
@@ -273,8 +320,11 @@ __all__ = [
     "GOAL_NEAR_SCALE",
     "GoToGoalPolicy",
     "PPOPolicy",
+    "PRIORS",
     "Policy",
+    "ResidualPolicy",
     "arena_diagonal",
+    "goal_entries_from_features",
     "goal_features",
     "go_to_goal_input",
     "load_policy",

@@ -15,6 +15,7 @@ stem, written by :func:`export_policy` and read by :func:`load_safe_policy`:
                   "output_size": 2},
       "action": {"squash": "clip", "low": [-1.0, -1.0], "high": [1.0, 1.0]},
       "distribution": "diag_gaussian",
+      "prior": {"law": "go-to-goal", "k_omega": 1.0, "k_p": 1.0},
       "training": {...}
     }
 
@@ -28,6 +29,10 @@ stem, written by :func:`export_policy` and read by :func:`load_safe_policy`:
   ``[low, high]``).
 - ``distribution``: ``"diag_gaussian"`` (``log_std`` is stored; ``deterministic=False`` samples
   ``mean + exp(log_std) * N(0, 1)`` before the squash) or ``"none"`` (deterministic only).
+- ``prior`` (optional): the network is a residual on a nominal law: the action is
+  ``clip(law(obs) + network action, -1, 1)``, the law being the go-to-goal law
+  (:class:`agents.policies.GoToGoalPolicy` with these gains and the env's scales). Absent: no
+  prior (what every policy before it had).
 - ``training``: free-form and informational, never checked on load: the algorithm, the
   stable-baselines3 version, the source file and its SHA-256, and the training env config as
   given (``env_config``) with :func:`env_config_sha256` of it.
@@ -58,7 +63,16 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from agents.policies import EXTRA_FEATURES, GOAL_NEAR_SCALE, arena_diagonal, goal_features
+from agents.policies import (
+    EXTRA_FEATURES,
+    GOAL_NEAR_SCALE,
+    PRIORS,
+    GoToGoalConfig,
+    GoToGoalPolicy,
+    ResidualPolicy,
+    arena_diagonal,
+    goal_features,
+)
 
 #: Value of the spec's ``format`` key.
 FORMAT_NAME = "risknav-policy"
@@ -89,7 +103,8 @@ _SECTIONS = {
     "network": ("input_size", "hidden_sizes", "activation", "output_size"),
     "action": ("squash", "low", "high"),
 }
-_TOP_KEYS = ("format", "format_version", *_SECTIONS, "distribution", "training")
+_TOP_KEYS = ("format", "format_version", *_SECTIONS, "distribution", "prior", "training")
+_PRIOR_KEYS = ("law", "k_omega", "k_p")
 _ACTIVATION_FNS = {
     "tanh": np.tanh,
     "relu": lambda x: np.maximum(x, 0.0),
@@ -231,6 +246,7 @@ def export_policy(
     preprocessing: str = "goal_features",
     env_config: Any = None,
     metadata: Mapping[str, Any] | None = None,
+    prior: str = "none",
 ) -> Path:
     """Write an SB3 model's actor as ``OUT.json`` + ``OUT.npz`` (the safe format, module doc).
 
@@ -246,6 +262,8 @@ def export_policy(
         env_config: the training env config (preset, YAML path, dict), recorded with its
             :func:`env_config_sha256` under ``training`` (informational).
         metadata: more JSON-serialisable entries for ``training``.
+        prior: ``"none"`` or ``"go-to-goal"``: the model is a residual on the go-to-goal law
+            (default gains; ``risknav train --residual``), recorded as the spec's ``prior``.
 
     Returns:
         The path of the JSON spec.
@@ -258,6 +276,8 @@ def export_policy(
 
     if preprocessing not in PREPROCESSING:
         raise ValueError(f"preprocessing must be one of {PREPROCESSING}, got {preprocessing!r}")
+    if prior not in PRIORS:
+        raise ValueError(f"prior must be one of {PRIORS}, got {prior!r}")
     spec_path, weights_path = _spec_paths(out_path)
     for p in (spec_path, weights_path):
         if p.is_dir():
@@ -311,6 +331,9 @@ def export_policy(
         "distribution": distribution,
         "training": training,
     }
+    if prior == "go-to-goal":
+        gains = GoToGoalConfig()
+        spec["prior"] = {"law": prior, "k_omega": gains.k_omega, "k_p": gains.k_p}
     safe = SafePolicy(_check_spec(spec, spec_path, check_hash=False), arrays, None)
     _check_export(policy, safe)
 
@@ -443,6 +466,7 @@ def _check_spec(raw: Any, path: Path, check_hash: bool = True) -> dict[str, Any]
         raise ValueError(f"policy spec {str(path)!r}: action.low must be below action.high")
     distribution = _choice(_field(raw, "distribution", "", path), DISTRIBUTIONS, "distribution",
                            path)
+    prior = _check_prior(raw.get("prior"), path)
     training = raw.get("training", {})
     if not isinstance(training, dict):
         raise ValueError(f"policy spec {str(path)!r}: training must be a JSON object")
@@ -455,8 +479,29 @@ def _check_spec(raw: Any, path: Path, check_hash: bool = True) -> dict[str, Any]
         "path": path, "weights_file": weights_file, "sha256": sha, "preprocessing": pre,
         "size": size, "goal_near_scale": near, "sizes": sizes, "activation": activation,
         "squash": squash, "low": low, "high": high, "distribution": distribution,
-        "training": training, "shapes": shapes,
+        "training": training, "shapes": shapes, "prior": prior,
     }
+
+
+def _check_prior(raw: Any, path: Path) -> GoToGoalConfig | None:
+    """The spec's optional ``prior``: the go-to-goal gains, or None without one."""
+    if raw is None:
+        return None
+    if not isinstance(raw, dict):
+        raise ValueError(f"policy spec {str(path)!r}: prior must be a JSON object")
+    unknown = sorted(set(raw) - set(_PRIOR_KEYS))
+    if unknown:
+        raise ValueError(f"policy spec {str(path)!r}: unknown field(s) {unknown} in prior")
+    _choice(_field(raw, "law", "prior.", path), PRIORS[1:], "prior.law", path)
+    gains = []
+    for key in ("k_omega", "k_p"):
+        value = _field(raw, key, "prior.", path)
+        if (isinstance(value, bool) or not isinstance(value, (int, float))
+                or not (math.isfinite(value) and value > 0)):
+            raise ValueError(f"policy spec {str(path)!r}: prior.{key} must be finite and "
+                             f"positive, got {value!r}")
+        gains.append(float(value))
+    return GoToGoalConfig(k_omega=gains[0], k_p=gains[1])
 
 
 def _read_spec(spec_path: Path) -> dict[str, Any]:
@@ -638,13 +683,16 @@ class SafePolicy:
         return (actions[0] if obs.ndim == 1 else actions), state
 
 
-def load_safe_policy(path: str | os.PathLike, env: Any, seed: int | None = None) -> SafePolicy:
+def load_safe_policy(
+    path: str | os.PathLike, env: Any, seed: int | None = None
+) -> SafePolicy | ResidualPolicy:
     """Load a policy in the safe format (no unpickling, no torch): ``NAME.json`` or ``NAME.npz``.
 
     Args:
         path: the spec ``NAME.json`` or its weights ``NAME.npz`` (the other is found beside it).
         env: the (possibly wrapped) ``RiskNav-v0`` env the policy will act in; its observation
-            size must match the spec, and its arena diagonal scales ``goal_features``.
+            size must match the spec, and its arena diagonal scales ``goal_features`` (and,
+            with a ``prior``, its input box the go-to-goal law).
         seed: seeds the sampling of ``predict(..., deterministic=False)``.
 
     Raises:
@@ -677,7 +725,10 @@ def load_safe_policy(path: str | os.PathLike, env: Any, seed: int | None = None)
                          f"the env gives {n_env} (a different lidar_num_rays, or a policy trained "
                          "with --observe-filter, whose two filter features no wrapper supplies "
                          "yet?)")
-    return SafePolicy(spec, arrays, arena_diagonal(env), seed)
+    policy = SafePolicy(spec, arrays, arena_diagonal(env), seed)
+    if spec["prior"] is None:
+        return policy
+    return ResidualPolicy(policy, GoToGoalPolicy.from_env(env, spec["prior"]))
 
 
 __all__ = [

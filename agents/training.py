@@ -34,7 +34,7 @@ import gymnasium as gym
 import numpy as np
 
 from agents.evaluation import CalibrationChoice, make_env, resolve_calibration
-from agents.policies import EXTRA_FEATURES, arena_diagonal, goal_features
+from agents.policies import EXTRA_FEATURES, PRIORS, arena_diagonal, goal_features
 
 #: Info keys that ``Monitor`` copies into ``monitor.csv`` at the end of each episode.
 MONITOR_KEYWORDS = ("collision", "goal_reached")
@@ -75,6 +75,9 @@ class TrainSettings:
             collision reward (SAILR's surrogate MDP; :class:`agents.sb3_shield.ShieldedVecEnv`).
             0: off.
         learner_action: ``"agent"`` (default) or ``"applied"`` (SAC stores the filtered action).
+        residual: ``"none"`` (default) or ``"go-to-goal"``: the learner's action is added to the
+            go-to-goal law's (:class:`~agents.sb3_residual.ResidualVecEnv`, over the shield), and
+            the exported policy names that prior.
         tensorboard: log to ``out/tb`` (TensorBoard), with success, collision, episode cost and
             intervention rate per rollout.
     """
@@ -103,17 +106,23 @@ class TrainSettings:
     observe_filter: bool = False
     intervention_done: float = 0.0
     learner_action: str = "agent"
+    residual: str = "none"
     tensorboard: bool = True
 
     def __post_init__(self) -> None:
         for key, value, choices in (("algorithm", self.algorithm, ALGORITHMS),
                                     ("shield", self.shield, SHIELDS),
-                                    ("learner_action", self.learner_action, LEARNER_ACTIONS)):
+                                    ("learner_action", self.learner_action, LEARNER_ACTIONS),
+                                    ("residual", self.residual, PRIORS)):
             if value not in choices:
                 raise ValueError(f"{key} must be one of {choices}, got {value!r}")
         if self.learner_action == "applied" and self.algorithm == "ppo":
             raise ValueError("learner_action='applied' needs an off-policy algorithm (sac): PPO's "
                              "update needs the log-probability of the action it sampled")
+        if self.residual != "none" and (self.learner_action == "applied" or self.observe_filter):
+            raise ValueError("residual needs learner_action='agent' and observe_filter=False (the "
+                             "law reads the goal from the last observation entries; a stored "
+                             "applied action would include the law)")
         if not (np.isfinite(self.intervention_done) and self.intervention_done >= 0):
             raise ValueError(f"intervention_done must be finite and >= 0, got "
                              f"{self.intervention_done!r}")
@@ -169,19 +178,25 @@ def _vec_env(settings: TrainSettings, calibration: CalibrationChoice,
     """
     from stable_baselines3.common.vec_env import DummyVecEnv
 
-    venv = DummyVecEnv([_env_factory(settings, calibration, p) for p in monitor_paths])
-    if not settings.shielded:
-        return venv
-    from agents.evaluation import METHODS
-    from agents.sb3_shield import ShieldedVecEnv
+    venv = envs = DummyVecEnv([_env_factory(settings, calibration, p) for p in monitor_paths])
+    if settings.shielded:
+        from agents.evaluation import METHODS
+        from agents.sb3_shield import ShieldedVecEnv
 
-    method = METHODS["proposed" if settings.shield == "paper" else "recommended"]
-    return ShieldedVecEnv(venv, intervention_penalty=settings.intervention_penalty,
-                          observe_filter=settings.observe_filter,
-                          intervention_done=settings.intervention_done if learner else 0.0,
-                          **method.filter_kwargs(),
-                          **calibration.wrapper_kwargs(method.preset),
-                          fallback=settings.fallback, **_filter_weight(settings, "proposed"))
+        method = METHODS["proposed" if settings.shield == "paper" else "recommended"]
+        venv = ShieldedVecEnv(venv, intervention_penalty=settings.intervention_penalty,
+                              observe_filter=settings.observe_filter,
+                              intervention_done=settings.intervention_done if learner else 0.0,
+                              **method.filter_kwargs(),
+                              **calibration.wrapper_kwargs(method.preset),
+                              fallback=settings.fallback, **_filter_weight(settings, "proposed"))
+    if settings.residual == "go-to-goal":
+        from agents.policies import GoToGoalPolicy
+        from agents.sb3_residual import ResidualVecEnv
+
+        # Outermost: the shield certifies the sum (what the env executes), not the residual.
+        venv = ResidualVecEnv(venv, GoToGoalPolicy.from_env(envs.envs[0]))
+    return venv
 
 
 def _filter_weight(settings: TrainSettings, method: str) -> dict[str, Any]:
@@ -334,6 +349,7 @@ def train_ppo(
                       "shielded": settings.shielded, "shield": settings.shield,
                       "intervention_penalty": settings.intervention_penalty,
                       "intervention_done": settings.intervention_done},
+            prior=settings.residual,
         )
     venv.close()
     _merge_monitors(out, settings.n_envs, str(out / "monitor.csv"))

@@ -12,7 +12,9 @@ Runs (every run: ``configs/ppo.yaml``, 4 envs, the settings of ``risknav train``
 - ``sac``: SAC through the recommended shield, storing the applied action, first seed;
 - ``shielded-p0.5``, ``shielded-sailr`` (``--runs``): the shielded run with a penalty of 0.5,
   or with SAILR's surrogate episodes (an intervention above 0.5 ends the learner's episode with
-  reward -10).
+  reward -10);
+- ``shielded-residual``, ``unshielded-residual`` (``--runs``): the shielded and unshielded runs
+  learning a residual on the go-to-goal law (``--residual go-to-goal``).
 
 ``--runs`` names the runs trained on every seed (default ``shielded,unshielded``);
 ``--eval-seed`` the first env seed of the evaluation (tuning runs: 100000, away from the tables'
@@ -48,6 +50,10 @@ RUNS: dict[str, dict[str, Any]] = {
     # SAILR's surrogate MDP: an intervention above 0.5 ends the learner's episode (reward -10).
     "shielded-sailr": {"shielded": True, "shield": "recommended", "intervention_penalty": 0.1,
                        "intervention_done": 0.5},
+    # Residual policy learning on the go-to-goal law (RL-CBF, Cheng et al. 2019), both arms.
+    "shielded-residual": {"shielded": True, "shield": "recommended", "intervention_penalty": 0.1,
+                          "residual": "go-to-goal"},
+    "unshielded-residual": {"shielded": False, "residual": "go-to-goal"},
 }
 
 
@@ -123,7 +129,8 @@ def _curves(out: Path, runs: dict[str, list[str]], timesteps: int) -> None:
     fig, axes = plt.subplots(1, 3, figsize=(13, 3.6), constrained_layout=True)
     colours = {"shielded": "tab:blue", "unshielded": "tab:red",
                "shielded-nopenalty": "tab:green", "sac": "tab:purple",
-               "shielded-p0.5": "tab:orange", "shielded-sailr": "tab:cyan"}
+               "shielded-p0.5": "tab:orange", "shielded-sailr": "tab:cyan",
+               "shielded-residual": "tab:olive", "unshielded-residual": "tab:brown"}
     for name, dirs in runs.items():
         per_seed = {k: [] for k in ("success", "collision", "intervention_rate")}
         for d in dirs:
