@@ -106,6 +106,10 @@ METHODS: dict[str, Method] = {
         "predictive-no-evasion", "Predictive without the look-ahead evasion",
         preset="predictive", overrides=(("evasion_horizon", 0.0),),
     ),
+    "predictive-gatekeeper": Method(
+        "predictive-gatekeeper", "Predictive with the gatekeeper (certified backup maneuvers)",
+        preset="predictive", overrides=(("gatekeeper", True),),
+    ),
 }
 
 

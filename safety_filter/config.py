@@ -98,6 +98,7 @@ class FilterConfig:
     max_obstacle_speed: float = 2.0  # m/s, velocity estimates are capped at this speed
     sweep_horizon: float = 0.0  # s, a moving obstacle's region also covers its path this far ahead
     evasion_horizon: float = 0.0  # s, look-ahead of the evasive reference (0: off)
+    gatekeeper: bool = False  # apply the QP's input only if a backup maneuver after it stays clear
 
     def to_dict(self) -> dict[str, Any]:
         """The config as a plain dict (tuples become lists), as written in the YAML files."""
@@ -177,6 +178,9 @@ def validate_filter_config(cfg: FilterConfig) -> FilterConfig:
     for key in ("sweep_horizon", "evasion_horizon"):
         v = getattr(cfg, key)
         _check(math.isfinite(v) and 0 <= v <= 60, key, "must be finite and in [0, 60] s", v)
+    if cfg.gatekeeper and cfg.evasion_horizon <= 0:
+        raise ValueError("filter config key 'gatekeeper' needs 'evasion_horizon' > 0 (the "
+                         "look-ahead its backup maneuvers are checked over)")
     if cfg.motion == "tracked" and cfg.fusion_scans > 0:
         # Fusion adds earlier scans' points in the world frame: a moving obstacle's would smear
         # into a long streak, and its velocity estimate would see the streak's centre.

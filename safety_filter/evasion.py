@@ -102,6 +102,171 @@ def contact_times(state: FloatArray, inputs: FloatArray, centers: FloatArray, sh
                            box, bounds is not None)
 
 
+@nb.njit(cache=True)
+def _fold(c: float, lo: float, hi: float) -> float:
+    """A coordinate moved on a line, reflected into ``[lo, hi]`` (the env's border reflection)."""
+    size = hi - lo
+    k = math.floor((c - lo) / size)
+    f = c - lo - k * size
+    return hi - f if k % 2 != 0 else lo + f
+
+
+@nb.njit(cache=True)
+def ellipse_distance(d0: float, d1: float, l1: float, l2: float, cs: float, sn: float) -> float:
+    """Distance from the point at offset ``d`` of an ellipse's centre to the ellipse (0 inside).
+
+    The ellipse is ``x^T R diag(l1, l2) R^T x <= 1`` (``R`` the rotation by the angle with cosine
+    ``cs``, sine ``sn``). The nearest point is ``q_i = p_i / (1 + lam l_i)`` in the eigenbasis,
+    ``lam`` the root of the convex, decreasing ``g(lam) = sum l_i p_i^2 / (1 + lam l_i)^2 - 1``.
+    Newton from 0 approaches the root from below, where ``|p - q(lam)|`` is smaller than the true
+    distance: stopping early only errs toward contact (conservative).
+    """
+    p1 = cs * d0 + sn * d1
+    p2 = -sn * d0 + cs * d1
+    if l1 * p1 * p1 + l2 * p2 * p2 <= 1.0:
+        return 0.0
+    lam = 0.0
+    for _ in range(16):
+        a1, a2 = 1.0 + lam * l1, 1.0 + lam * l2
+        g = l1 * p1 * p1 / (a1 * a1) + l2 * p2 * p2 / (a2 * a2) - 1.0
+        if g <= 1e-10:
+            break
+        dg = -2.0 * (l1 * l1 * p1 * p1 / (a1 * a1 * a1) + l2 * l2 * p2 * p2 / (a2 * a2 * a2))
+        lam -= g / dg
+    q1 = p1 / (1.0 + lam * l1)
+    q2 = p2 / (1.0 + lam * l2)
+    return math.sqrt((p1 - q1) ** 2 + (p2 - q2) ** 2)
+
+
+#: Clearances beyond this (m) count as "far" in a plan's margin (cheap to bound).
+MARGIN_CAP = 1.0
+
+
+@nb.njit(cache=True)
+def plan_input(plan: FloatArray, tau: float) -> tuple[float, float]:
+    """The input of a two-segment plan ``(v1, w1, t1, v2, w2)`` at ``tau`` s after its start."""
+    if tau < plan[2] - 1e-9:
+        return plan[0], plan[1]
+    return plan[3], plan[4]
+
+
+@nb.njit(cache=True)
+def _plan_kernel(x: float, y: float, th: float, prefix: FloatArray, plans: FloatArray, dt: float,
+                 steps: int, centers: FloatArray, eig: FloatArray, velocities: FloatArray,
+                 radius: float, bounds: FloatArray, use_bounds: bool,
+                 times: FloatArray, margins: FloatArray) -> None:
+    """First contact time and clearance margin of each two-segment plan (into the outputs).
+
+    ``plans[k] = (v1, w1, t1, v2, w2)``: ``(v1, w1)`` for ``t1`` seconds, then ``(v2, w2)``.
+    ``prefix = (v, w, on)``: with ``on`` > 0 the robot first holds ``(v, w)`` for one ``dt``
+    (the input to certify); the plans start after it. Obstacles move at their velocities and,
+    with bounds, reflect off them as the env's do; contact: the disc of ``radius`` meets an
+    obstacle (exact distance) or leaves the bounds. ``margins[k]``: the smallest clearance
+    (m) over the plan, capped at :data:`MARGIN_CAP`.
+    """
+    n = centers.shape[0]
+    t0 = 0.0
+    if prefix[2] > 0:
+        x, y = arc_position(x, y, th, prefix[0], prefix[1], dt)
+        th = th + prefix[1] * dt
+        t0 = dt
+    reach = np.empty(n)
+    for i in range(n):  # bounding circle of obstacle + disc + margin cap
+        reach[i] = 1.0 / math.sqrt(min(eig[i, 0], eig[i, 1])) + radius + MARGIN_CAP
+    for k in range(plans.shape[0]):
+        v1, w1, t1, v2, w2 = plans[k, 0], plans[k, 1], plans[k, 2], plans[k, 3], plans[k, 4]
+        x1, y1 = arc_position(x, y, th, v1, w1, t1)
+        th1 = th + w1 * t1
+        times[k] = np.inf
+        margin = MARGIN_CAP
+        # After a prefix, its end (tau = 0) is checked too: the input to certify must not
+        # itself reach contact.
+        for j in range(0 if t0 > 0 else 1, steps + 1):
+            tau = dt * j  # time since the plan started
+            if tau <= t1:
+                px, py = arc_position(x, y, th, v1, w1, tau)
+            else:
+                px, py = arc_position(x1, y1, th1, v2, w2, tau - t1)
+            t = t0 + tau
+            if use_bounds:
+                margin = min(margin, px - bounds[0] - radius, py - bounds[1] - radius,
+                             bounds[2] - radius - px, bounds[3] - radius - py)
+            for i in range(n):
+                cx = centers[i, 0] + t * velocities[i, 0]
+                cy = centers[i, 1] + t * velocities[i, 1]
+                if use_bounds:
+                    cx = _fold(cx, bounds[0], bounds[2])
+                    cy = _fold(cy, bounds[1], bounds[3])
+                d0, d1 = px - cx, py - cy
+                if d0 * d0 + d1 * d1 > reach[i] * reach[i]:
+                    continue
+                dist = ellipse_distance(d0, d1, eig[i, 0], eig[i, 1], eig[i, 2], eig[i, 3])
+                margin = min(margin, dist - radius)
+            if margin <= 0.0:
+                times[k] = t
+                break
+        margins[k] = margin
+
+
+def ellipse_eigen(shapes: FloatArray) -> FloatArray:
+    """(n, 4) ``(l1, l2, cos, sin)``: each shape matrix as ``R diag(l1, l2) R^T``."""
+    a, b, c = shapes[:, 0, 0], shapes[:, 0, 1], shapes[:, 1, 1]
+    mid, rad = 0.5 * (a + c), np.sqrt(0.25 * (a - c) ** 2 + b * b)
+    ang = 0.5 * np.arctan2(2.0 * b, a - c)  # the eigenvector of the larger eigenvalue
+    return np.ascontiguousarray(np.stack([mid + rad, mid - rad, np.cos(ang), np.sin(ang)], 1))
+
+
+def backup_plans(u_low: FloatArray, u_high: FloatArray, horizon: float, dt: float) -> FloatArray:
+    """The gatekeeper's backup maneuvers ``(v1, w1, t1, v2, w2)``.
+
+    Constant arcs over the box (5 speeds x 5 turn rates), and turning on the spot at the full
+    rate for 0.5, 1, ..., horizon - 0.5 s, then driving straight at the box's top, half or
+    bottom speed: an obstacle closing in head-on is escaped sideways, which no constant arc
+    started from a standstill reaches in time.
+    """
+    lo, hi = np.asarray(u_low, dtype=np.float64), np.asarray(u_high, dtype=np.float64)
+    span = np.maximum(np.abs(lo), np.abs(hi))
+    rows = []
+    for v in (-1.0, -0.5, 0.0, 0.5, 1.0):
+        for w in (-1.0, -0.5, 0.0, 0.5, 1.0):
+            rows.append((v * span[0], w * span[1], horizon, 0.0, 0.0))
+    v_on_spot = float(np.clip(0.0, lo[0], hi[0]))
+    for w in (lo[1], hi[1]):
+        for t1 in np.arange(0.5, horizon - 0.25, 0.5):
+            for v2 in (hi[0], 0.5 * hi[0], lo[0]):
+                rows.append((v_on_spot, w, float(t1), v2, 0.0))
+    plans = np.array(rows)
+    plans[:, [0, 3]] = np.clip(plans[:, [0, 3]], lo[0], hi[0])
+    plans[:, [1, 4]] = np.clip(plans[:, [1, 4]], lo[1], hi[1])
+    return np.unique(plans, axis=0)
+
+
+def plan_contact_times(state: FloatArray, plans: FloatArray, centers: FloatArray,
+                       shapes: FloatArray, velocities: FloatArray, radius: float, horizon: float,
+                       dt: float, bounds: FloatArray | None = None,
+                       prefix: FloatArray | None = None) -> tuple[FloatArray, FloatArray]:
+    """First predicted contact time and clearance margin (m, capped) of each plan, (K,) each.
+
+    ``inf``: no contact within ``horizon``; margins are capped at :data:`MARGIN_CAP`.
+
+    As :func:`contact_times` but for two-segment plans, the exact disc-ellipse test, obstacles
+    reflecting off ``bounds``, and an optional one-step ``prefix`` input held first (then the
+    plans cover ``horizon - dt``).
+    """
+    steps = max(int(round(horizon / dt)), 1)
+    pre = np.zeros(3) if prefix is None else np.array([prefix[0], prefix[1], 1.0])
+    if prefix is not None:
+        steps = max(steps - 1, 1)
+    box = np.zeros(4) if bounds is None else np.asarray(bounds, dtype=np.float64)
+    times, margins = np.empty(plans.shape[0]), np.empty(plans.shape[0])
+    _plan_kernel(float(state[0]), float(state[1]), float(state[2]), pre,
+                 np.ascontiguousarray(plans, dtype=np.float64), float(dt), steps,
+                 np.ascontiguousarray(centers, dtype=np.float64), ellipse_eigen(shapes),
+                 np.ascontiguousarray(velocities, dtype=np.float64), float(radius), box,
+                 bounds is not None, times, margins)
+    return times, margins
+
+
 class Evasion:
     """Replaces a reference that runs into a moving obstacle within ``horizon`` seconds.
 
@@ -142,3 +307,70 @@ class Evasion:
         pick = np.flatnonzero(first[1:] >= best)
         cost = ((self.candidates[pick] - u_ref) ** 2 * self.weight).sum(axis=1)
         return self.candidates[pick[int(np.argmin(cost))]].copy(), bool(np.isinf(best))
+
+
+class Gatekeeper:
+    """Applies an input only while a backup maneuver after it stays clear (one trajectory).
+
+    The gatekeeper of Agrawal and Panagou (2022) on the predicted obstacles: each step the
+    filtered input ``u`` is held for one step and every backup plan (:func:`backup_plans`) is
+    rolled out after it over the horizon. If one stays clear, ``u`` is applied and the clear
+    plan with the largest margin is committed to. If none does, the robot follows a backup
+    instead: the clearest plan that stays clear from now (the committed plan's remainder among
+    them), or, if none stays clear, the one that lasts longest, if it outlasts ``u``'s best.
+    The certificate is as good as the prediction (constant velocities, border reflections).
+
+    Args:
+        horizon: look-ahead (s).
+        dt: control period (s).
+        radius: disc around the robot (m; its largest semi-axis).
+        u_low, u_high: the input box.
+        weight: (2,) diagonal QP weight (ties between plans go to the input nearest ``u``).
+    """
+
+    def __init__(self, horizon: float, dt: float, radius: float, u_low: FloatArray,
+                 u_high: FloatArray, weight: FloatArray) -> None:
+        self.horizon, self.dt, self.radius = float(horizon), float(dt), float(radius)
+        self.plans = backup_plans(u_low, u_high, self.horizon, self.dt)
+        self.weight = np.asarray(weight, dtype=np.float64)
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the committed plan (a new trajectory)."""
+        self.committed: FloatArray | None = None
+        self.elapsed = 0.0
+
+    def _remainder(self) -> FloatArray | None:
+        """The committed plan from now on, as a plan, or None (none, or it has run out)."""
+        if self.committed is None or self.elapsed >= self.horizon - 1e-9:
+            return None
+        v1, w1, t1, v2, w2 = self.committed
+        if self.elapsed < t1 - 1e-9:
+            return np.array([v1, w1, t1 - self.elapsed, v2, w2])
+        return np.array([v2, w2, self.horizon, 0.0, 0.0])
+
+    def step(self, state: FloatArray, u: FloatArray, centers: FloatArray, shapes: FloatArray,
+             velocities: FloatArray, bounds: FloatArray | None = None
+             ) -> tuple[FloatArray, bool]:
+        """The input to apply and whether it replaces ``u``."""
+        args = (centers, shapes, velocities, self.radius, self.horizon, self.dt, bounds)
+        after, margin = plan_contact_times(state, self.plans, *args, prefix=u)
+        clear = np.isinf(after)
+        if clear.any():
+            k = int(np.argmax(np.where(clear, margin, -np.inf)))
+            self.committed, self.elapsed = self.plans[k].copy(), 0.0
+            return u, False
+        rest = self._remainder()
+        plans = self.plans if rest is None else np.vstack([rest[None, :], self.plans])
+        now, margin_now = plan_contact_times(state, plans, *args)
+        clear_now = np.isinf(now)
+        if clear_now.any():
+            k = int(np.argmax(np.where(clear_now, margin_now, -np.inf)))
+        elif now.max() > after.max():
+            longest = np.flatnonzero(now >= now.max())
+            cost = ((plans[longest, :2] - u) ** 2 * self.weight).sum(axis=1)
+            k = int(longest[int(np.argmin(cost))])
+        else:
+            return u, False
+        self.committed, self.elapsed = plans[k].copy(), self.dt
+        return np.array(plan_input(plans[k], 0.0)), True

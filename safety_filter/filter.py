@@ -333,7 +333,7 @@ class CPVolumeCBFFilter:
             self._tracker = ObstacleTracker(self.dt, cfg.track_window,
                                             max_speed=cfg.max_obstacle_speed)
         #: Per-robot (fusion, monitor, tracker) of filter_batch / filter_point_cloud_batch.
-        self._trajectories: list[tuple[Any, Any, Any]] = []
+        self._trajectories: list[tuple[Any, Any, Any, Any]] = []
         if cfg.deadlock == "circulation":
             from safety_filter.deadlock import DeadlockMonitor
 
@@ -342,13 +342,22 @@ class CPVolumeCBFFilter:
                 round(cfg.escape_duration / self.dt), cfg.escape_speed, cfg.escape_gain,
             )
         self._evasion = None
-        #: Steps whose reference the evasion replaced (since construction).
+        #: Steps whose reference the evasion replaced, and steps whose filtered input the
+        #: gatekeeper replaced (since construction).
         self.evasions = 0
+        self.gatekeeper_overrides = 0
         if cfg.evasion_horizon > 0:
             from safety_filter.evasion import Evasion
 
             self._evasion = Evasion(cfg.evasion_horizon, self.dt, max(self.robot_semi_axes),
                                     self.u_low, self.u_high, np.diag(w))
+        self._gatekeeper = None
+        if cfg.gatekeeper:
+            from safety_filter.evasion import Gatekeeper
+
+            self._gatekeeper = Gatekeeper(cfg.evasion_horizon, self.dt,
+                                          max(self.robot_semi_axes), self.u_low, self.u_high,
+                                          np.diag(w))
         #: Cumulative wall-clock seconds per stage and the number of calls (never put in ``info``).
         self.timings: dict[str, float] = {
             "fit": 0.0,
@@ -381,7 +390,7 @@ class CPVolumeCBFFilter:
                 raise ValueError(f"index must be in [0, {len(self._trajectories)}), got {index}")
             parts = self._trajectories[index]
         else:
-            parts = (self._fusion, self._monitor, self._tracker,
+            parts = (self._fusion, self._monitor, self._tracker, self._gatekeeper,
                      *(p for parts in self._trajectories for p in parts))
         for part in parts:
             if part is not None:
@@ -620,9 +629,10 @@ class CPVolumeCBFFilter:
         def result(
             u: FloatArray, status: str, slack: float = 0.0, violation: float = 0.0
         ) -> FilterResult:
-            if status == STATUS_RELAXED and evade_clear:
-                u, status = u_ref, STATUS_EVADE  # see safety_filter.evasion
             u = np.clip(u, self.u_low, self.u_high)  # solver tolerance only; the box is a QP row
+            if status not in (STATUS_OVERLAP, STATUS_SOLVER_FAILURE):
+                u, status = self._evade(state, u, status, evade_clear, u_ref, centers, shapes,
+                                        drift, self._gatekeeper)
             status = _after_step(self._monitor, state, u, u_agent, status, escaping)
             self.timings["total"] += time.perf_counter() - start
             self.calls += 1
@@ -850,12 +860,12 @@ class CPVolumeCBFFilter:
             raise ValueError("u_refs must be finite")
         return np.ascontiguousarray(x), u
 
-    def _batch_trajectories(self, count: int) -> list[tuple[Any, Any, Any]]:
-        """Per-robot (fusion, deadlock monitor, tracker) of the batch API, made on first use."""
+    def _batch_trajectories(self, count: int) -> list[tuple[Any, Any, Any, Any]]:
+        """Per-robot (fusion, deadlock monitor, tracker, gatekeeper) of the batch API (lazily)."""
         if len(self._trajectories) != count:
             from copy import deepcopy
 
-            fresh = (self._fusion, self._monitor, self._tracker)
+            fresh = (self._fusion, self._monitor, self._tracker, self._gatekeeper)
             for part in fresh:
                 if part is not None:
                     part.reset()
@@ -927,7 +937,7 @@ class CPVolumeCBFFilter:
         u_eff = u_agent.copy()
         escaping = np.zeros(n_env, dtype=bool)
         evade_clear = np.zeros(n_env, dtype=bool)
-        for e, (_, monitor, _) in enumerate(trajectories):
+        for e, (_, monitor, _, _) in enumerate(trajectories):
             if not run[e]:
                 continue
             sl = slice(offsets[e], offsets[e + 1])
@@ -991,8 +1001,9 @@ class CPVolumeCBFFilter:
             if run[e]:
                 status = _KERNEL_STATUS[int(codes[e])]
                 lgh = lgh_rows[row_off[e] : row_off[e] + n]
-                if status == STATUS_RELAXED and evade_clear[e]:
-                    u, status = np.clip(u_eff[e], self.u_low, self.u_high), STATUS_EVADE
+                u, status = self._evade(states[e], u, status, bool(evade_clear[e]),
+                                        np.clip(u_eff[e], self.u_low, self.u_high), centers[e],
+                                        shapes[sl], drifts[e], trajectories[e][3])
             else:
                 status = STATUS_OVERLAP
                 lgh = grad[sl] @ input_matrix(float(states[e, 2]))
@@ -1013,6 +1024,29 @@ class CPVolumeCBFFilter:
         self.timings["total"] += time.perf_counter() - start
         self.calls += n_env
         return results
+
+    def _evade(self, state: FloatArray, u: FloatArray, status: str, evade_clear: bool,
+               u_ref: FloatArray, centers: FloatArray, shapes: FloatArray,
+               velocities: FloatArray | None, gatekeeper: Any) -> tuple[FloatArray, str]:
+        """The look-ahead's last word on the filtered input (see :mod:`safety_filter.evasion`).
+
+        With the trajectory's ``gatekeeper``: the input is applied only while a backup maneuver
+        after it stays clear, otherwise a backup is. Without it: a relaxed answer is replaced by
+        the evasive reference if that stays clear over the whole horizon. Moving obstacles only
+        (``velocities`` not None).
+        """
+        if self._evasion is None or velocities is None:
+            return u, status
+        if gatekeeper is not None:
+            u_out, replaced = gatekeeper.step(state, u, centers, shapes, velocities,
+                                              self.workspace)
+            if not replaced:
+                return u, status
+            self.gatekeeper_overrides += 1
+            return np.clip(u_out, self.u_low, self.u_high), STATUS_EVADE
+        if status == STATUS_RELAXED and evade_clear:
+            return u_ref, STATUS_EVADE
+        return u, status
 
     def set_workspace(self, bounds: ArrayLike | None) -> None:
         """The rectangle ``(x_min, y_min, x_max, y_max)`` the robot must stay in (or None).

@@ -30,3 +30,4 @@ track_window: 15  # scans in each track's velocity fit (motion "tracked")
 max_obstacle_speed: 2.0  # m/s, velocity estimates are capped at this speed
 sweep_horizon: 0.0  # s, a moving obstacle's region also covers its path this far ahead
 evasion_horizon: 3.0  # s, look-ahead of the evasive reference (0: off)
+gatekeeper: false  # apply the QP's input only if a backup maneuver after it stays clear

@@ -1,0 +1,168 @@
+"""The gatekeeper (``FilterConfig.gatekeeper``): backup maneuvers certified over a look-ahead.
+
+Checked: the exact disc-ellipse distance (never above the true one, and equal to it when
+converged); the two-segment plans are the env's exact unicycle; the predicted obstacles reflect
+off the arena as the env's do; a certified input is kept and an uncertified one replaced by a
+backup that stays clear; the committed backup is followed; reset forgets it; the filter's
+single, step-by-step and batched paths agree; a gatekeeper without a horizon is refused.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from risk_nav_env.dynamics import unicycle_exact
+from safety_filter import CPVolumeCBFFilter, Ellipse, FilterConfig
+from safety_filter.evasion import (
+    Gatekeeper,
+    backup_plans,
+    ellipse_distance,
+    ellipse_eigen,
+    plan_contact_times,
+    plan_input,
+)
+
+AXES = (0.5, 0.3)
+LOW, HIGH = np.array([-1.0, -0.5]), np.array([1.0, 0.5])
+WEIGHT = np.array([1.0, 0.1])
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_the_ellipse_distance_is_the_true_one_from_below(seed):
+    rng = np.random.default_rng(seed)
+    for _ in range(50):
+        axes, angle = rng.uniform(0.1, 2.0, 2), rng.uniform(0, np.pi)
+        shape = Ellipse.from_axes(np.zeros(2), axes, angle).shape
+        l1, l2, cs, sn = ellipse_eigen(shape[None])[0]
+        d = rng.uniform(-4, 4, 2)
+        t = np.linspace(0, 2 * np.pi, 200_001)
+        local = np.c_[axes[0] * np.cos(t), axes[1] * np.sin(t)]
+        rot = np.array([[np.cos(angle), -np.sin(angle)], [np.sin(angle), np.cos(angle)]])
+        boundary = local @ rot.T
+        inside = d @ shape @ d <= 1.0
+        true = 0.0 if inside else np.min(np.linalg.norm(boundary - d, axis=1))
+        got = ellipse_distance(d[0], d[1], l1, l2, cs, sn)
+        assert got <= true + 1e-7
+        assert got >= true - 1e-4  # converged (the sampled boundary is 2e-5 m fine)
+
+
+def test_the_plans_are_the_envs_exact_unicycle():
+    plans = backup_plans(LOW, HIGH, 3.0, 0.1)
+    assert len(plans) > 25 and np.all(plans[:, [0, 3]] >= LOW[0]) and np.all(plans[:, 1] <= 0.5)
+    state = np.array([2.0, 3.0, 0.4])
+    for plan in plans[::7]:
+        x = state.copy()
+        for j in range(30):
+            x = np.array(unicycle_exact(*x, *plan_input(plan, 0.1 * j), 0.1))
+        # a robot this far along meets a unit disc obstacle placed there at t = 3 s
+        shape = Ellipse.from_axes(x[:2], (0.05, 0.05), 0.0).shape
+        t, _ = plan_contact_times(state, plan[None], x[None, :2], shape[None], np.zeros((1, 2)),
+                                  0.01, 3.0, 0.1)
+        assert t[0] <= 3.0 + 1e-9
+
+
+def test_predicted_obstacles_reflect_off_the_arena():
+    """Robot still at (1, 5); an obstacle at (3, 5) heads for the wall x = 4 and bounces back."""
+    still = np.array([[0.0, 0.0, 4.0, 0.0, 0.0]])
+    c = np.array([[3.0, 5.0]])
+    sh = np.array([Ellipse.from_axes(c[0], (0.3, 0.3), 0.0).shape])
+    w = np.array([[1.0, 0.0]])
+    state = np.array([1.0, 5.0, 0.0])
+    free, _ = plan_contact_times(state, still, c, sh, w, 0.5, 4.0, 0.1)
+    assert np.isinf(free[0])  # unbounded: it flies off
+    t, _ = plan_contact_times(state, still, c, sh, w, 0.5, 4.0, 0.1,
+                              bounds=np.array([0.0, 0.0, 4.0, 10.0]))
+    # back at x = 1.8 (0.5 + 0.3 from the robot) after 1 s out and 2.2 s back
+    assert t[0] == pytest.approx(3.2, abs=0.1 + 1e-9)
+
+
+def _head_on():
+    """Robot at the origin heading +x, an obstacle 2.2 m ahead coming at 0.6 m/s."""
+    c = np.array([[2.2, 0.0]])
+    sh = np.array([Ellipse.from_axes(c[0], (0.6, 0.6), 0.0).shape])
+    return np.zeros(3), c, sh, np.array([[-0.6, 0.0]])
+
+
+def test_an_uncertified_input_is_replaced_by_the_committed_backup_and_nothing_collides():
+    """Standing still before an oncoming obstacle: kept while a backup exists, then the backup.
+
+    With the prediction exact (the obstacle moves as predicted), the robot never touches it.
+    """
+    state, c, sh, w = _head_on()
+    gk = Gatekeeper(3.0, 0.1, max(AXES), LOW, HIGH, WEIGHT)
+    out, replaced = gk.step(state, np.array([1.0, 0.0]), c + 10.0, sh, -w)
+    assert not replaced  # far away and receding: the input stands
+    gk.reset()
+    still = np.zeros(2)
+    l1, l2, cs, sn = ellipse_eigen(sh)[0]
+    x, kept, followed = state.copy(), 0, 0
+    for k in range(60):
+        ck = c[0] + 0.1 * k * w[0]
+        out, replaced = gk.step(x, still, ck[None], sh, w)
+        if replaced:
+            followed += 1
+            remainder = gk.committed
+            assert remainder is not None
+        else:
+            kept += 1
+            assert out is still
+        x = np.array(unicycle_exact(*x, *out, 0.1))
+        d = x[:2] - (ck + 0.1 * w[0])
+        assert ellipse_distance(d[0], d[1], l1, l2, cs, sn) > max(AXES)
+    assert kept >= 3 and followed >= 10  # both happened
+    gk.reset()
+    assert gk.committed is None and gk.elapsed == 0.0
+
+
+def _filters(**kw):
+    make = [CPVolumeCBFFilter(AXES, "paper", calibration=None, input_low=LOW, input_high=HIGH,
+                              evasion_horizon=3.0, gatekeeper=True, **kw) for _ in range(3)]
+    make[1]._compiled = False
+    return make
+
+
+def test_the_filter_applies_the_gatekeeper_on_every_path():
+    """Scenes of three obstacles closing in fast: single, step-by-step and batched agree."""
+    rng = np.random.default_rng(0)
+    single, python, batch = _filters()
+    scenes = []
+    for _ in range(150):
+        ang = rng.uniform(-np.pi, np.pi, 3)
+        d = rng.uniform(1.2, 2.0, 3)
+        c = np.c_[d * np.cos(ang), d * np.sin(ang)]
+        sh = np.array([Ellipse.from_axes(ci, (r, r), 0.0).shape
+                       for ci, r in zip(c, rng.uniform(0.2, 0.5, 3), strict=True)])
+        scenes.append((c, sh, -rng.uniform(0.3, 0.9, (3, 1)) * c / d[:, None]))
+    state, u_ref = np.zeros(3), np.array([1.0, 0.0])
+    results = batch.filter_batch(np.zeros((len(scenes), 3)), [(c, s) for c, s, _ in scenes],
+                                 np.tile(u_ref, (len(scenes), 1)),
+                                 velocities=[w for *_, w in scenes])
+    evaded = 0
+    for (c, sh, w), b in zip(scenes, results, strict=True):
+        for f in (single, python):
+            f.reset()  # one scene, one trajectory (the batch's robots are fresh)
+        a = single.filter(state, (c, sh), u_ref, velocities=w)
+        p = python.filter(state, (c, sh), u_ref, velocities=w)
+        assert a.status == b.status == p.status
+        np.testing.assert_allclose(b.u, a.u, atol=1e-9)
+        np.testing.assert_allclose(p.u, a.u, atol=1e-9)
+        if a.status == "evade":
+            evaded += 1
+            assert a.fallback
+    assert evaded >= 3
+    assert single.gatekeeper_overrides == python.gatekeeper_overrides == \
+        batch.gatekeeper_overrides == evaded
+    single.reset()
+    assert single._gatekeeper.committed is None
+    # no velocities (obstacles treated as static): no look-ahead at all
+    fresh = _filters()[0]
+    c, sh, _ = scenes[0]
+    assert fresh.filter(state, (c, sh), u_ref).status != "evade"
+    assert fresh.gatekeeper_overrides == 0
+
+
+def test_a_gatekeeper_without_a_horizon_is_refused_by_name():
+    with pytest.raises(ValueError, match="gatekeeper"):
+        FilterConfig().replace(gatekeeper=True)
+    assert FilterConfig().replace(gatekeeper=True, evasion_horizon=2.0).gatekeeper
