@@ -110,6 +110,11 @@ METHODS: dict[str, Method] = {
         "predictive-gatekeeper", "Predictive with the gatekeeper (certified backup maneuvers)",
         preset="predictive", overrides=(("gatekeeper", True),),
     ),
+    "predictive-gatekeeper-young": Method(
+        "predictive-gatekeeper-young",
+        "Predictive with the gatekeeper, young tracks static (5 sightings)",
+        preset="predictive", overrides=(("gatekeeper", True), ("track_min_sightings", 5)),
+    ),
 }
 
 

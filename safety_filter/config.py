@@ -96,6 +96,7 @@ class FilterConfig:
     motion: str = "static"  # "static" (the paper) or "tracked": velocities, prediction, dh/dt
     track_window: int = 8  # scans in each track's velocity fit (motion "tracked")
     max_obstacle_speed: float = 2.0  # m/s, velocity estimates are capped at this speed
+    track_min_sightings: int = 2  # a track's velocity is used once it was seen this often
     sweep_horizon: float = 0.0  # s, a moving obstacle's region also covers its path this far ahead
     evasion_horizon: float = 0.0  # s, look-ahead of the evasive reference (0: off)
     gatekeeper: bool = False  # apply the QP's input only if a backup maneuver after it stays clear
@@ -140,7 +141,8 @@ def _coerce(key: str, value: Any) -> Any:
     if isinstance(default, bool):
         _check(isinstance(value, bool), key, "must be true or false", value)
         return value
-    if isinstance(default, int) and key in ("ray_window", "fusion_scans", "track_window"):
+    if isinstance(default, int) and key in ("ray_window", "fusion_scans", "track_window",
+                                            "track_min_sightings"):
         _check(isinstance(value, (int, np.integer)) and not isinstance(value, bool), key,
                "must be an integer", value)
         return int(value)
@@ -173,6 +175,8 @@ def validate_filter_config(cfg: FilterConfig) -> FilterConfig:
            cfg.deadlock)
     _check(cfg.motion in MOTION_MODES, "motion", f"must be one of {MOTION_MODES}", cfg.motion)
     _check(cfg.track_window >= 2, "track_window", "must be >= 2", cfg.track_window)
+    _check(2 <= cfg.track_min_sightings <= cfg.track_window, "track_min_sightings",
+           "must be in [2, track_window]", cfg.track_min_sightings)
     _check(math.isfinite(cfg.max_obstacle_speed) and cfg.max_obstacle_speed > 0,
            "max_obstacle_speed", "must be finite and > 0", cfg.max_obstacle_speed)
     for key in ("sweep_horizon", "evasion_horizon"):

@@ -331,7 +331,8 @@ class CPVolumeCBFFilter:
             from safety_filter.perception.tracking import ObstacleTracker
 
             self._tracker = ObstacleTracker(self.dt, cfg.track_window,
-                                            max_speed=cfg.max_obstacle_speed)
+                                            max_speed=cfg.max_obstacle_speed,
+                                            min_sightings=cfg.track_min_sightings)
         #: Per-robot (fusion, monitor, tracker) of filter_batch / filter_point_cloud_batch.
         self._trajectories: list[tuple[Any, Any, Any, Any]] = []
         if cfg.deadlock == "circulation":

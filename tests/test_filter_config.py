@@ -67,6 +67,9 @@ def test_overrides_and_forms(tmp_path):
         ({"gamma_0": True}, "gamma_0"),
         ({"qp_weight": "ab"}, "qp_weight"),
         ({"qp_weight": [1.0, float("nan")]}, "qp_weight"),
+        ({"track_min_sightings": 1}, "track_min_sightings"),
+        ({"track_min_sightings": 9}, "track_min_sightings"),  # above track_window (8)
+        ({"track_min_sightings": 2.5}, "track_min_sightings"),
     ],
 )
 def test_bad_values_name_the_key(overrides, key):

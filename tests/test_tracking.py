@@ -75,9 +75,24 @@ def test_speed_is_capped():
     np.testing.assert_allclose(est, [[1.0, 0.0]])
 
 
+def test_young_tracks_are_static_until_min_sightings():
+    w = np.array([0.3, -0.2])
+    points = _track(np.random.default_rng(2), 10, w, 0.02)
+    young = ObstacleTracker(DT, window=6, min_sightings=4)
+    plain = ObstacleTracker(DT, window=6)
+    for k, p in enumerate(points):
+        a, b = young.update(p[None], [1]), plain.update(p[None], [1])
+        if k + 1 < 4:
+            np.testing.assert_array_equal(a, [[0.0, 0.0]])
+            if k >= 1:
+                assert np.abs(b).max() > 0  # the plain tracker already has a (noisy) slope
+        else:
+            np.testing.assert_array_equal(a, b)  # from then on the same least-squares slope
+
+
 @pytest.mark.parametrize(("kw", "match"), [
     ({"dt": 0.0}, "dt"), ({"window": 1}, "window"), ({"gate": -1.0}, "gate"),
-    ({"max_speed": float("nan")}, "max_speed"),
+    ({"max_speed": float("nan")}, "max_speed"), ({"min_sightings": 1}, "min_sightings"),
 ])
 def test_bad_arguments_raise(kw, match):
     with pytest.raises(ValueError, match=match):

@@ -25,7 +25,7 @@ FloatArray = NDArray[np.float64]
 
 @nb.njit(cache=True)
 def _record_and_slopes(times, points, count, last, rows, centers, step, window, dt, max_speed,
-                       out):  # pragma: no cover - compiled
+                       min_sightings, out):  # pragma: no cover - compiled
     """Store each fit in its track's ring buffer, then each track's least-squares slope."""
     for j in range(rows.size):
         r = rows[j]
@@ -34,16 +34,17 @@ def _record_and_slopes(times, points, count, last, rows, centers, step, window, 
         points[r, slot, 0], points[r, slot, 1] = centers[j, 0], centers[j, 1]
         count[r] += 1
         last[r] = step
-    _slopes(times, points, count, rows, window, dt, max_speed, out)
+    _slopes(times, points, count, rows, window, dt, max_speed, min_sightings, out)
 
 
 @nb.njit(cache=True)
-def _slopes(times, points, count, rows, window, dt, max_speed, out):  # pragma: no cover
+def _slopes(times, points, count, rows, window, dt, max_speed, min_sightings,
+            out):  # pragma: no cover
     for j in range(rows.size):
         r = rows[j]
         k = min(count[r], window)
         out[j, 0] = out[j, 1] = 0.0
-        if k < 2:
+        if k < max(2, min_sightings):
             continue
         t_bar = px = py = 0.0
         for i in range(k):
@@ -77,13 +78,16 @@ class ObstacleTracker:
             than this, else it starts a track.
         max_speed: m/s; estimates faster than this are scaled down to it (a bound on what the
             world's obstacles can do, so that one bad fit cannot produce an absurd drift term).
+        min_sightings: a track's velocity is 0 (the obstacle treated as static) until it has been
+            seen this often (>= 2): a slope over two or three jittering centres is mostly noise
+            (0.1 m of jitter over one 0.1 s scan reads as 1 m/s).
 
     The tracks live in fixed-width ring buffers (one row per track) so that one update of N
     fits is a few vectorised numpy calls, not N Python loops: the filter runs it every step.
     """
 
     def __init__(self, dt: float, window: int = 8, gate: float = 1.0,
-                 max_speed: float = 2.0) -> None:
+                 max_speed: float = 2.0, min_sightings: int = 2) -> None:
         if not (math.isfinite(dt) and dt > 0):
             raise ValueError(f"dt must be finite and > 0, got {dt!r}")
         if isinstance(window, bool) or not isinstance(window, (int, np.integer)) or window < 2:
@@ -92,7 +96,11 @@ class ObstacleTracker:
             raise ValueError(f"gate must be finite and > 0, got {gate!r}")
         if not (math.isfinite(max_speed) and max_speed > 0):
             raise ValueError(f"max_speed must be finite and > 0, got {max_speed!r}")
+        if (isinstance(min_sightings, bool) or not isinstance(min_sightings, (int, np.integer))
+                or min_sightings < 2):
+            raise ValueError(f"min_sightings must be an integer >= 2, got {min_sightings!r}")
         self.dt, self.window, self.gate, self.max_speed = float(dt), int(window), gate, max_speed
+        self.min_sightings = int(min_sightings)
         self.reset()
 
     def reset(self) -> None:
@@ -148,7 +156,7 @@ class ObstacleTracker:
             self._associate(c, free, rows, step)
         out = np.empty((n, 2))
         _record_and_slopes(self._times, self._points, self._count, self._last, rows, c, step,
-                           self.window, self.dt, self.max_speed, out)
+                           self.window, self.dt, self.max_speed, self.min_sightings, out)
         self._forget(step)
         return out
 
@@ -168,7 +176,7 @@ class ObstacleTracker:
         """Least-squares slope of each track's stored sightings against time."""
         out = np.empty((rows.size, 2))
         _slopes(self._times, self._points, self._count, rows, self.window, self.dt,
-                self.max_speed, out)
+                self.max_speed, self.min_sightings, out)
         return out
 
     def _associate(self, c: FloatArray, free: NDArray[np.int64], rows: NDArray[np.int64],
