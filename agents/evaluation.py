@@ -115,6 +115,15 @@ METHODS: dict[str, Method] = {
         "Predictive with the gatekeeper, young tracks static (5 sightings)",
         preset="predictive", overrides=(("gatekeeper", True), ("track_min_sightings", 5)),
     ),
+    "predictive-gatekeeper-young8": Method(
+        "predictive-gatekeeper-young8",
+        "Predictive with the gatekeeper, young tracks static (8 sightings)",
+        preset="predictive", overrides=(("gatekeeper", True), ("track_min_sightings", 8)),
+    ),
+    "predictive-young": Method(
+        "predictive-young", "Predictive, young tracks static (5 sightings)",
+        preset="predictive", overrides=(("track_min_sightings", 5),),
+    ),
 }
 
 

@@ -7,6 +7,11 @@ dependent, so the binomial one is too small), and whether the group meets
 ``coverage >= 1 - alpha - 3 std`` with either.
 
     python benchmarks/bench_coverage.py --calibration paper-recommended --config paper --n 20000
+    python benchmarks/bench_coverage.py --calibration dynamic-predictive --config dynamic \
+        --preset predictive --set track_min_sightings=5 --n 20000
+
+``--preset`` is the filter preset whose closed loop draws the sightings (``recommended``);
+``--set KEY=VALUE`` (repeatable, VALUE read as YAML) changes one of its keys.
 """
 
 from __future__ import annotations
@@ -30,10 +35,20 @@ def main() -> None:
     p.add_argument("--n", type=int, default=20000)
     p.add_argument("--seed", type=int, default=777)
     p.add_argument("--out", default=None)
+    p.add_argument("--preset", default="recommended")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     args = p.parse_args()
+    import yaml
+
+    changes = {}
+    for item in args.set:
+        key, sep, value = item.partition("=")
+        if not sep:
+            p.error(f"--set takes KEY=VALUE, got {item!r}")
+        changes[key] = yaml.safe_load(value)
     cal = load_calibration(args.calibration)
-    fcfg = load_filter_config("recommended").replace(
-        calibration=None, min_semi_axis=cal.fit["min_semi_axis"])
+    fcfg = load_filter_config(args.preset).replace(
+        calibration=None, min_semi_axis=cal.fit["min_semi_axis"], **changes)
     hold = rollout_elements(args.config, fcfg, cal, args.n, np.random.default_rng(args.seed), 1,
                             int(cal.sampling.get("stride", 10)))
     spec = GroupSpec.from_dict(cal.groups)
