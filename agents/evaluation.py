@@ -94,35 +94,24 @@ METHODS: dict[str, Method] = {
         preset="recommended", overrides=(("calibration_mode", "marginal"),),
     ),
     # Moving obstacles: the recommended stack with tracks, one-step prediction regions,
-    # time-varying rows and the look-ahead evasion (FilterConfig preset "predictive"), it without
-    # the volume CBF, and it without the evasion (the predictive preset before the evasion).
-    "predictive": Method("predictive", "Predictive (tracks + time-varying rows + evasion)",
+    # time-varying rows, the look-ahead evasion and the gatekeeper (FilterConfig preset
+    # "predictive"); it without the volume CBF; the preset before the gatekeeper (evasive
+    # reference only, every track's velocity used); and before the evasion.
+    "predictive": Method("predictive",
+                         "Predictive (tracks + time-varying rows + evasion + gatekeeper)",
                          preset="predictive"),
     "predictive-no-volume": Method(
         "predictive-no-volume", "Predictive without the volume CBF", preset="predictive",
         overrides=(("volume_cbf", False),),
     ),
+    "predictive-no-gatekeeper": Method(
+        "predictive-no-gatekeeper", "Predictive without the gatekeeper (evasive reference only)",
+        preset="predictive", overrides=(("gatekeeper", False), ("track_min_sightings", 2)),
+    ),
     "predictive-no-evasion": Method(
         "predictive-no-evasion", "Predictive without the look-ahead evasion",
-        preset="predictive", overrides=(("evasion_horizon", 0.0),),
-    ),
-    "predictive-gatekeeper": Method(
-        "predictive-gatekeeper", "Predictive with the gatekeeper (certified backup maneuvers)",
-        preset="predictive", overrides=(("gatekeeper", True),),
-    ),
-    "predictive-gatekeeper-young": Method(
-        "predictive-gatekeeper-young",
-        "Predictive with the gatekeeper, young tracks static (5 sightings)",
-        preset="predictive", overrides=(("gatekeeper", True), ("track_min_sightings", 5)),
-    ),
-    "predictive-gatekeeper-young8": Method(
-        "predictive-gatekeeper-young8",
-        "Predictive with the gatekeeper, young tracks static (8 sightings)",
-        preset="predictive", overrides=(("gatekeeper", True), ("track_min_sightings", 8)),
-    ),
-    "predictive-young": Method(
-        "predictive-young", "Predictive, young tracks static (5 sightings)",
-        preset="predictive", overrides=(("track_min_sightings", 5),),
+        preset="predictive", overrides=(("evasion_horizon", 0.0), ("gatekeeper", False),
+                                        ("track_min_sightings", 2)),
     ),
 }
 

@@ -28,7 +28,7 @@ escape_gain: 2.0  # 1/s, heading gain of the circulation reference
 motion: tracked  # "static" (the paper) or "tracked": velocities, prediction, dh/dt
 track_window: 15  # scans in each track's velocity fit (motion "tracked")
 max_obstacle_speed: 2.0  # m/s, velocity estimates are capped at this speed
-track_min_sightings: 2  # a track's velocity is used once it was seen this often
+track_min_sightings: 5  # a track's velocity is used once it was seen this often
 sweep_horizon: 0.0  # s, a moving obstacle's region also covers its path this far ahead
 evasion_horizon: 3.0  # s, look-ahead of the evasive reference (0: off)
-gatekeeper: false  # apply the QP's input only if a backup maneuver after it stays clear
+gatekeeper: true  # apply the QP's input only if a backup maneuver after it stays clear
