@@ -151,47 +151,69 @@ def plan_input(plan: FloatArray, tau: float) -> tuple[float, float]:
 
 
 @nb.njit(cache=True)
-def _plan_kernel(x: float, y: float, th: float, prefix: FloatArray, plans: FloatArray, dt: float,
-                 steps: int, centers: FloatArray, eig: FloatArray, velocities: FloatArray,
-                 radius: float, bounds: FloatArray, use_bounds: bool,
-                 times: FloatArray, margins: FloatArray) -> None:
-    """First contact time and clearance margin of each two-segment plan (into the outputs).
+def plan_paths(plans: FloatArray, dt: float, steps: int) -> FloatArray:
+    """(K, steps + 1, 2) positions of each plan at ``j dt``, in the frame of its start pose.
 
-    ``plans[k] = (v1, w1, t1, v2, w2)``: ``(v1, w1)`` for ``t1`` seconds, then ``(v2, w2)``.
-    ``prefix = (v, w, on)``: with ``on`` > 0 the robot first holds ``(v, w)`` for one ``dt``
-    (the input to certify); the plans start after it. Obstacles move at their velocities and,
-    with bounds, reflect off them as the env's do; contact: the disc of ``radius`` meets an
-    obstacle (exact distance) or leaves the bounds. ``margins[k]``: the smallest clearance
-    (m) over the plan, capped at :data:`MARGIN_CAP`.
+    The plans are fixed, so the filter computes their paths once; a rollout from a pose is then a
+    rotation and a shift, not three sines per step.
+    """
+    out = np.empty((plans.shape[0], steps + 1, 2))
+    for k in range(plans.shape[0]):
+        v1, w1, t1, v2, w2 = plans[k, 0], plans[k, 1], plans[k, 2], plans[k, 3], plans[k, 4]
+        x1, y1 = arc_position(0.0, 0.0, 0.0, v1, w1, t1)
+        th1 = w1 * t1
+        for j in range(steps + 1):
+            tau = dt * j
+            if tau <= t1:
+                out[k, j, 0], out[k, j, 1] = arc_position(0.0, 0.0, 0.0, v1, w1, tau)
+            else:
+                out[k, j, 0], out[k, j, 1] = arc_position(x1, y1, th1, v2, w2, tau - t1)
+    return out
+
+
+@nb.njit(cache=True)
+def _plan_kernel(x: float, y: float, th: float, t0: float, first: int, paths: FloatArray,
+                 steps: int, dt: float, v_max: float, centers: FloatArray, eig: FloatArray,
+                 velocities: FloatArray, radius: float, bounds: FloatArray, use_bounds: bool,
+                 times: FloatArray, margins: FloatArray) -> None:
+    """First contact time and clearance margin of each plan (into the outputs).
+
+    The plans start at pose ``(x, y, th)`` at time ``t0`` and follow ``paths`` (from
+    :func:`plan_paths`, steps ``first .. steps``). Obstacles move at their velocities and, with
+    bounds, reflect off them as the env's do; contact: the disc of ``radius`` meets an obstacle
+    (exact distance) or leaves the bounds. ``margins[k]``: the smallest clearance (m) over the
+    plan, capped at :data:`MARGIN_CAP`.
     """
     n = centers.shape[0]
-    t0 = 0.0
-    if prefix[2] > 0:
-        x, y = arc_position(x, y, th, prefix[0], prefix[1], dt)
-        th = th + prefix[1] * dt
-        t0 = dt
     reach = np.empty(n)
     for i in range(n):  # bounding circle of obstacle + disc + margin cap
         reach[i] = 1.0 / math.sqrt(min(eig[i, 0], eig[i, 1])) + radius + MARGIN_CAP
-    for k in range(plans.shape[0]):
-        v1, w1, t1, v2, w2 = plans[k, 0], plans[k, 1], plans[k, 2], plans[k, 3], plans[k, 4]
-        x1, y1 = arc_position(x, y, th, v1, w1, t1)
-        th1 = th + w1 * t1
+    # Obstacles that can come within reach at all: the robot stays within v_max x horizon of
+    # here, an obstacle within |w| x horizon of its centre (reflection is 1-Lipschitz), so the
+    # others never pass the per-step test below and are skipped outright (exact).
+    span = dt * steps
+    near = np.empty(n, dtype=np.int64)
+    m = 0
+    for i in range(n):
+        gap = math.hypot(x - centers[i, 0], y - centers[i, 1])
+        speed = math.hypot(velocities[i, 0], velocities[i, 1])
+        if gap <= reach[i] + v_max * span + speed * (t0 + span) + 1e-9:
+            near[m] = i
+            m += 1
+    cs0, sn0 = math.cos(th), math.sin(th)
+    for k in range(paths.shape[0]):
         times[k] = np.inf
         margin = MARGIN_CAP
-        # After a prefix, its end (tau = 0) is checked too: the input to certify must not
-        # itself reach contact.
-        for j in range(0 if t0 > 0 else 1, steps + 1):
-            tau = dt * j  # time since the plan started
-            if tau <= t1:
-                px, py = arc_position(x, y, th, v1, w1, tau)
-            else:
-                px, py = arc_position(x1, y1, th1, v2, w2, tau - t1)
-            t = t0 + tau
+        for j in range(first, steps + 1):
+            ox, oy = paths[k, j, 0], paths[k, j, 1]
+            px = x + cs0 * ox - sn0 * oy
+            py = y + sn0 * ox + cs0 * oy
+            t = t0 + dt * j
             if use_bounds:
                 margin = min(margin, px - bounds[0] - radius, py - bounds[1] - radius,
                              bounds[2] - radius - px, bounds[3] - radius - py)
-            for i in range(n):
+            for q in range(m):
+                i = near[q]
                 cx = centers[i, 0] + t * velocities[i, 0]
                 cy = centers[i, 1] + t * velocities[i, 1]
                 if use_bounds:
@@ -200,7 +222,16 @@ def _plan_kernel(x: float, y: float, th: float, prefix: FloatArray, plans: Float
                 d0, d1 = px - cx, py - cy
                 if d0 * d0 + d1 * d1 > reach[i] * reach[i]:
                     continue
-                dist = ellipse_distance(d0, d1, eig[i, 0], eig[i, 1], eig[i, 2], eig[i, 3])
+                # Lower bounds on the distance (an exact pruning: a distance above margin +
+                # radius cannot lower the minimum): |d| - a_max, and (|d|_Q - 1) b_min since
+                # |p - q|_Q >= |p|_Q - 1 for q in the ellipse and |x|_Q <= |x| / b_min.
+                l1, l2, cs, sn = eig[i, 0], eig[i, 1], eig[i, 2], eig[i, 3]
+                p1, p2 = cs * d0 + sn * d1, -sn * d0 + cs * d1
+                lb = max(math.sqrt(d0 * d0 + d1 * d1) - 1.0 / math.sqrt(l2),
+                         (math.sqrt(l1 * p1 * p1 + l2 * p2 * p2) - 1.0) / math.sqrt(l1))
+                if lb >= margin + radius:
+                    continue
+                dist = ellipse_distance(d0, d1, l1, l2, cs, sn)
                 margin = min(margin, dist - radius)
             if margin <= 0.0:
                 times[k] = t
@@ -244,23 +275,30 @@ def backup_plans(u_low: FloatArray, u_high: FloatArray, horizon: float, dt: floa
 def plan_contact_times(state: FloatArray, plans: FloatArray, centers: FloatArray,
                        shapes: FloatArray, velocities: FloatArray, radius: float, horizon: float,
                        dt: float, bounds: FloatArray | None = None,
-                       prefix: FloatArray | None = None) -> tuple[FloatArray, FloatArray]:
+                       prefix: FloatArray | None = None,
+                       paths: FloatArray | None = None) -> tuple[FloatArray, FloatArray]:
     """First predicted contact time and clearance margin (m, capped) of each plan, (K,) each.
 
     ``inf``: no contact within ``horizon``; margins are capped at :data:`MARGIN_CAP`.
 
     As :func:`contact_times` but for two-segment plans, the exact disc-ellipse test, obstacles
     reflecting off ``bounds``, and an optional one-step ``prefix`` input held first (then the
-    plans cover ``horizon - dt``).
+    plans cover ``horizon - dt``, and the pose after the prefix is checked too). ``paths``:
+    :func:`plan_paths` of ``plans`` (computed here if not given).
     """
     steps = max(int(round(horizon / dt)), 1)
-    pre = np.zeros(3) if prefix is None else np.array([prefix[0], prefix[1], 1.0])
+    x, y, th = float(state[0]), float(state[1]), float(state[2])
+    t0, first = 0.0, 1
     if prefix is not None:
-        steps = max(steps - 1, 1)
+        x, y = arc_position(x, y, th, float(prefix[0]), float(prefix[1]), dt)
+        th, t0, first, steps = th + float(prefix[1]) * dt, float(dt), 0, max(steps - 1, 1)
+    plans = np.ascontiguousarray(plans, dtype=np.float64)
+    if paths is None or paths.shape[1] < steps + 1:
+        paths = plan_paths(plans, float(dt), steps)
+    v_max = float(np.abs(plans[:, [0, 3]]).max()) if plans.size else 0.0
     box = np.zeros(4) if bounds is None else np.asarray(bounds, dtype=np.float64)
     times, margins = np.empty(plans.shape[0]), np.empty(plans.shape[0])
-    _plan_kernel(float(state[0]), float(state[1]), float(state[2]), pre,
-                 np.ascontiguousarray(plans, dtype=np.float64), float(dt), steps,
+    _plan_kernel(x, y, th, t0, first, paths, steps, float(dt), v_max,
                  np.ascontiguousarray(centers, dtype=np.float64), ellipse_eigen(shapes),
                  np.ascontiguousarray(velocities, dtype=np.float64), float(radius), box,
                  bounds is not None, times, margins)
@@ -332,6 +370,7 @@ class Gatekeeper:
                  u_high: FloatArray, weight: FloatArray) -> None:
         self.horizon, self.dt, self.radius = float(horizon), float(dt), float(radius)
         self.plans = backup_plans(u_low, u_high, self.horizon, self.dt)
+        self._paths = plan_paths(self.plans, self.dt, max(int(round(self.horizon / self.dt)), 1))
         self.weight = np.asarray(weight, dtype=np.float64)
         self.reset()
 
@@ -354,15 +393,19 @@ class Gatekeeper:
              ) -> tuple[FloatArray, bool]:
         """The input to apply and whether it replaces ``u``."""
         args = (centers, shapes, velocities, self.radius, self.horizon, self.dt, bounds)
-        after, margin = plan_contact_times(state, self.plans, *args, prefix=u)
+        after, margin = plan_contact_times(state, self.plans, *args, prefix=u, paths=self._paths)
         clear = np.isinf(after)
         if clear.any():
             k = int(np.argmax(np.where(clear, margin, -np.inf)))
             self.committed, self.elapsed = self.plans[k].copy(), 0.0
             return u, False
         rest = self._remainder()
-        plans = self.plans if rest is None else np.vstack([rest[None, :], self.plans])
-        now, margin_now = plan_contact_times(state, plans, *args)
+        now, margin_now = plan_contact_times(state, self.plans, *args, paths=self._paths)
+        plans = self.plans
+        if rest is not None:
+            plans = np.vstack([rest[None, :], self.plans])
+            t_rest, m_rest = plan_contact_times(state, rest[None, :], *args)
+            now, margin_now = np.r_[t_rest, now], np.r_[m_rest, margin_now]
         clear_now = np.isinf(now)
         if clear_now.any():
             k = int(np.argmax(np.where(clear_now, margin_now, -np.inf)))
