@@ -118,14 +118,17 @@ def ellipse_distance(d0: float, d1: float, l1: float, l2: float, cs: float, sn: 
     The ellipse is ``x^T R diag(l1, l2) R^T x <= 1`` (``R`` the rotation by the angle with cosine
     ``cs``, sine ``sn``). The nearest point is ``q_i = p_i / (1 + lam l_i)`` in the eigenbasis,
     ``lam`` the root of the convex, decreasing ``g(lam) = sum l_i p_i^2 / (1 + lam l_i)^2 - 1``.
-    Newton from 0 approaches the root from below, where ``|p - q(lam)|`` is smaller than the true
-    distance: stopping early only errs toward contact (conservative).
+    Newton from a point below the root approaches it from below, where ``|p - q(lam)|`` is smaller
+    than the true distance: stopping early only errs toward contact (conservative).
     """
     p1 = cs * d0 + sn * d1
     p2 = -sn * d0 + cs * d1
-    if l1 * p1 * p1 + l2 * p2 * p2 <= 1.0:
+    s = l1 * p1 * p1 + l2 * p2 * p2
+    if s <= 1.0:
         return 0.0
-    lam = 0.0
+    # Start below the root: 1 + lam l_i <= 1 + lam l_max gives g(lam) >= s / (1 + lam l_max)^2
+    # - 1, which is >= 0 up to lam = (sqrt(s) - 1) / l_max.
+    lam = (math.sqrt(s) - 1.0) / max(l1, l2)
     for _ in range(16):
         a1, a2 = 1.0 + lam * l1, 1.0 + lam * l2
         g = l1 * p1 * p1 / (a1 * a1) + l2 * p2 * p2 / (a2 * a2) - 1.0
@@ -200,6 +203,16 @@ def _plan_kernel(x: float, y: float, th: float, t0: float, first: int, paths: Fl
         if gap <= reach[i] + v_max * span + speed * (t0 + span) + 1e-9:
             near[m] = i
             m += 1
+    # An obstacle whose straight path stays inside the bounds over the horizon needs no fold.
+    fold = np.zeros(n, dtype=np.bool_)
+    if use_bounds:
+        t_end = t0 + span
+        for i in range(n):
+            ex = centers[i, 0] + t_end * velocities[i, 0]
+            ey = centers[i, 1] + t_end * velocities[i, 1]
+            fold[i] = not (bounds[0] <= min(centers[i, 0], ex) and max(centers[i, 0], ex)
+                           <= bounds[2] and bounds[1] <= min(centers[i, 1], ey)
+                           and max(centers[i, 1], ey) <= bounds[3])
     cs0, sn0 = math.cos(th), math.sin(th)
     for k in range(paths.shape[0]):
         times[k] = np.inf
@@ -216,7 +229,7 @@ def _plan_kernel(x: float, y: float, th: float, t0: float, first: int, paths: Fl
                 i = near[q]
                 cx = centers[i, 0] + t * velocities[i, 0]
                 cy = centers[i, 1] + t * velocities[i, 1]
-                if use_bounds:
+                if fold[i]:
                     cx = _fold(cx, bounds[0], bounds[2])
                     cy = _fold(cy, bounds[1], bounds[3])
                 d0, d1 = px - cx, py - cy
@@ -239,12 +252,22 @@ def _plan_kernel(x: float, y: float, th: float, t0: float, first: int, paths: Fl
         margins[k] = margin
 
 
+@nb.njit(cache=True)
+def _ellipse_eigen(shapes: FloatArray) -> FloatArray:
+    n = shapes.shape[0]
+    out = np.empty((n, 4))
+    for i in range(n):
+        a, b, c = shapes[i, 0, 0], shapes[i, 0, 1], shapes[i, 1, 1]
+        mid, rad = 0.5 * (a + c), math.sqrt(0.25 * (a - c) * (a - c) + b * b)
+        ang = 0.5 * math.atan2(2.0 * b, a - c)  # the eigenvector of the larger eigenvalue
+        out[i, 0], out[i, 1] = mid + rad, mid - rad
+        out[i, 2], out[i, 3] = math.cos(ang), math.sin(ang)
+    return out
+
+
 def ellipse_eigen(shapes: FloatArray) -> FloatArray:
     """(n, 4) ``(l1, l2, cos, sin)``: each shape matrix as ``R diag(l1, l2) R^T``."""
-    a, b, c = shapes[:, 0, 0], shapes[:, 0, 1], shapes[:, 1, 1]
-    mid, rad = 0.5 * (a + c), np.sqrt(0.25 * (a - c) ** 2 + b * b)
-    ang = 0.5 * np.arctan2(2.0 * b, a - c)  # the eigenvector of the larger eigenvalue
-    return np.ascontiguousarray(np.stack([mid + rad, mid - rad, np.cos(ang), np.sin(ang)], 1))
+    return _ellipse_eigen(np.ascontiguousarray(shapes, dtype=np.float64).reshape(-1, 2, 2))
 
 
 def backup_plans(u_low: FloatArray, u_high: FloatArray, horizon: float, dt: float) -> FloatArray:
@@ -295,7 +318,7 @@ def plan_contact_times(state: FloatArray, plans: FloatArray, centers: FloatArray
     plans = np.ascontiguousarray(plans, dtype=np.float64)
     if paths is None or paths.shape[1] < steps + 1:
         paths = plan_paths(plans, float(dt), steps)
-    v_max = float(np.abs(plans[:, [0, 3]]).max()) if plans.size else 0.0
+    v_max = float(max(np.abs(plans[:, 0]).max(), np.abs(plans[:, 3]).max())) if plans.size else 0.0
     box = np.zeros(4) if bounds is None else np.asarray(bounds, dtype=np.float64)
     times, margins = np.empty(plans.shape[0]), np.empty(plans.shape[0])
     _plan_kernel(x, y, th, t0, first, paths, steps, float(dt), v_max,
