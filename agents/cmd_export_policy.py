@@ -8,6 +8,7 @@ from pathlib import Path
 from typing import Any
 
 from agents.cmd_common import check_config, check_out_file, check_sb3_installed
+from agents.policies import PRIORS
 
 
 def add_parser(subparsers: Any, name: str, help_text: str) -> argparse.ArgumentParser:
@@ -40,7 +41,7 @@ def add_parser(subparsers: Any, name: str, help_text: str) -> argparse.ArgumentP
         "(default: goal features, as `risknav train` makes them)",
     )
     p.add_argument(
-        "--residual", choices=("none", "go-to-goal"), default="none",
+        "--residual", choices=PRIORS, default="none",
         help="the model was trained as a residual on the go-to-goal law (`risknav train "
         "--residual go-to-goal`); recorded in the spec so the law is added back on load "
         "(default: none)",

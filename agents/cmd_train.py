@@ -17,6 +17,7 @@ from agents.cmd_common import (
     parse_int_list,
 )
 from agents.engine import add_engine_arguments, check_engine
+from agents.policies import PRIORS
 
 
 def add_parser(subparsers: Any, name: str, help_text: str) -> argparse.ArgumentParser:
@@ -81,7 +82,7 @@ def add_parser(subparsers: Any, name: str, help_text: str) -> argparse.ArgumentP
     p.add_argument("--learner-action", choices=("agent", "applied"), default="agent",
                    help="action the SAC replay buffer stores (default: agent; applied: the "
                    "filtered one the env executed)")
-    p.add_argument("--residual", choices=("none", "go-to-goal"), default="none",
+    p.add_argument("--residual", choices=PRIORS, default="none",
                    help="learn a residual on the go-to-goal law: the env (and the shield) gets "
                    "clip(law + action, -1, 1); the exported policy adds the law back "
                    "(default: none)")
