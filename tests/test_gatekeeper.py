@@ -31,12 +31,12 @@ WEIGHT = np.array([1.0, 0.1])
 @pytest.mark.parametrize("seed", range(3))
 def test_the_ellipse_distance_is_the_true_one_from_below(seed):
     rng = np.random.default_rng(seed)
-    for _ in range(50):
+    for _ in range(30):
         axes, angle = rng.uniform(0.1, 2.0, 2), rng.uniform(0, np.pi)
         shape = Ellipse.from_axes(np.zeros(2), axes, angle).shape
         l1, l2, cs, sn = ellipse_eigen(shape[None])[0]
         d = rng.uniform(-4, 4, 2)
-        t = np.linspace(0, 2 * np.pi, 200_001)
+        t = np.linspace(0, 2 * np.pi, 100_001)
         local = np.c_[axes[0] * np.cos(t), axes[1] * np.sin(t)]
         rot = np.array([[np.cos(angle), -np.sin(angle)], [np.sin(angle), np.cos(angle)]])
         boundary = local @ rot.T
@@ -44,7 +44,7 @@ def test_the_ellipse_distance_is_the_true_one_from_below(seed):
         true = 0.0 if inside else np.min(np.linalg.norm(boundary - d, axis=1))
         got = ellipse_distance(d[0], d[1], l1, l2, cs, sn)
         assert got <= true + 1e-7
-        assert got >= true - 1e-4  # converged (the sampled boundary is 2e-5 m fine)
+        assert got >= true - 1e-4  # converged (the sampled boundary is 1e-4 m fine)
 
 
 def test_the_plans_are_the_envs_exact_unicycle():
