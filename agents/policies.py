@@ -212,9 +212,6 @@ class ResidualPolicy:
         self.base = base
         self.prior = prior
 
-    def __getattr__(self, name: str) -> Any:  # spec, observation_size, ... of the base
-        return getattr(self.__dict__["base"], name)
-
     def predict(
         self,
         observation: Any,
