@@ -100,6 +100,7 @@ class FilterConfig:
     sweep_horizon: float = 0.0  # s, a moving obstacle's region also covers its path this far ahead
     evasion_horizon: float = 0.0  # s, look-ahead of the evasive reference (0: off)
     gatekeeper: bool = False  # apply the QP's input only if a backup maneuver after it stays clear
+    gatekeeper_horizon: float = 0.0  # s, how long the backups must stay clear (0: evasion_horizon)
 
     def to_dict(self) -> dict[str, Any]:
         """The config as a plain dict (tuples become lists), as written in the YAML files."""
@@ -179,7 +180,7 @@ def validate_filter_config(cfg: FilterConfig) -> FilterConfig:
            "must be in [2, track_window]", cfg.track_min_sightings)
     _check(math.isfinite(cfg.max_obstacle_speed) and cfg.max_obstacle_speed > 0,
            "max_obstacle_speed", "must be finite and > 0", cfg.max_obstacle_speed)
-    for key in ("sweep_horizon", "evasion_horizon"):
+    for key in ("sweep_horizon", "evasion_horizon", "gatekeeper_horizon"):
         v = getattr(cfg, key)
         _check(math.isfinite(v) and 0 <= v <= 60, key, "must be finite and in [0, 60] s", v)
     if cfg.gatekeeper and cfg.evasion_horizon <= 0:

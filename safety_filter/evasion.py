@@ -274,9 +274,9 @@ def backup_plans(u_low: FloatArray, u_high: FloatArray, horizon: float, dt: floa
     """The gatekeeper's backup maneuvers ``(v1, w1, t1, v2, w2)``.
 
     Constant arcs over the box (5 speeds x 5 turn rates), and turning on the spot at the full
-    rate for 0.5, 1, ..., horizon - 0.5 s, then driving straight at the box's top, half or
-    bottom speed: an obstacle closing in head-on is escaped sideways, which no constant arc
-    started from a standstill reaches in time.
+    rate for 0.5, 1, ..., horizon - 0.5 s (at most a quarter turn), then driving straight at the
+    box's top, half or bottom speed: an obstacle closing in head-on is escaped sideways, which no
+    constant arc started from a standstill reaches in time.
     """
     lo, hi = np.asarray(u_low, dtype=np.float64), np.asarray(u_high, dtype=np.float64)
     span = np.maximum(np.abs(lo), np.abs(hi))
@@ -285,8 +285,11 @@ def backup_plans(u_low: FloatArray, u_high: FloatArray, horizon: float, dt: floa
         for w in (-1.0, -0.5, 0.0, 0.5, 1.0):
             rows.append((v * span[0], w * span[1], horizon, 0.0, 0.0))
     v_on_spot = float(np.clip(0.0, lo[0], hi[0]))
+    # Turning longer than a quarter turn adds no direction: after it, driving straight ahead or
+    # back covers the rest.
+    quarter = 0.5 * math.pi / span[1] if span[1] > 0 else horizon
     for w in (lo[1], hi[1]):
-        for t1 in np.arange(0.5, horizon - 0.25, 0.5):
+        for t1 in np.arange(0.5, min(horizon, quarter + 0.5) - 0.25, 0.5):
             for v2 in (hi[0], 0.5 * hi[0], lo[0]):
                 rows.append((v_on_spot, w, float(t1), v2, 0.0))
     plans = np.array(rows)

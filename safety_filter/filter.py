@@ -356,9 +356,9 @@ class CPVolumeCBFFilter:
         if cfg.gatekeeper:
             from safety_filter.evasion import Gatekeeper
 
-            self._gatekeeper = Gatekeeper(cfg.evasion_horizon, self.dt,
-                                          max(self.robot_semi_axes), self.u_low, self.u_high,
-                                          np.diag(w))
+            self._gatekeeper = Gatekeeper(cfg.gatekeeper_horizon or cfg.evasion_horizon,
+                                          self.dt, max(self.robot_semi_axes), self.u_low,
+                                          self.u_high, np.diag(w))
         #: Cumulative wall-clock seconds per stage and the number of calls (never put in ``info``).
         self.timings: dict[str, float] = {
             "fit": 0.0,
