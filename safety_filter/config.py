@@ -52,12 +52,6 @@ DEADLOCK_MODES = ("none", "circulation")
 #: How obstacles move: assumed static (the paper), or tracked across scans, their next-step
 #: position predicted and their velocity in the CBF rows (time-varying CBFs).
 MOTION_MODES = ("static", "tracked")
-#: How the filter treats the workspace walls (with ``workspace_rows``): "keep-in", CBF rows
-#: keep the disc of the robot's largest semi-axis inside and the look-ahead counts leaving as
-#: contact; "slide", the env's own rule (the border is not an obstacle: the robot's centre is
-#: clamped to the arena and slides along it), so no wall rows, and the look-ahead clamps its
-#: rollouts as the env does.
-WALL_MODES = ("keep-in", "slide")
 
 
 @dataclass(frozen=True)
@@ -91,7 +85,6 @@ class FilterConfig:
     robust_rows: bool = False  # also require h_i + dt L_g h_i u >= eps (eps: calibrated bound)
     jitter_margin: float | None = None  # eps; None: the calibration's conformal jitter bound
     workspace_rows: bool = False  # keep-in CBF rows for the workspace walls (the env's arena)
-    workspace_walls: str = "keep-in"  # "keep-in" (rows keep the robot's disc in) or "slide"
     # --- deadlock handling -------------------------------------------------------------------
     deadlock: str = "none"  # "none" or "circulation"
     deadlock_window: float = 2.0  # s, no progress for this long (while filtered) is a deadlock
@@ -182,8 +175,6 @@ def validate_filter_config(cfg: FilterConfig) -> FilterConfig:
     _check(cfg.deadlock in DEADLOCK_MODES, "deadlock", f"must be one of {DEADLOCK_MODES}",
            cfg.deadlock)
     _check(cfg.motion in MOTION_MODES, "motion", f"must be one of {MOTION_MODES}", cfg.motion)
-    _check(cfg.workspace_walls in WALL_MODES, "workspace_walls", f"must be one of {WALL_MODES}",
-           cfg.workspace_walls)
     _check(cfg.track_window >= 2, "track_window", "must be >= 2", cfg.track_window)
     _check(2 <= cfg.track_min_sightings <= cfg.track_window, "track_min_sightings",
            "must be in [2, track_window]", cfg.track_min_sightings)

@@ -53,8 +53,7 @@ def arc_position(x: float, y: float, th: float, v: float, w: float, t: float
 @nb.njit(cache=True)
 def _contact_kernel(x: float, y: float, th: float, inputs: FloatArray, dt: float, steps: int,
                     centers: FloatArray, shapes: FloatArray, velocities: FloatArray,
-                    radius: float, bounds: FloatArray, use_bounds: bool, slide: bool
-                    ) -> FloatArray:
+                    radius: float, bounds: FloatArray, use_bounds: bool) -> FloatArray:
     n = centers.shape[0]
     # Each obstacle scaled about its centre by 1 + radius / b (b: its smallest semi-axis), so
     # that it contains its Minkowski sum with the robot's disc.
@@ -67,18 +66,11 @@ def _contact_kernel(x: float, y: float, th: float, inputs: FloatArray, dt: float
     out = np.full(inputs.shape[0], np.inf)
     for k in range(inputs.shape[0]):
         v, w = inputs[k, 0], inputs[k, 1]
-        qx, qy = x, y
         for j in range(1, steps + 1):
             t = dt * j
             px, py = arc_position(x, y, th, v, w, t)
-            if slide:  # the env moves the clamped centre by the step's displacement, clamps again
-                ax, ay = arc_position(x, y, th, v, w, t - dt)
-                qx = min(max(qx + px - ax, bounds[0]), bounds[2])
-                qy = min(max(qy + py - ay, bounds[1]), bounds[3])
-                px, py = qx, qy
-            hit = use_bounds and not slide and (
-                px < bounds[0] + radius or py < bounds[1] + radius
-                or px > bounds[2] - radius or py > bounds[3] - radius)
+            hit = use_bounds and (px < bounds[0] + radius or py < bounds[1] + radius
+                                  or px > bounds[2] - radius or py > bounds[3] - radius)
             for i in range(n):
                 if hit:
                     break
@@ -93,14 +85,12 @@ def _contact_kernel(x: float, y: float, th: float, inputs: FloatArray, dt: float
 
 def contact_times(state: FloatArray, inputs: FloatArray, centers: FloatArray, shapes: FloatArray,
                   velocities: FloatArray, radius: float, horizon: float, dt: float,
-                  bounds: FloatArray | None = None, slide: bool = False) -> FloatArray:
+                  bounds: FloatArray | None = None) -> FloatArray:
     """First predicted contact time (K,) of each constant input (``inf``: none within horizon).
 
     Contact: the disc of ``radius`` at the robot's position meets an obstacle (moving at its
-    velocity) or, with ``bounds = (x_min, y_min, x_max, y_max)``, leaves the arena; with
-    ``slide``, leaving is no contact: the centre is clamped to the bounds after each step, as
-    the env does. Checked at every ``dt`` up to ``horizon`` (compiled; about 20 us for 16
-    inputs and 10 obstacles).
+    velocity) or, with ``bounds = (x_min, y_min, x_max, y_max)``, leaves the arena. Checked at
+    every ``dt`` up to ``horizon`` (compiled; about 20 us for 16 inputs and 10 obstacles).
     """
     steps = max(int(round(horizon / dt)), 1)
     box = np.zeros(4) if bounds is None else np.asarray(bounds, dtype=np.float64)
@@ -109,7 +99,7 @@ def contact_times(state: FloatArray, inputs: FloatArray, centers: FloatArray, sh
                            np.ascontiguousarray(centers, dtype=np.float64),
                            np.ascontiguousarray(shapes, dtype=np.float64),
                            np.ascontiguousarray(velocities, dtype=np.float64), float(radius),
-                           box, bounds is not None, slide and bounds is not None)
+                           box, bounds is not None)
 
 
 @nb.njit(cache=True)
@@ -188,15 +178,14 @@ def plan_paths(plans: FloatArray, dt: float, steps: int) -> FloatArray:
 def _plan_kernel(x: float, y: float, th: float, t0: float, first: int, paths: FloatArray,
                  steps: int, dt: float, v_max: float, centers: FloatArray, eig: FloatArray,
                  velocities: FloatArray, radius: float, bounds: FloatArray, use_bounds: bool,
-                 slide: bool, times: FloatArray, margins: FloatArray) -> None:
+                 times: FloatArray, margins: FloatArray) -> None:
     """First contact time and clearance margin of each plan (into the outputs).
 
     The plans start at pose ``(x, y, th)`` at time ``t0`` and follow ``paths`` (from
     :func:`plan_paths`, steps ``first .. steps``). Obstacles move at their velocities and, with
     bounds, reflect off them as the env's do; contact: the disc of ``radius`` meets an obstacle
-    (exact distance) or leaves the bounds; with ``slide`` the centre is clamped to the bounds
-    after each step instead (the env's rule). ``margins[k]``: the smallest clearance (m) over
-    the plan, capped at :data:`MARGIN_CAP`.
+    (exact distance) or leaves the bounds. ``margins[k]``: the smallest clearance (m) over the
+    plan, capped at :data:`MARGIN_CAP`.
     """
     n = centers.shape[0]
     reach = np.empty(n)
@@ -228,21 +217,12 @@ def _plan_kernel(x: float, y: float, th: float, t0: float, first: int, paths: Fl
     for k in range(paths.shape[0]):
         times[k] = np.inf
         margin = MARGIN_CAP
-        qx, qy = x, y
         for j in range(first, steps + 1):
-            if slide:  # the step's displacement from the clamped centre, clamped again
-                if j > 0:
-                    ox = paths[k, j, 0] - paths[k, j - 1, 0]
-                    oy = paths[k, j, 1] - paths[k, j - 1, 1]
-                    qx = min(max(qx + cs0 * ox - sn0 * oy, bounds[0]), bounds[2])
-                    qy = min(max(qy + sn0 * ox + cs0 * oy, bounds[1]), bounds[3])
-                px, py = qx, qy
-            else:
-                ox, oy = paths[k, j, 0], paths[k, j, 1]
-                px = x + cs0 * ox - sn0 * oy
-                py = y + sn0 * ox + cs0 * oy
+            ox, oy = paths[k, j, 0], paths[k, j, 1]
+            px = x + cs0 * ox - sn0 * oy
+            py = y + sn0 * ox + cs0 * oy
             t = t0 + dt * j
-            if use_bounds and not slide:
+            if use_bounds:
                 margin = min(margin, px - bounds[0] - radius, py - bounds[1] - radius,
                              bounds[2] - radius - px, bounds[3] - radius - py)
             for q in range(m):
@@ -322,8 +302,7 @@ def plan_contact_times(state: FloatArray, plans: FloatArray, centers: FloatArray
                        shapes: FloatArray, velocities: FloatArray, radius: float, horizon: float,
                        dt: float, bounds: FloatArray | None = None,
                        prefix: FloatArray | None = None,
-                       paths: FloatArray | None = None,
-                       slide: bool = False) -> tuple[FloatArray, FloatArray]:
+                       paths: FloatArray | None = None) -> tuple[FloatArray, FloatArray]:
     """First predicted contact time and clearance margin (m, capped) of each plan, (K,) each.
 
     ``inf``: no contact within ``horizon``; margins are capped at :data:`MARGIN_CAP`.
@@ -331,16 +310,13 @@ def plan_contact_times(state: FloatArray, plans: FloatArray, centers: FloatArray
     As :func:`contact_times` but for two-segment plans, the exact disc-ellipse test, obstacles
     reflecting off ``bounds``, and an optional one-step ``prefix`` input held first (then the
     plans cover ``horizon - dt``, and the pose after the prefix is checked too). ``paths``:
-    :func:`plan_paths` of ``plans`` (computed here if not given). ``slide``: as in
-    :func:`contact_times`.
+    :func:`plan_paths` of ``plans`` (computed here if not given).
     """
     steps = max(int(round(horizon / dt)), 1)
     x, y, th = float(state[0]), float(state[1]), float(state[2])
     t0, first = 0.0, 1
     if prefix is not None:
         x, y = arc_position(x, y, th, float(prefix[0]), float(prefix[1]), dt)
-        if slide and bounds is not None:
-            x, y = min(max(x, bounds[0]), bounds[2]), min(max(y, bounds[1]), bounds[3])
         th, t0, first, steps = th + float(prefix[1]) * dt, float(dt), 0, max(steps - 1, 1)
     plans = np.ascontiguousarray(plans, dtype=np.float64)
     if paths is None or paths.shape[1] < steps + 1:
@@ -351,7 +327,7 @@ def plan_contact_times(state: FloatArray, plans: FloatArray, centers: FloatArray
     _plan_kernel(x, y, th, t0, first, paths, steps, float(dt), v_max,
                  np.ascontiguousarray(centers, dtype=np.float64), ellipse_eigen(shapes),
                  np.ascontiguousarray(velocities, dtype=np.float64), float(radius), box,
-                 bounds is not None, slide and bounds is not None, times, margins)
+                 bounds is not None, times, margins)
     return times, margins
 
 
@@ -365,14 +341,11 @@ class Evasion:
         u_low, u_high: the input box; candidates are its corners, edge midpoints and centre
             pattern (5 speeds x 3 turn rates, clipped into the box).
         weight: (2,) diagonal QP weight, the metric of "nearest to the reference".
-        slide: the robot slides along the arena bounds (the env's clamp) rather than stopping
-            short of them (see :func:`contact_times`).
     """
 
     def __init__(self, horizon: float, dt: float, radius: float, u_low: FloatArray,
-                 u_high: FloatArray, weight: FloatArray, slide: bool = False) -> None:
+                 u_high: FloatArray, weight: FloatArray) -> None:
         self.horizon, self.dt, self.radius = float(horizon), float(dt), float(radius)
-        self.slide = bool(slide)
         lo, hi = np.asarray(u_low, dtype=np.float64), np.asarray(u_high, dtype=np.float64)
         span = np.maximum(np.abs(lo), np.abs(hi))
         grid = np.array([(v, w) for v in _V_LEVELS for w in _OMEGA_LEVELS]) * span
@@ -389,7 +362,7 @@ class Evasion:
         """
         inputs = np.vstack([u_ref[None, :], self.candidates])
         first = contact_times(state, inputs, centers, shapes, velocities, self.radius,
-                              self.horizon, self.dt, bounds, self.slide)
+                              self.horizon, self.dt, bounds)
         if not np.isfinite(first[0]):
             return None
         best = first[1:].max()
@@ -417,13 +390,11 @@ class Gatekeeper:
         radius: disc around the robot (m; its largest semi-axis).
         u_low, u_high: the input box.
         weight: (2,) diagonal QP weight (ties between plans go to the input nearest ``u``).
-        slide: as in :class:`Evasion`.
     """
 
     def __init__(self, horizon: float, dt: float, radius: float, u_low: FloatArray,
-                 u_high: FloatArray, weight: FloatArray, slide: bool = False) -> None:
+                 u_high: FloatArray, weight: FloatArray) -> None:
         self.horizon, self.dt, self.radius = float(horizon), float(dt), float(radius)
-        self.slide = bool(slide)
         self.plans = backup_plans(u_low, u_high, self.horizon, self.dt)
         self._paths = plan_paths(self.plans, self.dt, max(int(round(self.horizon / self.dt)), 1))
         self.weight = np.asarray(weight, dtype=np.float64)
@@ -448,21 +419,18 @@ class Gatekeeper:
              ) -> tuple[FloatArray, bool]:
         """The input to apply and whether it replaces ``u``."""
         args = (centers, shapes, velocities, self.radius, self.horizon, self.dt, bounds)
-        slide = self.slide
-        after, margin = plan_contact_times(state, self.plans, *args, prefix=u, paths=self._paths,
-                                           slide=slide)
+        after, margin = plan_contact_times(state, self.plans, *args, prefix=u, paths=self._paths)
         clear = np.isinf(after)
         if clear.any():
             k = int(np.argmax(np.where(clear, margin, -np.inf)))
             self.committed, self.elapsed = self.plans[k].copy(), 0.0
             return u, False
         rest = self._remainder()
-        now, margin_now = plan_contact_times(state, self.plans, *args, paths=self._paths,
-                                             slide=slide)
+        now, margin_now = plan_contact_times(state, self.plans, *args, paths=self._paths)
         plans = self.plans
         if rest is not None:
             plans = np.vstack([rest[None, :], self.plans])
-            t_rest, m_rest = plan_contact_times(state, rest[None, :], *args, slide=slide)
+            t_rest, m_rest = plan_contact_times(state, rest[None, :], *args)
             now, margin_now = np.r_[t_rest, now], np.r_[m_rest, margin_now]
         clear_now = np.isinf(now)
         if clear_now.any():

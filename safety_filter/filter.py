@@ -323,8 +323,6 @@ class CPVolumeCBFFilter:
 
             self._depth_points = depth_points
         self.workspace: FloatArray | None = None
-        # "slide" walls: no keep-in rows; the look-ahead clamps its rollouts to the arena.
-        self._slide = cfg.workspace_walls == "slide"
         self._v_abs = float(max(abs(self.u_low[0]), abs(self.u_high[0])))
         self._cyclic: dict[int, bool] = {}
         self._monitor = None
@@ -353,14 +351,14 @@ class CPVolumeCBFFilter:
             from safety_filter.evasion import Evasion
 
             self._evasion = Evasion(cfg.evasion_horizon, self.dt, max(self.robot_semi_axes),
-                                    self.u_low, self.u_high, np.diag(w), self._slide)
+                                    self.u_low, self.u_high, np.diag(w))
         self._gatekeeper = None
         if cfg.gatekeeper:
             from safety_filter.evasion import Gatekeeper
 
             self._gatekeeper = Gatekeeper(cfg.gatekeeper_horizon or cfg.evasion_horizon,
                                           self.dt, max(self.robot_semi_axes), self.u_low,
-                                          self.u_high, np.diag(w), self._slide)
+                                          self.u_high, np.diag(w))
         #: Cumulative wall-clock seconds per stage and the number of calls (never put in ``info``).
         self.timings: dict[str, float] = {
             "fit": 0.0,
@@ -649,7 +647,7 @@ class CPVolumeCBFFilter:
         if not np.isfinite(h).all():  # a CVXPY reference SOCP failed (the native one cannot)
             return result(np.zeros(2), STATUS_SOLVER_FAILURE)
         walls = None
-        if self.workspace is not None and not self._slide:
+        if self.workspace is not None:
             # Keep-in rows for the workspace walls (exact, so never jitter-robust). A wall row
             # that no input of the box can violate (|a| <= v_max < b) changes nothing: skipped.
             walls = _workspace_cbf(state, self.workspace, max(self.robot_semi_axes),
@@ -958,7 +956,7 @@ class CPVolumeCBFFilter:
         # Rows per robot: its obstacles, then its wall rows (as _workspace_cbf, for all robots).
         near = np.zeros((n_env, 4), dtype=bool)
         h_wall = np.zeros((n_env, 4))
-        if self.workspace is not None and not self._slide:
+        if self.workspace is not None:
             b = self.workspace
             px, py = states[:, 0], states[:, 1]
             h_wall = np.stack([px - b[0], py - b[1], b[2] - px, b[3] - py], axis=1) - max(
