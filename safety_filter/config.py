@@ -101,6 +101,7 @@ class FilterConfig:
     evasion_horizon: float = 0.0  # s, look-ahead of the evasive reference (0: off)
     gatekeeper: bool = False  # apply the QP's input only if a backup maneuver after it stays clear
     gatekeeper_horizon: float = 0.0  # s, how long the backups must stay clear (0: evasion_horizon)
+    gatekeeper_fit_fallback: bool = False  # no backup clear of the regions: certify on the fits
 
     def to_dict(self) -> dict[str, Any]:
         """The config as a plain dict (tuples become lists), as written in the YAML files."""

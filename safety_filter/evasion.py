@@ -26,6 +26,7 @@ one that ignores where the obstacles are going.
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numba as nb
 import numpy as np
@@ -414,25 +415,55 @@ class Gatekeeper:
             return np.array([v1, w1, t1 - self.elapsed, v2, w2])
         return np.array([v2, w2, self.horizon, 0.0, 0.0])
 
-    def step(self, state: FloatArray, u: FloatArray, centers: FloatArray, shapes: FloatArray,
-             velocities: FloatArray, bounds: FloatArray | None = None
-             ) -> tuple[FloatArray, bool]:
-        """The input to apply and whether it replaces ``u``."""
-        args = (centers, shapes, velocities, self.radius, self.horizon, self.dt, bounds)
-        after, margin = plan_contact_times(state, self.plans, *args, prefix=u, paths=self._paths)
-        clear = np.isinf(after)
-        if clear.any():
-            k = int(np.argmax(np.where(clear, margin, -np.inf)))
-            self.committed, self.elapsed = self.plans[k].copy(), 0.0
-            return u, False
-        rest = self._remainder()
-        now, margin_now = plan_contact_times(state, self.plans, *args, paths=self._paths)
-        plans = self.plans
+    def _after(self, state: FloatArray, u: FloatArray, shapes: FloatArray,
+               args: tuple[Any, ...]) -> tuple[FloatArray, FloatArray]:
+        """Contact times and margins of the plans after holding ``u`` for one step."""
+        return plan_contact_times(state, self.plans, args[0], shapes, *args[1:], prefix=u,
+                                  paths=self._paths)
+
+    def _from_now(self, state: FloatArray, shapes: FloatArray, args: tuple[Any, ...]
+                  ) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """The plans from now (the committed remainder first), their contact times, margins."""
+        now, margin = plan_contact_times(state, self.plans, args[0], shapes, *args[1:],
+                                         paths=self._paths)
+        plans, rest = self.plans, self._remainder()
         if rest is not None:
             plans = np.vstack([rest[None, :], self.plans])
-            t_rest, m_rest = plan_contact_times(state, rest[None, :], *args)
-            now, margin_now = np.r_[t_rest, now], np.r_[m_rest, margin_now]
+            t_rest, m_rest = plan_contact_times(state, rest[None, :], args[0], shapes, *args[1:])
+            now, margin = np.r_[t_rest, now], np.r_[m_rest, margin]
+        return plans, now, margin
+
+    def _commit_clear(self, after: FloatArray, margin: FloatArray) -> bool:
+        """Commit to the clearest plan that stays clear after the input; False if none does."""
+        clear = np.isinf(after)
+        if not clear.any():
+            return False
+        k = int(np.argmax(np.where(clear, margin, -np.inf)))
+        self.committed, self.elapsed = self.plans[k].copy(), 0.0
+        return True
+
+    def step(self, state: FloatArray, u: FloatArray, centers: FloatArray, shapes: FloatArray,
+             velocities: FloatArray, bounds: FloatArray | None = None,
+             fallback_shapes: FloatArray | None = None) -> tuple[FloatArray, bool]:
+        """The input to apply and whether it replaces ``u``.
+
+        ``fallback_shapes``: smaller regions of the same obstacles (e.g. the raw fits, a lower
+        confidence level) on which the backups are certified when none is on ``shapes``.
+        """
+        args = (centers, velocities, self.radius, self.horizon, self.dt, bounds)
+        after, margin = self._after(state, u, shapes, args)
+        if self._commit_clear(after, margin):
+            return u, False
+        plans, now, margin_now = self._from_now(state, shapes, args)
         clear_now = np.isinf(now)
+        if not clear_now.any() and fallback_shapes is not None:
+            # Nothing is certified on these regions: certify on the smaller ones, ``u`` first,
+            # rather than take the longest-lasting plan among regions that nothing avoids.
+            if self._commit_clear(*self._after(state, u, fallback_shapes, args)):
+                return u, False
+            plans_f, now_f, margin_f = self._from_now(state, fallback_shapes, args)
+            if np.isinf(now_f).any():
+                plans, now, margin_now, clear_now = plans_f, now_f, margin_f, np.isinf(now_f)
         if clear_now.any():
             k = int(np.argmax(np.where(clear_now, margin_now, -np.inf)))
         elif now.max() > after.max():

@@ -633,7 +633,7 @@ class CPVolumeCBFFilter:
             u = np.clip(u, self.u_low, self.u_high)  # solver tolerance only; the box is a QP row
             if status not in (STATUS_OVERLAP, STATUS_SOLVER_FAILURE):
                 u, status = self._evade(state, u, status, evade_clear, u_ref, centers, shapes,
-                                        drift, self._gatekeeper)
+                                        drift, self._gatekeeper, fitted)
             status = _after_step(self._monitor, state, u, u_agent, status, escaping)
             self.timings["total"] += time.perf_counter() - start
             self.calls += 1
@@ -1004,7 +1004,7 @@ class CPVolumeCBFFilter:
                 lgh = lgh_rows[row_off[e] : row_off[e] + n]
                 u, status = self._evade(states[e], u, status, bool(evade_clear[e]),
                                         np.clip(u_eff[e], self.u_low, self.u_high), centers[e],
-                                        shapes[sl], drifts[e], trajectories[e][3])
+                                        shapes[sl], drifts[e], trajectories[e][3], fitted[e])
             else:
                 status = STATUS_OVERLAP
                 lgh = grad[sl] @ input_matrix(float(states[e, 2]))
@@ -1028,7 +1028,8 @@ class CPVolumeCBFFilter:
 
     def _evade(self, state: FloatArray, u: FloatArray, status: str, evade_clear: bool,
                u_ref: FloatArray, centers: FloatArray, shapes: FloatArray,
-               velocities: FloatArray | None, gatekeeper: Any) -> tuple[FloatArray, str]:
+               velocities: FloatArray | None, gatekeeper: Any,
+               fitted: FloatArray | None = None) -> tuple[FloatArray, str]:
         """The look-ahead's last word on the filtered input (see :mod:`safety_filter.evasion`).
 
         With the trajectory's ``gatekeeper``: the input is applied only while a backup maneuver
@@ -1039,8 +1040,11 @@ class CPVolumeCBFFilter:
         if self._evasion is None or velocities is None:
             return u, status
         if gatekeeper is not None:
+            fits = None
+            if self.config.gatekeeper_fit_fallback and fitted is not None:
+                fits = floor_semi_axes(fitted, OBSTACLE_AXIS_FLOOR)
             u_out, replaced = gatekeeper.step(state, u, centers, shapes, velocities,
-                                              self.workspace)
+                                              self.workspace, fits)
             if not replaced:
                 return u, status
             self.gatekeeper_overrides += 1
