@@ -70,6 +70,9 @@ def test_overrides_and_forms(tmp_path):
         ({"track_min_sightings": 1}, "track_min_sightings"),
         ({"track_min_sightings": 9}, "track_min_sightings"),  # above track_window (8)
         ({"track_min_sightings": 2.5}, "track_min_sightings"),
+        ({"gatekeeper_horizon": -1.0}, "gatekeeper_horizon"),
+        ({"gatekeeper_horizon": float("inf")}, "gatekeeper_horizon"),
+        ({"gatekeeper_fit_fallback": "yes"}, "gatekeeper_fit_fallback"),
     ],
 )
 def test_bad_values_name_the_key(overrides, key):

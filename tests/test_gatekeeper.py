@@ -4,7 +4,8 @@ Checked: the exact disc-ellipse distance (never above the true one, and equal to
 converged); the two-segment plans are the env's exact unicycle; the predicted obstacles reflect
 off the arena as the env's do; a certified input is kept and an uncertified one replaced by a
 backup that stays clear; the committed backup is followed; reset forgets it; the filter's
-single, step-by-step and batched paths agree; a gatekeeper without a horizon is refused.
+single, step-by-step and batched paths agree; a gatekeeper without a horizon is refused; its
+own horizon; with nothing clear of the conformal regions, certification on the raw fits.
 """
 
 from __future__ import annotations
@@ -122,10 +123,11 @@ def _filters(**kw):
     return make
 
 
-def test_the_filter_applies_the_gatekeeper_on_every_path():
+@pytest.mark.parametrize("kw", [{}, {"delta": 2.5, "gatekeeper_fit_fallback": True}])
+def test_the_filter_applies_the_gatekeeper_on_every_path(kw):
     """Scenes of three obstacles closing in fast: single, step-by-step and batched agree."""
     rng = np.random.default_rng(0)
-    single, python, batch = _filters()
+    single, python, batch = _filters(**kw)
     scenes = []
     for _ in range(150):
         ang = rng.uniform(-np.pi, np.pi, 3)
@@ -166,3 +168,66 @@ def test_a_gatekeeper_without_a_horizon_is_refused_by_name():
     with pytest.raises(ValueError, match="gatekeeper"):
         FilterConfig().replace(gatekeeper=True)
     assert FilterConfig().replace(gatekeeper=True, evasion_horizon=2.0).gatekeeper
+
+
+def test_the_gatekeeper_horizon_is_its_own():
+    f = CPVolumeCBFFilter(AXES, "paper", calibration=None, input_low=LOW, input_high=HIGH,
+                          evasion_horizon=3.0, gatekeeper=True, gatekeeper_horizon=5.0)
+    assert f._gatekeeper.horizon == 5.0 and f._evasion.horizon == 3.0
+    assert _filters()[0]._gatekeeper.horizon == 3.0  # 0: the evasion's
+    # turning on the spot is tried up to a quarter turn (pi / 2 / 0.5 rad/s), not longer
+    plans = backup_plans(LOW, HIGH, 7.0, 0.1)
+    turns = plans[plans[:, 2] < 7.0]  # the others are the constant arcs
+    assert np.all(turns[:, 0] == 0.0) and turns[:, 2].max() == pytest.approx(3.0)
+
+
+def _cornered():
+    """Robot at the origin heading +x; a static obstacle fit 8 cm ahead of its disc, and a
+    conformal region of the same obstacle that swallows the robot (nothing is clear of it)."""
+    c = np.array([[0.88, 0.0]])
+    fit = np.array([Ellipse.from_axes(c[0], (0.3, 0.3), 0.0).shape])
+    region = np.array([Ellipse.from_axes(c[0], (3.0, 3.0), 0.0).shape])
+    return np.zeros(3), c, region, fit, np.zeros((1, 2))
+
+
+def test_with_nothing_clear_of_the_regions_backups_are_certified_on_the_fits():
+    state, c, region, fit, w = _cornered()
+    forward, still = np.array([1.0, 0.0]), np.zeros(2)
+    # Without the fallback every plan "collides" at once: the input is left as it is.
+    plain = Gatekeeper(3.0, 0.1, max(AXES), LOW, HIGH, WEIGHT)
+    out, replaced = plain.step(state, forward, c, region, w)
+    assert not replaced and out is forward
+    # With it: driving into the fit is replaced by a backup clear of the fit from now ...
+    gk = Gatekeeper(3.0, 0.1, max(AXES), LOW, HIGH, WEIGHT)
+    out, replaced = gk.step(state, forward, c, region, w, fallback_shapes=fit)
+    assert replaced and out[0] <= 0.0
+    t, _ = plan_contact_times(state, gk.committed[None], c, fit, w, max(AXES), 3.0, 0.1)
+    assert np.isinf(t[0])
+    # ... and standing still, which a backup after it keeps clear of the fit, is kept.
+    gk.reset()
+    out, replaced = gk.step(state, still, c, region, w, fallback_shapes=fit)
+    assert not replaced and out is still
+    t, _ = plan_contact_times(state, gk.committed[None], c, fit, w, max(AXES), 3.0, 0.1,
+                              prefix=still)
+    assert np.isinf(t[0])
+
+
+def test_the_fit_fallback_changes_nothing_while_a_backup_is_clear_of_the_regions():
+    rng = np.random.default_rng(3)
+    for _ in range(40):
+        ang, d = rng.uniform(-np.pi, np.pi, 2), rng.uniform(1.5, 3.0, 2)
+        c = np.c_[d * np.cos(ang), d * np.sin(ang)]
+        fit = np.array([Ellipse.from_axes(ci, (0.3, 0.3), 0.0).shape for ci in c])
+        region = fit / 2.0
+        w = -rng.uniform(0.2, 0.6, (2, 1)) * c / d[:, None]
+        u = rng.uniform(LOW, HIGH)
+        a = Gatekeeper(3.0, 0.1, max(AXES), LOW, HIGH, WEIGHT)
+        b = Gatekeeper(3.0, 0.1, max(AXES), LOW, HIGH, WEIGHT)
+        after, _ = plan_contact_times(np.zeros(3), a.plans, c, region, w, max(AXES), 3.0, 0.1,
+                                      prefix=u)
+        if not np.isinf(after).any():
+            continue
+        out_a, rep_a = a.step(np.zeros(3), u, c, region, w)
+        out_b, rep_b = b.step(np.zeros(3), u, c, region, w, fallback_shapes=fit)
+        assert rep_a == rep_b and np.array_equal(out_a, out_b)
+        assert np.array_equal(a.committed, b.committed)
