@@ -1,0 +1,23 @@
+# Tuning of three gatekeeper options for the predictive preset (issue 12, session 7), on tuning
+# seeds 100000..100299 (never the tables' 0..999), 300 episodes per cell, `--workers 2`.
+# The preset as it stands (commit 611db4c, re-run): 6 collisions, success 0.917, 19 timeouts
+# (the same as in dynamic-gatekeeper.yaml). None of the three was adopted.
+#   gatekeeper_horizon 5 / 7 s (backups certified over longer than the 3 s evasion horizon;
+#     commit 611db4c): 6 / 6 collisions, success 0.910 / 0.900.
+#   workspace_walls "slide" (no wall rows; the look-ahead clamped the robot's centre to the
+#     arena as the env does, instead of keeping its disc inside; commit 22edc41, reverted in
+#     f54299f) with gatekeeper horizon 3 / 5 / 7 s: 8 / 9 / 8 collisions, success 0.903 /
+#     0.897 / 0.900.
+#   gatekeeper_fit_fallback (when no backup is clear of the conformal regions, certify on the
+#     raw fits; commit 27061d5) with gatekeeper horizon 3 / 5 / 7 s (this grid): 5 / 5 / 6
+#     collisions, success 0.920 / 0.917 / 0.893, timeouts 19 / 20 / 26.
+# Run as `risknav sweep configs/sweeps/tuning/dynamic-gatekeeper-options.yaml --workers 2`.
+name: dynamic-gatekeeper-options
+config: dynamic
+methods: [predictive]
+trials: 300
+seed: 100000
+sweep:
+  filter.gatekeeper_fit_fallback: [true]
+  filter.gatekeeper_horizon: [3.0, 5.0, 7.0]
+benchmark: {calibration: dynamic}
