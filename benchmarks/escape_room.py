@@ -10,7 +10,7 @@ do), or reaches the goal first. The count says how narrow the start is: an oracl
 obstacles' motion known could escape if it is positive. Used in the README's dynamic-world
 section to tell collisions that start where almost nothing escapes from the others.
 
-    python benchmarks/escape_room.py --config dynamic --seeds 21,181,204 --out escape.json
+    python benchmarks/escape_room.py --config dynamic --seeds 0-999 --out escape.json
 """
 
 from __future__ import annotations
@@ -77,15 +77,24 @@ def clear_maneuvers(config: str, seed: int, horizon: float) -> int:
     return clear
 
 
+def parse_seeds(text: str) -> list[int]:
+    """``"3,5,10-12"`` -> ``[3, 5, 10, 11, 12]``."""
+    seeds: list[int] = []
+    for part in text.split(","):
+        a, sep, b = part.partition("-")
+        seeds.extend(range(int(a), int(b) + 1) if sep else [int(a)])
+    return seeds
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--config", default="dynamic", help="env preset name or YAML path")
-    ap.add_argument("--seeds", required=True, help="comma-separated env seeds")
+    ap.add_argument("--seeds", required=True, help="env seeds: 3,5,10-12")
     ap.add_argument("--horizon", type=float, default=10.0, help="seconds each maneuver lasts")
     ap.add_argument("--out", type=Path, default=None, help="JSON file for {seed: count}")
     args = ap.parse_args()
     counts = {}
-    for s in (int(x) for x in args.seeds.split(",")):
+    for s in parse_seeds(args.seeds):
         counts[s] = clear_maneuvers(args.config, s, args.horizon)
         print(f"seed {s}: {counts[s]} of {len(maneuvers())} maneuvers clear for "
               f"{args.horizon:g} s", flush=True)
