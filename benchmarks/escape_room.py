@@ -34,8 +34,10 @@ def maneuvers() -> list[tuple[float, float, float, float, float]]:
     return [(v1, w1, t1, v2, w2) for v1, w1 in pairs for t1 in SWITCH_TIMES for v2, w2 in pairs]
 
 
-def clear_maneuvers(config: str, seed: int, horizon: float) -> int:
-    """The number of :func:`maneuvers` that stay clear for ``horizon`` s from seed's start."""
+def clear_maneuvers(config: str, seed: int, horizon: float,
+                    plans: list[tuple[float, float, float, float, float]] | None = None
+                    ) -> list[bool]:
+    """Whether each of ``plans`` (default :func:`maneuvers`) stays clear for ``horizon`` s."""
     from risk_nav_env import RiskNavEnv
     from risk_nav_env.collision import CollisionChecker
     from risk_nav_env.dynamics import unicycle_exact
@@ -57,8 +59,8 @@ def clear_maneuvers(config: str, seed: int, horizon: float) -> int:
     v_max, w_max = (float(c) for c in env.control_limits)
     margin = max(cfg.robot_semi_axes)
     goal, start = np.asarray(env.goal, dtype=float), env.state.copy()
-    clear = 0
-    for v1, w1, t1, v2, w2 in maneuvers():
+    clear = []
+    for v1, w1, t1, v2, w2 in maneuvers() if plans is None else plans:
         x = start.copy()
         ok = True
         for j in range(steps):
@@ -73,7 +75,7 @@ def clear_maneuvers(config: str, seed: int, horizon: float) -> int:
             if checkers[j](x):
                 ok = False
                 break
-        clear += ok
+        clear.append(ok)
     return clear
 
 
@@ -95,7 +97,7 @@ def main() -> None:
     args = ap.parse_args()
     counts = {}
     for s in parse_seeds(args.seeds):
-        counts[s] = clear_maneuvers(args.config, s, args.horizon)
+        counts[s] = sum(clear_maneuvers(args.config, s, args.horizon))
         print(f"seed {s}: {counts[s]} of {len(maneuvers())} maneuvers clear for "
               f"{args.horizon:g} s", flush=True)
     if args.out is not None:

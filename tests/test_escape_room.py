@@ -1,0 +1,48 @@
+"""benchmarks/escape_room.py: its fast rollouts are the env's own steps."""
+
+from __future__ import annotations
+
+import copy
+import importlib.util
+from pathlib import Path
+
+import numpy as np
+
+import risk_nav_env  # noqa: F401
+from risk_nav_env import RiskNavEnv
+
+_SPEC = importlib.util.spec_from_file_location(
+    "escape_room", Path(__file__).parents[1] / "benchmarks" / "escape_room.py")
+escape_room = importlib.util.module_from_spec(_SPEC)
+_SPEC.loader.exec_module(escape_room)
+
+
+def _by_env_steps(seed, plan, horizon):
+    env = RiskNavEnv("dynamic")
+    env.reset(seed=seed)
+    margin, cfg = max(env.config.robot_semi_axes), env.config
+    for j in range(int(round(horizon / cfg.dt))):
+        a = plan[:2] if j * cfg.dt < plan[2] - 1e-9 else plan[3:]
+        _, _, terminated, _, info = env.step(np.array(a, dtype=np.float64))
+        x = info["robot_state"]
+        if not (margin <= x[0] <= cfg.arena_width - margin
+                and margin <= x[1] <= cfg.arena_height - margin):
+            return False
+        if info["goal_reached"]:
+            return True
+        if info["collision"]:
+            return False
+    return True
+
+
+def test_fast_rollouts_match_the_envs_steps():
+    rng = np.random.default_rng(0)
+    plans = [escape_room.maneuvers()[i] for i in rng.choice(3125, 40, replace=False)]
+    outcomes = []
+    for seed in (21, 675, 0):  # two narrow starts (few plans clear) and an ordinary one
+        fast = escape_room.clear_maneuvers("dynamic", seed, 6.0, plans)
+        slow = [_by_env_steps(seed, p, 6.0) for p in copy.deepcopy(plans)]
+        assert fast == slow
+        outcomes += fast
+    assert 5 <= sum(outcomes) <= len(outcomes) - 5  # both kinds compared
+    assert escape_room.parse_seeds("3,5,10-12") == [3, 5, 10, 11, 12]
