@@ -184,6 +184,10 @@ def validate_filter_config(cfg: FilterConfig) -> FilterConfig:
     for key in ("sweep_horizon", "evasion_horizon", "gatekeeper_horizon"):
         v = getattr(cfg, key)
         _check(math.isfinite(v) and 0 <= v <= 60, key, "must be finite and in [0, 60] s", v)
+    if cfg.gatekeeper_fit_fallback and cfg.sweep_horizon > 0:
+        # The swept regions have other centres than the fits: the fallback would mix the two.
+        raise ValueError("filter config key 'gatekeeper_fit_fallback' cannot be combined with "
+                         "'sweep_horizon' > 0 (the swept regions are centred elsewhere)")
     if cfg.gatekeeper and cfg.evasion_horizon <= 0:
         raise ValueError("filter config key 'gatekeeper' needs 'evasion_horizon' > 0 (the "
                          "look-ahead its backup maneuvers are checked over)")

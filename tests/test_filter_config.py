@@ -73,6 +73,7 @@ def test_overrides_and_forms(tmp_path):
         ({"gatekeeper_horizon": -1.0}, "gatekeeper_horizon"),
         ({"gatekeeper_horizon": float("inf")}, "gatekeeper_horizon"),
         ({"gatekeeper_fit_fallback": "yes"}, "gatekeeper_fit_fallback"),
+        ({"gatekeeper_fit_fallback": True, "sweep_horizon": 1.0}, "gatekeeper_fit_fallback"),
     ],
 )
 def test_bad_values_name_the_key(overrides, key):
