@@ -11,6 +11,13 @@
 #   gatekeeper_fit_fallback (when no backup is clear of the conformal regions, certify on the
 #     raw fits; commit 27061d5) with gatekeeper horizon 3 / 5 / 7 s (this grid): 5 / 5 / 6
 #     collisions, success 0.920 / 0.917 / 0.893, timeouts 19 / 20 / 26.
+#   Three more, from the same commit (27061d5 onward; the preset's keys otherwise):
+#   evasion_horizon 5 / 8 s with the gatekeeper kept at 3 s (a longer look-ahead for the
+#     evasive reference): 11 / 8 collisions, success 0.773 / 0.657, timeouts 57 / 95.
+#   max_obstacle_speed 0.6 m/s (velocity estimates capped near the world's 0.4) with
+#     track_min_sightings 3 / 5: 8 / 7 collisions, success 0.903 / 0.903.
+#   kappa_obstacle 6 / 10 (less conservative rows, the gatekeeper as the safety net): 7 / 6
+#     collisions, success 0.900 / 0.903.
 # Run as `risknav sweep configs/sweeps/tuning/dynamic-gatekeeper-options.yaml --workers 2`.
 name: dynamic-gatekeeper-options
 config: dynamic
