@@ -102,6 +102,7 @@ class FilterConfig:
     gatekeeper: bool = False  # apply the QP's input only if a backup maneuver after it stays clear
     gatekeeper_horizon: float = 0.0  # s, how long the backups must stay clear (0: evasion_horizon)
     gatekeeper_fit_fallback: bool = False  # no backup clear of the regions: certify on the fits
+    gatekeeper_velocity_error: float = 0.0  # m/s, regions grow this fast over the look-ahead
 
     def to_dict(self) -> dict[str, Any]:
         """The config as a plain dict (tuples become lists), as written in the YAML files."""
@@ -184,6 +185,9 @@ def validate_filter_config(cfg: FilterConfig) -> FilterConfig:
     for key in ("sweep_horizon", "evasion_horizon", "gatekeeper_horizon"):
         v = getattr(cfg, key)
         _check(math.isfinite(v) and 0 <= v <= 60, key, "must be finite and in [0, 60] s", v)
+    _check(math.isfinite(cfg.gatekeeper_velocity_error) and cfg.gatekeeper_velocity_error >= 0,
+           "gatekeeper_velocity_error", "must be finite and >= 0 (m/s)",
+           cfg.gatekeeper_velocity_error)
     if cfg.gatekeeper_fit_fallback and cfg.sweep_horizon > 0:
         # The swept regions have other centres than the fits: the fallback would mix the two.
         raise ValueError("filter config key 'gatekeeper_fit_fallback' cannot be combined with "

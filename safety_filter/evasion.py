@@ -179,19 +179,21 @@ def plan_paths(plans: FloatArray, dt: float, steps: int) -> FloatArray:
 def _plan_kernel(x: float, y: float, th: float, t0: float, first: int, paths: FloatArray,
                  steps: int, dt: float, v_max: float, centers: FloatArray, eig: FloatArray,
                  velocities: FloatArray, radius: float, bounds: FloatArray, use_bounds: bool,
-                 times: FloatArray, margins: FloatArray) -> None:
+                 growth: float, times: FloatArray, margins: FloatArray) -> None:
     """First contact time and clearance margin of each plan (into the outputs).
 
     The plans start at pose ``(x, y, th)`` at time ``t0`` and follow ``paths`` (from
     :func:`plan_paths`, steps ``first .. steps``). Obstacles move at their velocities and, with
     bounds, reflect off them as the env's do; contact: the disc of ``radius`` meets an obstacle
-    (exact distance) or leaves the bounds. ``margins[k]``: the smallest clearance (m) over the
+    (exact distance) or leaves the bounds; each obstacle's region grows by ``growth`` m per
+    second of look-ahead (velocity error). ``margins[k]``: the smallest clearance (m) over the
     plan, capped at :data:`MARGIN_CAP`.
     """
     n = centers.shape[0]
     reach = np.empty(n)
     for i in range(n):  # bounding circle of obstacle + disc + margin cap
-        reach[i] = 1.0 / math.sqrt(min(eig[i, 0], eig[i, 1])) + radius + MARGIN_CAP
+        reach[i] = (1.0 / math.sqrt(min(eig[i, 0], eig[i, 1])) + radius + MARGIN_CAP
+                    + growth * (t0 + dt * steps))
     # Obstacles that can come within reach at all: the robot stays within v_max x horizon of
     # here, an obstacle within |w| x horizon of its centre (reflection is 1-Lipschitz), so the
     # others never pass the per-step test below and are skipped outright (exact).
@@ -243,10 +245,10 @@ def _plan_kernel(x: float, y: float, th: float, t0: float, first: int, paths: Fl
                 p1, p2 = cs * d0 + sn * d1, -sn * d0 + cs * d1
                 lb = max(math.sqrt(d0 * d0 + d1 * d1) - 1.0 / math.sqrt(l2),
                          (math.sqrt(l1 * p1 * p1 + l2 * p2 * p2) - 1.0) / math.sqrt(l1))
-                if lb >= margin + radius:
+                if lb >= margin + radius + growth * t:
                     continue
                 dist = ellipse_distance(d0, d1, l1, l2, cs, sn)
-                margin = min(margin, dist - radius)
+                margin = min(margin, dist - radius - growth * t)
             if margin <= 0.0:
                 times[k] = t
                 break
@@ -303,7 +305,8 @@ def plan_contact_times(state: FloatArray, plans: FloatArray, centers: FloatArray
                        shapes: FloatArray, velocities: FloatArray, radius: float, horizon: float,
                        dt: float, bounds: FloatArray | None = None,
                        prefix: FloatArray | None = None,
-                       paths: FloatArray | None = None) -> tuple[FloatArray, FloatArray]:
+                       paths: FloatArray | None = None,
+                       growth: float = 0.0) -> tuple[FloatArray, FloatArray]:
     """First predicted contact time and clearance margin (m, capped) of each plan, (K,) each.
 
     ``inf``: no contact within ``horizon``; margins are capped at :data:`MARGIN_CAP`.
@@ -311,7 +314,8 @@ def plan_contact_times(state: FloatArray, plans: FloatArray, centers: FloatArray
     As :func:`contact_times` but for two-segment plans, the exact disc-ellipse test, obstacles
     reflecting off ``bounds``, and an optional one-step ``prefix`` input held first (then the
     plans cover ``horizon - dt``, and the pose after the prefix is checked too). ``paths``:
-    :func:`plan_paths` of ``plans`` (computed here if not given).
+    :func:`plan_paths` of ``plans`` (computed here if not given). ``growth``: m/s by which
+    every obstacle's region grows over the look-ahead (an error bound on its velocity).
     """
     steps = max(int(round(horizon / dt)), 1)
     x, y, th = float(state[0]), float(state[1]), float(state[2])
@@ -328,7 +332,7 @@ def plan_contact_times(state: FloatArray, plans: FloatArray, centers: FloatArray
     _plan_kernel(x, y, th, t0, first, paths, steps, float(dt), v_max,
                  np.ascontiguousarray(centers, dtype=np.float64), ellipse_eigen(shapes),
                  np.ascontiguousarray(velocities, dtype=np.float64), float(radius), box,
-                 bounds is not None, times, margins)
+                 bounds is not None, float(growth), times, margins)
     return times, margins
 
 
@@ -391,11 +395,14 @@ class Gatekeeper:
         radius: disc around the robot (m; its largest semi-axis).
         u_low, u_high: the input box.
         weight: (2,) diagonal QP weight (ties between plans go to the input nearest ``u``).
+        velocity_error: m/s; every predicted obstacle's region grows this fast over the
+            look-ahead (its velocity estimate may be off by this much).
     """
 
     def __init__(self, horizon: float, dt: float, radius: float, u_low: FloatArray,
-                 u_high: FloatArray, weight: FloatArray) -> None:
+                 u_high: FloatArray, weight: FloatArray, velocity_error: float = 0.0) -> None:
         self.horizon, self.dt, self.radius = float(horizon), float(dt), float(radius)
+        self.growth = float(velocity_error)
         self.plans = backup_plans(u_low, u_high, self.horizon, self.dt)
         self._paths = plan_paths(self.plans, self.dt, max(int(round(self.horizon / self.dt)), 1))
         self.weight = np.asarray(weight, dtype=np.float64)
@@ -419,17 +426,18 @@ class Gatekeeper:
                args: tuple[Any, ...]) -> tuple[FloatArray, FloatArray]:
         """Contact times and margins of the plans after holding ``u`` for one step."""
         return plan_contact_times(state, self.plans, args[0], shapes, *args[1:], prefix=u,
-                                  paths=self._paths)
+                                  paths=self._paths, growth=self.growth)
 
     def _from_now(self, state: FloatArray, shapes: FloatArray, args: tuple[Any, ...]
                   ) -> tuple[FloatArray, FloatArray, FloatArray]:
         """The plans from now (the committed remainder first), their contact times, margins."""
         now, margin = plan_contact_times(state, self.plans, args[0], shapes, *args[1:],
-                                         paths=self._paths)
+                                         paths=self._paths, growth=self.growth)
         plans, rest = self.plans, self._remainder()
         if rest is not None:
             plans = np.vstack([rest[None, :], self.plans])
-            t_rest, m_rest = plan_contact_times(state, rest[None, :], args[0], shapes, *args[1:])
+            t_rest, m_rest = plan_contact_times(state, rest[None, :], args[0], shapes, *args[1:],
+                                                growth=self.growth)
             now, margin = np.r_[t_rest, now], np.r_[m_rest, margin]
         return plans, now, margin
 

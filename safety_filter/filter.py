@@ -358,7 +358,8 @@ class CPVolumeCBFFilter:
 
             self._gatekeeper = Gatekeeper(cfg.gatekeeper_horizon or cfg.evasion_horizon,
                                           self.dt, max(self.robot_semi_axes), self.u_low,
-                                          self.u_high, np.diag(w))
+                                          self.u_high, np.diag(w),
+                                          cfg.gatekeeper_velocity_error)
         #: Cumulative wall-clock seconds per stage and the number of calls (never put in ``info``).
         self.timings: dict[str, float] = {
             "fit": 0.0,
