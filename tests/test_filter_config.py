@@ -74,6 +74,8 @@ def test_overrides_and_forms(tmp_path):
         ({"gatekeeper_horizon": float("inf")}, "gatekeeper_horizon"),
         ({"gatekeeper_fit_fallback": "yes"}, "gatekeeper_fit_fallback"),
         ({"gatekeeper_fit_fallback": True, "sweep_horizon": 1.0}, "gatekeeper_fit_fallback"),
+        ({"gatekeeper_velocity_error": -0.1}, "gatekeeper_velocity_error"),
+        ({"gatekeeper_velocity_error": float("nan")}, "gatekeeper_velocity_error"),
     ],
 )
 def test_bad_values_name_the_key(overrides, key):

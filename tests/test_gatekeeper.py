@@ -5,7 +5,8 @@ converged); the two-segment plans are the env's exact unicycle; the predicted ob
 off the arena as the env's do; a certified input is kept and an uncertified one replaced by a
 backup that stays clear; the committed backup is followed; reset forgets it; the filter's
 single, step-by-step and batched paths agree; a gatekeeper without a horizon is refused; its
-own horizon; with nothing clear of the conformal regions, certification on the raw fits.
+own horizon; with nothing clear of the conformal regions, certification on the raw fits;
+regions that grow with a velocity-error bound, which keep a wrongly predicted robot clear.
 """
 
 from __future__ import annotations
@@ -231,3 +232,31 @@ def test_the_fit_fallback_changes_nothing_while_a_backup_is_clear_of_the_regions
         out_b, rep_b = b.step(np.zeros(3), u, c, region, w, fallback_shapes=fit)
         assert rep_a == rep_b and np.array_equal(out_a, out_b)
         assert np.array_equal(a.committed, b.committed)
+
+
+def test_velocity_error_grows_the_regions_over_the_look_ahead():
+    """Standing still 1.2 m from a static disc: contact once 0.5 m/s x t eats the gap."""
+    still = np.array([[0.0, 0.0, 3.0, 0.0, 0.0]])
+    c = np.array([[2.0, 0.0]])
+    sh = np.array([Ellipse.from_axes(c[0], (0.3, 0.3), 0.0).shape])
+    args = (np.zeros(3), still, c, sh, np.zeros((1, 2)), 0.5, 3.0, 0.1)
+    assert np.isinf(plan_contact_times(*args)[0][0])
+    t, _ = plan_contact_times(*args, growth=0.5)
+    assert t[0] == pytest.approx(2.4, abs=0.1 + 1e-9)
+
+
+def test_with_the_velocity_error_bounded_nothing_collides_under_a_wrong_prediction():
+    """The obstacle is predicted still but comes at 0.3 m/s: a 0.35 m/s error bound is enough."""
+    state, c, sh, w = _head_on()
+    w_true = w * 0.5  # 0.3 m/s toward the robot
+    l1, l2, cs, sn = ellipse_eigen(sh)[0]
+    for bound, safe in ((0.35, True), (0.0, False)):
+        gk = Gatekeeper(3.0, 0.1, max(AXES), LOW, HIGH, WEIGHT, velocity_error=bound)
+        x, clear = state.copy(), True
+        for k in range(80):
+            ck = c[0] + 0.1 * k * w_true[0]
+            out, _ = gk.step(x, np.zeros(2), ck[None], sh, np.zeros((1, 2)))
+            x = np.array(unicycle_exact(*x, *out, 0.1))
+            d = x[:2] - (ck + 0.1 * w_true[0])
+            clear = clear and ellipse_distance(d[0], d[1], l1, l2, cs, sn) > max(AXES)
+        assert clear == safe
