@@ -94,15 +94,20 @@ METHODS: dict[str, Method] = {
         preset="recommended", overrides=(("calibration_mode", "marginal"),),
     ),
     # Moving obstacles: the recommended stack with tracks, one-step prediction regions,
-    # time-varying rows, the look-ahead evasion and the gatekeeper (FilterConfig preset
-    # "predictive"); it without the volume CBF; the preset before the gatekeeper (evasive
-    # reference only, every track's velocity used); and before the evasion.
+    # time-varying rows, the look-ahead evasion and the gatekeeper with its fit fallback
+    # (FilterConfig preset "predictive"); it without the volume CBF; the preset before the fit
+    # fallback; before the gatekeeper (evasive reference only, every track's velocity used); and
+    # before the evasion.
     "predictive": Method("predictive",
                          "Predictive (tracks + time-varying rows + evasion + gatekeeper)",
                          preset="predictive"),
     "predictive-no-volume": Method(
         "predictive-no-volume", "Predictive without the volume CBF", preset="predictive",
         overrides=(("volume_cbf", False),),
+    ),
+    "predictive-no-fit-fallback": Method(
+        "predictive-no-fit-fallback", "Predictive, backups certified on the regions only",
+        preset="predictive", overrides=(("gatekeeper_fit_fallback", False),),
     ),
     "predictive-no-gatekeeper": Method(
         "predictive-no-gatekeeper", "Predictive without the gatekeeper (evasive reference only)",

@@ -251,11 +251,13 @@ FILTER_PRESETS: dict[str, FilterConfig] = {
 # 100000+) collisions 8 without it, 8 / 4 / 3 / 3 / 3 with 1 / 2 / 3 / 4 / 5 s, success highest
 # at 3 s (0.90; 0.83 without); longer horizons time out more. The gatekeeper with young tracks
 # static until 5 sightings: on 300 tuning episodes (seeds 100000..100299) collisions 15 without
-# either, 13 with the gatekeeper alone, 6 with it and 5 sightings, 9 with 8 sightings.
+# either, 13 with the gatekeeper alone, 6 with it and 5 sightings, 9 with 8 sightings. The fit
+# fallback: on 1,000 tuning episodes (seeds 100000..100999) 17 collisions against 25, 0 seeds
+# colliding only with it and 8 only without (configs/sweeps/tuning/dynamic-gatekeeper-options).
 FILTER_PRESETS["predictive"] = validate_filter_config(dataclasses.replace(
     FILTER_PRESETS["recommended"], calibration="dynamic-predictive", fusion_scans=0,
     motion="tracked", track_window=15, evasion_horizon=3.0, gatekeeper=True,
-    track_min_sightings=5,
+    track_min_sightings=5, gatekeeper_fit_fallback=True,
 ))
 
 

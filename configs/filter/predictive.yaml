@@ -33,5 +33,5 @@ sweep_horizon: 0.0  # s, a moving obstacle's region also covers its path this fa
 evasion_horizon: 3.0  # s, look-ahead of the evasive reference (0: off)
 gatekeeper: true  # apply the QP's input only if a backup maneuver after it stays clear
 gatekeeper_horizon: 0.0  # s, how long the backups must stay clear (0: evasion_horizon)
-gatekeeper_fit_fallback: false  # no backup clear of the regions: certify on the fits
+gatekeeper_fit_fallback: true  # no backup clear of the regions: certify on the fits
 gatekeeper_velocity_error: 0.0  # m/s, regions grow this fast over the look-ahead
