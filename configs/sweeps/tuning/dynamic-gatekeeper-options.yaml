@@ -1,7 +1,7 @@
-# Tuning of three gatekeeper options for the predictive preset (issue 12, session 7), on tuning
-# seeds 100000..100299 (never the tables' 0..999), 300 episodes per cell, `--workers 2`.
+# Tuning of gatekeeper options for the predictive preset (issue 12, session 7), on tuning
+# seeds 100000..100299 (never the tables' 0..999), 300 episodes per cell unless said, `--workers 2`.
 # The preset as it stands (commit 611db4c, re-run): 6 collisions, success 0.917, 19 timeouts
-# (the same as in dynamic-gatekeeper.yaml). None of the three was adopted.
+# (the same as in dynamic-gatekeeper.yaml).
 #   gatekeeper_horizon 5 / 7 s (backups certified over longer than the 3 s evasion horizon;
 #     commit 611db4c): 6 / 6 collisions, success 0.910 / 0.900.
 #   workspace_walls "slide" (no wall rows; the look-ahead clamped the robot's centre to the
@@ -18,6 +18,13 @@
 #     track_min_sightings 3 / 5: 8 / 7 collisions, success 0.903 / 0.903.
 #   kappa_obstacle 6 / 10 (less conservative rows, the gatekeeper as the safety net): 7 / 6
 #     collisions, success 0.900 / 0.903.
+#   On 1,000 tuning episodes (seeds 100000..100999; the preset: 25 collisions, success 0.912,
+#   63 timeouts; `risknav benchmark ... --trials 700 --seed 100300` added the 700):
+#   gatekeeper_velocity_error 0.1 / 0.2 m/s (every predicted region grows this fast over the
+#     look-ahead; commit c9065b3 onward): 29 / 31 collisions, success 0.905 / 0.891.
+#   gatekeeper_fit_fallback: 17 collisions, success 0.907, 76 timeouts; paired against the
+#     preset, 0 seeds collide only with it and 8 only without (McNemar p = 0.008), success 4 vs
+#     9 (p = 0.27). Adopted in the predictive preset.
 # Run as `risknav sweep configs/sweeps/tuning/dynamic-gatekeeper-options.yaml --workers 2`.
 name: dynamic-gatekeeper-options
 config: dynamic
