@@ -26,6 +26,7 @@ one that ignores where the obstacles are going.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from typing import Any
 
 import numba as nb
@@ -179,7 +180,8 @@ def plan_paths(plans: FloatArray, dt: float, steps: int) -> FloatArray:
 def _plan_kernel(x: float, y: float, th: float, t0: float, first: int, paths: FloatArray,
                  steps: int, dt: float, v_max: float, centers: FloatArray, eig: FloatArray,
                  velocities: FloatArray, radius: float, bounds: FloatArray, use_bounds: bool,
-                 growth: float, times: FloatArray, margins: FloatArray) -> None:
+                 growth: float, stop_at_cap: bool, times: FloatArray, margins: FloatArray
+                 ) -> None:
     """First contact time and clearance margin of each plan (into the outputs).
 
     The plans start at pose ``(x, y, th)`` at time ``t0`` and follow ``paths`` (from
@@ -187,7 +189,9 @@ def _plan_kernel(x: float, y: float, th: float, t0: float, first: int, paths: Fl
     bounds, reflect off them as the env's do; contact: the disc of ``radius`` meets an obstacle
     (exact distance) or leaves the bounds; each obstacle's region grows by ``growth`` m per
     second of look-ahead (velocity error). ``margins[k]``: the smallest clearance (m) over the
-    plan, capped at :data:`MARGIN_CAP`.
+    plan, capped at :data:`MARGIN_CAP`. With ``stop_at_cap``, the plans after the first that
+    stays clear by the cap are not rolled out (time -1, margin -inf): no later plan can beat it
+    in "the clear plan with the largest margin, the first of ties".
     """
     n = centers.shape[0]
     reach = np.empty(n)
@@ -253,6 +257,10 @@ def _plan_kernel(x: float, y: float, th: float, t0: float, first: int, paths: Fl
                 times[k] = t
                 break
         margins[k] = margin
+        if stop_at_cap and times[k] == np.inf and margin >= MARGIN_CAP:
+            for r in range(k + 1, paths.shape[0]):
+                times[r], margins[r] = -1.0, -np.inf
+            return
 
 
 @nb.njit(cache=True)
@@ -306,7 +314,8 @@ def plan_contact_times(state: FloatArray, plans: FloatArray, centers: FloatArray
                        dt: float, bounds: FloatArray | None = None,
                        prefix: FloatArray | None = None,
                        paths: FloatArray | None = None,
-                       growth: float = 0.0) -> tuple[FloatArray, FloatArray]:
+                       growth: float = 0.0,
+                       stop_at_cap: bool = False) -> tuple[FloatArray, FloatArray]:
     """First predicted contact time and clearance margin (m, capped) of each plan, (K,) each.
 
     ``inf``: no contact within ``horizon``; margins are capped at :data:`MARGIN_CAP`.
@@ -316,6 +325,7 @@ def plan_contact_times(state: FloatArray, plans: FloatArray, centers: FloatArray
     plans cover ``horizon - dt``, and the pose after the prefix is checked too). ``paths``:
     :func:`plan_paths` of ``plans`` (computed here if not given). ``growth``: m/s by which
     every obstacle's region grows over the look-ahead (an error bound on its velocity).
+    ``stop_at_cap``: stop at the first plan clear by :data:`MARGIN_CAP` (see ``_plan_kernel``).
     """
     steps = max(int(round(horizon / dt)), 1)
     x, y, th = float(state[0]), float(state[1]), float(state[2])
@@ -332,7 +342,7 @@ def plan_contact_times(state: FloatArray, plans: FloatArray, centers: FloatArray
     _plan_kernel(x, y, th, t0, first, paths, steps, float(dt), v_max,
                  np.ascontiguousarray(centers, dtype=np.float64), ellipse_eigen(shapes),
                  np.ascontiguousarray(velocities, dtype=np.float64), float(radius), box,
-                 bounds is not None, float(growth), times, margins)
+                 bounds is not None, float(growth), bool(stop_at_cap), times, margins)
     return times, margins
 
 
@@ -426,13 +436,14 @@ class Gatekeeper:
                args: tuple[Any, ...]) -> tuple[FloatArray, FloatArray]:
         """Contact times and margins of the plans after holding ``u`` for one step."""
         return plan_contact_times(state, self.plans, args[0], shapes, *args[1:], prefix=u,
-                                  paths=self._paths, growth=self.growth)
+                                  paths=self._paths, growth=self.growth, stop_at_cap=True)
 
     def _from_now(self, state: FloatArray, shapes: FloatArray, args: tuple[Any, ...]
                   ) -> tuple[FloatArray, FloatArray, FloatArray]:
         """The plans from now (the committed remainder first), their contact times, margins."""
         now, margin = plan_contact_times(state, self.plans, args[0], shapes, *args[1:],
-                                         paths=self._paths, growth=self.growth)
+                                         paths=self._paths, growth=self.growth,
+                                         stop_at_cap=True)
         plans, rest = self.plans, self._remainder()
         if rest is not None:
             plans = np.vstack([rest[None, :], self.plans])
@@ -452,11 +463,13 @@ class Gatekeeper:
 
     def step(self, state: FloatArray, u: FloatArray, centers: FloatArray, shapes: FloatArray,
              velocities: FloatArray, bounds: FloatArray | None = None,
-             fallback_shapes: FloatArray | None = None) -> tuple[FloatArray, bool]:
+             fallback_shapes: FloatArray | Callable[[], FloatArray] | None = None
+             ) -> tuple[FloatArray, bool]:
         """The input to apply and whether it replaces ``u``.
 
         ``fallback_shapes``: smaller regions of the same obstacles (e.g. the raw fits, a lower
-        confidence level) on which the backups are certified when none is on ``shapes``.
+        confidence level) on which the backups are certified when none is on ``shapes``; or a
+        function returning them, called only then.
         """
         args = (centers, velocities, self.radius, self.horizon, self.dt, bounds)
         after, margin = self._after(state, u, shapes, args)
@@ -467,9 +480,10 @@ class Gatekeeper:
         if not clear_now.any() and fallback_shapes is not None:
             # Nothing is certified on these regions: certify on the smaller ones, ``u`` first,
             # rather than take the longest-lasting plan among regions that nothing avoids.
-            if self._commit_clear(*self._after(state, u, fallback_shapes, args)):
+            smaller = fallback_shapes() if callable(fallback_shapes) else fallback_shapes
+            if self._commit_clear(*self._after(state, u, smaller, args)):
                 return u, False
-            plans_f, now_f, margin_f = self._from_now(state, fallback_shapes, args)
+            plans_f, now_f, margin_f = self._from_now(state, smaller, args)
             if np.isinf(now_f).any():
                 plans, now, margin_now, clear_now = plans_f, now_f, margin_f, np.isinf(now_f)
         if clear_now.any():

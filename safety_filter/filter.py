@@ -589,7 +589,7 @@ class CPVolumeCBFFilter:
         # contains the given one): a 1e-6 m obstacle would give h ~ 1e6 and CBF rows too badly
         # scaled for any QP solver, for no safety gain.
         shapes = floor_semi_axes(fitted / deltas[:, None, None], OBSTACLE_AXIS_FLOOR)
-        if drift is not None:
+        if drift is not None and self.config.sweep_horizon > 0:  # (0: unchanged, bit for bit)
             centers, shapes = sweep_ellipses(centers, shapes, drift, self.config.sweep_horizon)
         t0 = time.perf_counter()
         cbf = collision_cbf(
@@ -915,7 +915,7 @@ class CPVolumeCBFFilter:
                                          for c, k in zip(counts, sizes, strict=True)])
         all_deltas = self._deltas(states[env_of, :2], all_centers, all_counts)
         shapes = floor_semi_axes(all_fitted / all_deltas[:, None, None], OBSTACLE_AXIS_FLOOR)
-        if any(d is not None for d in drifts):
+        if self.config.sweep_horizon > 0 and any(d is not None for d in drifts):
             moved = np.concatenate([np.zeros((k, 2)) if d is None else d
                                     for d, k in zip(drifts, sizes, strict=True)])
             all_centers, shapes = sweep_ellipses(all_centers, shapes, moved,
@@ -1043,7 +1043,8 @@ class CPVolumeCBFFilter:
         if gatekeeper is not None:
             fits = None
             if self.config.gatekeeper_fit_fallback and fitted is not None:
-                fits = floor_semi_axes(fitted, OBSTACLE_AXIS_FLOOR)
+                def fits() -> FloatArray:  # only when no backup is clear of the regions
+                    return floor_semi_axes(fitted, OBSTACLE_AXIS_FLOOR)
             u_out, replaced = gatekeeper.step(state, u, centers, shapes, velocities,
                                               self.workspace, fits)
             if not replaced:
