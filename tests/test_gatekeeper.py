@@ -260,3 +260,30 @@ def test_with_the_velocity_error_bounded_nothing_collides_under_a_wrong_predicti
             d = x[:2] - (ck + 0.1 * w_true[0])
             clear = clear and ellipse_distance(d[0], d[1], l1, l2, cs, sn) > max(AXES)
         assert clear == safe
+
+
+def test_stopping_at_the_margin_cap_keeps_the_gatekeepers_choice():
+    """Plans after the first clear by the cap are skipped: the clear plan with the largest
+    margin (first of ties) and whether any is clear stay what the full rollout gives."""
+    rng = np.random.default_rng(5)
+    plans = backup_plans(LOW, HIGH, 3.0, 0.1)
+    stopped = 0
+    for _ in range(200):
+        n = int(rng.integers(1, 4))
+        ang, d = rng.uniform(-np.pi, np.pi, n), rng.uniform(0.9, 4.0, n)
+        c = np.c_[d * np.cos(ang), d * np.sin(ang)]
+        sh = np.array([Ellipse.from_axes(ci, rng.uniform(0.2, 0.8, 2), rng.uniform(0, np.pi)).shape
+                       for ci in c])
+        w = rng.uniform(-0.5, 0.5, (n, 2))
+        args = (np.zeros(3), plans, c, sh, w, max(AXES), 3.0, 0.1)
+        t_full, m_full = plan_contact_times(*args)
+        t_stop, m_stop = plan_contact_times(*args, stop_at_cap=True)
+        clear_full, clear_stop = np.isinf(t_full), np.isinf(t_stop)
+        assert clear_full.any() == clear_stop.any()
+        if clear_full.any():
+            best_full = int(np.argmax(np.where(clear_full, m_full, -np.inf)))
+            assert best_full == int(np.argmax(np.where(clear_stop, m_stop, -np.inf)))
+        else:
+            np.testing.assert_array_equal(t_full, t_stop)
+        stopped += int((t_stop == -1.0).any())
+    assert 20 <= stopped < 200  # the early stop happened, and not everywhere
