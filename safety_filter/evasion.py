@@ -432,23 +432,31 @@ class Gatekeeper:
             return np.array([v1, w1, t1 - self.elapsed, v2, w2])
         return np.array([v2, w2, self.horizon, 0.0, 0.0])
 
-    def _after(self, state: FloatArray, u: FloatArray, shapes: FloatArray,
-               args: tuple[Any, ...]) -> tuple[FloatArray, FloatArray]:
-        """Contact times and margins of the plans after holding ``u`` for one step."""
-        return plan_contact_times(state, self.plans, args[0], shapes, *args[1:], prefix=u,
-                                  paths=self._paths, growth=self.growth, stop_at_cap=True)
+    def _rollout(self, state: FloatArray, plans: FloatArray, shapes: FloatArray,
+                 scene: tuple[FloatArray, FloatArray, FloatArray | None], **kw: Any
+                 ) -> tuple[FloatArray, FloatArray]:
+        """:func:`plan_contact_times` of ``plans`` in ``scene`` (centres, velocities, bounds)."""
+        centers, velocities, bounds = scene
+        return plan_contact_times(state, plans, centers, shapes, velocities, self.radius,
+                                  self.horizon, self.dt, bounds, growth=self.growth, **kw)
 
-    def _from_now(self, state: FloatArray, shapes: FloatArray, args: tuple[Any, ...]
+    def _after(self, state: FloatArray, u: FloatArray, shapes: FloatArray,
+               scene: tuple[FloatArray, FloatArray, FloatArray | None]
+               ) -> tuple[FloatArray, FloatArray]:
+        """Contact times and margins of the plans after holding ``u`` for one step."""
+        return self._rollout(state, self.plans, shapes, scene, prefix=u, paths=self._paths,
+                             stop_at_cap=True)
+
+    def _from_now(self, state: FloatArray, shapes: FloatArray,
+                  scene: tuple[FloatArray, FloatArray, FloatArray | None]
                   ) -> tuple[FloatArray, FloatArray, FloatArray]:
         """The plans from now (the committed remainder first), their contact times, margins."""
-        now, margin = plan_contact_times(state, self.plans, args[0], shapes, *args[1:],
-                                         paths=self._paths, growth=self.growth,
-                                         stop_at_cap=True)
+        now, margin = self._rollout(state, self.plans, shapes, scene, paths=self._paths,
+                                    stop_at_cap=True)
         plans, rest = self.plans, self._remainder()
         if rest is not None:
             plans = np.vstack([rest[None, :], self.plans])
-            t_rest, m_rest = plan_contact_times(state, rest[None, :], args[0], shapes, *args[1:],
-                                                growth=self.growth)
+            t_rest, m_rest = self._rollout(state, rest[None, :], shapes, scene)
             now, margin = np.r_[t_rest, now], np.r_[m_rest, margin]
         return plans, now, margin
 
@@ -471,19 +479,19 @@ class Gatekeeper:
         confidence level) on which the backups are certified when none is on ``shapes``; or a
         function returning them, called only then.
         """
-        args = (centers, velocities, self.radius, self.horizon, self.dt, bounds)
-        after, margin = self._after(state, u, shapes, args)
+        scene = (centers, velocities, bounds)
+        after, margin = self._after(state, u, shapes, scene)
         if self._commit_clear(after, margin):
             return u, False
-        plans, now, margin_now = self._from_now(state, shapes, args)
+        plans, now, margin_now = self._from_now(state, shapes, scene)
         clear_now = np.isinf(now)
         if not clear_now.any() and fallback_shapes is not None:
             # Nothing is certified on these regions: certify on the smaller ones, ``u`` first,
             # rather than take the longest-lasting plan among regions that nothing avoids.
             smaller = fallback_shapes() if callable(fallback_shapes) else fallback_shapes
-            if self._commit_clear(*self._after(state, u, smaller, args)):
+            if self._commit_clear(*self._after(state, u, smaller, scene)):
                 return u, False
-            plans_f, now_f, margin_f = self._from_now(state, smaller, args)
+            plans_f, now_f, margin_f = self._from_now(state, smaller, scene)
             if np.isinf(now_f).any():
                 plans, now, margin_now, clear_now = plans_f, now_f, margin_f, np.isinf(now_f)
         if clear_now.any():

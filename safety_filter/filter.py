@@ -1030,7 +1030,7 @@ class CPVolumeCBFFilter:
     def _evade(self, state: FloatArray, u: FloatArray, status: str, evade_clear: bool,
                u_ref: FloatArray, centers: FloatArray, shapes: FloatArray,
                velocities: FloatArray | None, gatekeeper: Any,
-               fitted: FloatArray | None = None) -> tuple[FloatArray, str]:
+               fitted: FloatArray) -> tuple[FloatArray, str]:
         """The look-ahead's last word on the filtered input (see :mod:`safety_filter.evasion`).
 
         With the trajectory's ``gatekeeper``: the input is applied only while a backup maneuver
@@ -1042,7 +1042,7 @@ class CPVolumeCBFFilter:
             return u, status
         if gatekeeper is not None:
             fits = None
-            if self.config.gatekeeper_fit_fallback and fitted is not None:
+            if self.config.gatekeeper_fit_fallback:
                 def fits() -> FloatArray:  # only when no backup is clear of the regions
                     return floor_semi_axes(fitted, OBSTACLE_AXIS_FLOOR)
             u_out, replaced = gatekeeper.step(state, u, centers, shapes, velocities,
