@@ -118,6 +118,24 @@ def parse_int_list(name: str, text: str, *, allow_empty: bool = False, minimum: 
     return tuple(values)
 
 
+def parse_seed_ranges(name: str, text: str) -> list[int]:
+    """``"3,5,10-12"`` -> ``[3, 5, 10, 11, 12]`` (seeds >= 0, ranges inclusive, no repeats)."""
+    seeds: list[int] = []
+    for item in (v.strip() for v in str(text).split(",")):
+        a, sep, b = item.partition("-")
+        try:
+            lo, hi = int(a), int(b) if sep else int(a)
+        except ValueError:
+            lo, hi = -1, -1
+        if lo < 0 or hi < lo:
+            raise ValueError(f"{name} must be comma-separated seeds >= 0 or ranges A-B (A <= B), "
+                             f"got {text!r} (bad item {item!r})")
+        seeds.extend(range(lo, hi + 1))
+    if len(set(seeds)) != len(seeds):
+        raise ValueError(f"{name}: a seed is repeated in {text!r}")
+    return seeds
+
+
 def parse_name_list(name: str, text: str, choices: Iterable[str]) -> tuple[str, ...]:
     """``"a,b"`` as names from ``choices`` (in order, no repeats, at least one)."""
     allowed = tuple(choices)

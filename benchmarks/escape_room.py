@@ -79,15 +79,6 @@ def clear_maneuvers(config: str, seed: int, horizon: float,
     return clear
 
 
-def parse_seeds(text: str) -> list[int]:
-    """``"3,5,10-12"`` -> ``[3, 5, 10, 11, 12]``."""
-    seeds: list[int] = []
-    for part in text.split(","):
-        a, sep, b = part.partition("-")
-        seeds.extend(range(int(a), int(b) + 1) if sep else [int(a)])
-    return seeds
-
-
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--config", default="dynamic", help="env preset name or YAML path")
@@ -96,7 +87,9 @@ def main() -> None:
     ap.add_argument("--out", type=Path, default=None, help="JSON file for {seed: count}")
     args = ap.parse_args()
     counts = {}
-    for s in parse_seeds(args.seeds):
+    from agents.cmd_common import parse_seed_ranges
+
+    for s in parse_seed_ranges("--seeds", args.seeds):
         counts[s] = sum(clear_maneuvers(args.config, s, args.horizon))
         print(f"seed {s}: {counts[s]} of {len(maneuvers())} maneuvers clear for "
               f"{args.horizon:g} s", flush=True)

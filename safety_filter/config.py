@@ -15,7 +15,8 @@ Three presets, mirrored key for key in ``configs/filter/<name>.yaml`` (a test ch
   default of :class:`~safety_filter.filter.CPVolumeCBFFilter` and
   :class:`~safety_filter.wrapper.CPVolumeCBFWrapper`.
 * ``"predictive"``: the recommended stack for moving obstacles (``RiskNav-Dynamic-v0``): no scan
-  fusion (fused scans smear a moving obstacle), per-obstacle tracks with a velocity estimate, the
+  fusion (with tracks it is motion-compensated, but it measured worse there: see the preset),
+  per-obstacle tracks with a velocity estimate, the
   fits moved one control period ahead and inflated by conformal factors calibrated on where the
   obstacles really were one step later, and time-varying CBF rows
   ``-L_g h_i u <= kappa h_i + dh_i/dt`` (``motion="tracked"``).
@@ -79,7 +80,7 @@ class FilterConfig:
     # --- perception (must match the calibration's; the filter checks) ------------------------
     min_semi_axis: float | None = None  # m, floor on fitted semi-axes; None: the calibration's
     ray_window: int = 0  # rays each side in the minimum filter of ranges (0: raw hits)
-    fusion_scans: int = 0  # previous scans fused in the world frame (0: this scan only)
+    fusion_scans: int = 0  # previous scans fused (moved with their tracks' velocities; 0: off)
     fit_depth: float = 0.0  # m, each hit also adds a point this far behind it along its ray
     # --- rows robust to scan-to-scan jitter of h ---------------------------------------------
     robust_rows: bool = False  # also require h_i + dt L_g h_i u >= eps (eps: calibrated bound)
@@ -195,14 +196,6 @@ def validate_filter_config(cfg: FilterConfig) -> FilterConfig:
     if cfg.gatekeeper and cfg.evasion_horizon <= 0:
         raise ValueError("filter config key 'gatekeeper' needs 'evasion_horizon' > 0 (the "
                          "look-ahead its backup maneuvers are checked over)")
-    if cfg.motion == "tracked" and cfg.fusion_scans > 0:
-        # Fusion adds earlier scans' points in the world frame: a moving obstacle's would smear
-        # into a long streak, and its velocity estimate would see the streak's centre.
-        raise ValueError(
-            "filter config keys 'motion' ('tracked') and 'fusion_scans' "
-            f"({cfg.fusion_scans}) conflict: fusing scans smears moving obstacles; set "
-            "fusion_scans to 0"
-        )
     _check(cfg.ray_window >= 0, "ray_window", "must be >= 0", cfg.ray_window)
     _check(cfg.fusion_scans >= 0, "fusion_scans", "must be >= 0", cfg.fusion_scans)
     _check(math.isfinite(cfg.fit_depth) and cfg.fit_depth >= 0, "fit_depth",
@@ -243,8 +236,11 @@ FILTER_PRESETS: dict[str, FilterConfig] = {
         )
     ),
 }
-# The recommended stack for moving obstacles: no scan fusion (it smears a moving obstacle),
-# tracks and next-step predictions, time-varying rows; calibrated on prediction scores. The
+# The recommended stack for moving obstacles: no scan fusion, tracks and next-step predictions,
+# time-varying rows; calibrated on prediction scores. Fusion with tracks moves the earlier scans'
+# hits with their track's velocity; with 3 / 5 fused scans (each recalibrated) the conformal
+# factors shrank (marginal 1.33 / 1.30 against 1.86) but 1,000 tuning episodes (seeds
+# 100000..100999) collided 28 / 29 times against 17 without fusion. The
 # track window of 1.5 s: on tuning scenes (seeds 100000+) the median velocity error of this
 # perception's tracks was 0.21 m/s with 8 sightings, 0.10 with 15, 0.05 with 25 (whose lag
 # after a reflection is 2.5 s). The evasion's 3 s look-ahead: on 60 tuning episodes (seeds

@@ -487,10 +487,10 @@ class CPVolumeCBFFilter:
 
         Returns the points (same rows) and labels the fit uses; rows labelled ``-1`` stay.
         """
-        return self._perceive(state, points, labels, self._fusion)
+        return self._perceive(state, points, labels, self._fusion, self._tracker)
 
     def _perceive(self, state: FloatArray, points: FloatArray, labels: NDArray[np.int64],
-                  fusion: Any) -> tuple[FloatArray, NDArray[np.int64]]:
+                  fusion: Any, tracker: Any = None) -> tuple[FloatArray, NDArray[np.int64]]:
         if points.shape[0] == 0:
             return points, labels
         if fusion is not None:
@@ -498,7 +498,11 @@ class CPVolumeCBFFilter:
             cyclic = self._cyclic.get(points.shape[0])
             if cyclic is None:
                 cyclic = self._cyclic[points.shape[0]] = _rays_cyclic(points, state[:2])
-            points = fusion.update(points, labels, state[:2], cyclic)
+            # With tracks, earlier scans' hits are moved with their obstacle's velocity estimate
+            # (from the scans before this one) to where its surface is now.
+            moving = tracker is not None and fusion.horizon > 0
+            points = fusion.update(points, labels, state[:2], cyclic,
+                                   tracker.label_velocities() if moving else None, self.dt)
         depth = self.config.fit_depth
         if depth > 0.0:
             # An obstacle has depth behind the face the lidar sees: points behind its outermost
@@ -819,7 +823,7 @@ class CPVolumeCBFFilter:
             if lab.shape != (pts.shape[0],):
                 raise ValueError(f"labels[{e}] must have shape ({pts.shape[0]},), got {lab.shape}")
             pts, lab = self._perceive(states[e], pts, lab.astype(np.int64, copy=False),
-                                      trajectories[e][0])
+                                      trajectories[e][0], trajectories[e][2])
             keep = lab >= 0
             # Robot e's labels are shifted past every earlier robot's, so one compiled fit call
             # fits all robots' obstacles (each label's fit depends on its own points only).

@@ -363,3 +363,71 @@ def test_depth_points_wrap_round_the_scan_and_validate():
         depth_points(pts, np.zeros(6, dtype=np.int64), [0.0, 0.0], -1.0)
     with pytest.raises(ValueError, match="labels"):
         depth_points(pts, np.zeros(5, dtype=np.int64), [0.0, 0.0], 1.0)
+
+
+# --- motion-compensated fusion (moving obstacles) ---------------------------------------------
+def test_motion_compensation_moves_each_stored_hit_by_its_label_velocity_and_age():
+    k, dt = 72, 0.1
+    spacing = 2.0 * np.pi / k
+    o = np.zeros(2)
+    qa, qb = np.array([4.0, 1.0]), np.array([-2.0, 3.0])  # scans 2 and 1 ago, labels 0 and 1
+    wa, wb = np.array([-1.0, 2.0]), np.array([3.0, 0.5])
+    fusion = ScanFusion(2)
+    for q, label in ((qa, 0), (qb, 1)):
+        pts, lab = _fan(o, np.full(k, 8.0), np.full(k, -1), 0.0, spacing)
+        j = int(np.round((np.arctan2(q[1], q[0]) % (2 * np.pi)) / spacing)) % k
+        pts[j], lab[j] = q, label
+        fusion.update(pts, lab, o, True)
+    moved = {0: qa + 2 * dt * wa, 1: qb + dt * wb}
+    lab = np.full(k, -1)
+    rays = {}
+    for label, q in moved.items():
+        rays[label] = int(np.round((np.arctan2(q[1], q[0]) % (2 * np.pi)) / spacing)) % k
+        lab[rays[label]] = label
+    pts, lab = _fan(o, np.full(k, 7.5), lab, 0.0, spacing)
+    still = ScanFusion(2)
+    still._history.extend(fusion._history)
+    out = fusion.update(pts, lab, o, True, np.stack([wa, wb]), dt)
+    for label, q in moved.items():
+        assert _ranges(out, o)[rays[label]] == pytest.approx(np.linalg.norm(q))
+    # Without the velocities the stored hits stay where they were seen: other rays, if any.
+    unmoved = still.update(pts, lab, o, True)
+    assert not np.allclose(_ranges(unmoved, o)[list(rays.values())],
+                           [np.linalg.norm(q) for q in moved.values()])
+    # A label past the velocity table is not moved (as None does).
+    np.testing.assert_array_equal(
+        ScanFusion(2).update(pts, lab, o, True, np.zeros((0, 2)), dt),
+        ScanFusion(2).update(pts, lab, o, True))
+    with pytest.raises(ValueError, match="label_velocities"):
+        fusion.update(pts, lab, o, True, np.full((2, 2), np.nan), dt)
+    with pytest.raises(ValueError, match="dt"):
+        fusion.update(pts, lab, o, True, np.zeros((2, 2)), -0.1)
+
+
+@pytest.fixture(scope="module")
+def dynamic_scans():
+    """Six scans of moving obstacles from a fixed pose, with the true velocities."""
+    env = gym.make("RiskNav-Dynamic-v0")
+    _, info = env.reset(seed=3)
+    scans = [info]
+    for _ in range(5):
+        info = env.step(np.zeros(2))[4]
+        scans.append(info)
+    env.close()
+    assert not any(s["collision"] for s in scans)
+    return scans
+
+
+def test_motion_compensated_fusion_of_moving_obstacles_beats_world_frame_fusion(dynamic_scans):
+    # Window 0: the temporal minimum alone (the spatial one adds its own grazing-edge error).
+    dt = 0.1
+    moved, world = ScanFusion(5), ScanFusion(5)
+    for info in dynamic_scans:
+        out_moved = moved.update(*_args(info), True, info["obstacle_velocities"], dt)
+        out_world = world.update(*_args(info), True)
+    info = dynamic_scans[-1]
+    single = min_filter_ranges(*_args(info), 0, True)
+    # World-frame fusion takes minima over where the obstacles were; moved with their
+    # velocities, the earlier hits are readings of the surface where it is now.
+    assert _range_error(out_moved, info) < 0.9 * _range_error(out_world, info)
+    assert _range_error(out_world, info) < _range_error(single, info)

@@ -45,4 +45,14 @@ def test_fast_rollouts_match_the_envs_steps():
         assert fast == slow
         outcomes += fast
     assert 5 <= sum(outcomes) <= len(outcomes) - 5  # both kinds compared
-    assert escape_room.parse_seeds("3,5,10-12") == [3, 5, 10, 11, 12]
+
+
+def test_seed_ranges_parse_and_refuse_bad_items():
+    import pytest
+
+    from agents.cmd_common import parse_seed_ranges
+
+    assert parse_seed_ranges("--seeds", "3,5,10-12") == [3, 5, 10, 11, 12]
+    for bad in ("", "x", "-1", "5-3", "1,1", "2-4,3"):
+        with pytest.raises(ValueError, match="--seeds"):
+            parse_seed_ranges("--seeds", bad)

@@ -173,8 +173,36 @@ def test_tracked_batch_equals_separate_filters_and_reset_forgets_tracks():
     assert filt._tracker.num_tracks == 0
 
 
-def test_tracked_motion_conflicts_with_scan_fusion():
-    from safety_filter import load_filter_config
+def test_label_velocities_are_the_tracks_estimates():
+    tracker = ObstacleTracker(DT, window=5, min_sightings=3)
+    assert tracker.label_velocities().shape == (0, 2)
+    w = {2: np.array([0.3, -0.2]), 5: np.array([-0.1, 0.4])}
+    for k in range(4):
+        out = tracker.update([k * DT * w[2], [1.0, 1.0] + k * DT * w[5]], [2, 5])
+        table = tracker.label_velocities()
+        assert table.shape == (6, 2)
+        np.testing.assert_array_equal(table[[2, 5]], out)  # what update reported
+        np.testing.assert_array_equal(table[[0, 1, 3, 4]], 0.0)
+    np.testing.assert_allclose(table[2], w[2], atol=1e-12)
+    np.testing.assert_allclose(table[5], w[5], atol=1e-12)
 
-    with pytest.raises(ValueError, match="fusion_scans"):
-        load_filter_config("recommended", motion="tracked")
+
+def test_tracked_filter_fuses_scans_moved_with_the_tracks_velocities():
+    from safety_filter import CPVolumeCBFFilter
+    from safety_filter.perception.denoise import ScanFusion
+    from safety_filter.perception.fitting import fit_ellipses
+
+    filt = CPVolumeCBFFilter((0.5, 0.3), config="predictive", calibration=None,
+                             calibration_mode="marginal", jitter_margin=0.0, fusion_scans=3,
+                             fit_depth=0.0)
+    ref = ScanFusion(3, filt.config.ray_window)
+    moved = 0
+    for state, points, labels, _ in _scans(12):
+        want = ref.update(points, labels, state[:2], True, filt._tracker.label_velocities(),
+                          DT)
+        got, lab = filt.perceive(state, points, labels.astype(np.int64))
+        np.testing.assert_array_equal(got, want)
+        moved += int(np.any(filt._tracker.label_velocities() != 0.0))
+        fits = fit_ellipses(got[lab >= 0], lab[lab >= 0])
+        filt._tracker.update(fits.centers, fits.labels)  # as filter_point_cloud does next
+    assert moved > 0  # the velocities were not all zero

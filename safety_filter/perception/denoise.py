@@ -19,7 +19,10 @@ Assumptions (those of the ``RiskNav-v0`` cloud, ``info["point_cloud"]`` and
 ``info["point_labels"]``): one row per ray in ray order, the rays evenly spaced in angle and cast
 from ``origin`` (the robot centre, ``info["robot_state"][:2]``); a ray without a return has a
 negative label and its row still gives the ray's direction (the env puts the end point at maximum
-range there); the obstacles are static and their labels consistent from scan to scan. Pass
+range there); the obstacles are static, or translate at velocities given per label (a tracker's
+estimates: the stored hits are moved to where their obstacle is now, so a velocity error of
+``e`` m/s misplaces a hit ``a`` scans old by ``a * dt * e``), and their labels are consistent
+from scan to scan. Pass
 ``cyclic=True`` exactly when the rays cover 360 degrees (``lidar_fov_deg == 360``), so that the
 first and the last ray are neighbours.
 
@@ -389,7 +392,8 @@ class ScanFusion:
         self._history.clear()
 
     def update(
-        self, points: ArrayLike, labels: ArrayLike, origin: ArrayLike, cyclic: bool
+        self, points: ArrayLike, labels: ArrayLike, origin: ArrayLike, cyclic: bool,
+        label_velocities: ArrayLike | None = None, dt: float = 0.0,
     ) -> FloatArray:
         """Denoise the current scan with the stored ones, then store it.
 
@@ -398,6 +402,12 @@ class ScanFusion:
             labels: ``(K,)`` integer obstacle index of each ray's hit, negative for no return.
             origin: ``(2,)`` current sensor position.
             cyclic: whether the rays wrap around (360 degree field of view).
+            label_velocities: ``(L, 2)`` velocity (m/s) of each label ``0 .. L - 1``, or None
+                (static obstacles). Motion compensation: a stored hit of label ``l`` from ``a``
+                scans ago is moved by ``a * dt * label_velocities[l]`` (labels ``>= L``: not
+                moved) before it is fused, so a moving obstacle's earlier hits land where its
+                surface is now, up to ``a * dt`` times the velocity error.
+            dt: seconds between scans (with ``label_velocities``).
 
         Returns:
             ``(K, 2)`` float64 denoised cloud (rows with a negative label unchanged), a new array.
@@ -414,6 +424,9 @@ class ScanFusion:
         else:
             hist_pts = np.concatenate([h[0] for h in hist])
             hist_lab = np.concatenate([h[1] for h in hist])
+        if label_velocities is not None and hist_pts.shape[0]:
+            hist_pts = _moved(hist_pts, hist_lab, [h[1].size for h in hist],
+                              np.asarray(label_velocities, dtype=np.float64).reshape(-1, 2), dt)
         status, out, new_pts, new_lab = _fusion_kernel(
             x, lab, ox, oy, self.window, bool(cyclic), hist_pts, hist_lab
         )
@@ -424,6 +437,23 @@ class ScanFusion:
             # the deque's maxlen drops the oldest scan.
             hist.append((new_pts, new_lab))
         return out
+
+
+def _moved(pts: FloatArray, lab: NDArray[np.int64], sizes: list[int], vel: FloatArray,
+           dt: float) -> FloatArray:
+    """Stored hits moved by their label's velocity times their age.
+
+    ``sizes``: hits per stored scan, oldest first; the newest stored scan is one scan old.
+    """
+    if not (math.isfinite(dt) and dt >= 0):
+        raise ValueError(f"dt must be finite and >= 0, got {dt!r}")
+    if not np.isfinite(vel).all():
+        raise ValueError("label_velocities must be finite")
+    age = np.repeat(np.arange(len(sizes), 0, -1, dtype=np.float64), sizes) * dt
+    known = lab < vel.shape[0]
+    out = pts.copy()
+    out[known] += vel[lab[known]] * age[known, None]
+    return out
 
 
 @nb.njit(cache=True)

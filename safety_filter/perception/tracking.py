@@ -172,6 +172,21 @@ class ObstacleTracker:
         self._count[row] = 0
         return row
 
+    def label_velocities(self) -> FloatArray:
+        """``(L, 2)`` current velocity estimate of each sensor label ``0 .. L - 1`` (m/s).
+
+        Rows of labels without a live track, or whose track is younger than ``min_sightings``,
+        are 0 (as :meth:`update` reports them). Used to move earlier scans' hits to where their
+        obstacle is now (motion-compensated scan fusion, ``safety_filter.perception.denoise``).
+        """
+        if not self._labelled:
+            return np.zeros((0, 2))
+        keys = np.fromiter(self._labelled.keys(), dtype=np.int64)
+        rows = np.fromiter(self._labelled.values(), dtype=np.int64)
+        out = np.zeros((int(keys.max()) + 1, 2))
+        out[keys] = self._velocities(rows)
+        return out
+
     def _velocities(self, rows: NDArray[np.int64]) -> FloatArray:
         """Least-squares slope of each track's stored sightings against time."""
         out = np.empty((rows.size, 2))

@@ -1,0 +1,183 @@
+"""Where a filtered method's collisions come from: its perception or its controller (oracles).
+
+Each env seed is run three times with the same method and seed, paired:
+
+* ``estimated``: the method as shipped (its fits, tracks, conformal regions);
+* ``true-velocity``: the same, except that each fitted obstacle's velocity estimate is replaced
+  by the true velocity of the obstacle its label names (``env.unwrapped.obstacle_velocities``,
+  evaluation-only state). The fits, their one-step prediction and the inflation are unchanged;
+* ``perfect``: the filter is given the true obstacles and velocities (every obstacle, seen or
+  not, through :meth:`~safety_filter.filter.CPVolumeCBFFilter.filter`) and no conformal
+  inflation; the rest of the stack (rows, volume CBF, robust rows, walls, deadlock escape,
+  evasion, gatekeeper) is the method's.
+
+``perfect`` bounds what better perception alone could give this controller; the gap between
+``estimated`` and ``true-velocity`` is what the velocity estimates cost. These are diagnostics:
+they read the simulator's state, which no deployable filter has. Each collision is also located:
+within 1 m of the arena border or not (``env.unwrapped.config``'s arena), and whether in the
+quadrant of the start's nearest corner.
+
+    python benchmarks/perception_oracle.py --config dynamic --method predictive \\
+        --seeds 0-999 --workers 2 --out results/dynamic_oracles/oracles.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import types
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+MODES = ("estimated", "true-velocity", "perfect")
+#: A collision this close (m) to the arena border (robot centre) counts as "at the border".
+BORDER = 1.0
+
+
+def oracle_env(config: str, method: str, mode: str) -> Any:
+    """The benchmark's env of ``method`` with the perception of ``mode`` (see the module)."""
+    from agents.benchmark import BenchmarkSettings, build_env
+    from agents.evaluation import find_filter
+
+    if mode not in MODES:
+        raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
+    overrides = {"inflate": False} if mode == "perfect" else {}
+    settings = BenchmarkSettings(config=config, calibration=config, filter_overrides=overrides)
+    env = build_env(settings, method)
+    sf, world = find_filter(env), env.unwrapped
+    if sf is None:
+        raise ValueError(f"method {method!r} has no safety filter to give oracles to")
+    if mode == "true-velocity":
+        if sf._tracker is None:
+            raise ValueError(f"method {method!r} does not track obstacles (motion 'static')")
+
+        def _predict(self: Any, tracker: Any, centers: Any, labels: Any) -> Any:
+            tracker.update(centers, labels)  # the tracks live on as in the method
+            if labels is None:
+                raise ValueError("true-velocity needs labelled scans")
+            w = np.asarray(world.obstacle_velocities)[labels].copy()
+            return centers + w * self.dt, w
+
+        sf._predict = types.MethodType(_predict, sf)
+    elif mode == "perfect":
+        given = sf.filter
+
+        def filter_point_cloud(state: Any, points: Any, labels: Any, u_ref: Any,
+                               cluster_radius: float = 0.5) -> Any:
+            return given(state, list(world.obstacles), u_ref,
+                         velocities=np.asarray(world.obstacle_velocities))
+
+        sf.filter_point_cloud = filter_point_cloud
+    return env
+
+
+def where(config: Any, start: np.ndarray, point: np.ndarray) -> str:
+    """``"start corner"``, ``"border"`` or ``"open"`` for a collision at ``point``."""
+    w, h = config.arena_width, config.arena_height
+    if min(point[0], point[1], w - point[0], h - point[1]) > BORDER:
+        return "open"
+    corner = (0.0 if start[0] < w / 2 else w, 0.0 if start[1] < h / 2 else h)
+    same = (abs(point[0] - corner[0]) < w / 2) and (abs(point[1] - corner[1]) < h / 2)
+    return "start corner" if same else "border"
+
+
+def run_seed(job: tuple[str, str, str, int]) -> dict[str, Any]:
+    """One episode: ``(config, method, mode, seed)`` -> outcome, steps, collision place."""
+    from agents.benchmark import BenchmarkSettings, get_policy
+    from agents.evaluation import run_episode
+
+    config, method, mode, seed = job
+    env = oracle_env(config, method, mode)
+    try:
+        policy = get_policy(BenchmarkSettings(config=config), env)
+        r = run_episode(env, policy, seed)
+        world = env.unwrapped
+        out = {"seed": seed, "mode": mode, "steps": r.steps,
+               "outcome": "goal" if r.success else "collision" if r.collision else "timeout"}
+        if r.collision_point is not None:
+            out["place"] = where(world.config, np.asarray(world.config.start),
+                                 np.asarray(r.collision_point))
+        return out
+    finally:
+        env.close()
+
+
+def summarize(rows: list[dict[str, Any]]) -> dict[str, Any]:
+    """Counts per mode, collision places, and paired collision tests against ``estimated``."""
+    from agents.benchmark import _mcnemar_p
+
+    by = {m: {r["seed"]: r for r in rows if r["mode"] == m} for m in MODES}
+    by = {m: v for m, v in by.items() if v}
+    out: dict[str, Any] = {"modes": {}}
+    for m, runs in by.items():
+        outcomes = [r["outcome"] for r in runs.values()]
+        places = [r["place"] for r in runs.values() if "place" in r]
+        out["modes"][m] = {
+            "episodes": len(runs),
+            **{k: outcomes.count(k) for k in ("goal", "collision", "timeout")},
+            "places": {p: places.count(p) for p in ("start corner", "border", "open")},
+            "collision_seeds": sorted(s for s, r in runs.items() if r["outcome"] == "collision"),
+        }
+    base = by.get("estimated")
+    if base is not None:
+        for m, runs in by.items():
+            if m == "estimated":
+                continue
+            seeds = sorted(set(base) & set(runs))
+            only_base = sum(base[s]["outcome"] == "collision" and runs[s]["outcome"] != "collision"
+                            for s in seeds)
+            only_m = sum(runs[s]["outcome"] == "collision" and base[s]["outcome"] != "collision"
+                         for s in seeds)
+            out["modes"][m]["vs_estimated"] = {"collide_only_estimated": only_base,
+                                               "collide_only_here": only_m,
+                                               "mcnemar_p": _mcnemar_p(only_base, only_m)}
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--config", default="dynamic", help="env preset name or YAML path")
+    ap.add_argument("--method", default="predictive", help="a filtered benchmark method")
+    ap.add_argument("--seeds", required=True, help="env seeds: 3,5,10-12")
+    ap.add_argument("--modes", default=",".join(MODES), help=f"comma-separated of {MODES}")
+    ap.add_argument("--workers", type=int, default=1, help="processes")
+    ap.add_argument("--out", type=Path, default=None, help="JSON file for the summary and runs")
+    args = ap.parse_args()
+    modes = [m.strip() for m in args.modes.split(",") if m.strip()]
+    for m in modes:
+        if m not in MODES:
+            ap.error(f"--modes: unknown mode {m!r} (choose from {', '.join(MODES)})")
+    from agents.cmd_common import parse_seed_ranges
+
+    seeds = parse_seed_ranges("--seeds", args.seeds)
+    jobs = [(args.config, args.method, m, s) for m in modes for s in seeds]
+    if args.workers > 1:
+        from multiprocessing import Pool
+
+        from agents.benchmark import _worker_init
+
+        with Pool(args.workers, initializer=_worker_init) as pool:
+            rows = pool.map(run_seed, jobs, chunksize=4)
+    else:
+        rows = [run_seed(j) for j in jobs]
+    summary = summarize(rows)
+    for m, s in summary["modes"].items():
+        n = s["episodes"]
+        line = (f"{m:>14}: goal {s['goal'] / n:.3f}  collision {s['collision'] / n:.3f} "
+                f"({s['collision']})  timeout {s['timeout'] / n:.3f}  places {s['places']}")
+        if "vs_estimated" in s:
+            v = s["vs_estimated"]
+            line += (f"  paired: {v['collide_only_estimated']} only estimated, "
+                     f"{v['collide_only_here']} only here (p = {v['mcnemar_p']:.3g})")
+        print(line)
+    if args.out is not None:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(json.dumps({"config": args.config, "method": args.method,
+                                        "seeds": args.seeds, **summary, "runs": rows},
+                                       indent=1))
+
+
+if __name__ == "__main__":
+    main()

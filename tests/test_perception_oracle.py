@@ -1,0 +1,73 @@
+"""benchmarks/perception_oracle.py: its oracles feed the filter the simulator's true state."""
+
+from __future__ import annotations
+
+import importlib.util
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from agents.evaluation import find_filter
+
+_SPEC = importlib.util.spec_from_file_location(
+    "perception_oracle", Path(__file__).parents[1] / "benchmarks" / "perception_oracle.py")
+oracle = importlib.util.module_from_spec(_SPEC)
+_SPEC.loader.exec_module(oracle)
+
+
+def _steps(env, n=10):
+    """Each step's filter result with the true velocities, centres and shapes it saw."""
+    env.reset(seed=5)
+    out = []
+    for _ in range(n):
+        w = env.unwrapped  # the filter reads the world before the step moves it
+        truth = (w.obstacle_velocities.copy(), np.array([o.center for o in w.obstacles]),
+                 np.array([o.shape for o in w.obstacles]))
+        env.step(np.array([0.3, 0.0]))
+        out.append((env.last_result, *truth))
+    return out
+
+
+def test_true_velocity_mode_replaces_only_the_velocity_estimates():
+    env = oracle.oracle_env("dynamic", "predictive", "true-velocity")
+    est = oracle.oracle_env("dynamic", "predictive", "estimated")
+    for (res, truth, _, _), (ref, *_) in zip(_steps(env), _steps(est), strict=True):
+        assert res.labels.size > 0
+        np.testing.assert_array_equal(res.velocities, truth[res.labels])
+        np.testing.assert_array_equal(res.fitted_shapes, ref.fitted_shapes)  # same fits
+    assert not np.allclose(ref.velocities, truth[ref.labels])  # the estimates differ
+    assert find_filter(env)._tracker.num_tracks > 0
+
+
+def test_perfect_mode_gives_the_filter_every_true_obstacle_uninflated():
+    env = oracle.oracle_env("dynamic", "predictive", "perfect")
+    for res, velocities, centers, shapes in _steps(env):
+        np.testing.assert_array_equal(res.centers, centers)
+        np.testing.assert_array_equal(res.fitted_shapes, shapes)
+        np.testing.assert_array_equal(res.deltas, 1.0)
+        np.testing.assert_array_equal(res.velocities, velocities)
+    with pytest.raises(ValueError, match="mode"):
+        oracle.oracle_env("dynamic", "predictive", "psychic")
+    with pytest.raises(ValueError, match="track"):
+        oracle.oracle_env("dynamic", "recommended", "true-velocity")
+
+
+def test_collision_places_and_paired_summary():
+    from risk_nav_env import load_env_config
+
+    cfg = load_env_config("dynamic")
+    start = np.array([2.0, 2.0])
+    assert oracle.where(cfg, start, np.array([0.3, 5.0])) == "start corner"
+    assert oracle.where(cfg, start, np.array([19.5, 12.0])) == "border"
+    assert oracle.where(cfg, start, np.array([10.0, 10.0])) == "open"
+    rows = [{"seed": s, "mode": m, "steps": 1, "outcome": o, **({"place": "open"} if o ==
+             "collision" else {})}
+            for s, m, o in [(0, "estimated", "collision"), (0, "perfect", "goal"),
+                            (1, "estimated", "collision"), (1, "perfect", "collision"),
+                            (2, "estimated", "goal"), (2, "perfect", "timeout")]]
+    out = oracle.summarize(rows)["modes"]
+    assert out["estimated"]["collision"] == 2 and out["estimated"]["collision_seeds"] == [0, 1]
+    assert out["perfect"]["places"]["open"] == 1
+    assert out["perfect"]["vs_estimated"]["collide_only_estimated"] == 1
+    assert out["perfect"]["vs_estimated"]["collide_only_here"] == 0
