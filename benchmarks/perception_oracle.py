@@ -19,6 +19,9 @@ quadrant of the start's nearest corner.
 
     python benchmarks/perception_oracle.py --config dynamic --method predictive \\
         --seeds 0-999 --workers 2 --out results/dynamic_oracles/oracles.json
+
+writes the summary (counts, places, paired tests, collision seeds) to ``oracles.json`` and one
+row per episode to ``oracles.csv``.
 """
 
 from __future__ import annotations
@@ -173,10 +176,20 @@ def main() -> None:
                      f"{v['collide_only_here']} only here (p = {v['mcnemar_p']:.3g})")
         print(line)
     if args.out is not None:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(json.dumps({"config": args.config, "method": args.method,
-                                        "seeds": args.seeds, **summary, "runs": rows},
-                                       indent=1))
+        write(args.out, {"config": args.config, "method": args.method, "seeds": args.seeds,
+                         **summary}, rows)
+
+
+def write(out: Path, summary: dict[str, Any], rows: list[dict[str, Any]]) -> None:
+    """The summary as JSON at ``out``, one row per episode beside it (``out`` as ``.csv``)."""
+    import csv
+
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(summary, indent=1))
+    with out.with_suffix(".csv").open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=["mode", "seed", "outcome", "steps", "place"])
+        w.writeheader()
+        w.writerows(rows)
 
 
 if __name__ == "__main__":
