@@ -154,16 +154,22 @@ def test_validation_errors_name_the_argument():
 
 
 # --- real env scans ---------------------------------------------------------------------------
-@pytest.fixture(scope="module")
-def still_scans():
-    """Six scans of one scene from a fixed pose (zero action rescans with fresh noise)."""
-    env = gym.make("RiskNav-v0", config="paper")
-    _, info = env.reset(seed=0)
+def _scans_from_rest(env_id, seed, config=None):
+    """Six scans from a fixed pose (the zero action rescans with fresh noise)."""
+    env = gym.make(env_id) if config is None else gym.make(env_id, config=config)
+    _, info = env.reset(seed=seed)
     scans = [info]
     for _ in range(5):
         info = env.step(np.zeros(2))[4]
         scans.append(info)
     env.close()
+    return scans
+
+
+@pytest.fixture(scope="module")
+def still_scans():
+    """Six scans of one scene from a fixed pose (zero action rescans with fresh noise)."""
+    scans = _scans_from_rest("RiskNav-v0", 0, "paper")
     np.testing.assert_array_equal(scans[0]["robot_state"], scans[-1]["robot_state"])
     assert (scans[0]["point_labels"] >= 0).sum() > 50
     return scans
@@ -407,13 +413,7 @@ def test_motion_compensation_moves_each_stored_hit_by_its_label_velocity_and_age
 @pytest.fixture(scope="module")
 def dynamic_scans():
     """Six scans of moving obstacles from a fixed pose, with the true velocities."""
-    env = gym.make("RiskNav-Dynamic-v0")
-    _, info = env.reset(seed=3)
-    scans = [info]
-    for _ in range(5):
-        info = env.step(np.zeros(2))[4]
-        scans.append(info)
-    env.close()
+    scans = _scans_from_rest("RiskNav-Dynamic-v0", 3)
     assert not any(s["collision"] for s in scans)
     return scans
 
