@@ -76,6 +76,9 @@ class ClosedLoopSet:
         episodes: episodes run.
         outcomes: goal / collision / timeout counts of those episodes.
         episode: ``(N,)`` index of the episode each element came from (for clustered errors).
+        closing: ``(N,)`` the obstacle's estimated speed toward the robot (m/s, the component
+            of its track's velocity along the centre -> robot direction; 0 when static), to
+            read the coverage by how fast an obstacle closes in.
     """
 
     scores: NDArray[np.float64]
@@ -85,6 +88,7 @@ class ClosedLoopSet:
     episodes: int
     outcomes: dict[str, int]
     episode: NDArray[np.int64] | None = None
+    closing: NDArray[np.float64] | None = None
 
     def __len__(self) -> int:
         return int(self.scores.shape[0])
@@ -136,6 +140,7 @@ def rollout_elements(
     dists: list[float] = []
     counts: list[int] = []
     episode_of: list[int] = []
+    closing: list[float] = []
     jitter: list[float] = []
     outcomes = {"goal": 0, "collision": 0, "timeout": 0}
     episodes = 0
@@ -166,6 +171,8 @@ def rollout_elements(
                 true = scan["true_points"]
                 ray_labels = scan["point_labels"]
                 d = center_distances(cloud_info["robot_state"], res.centers)
+                toward = cloud_info["robot_state"][:2] - res.centers  # centre -> robot
+                speed = np.einsum("nk,nk->n", res.velocities, toward) / np.maximum(d, 1e-12)
                 for j, lab in enumerate(labels):
                     pts = true[ray_labels == lab]
                     if pts.shape[0] == 0:
@@ -176,6 +183,7 @@ def rollout_elements(
                     dists.append(float(d[j]))
                     counts.append(int(res.counts[j]))
                     episode_of.append(episodes - 1)
+                    closing.append(float(speed[j]))
                 if progress is not None:
                     progress(int(labels.size))
             step += 1
@@ -190,6 +198,7 @@ def rollout_elements(
     return ClosedLoopSet(
         np.asarray(scores[:n]), np.asarray(dists[:n]), np.asarray(counts[:n], dtype=np.int64),
         np.asarray(jitter), episodes, outcomes, np.asarray(episode_of[:n], dtype=np.int64),
+        np.asarray(closing[:n]),
     )
 
 

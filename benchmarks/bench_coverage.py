@@ -11,7 +11,9 @@ dependent, so the binomial one is too small), and whether the group meets
         --preset predictive --set track_min_sightings=5 --n 20000
 
 ``--preset`` is the filter preset whose closed loop draws the sightings (``recommended``);
-``--set KEY=VALUE`` (repeatable, VALUE read as YAML) changes one of its keys.
+``--set KEY=VALUE`` (repeatable, VALUE read as YAML) changes one of its keys. With tracked
+motion a second table splits the same sightings by how fast the obstacle closes in on the
+robot (its track's velocity along the centre -> robot direction), all and within 3.5 m.
 """
 
 from __future__ import annotations
@@ -76,10 +78,42 @@ def main() -> None:
         print(f"| {spec.label(g)}{' (fallback)' if cal.group_fallback[g] else ''} | {n} | "
               f"{c:.4f} | {sb:.4f} | {sc:.4f} | {'yes' if ok_b else 'NO'} / "
               f"{'yes' if ok_c else 'NO'}{flag} |")
+    by_closing = closing_rows(covered, hold.closing, hold.distances, hold.episode, a)
+    if by_closing:
+        print("\n| closing speed (m/s) | n | coverage | clustered std | within 3.5 m: n | "
+              "coverage |")
+        print("|---|---|---|---|---|---|")
+        for r in by_closing:
+            print(f"| {r['bin']} | {r['n']} | {r['coverage']:.4f} | {r['clustered_std']:.4f} | "
+                  f"{r['near_n']} | {r['near_coverage']:.4f} |")
     if args.out:
         with open(args.out, "w") as fh:
             json.dump({"settings": vars(args), "episodes": hold.episodes,
-                       "outcomes": hold.outcomes, "rows": rows}, fh, indent=1)
+                       "outcomes": hold.outcomes, "rows": rows, "by_closing_speed": by_closing},
+                      fh, indent=1)
+
+
+#: Bins of the closing speed (m/s): moving away, about still, closing slowly, closing fast.
+CLOSING_EDGES = (-math.inf, -0.1, 0.1, 0.25, math.inf)
+
+
+def closing_rows(covered: np.ndarray, closing: np.ndarray | None, distances: np.ndarray,
+                 episode: np.ndarray, alpha: float) -> list[dict]:
+    """Coverage per closing-speed bin (none when every obstacle was treated as static)."""
+    if closing is None or not np.any(closing != 0.0):
+        return []
+    out = []
+    for lo, hi in zip(CLOSING_EDGES[:-1], CLOSING_EDGES[1:], strict=True):
+        m = (closing >= lo) & (closing < hi)
+        if not m.any():
+            continue
+        near = m & (distances < 3.5)
+        out.append({"bin": f"[{lo:g}, {hi:g})", "n": int(m.sum()),
+                    "coverage": float(covered[m].mean()),
+                    "clustered_std": clustered_coverage_std(covered[m], episode[m]),
+                    "near_n": int(near.sum()),
+                    "near_coverage": float(covered[near].mean()) if near.any() else math.nan})
+    return out
 
 
 if __name__ == "__main__":

@@ -119,3 +119,29 @@ def test_closed_loop_elements_are_the_filters_own_fits():
     assert len(a) == 60 and np.all(a.scores >= 1.0) and np.all(a.counts >= 1)
     assert a.jitter.ndim == 1 and a.episode.shape == (60,)
     assert np.all(np.diff(a.episode) >= 0)
+    np.testing.assert_array_equal(a.closing, 0.0)  # static obstacles: nothing closes in
+
+
+def test_closing_speeds_of_tracked_elements_and_their_coverage_table():
+    import importlib.util
+    from pathlib import Path
+
+    from agents.closed_loop import rollout_elements
+    from safety_filter.config import load_filter_config
+
+    cfg = load_filter_config("predictive").replace(calibration=None, min_semi_axis=0.2)
+    a = rollout_elements("dynamic", cfg, None, 80, np.random.default_rng(2), 0, stride=5)
+    assert a.closing.shape == (80,) and np.any(a.closing != 0.0)
+    assert np.all(np.abs(a.closing) <= cfg.max_obstacle_speed + 1e-9)  # a velocity component
+    spec = importlib.util.spec_from_file_location(
+        "bench_coverage", Path(__file__).parents[1] / "benchmarks" / "bench_coverage.py")
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    covered = np.array([True, False, True, True, True, False])
+    closing = np.array([-0.3, -0.2, 0.0, 0.2, 0.5, 0.6])
+    dist = np.array([1.0, 5.0, 2.0, 2.0, 4.0, 1.0])
+    rows = bench.closing_rows(covered, closing, dist, np.arange(6), 0.05)
+    assert [(r["n"], r["coverage"], r["near_n"]) for r in rows] == [
+        (2, 0.5, 1), (1, 1.0, 1), (1, 1.0, 1), (2, 0.5, 1)]
+    assert rows[-1]["near_coverage"] == 0.0  # the near fast one is the miss
+    assert bench.closing_rows(covered, np.zeros(6), dist, np.arange(6), 0.05) == []
