@@ -1,6 +1,7 @@
 """Where a filtered method's collisions come from: its perception or its controller (oracles).
 
-Each env seed is run three times with the same method and seed, paired:
+Each env seed is run in each mode with the same method and seed, paired (the default modes are
+the first three):
 
 * ``estimated``: the method as shipped (its fits, tracks, conformal regions);
 * ``true-velocity``: the same, except that each fitted obstacle's velocity estimate is replaced
@@ -9,7 +10,13 @@ Each env seed is run three times with the same method and seed, paired:
 * ``perfect``: the filter is given the true obstacles and velocities (every obstacle, seen or
   not, through :meth:`~safety_filter.filter.CPVolumeCBFFilter.filter`) and no conformal
   inflation; the rest of the stack (rows, volume CBF, robust rows, walls, deadlock escape,
-  evasion, gatekeeper) is the method's.
+  evasion, gatekeeper) is the method's;
+* ``true-centre``: the method's fitted shapes and inflation, each placed at its obstacle's true
+  centre (moved one step ahead with the true velocity, which the rows also get);
+* ``true-shape``: the method's fitted centres and velocity estimates, each with its obstacle's
+  true shape (then inflated as the method does).
+
+The last two split the fits' error into where the ellipse is and how big it is.
 
 ``perfect`` bounds what better perception alone could give this controller; the gap between
 ``estimated`` and ``true-velocity`` is what the velocity estimates cost. These are diagnostics:
@@ -34,7 +41,8 @@ from typing import Any
 
 import numpy as np
 
-MODES = ("estimated", "true-velocity", "perfect")
+MODES = ("estimated", "true-velocity", "perfect", "true-centre", "true-shape")
+DEFAULT_MODES = MODES[:3]
 #: A collision this close (m) to the arena border (robot centre) counts as "at the border".
 BORDER = 1.0
 
@@ -73,6 +81,23 @@ def oracle_env(config: str, method: str, mode: str) -> Any:
                          velocities=np.asarray(world.obstacle_velocities))
 
         sf.filter_point_cloud = filter_point_cloud
+    elif mode in ("true-centre", "true-shape"):
+        if sf._tracker is None:
+            raise ValueError(f"method {method!r} does not track obstacles (motion 'static')")
+        stack = sf._filter
+
+        def _filter(state: Any, centers: Any, fitted: Any, u_agent: Any, start: float,
+                    labels: Any, counts: Any, drift: Any = None) -> Any:
+            truth = [world.obstacles[k] for k in labels]
+            if mode == "true-centre":
+                w = np.asarray(world.obstacle_velocities)[labels]
+                centers = np.array([o.center for o in truth]).reshape(-1, 2) + w * sf.dt
+                drift = w.copy()
+            else:
+                fitted = np.array([o.shape for o in truth]).reshape(-1, 2, 2)
+            return stack(state, centers, fitted, u_agent, start, labels, counts, drift)
+
+        sf._filter = _filter
     return env
 
 
@@ -144,7 +169,8 @@ def main() -> None:
     ap.add_argument("--config", default="dynamic", help="env preset name or YAML path")
     ap.add_argument("--method", default="predictive", help="a filtered benchmark method")
     ap.add_argument("--seeds", required=True, help="env seeds: 3,5,10-12")
-    ap.add_argument("--modes", default=",".join(MODES), help=f"comma-separated of {MODES}")
+    ap.add_argument("--modes", default=",".join(DEFAULT_MODES),
+                    help=f"comma-separated of {MODES}")
     ap.add_argument("--workers", type=int, default=1, help="processes")
     ap.add_argument("--out", type=Path, default=None, help="JSON file for the summary and runs")
     args = ap.parse_args()

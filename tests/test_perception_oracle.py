@@ -85,3 +85,17 @@ def test_write_puts_the_summary_in_json_and_one_row_per_episode_in_csv(tmp_path)
         back = list(csv.DictReader(f))
     assert [(r["seed"], r["outcome"], r["place"]) for r in back] == [("3", "collision", "open"),
                                                                      ("4", "goal", "")]
+
+
+def test_true_centre_and_true_shape_modes_swap_one_half_of_each_fit():
+    est = _steps(oracle.oracle_env("dynamic", "predictive", "estimated"))
+    centre = _steps(oracle.oracle_env("dynamic", "predictive", "true-centre"))
+    shape = _steps(oracle.oracle_env("dynamic", "predictive", "true-shape"))
+    dt = 0.1
+    for (r_c, vel, cen, _), (r_s, _, _, shp) in zip(centre, shape, strict=True):
+        np.testing.assert_allclose(r_c.centers, cen[r_c.labels] + vel[r_c.labels] * dt)
+        np.testing.assert_array_equal(r_c.velocities, vel[r_c.labels])
+        np.testing.assert_array_equal(r_s.fitted_shapes, shp[r_s.labels])
+    # The other half stays the method's: the first step (before the paths part) is identical.
+    np.testing.assert_array_equal(centre[0][0].fitted_shapes, est[0][0].fitted_shapes)
+    np.testing.assert_array_equal(shape[0][0].centers, est[0][0].centers)
