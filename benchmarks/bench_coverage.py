@@ -78,7 +78,7 @@ def main() -> None:
         print(f"| {spec.label(g)}{' (fallback)' if cal.group_fallback[g] else ''} | {n} | "
               f"{c:.4f} | {sb:.4f} | {sc:.4f} | {'yes' if ok_b else 'NO'} / "
               f"{'yes' if ok_c else 'NO'}{flag} |")
-    by_closing = closing_rows(covered, hold.closing, hold.distances, hold.episode, a)
+    by_closing = closing_rows(covered, hold.closing, hold.distances, hold.episode)
     if by_closing:
         print("\n| closing speed (m/s) | n | coverage | clustered std | within 3.5 m: n | "
               "coverage |")
@@ -98,7 +98,7 @@ CLOSING_EDGES = (-math.inf, -0.1, 0.1, 0.25, math.inf)
 
 
 def closing_rows(covered: np.ndarray, closing: np.ndarray | None, distances: np.ndarray,
-                 episode: np.ndarray, alpha: float) -> list[dict]:
+                 episode: np.ndarray) -> list[dict]:
     """Coverage per closing-speed bin (none when every obstacle was treated as static)."""
     if closing is None or not np.any(closing != 0.0):
         return []

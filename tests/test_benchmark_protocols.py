@@ -140,8 +140,8 @@ def test_closing_speeds_of_tracked_elements_and_their_coverage_table():
     covered = np.array([True, False, True, True, True, False])
     closing = np.array([-0.3, -0.2, 0.0, 0.2, 0.5, 0.6])
     dist = np.array([1.0, 5.0, 2.0, 2.0, 4.0, 1.0])
-    rows = bench.closing_rows(covered, closing, dist, np.arange(6), 0.05)
+    rows = bench.closing_rows(covered, closing, dist, np.arange(6))
     assert [(r["n"], r["coverage"], r["near_n"]) for r in rows] == [
         (2, 0.5, 1), (1, 1.0, 1), (1, 1.0, 1), (2, 0.5, 1)]
     assert rows[-1]["near_coverage"] == 0.0  # the near fast one is the miss
-    assert bench.closing_rows(covered, np.zeros(6), dist, np.arange(6), 0.05) == []
+    assert bench.closing_rows(covered, np.zeros(6), dist, np.arange(6)) == []
