@@ -416,6 +416,7 @@ class ScanFusion:
             ValueError: as :func:`min_filter_ranges`; the state is then left unchanged.
         """
         x, lab, ox, oy = _check_scan(points, labels, origin)
+        vel = None if label_velocities is None else _check_velocities(label_velocities, dt)
         hist = self._history
         if self.horizon == 0 or not hist:
             hist_pts, hist_lab = self._empty
@@ -424,9 +425,8 @@ class ScanFusion:
         else:
             hist_pts = np.concatenate([h[0] for h in hist])
             hist_lab = np.concatenate([h[1] for h in hist])
-        if label_velocities is not None and hist_pts.shape[0]:
-            hist_pts = _moved(hist_pts, hist_lab, [h[1].size for h in hist],
-                              np.asarray(label_velocities, dtype=np.float64).reshape(-1, 2), dt)
+        if vel is not None and hist_pts.shape[0]:
+            hist_pts = _moved(hist_pts, hist_lab, [h[1].size for h in hist], vel, dt)
         status, out, new_pts, new_lab = _fusion_kernel(
             x, lab, ox, oy, self.window, bool(cyclic), hist_pts, hist_lab
         )
@@ -439,16 +439,22 @@ class ScanFusion:
         return out
 
 
+def _check_velocities(label_velocities: ArrayLike, dt: float) -> FloatArray:
+    """``label_velocities`` as finite ``(L, 2)`` and ``dt`` finite and >= 0, else a ValueError."""
+    if not (math.isfinite(dt) and dt >= 0):
+        raise ValueError(f"dt must be finite and >= 0, got {dt!r}")
+    vel = np.asarray(label_velocities, dtype=np.float64)
+    if vel.ndim != 2 or vel.shape[1] != 2 or not np.isfinite(vel).all():
+        raise ValueError(f"label_velocities must be a finite (L, 2) array, got shape {vel.shape}")
+    return vel
+
+
 def _moved(pts: FloatArray, lab: NDArray[np.int64], sizes: list[int], vel: FloatArray,
            dt: float) -> FloatArray:
     """Stored hits moved by their label's velocity times their age.
 
     ``sizes``: hits per stored scan, oldest first; the newest stored scan is one scan old.
     """
-    if not (math.isfinite(dt) and dt >= 0):
-        raise ValueError(f"dt must be finite and >= 0, got {dt!r}")
-    if not np.isfinite(vel).all():
-        raise ValueError("label_velocities must be finite")
     age = np.repeat(np.arange(len(sizes), 0, -1, dtype=np.float64), sizes) * dt
     known = lab < vel.shape[0]
     out = pts.copy()
