@@ -261,6 +261,8 @@ def calibrate_closed_loop(
     fit = {"method": "mvee", "min_semi_axis": float(floor), "tol": DEFAULT_TOL,
            "ray_window": fcfg.ray_window, "fusion_scans": fcfg.fusion_scans,
            "fit_depth": fcfg.fit_depth}
+    if fcfg.fit_depth_along != "ray":  # (older calibrations hold no key: "ray")
+        fit["fit_depth_along"] = fcfg.fit_depth_along
     if fcfg.motion == "tracked":  # the prediction region holds for this tracker only
         fit.update(motion="tracked", track_window=fcfg.track_window)
     # Only the perception keys, the filter's own settings: the rollouts must see what it sees.

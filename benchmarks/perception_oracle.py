@@ -16,7 +16,17 @@ the first three):
 * ``true-shape``: the method's fitted centres and velocity estimates, each with its obstacle's
   true shape (then inflated as the method does).
 
-The last two split the fits' error into where the ellipse is and how big it is.
+The last two split the fits' error into where the ellipse is and how big it is. The
+``lookahead-*`` modes leave the CBF rows on the method's fits and change only what the look-ahead
+(the evasive reference and the gatekeeper's backups, :mod:`safety_filter.evasion`) is given:
+
+* ``lookahead-true``: every true obstacle (seen or not), moved one step ahead with its true
+  velocity, uninflated, with that velocity (no fit fallback: there is nothing smaller);
+* ``lookahead-true-regions``: the true regions of the obstacles the filter sees, with its
+  velocity estimates;
+* ``lookahead-true-velocity``: the method's regions with the true velocities;
+* ``lookahead-add-unseen``: the method's regions and estimates, plus the true obstacles it does
+  not see (occluded or out of range) with their true velocities.
 
 ``perfect`` bounds what better perception alone could give this controller; the gap between
 ``estimated`` and ``true-velocity`` is what the velocity estimates cost. These are diagnostics:
@@ -41,7 +51,9 @@ from typing import Any
 
 import numpy as np
 
-MODES = ("estimated", "true-velocity", "perfect", "true-centre", "true-shape")
+MODES = ("estimated", "true-velocity", "perfect", "true-centre", "true-shape",
+         "lookahead-true", "lookahead-true-regions", "lookahead-true-velocity",
+         "lookahead-add-unseen")
 DEFAULT_MODES = MODES[:3]
 #: A collision this close (m) to the arena border (robot centre) counts as "at the border".
 BORDER = 1.0
@@ -98,7 +110,54 @@ def oracle_env(config: str, method: str, mode: str) -> Any:
             return stack(state, centers, fitted, u_agent, start, labels, counts, drift)
 
         sf._filter = _filter
+    elif mode.startswith("lookahead-"):
+        _lookahead_oracle(sf, world, mode)
     return env
+
+
+def _lookahead_oracle(sf: Any, world: Any, mode: str) -> None:
+    """Give the look-ahead of ``sf`` (evasion and gatekeeper) the truth of ``mode``."""
+    if sf._evasion is None or sf._gatekeeper is None:
+        raise ValueError(f"mode {mode!r} needs a filter with the evasion and the gatekeeper")
+    evasion, gatekeeper, stack = sf._evasion, sf._gatekeeper, sf._filter
+    seen: dict[str, Any] = {}
+
+    def _filter(state: Any, centers: Any, fitted: Any, *args: Any, **kw: Any) -> Any:
+        seen["labels"] = np.asarray(args[2], dtype=np.int64)  # (u_agent, start, labels, ...)
+        return stack(state, centers, fitted, *args, **kw)
+
+    def truth() -> tuple[Any, Any, Any]:
+        w = np.asarray(world.obstacle_velocities)[: len(world.obstacles)]
+        c = np.array([o.center for o in world.obstacles]).reshape(-1, 2) + w * sf.dt
+        return c, np.array([o.shape for o in world.obstacles]).reshape(-1, 2, 2), w
+
+    def swap(centers: Any, shapes: Any, velocities: Any, fallback: Any) -> tuple[Any, ...]:
+        c, q, w = truth()
+        lab = seen["labels"]
+        if mode == "lookahead-true":
+            return c, q, w, None
+        if mode == "lookahead-true-regions":
+            return c[lab], q[lab], velocities, None
+        if mode == "lookahead-true-velocity":
+            return centers, shapes, w[lab], fallback
+        other = np.setdiff1d(np.arange(c.shape[0]), lab)  # lookahead-add-unseen
+        more = None if fallback is None else (lambda: np.concatenate([fallback(), q[other]]))
+        return (np.vstack([centers, c[other]]), np.concatenate([shapes, q[other]]),
+                np.vstack([velocities, w[other]]), more)
+
+    def _reference(state: Any, u_ref: Any, centers: Any, shapes: Any, velocities: Any,
+                   bounds: Any = None) -> Any:
+        c, q, w, _ = swap(centers, shapes, velocities, None)
+        return type(evasion).reference(evasion, state, u_ref, c, q, w, bounds)
+
+    def _step(state: Any, u: Any, centers: Any, shapes: Any, velocities: Any,
+              bounds: Any = None, fallback_shapes: Any = None) -> Any:
+        c, q, w, fallback = swap(centers, shapes, velocities, fallback_shapes)
+        return type(gatekeeper).step(gatekeeper, state, u, c, q, w, bounds, fallback)
+
+    sf._filter = _filter
+    evasion.reference = _reference
+    gatekeeper.step = _step
 
 
 def where(config: Any, start: np.ndarray, point: np.ndarray) -> str:

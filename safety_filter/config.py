@@ -53,6 +53,8 @@ DEADLOCK_MODES = ("none", "circulation")
 #: How obstacles move: assumed static (the paper), or tracked across scans, their next-step
 #: position predicted and their velocity in the CBF rows (time-varying CBFs).
 MOTION_MODES = ("static", "tracked")
+#: Which way ``fit_depth`` pushes the outermost hits back (safety_filter.perception.denoise).
+DEPTH_DIRECTIONS = ("ray", "view")
 
 
 @dataclass(frozen=True)
@@ -81,7 +83,8 @@ class FilterConfig:
     min_semi_axis: float | None = None  # m, floor on fitted semi-axes; None: the calibration's
     ray_window: int = 0  # rays each side in the minimum filter of ranges (0: raw hits)
     fusion_scans: int = 0  # previous scans fused (moved with their tracks' velocities; 0: off)
-    fit_depth: float = 0.0  # m, each hit also adds a point this far behind it along its ray
+    fit_depth: float = 0.0  # m, an obstacle's outermost hits add points this far behind them
+    fit_depth_along: str = "ray"  # behind along "ray" (their own rays) or "view" (mean bearing)
     # --- rows robust to scan-to-scan jitter of h ---------------------------------------------
     robust_rows: bool = False  # also require h_i + dt L_g h_i u >= eps (eps: calibrated bound)
     jitter_margin: float | None = None  # eps; None: the calibration's conformal jitter bound
@@ -200,6 +203,8 @@ def validate_filter_config(cfg: FilterConfig) -> FilterConfig:
     _check(cfg.fusion_scans >= 0, "fusion_scans", "must be >= 0", cfg.fusion_scans)
     _check(math.isfinite(cfg.fit_depth) and cfg.fit_depth >= 0, "fit_depth",
            "must be finite and >= 0", cfg.fit_depth)
+    _check(cfg.fit_depth_along in DEPTH_DIRECTIONS, "fit_depth_along",
+           f"must be one of {DEPTH_DIRECTIONS}", cfg.fit_depth_along)
     if cfg.delta is not None:
         _check(math.isfinite(cfg.delta) and cfg.delta >= 1.0, "delta",
                "must be finite and >= 1 (a conformal score is at least 1)", cfg.delta)

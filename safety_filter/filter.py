@@ -261,6 +261,12 @@ class CPVolumeCBFFilter:
                         "made with (the 'paper' calibration goes with config='paper'; the "
                         "'recommended' preset has its own, e.g. 'paper-recommended')"
                     )
+            got_along = str(fit.get("fit_depth_along", "ray"))
+            if cfg.fit_depth > 0 and got_along != cfg.fit_depth_along:
+                raise ValueError(
+                    f"filter config 'fit_depth_along' = {cfg.fit_depth_along!r} differs from the "
+                    f"calibration's {got_along!r}: the conformal factors hold only for the fits "
+                    "they were made with")
             # A prediction region holds for the tracker it was calibrated with (and a static
             # fit's Delta says nothing about where an obstacle will be one step later).
             got_motion = str(fit.get("motion", "static"))
@@ -508,7 +514,8 @@ class CPVolumeCBFFilter:
             # An obstacle has depth behind the face the lidar sees: points behind its outermost
             # hits let the fit grow away from the robot instead of by a semi-axis floor centred
             # on the visible face (which bulges towards the robot and closes gaps).
-            extra, extra_labels = self._depth_points(points, labels, state[:2], depth)
+            extra, extra_labels = self._depth_points(points, labels, state[:2], depth,
+                                                     self.config.fit_depth_along)
             points = np.concatenate([points, extra])
             labels = np.concatenate([labels, extra_labels])
         return points, labels

@@ -630,6 +630,8 @@ BAD_FIELDS = [
     _bad("fit.fusion_scans", "5", "fit.fusion_scans"),
     _bad("fit.fusion_scans", -2, "fit.fusion_scans"),
     _bad("fit.fit_depth", -1.0, "fit.fit_depth"), _bad("fit.fit_depth", math.inf, "fit.fit_depth"),
+    _bad("fit.fit_depth_along", "sideways", "fit.fit_depth_along"),
+    _bad("fit.fit_depth_along", 1, "fit.fit_depth_along"),
     # record blocks: objects
     _bad("env_config", None, "env_config"), _bad("env_config", [], "env_config"),
     _bad("env_config", "paper", "env_config"), _bad("env_config_name", 3, "env_config_name"),

@@ -322,7 +322,7 @@ def test_fusion_respects_the_edges_of_a_non_cyclic_fov(shift_deg, unchanged):
     np.testing.assert_allclose(r, expected, rtol=1e-12)
 
 
-def _depth_reference(points, labels, origin, depth):
+def _depth_reference(points, labels, origin, depth, along="ray"):
     """Slow reference: per label, the hits of extreme bearing about the mean direction."""
     out, out_lab = [], []
     for lab in sorted(set(labels[labels >= 0].tolist())):
@@ -331,7 +331,8 @@ def _depth_reference(points, labels, origin, depth):
         m = u.sum(axis=0)
         rel = np.arctan2(m[0] * u[:, 1] - m[1] * u[:, 0], u @ m)
         for j in dict.fromkeys([int(np.argmin(rel)), int(np.argmax(rel))]):
-            out.append(points[labels == lab][j] + depth * u[j])
+            back = u[j] if along == "ray" else m / np.linalg.norm(m)
+            out.append(points[labels == lab][j] + depth * back)
             out_lab.append(lab)
     return np.array(out).reshape(-1, 2), np.array(out_lab, dtype=np.int64)
 
@@ -355,6 +356,39 @@ def test_depth_points_match_reference_on_env_scans(seed):
         assert np.linalg.norm(p - origin) == pytest.approx(r_hit[k] + 1.0)
 
 
+@pytest.mark.parametrize("seed", range(4))
+def test_depth_points_along_the_view_do_not_widen_the_fit(seed):
+    from safety_filter.perception.denoise import depth_points
+    from safety_filter.perception.fitting import fit_ellipses
+
+    env = gym.make("RiskNav-v0", config="paper")
+    _, info = env.reset(seed=seed)
+    pts, lab, origin = info["point_cloud"], info["point_labels"], info["robot_state"][:2]
+    got, got_lab = depth_points(pts, lab, origin, 1.0, along="view")
+    ref, ref_lab = _depth_reference(pts, lab, origin, 1.0, along="view")
+    np.testing.assert_array_equal(got_lab, ref_lab)
+    np.testing.assert_allclose(got, ref, atol=1e-12)
+    ray, _ = depth_points(pts, lab, origin, 1.0)
+    seen = lab >= 0
+    for q in np.unique(got_lab):
+        hits = pts[lab == q]
+        m = (hits - origin) / np.linalg.norm(hits - origin, axis=1, keepdims=True)
+        m = m.sum(axis=0) / np.linalg.norm(m.sum(axis=0))
+        across = np.array([-m[1], m[0]])
+        # the view's points stay within the hits' extent across the line of sight; the rays'
+        # (diverging from the sensor) reach beyond it
+        span = (hits - origin) @ across
+        assert ((got[got_lab == q] - origin) @ across >= span.min() - 1e-9).all()
+        assert ((got[got_lab == q] - origin) @ across <= span.max() + 1e-9).all()
+        wide = (ray[got_lab == q] - origin) @ across
+        if len(hits) > 3:
+            assert wide.max() - wide.min() > span.max() - span.min()
+    # so the fit is no wider across the view than with the rays' points
+    f_view = fit_ellipses(np.vstack([pts[seen], got]), np.r_[lab[seen], got_lab])
+    f_ray = fit_ellipses(np.vstack([pts[seen], ray]), np.r_[lab[seen], got_lab])
+    assert (np.linalg.det(f_view.shapes) >= np.linalg.det(f_ray.shapes) - 1e-9).all()
+
+
 def test_depth_points_wrap_round_the_scan_and_validate():
     from safety_filter.perception.denoise import depth_points
 
@@ -369,6 +403,8 @@ def test_depth_points_wrap_round_the_scan_and_validate():
         depth_points(pts, np.zeros(6, dtype=np.int64), [0.0, 0.0], -1.0)
     with pytest.raises(ValueError, match="labels"):
         depth_points(pts, np.zeros(5, dtype=np.int64), [0.0, 0.0], 1.0)
+    with pytest.raises(ValueError, match="along"):
+        depth_points(pts, np.zeros(6, dtype=np.int64), [0.0, 0.0], 1.0, along="sideways")
 
 
 # --- motion-compensated fusion (moving obstacles) ---------------------------------------------

@@ -76,6 +76,8 @@ def test_overrides_and_forms(tmp_path):
         ({"gatekeeper_fit_fallback": True, "sweep_horizon": 1.0}, "gatekeeper_fit_fallback"),
         ({"gatekeeper_velocity_error": -0.1}, "gatekeeper_velocity_error"),
         ({"gatekeeper_velocity_error": float("nan")}, "gatekeeper_velocity_error"),
+        ({"fit_depth_along": "sideways"}, "fit_depth_along"),
+        ({"fit_depth_along": 1}, "fit_depth_along"),
     ],
 )
 def test_bad_values_name_the_key(overrides, key):
@@ -99,6 +101,9 @@ def test_calibration_must_match_perception():
         CPVolumeCBFFilter(config="recommended", calibration="paper")
     with pytest.raises(ValueError, match="mondrian"):
         CPVolumeCBFFilter(config="recommended", calibration=None, delta=1.2)
+    # fits with their depth along the view are not the rays' fits the shipped factors cover
+    with pytest.raises(ValueError, match="fit_depth_along"):
+        CPVolumeCBFFilter(config=load_filter_config("predictive", fit_depth_along="view"))
 
 
 def test_paper_preset_matches_explicit_paper_arguments():

@@ -99,3 +99,58 @@ def test_true_centre_and_true_shape_modes_swap_one_half_of_each_fit():
     # The other half stays the method's: the first step (before the paths part) is identical.
     np.testing.assert_array_equal(centre[0][0].fitted_shapes, est[0][0].fitted_shapes)
     np.testing.assert_array_equal(shape[0][0].centers, est[0][0].centers)
+
+
+
+def _lookahead_calls(mode, monkeypatch, n=12):
+    """What the gatekeeper is given each step under ``mode``, with each step's truth."""
+    from safety_filter.evasion import Gatekeeper
+
+    env = oracle.oracle_env("dynamic", "predictive", mode)
+    calls = []
+    real = Gatekeeper.step
+
+    def record(self, state, u, centers, shapes, velocities, bounds=None, fallback_shapes=None):
+        calls.append((np.array(centers), np.array(shapes), np.array(velocities)))
+        return real(self, state, u, centers, shapes, velocities, bounds, fallback_shapes)
+
+    monkeypatch.setattr(Gatekeeper, "step", record)
+    out = _steps(env, n)
+    monkeypatch.setattr(Gatekeeper, "step", real)
+    assert len(calls) == n
+    return out, calls, find_filter(env).dt
+
+
+def test_lookahead_true_gives_only_the_lookahead_every_true_obstacle(monkeypatch):
+    out, calls, dt = _lookahead_calls("lookahead-true", monkeypatch)
+    ref = _steps(oracle.oracle_env("dynamic", "predictive", "estimated"), len(out))
+    for (res, velocities, centers, shapes), (c, q, w), (r, *_) in zip(out, calls, ref,
+                                                                       strict=True):
+        k = len(shapes)
+        np.testing.assert_allclose(c, centers + velocities[:k] * dt)
+        np.testing.assert_array_equal(q, shapes)
+        np.testing.assert_array_equal(w, velocities[:k])
+        np.testing.assert_array_equal(res.fitted_shapes, r.fitted_shapes)  # the rows' own fits
+    assert len(out[0][2]) > out[0][0].labels.size  # an obstacle the filter does not see
+
+
+def test_lookahead_partial_modes_swap_one_part_each(monkeypatch):
+    for mode in ("lookahead-true-regions", "lookahead-true-velocity", "lookahead-add-unseen"):
+        out, calls, dt = _lookahead_calls(mode, monkeypatch)
+        for (res, velocities, centers, shapes), (c, q, w) in zip(out, calls, strict=True):
+            lab = res.labels
+            if mode == "lookahead-true-regions":
+                np.testing.assert_allclose(c, centers[lab] + velocities[lab] * dt)
+                np.testing.assert_array_equal(q, shapes[lab])
+                np.testing.assert_array_equal(w, res.velocities)
+            elif mode == "lookahead-true-velocity":
+                np.testing.assert_array_equal(c, res.centers)
+                np.testing.assert_array_equal(q, res.shapes)
+                np.testing.assert_array_equal(w, velocities[lab])
+            else:
+                other = np.setdiff1d(np.arange(len(shapes)), lab)
+                np.testing.assert_array_equal(c[:lab.size], res.centers)
+                np.testing.assert_array_equal(q[lab.size:], shapes[other])
+                np.testing.assert_array_equal(w[lab.size:], velocities[other])
+    with pytest.raises(ValueError, match="evasion"):
+        oracle.oracle_env("dynamic", "recommended", "lookahead-true")

@@ -14,8 +14,9 @@ delta: null  # explicit Delta (only without a calibration); None: 1
 calibration_mode: mondrian  # one Delta, or one per group (distance x hits)
 min_semi_axis: 0.2  # m, floor on fitted semi-axes; None: the calibration's
 ray_window: 2  # rays each side in the minimum filter of ranges (0: raw hits)
-fusion_scans: 5  # previous scans fused in the world frame (0: this scan only)
-fit_depth: 1.0  # m, each hit also adds a point this far behind it along its ray
+fusion_scans: 5  # previous scans fused (moved with their tracks' velocities; 0: off)
+fit_depth: 1.0  # m, an obstacle's outermost hits add points this far behind them
+fit_depth_along: ray  # behind along "ray" (their own rays) or "view" (mean bearing)
 robust_rows: true  # also require h_i + dt L_g h_i u >= eps (eps: calibrated bound)
 jitter_margin: null  # eps; None: the calibration's conformal jitter bound
 workspace_rows: true  # keep-in CBF rows for the workspace walls (the env's arena)

@@ -54,6 +54,7 @@ from typing import Any, NoReturn
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from safety_filter.config import DEPTH_DIRECTIONS
 from safety_filter.geometry import Ellipse, FloatArray
 
 #: Variants of :func:`conformal_quantile`.
@@ -79,7 +80,7 @@ _CEIL_SLACK = 1e-9
 MAX_DELTA = 1e6
 #: The settings a calibration's ``fit`` block may hold (the filter applies each of them).
 _FIT_KEYS = ("method", "min_semi_axis", "tol", "ray_window", "fusion_scans", "fit_depth",
-             "motion", "track_window")
+             "fit_depth_along", "motion", "track_window")
 
 
 def _is_real(value: Any) -> bool:
@@ -175,6 +176,9 @@ def _check_fit(value: Any) -> dict[str, Any]:
             fit[key] = _integer(fit[key], f"fit.{key}", 0)
     if "fit_depth" in fit:
         fit["fit_depth"] = _real(fit["fit_depth"], "fit.fit_depth", 0.0)
+    if "fit_depth_along" in fit and fit["fit_depth_along"] not in DEPTH_DIRECTIONS:
+        _fail("fit.fit_depth_along",
+              f"must be one of {DEPTH_DIRECTIONS}, got {_show(fit['fit_depth_along'])}")
     if "motion" in fit and fit["motion"] not in ("static", "tracked"):
         _fail("fit.motion", f"must be 'static' or 'tracked', got {_show(fit['motion'])}")
     if "track_window" in fit:

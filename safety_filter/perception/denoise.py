@@ -64,6 +64,7 @@ import numba as nb
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from safety_filter.config import DEPTH_DIRECTIONS
 from safety_filter.geometry import FloatArray
 from safety_filter.perception.fitting import _check_points_labels
 
@@ -464,7 +465,7 @@ def _moved(pts: FloatArray, lab: NDArray[np.int64], sizes: list[int], vel: Float
 
 @nb.njit(cache=True)
 def _outline_kernel(
-    points: np.ndarray, labels: np.ndarray, ox: float, oy: float, depth: float
+    points: np.ndarray, labels: np.ndarray, ox: float, oy: float, depth: float, view: bool
 ) -> tuple[np.ndarray, np.ndarray]:
     k_pts = labels.shape[0]
     n_lab = 0
@@ -512,17 +513,22 @@ def _outline_kernel(
             if side == 1 and acc[lab, 5] == acc[lab, 4]:
                 break
             j = int(acc[lab, 4 + side])
-            out[k, 0] = points[j, 0] + depth * ux[j]
-            out[k, 1] = points[j, 1] + depth * uy[j]
+            dx, dy = ux[j], uy[j]
+            if view:  # along the obstacle's mean bearing, not the diverging outermost rays
+                norm = math.sqrt(acc[lab, 0] ** 2 + acc[lab, 1] ** 2)
+                if norm > 1e-12:
+                    dx, dy = acc[lab, 0] / norm, acc[lab, 1] / norm
+            out[k, 0] = points[j, 0] + depth * dx
+            out[k, 1] = points[j, 1] + depth * dy
             out_lab[k] = lab
             k += 1
     return out, out_lab
 
 
 def depth_points(
-    points: ArrayLike, labels: ArrayLike, origin: ArrayLike, depth: float
+    points: ArrayLike, labels: ArrayLike, origin: ArrayLike, depth: float, along: str = "ray"
 ) -> tuple[FloatArray, NDArray[np.int64]]:
-    """Points ``depth`` metres behind the two outermost hits of each obstacle, along their rays.
+    """Points ``depth`` metres behind the two outermost hits of each obstacle.
 
     An obstacle has depth behind the face the lidar sees. The minimum-volume ellipse of the hits
     alone is thin along that face, and a floor on its minor semi-axis grows it symmetrically,
@@ -531,11 +537,19 @@ def depth_points(
     obstacle seen from outside) the same points pushed back behind every hit would lie inside
     the convex hull of the hits and these two, so two per obstacle are enough.
 
+    ``along="ray"`` pushes each outermost hit back along its own ray: the edge of the cone in
+    which the obstacle must lie, the widest it can be. Those rays diverge, so near the robot the
+    fit widens across the line of sight by ``depth * sin`` of the half-angle the obstacle spans
+    (a 1.3 m disc 3 m away: 0.4 m each side). ``along="view"`` pushes both back along the
+    obstacle's mean bearing (the mean of its hits' unit ray directions): depth behind the face
+    without that widening (a convex obstacle curves back in from its silhouette).
+
     Args:
         points: ``(K, 2)`` hits (rows labelled ``-1`` are ignored).
         labels: ``(K,)`` non-negative obstacle labels, ``-1`` for no return.
         origin: ``(2,)`` sensor position.
         depth: metres behind each outermost hit, ``>= 0``.
+        along: ``"ray"`` or ``"view"`` (above).
 
     Returns:
         ``(extra_points (M, 2), extra_labels (M,))``, one or two per label.
@@ -543,4 +557,6 @@ def depth_points(
     x, lab, ox, oy = _check_scan(points, labels, origin)
     if not (math.isfinite(depth) and depth >= 0.0):
         raise ValueError(f"depth must be finite and >= 0, got {depth!r}")
-    return _outline_kernel(x, lab, ox, oy, float(depth))
+    if along not in DEPTH_DIRECTIONS:
+        raise ValueError(f"along must be one of {DEPTH_DIRECTIONS}, got {along!r}")
+    return _outline_kernel(x, lab, ox, oy, float(depth), along == "view")
