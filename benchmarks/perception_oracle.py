@@ -26,7 +26,9 @@ The last two split the fits' error into where the ellipse is and how big it is. 
   velocity estimates;
 * ``lookahead-true-velocity``: the method's regions with the true velocities;
 * ``lookahead-add-unseen``: the method's regions and estimates, plus the true obstacles it does
-  not see (occluded or out of range) with their true velocities.
+  not see (occluded or out of range) with their true velocities;
+* ``lookahead-true-evasion`` / ``lookahead-true-gatekeeper``: ``lookahead-true`` for one of the
+  two only (the other keeps the method's regions).
 
 ``perfect`` bounds what better perception alone could give this controller; the gap between
 ``estimated`` and ``true-velocity`` is what the velocity estimates cost. These are diagnostics:
@@ -53,7 +55,7 @@ import numpy as np
 
 MODES = ("estimated", "true-velocity", "perfect", "true-centre", "true-shape",
          "lookahead-true", "lookahead-true-regions", "lookahead-true-velocity",
-         "lookahead-add-unseen")
+         "lookahead-add-unseen", "lookahead-true-evasion", "lookahead-true-gatekeeper")
 DEFAULT_MODES = MODES[:3]
 #: A collision this close (m) to the arena border (robot centre) counts as "at the border".
 BORDER = 1.0
@@ -134,7 +136,7 @@ def _lookahead_oracle(sf: Any, world: Any, mode: str) -> None:
     def swap(centers: Any, shapes: Any, velocities: Any, fallback: Any) -> tuple[Any, ...]:
         c, q, w = truth()
         lab = seen["labels"]
-        if mode == "lookahead-true":
+        if mode in ("lookahead-true", "lookahead-true-evasion", "lookahead-true-gatekeeper"):
             return c, q, w, None
         if mode == "lookahead-true-regions":
             return c[lab], q[lab], velocities, None
@@ -156,8 +158,10 @@ def _lookahead_oracle(sf: Any, world: Any, mode: str) -> None:
         return type(gatekeeper).step(gatekeeper, state, u, c, q, w, bounds, fallback)
 
     sf._filter = _filter
-    evasion.reference = _reference
-    gatekeeper.step = _step
+    if mode != "lookahead-true-gatekeeper":
+        evasion.reference = _reference
+    if mode != "lookahead-true-evasion":
+        gatekeeper.step = _step
 
 
 def where(config: Any, start: np.ndarray, point: np.ndarray) -> str:

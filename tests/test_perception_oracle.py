@@ -154,3 +154,18 @@ def test_lookahead_partial_modes_swap_one_part_each(monkeypatch):
                 np.testing.assert_array_equal(w[lab.size:], velocities[other])
     with pytest.raises(ValueError, match="evasion"):
         oracle.oracle_env("dynamic", "recommended", "lookahead-true")
+
+
+def test_lookahead_true_for_one_part_leaves_the_other_on_the_estimates(monkeypatch):
+    # the gatekeeper gets the truth only in lookahead-true-gatekeeper
+    out, calls, _ = _lookahead_calls("lookahead-true-evasion", monkeypatch)
+    for (res, *_), (c, q, _) in zip(out, calls, strict=True):
+        np.testing.assert_array_equal(c, res.centers)
+        np.testing.assert_array_equal(q, res.shapes)
+    out, calls, _ = _lookahead_calls("lookahead-true-gatekeeper", monkeypatch)
+    for (*_, shapes), (_, q, _) in zip(out, calls, strict=True):
+        np.testing.assert_array_equal(q, shapes)
+    env = oracle.oracle_env("dynamic", "predictive", "lookahead-true-gatekeeper")
+    assert "reference" not in vars(find_filter(env)._evasion)  # the evasion's own method
+    env = oracle.oracle_env("dynamic", "predictive", "lookahead-true-evasion")
+    assert "reference" in vars(find_filter(env)._evasion)
