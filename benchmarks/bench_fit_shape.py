@@ -9,7 +9,8 @@ the robot it records:
 * the width ratio: the fit's half-width across the line of sight (its support function along the
   direction perpendicular to robot -> true centre) over the true obstacle's;
 * the cover score: the factor by which the fit must be scaled to contain the whole true ellipse
-  (the max over its boundary of ``(p - c)^T Q (p - c)``), what a conformal factor must make up.
+  (the conformal nonconformity score of its boundary, at least 1), what a conformal factor must
+  make up.
 
     python benchmarks/bench_fit_shape.py --config dynamic --episodes 150 --seed 900000 \\
         --out results/fit_shape/fit_shape.json
@@ -29,12 +30,11 @@ MODES = ("hits only", "ray", "view")
 
 def cover_score(center: np.ndarray, shape: np.ndarray, fit_center: np.ndarray,
                 fit_shape: np.ndarray, n: int = 64) -> float:
-    """max over the boundary of ``{(p - center)^T shape (p - center) = 1}`` of the fit's form."""
-    w, v = np.linalg.eigh(shape)
-    t = np.linspace(0.0, 2.0 * np.pi, n, endpoint=False)
-    boundary = center + (v @ (np.stack([np.cos(t), np.sin(t)]) / np.sqrt(w)[:, None])).T
-    d = boundary - fit_center
-    return float(np.max(np.einsum("ni,ij,nj->n", d, fit_shape, d)))
+    """The fit's nonconformity score for ``n`` points on the true ellipse's boundary."""
+    from safety_filter.geometry import Ellipse
+    from safety_filter.perception.conformal import nonconformity_score
+
+    return nonconformity_score(Ellipse(fit_center, fit_shape), Ellipse(center, shape).boundary(n))
 
 
 def half_width(shape: np.ndarray, direction: np.ndarray) -> float:

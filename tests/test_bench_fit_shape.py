@@ -19,6 +19,7 @@ def test_cover_score_and_half_width_of_known_ellipses():
     c = np.array([1.0, -1.0])
     assert bench.cover_score(c, q, c, q) == pytest.approx(1.0)
     assert bench.cover_score(c, q, c, q * 4.0) == pytest.approx(4.0)  # half the size: 2^2
+    assert bench.cover_score(c, q, c, q / 4.0) == pytest.approx(1.0)  # contains it: at least 1
     assert bench.half_width(q, np.array([1.0, 0.0])) == pytest.approx(2.0)
     assert bench.half_width(q, np.array([0.0, 1.0])) == pytest.approx(1.0)
 

@@ -101,7 +101,6 @@ def test_true_centre_and_true_shape_modes_swap_one_half_of_each_fit():
     np.testing.assert_array_equal(shape[0][0].centers, est[0][0].centers)
 
 
-
 def _lookahead_calls(mode, monkeypatch, n=12):
     """What the gatekeeper is given each step under ``mode``, with each step's truth."""
     from safety_filter.evasion import Gatekeeper
