@@ -265,6 +265,8 @@ def calibrate_closed_loop(
         fit["fit_depth_along"] = fcfg.fit_depth_along
     if fcfg.motion == "tracked":  # the prediction region holds for this tracker only
         fit.update(motion="tracked", track_window=fcfg.track_window)
+        if fcfg.track_shrinkage > 0:  # (older calibrations hold no key: 0, least squares)
+            fit["track_shrinkage"] = fcfg.track_shrinkage
     # Only the perception keys, the filter's own settings: the rollouts must see what it sees.
     fcfg = fcfg.replace(calibration=None, min_semi_axis=floor)
 

@@ -27,7 +27,9 @@ from pathlib import Path
 from typing import Any
 
 DEFAULT_OUT = "calibration"
-PRESETS = ("paper", "recommended", "predictive")
+PRESETS = ("paper", "recommended", "predictive", "predictive-v1")
+#: ``--preset all``: the current presets (predictive-v1 only when asked for by name).
+ALL_PRESETS = PRESETS[:3]
 
 
 def _parse_set(items: list[str] | None) -> dict[str, Any]:
@@ -108,7 +110,7 @@ def check_arguments(args: argparse.Namespace) -> tuple[tuple[str, ...], Any, str
     )
 
     overrides = _parse_set(args.set)
-    presets = PRESETS if args.preset == "all" else (args.preset,)
+    presets = ALL_PRESETS if args.preset == "all" else (args.preset,)
     out = Path(args.out)
     if out.suffix == ".json" and len(presets) > 1:
         raise ValueError("--out FILE.json needs one --preset (paper, recommended or "

@@ -95,9 +95,9 @@ METHODS: dict[str, Method] = {
     ),
     # Moving obstacles: the recommended stack with tracks, one-step prediction regions,
     # time-varying rows, the look-ahead evasion and the gatekeeper with its fit fallback
-    # (FilterConfig preset "predictive"); it without the volume CBF; the preset before the fit
-    # fallback; before the gatekeeper (evasive reference only, every track's velocity used); and
-    # before the evasion.
+    # (FilterConfig preset "predictive"); it without the volume CBF; the preset before its view
+    # fits and shrunk velocities ("predictive-v1"), and that one before the fit fallback, before
+    # the gatekeeper (evasive reference only, every track's velocity used) and before the evasion.
     "predictive": Method("predictive",
                          "Predictive (tracks + time-varying rows + evasion + gatekeeper)",
                          preset="predictive"),
@@ -105,17 +105,21 @@ METHODS: dict[str, Method] = {
         "predictive-no-volume", "Predictive without the volume CBF", preset="predictive",
         overrides=(("volume_cbf", False),),
     ),
+    "predictive-v1": Method(
+        "predictive-v1", "Predictive before view fits and shrunk velocities",
+        preset="predictive-v1",
+    ),
     "predictive-no-fit-fallback": Method(
         "predictive-no-fit-fallback", "Predictive, backups certified on the regions only",
-        preset="predictive", overrides=(("gatekeeper_fit_fallback", False),),
+        preset="predictive-v1", overrides=(("gatekeeper_fit_fallback", False),),
     ),
     "predictive-no-gatekeeper": Method(
         "predictive-no-gatekeeper", "Predictive without the gatekeeper (evasive reference only)",
-        preset="predictive", overrides=(("gatekeeper", False), ("track_min_sightings", 2)),
+        preset="predictive-v1", overrides=(("gatekeeper", False), ("track_min_sightings", 2)),
     ),
     "predictive-no-evasion": Method(
         "predictive-no-evasion", "Predictive without the look-ahead evasion",
-        preset="predictive", overrides=(("evasion_horizon", 0.0), ("gatekeeper", False),
+        preset="predictive-v1", overrides=(("evasion_horizon", 0.0), ("gatekeeper", False),
                                         ("track_min_sightings", 2)),
     ),
 }

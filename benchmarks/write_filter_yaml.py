@@ -19,6 +19,8 @@ HEADERS = {
     "recommended": "Filter preset 'recommended': the best measured stack (README, issue 8).",
     "predictive": "Filter preset 'predictive': the recommended stack for moving obstacles "
                   "(issue 12).",
+    "predictive-v1": "Filter preset 'predictive-v1': 'predictive' before view fits and shrunk "
+                     "velocities (its earlier tables).",
 }
 
 

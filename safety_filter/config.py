@@ -1,6 +1,6 @@
 """``FilterConfig``: every setting of the safety filter in one frozen, validated place.
 
-Three presets, mirrored key for key in ``configs/filter/<name>.yaml`` (a test checks they agree):
+Four presets, mirrored key for key in ``configs/filter/<name>.yaml`` (a test checks they agree):
 
 * ``"paper"``: exactly the paper's method and parameters (kappa_i = 3.3, kappa_v = 1.1,
   gamma_0 = 1.2, V_0 = 0.01, M = I), the minimum-volume ellipse of the raw noisy hits, one
@@ -19,7 +19,9 @@ Three presets, mirrored key for key in ``configs/filter/<name>.yaml`` (a test ch
   per-obstacle tracks with a velocity estimate, the
   fits moved one control period ahead and inflated by conformal factors calibrated on where the
   obstacles really were one step later, and time-varying CBF rows
-  ``-L_g h_i u <= kappa h_i + dh_i/dt`` (``motion="tracked"``).
+  ``-L_g h_i u <= kappa h_i + dh_i/dt`` (``motion="tracked"``), a look-ahead evasion and a
+  gatekeeper; its fits put their depth along the view and its velocity estimates are shrunk
+  toward 0. ``"predictive-v1"`` is it before those two changes (the earlier tables).
 
 What is not here, on purpose: the robot's footprint, the input box and the control period belong
 to the robot and the env; the wrapper takes them from the env and the gym-free filter takes them
@@ -101,6 +103,7 @@ class FilterConfig:
     track_window: int = 8  # scans in each track's velocity fit (motion "tracked")
     max_obstacle_speed: float = 2.0  # m/s, velocity estimates are capped at this speed
     track_min_sightings: int = 2  # a track's velocity is used once it was seen this often
+    track_shrinkage: float = 0.0  # s^2, (centre noise / prior speed)^2: slopes pulled toward 0
     sweep_horizon: float = 0.0  # s, a moving obstacle's region also covers its path this far ahead
     evasion_horizon: float = 0.0  # s, look-ahead of the evasive reference (0: off)
     gatekeeper: bool = False  # apply the QP's input only if a backup maneuver after it stays clear
@@ -184,6 +187,8 @@ def validate_filter_config(cfg: FilterConfig) -> FilterConfig:
     _check(cfg.track_window >= 2, "track_window", "must be >= 2", cfg.track_window)
     _check(2 <= cfg.track_min_sightings <= cfg.track_window, "track_min_sightings",
            "must be in [2, track_window]", cfg.track_min_sightings)
+    _check(math.isfinite(cfg.track_shrinkage) and cfg.track_shrinkage >= 0, "track_shrinkage",
+           "must be finite and >= 0 (s^2)", cfg.track_shrinkage)
     _check(math.isfinite(cfg.max_obstacle_speed) and cfg.max_obstacle_speed > 0,
            "max_obstacle_speed", "must be finite and > 0", cfg.max_obstacle_speed)
     for key in ("sweep_horizon", "evasion_horizon", "gatekeeper_horizon"):
@@ -255,10 +260,25 @@ FILTER_PRESETS: dict[str, FilterConfig] = {
 # either, 13 with the gatekeeper alone, 6 with it and 5 sightings, 9 with 8 sightings. The fit
 # fallback: on 1,000 tuning episodes (seeds 100000..100999) 17 collisions against 25, 0 seeds
 # colliding only with it and 8 only without (configs/sweeps/tuning/dynamic-gatekeeper-options).
-FILTER_PRESETS["predictive"] = validate_filter_config(dataclasses.replace(
-    FILTER_PRESETS["recommended"], calibration="dynamic-predictive", fusion_scans=0,
+# (This was "predictive" until the view fits and shrunk velocities below; kept, with its own
+# calibration, so that the tables made with it can be re-run.)
+FILTER_PRESETS["predictive-v1"] = validate_filter_config(dataclasses.replace(
+    FILTER_PRESETS["recommended"], calibration="dynamic-predictive-v1", fusion_scans=0,
     motion="tracked", track_window=15, evasion_horizon=3.0, gatekeeper=True,
     track_min_sightings=5, gatekeeper_fit_fallback=True,
+))
+# The predictive preset: predictive-v1 with fits whose depth points lie along the mean bearing
+# (their width across the line of sight 1.08x the obstacle's against 1.40x along the rays,
+# benchmarks/bench_fit_shape.py) and velocities shrunk toward 0 (a Gaussian prior: young tracks'
+# slopes were worse than no estimate, median error 0.55 m/s at 5 sightings against 0.24 shrunk by
+# 0.6 s^2, 0.10 / 0.09 at 16+; 40 episodes of seeds 410000+), so every track's velocity is used
+# from its 2nd sighting. On 1,000 episodes each, with its own closed-loop calibration: tuning
+# seeds 100000..100999 21 collisions against 17, success 0.925 against 0.907, timeouts 54 against
+# 76 (p = 0.015); fresh seeds 500000..500999 16 against 22 (13 vs 7 seeds, p = 0.26), success
+# 0.938 against 0.908 (p = 0.001). Fewer stalls, no measurable change in collisions (README).
+FILTER_PRESETS["predictive"] = validate_filter_config(dataclasses.replace(
+    FILTER_PRESETS["predictive-v1"], calibration="dynamic-predictive", fit_depth_along="view",
+    track_shrinkage=0.6, track_min_sightings=2,
 ))
 
 

@@ -279,6 +279,12 @@ class CPVolumeCBFFilter:
                     f"window {fit.get('track_window')}): use a calibration made for it (e.g. "
                     "'dynamic-predictive' for the 'predictive' preset)"
                 )
+            got_shrink = float(fit.get("track_shrinkage", 0.0))
+            if cfg.motion == "tracked" and got_shrink != cfg.track_shrinkage:
+                raise ValueError(
+                    f"filter config 'track_shrinkage' = {cfg.track_shrinkage:g} differs from the "
+                    f"calibration's {got_shrink:g}: the prediction regions hold only for the "
+                    "velocity estimates they were made with")
             cal_floor = float(fit.get("min_semi_axis", DEFAULT_MIN_SEMI_AXIS))
             self.min_semi_axis = cal_floor if cfg.min_semi_axis is None else cfg.min_semi_axis
         else:
@@ -338,7 +344,8 @@ class CPVolumeCBFFilter:
 
             self._tracker = ObstacleTracker(self.dt, cfg.track_window,
                                             max_speed=cfg.max_obstacle_speed,
-                                            min_sightings=cfg.track_min_sightings)
+                                            min_sightings=cfg.track_min_sightings,
+                                            shrinkage=cfg.track_shrinkage)
         #: Per-robot (fusion, monitor, tracker) of filter_batch / filter_point_cloud_batch.
         self._trajectories: list[tuple[Any, Any, Any, Any]] = []
         if cfg.deadlock == "circulation":

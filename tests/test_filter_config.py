@@ -70,6 +70,8 @@ def test_overrides_and_forms(tmp_path):
         ({"track_min_sightings": 1}, "track_min_sightings"),
         ({"track_min_sightings": 9}, "track_min_sightings"),  # above track_window (8)
         ({"track_min_sightings": 2.5}, "track_min_sightings"),
+        ({"track_shrinkage": -0.1}, "track_shrinkage"),
+        ({"track_shrinkage": float("inf")}, "track_shrinkage"),
         ({"gatekeeper_horizon": -1.0}, "gatekeeper_horizon"),
         ({"gatekeeper_horizon": float("inf")}, "gatekeeper_horizon"),
         ({"gatekeeper_fit_fallback": "yes"}, "gatekeeper_fit_fallback"),
@@ -101,9 +103,11 @@ def test_calibration_must_match_perception():
         CPVolumeCBFFilter(config="recommended", calibration="paper")
     with pytest.raises(ValueError, match="mondrian"):
         CPVolumeCBFFilter(config="recommended", calibration=None, delta=1.2)
-    # fits with their depth along the view are not the rays' fits the shipped factors cover
+    # fits with their depth along the rays are not the view fits the shipped factors cover
     with pytest.raises(ValueError, match="fit_depth_along"):
-        CPVolumeCBFFilter(config=load_filter_config("predictive", fit_depth_along="view"))
+        CPVolumeCBFFilter(config=load_filter_config("predictive", fit_depth_along="ray"))
+    with pytest.raises(ValueError, match="fit_depth_along"):
+        CPVolumeCBFFilter(config=load_filter_config("predictive-v1", fit_depth_along="view"))
 
 
 def test_paper_preset_matches_explicit_paper_arguments():

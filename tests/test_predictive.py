@@ -18,17 +18,27 @@ def test_predictive_preset_loads_its_own_calibration():
     assert filt.config.motion == "tracked" and filt.config.fusion_scans == 0
     assert filt.calibration.fit["motion"] == "tracked"
     assert filt.calibration.fit["track_window"] == filt.config.track_window == 15
+    assert filt.calibration.fit["track_shrinkage"] == filt.config.track_shrinkage > 0
+    assert filt.calibration.fit["fit_depth_along"] == filt.config.fit_depth_along == "view"
+    # the preset before view fits and shrunk velocities keeps its own calibration
+    old = CPVolumeCBFFilter(config="predictive-v1")
+    assert old.config.track_shrinkage == 0 and "track_shrinkage" not in old.calibration.fit
 
 
 def test_a_calibration_for_another_tracker_or_a_static_fit_is_refused():
     with pytest.raises(ValueError, match="track_window"):
         CPVolumeCBFFilter(config="predictive", track_window=8)
+    with pytest.raises(ValueError, match="track_shrinkage"):  # other velocity estimates
+        CPVolumeCBFFilter(config="predictive", track_shrinkage=0.0)
+    with pytest.raises(ValueError, match="track_shrinkage"):
+        CPVolumeCBFFilter(config="predictive-v1", track_shrinkage=0.6)
     with pytest.raises(ValueError, match="motion"):  # a static fit's factor, tracked motion
         CPVolumeCBFFilter(config="paper", motion="tracked")
 
 
-def test_shipped_prediction_regions_cover_on_held_out_episodes():
-    cal = load_calibration("dynamic-predictive")
+@pytest.mark.parametrize("name", ["dynamic-predictive", "dynamic-predictive-v1"])
+def test_shipped_prediction_regions_cover_on_held_out_episodes(name):
+    cal = load_calibration(name)
     h = cal.holdout
     assert h["n"] >= 5000
     assert h["coverage"] >= 1 - cal.alpha - 3 * h["binomial_std"]

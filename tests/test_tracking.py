@@ -90,9 +90,48 @@ def test_young_tracks_are_static_until_min_sightings():
             np.testing.assert_array_equal(a, b)  # from then on the same least-squares slope
 
 
+def test_shrinkage_is_the_ridge_slope_of_the_window():
+    # The posterior mean under a zero-mean Gaussian prior: sum tc (c - c_bar) / (sum tc^2 + lam).
+    lam, window = 0.3, 6
+    points = _track(np.random.default_rng(3), 9, np.array([0.3, -0.2]), 0.05)
+    tracker = ObstacleTracker(DT, window=window, shrinkage=lam)
+    for k, p in enumerate(points):
+        est = tracker.update(p[None], [2])[0]
+        seen = points[max(0, k + 1 - window): k + 1]
+        if seen.shape[0] < 2:
+            continue
+        tc = DT * np.arange(seen.shape[0]) - DT * (seen.shape[0] - 1) / 2
+        expected = tc @ (seen - seen.mean(axis=0)) / (tc @ tc + lam)
+        np.testing.assert_allclose(est, expected, atol=1e-12)
+
+
+def test_shrinkage_matched_to_the_noise_beats_least_squares_on_young_tracks():
+    # Velocities drawn from the prior N(0, sigma_v^2): lam = (sigma_c / sigma_v)^2 is the
+    # Bayes estimate, so its error over young tracks (5 sightings) is the posterior std
+    # (1 / (S / sigma_c^2 + 1 / sigma_v^2))^0.5, below the slope's sigma_c / S^0.5 (S = sum tc^2).
+    rng = np.random.default_rng(4)
+    sigma_c, sigma_v = 0.1, 0.25
+    lam = (sigma_c / sigma_v) ** 2
+    err = {0.0: [], lam: []}
+    for _ in range(400):
+        w = rng.normal(0.0, sigma_v, 2)
+        points = _track(rng, 5, w, sigma_c)
+        for shrink in err:
+            tracker = ObstacleTracker(DT, window=15, shrinkage=shrink)
+            for p in points:
+                est = tracker.update(p[None], [0])[0]
+            err[shrink].append(est - w)
+    rms = {k: float(np.sqrt(np.mean(np.square(v)))) for k, v in err.items()}
+    s_tt = DT**2 * 10.0  # sum (t - t_bar)^2 of 5 scans
+    assert rms[0.0] == pytest.approx(sigma_c / np.sqrt(s_tt), rel=0.1)
+    assert rms[lam] == pytest.approx((s_tt / sigma_c**2 + 1 / sigma_v**2) ** -0.5, rel=0.1)
+    assert rms[lam] < 0.7 * rms[0.0]
+
+
 @pytest.mark.parametrize(("kw", "match"), [
     ({"dt": 0.0}, "dt"), ({"window": 1}, "window"), ({"gate": -1.0}, "gate"),
     ({"max_speed": float("nan")}, "max_speed"), ({"min_sightings": 1}, "min_sightings"),
+    ({"shrinkage": -0.1}, "shrinkage"),
 ])
 def test_bad_arguments_raise(kw, match):
     with pytest.raises(ValueError, match=match):

@@ -30,6 +30,7 @@ motion: static  # "static" (the paper) or "tracked": velocities, prediction, dh/
 track_window: 8  # scans in each track's velocity fit (motion "tracked")
 max_obstacle_speed: 2.0  # m/s, velocity estimates are capped at this speed
 track_min_sightings: 2  # a track's velocity is used once it was seen this often
+track_shrinkage: 0.0  # s^2, (centre noise / prior speed)^2: slopes pulled toward 0
 sweep_horizon: 0.0  # s, a moving obstacle's region also covers its path this far ahead
 evasion_horizon: 0.0  # s, look-ahead of the evasive reference (0: off)
 gatekeeper: false  # apply the QP's input only if a backup maneuver after it stays clear

@@ -16,7 +16,7 @@ min_semi_axis: 0.2  # m, floor on fitted semi-axes; None: the calibration's
 ray_window: 2  # rays each side in the minimum filter of ranges (0: raw hits)
 fusion_scans: 0  # previous scans fused (moved with their tracks' velocities; 0: off)
 fit_depth: 1.0  # m, an obstacle's outermost hits add points this far behind them
-fit_depth_along: ray  # behind along "ray" (their own rays) or "view" (mean bearing)
+fit_depth_along: view  # behind along "ray" (their own rays) or "view" (mean bearing)
 robust_rows: true  # also require h_i + dt L_g h_i u >= eps (eps: calibrated bound)
 jitter_margin: null  # eps; None: the calibration's conformal jitter bound
 workspace_rows: true  # keep-in CBF rows for the workspace walls (the env's arena)
@@ -29,7 +29,8 @@ escape_gain: 2.0  # 1/s, heading gain of the circulation reference
 motion: tracked  # "static" (the paper) or "tracked": velocities, prediction, dh/dt
 track_window: 15  # scans in each track's velocity fit (motion "tracked")
 max_obstacle_speed: 2.0  # m/s, velocity estimates are capped at this speed
-track_min_sightings: 5  # a track's velocity is used once it was seen this often
+track_min_sightings: 2  # a track's velocity is used once it was seen this often
+track_shrinkage: 0.6  # s^2, (centre noise / prior speed)^2: slopes pulled toward 0
 sweep_horizon: 0.0  # s, a moving obstacle's region also covers its path this far ahead
 evasion_horizon: 3.0  # s, look-ahead of the evasive reference (0: off)
 gatekeeper: true  # apply the QP's input only if a backup maneuver after it stays clear

@@ -80,7 +80,7 @@ _CEIL_SLACK = 1e-9
 MAX_DELTA = 1e6
 #: The settings a calibration's ``fit`` block may hold (the filter applies each of them).
 _FIT_KEYS = ("method", "min_semi_axis", "tol", "ray_window", "fusion_scans", "fit_depth",
-             "fit_depth_along", "motion", "track_window")
+             "fit_depth_along", "motion", "track_window", "track_shrinkage")
 
 
 def _is_real(value: Any) -> bool:
@@ -183,6 +183,8 @@ def _check_fit(value: Any) -> dict[str, Any]:
         _fail("fit.motion", f"must be 'static' or 'tracked', got {_show(fit['motion'])}")
     if "track_window" in fit:
         fit["track_window"] = _integer(fit["track_window"], "fit.track_window", 2)
+    if "track_shrinkage" in fit:
+        fit["track_shrinkage"] = _real(fit["track_shrinkage"], "fit.track_shrinkage", 0.0)
     return fit
 
 

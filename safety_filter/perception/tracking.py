@@ -25,7 +25,7 @@ FloatArray = NDArray[np.float64]
 
 @nb.njit(cache=True)
 def _record_and_slopes(times, points, count, last, rows, centers, step, window, dt, max_speed,
-                       min_sightings, out):  # pragma: no cover - compiled
+                       min_sightings, prior, out):  # pragma: no cover - compiled
     """Store each fit in its track's ring buffer, then each track's least-squares slope."""
     for j in range(rows.size):
         r = rows[j]
@@ -34,11 +34,11 @@ def _record_and_slopes(times, points, count, last, rows, centers, step, window, 
         points[r, slot, 0], points[r, slot, 1] = centers[j, 0], centers[j, 1]
         count[r] += 1
         last[r] = step
-    _slopes(times, points, count, rows, window, dt, max_speed, min_sightings, out)
+    _slopes(times, points, count, rows, window, dt, max_speed, min_sightings, prior, out)
 
 
 @nb.njit(cache=True)
-def _slopes(times, points, count, rows, window, dt, max_speed, min_sightings,
+def _slopes(times, points, count, rows, window, dt, max_speed, min_sightings, prior,
             out):  # pragma: no cover
     for j in range(rows.size):
         r = rows[j]
@@ -60,7 +60,9 @@ def _slopes(times, points, count, rows, window, dt, max_speed, min_sightings,
             den += tc * tc
             nx += tc * (points[r, i, 0] - px)
             ny += tc * (points[r, i, 1] - py)
-        wx, wy = nx / den, ny / den
+        # prior = (centre noise / prior speed)^2, s^2: the posterior mean of the slope under a
+        # zero-mean Gaussian prior on the velocity (ridge); 0 is the least-squares slope.
+        wx, wy = nx / (den + prior), ny / (den + prior)
         speed = math.hypot(wx, wy)
         if speed > max_speed:
             wx, wy = wx * max_speed / speed, wy * max_speed / speed
@@ -81,13 +83,18 @@ class ObstacleTracker:
         min_sightings: a track's velocity is 0 (the obstacle treated as static) until it has been
             seen this often (>= 2): a slope over two or three jittering centres is mostly noise
             (0.1 m of jitter over one 0.1 s scan reads as 1 m/s).
+        shrinkage: s^2, ``(sigma_c / sigma_v)^2`` for centres jittering by ``sigma_c`` (m) and a
+            zero-mean Gaussian prior of ``sigma_v`` (m/s) on each velocity component: the slope
+            becomes ``sum (t - t_bar)(c - c_bar) / (sum (t - t_bar)^2 + shrinkage)``, its
+            posterior mean. It pulls young tracks' slopes toward 0 (5 sightings span only
+            0.1 s^2) and leaves long ones nearly unchanged. 0: the least-squares slope.
 
     The tracks live in fixed-width ring buffers (one row per track) so that one update of N
     fits is a few vectorised numpy calls, not N Python loops: the filter runs it every step.
     """
 
     def __init__(self, dt: float, window: int = 8, gate: float = 1.0,
-                 max_speed: float = 2.0, min_sightings: int = 2) -> None:
+                 max_speed: float = 2.0, min_sightings: int = 2, shrinkage: float = 0.0) -> None:
         if not (math.isfinite(dt) and dt > 0):
             raise ValueError(f"dt must be finite and > 0, got {dt!r}")
         if isinstance(window, bool) or not isinstance(window, (int, np.integer)) or window < 2:
@@ -100,7 +107,10 @@ class ObstacleTracker:
                 or min_sightings < 2):
             raise ValueError(f"min_sightings must be an integer >= 2, got {min_sightings!r}")
         self.dt, self.window, self.gate, self.max_speed = float(dt), int(window), gate, max_speed
+        if not (math.isfinite(shrinkage) and shrinkage >= 0):
+            raise ValueError(f"shrinkage must be finite and >= 0, got {shrinkage!r}")
         self.min_sightings = int(min_sightings)
+        self.prior = float(shrinkage)
         self.reset()
 
     def reset(self) -> None:
@@ -156,7 +166,8 @@ class ObstacleTracker:
             self._associate(c, free, rows, step)
         out = np.empty((n, 2))
         _record_and_slopes(self._times, self._points, self._count, self._last, rows, c, step,
-                           self.window, self.dt, self.max_speed, self.min_sightings, out)
+                           self.window, self.dt, self.max_speed, self.min_sightings,
+                           self.prior, out)
         self._forget(step)
         return out
 
@@ -191,7 +202,7 @@ class ObstacleTracker:
         """Least-squares slope of each track's stored sightings against time."""
         out = np.empty((rows.size, 2))
         _slopes(self._times, self._points, self._count, rows, self.window, self.dt,
-                self.max_speed, self.min_sightings, out)
+                self.max_speed, self.min_sightings, self.prior, out)
         return out
 
     def _associate(self, c: FloatArray, free: NDArray[np.int64], rows: NDArray[np.int64],
