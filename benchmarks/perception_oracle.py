@@ -117,16 +117,28 @@ def oracle_env(config: str, method: str, mode: str) -> Any:
     return env
 
 
-def _lookahead_oracle(sf: Any, world: Any, mode: str) -> None:
-    """Give the look-ahead of ``sf`` (evasion and gatekeeper) the truth of ``mode``."""
-    if sf._evasion is None or sf._gatekeeper is None:
-        raise ValueError(f"mode {mode!r} needs a filter with the evasion and the gatekeeper")
-    evasion, gatekeeper, stack = sf._evasion, sf._gatekeeper, sf._filter
-    seen: dict[str, Any] = {}
+def capture_labels(sf: Any) -> dict[str, Any]:
+    """Record the sensor labels of the fits ``sf`` filters each step (``out["labels"]``).
+
+    A label is the index of the true obstacle in ``env.unwrapped.obstacles``: what joins the
+    filter's fits, regions and velocities to the simulator's truth.
+    """
+    stack, seen = sf._filter, {}
 
     def _filter(state: Any, centers: Any, fitted: Any, *args: Any, **kw: Any) -> Any:
         seen["labels"] = np.asarray(args[2], dtype=np.int64)  # (u_agent, start, labels, ...)
         return stack(state, centers, fitted, *args, **kw)
+
+    sf._filter = _filter
+    return seen
+
+
+def _lookahead_oracle(sf: Any, world: Any, mode: str) -> None:
+    """Give the look-ahead of ``sf`` (evasion and gatekeeper) the truth of ``mode``."""
+    if sf._evasion is None or sf._gatekeeper is None:
+        raise ValueError(f"mode {mode!r} needs a filter with the evasion and the gatekeeper")
+    evasion, gatekeeper = sf._evasion, sf._gatekeeper
+    seen = capture_labels(sf)
 
     def truth() -> tuple[Any, Any, Any]:
         w = np.asarray(world.obstacle_velocities)[: len(world.obstacles)]
@@ -157,7 +169,6 @@ def _lookahead_oracle(sf: Any, world: Any, mode: str) -> None:
         c, q, w, fallback = swap(centers, shapes, velocities, fallback_shapes)
         return type(gatekeeper).step(gatekeeper, state, u, c, q, w, bounds, fallback)
 
-    sf._filter = _filter
     if mode != "lookahead-true-gatekeeper":
         evasion.reference = _reference
     if mode != "lookahead-true-evasion":
