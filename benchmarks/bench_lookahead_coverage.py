@@ -154,15 +154,7 @@ def main() -> None:
 
     seeds = parse_seed_ranges("--seeds", args.seeds)
     jobs = [(args.config, args.method, s) for s in seeds]
-    if args.workers > 1:
-        from multiprocessing import Pool
-
-        from agents.benchmark import _worker_init
-
-        with Pool(args.workers, initializer=_worker_init) as pool:
-            parts = pool.map(run_seed, jobs, chunksize=2)
-    else:
-        parts = [run_seed(j) for j in jobs]
+    parts = _oracle().map_jobs(run_seed, jobs, args.workers, chunksize=2)
     rows = np.array([r for p in parts for r in p]).reshape(-1, 4)
     table = summarize(rows, args.near)
     for r in table:

@@ -238,6 +238,18 @@ def summarize(rows: list[dict[str, Any]]) -> dict[str, Any]:
     return out
 
 
+def map_jobs(fn: Any, jobs: list[Any], workers: int, chunksize: int = 4) -> list[Any]:
+    """``[fn(job) for job in jobs]``, in ``workers`` processes when there is more than one."""
+    if workers <= 1:
+        return [fn(j) for j in jobs]
+    from multiprocessing import Pool
+
+    from agents.benchmark import _worker_init
+
+    with Pool(workers, initializer=_worker_init) as pool:
+        return pool.map(fn, jobs, chunksize=chunksize)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--config", default="dynamic", help="env preset name or YAML path")
@@ -256,15 +268,7 @@ def main() -> None:
 
     seeds = parse_seed_ranges("--seeds", args.seeds)
     jobs = [(args.config, args.method, m, s) for m in modes for s in seeds]
-    if args.workers > 1:
-        from multiprocessing import Pool
-
-        from agents.benchmark import _worker_init
-
-        with Pool(args.workers, initializer=_worker_init) as pool:
-            rows = pool.map(run_seed, jobs, chunksize=4)
-    else:
-        rows = [run_seed(j) for j in jobs]
+    rows = map_jobs(run_seed, jobs, args.workers)
     summary = summarize(rows)
     for m, s in summary["modes"].items():
         n = s["episodes"]
