@@ -113,8 +113,8 @@ def check_arguments(args: argparse.Namespace) -> tuple[tuple[str, ...], Any, str
     presets = ALL_PRESETS if args.preset == "all" else (args.preset,)
     out = Path(args.out)
     if out.suffix == ".json" and len(presets) > 1:
-        raise ValueError("--out FILE.json needs one --preset (paper, recommended or "
-                         "predictive); give a folder to write several")
+        raise ValueError(f"--out FILE.json needs one --preset ({', '.join(PRESETS)}); give a "
+                         "folder to write several")
     config: Any = args.config
     name = str(args.config)
     if overrides:
