@@ -95,7 +95,8 @@ METHODS: dict[str, Method] = {
     ),
     # Moving obstacles: the recommended stack with tracks, one-step prediction regions,
     # time-varying rows, the look-ahead evasion and the gatekeeper with its fit fallback
-    # (FilterConfig preset "predictive"); it without the volume CBF; the preset before its view
+    # (FilterConfig preset "predictive"); it without the volume CBF; it before the evasion's exact
+    # contact test ("predictive-scaled-evasion"); the preset before its view
     # fits and shrunk velocities ("predictive-v1"), and that one before the fit fallback, before
     # the gatekeeper (evasive reference only, every track's velocity used) and before the evasion.
     "predictive": Method("predictive",
@@ -104,6 +105,10 @@ METHODS: dict[str, Method] = {
     "predictive-no-volume": Method(
         "predictive-no-volume", "Predictive without the volume CBF", preset="predictive",
         overrides=(("volume_cbf", False),),
+    ),
+    "predictive-scaled-evasion": Method(
+        "predictive-scaled-evasion", "Predictive, the evasion on scaled regions (before exact)",
+        preset="predictive", overrides=(("evasion_exact_distance", False),),
     ),
     "predictive-v1": Method(
         "predictive-v1", "Predictive before view fits and shrunk velocities",

@@ -106,6 +106,7 @@ class FilterConfig:
     track_shrinkage: float = 0.0  # s^2, (centre noise / prior speed)^2: slopes pulled toward 0
     sweep_horizon: float = 0.0  # s, a moving obstacle's region also covers its path this far ahead
     evasion_horizon: float = 0.0  # s, look-ahead of the evasive reference (0: off)
+    evasion_exact_distance: bool = False  # the evasion's contact test: exact disc-ellipse distance
     gatekeeper: bool = False  # apply the QP's input only if a backup maneuver after it stays clear
     gatekeeper_horizon: float = 0.0  # s, how long the backups must stay clear (0: evasion_horizon)
     gatekeeper_fit_fallback: bool = False  # no backup clear of the regions: certify on the fits
@@ -276,9 +277,14 @@ FILTER_PRESETS["predictive-v1"] = validate_filter_config(dataclasses.replace(
 # seeds 100000..100999 21 collisions against 17, success 0.925 against 0.907, timeouts 54 against
 # 76 (p = 0.015); fresh seeds 500000..500999 16 against 22 (13 vs 7 seeds, p = 0.26), success
 # 0.938 against 0.908 (p = 0.001). Fewer stalls, no measurable change in collisions (README).
+# The evasion's contact by the exact distance (the gatekeeper's test) instead of the scaled
+# ellipse, which over-lengthens elongated regions: on the same seeds and calibration, tuning
+# 23 collisions against 21 (11 vs 9 seeds), success 0.939 against 0.925, timeouts 38 against 54
+# (p = 0.048); fresh seeds 500000..500999 10 against 16 (3 vs 9, p = 0.15), success 0.950
+# against 0.938 (README).
 FILTER_PRESETS["predictive"] = validate_filter_config(dataclasses.replace(
     FILTER_PRESETS["predictive-v1"], calibration="dynamic-predictive", fit_depth_along="view",
-    track_shrinkage=0.6, track_min_sightings=2,
+    track_shrinkage=0.6, track_min_sightings=2, evasion_exact_distance=True,
 ))
 
 

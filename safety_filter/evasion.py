@@ -356,11 +356,18 @@ class Evasion:
         u_low, u_high: the input box; candidates are its corners, edge midpoints and centre
             pattern (5 speeds x 3 turn rates, clipped into the box).
         weight: (2,) diagonal QP weight, the metric of "nearest to the reference".
+        exact: contact by the exact distance between the disc and each ellipse, obstacles
+            reflecting off the bounds (the gatekeeper's test, :func:`plan_contact_times`),
+            instead of the conservative scaled ellipse of :func:`contact_times`. Scaling by
+            ``1 + radius / b`` lengthens an elongated region's long axis by ``a radius / b``
+            instead of ``radius`` (0.56 m too long for a 1.9 m x 0.9 m region): along the
+            line of sight fits are widest, so the scaled test closes the way past them.
     """
 
     def __init__(self, horizon: float, dt: float, radius: float, u_low: FloatArray,
-                 u_high: FloatArray, weight: FloatArray) -> None:
+                 u_high: FloatArray, weight: FloatArray, exact: bool = False) -> None:
         self.horizon, self.dt, self.radius = float(horizon), float(dt), float(radius)
+        self.exact = bool(exact)
         lo, hi = np.asarray(u_low, dtype=np.float64), np.asarray(u_high, dtype=np.float64)
         span = np.maximum(np.abs(lo), np.abs(hi))
         grid = np.array([(v, w) for v in _V_LEVELS for w in _OMEGA_LEVELS]) * span
@@ -376,8 +383,14 @@ class Evasion:
         arena ``(x_min, y_min, x_max, y_max)`` (leaving it counts as contact).
         """
         inputs = np.vstack([u_ref[None, :], self.candidates])
-        first = contact_times(state, inputs, centers, shapes, velocities, self.radius,
-                              self.horizon, self.dt, bounds)
+        if self.exact:  # each constant input as a one-segment plan
+            plans = np.column_stack([inputs, np.full(inputs.shape[0], self.horizon),
+                                     np.zeros((inputs.shape[0], 2))])
+            first, _ = plan_contact_times(state, plans, centers, shapes, velocities,
+                                          self.radius, self.horizon, self.dt, bounds)
+        else:
+            first = contact_times(state, inputs, centers, shapes, velocities, self.radius,
+                                  self.horizon, self.dt, bounds)
         if not np.isfinite(first[0]):
             return None
         best = first[1:].max()

@@ -364,7 +364,8 @@ class CPVolumeCBFFilter:
             from safety_filter.evasion import Evasion
 
             self._evasion = Evasion(cfg.evasion_horizon, self.dt, max(self.robot_semi_axes),
-                                    self.u_low, self.u_high, np.diag(w))
+                                    self.u_low, self.u_high, np.diag(w),
+                                    exact=cfg.evasion_exact_distance)
         self._gatekeeper = None
         if cfg.gatekeeper:
             from safety_filter.evasion import Gatekeeper

@@ -60,6 +60,40 @@ def test_the_clearance_check_is_conservative(seed):
     assert found >= 10  # the scenes do collide
 
 
+def test_the_exact_contact_test_is_the_gatekeepers_and_later_than_the_scaled_one():
+    """``exact``: the disc-ellipse distance of plan_contact_times, never earlier than scaled."""
+    from safety_filter.evasion import plan_contact_times
+
+    rng = np.random.default_rng(7)
+    scaled = Evasion(3.0, 0.1, max(AXES), LOW, HIGH, np.array([1.0, 0.1]))
+    exact = Evasion(3.0, 0.1, max(AXES), LOW, HIGH, np.array([1.0, 0.1]), exact=True)
+    later = 0
+    for _ in range(30):
+        state = np.array([0.0, 0.0, rng.uniform(-np.pi, np.pi)])
+        ang = rng.uniform(-np.pi, np.pi, 3)
+        centers = rng.uniform(1.5, 3.0, (3, 1)) * np.c_[np.cos(ang), np.sin(ang)]
+        shapes = np.array([Ellipse.from_axes(c, rng.uniform(0.2, 1.5, 2), rng.uniform(0, np.pi))
+                           .shape for c in centers])
+        w = rng.uniform(-0.4, 0.4, (3, 2))
+        inputs = scaled.candidates
+        plans = np.column_stack([inputs, np.full(len(inputs), 3.0), np.zeros((len(inputs), 2))])
+        t_exact, _ = plan_contact_times(state, plans, centers, shapes, w, max(AXES), 3.0, 0.1)
+        t_scaled = contact_times(state, inputs, centers, shapes, w, max(AXES), 3.0, 0.1)
+        assert np.all(t_exact >= t_scaled - 1e-9)  # the scaled ellipse contains the exact sum
+        later += int(np.any(t_exact > t_scaled))
+        u_ref = np.array([1.0, 0.0])
+        got = exact.reference(state, u_ref, centers, shapes, w)
+        t_ref, _ = plan_contact_times(state, np.array([[1.0, 0.0, 3.0, 0.0, 0.0]]), centers,
+                                      shapes, w, max(AXES), 3.0, 0.1)
+        if got is None:  # kept: the reference is clear, or nothing lasts longer
+            assert np.isinf(t_ref[0]) or t_exact.max() <= t_ref[0]
+        else:  # replaced by a candidate lasting longest by the exact test
+            k = int(np.flatnonzero((inputs == got[0]).all(axis=1))[0])
+            assert t_exact[k] == t_exact.max() > t_ref[0]
+            assert got[1] == bool(np.isinf(t_exact[k]))
+    assert later >= 5  # elongated regions: the scaled test often reports contact too early
+
+
 def _side_approach():
     """Robot at the origin heading +x; an obstacle 2 m to its left coming at 0.4 m/s."""
     state = np.array([0.0, 0.0, 0.0])

@@ -33,6 +33,7 @@ track_min_sightings: 5  # a track's velocity is used once it was seen this often
 track_shrinkage: 0.0  # s^2, (centre noise / prior speed)^2: slopes pulled toward 0
 sweep_horizon: 0.0  # s, a moving obstacle's region also covers its path this far ahead
 evasion_horizon: 3.0  # s, look-ahead of the evasive reference (0: off)
+evasion_exact_distance: false  # the evasion's contact test: exact disc-ellipse distance
 gatekeeper: true  # apply the QP's input only if a backup maneuver after it stays clear
 gatekeeper_horizon: 0.0  # s, how long the backups must stay clear (0: evasion_horizon)
 gatekeeper_fit_fallback: true  # no backup clear of the regions: certify on the fits
