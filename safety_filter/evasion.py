@@ -373,6 +373,24 @@ class Evasion:
         grid = np.array([(v, w) for v in _V_LEVELS for w in _OMEGA_LEVELS]) * span
         self.candidates = np.unique(np.clip(grid, lo, hi), axis=0)
         self.weight = np.asarray(weight, dtype=np.float64)
+        if self.exact:  # each candidate as a one-segment plan, its path computed once
+            self._plans = self._as_plans(self.candidates)
+            self._paths = plan_paths(self._plans, self.dt,
+                                     max(int(round(self.horizon / self.dt)), 1))
+
+    def _as_plans(self, inputs: FloatArray) -> FloatArray:
+        """Constant inputs ``(K, 2)`` as one-segment plans held over the horizon."""
+        return np.column_stack([inputs, np.full(inputs.shape[0], self.horizon),
+                                np.zeros((inputs.shape[0], 2))])
+
+    def _exact_contact_times(self, state: FloatArray, u_ref: FloatArray, scene: tuple[
+            FloatArray, FloatArray, FloatArray, FloatArray | None]) -> FloatArray:
+        """First contact of ``u_ref`` then of each candidate, by the gatekeeper's exact test."""
+        centers, shapes, velocities, bounds = scene
+        args = (centers, shapes, velocities, self.radius, self.horizon, self.dt, bounds)
+        t_ref, _ = plan_contact_times(state, self._as_plans(u_ref[None, :]), *args)
+        t_cand, _ = plan_contact_times(state, self._plans, *args, paths=self._paths)
+        return np.r_[t_ref, t_cand]
 
     def reference(self, state: FloatArray, u_ref: FloatArray, centers: FloatArray,
                   shapes: FloatArray, velocities: FloatArray,
@@ -382,15 +400,12 @@ class Evasion:
         None when ``u_ref`` stays clear (or nothing stays clear longer). ``bounds``: the
         arena ``(x_min, y_min, x_max, y_max)`` (leaving it counts as contact).
         """
-        inputs = np.vstack([u_ref[None, :], self.candidates])
-        if self.exact:  # each constant input as a one-segment plan
-            plans = np.column_stack([inputs, np.full(inputs.shape[0], self.horizon),
-                                     np.zeros((inputs.shape[0], 2))])
-            first, _ = plan_contact_times(state, plans, centers, shapes, velocities,
-                                          self.radius, self.horizon, self.dt, bounds)
+        if self.exact:
+            first = self._exact_contact_times(state, u_ref,
+                                              (centers, shapes, velocities, bounds))
         else:
-            first = contact_times(state, inputs, centers, shapes, velocities, self.radius,
-                                  self.horizon, self.dt, bounds)
+            first = contact_times(state, np.vstack([u_ref[None, :], self.candidates]), centers,
+                                  shapes, velocities, self.radius, self.horizon, self.dt, bounds)
         if not np.isfinite(first[0]):
             return None
         best = first[1:].max()

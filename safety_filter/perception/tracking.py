@@ -25,7 +25,7 @@ FloatArray = NDArray[np.float64]
 
 @nb.njit(cache=True)
 def _record_and_slopes(times, points, count, last, rows, centers, step, window, dt, max_speed,
-                       min_sightings, prior, out):  # pragma: no cover - compiled
+                       min_sightings, shrinkage, out):  # pragma: no cover - compiled
     """Store each fit in its track's ring buffer, then each track's least-squares slope."""
     for j in range(rows.size):
         r = rows[j]
@@ -34,11 +34,11 @@ def _record_and_slopes(times, points, count, last, rows, centers, step, window, 
         points[r, slot, 0], points[r, slot, 1] = centers[j, 0], centers[j, 1]
         count[r] += 1
         last[r] = step
-    _slopes(times, points, count, rows, window, dt, max_speed, min_sightings, prior, out)
+    _slopes(times, points, count, rows, window, dt, max_speed, min_sightings, shrinkage, out)
 
 
 @nb.njit(cache=True)
-def _slopes(times, points, count, rows, window, dt, max_speed, min_sightings, prior,
+def _slopes(times, points, count, rows, window, dt, max_speed, min_sightings, shrinkage,
             out):  # pragma: no cover
     for j in range(rows.size):
         r = rows[j]
@@ -60,9 +60,9 @@ def _slopes(times, points, count, rows, window, dt, max_speed, min_sightings, pr
             den += tc * tc
             nx += tc * (points[r, i, 0] - px)
             ny += tc * (points[r, i, 1] - py)
-        # prior = (centre noise / prior speed)^2, s^2: the posterior mean of the slope under a
-        # zero-mean Gaussian prior on the velocity (ridge); 0 is the least-squares slope.
-        wx, wy = nx / (den + prior), ny / (den + prior)
+        # shrinkage = (centre noise / prior speed)^2, s^2: the posterior mean of the slope under
+        # a zero-mean Gaussian prior on the velocity (ridge); 0 is the least-squares slope.
+        wx, wy = nx / (den + shrinkage), ny / (den + shrinkage)
         speed = math.hypot(wx, wy)
         if speed > max_speed:
             wx, wy = wx * max_speed / speed, wy * max_speed / speed
@@ -110,7 +110,7 @@ class ObstacleTracker:
         if not (math.isfinite(shrinkage) and shrinkage >= 0):
             raise ValueError(f"shrinkage must be finite and >= 0, got {shrinkage!r}")
         self.min_sightings = int(min_sightings)
-        self.prior = float(shrinkage)
+        self.shrinkage = float(shrinkage)
         self.reset()
 
     def reset(self) -> None:
@@ -167,7 +167,7 @@ class ObstacleTracker:
         out = np.empty((n, 2))
         _record_and_slopes(self._times, self._points, self._count, self._last, rows, c, step,
                            self.window, self.dt, self.max_speed, self.min_sightings,
-                           self.prior, out)
+                           self.shrinkage, out)
         self._forget(step)
         return out
 
@@ -202,7 +202,7 @@ class ObstacleTracker:
         """Least-squares slope of each track's stored sightings against time."""
         out = np.empty((rows.size, 2))
         _slopes(self._times, self._points, self._count, rows, self.window, self.dt,
-                self.max_speed, self.min_sightings, self.prior, out)
+                self.max_speed, self.min_sightings, self.shrinkage, out)
         return out
 
     def _associate(self, c: FloatArray, free: NDArray[np.int64], rows: NDArray[np.int64],
