@@ -27,8 +27,8 @@ from pathlib import Path
 from typing import Any
 
 DEFAULT_OUT = "calibration"
-PRESETS = ("paper", "recommended", "predictive", "predictive-v1")
-#: ``--preset all``: the current presets (predictive-v1 only when asked for by name).
+PRESETS = ("paper", "recommended", "predictive", "predictive-v2", "predictive-v1")
+#: ``--preset all``: the current presets (the older predictive ones only when asked for by name).
 ALL_PRESETS = PRESETS[:3]
 
 

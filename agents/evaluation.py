@@ -95,10 +95,11 @@ METHODS: dict[str, Method] = {
     ),
     # Moving obstacles: the recommended stack with tracks, one-step prediction regions,
     # time-varying rows, the look-ahead evasion and the gatekeeper with its fit fallback
-    # (FilterConfig preset "predictive"); it without the volume CBF; it before the evasion's exact
-    # contact test ("predictive-scaled-evasion"); the preset before its view
-    # fits and shrunk velocities ("predictive-v1"), and that one before the fit fallback, before
-    # the gatekeeper (evasive reference only, every track's velocity used) and before the evasion.
+    # (FilterConfig preset "predictive"); it without the volume CBF; it with velocities over 15
+    # sightings, not 25 ("predictive-v2"), and that before the evasion's exact contact test
+    # ("predictive-scaled-evasion"); the preset before its view fits and shrunk velocities
+    # ("predictive-v1"), and that one before the fit fallback, before the gatekeeper (evasive
+    # reference only, every track's velocity used) and before the evasion.
     "predictive": Method("predictive",
                          "Predictive (tracks + time-varying rows + evasion + gatekeeper)",
                          preset="predictive"),
@@ -106,9 +107,13 @@ METHODS: dict[str, Method] = {
         "predictive-no-volume", "Predictive without the volume CBF", preset="predictive",
         overrides=(("volume_cbf", False),),
     ),
+    "predictive-v2": Method(
+        "predictive-v2", "Predictive with velocities over 15 sightings (before 25)",
+        preset="predictive-v2",
+    ),
     "predictive-scaled-evasion": Method(
         "predictive-scaled-evasion", "Predictive, the evasion on scaled regions (before exact)",
-        preset="predictive", overrides=(("evasion_exact_distance", False),),
+        preset="predictive-v2", overrides=(("evasion_exact_distance", False),),
     ),
     "predictive-v1": Method(
         "predictive-v1", "Predictive before view fits and shrunk velocities",

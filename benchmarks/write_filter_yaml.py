@@ -19,8 +19,10 @@ HEADERS = {
     "recommended": "Filter preset 'recommended': the best measured stack (README, issue 8).",
     "predictive": "Filter preset 'predictive': the recommended stack for moving obstacles "
                   "(issue 12).",
-    "predictive-v1": "Filter preset 'predictive-v1': 'predictive' before view fits and shrunk "
-                     "velocities (its earlier tables).",
+    "predictive-v2": "Filter preset 'predictive-v2': 'predictive' with velocities over 15 "
+                     "sightings (its earlier tables).",
+    "predictive-v1": "Filter preset 'predictive-v1': 'predictive-v2' before view fits and "
+                     "shrunk velocities (its earlier tables).",
 }
 
 

@@ -1,6 +1,6 @@
 """``FilterConfig``: every setting of the safety filter in one frozen, validated place.
 
-Four presets, mirrored key for key in ``configs/filter/<name>.yaml`` (a test checks they agree):
+The presets, mirrored key for key in ``configs/filter/<name>.yaml`` (a test checks they agree):
 
 * ``"paper"``: exactly the paper's method and parameters (kappa_i = 3.3, kappa_v = 1.1,
   gamma_0 = 1.2, V_0 = 0.01, M = I), the minimum-volume ellipse of the raw noisy hits, one
@@ -21,7 +21,9 @@ Four presets, mirrored key for key in ``configs/filter/<name>.yaml`` (a test che
   obstacles really were one step later, and time-varying CBF rows
   ``-L_g h_i u <= kappa h_i + dh_i/dt`` (``motion="tracked"``), a look-ahead evasion and a
   gatekeeper; its fits put their depth along the view and its velocity estimates are shrunk
-  toward 0. ``"predictive-v1"`` is it before those two changes (the earlier tables).
+  toward 0 over 25 sightings. ``"predictive-v2"`` is it with 15 sightings, ``"predictive-v1"``
+  that before the view fits and shrunk velocities (each kept, with its calibration, for the
+  earlier tables).
 
 What is not here, on purpose: the robot's footprint, the input box and the control period belong
 to the robot and the env; the wrapper takes them from the env and the gym-free filter takes them
@@ -282,9 +284,23 @@ FILTER_PRESETS["predictive-v1"] = validate_filter_config(dataclasses.replace(
 # 23 collisions against 21 (11 vs 9 seeds), success 0.939 against 0.925, timeouts 38 against 54
 # (p = 0.048); fresh seeds 500000..500999 10 against 16 (3 vs 9, p = 0.15), success 0.950
 # against 0.938 (README).
-FILTER_PRESETS["predictive"] = validate_filter_config(dataclasses.replace(
-    FILTER_PRESETS["predictive-v1"], calibration="dynamic-predictive", fit_depth_along="view",
+# (This was "predictive" until the longer track window below; kept, with its own calibration,
+# so that its tables can be re-run.)
+FILTER_PRESETS["predictive-v2"] = validate_filter_config(dataclasses.replace(
+    FILTER_PRESETS["predictive-v1"], calibration="dynamic-predictive-v2", fit_depth_along="view",
     track_shrinkage=0.6, track_min_sightings=2, evasion_exact_distance=True,
+))
+# Velocities over the last 25 sightings (2.5 s) instead of 15: the shrinkage already handles
+# young tracks, so the longer window only lowers the noise of settled ones. Replayed on the
+# fitted centres of 80 episodes (seeds 410000+): RMS velocity error of obstacles within 3 m of
+# the robot 0.146 -> 0.121 m/s, of tracks seen 15+ times 0.170 -> 0.148 (median 0.094 ->
+# 0.065), near the border 0.189 -> 0.175 despite the longer lag after a reflection (a fit that
+# unfolds reflections off the known border did not lower it further). With its own closed-loop
+# calibration, over 3,000 paired episodes (tuning seeds 100000..100999, fresh 600000..600999
+# and 700000..700999): success 0.955 against 0.946 (90 vs 62 seeds, p = 0.03), collisions 47
+# against 57 (p = 0.22), timeouts 88 against 106. 40 sightings: 20 tuning collisions (README).
+FILTER_PRESETS["predictive"] = validate_filter_config(dataclasses.replace(
+    FILTER_PRESETS["predictive-v2"], calibration="dynamic-predictive", track_window=25,
 ))
 
 

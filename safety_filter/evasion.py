@@ -375,6 +375,7 @@ class Evasion:
         self.weight = np.asarray(weight, dtype=np.float64)
         if self.exact:  # each candidate as a one-segment plan, its path computed once
             self._plans = self._as_plans(self.candidates)
+            self._ref_plan = self._as_plans(np.zeros((1, 2)))  # the reference's, refilled
             self._paths = plan_paths(self._plans, self.dt,
                                      max(int(round(self.horizon / self.dt)), 1))
 
@@ -383,14 +384,26 @@ class Evasion:
         return np.column_stack([inputs, np.full(inputs.shape[0], self.horizon),
                                 np.zeros((inputs.shape[0], 2))])
 
-    def _exact_contact_times(self, state: FloatArray, u_ref: FloatArray, scene: tuple[
-            FloatArray, FloatArray, FloatArray, FloatArray | None]) -> FloatArray:
-        """First contact of ``u_ref`` then of each candidate, by the gatekeeper's exact test."""
+    def _contact_times(self, state: FloatArray, u_ref: FloatArray, scene: tuple[
+            FloatArray, FloatArray, FloatArray, FloatArray | None]
+            ) -> tuple[float, FloatArray | None]:
+        """First contact of ``u_ref``, and of each candidate (None when ``u_ref`` stays clear).
+
+        The candidates are rolled out only when ``u_ref`` reaches contact (otherwise the
+        reference is kept whatever they do): most steps then cost one rollout, not sixteen.
+        """
         centers, shapes, velocities, bounds = scene
+        if not self.exact:
+            first = contact_times(state, np.vstack([u_ref[None, :], self.candidates]), centers,
+                                  shapes, velocities, self.radius, self.horizon, self.dt, bounds)
+            return float(first[0]), first[1:]
         args = (centers, shapes, velocities, self.radius, self.horizon, self.dt, bounds)
-        t_ref, _ = plan_contact_times(state, self._as_plans(u_ref[None, :]), *args)
-        t_cand, _ = plan_contact_times(state, self._plans, *args, paths=self._paths)
-        return np.r_[t_ref, t_cand]
+        self._ref_plan[0, :2] = u_ref
+        t_ref, _ = plan_contact_times(state, self._ref_plan, *args)
+        if not np.isfinite(t_ref[0]):
+            return float(t_ref[0]), None
+        return float(t_ref[0]), plan_contact_times(state, self._plans, *args,
+                                                   paths=self._paths)[0]
 
     def reference(self, state: FloatArray, u_ref: FloatArray, centers: FloatArray,
                   shapes: FloatArray, velocities: FloatArray,
@@ -400,18 +413,13 @@ class Evasion:
         None when ``u_ref`` stays clear (or nothing stays clear longer). ``bounds``: the
         arena ``(x_min, y_min, x_max, y_max)`` (leaving it counts as contact).
         """
-        if self.exact:
-            first = self._exact_contact_times(state, u_ref,
-                                              (centers, shapes, velocities, bounds))
-        else:
-            first = contact_times(state, np.vstack([u_ref[None, :], self.candidates]), centers,
-                                  shapes, velocities, self.radius, self.horizon, self.dt, bounds)
-        if not np.isfinite(first[0]):
+        t_ref, t_cand = self._contact_times(state, u_ref, (centers, shapes, velocities, bounds))
+        if t_cand is None or not np.isfinite(t_ref):
             return None
-        best = first[1:].max()
-        if best <= first[0]:
+        best = t_cand.max()
+        if best <= t_ref:
             return None  # nothing stays clear longer than the reference: keep it
-        pick = np.flatnonzero(first[1:] >= best)
+        pick = np.flatnonzero(t_cand >= best)
         cost = ((self.candidates[pick] - u_ref) ** 2 * self.weight).sum(axis=1)
         return self.candidates[pick[int(np.argmin(cost))]].copy(), bool(np.isinf(best))
 

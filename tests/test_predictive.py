@@ -17,17 +17,19 @@ def test_predictive_preset_loads_its_own_calibration():
     filt = CPVolumeCBFFilter(config="predictive")
     assert filt.config.motion == "tracked" and filt.config.fusion_scans == 0
     assert filt.calibration.fit["motion"] == "tracked"
-    assert filt.calibration.fit["track_window"] == filt.config.track_window == 15
+    assert filt.calibration.fit["track_window"] == filt.config.track_window == 25
     assert filt.calibration.fit["track_shrinkage"] == filt.config.track_shrinkage > 0
     assert filt.calibration.fit["fit_depth_along"] == filt.config.fit_depth_along == "view"
-    # the preset before view fits and shrunk velocities keeps its own calibration
+    # the presets before keep their own calibrations: 15 sightings, and before the shrinkage
+    v2 = CPVolumeCBFFilter(config="predictive-v2")
+    assert v2.calibration.fit["track_window"] == v2.config.track_window == 15
     old = CPVolumeCBFFilter(config="predictive-v1")
     assert old.config.track_shrinkage == 0 and "track_shrinkage" not in old.calibration.fit
 
 
 def test_a_calibration_for_another_tracker_or_a_static_fit_is_refused():
     with pytest.raises(ValueError, match="track_window"):
-        CPVolumeCBFFilter(config="predictive", track_window=8)
+        CPVolumeCBFFilter(config="predictive", track_window=15)
     with pytest.raises(ValueError, match="track_shrinkage"):  # other velocity estimates
         CPVolumeCBFFilter(config="predictive", track_shrinkage=0.0)
     with pytest.raises(ValueError, match="track_shrinkage"):
@@ -36,7 +38,8 @@ def test_a_calibration_for_another_tracker_or_a_static_fit_is_refused():
         CPVolumeCBFFilter(config="paper", motion="tracked")
 
 
-@pytest.mark.parametrize("name", ["dynamic-predictive", "dynamic-predictive-v1"])
+@pytest.mark.parametrize("name", ["dynamic-predictive", "dynamic-predictive-v2",
+                                  "dynamic-predictive-v1"])
 def test_shipped_prediction_regions_cover_on_held_out_episodes(name):
     cal = load_calibration(name)
     h = cal.holdout

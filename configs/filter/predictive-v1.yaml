@@ -1,4 +1,4 @@
-# Filter preset 'predictive-v1': 'predictive' before view fits and shrunk velocities (its earlier tables).
+# Filter preset 'predictive-v1': 'predictive-v2' before view fits and shrunk velocities (its earlier tables).
 # Mirrors safety_filter.config.FILTER_PRESETS['predictive-v1'] key for key (benchmarks/write_filter_yaml.py).
 kappa_obstacle: 3.3  # 1/s, class-K gain kappa_i of the collision CBFs
 kappa_volume: 1.1  # 1/s, class-K gain kappa_v of the volume CBF

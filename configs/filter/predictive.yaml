@@ -27,7 +27,7 @@ escape_duration: 2.5  # s, how long the circulation reference replaces u_ref
 escape_speed: 0.5  # m/s, forward speed of the circulation reference
 escape_gain: 2.0  # 1/s, heading gain of the circulation reference
 motion: tracked  # "static" (the paper) or "tracked": velocities, prediction, dh/dt
-track_window: 15  # scans in each track's velocity fit (motion "tracked")
+track_window: 25  # scans in each track's velocity fit (motion "tracked")
 max_obstacle_speed: 2.0  # m/s, velocity estimates are capped at this speed
 track_min_sightings: 2  # a track's velocity is used once it was seen this often
 track_shrinkage: 0.6  # s^2, (centre noise / prior speed)^2: slopes pulled toward 0
