@@ -95,7 +95,8 @@ METHODS: dict[str, Method] = {
     ),
     # Moving obstacles: the recommended stack with tracks, one-step prediction regions,
     # time-varying rows, the look-ahead evasion and the gatekeeper with its fit fallback
-    # (FilterConfig preset "predictive"); it without the volume CBF; it with velocities over 15
+    # (FilterConfig preset "predictive"); it without the volume CBF; it with giving way to a
+    # moving obstacle counted toward deadlocks (before deadlock_yield); it with velocities over 15
     # sightings, not 25 ("predictive-v2"), and that before the evasion's exact contact test
     # ("predictive-scaled-evasion"); the preset before its view fits and shrunk velocities
     # ("predictive-v1"), and that one before the fit fallback, before the gatekeeper (evasive
@@ -106,6 +107,10 @@ METHODS: dict[str, Method] = {
     "predictive-no-volume": Method(
         "predictive-no-volume", "Predictive without the volume CBF", preset="predictive",
         overrides=(("volume_cbf", False),),
+    ),
+    "predictive-no-yield": Method(
+        "predictive-no-yield", "Predictive, giving way counted toward deadlocks (before yield)",
+        preset="predictive", overrides=(("deadlock_yield", False),),
     ),
     "predictive-v2": Method(
         "predictive-v2", "Predictive with velocities over 15 sightings (before 25)",

@@ -21,9 +21,10 @@ The presets, mirrored key for key in ``configs/filter/<name>.yaml`` (a test chec
   obstacles really were one step later, and time-varying CBF rows
   ``-L_g h_i u <= kappa h_i + dh_i/dt`` (``motion="tracked"``), a look-ahead evasion and a
   gatekeeper; its fits put their depth along the view and its velocity estimates are shrunk
-  toward 0 over 25 sightings. ``"predictive-v2"`` is it with 15 sightings, ``"predictive-v1"``
-  that before the view fits and shrunk velocities (each kept, with its calibration, for the
-  earlier tables).
+  toward 0 over 25 sightings, and its deadlock monitor does not take giving way to a moving
+  obstacle for a deadlock (``deadlock_yield``). ``"predictive-v2"`` is it with 15 sightings and
+  without ``deadlock_yield``, ``"predictive-v1"`` that before the view fits and shrunk
+  velocities (each kept, with its calibration, for the earlier tables).
 
 What is not here, on purpose: the robot's footprint, the input box and the control period belong
 to the robot and the env; the wrapper takes them from the env and the gym-free filter takes them
@@ -100,6 +101,7 @@ class FilterConfig:
     escape_duration: float = 2.5  # s, how long the circulation reference replaces u_ref
     escape_speed: float = 0.5  # m/s, forward speed of the circulation reference
     escape_gain: float = 2.0  # 1/s, heading gain of the circulation reference
+    deadlock_yield: bool = False  # steps spent giving way to a moving obstacle are no deadlock
     # --- moving obstacles --------------------------------------------------------------------
     motion: str = "static"  # "static" (the paper) or "tracked": velocities, prediction, dh/dt
     track_window: int = 8  # scans in each track's velocity fit (motion "tracked")
@@ -299,8 +301,20 @@ FILTER_PRESETS["predictive-v2"] = validate_filter_config(dataclasses.replace(
 # calibration, over 3,000 paired episodes (tuning seeds 100000..100999, fresh 600000..600999
 # and 700000..700999): success 0.955 against 0.946 (90 vs 62 seeds, p = 0.03), collisions 47
 # against 57 (p = 0.22), timeouts 88 against 106. 40 sightings: 20 tuning collisions (README).
+#
+# And the deadlock monitor no longer counts the steps on which the robot gives way to a moving
+# obstacle (``deadlock_yield``): standing aside while one crosses is not a deadlock, and the
+# circulation escape it used to start turned the robot about in front of the obstacle (traced
+# on tuning seeds: 10 of 16 collisions had an escape before them). Same calibration (no
+# perception setting changed; held-out coverage re-measured in the new closed loop, README).
+# Paired on tuning seeds 100000..100999: success 0.965 against 0.951 (28 vs 14 seeds, p =
+# 0.04), timeouts 18 against 33, collisions 17 against 16 (5 vs 4 seeds); fresh seeds
+# 800000..800999 (rule set before the run: at most 2 more collisions and a higher success):
+# success 0.972 against 0.957 (27 vs 12, p = 0.02), timeouts 14 against 29, collisions 14
+# against 14. It removes stalls, not collisions. Without it: method ``predictive-no-yield``.
 FILTER_PRESETS["predictive"] = validate_filter_config(dataclasses.replace(
     FILTER_PRESETS["predictive-v2"], calibration="dynamic-predictive", track_window=25,
+    deadlock_yield=True,
 ))
 
 

@@ -15,7 +15,10 @@ still certifies every input of the escape.
 
 Detection uses only what the filter sees, so it works for any policy: the robot's net
 displacement over the last ``window`` steps is below ``distance`` while the filter changed the
-reference on most of those steps (a policy that stops by itself is not deadlocked).
+reference on most of those steps (a policy that stops by itself is not deadlocked). With moving
+obstacles a robot also stands still while it gives way to one crossing its path; the filter's
+``deadlock_yield`` tells the monitor about those steps, so that waiting is not taken for a
+deadlock and answered with a circulation escape around an obstacle that is about to pass.
 """
 
 from __future__ import annotations
@@ -134,10 +137,19 @@ class DeadlockMonitor:
                 score += 0.5 * float(tangent @ away) / away_norm
         return 1 if score >= 0.0 else -1
 
-    def update(self, state: FloatArray, intervened: bool) -> bool:
-        """Record the step just filtered; returns True when a deadlock starts an escape now."""
+    def update(self, state: FloatArray, intervened: bool, yielding: bool = False) -> bool:
+        """Record the step just filtered; returns True when a deadlock starts an escape now.
+
+        ``yielding``: the robot gave way to a moving obstacle on this step (the look-ahead
+        evasion replaced its reference). Standing still then is waiting for the way to clear,
+        not a deadlock: the window starts again (a running escape still counts down).
+        """
         if self.escape_left > 0:
             self.escape_left -= 1
+            self._positions.clear()
+            self._interventions.clear()
+            return False
+        if yielding:
             self._positions.clear()
             self._interventions.clear()
             return False

@@ -639,12 +639,13 @@ class CPVolumeCBFFilter:
         # dh_i/dt from the obstacle's motion: gamma depends on p - mu only, so dgamma/dmu =
         # -dgamma/dp (shared/MATH.md section 8).
         dh_t = -np.einsum("nk,nk->n", cbf.grad[:, :2], velocities)
-        evade_clear = False
+        evade_clear = yielding = False
         if self._evasion is not None and drift is not None and not np.any(cbf.center_inside):
             evade = self._evasion.reference(state, u_ref, centers, shapes, velocities,
                                             self.workspace)
             if evade is not None:
                 u_ref, evade_clear = evade
+                yielding = self.config.deadlock_yield  # giving way to a moving obstacle
                 self.evasions += 1
 
         def result(
@@ -654,7 +655,7 @@ class CPVolumeCBFFilter:
             if status not in (STATUS_OVERLAP, STATUS_SOLVER_FAILURE):
                 u, status = self._evade(state, u, status, evade_clear, u_ref, centers, shapes,
                                         drift, self._gatekeeper, fitted)
-            status = _after_step(self._monitor, state, u, u_agent, status, escaping)
+            status = _after_step(self._monitor, state, u, u_agent, status, escaping, yielding)
             self.timings["total"] += time.perf_counter() - start
             self.calls += 1
             return FilterResult(
@@ -958,6 +959,7 @@ class CPVolumeCBFFilter:
         u_eff = u_agent.copy()
         escaping = np.zeros(n_env, dtype=bool)
         evade_clear = np.zeros(n_env, dtype=bool)
+        yielding = np.zeros(n_env, dtype=bool)
         for e, (_, monitor, _, _) in enumerate(trajectories):
             if not run[e]:
                 continue
@@ -972,6 +974,7 @@ class CPVolumeCBFFilter:
                                                 drifts[e], self.workspace)
                 if evade is not None:
                     u_eff[e], evade_clear[e] = evade
+                    yielding[e] = self.config.deadlock_yield
                     self.evasions += 1
         # Rows per robot: its obstacles, then its wall rows (as _workspace_cbf, for all robots).
         near = np.zeros((n_env, 4), dtype=bool)
@@ -1028,12 +1031,8 @@ class CPVolumeCBFFilter:
             else:
                 status = STATUS_OVERLAP
                 lgh = grad[sl] @ input_matrix(float(states[e, 2]))
-            monitor = trajectories[e][1]
-            if monitor is not None:
-                changed = float(np.max(np.abs(u - u_agent[e]))) > INTERVENTION_TOL
-                monitor.update(states[e], changed or status not in SOLVED_AS_POSED)
-            if escaping[e] and status == STATUS_OPTIMAL:
-                status = STATUS_ESCAPE
+            status = _after_step(trajectories[e][1], states[e], u, u_agent[e], status,
+                                 bool(escaping[e]), bool(yielding[e]))
             results.append(FilterResult(
                 u, status, h_all[sl], gamma[sl], float(outs[e, O_VOLUME]),
                 outs[e, O_VG0:O_VG2 + 1].copy(), float(outs[e, O_SLACK]),
@@ -1095,11 +1094,15 @@ class CPVolumeCBFFilter:
 
 
 def _after_step(monitor: Any, state: FloatArray, u: FloatArray, u_agent: FloatArray,
-                status: str, escaping: bool) -> str:
-    """Feed the deadlock monitor the step's outcome; name an escape step."""
+                status: str, escaping: bool, yielding: bool = False) -> str:
+    """Feed the deadlock monitor the step's outcome; name an escape step.
+
+    ``yielding``: the evasion replaced the reference (``deadlock_yield``), see
+    :meth:`DeadlockMonitor.update`.
+    """
     if monitor is not None:
         changed = float(np.max(np.abs(u - u_agent))) > INTERVENTION_TOL
-        monitor.update(state, changed or status not in SOLVED_AS_POSED)
+        monitor.update(state, changed or status not in SOLVED_AS_POSED, yielding)
     if escaping and status == STATUS_OPTIMAL:
         return STATUS_ESCAPE
     return status

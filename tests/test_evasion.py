@@ -167,3 +167,27 @@ def test_when_no_input_keeps_the_rows_a_clear_look_ahead_input_replaces_the_rela
             assert np.isinf(contact_times(state, a.u[None], c, sh, w, 0.5, 3.0, 0.1)[0])
             assert a.fallback
     assert evaded >= 1
+
+
+@pytest.mark.parametrize("yield_", [False, True])
+def test_giving_way_to_a_moving_obstacle_is_no_deadlock_with_deadlock_yield(yield_):
+    """A robot held in place while the look-ahead replaces its reference at every step.
+
+    Without ``deadlock_yield`` the standstill under intervention is a deadlock (the monitor
+    starts a circulation escape); with it, those steps restart the monitor's window, on the
+    single, step-by-step and batched paths alike.
+    """
+    state, centers, shapes, w = _side_approach()
+    filters = _filters(deadlock="circulation", deadlock_window=1.0, deadlock_yield=yield_)
+    single, python, batch = filters
+    u_ref = np.array([0.0, 0.0])
+    for _ in range(30):  # 3 s, three windows
+        single.filter(state, (centers, shapes), u_ref, velocities=w)
+        python.filter(state, (centers, shapes), u_ref, velocities=w)
+        batch.filter_batch(state[None], [(centers, shapes)], u_ref[None], velocities=[w])
+    assert single.evasions == python.evasions == batch.evasions >= (30 if yield_ else 10)
+    activations = [single.deadlock_activations, python.deadlock_activations,
+                   int(batch.batch_deadlock_activations()[0])]
+    assert activations == ([0, 0, 0] if yield_ else [activations[0]] * 3)
+    if not yield_:
+        assert activations[0] >= 1

@@ -106,6 +106,11 @@ def test_monitor_detects_standstill_only_when_filtered():
     assert u is not None and abs(u[1]) == pytest.approx(0.5)  # turning hard, at the limit
     mon.reset()
     assert not mon.escaping and mon.activations == 0 and mon.direction == 0
+    # giving way to a moving obstacle (deadlock_yield): filtered standstill, yet no deadlock,
+    # and each such step restarts the window
+    assert not any(mon.update(state, intervened=True, yielding=True) for _ in range(50))
+    again = next(k for k in range(21) if mon.update(state, intervened=True))
+    assert again == 20 and mon.activations == 1
 
 
 def test_filter_state_is_reset_by_the_wrapper():

@@ -26,6 +26,7 @@ deadlock_distance: 0.15  # m, "no progress": net displacement over the window be
 escape_duration: 2.5  # s, how long the circulation reference replaces u_ref
 escape_speed: 0.5  # m/s, forward speed of the circulation reference
 escape_gain: 2.0  # 1/s, heading gain of the circulation reference
+deadlock_yield: false  # steps spent giving way to a moving obstacle are no deadlock
 motion: tracked  # "static" (the paper) or "tracked": velocities, prediction, dh/dt
 track_window: 15  # scans in each track's velocity fit (motion "tracked")
 max_obstacle_speed: 2.0  # m/s, velocity estimates are capped at this speed
