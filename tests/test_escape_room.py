@@ -56,3 +56,23 @@ def test_seed_ranges_parse_and_refuse_bad_items():
     for bad in ("", "x", "-1", "5-3", "1,1", "2-4,3"):
         with pytest.raises(ValueError, match="--seeds"):
             parse_seed_ranges("--seeds", bad)
+
+
+def test_room_along_a_run_is_counted_from_the_runs_own_states():
+    """Step k's count is the room from where the run was after k steps, obstacles as then."""
+    from agents.benchmark import BenchmarkSettings, build_env, get_policy
+
+    rng = np.random.default_rng(1)
+    plans = [escape_room.maneuvers()[i] for i in rng.choice(3125, 30, replace=False)]
+    outcome, room = escape_room.room_along_run("dynamic", 3, "unfiltered", 10, 4.0, plans)
+    assert outcome in ("goal", "collision", "timeout") and room[0][0] == 0 and len(room) >= 2
+    assert room[0][1] == sum(escape_room.clear_maneuvers("dynamic", 3, 4.0, plans))
+    # the same run, stepped here to the last count: the same room from there
+    settings = BenchmarkSettings(config="dynamic", calibration="dynamic")
+    env = build_env(settings, "unfiltered")
+    policy = get_policy(settings, env)
+    obs, _ = env.reset(seed=3)
+    for _ in range(room[-1][0]):
+        obs, *_ = env.step(policy.predict(obs)[0])
+    world = env.unwrapped
+    assert room[-1][1] == sum(escape_room.clear_from(world, world.state.copy(), 4.0, plans))
