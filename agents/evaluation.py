@@ -95,7 +95,8 @@ METHODS: dict[str, Method] = {
     ),
     # Moving obstacles: the recommended stack with tracks, one-step prediction regions,
     # time-varying rows, the look-ahead evasion and the gatekeeper with its fit fallback
-    # (FilterConfig preset "predictive"); it without the volume CBF; it with giving way to a
+    # (FilterConfig preset "predictive"); it without the volume CBF; it without the planned
+    # escape (before trap_horizon); that with giving way to a
     # moving obstacle counted toward deadlocks (before deadlock_yield); it with velocities over 15
     # sightings, not 25 ("predictive-v2"), and that before the evasion's exact contact test
     # ("predictive-scaled-evasion"); the preset before its view fits and shrunk velocities
@@ -108,9 +109,13 @@ METHODS: dict[str, Method] = {
         "predictive-no-volume", "Predictive without the volume CBF", preset="predictive",
         overrides=(("volume_cbf", False),),
     ),
+    "predictive-no-trap": Method(
+        "predictive-no-trap", "Predictive without the planned escape (before trap_horizon)",
+        preset="predictive", overrides=(("trap_horizon", 0.0),),
+    ),
     "predictive-no-yield": Method(
         "predictive-no-yield", "Predictive, giving way counted toward deadlocks (before yield)",
-        preset="predictive", overrides=(("deadlock_yield", False),),
+        preset="predictive", overrides=(("trap_horizon", 0.0), ("deadlock_yield", False)),
     ),
     "predictive-v2": Method(
         "predictive-v2", "Predictive with velocities over 15 sightings (before 25)",

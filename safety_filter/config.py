@@ -115,6 +115,10 @@ class FilterConfig:
     gatekeeper_horizon: float = 0.0  # s, how long the backups must stay clear (0: evasion_horizon)
     gatekeeper_fit_fallback: bool = False  # no backup clear of the regions: certify on the fits
     gatekeeper_velocity_error: float = 0.0  # m/s, regions grow this fast over the look-ahead
+    trap_horizon: float = 0.0  # s, look-ahead of the escape planned when retreating (0: off)
+    trap_window: float = 1.0  # s, the evasion retreats this long in a row before one is planned
+    trap_min_clear: float = 6.0  # s, an escape is committed to only if it stays clear this long
+    trap_replan: bool = True  # an escape that stops being clear is replanned at once (no window)
 
     def to_dict(self) -> dict[str, Any]:
         """The config as a plain dict (tuples become lists), as written in the YAML files."""
@@ -206,6 +210,18 @@ def validate_filter_config(cfg: FilterConfig) -> FilterConfig:
         # The swept regions have other centres than the fits: the fallback would mix the two.
         raise ValueError("filter config key 'gatekeeper_fit_fallback' cannot be combined with "
                          "'sweep_horizon' > 0 (the swept regions are centred elsewhere)")
+    _check(math.isfinite(cfg.trap_horizon) and 0 <= cfg.trap_horizon <= 60, "trap_horizon",
+           "must be finite and in [0, 60] s", cfg.trap_horizon)
+    _check(math.isfinite(cfg.trap_window) and 0 < cfg.trap_window <= 60, "trap_window",
+           "must be finite and in (0, 60] s", cfg.trap_window)
+    _check(math.isfinite(cfg.trap_min_clear) and cfg.trap_min_clear > 0, "trap_min_clear",
+           "must be finite and > 0 s", cfg.trap_min_clear)
+    if cfg.trap_horizon > 0:
+        if cfg.evasion_horizon <= 0:
+            raise ValueError("filter config key 'trap_horizon' needs 'evasion_horizon' > 0 (the "
+                             "escape is planned when the evasion keeps retreating)")
+        _check(cfg.trap_min_clear <= cfg.trap_horizon, "trap_min_clear",
+               f"must be <= trap_horizon ({cfg.trap_horizon!r} s)", cfg.trap_min_clear)
     if cfg.gatekeeper and cfg.evasion_horizon <= 0:
         raise ValueError("filter config key 'gatekeeper' needs 'evasion_horizon' > 0 (the "
                          "look-ahead its backup maneuvers are checked over)")
@@ -312,9 +328,25 @@ FILTER_PRESETS["predictive-v2"] = validate_filter_config(dataclasses.replace(
 # 800000..800999 (rule set before the run: at most 2 more collisions and a higher success):
 # success 0.972 against 0.957 (27 vs 12, p = 0.02), timeouts 14 against 29, collisions 14
 # against 14. It removes stalls, not collisions. Without it: method ``predictive-no-yield``.
+#
+# And a planned escape when the evasion keeps retreating (``trap_horizon``,
+# safety_filter/trap.py): an obstacle driving straight at the robot leaves the 3 s constant
+# inputs only retreats, and the robot backed into the start's corner until it was hit (with the
+# true obstacles in the look-ahead, 6 of the 7 tuning collisions left). After 1 s of retreats,
+# the two-segment maneuver over 8 s that stays clear longest (at least 6 s), farthest along the
+# reference's direction, is followed while it stays clear, and replanned at once when it stops
+# being clear (``trap_replan``). Same calibration (no perception setting changed). Paired on
+# tuning seeds 100000..100999: collisions 8 against 17 (10 vs 1 seeds, p = 0.01; without
+# replanning 11, 6 vs 0), success 0.969 against 0.965 (0.975 without replanning), timeouts 23
+# against 18 (14); without replanning, a 0.5 s window: 13 collisions; 4 s at least clear: the
+# same as 6 s; the largest clearance margin instead of the farthest: 12. Fresh
+# seeds 900000..900999, with the rule set before the run (the fewest collisions among the two
+# variants whose success is at least the preset's): collisions 12 against 19 (11 vs 4, p =
+# 0.12; without replanning 15, 7 vs 3), success 0.970 against 0.964 (0.975 without
+# replanning), timeouts 18 against 17 (10). Without it: method ``predictive-no-trap``.
 FILTER_PRESETS["predictive"] = validate_filter_config(dataclasses.replace(
     FILTER_PRESETS["predictive-v2"], calibration="dynamic-predictive", track_window=25,
-    deadlock_yield=True,
+    deadlock_yield=True, trap_horizon=8.0,
 ))
 
 

@@ -346,8 +346,8 @@ class CPVolumeCBFFilter:
                                             max_speed=cfg.max_obstacle_speed,
                                             min_sightings=cfg.track_min_sightings,
                                             shrinkage=cfg.track_shrinkage)
-        #: Per-robot (fusion, monitor, tracker) of filter_batch / filter_point_cloud_batch.
-        self._trajectories: list[tuple[Any, Any, Any, Any]] = []
+        #: Per-robot (fusion, monitor, tracker, gatekeeper, trap) of the batch API.
+        self._trajectories: list[tuple[Any, Any, Any, Any, Any]] = []
         if cfg.deadlock == "circulation":
             from safety_filter.deadlock import DeadlockMonitor
 
@@ -366,6 +366,16 @@ class CPVolumeCBFFilter:
             self._evasion = Evasion(cfg.evasion_horizon, self.dt, max(self.robot_semi_axes),
                                     self.u_low, self.u_high, np.diag(w),
                                     exact=cfg.evasion_exact_distance)
+        self._trap = None
+        #: Escapes the trap planner committed to (since construction, every trajectory).
+        self.trap_escapes = 0
+        if cfg.trap_horizon > 0:
+            from safety_filter.trap import TrapEscape
+
+            self._trap = TrapEscape(cfg.trap_horizon, self.dt, max(self.robot_semi_axes),
+                                    self.u_low, self.u_high,
+                                    max(round(cfg.trap_window / self.dt), 1), cfg.trap_min_clear,
+                                    cfg.evasion_horizon, cfg.trap_replan)
         self._gatekeeper = None
         if cfg.gatekeeper:
             from safety_filter.evasion import Gatekeeper
@@ -406,7 +416,7 @@ class CPVolumeCBFFilter:
                 raise ValueError(f"index must be in [0, {len(self._trajectories)}), got {index}")
             parts = self._trajectories[index]
         else:
-            parts = (self._fusion, self._monitor, self._tracker, self._gatekeeper,
+            parts = (self._fusion, self._monitor, self._tracker, self._gatekeeper, self._trap,
                      *(p for parts in self._trajectories for p in parts))
         for part in parts:
             if part is not None:
@@ -643,6 +653,8 @@ class CPVolumeCBFFilter:
         if self._evasion is not None and drift is not None and not np.any(cbf.center_inside):
             evade = self._evasion.reference(state, u_ref, centers, shapes, velocities,
                                             self.workspace)
+            evade = self._trap_reference(self._trap, state, u_ref, evade, centers, shapes,
+                                         velocities)
             if evade is not None:
                 u_ref, evade_clear = evade
                 yielding = self.config.deadlock_yield  # giving way to a moving obstacle
@@ -882,12 +894,12 @@ class CPVolumeCBFFilter:
             raise ValueError("u_refs must be finite")
         return np.ascontiguousarray(x), u
 
-    def _batch_trajectories(self, count: int) -> list[tuple[Any, Any, Any, Any]]:
-        """Per-robot (fusion, deadlock monitor, tracker, gatekeeper) of the batch API (lazily)."""
-        if len(self._trajectories) != count:
+    def _batch_trajectories(self, count: int) -> list[tuple[Any, Any, Any, Any, Any]]:
+        """Per-robot (fusion, deadlock monitor, tracker, gatekeeper, trap) of the batch API."""
+        if len(self._trajectories) != count:  # (made lazily)
             from copy import deepcopy
 
-            fresh = (self._fusion, self._monitor, self._tracker, self._gatekeeper)
+            fresh = (self._fusion, self._monitor, self._tracker, self._gatekeeper, self._trap)
             for part in fresh:
                 if part is not None:
                     part.reset()
@@ -911,14 +923,14 @@ class CPVolumeCBFFilter:
         trajectories = self._batch_trajectories(n_env)
         if not self._compiled:  # the reference backends: one robot at a time
             out = []
-            own = self._monitor
+            own = self._monitor, self._gatekeeper, self._trap
             try:
                 for e in range(n_env):
-                    self._monitor = trajectories[e][1]
+                    _, self._monitor, _, self._gatekeeper, self._trap = trajectories[e]
                     out.append(self._filter(states[e], centers[e], fitted[e], u_refs[e], start,
                                             labels[e], counts[e], drifts[e]))
             finally:
-                self._monitor = own
+                self._monitor, self._gatekeeper, self._trap = own
             return out
         u_agent = np.clip(u_refs, self.u_low, self.u_high)
         sizes = np.array([c.shape[0] for c in centers], dtype=np.int64)
@@ -960,7 +972,7 @@ class CPVolumeCBFFilter:
         escaping = np.zeros(n_env, dtype=bool)
         evade_clear = np.zeros(n_env, dtype=bool)
         yielding = np.zeros(n_env, dtype=bool)
-        for e, (_, monitor, _, _) in enumerate(trajectories):
+        for e, (_, monitor, _, _, trap) in enumerate(trajectories):
             if not run[e]:
                 continue
             sl = slice(offsets[e], offsets[e + 1])
@@ -972,6 +984,8 @@ class CPVolumeCBFFilter:
             if self._evasion is not None and drifts[e] is not None:
                 evade = self._evasion.reference(states[e], u_eff[e], centers[e], shapes[sl],
                                                 drifts[e], self.workspace)
+                evade = self._trap_reference(trap, states[e], u_eff[e], evade, centers[e],
+                                             shapes[sl], drifts[e])
                 if evade is not None:
                     u_eff[e], evade_clear[e] = evade
                     yielding[e] = self.config.deadlock_yield
@@ -1044,6 +1058,18 @@ class CPVolumeCBFFilter:
         self.timings["total"] += time.perf_counter() - start
         self.calls += n_env
         return results
+
+    def _trap_reference(self, trap: Any, state: FloatArray, u_ref: FloatArray,
+                        evade: tuple[FloatArray, bool] | None, centers: FloatArray,
+                        shapes: FloatArray, velocities: FloatArray
+                        ) -> tuple[FloatArray, bool] | None:
+        """The evasion's reference ``evade``, or the trajectory's planned escape (``trap``)."""
+        if trap is None:
+            return evade
+        before = trap.escapes
+        out = trap.reference(state, u_ref, evade, centers, shapes, velocities, self.workspace)
+        self.trap_escapes += trap.escapes - before
+        return out
 
     def _evade(self, state: FloatArray, u: FloatArray, status: str, evade_clear: bool,
                u_ref: FloatArray, centers: FloatArray, shapes: FloatArray,

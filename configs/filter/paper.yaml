@@ -39,3 +39,7 @@ gatekeeper: false  # apply the QP's input only if a backup maneuver after it sta
 gatekeeper_horizon: 0.0  # s, how long the backups must stay clear (0: evasion_horizon)
 gatekeeper_fit_fallback: false  # no backup clear of the regions: certify on the fits
 gatekeeper_velocity_error: 0.0  # m/s, regions grow this fast over the look-ahead
+trap_horizon: 0.0  # s, look-ahead of the escape planned when retreating (0: off)
+trap_window: 1.0  # s, the evasion retreats this long in a row before one is planned
+trap_min_clear: 6.0  # s, an escape is committed to only if it stays clear this long
+trap_replan: true  # an escape that stops being clear is replanned at once (no window)
