@@ -338,12 +338,14 @@ FILTER_PRESETS["predictive-v2"] = validate_filter_config(dataclasses.replace(
 # being clear (``trap_replan``). Same calibration (no perception setting changed). Paired on
 # tuning seeds 100000..100999: collisions 8 against 17 (10 vs 1 seeds, p = 0.01; without
 # replanning 11, 6 vs 0), success 0.969 against 0.965 (0.975 without replanning), timeouts 23
-# against 18 (14); without replanning, a 0.5 s window: 13 collisions; 4 s at least clear: the
-# same as 6 s; the largest clearance margin instead of the farthest: 12. Fresh
+# against 18 (14); without replanning, a 0.5 s window: 13 collisions; at least 4 s clear: the
+# same outcome on every seed; the largest clearance margin instead of the farthest: 12. Fresh
 # seeds 900000..900999, with the rule set before the run (the fewest collisions among the two
 # variants whose success is at least the preset's): collisions 12 against 19 (11 vs 4, p =
 # 0.12; without replanning 15, 7 vs 3), success 0.970 against 0.964 (0.975 without
-# replanning), timeouts 18 against 17 (10). Without it: method ``predictive-no-trap``.
+# replanning), timeouts 18 against 17 (10). On the table's seeds 0..999: collisions 6 against
+# 16 (3 vs 13 seeds, p = 0.02), success 0.976 against 0.965 (README). Without it: method
+# ``predictive-no-trap``.
 FILTER_PRESETS["predictive"] = validate_filter_config(dataclasses.replace(
     FILTER_PRESETS["predictive-v2"], calibration="dynamic-predictive", track_window=25,
     deadlock_yield=True, trap_horizon=8.0,

@@ -181,3 +181,34 @@ def test_the_farthest_first_search_is_the_full_search(seed):
         assert (k, t) == (expected, best) or (along[k] == along[expected] and t == best)
         found["clear" if np.isinf(best) else "not clear"] += 1
     assert found["clear"] >= 3
+
+
+def test_each_robot_of_a_batch_has_its_own_escape_on_both_backends():
+    """Two robots, one trapped in the corner and one in the open, batched for 40 steps on the
+    compiled stack and on the reference (one robot at a time) path: the same references and
+    inputs, so neither path lets one robot's committed escape leak into the other's."""
+    kw = dict(calibration=None, input_low=LOW, input_high=HIGH, evasion_horizon=3.0,
+              evasion_exact_distance=True, trap_horizon=8.0, workspace_rows=True,
+              gatekeeper=True)
+    compiled, python = (CPVolumeCBFFilter(AXES, "paper", **kw) for _ in range(2))
+    python._compiled = False
+    for f in (compiled, python):
+        f.set_workspace(BOUNDS)
+    states = {id(f): np.array([[2.0, 2.0, np.pi / 4], [10.0, 10.0, 0.0]]) for f in (compiled,
+                                                                                       python)}
+    c0 = np.array([[4.0, 4.0], [12.5, 10.3]])
+    w = np.array([[-0.2, -0.2], [-0.3, 0.0]])
+    for k in range(40):
+        scenes = [(c[None], np.array([Ellipse.from_axes(c, (1.0, 1.0), 0.0).shape]))
+                  for c in c0 + k * DT * w]
+        outs = []
+        for f in (compiled, python):
+            res = f.filter_batch(states[id(f)], scenes, np.tile([1.0, 0.0], (2, 1)),
+                                 velocities=[w[:1], w[1:]])
+            outs.append(res)
+            states[id(f)] = np.array([[*arc_position(*s, *r.u, DT), s[2] + r.u[1] * DT]
+                                      for s, r in zip(states[id(f)], res, strict=True)])
+        for a, b in zip(*outs, strict=True):
+            np.testing.assert_allclose(b.u_ref, a.u_ref, atol=1e-9)
+            np.testing.assert_allclose(b.u, a.u, atol=1e-7)
+    assert compiled.trap_escapes == python.trap_escapes >= 1
