@@ -18,9 +18,9 @@ longest, and of those the one that ends farthest along the direction the referen
 (its 3-s arc): out of the way, toward where the robot wanted to go. It is committed to only if it
 stays clear for at least ``min_clear`` seconds. While committed, its input is the reference (the
 CBF-QP and the gatekeeper still filter it), re-checked at every step against the new
-predictions (after its course its last input is held, checked over the evasion's horizon); it
-ends when it stops being clear or when the reference itself no longer runs into anything (the
-evasion has nothing to replace).
+predictions (after its course its last input is held, checked over the evasion's horizon). It
+ends when it stops being clear (with ``replan``, the next escape is then planned at once) or when
+the reference itself no longer runs into anything (the evasion has nothing to replace).
 
 As the evasion, the plan only chooses where the robot tries to go: every input the CBF rows
 admit keeps their certificate.
