@@ -94,16 +94,16 @@ METHODS: dict[str, Method] = {
         preset="recommended", overrides=(("calibration_mode", "marginal"),),
     ),
     # Moving obstacles: the recommended stack with tracks, one-step prediction regions,
-    # time-varying rows, the look-ahead evasion and the gatekeeper with its fit fallback
-    # (FilterConfig preset "predictive"); it without the volume CBF; it without the planned
-    # escape (before trap_horizon); that with giving way to a
-    # moving obstacle counted toward deadlocks (before deadlock_yield); it with velocities over 15
+    # time-varying rows, the look-ahead evasion, the gatekeeper with its fit fallback and the
+    # planned escape (FilterConfig preset "predictive"); it without the volume CBF; it without
+    # the planned escape (before trap_horizon), and that with giving way to a moving obstacle
+    # counted toward deadlocks (before deadlock_yield); it with velocities over 15
     # sightings, not 25 ("predictive-v2"), and that before the evasion's exact contact test
     # ("predictive-scaled-evasion"); the preset before its view fits and shrunk velocities
     # ("predictive-v1"), and that one before the fit fallback, before the gatekeeper (evasive
     # reference only, every track's velocity used) and before the evasion.
     "predictive": Method("predictive",
-                         "Predictive (tracks + time-varying rows + evasion + gatekeeper)",
+                         "Predictive (tracks + time-varying rows + evasion + gatekeeper + escape)",
                          preset="predictive"),
     "predictive-no-volume": Method(
         "predictive-no-volume", "Predictive without the volume CBF", preset="predictive",
