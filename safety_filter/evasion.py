@@ -309,6 +309,18 @@ def backup_plans(u_low: FloatArray, u_high: FloatArray, horizon: float, dt: floa
     return np.unique(plans, axis=0)
 
 
+def plan_remainder(plan: FloatArray, elapsed: float, horizon: float) -> FloatArray:
+    """A two-segment plan ``(v1, w1, t1, v2, w2)`` from ``elapsed`` s after its start, as a plan.
+
+    Within the first segment: its rest, then the second; after it: the second segment, held
+    over ``horizon``.
+    """
+    v1, w1, t1, v2, w2 = plan
+    if elapsed < t1 - 1e-9:
+        return np.array([v1, w1, t1 - elapsed, v2, w2])
+    return np.array([v2, w2, horizon, 0.0, 0.0])
+
+
 def plan_contact_times(state: FloatArray, plans: FloatArray, centers: FloatArray,
                        shapes: FloatArray, velocities: FloatArray, radius: float, horizon: float,
                        dt: float, bounds: FloatArray | None = None,
@@ -463,10 +475,7 @@ class Gatekeeper:
         """The committed plan from now on, as a plan, or None (none, or it has run out)."""
         if self.committed is None or self.elapsed >= self.horizon - 1e-9:
             return None
-        v1, w1, t1, v2, w2 = self.committed
-        if self.elapsed < t1 - 1e-9:
-            return np.array([v1, w1, t1 - self.elapsed, v2, w2])
-        return np.array([v2, w2, self.horizon, 0.0, 0.0])
+        return plan_remainder(self.committed, self.elapsed, self.horizon)
 
     def _rollout(self, state: FloatArray, plans: FloatArray, shapes: FloatArray,
                  scene: tuple[FloatArray, FloatArray, FloatArray | None], **kw: Any

@@ -33,7 +33,7 @@ from typing import Any
 
 import numpy as np
 
-from safety_filter.evasion import arc_position, plan_contact_times, plan_paths
+from safety_filter.evasion import arc_position, plan_contact_times, plan_paths, plan_remainder
 from safety_filter.geometry import FloatArray
 
 #: Grid of the plans' inputs, as fractions of the box's extreme values.
@@ -109,14 +109,6 @@ class TrapEscape:
         self.committed: FloatArray | None = None
         self.elapsed = 0.0
 
-    def _remainder(self) -> FloatArray:
-        """The committed plan from now on, as a one-row plan."""
-        assert self.committed is not None
-        v1, w1, t1, v2, w2 = self.committed
-        if self.elapsed < t1 - 1e-9:
-            return np.array([[v1, w1, t1 - self.elapsed, v2, w2]])
-        return np.array([[v2, w2, self.horizon, 0.0, 0.0]])
-
     def reference(self, state: FloatArray, u_ref: FloatArray,
                   evasion: tuple[FloatArray, bool] | None, centers: FloatArray,
                   shapes: FloatArray, velocities: FloatArray,
@@ -133,7 +125,7 @@ class TrapEscape:
         scene = (centers, shapes, velocities, self.radius)
         if self.committed is not None:
             self.elapsed += self.dt
-            rest = self._remainder()
+            rest = plan_remainder(self.committed, self.elapsed, self.horizon)[None, :]
             t, _ = plan_contact_times(state, rest, *scene,
                                       max(self.horizon - self.elapsed, self.recheck), self.dt,
                                       bounds)
