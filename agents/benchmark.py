@@ -47,6 +47,9 @@ PAPER_TABLE = {
 #: Default omega weight of the filter QP weight ``M = diag(1, w)``.
 DEFAULT_QP_WEIGHT_OMEGA = 0.1
 
+#: Largest ``results.json`` that ``--reuse`` reads (bytes).
+MAX_RESULTS_BYTES = 512 * 2**20
+
 
 @dataclass
 class BenchmarkSettings:
@@ -129,12 +132,14 @@ def reusable_trials(settings: BenchmarkSettings) -> tuple[dict[str, list[Episode
     was checked).
     """
     from agents.evaluation import episode_from_dict
+    from safety_filter.safe_io import load_json
 
     path = Path(str(settings.reuse)) / "results.json"
-    try:
-        old = json.loads(path.read_text())
-    except (OSError, json.JSONDecodeError) as exc:
-        raise ValueError(f"--reuse: cannot read {path}: {exc}") from None
+    # results.json may hold NaN (json.dumps writes it); everything else fails closed.
+    old = load_json(path, what=f"--reuse: {str(path)!r}", max_bytes=MAX_RESULTS_BYTES,
+                    allow_nan=True)
+    if not isinstance(old, dict):
+        raise ValueError(f"--reuse: {str(path)!r} must hold a JSON object")
     st = dict(old.get("settings", {}))
     for key, default in _LATER_KEYS.items():
         st.setdefault(key, default)
@@ -175,14 +180,11 @@ def merge_env_overrides(config: Any, overrides: dict[str, Any]) -> dict[str, Any
         return {"base": config, **overrides}
     if isinstance(config, dict):
         return {**config, **overrides}
-    import yaml
-
     from risk_nav_env import load_env_config
+    from risk_nav_env.config import read_yaml_config
 
     load_env_config(config)  # a bad path or file fails with the loader's message
-    with Path(config).open() as fh:
-        data = yaml.safe_load(fh) or {}
-    return {**data, **overrides}
+    return {**read_yaml_config(config), **overrides}
 
 
 def scene_options(config: Any, scene_seed: int) -> dict[str, Any]:
@@ -300,8 +302,9 @@ def run_benchmark(
 
     parse_methods(settings.methods)  # validate names early
     get_calibration(settings)
-    if settings.trials < 1:
-        raise ValueError(f"trials must be >= 1, got {settings.trials}")
+    from agents.cmd_common import check_trials
+
+    check_trials(settings.trials, "trials")
     if settings.noise_seeds < 0:
         raise ValueError(f"noise_seeds must be >= 0, got {settings.noise_seeds}")
     if settings.seed < 0:  # trial seeds are seed + i, and numpy refuses negative seeds
@@ -536,14 +539,18 @@ def write_results(
     results: dict[str, Any], out: str | os.PathLike, command: str | None = None
 ) -> tuple[Path, Path]:
     """Write ``results.json`` and ``results.md`` into ``out``; return both paths."""
+    from safety_filter.safe_io import write_atomic
+
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     js, md = out / "results.json", out / "results.md"
     payload = dict(results)
     if command:
         payload["command"] = command
-    js.write_text(json.dumps(payload, indent=1) + "\n")
-    md.write_text(format_markdown(results, command))
+    # Each written to a temporary file in ``out`` and renamed: a symlink planted at
+    # OUT/results.md is replaced, never followed.
+    write_atomic(js, json.dumps(payload, indent=1) + "\n", what=f"output {str(js)!r}")
+    write_atomic(md, format_markdown(results, command), what=f"output {str(md)!r}")
     return js, md
 
 

@@ -14,8 +14,9 @@ from agents.cmd_common import (
     check_non_negative_int,
     check_out_dir,
     check_policy,
-    check_positive_int,
     check_seed,
+    check_trials,
+    check_workers,
 )
 from agents.engine import add_engine_arguments, check_engine
 
@@ -79,10 +80,10 @@ def check_arguments(args: argparse.Namespace) -> list[str]:
         methods = [m.name for m in parse_methods(args.methods)]
     except ValueError as exc:
         raise ValueError(f"--methods: {exc}") from None
-    check_positive_int("--trials", args.trials)
+    check_trials(args.trials)
     check_seed(args.seed)
-    check_positive_int("--workers", args.workers)
-    check_engine(args.engine, args.address, args.chunk_size)
+    check_workers(args.workers)
+    check_engine(args.engine, args.address, args.chunk_size, probe=True)
     check_non_negative_int("--noise-seeds", args.noise_seeds)
     check_float("--k-omega", args.k_omega, above=0.0)
     check_float("--k-p", args.k_p, above=0.0)

@@ -33,6 +33,80 @@ def check_non_negative_int(name: str, value: int) -> int:
     return value
 
 
+#: Most trials (``--trials``, ``--episodes``, a sweep's ``trials``) one run may ask for.
+MAX_TRIALS = 1_000_000
+#: Environment variable that raises the ``--workers`` cap above the CPU count (a number).
+MAX_WORKERS_ENV = "RISKNAV_MAX_WORKERS"
+#: Widest hidden layer ``--net-arch`` accepts.
+MAX_LAYER_WIDTH = 4096
+#: Most hidden layers ``--net-arch`` accepts.
+MAX_LAYERS = 16
+
+
+def check_trials(value: int, name: str = "--trials") -> int:
+    """A trial count: an integer in ``[1, MAX_TRIALS]`` (``ValueError`` naming ``name``)."""
+    check_positive_int(name, value)
+    if value > MAX_TRIALS:
+        raise ValueError(f"{name} must be at most {MAX_TRIALS}, got {value!r}")
+    return value
+
+
+def max_workers() -> int:
+    """The ``--workers`` cap: the CPU count, or ``$RISKNAV_MAX_WORKERS`` when set.
+
+    Raises:
+        ValueError: ``RISKNAV_MAX_WORKERS`` is set but not a positive integer.
+    """
+    raw = os.environ.get(MAX_WORKERS_ENV)
+    if raw is None or not raw.strip():
+        return cpu_count()
+    try:
+        value = int(raw)
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise ValueError(f"{MAX_WORKERS_ENV} must be a positive integer, got {raw!r}")
+    return value
+
+
+def cpu_count() -> int:
+    """CPUs this process may run on (its affinity mask where the OS has one), at least 1."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):
+        return max(1, os.cpu_count() or 1)
+
+
+def check_workers(value: int, name: str = "--workers") -> int:
+    """A worker count: an integer in ``[1, max_workers()]`` (``ValueError`` naming ``name``).
+
+    More processes than CPUs only add start-up cost and memory (every worker loads numba
+    kernels, torch for a PPO policy); ``RISKNAV_MAX_WORKERS=N`` allows up to ``N`` (e.g. for a
+    Ray cluster started locally for testing).
+    """
+    check_positive_int(name, value)
+    cap = max_workers()
+    if value > cap:
+        raise ValueError(f"{name} must be at most {cap} (the CPU count; set {MAX_WORKERS_ENV} "
+                         f"to allow more), got {value!r}")
+    return value
+
+
+def parse_net_arch(text: str, name: str = "--net-arch") -> list[int]:
+    """Hidden layer sizes ``"64,64"``: 1 to :data:`MAX_LAYERS` widths in ``[1, MAX_LAYER_WIDTH]``.
+
+    ``""`` (no hidden layer) is refused: it would train a linear policy by accident.
+    """
+    sizes = list(parse_int_list(name, text, label="layer width"))
+    if len(sizes) > MAX_LAYERS:
+        raise ValueError(f"{name}: at most {MAX_LAYERS} hidden layers, got {len(sizes)}")
+    wide = [w for w in sizes if w > MAX_LAYER_WIDTH]
+    if wide:
+        raise ValueError(f"{name}: a layer width must be at most {MAX_LAYER_WIDTH}, got "
+                         f"{wide[0]} in {text!r}")
+    return sizes
+
+
 def check_seed(value: int, name: str = "--seed") -> int:
     """A seed: an integer >= 0 (numpy and Gymnasium refuse negative seeds)."""
     if isinstance(value, bool) or not isinstance(value, int) or value < 0:

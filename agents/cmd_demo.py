@@ -10,8 +10,9 @@ from agents.cmd_common import (
     check_config,
     check_filter_arguments,
     check_out_dir,
-    check_positive_int,
     check_seed,
+    check_trials,
+    check_workers,
 )
 
 
@@ -45,10 +46,10 @@ def add_parser(subparsers: Any, name: str, help_text: str) -> argparse.ArgumentP
 
 def check_arguments(args: argparse.Namespace) -> None:
     """Check every argument before any work (``ValueError`` naming the flag)."""
-    check_positive_int("--trials", args.trials)
+    check_trials(args.trials)
     check_seed(args.seed)
     if args.workers is not None:
-        check_positive_int("--workers", args.workers)
+        check_workers(args.workers)
     check_config(args.config)
     check_filter_arguments(args, ("paper", "recommended"))  # the demo runs both presets
     check_out_dir(args.out)

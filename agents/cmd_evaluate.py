@@ -11,8 +11,9 @@ from agents.cmd_common import (
     check_filter_arguments,
     check_out_dir,
     check_policy,
-    check_positive_int,
     check_seed,
+    check_trials,
+    check_workers,
 )
 
 
@@ -41,15 +42,17 @@ def add_parser(subparsers: Any, name: str, help_text: str) -> argparse.ArgumentP
         default=True,
         help="through the safety filter (default: yes)",
     )
-    p.add_argument("--shield", choices=("recommended", "paper"), default="recommended",
+    p.add_argument("--shield", choices=("recommended", "paper"), default=None,
                    help="filter preset of --shielded: recommended, or paper (the proposed "
-                   "method) (default: recommended)")
+                   "method) (default: recommended; refused with --no-shielded)")
     p.add_argument("--episodes", type=int, default=100, help="episodes (default: 100)")
     p.add_argument("--seed", type=int, default=0, help="env seed of episode 0 (default: 0)")
     p.add_argument("--workers", type=int, default=1, help="processes (default: 1)")
     p.add_argument("--config", default="paper", help="env preset or YAML path (default: paper)")
     p.add_argument(
-        "--stochastic", action="store_true", help="sample PPO actions (default: deterministic)"
+        "--stochastic", action="store_true",
+        help="sample PPO actions (default: deterministic; refused for go-to-goal, a "
+        "deterministic law)"
     )
     p.add_argument("--out", default=None, help="also write OUT/results.json and OUT/results.md")
     add_filter_arguments(p)
@@ -65,10 +68,21 @@ def _method(args: argparse.Namespace) -> str:
 
 
 def check_arguments(args: argparse.Namespace) -> None:
-    """Check every argument before any work (``ValueError`` naming the flag)."""
-    check_positive_int("--episodes", args.episodes)
+    """Check every argument before any work (``ValueError`` naming the flag).
+
+    A ``--shield`` left unset becomes ``recommended`` (with ``--shielded``).
+    """
+    if not args.shielded and args.shield is not None:
+        raise ValueError(f"--shield {args.shield} needs --shielded (--no-shielded runs no "
+                         "filter)")
+    if args.shielded and args.shield is None:
+        args.shield = "recommended"
+    if args.stochastic and str(args.policy) == "go-to-goal":
+        raise ValueError("--stochastic: the go-to-goal policy is a deterministic law (it has "
+                         "no actions to sample); use a PPO policy or drop --stochastic")
+    check_trials(args.episodes, "--episodes")
     check_seed(args.seed)
-    check_positive_int("--workers", args.workers)
+    check_workers(args.workers)
     check_config(args.config)
     check_policy(args.policy, args.config)
     check_filter_arguments(args, (args.shield,) if args.shielded else ())

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
-from agents.cmd_common import check_out_dir, check_positive_int
+from agents.cmd_common import check_out_dir, check_workers
 from agents.engine import add_engine_arguments, check_engine
 
 
@@ -36,8 +36,8 @@ def check_arguments(args: argparse.Namespace) -> Any:
     """Check every argument and the whole sweep file before any work; the parsed sweep."""
     from agents.sweep import load_sweep
 
-    check_positive_int("--workers", args.workers)
-    check_engine(args.engine, args.address, args.chunk_size)
+    check_workers(args.workers)
+    check_engine(args.engine, args.address, args.chunk_size, probe=True)
     sweep = load_sweep(args.sweep)
     if args.out is None:
         args.out = f"runs/sweeps/{sweep.name}"

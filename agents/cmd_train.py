@@ -14,7 +14,9 @@ from agents.cmd_common import (
     check_positive_int,
     check_sb3_installed,
     check_seed,
+    check_workers,
     parse_int_list,
+    parse_net_arch,
 )
 from agents.engine import add_engine_arguments, check_engine
 from agents.policies import PRIORS
@@ -55,7 +57,8 @@ def add_parser(subparsers: Any, name: str, help_text: str) -> argparse.ArgumentP
     p.add_argument("--n-steps", type=int, default=512, help="rollout steps per env (512)")
     p.add_argument("--batch-size", type=int, default=128, help="minibatch size (128)")
     p.add_argument(
-        "--net-arch", default="64,64", help="hidden layer sizes, comma separated (64,64)"
+        "--net-arch", default="64,64",
+        help="hidden layer sizes, comma separated: 1 to 16 layers of at most 4096 units (64,64)"
     )
     p.add_argument(
         "--log-std-init", type=float, default=-1.0, help="initial log std of the policy (-1)"
@@ -109,8 +112,8 @@ def check_arguments(args: argparse.Namespace) -> tuple[list[int], list[int]]:
         raise ValueError("--seed and --seeds exclude each other (give the seeds in --seeds)")
     seeds = parse_seeds(args.seeds) if args.seeds is not None else [
         check_seed(0 if args.seed is None else args.seed)]
-    check_positive_int("--workers", args.workers)
-    check_engine(args.engine, args.address)
+    check_workers(args.workers)
+    check_engine(args.engine, args.address, probe=True)
     check_positive_int("--n-envs", args.n_envs)
     check_positive_int("--n-steps", args.n_steps)
     check_positive_int("--batch-size", args.batch_size)
@@ -120,7 +123,7 @@ def check_arguments(args: argparse.Namespace) -> tuple[list[int], list[int]]:
     if args.n_steps * args.n_envs < 2:
         raise ValueError(f"--n-steps x --n-envs must be at least 2, got {args.n_steps} x "
                          f"{args.n_envs}")
-    net_arch = list(parse_int_list("--net-arch", args.net_arch, allow_empty=True))
+    net_arch = parse_net_arch(args.net_arch)
     check_float("--log-std-init", args.log_std_init)
     check_float("--ent-coef", args.ent_coef, at_least=0.0)
     check_float("--learning-rate", args.learning_rate, above=0.0)

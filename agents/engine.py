@@ -51,6 +51,9 @@ MAX_CHUNK = 16
 #: Object store of a local cluster (Ray's default takes 30% of the memory).
 LOCAL_OBJECT_STORE_BYTES = 256 * 2**20
 
+#: Seconds to wait for a TCP connection to a Ray ``--address`` before refusing it.
+RAY_CONNECT_TIMEOUT_S = 10.0
+
 # Set inside a Ray task; the initializers already run in this process (by qualified name).
 _IN_RAY_TASK = False
 _INITIALIZED: set[str] = set()
@@ -85,11 +88,13 @@ def in_worker() -> bool:
     return _IN_RAY_TASK or mp.parent_process() is not None
 
 
-def check_engine(name: str, address: str | None = None, chunk_size: int | None = None) -> None:
+def check_engine(name: str, address: str | None = None, chunk_size: int | None = None,
+                 probe: bool = False) -> None:
     """Check ``--engine``, ``--address`` and ``--chunk-size`` together (``ValueError`` naming them).
 
     ``--address`` and ``--chunk-size`` belong to the Ray engine only, and the Ray engine needs
-    Ray installed.
+    Ray installed. With ``probe``, a ``HOST:PORT`` address must also accept a TCP connection
+    within :data:`RAY_CONNECT_TIMEOUT_S` (:func:`check_ray_address`).
     """
     if name not in ENGINES:
         raise ValueError(f"--engine must be one of {list(ENGINES)}, got {name!r}")
@@ -107,6 +112,53 @@ def check_engine(name: str, address: str | None = None, chunk_size: int | None =
         raise ValueError(f"--chunk-size must be a positive integer, got {chunk_size!r}")
     if not ray_installed():
         raise ValueError(RAY_MISSING)
+    if probe and address is not None:
+        check_ray_address(address)
+
+
+def _host_port(address: str) -> tuple[str, int] | None:
+    """``(host, port)`` of ``HOST:PORT``, ``ray://HOST:PORT`` or ``[V6]:PORT``; None for auto."""
+    text = address.strip()
+    if text in ("auto", "local"):
+        return None
+    text = text.removeprefix("ray://").rstrip("/")
+    host, sep, port = text.rpartition(":")
+    if not sep or not host:
+        raise ValueError(f"--address must be auto, HOST:PORT or ray://HOST:PORT, got "
+                         f"{address!r}")
+    host = host.removeprefix("[").removesuffix("]")
+    try:
+        number = int(port)
+    except ValueError:
+        number = -1
+    if not 0 < number < 65536:
+        raise ValueError(f"--address {address!r}: the port must be an integer in 1..65535")
+    return host, number
+
+
+def check_ray_address(address: str, timeout: float = RAY_CONNECT_TIMEOUT_S) -> None:
+    """Refuse a Ray address whose port does not accept a TCP connection within ``timeout`` s.
+
+    ``ray.init`` waits much longer (minutes, in its own retries) for an unreachable cluster;
+    this refuses it at once, naming ``--address``. ``auto`` is not probed (Ray finds the
+    cluster itself, and says so quickly when there is none).
+
+    Raises:
+        ValueError: a malformed address, or no connection within ``timeout``.
+    """
+    import socket
+
+    target = _host_port(str(address))
+    if target is None:
+        return
+    try:
+        with socket.create_connection(target, timeout=timeout):
+            pass
+    except (OSError, ValueError, UnicodeError) as exc:
+        reason = "timed out" if isinstance(exc, TimeoutError) else (
+            getattr(exc, "strerror", None) or str(exc) or type(exc).__name__)
+        raise ValueError(f"--address {address!r}: cannot connect to {target[0]}:{target[1]} "
+                         f"within {timeout:g} s ({reason})") from None
 
 
 def auto_chunk_size(n_jobs: int, cpus: int) -> int:
@@ -212,6 +264,7 @@ def ray_session(spec: EngineSpec) -> Iterator[Any]:
                  logging_level="ERROR", _node_ip_address="127.0.0.1",
                  object_store_memory=LOCAL_OBJECT_STORE_BYTES)
     else:
+        check_ray_address(spec.address)  # an unreachable cluster fails in seconds, not minutes
         ray.init(address=spec.address, logging_level="ERROR")
     try:
         yield ray
@@ -258,8 +311,10 @@ __all__ = [
     "RAY_MISSING",
     "EngineSpec",
     "add_engine_arguments",
+    "RAY_CONNECT_TIMEOUT_S",
     "auto_chunk_size",
     "check_engine",
+    "check_ray_address",
     "chunks",
     "cluster_cpus",
     "in_worker",

@@ -33,7 +33,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
+
+from safety_filter.safe_io import load_yaml, parse_yaml
 
 INTEGRATORS = ("exact", "rk4")
 
@@ -120,6 +121,14 @@ VARIANT_PRESETS = ("dense", "corridor", "dynamic", "nonstop")
 #: Motion models of moving obstacles (``obstacle_motion``).
 OBSTACLE_MOTIONS = ("constant_velocity",)
 _TUPLE_LEN = {"start": 3, "goal": 2, "robot_semi_axes": 2}
+#: Largest ``placement_attempts`` (rejection-sampling draws per obstacle).
+MAX_PLACEMENT_ATTEMPTS = 100_000
+#: Largest ``placement_attempts * num_obstacles_max``: the draws one reset may make.
+MAX_PLACEMENT_DRAWS = 1_000_000
+#: Largest ``lidar_num_rays * num_obstacles_max``: the ray-ellipse tests of one scan.
+MAX_RAYS_X_OBSTACLES = 10_000_000
+#: Largest ``render_size`` (px; a frame is ``render_size^2 * 3`` bytes, 48 MiB at the cap).
+MAX_RENDER_SIZE = 4096
 
 #: Named presets. ``"default"`` equals ``"paper"``: the paper's world is already fast enough
 #: (well above 5000 steps/s), so there is no reason for a second, smaller world by default.
@@ -195,6 +204,20 @@ def validate_env_config(cfg: EnvConfig) -> EnvConfig:
            cfg.lidar_num_rays)
     _check(cfg.num_obstacles_max <= 10_000, "num_obstacles_max", "must be <= 10000",
            cfg.num_obstacles_max)
+    # Work per call bounded before any is done (a scan costs rays x obstacles, a reset up to
+    # attempts x obstacles draws, a frame render_size^2 pixels).
+    rays_x_obstacles = cfg.lidar_num_rays * cfg.num_obstacles_max
+    _check(rays_x_obstacles <= MAX_RAYS_X_OBSTACLES, "lidar_num_rays",
+           f"times num_obstacles_max must be <= {MAX_RAYS_X_OBSTACLES} (work per scan); "
+           f"num_obstacles_max is {cfg.num_obstacles_max}", cfg.lidar_num_rays)
+    _check(cfg.placement_attempts <= MAX_PLACEMENT_ATTEMPTS, "placement_attempts",
+           f"must be <= {MAX_PLACEMENT_ATTEMPTS}", cfg.placement_attempts)
+    draws = cfg.placement_attempts * cfg.num_obstacles_max
+    _check(draws <= MAX_PLACEMENT_DRAWS, "placement_attempts",
+           f"times num_obstacles_max must be <= {MAX_PLACEMENT_DRAWS} (draws per reset); "
+           f"num_obstacles_max is {cfg.num_obstacles_max}", cfg.placement_attempts)
+    _check(cfg.render_size <= MAX_RENDER_SIZE, "render_size", f"must be <= {MAX_RENDER_SIZE}",
+           cfg.render_size)
     for key in ["reward_collision", "reward_step"]:
         _check(getattr(cfg, key) <= 0.0, key, "must be <= 0", getattr(cfg, key))
     w, h = cfg.arena_width, cfg.arena_height
@@ -281,18 +304,7 @@ def load_env_config(config: None | str | os.PathLike | Mapping[str, Any] | EnvCo
             return PRESETS[config]
         path = Path(config)
         if path.suffix.lower() in (".yaml", ".yml") or path.exists():
-            if path.is_dir():
-                raise ValueError(f"config file {str(path)!r} is a directory, not a YAML file")
-            if not path.is_file():
-                raise ValueError(f"config file {str(path)!r} does not exist")
-            try:
-                with path.open() as fh:
-                    data = yaml.safe_load(fh) or {}
-            except yaml.YAMLError as exc:
-                mark = getattr(exc, "problem_mark", None)
-                where = f" at line {mark.line + 1}" if mark is not None else ""
-                raise ValueError(f"config file {str(path)!r} is not valid YAML{where}: "
-                                 f"{getattr(exc, 'problem', None) or exc}") from None
+            data = read_yaml_config(path)
             if not isinstance(data, Mapping):
                 raise ValueError(f"config file {str(path)!r} must hold a mapping of keys")
             return _from_mapping(data, str(path))
@@ -301,15 +313,30 @@ def load_env_config(config: None | str | os.PathLike | Mapping[str, Any] | EnvCo
                      f"got {type(config).__name__}")
 
 
+def read_yaml_config(path: str | os.PathLike) -> Any:
+    """The parsed YAML of the config file ``path`` (``{}`` if empty), read failing closed.
+
+    Through :func:`safety_filter.safe_io.load_yaml`: a regular file only (no directory, FIFO or
+    device), at most :data:`~safety_filter.safe_io.MAX_TEXT_BYTES`, nested at most
+    :data:`~safety_filter.safe_io.MAX_DEPTH` deep, no anchors or aliases, no repeated key.
+
+    Raises:
+        ValueError: naming the file (``config file 'PATH' ...``).
+    """
+    data = load_yaml(path, what=f"config file {str(path)!r}")
+    return {} if data is None else data
+
+
 def _shipped_preset(name: str) -> EnvConfig:
     """A variant world from its package-data override file ``risk_nav_env/presets/NAME.yaml``."""
     text = (resources.files("risk_nav_env") / "presets" / f"{name}.yaml").read_text()
-    return _from_mapping(yaml.safe_load(text), f"preset {name!r}")
+    return _from_mapping(parse_yaml(text, what=f"preset {name!r}"), f"preset {name!r}")
 
 
 for _name in VARIANT_PRESETS:
     PRESETS[_name] = _shipped_preset(_name)
 
 
-__all__ = ["EnvConfig", "OBSTACLE_MOTIONS", "PRESETS", "VARIANT_PRESETS", "load_env_config",
-           "validate_env_config"]
+__all__ = ["MAX_PLACEMENT_ATTEMPTS", "MAX_PLACEMENT_DRAWS", "MAX_RAYS_X_OBSTACLES",
+           "MAX_RENDER_SIZE", "EnvConfig", "OBSTACLE_MOTIONS", "PRESETS", "VARIANT_PRESETS",
+           "load_env_config", "read_yaml_config", "validate_env_config"]
