@@ -30,17 +30,29 @@ DEFAULT_OUT = "calibration"
 PRESETS = ("paper", "recommended", "predictive", "predictive-v2", "predictive-v1")
 #: ``--preset all``: the current presets (the older predictive ones only when asked for by name).
 ALL_PRESETS = PRESETS[:3]
+#: Most calibration elements ``--n`` (and ``--n-holdout``) may ask for.
+MAX_ELEMENTS = 10_000_000
 
 
 def _parse_set(items: list[str] | None) -> dict[str, Any]:
-    import yaml
+    """``--set KEY=VALUE`` items as a dict, each VALUE read as YAML (failing closed).
+
+    Raises:
+        ValueError: an item without ``=`` or a key, a key given twice, or a VALUE that is not
+            valid YAML (or holds anchors, aliases or deep nesting: see
+            :func:`safety_filter.safe_io.parse_yaml`).
+    """
+    from safety_filter.safe_io import parse_yaml
 
     out: dict[str, Any] = {}
     for item in items or []:
         key, sep, value = item.partition("=")
+        key = key.strip()
         if not sep or not key:
             raise ValueError(f"--set expects KEY=VALUE, got {item!r}")
-        out[key.strip()] = yaml.safe_load(value)
+        if key in out:
+            raise ValueError(f"--set {key}: the key is given twice")
+        out[key] = parse_yaml(value, what=f"--set {key}")
     return out
 
 
@@ -122,6 +134,9 @@ def check_arguments(args: argparse.Namespace) -> tuple[tuple[str, ...], Any, str
         name = f"{args.config}+" + ",".join(f"{k}={v}" for k, v in overrides.items())
     check_config(config, "--config/--set" if overrides else "--config")
     check_positive_int("--n", args.n)
+    for flag, value in (("--n", args.n), ("--n-holdout", args.n_holdout)):
+        if value is not None and value > MAX_ELEMENTS:
+            raise ValueError(f"{flag} must be at most {MAX_ELEMENTS}, got {value}")
     check_positive_int("--rounds", args.rounds)
     check_positive_int("--stride", args.stride)
     if args.n_holdout is not None:

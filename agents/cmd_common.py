@@ -293,8 +293,10 @@ def check_policy(spec: str, config: Any, name: str = "--policy") -> None:
     kinds = f"{' or '.join(POLICY_NAMES)}, a safe policy file ({safe}) or a stable-baselines3 .zip"
     if path.is_dir():
         raise ValueError(f"{name} {spec!r} is a directory; expected {kinds}")
-    if not path.is_file():
+    if not path.exists():
         raise ValueError(f"{name} {spec!r}: no such file; expected {kinds}")
+    if not path.is_file():  # a FIFO would block the zip check; a device never ends
+        raise ValueError(f"{name} {spec!r} is not a regular file; expected {kinds}")
     suffix = path.suffix.lower()
     if suffix in SAFE_POLICY_SUFFIXES:
         import gymnasium as gym

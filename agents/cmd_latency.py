@@ -82,6 +82,7 @@ def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from agents.latency import format_latency_table, measure_latency
+    from safety_filter.safe_io import write_atomic
 
     counts, backends = check_arguments(args)
     data = measure_latency(
@@ -97,7 +98,7 @@ def run(args: argparse.Namespace) -> int:
     if args.out:
         out = Path(args.out)
         out.mkdir(parents=True, exist_ok=True)
-        (out / "latency.json").write_text(json.dumps(data, indent=1) + "\n")
-        (out / "latency.md").write_text("# Filter latency per step\n\n" + table + "\n")
+        write_atomic(out / "latency.json", json.dumps(data, indent=1) + "\n")
+        write_atomic(out / "latency.md", "# Filter latency per step\n\n" + table + "\n")
         print(f"\nwrote {out / 'latency.json'} and {out / 'latency.md'}")
     return 0

@@ -143,7 +143,11 @@ def check_arguments(args: argparse.Namespace) -> tuple[list[int], list[int]]:
         raise ValueError("--residual excludes --observe-filter and --learner-action applied")
     check_config(args.config)
     check_sb3_installed("risknav train")
-    check_out_dir(args.out)
+    out = check_out_dir(args.out)
+    from agents.training import check_outputs
+
+    for folder in ([out / f"seed_{s}" for s in seeds] if args.seeds is not None else [out]):
+        check_outputs(folder, args.n_envs)
     return net_arch, seeds
 
 

@@ -51,6 +51,19 @@ def _pyplot() -> Any:
     return plt
 
 
+def save_figure(fig: Any, out: str | os.PathLike, **kwargs: Any) -> Path:
+    """``fig.savefig`` into a temporary file beside ``out``, renamed onto it (never a symlink).
+
+    The format is ``out``'s suffix (``png`` without one); ``kwargs`` go to ``savefig``.
+    """
+    from safety_filter.safe_io import atomic_output
+
+    fmt = Path(out).suffix.lstrip(".").lower() or "png"
+    with atomic_output(out, "wb") as fh:
+        fig.savefig(fh, format=fmt, **kwargs)
+    return Path(out)
+
+
 def _label(method: str) -> str:
     return METHODS[method].label if method in METHODS else method
 
@@ -177,7 +190,7 @@ def plot_trajectories(
         fig.suptitle(title, fontsize=11)
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=120, bbox_inches="tight", pad_inches=0.1)
+    save_figure(fig, out, dpi=120, bbox_inches="tight", pad_inches=0.1)
     plt.close(fig)
     return out
 
@@ -311,7 +324,7 @@ def plot_volumes(
         strip.grid(axis="x", alpha=0.3)
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=120, bbox_inches="tight", pad_inches=0.1)
+    save_figure(fig, out, dpi=120, bbox_inches="tight", pad_inches=0.1)
     plt.close(fig)
     return out
 
@@ -364,7 +377,7 @@ def plot_training_curves(
     fig.tight_layout()
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=110)
+    save_figure(fig, out, dpi=110)
     plt.close(fig)
     return out
 

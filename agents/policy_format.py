@@ -73,6 +73,7 @@ from agents.policies import (
     arena_diagonal,
     goal_features,
 )
+from safety_filter.safe_io import load_json, read_regular_bytes, write_atomic
 
 #: Value of the spec's ``format`` key.
 FORMAT_NAME = "risknav-policy"
@@ -91,6 +92,9 @@ DISTRIBUTIONS = ("diag_gaussian", "none")
 MAX_PARAMETERS = 10_000_000
 #: Upper bound on the spec's size in bytes (it is a few hundred bytes; ``training`` is free-form).
 MAX_SPEC_BYTES = 1_000_000
+#: Allowance per array, in the weights' size caps, for its ``.npy`` header (numpy writes 128
+#: bytes; numpy refuses headers over 10,000 bytes).
+MAX_NPY_HEADER = 4096
 #: Largest action difference :func:`export_policy` accepts between SB3 and the exported arrays.
 #: torch runs in float32: on observations drawn over the whole observation box its rounding
 #: reached 2.8e-5 for the unshielded run's policy (4e-7 for the shipped one), while a layer the
@@ -230,13 +234,15 @@ def _numpy(tensor: Any) -> NDArray[Any]:
     return tensor.detach().cpu().numpy().copy()
 
 
-def _write_npz(path: Path, arrays: Mapping[str, NDArray[Any]]) -> None:
+def _npz_bytes(arrays: Mapping[str, NDArray[Any]]) -> bytes:
     """``np.savez`` with fixed timestamps, so the same weights give the same bytes (and hash)."""
-    with zipfile.ZipFile(path, "w", compression=zipfile.ZIP_STORED) as zf:
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w", compression=zipfile.ZIP_STORED) as zf:
         for name, array in arrays.items():
             info = zipfile.ZipInfo(f"{name}.npy", date_time=(1980, 1, 1, 0, 0, 0))
             with zf.open(info, "w", force_zip64=True) as fh:
                 np.lib.format.write_array(fh, np.ascontiguousarray(array), allow_pickle=False)
+    return buf.getvalue()
 
 
 def export_policy(
@@ -279,6 +285,9 @@ def export_policy(
     if prior not in PRIORS:
         raise ValueError(f"prior must be one of {PRIORS}, got {prior!r}")
     spec_path, weights_path = _spec_paths(out_path)
+    if Path(out_path).is_dir():  # OUT would write OUT.json and OUT.npz beside the folder
+        raise ValueError(f"output {str(out_path)!r} is a directory; give a file name (OUT "
+                         "writes OUT.json and OUT.npz)")
     for p in (spec_path, weights_path):
         if p.is_dir():
             raise ValueError(f"output {str(p)!r} is a directory; give a file name")
@@ -338,13 +347,16 @@ def export_policy(
     _check_export(policy, safe)
 
     spec_path.parent.mkdir(parents=True, exist_ok=True)
-    _write_npz(weights_path, arrays)
-    spec["weights"]["sha256"] = hashlib.sha256(weights_path.read_bytes()).hexdigest()
+    data = _npz_bytes(arrays)
+    spec["weights"]["sha256"] = hashlib.sha256(data).hexdigest()
     try:
         text = json.dumps(spec, indent=2, allow_nan=False)
     except (TypeError, ValueError) as exc:
         raise ValueError(f"metadata must be JSON-serialisable and finite: {exc}") from None
-    spec_path.write_text(text + "\n")
+    # Temporary files beside the targets, renamed onto them: a symlink planted at OUT.json or
+    # OUT.npz is replaced, never written through.
+    write_atomic(weights_path, data, what=f"output {str(weights_path)!r}")
+    write_atomic(spec_path, text + "\n", what=f"output {str(spec_path)!r}")
     return spec_path
 
 
@@ -505,28 +517,64 @@ def _check_prior(raw: Any, path: Path) -> GoToGoalConfig | None:
 
 
 def _read_spec(spec_path: Path) -> dict[str, Any]:
-    if spec_path.stat().st_size > MAX_SPEC_BYTES:
-        raise ValueError(f"policy spec {str(spec_path)!r} is larger than {MAX_SPEC_BYTES} bytes")
-    try:
-        raw = json.loads(spec_path.read_text(), parse_constant=_reject_constant)
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise ValueError(f"policy spec {str(spec_path)!r} is not valid JSON: {exc}") from None
+    # A regular file of at most MAX_SPEC_BYTES, valid JSON without NaN / Infinity, a key at
+    # most once per object, nested at most MAX_DEPTH deep.
+    raw = load_json(spec_path, what=f"policy spec {str(spec_path)!r}", max_bytes=MAX_SPEC_BYTES)
     return _check_spec(raw, spec_path)
 
 
-def _reject_constant(name: str) -> None:
-    raise json.JSONDecodeError(f"{name} is not allowed", name, 0)
+def _read_npy_header(fp: Any) -> tuple[tuple[int, ...], np.dtype[Any], bool]:
+    """The ``.npy`` header of the stream ``fp``: shape, dtype and Fortran order.
 
-
-def _read_npy_header(fp: Any) -> tuple[tuple[int, ...], np.dtype[Any]]:
+    numpy caps the header at 10,000 bytes; the member it is read from is capped before.
+    """
     version = np.lib.format.read_magic(fp)
     if version == (1, 0):
-        shape, _, dtype = np.lib.format.read_array_header_1_0(fp)
+        shape, fortran, dtype = np.lib.format.read_array_header_1_0(fp)
     elif version == (2, 0):
-        shape, _, dtype = np.lib.format.read_array_header_2_0(fp)
+        shape, fortran, dtype = np.lib.format.read_array_header_2_0(fp)
     else:
         raise ValueError(f".npy version {version} is not supported")
-    return tuple(shape), dtype
+    return tuple(int(n) for n in shape), dtype, bool(fortran)
+
+
+def _read_member(zf: zipfile.ZipFile, key: str, shape: tuple[int, ...], name: str
+                 ) -> NDArray[Any]:
+    """Array ``key`` of the archive, every size checked before anything is allocated.
+
+    The member's declared uncompressed size (the zip directory) must fit the spec's array
+    (float64 and a header of at most :data:`MAX_NPY_HEADER` bytes) before it is opened, so no
+    decompression bomb is inflated; its ``.npy`` header must declare the spec's shape and a
+    float dtype, and its data bytes must be exactly ``prod(shape) * itemsize``.
+    """
+    where = f"policy weights {name!r}: array {key!r}"
+    info = zf.getinfo(f"{key}.npy")
+    cap = 8 * math.prod(shape) + MAX_NPY_HEADER
+    if info.file_size > cap:
+        raise ValueError(f"{where} declares {info.file_size} bytes, more than its spec shape "
+                         f"{shape} can take ({cap} bytes)")
+    try:
+        with zf.open(info) as fp:
+            got, dtype, fortran = _read_npy_header(fp)
+            if got != shape:
+                raise ValueError(f"{where} has shape {got}, the spec needs {shape}")
+            if dtype not in (np.dtype(np.float32), np.dtype(np.float64)):
+                raise ValueError(f"{where} has dtype {dtype}, expected float32 or float64")
+            nbytes = math.prod(got) * dtype.itemsize
+            if info.file_size - fp.tell() != nbytes:
+                raise ValueError(f"{where} holds {info.file_size - fp.tell()} data bytes; its "
+                                 f"header declares {nbytes}")
+            raw = fp.read(nbytes)
+    except (OSError, EOFError, zipfile.BadZipFile, NotImplementedError,
+            RuntimeError) as exc:  # a CRC error, an unsupported compression, encryption
+        raise ValueError(f"{where}: {exc}") from None
+    except ValueError as exc:
+        text = str(exc)
+        raise ValueError(text if text.startswith(where) else f"{where}: {text}") from None
+    if len(raw) != nbytes:
+        raise ValueError(f"{where} is truncated ({len(raw)} of {nbytes} bytes)")
+    array = np.frombuffer(raw, dtype=dtype).reshape(shape, order="F" if fortran else "C")
+    return np.array(array)  # owns its data, writable
 
 
 def _read_weights(spec: dict[str, Any], weights_path: Path) -> dict[str, NDArray[np.float64]]:
@@ -534,28 +582,33 @@ def _read_weights(spec: dict[str, Any], weights_path: Path) -> dict[str, NDArray
     name = str(weights_path)
     if weights_path.is_dir():
         raise ValueError(f"policy weights {name!r} is a directory, not an .npz file")
-    if not weights_path.is_file():
+    if not weights_path.exists():
         raise ValueError(f"policy weights {name!r} (weights.file of {str(spec['path'])!r}) does "
                          "not exist")
     shapes = spec["shapes"]
     # float64 data plus generous per-array zip and .npy headers: more is not these arrays.
-    limit = sum(8 * math.prod(s) + 4096 for s in shapes.values()) + 65536
+    limit = sum(8 * math.prod(s) + MAX_NPY_HEADER for s in shapes.values()) + 65536
     if weights_path.stat().st_size > limit:
         raise ValueError(f"policy weights {name!r} is larger than the spec's arrays can be "
                          f"({limit} bytes)")
-    data = weights_path.read_bytes()  # hash and parse the same bytes
+    # Hash and parse the same bytes: a regular file (no FIFO, no device), at most ``limit``.
+    data = read_regular_bytes(weights_path, what=f"policy weights {name!r}", max_bytes=limit)
     digest = hashlib.sha256(data).hexdigest()
     if digest != spec["sha256"]:
         raise ValueError(f"policy weights {name!r}: SHA-256 {digest} does not match weights.sha256"
                          f" {spec['sha256']} of {str(spec['path'])!r}")
+    if data[:6] == b"\x93NUMPY":
+        raise ValueError(f"policy weights {name!r} is a single .npy array, not an .npz archive")
     try:
-        npz = np.load(io.BytesIO(data), allow_pickle=False)
+        zf = zipfile.ZipFile(io.BytesIO(data))
     except (ValueError, OSError, EOFError, zipfile.BadZipFile) as exc:
         raise ValueError(f"policy weights {name!r} is not a readable .npz: {exc}") from None
-    if not isinstance(npz, np.lib.npyio.NpzFile):
-        raise ValueError(f"policy weights {name!r} is a single .npy array, not an .npz archive")
-    with npz:
-        members = set(npz.zip.namelist())
+    with zf:
+        names = zf.namelist()
+        if len(names) != len(set(names)):
+            raise ValueError(f"policy weights {name!r}: an array name appears twice in the "
+                             "archive")
+        members = set(names)
         expected = {f"{k}.npy" for k in shapes}
         if members != expected:
             missing = sorted(m[:-4] for m in expected - members)
@@ -564,21 +617,7 @@ def _read_weights(spec: dict[str, Any], weights_path: Path) -> dict[str, NDArray
                              f"{missing}, unexpected {extra})")
         arrays = {}
         for key, shape in shapes.items():
-            try:
-                with npz.zip.open(f"{key}.npy") as fp:
-                    got, dtype = _read_npy_header(fp)
-            except (ValueError, zipfile.BadZipFile) as exc:
-                raise ValueError(f"policy weights {name!r}: array {key!r}: {exc}") from None
-            if got != shape:
-                raise ValueError(f"policy weights {name!r}: array {key!r} has shape {got}, the "
-                                 f"spec needs {shape}")
-            if dtype not in (np.dtype(np.float32), np.dtype(np.float64)):
-                raise ValueError(f"policy weights {name!r}: array {key!r} has dtype {dtype}, "
-                                 "expected float32 or float64")
-            try:
-                array = npz[key]
-            except (ValueError, OSError, zipfile.BadZipFile) as exc:
-                raise ValueError(f"policy weights {name!r}: array {key!r}: {exc}") from None
+            array = _read_member(zf, key, tuple(shape), name)
             if not np.all(np.isfinite(array)):
                 raise ValueError(f"policy weights {name!r}: array {key!r} has non-finite values")
             arrays[key] = array
@@ -707,11 +746,11 @@ def load_safe_policy(
     if path.suffix.lower() not in (".json", ".npz"):
         raise ValueError(f"policy file {str(path)!r}: expected a .json spec or its .npz weights")
     spec_path, weights_path = _spec_paths(path)
-    if not path.is_file():
+    if not path.exists():  # a FIFO or a device is refused by the reader, by name
         raise ValueError(f"policy file {str(path)!r} does not exist")
     if spec_path.is_dir():
         raise ValueError(f"policy spec {str(spec_path)!r} is a directory, not a .json file")
-    if not spec_path.is_file():
+    if not spec_path.exists():
         raise ValueError(f"policy spec {str(spec_path)!r} (the spec of {str(path)!r}) does not "
                          "exist")
     spec = _read_spec(spec_path)
@@ -737,6 +776,7 @@ __all__ = [
     "EXPORT_TOLERANCE",
     "FORMAT_NAME",
     "FORMAT_VERSION",
+    "MAX_NPY_HEADER",
     "MAX_PARAMETERS",
     "MAX_SPEC_BYTES",
     "PREPROCESSING",

@@ -76,6 +76,13 @@ _FILTER_KEYS_OF_BENCHMARK = {"backend": "benchmark.backend", "fallback": "benchm
                              "calibration": "benchmark.calibration",
                              "delta": "benchmark.delta", "config": "methods"}
 
+#: Most cells (points x methods) a sweep may have.
+MAX_CELLS = 10_000
+#: Most trials (cells x trials) a sweep may run.
+MAX_SWEEP_TRIALS = 1_000_000
+#: Largest stored cell ``OUT/cells/<key>.json`` read back (bytes; a larger one is re-run).
+MAX_CELL_BYTES = 512 * 2**20
+
 #: Outcome columns of ``trials.csv`` (from :meth:`EpisodeResult.to_dict`).
 TRIAL_COLUMNS = ("seed", "success", "collision", "timeout", "steps", "return", "runtime_s",
                  "filter_s", "fallback_steps", "h_min")
@@ -141,22 +148,13 @@ def load_sweep(path: str | os.PathLike) -> Sweep:
 
     Checks the file's structure and every point (see the module docstring); nothing runs.
     """
-    import yaml
-
-    from agents.cmd_common import check_positive_int, check_seed
+    from agents.cmd_common import check_seed, check_trials
+    from safety_filter.safe_io import load_yaml
 
     where = f"sweep {str(path)!r}"
     p = Path(path)
-    if p.is_dir():
-        raise ValueError(f"{where} is a directory, not a YAML file")
-    try:
-        data = yaml.safe_load(p.read_text())
-    except OSError as exc:
-        raise ValueError(f"{where}: cannot read it: {exc}") from None
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        at = f" at line {mark.line + 1}" if mark is not None else ""
-        raise ValueError(f"{where} is not valid YAML{at}") from None
+    # A regular file of at most 16 MiB, no anchors or aliases, nested at most 64 deep.
+    data = load_yaml(p, what=where)
     if not isinstance(data, Mapping):
         raise ValueError(f"{where} must hold a mapping of keys {list(SWEEP_KEYS)}")
     unknown = sorted(set(data) - set(SWEEP_KEYS))
@@ -172,7 +170,7 @@ def load_sweep(path: str | os.PathLike) -> Sweep:
     if config not in _presets() and not Path(config).is_absolute():
         config = _relative_to(config, p)  # a config path is relative to the sweep file
     methods = _methods(data.get("methods", ["proposed"]), where)
-    trials = check_positive_int(f"{where}: 'trials'", data.get("trials", 10))
+    trials = check_trials(data.get("trials", 10), f"{where}: 'trials'")
     seed = check_seed(data.get("seed", 0), f"{where}: 'seed'")
     env = _mapping(data, "env", where)
     filt = _mapping(data, "filter", where)
@@ -189,10 +187,34 @@ def load_sweep(path: str | os.PathLike) -> Sweep:
     parameters: dict[str, list[Any]] = {}
     for name_, values in grid.items():
         parameters[str(name_)] = _parameter(str(name_), values, methods, where)
+    check_grid_size(parameters, len(methods), trials, where)
     sweep = Sweep(name=name, config=config, methods=methods, trials=trials, seed=seed,
                   parameters=parameters, env=env, filter=filt, benchmark=bench)
     check_points(sweep, where)
     return sweep
+
+
+def check_grid_size(parameters: Mapping[str, list[Any]], n_methods: int, trials: int,
+                    where: str = "sweep") -> int:
+    """The sweep's cell count, from the axis lengths (nothing expanded); ``ValueError`` if big.
+
+    At most :data:`MAX_CELLS` cells (points x methods) and :data:`MAX_SWEEP_TRIALS` trials
+    (cells x trials): every point is checked (an env built) before any trial runs, and every
+    trial is a job held in memory.
+    """
+    cells = n_methods
+    for values in parameters.values():
+        cells *= len(values)
+        if cells > MAX_CELLS:
+            break
+    if cells > MAX_CELLS:
+        sizes = " x ".join(str(len(v)) for v in parameters.values())
+        raise ValueError(f"{where}: the grid has {sizes} points x {n_methods} method(s), more "
+                         f"than {MAX_CELLS} cells")
+    if cells * trials > MAX_SWEEP_TRIALS:
+        raise ValueError(f"{where}: {cells} cells x {trials} trials is more than "
+                         f"{MAX_SWEEP_TRIALS} trials")
+    return cells
 
 
 def _presets() -> tuple[str, ...]:
@@ -331,9 +353,13 @@ def plan(sweep: Sweep) -> list[Cell]:
 
 def load_cell(out: Path, cell: Cell) -> list[EpisodeResult] | None:
     """The stored trials of ``cell`` if ``out/cells/<key>.json`` has all of them, else None."""
+    from safety_filter.safe_io import load_json
+
     path = out / "cells" / f"{cell.key}.json"
+    if not path.exists():
+        return None
     try:
-        data = json.loads(path.read_text())
+        data = load_json(path, allow_nan=True, max_bytes=MAX_CELL_BYTES)
         rows = data["trials"]
         if data.get("key") != cell.key or len(rows) != cell.settings.trials:
             return None
@@ -344,9 +370,9 @@ def load_cell(out: Path, cell: Cell) -> list[EpisodeResult] | None:
 
 def _write_json(path: Path, payload: Any) -> None:
     """Write ``path`` whole or not at all: a kill mid-write leaves no half cell behind."""
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(json.dumps(payload, indent=1) + "\n")
-    os.replace(tmp, path)
+    from safety_filter.safe_io import write_atomic
+
+    write_atomic(path, json.dumps(payload, indent=1) + "\n")
 
 
 def store_cell(out: Path, cell: Cell, wall_s: float) -> Path:
@@ -446,7 +472,9 @@ def cell_rows(sweep: Sweep, cells: list[Cell]) -> list[dict[str, Any]]:
 
 def _write_csv(path: Path, rows: list[dict[str, Any]], keep: tuple[str, ...] = ()) -> None:
     """Rows as CSV; floats to 6 significant digits, except the columns in ``keep`` (as given)."""
-    with path.open("w", newline="") as fh:
+    from safety_filter.safe_io import atomic_output
+
+    with atomic_output(path, newline="") as fh:
         writer = csv.DictWriter(fh, fieldnames=list(rows[0]))
         writer.writeheader()
         for row in rows:
@@ -483,6 +511,8 @@ def format_cells_markdown(sweep: Sweep, rows: list[dict[str, Any]]) -> str:
 
 def write_outputs(sweep: Sweep, cells: list[Cell], out: Path) -> dict[str, Path]:
     """``trials.csv``, ``cells.csv``, ``cells.md`` and ``sweep.png`` from the finished cells."""
+    from safety_filter.safe_io import write_atomic
+
     params = list(sweep.parameters)
     trial_rows = []
     for cell in cells:
@@ -497,7 +527,7 @@ def write_outputs(sweep: Sweep, cells: list[Cell], out: Path) -> dict[str, Path]
              "cells_md": out / "cells.md", "plot": out / "sweep.png"}
     _write_csv(paths["trials_csv"], trial_rows, keep=tuple(params))
     _write_csv(paths["cells_csv"], rows, keep=tuple(params))
-    paths["cells_md"].write_text(format_cells_markdown(sweep, rows))
+    write_atomic(paths["cells_md"], format_cells_markdown(sweep, rows))
     plot_sweep(sweep, cells, rows, paths["plot"])
     return paths
 
@@ -509,7 +539,7 @@ def plot_sweep(sweep: Sweep, cells: list[Cell], rows: list[dict[str, Any]],
     One line per method (and per value of any further parameter); the legend sits right of the
     axes, off the data. Non-numeric values are placed evenly in the given order.
     """
-    from agents.figures import COLORS, _pyplot
+    from agents.figures import COLORS, _pyplot, save_figure
 
     plt = _pyplot()
     first, rest = list(sweep.parameters)[0], list(sweep.parameters)[1:]
@@ -546,18 +576,21 @@ def plot_sweep(sweep: Sweep, cells: list[Cell], rows: list[dict[str, Any]],
     fig.suptitle(f"sweep {sweep.name}: {sweep.trials} trials per point")
     fig.legend(loc="center left", bbox_to_anchor=(1.0, 0.5), fontsize=8, frameon=False)
     fig.tight_layout()
-    fig.savefig(out, dpi=110, bbox_inches="tight", pad_inches=0.1)
+    save_figure(fig, out, dpi=110, bbox_inches="tight", pad_inches=0.1)
     plt.close(fig)
     return Path(out)
 
 
 __all__ = [
     "BENCHMARK_KEYS",
+    "MAX_CELLS",
+    "MAX_SWEEP_TRIALS",
     "SWEEP_KEYS",
     "Cell",
     "Sweep",
     "cell_key",
     "cell_rows",
+    "check_grid_size",
     "check_points",
     "format_cells_markdown",
     "load_sweep",

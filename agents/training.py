@@ -293,6 +293,24 @@ class _SafetyMetrics:
         return SafetyMetrics()
 
 
+def output_names(n_envs: int) -> list[str]:
+    """Every file (and folder) :func:`train_ppo` writes into its output folder."""
+    return ["model.zip", "best_model.zip", "policy.zip", "policy.json", "policy.npz",
+            "episodes.csv", "monitor.csv", "evaluations.npz", "train.json", "tb",
+            *(f"monitor_{i}.monitor.csv" for i in range(n_envs))]
+
+
+def check_outputs(out: str | os.PathLike, n_envs: int, what: str = "--out") -> None:
+    """Refuse a symlink planted at any output path of :func:`train_ppo` in ``out``.
+
+    stable-baselines3 and TensorBoard open their files by name (they would write through a
+    link); the files written here are replaced atomically instead.
+    """
+    from safety_filter.safe_io import refuse_symlinks
+
+    refuse_symlinks(out, output_names(n_envs), what=what)
+
+
 def train_ppo(
     settings: TrainSettings,
     out: str | os.PathLike,
@@ -307,8 +325,11 @@ def train_ppo(
     from stable_baselines3.common.callbacks import CallbackList, EvalCallback
 
     torch.set_num_threads(1)
+    from safety_filter.safe_io import atomic_output, write_atomic
+
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
+    check_outputs(out, settings.n_envs)
     cal = calibration or resolve_calibration()
     # Each env writes its own Monitor file (monitor_i.monitor.csv); they are merged at the end.
     venv = _vec_env(settings, cal, [str(out / f"monitor_{i}") for i in range(settings.n_envs)])
@@ -336,7 +357,7 @@ def train_ppo(
     wall = time.perf_counter() - start
     path = out / "model.zip"
     model.save(str(path))
-    with (out / "episodes.csv").open("w") as fh:
+    with atomic_output(out / "episodes.csv") as fh:
         fh.write("timestep,success,collision,episode_cost,intervention_rate\n")
         fh.writelines(",".join(f"{v:g}" for v in row) + "\n" for row in metrics.rows)
     if settings.algorithm == "ppo":
@@ -361,7 +382,7 @@ def train_ppo(
         "steps_per_s": settings.timesteps / wall if wall > 0 else None,
     }
     meta["settings"]["config"] = str(settings.config)
-    (out / "train.json").write_text(json.dumps(meta, indent=2) + "\n")
+    write_atomic(out / "train.json", json.dumps(meta, indent=2) + "\n")
     return path
 
 
@@ -469,7 +490,9 @@ def _merge_monitors(out: Path, n_envs: int, merged: str) -> None:
         return
     rows.sort()
     text = "\n".join(header + [line for _, _, line in rows])
-    Path(merged).write_text(text + "\n")
+    from safety_filter.safe_io import write_atomic
+
+    write_atomic(merged, text + "\n")
 
 
 def read_monitor(path: str | os.PathLike) -> dict[str, np.ndarray]:

@@ -91,8 +91,7 @@ def read_regular_bytes(
         if not stat.S_ISREG(st.st_mode):
             raise ValueError(f"{where} is {_kind(st.st_mode)}, not a regular file")
         if st.st_size > max_bytes:
-            raise ValueError(f"{where} is {st.st_size} bytes, more than the limit of "
-                             f"{max_bytes} bytes")
+            raise ValueError(f"{where} is larger than {max_bytes} bytes ({st.st_size} bytes)")
         chunks, total = [], 0
         while True:
             chunk = os.read(fd, min(_CHUNK, max_bytes + 1 - total))
@@ -198,7 +197,7 @@ def parse_json(
         raise ValueError(f"{what} is not valid JSON: {exc.msg} at line {exc.lineno}, column "
                          f"{exc.colno}") from None
     except _Refused as exc:
-        raise ValueError(f"{what}: {exc}") from None
+        raise ValueError(f"{what} is not valid JSON: {exc}") from None
     except RecursionError:
         raise ValueError(f"{what} nests lists/objects deeper than {max_depth} levels") from None
     except (ValueError, MemoryError) as exc:  # e.g. an integer with too many digits

@@ -186,7 +186,9 @@ def test_safe_loading_never_unpickles(tmp_path, env, monkeypatch):
     monkeypatch.setattr(np, "load", checked_load)
     policy = load_policy("ppo", env)
     policy.predict(_observations(env, 5), deterministic=True)
-    assert calls == [False]
+    # The archive is parsed member by member from the .npy headers (sizes checked before any
+    # allocation); np.load, if it is ever used again, only without pickles.
+    assert all(c is False for c in calls)
     # An object array (a pickle inside the .npz) is refused from its header, never loaded.
     spec, arrays = _copy_shipped(tmp_path)
     arrays["bias_0"] = np.array([object()] * 64, dtype=object)
