@@ -54,14 +54,19 @@ def check_arguments(args: argparse.Namespace) -> None:
     src = Path(args.input)
     if src.is_dir():
         raise ValueError(f"IN.zip {args.input!r} is a directory, not a stable-baselines3 .zip")
-    if not src.is_file():
+    if not src.exists():
         raise ValueError(f"IN.zip {args.input!r} does not exist")
+    if not src.is_file():  # a FIFO would block the zip check, a device never end
+        raise ValueError(f"IN.zip {args.input!r} is not a regular file")
     if src.suffix.lower() != ".zip" or not zipfile.is_zipfile(src):
         raise ValueError(f"IN.zip {args.input!r} is not a stable-baselines3 .zip")
     if args.config is not None:
         check_config(args.config)
     check_sb3_installed("risknav export-policy")
     base = Path(args.output)  # OUT, OUT.json or OUT.npz: both files are written
+    if base.is_dir():  # OUT.json and OUT.npz would land beside the folder, not in it
+        raise ValueError(f"OUT {args.output!r} is a directory; give a file name (OUT writes "
+                         "OUT.json and OUT.npz)")
     if base.suffix.lower() in (".json", ".npz"):
         base = base.with_suffix("")
     for suffix in (".json", ".npz"):

@@ -224,8 +224,17 @@ class RiskNavEnv(gym.Env):
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[NDArray[np.float32], dict[str, Any]]:
-        """Draw a new scene (or take it from ``options``) and return the first observation."""
-        super().reset(seed=seed)
+        """Draw a new scene (or take it from ``options``) and return the first observation.
+
+        Raises:
+            TypeError: ``seed`` is not None or an integer (a float, a bool, a string).
+            ValueError: ``seed`` is negative, or a bad ``options`` entry (named): an unknown
+                key, a point outside the arena, obstacles that are not ``Ellipse``, or, with
+                moving obstacles, more obstacles than ``num_obstacles_max`` (the padded shape
+                of ``info["obstacle_velocities"]``).
+        """
+        _check_seed(seed)
+        super().reset(seed=None if seed is None else int(seed))
         scene = generate_scene(self.config, self.np_random)
         if options:
             scene = self._apply_options(scene, options)
@@ -263,7 +272,13 @@ class RiskNavEnv(gym.Env):
         """Apply ``action`` (normalised ``(v, omega)``) for ``dt`` seconds."""
         if self._last_scan is None:
             raise gym.error.ResetNeeded("call reset() before step()")
-        a = np.asarray(action)
+        try:
+            a = np.asarray(action)
+        except (TypeError, ValueError):  # a ragged or otherwise unconvertible sequence
+            raise ValueError(f"action must be a real array of shape (2,), got {action!r}"
+                             ) from None
+        if np.iscomplexobj(a):
+            raise ValueError(f"action must be real, got a complex array {action!r}")
         if a.shape != (2,) or not (np.issubdtype(a.dtype, np.floating)
                                    or np.issubdtype(a.dtype, np.integer)):
             raise ValueError(f"action must be a real array of shape (2,), got {action!r}")
@@ -406,9 +421,17 @@ class RiskNavEnv(gym.Env):
         if "goal" in options:
             goal = _option_point(options["goal"], 2, "goal", cfg)
         if "obstacles" in options:
-            obstacles = list(options["obstacles"])
+            raw = options["obstacles"]
+            if isinstance(raw, (str, bytes, Ellipse)) or not hasattr(raw, "__iter__"):
+                raise ValueError("reset option 'obstacles' must be a list of Ellipse")
+            obstacles = list(raw)
             if not all(isinstance(o, Ellipse) for o in obstacles):
                 raise ValueError("reset option 'obstacles' must be a list of Ellipse")
+            if cfg.moving_obstacles and len(obstacles) > cfg.num_obstacles_max:
+                raise ValueError(
+                    f"reset option 'obstacles' holds {len(obstacles)} obstacles, more than "
+                    f"num_obstacles_max = {cfg.num_obstacles_max} (info['obstacle_velocities'] "
+                    "is padded to that many rows in a world with moving obstacles)")
         return Scene(start, goal, obstacles)
 
     def _move_obstacles(self, dt: float) -> None:
@@ -489,6 +512,17 @@ class RiskNavEnv(gym.Env):
             vel[:n] = self.obstacle_velocities
             info["obstacle_velocities"] = vel
         return info
+
+
+def _check_seed(seed: Any) -> None:
+    """A reset seed: None or an integer >= 0 (Python or numpy; not a bool)."""
+    if seed is None:
+        return
+    if isinstance(seed, (bool, np.bool_)) or not isinstance(seed, (int, np.integer)):
+        raise TypeError(f"seed must be None or an integer >= 0, got {seed!r}")
+    if seed < 0:
+        raise ValueError(f"seed must be an integer >= 0 (numpy refuses negative seeds), got "
+                         f"{seed!r}")
 
 
 def _option_point(value: Any, size: int, name: str, cfg: EnvConfig) -> NDArray[np.float64]:
