@@ -174,18 +174,61 @@ def _coerce(key: str, value: Any) -> Any:
     return float(value)
 
 
+#: Physical bounds of every number key: ``key: (low, high, low_open)``, inclusive at the top.
+#: Far beyond any robot or arena, far inside the float range: a value outside them is a mistake
+#: (or an attack: a jitter margin of 1.7e308 once overflowed a row bound to -inf and the solver
+#: returned the reference), refused by name before any filter is built. Documented in the
+#: config reference (docs).
+BOUNDS: dict[str, tuple[float, float, bool]] = {
+    "kappa_obstacle": (0.0, 1e3, True),  # 1/s
+    "kappa_volume": (0.0, 1e3, True),  # 1/s
+    "gamma_0": (1.0, 1e3, False),  # gamma < 1 is an overlap: a threshold below 1 allows one
+    "volume_0": (0.0, 1e3, True),  # (m/s)(rad/s)
+    "qp_weight": (1e-6, 1e6, False),  # each of (w_v, w_omega)
+    "delta": (1.0, 1e6, False),  # a conformal score is >= 1 (MAX_DELTA above)
+    "min_semi_axis": (0.0, 100.0, True),  # m
+    "ray_window": (0, 1000, False),  # rays
+    "fusion_scans": (0, 100, False),  # scans kept in memory
+    "fit_depth": (0.0, 100.0, False),  # m
+    "jitter_margin": (0.0, 100.0, False),  # in h (shipped calibrations: 0.13-0.66)
+    "deadlock_window": (0.0, 600.0, True),  # s
+    "deadlock_distance": (0.0, 100.0, True),  # m
+    "escape_duration": (0.0, 600.0, True),  # s
+    "escape_speed": (0.0, 100.0, True),  # m/s
+    "escape_gain": (0.0, 1e3, True),  # 1/s
+    "track_window": (2, 1000, False),  # scans
+    "max_obstacle_speed": (0.0, 1e3, True),  # m/s
+    "track_min_sightings": (2, 1000, False),  # scans (and <= track_window)
+    "track_shrinkage": (0.0, 1e3, False),  # s^2
+    "sweep_horizon": (0.0, 60.0, False),  # s
+    "evasion_horizon": (0.0, 60.0, False),  # s
+    "gatekeeper_horizon": (0.0, 60.0, False),  # s
+    "gatekeeper_velocity_error": (0.0, 1e3, False),  # m/s
+    "trap_horizon": (0.0, 60.0, False),  # s
+    "trap_window": (0.0, 60.0, True),  # s
+    "trap_min_clear": (0.0, 60.0, True),  # s
+}
+
+
+def _check_bounds(key: str, value: float) -> None:
+    low, high, low_open = BOUNDS[key]
+    ok = math.isfinite(value) and (value > low if low_open else value >= low) and value <= high
+    _check(ok, key, f"must be finite and in {'(' if low_open else '['}{low:g}, {high:g}]", value)
+
+
 def validate_filter_config(cfg: FilterConfig) -> FilterConfig:
     """Check every value of ``cfg``; returns it unchanged.
 
     Raises:
         ValueError: naming the first key whose value is out of range, or conflicting keys.
     """
-    for key in ("kappa_obstacle", "kappa_volume", "gamma_0", "volume_0", "deadlock_window",
-                "deadlock_distance", "escape_duration", "escape_speed", "escape_gain"):
-        v = getattr(cfg, key)
-        _check(math.isfinite(v) and v > 0, key, "must be finite and > 0", v)
-    _check(all(math.isfinite(w) and w > 0 for w in cfg.qp_weight), "qp_weight",
-           "must be 2 finite positive numbers", cfg.qp_weight)
+    for key in BOUNDS:
+        value = getattr(cfg, key)
+        if key == "qp_weight":
+            for w in value:
+                _check_bounds(key, w)
+        elif value is not None:
+            _check_bounds(key, value)
     _check(cfg.fallback in FALLBACKS, "fallback", f"must be one of {FALLBACKS}", cfg.fallback)
     _check(cfg.backend in BACKENDS, "backend", f"must be one of {BACKENDS}", cfg.backend)
     _check(cfg.calibration_mode in CALIBRATION_MODES, "calibration_mode",
@@ -193,29 +236,12 @@ def validate_filter_config(cfg: FilterConfig) -> FilterConfig:
     _check(cfg.deadlock in DEADLOCK_MODES, "deadlock", f"must be one of {DEADLOCK_MODES}",
            cfg.deadlock)
     _check(cfg.motion in MOTION_MODES, "motion", f"must be one of {MOTION_MODES}", cfg.motion)
-    _check(cfg.track_window >= 2, "track_window", "must be >= 2", cfg.track_window)
     _check(2 <= cfg.track_min_sightings <= cfg.track_window, "track_min_sightings",
            "must be in [2, track_window]", cfg.track_min_sightings)
-    _check(math.isfinite(cfg.track_shrinkage) and cfg.track_shrinkage >= 0, "track_shrinkage",
-           "must be finite and >= 0 (s^2)", cfg.track_shrinkage)
-    _check(math.isfinite(cfg.max_obstacle_speed) and cfg.max_obstacle_speed > 0,
-           "max_obstacle_speed", "must be finite and > 0", cfg.max_obstacle_speed)
-    for key in ("sweep_horizon", "evasion_horizon", "gatekeeper_horizon"):
-        v = getattr(cfg, key)
-        _check(math.isfinite(v) and 0 <= v <= 60, key, "must be finite and in [0, 60] s", v)
-    _check(math.isfinite(cfg.gatekeeper_velocity_error) and cfg.gatekeeper_velocity_error >= 0,
-           "gatekeeper_velocity_error", "must be finite and >= 0 (m/s)",
-           cfg.gatekeeper_velocity_error)
     if cfg.gatekeeper_fit_fallback and cfg.sweep_horizon > 0:
         # The swept regions have other centres than the fits: the fallback would mix the two.
         raise ValueError("filter config key 'gatekeeper_fit_fallback' cannot be combined with "
                          "'sweep_horizon' > 0 (the swept regions are centred elsewhere)")
-    _check(math.isfinite(cfg.trap_horizon) and 0 <= cfg.trap_horizon <= 60, "trap_horizon",
-           "must be finite and in [0, 60] s", cfg.trap_horizon)
-    _check(math.isfinite(cfg.trap_window) and 0 < cfg.trap_window <= 60, "trap_window",
-           "must be finite and in (0, 60] s", cfg.trap_window)
-    _check(math.isfinite(cfg.trap_min_clear) and cfg.trap_min_clear > 0, "trap_min_clear",
-           "must be finite and > 0 s", cfg.trap_min_clear)
     if cfg.trap_horizon > 0:
         if cfg.evasion_horizon <= 0:
             raise ValueError("filter config key 'trap_horizon' needs 'evasion_horizon' > 0 (the "
@@ -225,27 +251,15 @@ def validate_filter_config(cfg: FilterConfig) -> FilterConfig:
     if cfg.gatekeeper and cfg.evasion_horizon <= 0:
         raise ValueError("filter config key 'gatekeeper' needs 'evasion_horizon' > 0 (the "
                          "look-ahead its backup maneuvers are checked over)")
-    _check(cfg.ray_window >= 0, "ray_window", "must be >= 0", cfg.ray_window)
-    _check(cfg.fusion_scans >= 0, "fusion_scans", "must be >= 0", cfg.fusion_scans)
-    _check(math.isfinite(cfg.fit_depth) and cfg.fit_depth >= 0, "fit_depth",
-           "must be finite and >= 0", cfg.fit_depth)
     _check(cfg.fit_depth_along in DEPTH_DIRECTIONS, "fit_depth_along",
            f"must be one of {DEPTH_DIRECTIONS}", cfg.fit_depth_along)
     if cfg.delta is not None:
-        _check(math.isfinite(cfg.delta) and cfg.delta >= 1.0, "delta",
-               "must be finite and >= 1 (a conformal score is at least 1)", cfg.delta)
         if cfg.calibration is not None:
             raise ValueError(
                 f"filter config keys 'delta' ({cfg.delta!r}) and 'calibration' "
                 f"({cfg.calibration!r}) conflict: an explicit Delta replaces the calibration, so "
                 "set calibration to None (null) to use it"
             )
-    if cfg.min_semi_axis is not None:
-        _check(math.isfinite(cfg.min_semi_axis) and cfg.min_semi_axis > 0, "min_semi_axis",
-               "must be finite and > 0", cfg.min_semi_axis)
-    if cfg.jitter_margin is not None:
-        _check(math.isfinite(cfg.jitter_margin) and cfg.jitter_margin >= 0, "jitter_margin",
-               "must be finite and >= 0", cfg.jitter_margin)
     return cfg
 
 

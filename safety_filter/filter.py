@@ -46,6 +46,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from safety_filter.backends import get_backend
+from safety_filter.cbf.certify import ROW_TOLERANCE, certify_kernel, certify_kernel_batch
 from safety_filter.cbf.qp import QP_INFEASIBLE, QP_OPTIMAL, FilterQP
 from safety_filter.cbf.scaling import SCALING_CENTER_INSIDE, collision_cbf
 from safety_filter.cbf.stack_kernel import (
@@ -66,7 +67,7 @@ from safety_filter.cbf.stack_kernel import (
     stack_kernel_batch,
 )
 from safety_filter.cbf.volume_cbf import input_matrix, volume_cbf
-from safety_filter.config import FilterConfig, load_filter_config
+from safety_filter.config import BOUNDS, FilterConfig, load_filter_config
 from safety_filter.deadlock import INTERVENTION_TOL
 from safety_filter.geometry import (
     Ellipse,
@@ -97,6 +98,7 @@ _KERNEL_STATUS = {
     K_BRAKE: STATUS_BRAKE, K_VOLUME_FAILURE: STATUS_VOLUME_FAILURE,
     K_SOLVER_FAILURE: STATUS_SOLVER_FAILURE,
 }
+_STATUS_KERNEL = {status: code for code, status in _KERNEL_STATUS.items()}
 
 #: Smallest obstacle semi-axis (m) the CBFs see, after inflation; smaller ones are raised to it.
 OBSTACLE_AXIS_FLOOR = 1e-3
@@ -105,10 +107,18 @@ _UNSET: Any = object()
 #: Largest coordinate (m) the filter accepts: far beyond any arena, well inside float range, so
 #: squared distances in the kernels cannot overflow.
 MAX_COORDINATE = 1e9
+#: Largest obstacle speed (m/s) ``velocities`` may give: with it, no drift term of a CBF row can
+#: swamp the row (a speed of 1e300 once made every input equally bad and the reference passed).
+MAX_SPEED = 1e3
+#: Largest magnitude (physical units) of an input bound; the control period's range (s).
+MAX_INPUT = 1e3
+DT_RANGE = (1e-4, 10.0)
+#: Largest robot semi-axis (m).
+MAX_SEMI_AXIS = 1e3
 
 
 def _as_vector(value: ArrayLike, size: int, name: str) -> FloatArray:
-    arr = np.asarray(value, dtype=np.float64)
+    arr = _real_array(value, name)
     if arr.shape != (size,):
         raise ValueError(f"{name} must have shape ({size},), got {arr.shape}")
     if not np.all(np.isfinite(arr)):
@@ -120,10 +130,21 @@ def _check_velocities(velocities: ArrayLike | None, n: int, name: str) -> FloatA
     """``velocities`` as a finite (n, 2) array (None stays None), else a ValueError naming it."""
     if velocities is None:
         return None
-    drift = np.asarray(velocities, dtype=np.float64)
+    drift = _real_array(velocities, name)
     if drift.shape != (n, 2) or not np.isfinite(drift).all():
         raise ValueError(f"{name} must be finite with shape ({n}, 2), got shape {drift.shape}")
+    if drift.size and np.abs(drift).max() > MAX_SPEED:
+        raise ValueError(f"{name} must be within {MAX_SPEED:g} m/s in each component, got "
+                         f"{np.abs(drift).max():g}")
     return drift
+
+
+def _real_array(value: ArrayLike, name: str) -> FloatArray:
+    """``value`` as a float64 array; complex, object, string and None entries refused by name."""
+    arr = np.asarray(value)
+    if arr.dtype.kind not in "biuf":  # bool, ints, floats
+        raise TypeError(f"{name} must hold real numbers, got dtype {arr.dtype}")
+    return arr.astype(np.float64, copy=False)
 
 
 def _check_state(state: ArrayLike) -> FloatArray:
@@ -131,6 +152,8 @@ def _check_state(state: ArrayLike) -> FloatArray:
     if max(abs(x[0]), abs(x[1])) > MAX_COORDINATE:
         raise ValueError(f"state position must be within {MAX_COORDINATE:g} m of the origin, "
                          f"got {x[:2].tolist()}")
+    if abs(x[2]) > MAX_COORDINATE:
+        raise ValueError(f"state heading must be within {MAX_COORDINATE:g} rad, got {x[2]!r}")
     return x
 
 
@@ -232,14 +255,20 @@ class CPVolumeCBFFilter:
                 "filter config 'calibration_mode' is 'mondrian' but the calibration "
                 f"{cfg.calibration!r} has no groups; recalibrate with groups or use 'marginal'"
             )
-        self.robot_semi_axes = (float(robot_semi_axes[0]), float(robot_semi_axes[1]))
-        if not (min(self.robot_semi_axes) > 0 and all(map(math.isfinite, self.robot_semi_axes))):
-            raise ValueError(f"robot_semi_axes must be positive, got {robot_semi_axes!r}")
-        if not (math.isfinite(dt) and dt > 0):
-            raise ValueError(f"dt must be finite and > 0, got {dt!r}")
-        self.dt = float(dt)
+        axes = _as_vector(robot_semi_axes, 2, "robot_semi_axes")
+        if not (axes.min() > 0 and axes.max() <= MAX_SEMI_AXIS):
+            raise ValueError(f"robot_semi_axes must be in (0, {MAX_SEMI_AXIS:g}] m, got "
+                             f"{robot_semi_axes!r}")
+        self.robot_semi_axes = (float(axes[0]), float(axes[1]))
+        dt_value = _as_vector([dt], 1, "dt")[0]
+        if not DT_RANGE[0] <= dt_value <= DT_RANGE[1]:
+            raise ValueError(f"dt must be in [{DT_RANGE[0]:g}, {DT_RANGE[1]:g}] s, got {dt!r}")
+        self.dt = float(dt_value)
         self.u_low = _as_vector(input_low, 2, "input_low")
         self.u_high = _as_vector(input_high, 2, "input_high")
+        if max(np.abs(self.u_low).max(), np.abs(self.u_high).max()) > MAX_INPUT:
+            raise ValueError(f"input_low and input_high must be within {MAX_INPUT:g} in every "
+                             f"entry, got {self.u_low.tolist()} and {self.u_high.tolist()}")
         if not np.all(self.u_low < self.u_high):
             raise ValueError(f"input_low must be below input_high in every entry, got "
                              f"{self.u_low.tolist()} and {self.u_high.tolist()}")
@@ -317,12 +346,19 @@ class CPVolumeCBFFilter:
         self.gamma_0 = cfg.gamma_0
         self.volume_0 = cfg.volume_0
         self.fallback = cfg.fallback
-        w = np.diag(cfg.qp_weight) if weight is None else np.asarray(weight, dtype=float)
+        w = np.diag(cfg.qp_weight) if weight is None else _real_array(weight, "weight")
+        if weight is not None:
+            low, high, _ = BOUNDS["qp_weight"]  # a weight's eigenvalues as qp_weight's entries
+            eig = np.linalg.eigvalsh(w) if w.shape == (2, 2) and np.isfinite(w).all() else None
+            if eig is None or not np.allclose(w, w.T) or eig.min() < low or eig.max() > high:
+                raise ValueError(f"weight must be a symmetric (2, 2) matrix with eigenvalues in "
+                                 f"[{low:g}, {high:g}], got {weight!r}")
         self._socp_backend, self._sdp_backend, qp_backend = get_backend(cfg.backend)
         self.qp = FilterQP(self.u_low, self.u_high, w, backend=qp_backend)
         # The native backend runs rows, SDP, QP and fallbacks in one compiled call
         # (safety_filter.cbf.stack_kernel); the reference backends keep the step-by-step path.
         self._compiled = qp_backend == "exact" and self._sdp_backend == "native"
+        self._row_tol = ROW_TOLERANCE[qp_backend]  # the post-solve check (cbf/certify.py)
         self._params = np.array([cfg.gamma_0, cfg.kappa_obstacle, cfg.kappa_volume,
                                  cfg.volume_0, self.jitter_margin, self.dt])
         self._fusion = None
@@ -660,13 +696,20 @@ class CPVolumeCBFFilter:
                 yielding = self.config.deadlock_yield  # giving way to a moving obstacle
                 self.evasions += 1
 
+        rows_cbf, drift_rows = cbf, velocities  # the rows the answer is certified on
+
         def result(
             u: FloatArray, status: str, slack: float = 0.0, violation: float = 0.0
         ) -> FilterResult:
             u = np.clip(u, self.u_low, self.u_high)  # solver tolerance only; the box is a QP row
+            if status in _STATUS_KERNEL and status != STATUS_SOLVER_FAILURE:
+                status, u = self._certify(state, rows_cbf, drift_rows, n_obs, u, u_ref,
+                                          status, violation)
             if status not in (STATUS_OVERLAP, STATUS_SOLVER_FAILURE):
                 u, status = self._evade(state, u, status, evade_clear, u_ref, centers, shapes,
                                         drift, self._gatekeeper, fitted)
+            if not np.isfinite(u).all():  # no path may let a non-finite input out
+                u, status = self.u_stop.copy(), STATUS_SOLVER_FAILURE
             status = _after_step(self._monitor, state, u, u_agent, status, escaping, yielding)
             self.timings["total"] += time.perf_counter() - start
             self.calls += 1
@@ -685,13 +728,13 @@ class CPVolumeCBFFilter:
             # that no input of the box can violate (|a| <= v_max < b) changes nothing: skipped.
             walls = _workspace_cbf(state, self.workspace, max(self.robot_semi_axes),
                                    self.gamma_0, self._v_abs / self.kappa_obstacle)
-        if self._compiled:
-            rows_cbf = cbf if walls is None else _concat_cbf(cbf, walls)
-            out = np.empty(N_OUT)
-            n_rows = rows_cbf.gamma.shape[0]
-            lgh_all = np.empty((n_rows, 2))
-            drift_rows = np.zeros((n_rows, 2))
+        if walls is not None:
+            rows_cbf = _concat_cbf(cbf, walls)
+            drift_rows = np.zeros((rows_cbf.gamma.shape[0], 2))
             drift_rows[:n_obs] = velocities
+        if self._compiled:
+            out = np.empty(N_OUT)
+            lgh_all = np.empty((rows_cbf.gamma.shape[0], 2))
             code = stack_kernel(
                 float(state[2]), rows_cbf.gamma, rows_cbf.grad, rows_cbf.hess, drift_rows,
                 h.shape[0],
@@ -714,9 +757,7 @@ class CPVolumeCBFFilter:
             use = b_robust < b_obs
             b_obs = np.where(use, b_robust, b_obs)
             gains = np.where(use, 1.0 / self.dt, self.kappa_obstacle)
-        rows_cbf = cbf
         if walls is not None:
-            rows_cbf = _concat_cbf(cbf, walls)
             a_w = -(walls.grad @ input_matrix(float(state[2])))
             b_w = self.kappa_obstacle * (walls.gamma - self.gamma_0)
             a_obs, b_obs = np.vstack([a_obs, a_w]), np.concatenate([b_obs, b_w])
@@ -737,8 +778,7 @@ class CPVolumeCBFFilter:
                 backend=self._sdp_backend,
                 rows=(a_obs, b_obs),
                 row_gains=gains,
-                drift=None if drift is None else np.vstack(
-                    [velocities, np.zeros((rows_cbf.gamma.size - n_obs, 2))]),
+                drift=None if drift is None else drift_rows,
             )
             volume = vol.volume
             if vol.ellipse.ok:
@@ -1030,7 +1070,11 @@ class CPVolumeCBFFilter:
         now = time.perf_counter()
         self.timings["sdp"] += now - t1
         u_all = np.clip(outs[:, :2], self.u_low, self.u_high)
-        u_all[~run] = self.u_stop  # an overlap: brake, no solve (as filter())
+        certify_kernel_batch(states[:, 2].copy(), r_gamma, r_grad, r_drift, row_off, sizes, run,
+                             u_all, u_eff, self.u_low, self.u_high, self._params,
+                             self.config.robust_rows, codes, outs[:, O_VIOL].copy(),
+                             self._row_tol)
+        u_all[~run | (codes == K_SOLVER_FAILURE)] = self.u_stop  # an overlap or a failed check
         results = []
         for e in range(n_env):
             sl = slice(offsets[e], offsets[e + 1])
@@ -1058,6 +1102,17 @@ class CPVolumeCBFFilter:
         self.timings["total"] += time.perf_counter() - start
         self.calls += n_env
         return results
+
+    def _certify(self, state: FloatArray, rows: CollisionCBFBatch, drift: FloatArray,
+                 n_obs: int, u: FloatArray, u_ref: FloatArray, status: str,
+                 violation: float) -> tuple[str, FloatArray]:
+        """The post-solve check (:mod:`safety_filter.cbf.certify`): a failed answer brakes."""
+        code = certify_kernel(float(state[2]), rows.gamma, rows.grad, drift, n_obs, u, u_ref,
+                              self.u_low, self.u_high, self._params, self.config.robust_rows,
+                              _STATUS_KERNEL[status], float(violation), self._row_tol)
+        if code == K_SOLVER_FAILURE:
+            return STATUS_SOLVER_FAILURE, self.u_stop.copy()
+        return status, u
 
     def _trap_reference(self, trap: Any, state: FloatArray, u_ref: FloatArray,
                         evade: tuple[FloatArray, bool] | None, centers: FloatArray,

@@ -54,7 +54,7 @@ from typing import Any, NoReturn
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from safety_filter.config import DEPTH_DIRECTIONS
+from safety_filter.config import BOUNDS, DEPTH_DIRECTIONS
 from safety_filter.geometry import Ellipse, FloatArray
 
 #: Variants of :func:`conformal_quantile`.
@@ -168,14 +168,14 @@ def _check_fit(value: Any) -> dict[str, Any]:
                      f"does not know; known: {list(_FIT_KEYS)}")
     if "method" in fit and not isinstance(fit["method"], str):
         _fail("fit.method", f"must be a string, got {_show(fit['method'])}")
-    for key in ("min_semi_axis", "tol"):
+    for key, top in (("min_semi_axis", BOUNDS["min_semi_axis"][1]), ("tol", 1.0)):
         if key in fit:
-            fit[key] = _real(fit[key], f"fit.{key}", 0.0, lo_open=True)
+            fit[key] = _real(fit[key], f"fit.{key}", 0.0, top, lo_open=True)
     for key in ("ray_window", "fusion_scans"):
         if key in fit:
             fit[key] = _integer(fit[key], f"fit.{key}", 0)
     if "fit_depth" in fit:
-        fit["fit_depth"] = _real(fit["fit_depth"], "fit.fit_depth", 0.0)
+        fit["fit_depth"] = _real(fit["fit_depth"], "fit.fit_depth", 0.0, BOUNDS["fit_depth"][1])
     if "fit_depth_along" in fit and fit["fit_depth_along"] not in DEPTH_DIRECTIONS:
         _fail("fit.fit_depth_along",
               f"must be one of {DEPTH_DIRECTIONS}, got {_show(fit['fit_depth_along'])}")
@@ -699,7 +699,7 @@ class Calibration:
     - ``groups``: a valid :class:`GroupSpec` (edges strictly ascending, distances from 0.0,
       integer hit edges from 1); ``group_deltas`` (required with groups), ``group_n`` (summing to
       ``n``) and ``group_fallback`` (booleans) have one entry per group.
-    - ``jitter_margin``: finite, ``>= 0``.
+    - ``jitter_margin``: finite, in ``[0, 100]`` (the filter config's bound).
     - ``fit``: an object with only the keys the filter applies (``method``, ``min_semi_axis`` and
       ``tol`` ``> 0``, ``ray_window`` and ``fusion_scans`` integers ``>= 0``, ``fit_depth >= 0``).
     - ``env_config``, ``sampling``, ``holdout``, ``jitter``: objects (records; contents not
@@ -787,7 +787,9 @@ class Calibration:
         self.score_summary = {k: _real(v, f"score_summary.{k}") for k, v in summary.items()}
         self._check_groups()
         if self.jitter_margin is not None:
-            self.jitter_margin = _real(self.jitter_margin, "jitter_margin", 0.0)
+            # The filter config's bound: a huge margin once overflowed a CBF row to -inf.
+            self.jitter_margin = _real(self.jitter_margin, "jitter_margin", 0.0,
+                                       BOUNDS["jitter_margin"][1])
         if self.jitter is not None:
             self.jitter = _mapping(self.jitter, "jitter")
         self.format_version = _integer(self.format_version, "format_version", 1)
