@@ -136,8 +136,10 @@ def _host_port(address: str) -> tuple[str, int] | None:
     return host, number
 
 
-def check_ray_address(address: str, timeout: float = RAY_CONNECT_TIMEOUT_S) -> None:
+def check_ray_address(address: str, timeout: float | None = None) -> None:
     """Refuse a Ray address whose port does not accept a TCP connection within ``timeout`` s.
+
+    ``timeout`` None: :data:`RAY_CONNECT_TIMEOUT_S` (10 s).
 
     ``ray.init`` waits much longer (minutes, in its own retries) for an unreachable cluster;
     this refuses it at once, naming ``--address``. ``auto`` is not probed (Ray finds the
@@ -151,6 +153,7 @@ def check_ray_address(address: str, timeout: float = RAY_CONNECT_TIMEOUT_S) -> N
     target = _host_port(str(address))
     if target is None:
         return
+    timeout = RAY_CONNECT_TIMEOUT_S if timeout is None else float(timeout)
     try:
         with socket.create_connection(target, timeout=timeout):
             pass

@@ -153,6 +153,8 @@ def load_sweep(path: str | os.PathLike) -> Sweep:
 
     where = f"sweep {str(path)!r}"
     p = Path(path)
+    if not p.exists() and not p.is_symlink():
+        raise ValueError(f"{where}: cannot read it: no such file")
     # A regular file of at most 16 MiB, no anchors or aliases, nested at most 64 deep.
     data = load_yaml(p, what=where)
     if not isinstance(data, Mapping):
