@@ -139,3 +139,80 @@ def test_yaml_errors_name_the_file_and_line(tmp_path):
     folder.mkdir()
     with pytest.raises(ValueError, match="is a directory"):
         load_env_config(folder)
+
+
+# --- bounded work and the API's errors (issue 27, items 6 and 7) ----------------------------
+
+
+@pytest.mark.parametrize(("overrides", "key", "message"), [
+    ({"placement_attempts": 10**9}, "placement_attempts", "must be <= 100000"),
+    ({"placement_attempts": 100_000, "num_obstacles_max": 100}, "placement_attempts",
+     "times num_obstacles_max must be <= 1000000"),
+    ({"lidar_num_rays": 100_000, "num_obstacles_max": 1000}, "lidar_num_rays",
+     "times num_obstacles_max must be <= 10000000"),
+    ({"render_size": 10**6}, "render_size", "must be <= 4096"),
+])
+def test_work_per_call_is_capped_by_name(overrides, key, message):
+    with pytest.raises(ValueError, match=f"config key '{key}' {message}"):
+        load_env_config({"base": "paper", **overrides})
+
+
+def test_caps_admit_every_shipped_preset_and_the_edges():
+    from risk_nav_env.config import MAX_PLACEMENT_ATTEMPTS, MAX_RENDER_SIZE
+
+    for name in PRESETS:
+        load_env_config(name)
+    load_env_config({"placement_attempts": MAX_PLACEMENT_ATTEMPTS, "num_obstacles_max": 10})
+    load_env_config({"render_size": MAX_RENDER_SIZE})
+
+
+def test_config_yaml_errors_are_value_errors(tmp_path):
+    for text, message in (("dt: &x 0.1\n", "anchors"), ("dt: 0.1\ndt: 0.2\n", "twice"),
+                          ("start: " + "[" * 100 + "]" * 100 + "\n", "deeper than 64")):
+        path = tmp_path / "c.yaml"
+        path.write_text(text)
+        with pytest.raises(ValueError, match=message):
+            gym.make("RiskNav-v0", config=str(path))
+    path.write_bytes(b"dt: \xff\n")
+    with pytest.raises(ValueError, match="not UTF-8"):
+        gym.make("RiskNav-v0", config=str(path))
+
+
+@pytest.mark.parametrize(("seed", "error"), [
+    (1.5, TypeError), (True, TypeError), ("1", TypeError), (-1, ValueError),
+])
+def test_bad_reset_seed_names_seed(seed, error):
+    env = gym.make("RiskNav-v0")
+    with pytest.raises(error, match="seed"):
+        env.reset(seed=seed)
+    env.reset(seed=np.int64(3))  # numpy integers are seeds
+
+
+@pytest.mark.parametrize("action", [np.array([0.5 + 1j, 0.0]), [1j, 0.0],
+                                    np.array([0.5, 0.0], dtype=np.complex64)])
+def test_complex_actions_are_refused_by_name(action):
+    import warnings
+
+    env = gym.make("RiskNav-v0")
+    env.reset(seed=0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no ComplexWarning: a clean refusal
+        with pytest.raises(ValueError, match="action must be real"):
+            env.step(action)
+
+
+def test_more_moving_obstacles_than_the_maximum_are_refused():
+    from safety_filter.geometry import Ellipse
+
+    env = gym.make("RiskNav-v0", config={"base": "paper", "obstacle_speed_max": 0.5,
+                                         "num_obstacles_min": 1, "num_obstacles_max": 3})
+    ok = [Ellipse.circle((5.0 + 3.0 * i, 10.0), 0.5) for i in range(3)]
+    _, info = env.reset(seed=0, options={"obstacles": ok})
+    assert info["obstacle_velocities"].shape == (3, 2)
+    with pytest.raises(ValueError, match="'obstacles' holds 4 obstacles, more than "
+                                         "num_obstacles_max = 3"):
+        env.reset(seed=0, options={"obstacles": [*ok, Ellipse.circle((5.0, 5.0), 0.5)]})
+    # static worlds have no velocity rows to keep fixed: any number of obstacles
+    static = gym.make("RiskNav-v0", config={"base": "paper", "num_obstacles_min": 1,
+                                            "num_obstacles_max": 3})
+    static.reset(seed=0, options={"obstacles": [*ok, Ellipse.circle((5.0, 5.0), 0.5)]})
