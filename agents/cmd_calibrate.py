@@ -180,6 +180,21 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
+def _save(cal: Any, path: Path) -> Path:
+    """Write ``cal`` as :meth:`Calibration.save` does, but atomically.
+
+    Through :func:`safety_filter.safe_io.write_atomic`: a symlink at ``path`` is replaced, never
+    written through.
+    """
+    import json
+
+    from safety_filter.safe_io import write_atomic
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    return write_atomic(path, json.dumps(cal.to_dict(), indent=2, sort_keys=False) + "\n",
+                        what=f"--out {str(path)!r}")
+
+
 def _print_groups(cal: Any) -> None:
     from safety_filter.perception.conformal import GroupSpec
 
@@ -214,7 +229,7 @@ def _run_paper(args: argparse.Namespace, config: Any, name: str, path: Path) -> 
         config_name=name, progress=not args.no_progress,
     )
     elapsed = time.perf_counter() - start
-    written = cal.save(path)
+    written = _save(cal, path)
     counts = cal_set.counts
     print(f"[paper] config    {name}")
     print(f"elements          n = {cal.n} (mean {counts.mean():.2f} hits, "
@@ -251,7 +266,7 @@ def _run_closed_loop(args: argparse.Namespace, config: Any, name: str, path: Pat
         config_name=name, progress=not args.no_progress,
     )
     elapsed = time.perf_counter() - start
-    written = cal.save(path)
+    written = _save(cal, path)
     print(f"[{preset}] config {name}: closed-loop calibration, {len(history) - 1} round(s)")
     for h in history:
         o = h["outcomes"]

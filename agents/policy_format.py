@@ -37,14 +37,18 @@ stem, written by :func:`export_policy` and read by :func:`load_safe_policy`:
   stable-baselines3 version, the source file and its SHA-256, and the training env config as
   given (``env_config``) with :func:`env_config_sha256` of it.
 
-``NAME.npz`` (read with ``np.load(..., allow_pickle=False)``) holds exactly the arrays
+``NAME.npz`` (a zip of ``.npy`` members, parsed member by member without ``np.load`` or pickles)
+holds exactly the arrays
 ``weight_i`` (``(out, in)``, torch's layout) and ``bias_i`` (``(out,)``) for ``i = 0 .. L`` (``L``
 = number of hidden layers; layer ``L`` is the action layer), plus ``log_std`` (``(output_size,)``)
 when ``distribution`` is ``"diag_gaussian"``; float32 or float64, all finite. Every shape and
-dtype is checked against the spec from the ``.npy`` headers before any data is read, and the
+dtype is checked against the spec from the ``.npy`` headers before any data is read (and each
+member's declared uncompressed size and data size before anything is allocated: no crafted
+header or decompression bomb makes the loader allocate more than the spec's arrays), and the
 archive's SHA-256 against the spec, so a spec and weights that do not belong together are
-rejected. Inference is plain numpy: loading needs neither torch nor stable-baselines3 (exporting
-does, since it reads an SB3 model).
+rejected. Both files are read as regular files only (:mod:`safety_filter.safe_io`); the spec
+may not repeat a key. Inference is plain numpy: loading needs neither torch nor
+stable-baselines3 (exporting does, since it reads an SB3 model).
 """
 
 from __future__ import annotations

@@ -497,7 +497,9 @@ def _merge_monitors(out: Path, n_envs: int, merged: str) -> None:
 
 def read_monitor(path: str | os.PathLike) -> dict[str, np.ndarray]:
     """Read a ``monitor.csv`` into arrays ``r``, ``l``, ``t``, ``collision``, ``goal_reached``."""
-    lines = Path(path).read_text().splitlines()
+    from safety_filter.safe_io import read_text
+
+    lines = read_text(path, what=f"monitor file {str(path)!r}", max_bytes=512 * 2**20).splitlines()
     cols = lines[1].split(",")
     data: dict[str, list[float]] = {c: [] for c in cols}
     for line in lines[2:]:

@@ -219,3 +219,17 @@ def test_train_refuses_a_planted_symlink(tmp_path, capsys):
     (out / "model.zip").symlink_to(tmp_path / "elsewhere.zip")
     code, err = _run(["train", "--out", str(out), "--timesteps", "10", "--no-progress"], capsys)
     _assert_one_line(code, err, "model.zip' is a symlink")
+
+
+def test_calibrate_writes_what_save_writes_and_never_through_a_link(tmp_path):
+    from agents.cmd_calibrate import _save
+    from safety_filter.perception.conformal import load_calibration
+
+    cal = load_calibration("paper")
+    cal.save(tmp_path / "a.json")
+    outside = tmp_path / "outside.json"
+    outside.write_text("keep\n")
+    (tmp_path / "b.json").symlink_to(outside)
+    _save(cal, tmp_path / "b.json")
+    assert (tmp_path / "b.json").read_bytes() == (tmp_path / "a.json").read_bytes()
+    assert not (tmp_path / "b.json").is_symlink() and outside.read_text() == "keep\n"
