@@ -133,6 +133,25 @@ def test_export_policy_command(tmp_path, capsys):
     assert "unpickles" in captured.err and "wrote" in captured.out
 
 
+def test_export_policy_replaces_planted_symlinks(tmp_path, capsys):
+    pytest.importorskip("stable_baselines3")
+    outside = tmp_path / "outside"
+    outside.mkdir()
+    (outside / "victim.json").write_text("keep\n")
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "p.json").symlink_to(outside / "victim.json")
+    (out / "p.npz").symlink_to(outside / "victim.npz")
+    assert main(["export-policy", str(SHIPPED_PPO_ZIP), str(out / "p")]) == 0
+    assert (outside / "victim.json").read_text() == "keep\n"
+    assert not (outside / "victim.npz").exists()
+    assert not (out / "p.json").is_symlink() and not (out / "p.npz").is_symlink()
+    assert sorted(p.name for p in out.iterdir()) == ["p.json", "p.npz"]
+    env = gym.make("RiskNav-v0")
+    load_safe_policy(out / "p.json", env)  # what was written loads
+    capsys.readouterr()
+
+
 @pytest.mark.parametrize(
     "args, message",
     [
