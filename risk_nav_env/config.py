@@ -127,6 +127,8 @@ MAX_PLACEMENT_ATTEMPTS = 100_000
 MAX_PLACEMENT_DRAWS = 1_000_000
 #: Largest ``lidar_num_rays * num_obstacles_max``: the ray-ellipse tests of one scan.
 MAX_RAYS_X_OBSTACLES = 10_000_000
+#: Shortest control period ``dt`` (s).
+MIN_DT = 1e-4
 #: Largest ``render_size`` (px; a frame is ``render_size^2 * 3`` bytes, 48 MiB at the cap).
 MAX_RENDER_SIZE = 4096
 
@@ -218,6 +220,9 @@ def validate_env_config(cfg: EnvConfig) -> EnvConfig:
            f"num_obstacles_max is {cfg.num_obstacles_max}", cfg.placement_attempts)
     _check(cfg.render_size <= MAX_RENDER_SIZE, "render_size", f"must be <= {MAX_RENDER_SIZE}",
            cfg.render_size)
+    # A control period of 1e-300 s passes "> 0" but overflows whatever divides by it (rates,
+    # the filter's discrete-time CBF): a 10 kHz loop is the fastest this world models.
+    _check(cfg.dt >= MIN_DT, "dt", f"must be >= {MIN_DT:g} s", cfg.dt)
     for key in ["reward_collision", "reward_step"]:
         _check(getattr(cfg, key) <= 0.0, key, "must be <= 0", getattr(cfg, key))
     w, h = cfg.arena_width, cfg.arena_height
@@ -337,6 +342,6 @@ for _name in VARIANT_PRESETS:
     PRESETS[_name] = _shipped_preset(_name)
 
 
-__all__ = ["MAX_PLACEMENT_ATTEMPTS", "MAX_PLACEMENT_DRAWS", "MAX_RAYS_X_OBSTACLES",
+__all__ = ["MIN_DT", "MAX_PLACEMENT_ATTEMPTS", "MAX_PLACEMENT_DRAWS", "MAX_RAYS_X_OBSTACLES",
            "MAX_RENDER_SIZE", "EnvConfig", "OBSTACLE_MOTIONS", "PRESETS", "VARIANT_PRESETS",
            "load_env_config", "read_yaml_config", "validate_env_config"]

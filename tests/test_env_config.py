@@ -151,6 +151,7 @@ def test_yaml_errors_name_the_file_and_line(tmp_path):
     ({"lidar_num_rays": 100_000, "num_obstacles_max": 1000}, "lidar_num_rays",
      "times num_obstacles_max must be <= 10000000"),
     ({"render_size": 10**6}, "render_size", "must be <= 4096"),
+    ({"dt": 1e-300}, "dt", "must be >= 0.0001 s"),
 ])
 def test_work_per_call_is_capped_by_name(overrides, key, message):
     with pytest.raises(ValueError, match=f"config key '{key}' {message}"):
