@@ -76,6 +76,7 @@ from safety_filter.geometry import (
     stack_ellipses,
     sweep_ellipses,
 )
+from safety_filter.perception.labels import LabelMap, check_labels
 from safety_filter.results import (
     SOLVED_AS_POSED,
     STATUS_BRAKE,
@@ -180,6 +181,38 @@ def _check_obstacle_arrays(centers: ArrayLike, shapes: ArrayLike) -> tuple[Float
         if not (sym.all() and np.all(q[:, 0, 0] > 0) and np.all(det > 0)):
             raise ValueError("obstacle shapes must be symmetric positive definite")
     return np.ascontiguousarray(c), np.ascontiguousarray(q)
+
+
+def _check_scan(points: ArrayLike, labels: ArrayLike | None, points_name: str,
+                labels_name: str) -> tuple[FloatArray, NDArray[np.int64] | None]:
+    """A scan as ``(points (K, 2), labels (K,) or None)``, checked in full before any use.
+
+    Points must be finite and within :data:`MAX_COORDINATE` wherever a label says they are a
+    hit (rows labelled negative, rays with no return, are not used); labels as
+    :func:`~safety_filter.perception.labels.check_labels`.
+    """
+    pts = _real_array(points, points_name)
+    if pts.ndim != 2 or pts.shape[1] != 2:
+        if pts.size:
+            raise ValueError(f"{points_name} must have shape (K, 2), got {pts.shape}")
+        pts = pts.reshape(0, 2)
+    lab = None if labels is None else check_labels(labels, pts.shape[0], labels_name)
+    used = pts if lab is None else pts[lab >= 0]
+    if not np.isfinite(used).all():
+        raise ValueError(f"{points_name} must be finite where {labels_name} >= 0 (found NaN "
+                         "or inf)")
+    if used.size and np.abs(used).max() > MAX_COORDINATE:
+        raise ValueError(f"{points_name} must be within {MAX_COORDINATE:g} m of the origin")
+    return np.ascontiguousarray(pts), lab
+
+
+def _by_label(fits: Any, label_map: LabelMap) -> Any:
+    """The fits in the order of their sensor labels (as before labels were made compact)."""
+    order = np.argsort(label_map.original(fits.labels), kind="stable")
+    if np.array_equal(order, np.arange(order.size)):
+        return fits
+    return type(fits)(fits.labels[order], fits.centers[order], fits.shapes[order],
+                      fits.counts[order])
 
 
 def _rays_cyclic(points: FloatArray, origin: FloatArray) -> bool:
@@ -382,8 +415,10 @@ class CPVolumeCBFFilter:
                                             max_speed=cfg.max_obstacle_speed,
                                             min_sightings=cfg.track_min_sightings,
                                             shrinkage=cfg.track_shrinkage)
-        #: Per-robot (fusion, monitor, tracker, gatekeeper, trap) of the batch API.
-        self._trajectories: list[tuple[Any, Any, Any, Any, Any]] = []
+        #: Sensor labels made compact, stable over the trajectory (perception/labels.py).
+        self._labels = LabelMap()
+        #: Per-robot (fusion, monitor, tracker, gatekeeper, trap, label map) of the batch API.
+        self._trajectories: list[tuple[Any, Any, Any, Any, Any, LabelMap]] = []
         if cfg.deadlock == "circulation":
             from safety_filter.deadlock import DeadlockMonitor
 
@@ -453,7 +488,7 @@ class CPVolumeCBFFilter:
             parts = self._trajectories[index]
         else:
             parts = (self._fusion, self._monitor, self._tracker, self._gatekeeper, self._trap,
-                     *(p for parts in self._trajectories for p in parts))
+                     self._labels, *(p for parts in self._trajectories for p in parts))
         for part in parts:
             if part is not None:
                 part.reset()
@@ -541,18 +576,32 @@ class CPVolumeCBFFilter:
                             np.full(n, -1, dtype=np.int64), None, drift)
 
     def perceive(
-        self, state: FloatArray, points: FloatArray, labels: NDArray[np.int64]
+        self, state: ArrayLike, points: ArrayLike, labels: ArrayLike
     ) -> tuple[FloatArray, NDArray[np.int64]]:
         """Denoise and fuse a ray-ordered labelled scan (no-op for the paper's raw fits).
 
-        Returns the points (same rows) and labels the fit uses; rows labelled ``-1`` stay.
+        Returns the points (same rows, then any depth points) and labels the fit uses; rows
+        labelled ``-1`` stay. The scan is stored for the fusion (as a step of the trajectory).
         """
-        return self._perceive(state, points, labels, self._fusion, self._tracker)
+        state = _check_state(state)
+        pts, lab = _check_scan(points, labels, "points", "labels")
+        ids = self._labels.compact(lab)
+        out, ids, entry = self._perceive(state, pts, ids, self._fusion, self._tracker)
+        if self._fusion is not None:
+            self._fusion.store(entry)
+        return out, self._labels.original(ids)
 
     def _perceive(self, state: FloatArray, points: FloatArray, labels: NDArray[np.int64],
-                  fusion: Any, tracker: Any = None) -> tuple[FloatArray, NDArray[np.int64]]:
+                  fusion: Any, tracker: Any = None
+                  ) -> tuple[FloatArray, NDArray[np.int64], Any]:
+        """The perception of one checked scan with compact labels; changes no state.
+
+        Returns the points and labels to fit and the fusion's entry for this scan, which the
+        caller stores (``fusion.store``) once the whole call is accepted.
+        """
+        entry = None
         if points.shape[0] == 0:
-            return points, labels
+            return points, labels, entry
         if fusion is not None:
             # The ray layout of a sensor does not change: whether it wraps round is read once.
             cyclic = self._cyclic.get(points.shape[0])
@@ -561,8 +610,8 @@ class CPVolumeCBFFilter:
             # With tracks, earlier scans' hits are moved with their obstacle's velocity estimate
             # (from the scans before this one) to where its surface is now.
             moving = tracker is not None and fusion.horizon > 0
-            points = fusion.update(points, labels, state[:2], cyclic,
-                                   tracker.label_velocities() if moving else None, self.dt)
+            points, entry = fusion.fuse(points, labels, state[:2], cyclic,
+                                        tracker.label_velocities() if moving else None, self.dt)
         depth = self.config.fit_depth
         if depth > 0.0:
             # An obstacle has depth behind the face the lidar sees: points behind its outermost
@@ -572,7 +621,7 @@ class CPVolumeCBFFilter:
                                                      self.config.fit_depth_along)
             points = np.concatenate([points, extra])
             labels = np.concatenate([labels, extra_labels])
-        return points, labels
+        return points, labels, entry
 
     def filter_point_cloud(
         self,
@@ -584,12 +633,17 @@ class CPVolumeCBFFilter:
     ) -> FilterResult:
         """Fit one ellipse per obstacle of a point cloud, then :meth:`filter`.
 
+        Every argument is checked before any state changes: a refused call (a ``ValueError``
+        or ``TypeError`` naming the argument) leaves the fusion, the tracks and the monitors as
+        they were.
+
         Args:
             state: (3,) robot state.
             points: (K, 2) noisy points, world frame. With ``ray_window`` or ``fusion_scans``
                 on, one row per ray in ray order from the robot centre (the env's protocol).
-            labels: (K,) obstacle label per point (rows labelled ``-1`` are rays with no return
-                and are ignored), or None to cluster the points
+            labels: (K,) integer obstacle label per point (negative: a ray with no return,
+                ignored; any integer values, made compact per trajectory before use), or None
+                to cluster the points
                 (:func:`~safety_filter.perception.clustering.euclidean_clusters` with
                 ``cluster_radius``; the ray filter and scan fusion need labels and are skipped).
             u_ref: (2,) reference input.
@@ -601,24 +655,29 @@ class CPVolumeCBFFilter:
         state = _check_state(state)
         u_ref = _as_vector(u_ref, 2, "u_ref")
         start = time.perf_counter()
-        points = np.asarray(points, dtype=np.float64).reshape(-1, 2)
         clustered = labels is None
         if clustered:
-            labels = euclidean_clusters(points, cluster_radius)
+            points, _ = _check_scan(points, None, "points", "labels")
+            if not (math.isfinite(cluster_radius) and 0 < cluster_radius <= MAX_COORDINATE):
+                raise ValueError(f"cluster_radius must be finite and > 0, got {cluster_radius!r}")
+            fits = fit_ellipses(points, euclidean_clusters(points, cluster_radius),
+                                min_semi_axis=self.min_semi_axis)
+            centers, drift = self._predict(self._tracker, fits.centers, None)
+            fit_labels = fits.labels
         else:
-            labels = np.asarray(labels)
-            if labels.shape != (points.shape[0],):
-                raise ValueError(f"labels must have shape ({points.shape[0]},), got {labels.shape}")
-            labels = labels.astype(np.int64, copy=False)
-            points, labels = self.perceive(state, points, labels)
+            points, raw = _check_scan(points, labels, "points", "labels")
+            ids = self._labels.compact(raw)
+            points, ids, entry = self._perceive(state, points, ids, self._fusion, self._tracker)
             # Label -1 marks a ray with no return (the env's fixed-shape protocol): not a point.
-            keep = labels >= 0
-            points, labels = points[keep], labels[keep]
-        fits = fit_ellipses(points, labels, min_semi_axis=self.min_semi_axis)
-        centers, drift = self._predict(self._tracker, fits.centers,
-                                       None if clustered else fits.labels)
+            keep = ids >= 0
+            fits = _by_label(fit_ellipses(points[keep], ids[keep],
+                                          min_semi_axis=self.min_semi_axis), self._labels)
+            if self._fusion is not None:  # the call is accepted: the scan joins the history
+                self._fusion.store(entry)
+            centers, drift = self._predict(self._tracker, fits.centers, fits.labels)
+            fit_labels = self._labels.original(fits.labels)
         self.timings["fit"] += time.perf_counter() - start
-        return self._filter(state, centers, fits.shapes, u_ref, start, fits.labels,
+        return self._filter(state, centers, fits.shapes, u_ref, start, fit_labels,
                             fits.counts, drift)
 
     def _predict(self, tracker: Any, centers: FloatArray, labels: NDArray[np.int64] | None
@@ -876,41 +935,53 @@ class CPVolumeCBFFilter:
         The perception (ray filter, scan fusion, fits) runs per robot with each robot's own
         fused scans; the SOCPs, SDPs and QPs of all robots run in one compiled call each.
         """
-        from safety_filter.perception.fitting import fit_ellipses
+        from safety_filter.perception.fitting import FittedEllipses, fit_ellipses
 
         states, u_refs = self._check_batch(states, u_refs, len(points), "points")
         if len(labels) != len(points):
             raise ValueError(f"labels must hold one array per robot ({len(points)}), "
                              f"got {len(labels)}")
         start = time.perf_counter()
+        # Every robot's scan is checked before any trajectory changes (robot 1's NaN once left
+        # robot 0's scan in its fusion history).
+        scans = [_check_scan(pts, lab, f"points[{e}]", f"labels[{e}]")
+                 for e, (pts, lab) in enumerate(zip(points, labels, strict=True))]
         trajectories = self._batch_trajectories(len(points))
-        all_pts, all_lab, bases = [], [], [0]
-        for e, (pts, lab) in enumerate(zip(points, labels, strict=True)):
-            pts = np.asarray(pts, dtype=np.float64).reshape(-1, 2)
-            lab = np.asarray(lab)
-            if lab.shape != (pts.shape[0],):
-                raise ValueError(f"labels[{e}] must have shape ({pts.shape[0]},), got {lab.shape}")
-            pts, lab = self._perceive(states[e], pts, lab.astype(np.int64, copy=False),
-                                      trajectories[e][0], trajectories[e][2])
-            keep = lab >= 0
-            # Robot e's labels are shifted past every earlier robot's, so one compiled fit call
-            # fits all robots' obstacles (each label's fit depends on its own points only).
+        all_pts, all_lab, bases, entries = [], [], [0], []
+        for e, (pts, raw) in enumerate(scans):
+            label_map = trajectories[e][5]
+            pts, ids, entry = self._perceive(states[e], pts, label_map.compact(raw),
+                                             trajectories[e][0], trajectories[e][2])
+            entries.append(entry)
+            keep = ids >= 0
+            # Robot e's ids are shifted past every earlier robot's, so one compiled fit call
+            # fits all robots' obstacles (each label's fit depends on its own points only);
+            # compact ids keep the shifts small (raw labels of 2^62 once overflowed them).
             all_pts.append(pts[keep])
-            all_lab.append(lab[keep] + bases[-1])
-            bases.append(bases[-1] + (int(lab[keep].max()) + 1 if keep.any() else 0))
+            all_lab.append(ids[keep] + bases[-1])
+            bases.append(bases[-1] + (int(ids[keep].max()) + 1 if keep.any() else 0))
         fits = fit_ellipses(np.concatenate(all_pts), np.concatenate(all_lab),
                             min_semi_axis=self.min_semi_axis)
+        for e, entry in enumerate(entries):  # the call is accepted: the scans join the history
+            if trajectories[e][0] is not None:
+                trajectories[e][0].store(entry)
         # Fits come sorted by label, so each robot's are one contiguous run.
         cut = np.searchsorted(fits.labels, bases)
-        centers = [fits.centers[cut[e]:cut[e + 1]] for e in range(len(points))]
-        fitted = [fits.shapes[cut[e]:cut[e + 1]] for e in range(len(points))]
-        fit_labels = [fits.labels[cut[e]:cut[e + 1]] - bases[e] for e in range(len(points))]
-        counts = [fits.counts[cut[e]:cut[e + 1]] for e in range(len(points))]
+        per_robot = [_by_label(FittedEllipses(fits.labels[cut[e]:cut[e + 1]] - bases[e],
+                                              fits.centers[cut[e]:cut[e + 1]],
+                                              fits.shapes[cut[e]:cut[e + 1]],
+                                              fits.counts[cut[e]:cut[e + 1]]),
+                               trajectories[e][5]) for e in range(len(points))]
+        centers = [f.centers for f in per_robot]
+        fitted = [f.shapes for f in per_robot]
+        fit_ids = [f.labels for f in per_robot]
+        fit_labels = [trajectories[e][5].original(f.labels) for e, f in enumerate(per_robot)]
+        counts = [f.counts for f in per_robot]
         drifts: list[FloatArray | None] = [None] * len(points)
         if self._tracker is not None:
             for e in range(len(points)):
                 centers[e], drifts[e] = self._predict(trajectories[e][2], centers[e],
-                                                      fit_labels[e])
+                                                      fit_ids[e])
         self.timings["fit"] += time.perf_counter() - start
         return self._filter_batch(states, centers, fitted, u_refs, fit_labels, counts, start,
                                   drifts)
@@ -934,12 +1005,13 @@ class CPVolumeCBFFilter:
             raise ValueError("u_refs must be finite")
         return np.ascontiguousarray(x), u
 
-    def _batch_trajectories(self, count: int) -> list[tuple[Any, Any, Any, Any, Any]]:
-        """Per-robot (fusion, deadlock monitor, tracker, gatekeeper, trap) of the batch API."""
+    def _batch_trajectories(self, count: int) -> list[tuple[Any, Any, Any, Any, Any, LabelMap]]:
+        """Per-robot (fusion, monitor, tracker, gatekeeper, trap, label map) of the batch API."""
         if len(self._trajectories) != count:  # (made lazily)
             from copy import deepcopy
 
-            fresh = (self._fusion, self._monitor, self._tracker, self._gatekeeper, self._trap)
+            fresh = (self._fusion, self._monitor, self._tracker, self._gatekeeper, self._trap,
+                     LabelMap())
             for part in fresh:
                 if part is not None:
                     part.reset()
@@ -966,7 +1038,7 @@ class CPVolumeCBFFilter:
             own = self._monitor, self._gatekeeper, self._trap
             try:
                 for e in range(n_env):
-                    _, self._monitor, _, self._gatekeeper, self._trap = trajectories[e]
+                    _, self._monitor, _, self._gatekeeper, self._trap, _ = trajectories[e]
                     out.append(self._filter(states[e], centers[e], fitted[e], u_refs[e], start,
                                             labels[e], counts[e], drifts[e]))
             finally:
@@ -1012,7 +1084,7 @@ class CPVolumeCBFFilter:
         escaping = np.zeros(n_env, dtype=bool)
         evade_clear = np.zeros(n_env, dtype=bool)
         yielding = np.zeros(n_env, dtype=bool)
-        for e, (_, monitor, _, _, trap) in enumerate(trajectories):
+        for e, (_, monitor, _, _, trap, _) in enumerate(trajectories):
             if not run[e]:
                 continue
             sl = slice(offsets[e], offsets[e + 1])

@@ -237,11 +237,13 @@ def test_tracked_filter_fuses_scans_moved_with_the_tracks_velocities():
     ref = ScanFusion(3, filt.config.ray_window)
     moved = 0
     for state, points, labels, _ in _scans(12):
-        want = ref.update(points, labels, state[:2], True, filt._tracker.label_velocities(),
-                          DT)
+        # The filter keys fusion and tracks by its compact ids (stable over the trajectory).
+        ids = filt._labels.compact(labels.astype(np.int64))
+        want = ref.update(points, ids, state[:2], True, filt._tracker.label_velocities(), DT)
         got, lab = filt.perceive(state, points, labels.astype(np.int64))
         np.testing.assert_array_equal(got, want)
         moved += int(np.any(filt._tracker.label_velocities() != 0.0))
         fits = fit_ellipses(got[lab >= 0], lab[lab >= 0])
-        filt._tracker.update(fits.centers, fits.labels)  # as filter_point_cloud does next
+        # as filter_point_cloud does next
+        filt._tracker.update(fits.centers, filt._labels.compact(fits.labels))
     assert moved > 0  # the velocities were not all zero

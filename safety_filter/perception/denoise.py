@@ -416,6 +416,19 @@ class ScanFusion:
         Raises:
             ValueError: as :func:`min_filter_ranges`; the state is then left unchanged.
         """
+        out, entry = self.fuse(points, labels, origin, cyclic, label_velocities, dt)
+        self.store(entry)
+        return out
+
+    def fuse(
+        self, points: ArrayLike, labels: ArrayLike, origin: ArrayLike, cyclic: bool,
+        label_velocities: ArrayLike | None = None, dt: float = 0.0,
+    ) -> tuple[FloatArray, tuple[FloatArray, NDArray[np.int64]] | None]:
+        """:meth:`update` without storing: the denoised cloud and the entry :meth:`store` keeps.
+
+        The filter stores a scan only once the whole call is accepted, so a call refused later
+        (by the fit, or by another robot's scan in a batch) leaves the history as it was.
+        """
         x, lab, ox, oy = _check_scan(points, labels, origin)
         vel = None if label_velocities is None else _check_velocities(label_velocities, dt)
         hist = self._history
@@ -433,11 +446,13 @@ class ScanFusion:
         )
         if status != _OK:
             raise _not_finite()
-        if self.horizon > 0:
-            # The kernel allocates new_pts and new_lab, so they are copies of the caller's data;
-            # the deque's maxlen drops the oldest scan.
-            hist.append((new_pts, new_lab))
-        return out
+        # The kernel allocates new_pts and new_lab, so they are copies of the caller's data.
+        return out, ((new_pts, new_lab) if self.horizon > 0 else None)
+
+    def store(self, entry: tuple[FloatArray, NDArray[np.int64]] | None) -> None:
+        """Keep a scan :meth:`fuse` returned (the deque's maxlen drops the oldest scan)."""
+        if entry is not None:
+            self._history.append(entry)
 
 
 def _check_velocities(label_velocities: ArrayLike, dt: float) -> FloatArray:
