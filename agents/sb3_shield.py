@@ -26,6 +26,7 @@ from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
 from safety_filter.wrapper import (
     _INFO_KEYS,
     INTERVENTION_RATE_TOL,
+    check_actions,
     check_symmetric_box,
     intervention_size,
     protocol_filter,
@@ -126,7 +127,7 @@ class ShieldedVecEnv(VecEnvWrapper):
         """Filter every sub-env's action in one batch, then pass the safe ones down."""
         if self._infos is None:
             raise RuntimeError("call reset() before step()")
-        agent = np.asarray(actions, dtype=np.float64).reshape(self.num_envs, 2)
+        agent = check_actions(actions, (self.num_envs, 2), "actions")
         infos = self._infos
         results = self.safety_filter.filter_point_cloud_batch(
             [i["robot_state"] for i in infos], [i["point_cloud"] for i in infos],

@@ -421,12 +421,11 @@ def load_filter_config(
                     f"unknown filter preset {str(config)!r}; presets: {sorted(FILTER_PRESETS)} "
                     "(or a YAML path)"
                 )
-            if not path.is_file():
-                raise ValueError(f"filter config file {str(path)!r} does not exist")
-            import yaml
+            from safety_filter.safe_io import load_yaml
 
-            with path.open() as fh:
-                data = yaml.safe_load(fh) or {}
+            # A regular file only, size- and nesting-capped, no aliases, errors as ValueError.
+            data = load_yaml(path, what=f"filter config file {str(path)!r}")
+            data = {} if data is None else data
             if not isinstance(data, Mapping):
                 raise ValueError(f"filter config file {str(path)!r} must hold a mapping of keys")
             cfg = _from_mapping(data, str(path))

@@ -19,6 +19,25 @@ reference on most of those steps (a policy that stops by itself is not deadlocke
 obstacles a robot also stands still while it gives way to one crossing its path; the filter's
 ``deadlock_yield`` tells the monitor about those steps, so that waiting is not taken for a
 deadlock and answered with a circulation escape around an obstacle that is about to pass.
+
+The arena walls are rows of the same QP (``workspace_rows``: keep-in rows ``h_w`` = distance to
+the wall minus the robot's radius), so a reference that pushes into a wall is held there exactly
+as one that pushes into an obstacle, and the monitor counts the standstill as a deadlock. The
+escape therefore treats the walls as it treats the obstacles: the filter hands the monitor its
+workspace (:meth:`DeadlockMonitor.set_workspace`), and every wall row the QP has (within the
+filter's reach ``v_max / kappa``) joins the binding cluster with its inward normal and its
+``h_w``; the outside of the arena is one more obstacle to go round, so the escape follows the
+wall, and turns along it in a corner or in the pocket between an obstacle and a wall. Without
+them the tangent was that of the nearest obstacle however far it was (or there was no escape
+at all with none in view): on RiskNav-v0 with forward-biased random actions that tangent pointed
+into the wall the robot stood at, the escape pushed it there for its whole duration, the next
+window found the same standstill, and the robot stayed pinned for the rest of the episode with
+status ``escape`` (issue 27 item 8; tests/test_wall_deadlock.py). Stopping to count wall
+standstills instead would leave the robot standing wherever a policy pushes it into the wall,
+and would not help in a pocket between an obstacle and a wall (an obstacle row binds there
+too); a user of a CBF filter expects the walls and the obstacles to be one safe set, and the
+escape to go round its boundary. Wall rows beyond the reach are not in the QP and not in the
+cluster: with no wall that close, the escape is the obstacles' alone, as before.
 """
 
 from __future__ import annotations
@@ -27,6 +46,7 @@ import math
 from collections import deque
 
 import numpy as np
+from numpy.typing import NDArray
 
 from safety_filter.geometry import FloatArray
 
@@ -38,10 +58,36 @@ INTERVENTION_SHARE = 0.5
 BINDING_H = 2.0
 #: A deadlock within this distance (m) of the previous one doubles the escape (up to 8x).
 REPEAT_RADIUS = 1.5
+#: A heading runs into a row when it points into the row's normal by more than this (cosine).
+CORNER_TOL = 0.2
+#: Inward normals of the walls ``(x_min, y_min, x_max, y_max)``: gradients of their ``h_w``.
+_WALL_NORMALS = np.array([[1.0, 0.0], [0.0, 1.0], [-1.0, 0.0], [0.0, -1.0]])
 
 
 def _wrap(angle: float) -> float:
     return (angle + math.pi) % (2.0 * math.pi) - math.pi
+
+
+def _out_of_corner(t: FloatArray, direction: int, normals: FloatArray, near: NDArray[np.bool_],
+                   h: FloatArray, away: FloatArray) -> FloatArray:
+    """The escape's heading ``t`` where the cluster's rows meet in a concave corner.
+
+    The blended tangent of a wall and an obstacle that meet (or of two walls, in a corner of the
+    arena) points into one of them: a wall at contact has ``h_w`` ~ 0 while the robust obstacle
+    rows hold the robot at h ~ their margin, so the wall outweighs the obstacle and its tangent
+    runs into the obstacle. As in the Bug algorithms the boundary being followed then changes: the
+    heading is the tangent (same rotational direction) of the nearest cluster row that it does
+    not run into any other one; if every row's does, the heading is ``away`` (the blended normal:
+    away from the corner).
+    """
+    rows = np.flatnonzero(near)
+    if bool((normals[rows] @ t >= -CORNER_TOL).all()):
+        return t
+    for j in rows[np.argsort(h[rows], kind="stable")]:
+        cand = direction * np.array([-normals[j, 1], normals[j, 0]])
+        if bool((normals[rows] @ cand >= -CORNER_TOL).all()):
+            return cand
+    return away
 
 
 class DeadlockMonitor:
@@ -63,7 +109,40 @@ class DeadlockMonitor:
         self.escape_steps = max(int(escape_steps), 1)
         self.speed = float(speed)
         self.gain = float(gain)
+        #: The filter's workspace ``(x_min, y_min, x_max, y_max)`` (None: no wall rows).
+        self.workspace: FloatArray | None = None
+        self._wall_radius = 0.0
+        self._wall_reach = 0.0
         self.reset()
+
+    def set_workspace(
+        self, bounds: FloatArray | None, radius: float = 0.0, reach: float = math.inf
+    ) -> None:
+        """The walls the filter keeps the robot in (its ``set_workspace``), or None.
+
+        Args:
+            bounds: ``(x_min, y_min, x_max, y_max)``, already checked by the filter; None: none.
+            radius: the filter's wall-row radius (``h_w`` = distance to the wall minus this).
+            reach: walls with ``h_w`` above this have no row in the QP (``v_max / kappa``) and
+                stay out of the escape's cluster.
+
+        Kept across :meth:`reset` (the arena of every episode).
+        """
+        self.workspace = None if bounds is None else np.array(bounds, dtype=float).reshape(4)
+        self._wall_radius = float(radius)
+        self._wall_reach = float(reach)
+
+    def _walls(self, state: FloatArray) -> tuple[FloatArray, FloatArray] | None:
+        """``(normals (K, 2), h_w (K,))`` of the wall rows the QP has at ``state``, or None."""
+        if self.workspace is None:
+            return None
+        b = self.workspace
+        px, py = float(state[0]), float(state[1])
+        h = np.array([px - b[0], py - b[1], b[2] - px, b[3] - py]) - self._wall_radius
+        near = h <= self._wall_reach  # as the filter's _workspace_cbf
+        if not near.any():
+            return None
+        return _WALL_NORMALS[near], h[near]
 
     def reset(self) -> None:
         """Forget the trajectory (a new episode)."""
@@ -89,7 +168,10 @@ class DeadlockMonitor:
         u_low: FloatArray,
         u_high: FloatArray,
     ) -> FloatArray | None:
-        """The circulation reference for this step, or None when not escaping (or no obstacle).
+        """The circulation reference for this step, or None when not escaping (or no row).
+
+        The rows are the obstacles' and, with a workspace, the wall rows the QP has
+        (:meth:`set_workspace`): the tangent is that of their binding cluster.
 
         Args:
             state: (3,) robot state.
@@ -99,7 +181,14 @@ class DeadlockMonitor:
             u_low: (2,) lower input bounds.
             u_high: (2,) upper input bounds.
         """
-        if not self.escaping or h.size == 0:
+        if not self.escaping:
+            return None
+        walls = self._walls(state)
+        n_obs = h.size
+        if walls is not None:  # the wall rows join the obstacle rows (see the module docstring)
+            grad_xy = np.concatenate([np.asarray(grad_xy, dtype=float).reshape(-1, 2), walls[0]])
+            h = np.concatenate([np.asarray(h, dtype=float).reshape(-1), walls[1]])
+        if h.size == 0:
             return None
         i = int(np.argmin(h))
         norms = np.maximum(np.linalg.norm(grad_xy, axis=1), 1e-12)
@@ -107,34 +196,42 @@ class DeadlockMonitor:
         w = np.where(near, 1.0 / np.maximum(h, 0.05) ** 2, 0.0)
         n = (w[:, None] * grad_xy / norms[:, None]).sum(axis=0)
         norm = math.hypot(float(n[0]), float(n[1]))
-        if norm < 1e-9:  # normals cancel (a symmetric pocket): the nearest obstacle's
+        if norm < 1e-9:  # normals cancel (a symmetric pocket): the nearest row's
             n, norm = grad_xy[i], float(norms[i])
         tangent = np.array([-n[1], n[0]]) / norm  # counter-clockwise around obstacle i
         if self.direction == 0:
-            self.direction = self._choose_direction(state, tangent, h, centers, i)
+            self.direction = self._choose_direction(state, tangent, h[:n_obs], centers,
+                                                    i if i < n_obs else -1, walls)
         t = self.direction * tangent
+        if walls is not None:
+            t = _out_of_corner(t, self.direction, grad_xy / norms[:, None], near, h, n / norm)
         err = _wrap(float(state[2]) - math.atan2(t[1], t[0]))
         v = self.speed * max(math.cos(err), 0.0)
         omega = -self.gain * err
         return np.clip(np.array([v, omega]), u_low, u_high)
 
-    @staticmethod
     def _choose_direction(
-        state: FloatArray, tangent: FloatArray, h: FloatArray, centers: FloatArray, i: int
+        self, state: FloatArray, tangent: FloatArray, h: FloatArray, centers: FloatArray, i: int,
+        walls: tuple[FloatArray, FloatArray] | None = None,
     ) -> int:
         # Prefer the tangent closer to the heading (where the reference was going); break a
-        # head-on tie towards the side away from the other nearby obstacles (more room).
+        # head-on tie towards the side away from the other nearby obstacles (more room), and
+        # away from the wall rows (i = -1: a wall binds; it is one of ``walls``).
         heading = np.array([math.cos(state[2]), math.sin(state[2])])
         score = float(tangent @ heading)
         others = [j for j in range(h.size) if j != i]
+        away = np.zeros(2)
         if others:
             d = centers[others] - state[:2]
             dist = np.linalg.norm(d, axis=1)
             w = 1.0 / np.maximum(dist, 1e-3) ** 2
             away = -(w[:, None] * d / np.maximum(dist, 1e-9)[:, None]).sum(axis=0)
-            away_norm = float(np.linalg.norm(away))
-            if away_norm > 0:
-                score += 0.5 * float(tangent @ away) / away_norm
+        if walls is not None:  # a wall's centre distance: h_w + radius; away: its normal
+            dist = np.maximum(walls[1] + self._wall_radius, 1e-3)
+            away = away + ((1.0 / dist**2)[:, None] * walls[0]).sum(axis=0)
+        away_norm = float(np.linalg.norm(away))
+        if away_norm > 0:
+            score += 0.5 * float(tangent @ away) / away_norm
         return 1 if score >= 0.0 else -1
 
     def update(self, state: FloatArray, intervened: bool, yielding: bool = False) -> bool:

@@ -158,10 +158,22 @@ def _check_state(state: ArrayLike) -> FloatArray:
     return x
 
 
+def _obstacle_arrays(obstacles: Any, name: str) -> tuple[FloatArray, FloatArray]:
+    """``obstacles`` (a list of :class:`Ellipse` or a ``(centers, shapes)`` pair) as arrays."""
+    if isinstance(obstacles, tuple) and len(obstacles) == 2 and not isinstance(
+            obstacles[0], Ellipse):
+        return _check_obstacle_arrays(obstacles[0], obstacles[1])
+    if not isinstance(obstacles, Sequence) or isinstance(obstacles, (str, bytes)) or not all(
+            isinstance(ob, Ellipse) for ob in obstacles):
+        raise TypeError(f"{name} must be a list of Ellipse or a (centers, shapes) pair, got "
+                        f"{type(obstacles).__name__}")
+    return stack_ellipses(list(obstacles))
+
+
 def _check_obstacle_arrays(centers: ArrayLike, shapes: ArrayLike) -> tuple[FloatArray, FloatArray]:
     """Validate the ``(centers (N, 2), shapes (N, 2, 2))`` form of the obstacles."""
-    c = np.asarray(centers, dtype=np.float64)
-    q = np.asarray(shapes, dtype=np.float64)
+    c = _real_array(centers, "obstacle centers")
+    q = _real_array(shapes, "obstacle shapes")
     if c.ndim == 1 and c.size == 2:
         c = c[None]
     if q.ndim == 2 and q.shape == (2, 2):
@@ -562,14 +574,7 @@ class CPVolumeCBFFilter:
         """
         state = _check_state(state)
         u_ref = _as_vector(u_ref, 2, "u_ref")
-        if (
-            isinstance(obstacles, tuple)
-            and len(obstacles) == 2
-            and not isinstance(obstacles[0], Ellipse)
-        ):
-            centers, shapes = _check_obstacle_arrays(obstacles[0], obstacles[1])
-        else:
-            centers, shapes = stack_ellipses(list(obstacles))
+        centers, shapes = _obstacle_arrays(obstacles, "obstacles")
         n = centers.shape[0]
         drift = _check_velocities(velocities, n, "velocities")
         return self._filter(state, centers, shapes, u_ref, time.perf_counter(),
@@ -896,9 +901,10 @@ class CPVolumeCBFFilter:
         """
         states, u_refs = self._check_batch(states, u_refs, len(obstacles), "obstacles")
         start = time.perf_counter()
-        arrays = [isinstance(o, tuple) and len(o) == 2 and not isinstance(o[0], Ellipse)
-                  for o in obstacles]
-        if not any(arrays):  # lists of Ellipse: stacked in one go, then split per robot
+        lists = [isinstance(o, (list, tuple)) and all(isinstance(ob, Ellipse) for ob in o)
+                 and not (isinstance(o, tuple) and len(o) == 2 and not isinstance(o[0], Ellipse))
+                 for o in obstacles]
+        if all(lists):  # lists of Ellipse: stacked in one go, then split per robot
             flat = [ob for obs in obstacles for ob in obs]
             all_c, all_q = stack_ellipses(flat)
             cut = np.cumsum([0, *(len(obs) for obs in obstacles)])
@@ -906,9 +912,8 @@ class CPVolumeCBFFilter:
             fitted = [all_q[cut[e]:cut[e + 1]] for e in range(len(obstacles))]
         else:
             centers, fitted = [], []
-            for obs, is_arrays in zip(obstacles, arrays, strict=True):
-                c, q = (_check_obstacle_arrays(obs[0], obs[1]) if is_arrays
-                        else stack_ellipses(list(obs)))
+            for e, obs in enumerate(obstacles):
+                c, q = _obstacle_arrays(obs, f"obstacles[{e}]")
                 centers.append(c)
                 fitted.append(q)
         labels = [np.full(c.shape[0], -1, dtype=np.int64) for c in centers]
@@ -988,8 +993,8 @@ class CPVolumeCBFFilter:
 
     def _check_batch(self, states: ArrayLike, u_refs: ArrayLike, count: int, name: str
                      ) -> tuple[FloatArray, FloatArray]:
-        x = np.asarray(states, dtype=np.float64)
-        u = np.asarray(u_refs, dtype=np.float64)
+        x = _real_array(states, "states")
+        u = _real_array(u_refs, "u_refs")
         if x.ndim != 2 or x.shape[1] != 3:
             raise ValueError(f"states must have shape (B, 3), got {x.shape}")
         if u.shape != (x.shape[0], 2):
@@ -999,8 +1004,8 @@ class CPVolumeCBFFilter:
         if not np.isfinite(x).all():
             bad = int(np.flatnonzero(~np.isfinite(x).all(axis=1))[0])
             raise ValueError(f"state must be finite, got states[{bad}] = {x[bad].tolist()}")
-        if x.size and np.abs(x[:, :2]).max() > MAX_COORDINATE:
-            raise ValueError(f"state position must be within {MAX_COORDINATE:g} m of the origin")
+        if x.size and np.abs(x).max() > MAX_COORDINATE:
+            raise ValueError(f"states must be within {MAX_COORDINATE:g} (m, rad)")
         if not np.isfinite(u).all():
             raise ValueError("u_refs must be finite")
         return np.ascontiguousarray(x), u

@@ -28,6 +28,7 @@ from safety_filter.wrapper import (
     INTERVENTION_RATE_TOL,
     _reset_report,
     check_action_path,
+    check_actions,
     check_symmetric_box,
     intervention_size,
     protocol_filter,
@@ -138,11 +139,7 @@ class CPVolumeCBFVectorWrapper(gym.vector.VectorWrapper, gym.utils.RecordConstru
         """Filter every sub-env's normalised action in one batch, step with the safe ones."""
         if self._info is None:
             raise gym.error.ResetNeeded("call reset() before step()")
-        agent = np.asarray(actions, dtype=np.float64)
-        if agent.shape != (self.num_envs, 2):
-            raise ValueError(f"actions must have shape ({self.num_envs}, 2), got {agent.shape}")
-        if not np.isfinite(agent).all():
-            raise ValueError("actions must be finite")
+        agent = check_actions(actions, (self.num_envs, 2), "actions")
         info = self._info
         # The protocol's mapping, what RiskNavEnv.to_physical computes (sub-envs of an async env
         # cannot be called per batch; the action path above is checked to be the env's own).

@@ -36,6 +36,23 @@ INFLATED_COLOR = (0.9, 0.5, 0.1)
 INTERVENTION_RATE_TOL = 0.05
 
 
+def check_actions(actions: Any, shape: tuple[int, ...], name: str = "action") -> np.ndarray:
+    """Normalised agent actions as a finite float64 array of ``shape``; else refused by name.
+
+    Complex, object, string and boolean actions raise ``TypeError`` (numpy would drop an
+    imaginary part with only a warning); a wrong shape or a non-finite entry ``ValueError``.
+    """
+    arr = np.asarray(actions)
+    if arr.dtype.kind not in "iuf":
+        raise TypeError(f"{name} must hold real numbers, got dtype {arr.dtype}")
+    arr = arr.astype(np.float64, copy=False)
+    if arr.shape != shape:
+        raise ValueError(f"{name} must have shape {shape}, got {arr.shape}")
+    if not np.isfinite(arr).all():
+        raise ValueError(f"{name} must be finite, got {arr.tolist()}")
+    return arr
+
+
 def intervention_size(applied: np.ndarray, agent: np.ndarray) -> np.ndarray:
     """``||applied - clip(agent, -1, 1)||_2`` per row, in normalised units (float32 arithmetic).
 
@@ -275,11 +292,7 @@ class CPVolumeCBFWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         """Filter the agent's normalised action, step the env with the safe one."""
         if self._last_info is None:
             raise gym.error.ResetNeeded("call reset() before step()")
-        agent_action = np.asarray(action, dtype=np.float64)
-        if agent_action.shape != (2,):
-            raise ValueError(f"action must have shape (2,), got {agent_action.shape}")
-        if not np.all(np.isfinite(agent_action)):
-            raise ValueError(f"action must be finite, got {agent_action.tolist()}")
+        agent_action = check_actions(action, (2,), "action")
         info = self._last_info
         u_ref = self._to_physical(agent_action)
         result = self.safety_filter.filter_point_cloud(

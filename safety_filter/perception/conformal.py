@@ -1002,7 +1002,10 @@ class Calibration:
         """Write the calibration as JSON (parent directories are created); returns the path."""
         p = Path(path)
         p.parent.mkdir(parents=True, exist_ok=True)
-        p.write_text(json.dumps(self.to_dict(), indent=2, sort_keys=False) + "\n")
+        from safety_filter.safe_io import write_atomic
+
+        # Whole or not at all, and never through a symlink planted at the path.
+        write_atomic(p, json.dumps(self.to_dict(), indent=2, sort_keys=False) + "\n")
         return p
 
     @classmethod
@@ -1014,26 +1017,13 @@ class Calibration:
                 not valid JSON (with line and column), has a key twice in one object, holds no
                 JSON object, or fails :meth:`from_dict` (then the field is named too).
         """
+        from safety_filter.safe_io import load_json
+
         p = Path(path)
         where = f"calibration file {str(p)!r}"
-        if p.is_dir():
-            raise ValueError(f"{where} is a directory, not a JSON file")
-        try:
-            text = p.read_text(encoding="utf-8")
-        except FileNotFoundError:
-            raise ValueError(f"{where} does not exist") from None
-        except UnicodeDecodeError as exc:
-            raise ValueError(f"{where} is not UTF-8 text: {exc}") from None
-        except OSError as exc:
-            raise ValueError(f"{where} cannot be read: {exc.strerror or exc}") from None
-        try:
-            data = json.loads(text, object_pairs_hook=_unique_keys)
-        except json.JSONDecodeError as exc:
-            raise ValueError(
-                f"{where} is not valid JSON: {exc.msg} at line {exc.lineno}, column {exc.colno}"
-            ) from None
-        except ValueError as exc:  # a duplicate key, from _unique_keys
-            raise ValueError(f"{where}: {exc}") from None
+        # A regular file only, size- and nesting-capped, repeated keys refused; NaN and
+        # Infinity are parsed so that the field check below names the field that holds them.
+        data = load_json(p, what=where, allow_nan=True)
         if not isinstance(data, dict):
             raise ValueError(
                 f"{where} must hold a JSON object at the top level, got {_json_type(data)}"
@@ -1042,16 +1032,6 @@ class Calibration:
             return cls.from_dict(data)
         except ValueError as exc:
             raise ValueError(f"{where}: {str(exc).removeprefix('calibration ')}") from None
-
-
-def _unique_keys(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
-    # json keeps the last of repeated keys silently; in a calibration that hides an edit.
-    out: dict[str, Any] = {}
-    for key, value in pairs:
-        if key in out:
-            raise ValueError(f"key {key!r} appears twice in one JSON object")
-        out[key] = value
-    return out
 
 
 def _json_type(value: Any) -> str:
