@@ -60,6 +60,11 @@ BINDING_H = 2.0
 REPEAT_RADIUS = 1.5
 #: A heading runs into a row when it points into the row's normal by more than this (cosine).
 CORNER_TOL = 0.2
+#: rad: with a wall near, the escape backs along its heading once that is this far behind the
+#: robot's side (90 deg), and drives forwards again once it is this far in front of it.
+BACK_HYSTERESIS = 0.35
+#: With a wall near, the escape's heading leans away from the cluster by this slope (~15 deg).
+WALL_PUSH = 0.27
 #: Inward normals of the walls ``(x_min, y_min, x_max, y_max)``: gradients of their ``h_w``.
 _WALL_NORMALS = np.array([[1.0, 0.0], [0.0, 1.0], [-1.0, 0.0], [0.0, -1.0]])
 
@@ -153,6 +158,7 @@ class DeadlockMonitor:
         self.activations = 0
         self._last_deadlock: FloatArray | None = None
         self._repeats = 0
+        self._backing = False  # the escape drives backwards along its heading (near a wall)
 
     @property
     def escaping(self) -> bool:
@@ -205,7 +211,22 @@ class DeadlockMonitor:
         t = self.direction * tangent
         if walls is not None:
             t = _out_of_corner(t, self.direction, grad_xy / norms[:, None], near, h, n / norm)
+            # Along a wall at contact (h_w ~ 0) the exact tangent is blocked by any heading error
+            # into the wall: aim WALL_PUSH (a slope) away from the cluster instead.
+            t = t + WALL_PUSH * n / norm
         err = _wrap(float(state[2]) - math.atan2(t[1], t[0]))
+        # Near a wall, a heading behind the robot is followed backwards instead of turning round
+        # on the spot (an elongated robot turning between a wall and an obstacle wedges itself
+        # there); the sense switches only past BACK_HYSTERESIS, so it does not chatter at 90 deg.
+        if self._backing:
+            self._backing = abs(err) > 0.5 * math.pi - BACK_HYSTERESIS
+        else:
+            self._backing = abs(err) > 0.5 * math.pi + BACK_HYSTERESIS
+        self._backing = self._backing and walls is not None and float(u_low[0]) < 0.0
+        if self._backing:
+            back = _wrap(err + math.pi)
+            return np.clip(np.array([self.speed * math.cos(err), -self.gain * back]), u_low,
+                           u_high)
         v = self.speed * max(math.cos(err), 0.0)
         omega = -self.gain * err
         return np.clip(np.array([v, omega]), u_low, u_high)
@@ -263,6 +284,7 @@ class DeadlockMonitor:
             self._repeats = min(self._repeats + 1, 3) if repeat else 0
             self._last_deadlock = here.copy()
             self.escape_left = self.escape_steps * 2**self._repeats
+            self._backing = False
             self.activations += 1
             self._positions.clear()
             self._interventions.clear()
