@@ -82,7 +82,8 @@ def oracle_env(config: str, method: str, mode: str) -> Any:
             tracker.update(centers, labels)  # the tracks live on as in the method
             if labels is None:
                 raise ValueError("true-velocity needs labelled scans")
-            w = np.asarray(world.obstacle_velocities)[labels].copy()
+            # The tracks are keyed by the filter's compact ids; the truth by sensor label.
+            w = np.asarray(world.obstacle_velocities)[self._labels.original(labels)].copy()
             return centers + w * self.dt, w
 
         sf._predict = types.MethodType(_predict, sf)

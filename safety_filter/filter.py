@@ -167,7 +167,17 @@ def _obstacle_arrays(obstacles: Any, name: str) -> tuple[FloatArray, FloatArray]
             isinstance(ob, Ellipse) for ob in obstacles):
         raise TypeError(f"{name} must be a list of Ellipse or a (centers, shapes) pair, got "
                         f"{type(obstacles).__name__}")
-    return stack_ellipses(list(obstacles))
+    centers, shapes = stack_ellipses(list(obstacles))
+    _check_ellipse_bounds(centers, shapes)
+    return centers, shapes
+
+
+def _check_ellipse_bounds(centers: FloatArray, shapes: FloatArray) -> None:
+    """The physical bounds of :func:`_check_obstacle_arrays` on valid :class:`Ellipse` stacks."""
+    if centers.size and np.abs(centers).max() > MAX_COORDINATE:
+        raise ValueError(f"obstacle centers must be within {MAX_COORDINATE:g} m of the origin")
+    if centers.size:
+        _check_semi_axes(shapes)
 
 
 def _check_obstacle_arrays(centers: ArrayLike, shapes: ArrayLike) -> tuple[FloatArray, FloatArray]:
@@ -188,11 +198,31 @@ def _check_obstacle_arrays(centers: ArrayLike, shapes: ArrayLike) -> tuple[Float
     if c.size and np.abs(c).max() > MAX_COORDINATE:
         raise ValueError(f"obstacle centers must be within {MAX_COORDINATE:g} m of the origin")
     if c.shape[0]:
-        sym = np.abs(q - q.transpose(0, 2, 1)).max(axis=(1, 2)) <= 1e-9 * np.abs(q).max(axis=(1, 2))
-        det = q[:, 0, 0] * q[:, 1, 1] - q[:, 0, 1] * q[:, 1, 0]
+        top = np.abs(q).max(axis=(1, 2))
+        sym = np.abs(q - q.transpose(0, 2, 1)).max(axis=(1, 2)) <= 1e-9 * top
+        # Scaled by the largest entry, so the determinant can neither overflow nor underflow.
+        qs = q / np.where(top > 0, top, 1.0)[:, None, None]
+        det = qs[:, 0, 0] * qs[:, 1, 1] - qs[:, 0, 1] * qs[:, 1, 0]
         if not (sym.all() and np.all(q[:, 0, 0] > 0) and np.all(det > 0)):
             raise ValueError("obstacle shapes must be symmetric positive definite")
+        _check_semi_axes(q)
     return np.ascontiguousarray(c), np.ascontiguousarray(q)
+
+
+def _check_semi_axes(q: FloatArray) -> None:
+    """Refuse obstacles with a semi-axis beyond :data:`MAX_COORDINATE`.
+
+    That is an eigenvalue of the shape below its inverse square: a semi-axis of 1e161 m once
+    divided by zero in the SOCP.
+    """
+    top = np.abs(q).max(axis=(1, 2))
+    qs = q / np.where(top > 0, top, 1.0)[:, None, None]
+    lam_max = 0.5 * (qs[:, 0, 0] + qs[:, 1, 1]) + np.hypot(0.5 * (qs[:, 0, 0] - qs[:, 1, 1]),
+                                                           qs[:, 0, 1])
+    det = qs[:, 0, 0] * qs[:, 1, 1] - qs[:, 0, 1] ** 2
+    lam_min = top * (det / lam_max)  # without the cancellation of the difference form
+    if not np.all(lam_min >= MAX_COORDINATE**-2):
+        raise ValueError(f"obstacle semi-axes must be at most {MAX_COORDINATE:g} m")
 
 
 def _check_scan(points: ArrayLike, labels: ArrayLike | None, points_name: str,
@@ -907,6 +937,7 @@ class CPVolumeCBFFilter:
         if all(lists):  # lists of Ellipse: stacked in one go, then split per robot
             flat = [ob for obs in obstacles for ob in obs]
             all_c, all_q = stack_ellipses(flat)
+            _check_ellipse_bounds(all_c, all_q)
             cut = np.cumsum([0, *(len(obs) for obs in obstacles)])
             centers = [all_c[cut[e]:cut[e + 1]] for e in range(len(obstacles))]
             fitted = [all_q[cut[e]:cut[e + 1]] for e in range(len(obstacles))]
@@ -1234,15 +1265,22 @@ class CPVolumeCBFFilter:
     def set_workspace(self, bounds: ArrayLike | None) -> None:
         """The rectangle ``(x_min, y_min, x_max, y_max)`` the robot must stay in (or None).
 
-        Used only when ``config.workspace_rows`` is on; the wrapper sets the env's arena.
+        Used only when ``config.workspace_rows`` is on; the wrapper sets the env's arena. The
+        deadlock monitors get it too: their escapes follow the wall rows (see deadlock.py).
         """
-        if bounds is None or not self.config.workspace_rows:
-            self.workspace = None
-            return
-        b = _as_vector(bounds, 4, "workspace")
-        if not (b[0] < b[2] and b[1] < b[3]):
+        b = None
+        if bounds is not None and self.config.workspace_rows:
+            b = _as_vector(bounds, 4, "workspace")
+        if b is not None and not (b[0] < b[2] and b[1] < b[3]):
             raise ValueError(f"workspace must be (x_min, y_min, x_max, y_max), got {b.tolist()}")
+        if b is not None and np.abs(b).max() > MAX_COORDINATE:
+            raise ValueError(f"workspace must be within {MAX_COORDINATE:g} m of the origin, got "
+                             f"{b.tolist()}")
         self.workspace = b
+        reach = self._v_abs / self.kappa_obstacle  # the wall rows' reach, as in _workspace_cbf
+        for monitor in (self._monitor, *(t[1] for t in self._trajectories)):
+            if monitor is not None:
+                monitor.set_workspace(b, max(self.robot_semi_axes), reach)
 
     def reset_timings(self) -> None:
         """Zero the timing counters."""

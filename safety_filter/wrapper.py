@@ -41,6 +41,7 @@ def check_actions(actions: Any, shape: tuple[int, ...], name: str = "action") ->
 
     Complex, object, string and boolean actions raise ``TypeError`` (numpy would drop an
     imaginary part with only a warning); a wrong shape or a non-finite entry ``ValueError``.
+    Finite values beyond float32's range are saturated at it.
     """
     arr = np.asarray(actions)
     if arr.dtype.kind not in "iuf":
@@ -50,7 +51,12 @@ def check_actions(actions: Any, shape: tuple[int, ...], name: str = "action") ->
         raise ValueError(f"{name} must have shape {shape}, got {arr.shape}")
     if not np.isfinite(arr).all():
         raise ValueError(f"{name} must be finite, got {arr.tolist()}")
-    return arr
+    # Finite actions beyond float32's range (the info's dtype) saturate at its limit; the
+    # filter clips them to [-1, 1] either way.
+    return np.clip(arr, -_F32_MAX, _F32_MAX)
+
+
+_F32_MAX = float(np.finfo(np.float32).max)
 
 
 def intervention_size(applied: np.ndarray, agent: np.ndarray) -> np.ndarray:
