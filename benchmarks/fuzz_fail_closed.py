@@ -30,9 +30,9 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import resource
 import sys
 import time
-import tracemalloc
 from collections import Counter
 from pathlib import Path
 
@@ -199,18 +199,21 @@ def _call(filt: CPVolumeCBFFilter, entry: str, args: dict) -> list:
                                          args["u_refs"])
 
 
+def _scene_args(tr: Trajectory, given: bool, moving: bool) -> dict:
+    """One robot's call: its obstacles given (``filter``) or its scan (``point_cloud``)."""
+    args = {"state": tr.state.copy(), "u_ref": tr.u.copy()}
+    if given:
+        args["centers"], args["shapes"] = tr.obstacles()
+        args["velocities"] = tr.velocities.copy() if moving else None
+    else:
+        args["points"], args["labels"] = tr.scan()
+    return args
+
+
 def _batch_args(rng: np.random.Generator, trajs: list[Trajectory], entry: str,
                 moving: bool) -> tuple[dict, str]:
     """Arguments of a batch call over several trajectories (one robot each), maybe corrupted."""
-    parts = []
-    for tr in trajs:
-        args = {"state": tr.state.copy(), "u_ref": tr.u.copy()}
-        if entry == "batch":
-            args["centers"], args["shapes"] = tr.obstacles()
-            args["velocities"] = tr.velocities.copy() if moving else None
-        else:
-            args["points"], args["labels"] = tr.scan()
-        parts.append(args)
+    parts = [_scene_args(tr, entry == "batch", moving) for tr in trajs]
     what = "ok"
     if rng.uniform() < 0.25:
         what = corrupt(rng, parts[int(rng.integers(len(parts)))])
@@ -290,13 +293,7 @@ def fuzz_calls(calls: int, seed: int, report_every: int = 0) -> dict:
                 break
             rng = np.random.default_rng(seed * 10**9 + k)
             if robots == 1:
-                tr = trajs[0]
-                args = {"state": tr.state.copy(), "u_ref": tr.u.copy()}
-                if entry == "filter":
-                    args["centers"], args["shapes"] = tr.obstacles()
-                    args["velocities"] = tr.velocities.copy() if moving else None
-                else:
-                    args["points"], args["labels"] = tr.scan()
+                args = _scene_args(trajs[0], entry == "filter", moving)
                 what = corrupt(rng, args) if rng.uniform() < 0.25 else "ok"
             else:
                 args, what = _batch_args(rng, trajs, entry, moving)
@@ -517,11 +514,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seed", type=int, default=1)
     parser.add_argument("--out", type=Path, default=None)
     args = parser.parse_args(argv)
-    tracemalloc.start()
     report = {"calls": fuzz_calls(args.calls, args.seed, report_every=max(args.calls // 20, 1)),
               "builds": fuzz_builds(args.builds, args.seed),
               "wrappers": fuzz_wrappers(args.wrapper_steps, args.seed)}
-    report["peak_traced_mb"] = tracemalloc.get_traced_memory()[1] / 2**20
+    # The peak resident memory (tracemalloc would slow the run several times over).
+    report["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
     text = json.dumps(report, indent=1, default=str)
     print(text)
     if args.out is not None:
