@@ -84,6 +84,10 @@ class BenchmarkSettings:
             change the results, so it is no reuse key.
         address: the Ray cluster (``engine="ray"``; None: a local one of ``workers`` CPUs).
         chunk_size: trials per Ray task (None: automatic).
+        calibration_world: ``"match"`` (the wrapper refuses a calibration made in another
+            world than the env's) or ``"any"`` (a study of a world the calibration was not made
+            for, such as a sweep over the env's noise: no coverage guarantee holds there;
+            :data:`safety_filter.wrapper.CALIBRATION_WORLDS`).
     """
 
     config: str = "paper"
@@ -107,6 +111,7 @@ class BenchmarkSettings:
     engine: str = "local"
     address: str | None = None
     chunk_size: int | None = None
+    calibration_world: str = "match"
 
     def engine_spec(self) -> EngineSpec:
         """Where the trials run (:class:`agents.engine.EngineSpec`)."""
@@ -253,6 +258,7 @@ def build_env(settings: BenchmarkSettings, method: str, render_mode: str | None 
             "qp_weight": (1.0, settings.qp_weight_omega),
             "backend": settings.backend,
             "fallback": settings.fallback,
+            "calibration_world": settings.calibration_world,
         }
     return make_env(
         env_config(settings), method, get_calibration(settings), render_mode=render_mode, **extra

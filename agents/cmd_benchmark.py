@@ -119,6 +119,7 @@ def run(args: argparse.Namespace) -> int:
         qp_weight_omega=args.qp_weight_omega,
         calibration=args.calibration,
         delta=args.delta,
+        calibration_world=args.calibration_world,
         k_omega=args.k_omega,
         k_p=args.k_p,
         noise_seeds=args.noise_seeds,

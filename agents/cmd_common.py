@@ -346,15 +346,28 @@ def check_calibration(spec: str, delta: float | None, presets: Iterable[str] = (
 
 
 def default_calibration(config: Any) -> str:
-    """The calibration set of an env preset: its own if one ships (``dynamic``), else ``paper``.
+    """The calibration set made in ``config``'s world, or ``paper`` if none ships.
 
-    A world's conformal factors hold for its own obstacles and noise, so ``--config dense``
-    reads the shipped ``dense`` set unless ``--calibration`` names another; a YAML path or a
-    preset without a shipped set uses the paper world's.
+    A world's conformal factors hold for its own obstacles and noise, so ``--config dense`` (or
+    a YAML file holding the same world, such as ``configs/dense.yaml``) reads the shipped
+    ``dense`` set unless ``--calibration`` names another; a world without a shipped set gets
+    ``paper``, which the wrappers then refuse unless ``--calibration-world any``.
     """
-    from safety_filter.perception.conformal import shipped_calibrations
+    from risk_nav_env import load_env_config
+    from safety_filter.perception.conformal import load_calibration, shipped_calibrations
+    from safety_filter.wrapper import calibration_world_problem
 
-    return config if isinstance(config, str) and config in shipped_calibrations() else "paper"
+    shipped = shipped_calibrations()
+    if isinstance(config, str) and config in shipped:
+        return config
+    try:
+        env_config = load_env_config(config)
+    except (ValueError, TypeError):
+        return "paper"  # the config's own error is reported where it is loaded
+    for name in (n for n in shipped if "-" not in n):  # the sets: paper, dense, corridor, ...
+        if calibration_world_problem(load_calibration(name), env_config) is None:
+            return name
+    return "paper"
 
 
 def check_filter_arguments(args: argparse.Namespace, presets: Iterable[str] = ("paper",)) -> None:
@@ -402,4 +415,10 @@ def add_filter_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--delta", type=float, default=None,
         help="override the paper methods' Delta (recommended keeps its calibration)",
+    )
+    p.add_argument(
+        "--calibration-world", choices=("match", "any"), default="match",
+        help="match: refuse a calibration made in another world than --config's (default); "
+        "any: use it anyway, for a study of a world it was not made for (no coverage "
+        "guarantee there)",
     )

@@ -107,6 +107,7 @@ def run(args: argparse.Namespace) -> int:
         qp_weight_omega=args.qp_weight_omega,
         calibration=args.calibration,
         delta=args.delta,
+        calibration_world=args.calibration_world,
         deterministic=not args.stochastic,
     )
     results = run_benchmark(settings, progress=not args.no_progress, progress_label="evaluate")

@@ -12,6 +12,7 @@ A sweep file (YAML) says what to vary and what to run at each point::
     env: {}                       # optional: env keys set at every point
     filter: {}                    # optional: FilterConfig keys set in every filtered method
     benchmark: {}                 # optional: backend, fallback, qp_weight_omega, calibration,
+                                  #   calibration_world,
                                   #   delta, policy, k_omega, k_p, noise_seeds (as the flags of
                                   #   `risknav benchmark`; same defaults)
 
@@ -68,7 +69,7 @@ SWEEP_KEYS = ("name", "config", "methods", "trials", "seed", "sweep", "env", "fi
 
 #: ``benchmark.*`` keys: BenchmarkSettings fields a sweep may set or vary.
 BENCHMARK_KEYS = ("backend", "fallback", "qp_weight_omega", "calibration", "delta", "policy",
-                  "k_omega", "k_p", "noise_seeds")
+                  "k_omega", "k_p", "noise_seeds", "calibration_world")
 
 #: Filter keys owned by a benchmark setting (where to set them instead).
 _FILTER_KEYS_OF_BENCHMARK = {"backend": "benchmark.backend", "fallback": "benchmark.fallback",
@@ -313,6 +314,9 @@ def check_points(sweep: Sweep, where: str = "sweep") -> None:
                 raise ValueError(f"backend must be one of {list(BACKENDS)}, got {st.backend!r}")
             if st.fallback not in ("relaxed", "brake"):
                 raise ValueError(f"fallback must be relaxed or brake, got {st.fallback!r}")
+            if st.calibration_world not in ("match", "any"):
+                raise ValueError(f"calibration_world must be match or any, got "
+                                 f"{st.calibration_world!r}")
             if isinstance(st.noise_seeds, bool) or not isinstance(st.noise_seeds, int) or \
                     st.noise_seeds < 0:
                 raise ValueError(f"noise_seeds must be an integer >= 0, got {st.noise_seeds!r}")

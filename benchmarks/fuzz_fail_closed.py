@@ -13,9 +13,10 @@ One call in four has one value replaced by something from the whole float range 
 or a wrong type. Checked on every call:
 
 - an accepted call returns a finite input inside the box;
-- no status returns the reference unchanged while it violates a CBF row (rebuilt from the
-  result's ``h``, ``L_g h`` and ``dh/dt``), except ``relaxed`` / ``evade`` when braking would
-  violate the rows at least as much (then the reference can be the least-violating input);
+- no status returns the reference unchanged while it violates a CBF row (rebuilt here from the
+  result's ``h``, ``L_g h`` and ``dh/dt`` and from the arena's walls), except ``relaxed`` /
+  ``evade`` when braking's worst violation is at least the reference's (then the reference can
+  be the least-violating input, as at a corner of the box);
 - a refused call raises ``ValueError`` or ``TypeError`` only;
 - a *shadow* filter that sees only the accepted calls returns exactly the same input and status
   on every accepted call (a refused call leaves no state behind);
@@ -233,18 +234,22 @@ def _batch_args(rng: np.random.Generator, trajs: list[Trajectory], entry: str,
     return out, what
 
 
-def row_violation(res, u: np.ndarray, kappa: float) -> float:
-    """Worst violation of the result's paper rows ``-L_g h u <= kappa h + dh/dt`` at ``u``,
-    relative to each row's largest entry (no overflow)."""
-    if res.h.size == 0:
-        return -math.inf
-    a = -np.asarray(res.lgh, dtype=np.float64)
-    b = kappa * np.asarray(res.h, dtype=np.float64) + np.asarray(res.dh_dt, dtype=np.float64)
-    m = np.maximum(np.maximum(np.abs(a).max(axis=1), np.abs(b)), 1e-300)
-    return float(((a / m[:, None]) @ u - b / m).max())
+def rows(res, filt: CPVolumeCBFFilter, state: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The paper's rows ``a u <= b`` of a result: its obstacles' (from ``h``, ``L_g h`` and
+    ``dh/dt``) and, with ``workspace_rows``, the arena walls' within reach (from ``ARENA``)."""
+    a = -np.asarray(res.lgh, dtype=np.float64).reshape(-1, 2)
+    b = filt.kappa_obstacle * np.asarray(res.h) + np.asarray(res.dh_dt)
+    if filt.workspace is None:  # no wall rows (the paper preset)
+        return a, b
+    px, py, th = (float(v) for v in state)
+    h_w = np.array([px - ARENA[0], py - ARENA[1], ARENA[2] - px, ARENA[3] - py]) - max(ROBOT)
+    normals = np.array([[1.0, 0.0], [0.0, 1.0], [-1.0, 0.0], [0.0, -1.0]])
+    near = h_w <= max(abs(filt.u_low[0]), abs(filt.u_high[0])) / filt.kappa_obstacle
+    a_w = -np.c_[normals[near] @ [math.cos(th), math.sin(th)], np.zeros(near.sum())]
+    return np.vstack([a, a_w]), np.concatenate([b, filt.kappa_obstacle * h_w[near]])
 
 
-def check(res, u_ref: np.ndarray, filt: CPVolumeCBFFilter) -> list[str]:
+def check(res, u_ref: np.ndarray, filt: CPVolumeCBFFilter, state: np.ndarray) -> list[str]:
     """The contract of one accepted result; a list of what it broke."""
     bad = []
     u = np.asarray(res.u)
@@ -256,12 +261,17 @@ def check(res, u_ref: np.ndarray, filt: CPVolumeCBFFilter) -> list[str]:
     ref = np.clip(u_ref, filt.u_low, filt.u_high)
     # The brake is the documented fallback of every failure: never a pass-through.
     if np.array_equal(u, ref) and res.h.size and not np.array_equal(u, filt.u_stop):
-        kappa = filt.kappa_obstacle
-        v_u = row_violation(res, u, kappa)
-        if v_u > ROW_TOL:
+        a, b = rows(res, filt, state)
+        with np.errstate(all="ignore"):
+            v_u, v_stop = (a @ u - b).max(), (a @ filt.u_stop - b).max()
+            size = float(np.max(np.abs(a) @ np.abs(u) + np.abs(b)))
+        if not (math.isfinite(v_u) and math.isfinite(v_stop)):
+            bad.append(f"rows_not_finite:{res.status}")
+        elif v_u > ROW_TOL * size:
+            # Only a fallback may hand back a violating reference, and only when it is the
+            # least-violating input (its worst violation no larger than braking's).
             fallback = str(res.status) in ("relaxed", "evade")
-            v_stop = row_violation(res, filt.u_stop, kappa)
-            if not fallback or v_u > v_stop + ROW_TOL:
+            if not fallback or v_u > v_stop + ROW_TOL * size:
                 bad.append(f"reference_violates_row:{res.status}")
     return bad
 
@@ -320,9 +330,11 @@ def fuzz_calls(calls: int, seed: int, report_every: int = 0) -> dict:
                 failures.append({"call": k, "preset": preset, "entry": entry, "what": what,
                                  "failure": "differs_from_shadow"})
             u_refs = [args["u_ref"]] if robots == 1 else list(np.asarray(args["u_refs"]))
-            for res, u_ref in zip(got, u_refs, strict=True):
+            states = [args["state"]] if robots == 1 else list(np.asarray(args["states"]))
+            for res, u_ref, state in zip(got, u_refs, states, strict=True):
                 statuses[f"{preset}:{res.status}"] += 1
-                for b in check(res, np.asarray(u_ref, dtype=np.float64), main):
+                for b in check(res, np.asarray(u_ref, dtype=np.float64), main,
+                               np.asarray(state, dtype=np.float64)):
                     failures.append({"call": k, "preset": preset, "entry": entry, "what": what,
                                      "failure": b})
             if relabel is not None:  # every accepted call (its labels were not corrupted)
@@ -392,7 +404,7 @@ def fuzz_builds(builds: int, seed: int) -> dict:
         for _ in range(5):
             pts, lab = tr.scan()
             res = filt.filter_point_cloud(tr.state, pts, lab, tr.u)
-            for b in check(res, tr.u, filt):
+            for b in check(res, tr.u, filt, tr.state):
                 failures.append({"build": k, "failure": b})
             tr.step()
     return {"builds": builds, **out, "failures": len(failures), "first_failures": failures[:10]}

@@ -15,12 +15,18 @@ The agent's own action stays what the agent (and PPO) sees; the applied action i
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Any, SupportsFloat
 
 import gymnasium as gym
 import numpy as np
 
 from safety_filter.filter import _UNSET, CPVolumeCBFFilter, FilterResult
+from safety_filter.perception.conformal import (
+    load_calibration,
+    shipped_calibrations,
+    world_mismatch,
+)
 
 _INFO_KEYS = ("robot_state", "point_cloud", "point_labels")
 
@@ -68,8 +74,53 @@ def intervention_size(applied: np.ndarray, agent: np.ndarray) -> np.ndarray:
     return np.linalg.norm(np.asarray(applied, dtype=np.float32) - agent32, axis=-1)
 
 
+#: How a wrapper treats a calibration made in another world than the wrapped env's:
+#: ``"match"`` refuses it (or, when no calibration was named, takes the shipped one made for the
+#: env's world), ``"any"`` uses it anyway (a study of a world it was not made for: no coverage
+#: guarantee holds there).
+CALIBRATION_WORLDS = ("match", "any")
+
+
+def _world_of(env_config: Any) -> tuple[dict[str, Any], dict[str, Any]] | None:
+    """The env config as a plain dict and its defaults, or None if it is not a dataclass."""
+    if env_config is None or not dataclasses.is_dataclass(env_config):
+        return None
+    defaults = {f.name: f.default for f in dataclasses.fields(env_config)
+                if f.default is not dataclasses.MISSING}
+    return dataclasses.asdict(env_config), defaults
+
+
+def calibration_world_problem(calibration: Any, env_config: Any) -> str | None:
+    """Why ``calibration``'s conformal factors may not hold in the env's world (None: they do)."""
+    world = _world_of(env_config)
+    if world is None:
+        return "the env has no config (a dataclass such as EnvConfig) to compare its world with"
+    if not calibration.env_config:
+        return "the calibration records no world (its env_config is empty)"
+    diffs = world_mismatch(calibration.env_config, *world)
+    if diffs:
+        shown = "; ".join(diffs[:4]) + (f"; and {len(diffs) - 4} more" if len(diffs) > 4 else "")
+        return f"the env's config differs from the calibration's on {shown}"
+    return None
+
+
+def _shipped_for(env_config: Any, config: Any, overrides: dict[str, Any]) -> str | None:
+    """The shipped calibration made in the env's world that the filter ``config`` accepts."""
+    for name in shipped_calibrations():
+        cal = load_calibration(name)
+        if calibration_world_problem(cal, env_config) is not None:
+            continue
+        try:  # the filter refuses a calibration made with other perception settings
+            CPVolumeCBFFilter(config=config, calibration=cal, **overrides)
+        except ValueError:
+            continue
+        return name
+    return None
+
+
 def protocol_filter(limits: np.ndarray, robot_semi_axes: Any, env_config: Any,
                     config: Any = None, *, input_box: Any = None,
+                    calibration_world: str = "match",
                     **overrides: Any) -> CPVolumeCBFFilter:
     """The filter for an env of the RiskNav protocol (the one home of this setup).
 
@@ -77,7 +128,17 @@ def protocol_filter(limits: np.ndarray, robot_semi_axes: Any, env_config: Any,
     ``overrides`` name them; ``config`` and ``overrides`` are the filter's. The input box is
     ``input_box`` (the env's physical ``(low (2,), high (2,))``, e.g. ``v >= v_min``) when given,
     else the symmetric ``[-limits, limits]``.
+
+    The calibration must have been made in the env's world (its recorded env config equal to
+    the env's, rewards, costs and rendering aside): with ``calibration_world="match"`` (the
+    default) another world's calibration is refused, or, when the call names no calibration
+    (the preset's default), replaced by the shipped one made for the env's world (so
+    ``RiskNav-Dense-v0`` gets ``dense-recommended``) and refused when none ships.
+    ``calibration_world="any"`` keeps it (for a study of a world it was not made for).
     """
+    if calibration_world not in CALIBRATION_WORLDS:
+        raise ValueError(f"calibration_world must be one of {CALIBRATION_WORLDS}, got "
+                         f"{calibration_world!r}")
     limits = np.asarray(limits, dtype=np.float64)
     if input_box is None:
         low, high = -limits, limits
@@ -89,6 +150,19 @@ def protocol_filter(limits: np.ndarray, robot_semi_axes: Any, env_config: Any,
     if env_config is not None and hasattr(env_config, "dt"):
         overrides.setdefault("dt", float(env_config.dt))
     filt = CPVolumeCBFFilter(config=config, **overrides)
+    problem = (None if filt.calibration is None
+               else calibration_world_problem(filt.calibration, env_config))
+    if problem is not None and calibration_world == "match":
+        name = None if "calibration" in overrides else _shipped_for(env_config, config,
+                                                                      overrides)
+        if name is None:
+            raise ValueError(
+                f"calibration {filt.config.calibration!r} was not made in the wrapped env's "
+                f"world ({problem}); its conformal factors hold only in their own world. Make "
+                "one for this env with `risknav calibrate`, pass calibration=None with an "
+                "explicit delta (no guarantee), or calibration_world='any' to use it anyway "
+                "(no guarantee)")
+        filt = CPVolumeCBFFilter(config=config, calibration=name, **overrides)
     if env_config is not None and hasattr(env_config, "arena_width"):
         # The arena is a wall the robot cannot cross (the env clamps its position there).
         filt.set_workspace(

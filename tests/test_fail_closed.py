@@ -190,7 +190,8 @@ def test_any_floats_are_refused_or_filtered_within_the_contract(preset, state, u
                           velocities=np.array([velocity]))
     except (ValueError, TypeError):
         return
-    assert harness.check(res, np.asarray(u_ref, dtype=float), filt) == []
+    assert harness.check(res, np.asarray(u_ref, dtype=float), filt,
+                         np.asarray(state, dtype=float)) == []
 
 
 _FILTERS = {p: harness.make_filter(p) for p in ("paper", "recommended", "predictive")}

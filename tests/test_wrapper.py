@@ -44,7 +44,10 @@ class _NoCloudEnv(gym.Env):
 
 
 def test_missing_info_keys_named_in_type_error():
-    env = CPVolumeCBFWrapper(_NoCloudEnv())
+    # No config to tell its world: a shipped calibration is refused unless told to use it.
+    with pytest.raises(ValueError, match="calibration_world"):
+        CPVolumeCBFWrapper(_NoCloudEnv())
+    env = CPVolumeCBFWrapper(_NoCloudEnv(), calibration_world="any")
     with pytest.raises(TypeError, match="point_cloud"):
         env.reset(seed=0)
 

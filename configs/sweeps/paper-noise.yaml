@@ -7,6 +7,10 @@ config: paper
 methods: [proposed, no-cp]
 trials: 10
 seed: 0
+# The paper calibration was made at the paper world's noise: at the other noise levels it is a
+# calibration of another world, which the wrapper refuses unless told this is such a study.
+benchmark:
+  calibration_world: any
 sweep:
   # m, scale of the exponential range noise (the paper world's value: 0.667)
   env.range_noise_scale: [0.33, 0.667, 1.0]

@@ -1097,6 +1097,46 @@ def shipped_calibrations() -> list[str]:
     return sorted(p.name[: -len(".json")] for p in root.iterdir() if p.name.endswith(".json"))
 
 
+#: Env config keys that change neither what the sensor sees nor where the robot and the obstacles
+#: go: a calibration made with other values of these still describes the env's world.
+NOT_WORLD_KEYS = frozenset({
+    "reward_progress", "reward_goal", "reward_collision", "reward_step", "cost_collision",
+    "cost_proximity", "cost_proximity_distance", "render_size",
+})
+
+
+def world_mismatch(recorded: Mapping[str, Any], env_config: Mapping[str, Any],
+                   defaults: Mapping[str, Any]) -> list[str]:
+    """The world keys on which an env's config differs from a calibration's record of its own.
+
+    Args:
+        recorded: the calibration's ``env_config`` (the world its elements were drawn in).
+        env_config: the env's config as a plain dict.
+        defaults: the env config's defaults; a key the record lacks (it predates the key) is
+            compared with its default, the value the calibration's world had.
+
+    Returns:
+        ``"key: env value != calibration value"`` for each differing key (:data:`NOT_WORLD_KEYS`
+        aside), sorted; empty when the worlds agree.
+    """
+    def plain(value: Any) -> Any:
+        if isinstance(value, (tuple, list, np.ndarray)):
+            return [plain(v) for v in value]
+        if isinstance(value, np.generic):
+            return value.item()
+        return value
+
+    out = []
+    for key in sorted(set(env_config) | set(recorded)):
+        if key in NOT_WORLD_KEYS:
+            continue
+        mine = plain(env_config.get(key, defaults.get(key)))
+        theirs = plain(recorded.get(key, defaults.get(key)))
+        if mine != theirs:
+            out.append(f"{key}: {mine!r} != {theirs!r}")
+    return out
+
+
 def load_calibration(path_or_name: str | os.PathLike) -> Calibration:
     """Load a calibration: a shipped one by name (``"paper"``), or a JSON file by path.
 
