@@ -131,12 +131,13 @@ _LATER_KEYS = {"noise_seeds": 0, "env_overrides": {}, "filter_overrides": {}}
 def reusable_trials(settings: BenchmarkSettings) -> tuple[dict[str, list[EpisodeResult]], str]:
     """Trials of ``settings.methods`` found in ``settings.reuse`` with identical settings.
 
-    A method is reused only if the earlier run has at least ``trials`` of its trials and every
-    setting in ``_REUSE_KEYS`` is equal; the earlier run's commit is recorded. Reuse rests on the
-    method's code being unchanged since, which the caller vouches for (the README says how it
-    was checked).
+    A method is reused only if the earlier run has at least ``trials`` of its trials, every
+    setting in ``_REUSE_KEYS`` is equal, and its provenance (:mod:`agents.provenance`) is this
+    run's: the same commit with a clean working tree, the same resolved filter config and the
+    same calibration (hashes). Anything else is refused, naming what differs.
     """
     from agents.evaluation import episode_from_dict
+    from agents.provenance import provenance, reuse_problem
     from safety_filter.safe_io import load_json
 
     path = Path(str(settings.reuse)) / "results.json"
@@ -155,9 +156,13 @@ def reusable_trials(settings: BenchmarkSettings) -> tuple[dict[str, list[Episode
     if clash:
         raise ValueError(f"--reuse {settings.reuse}: settings differ in {clash}")
     taken = {}
+    now = provenance(settings)
     for m in settings.methods:
         rows = old.get("trials", {}).get(m, [])
         if len(rows) >= settings.trials:
+            problem = reuse_problem(old.get("provenance"), now, m)
+            if problem is not None:
+                raise ValueError(f"--reuse {settings.reuse}: {m!r} cannot be reused: {problem}")
             taken[m] = [episode_from_dict(r) for r in rows[: settings.trials]]
     return taken, str(old.get("machine", {}).get("git_commit"))
 
@@ -335,6 +340,9 @@ def run_benchmark(
     wall = time.perf_counter() - start
     done = {m: [e for e in eps if e is not None] for m, eps in episodes.items()}
     results = assemble_results(settings, done, wall)
+    from agents.provenance import provenance
+
+    results["provenance"] = provenance(settings)
     if reused:
         results["reused"] = {m: {"from": settings.reuse, "git_commit": reused_commit}
                              for m in reused}
@@ -469,8 +477,9 @@ def format_markdown(results: dict[str, Any], command: str | None = None) -> str:
     )
     out += ["", format_table(results), ""]
     for m, r in results.get("reused", {}).items():
-        out.append(f"- {m}: trials reused from `{r['from']}` (commit {r['git_commit']}); its "
-                   "code path was checked unchanged on those seeds.")
+        out.append(f"- {m}: trials reused from `{r['from']}` (commit {r['git_commit']}, the "
+                   "same commit, filter config and calibration as this run: hashes in "
+                   "results.json, `provenance`).")
     if results.get("reused"):
         out.append("")
     out.append(

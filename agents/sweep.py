@@ -133,9 +133,18 @@ class Sweep:
 
 
 def cell_key(settings: BenchmarkSettings) -> str:
-    """A hash of everything that decides a cell's trials (not the engine or worker count)."""
+    """A hash of everything that decides a cell's trials (not the engine or worker count).
+
+    With the code (commit and any uncommitted change) and the method's resolved filter config
+    and calibration (:mod:`agents.provenance`): a stored cell is resumed only by the same code
+    running the same filter.
+    """
+    from agents.provenance import code_state, method_provenance
+
     st = asdict(settings)
     decisive = {k: st[k] for k in (*_REUSE_KEYS, "methods", "trials")}
+    decisive["code"] = code_state()
+    decisive["filters"] = [method_provenance(settings, m) for m in settings.methods]
     text = json.dumps(decisive, sort_keys=True, default=str)
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 

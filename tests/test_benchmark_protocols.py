@@ -28,9 +28,23 @@ def test_noise_protocol_fixes_the_scene_and_varies_the_noise():
     assert trial_seeds(dataclasses.replace(st, noise_seeds=0), 2) == (5, None)
 
 
-def test_reuse_takes_identical_trials_and_refuses_other_settings(tmp_path):
+_CLEAN = {"git_commit": "a" * 40, "git_dirty": False, "diff_sha256": None}
+
+
+@pytest.fixture
+def clean_tree(monkeypatch):
+    """The code state of a clean checkout (the test must not depend on this tree's state)."""
+    import agents.provenance as prov
+
+    state = dict(_CLEAN)
+    monkeypatch.setattr(prov, "code_state", lambda: dict(state))
+    return state
+
+
+def test_reuse_takes_identical_trials_and_refuses_other_settings(tmp_path, clean_tree):
     st = BenchmarkSettings(config="paper", methods=["no-cp", "unfiltered"], trials=2, seed=7)
     first = run_benchmark(st, progress=False)
+    assert first["provenance"]["methods"]["no-cp"]["calibration"] == "paper"
     write_results(first, tmp_path)
     again = run_benchmark(dataclasses.replace(st, reuse=str(tmp_path)), progress=False)
     assert set(again["reused"]) == {"no-cp", "unfiltered"}
@@ -40,6 +54,32 @@ def test_reuse_takes_identical_trials_and_refuses_other_settings(tmp_path):
     with pytest.raises(ValueError, match="qp_weight_omega"):
         run_benchmark(dataclasses.replace(st, reuse=str(tmp_path), qp_weight_omega=1.0),
                       progress=False)
+
+
+def test_reuse_refuses_other_code_a_dirty_tree_and_other_filters(tmp_path, clean_tree):
+    st = BenchmarkSettings(config="paper", methods=["no-cp"], trials=2, seed=7)
+    write_results(run_benchmark(st, progress=False), tmp_path)
+    again = dataclasses.replace(st, reuse=str(tmp_path))
+    clean_tree["git_dirty"] = True
+    with pytest.raises(ValueError, match="uncommitted"):
+        run_benchmark(again, progress=False)
+    clean_tree.update(git_dirty=False, git_commit="b" * 40)
+    with pytest.raises(ValueError, match="commit"):
+        run_benchmark(again, progress=False)
+    clean_tree["git_commit"] = "a" * 40
+    run_benchmark(again, progress=False)  # the same code again: reused
+    # A changed filter config behind the same settings (a preset whose meaning moved) is seen.
+    import json
+
+    data = json.loads((tmp_path / "results.json").read_text())
+    data["provenance"]["methods"]["no-cp"]["filter_config_sha256"] = "0" * 64
+    (tmp_path / "results.json").write_text(json.dumps(data))
+    with pytest.raises(ValueError, match="filter config differs"):
+        run_benchmark(again, progress=False)
+    del data["provenance"]
+    (tmp_path / "results.json").write_text(json.dumps(data))
+    with pytest.raises(ValueError, match="no provenance"):
+        run_benchmark(again, progress=False)
 
 
 def test_methods_and_calibration_sets():
@@ -145,3 +185,15 @@ def test_closing_speeds_of_tracked_elements_and_their_coverage_table():
         (2, 0.5, 1), (1, 1.0, 1), (1, 1.0, 1), (2, 0.5, 1)]
     assert rows[-1]["near_coverage"] == 0.0  # the near fast one is the miss
     assert bench.closing_rows(covered, np.zeros(6), dist, np.arange(6)) == []
+
+
+def test_a_sweep_cell_is_keyed_on_the_code_and_the_filter(clean_tree):
+    from agents.sweep import cell_key
+
+    st = BenchmarkSettings(config="paper", methods=["no-cp"], trials=2, seed=7)
+    key = cell_key(st)
+    assert cell_key(st) == key
+    clean_tree.update(git_dirty=True, diff_sha256="c" * 64)
+    assert cell_key(st) != key  # uncommitted code: another key
+    clean_tree.update(git_dirty=False, diff_sha256=None)
+    assert cell_key(dataclasses.replace(st, filter_overrides={"gamma_0": 1.3})) != key
