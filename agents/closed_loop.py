@@ -174,7 +174,12 @@ def rollout_elements(
                 toward = cloud_info["robot_state"][:2] - res.centers  # centre -> robot
                 speed = np.einsum("nk,nk->n", res.velocities, toward) / np.maximum(d, 1e-12)
                 for j, lab in enumerate(labels):
-                    pts = true[ray_labels == lab]
+                    # The true obstacles behind the fit: its label's, or, label-free (the
+                    # fit's label is a track of segments), those whose rays it was fitted on.
+                    owners = [lab] if res.ray_labels is None else np.unique(
+                        cloud_info["point_labels"][(res.ray_labels == lab)
+                                                   & (cloud_info["point_labels"] >= 0)])
+                    pts = true[np.isin(ray_labels, owners)]
                     if pts.shape[0] == 0:
                         continue
                     diff = pts - res.centers[j]
@@ -263,6 +268,8 @@ def calibrate_closed_loop(
            "fit_depth": fcfg.fit_depth}
     if fcfg.fit_depth_along != "ray":  # (older calibrations hold no key: "ray")
         fit["fit_depth_along"] = fcfg.fit_depth_along
+    if fcfg.perception != "oracle-labels":  # (older calibrations hold no key: the labels)
+        fit["perception"] = fcfg.perception
     if fcfg.motion == "tracked":  # the prediction region holds for this tracker only
         fit.update(motion="tracked", track_window=fcfg.track_window)
         if fcfg.track_shrinkage > 0:  # (older calibrations hold no key: 0, least squares)

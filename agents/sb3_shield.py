@@ -24,12 +24,13 @@ import numpy as np
 from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
 
 from safety_filter.wrapper import (
-    _INFO_KEYS,
     INTERVENTION_RATE_TOL,
     check_actions,
+    check_info,
     check_symmetric_box,
     intervention_size,
     protocol_filter,
+    scan_labels,
 )
 
 #: Scale of the h_min feature: h_min / H_SCALE, clipped to [0, 1] (h beyond it is "far").
@@ -107,10 +108,7 @@ class ShieldedVecEnv(VecEnvWrapper):
         obs = self.venv.reset()
         self._infos = [dict(i) for i in self.venv.reset_infos]
         for info in self._infos:
-            missing = [k for k in _INFO_KEYS if k not in info]
-            if missing:
-                raise TypeError(f"ShieldedVecEnv needs info keys {list(_INFO_KEYS)} from every "
-                                f"sub-env's reset(); missing {missing}")
+            check_info(info, self.safety_filter, "ShieldedVecEnv", "every sub-env's reset()")
         self.safety_filter.reset()
         self._interventions[:] = 0.0
         self._steps[:] = 0.0
@@ -131,7 +129,8 @@ class ShieldedVecEnv(VecEnvWrapper):
         infos = self._infos
         results = self.safety_filter.filter_point_cloud_batch(
             [i["robot_state"] for i in infos], [i["point_cloud"] for i in infos],
-            [i["point_labels"] for i in infos], np.clip(agent, -1.0, 1.0) * self.limits)
+            [scan_labels(i, self.safety_filter) for i in infos],
+            np.clip(agent, -1.0, 1.0) * self.limits)
         applied = np.clip(np.array([r.u for r in results]) / self.limits, -1.0, 1.0).astype(
             np.float32)
         self._report = {"agent": agent.astype(np.float32), "applied": applied,

@@ -58,6 +58,10 @@ DEADLOCK_MODES = ("none", "circulation")
 #: How obstacles move: assumed static (the paper), or tracked across scans, their next-step
 #: position predicted and their velocity in the CBF rows (time-varying CBFs).
 MOTION_MODES = ("static", "tracked")
+#: Where the obstacle labels of a scan come from: the sensor's ("oracle-labels": a simulator's
+#: true point-to-obstacle labels) or the filter's own label-free segments and tracks
+#: ("segments": safety_filter/perception/segmentation.py; no label is read).
+PERCEPTION_MODES = ("oracle-labels", "segments")
 #: Which way ``fit_depth`` pushes the outermost hits back (safety_filter.perception.denoise).
 DEPTH_DIRECTIONS = ("ray", "view")
 
@@ -85,6 +89,7 @@ class FilterConfig:
     delta: float | None = None  # explicit Delta (only without a calibration); None: 1
     calibration_mode: str = "marginal"  # one Delta, or one per group (distance x hits)
     # --- perception (must match the calibration's; the filter checks) ------------------------
+    perception: str = "oracle-labels"  # the sensor's labels, or label-free "segments"
     min_semi_axis: float | None = None  # m, floor on fitted semi-axes; None: the calibration's
     ray_window: int = 0  # rays each side in the minimum filter of ranges (0: raw hits)
     fusion_scans: int = 0  # previous scans fused (moved with their tracks' velocities; 0: off)
@@ -236,6 +241,8 @@ def validate_filter_config(cfg: FilterConfig) -> FilterConfig:
     _check(cfg.deadlock in DEADLOCK_MODES, "deadlock", f"must be one of {DEADLOCK_MODES}",
            cfg.deadlock)
     _check(cfg.motion in MOTION_MODES, "motion", f"must be one of {MOTION_MODES}", cfg.motion)
+    _check(cfg.perception in PERCEPTION_MODES, "perception", f"must be one of {PERCEPTION_MODES}",
+           cfg.perception)
     _check(2 <= cfg.track_min_sightings <= cfg.track_window, "track_min_sightings",
            "must be in [2, track_window]", cfg.track_min_sightings)
     if cfg.gatekeeper_fit_fallback and cfg.sweep_horizon > 0:
@@ -448,6 +455,7 @@ __all__ = [
     "DEADLOCK_MODES",
     "FALLBACKS",
     "FILTER_PRESETS",
+    "PERCEPTION_MODES",
     "FilterConfig",
     "load_filter_config",
     "validate_filter_config",

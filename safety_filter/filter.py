@@ -40,6 +40,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Sequence
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
@@ -283,6 +284,10 @@ class CPVolumeCBFFilter:
         input_high: (2,) upper bounds of (v, omega).
         dt: control period (s), for the jitter-robust rows and the deadlock monitor's timings.
         weight: (2, 2) QP weight M; overrides ``config.qp_weight`` (a diagonal).
+        range_noise: mean (m) of the sensor's one-sided range noise; needed by
+            ``perception="segments"`` (its breakpoint distance). The wrapper takes the env's.
+        max_range: the sensor's range (m): with ``perception="segments"``, rows at exactly
+            this range (or not finite) are rays with no return. The wrapper takes the env's.
         **overrides: :class:`~safety_filter.config.FilterConfig` keys (``inflate=False``,
             ``volume_cbf=False``, ``backend="scs"``, ``delta=1.3``, ...).
 
@@ -301,6 +306,8 @@ class CPVolumeCBFFilter:
         input_high: ArrayLike = (1.0, 0.5),
         dt: float = 0.1,
         weight: ArrayLike | None = None,
+        range_noise: float | None = None,
+        max_range: float | None = None,
         **overrides: Any,
     ) -> None:
         from safety_filter.perception.conformal import Calibration, load_calibration
@@ -383,6 +390,12 @@ class CPVolumeCBFFilter:
                     f"window {fit.get('track_window')}): use a calibration made for it (e.g. "
                     "'dynamic-predictive' for the 'predictive' preset)"
                 )
+            got_perception = str(fit.get("perception", "oracle-labels"))
+            if got_perception != cfg.perception:
+                raise ValueError(
+                    f"filter config 'perception' = {cfg.perception!r} differs from the "
+                    f"calibration's {got_perception!r}: the conformal factors hold only for the "
+                    "perception they were made with (make one with `risknav calibrate`)")
             got_shrink = float(fit.get("track_shrinkage", 0.0))
             if cfg.motion == "tracked" and got_shrink != cfg.track_shrinkage:
                 raise ValueError(
@@ -459,8 +472,23 @@ class CPVolumeCBFFilter:
                                             shrinkage=cfg.track_shrinkage)
         #: Sensor labels made compact, stable over the trajectory (perception/labels.py).
         self._labels = LabelMap()
-        #: Per-robot (fusion, monitor, tracker, gatekeeper, trap, label map) of the batch API.
-        self._trajectories: list[tuple[Any, Any, Any, Any, Any, LabelMap]] = []
+        #: perception "segments": the scan's own segments and their tracks give the labels.
+        self._segments = None
+        self.range_noise = self.max_range = None
+        if cfg.perception == "segments":
+            from safety_filter.perception.segmentation import SegmentTracker
+
+            for name, value, high in (("range_noise", range_noise, 100.0),
+                                      ("max_range", max_range, MAX_COORDINATE)):
+                ok = value is not None and math.isfinite(value) and 0 <= value <= high
+                if not ok or (name == "max_range" and value == 0):
+                    raise ValueError(f"{name} must be given (finite, in [0, {high:g}]) with "
+                                     f"perception 'segments', got {value!r}")
+            self.range_noise, self.max_range = float(range_noise), float(max_range)
+            self._segments = SegmentTracker(self.dt, max_speed=cfg.max_obstacle_speed)
+        #: Per-robot (fusion, monitor, tracker, gatekeeper, trap, label map, segment tracker) of
+        #: the batch API.
+        self._trajectories: list[tuple[Any, ...]] = []
         if cfg.deadlock == "circulation":
             from safety_filter.deadlock import DeadlockMonitor
 
@@ -530,7 +558,8 @@ class CPVolumeCBFFilter:
             parts = self._trajectories[index]
         else:
             parts = (self._fusion, self._monitor, self._tracker, self._gatekeeper, self._trap,
-                     self._labels, *(p for parts in self._trajectories for p in parts))
+                     self._labels, self._segments,
+                     *(p for parts in self._trajectories for p in parts))
         for part in parts:
             if part is not None:
                 part.reset()
@@ -690,7 +719,8 @@ class CPVolumeCBFFilter:
         state = _check_state(state)
         u_ref = _as_vector(u_ref, 2, "u_ref")
         start = time.perf_counter()
-        clustered = labels is None
+        clustered = labels is None and self._segments is None
+        ray_labels = None
         if clustered:
             points, _ = _check_scan(points, None, "points", "labels")
             if not (math.isfinite(cluster_radius) and 0 < cluster_radius <= MAX_COORDINATE):
@@ -700,7 +730,9 @@ class CPVolumeCBFFilter:
             centers, drift = self._predict(self._tracker, fits.centers, None)
             fit_labels = fits.labels
         else:
-            points, raw = _check_scan(points, labels, "points", "labels")
+            points, raw = self._read_scan(state, points, labels, "points", "labels")
+            if self._segments is not None:  # the call is accepted: the scan is segmented
+                raw = ray_labels = self._segment(state, points, raw, self._segments)
             ids = self._labels.compact(raw)
             points, ids, entry = self._perceive(state, points, ids, self._fusion, self._tracker)
             # Label -1 marks a ray with no return (the env's fixed-shape protocol): not a point.
@@ -712,8 +744,46 @@ class CPVolumeCBFFilter:
             centers, drift = self._predict(self._tracker, fits.centers, fits.labels)
             fit_labels = self._labels.original(fits.labels)
         self.timings["fit"] += time.perf_counter() - start
-        return self._filter(state, centers, fits.shapes, u_ref, start, fit_labels,
-                            fits.counts, drift)
+        result = self._filter(state, centers, fits.shapes, u_ref, start, fit_labels,
+                              fits.counts, drift)
+        return result if ray_labels is None else replace(result, ray_labels=ray_labels)
+
+    def _read_scan(self, state: FloatArray, points: ArrayLike, labels: ArrayLike | None,
+                   points_name: str, labels_name: str
+                   ) -> tuple[FloatArray, NDArray[np.int64] | None]:
+        """:func:`_check_scan`; with ``perception="segments"``, the hits found without labels.
+
+        Label-free, a ray has no return when its row is not finite or lies at exactly the
+        sensor's ``max_range`` (the env's mark; a noisy hit may lie beyond it); the labels
+        returned are then 0 (a hit) and -1 (none).
+        """
+        if self._segments is None:
+            return _check_scan(points, labels, points_name, labels_name)
+        if labels is not None:
+            raise ValueError(f"{labels_name} must be None with perception 'segments' (the "
+                             "filter reads no labels; it segments the scan itself)")
+        pts = _real_array(points, points_name)
+        if pts.ndim != 2 or pts.shape[1] != 2:
+            if pts.size:
+                raise ValueError(f"{points_name} must have shape (K, 2), got {pts.shape}")
+            pts = pts.reshape(0, 2)
+        with np.errstate(all="ignore"):
+            rng = np.hypot(pts[:, 0] - state[0], pts[:, 1] - state[1])
+            hit = np.isfinite(pts).all(axis=1) & (
+                np.abs(rng - self.max_range) > 1e-9 * self.max_range)
+        return _check_scan(pts, np.where(hit, 0, -1), points_name, labels_name)
+
+    def _segment(self, state: FloatArray, points: FloatArray, hits: NDArray[np.int64],
+                 segments: Any) -> NDArray[np.int64]:
+        """Track ids of a checked scan's rays (-1: no return), from its own segments."""
+        from safety_filter.perception.segmentation import segment_scan
+
+        cyclic = self._cyclic.get(points.shape[0])
+        if cyclic is None:
+            cyclic = self._cyclic[points.shape[0]] = _rays_cyclic(points, state[:2])
+        filt, seg = segment_scan(points, hits >= 0, state[:2], cyclic, self.config.ray_window,
+                                 float(self.range_noise))
+        return segments.update(filt, seg)
 
     def _predict(self, tracker: Any, centers: FloatArray, labels: NDArray[np.int64] | None
                  ) -> tuple[FloatArray, FloatArray | None]:
@@ -980,11 +1050,14 @@ class CPVolumeCBFFilter:
         start = time.perf_counter()
         # Every robot's scan is checked before any trajectory changes (robot 1's NaN once left
         # robot 0's scan in its fusion history).
-        scans = [_check_scan(pts, lab, f"points[{e}]", f"labels[{e}]")
+        scans = [self._read_scan(states[e], pts, lab, f"points[{e}]", f"labels[{e}]")
                  for e, (pts, lab) in enumerate(zip(points, labels, strict=True))]
         trajectories = self._batch_trajectories(len(points))
-        all_pts, all_lab, bases, entries = [], [], [0], []
+        all_pts, all_lab, bases, entries, ray_labels = [], [], [0], [], []
         for e, (pts, raw) in enumerate(scans):
+            if self._segments is not None:  # every scan is accepted: each is segmented
+                raw = self._segment(states[e], pts, raw, trajectories[e][6])
+            ray_labels.append(raw)
             label_map = trajectories[e][5]
             pts, ids, entry = self._perceive(states[e], pts, label_map.compact(raw),
                                              trajectories[e][0], trajectories[e][2])
@@ -1019,8 +1092,11 @@ class CPVolumeCBFFilter:
                 centers[e], drifts[e] = self._predict(trajectories[e][2], centers[e],
                                                       fit_ids[e])
         self.timings["fit"] += time.perf_counter() - start
-        return self._filter_batch(states, centers, fitted, u_refs, fit_labels, counts, start,
-                                  drifts)
+        results = self._filter_batch(states, centers, fitted, u_refs, fit_labels, counts, start,
+                                     drifts)
+        if self._segments is None:
+            return results
+        return [replace(r, ray_labels=lab) for r, lab in zip(results, ray_labels, strict=True)]
 
     def _check_batch(self, states: ArrayLike, u_refs: ArrayLike, count: int, name: str
                      ) -> tuple[FloatArray, FloatArray]:
@@ -1041,13 +1117,13 @@ class CPVolumeCBFFilter:
             raise ValueError("u_refs must be finite")
         return np.ascontiguousarray(x), u
 
-    def _batch_trajectories(self, count: int) -> list[tuple[Any, Any, Any, Any, Any, LabelMap]]:
-        """Per-robot (fusion, monitor, tracker, gatekeeper, trap, label map) of the batch API."""
+    def _batch_trajectories(self, count: int) -> list[tuple[Any, ...]]:
+        """Per-robot (fusion, monitor, tracker, gatekeeper, trap, label map, segments)."""
         if len(self._trajectories) != count:  # (made lazily)
             from copy import deepcopy
 
             fresh = (self._fusion, self._monitor, self._tracker, self._gatekeeper, self._trap,
-                     LabelMap())
+                     LabelMap(), self._segments)
             for part in fresh:
                 if part is not None:
                     part.reset()
@@ -1074,7 +1150,7 @@ class CPVolumeCBFFilter:
             own = self._monitor, self._gatekeeper, self._trap
             try:
                 for e in range(n_env):
-                    _, self._monitor, _, self._gatekeeper, self._trap, _ = trajectories[e]
+                    _, self._monitor, _, self._gatekeeper, self._trap, *_ = trajectories[e]
                     out.append(self._filter(states[e], centers[e], fitted[e], u_refs[e], start,
                                             labels[e], counts[e], drifts[e]))
             finally:
@@ -1120,7 +1196,7 @@ class CPVolumeCBFFilter:
         escaping = np.zeros(n_env, dtype=bool)
         evade_clear = np.zeros(n_env, dtype=bool)
         yielding = np.zeros(n_env, dtype=bool)
-        for e, (_, monitor, _, _, trap, _) in enumerate(trajectories):
+        for e, (_, monitor, _, _, trap, *_) in enumerate(trajectories):
             if not run[e]:
                 continue
             sl = slice(offsets[e], offsets[e + 1])

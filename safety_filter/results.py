@@ -185,6 +185,8 @@ class FilterResult:
         lgh: (N, 2) ``L_g h_i`` (the rows are ``a_i = -L_g h_i``).
         velocities: (N, 2) obstacle velocities in the rows (m/s; zeros: treated as static).
         dh_dt: (N,) the rows' drift terms ``dh_i/dt = -grad_p gamma_i . w_i`` (zeros: static).
+        ray_labels: with ``perception="segments"``, the track id each ray of the scan was fitted
+            under (-1: no return), the ids ``labels`` names; None otherwise.
     """
 
     u: FloatArray
@@ -205,6 +207,7 @@ class FilterResult:
     lgh: FloatArray = field(repr=False)
     velocities: FloatArray | None = field(default=None, repr=False)
     dh_dt: FloatArray | None = field(default=None, repr=False)
+    ray_labels: NDArray[np.int64] | None = field(default=None, repr=False)
 
     @property
     def fallback(self) -> bool:

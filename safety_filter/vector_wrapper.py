@@ -24,14 +24,15 @@ import numpy as np
 
 from safety_filter.filter import _UNSET, FilterResult
 from safety_filter.wrapper import (
-    _INFO_KEYS,
     INTERVENTION_RATE_TOL,
     _reset_report,
     check_action_path,
     check_actions,
+    check_info,
     check_symmetric_box,
     intervention_size,
     protocol_filter,
+    scan_labels,
 )
 
 
@@ -118,7 +119,7 @@ class CPVolumeCBFVectorWrapper(gym.vector.VectorWrapper, gym.utils.RecordConstru
               options: dict[str, Any] | None = None) -> tuple[Any, dict[str, Any]]:
         """Reset every sub-env and every filter trajectory."""
         obs, info = self.env.reset(seed=seed, options=options)
-        _check_vector_info(info)
+        _check_vector_info(info, self.safety_filter)
         self.safety_filter.reset()
         self._info = info
         self._resets_next[:] = False
@@ -145,11 +146,13 @@ class CPVolumeCBFVectorWrapper(gym.vector.VectorWrapper, gym.utils.RecordConstru
         # cannot be called per batch; the action path above is checked to be the env's own).
         u_refs = np.clip(agent, -1.0, 1.0) * self.limits
         results = self.safety_filter.filter_point_cloud_batch(
-            info["robot_state"], list(info["point_cloud"]), list(info["point_labels"]), u_refs)
+            info["robot_state"], list(info["point_cloud"]),
+            [None] * self.num_envs if scan_labels(info, self.safety_filter) is None
+            else list(info["point_labels"]), u_refs)
         applied = np.clip(np.array([r.u for r in results]) / self.limits, -1.0, 1.0).astype(
             np.float32)
         obs, reward, terminated, truncated, info = self.env.step(applied)
-        _check_vector_info(info)
+        _check_vector_info(info, self.safety_filter)
         done = np.logical_or(terminated, truncated)
         if self.autoreset_mode == gym.vector.AutoresetMode.NEXT_STEP:
             restarted, self._resets_next = self._resets_next, done.copy()
@@ -190,8 +193,5 @@ def _has_attr(env: gym.vector.VectorEnv, name: str) -> bool:
     return True
 
 
-def _check_vector_info(info: dict[str, Any]) -> None:
-    missing = [key for key in _INFO_KEYS if key not in info]
-    if missing:
-        raise TypeError(f"CPVolumeCBFVectorWrapper needs info keys {list(_INFO_KEYS)} from every "
-                        f"sub-env's reset() and step(); missing {missing}")
+def _check_vector_info(info: dict[str, Any], sf: Any) -> None:
+    check_info(info, sf, "CPVolumeCBFVectorWrapper", "every sub-env's reset() and step()")

@@ -149,6 +149,10 @@ def protocol_filter(limits: np.ndarray, robot_semi_axes: Any, env_config: Any,
     overrides.setdefault("input_high", high)
     if env_config is not None and hasattr(env_config, "dt"):
         overrides.setdefault("dt", float(env_config.dt))
+    # The sensor's noise and range (read by the label-free perception, "segments").
+    for key, attr in (("range_noise", "range_noise_scale"), ("max_range", "lidar_max_range")):
+        if hasattr(env_config, attr):
+            overrides.setdefault(key, float(getattr(env_config, attr)))
     filt = CPVolumeCBFFilter(config=config, **overrides)
     problem = (None if filt.calibration is None
                else calibration_world_problem(filt.calibration, env_config))
@@ -185,13 +189,23 @@ def check_symmetric_box(input_box: Any, limits: np.ndarray, name: str) -> None:
                          "CPVolumeCBFWrapper per env")
 
 
-def _check_info(info: dict[str, Any]) -> None:
-    missing = [key for key in _INFO_KEYS if key not in info]
+def info_keys(sf: CPVolumeCBFFilter) -> tuple[str, ...]:
+    """The ``info`` keys the filter reads: no ``point_labels`` with ``perception="segments"``."""
+    return _INFO_KEYS if sf.config.perception == "oracle-labels" else _INFO_KEYS[:2]
+
+
+def scan_labels(info: dict[str, Any], sf: CPVolumeCBFFilter) -> Any:
+    """``info["point_labels"]``, or None for a filter that reads no labels (``"segments"``)."""
+    return info["point_labels"] if sf.config.perception == "oracle-labels" else None
+
+
+def check_info(info: dict[str, Any], sf: CPVolumeCBFFilter, name: str, when: str) -> None:
+    """Refuse an ``info`` without the keys :func:`info_keys` names (``TypeError``)."""
+    keys = info_keys(sf)
+    missing = [key for key in keys if key not in info]
     if missing:
-        raise TypeError(
-            f"CPVolumeCBFWrapper needs info keys {list(_INFO_KEYS)} from reset() and step(); "
-            f"the wrapped env did not provide {missing}"
-        )
+        raise TypeError(f"{name} needs info keys {list(keys)} from {when}; the wrapped env did "
+                        f"not provide {missing}")
 
 
 def check_action_path(env: gym.Env, name: str = "CPVolumeCBFWrapper") -> None:
@@ -353,7 +367,7 @@ class CPVolumeCBFWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         """Reset the env and keep its ``info`` for the first filtered step."""
         obs, info = self.env.reset(seed=seed, options=options)
-        _check_info(info)
+        check_info(info, self.safety_filter, "CPVolumeCBFWrapper", "reset() and step()")
         self.safety_filter.reset()
         self._last_info = info
         self.last_result = None
@@ -376,13 +390,13 @@ class CPVolumeCBFWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         info = self._last_info
         u_ref = self._to_physical(agent_action)
         result = self.safety_filter.filter_point_cloud(
-            info["robot_state"], info["point_cloud"], info["point_labels"], u_ref
+            info["robot_state"], info["point_cloud"], scan_labels(info, self.safety_filter), u_ref
         )
         applied = self._to_normalised(result.u).astype(np.float32)
         if self.draw_overlays and self.env.render_mode is not None:
             self._draw(result)
         obs, reward, terminated, truncated, info = self.env.step(applied)
-        _check_info(info)
+        check_info(info, self.safety_filter, "CPVolumeCBFWrapper", "reset() and step()")
         self._last_info = info
         self.last_result = result
         info = dict(info)

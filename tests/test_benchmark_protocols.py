@@ -28,19 +28,6 @@ def test_noise_protocol_fixes_the_scene_and_varies_the_noise():
     assert trial_seeds(dataclasses.replace(st, noise_seeds=0), 2) == (5, None)
 
 
-_CLEAN = {"git_commit": "a" * 40, "git_dirty": False, "diff_sha256": None}
-
-
-@pytest.fixture
-def clean_tree(monkeypatch):
-    """The code state of a clean checkout (the test must not depend on this tree's state)."""
-    import agents.provenance as prov
-
-    state = dict(_CLEAN)
-    monkeypatch.setattr(prov, "code_state", lambda: dict(state))
-    return state
-
-
 def test_reuse_takes_identical_trials_and_refuses_other_settings(tmp_path, clean_tree):
     st = BenchmarkSettings(config="paper", methods=["no-cp", "unfiltered"], trials=2, seed=7)
     first = run_benchmark(st, progress=False)

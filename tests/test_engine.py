@@ -129,7 +129,7 @@ def test_local_engine_yields_every_job_once():
     assert got == {0: 3, 1: 1, 2: 2}
 
 
-def test_reuse_ignores_the_engine_and_reads_results_from_before_it(tmp_path):
+def test_reuse_ignores_the_engine_and_reads_results_from_before_it(tmp_path, clean_tree):
     st = BenchmarkSettings(config="paper", methods=["unfiltered"], trials=2, seed=3)
     old = run_benchmark(st, progress=False)
     for key in ("engine", "address", "chunk_size", "env_overrides", "filter_overrides"):

@@ -12,6 +12,7 @@ backend: native  # safety_filter.backends: "native", "osqp", "clarabel", "scs"
 calibration: dynamic-predictive-v1  # shipped name or JSON path; None: use `delta`
 delta: null  # explicit Delta (only without a calibration); None: 1
 calibration_mode: mondrian  # one Delta, or one per group (distance x hits)
+perception: oracle-labels  # the sensor's labels, or label-free "segments"
 min_semi_axis: 0.2  # m, floor on fitted semi-axes; None: the calibration's
 ray_window: 2  # rays each side in the minimum filter of ranges (0: raw hits)
 fusion_scans: 0  # previous scans fused (moved with their tracks' velocities; 0: off)

@@ -54,7 +54,7 @@ from typing import Any, NoReturn
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from safety_filter.config import BOUNDS, DEPTH_DIRECTIONS
+from safety_filter.config import BOUNDS, DEPTH_DIRECTIONS, PERCEPTION_MODES
 from safety_filter.geometry import Ellipse, FloatArray
 
 #: Variants of :func:`conformal_quantile`.
@@ -80,7 +80,7 @@ _CEIL_SLACK = 1e-9
 MAX_DELTA = 1e6
 #: The settings a calibration's ``fit`` block may hold (the filter applies each of them).
 _FIT_KEYS = ("method", "min_semi_axis", "tol", "ray_window", "fusion_scans", "fit_depth",
-             "fit_depth_along", "motion", "track_window", "track_shrinkage")
+             "fit_depth_along", "motion", "track_window", "track_shrinkage", "perception")
 
 
 def _is_real(value: Any) -> bool:
@@ -183,6 +183,9 @@ def _check_fit(value: Any) -> dict[str, Any]:
         _fail("fit.motion", f"must be 'static' or 'tracked', got {_show(fit['motion'])}")
     if "track_window" in fit:
         fit["track_window"] = _integer(fit["track_window"], "fit.track_window", 2)
+    if "perception" in fit and fit["perception"] not in PERCEPTION_MODES:
+        _fail("fit.perception",
+              f"must be one of {PERCEPTION_MODES}, got {_show(fit['perception'])}")
     if "track_shrinkage" in fit:
         fit["track_shrinkage"] = _real(fit["track_shrinkage"], "fit.track_shrinkage", 0.0)
     return fit

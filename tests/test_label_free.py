@@ -1,0 +1,99 @@
+"""The label-free perception (``perception="segments"``) wired into the filter and the wrappers."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import risk_nav_env  # noqa: F401 - registers the ids
+from safety_filter import CPVolumeCBFFilter, CPVolumeCBFWrapper
+from safety_filter.perception.conformal import Calibration, load_calibration
+from safety_filter.vector_wrapper import CPVolumeCBFVectorWrapper
+
+
+def _segments_calibration() -> Calibration:
+    """The paper world's factors relabelled for the label-free fits (for these tests only: no
+    shipped calibration is made with them yet)."""
+    data = load_calibration("paper-recommended").to_dict()
+    data["fit"]["perception"] = "segments"
+    return Calibration.from_dict(data)
+
+
+class _NoLabels(gym.Wrapper):
+    """A user's env of the protocol's shape without labels: pose and ray-ordered cloud only."""
+
+    def _strip(self, info):
+        return {k: v for k, v in info.items() if k not in ("point_labels", "true_points")}
+
+    def reset(self, **kwargs):
+        obs, info = self.env.reset(**kwargs)
+        return obs, self._strip(info)
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        return obs, reward, terminated, truncated, self._strip(info)
+
+
+def test_the_filter_reads_no_labels_and_needs_the_sensor():
+    cal = _segments_calibration()
+    with pytest.raises(ValueError, match="range_noise"):
+        CPVolumeCBFFilter((0.5, 0.3), perception="segments", calibration=cal)
+    filt = CPVolumeCBFFilter((0.5, 0.3), perception="segments", calibration=cal,
+                             range_noise=2 / 3, max_range=8.0)
+    env = gym.make("RiskNav-v0")
+    _, info = env.reset(seed=7100000)
+    with pytest.raises(ValueError, match="labels"):
+        filt.filter_point_cloud(info["robot_state"], info["point_cloud"], info["point_labels"],
+                                [1.0, 0.0])
+    res = filt.filter_point_cloud(info["robot_state"], info["point_cloud"], None, [1.0, 0.0])
+    hit = info["point_labels"] >= 0
+    assert res.ray_labels.shape == hit.shape and ((res.ray_labels >= 0) == hit).all()
+    assert set(res.labels.tolist()) == set(res.ray_labels[hit].tolist())
+
+
+def test_a_labelled_calibration_is_refused_by_the_label_free_filter():
+    with pytest.raises(ValueError, match="perception"):
+        CPVolumeCBFFilter((0.5, 0.3), perception="segments", range_noise=0.5, max_range=8.0)
+    with pytest.raises(ValueError, match="perception"):
+        CPVolumeCBFFilter((0.5, 0.3), calibration=_segments_calibration())
+
+
+def test_an_env_without_labels_is_wrapped_and_filtered():
+    env = CPVolumeCBFWrapper(_NoLabels(gym.make("RiskNav-v0", max_episode_steps=60)),
+                             perception="segments", calibration=_segments_calibration())
+    with pytest.raises(TypeError, match="point_labels"):  # the oracle default needs them
+        CPVolumeCBFWrapper(_NoLabels(gym.make("RiskNav-v0")), calibration="paper-recommended",
+                           ).reset(seed=0)
+    obs, _ = env.reset(seed=7100001)
+    rng = np.random.default_rng(0)
+    statuses = set()
+    for _ in range(60):
+        obs, _, terminated, truncated, info = env.step(rng.uniform(-1, 1, 2).astype(np.float32))
+        statuses.add(info["safety_filter"]["status"])
+        assert np.isfinite(info["safety_filter"]["applied_action"]).all()
+        if terminated or truncated:
+            break
+    assert "optimal" in statuses
+
+
+def test_the_vector_wrapper_gives_the_per_env_answers():
+    cal = _segments_calibration()
+    vec = CPVolumeCBFVectorWrapper(gym.make_vec("RiskNav-v0", num_envs=2,
+                                                vectorization_mode="sync"),
+                                   perception="segments", calibration=cal)
+    singles = [CPVolumeCBFWrapper(gym.make("RiskNav-v0"), perception="segments",
+                                  calibration=cal) for _ in range(2)]
+    vec.reset(seed=[7100002, 7100003])
+    for e, s in enumerate(singles):
+        s.reset(seed=7100002 + e)
+    rng = np.random.default_rng(1)
+    for _ in range(25):
+        actions = rng.uniform(-1, 1, (2, 2)).astype(np.float32)
+        _, _, term, trunc, info = vec.step(actions)
+        for e, s in enumerate(singles):
+            _, _, t, tr, inf = s.step(actions[e])
+            np.testing.assert_array_equal(info["safety_filter"]["applied_action"][e],
+                                          inf["safety_filter"]["applied_action"])
+        if term.any() or trunc.any():
+            break
