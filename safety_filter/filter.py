@@ -330,12 +330,15 @@ class CPVolumeCBFFilter:
             cal_object = load_calibration(cfg.calibration)
         self.config: FilterConfig = cfg
         self.calibration = cal_object
+        # Why there is no calibration, for the messages below (an explicit delta replaces it).
+        why = " (an explicit 'delta' replaces the calibration)" if cfg.delta is not None else ""
         if cfg.calibration_mode == "mondrian" and (
             cal_object is None or getattr(cal_object, "groups", None) is None
         ):
             raise ValueError(
                 "filter config 'calibration_mode' is 'mondrian' but the calibration "
-                f"{cfg.calibration!r} has no groups; recalibrate with groups or use 'marginal'"
+                f"{cfg.calibration!r} has no groups{why}; recalibrate with groups or use "
+                "'marginal'"
             )
         axes = _as_vector(robot_semi_axes, 2, "robot_semi_axes")
         if not (axes.min() > 0 and axes.max() <= MAX_SEMI_AXIS):
@@ -423,7 +426,8 @@ class CPVolumeCBFFilter:
             if margin is None:
                 raise ValueError(
                     "filter config 'robust_rows' needs a jitter margin: set 'jitter_margin' or "
-                    f"use a calibration that has one (calibration {cfg.calibration!r} has none)"
+                    f"use a calibration that has one (calibration {cfg.calibration!r} has "
+                    f"none{why})"
                 )
             self.jitter_margin = float(margin)
         self.inflate = cfg.inflate
