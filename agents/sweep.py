@@ -132,18 +132,19 @@ class Sweep:
                                  **bench)
 
 
-def cell_key(settings: BenchmarkSettings) -> str:
+def cell_key(settings: BenchmarkSettings, code: dict[str, Any] | None = None) -> str:
     """A hash of everything that decides a cell's trials (not the engine or worker count).
 
-    With the code (commit and any uncommitted change) and the method's resolved filter config
-    and calibration (:mod:`agents.provenance`): a stored cell is resumed only by the same code
-    running the same filter.
+    With the code (commit and any uncommitted change; ``code``: :func:`code_state`, read once
+    per plan rather than once per cell) and the method's resolved filter config and calibration
+    (:mod:`agents.provenance`): a stored cell is resumed only by the same code running the same
+    filter.
     """
     from agents.provenance import code_state, method_provenance
 
     st = asdict(settings)
     decisive = {k: st[k] for k in (*_REUSE_KEYS, "methods", "trials")}
-    decisive["code"] = code_state()
+    decisive["code"] = code_state() if code is None else code
     decisive["filters"] = [method_provenance(settings, m) for m in settings.methods]
     text = json.dumps(decisive, sort_keys=True, default=str)
     return hashlib.sha256(text.encode()).hexdigest()[:16]
@@ -358,11 +359,14 @@ class Cell:
 
 def plan(sweep: Sweep) -> list[Cell]:
     """Every cell of the sweep, point-major (each point's methods together)."""
+    from agents.provenance import code_state
+
+    code = code_state()  # two git calls for the whole plan
     cells = []
     for point in sweep.points():
         for m in sweep.methods:
             st = sweep.settings(point, m)
-            cells.append(Cell(point, m, st, cell_key(st)))
+            cells.append(Cell(point, m, st, cell_key(st, code)))
     return cells
 
 
