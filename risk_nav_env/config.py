@@ -3,13 +3,16 @@
 All defaults live in :class:`EnvConfig` (units in the comments). The presets ``"default"`` and
 ``"paper"`` are defined here in Python and mirrored key for key in ``configs/default.yaml`` and
 ``configs/paper.yaml`` (a test checks that they agree), so the installed package does not need the
-``configs`` folder. The variant worlds ``"dense"``, ``"corridor"`` and ``"dynamic"``
-(``RiskNav-Dense-v0``, ``RiskNav-Corridor-v0``, ``RiskNav-Dynamic-v0``) are override files:
+``configs`` folder. The variant worlds ``"dense"``, ``"corridor"``, ``"dynamic"``, ``"nonstop"``
+and ``"realistic"`` (``RiskNav-Dense-v0``, ``RiskNav-Corridor-v0``, ``RiskNav-Dynamic-v0``,
+``RiskNav-NonStop-v0``, ``RiskNav-Realistic-v0``) are override files:
 ``risk_nav_env/presets/<name>.yaml``, package data and byte copies of ``configs/<name>.yaml`` (a
 test checks that too).
 
 The cost keys (``cost_*``), the moving-obstacle keys (``obstacle_speed_min``,
-``obstacle_speed_max``, ``obstacle_motion``) and ``v_min``, all added after the first release, are
+``obstacle_speed_max``, ``obstacle_motion``), ``v_min`` and the sensor-realism keys
+(``lidar_dropout_probability``, ``lidar_spurious_probability``, ``pose_noise_position``,
+``pose_noise_heading``), all added after the first release, are
 written by
 :meth:`EnvConfig.to_dict` only where they differ from their defaults, so the dict of every
 config that leaves them alone, its YAML mirror and its hash (calibration records, a policy's
@@ -80,6 +83,14 @@ class EnvConfig:
     lidar_fov_deg: float = 360.0  # degrees, centred on the heading
     lidar_max_range: float = 8.0  # m, a ray whose true range exceeds this returns nothing
     range_noise_scale: float = 2.0 / 3.0  # m, mean (scale) of the additive exponential range noise
+    #: probability that a ray which would hit an obstacle returns nothing (in [0, 0.5]; 0: off)
+    lidar_dropout_probability: float = 0.0
+    #: probability that a ray returns a spurious point of no obstacle, at a range uniform in
+    #: (0, min(true range, lidar_max_range)) (in [0, 0.5]; 0: off)
+    lidar_spurious_probability: float = 0.0
+    # --- localisation (the pose given to the filter and the policy; truth in info) ------------
+    pose_noise_position: float = 0.0  # m, std of the Gaussian error per axis (in [0, 1]; 0: off)
+    pose_noise_heading: float = 0.0  # rad, std of the Gaussian heading error (in [0, 0.5]; 0: off)
     # --- reward and termination --------------------------------------------------------------
     reward_progress: float = 1.0  # reward per metre of decrease in distance to goal
     reward_goal: float = 10.0  # bonus on the step the goal is reached
@@ -115,7 +126,8 @@ _FIELDS = {f.name: f for f in dataclasses.fields(EnvConfig)}
 #: Keys that :meth:`EnvConfig.to_dict` writes only when they differ from their defaults.
 _SPARSE_KEYS = frozenset({"cost_collision", "cost_proximity", "cost_proximity_distance",
                           "obstacle_speed_min", "obstacle_speed_max", "obstacle_motion",
-                          "v_min"})
+                          "v_min", "lidar_dropout_probability", "lidar_spurious_probability",
+                          "pose_noise_position", "pose_noise_heading"})
 #: Variant worlds shipped as override files in ``risk_nav_env/presets`` (loaded at import).
 VARIANT_PRESETS = ("dense", "corridor", "dynamic", "nonstop")
 #: Motion models of moving obstacles (``obstacle_motion``).
@@ -131,6 +143,12 @@ MAX_RAYS_X_OBSTACLES = 10_000_000
 MIN_DT = 1e-4
 #: Largest ``render_size`` (px; a frame is ``render_size^2 * 3`` bytes, 48 MiB at the cap).
 MAX_RENDER_SIZE = 4096
+#: Largest ``lidar_dropout_probability`` and ``lidar_spurious_probability``.
+MAX_LIDAR_PROBABILITY = 0.5
+#: Largest ``pose_noise_position`` (m, std per axis).
+MAX_POSE_NOISE_POSITION = 1.0
+#: Largest ``pose_noise_heading`` (rad, std).
+MAX_POSE_NOISE_HEADING = 0.5
 
 #: Named presets. ``"default"`` equals ``"paper"``: the paper's world is already fast enough
 #: (well above 5000 steps/s), so there is no reason for a second, smaller world by default.
@@ -261,6 +279,14 @@ def validate_env_config(cfg: EnvConfig) -> EnvConfig:
         _check(-cfg.v_max <= cfg.v_min < cfg.v_max, "v_min", "must be in [-v_max, v_max)",
                cfg.v_min)
     _check(cfg.render_size >= 64, "render_size", "must be >= 64", cfg.render_size)
+    # Sensor realism: beyond these a sensor is broken rather than imperfect (half the rays
+    # lost or spurious, a metre of localisation error, 29 degrees of heading error).
+    for key, limit in (("lidar_dropout_probability", MAX_LIDAR_PROBABILITY),
+                       ("lidar_spurious_probability", MAX_LIDAR_PROBABILITY),
+                       ("pose_noise_position", MAX_POSE_NOISE_POSITION),
+                       ("pose_noise_heading", MAX_POSE_NOISE_HEADING)):
+        _check(0.0 <= getattr(cfg, key) <= limit, key, f"must be in [0, {limit:g}]",
+               getattr(cfg, key))
     return cfg
 
 
@@ -342,6 +368,7 @@ for _name in VARIANT_PRESETS:
     PRESETS[_name] = _shipped_preset(_name)
 
 
-__all__ = ["MIN_DT", "MAX_PLACEMENT_ATTEMPTS", "MAX_PLACEMENT_DRAWS", "MAX_RAYS_X_OBSTACLES",
+__all__ = ["MIN_DT", "MAX_LIDAR_PROBABILITY", "MAX_PLACEMENT_ATTEMPTS", "MAX_PLACEMENT_DRAWS",
+           "MAX_POSE_NOISE_HEADING", "MAX_POSE_NOISE_POSITION", "MAX_RAYS_X_OBSTACLES",
            "MAX_RENDER_SIZE", "EnvConfig", "OBSTACLE_MOTIONS", "PRESETS", "VARIANT_PRESETS",
            "load_env_config", "read_yaml_config", "validate_env_config"]

@@ -44,6 +44,9 @@ class RiskNavEnv(gym.Env):
     | n        | goal x in the robot frame / arena diagonal | -1  | 1   | - (forward > 0)  |
     | n+1      | goal y in the robot frame / arena diagonal | -1  | 1   | - (left > 0)     |
 
+    The goal is seen from the estimated pose (``info["robot_state"]``; see Sensor Realism): a
+    robot does not know its true pose. Without pose noise the estimate is the true pose.
+
     Ray ``k`` points at ``theta + relative_angles[k]`` (``env.unwrapped.lidar.relative_angles``;
     for a 360 degree field of view ``-pi + 2 pi k / n``). A noisy range beyond the maximum range
     is clipped to 1.0 in the observation (its point is still in ``info["point_cloud"]``).
@@ -98,7 +101,8 @@ class RiskNavEnv(gym.Env):
     Off by default (``obstacle_speed_max = 0``: static obstacles, and no extra random draws, so
     the episodes are those of a config without the keys). With ``obstacle_speed_max > 0`` and
     ``obstacle_motion = "constant_velocity"`` (``RiskNav-Dynamic-v0``: 0.1-0.4 m/s), each
-    obstacle draws at reset, after every other draw of the reset (scene and first scan), a speed
+    obstacle draws at reset, after every other draw of the reset (scene, first scan and pose
+    estimate), a speed
     uniform in ``[obstacle_speed_min, obstacle_speed_max]`` and a heading uniform in
     ``[0, 2 pi)``, then translates (no rotation) with constant velocity. Its centre reflects
     exactly off the arena border (mirrored back inside, the normal velocity component flipped;
@@ -110,6 +114,35 @@ class RiskNavEnv(gym.Env):
     an obstacle may drive into the robot (that is a collision, even if the robot stands still).
     ``env.unwrapped.obstacle_velocities`` (n, 2) holds the true velocities (m/s).
 
+    ## Sensor Realism
+
+    Off by default (every key 0, and then no extra random draw: the episodes are those of a
+    config without the keys); ``RiskNav-Realistic-v0`` turns all four on. Each draw comes from
+    ``np_random``, per scan, after the range noise, in this order:
+
+    * ``lidar_dropout_probability``: a ray that would hit an obstacle returns nothing; it reads
+      exactly like a ray that hit nothing (label -1, its row the ray's end at maximum range, 1.0
+      in the observation).
+    * ``lidar_spurious_probability``: a ray returns a spurious point at a range uniform in
+      ``(0, min(true range, lidar_max_range))``, strictly before the true surface (it replaces
+      the ray's true return; no range noise on it). It belongs to no obstacle: label -1 and
+      ``true_points`` holds the ray's end at maximum range, as for a ray with no return; its
+      measured point is in ``point_cloud`` and its range in the observation. So a filter that
+      reads the oracle labels drops it with the no-return rows (``point_labels >= 0`` are the
+      obstacle hits), while a label-free perception, which tells a no-return row by its
+      maximum range, sees it as a return. A spurious point may lie inside the robot's own
+      footprint (a range below its semi-axes).
+    * ``pose_noise_position`` (m, std per axis) and ``pose_noise_heading`` (rad, std): the
+      pose given to the filter and the policy is the truth plus i.i.d. Gaussian errors, drawn
+      fresh at every scan (reset and each step), position then heading, independent of the
+      previous errors (no drift; the heading wrapped to ``[-pi, pi)``, the position not clamped to
+      the arena). The lidar measures its ranges in the robot frame, from the true pose;
+      ``info["point_cloud"]`` is those measurements placed by the estimated pose (the rows of
+      rays with no return at maximum range from it), so the ranges from ``info["robot_state"]``
+      are the measured ranges. ``info["robot_state"]`` and the observation's goal use the
+      estimate; collisions, reward, cost, the goal test, ``true_points`` and rendering use the
+      truth, ``info["robot_state_true"]``. ``env.unwrapped.estimated_state`` holds the estimate.
+
     ## Episode End
 
     Termination: the goal is reached (robot centre within ``goal_tolerance`` = 0.5 m of the goal),
@@ -119,7 +152,9 @@ class RiskNavEnv(gym.Env):
 
     ## Info
 
-    At reset and every step, the protocol of ``docs/ARCHITECTURE.md``: ``robot_state`` (3,),
+    At reset and every step, the protocol of ``docs/ARCHITECTURE.md``: ``robot_state`` (3,)
+    the pose estimate (the true pose unless the pose noise is on; see Sensor Realism),
+    ``robot_state_true`` (3,) the true pose (for evaluation only),
     ``point_cloud`` (n, 2) one row per ray, the noisy hit (world frame), ``point_labels`` (n,)
     the obstacle index of each hit and ``-1`` for a ray with no return (its row then holds the
     ray's end point at maximum range), ``true_points`` (n, 2) the noise-free hits of the same
@@ -171,7 +206,9 @@ class RiskNavEnv(gym.Env):
       every contact step when ``terminate_on_collision=False``); ``cost_terms``, ``episode_cost``
       and the proximity cost; ``to_physical``; moving obstacles (``obstacle_speed_*``,
       ``obstacle_motion``, ``RiskNav-Dynamic-v0``), ``v_min``, ``input_box`` and
-      ``to_normalised``, all off by default.
+      ``to_normalised``, all off by default; ``info["robot_state_true"]``; the sensor-realism
+      keys (``lidar_dropout_probability``, ``lidar_spurious_probability``,
+      ``pose_noise_position``, ``pose_noise_heading``, ``RiskNav-Realistic-v0``), off by default.
     """
 
     metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 10}
@@ -193,7 +230,9 @@ class RiskNavEnv(gym.Env):
         self.input_box: tuple[NDArray[np.float64], NDArray[np.float64]] = (
             np.array([v_low, -cfg.omega_max]), np.array([cfg.v_max, cfg.omega_max]))
         self.lidar = Lidar(cfg.lidar_num_rays, cfg.lidar_fov_deg, cfg.lidar_max_range,
-                           cfg.range_noise_scale)
+                           cfg.range_noise_scale, cfg.lidar_dropout_probability,
+                           cfg.lidar_spurious_probability)
+        self._pose_noise = cfg.pose_noise_position > 0.0 or cfg.pose_noise_heading > 0.0
         self._integrate = INTEGRATORS[cfg.integrator]
         self._collides = CollisionChecker(self.robot_semi_axes)
         self._diag = math.hypot(cfg.arena_width, cfg.arena_height)
@@ -205,6 +244,9 @@ class RiskNavEnv(gym.Env):
 
         # Placeholder world until the first reset, so attribute access never fails.
         self.state: NDArray[np.float64] = np.array(cfg.start, dtype=np.float64)
+        #: The pose the filter and the policy are given: ``state`` plus the localisation error
+        #: of the last scan (``state`` itself when the pose noise is off).
+        self.estimated_state: NDArray[np.float64] = self.state
         self.goal: NDArray[np.float64] = np.array(cfg.goal, dtype=np.float64)
         self.obstacles: list[Ellipse] = []
         self._centers, self._shapes = stack_ellipses([])
@@ -355,10 +397,12 @@ class RiskNavEnv(gym.Env):
     def scan(
         self, state: Sequence[float] | NDArray[np.float64] | None = None
     ) -> tuple[NDArray[np.float64], NDArray[np.int64], NDArray[np.float64]]:
-        """Sense the obstacles from ``state`` (default: the robot's), noise from ``np_random``.
+        """Sense the obstacles from ``state`` (default: the true pose), noise from ``np_random``.
 
         Returns:
-            ``(noisy_points (K, 2), labels (K,), true_points (K, 2))``, world frame.
+            ``(noisy_points (K, 2), labels (K,), true_points (K, 2))``, world frame, placed by
+            ``state`` (no pose noise here), over the rays that returned an obstacle: dropped
+            rays and spurious returns (which belong to no obstacle) are not among them.
         """
         pose = self.state if state is None else np.asarray(state, dtype=np.float64).reshape(3)
         s = self.lidar.scan(pose, self._centers, self._shapes, self.np_random)
@@ -401,10 +445,12 @@ class RiskNavEnv(gym.Env):
             ends = np.zeros((0, 2))
             noisy = np.zeros((0, 2))
         else:
-            r = np.where(s.hit, np.minimum(s.noisy_ranges, cfg.lidar_max_range),
+            r = np.where(s.returned, np.minimum(s.noisy_ranges, cfg.lidar_max_range),
                          cfg.lidar_max_range)
             ends = self.state[:2] + r[:, None] * np.stack([np.cos(s.angles), np.sin(s.angles)], 1)
             noisy = s.noisy_points
+            if s.spurious.any():  # drawn like the hits, where the sensor put them
+                noisy = np.concatenate([noisy, ends[s.spurious]])
         return self._renderer.draw(
             self.state, self.robot_semi_axes, self.goal, cfg.goal_tolerance, self.obstacles,
             self.state[:2], ends, noisy, self._overlays, self._collision,
@@ -468,34 +514,73 @@ class RiskNavEnv(gym.Env):
                 "proximity": float(proximity)}
 
     def _sense(self) -> NDArray[np.float32]:
-        """Scan from the current state and build the observation (ranges written in place)."""
+        """Scan from the current state and build the observation (ranges written in place).
+
+        The lidar scans from the true pose (its ranges are robot-frame measurements); then,
+        with pose noise on, the pose estimate is drawn; the goal in the observation is seen
+        from the estimate.
+        """
         n = self.lidar.num_rays
         obs = np.empty(n + 2, dtype=np.float32)
         self._last_scan = self.lidar.scan(self.state, self._centers, self._shapes,
                                           self.np_random, normalised=obs[:n])
-        dx = self.goal[0] - self.state[0]
-        dy = self.goal[1] - self.state[1]
-        c, sn = math.cos(self.state[2]), math.sin(self.state[2])
+        est = self.estimated_state = self._estimate_pose()
+        dx = self.goal[0] - est[0]
+        dy = self.goal[1] - est[1]
+        c, sn = math.cos(est[2]), math.sin(est[2])
         obs[n] = min(max((c * dx + sn * dy) / self._diag, -1.0), 1.0)
         obs[n + 1] = min(max((-sn * dx + c * dy) / self._diag, -1.0), 1.0)
         return obs
+
+    def _estimate_pose(self) -> NDArray[np.float64]:
+        """The pose given to the filter and the policy: i.i.d. Gaussian errors on the truth.
+
+        Fresh draws on every scan (position first, then heading, each only when its std is
+        > 0), so with the pose noise off no draw is made and the estimate is ``state``. The
+        estimate is not clamped to the arena.
+        """
+        if not self._pose_noise:
+            return self.state
+        cfg = self.config
+        est = self.state.copy()
+        if cfg.pose_noise_position > 0.0:
+            est[:2] += self.np_random.normal(0.0, cfg.pose_noise_position, size=2)
+        if cfg.pose_noise_heading > 0.0:
+            est[2] = wrap_angle(float(est[2]) + float(
+                self.np_random.normal(0.0, cfg.pose_noise_heading)))
+        return est
 
     def _info(self) -> dict[str, Any]:
         s = self._last_scan
         assert s is not None
         # One row per ray, so every info array has a fixed shape and Gymnasium's vector envs (with
         # or without wrappers) can stack them. A ray with no return gets label -1 and the end point
-        # of the ray at maximum range, like a laser scanner's "no echo" reading.
+        # of the ray at maximum range, like a laser scanner's "no echo" reading; so does a
+        # dropped ray. A spurious return belongs to no obstacle: label -1, its true point the
+        # ray's end (as for no return), its measured point in the cloud.
         hit = s.hit
         r = self.lidar.max_range
-        ends = self.state[:2] + r * np.stack([np.cos(s.angles), np.sin(s.angles)], axis=1)
+        dirs = np.stack([np.cos(s.angles), np.sin(s.angles)], axis=1)
+        ends = self.state[:2] + r * dirs
         cloud, true_points = ends.copy(), ends
         cloud[hit] = s.noisy_points
         true_points[hit] = s.true_points
         labels = np.full(hit.shape[0], -1, dtype=np.int64)
         labels[hit] = s.labels
+        spurious = s.spurious
+        if spurious.any():
+            cloud[spurious] = self.state[:2] + s.noisy_ranges[spurious, None] * dirs[spurious]
+        if self._pose_noise:
+            # The lidar measures ranges in the robot frame; the cloud is those measurements
+            # placed by the estimated pose (no-return rows at maximum range from it), so the
+            # filter sees the measured geometry relative to where it believes the robot is.
+            est = self.estimated_state
+            measured = np.where(s.returned, s.noisy_ranges, r)
+            ang = est[2] + self.lidar.relative_angles
+            cloud = est[:2] + measured[:, None] * np.stack([np.cos(ang), np.sin(ang)], axis=1)
         info = {
-            "robot_state": self.state.copy(),
+            "robot_state": self.estimated_state.copy(),
+            "robot_state_true": self.state.copy(),
             "point_cloud": cloud,
             "point_labels": labels,
             "true_points": true_points,

@@ -12,6 +12,17 @@ Noise model (paper: ``nu ~ exp(eta)``, ``eta = 2/3``): every hit's range gets an
 exponential draw of *scale* (mean) ``noise_scale`` metres added, so noisy points lie on the ray,
 beyond the true surface. Rays whose true range exceeds ``max_range`` return no point, and are not
 noised.
+
+Imperfect returns (both off by default, and then no random draw is made for them): with
+``dropout_probability = p_d`` a ray that would hit an obstacle returns nothing (it reads like a
+ray that hit nothing: an infinite range, normalised 1); with ``spurious_probability = p_s`` a
+ray returns a spurious point of no obstacle, at a range uniform in ``(0, min(true range,
+max_range))``, strictly before the true surface (no range noise on it; a ray whose true range is
+0, the sensor inside an obstacle, keeps its return). A spurious return replaces whatever the ray
+would have returned (the first echo wins), so a ray drops out with probability ``(1 - p_s) p_d``
+when it hits, and each ray is spurious with probability ``p_s``. The draws are per ray on every
+scan, after the range noise: ``num_rays`` uniforms for the dropouts, then ``num_rays`` for the
+spurious choice and ``num_rays`` for its range, so the fate of a ray does not depend on the others.
 """
 
 from __future__ import annotations
@@ -73,12 +84,14 @@ def _scan_kernel(
     px: float, py: float, theta: float, rel: np.ndarray, centers: np.ndarray, shapes: np.ndarray,
     max_range: float, noise: np.ndarray, angles: np.ndarray, noisy_ranges: np.ndarray,
     labels: np.ndarray, true_pts: np.ndarray, noisy_pts: np.ndarray, normalised: np.ndarray,
+    true_ranges: np.ndarray,
 ) -> int:
     """Cast every ray, noise the hits, write the hits compacted to the front; return their count.
 
     ``noise`` has one draw per ray; only the hits use theirs. ``noisy_ranges`` is per ray
     (``inf`` for no hit); ``labels``, ``true_pts`` and ``noisy_pts`` hold the hits in ray order.
-    ``normalised`` (per ray, any float dtype) gets ``min(noisy range / max_range, 1)``, 1 for none.
+    ``normalised`` (per ray, any float dtype) gets ``min(noisy range / max_range, 1)``, 1 for none;
+    ``true_ranges`` (per ray) the noise-free range, ``inf`` for no hit.
     """
     inv_range = 1.0 / max_range
     n = centers.shape[0]
@@ -112,6 +125,7 @@ def _scan_kernel(
                 best = t
                 lab = i
         if best <= max_range:
+            true_ranges[j] = best
             r = best + noise[j]
             noisy_ranges[j] = r
             normalised[j] = min(r * inv_range, 1.0)
@@ -122,21 +136,27 @@ def _scan_kernel(
             noisy_pts[k, 1] = py + r * sa
             k += 1
         else:
+            true_ranges[j] = math.inf
             noisy_ranges[j] = math.inf
             normalised[j] = 1.0
     return k
 
 
 class Scan(NamedTuple):
-    """One lidar scan; arrays over the rays that hit (``K`` of them) unless said otherwise.
+    """One lidar scan; arrays over the rays that returned an obstacle (``K`` of them) unless said.
 
     Attributes:
         noisy_points: (K, 2) noisy hits, world frame.
         labels: (K,) obstacle index of each hit.
         true_points: (K, 2) noise-free hits of the same rays.
-        noisy_ranges: (num_rays,) noisy range per ray, ``inf`` where the ray hit nothing.
+        noisy_ranges: (num_rays,) measured range per ray, ``inf`` where the ray returned nothing
+            (it hit nothing within range, or dropped out); a spurious return's range where
+            ``spurious``.
         angles: (num_rays,) world-frame ray angles.
-        normalised: (num_rays,) ``min(noisy range / max_range, 1)``, 1.0 where nothing was hit.
+        normalised: (num_rays,) ``min(measured range / max_range, 1)``, 1.0 where nothing was
+            returned.
+        spurious: (num_rays,) whether the ray's return is a spurious point of no obstacle
+            (all False unless ``spurious_probability > 0``; read-only).
     """
 
     noisy_points: FloatArray
@@ -145,11 +165,17 @@ class Scan(NamedTuple):
     noisy_ranges: FloatArray
     angles: FloatArray
     normalised: NDArray[np.floating]
+    spurious: NDArray[np.bool_]
+
+    @property
+    def returned(self) -> NDArray[np.bool_]:
+        """(num_rays,) whether each ray returned a point (an obstacle's or a spurious one)."""
+        return np.isfinite(self.noisy_ranges)
 
     @property
     def hit(self) -> NDArray[np.bool_]:
-        """(num_rays,) whether each ray hit an obstacle within range."""
-        return np.isfinite(self.noisy_ranges)
+        """(num_rays,) whether each ray returned a point of an obstacle (the ``K`` rays)."""
+        return np.isfinite(self.noisy_ranges) & ~self.spurious
 
 
 class Lidar:
@@ -160,12 +186,22 @@ class Lidar:
         fov_deg: field of view in degrees (360 = all around, no duplicate ray at the seam).
         max_range: metres; true ranges beyond it give no return.
         noise_scale: metres, mean of the exponential noise added to each hit's range.
+        dropout_probability: probability that a ray which would hit returns nothing (module
+            docstring; 0: off).
+        spurious_probability: probability that a ray returns a spurious point (0: off).
     """
 
-    def __init__(self, num_rays: int, fov_deg: float, max_range: float, noise_scale: float):
+    def __init__(self, num_rays: int, fov_deg: float, max_range: float, noise_scale: float,
+                 dropout_probability: float = 0.0, spurious_probability: float = 0.0):
         self.num_rays = int(num_rays)
         self.max_range = float(max_range)
         self.noise_scale = float(noise_scale)
+        for name, p in (("dropout_probability", dropout_probability),
+                        ("spurious_probability", spurious_probability)):
+            if not 0.0 <= p < 1.0:
+                raise ValueError(f"{name} must be in [0, 1), got {p!r}")
+        self.dropout_probability = float(dropout_probability)
+        self.spurious_probability = float(spurious_probability)
         fov = math.radians(fov_deg)
         if fov_deg >= 360.0:
             rel = -math.pi + fov * np.arange(self.num_rays) / self.num_rays
@@ -176,15 +212,18 @@ class Lidar:
         #: Ray angles relative to the heading, radians.
         self.relative_angles: FloatArray = np.asarray(rel, dtype=np.float64)
         self._zeros = np.zeros(self.num_rays)
+        self._no_spurious = np.zeros(self.num_rays, dtype=bool)
+        self._no_spurious.flags.writeable = False
 
     def scan(self, state: FloatArray, centers: FloatArray, shapes: FloatArray,
              rng: np.random.Generator, normalised: NDArray[np.floating] | None = None) -> Scan:
         """Sense the obstacles from ``state = (px, py, theta)``, drawing noise from ``rng``.
 
         One exponential draw is taken per ray on every scan (hits use theirs, misses discard
-        theirs), so the noise of a ray does not depend on which other rays hit. ``normalised``,
-        if given, is a (num_rays,) buffer (e.g. a float32 view into an observation) that receives
-        the normalised ranges.
+        theirs), so the noise of a ray does not depend on which other rays hit; then, only when
+        they are on, the draws of the dropouts and the spurious returns (module docstring).
+        ``normalised``, if given, is a (num_rays,) buffer (e.g. a float32 view into an
+        observation) that receives the normalised ranges.
         """
         n = self.num_rays
         if self.noise_scale > 0.0:
@@ -196,11 +235,43 @@ class Lidar:
         labels = np.empty(n, dtype=np.int64)
         true_pts = np.empty((n, 2))
         noisy_pts = np.empty((n, 2))
+        true_ranges = np.empty(n)
         if normalised is None:
             normalised = np.empty(n)
         k = _scan_kernel(
             float(state[0]), float(state[1]), float(state[2]), self.relative_angles, centers,
             shapes, self.max_range, noise, angles, noisy_ranges, labels, true_pts, noisy_pts,
-            normalised,
+            normalised, true_ranges,
         )
-        return Scan(noisy_pts[:k], labels[:k], true_pts[:k], noisy_ranges, angles, normalised)
+        scan = Scan(noisy_pts[:k], labels[:k], true_pts[:k], noisy_ranges, angles, normalised,
+                    self._no_spurious)
+        if self.dropout_probability > 0.0 or self.spurious_probability > 0.0:
+            scan = self._corrupt(scan, state, true_ranges, rng)
+        return scan
+
+    def _corrupt(self, scan: Scan, state: FloatArray, true_ranges: FloatArray,
+                 rng: np.random.Generator) -> Scan:
+        """Drop returns and add spurious ones (module docstring), in place of ``scan``'s rays."""
+        n = self.num_rays
+        hit = np.isfinite(scan.noisy_ranges)
+        gone = np.zeros(n, dtype=bool)  # rays whose obstacle return is lost (dropped, spurious)
+        if self.dropout_probability > 0.0:
+            gone |= hit & (rng.random(n) < self.dropout_probability)
+        spurious = self._no_spurious
+        ranges = scan.noisy_ranges
+        if self.spurious_probability > 0.0:
+            chosen = rng.random(n) < self.spurious_probability
+            fraction = rng.random(n)
+            limit = np.where(hit, true_ranges, self.max_range)  # min(true range, max range)
+            spurious = chosen & (limit > 0.0)
+            # Strictly inside (0, limit): the rounding of fraction * limit may reach either end.
+            short = np.clip(fraction * limit, np.finfo(np.float64).tiny,
+                            np.nextafter(limit, 0.0))
+            ranges = np.where(spurious, short, ranges)
+            gone |= spurious & hit
+        ranges = np.where(gone & ~spurious, np.inf, ranges)
+        scan.normalised[gone] = 1.0
+        scan.normalised[spurious] = np.minimum(ranges[spurious] / self.max_range, 1.0)
+        keep = ~gone[hit]  # over the K rays that hit, in ray order
+        return Scan(scan.noisy_points[keep], scan.labels[keep], scan.true_points[keep], ranges,
+                    scan.angles, scan.normalised, spurious)

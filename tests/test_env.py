@@ -99,6 +99,7 @@ def test_make_vec_runs_100_steps():
 def _check_info(info: dict, env: RiskNavEnv) -> None:
     assert set(info) == {
         "robot_state",
+        "robot_state_true",
         "point_cloud",
         "point_labels",
         "true_points",
@@ -109,6 +110,8 @@ def _check_info(info: dict, env: RiskNavEnv) -> None:
         "goal_reached",
     }
     assert info["robot_state"].shape == (3,) and info["robot_state"].dtype == np.float64
+    # no pose noise: the estimate given to the filter is the truth
+    np.testing.assert_array_equal(info["robot_state_true"], info["robot_state"])
     n = env.lidar.num_rays  # one row per ray, fixed shapes
     assert info["point_cloud"].shape == (n, 2) and info["point_cloud"].dtype == np.float64
     assert info["true_points"].shape == (n, 2) and info["true_points"].dtype == np.float64
