@@ -3,12 +3,13 @@
 Importing this package registers (idempotently) ``RiskNav-v0`` (the paper world),
 ``RiskNav-Dense-v0`` (``config="dense"``: 16-20 obstacles, a 64-ray lidar),
 ``RiskNav-Corridor-v0`` (``config="corridor"``: a 32 m x 14 m arena, a different lidar and noise),
-and ``RiskNav-Dynamic-v0`` (``config="dynamic"``: the paper world with obstacles moving at
-0.1-0.4 m/s) and ``RiskNav-NonStop-v0`` (``config="nonstop"``: the paper world with a robot that
-cannot stop, v in [0.2, 1] m/s), so both ``import risk_nav_env; gym.make("RiskNav-v0")`` and
-``gym.make("risk_nav_env:RiskNav-v0")`` work. :class:`SafetyGymnasiumAPI` and
-:class:`GymnasiumAPI` convert between Gymnasium's 5-tuple ``step`` (cost in ``info["cost"]``) and
-safety-gymnasium's 6-tuple.
+``RiskNav-Dynamic-v0`` (``config="dynamic"``: the paper world with obstacles moving at
+0.1-0.4 m/s), ``RiskNav-NonStop-v0`` (``config="nonstop"``: the paper world with a robot that
+cannot stop, v in [0.2, 1] m/s) and ``RiskNav-Realistic-v0`` (``config="realistic"``: the paper
+world with lidar dropouts, spurious returns and a noisy pose estimate), so both
+``import risk_nav_env; gym.make("RiskNav-v0")`` and ``gym.make("risk_nav_env:RiskNav-v0")`` work.
+:class:`SafetyGymnasiumAPI` and :class:`GymnasiumAPI` convert between Gymnasium's 5-tuple
+``step`` (cost in ``info["cost"]``) and safety-gymnasium's 6-tuple.
 """
 
 from __future__ import annotations
@@ -29,6 +30,7 @@ ENV_IDS: dict[str, str | None] = {
     "RiskNav-Corridor-v0": "corridor",
     "RiskNav-Dynamic-v0": "dynamic",
     "RiskNav-NonStop-v0": "nonstop",
+    "RiskNav-Realistic-v0": "realistic",
 }
 
 for _env_id, _preset in ENV_IDS.items():

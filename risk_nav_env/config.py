@@ -129,7 +129,7 @@ _SPARSE_KEYS = frozenset({"cost_collision", "cost_proximity", "cost_proximity_di
                           "v_min", "lidar_dropout_probability", "lidar_spurious_probability",
                           "pose_noise_position", "pose_noise_heading"})
 #: Variant worlds shipped as override files in ``risk_nav_env/presets`` (loaded at import).
-VARIANT_PRESETS = ("dense", "corridor", "dynamic", "nonstop")
+VARIANT_PRESETS = ("dense", "corridor", "dynamic", "nonstop", "realistic")
 #: Motion models of moving obstacles (``obstacle_motion``).
 OBSTACLE_MOTIONS = ("constant_velocity",)
 _TUPLE_LEN = {"start": 3, "goal": 2, "robot_semi_axes": 2}
