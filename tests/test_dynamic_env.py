@@ -30,8 +30,15 @@ STEPS = 50
 FAST = {"lidar_num_rays": 16}  # a cheap sensor where the sensor does not matter
 
 
+# Info keys added after the fixture was recorded; each equals a recorded key in the default world
+# (``robot_state_true`` is ``robot_state`` without pose noise), which _feed checks instead.
+_ADDED_INFO_KEYS = {"robot_state_true": "robot_state"}
+
+
 def _feed(h: hashlib._Hash, info: dict) -> None:
-    for key in sorted(info):
+    for key, same in _ADDED_INFO_KEYS.items():
+        np.testing.assert_array_equal(info[key], info[same], err_msg=key)
+    for key in sorted(set(info) - set(_ADDED_INFO_KEYS)):
         value = info[key]
         h.update(key.encode())
         if isinstance(value, dict):
