@@ -1,18 +1,18 @@
-# Two entry points for a fresh machine: `make demo` and `make test`.
+# Two entry points for a fresh machine: `make demo` and `make test` (and `make docs`, the site).
 # Each creates .venv on first use and installs what it needs into it.
 PYTHON ?= python3
 VENV := .venv
 PY := $(VENV)/bin/python
 PIP := $(PY) -m pip --quiet --disable-pip-version-check
 
-.PHONY: demo test lint bench clean
+.PHONY: demo test docs lint bench clean
 
 $(VENV)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(PIP) install --upgrade pip
 	# torch first, pinned: 2.13.0 is a CPU build available locally; anything else pulls CUDA.
 	$(PIP) install torch==2.13.0
-	$(PIP) install -e ".[rl,dev,ray]"
+	$(PIP) install -e ".[rl,dev,ray,docs]"
 	touch $@
 
 demo: $(VENV)/.installed
@@ -27,9 +27,13 @@ test: $(VENV)/.installed
 	# machine runs it in two thirds of the time.
 	$(PY) -m pytest -q -n 2
 
+# The docs site into site/ (mkdocs.yml); --strict: a broken link, anchor or API reference fails.
+docs: $(VENV)/.installed
+	NO_MKDOCS_2_WARNING=1 $(VENV)/bin/mkdocs build --strict
+
 bench: $(VENV)/.installed
 	$(PY) benchmarks/bench_env.py
 	$(PY) benchmarks/bench_filter.py
 
 clean:
-	rm -rf $(VENV) build *.egg-info
+	rm -rf $(VENV) build site *.egg-info
