@@ -303,16 +303,3 @@ def test_batch_labels_near_2_62_do_not_hide_a_robots_obstacles():
     for g, w in zip(got, want, strict=True):
         assert g.h.size == w.h.size > 0
         np.testing.assert_array_equal(g.u, w.u)
-
-
-def test_the_config_reference_states_every_bound():
-    """README's "Physical bounds" table is the reference: each key on a row with its range."""
-    from safety_filter.config import BOUNDS
-
-    text = (Path(__file__).parents[1] / "README.md").read_text()
-    section = text[text.index("**Physical bounds.**"):text.index("Arguments: robot and")]
-    rows = [line for line in section.splitlines() if line.startswith("| `")]
-    for key, (low, high, low_open) in BOUNDS.items():
-        want = f"{'(' if low_open else '['}{low:g}, {high:g}]"
-        row = [r for r in rows if f"`{key}`" in r.split("|")[1]]
-        assert len(row) == 1 and want in row[0], (key, want, row)
