@@ -5,9 +5,9 @@ deterministic=False) -> (action, state)``, so one evaluation loop
 (:func:`agents.evaluation.run_episode`) serves the go-to-goal law and PPO alike, wrapped by the
 safety filter or not.
 
-The go-to-goal law (shared/MATH.md section 6) needs the goal relative to the robot. It reads it
-from the observation of ``RiskNav-v0``, whose last two entries are the goal in the robot frame
-divided by the arena diagonal (``risk_nav_env/env.py``, "Observation Space"): with
+The go-to-goal law (docs/design/math.md#go-to-goal-law) needs the goal relative to the robot.
+It reads it from the observation of ``RiskNav-v0``, whose last two entries are the goal in the
+robot frame divided by the arena diagonal (``risk_nav_env/env.py``, "Observation Space"): with
 ``(g_x, g_y)`` that vector in metres, the heading error is ``e = theta - theta_r = -atan2(g_y,
 g_x)`` (already wrapped to ``(-pi, pi]``) and the distance is ``||g||``. So the law needs no
 privileged state and works on any observation batch, like a learned policy.

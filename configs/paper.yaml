@@ -1,4 +1,4 @@
-# RiskNav-v0, the paper's simulation study (shared/paper, section "Simulation Results").
+# RiskNav-v0, the paper's simulation study (its settings: docs/design/math.md#paper-settings).
 # Mirrors risk_nav_env.config.PRESETS["paper"] key for key (tests/test_env_config.py checks it).
 # The paper gives the dynamics, the input box and the noise law; everything else below is our
 # choice, stated here because the paper leaves it open.

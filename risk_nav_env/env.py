@@ -28,8 +28,8 @@ class RiskNavEnv(gym.Env):
 
     A mobile robot navigates a rectangular arena with randomly placed elliptic obstacles toward a
     goal, sensing the obstacles only through a 2D lidar whose ranges carry exponential noise. This
-    is the simulation study of the conformal volume-CBF paper (``shared/paper``, section
-    "Simulation Results"). The robot is an ellipse with unicycle kinematics
+    is the simulation study of the conformal volume-CBF paper (its settings:
+    ``docs/design/math.md#paper-settings``). The robot is an ellipse with unicycle kinematics
     ``px' = v cos(theta), py' = v sin(theta), theta' = omega``. Lengths are metres, angles
     radians, time seconds. The arena border is not an obstacle: the robot centre is clamped to the
     arena (it slides along the border) and the lidar does not see it.

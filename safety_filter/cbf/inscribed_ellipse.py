@@ -2,7 +2,7 @@
 
 ``v* = min_{c, H} -log det H  s.t.  ||H a_j|| + a_j^T c <= b_j`` over the rows of ``A u <= b``
 (the paper's eq. inscribed_ellipsoid for m = 2); the ellipse is ``{H w + c : ||w|| <= 1}`` and its
-area ``V = pi det H* = pi exp(-v*)`` (shared/MATH.md section 3).
+area ``V = pi det H* = pi exp(-v*)`` (docs/design/math.md#volume-sdp).
 
 Native backend (the control loop's path), one compiled call without per-iteration allocation:
 
@@ -779,7 +779,7 @@ def max_inscribed_ellipsoid(
 
 
 def volume_sensitivities(result: InscribedEllipsoid, A: ArrayLike) -> tuple[FloatArray, FloatArray]:
-    """Derivatives of ``v*`` in the data (envelope theorem, shared/MATH.md section 3).
+    """Derivatives of ``v*`` in the data (envelope theorem, docs/design/math.md#volume-sdp).
 
     Args:
         result: an optimal solution for the rows ``A``.

@@ -8,7 +8,8 @@ trust-region subproblem with a convex objective; in the eigenbasis of the transf
 shape the stationarity condition is a scalar secular equation in the multiplier ``lambda``, which a
 safeguarded Newton method on ``1/||w(lambda)|| - 1`` (nearly linear in ``lambda``) solves in a few
 iterations. Gradient by the envelope theorem, Hessian by implicit differentiation of the KKT system
-(shared/MATH.md sections 1-2). One compiled loop handles all obstacles of a step.
+(docs/design/math.md#scaling-socp and #scaling-hessian). One compiled loop handles all
+obstacles of a step.
 
 Reference backends: CVXPY with Clarabel or SCS, built once with parameters (DPP).
 """

@@ -84,7 +84,7 @@ def stack_kernel(
         drift: (N, 2) velocity of each row's obstacle (zeros: static). gamma depends on the
             robot position p and the obstacle centre mu only through p - mu, so
             d gamma / d mu = -d gamma / dp and the row gains the drift term
-            dh_i/dt = -grad_p gamma_i . w_i (shared/MATH.md section 8).
+            dh_i/dt = -grad_p gamma_i . w_i (docs/design/math.md#moving-obstacles).
         n_robust: number of obstacle rows (before the wall rows).
         u_ref: (2,) reference (already inside the box).
         u_low: (2,) lower input bounds.

@@ -1,4 +1,4 @@
-"""The volume CBF (shared/MATH.md section 3): V(x), h_v = V - V_0 and dV/dx by the chain rule.
+"""The volume CBF (docs/design/math.md#volume-sdp): V(x), h_v = V - V_0 and dV/dx by the chain rule.
 
 The feasible input set of the CBF-QP is the polytope ``U_F(x) = {u : A(x) u <= b(x)}`` with the
 input box on top and one row ``a_i = -L_g h_i``, ``b_i = kappa_i h_i`` per obstacle. ``V(x)`` is the
