@@ -28,6 +28,7 @@ import io
 import math
 import os
 import re
+import sys
 import textwrap
 import tokenize
 from collections.abc import Callable
@@ -253,8 +254,19 @@ TABLES: dict[str, Callable[[], str]] = {
 }
 
 
+def _this_checkout() -> None:
+    """Import the packages of the checkout being built, not whichever copy is installed.
+
+    (MkDocs restores ``sys.path`` after loading a hook, so this runs when a table is made.)
+    """
+    if str(REPO) not in sys.path:
+        sys.path.insert(0, str(REPO))
+
+
 def expand_directives(markdown: str, where: str = "a page") -> str:
     """Replace every ``<!-- risknav: NAME -->`` line by its table; unknown names raise."""
+    if _DIRECTIVE.search(markdown):
+        _this_checkout()
     def table(m: re.Match[str]) -> str:
         name = m.group(1)
         if name not in TABLES:
