@@ -7,6 +7,7 @@ the repository (the project's shared folder) and that a user of the package does
 
 from __future__ import annotations
 
+import re
 import subprocess
 from pathlib import Path
 
@@ -31,3 +32,16 @@ def test_no_file_cites_a_path_outside_the_repository():
             if any(p in line for p in PATTERNS):
                 offenders.append(f"{path.relative_to(ROOT)}:{number}: {line.strip()}")
     assert not offenders, "cite docs/design/math.md instead:\n" + "\n".join(offenders)
+
+
+def test_citations_of_the_math_page_name_its_sections():
+    """A citation ``docs/design/math.md#<section>`` names a section that exists on that page."""
+    math = (ROOT / "docs" / "design" / "math.md").read_text()
+    anchors = set(re.findall(r"\{#([a-z0-9-]+)\}", math))
+    cited = []
+    for path in _tracked_files():
+        for anchor in re.findall(r"docs/design/math\.md#([a-z0-9-]+)", path.read_text()):
+            cited.append((path.relative_to(ROOT).as_posix(), anchor))
+    assert cited  # the source cites the page
+    unknown = [c for c in cited if c[1] not in anchors]
+    assert not unknown, f"sections not on docs/design/math.md: {unknown}"
