@@ -42,3 +42,9 @@ def test_a_readme_python_block_runs(index, monkeypatch):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # SB3's advice on CPU and batch sizes is not the README's
         exec(compile(code, f"README.md python block {index}", "exec"), {"__name__": "__readme__"})
+
+
+def test_the_readme_links_to_files_that_exist():
+    targets = re.findall(r"\]\(([^)\s]+)\)", README.read_text())
+    local = [t.split("#", 1)[0] for t in targets if not re.match(r"^[a-z]+:", t)]
+    assert local and not [t for t in local if not (ROOT / t).exists()]
