@@ -7,8 +7,9 @@ env's exact unicycle against the true moving obstacles (their recorded motion, t
 collision test). A maneuver counts as clear if it never touches an obstacle and keeps the
 robot's centre at least its largest semi-axis inside the arena (as the filter's keep-in walls
 do), or reaches the goal first. The count says how narrow the start is: an oracle with the
-obstacles' motion known could escape if it is positive. Used in the README's dynamic-world
-section to tell collisions that start where almost nothing escapes from the others.
+obstacles' motion known could escape if it is positive. Used in the dynamic-world results
+(docs/results/dynamic-history.md) to tell collisions that start where almost nothing escapes
+from the others.
 
 With ``--method``, the same count is taken along that method's own run of each seed, every
 ``--every`` steps, from the robot's state then against the obstacles then: when the run was
