@@ -55,6 +55,9 @@ from safety_filter.perception.conformal import (
 #: The grouping of the recommended stack, fixed before any calibration was run: distance from
 #: the robot to the fitted centre (m) crossed with the fit's point count.
 DEFAULT_GROUPS = GroupSpec(distance_edges=(0.0, 1.5, 2.5, 3.5, 5.0, 6.5), hit_edges=(1, 10))
+#: Sightings nearer than this (m, robot to fitted centre: the nearest groups) are recorded every
+#: ``near_stride`` steps instead of every ``stride``.
+NEAR_DISTANCE = DEFAULT_GROUPS.distance_edges[1]
 #: Groups with fewer elements than this do not enter the stopping rule (their factor is noisy).
 STABLE_MIN_N = 200
 #: An obstacle counts for the jitter bound when its h is below this (its row can bind soon).
@@ -94,6 +97,60 @@ class ClosedLoopSet:
         return int(self.scores.shape[0])
 
 
+FloatArray = NDArray[np.float64]
+
+
+def seen_truth(info: dict[str, Any], window: int, max_range: float
+               ) -> tuple[FloatArray, NDArray[np.int64]]:
+    """The truth behind what a label-free filter saw along each ray of a scan.
+
+    ``(true points (K, 2), owner (K,))``: each ray's noise-free hit and the obstacle it belongs
+    to, with owner -1 where the ray returned nothing, returned a spurious point, or was
+    *taken over* by the label-free minimum filter: its filtered range is the noisy range of a
+    neighbour (within ``window`` rays) on another obstacle or a spurious return, so what the
+    filter saw along it is that nearer surface, and its own obstacle lies behind it along the
+    ray (in the line of sight of nothing the robot can reach first). A return is a row
+    nearer than ``max_range``, as the filter reads it (a spurious return has label -1 but is a
+    return). Uses the simulator's labels, which calibration may (it scores against the truth);
+    the filter never does.
+    """
+    from safety_filter.filter import _rays_cyclic
+
+    labels = np.asarray(info["point_labels"])
+    cloud = np.asarray(info["point_cloud"], dtype=np.float64)
+    k = labels.shape[0]
+    origin = np.asarray(info["robot_state"], dtype=np.float64)[:2]
+    with np.errstate(invalid="ignore"):
+        ranges = np.hypot(*(cloud - origin).T)
+    ranges = np.where(np.isfinite(ranges) & (ranges < max_range), ranges, np.inf)
+    owner = np.where(labels >= 0, labels, -1)
+    if window > 0 and k > 1:
+        idx = np.arange(k)[:, None] + np.arange(-window, window + 1)[None, :]
+        idx = idx % k if _rays_cyclic(cloud, origin) else np.clip(idx, 0, k - 1)
+        source = idx[np.arange(k), np.argmin(ranges[idx], axis=1)]
+        taken = (ranges[source] < ranges) & (labels[source] != labels)  # ties: its own
+        owner = np.where(taken, -1, owner)
+    return np.asarray(info["true_points"]), owner
+
+
+def label_free_targets(rays: NDArray[np.bool_], seen: tuple[FloatArray, NDArray[np.int64]],
+                       moved: FloatArray | None) -> FloatArray:
+    """The true points a label-free fit must cover: those behind its own rays.
+
+    ``rays`` marks the scan's rays the fit was made from (its segment track). One obstacle seen
+    as several segments gives each fit its own part; several obstacles seen as one segment give
+    the fit all of them: what is fitted covers what was seen. With ``moved`` (the obstacles'
+    true displacement over the control period, ``(N, 2)``), the points are where that seen
+    surface really was one step later (the prediction region's target).
+    """
+    true, owner = seen
+    keep = rays & (owner >= 0)
+    pts = true[keep]
+    if moved is not None and pts.shape[0]:
+        pts = pts + moved[owner[keep]]
+    return pts
+
+
 def rollout_elements(
     config: Any,
     filter_config: Any,
@@ -104,6 +161,7 @@ def rollout_elements(
     stride: int = 10,
     jitter_margin: float = 0.0,
     progress: Callable[[int], Any] | None = None,
+    near_stride: int | None = None,
 ) -> ClosedLoopSet:
     """Roll out the filtered go-to-goal law until ``n`` calibration elements are collected.
 
@@ -115,6 +173,11 @@ def rollout_elements(
         rng: draws the episode seeds.
         stream: 0 (calibration) or 1 (held-out): episode seeds are ``2 m + stream``.
         stride: keep every ``stride``-th step's sightings (thins within-episode dependence).
+        near_stride: keep every ``near_stride``-th step's sightings within
+            :data:`NEAR_DISTANCE` of the robot (None: ``stride``). The near groups decide
+            collisions and are seen in few steps; sampling them more densely gives them
+            enough data (the dependence within an episode is what the episode-clustered
+            intervals of the held-out check account for).
         jitter_margin: eps used by the filter when ``calibration`` has none.
         progress: called with the number of new elements.
     """
@@ -135,7 +198,9 @@ def rollout_elements(
     filt = env.safety_filter
     dt = filt.dt
     ahead = filt.config.motion == "tracked"  # score the prediction against the next scan
+    label_free = filt.config.perception == "segments"
     policy = GoToGoalPolicy.from_env(env)
+    near = stride if near_stride is None else near_stride
     scores: list[float] = []
     dists: list[float] = []
     counts: list[int] = []
@@ -153,6 +218,7 @@ def rollout_elements(
         while True:
             action, _ = policy.predict(obs, deterministic=True)
             cloud_info = info
+            before = [o.center for o in env.unwrapped.obstacles] if label_free else None
             obs, _, terminated, truncated, info = env.step(action)
             res = env.last_result
             assert res is not None
@@ -166,20 +232,25 @@ def rollout_elements(
                         predicted = p_h[i] + dt * (float(p_lgh[i] @ p_u) + float(p_dh[i]))
                         jitter.append(predicted - float(res.h[j]))
             prev = (labels, res.h, res.lgh, res.u, res.dh_dt)
-            if step % stride == 0 and labels.size:
+            near_step = step % near == 0
+            if (near_step or step % stride == 0) and labels.size:
                 scan = info if ahead else cloud_info
                 true = scan["true_points"]
                 ray_labels = scan["point_labels"]
                 d = center_distances(cloud_info["robot_state"], res.centers)
                 toward = cloud_info["robot_state"][:2] - res.centers  # centre -> robot
                 speed = np.einsum("nk,nk->n", res.velocities, toward) / np.maximum(d, 1e-12)
+                if label_free:
+                    seen = seen_truth(cloud_info, filt.config.ray_window, filt.max_range)
+                    moved = (np.asarray([o.center for o in env.unwrapped.obstacles])
+                             - np.asarray(before)) if ahead else None
                 for j, lab in enumerate(labels):
-                    # The true obstacles behind the fit: its label's, or, label-free (the
-                    # fit's label is a track of segments), those whose rays it was fitted on.
-                    owners = [lab] if res.ray_labels is None else np.unique(
-                        cloud_info["point_labels"][(res.ray_labels == lab)
-                                                   & (cloud_info["point_labels"] >= 0)])
-                    pts = true[np.isin(ray_labels, owners)]
+                    if step % stride and d[j] >= NEAR_DISTANCE:
+                        continue  # a near-only step: far sightings keep the sparse stride
+                    if label_free:
+                        pts = label_free_targets(res.ray_labels == lab, seen, moved)
+                    else:  # the true points of the fit's obstacle (one step later: ahead)
+                        pts = true[ray_labels == lab]
                     if pts.shape[0] == 0:
                         continue
                     diff = pts - res.centers[j]
@@ -231,6 +302,7 @@ def calibrate_closed_loop(
     n_holdout: int | None = None,
     group_spec: GroupSpec = DEFAULT_GROUPS,
     stride: int = 10,
+    near_stride: int | None = 1,
     max_rounds: int = 4,
     tol: float = 0.03,
     config_name: str | None = None,
@@ -247,6 +319,7 @@ def calibrate_closed_loop(
         n_holdout: held-out elements (default ``n``; 0 skips).
         group_spec: the Mondrian grouping.
         stride: steps between recorded sightings.
+        near_stride: steps between recorded sightings within :data:`NEAR_DISTANCE`.
         max_rounds: calibration rounds after round 0 at most.
         tol: stop when every factor and the margin change by less than this (relative).
         config_name: recorded name of the env config.
@@ -255,9 +328,10 @@ def calibrate_closed_loop(
     Returns:
         ``(calibration, history)``: one dict per round (factors, margin, outcomes).
     """
-    from safety_filter.config import load_filter_config
+    from safety_filter.config import load_filter_config, resolve_preset
     from safety_filter.perception.fitting import DEFAULT_MIN_SEMI_AXIS, DEFAULT_TOL
 
+    preset = resolve_preset(filter_config) if isinstance(filter_config, str) else None
     fcfg = load_filter_config(filter_config)
     cfg = load_env_config(config)
     ss_cal, ss_hold = np.random.SeedSequence(int(seed)).spawn(2)
@@ -269,7 +343,10 @@ def calibrate_closed_loop(
     if fcfg.fit_depth_along != "ray":  # (older calibrations hold no key: "ray")
         fit["fit_depth_along"] = fcfg.fit_depth_along
     if fcfg.perception != "oracle-labels":  # (older calibrations hold no key: the labels)
+        from safety_filter.perception.segmentation import SETTINGS
+
         fit["perception"] = fcfg.perception
+        fit["segmentation"] = dict(SETTINGS)
     if fcfg.motion == "tracked":  # the prediction region holds for this tracker only
         fit.update(motion="tracked", track_window=fcfg.track_window)
         if fcfg.track_shrinkage > 0:  # (older calibrations hold no key: 0, least squares)
@@ -286,7 +363,8 @@ def calibrate_closed_loop(
             bar = tqdm(total=count, desc=desc, unit="elem", leave=False)
         try:
             return rollout_elements(cfg, fcfg, cal, count, gen, stream, stride,
-                                    progress=None if bar is None else bar.update)
+                                    progress=None if bar is None else bar.update,
+                                    near_stride=near_stride)
         finally:
             if bar is not None:
                 bar.close()
@@ -299,6 +377,8 @@ def calibrate_closed_loop(
             fit=fit,
             sampling={
                 "pose_mode": "closed-loop", "policy": "go-to-goal", "stride": int(stride),
+                "near_stride": None if near_stride is None else int(near_stride),
+                "near_distance": NEAR_DISTANCE, "preset": preset,
                 "rounds": rounds, "episodes": cl.episodes, "filter_config": fcfg.to_dict(),
                 "element": "each obstacle the filter fitted, every stride-th step",
                 "episode_seeds": "even (held-out: odd)",
@@ -317,6 +397,7 @@ def calibrate_closed_loop(
 
     history: list[dict[str, Any]] = []
     cal = None
+    converged = False
     for r in range(max_rounds + 1):
         cl = draw(cal, n, rng, 0, f"round {r}")
         new = make(cl, r)
@@ -326,12 +407,17 @@ def calibrate_closed_loop(
             "outcomes": cl.outcomes,
         })
         if cal is not None and _stable(cal, new, tol):
-            cal = new
+            cal, converged = new, True
             break
         cal = new
     assert cal is not None
     cal.sampling["rounds"] = len(history) - 1
     cal.sampling["history"] = history
+    # Not converged: the last round's factors are frozen, and the held-out set below, drawn
+    # in the loop they deploy, measures their coverage there (per group, episode-clustered).
+    cal.sampling["converged"] = converged
+    cal.sampling["stopping_rule"] = (f"every factor (of groups with >= {STABLE_MIN_N} "
+                                     f"elements) and the margin change by < {tol:g} (relative)")
     n_holdout = int(n) if n_holdout is None else int(n_holdout)
     if n_holdout > 0:
         hold = draw(cal, n_holdout, np.random.default_rng(ss_hold), 1, "held-out")

@@ -10,7 +10,8 @@ For the ``recommended`` preset: iterated closed-loop calibration (:mod:`agents.c
 factors per group and the jitter margin, from rollouts of the filter itself. The ``predictive``
 preset (moving obstacles) the same way, its scores those of the one-step prediction regions.
 
-``--out DIR`` writes ``DIR/paper.json`` and ``DIR/recommended.json`` (what ``risknav benchmark
+``--preset`` takes a versioned preset id (``recommended-v2``) or a bare name (its newest
+version). ``--out DIR`` writes ``DIR/<preset id>.json`` for each (what ``risknav benchmark
 --calibration DIR`` reads); ``--out FILE.json`` with one ``--preset`` writes that file.
 
 Example (remakes the shipped ``safety_filter/calibrations/paper.json``)::
@@ -27,9 +28,19 @@ from pathlib import Path
 from typing import Any
 
 DEFAULT_OUT = "calibration"
-PRESETS = ("paper", "recommended", "predictive", "predictive-v2", "predictive-v1")
-#: ``--preset all``: the current presets (the older predictive ones only when asked for by name).
-ALL_PRESETS = PRESETS[:3]
+
+
+def _preset_names() -> tuple[str, ...]:
+    from safety_filter.config import PRESET_ALIASES, PRESETS
+
+    return (*PRESET_ALIASES, *PRESETS)
+
+
+PRESETS = _preset_names()
+#: ``--preset all``: the newest version of each family (older ones only when named).
+ALL_PRESETS = ("paper", "recommended", "predictive")
+#: The paper's preset: a calibration from uniform poses (no closed loop).
+PAPER_PRESET = "paper-v1"
 #: Most calibration elements ``--n`` (and ``--n-holdout``) may ask for.
 MAX_ELEMENTS = 10_000_000
 
@@ -79,6 +90,9 @@ def add_parser(
                    help="closed-loop recalibration rounds at most (recommended)")
     p.add_argument("--stride", type=int, default=10,
                    help="steps between recorded sightings (recommended)")
+    p.add_argument("--near-stride", type=int, default=1,
+                   help="steps between recorded sightings within 1.5 m of the robot (the near "
+                        "groups, which decide collisions, get enough data)")
     p.add_argument("--n-holdout", type=int, default=None,
                    help="held-out elements (None: as many as --n; 0 skips the check)")
     p.add_argument("--alpha", type=float, default=0.05, help="miscoverage level")
@@ -120,9 +134,11 @@ def check_arguments(args: argparse.Namespace) -> tuple[tuple[str, ...], Any, str
         check_positive_int,
         check_seed,
     )
+    from safety_filter.config import resolve_preset
 
     overrides = _parse_set(args.set)
-    presets = ALL_PRESETS if args.preset == "all" else (args.preset,)
+    presets = tuple(resolve_preset(p) for p in
+                    (ALL_PRESETS if args.preset == "all" else (args.preset,)))
     out = Path(args.out)
     if out.suffix == ".json" and len(presets) > 1:
         raise ValueError(f"--out FILE.json needs one --preset ({', '.join(PRESETS)}); give a "
@@ -139,6 +155,7 @@ def check_arguments(args: argparse.Namespace) -> tuple[tuple[str, ...], Any, str
             raise ValueError(f"{flag} must be at most {MAX_ELEMENTS}, got {value}")
     check_positive_int("--rounds", args.rounds)
     check_positive_int("--stride", args.stride)
+    check_positive_int("--near-stride", args.near_stride)
     if args.n_holdout is not None:
         check_non_negative_int("--n-holdout", args.n_holdout)
     check_fraction("--alpha", args.alpha)
@@ -146,12 +163,12 @@ def check_arguments(args: argparse.Namespace) -> tuple[tuple[str, ...], Any, str
     check_fraction("--confidence-delta", args.confidence_delta)
     check_float("--min-semi-axis", args.min_semi_axis, above=0.0)
     check_positive_int("--poses-per-scene", args.poses_per_scene)
-    if "paper" in presets:  # too few elements for --alpha: say so now, not after sampling them
+    if PAPER_PRESET in presets:  # too few elements for --alpha: say so now, not after sampling them
         from safety_filter.perception.conformal import conformal_rank
 
         conformal_rank(args.n, args.alpha, args.variant,
                        args.confidence_delta if args.variant == "conditional" else None)
-    if args.plot and not args.no_plot and "paper" in presets:
+    if args.plot and not args.no_plot and PAPER_PRESET in presets:
         check_out_file(args.plot, "--plot")
     if out.suffix == ".json":
         check_out_file(out)
@@ -170,7 +187,7 @@ def run(args: argparse.Namespace) -> int:
     for preset in presets:
         path = out if out.suffix == ".json" else out / f"{preset}.json"
         try:
-            code = (_run_paper(args, config, name, path) if preset == "paper"
+            code = (_run_paper(args, config, name, path) if preset == PAPER_PRESET
                     else _run_closed_loop(args, config, name, path, preset))
         except ValueError as exc:
             print(f"error: {exc}", file=sys.stderr)
@@ -262,12 +279,17 @@ def _run_closed_loop(args: argparse.Namespace, config: Any, name: str, path: Pat
     start = time.perf_counter()
     cal, history = calibrate_closed_loop(
         config, preset, n=args.n, alpha=args.alpha, seed=args.seed,
-        n_holdout=args.n_holdout, stride=args.stride, max_rounds=args.rounds,
+        n_holdout=args.n_holdout, stride=args.stride, near_stride=args.near_stride,
+        max_rounds=args.rounds,
         config_name=name, progress=not args.no_progress,
     )
     elapsed = time.perf_counter() - start
     written = _save(cal, path)
-    print(f"[{preset}] config {name}: closed-loop calibration, {len(history) - 1} round(s)")
+    rule = ("met its stopping rule" if cal.sampling["converged"] else
+            "did not meet its stopping rule: the last round's factors are frozen, and the "
+            "held-out set below measures the deployed loop with them")
+    print(f"[{preset}] config {name}: closed-loop calibration, {len(history) - 1} round(s); "
+          f"{rule}")
     for h in history:
         o = h["outcomes"]
         print(f"  round {h['round']}: pooled Delta {h['delta']:.4f}, jitter margin "

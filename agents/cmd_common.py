@@ -406,11 +406,11 @@ def add_filter_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument(
         "--calibration", default=None,
-        help="calibration set: a shipped name ('paper': paper.json for the paper's methods, "
-        "paper-recommended.json for recommended, paper-predictive.json for predictive), a "
-        "folder written by 'risknav calibrate' (FOLDER/paper.json, FOLDER/recommended.json, "
-        "...) or one JSON file (default: the --config preset's own set if one ships: dense, "
-        "corridor, dynamic; else paper)",
+        help="calibration set, keyed by world and preset id: a shipped world name ('paper': "
+        "paper.json for the paper's methods, paper-recommended-v2.json for recommended-v2, "
+        "...), a folder written by 'risknav calibrate' (FOLDER/<preset id>.json) or one JSON "
+        "file (default: the --config world's own set if one ships: dense, corridor, dynamic; "
+        "else paper)",
     )
     p.add_argument(
         "--delta", type=float, default=None,

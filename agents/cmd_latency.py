@@ -32,10 +32,9 @@ def add_parser(subparsers: Any, name: str, help_text: str) -> argparse.ArgumentP
     )
     p.add_argument(
         "--backends", default="native,osqp,recommended,scs",
-        help="paper-preset backends (native, osqp, clarabel, scs), recommended (the "
-        "recommended preset, native solvers) and predictive (the moving-obstacle preset), "
-        "comma separated (default: native,osqp,recommended,"
-        "scs)"
+        help="paper-preset backends (native, osqp, clarabel, scs) and filter presets with the "
+        "native solvers (an id such as recommended-v1, or a bare name: recommended, predictive), "
+        "comma separated (default: native,osqp,recommended,scs)"
     )
     p.add_argument("--samples", type=int, default=200, help="timed steps per count, native (200)")
     p.add_argument(
@@ -61,8 +60,10 @@ def check_arguments(args: argparse.Namespace) -> tuple[tuple[int, ...], tuple[st
     counts = parse_int_list("--obstacles", args.obstacles)
     if len(set(counts)) != len(counts):
         raise ValueError(f"--obstacles: a count is repeated in {args.obstacles!r}")
+    from safety_filter.config import FILTER_PRESETS
+
     backends = parse_name_list("--backends", args.backends,
-                               (*BACKENDS, "recommended", "predictive"))
+                               (*BACKENDS, *(p for p in FILTER_PRESETS if p != "paper")))
     check_positive_int("--samples", args.samples)
     check_positive_int("--cvxpy-samples", args.cvxpy_samples)
     check_seed(args.seed)

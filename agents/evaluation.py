@@ -29,9 +29,11 @@ from numpy.typing import NDArray
 import risk_nav_env  # noqa: F401  (registers RiskNav-v0)
 from safety_filter.filter import SOLVED_AS_POSED
 
-#: The paper's conformal factor (shared/paper, "Simulation Results"), used only when the shipped
+#: The paper's conformal factor (docs/design/math.md#paper-settings), used only when the shipped
 #: calibration cannot be loaded.
 PAPER_DELTA = 1.346
+#: The paper's preset id: its calibration in a shipped set is the set itself (``"paper"``).
+PAPER_PRESET = "paper-v1"
 
 
 @dataclass(frozen=True)
@@ -42,8 +44,11 @@ class Method:
         name: command-line name.
         label: name in tables and figures.
         filtered: whether the safety filter is in the loop.
-        preset: the :data:`~safety_filter.config.FILTER_PRESETS` name the filter starts from.
+        preset: the preset the filter starts from: a versioned id, or a bare name (its newest
+            version, resolved by :attr:`preset_id` when the method runs and recorded).
         overrides: :class:`~safety_filter.config.FilterConfig` keys changed from the preset.
+        calibration_loop: ``"match"``, or ``"any"`` for a method that changes the closed loop
+            of the preset's calibration (an ablation: the same factors, no guarantee).
     """
 
     name: str
@@ -51,6 +56,14 @@ class Method:
     filtered: bool = True
     preset: str = "paper"
     overrides: tuple[tuple[str, Any], ...] = ()
+    calibration_loop: str = "match"
+
+    @property
+    def preset_id(self) -> str:
+        """The versioned preset id the method runs (a bare name resolved now)."""
+        from safety_filter.config import resolve_preset
+
+        return resolve_preset(self.preset)
 
     @property
     def inflate(self) -> bool:
@@ -64,12 +77,18 @@ class Method:
 
     def filter_kwargs(self) -> dict[str, Any]:
         """Keyword arguments of :class:`~safety_filter.filter.CPVolumeCBFFilter` for the method."""
-        return {"config": self.preset, **dict(self.overrides)}
+        kwargs: dict[str, Any] = {"config": self.preset_id, **dict(self.overrides)}
+        if self.calibration_loop != "match":
+            kwargs["calibration_loop"] = self.calibration_loop
+        return kwargs
 
 
 #: The methods of the paper's Table 1, this package's recommended stack, and no filter.
 METHODS: dict[str, Method] = {
-    "recommended": Method("recommended", "Recommended (this package)", preset="recommended"),
+    "recommended": Method("recommended", "Recommended (this package; label-free)",
+                          preset="recommended"),
+    "recommended-v1": Method("recommended-v1", "Recommended v1 (the sensor's obstacle labels)",
+                             preset="recommended-v1"),
     "proposed": Method("proposed", "Proposed (CP + volume CBF)"),
     "no-cp": Method("no-cp", "Compared 1 (no CP, Delta = 1)", overrides=(("inflate", False),)),
     "no-volume": Method(
@@ -80,18 +99,22 @@ METHODS: dict[str, Method] = {
     "recommended-no-volume": Method(
         "recommended-no-volume", "Recommended without the volume CBF", preset="recommended",
         overrides=(("volume_cbf", False),),
+        calibration_loop="any",
     ),
     "recommended-no-robust": Method(
         "recommended-no-robust", "Recommended without jitter-robust rows", preset="recommended",
         overrides=(("robust_rows", False),),
+        calibration_loop="any",
     ),
     "recommended-no-deadlock": Method(
         "recommended-no-deadlock", "Recommended without deadlock handling",
         preset="recommended", overrides=(("deadlock", "none"),),
+        calibration_loop="any",
     ),
     "recommended-marginal": Method(
         "recommended-marginal", "Recommended with one pooled Delta (no groups)",
         preset="recommended", overrides=(("calibration_mode", "marginal"),),
+        calibration_loop="any",
     ),
     # Moving obstacles: the recommended stack with tracks, one-step prediction regions,
     # time-varying rows, the look-ahead evasion, the gatekeeper with its fit fallback and the
@@ -101,21 +124,28 @@ METHODS: dict[str, Method] = {
     # sightings, not 25 ("predictive-v2"), and that before the evasion's exact contact test
     # ("predictive-scaled-evasion"); the preset before its view fits and shrunk velocities
     # ("predictive-v1"), and that one before the fit fallback, before the gatekeeper (evasive
-    # reference only, every track's velocity used) and before the evasion.
+    # reference only, every track's velocity used) and before the evasion. Every method that
+    # changes its preset's closed loop uses the preset's calibration with calibration_loop="any"
+    # (no guarantee for its factors there; each one is an ablation).
     "predictive": Method("predictive",
-                         "Predictive (tracks + time-varying rows + evasion + gatekeeper + escape)",
-                         preset="predictive"),
+                         "Predictive (tracks + time-varying rows + evasion + gatekeeper + escape;"
+                         " label-free)", preset="predictive"),
+    "predictive-v3": Method("predictive-v3", "Predictive v3 (the sensor's obstacle labels)",
+                            preset="predictive-v3"),
     "predictive-no-volume": Method(
         "predictive-no-volume", "Predictive without the volume CBF", preset="predictive",
         overrides=(("volume_cbf", False),),
+        calibration_loop="any",
     ),
     "predictive-no-trap": Method(
         "predictive-no-trap", "Predictive without the planned escape (before trap_horizon)",
         preset="predictive", overrides=(("trap_horizon", 0.0),),
+        calibration_loop="any",
     ),
     "predictive-no-yield": Method(
         "predictive-no-yield", "Predictive, giving way counted toward deadlocks (before yield)",
         preset="predictive", overrides=(("trap_horizon", 0.0), ("deadlock_yield", False)),
+        calibration_loop="any",
     ),
     "predictive-v2": Method(
         "predictive-v2", "Predictive with velocities over 15 sightings (before 25)",
@@ -124,6 +154,7 @@ METHODS: dict[str, Method] = {
     "predictive-scaled-evasion": Method(
         "predictive-scaled-evasion", "Predictive, the evasion on scaled regions (before exact)",
         preset="predictive-v2", overrides=(("evasion_exact_distance", False),),
+        calibration_loop="any",
     ),
     "predictive-v1": Method(
         "predictive-v1", "Predictive before view fits and shrunk velocities",
@@ -132,15 +163,18 @@ METHODS: dict[str, Method] = {
     "predictive-no-fit-fallback": Method(
         "predictive-no-fit-fallback", "Predictive, backups certified on the regions only",
         preset="predictive-v1", overrides=(("gatekeeper_fit_fallback", False),),
+        calibration_loop="any",
     ),
     "predictive-no-gatekeeper": Method(
         "predictive-no-gatekeeper", "Predictive without the gatekeeper (evasive reference only)",
         preset="predictive-v1", overrides=(("gatekeeper", False), ("track_min_sightings", 2)),
+        calibration_loop="any",
     ),
     "predictive-no-evasion": Method(
         "predictive-no-evasion", "Predictive without the look-ahead evasion",
         preset="predictive-v1", overrides=(("evasion_horizon", 0.0), ("gatekeeper", False),
                                         ("track_min_sightings", 2)),
+        calibration_loop="any",
     ),
 }
 
@@ -164,17 +198,22 @@ def parse_methods(text: str | list[str]) -> list[Method]:
 def calibration_path(spec: str, preset: str) -> str:
     """The calibration a filter preset uses from a calibration *set* ``spec``.
 
-    ``spec`` is a folder written by ``risknav calibrate`` (``<folder>/<preset>.json``), a shipped
-    name (``"paper"``: the paper preset uses ``paper``, ``recommended`` uses
-    ``paper-recommended``), or a ``.json`` file, used by every preset (the filter refuses it if
-    its perception settings do not match the preset's).
+    Calibrations are keyed by (world, preset id); ``preset`` is an id or a bare name (resolved
+    to its newest version). ``spec`` is a folder written by ``risknav calibrate``
+    (``<folder>/<preset id>.json``), a shipped set named after its world (``"paper"``: the
+    ``paper-v1`` preset uses ``paper``, ``recommended-v2`` uses ``paper-recommended-v2``), or a
+    ``.json`` file, used by every preset (the filter refuses it if it was not made for the
+    preset: see :class:`~safety_filter.filter.CPVolumeCBFFilter`).
     """
+    from safety_filter.config import resolve_preset
+
+    pid = resolve_preset(preset)
     path = Path(spec)
     if path.is_dir():
-        return str(path / f"{preset}.json")
+        return str(path / f"{pid}.json")
     if spec.endswith(".json") or "/" in spec or os.sep in spec:
         return spec
-    return spec if preset == "paper" else f"{spec}-{preset}"
+    return spec if pid == PAPER_PRESET else f"{spec}-{pid}"
 
 
 @dataclass
@@ -197,18 +236,23 @@ class CalibrationChoice:
     _loaded: dict[str, Any] = field(default_factory=dict, repr=False)
 
     def load(self, preset: str) -> Any:
-        """The calibration of ``preset`` from this set (cached)."""
-        if preset == "paper" and self.calibration is not None:
+        """The calibration of ``preset`` (an id or a bare name) from this set (cached)."""
+        from safety_filter.config import resolve_preset
+
+        pid = resolve_preset(preset)
+        if pid == PAPER_PRESET and self.calibration is not None:
             return self.calibration
-        if preset not in self._loaded:
+        if pid not in self._loaded:
             from safety_filter import load_calibration
 
-            self._loaded[preset] = load_calibration(calibration_path(self.spec, preset))
-        return self._loaded[preset]
+            self._loaded[pid] = load_calibration(calibration_path(self.spec, pid))
+        return self._loaded[pid]
 
     def wrapper_kwargs(self, preset: str = "paper") -> dict[str, Any]:
         """Keyword arguments for :class:`~safety_filter.wrapper.CPVolumeCBFWrapper`."""
-        if preset == "paper" and (self.override or self.calibration is None):
+        from safety_filter.config import resolve_preset
+
+        if resolve_preset(preset) == PAPER_PRESET and (self.override or self.calibration is None):
             return {"calibration": None, "delta": self.delta}
         return {"calibration": self.load(preset)}
 

@@ -81,9 +81,12 @@ def time_filters(filters: dict[str, Any], inputs: list[tuple[np.ndarray, ...]], 
     The filters take turns on every input, so a change of machine load hits all of them alike
     (their ratio is what the table reports). Per-call ms and the stage means, per filter.
     """
+    def scan_labels(filt: Any, labels: np.ndarray) -> np.ndarray | None:
+        return None if filt.config.perception == "segments" else labels  # reads none
+
     for state, points, labels, u_ref in inputs[:warmup]:
         for filt in filters.values():
-            filt.filter_point_cloud(state, points, labels, u_ref)
+            filt.filter_point_cloud(state, points, scan_labels(filt, labels), u_ref)
     for filt in filters.values():
         filt.reset_timings()
     times: dict[str, list[float]] = {k: [] for k in filters}
@@ -92,7 +95,7 @@ def time_filters(filters: dict[str, Any], inputs: list[tuple[np.ndarray, ...]], 
     for state, points, labels, u_ref in inputs[warmup:]:
         for name, filt in filters.items():
             t0 = time.perf_counter()
-            res = filt.filter_point_cloud(state, points, labels, u_ref)
+            res = filt.filter_point_cloud(state, points, scan_labels(filt, labels), u_ref)
             times[name].append(time.perf_counter() - t0)
             status = str(res.status)
             statuses[name][status] = statuses[name].get(status, 0) + 1
@@ -119,16 +122,25 @@ def time_filter(filt: Any, inputs: list[tuple[np.ndarray, ...]], warmup: int = 3
     return time_filters({"filter": filt}, inputs, warmup)["filter"]
 
 
+def is_preset_row(name: str) -> bool:
+    """Whether a latency row names a filter preset (id or bare name), not a paper backend."""
+    from safety_filter.config import FILTER_PRESETS
+
+    return name in FILTER_PRESETS and name != "paper"
+
+
 def _make_filter(backend: str, cal: Any) -> Any:
     from safety_filter import CPVolumeCBFFilter
+    from safety_filter.config import FILTER_PRESETS
 
-    if backend == "recommended":  # the recommended preset, native solvers
-        filt = CPVolumeCBFFilter(config="recommended", **cal.wrapper_kwargs("recommended"))
+    if is_preset_row(backend):  # a preset, native solvers, its own calibration
+        # The paper world's sensor (read by the label-free perception); the predictive
+        # presets' calibrations are the dynamic world's, whose sensor is the same.
+        sensor = {"range_noise": 2.0 / 3.0, "max_range": 8.0}
+        preset = FILTER_PRESETS[backend]
+        kwargs = ({} if preset.motion == "tracked" else cal.wrapper_kwargs(backend))
+        filt = CPVolumeCBFFilter(config=backend, **kwargs, **sensor)
         filt.set_workspace((0.0, 0.0, 20.0, 20.0))  # the paper arena, as the wrapper does
-        return filt
-    if backend == "predictive":  # moving obstacles: tracks, predictions, time-varying rows
-        filt = CPVolumeCBFFilter(config="predictive")  # its own (dynamic-world) calibration
-        filt.set_workspace((0.0, 0.0, 20.0, 20.0))
         return filt
     return CPVolumeCBFFilter(config="paper", backend=backend, **cal.wrapper_kwargs())
 
@@ -165,7 +177,7 @@ def measure_latency(
 
     cal = resolve_calibration(calibration)
     rows = []
-    fast = [b for b in backends if b in ("native", "osqp", "recommended", "predictive")]
+    fast = [b for b in backends if b in ("native", "osqp") or is_preset_row(b)]
     slow = [b for b in backends if b not in fast]
     bar = tqdm(total=len(counts) * (bool(fast) + len(slow)), desc="latency",
                disable=not progress)
@@ -193,9 +205,6 @@ def measure_latency(
     }
 
 
-_PRESET_ROWS = ("recommended", "predictive")
-
-
 def format_latency_table(data: dict[str, Any]) -> str:
     """Markdown: one row per obstacle count, median and p90 per backend, and the speed-up."""
     backends = data["settings"]["backends"]
@@ -214,15 +223,17 @@ def format_latency_table(data: dict[str, Any]) -> str:
             cells += [f"{r['median_ms']:.3f}", f"{r['p90_ms']:.3f}"]
         if "native" in backends and len(backends) > 1:
             base = by[(n, "native")]["median_ms"]
-            cells += [f"{by[(n, b)]['median_ms'] / base:.{2 if b in _PRESET_ROWS else 0}f}x"
+            cells += [f"{by[(n, b)]['median_ms'] / base:.{2 if is_preset_row(b) else 0}f}x"
                       for b in backends if b != "native"]
         lines.append("| " + " | ".join(cells) + " |")
-    stage_lines = ["", "Mean per stage (ms): fit / SOCPs + derivatives / SDP + dV/dx / QP", ""]
+    stage_lines = ["", "Mean per stage (ms): perception (of it: segmentation and association) / "
+                   "SOCPs + derivatives / SDP + dV/dx / QP", ""]
     for r in data["rows"]:
         s = r["stages_ms"]
         stage_lines.append(
-            f"- {r['obstacles']} obstacles, {r['backend']}: {s['fit']:.3f} / {s['socp']:.3f} / "
-            f"{s['sdp']:.3f} / {s['qp']:.3f} (total {s['total']:.3f}); statuses {r['statuses']}"
+            f"- {r['obstacles']} obstacles, {r['backend']}: {s['fit']:.3f} "
+            f"({s.get('segment', 0.0):.3f}) / {s['socp']:.3f} / {s['sdp']:.3f} / {s['qp']:.3f} "
+            f"(total {s['total']:.3f}); statuses {r['statuses']}"
         )
     return "\n".join(lines + stage_lines)
 

@@ -59,9 +59,13 @@ def method_provenance(settings: Any, method: str) -> dict[str, Any]:
     try:
         sf = find_filter(env)
         cal = sf.calibration
-        return {"filter_config_sha256": _sha(sf.config.to_dict()),
+        return {"preset": METHODS[method].preset_id,  # a bare name resolved once, here
+                "filter_config": sf.config.to_dict(),
+                "filter_config_sha256": _sha(sf.config.to_dict()),
                 "calibration": calibration_path(settings.calibration, METHODS[method].preset),
                 "calibration_sha256": None if cal is None else _sha(cal.to_dict()),
+                "calibration_fingerprint": None if cal is None else cal.fingerprint["hash"],
+                "calibration_loop": sf.calibration_loop,
                 "delta": float(sf.delta)}
     finally:
         env.close()

@@ -6,8 +6,8 @@ binomial standard deviation and the episode-clustered one (sightings of one epis
 dependent, so the binomial one is too small), and whether the group meets
 ``coverage >= 1 - alpha - 3 std`` with either.
 
-    python benchmarks/bench_coverage.py --calibration paper-recommended --config paper --n 20000
-    python benchmarks/bench_coverage.py --calibration dynamic-predictive --config dynamic \
+    python benchmarks/bench_coverage.py --calibration paper-recommended-v2 --config paper --n 20000
+    python benchmarks/bench_coverage.py --calibration dynamic-predictive-v4 --config dynamic \
         --preset predictive --set track_min_sightings=5 --n 20000
 
 ``--preset`` is the filter preset whose closed loop draws the sightings (``recommended``);
@@ -32,7 +32,7 @@ from safety_filter.perception.conformal import GroupSpec, load_calibration
 def main() -> None:
     """Print the table (and write JSON with --out)."""
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--calibration", default="paper-recommended")
+    p.add_argument("--calibration", default="paper-recommended-v2")
     p.add_argument("--config", default="paper")
     p.add_argument("--n", type=int, default=20000)
     p.add_argument("--seed", type=int, default=777)

@@ -376,7 +376,7 @@ def fuzz_builds(builds: int, seed: int) -> dict:
     from safety_filter.perception.conformal import Calibration, load_calibration
 
     rng = np.random.default_rng(seed)
-    base = load_calibration("paper-recommended").to_dict()
+    base = load_calibration("paper-recommended-v1").to_dict()
     out: Counter[str] = Counter()
     failures = []
     for k in range(builds):

@@ -1,30 +1,27 @@
 """``FilterConfig``: every setting of the safety filter in one frozen, validated place.
 
-The presets, mirrored key for key in ``configs/filter/<name>.yaml`` (a test checks they agree):
+The presets are versioned files, one per id, each listing every key (the only source):
+``safety_filter/presets/<family>-v<N>.yaml``. An id never changes meaning; a bare family name
+is an alias of its newest version (:data:`PRESET_ALIASES`), resolved once by
+:func:`resolve_preset` and recorded in results. The families:
 
-* ``"paper"``: exactly the paper's method and parameters (kappa_i = 3.3, kappa_v = 1.1,
-  gamma_0 = 1.2, V_0 = 0.01, M = I), the minimum-volume ellipse of the raw noisy hits, one
-  marginal conformal factor Delta (the shipped ``paper`` calibration), no robust rows, no deadlock
-  handling. The benchmark's ``proposed``, ``no-cp`` and ``no-volume`` are this preset with
+* ``paper`` (``paper-v1``): exactly the paper's method and parameters (kappa_i = 3.3, kappa_v =
+  1.1, gamma_0 = 1.2, V_0 = 0.01, M = I), the minimum-volume ellipse of the raw noisy hits
+  grouped by the sensor's labels (the paper's assumption), one marginal conformal factor Delta.
+  The benchmark's ``proposed``, ``no-cp`` and ``no-volume`` are this preset with
   ``inflate=False`` / ``volume_cbf=False`` (and the benchmark's documented QP weight).
-* ``"recommended"``: the best measured stack (README, "Conformal risk that pays for itself"):
-  the paper's CBFs with a perception made for one-sided range noise (a minimum filter over
-  neighbouring rays and fusion of recent scans), group-conditional (Mondrian) conformal factors
-  calibrated on closed-loop rollouts of this very filter, CBF rows tightened by a conformal
-  bound on the scan-to-scan jitter of h, and deadlock detection with a circulation escape. The
-  default of :class:`~safety_filter.filter.CPVolumeCBFFilter` and
-  :class:`~safety_filter.wrapper.CPVolumeCBFWrapper`.
-* ``"predictive"``: the recommended stack for moving obstacles (``RiskNav-Dynamic-v0``): no scan
-  fusion (with tracks it is motion-compensated, but it measured worse there: see the preset),
-  per-obstacle tracks with a velocity estimate, the
-  fits moved one control period ahead and inflated by conformal factors calibrated on where the
-  obstacles really were one step later, and time-varying CBF rows
-  ``-L_g h_i u <= kappa h_i + dh_i/dt`` (``motion="tracked"``), a look-ahead evasion and a
-  gatekeeper; its fits put their depth along the view and its velocity estimates are shrunk
-  toward 0 over 25 sightings, and its deadlock monitor does not take giving way to a moving
-  obstacle for a deadlock (``deadlock_yield``). ``"predictive-v2"`` is it with 15 sightings and
-  without ``deadlock_yield``, ``"predictive-v1"`` that before the view fits and shrunk
-  velocities (each kept, with its calibration, for the earlier tables).
+* ``recommended``: the paper's CBFs with a perception made for one-sided range noise (a minimum
+  filter over neighbouring rays, fusion of recent scans, depth points), group-conditional
+  (Mondrian) conformal factors calibrated on closed-loop rollouts of this very filter, rows
+  tightened by a conformal bound on the scan-to-scan jitter of h, workspace rows and a
+  circulation deadlock escape. ``recommended-v1`` reads the sensor's obstacle labels;
+  ``recommended-v2`` (the default of :class:`~safety_filter.filter.CPVolumeCBFFilter` and the
+  wrappers) reads none: it segments and tracks the scan itself (``perception="segments"``).
+* ``predictive``: the recommended stack for moving obstacles (``RiskNav-Dynamic-v0``): tracks
+  with velocity estimates, fits moved one control period ahead and inflated by factors
+  calibrated on where the obstacles really were one step later, time-varying CBF rows, a
+  look-ahead evasion, a gatekeeper and a planned escape. ``predictive-v1`` .. ``-v3`` read the
+  sensor's labels (each file says what changed and why); ``predictive-v4`` is ``-v3`` label-free.
 
 What is not here, on purpose: the robot's footprint, the input box and the control period belong
 to the robot and the env; the wrapper takes them from the env and the gym-free filter takes them
@@ -270,107 +267,81 @@ def validate_filter_config(cfg: FilterConfig) -> FilterConfig:
     return cfg
 
 
-#: The named presets (mirrored in ``configs/filter/<name>.yaml``).
-FILTER_PRESETS: dict[str, FilterConfig] = {
-    "paper": validate_filter_config(FilterConfig()),
-    "recommended": validate_filter_config(
-        FilterConfig(
-            qp_weight=(1.0, 0.1),
-            calibration="paper-recommended",
-            calibration_mode="mondrian",
-            min_semi_axis=0.2,
-            ray_window=2,
-            fit_depth=1.0,
-            fusion_scans=5,
-            robust_rows=True,
-            deadlock="circulation",
-            workspace_rows=True,
-        )
-    ),
-}
-# The recommended stack for moving obstacles: no scan fusion, tracks and next-step predictions,
-# time-varying rows; calibrated on prediction scores. Fusion with tracks moves the earlier scans'
-# hits with their track's velocity; with 3 / 5 fused scans (each recalibrated) the conformal
-# factors shrank (marginal 1.33 / 1.30 against 1.86) but 1,000 tuning episodes (seeds
-# 100000..100999) collided 28 / 29 times against 17 without fusion. The
-# track window of 1.5 s: on tuning scenes (seeds 100000+) the median velocity error of this
-# perception's tracks was 0.21 m/s with 8 sightings, 0.10 with 15, 0.05 with 25 (whose lag
-# after a reflection is 2.5 s). The evasion's 3 s look-ahead: on 60 tuning episodes (seeds
-# 100000+) collisions 8 without it, 8 / 4 / 3 / 3 / 3 with 1 / 2 / 3 / 4 / 5 s, success highest
-# at 3 s (0.90; 0.83 without); longer horizons time out more. The gatekeeper with young tracks
-# static until 5 sightings: on 300 tuning episodes (seeds 100000..100299) collisions 15 without
-# either, 13 with the gatekeeper alone, 6 with it and 5 sightings, 9 with 8 sightings. The fit
-# fallback: on 1,000 tuning episodes (seeds 100000..100999) 17 collisions against 25, 0 seeds
-# colliding only with it and 8 only without (configs/sweeps/tuning/dynamic-gatekeeper-options).
-# (This was "predictive" until the view fits and shrunk velocities below; kept, with its own
-# calibration, so that the tables made with it can be re-run.)
-FILTER_PRESETS["predictive-v1"] = validate_filter_config(dataclasses.replace(
-    FILTER_PRESETS["recommended"], calibration="dynamic-predictive-v1", fusion_scans=0,
-    motion="tracked", track_window=15, evasion_horizon=3.0, gatekeeper=True,
-    track_min_sightings=5, gatekeeper_fit_fallback=True,
-))
-# The predictive preset: predictive-v1 with fits whose depth points lie along the mean bearing
-# (their width across the line of sight 1.08x the obstacle's against 1.40x along the rays,
-# benchmarks/bench_fit_shape.py) and velocities shrunk toward 0 (a Gaussian prior: young tracks'
-# slopes were worse than no estimate, median error 0.55 m/s at 5 sightings against 0.24 shrunk by
-# 0.6 s^2, 0.10 / 0.09 at 16+; 40 episodes of seeds 410000+), so every track's velocity is used
-# from its 2nd sighting. On 1,000 episodes each, with its own closed-loop calibration: tuning
-# seeds 100000..100999 21 collisions against 17, success 0.925 against 0.907, timeouts 54 against
-# 76 (p = 0.015); fresh seeds 500000..500999 16 against 22 (13 vs 7 seeds, p = 0.26), success
-# 0.938 against 0.908 (p = 0.001). Fewer stalls, no measurable change in collisions (README).
-# The evasion's contact by the exact distance (the gatekeeper's test) instead of the scaled
-# ellipse, which over-lengthens elongated regions: on the same seeds and calibration, tuning
-# 23 collisions against 21 (11 vs 9 seeds), success 0.939 against 0.925, timeouts 38 against 54
-# (p = 0.048); fresh seeds 500000..500999 10 against 16 (3 vs 9, p = 0.15), success 0.950
-# against 0.938 (README).
-# (This was "predictive" until the longer track window below; kept, with its own calibration,
-# so that its tables can be re-run.)
-FILTER_PRESETS["predictive-v2"] = validate_filter_config(dataclasses.replace(
-    FILTER_PRESETS["predictive-v1"], calibration="dynamic-predictive-v2", fit_depth_along="view",
-    track_shrinkage=0.6, track_min_sightings=2, evasion_exact_distance=True,
-))
-# Velocities over the last 25 sightings (2.5 s) instead of 15: the shrinkage already handles
-# young tracks, so the longer window only lowers the noise of settled ones. Replayed on the
-# fitted centres of 80 episodes (seeds 410000+): RMS velocity error of obstacles within 3 m of
-# the robot 0.146 -> 0.121 m/s, of tracks seen 15+ times 0.170 -> 0.148 (median 0.094 ->
-# 0.065), near the border 0.189 -> 0.175 despite the longer lag after a reflection (a fit that
-# unfolds reflections off the known border did not lower it further). With its own closed-loop
-# calibration, over 3,000 paired episodes (tuning seeds 100000..100999, fresh 600000..600999
-# and 700000..700999): success 0.955 against 0.946 (90 vs 62 seeds, p = 0.03), collisions 47
-# against 57 (p = 0.22), timeouts 88 against 106. 40 sightings: 20 tuning collisions (README).
-#
-# And the deadlock monitor no longer counts the steps on which the robot gives way to a moving
-# obstacle (``deadlock_yield``): standing aside while one crosses is not a deadlock, and the
-# circulation escape it used to start turned the robot about in front of the obstacle (traced
-# on tuning seeds: 10 of 16 collisions had an escape before them). Same calibration (no
-# perception setting changed; held-out coverage re-measured in the new closed loop, README).
-# Paired on tuning seeds 100000..100999: success 0.965 against 0.951 (28 vs 14 seeds, p =
-# 0.04), timeouts 18 against 33, collisions 17 against 16 (5 vs 4 seeds); fresh seeds
-# 800000..800999 (rule set before the run: at most 2 more collisions and a higher success):
-# success 0.972 against 0.957 (27 vs 12, p = 0.02), timeouts 14 against 29, collisions 14
-# against 14. It removes stalls, not collisions. Without it: method ``predictive-no-yield``.
-#
-# And a planned escape when the evasion keeps retreating (``trap_horizon``,
-# safety_filter/trap.py): an obstacle driving straight at the robot leaves the 3 s constant
-# inputs only retreats, and the robot backed into the start's corner until it was hit (with the
-# true obstacles in the look-ahead, 6 of the 7 tuning collisions left). After 1 s of retreats,
-# the two-segment maneuver over 8 s that stays clear longest (at least 6 s), farthest along the
-# reference's direction, is followed while it stays clear, and replanned at once when it stops
-# being clear (``trap_replan``). Same calibration (no perception setting changed). Paired on
-# tuning seeds 100000..100999: collisions 8 against 17 (10 vs 1 seeds, p = 0.01; without
-# replanning 11, 6 vs 0), success 0.969 against 0.965 (0.975 without replanning), timeouts 23
-# against 18 (14); without replanning, a 0.5 s window: 13 collisions; at least 4 s clear: the
-# same outcome on every seed; the largest clearance margin instead of the farthest: 12. Fresh
-# seeds 900000..900999, with the rule set before the run (the fewest collisions among the two
-# variants whose success is at least the preset's): collisions 12 against 19 (11 vs 4, p =
-# 0.12; without replanning 15, 7 vs 3), success 0.970 against 0.964 (0.975 without
-# replanning), timeouts 18 against 17 (10). On the table's seeds 0..999: collisions 6 against
-# 16 (3 vs 13 seeds, p = 0.02), success 0.976 against 0.965 (README). Without it: method
-# ``predictive-no-trap``.
-FILTER_PRESETS["predictive"] = validate_filter_config(dataclasses.replace(
-    FILTER_PRESETS["predictive-v2"], calibration="dynamic-predictive", track_window=25,
-    deadlock_yield=True, trap_horizon=8.0,
-))
+#: Where the preset files live: one YAML per versioned id, every key listed (the only source).
+PRESET_DIR = Path(__file__).resolve().parent / "presets"
+
+
+def _preset_ids() -> list[str]:
+    ids = sorted(p.stem for p in PRESET_DIR.glob("*.yaml"))
+    for pid in ids:
+        family, sep, version = pid.rpartition("-v")
+        if not (sep and family and version.isdigit()):
+            raise RuntimeError(f"preset file {pid}.yaml is not named <family>-v<N>")
+    return ids
+
+
+def _load_preset(pid: str) -> FilterConfig:
+    from safety_filter.safe_io import load_yaml
+
+    path = PRESET_DIR / f"{pid}.yaml"
+    data = load_yaml(path, what=f"filter preset file {str(path)!r}")
+    missing = sorted(set(_FIELDS) - set(data))
+    if missing or "base" in data:
+        # A preset is read on its own: no key may come from a default or another preset.
+        raise RuntimeError(f"filter preset {pid!r} must list every key and no 'base' "
+                           f"(missing: {missing})")
+    return _from_mapping(data, str(path), base=None)
+
+
+def _newest(ids: list[str]) -> dict[str, str]:
+    newest: dict[str, tuple[int, str]] = {}
+    for pid in ids:
+        family, _, version = pid.rpartition("-v")
+        if family not in newest or int(version) > newest[family][0]:
+            newest[family] = (int(version), pid)
+    return {family: pid for family, (_, pid) in sorted(newest.items())}
+
+
+#: The versioned presets, ``id -> FilterConfig`` (``safety_filter/presets/<id>.yaml``). An id
+#: never changes meaning: a changed preset is a new version (Gymnasium's rule for env ids).
+PRESETS: dict[str, FilterConfig] = {}
+#: Bare names, each an alias of its family's newest version (``"recommended"`` ->
+#: ``"recommended-v2"``), resolved once by :func:`resolve_preset` and recorded in results.
+PRESET_ALIASES: dict[str, str] = {}
+
+
+def resolve_preset(name: str) -> str:
+    """The versioned preset id of ``name`` (an id, or a bare name: its newest version).
+
+    Raises:
+        ValueError: ``name`` is neither.
+    """
+    if name in PRESETS:
+        return name
+    if name in PRESET_ALIASES:
+        return PRESET_ALIASES[name]
+    raise ValueError(f"unknown filter preset {name!r}; presets: {sorted(PRESETS)}, aliases: "
+                     f"{PRESET_ALIASES}")
+
+
+class _PresetView(Mapping[str, FilterConfig]):
+    """``FILTER_PRESETS[name]`` for an id or an alias (read-only)."""
+
+    def __getitem__(self, name: str) -> FilterConfig:
+        try:
+            return PRESETS[resolve_preset(name)]
+        except ValueError:
+            raise KeyError(name) from None
+
+    def __iter__(self):  # type: ignore[no-untyped-def]
+        return iter([*PRESET_ALIASES, *PRESETS])
+
+    def __len__(self) -> int:
+        return len(PRESET_ALIASES) + len(PRESETS)
+
+
+#: Every preset by id or alias (``FILTER_PRESETS["recommended"]`` is the newest recommended).
+FILTER_PRESETS: Mapping[str, FilterConfig] = _PresetView()
 
 
 def _from_mapping(
@@ -395,6 +366,10 @@ def _from_mapping(
             )
         changes[key] = _coerce(key, value)
     return validate_filter_config(dataclasses.replace(start, **changes))
+
+
+PRESETS.update({pid: _load_preset(pid) for pid in _preset_ids()})
+PRESET_ALIASES.update(_newest(list(PRESETS)))
 
 
 def load_filter_config(
@@ -425,8 +400,8 @@ def load_filter_config(
             path = Path(config)
             if path.suffix.lower() not in (".yaml", ".yml") and not path.exists():
                 raise ValueError(
-                    f"unknown filter preset {str(config)!r}; presets: {sorted(FILTER_PRESETS)} "
-                    "(or a YAML path)"
+                    f"unknown filter preset {str(config)!r}; presets: {sorted(PRESETS)}, "
+                    f"aliases: {PRESET_ALIASES} (or a YAML path)"
                 )
             from safety_filter.safe_io import load_yaml
 
@@ -456,7 +431,10 @@ __all__ = [
     "FALLBACKS",
     "FILTER_PRESETS",
     "PERCEPTION_MODES",
+    "PRESETS",
+    "PRESET_ALIASES",
     "FilterConfig",
     "load_filter_config",
+    "resolve_preset",
     "validate_filter_config",
 ]

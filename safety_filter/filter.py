@@ -78,6 +78,7 @@ from safety_filter.geometry import (
     sweep_ellipses,
 )
 from safety_filter.perception.labels import LabelMap, check_labels
+from safety_filter.perception.segmentation import SETTINGS as SEGMENTATION
 from safety_filter.results import (
     SOLVED_AS_POSED,
     STATUS_BRAKE,
@@ -269,6 +270,10 @@ def _rays_cyclic(points: FloatArray, origin: FloatArray) -> bool:
     return abs(gap - step) <= 1e-6 + 1e-3 * abs(step)
 
 
+#: ``calibration_loop``: whether a closed-loop calibration must come from this filter's loop.
+CALIBRATION_LOOPS = ("match", "any")
+
+
 class CPVolumeCBFFilter:
     """Conformal, volume-CBF safety filter for a unicycle robot with an elliptical footprint.
 
@@ -285,9 +290,17 @@ class CPVolumeCBFFilter:
         dt: control period (s), for the jitter-robust rows and the deadlock monitor's timings.
         weight: (2, 2) QP weight M; overrides ``config.qp_weight`` (a diagonal).
         range_noise: mean (m) of the sensor's one-sided range noise; needed by
-            ``perception="segments"`` (its breakpoint distance). The wrapper takes the env's.
+            ``perception="segments"`` (its breakpoint distance). The wrapper takes the env's;
+            None: the one the calibration was made with (a calibration made with another
+            sensor is refused).
         max_range: the sensor's range (m): with ``perception="segments"``, rows at exactly
-            this range (or not finite) are rays with no return. The wrapper takes the env's.
+            this range (or not finite) are rays with no return. The wrapper takes the env's;
+            None: the calibration's.
+        calibration_loop: ``"match"`` (default): a closed-loop calibration is refused unless
+            this filter runs the closed loop it was drawn in (every setting that moves the
+            robot: :func:`~safety_filter.perception.fingerprint.loop_problem`), since its
+            factors hold for that loop's sightings. ``"any"``: use it anyway, for an ablation
+            or a study (no guarantee; recorded in :attr:`calibration_loop`).
         **overrides: :class:`~safety_filter.config.FilterConfig` keys (``inflate=False``,
             ``volume_cbf=False``, ``backend="scs"``, ``delta=1.3``, ...).
 
@@ -308,10 +321,17 @@ class CPVolumeCBFFilter:
         weight: ArrayLike | None = None,
         range_noise: float | None = None,
         max_range: float | None = None,
+        calibration_loop: str = "match",
         **overrides: Any,
     ) -> None:
         from safety_filter.perception.conformal import Calibration, load_calibration
         from safety_filter.perception.fitting import DEFAULT_MIN_SEMI_AXIS
+
+        if calibration_loop not in CALIBRATION_LOOPS:
+            raise ValueError(f"calibration_loop must be one of {CALIBRATION_LOOPS}, got "
+                             f"{calibration_loop!r}")
+        #: "match" or "any": whether a closed-loop calibration's loop was required to match.
+        self.calibration_loop = calibration_loop
 
         cal_object = None
         if calibration is not _UNSET:
@@ -373,7 +393,7 @@ class CPVolumeCBFFilter:
                         f"filter config {key!r} = {want:g} differs from the calibration's "
                         f"{got:g}: the conformal factors hold only for the perception they were "
                         "made with (the 'paper' calibration goes with config='paper'; the "
-                        "'recommended' preset has its own, e.g. 'paper-recommended')"
+                        "'recommended' presets have their own, e.g. 'paper-recommended-v2')"
                     )
             got_along = str(fit.get("fit_depth_along", "ray"))
             if cfg.fit_depth > 0 and got_along != cfg.fit_depth_along:
@@ -391,7 +411,7 @@ class CPVolumeCBFFilter:
                     f"filter config 'motion' = {cfg.motion!r} (track_window "
                     f"{cfg.track_window}) differs from the calibration's {got_motion!r} (track_"
                     f"window {fit.get('track_window')}): use a calibration made for it (e.g. "
-                    "'dynamic-predictive' for the 'predictive' preset)"
+                    "'dynamic-predictive-v4' for the 'predictive-v4' preset)"
                 )
             got_perception = str(fit.get("perception", "oracle-labels"))
             if got_perception != cfg.perception:
@@ -405,6 +425,7 @@ class CPVolumeCBFFilter:
                     f"filter config 'track_shrinkage' = {cfg.track_shrinkage:g} differs from the "
                     f"calibration's {got_shrink:g}: the prediction regions hold only for the "
                     "velocity estimates they were made with")
+            self._check_made_for(cal_object, cfg, range_noise, max_range)
             cal_floor = float(fit.get("min_semi_axis", DEFAULT_MIN_SEMI_AXIS))
             self.min_semi_axis = cal_floor if cfg.min_semi_axis is None else cfg.min_semi_axis
         else:
@@ -482,14 +503,23 @@ class CPVolumeCBFFilter:
         if cfg.perception == "segments":
             from safety_filter.perception.segmentation import SegmentTracker
 
+            if cal_object is not None:  # not given: the sensor the calibration was made with
+                recorded = cal_object.env_config
+                if range_noise is None:
+                    range_noise = recorded.get("range_noise_scale")
+                if max_range is None:
+                    max_range = recorded.get("lidar_max_range")
             for name, value, high in (("range_noise", range_noise, 100.0),
                                       ("max_range", max_range, MAX_COORDINATE)):
                 ok = value is not None and math.isfinite(value) and 0 <= value <= high
                 if not ok or (name == "max_range" and value == 0):
                     raise ValueError(f"{name} must be given (finite, in [0, {high:g}]) with "
-                                     f"perception 'segments', got {value!r}")
+                                     f"perception 'segments' (or recorded by the calibration), "
+                                     f"got {value!r}")
             self.range_noise, self.max_range = float(range_noise), float(max_range)
-            self._segments = SegmentTracker(self.dt, max_speed=cfg.max_obstacle_speed)
+            self._segments = SegmentTracker(self.dt, gate=SEGMENTATION["gate"],
+                                            max_speed=cfg.max_obstacle_speed,
+                                            max_misses=SEGMENTATION["max_misses"])
         #: Per-robot (fusion, monitor, tracker, gatekeeper, trap, label map, segment tracker) of
         #: the batch API.
         self._trajectories: list[tuple[Any, ...]] = []
@@ -530,8 +560,11 @@ class CPVolumeCBFFilter:
                                           self.u_high, np.diag(w),
                                           cfg.gatekeeper_velocity_error)
         #: Cumulative wall-clock seconds per stage and the number of calls (never put in ``info``).
+        #: ``fit`` is the whole perception; ``segment`` the part of it spent segmenting and
+        #: associating a label-free scan (``perception="segments"``).
         self.timings: dict[str, float] = {
             "fit": 0.0,
+            "segment": 0.0,
             "socp": 0.0,
             "sdp": 0.0,
             "qp": 0.0,
@@ -782,12 +815,15 @@ class CPVolumeCBFFilter:
         """Track ids of a checked scan's rays (-1: no return), from its own segments."""
         from safety_filter.perception.segmentation import segment_scan
 
+        start = time.perf_counter()
         cyclic = self._cyclic.get(points.shape[0])
         if cyclic is None:
             cyclic = self._cyclic[points.shape[0]] = _rays_cyclic(points, state[:2])
         filt, seg = segment_scan(points, hits >= 0, state[:2], cyclic, self.config.ray_window,
-                                 float(self.range_noise))
-        return segments.update(filt, seg)
+                                 float(self.range_noise), quantile=SEGMENTATION["quantile"])
+        ids = segments.update(filt, seg)
+        self.timings["segment"] += time.perf_counter() - start
+        return ids
 
     def _predict(self, tracker: Any, centers: FloatArray, labels: NDArray[np.int64] | None
                  ) -> tuple[FloatArray, FloatArray | None]:
@@ -851,7 +887,7 @@ class CPVolumeCBFFilter:
         n_obs = centers.shape[0]
         velocities = np.zeros((n_obs, 2)) if drift is None else drift
         # dh_i/dt from the obstacle's motion: gamma depends on p - mu only, so dgamma/dmu =
-        # -dgamma/dp (shared/MATH.md section 8).
+        # -dgamma/dp (docs/design/math.md#moving-obstacles).
         dh_t = -np.einsum("nk,nk->n", cbf.grad[:, :2], velocities)
         evade_clear = yielding = False
         if self._evasion is not None and drift is not None and not np.any(cbf.center_inside):
@@ -1341,6 +1377,26 @@ class CPVolumeCBFFilter:
         if status == STATUS_RELAXED and evade_clear:
             return u_ref, STATUS_EVADE
         return u, status
+
+    def _check_made_for(self, cal: Any, cfg: FilterConfig, range_noise: float | None,
+                        max_range: float | None) -> None:
+        """Refuse a calibration made with another segmentation, sensor or closed loop."""
+        from safety_filter.perception.fingerprint import loop_problem, sensor_problem
+        from safety_filter.perception.segmentation import SETTINGS
+
+        fix = "make one for this filter with `risknav calibrate`"
+        if cfg.perception == "segments" and cal.fit.get("segmentation") != SETTINGS:
+            raise ValueError(
+                f"the calibration's segmentation settings {cal.fit.get('segmentation')!r} "
+                f"differ from this code's {SETTINGS!r}: the conformal factors hold only for the "
+                f"segments they were made with; {fix}")
+        problem = sensor_problem(cal, range_noise, max_range)
+        if problem is not None:
+            raise ValueError(f"the calibration was made with another sensor ({problem}); {fix}")
+        problem = loop_problem(cal, cfg)
+        if problem is not None and self.calibration_loop == "match":
+            raise ValueError(f"{problem}; {fix}, or pass calibration_loop='any' to use it "
+                             "anyway (no guarantee)")
 
     def set_workspace(self, bounds: ArrayLike | None) -> None:
         """The rectangle ``(x_min, y_min, x_max, y_max)`` the robot must stay in (or None).

@@ -133,7 +133,7 @@ def protocol_filter(limits: np.ndarray, robot_semi_axes: Any, env_config: Any,
     the env's, rewards, costs and rendering aside): with ``calibration_world="match"`` (the
     default) another world's calibration is refused, or, when the call names no calibration
     (the preset's default), replaced by the shipped one made for the env's world (so
-    ``RiskNav-Dense-v0`` gets ``dense-recommended``) and refused when none ships.
+    ``RiskNav-Dense-v0`` gets ``dense-recommended-v2``) and refused when none ships.
     ``calibration_world="any"`` keeps it (for a study of a world it was not made for).
     """
     if calibration_world not in CALIBRATION_WORLDS:
@@ -269,10 +269,11 @@ class CPVolumeCBFWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
             name (``"recommended"``, the default, or ``"paper"``), a YAML path or a dict.
         calibration: overrides the config's calibration: a
             :class:`~safety_filter.perception.conformal.Calibration`, a name such as
-            ``"paper"`` (shipped: ``paper``, ``paper-recommended``, ``dense``,
-            ``dense-recommended``, ``corridor``, ``corridor-recommended``; the ``-recommended``
-            ones go with ``config="recommended"``), a path, or None (no calibration: the
-            config's ``delta``, default 1).
+            ``"paper"`` (shipped ones are named ``<world>`` for the paper preset and
+            ``<world>-<preset id>`` for the others, e.g. ``dense-recommended-v2``: see
+            :func:`~safety_filter.perception.conformal.shipped_calibrations`), a path, or None
+            (no calibration: the config's ``delta``, default 1). Left unset, the preset's
+            calibration made for the env's world is used (or refused if none ships).
         draw_overlays: draw fitted and inflated ellipses on rendered frames (only when the env has
             a render mode).
         cost_intervention: weight ``w`` of the intervention cost term,

@@ -72,18 +72,21 @@ def test_reuse_refuses_other_code_a_dirty_tree_and_other_filters(tmp_path, clean
 def test_methods_and_calibration_sets():
     names = [m.name for m in parse_methods("recommended,proposed,no-cp,no-volume,unfiltered")]
     assert names == ["recommended", "proposed", "no-cp", "no-volume", "unfiltered"]
-    assert METHODS["proposed"].filter_kwargs() == {"config": "paper"}
-    assert METHODS["no-cp"].filter_kwargs() == {"config": "paper", "inflate": False}
+    assert METHODS["proposed"].filter_kwargs() == {"config": "paper-v1"}
+    assert METHODS["no-cp"].filter_kwargs() == {"config": "paper-v1", "inflate": False}
+    # An ablation changes its preset's closed loop: it says so to use the preset's factors.
     assert METHODS["recommended-no-volume"].filter_kwargs() == {
-        "config": "recommended", "volume_cbf": False}
+        "config": "recommended-v2", "volume_cbf": False, "calibration_loop": "any"}
     assert calibration_path("paper", "paper") == "paper"
-    assert calibration_path("paper", "recommended") == "paper-recommended"
+    assert calibration_path("paper", "recommended-v1") == "paper-recommended-v1"
+    assert calibration_path("paper", "recommended") == "paper-recommended-v2"  # the newest
+    assert calibration_path("paper", "paper-v1") == calibration_path("paper", "paper") == "paper"
     assert calibration_path("x/cal.json", "recommended") == "x/cal.json"
 
 
 def test_calibration_folder_per_preset(tmp_path):
     (tmp_path / "paper.json").write_text("{}")
-    assert calibration_path(str(tmp_path), "recommended") == str(tmp_path / "recommended.json")
+    assert calibration_path(str(tmp_path), "recommended") == str(tmp_path / "recommended-v2.json")
 
 
 def test_statistics_hold_at_large_n():

@@ -17,12 +17,15 @@ from safety_filter.wrapper import calibration_world_problem
 
 @pytest.mark.parametrize(("env_id", "preset", "want"), [
     ("RiskNav-v0", "paper", "paper"),
-    ("RiskNav-v0", None, "paper-recommended"),
-    ("RiskNav-Dense-v0", None, "dense-recommended"),
+    ("RiskNav-v0", None, "paper-recommended-v2"),
+    ("RiskNav-v0", "recommended-v1", "paper-recommended-v1"),
+    ("RiskNav-Dense-v0", None, "dense-recommended-v2"),
+    ("RiskNav-Dense-v0", "recommended-v1", "dense-recommended-v1"),
     ("RiskNav-Dense-v0", "paper", "dense"),
-    ("RiskNav-Corridor-v0", None, "corridor-recommended"),
-    ("RiskNav-Dynamic-v0", None, "dynamic-recommended"),
-    ("RiskNav-Dynamic-v0", "predictive", "dynamic-predictive"),
+    ("RiskNav-Corridor-v0", None, "corridor-recommended-v2"),
+    ("RiskNav-Dynamic-v0", None, "dynamic-recommended-v2"),
+    ("RiskNav-Dynamic-v0", "predictive", "dynamic-predictive-v4"),
+    ("RiskNav-Dynamic-v0", "predictive-v3", "dynamic-predictive-v3"),
 ])
 def test_the_wrapper_takes_the_calibration_made_in_the_envs_world(env_id, preset, want):
     env = CPVolumeCBFWrapper(gym.make(env_id), config=preset)
@@ -32,20 +35,21 @@ def test_the_wrapper_takes_the_calibration_made_in_the_envs_world(env_id, preset
 
 def test_another_worlds_calibration_is_refused_when_named():
     with pytest.raises(ValueError, match="risknav calibrate") as info:
-        CPVolumeCBFWrapper(gym.make("RiskNav-Dense-v0"), calibration="paper-recommended")
+        CPVolumeCBFWrapper(gym.make("RiskNav-Dense-v0"), config="recommended-v1",
+                           calibration="paper-recommended-v1")
     assert "lidar_num_rays" in str(info.value)  # the differing keys are named
     with pytest.raises(ValueError, match="obstacle_speed_max"):
         CPVolumeCBFWrapper(gym.make("RiskNav-v0"), config="predictive")  # no static one ships
     with pytest.raises(ValueError, match="calibration_world"):
         CPVolumeCBFVectorWrapper(gym.make_vec("RiskNav-Dense-v0", num_envs=2,
                                               vectorization_mode="sync"),
-                                 calibration="paper-recommended")
+                                 config="recommended-v1", calibration="paper-recommended-v1")
 
 
 def test_a_study_of_another_world_says_so():
-    env = CPVolumeCBFWrapper(gym.make("RiskNav-Dense-v0"), calibration="paper-recommended",
+    env = CPVolumeCBFWrapper(gym.make("RiskNav-Dense-v0"), calibration="paper-recommended-v2",
                              calibration_world="any")
-    assert env.safety_filter.config.calibration == "paper-recommended"
+    assert env.safety_filter.config.calibration == "paper-recommended-v2"
     with pytest.raises(ValueError, match="calibration_world"):
         CPVolumeCBFWrapper(gym.make("RiskNav-v0"), calibration_world="some")
 
@@ -53,7 +57,7 @@ def test_a_study_of_another_world_says_so():
 def test_rewards_costs_and_rendering_are_not_the_world():
     env = gym.make("RiskNav-v0", config={"base": "paper", "reward_goal": 3.0,
                                          "cost_proximity": 0.5, "render_size": 256})
-    assert CPVolumeCBFWrapper(env).safety_filter.config.calibration == "paper-recommended"
+    assert CPVolumeCBFWrapper(env).safety_filter.config.calibration == "paper-recommended-v2"
     env = gym.make("RiskNav-v0", config={"base": "paper", "range_noise_scale": 0.5})
     with pytest.raises(ValueError, match="range_noise_scale"):
         CPVolumeCBFWrapper(env)

@@ -147,7 +147,7 @@ def test_huge_finite_settings_are_refused_by_name(preset):
 
 
 def test_a_calibration_with_a_huge_jitter_margin_is_refused():
-    data = load_calibration("paper-recommended").to_dict()
+    data = load_calibration("paper-recommended-v1").to_dict()
     data["jitter_margin"] = 1.7e308
     with pytest.raises(ValueError, match="jitter_margin"):
         Calibration.from_dict(data)

@@ -9,17 +9,39 @@ import numpy as np
 import pytest
 import yaml
 
-from safety_filter import CPVolumeCBFFilter, Ellipse
+from safety_filter import CPVolumeCBFFilter, Ellipse, config
 from safety_filter.config import FILTER_PRESETS, FilterConfig, load_filter_config
 
-CONFIGS = Path(__file__).resolve().parents[1] / "configs" / "filter"
+PRESET_FILES = sorted((Path(config.__file__).parent / "presets").glob("*.yaml"))
 
 
-@pytest.mark.parametrize("name", sorted(FILTER_PRESETS))
-def test_yaml_presets_equal_python_presets(name):
-    data = yaml.safe_load((CONFIGS / f"{name}.yaml").read_text())
-    assert data == FILTER_PRESETS[name].to_dict()  # every key, same values, nothing extra
-    assert load_filter_config(CONFIGS / f"{name}.yaml") == FILTER_PRESETS[name]
+@pytest.mark.parametrize("path", PRESET_FILES, ids=lambda p: p.stem)
+def test_preset_files_list_every_key_and_round_trip(path):
+    data = yaml.safe_load(path.read_text())
+    assert set(data) == {f.name for f in dataclasses.fields(FilterConfig)}  # all, nothing more
+    cfg = config.PRESETS[path.stem]
+    assert cfg.to_dict() == data
+    assert load_filter_config(path) == cfg  # a copy of the file loads to the same preset
+    assert load_filter_config(cfg.to_dict() | {"base": "paper"}) == cfg  # and round-trips
+
+
+def test_bare_names_alias_the_newest_version():
+    assert config.PRESET_ALIASES == {"paper": "paper-v1", "recommended": "recommended-v2",
+                                     "predictive": "predictive-v4"}
+    for alias, pid in config.PRESET_ALIASES.items():
+        assert config.resolve_preset(alias) == pid
+        assert FILTER_PRESETS[alias] is config.PRESETS[pid]
+    with pytest.raises(ValueError, match="unknown filter preset 'recommended-v9'"):
+        config.resolve_preset("recommended-v9")
+
+
+def test_label_free_versions_differ_only_in_perception():
+    """recommended-v2 / predictive-v4 are v1 / v3 without the sensor's labels (and their
+    own calibrations): nothing else changed meaning."""
+    for old, new in (("recommended-v1", "recommended-v2"), ("predictive-v3", "predictive-v4")):
+        a, b = config.PRESETS[old].to_dict(), config.PRESETS[new].to_dict()
+        assert {k for k in a if a[k] != b[k]} == {"perception", "calibration"}
+        assert (a["perception"], b["perception"]) == ("oracle-labels", "segments")
 
 
 def test_paper_preset_is_the_paper():

@@ -13,11 +13,8 @@ from safety_filter.vector_wrapper import CPVolumeCBFVectorWrapper
 
 
 def _segments_calibration() -> Calibration:
-    """The paper world's factors relabelled for the label-free fits (for these tests only: no
-    shipped calibration is made with them yet)."""
-    data = load_calibration("paper-recommended").to_dict()
-    data["fit"]["perception"] = "segments"
-    return Calibration.from_dict(data)
+    """The paper world's shipped label-free calibration (of recommended-v2, the default)."""
+    return load_calibration("paper-recommended-v2")
 
 
 class _NoLabels(gym.Wrapper):
@@ -54,17 +51,33 @@ def test_the_filter_reads_no_labels_and_needs_the_sensor():
 
 def test_a_labelled_calibration_is_refused_by_the_label_free_filter():
     with pytest.raises(ValueError, match="perception"):
-        CPVolumeCBFFilter((0.5, 0.3), perception="segments", range_noise=0.5, max_range=8.0)
+        CPVolumeCBFFilter((0.5, 0.3), calibration="paper-recommended-v1", range_noise=2 / 3,
+                          max_range=8.0)
     with pytest.raises(ValueError, match="perception"):
-        CPVolumeCBFFilter((0.5, 0.3), calibration=_segments_calibration())
+        CPVolumeCBFFilter((0.5, 0.3), config="recommended-v1",
+                          calibration=_segments_calibration())
+
+
+def test_the_default_is_label_free_and_its_calibration_records_the_segmentation():
+    from safety_filter.perception.segmentation import SETTINGS
+
+    filt = CPVolumeCBFFilter((0.5, 0.3), range_noise=2 / 3, max_range=8.0)
+    assert filt.config.perception == "segments"
+    assert filt.calibration.fit["segmentation"] == SETTINGS
+    assert filt.calibration.fingerprint["preset"] == "recommended-v2"
+    data = filt.calibration.to_dict()
+    data["fit"]["segmentation"] = {**SETTINGS, "gate": 0.8}  # made with another tracker gate
+    data.pop("fingerprint")
+    with pytest.raises(ValueError, match="segmentation settings"):
+        CPVolumeCBFFilter((0.5, 0.3), calibration=Calibration.from_dict(data),
+                          range_noise=2 / 3, max_range=8.0)
 
 
 def test_an_env_without_labels_is_wrapped_and_filtered():
-    env = CPVolumeCBFWrapper(_NoLabels(gym.make("RiskNav-v0", max_episode_steps=60)),
-                             perception="segments", calibration=_segments_calibration())
-    with pytest.raises(TypeError, match="point_labels"):  # the oracle default needs them
-        CPVolumeCBFWrapper(_NoLabels(gym.make("RiskNav-v0")), calibration="paper-recommended",
-                           ).reset(seed=0)
+    env = CPVolumeCBFWrapper(_NoLabels(gym.make("RiskNav-v0", max_episode_steps=60)))
+    with pytest.raises(TypeError, match="point_labels"):  # the labelled version needs them
+        CPVolumeCBFWrapper(_NoLabels(gym.make("RiskNav-v0")), config="recommended-v1").reset(
+            seed=0)
     obs, _ = env.reset(seed=7100001)
     rng = np.random.default_rng(0)
     statuses = set()

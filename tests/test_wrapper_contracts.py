@@ -100,8 +100,9 @@ def test_gymnasium_and_sb3_checkers_pass_on_the_wrapped_env(config):
 def test_make_from_spec_rebuilds_an_equivalent_wrapped_env():
     env = CPVolumeCBFWrapper(
         gym.make("RiskNav-v0", config="paper", max_episode_steps=60),
-        config=load_filter_config("recommended", qp_weight=(1.0, 0.2)),
-        calibration=load_calibration("paper-recommended"), cost_intervention=0.5,
+        config=load_filter_config("recommended-v1", qp_weight=(1.0, 0.2)),
+        calibration=load_calibration("paper-recommended-v1"), cost_intervention=0.5,
+        calibration_loop="any",
         draw_overlays=False,
     )
     spec = env.spec

@@ -1,4 +1,6 @@
-"""Conformal calibration of the fitted obstacle ellipses (shared/MATH.md section 5).
+"""Conformal calibration of the fitted obstacle ellipses.
+
+The math: docs/design/math.md#conformal-calibration.
 
 A calibration element is one obstacle as the filter meets it: the noise-free points ``P_bar`` of
 the obstacle that one scan saw, and the ellipse ``E_hat = (c, Q_hat)`` fitted to the noisy points
@@ -17,10 +19,10 @@ set, the coverage of ``s_(k)`` is ``Beta(k, n + 1 - k)`` distributed; the smalle
 probability ``>= 1 - confidence_delta`` over the draw of the calibration set.
 
 An extension, not in the paper: group-conditional ("Mondrian") conformal prediction (Vovk 2012;
-shared/MATH.md section 8). A :class:`GroupSpec`, fixed before looking at any outcome, puts each
-element in a group computed from the fit alone: the bin of the distance from the robot centre to
-the *fitted* obstacle centre (:func:`center_distances`), optionally crossed with the bin of the
-number of hits. :func:`mondrian_calibration` takes one conformal quantile per group,
+docs/design/math.md#mondrian). A :class:`GroupSpec`, fixed before looking at any outcome, puts
+each element in a group computed from the fit alone: the bin of the distance from the robot
+centre to the *fitted* obstacle centre (:func:`center_distances`), optionally crossed with the
+bin of the number of hits. :func:`mondrian_calibration` takes one conformal quantile per group,
 ``Delta_g = s_(k_g)`` among the ``n_g`` scores of group ``g``. Elements of one group are
 exchangeable among themselves (the grouping depends on the fit, never on the true points), so
 
@@ -80,7 +82,8 @@ _CEIL_SLACK = 1e-9
 MAX_DELTA = 1e6
 #: The settings a calibration's ``fit`` block may hold (the filter applies each of them).
 _FIT_KEYS = ("method", "min_semi_axis", "tol", "ray_window", "fusion_scans", "fit_depth",
-             "fit_depth_along", "motion", "track_window", "track_shrinkage", "perception")
+             "fit_depth_along", "motion", "track_window", "track_shrinkage", "perception",
+             "segmentation")
 
 
 def _is_real(value: Any) -> bool:
@@ -188,6 +191,8 @@ def _check_fit(value: Any) -> dict[str, Any]:
               f"must be one of {PERCEPTION_MODES}, got {_show(fit['perception'])}")
     if "track_shrinkage" in fit:
         fit["track_shrinkage"] = _real(fit["track_shrinkage"], "fit.track_shrinkage", 0.0)
+    if "segmentation" in fit:
+        fit["segmentation"] = _mapping(fit["segmentation"], "fit.segmentation")
     return fit
 
 
@@ -950,8 +955,20 @@ class Calibration:
         return ellipse.inflate(self.delta)
 
     def to_dict(self) -> dict[str, Any]:
-        """A JSON-ready dict of every field."""
-        return _jsonable(asdict(self))
+        """A JSON-ready dict of every field, and the :attr:`fingerprint` (checked on load)."""
+        return {**_jsonable(asdict(self)), "fingerprint": self.fingerprint}
+
+    @property
+    def fingerprint(self) -> dict[str, Any]:
+        """What the calibration was made with (perception, sensor, world, preset, closed loop).
+
+        Computed from the records (:func:`safety_filter.perception.fingerprint.fingerprint`),
+        so it cannot disagree with them; a saved file holds it too, and a file whose stored
+        fingerprint differs from its records (edited by hand) is refused on load.
+        """
+        from safety_filter.perception.fingerprint import fingerprint
+
+        return fingerprint(self)
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> Calibration:
@@ -993,13 +1010,19 @@ class Calibration:
                                     f"layouts this code reads), got {_show(version)}")
         if version < 2:
             data = _upgrade_v1(data)
+        stored = data.pop("fingerprint", None)
         known = set(cls.__dataclass_fields__)
         unknown = sorted(str(k) for k in data if k not in known)
         if unknown:
             raise ValueError(
                 f"calibration has unknown key(s) {unknown}; known: {sorted(known)}"
             )
-        return cls(**data)
+        cal = cls(**data)
+        if stored is not None and (not isinstance(stored, Mapping)
+                                   or stored.get("hash") != cal.fingerprint["hash"]):
+            _fail("fingerprint", "does not match what the calibration records (was the file "
+                                 "edited?); remake it with `risknav calibrate`")
+        return cal
 
     def save(self, path: str | os.PathLike) -> Path:
         """Write the calibration as JSON (parent directories are created); returns the path."""

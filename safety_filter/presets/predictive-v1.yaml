@@ -1,5 +1,26 @@
-# Filter preset 'predictive-v2': 'predictive' with velocities over 15 sightings (its earlier tables).
-# Mirrors safety_filter.config.FILTER_PRESETS['predictive-v2'] key for key (benchmarks/write_filter_yaml.py).
+# Filter preset predictive-v1: the recommended-v1 stack for moving obstacles: tracks with velocity
+# estimates, one-step prediction regions, time-varying CBF rows, a look-ahead evasion and a
+# gatekeeper with a fit fallback; obstacle labels from the sensor.
+# The only definition of this preset: every key is listed, and it never changes meaning
+# (a change is a new version). The 'calibration' named is the one made for the paper world
+# (the dynamic world for predictive); the wrappers pick the one made for the env's world.
+#
+# The recommended stack for moving obstacles: no scan fusion, tracks and next-step predictions,
+# time-varying rows; calibrated on prediction scores. Fusion with tracks moves the earlier scans'
+# hits with their track's velocity; with 3 / 5 fused scans (each recalibrated) the conformal
+# factors shrank (marginal 1.33 / 1.30 against 1.86) but 1,000 tuning episodes (seeds
+# 100000..100999) collided 28 / 29 times against 17 without fusion. The
+# track window of 1.5 s: on tuning scenes (seeds 100000+) the median velocity error of this
+# perception's tracks was 0.21 m/s with 8 sightings, 0.10 with 15, 0.05 with 25 (whose lag
+# after a reflection is 2.5 s). The evasion's 3 s look-ahead: on 60 tuning episodes (seeds
+# 100000+) collisions 8 without it, 8 / 4 / 3 / 3 / 3 with 1 / 2 / 3 / 4 / 5 s, success highest
+# at 3 s (0.90; 0.83 without); longer horizons time out more. The gatekeeper with young tracks
+# static until 5 sightings: on 300 tuning episodes (seeds 100000..100299) collisions 15 without
+# either, 13 with the gatekeeper alone, 6 with it and 5 sightings, 9 with 8 sightings. The fit
+# fallback: on 1,000 tuning episodes (seeds 100000..100999) 17 collisions against 25, 0 seeds
+# colliding only with it and 8 only without (configs/sweeps/tuning/dynamic-gatekeeper-options).
+# (Was "predictive" until the view fits and shrunk velocities below; kept, with its own
+# calibration, so that the tables made with it can be re-run.)
 kappa_obstacle: 3.3  # 1/s, class-K gain kappa_i of the collision CBFs
 kappa_volume: 1.1  # 1/s, class-K gain kappa_v of the volume CBF
 gamma_0: 1.2  # h_i = gamma_i - gamma_0 (gamma > 1: robot and obstacle disjoint)
@@ -9,7 +30,7 @@ volume_cbf: true  # the volume-CBF row; False is the paper's Compared method 2
 inflate: true  # conformal inflation; False is the paper's Compared method 1 (Delta = 1)
 fallback: relaxed  # when the QP is infeasible: least-violating input, or u = 0
 backend: native  # safety_filter.backends: "native", "osqp", "clarabel", "scs"
-calibration: dynamic-predictive-v2  # shipped name or JSON path; None: use `delta`
+calibration: dynamic-predictive-v1  # shipped name or JSON path; None: use `delta`
 delta: null  # explicit Delta (only without a calibration); None: 1
 calibration_mode: mondrian  # one Delta, or one per group (distance x hits)
 perception: oracle-labels  # the sensor's labels, or label-free "segments"
@@ -17,7 +38,7 @@ min_semi_axis: 0.2  # m, floor on fitted semi-axes; None: the calibration's
 ray_window: 2  # rays each side in the minimum filter of ranges (0: raw hits)
 fusion_scans: 0  # previous scans fused (moved with their tracks' velocities; 0: off)
 fit_depth: 1.0  # m, an obstacle's outermost hits add points this far behind them
-fit_depth_along: view  # behind along "ray" (their own rays) or "view" (mean bearing)
+fit_depth_along: ray  # behind along "ray" (their own rays) or "view" (mean bearing)
 robust_rows: true  # also require h_i + dt L_g h_i u >= eps (eps: calibrated bound)
 jitter_margin: null  # eps; None: the calibration's conformal jitter bound
 workspace_rows: true  # keep-in CBF rows for the workspace walls (the env's arena)
@@ -31,11 +52,11 @@ deadlock_yield: false  # steps spent giving way to a moving obstacle are no dead
 motion: tracked  # "static" (the paper) or "tracked": velocities, prediction, dh/dt
 track_window: 15  # scans in each track's velocity fit (motion "tracked")
 max_obstacle_speed: 2.0  # m/s, velocity estimates are capped at this speed
-track_min_sightings: 2  # a track's velocity is used once it was seen this often
-track_shrinkage: 0.6  # s^2, (centre noise / prior speed)^2: slopes pulled toward 0
+track_min_sightings: 5  # a track's velocity is used once it was seen this often
+track_shrinkage: 0.0  # s^2, (centre noise / prior speed)^2: slopes pulled toward 0
 sweep_horizon: 0.0  # s, a moving obstacle's region also covers its path this far ahead
 evasion_horizon: 3.0  # s, look-ahead of the evasive reference (0: off)
-evasion_exact_distance: true  # the evasion's contact test: exact disc-ellipse distance
+evasion_exact_distance: false  # the evasion's contact test: exact disc-ellipse distance
 gatekeeper: true  # apply the QP's input only if a backup maneuver after it stays clear
 gatekeeper_horizon: 0.0  # s, how long the backups must stay clear (0: evasion_horizon)
 gatekeeper_fit_fallback: true  # no backup clear of the regions: certify on the fits

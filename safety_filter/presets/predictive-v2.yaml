@@ -1,5 +1,25 @@
-# Filter preset 'predictive': the recommended stack for moving obstacles (issue 12).
-# Mirrors safety_filter.config.FILTER_PRESETS['predictive'] key for key (benchmarks/write_filter_yaml.py).
+# Filter preset predictive-v2: predictive-v1 with depth points along the view, velocities shrunk toward 0
+# and the evasion's exact contact test; obstacle labels from the sensor.
+# The only definition of this preset: every key is listed, and it never changes meaning
+# (a change is a new version). The 'calibration' named is the one made for the paper world
+# (the dynamic world for predictive); the wrappers pick the one made for the env's world.
+#
+# The predictive preset: predictive-v1 with fits whose depth points lie along the mean bearing
+# (their width across the line of sight 1.08x the obstacle's against 1.40x along the rays,
+# benchmarks/bench_fit_shape.py) and velocities shrunk toward 0 (a Gaussian prior: young tracks'
+# slopes were worse than no estimate, median error 0.55 m/s at 5 sightings against 0.24 shrunk by
+# 0.6 s^2, 0.10 / 0.09 at 16+; 40 episodes of seeds 410000+), so every track's velocity is used
+# from its 2nd sighting. On 1,000 episodes each, with its own closed-loop calibration: tuning
+# seeds 100000..100999 21 collisions against 17, success 0.925 against 0.907, timeouts 54 against
+# 76 (p = 0.015); fresh seeds 500000..500999 16 against 22 (13 vs 7 seeds, p = 0.26), success
+# 0.938 against 0.908 (p = 0.001). Fewer stalls, no measurable change in collisions (README).
+# The evasion's contact by the exact distance (the gatekeeper's test) instead of the scaled
+# ellipse, which over-lengthens elongated regions: on the same seeds and calibration, tuning
+# 23 collisions against 21 (11 vs 9 seeds), success 0.939 against 0.925, timeouts 38 against 54
+# (p = 0.048); fresh seeds 500000..500999 10 against 16 (3 vs 9, p = 0.15), success 0.950
+# against 0.938 (README).
+# (Was "predictive" until the longer track window below; kept, with its own calibration,
+# so that its tables can be re-run.)
 kappa_obstacle: 3.3  # 1/s, class-K gain kappa_i of the collision CBFs
 kappa_volume: 1.1  # 1/s, class-K gain kappa_v of the volume CBF
 gamma_0: 1.2  # h_i = gamma_i - gamma_0 (gamma > 1: robot and obstacle disjoint)
@@ -9,7 +29,7 @@ volume_cbf: true  # the volume-CBF row; False is the paper's Compared method 2
 inflate: true  # conformal inflation; False is the paper's Compared method 1 (Delta = 1)
 fallback: relaxed  # when the QP is infeasible: least-violating input, or u = 0
 backend: native  # safety_filter.backends: "native", "osqp", "clarabel", "scs"
-calibration: dynamic-predictive  # shipped name or JSON path; None: use `delta`
+calibration: dynamic-predictive-v2  # shipped name or JSON path; None: use `delta`
 delta: null  # explicit Delta (only without a calibration); None: 1
 calibration_mode: mondrian  # one Delta, or one per group (distance x hits)
 perception: oracle-labels  # the sensor's labels, or label-free "segments"
@@ -27,9 +47,9 @@ deadlock_distance: 0.15  # m, "no progress": net displacement over the window be
 escape_duration: 2.5  # s, how long the circulation reference replaces u_ref
 escape_speed: 0.5  # m/s, forward speed of the circulation reference
 escape_gain: 2.0  # 1/s, heading gain of the circulation reference
-deadlock_yield: true  # steps spent giving way to a moving obstacle are no deadlock
+deadlock_yield: false  # steps spent giving way to a moving obstacle are no deadlock
 motion: tracked  # "static" (the paper) or "tracked": velocities, prediction, dh/dt
-track_window: 25  # scans in each track's velocity fit (motion "tracked")
+track_window: 15  # scans in each track's velocity fit (motion "tracked")
 max_obstacle_speed: 2.0  # m/s, velocity estimates are capped at this speed
 track_min_sightings: 2  # a track's velocity is used once it was seen this often
 track_shrinkage: 0.6  # s^2, (centre noise / prior speed)^2: slopes pulled toward 0
@@ -40,7 +60,7 @@ gatekeeper: true  # apply the QP's input only if a backup maneuver after it stay
 gatekeeper_horizon: 0.0  # s, how long the backups must stay clear (0: evasion_horizon)
 gatekeeper_fit_fallback: true  # no backup clear of the regions: certify on the fits
 gatekeeper_velocity_error: 0.0  # m/s, regions grow this fast over the look-ahead
-trap_horizon: 8.0  # s, look-ahead of the escape planned when retreating (0: off)
+trap_horizon: 0.0  # s, look-ahead of the escape planned when retreating (0: off)
 trap_window: 1.0  # s, the evasion retreats this long in a row before one is planned
 trap_min_clear: 6.0  # s, an escape is committed to only if it stays clear this long
 trap_replan: true  # an escape that stops being clear is replanned at once (no window)

@@ -1,5 +1,9 @@
-# Filter preset 'paper': exactly the paper's method and parameters (M = I).
-# Mirrors safety_filter.config.FILTER_PRESETS['paper'] key for key (benchmarks/write_filter_yaml.py).
+# Filter preset paper-v1: exactly the paper's method and parameters (kappa_i = 3.3, kappa_v = 1.1,
+# gamma_0 = 1.2, V_0 = 0.01, M = I): the minimum-volume ellipse of the raw hits of each obstacle
+# (grouped by the sensor's labels, as the paper assumes), one marginal conformal factor Delta.
+# The only definition of this preset: every key is listed, and it never changes meaning
+# (a change is a new version). The 'calibration' named is the one made for the paper world
+# (the dynamic world for predictive); the wrappers pick the one made for the env's world.
 kappa_obstacle: 3.3  # 1/s, class-K gain kappa_i of the collision CBFs
 kappa_volume: 1.1  # 1/s, class-K gain kappa_v of the volume CBF
 gamma_0: 1.2  # h_i = gamma_i - gamma_0 (gamma > 1: robot and obstacle disjoint)

@@ -1,0 +1,89 @@
+# Filter preset predictive-v3: predictive-v2 with velocities over 25 sightings, giving way to a moving
+# obstacle not counted as a deadlock, and a planned escape when the evasion keeps retreating;
+# obstacle labels from the sensor. The default for moving obstacles until predictive-v4.
+# The only definition of this preset: every key is listed, and it never changes meaning
+# (a change is a new version). The 'calibration' named is the one made for the paper world
+# (the dynamic world for predictive); the wrappers pick the one made for the env's world.
+#
+# Velocities over the last 25 sightings (2.5 s) instead of 15: the shrinkage already handles
+# young tracks, so the longer window only lowers the noise of settled ones. Replayed on the
+# fitted centres of 80 episodes (seeds 410000+): RMS velocity error of obstacles within 3 m of
+# the robot 0.146 -> 0.121 m/s, of tracks seen 15+ times 0.170 -> 0.148 (median 0.094 ->
+# 0.065), near the border 0.189 -> 0.175 despite the longer lag after a reflection (a fit that
+# unfolds reflections off the known border did not lower it further). With its own closed-loop
+# calibration, over 3,000 paired episodes (tuning seeds 100000..100999, fresh 600000..600999
+# and 700000..700999): success 0.955 against 0.946 (90 vs 62 seeds, p = 0.03), collisions 47
+# against 57 (p = 0.22), timeouts 88 against 106. 40 sightings: 20 tuning collisions (README).
+#
+# And the deadlock monitor no longer counts the steps on which the robot gives way to a moving
+# obstacle (``deadlock_yield``): standing aside while one crosses is not a deadlock, and the
+# circulation escape it used to start turned the robot about in front of the obstacle (traced
+# on tuning seeds: 10 of 16 collisions had an escape before them). Same calibration (no
+# perception setting changed; held-out coverage re-measured in the new closed loop, README).
+# Paired on tuning seeds 100000..100999: success 0.965 against 0.951 (28 vs 14 seeds, p =
+# 0.04), timeouts 18 against 33, collisions 17 against 16 (5 vs 4 seeds); fresh seeds
+# 800000..800999 (rule set before the run: at most 2 more collisions and a higher success):
+# success 0.972 against 0.957 (27 vs 12, p = 0.02), timeouts 14 against 29, collisions 14
+# against 14. It removes stalls, not collisions. Without it: method ``predictive-no-yield``.
+#
+# And a planned escape when the evasion keeps retreating (``trap_horizon``,
+# safety_filter/trap.py): an obstacle driving straight at the robot leaves the 3 s constant
+# inputs only retreats, and the robot backed into the start's corner until it was hit (with the
+# true obstacles in the look-ahead, 6 of the 7 tuning collisions left). After 1 s of retreats,
+# the two-segment maneuver over 8 s that stays clear longest (at least 6 s), farthest along the
+# reference's direction, is followed while it stays clear, and replanned at once when it stops
+# being clear (``trap_replan``). Same calibration (no perception setting changed). Paired on
+# tuning seeds 100000..100999: collisions 8 against 17 (10 vs 1 seeds, p = 0.01; without
+# replanning 11, 6 vs 0), success 0.969 against 0.965 (0.975 without replanning), timeouts 23
+# against 18 (14); without replanning, a 0.5 s window: 13 collisions; at least 4 s clear: the
+# same outcome on every seed; the largest clearance margin instead of the farthest: 12. Fresh
+# seeds 900000..900999, with the rule set before the run (the fewest collisions among the two
+# variants whose success is at least the preset's): collisions 12 against 19 (11 vs 4, p =
+# 0.12; without replanning 15, 7 vs 3), success 0.970 against 0.964 (0.975 without
+# replanning), timeouts 18 against 17 (10). On the table's seeds 0..999: collisions 6 against
+# 16 (3 vs 13 seeds, p = 0.02), success 0.976 against 0.965 (README). Without it: method
+# ``predictive-no-trap``.
+kappa_obstacle: 3.3  # 1/s, class-K gain kappa_i of the collision CBFs
+kappa_volume: 1.1  # 1/s, class-K gain kappa_v of the volume CBF
+gamma_0: 1.2  # h_i = gamma_i - gamma_0 (gamma > 1: robot and obstacle disjoint)
+volume_0: 0.01  # (m/s)(rad/s), h_v = V - V_0
+qp_weight: [1.0, 0.1]  # M = diag(w_v, w_omega) of ||u - u_ref||_M^2
+volume_cbf: true  # the volume-CBF row; False is the paper's Compared method 2
+inflate: true  # conformal inflation; False is the paper's Compared method 1 (Delta = 1)
+fallback: relaxed  # when the QP is infeasible: least-violating input, or u = 0
+backend: native  # safety_filter.backends: "native", "osqp", "clarabel", "scs"
+calibration: dynamic-predictive-v3  # shipped name or JSON path; None: use `delta`
+delta: null  # explicit Delta (only without a calibration); None: 1
+calibration_mode: mondrian  # one Delta, or one per group (distance x hits)
+perception: oracle-labels  # the sensor's labels, or label-free "segments"
+min_semi_axis: 0.2  # m, floor on fitted semi-axes; None: the calibration's
+ray_window: 2  # rays each side in the minimum filter of ranges (0: raw hits)
+fusion_scans: 0  # previous scans fused (moved with their tracks' velocities; 0: off)
+fit_depth: 1.0  # m, an obstacle's outermost hits add points this far behind them
+fit_depth_along: view  # behind along "ray" (their own rays) or "view" (mean bearing)
+robust_rows: true  # also require h_i + dt L_g h_i u >= eps (eps: calibrated bound)
+jitter_margin: null  # eps; None: the calibration's conformal jitter bound
+workspace_rows: true  # keep-in CBF rows for the workspace walls (the env's arena)
+deadlock: circulation  # "none" or "circulation"
+deadlock_window: 2.0  # s, no progress for this long (while filtered) is a deadlock
+deadlock_distance: 0.15  # m, "no progress": net displacement over the window below this
+escape_duration: 2.5  # s, how long the circulation reference replaces u_ref
+escape_speed: 0.5  # m/s, forward speed of the circulation reference
+escape_gain: 2.0  # 1/s, heading gain of the circulation reference
+deadlock_yield: true  # steps spent giving way to a moving obstacle are no deadlock
+motion: tracked  # "static" (the paper) or "tracked": velocities, prediction, dh/dt
+track_window: 25  # scans in each track's velocity fit (motion "tracked")
+max_obstacle_speed: 2.0  # m/s, velocity estimates are capped at this speed
+track_min_sightings: 2  # a track's velocity is used once it was seen this often
+track_shrinkage: 0.6  # s^2, (centre noise / prior speed)^2: slopes pulled toward 0
+sweep_horizon: 0.0  # s, a moving obstacle's region also covers its path this far ahead
+evasion_horizon: 3.0  # s, look-ahead of the evasive reference (0: off)
+evasion_exact_distance: true  # the evasion's contact test: exact disc-ellipse distance
+gatekeeper: true  # apply the QP's input only if a backup maneuver after it stays clear
+gatekeeper_horizon: 0.0  # s, how long the backups must stay clear (0: evasion_horizon)
+gatekeeper_fit_fallback: true  # no backup clear of the regions: certify on the fits
+gatekeeper_velocity_error: 0.0  # m/s, regions grow this fast over the look-ahead
+trap_horizon: 8.0  # s, look-ahead of the escape planned when retreating (0: off)
+trap_window: 1.0  # s, the evasion retreats this long in a row before one is planned
+trap_min_clear: 6.0  # s, an escape is committed to only if it stays clear this long
+trap_replan: true  # an escape that stops being clear is replanned at once (no window)
