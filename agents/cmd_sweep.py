@@ -21,7 +21,7 @@ def add_parser(subparsers: Any, name: str, help_text: str) -> argparse.ArgumentP
             "OUT/cells.md (one row per cell: success and collision with 95% Wilson intervals, "
             "timeouts), OUT/sweep.png and OUT/sweep.json. Finished cells are kept in "
             "OUT/cells/: a re-run skips them. The file format is in agents/sweep.py and the "
-            "README; configs/sweeps/paper-noise.yaml is an example."
+            "docs (docs/scale.md#sweeps); configs/sweeps/paper-noise.yaml is an example."
         ),
     )
     p.add_argument("sweep", metavar="SWEEP.yaml", help="the sweep file")
