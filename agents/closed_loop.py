@@ -424,6 +424,8 @@ def calibrate_closed_loop(
         cov = group_coverage(hold.scores, hold.distances, hold.counts, cal)
         groups = group_spec.index(hold.distances, hold.counts)
         covered = hold.scores <= cal.delta_for(hold.distances, hold.counts)
+        cov["episodes_by_group"] = [int(np.unique(hold.episode[groups == g]).size)
+                                    for g in range(group_spec.num_groups)]
         cov["clustered_std_by_group"] = [
             clustered_coverage_std(covered[groups == g], hold.episode[groups == g])
             if np.any(groups == g) else None for g in range(group_spec.num_groups)

@@ -226,7 +226,13 @@ def _print_groups(cal: Any) -> None:
         cov = (h.get("coverage_by_group") or [None] * spec.num_groups)[g]
         if cov is not None:
             one = h["coverage_single_delta_by_group"][g]
-            line += (f"  held-out {cov:.4f} on {h['n_by_group'][g]} (single Delta: {one:.4f})")
+            line += (f"  held-out {cov:.4f} on {h['n_by_group'][g]}"
+                     + (f" from {h['episodes_by_group'][g]} episodes"
+                        if "episodes_by_group" in h else "")
+                     + (f" +- {h['clustered_std_by_group'][g]:.4f}"
+                        if (h.get("clustered_std_by_group") or [None] * (g + 1))[g] is not None
+                        else "")
+                     + f" (single Delta: {one:.4f})")
         print(line)
     if "coverage_groups" in h:
         print(f"  held-out coverage with per-group factors: {h['coverage_groups']:.4f}")

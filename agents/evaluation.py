@@ -398,6 +398,11 @@ def episode_from_dict(row: dict[str, Any]) -> EpisodeResult:
     )
 
 
+def _true_state(info: dict[str, Any]) -> NDArray[np.float64]:
+    """The robot's true state (an env with pose noise gives the filter an estimate)."""
+    return np.array(info.get("robot_state_true", info["robot_state"]), dtype=np.float64)
+
+
 def run_episode(
     env: gym.Env,
     policy: Any,
@@ -424,7 +429,7 @@ def run_episode(
     filter_before = sf.timings["total"] if sf is not None else 0.0
     start = time.perf_counter()
     obs, info = env.reset(seed=seed, options=options)
-    traj = [info["robot_state"].copy()] if record else None
+    traj = [_true_state(info)] if record else None
     volumes: list[float] | None = [] if record else None
     statuses: list[str] | None = [] if record else None
     counts: Counter[str] = Counter()
@@ -458,10 +463,10 @@ def run_episode(
             if volume_probe is None and volumes is not None:
                 volumes.append(float(report["volume"]))
         if traj is not None:
-            traj.append(info["robot_state"].copy())
+            traj.append(_true_state(info))
         if info["collision"] and not collision:
             collision = True
-            collision_point = info["robot_state"].copy()
+            collision_point = _true_state(info)
         success = success or (bool(info["goal_reached"]) and not collision)
         if terminated or truncated:
             truncated_end = bool(truncated) and not terminated

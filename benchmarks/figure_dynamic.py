@@ -63,12 +63,12 @@ def rollout(config: str, method: str, seed: int, settings: dict[str, Any]) -> di
     policy = get_policy(st, env)
     obs, info = env.reset(seed=seed)
     base = env.unwrapped
-    states, centres, volumes = [info["robot_state"].copy()], [], []
+    states, centres, volumes = [info.get("robot_state_true", info["robot_state"]).copy()], [], []
     centres.append(np.array([o.center for o in base.obstacles]))
     while True:
         action, _ = policy.predict(obs, deterministic=True)
         obs, _, terminated, truncated, info = env.step(action)
-        states.append(info["robot_state"].copy())
+        states.append(info.get("robot_state_true", info["robot_state"]).copy())
         centres.append(np.array([o.center for o in base.obstacles]))
         res = getattr(env, "last_result", None)
         volumes.append(np.nan if res is None else res.volume)
