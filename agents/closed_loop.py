@@ -58,6 +58,8 @@ DEFAULT_GROUPS = GroupSpec(distance_edges=(0.0, 1.5, 2.5, 3.5, 5.0, 6.5), hit_ed
 #: Sightings nearer than this (m, robot to fitted centre: the nearest groups) are recorded every
 #: ``near_stride`` steps instead of every ``stride``.
 NEAR_DISTANCE = DEFAULT_GROUPS.distance_edges[1]
+#: Episodes per calibration round and held-out set at least (the sets grow past ``n`` if needed).
+MIN_EPISODES = 150
 #: Groups with fewer elements than this do not enter the stopping rule (their factor is noisy).
 STABLE_MIN_N = 200
 #: An obstacle counts for the jitter bound when its h is below this (its row can bind soon).
@@ -162,6 +164,7 @@ def rollout_elements(
     jitter_margin: float = 0.0,
     progress: Callable[[int], Any] | None = None,
     near_stride: int | None = None,
+    min_episodes: int = 0,
 ) -> ClosedLoopSet:
     """Roll out the filtered go-to-goal law until ``n`` calibration elements are collected.
 
@@ -169,7 +172,8 @@ def rollout_elements(
         config: env config.
         filter_config: the filter config whose closed loop is calibrated.
         calibration: the current calibration (None: no inflation, round 0).
-        n: elements wanted (the last episode is cut at ``n``).
+        n: elements wanted (the last episode is cut once there are ``n`` and
+            ``min_episodes``; the set may hold more than ``n``).
         rng: draws the episode seeds.
         stream: 0 (calibration) or 1 (held-out): episode seeds are ``2 m + stream``.
         stride: keep every ``stride``-th step's sightings (thins within-episode dependence).
@@ -178,6 +182,8 @@ def rollout_elements(
             collisions and are seen in few steps; sampling them more densely gives them
             enough data (the dependence within an episode is what the episode-clustered
             intervals of the held-out check account for).
+        min_episodes: episodes at least, whatever ``n`` (dependent sightings within an
+            episode: a set from few long episodes says little).
         jitter_margin: eps used by the filter when ``calibration`` has none.
         progress: called with the number of new elements.
     """
@@ -209,7 +215,10 @@ def rollout_elements(
     jitter: list[float] = []
     outcomes = {"goal": 0, "collision": 0, "timeout": 0}
     episodes = 0
-    while len(scores) < n:
+    def enough() -> bool:
+        return len(scores) >= n and episodes >= min_episodes
+
+    while not enough():
         seed = 2 * int(rng.integers(0, _SEED_RANGE)) + stream
         obs, info = env.reset(seed=seed)
         episodes += 1
@@ -268,13 +277,13 @@ def rollout_elements(
                        "goal" if info["goal_reached"] else "timeout")
                 outcomes[key] += 1
                 break
-            if len(scores) >= n:
+            if enough():
                 break
     env.close()
     return ClosedLoopSet(
-        np.asarray(scores[:n]), np.asarray(dists[:n]), np.asarray(counts[:n], dtype=np.int64),
-        np.asarray(jitter), episodes, outcomes, np.asarray(episode_of[:n], dtype=np.int64),
-        np.asarray(closing[:n]),
+        np.asarray(scores), np.asarray(dists), np.asarray(counts, dtype=np.int64),
+        np.asarray(jitter), episodes, outcomes, np.asarray(episode_of, dtype=np.int64),
+        np.asarray(closing),
     )
 
 
@@ -303,6 +312,7 @@ def calibrate_closed_loop(
     group_spec: GroupSpec = DEFAULT_GROUPS,
     stride: int = 10,
     near_stride: int | None = 1,
+    min_episodes: int = MIN_EPISODES,
     max_rounds: int = 4,
     tol: float = 0.03,
     config_name: str | None = None,
@@ -320,6 +330,7 @@ def calibrate_closed_loop(
         group_spec: the Mondrian grouping.
         stride: steps between recorded sightings.
         near_stride: steps between recorded sightings within :data:`NEAR_DISTANCE`.
+        min_episodes: episodes per round and in the held-out set at least.
         max_rounds: calibration rounds after round 0 at most.
         tol: stop when every factor and the margin change by less than this (relative).
         config_name: recorded name of the env config.
@@ -364,7 +375,7 @@ def calibrate_closed_loop(
         try:
             return rollout_elements(cfg, fcfg, cal, count, gen, stream, stride,
                                     progress=None if bar is None else bar.update,
-                                    near_stride=near_stride)
+                                    near_stride=near_stride, min_episodes=min_episodes)
         finally:
             if bar is not None:
                 bar.close()
@@ -379,6 +390,7 @@ def calibrate_closed_loop(
                 "pose_mode": "closed-loop", "policy": "go-to-goal", "stride": int(stride),
                 "near_stride": None if near_stride is None else int(near_stride),
                 "near_distance": NEAR_DISTANCE, "preset": preset,
+                "min_episodes": int(min_episodes),
                 "rounds": rounds, "episodes": cl.episodes, "filter_config": fcfg.to_dict(),
                 "element": "each obstacle the filter fitted, every stride-th step",
                 "episode_seeds": "even (held-out: odd)",
