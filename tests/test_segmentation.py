@@ -112,3 +112,114 @@ def test_settings_are_checked_by_name():
                          ({"dt": 0.1, "max_misses": 0}, "max_misses")):
         with pytest.raises(ValueError, match=name):
             SegmentTracker(**kwargs)
+
+
+def _track(trk, centers, radii, noise=0.0, rng=None, window=0):
+    """One scan of discs through ``segment_scan`` and ``trk``: (track ids, true disc index)."""
+    points, hit, truth = _scan(centers, radii, rng=rng, noise=noise)
+    return trk.update(*segment_scan(points, hit, np.zeros(2), True, window, noise)), truth
+
+
+def _main_id(ids, truth, k):
+    """The track id holding most of disc ``k``'s rays (-1: unseen)."""
+    got, counts = np.unique(ids[(truth == k) & (ids >= 0)], return_counts=True)
+    return int(got[np.argmax(counts)]) if got.size else -1
+
+
+def test_touching_crossing_discs_keep_their_own_tracks_through_the_merge():
+    """Two discs that touch in view (one segment) while they cross: each keeps its id.
+
+    Their surfaces meet closer than the breakpoint distance, so the scan gives one segment
+    while they overlap in bearing; the association splits its hits by the tracks' predicted
+    hits instead of giving the segment (and both obstacles' centre) to one of them. (The
+    association alone: ``restart_jump`` off, as the front disc's shadow moves the back one's
+    visible centre.)
+    """
+    trk = SegmentTracker(0.1, max_speed=2.0, restart_jump=0.0)
+    before, after, during = {}, {}, []
+    for step in range(60):
+        x = 0.04 * step  # 0.4 m/s each way, one 0.3 m nearer than the other
+        ids, truth = _track(trk, [[-1.2 + x, 3.0], [1.2 - x, 3.5]], [0.3, 0.3])
+        _, seg = segment_scan(*_scan([[-1.2 + x, 3.0], [1.2 - x, 3.5]], [0.3, 0.3])[:2],
+                              np.zeros(2), True, 0, 0.0)
+        both = (truth == 0).any() and (truth == 1).any()
+        if both and np.intersect1d(seg[truth == 0], seg[truth == 1]).size:
+            during.append((_main_id(ids, truth, 0), _main_id(ids, truth, 1)))  # one segment
+        book = before if step < 10 else after if step >= 50 else None
+        if book is not None:
+            for k in (0, 1):
+                book.setdefault(k, set()).add(_main_id(ids, truth, k))
+    assert during, "the scene must merge the two discs into one segment at some step"
+    assert before[0] == after[0] and before[1] == after[1]
+    assert len(before[0]) == len(before[1]) == 1 and before[0] != before[1]
+    # While merged into one segment, each disc's hits still go mostly to its own track.
+    ((a,),), ((b,),) = (before[0],), (before[1],)
+    assert sum(got == (a, b) for got in during) >= 0.8 * len(during)
+
+
+def test_a_disc_passing_behind_a_pole_keeps_its_track_and_its_neighbour_is_not_taken():
+    """An occlusion shorter than ``max_misses``: the hidden disc comes back under its id.
+
+    The association alone (``restart_jump`` off): it comes back showing its other side, whose
+    centre lies off the coasted one, which the restart rule would give a new id.
+    """
+    trk = SegmentTracker(0.1, max_speed=2.0, max_misses=10, restart_jump=0.0)
+    seen, hidden = [], 0
+    for step in range(40):
+        x = -1.5 + 0.08 * step  # 0.8 m/s behind a static disc at (0, 2)
+        ids, truth = _track(trk, [[x, 5.0], [0.0, 2.0], [x + 1.5, 5.3]], [0.4, 0.25, 0.3])
+        if (truth == 0).any():
+            seen.append(_main_id(ids, truth, 0))
+        else:
+            hidden += 1
+        assert _main_id(ids, truth, 0) == -1 or _main_id(ids, truth, 0) != _main_id(
+            ids, truth, 2)
+    assert 0 < hidden < 10
+    assert len(set(seen)) == 1
+
+
+def test_a_disc_across_the_seam_keeps_one_track():
+    trk = SegmentTracker(0.1)
+    got = set()
+    for step in range(20):
+        ids, truth = _track(trk, [[-3.0, -0.5 + 0.05 * step]], [0.6])
+        got |= set(np.unique(ids[truth == 0]).tolist())
+    assert len(got) == 1
+
+
+def test_noisy_neighbours_are_not_swapped():
+    """Two discs side by side under the env's exponential noise: no id moves between them."""
+    rng = np.random.default_rng(7_300_000)
+    trk = SegmentTracker(0.1, max_speed=2.0)
+    owners: dict[int, set[int]] = {}
+    for step in range(80):
+        y = 0.02 * step
+        ids, truth = _track(trk, [[-0.9, 3.0 + y], [0.0, 3.6 - y]], [0.35, 0.35],
+                            noise=2 / 3, rng=rng, window=2)
+        for k in (0, 1):
+            for t in np.unique(ids[truth == k]).tolist():
+                if t >= 0 and (ids[truth == k] == t).sum() >= 5:
+                    owners.setdefault(t, set()).add(k)
+    assert all(len(ks) == 1 for ks in owners.values()), owners
+
+
+def test_a_track_whose_centre_jumps_off_its_prediction_restarts():
+    """A centre that jumps (another composition of hits) starts a new id; the old one is gone."""
+    for jump, restarts in ((0.3, True), (0.0, False)):
+        trk = SegmentTracker(0.1, restart_jump=jump)
+        for _ in range(5):  # a static disc: the prediction is where it was
+            ids, truth = _track(trk, [[3.0, 0.0]], [0.5])
+        first = _main_id(ids, truth, 0)
+        # The same hits and a second disc's hits right behind them as one segment, which is
+        # within the gate of the track (the merge split needs a track for the newcomer).
+        ids, truth = _track(trk, [[3.0, 0.0], [3.0, 0.9]], [0.5, 0.45])
+        assert np.unique(ids[truth >= 0]).size == 1
+        assert (_main_id(ids, truth, 0) != first) == restarts
+        assert trk.num_tracks == 1
+
+
+def test_new_settings_are_checked_by_name():
+    for kwargs, name in (({"merge_support": -1}, "merge_support"),
+                         ({"restart_jump": math.nan}, "restart_jump")):
+        with pytest.raises(ValueError, match=name):
+            SegmentTracker(0.1, **kwargs)

@@ -16,19 +16,40 @@ labelled pipeline (ray filter, scan fusion, depth points, fits, tracks) labels o
    ``noise / (2 window + 1)``: the least of ``2 window + 1`` draws). A ray with no return always
    breaks. In a 360-degree scan the first and last segments are joined across the seam when no
    break lies between them.
-3. **Association** (:class:`SegmentTracker`): each segment's centre (the mean of its hits) is
-   matched to the tracks' predicted centres by an optimal assignment
-   (``scipy.optimize.linear_sum_assignment``) on the squared distance, gated at ``gate`` metres
-   plus the distance a track can move (``max_speed`` times its age) plus both extents. A second
-   segment within the gate of an assigned track joins it (one obstacle split by an occluder is
-   one track, and its fit covers both parts). Unmatched segments start tracks; a track not seen
-   for ``max_misses`` scans is deleted (it coasts until then). Track ids are never reused.
+3. **Association** (:class:`SegmentTracker`, version 2): each track keeps the hits of its last
+   sighting and a velocity (the mean of its scan-to-scan centre shifts, capped at
+   ``max_speed``); its predicted hits are those moved by the velocity over its age. A segment's
+   distance to a track is the median, over its hits, of the distance to the nearest predicted
+   hit, and segments are matched to tracks by an optimal assignment
+   (``scipy.optimize.linear_sum_assignment``) on its square, gated at ``gate`` metres plus the
+   distance a track can move (``max_speed`` times its age). Version 1 matched the segments'
+   centres, gated by both extents too: two obstacles side by side were within each other's
+   gate, and a swap gave a track the history of another obstacle, whose centre jump the
+   velocity fit downstream turned into speeds of up to ``max_speed`` (traced on tuning
+   episodes of the moving-obstacle world: most label-free-only collisions). A second segment
+   at an assigned track's predicted hits joins it (one obstacle split by an occluder is one
+   track, and its fit covers both parts). A segment that also covers at least
+   ``merge_support`` (and a quarter) of the predicted hits of a track left unmatched is several
+   obstacles seen as one (touching or crossing in view): its hits are split among those tracks,
+   each hit to the nearest prediction, so each obstacle keeps its own hits, centre and velocity
+   through the crossing. A track whose new centre lies more than ``restart_jump`` off its
+   predicted centre (its hits are another composition now: a merge the split above could not
+   undo, a swap, the end of a merge) gives its hits a new track and is deleted: the velocity
+   fit downstream (a slope over the last centres of an id) then restarts from a young track,
+   whose shrunk velocity errs by at most the obstacle's speed, instead of reading the jump as
+   motion (open loop on 40 tuning episodes, obstacles within 3 m: RMS velocity error 0.40 ->
+   0.19 m/s, labelled 0.13; errors above 0.5 m/s in 13% of samples -> 1.4%, labelled 1.1%).
+   Unmatched segments start tracks; a track not seen for ``max_misses``
+   scans is deleted (it coasts until then). Track ids are never reused.
 
 What each stage assumes: a ray-ordered scan from one origin with a constant angular step (the
 env's); obstacles whose facing surfaces are closer than the breakpoint distance at an occlusion
-edge are one segment (fitted as one, which covers both: conservative, but it may close a gap);
-crossing obstacles may swap or merge tracks (the fusion then adds one's hits to the other's,
-which only grows the fits).
+edge are one segment (fitted as one, which covers both: conservative, but it may close a gap)
+unless each already has a track of its own; obstacles move rigidly by less than ``gate`` plus
+``max_speed`` times a scan's age off their predicted hits; two obstacles that were never seen
+apart stay one track (its fit covers both, its velocity is that of their joint centre); an
+obstacle whose visible centre jumps by more than ``restart_jump`` in one scan (it comes back
+from an occlusion showing another side, or a merge ends) gets a new, young track.
 """
 
 from __future__ import annotations
@@ -41,8 +62,14 @@ from numpy.typing import NDArray
 from safety_filter.geometry import FloatArray
 from safety_filter.perception.denoise import min_filter_ranges
 
+#: Every fixed setting of this front end, recorded in each calibration made with it (a
+#: calibration holds only for the segments and tracks it was made with: the filter compares).
+#: Bump ``version`` with any change of behaviour here.
+SETTINGS = {"version": 2, "incidence_deg": 10.0, "quantile": 0.99, "gate": 0.5,
+            "max_misses": 10, "association": "hits", "merge_support": 3,
+            "restart_jump": 0.3}
 #: Most grazing incidence (rad) at which one surface still gives consecutive hits.
-INCIDENCE = math.radians(10.0)
+INCIDENCE = math.radians(SETTINGS["incidence_deg"])
 
 
 def breakpoint_noise(noise: float, window: int, quantile: float = 0.99) -> float:
@@ -122,14 +149,20 @@ class SegmentTracker:
 
     Args:
         dt: seconds between scans.
-        gate: metres a segment's centre may lie off a track's prediction, beyond the motion and
-            extents allowed for.
+        gate: metres a segment's hits may lie off a track's predicted hits (their median
+            distance to the nearest of them), beyond the motion allowed for.
         max_speed: m/s, the fastest an obstacle may move (widens the gate with a track's age).
         max_misses: scans a track coasts unseen before it is deleted.
+        merge_support: hits of a segment within a coasting track's gate (at least this many, and
+            at least a quarter of that track's last hits) that make the segment a merge of
+            several tracks, its hits then split among them (0: off); None: ``SETTINGS``.
+        restart_jump: metres a track's new centre may lie off its predicted centre before its
+            hits start a new track instead (0: off); None: ``SETTINGS``.
     """
 
     def __init__(self, dt: float, gate: float = 0.5, max_speed: float = 2.0,
-                 max_misses: int = 10) -> None:
+                 max_misses: int = 10, merge_support: int | None = None,
+                 restart_jump: float | None = None) -> None:
         if not (math.isfinite(dt) and dt > 0):
             raise ValueError(f"dt must be finite and > 0, got {dt!r}")
         for name, value in (("gate", gate), ("max_speed", max_speed)):
@@ -137,7 +170,17 @@ class SegmentTracker:
                 raise ValueError(f"{name} must be finite and >= 0, got {value!r}")
         if isinstance(max_misses, bool) or not isinstance(max_misses, int) or max_misses < 1:
             raise ValueError(f"max_misses must be an integer >= 1, got {max_misses!r}")
+        if merge_support is None:
+            merge_support = SETTINGS["merge_support"]
+        if (isinstance(merge_support, bool) or not isinstance(merge_support, int)
+                or merge_support < 0):
+            raise ValueError(f"merge_support must be an integer >= 0, got {merge_support!r}")
         self.dt, self.gate, self.max_speed, self.max_misses = dt, gate, max_speed, max_misses
+        if restart_jump is None:
+            restart_jump = SETTINGS["restart_jump"]
+        if not (math.isfinite(restart_jump) and restart_jump >= 0):
+            raise ValueError(f"restart_jump must be finite and >= 0, got {restart_jump!r}")
+        self.merge_support, self.restart_jump = merge_support, float(restart_jump)
         self.reset()
 
     def reset(self) -> None:
@@ -145,7 +188,7 @@ class SegmentTracker:
         self._ids: list[int] = []
         self._centers = np.zeros((0, 2))
         self._velocity = np.zeros((0, 2))
-        self._extent = np.zeros(0)
+        self._points: list[FloatArray] = []  # each track's hits at its last sighting
         self._misses = np.zeros(0, dtype=np.int64)
         self._next = 0
 
@@ -159,39 +202,66 @@ class SegmentTracker:
         from scipy.optimize import linear_sum_assignment
 
         out = np.full(segments.shape, -1, dtype=np.int64)
-        n_seg = int(segments.max()) + 1 if segments.size and segments.max() >= 0 else 0
-        centers = np.zeros((n_seg, 2))
-        extent = np.zeros(n_seg)
-        for s in range(n_seg):
-            pts = points[segments == s]
-            centers[s] = pts.mean(axis=0)
-            extent[s] = float(np.hypot(*(pts - centers[s]).T).max())
+        rays = np.flatnonzero(segments >= 0)
+        seg = segments[rays]
+        pts = points[rays]
+        n_seg = int(seg.max()) + 1 if seg.size else 0
         n_tr = len(self._ids)
         age = (self._misses + 1) * self.dt
-        pred = self._centers + self._velocity * age[:, None]
+        # Each hit's track (row index into the tracks); -1: a new track (set per segment below).
+        owner = np.full(rays.size, -1, dtype=np.int64)
         track_of = np.full(n_seg, -1, dtype=np.int64)
         if n_tr and n_seg:
-            dist = np.hypot(*(centers[:, None, :] - pred[None, :, :]).transpose(2, 0, 1))
-            allow = (self.gate + self.max_speed * age[None, :] + extent[:, None]
-                     + self._extent[None, :])
-            cost = np.where(dist <= allow, dist**2, 1e12)
+            nn = self._nearest(pts, age)  # (hits, tracks): distance to the predicted hits
+            allow = self.gate + self.max_speed * age
+            score = np.array([np.median(nn[seg == s], axis=0) for s in range(n_seg)])
+            cost = np.where(score <= allow[None, :], score**2, 1e12)
             rows, cols = linear_sum_assignment(cost)
             for s, t in zip(rows, cols, strict=True):
                 if cost[s, t] < 1e12:
                     track_of[s] = t
-            # A segment left over within the gate of an assigned track is more of that obstacle.
+            # A segment left over at an assigned track's predicted hits is more of that
+            # obstacle (split by an occluder in front): one track, one fit over both parts.
+            assigned = track_of[track_of >= 0]
             for s in np.flatnonzero(track_of < 0):
-                near = np.flatnonzero(dist[s] <= allow[s])
-                taken = [t for t in near if t in track_of]
-                if taken:
-                    track_of[s] = min(taken, key=lambda t: dist[s, t])
-        # Update the matched tracks from all their segments; start tracks for the rest.
+                near = [t for t in assigned if score[s, t] <= allow[t]]
+                if near:
+                    track_of[s] = min(near, key=lambda t: score[s, t])
+            owner = track_of[seg]
+            # A segment that also covers enough predicted hits of a track matched to no segment
+            # is several obstacles seen as one (touching, or crossing): each hit goes to the
+            # nearest of their predictions, so that every track keeps its own hits (and its
+            # centre, so its velocity) through the crossing.
+            if self.merge_support > 0:
+                free = np.setdiff1d(np.arange(n_tr), track_of[track_of >= 0])
+                for s in np.flatnonzero(track_of >= 0):
+                    mine = seg == s
+                    near = nn[mine][:, free] <= allow[free][None, :]
+                    need = np.maximum(self.merge_support,
+                                      0.25 * np.array([self._points[u].shape[0]
+                                                       for u in free]))
+                    joined = free[near.sum(axis=0) >= need]
+                    if joined.size == 0:
+                        continue
+                    group = np.concatenate([[track_of[s]], joined])
+                    owner[mine] = group[np.argmin(nn[mine][:, group], axis=1)]
+                    free = np.setdiff1d(free, joined)
+        # Update the matched tracks from all their hits; start tracks for the rest.
         seen = np.zeros(n_tr, dtype=bool)
-        new_ids, new_c, new_v, new_e = [], [], [], []
-        for t in np.unique(track_of[track_of >= 0]):
-            mine = np.flatnonzero(track_of == t)
-            pts = points[np.isin(segments, mine)]
-            c = pts.mean(axis=0)
+        restart = self.restart_jump
+        dead = np.zeros(n_tr, dtype=bool)
+        for t in np.unique(owner[owner >= 0]):
+            mine = owner == t
+            c = pts[mine].mean(axis=0)
+            pred = self._centers[t] + self._velocity[t] * age[t]
+            if restart > 0 and float(np.hypot(*(c - pred))) > restart:
+                # The track's hits are no longer the obstacle it followed (a merge, a swap, a
+                # split): a new id, so no history of another composition enters its velocity;
+                # the old track is deleted (coasting, it took back its obstacle's hits and
+                # spread one obstacle over two ids).
+                owner[mine] = -1
+                dead[t] = True
+                continue
             v = (c - self._centers[t]) / age[t]
             # Speeds beyond max_speed are association errors, not motion: capped.
             speed = float(np.hypot(*v))
@@ -199,27 +269,36 @@ class SegmentTracker:
                 v *= self.max_speed / speed
             self._velocity[t] = 0.5 * self._velocity[t] + 0.5 * v
             self._centers[t] = c
-            self._extent[t] = float(np.hypot(*(pts - c).T).max())
+            self._points[t] = pts[mine]
             self._misses[t] = 0
             seen[t] = True
-            for s in mine:
-                out[segments == s] = self._ids[t]
+            out[rays[mine]] = self._ids[t]
         self._misses[~seen] += 1
-        for s in np.flatnonzero(track_of < 0):
+        keep = (self._misses <= self.max_misses) & ~dead
+        new_ids, new_c, new_p = [], [], []
+        for s in np.unique(seg[owner < 0]):
+            mine = (seg == s) & (owner < 0)
             new_ids.append(self._next)
-            new_c.append(centers[s])
-            new_v.append(np.zeros(2))
-            new_e.append(extent[s])
-            out[segments == s] = self._next
+            new_c.append(pts[mine].mean(axis=0))
+            new_p.append(pts[mine])
+            out[rays[mine]] = self._next
             self._next += 1
-        keep = self._misses <= self.max_misses
         self._ids = [i for i, k in zip(self._ids, keep, strict=True) if k] + new_ids
         self._centers = np.vstack([self._centers[keep], np.reshape(new_c, (-1, 2))])
-        self._velocity = np.vstack([self._velocity[keep], np.reshape(new_v, (-1, 2))])
-        self._extent = np.concatenate([self._extent[keep], np.asarray(new_e, dtype=float)])
+        self._velocity = np.vstack([self._velocity[keep], np.zeros((len(new_ids), 2))])
+        self._points = [p for p, k in zip(self._points, keep, strict=True) if k] + new_p
         self._misses = np.concatenate([self._misses[keep],
                                        np.zeros(len(new_ids), dtype=np.int64)])
         return out
+
+    def _nearest(self, pts: FloatArray, age: FloatArray) -> FloatArray:
+        """``(hits, tracks)``: each hit's distance to the nearest predicted hit of each track."""
+        sizes = np.array([p.shape[0] for p in self._points])
+        owner = np.repeat(np.arange(sizes.size), sizes)
+        pred = np.concatenate(self._points) + (self._velocity * age[:, None])[owner]
+        d = np.hypot(pts[:, None, 0] - pred[None, :, 0], pts[:, None, 1] - pred[None, :, 1])
+        starts = np.concatenate([[0], np.cumsum(sizes)[:-1]])
+        return np.minimum.reduceat(d, starts, axis=1)
 
 
 __all__ = ["INCIDENCE", "SegmentTracker", "breakpoint_noise", "segment_scan"]
