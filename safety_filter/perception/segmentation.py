@@ -56,6 +56,7 @@ from __future__ import annotations
 
 import math
 
+import numba as nb
 import numpy as np
 from numpy.typing import NDArray
 
@@ -203,8 +204,8 @@ class SegmentTracker:
 
         out = np.full(segments.shape, -1, dtype=np.int64)
         rays = np.flatnonzero(segments >= 0)
-        seg = segments[rays]
-        pts = points[rays]
+        seg = np.ascontiguousarray(segments[rays])
+        pts = np.ascontiguousarray(points[rays], dtype=np.float64)
         n_seg = int(seg.max()) + 1 if seg.size else 0
         n_tr = len(self._ids)
         age = (self._misses + 1) * self.dt
@@ -212,21 +213,34 @@ class SegmentTracker:
         owner = np.full(rays.size, -1, dtype=np.int64)
         track_of = np.full(n_seg, -1, dtype=np.int64)
         if n_tr and n_seg:
-            nn = self._nearest(pts, age)  # (hits, tracks): distance to the predicted hits
+            sizes = np.array([q.shape[0] for q in self._points], dtype=np.int64)
+            starts = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
+            pred = np.concatenate(self._points) + np.repeat(self._velocity * age[:, None],
+                                                             sizes, axis=0)
+            # (hits, tracks): each hit's distance to the nearest predicted hit of each track;
+            # (segments, tracks): the median of it over the segment's hits.
             allow = self.gate + self.max_speed * age
-            score = np.array([np.median(nn[seg == s], axis=0) for s in range(n_seg)])
-            cost = np.where(score <= allow[None, :], score**2, 1e12)
+            pred = np.ascontiguousarray(pred)
+            # Distances beyond 2 allow are left at inf (they decide nothing: a median with
+            # half its values beyond allow is beyond it, and only values within allow are
+            # used); the merge split below recomputes the few it compares exactly.
+            nn = _nearest_kernel(pts, pred, starts, 2.0 * allow, np.arange(n_tr))
+            score = _segment_median_kernel(nn, seg, n_seg, allow)
+            within = score <= allow[None, :]
+            cost = np.where(within, score**2, 1e12)
             rows, cols = linear_sum_assignment(cost)
-            for s, t in zip(rows, cols, strict=True):
-                if cost[s, t] < 1e12:
-                    track_of[s] = t
+            ok = cost[rows, cols] < 1e12
+            track_of[rows[ok]] = cols[ok]
             # A segment left over at an assigned track's predicted hits is more of that
             # obstacle (split by an occluder in front): one track, one fit over both parts.
             assigned = track_of[track_of >= 0]
-            for s in np.flatnonzero(track_of < 0):
-                near = [t for t in assigned if score[s, t] <= allow[t]]
-                if near:
-                    track_of[s] = min(near, key=lambda t: score[s, t])
+            left = np.flatnonzero(track_of < 0)
+            if assigned.size and left.size:
+                sub = np.where(within[np.ix_(left, assigned)], score[np.ix_(left, assigned)],
+                               np.inf)
+                best = np.argmin(sub, axis=1)
+                hit = np.isfinite(sub[np.arange(left.size), best])
+                track_of[left[hit]] = assigned[best[hit]]
             owner = track_of[seg]
             # A segment that also covers enough predicted hits of a track matched to no segment
             # is several obstacles seen as one (touching, or crossing): each hit goes to the
@@ -234,71 +248,182 @@ class SegmentTracker:
             # centre, so its velocity) through the crossing.
             if self.merge_support > 0:
                 free = np.setdiff1d(np.arange(n_tr), track_of[track_of >= 0])
+                need_all = np.maximum(self.merge_support, 0.25 * sizes)
+                # Per segment and track: its hits within the track's gate.
+                support = _segment_counts(nn, seg, n_seg, allow)
+                enough = support >= need_all[None, :]
                 for s in np.flatnonzero(track_of >= 0):
+                    if free.size == 0:
+                        break
+                    if not enough[s, free].any():
+                        continue
                     mine = seg == s
-                    near = nn[mine][:, free] <= allow[free][None, :]
-                    need = np.maximum(self.merge_support,
-                                      0.25 * np.array([self._points[u].shape[0]
-                                                       for u in free]))
-                    joined = free[near.sum(axis=0) >= need]
+                    joined = free[enough[s, free]]
                     if joined.size == 0:
                         continue
                     group = np.concatenate([[track_of[s]], joined])
-                    owner[mine] = group[np.argmin(nn[mine][:, group], axis=1)]
+                    exact = _nearest_kernel(pts[mine], pred, starts, np.full(n_tr, np.inf),
+                                            group)
+                    owner[mine] = group[np.argmin(exact, axis=1)]
                     free = np.setdiff1d(free, joined)
         # Update the matched tracks from all their hits; start tracks for the rest.
+        n_own = n_tr
+        new_seg = np.unique(seg[owner < 0])
+        # One group per matched track and per unmatched segment: their centres in one pass.
+        group = np.where(owner >= 0, owner, n_own + np.searchsorted(new_seg, seg))
+        centers = _group_means(pts, group, n_own + new_seg.size)
         seen = np.zeros(n_tr, dtype=bool)
-        restart = self.restart_jump
         dead = np.zeros(n_tr, dtype=bool)
-        for t in np.unique(owner[owner >= 0]):
-            mine = owner == t
-            c = pts[mine].mean(axis=0)
-            pred = self._centers[t] + self._velocity[t] * age[t]
-            if restart > 0 and float(np.hypot(*(c - pred))) > restart:
-                # The track's hits are no longer the obstacle it followed (a merge, a swap, a
-                # split): a new id, so no history of another composition enters its velocity;
-                # the old track is deleted (coasting, it took back its obstacle's hits and
-                # spread one obstacle over two ids).
-                owner[mine] = -1
-                dead[t] = True
-                continue
-            v = (c - self._centers[t]) / age[t]
+        restart = self.restart_jump
+        matched = np.unique(owner[owner >= 0])
+        if matched.size:
+            pred_c = self._centers[matched] + self._velocity[matched] * age[matched, None]
+            c = centers[matched]
+            jump = np.hypot(*(c - pred_c).T)
+            # The track's hits are no longer the obstacle it followed (a merge, a swap, a
+            # split): a new id, so no history of another composition enters its velocity; the
+            # old track is deleted (coasting, it took back its obstacle's hits and spread one
+            # obstacle over two ids).
+            gone = matched[jump > restart] if restart > 0 else matched[:0]
+            keep_m = matched if restart <= 0 else matched[jump <= restart]
+            dead[gone] = True
+            for t in gone:  # its hits start a track (one, whatever their segments)
+                owner[owner == t] = -1
+            v = (centers[keep_m] - self._centers[keep_m]) / age[keep_m, None]
             # Speeds beyond max_speed are association errors, not motion: capped.
-            speed = float(np.hypot(*v))
-            if speed > self.max_speed:
-                v *= self.max_speed / speed
-            self._velocity[t] = 0.5 * self._velocity[t] + 0.5 * v
-            self._centers[t] = c
-            self._points[t] = pts[mine]
-            self._misses[t] = 0
-            seen[t] = True
-            out[rays[mine]] = self._ids[t]
+            speed = np.hypot(*v.T)
+            fast = speed > self.max_speed
+            v[fast] *= (self.max_speed / speed[fast])[:, None]
+            self._velocity[keep_m] = 0.5 * self._velocity[keep_m] + 0.5 * v
+            self._centers[keep_m] = centers[keep_m]
+            kept = np.isin(owner, keep_m)
+            order = np.flatnonzero(kept)[np.argsort(owner[kept], kind="stable")]
+            ids = np.asarray(self._ids, dtype=np.int64)
+            out[rays[order]] = ids[owner[order]]
+            for t, part in zip(keep_m, np.split(order, np.flatnonzero(np.diff(owner[order])) + 1),
+                               strict=True):
+                self._points[t] = pts[part]
+            self._misses[keep_m] = 0
+            seen[keep_m] = True
         self._misses[~seen] += 1
         keep = (self._misses <= self.max_misses) & ~dead
-        new_ids, new_c, new_p = [], [], []
-        for s in np.unique(seg[owner < 0]):
-            mine = (seg == s) & (owner < 0)
-            new_ids.append(self._next)
-            new_c.append(pts[mine].mean(axis=0))
-            new_p.append(pts[mine])
-            out[rays[mine]] = self._next
-            self._next += 1
+        new_seg = np.unique(seg[owner < 0])
+        if new_seg.size:  # restarted tracks' hits too: their centres anew
+            index = np.searchsorted(new_seg, seg[owner < 0])
+            new_c = _group_means(pts[owner < 0], index, new_seg.size)
+        else:
+            new_c = np.zeros((0, 2))
+        new_ids = list(range(self._next, self._next + new_seg.size))
+        new_p: list[FloatArray] = []
+        if new_seg.size:
+            free = np.flatnonzero(owner < 0)
+            order = free[np.argsort(seg[free], kind="stable")]
+            out[rays[order]] = self._next + np.searchsorted(new_seg, seg[order])
+            new_p = np.split(pts[order], np.flatnonzero(np.diff(seg[order])) + 1)
+        self._next += new_seg.size
         self._ids = [i for i, k in zip(self._ids, keep, strict=True) if k] + new_ids
-        self._centers = np.vstack([self._centers[keep], np.reshape(new_c, (-1, 2))])
+        self._centers = np.vstack([self._centers[keep], new_c])
         self._velocity = np.vstack([self._velocity[keep], np.zeros((len(new_ids), 2))])
-        self._points = [p for p, k in zip(self._points, keep, strict=True) if k] + new_p
+        self._points = [q for q, k in zip(self._points, keep, strict=True) if k] + new_p
         self._misses = np.concatenate([self._misses[keep],
                                        np.zeros(len(new_ids), dtype=np.int64)])
         return out
 
-    def _nearest(self, pts: FloatArray, age: FloatArray) -> FloatArray:
-        """``(hits, tracks)``: each hit's distance to the nearest predicted hit of each track."""
-        sizes = np.array([p.shape[0] for p in self._points])
-        owner = np.repeat(np.arange(sizes.size), sizes)
-        pred = np.concatenate(self._points) + (self._velocity * age[:, None])[owner]
-        d = np.hypot(pts[:, None, 0] - pred[None, :, 0], pts[:, None, 1] - pred[None, :, 1])
-        starts = np.concatenate([[0], np.cumsum(sizes)[:-1]])
-        return np.minimum.reduceat(d, starts, axis=1)
+
+@nb.njit(cache=True)
+def _nearest_kernel(pts: FloatArray, pred: FloatArray, starts: NDArray[np.int64],
+                    cutoff: FloatArray, tracks: NDArray[np.int64]) -> FloatArray:
+    """``(hits, len(tracks))``: each hit's distance to the nearest predicted hit of each track.
+
+    Track ``t`` owns ``pred[starts[t]:starts[t + 1]]``; a distance provably above
+    ``cutoff[t]`` (by the track's bounding circle) is left at inf.
+    """
+    n, m = pts.shape[0], tracks.shape[0]
+    out = np.full((n, m), np.inf)
+    for col in range(m):
+        t = tracks[col]
+        a, b = starts[t], starts[t + 1]
+        if b == a:
+            continue
+        cx = cy = 0.0
+        for j in range(a, b):
+            cx += pred[j, 0]
+            cy += pred[j, 1]
+        cx /= b - a
+        cy /= b - a
+        radius = 0.0
+        for j in range(a, b):
+            radius = max(radius, math.hypot(pred[j, 0] - cx, pred[j, 1] - cy))
+        for i in range(n):
+            x, y = pts[i, 0], pts[i, 1]
+            if math.hypot(x - cx, y - cy) - radius > cutoff[t]:
+                continue  # every predicted hit is farther than the cutoff
+            best = np.inf
+            for j in range(a, b):
+                d = math.hypot(x - pred[j, 0], y - pred[j, 1])
+                if d < best:
+                    best = d
+            out[i, col] = best
+    return out
+
+
+@nb.njit(cache=True)
+def _segment_median_kernel(nn: FloatArray, seg: NDArray[np.int64], n_seg: int,
+                           allow: FloatArray) -> FloatArray:
+    """``(segments, tracks)``: the median of ``nn``'s column over each segment's hits.
+
+    A median that is provably above ``allow[t]`` (too few values within it) is left at inf.
+    """
+    m = nn.shape[1]
+    out = np.full((n_seg, m), np.inf)
+    order = np.argsort(seg, kind="mergesort")
+    first = np.searchsorted(seg[order], np.arange(n_seg + 1))
+    for s in range(n_seg):
+        rows = order[first[s]:first[s + 1]]
+        k = rows.size
+        if k == 0:
+            continue
+        need = (k + 1) // 2 if k % 2 else k // 2
+        for t in range(m):
+            within = 0
+            for r in rows:
+                if nn[r, t] <= allow[t]:
+                    within += 1
+            if within < need:
+                continue
+            vals = np.sort(nn[rows, t])
+            out[s, t] = vals[k // 2] if k % 2 else 0.5 * (vals[k // 2 - 1] + vals[k // 2])
+    return out
+
+
+@nb.njit(cache=True)
+def _segment_counts(nn: FloatArray, seg: NDArray[np.int64], n_seg: int,
+                    allow: FloatArray) -> NDArray[np.int64]:
+    """``(segments, tracks)``: each segment's hits within ``allow[t]`` of track ``t``."""
+    out = np.zeros((n_seg, nn.shape[1]), dtype=np.int64)
+    for i in range(nn.shape[0]):
+        s = seg[i]
+        for t in range(nn.shape[1]):
+            if nn[i, t] <= allow[t]:
+                out[s, t] += 1
+    return out
+
+
+@nb.njit(cache=True)
+def _group_means(pts: FloatArray, group: NDArray[np.int64], n_groups: int) -> FloatArray:
+    """``(n_groups, 2)``: the mean of each group's points (zeros for an empty group)."""
+    total = np.zeros((n_groups, 2))
+    count = np.zeros(n_groups)
+    for i in range(pts.shape[0]):
+        g = group[i]
+        total[g, 0] += pts[i, 0]
+        total[g, 1] += pts[i, 1]
+        count[g] += 1.0
+    for g in range(n_groups):
+        if count[g] > 0:
+            total[g, 0] /= count[g]
+            total[g, 1] /= count[g]
+    return total
 
 
 __all__ = ["INCIDENCE", "SegmentTracker", "breakpoint_noise", "segment_scan"]
