@@ -300,9 +300,10 @@ class SegmentTracker:
             order = np.flatnonzero(kept)[np.argsort(owner[kept], kind="stable")]
             ids = np.asarray(self._ids, dtype=np.int64)
             out[rays[order]] = ids[owner[order]]
-            for t, part in zip(keep_m, np.split(order, np.flatnonzero(np.diff(owner[order])) + 1),
-                               strict=True):
-                self._points[t] = pts[part]
+            if keep_m.size:
+                parts = np.split(order, np.flatnonzero(np.diff(owner[order])) + 1)
+                for t, part in zip(keep_m, parts, strict=True):
+                    self._points[t] = pts[part]
             self._misses[keep_m] = 0
             seen[keep_m] = True
         self._misses[~seen] += 1
