@@ -95,25 +95,27 @@ METHODS: dict[str, Method] = {
         "no-volume", "Compared 2 (no volume CBF)", overrides=(("volume_cbf", False),)
     ),
     "unfiltered": Method("unfiltered", "Unfiltered", filtered=False),
-    # Ablations of the recommended stack (one component off each; same calibration).
+    # Ablations of the recommended stack (one component off each; same calibration). Every
+    # method but the two bare names pins a versioned preset, so that a method name, like a
+    # preset id, keeps its meaning (these re-run the tables made with them).
     "recommended-no-volume": Method(
-        "recommended-no-volume", "Recommended without the volume CBF", preset="recommended",
+        "recommended-no-volume", "Recommended v1 without the volume CBF", preset="recommended-v1",
         overrides=(("volume_cbf", False),),
         calibration_loop="any",
     ),
     "recommended-no-robust": Method(
-        "recommended-no-robust", "Recommended without jitter-robust rows", preset="recommended",
+        "recommended-no-robust", "Recommended v1 without jitter-robust rows", preset="recommended-v1",
         overrides=(("robust_rows", False),),
         calibration_loop="any",
     ),
     "recommended-no-deadlock": Method(
-        "recommended-no-deadlock", "Recommended without deadlock handling",
-        preset="recommended", overrides=(("deadlock", "none"),),
+        "recommended-no-deadlock", "Recommended v1 without deadlock handling",
+        preset="recommended-v1", overrides=(("deadlock", "none"),),
         calibration_loop="any",
     ),
     "recommended-marginal": Method(
-        "recommended-marginal", "Recommended with one pooled Delta (no groups)",
-        preset="recommended", overrides=(("calibration_mode", "marginal"),),
+        "recommended-marginal", "Recommended v1 with one pooled Delta (no groups)",
+        preset="recommended-v1", overrides=(("calibration_mode", "marginal"),),
         calibration_loop="any",
     ),
     # Moving obstacles: the recommended stack with tracks, one-step prediction regions,
@@ -133,18 +135,18 @@ METHODS: dict[str, Method] = {
     "predictive-v3": Method("predictive-v3", "Predictive v3 (the sensor's obstacle labels)",
                             preset="predictive-v3"),
     "predictive-no-volume": Method(
-        "predictive-no-volume", "Predictive without the volume CBF", preset="predictive",
+        "predictive-no-volume", "Predictive v3 without the volume CBF", preset="predictive-v3",
         overrides=(("volume_cbf", False),),
         calibration_loop="any",
     ),
     "predictive-no-trap": Method(
         "predictive-no-trap", "Predictive without the planned escape (before trap_horizon)",
-        preset="predictive", overrides=(("trap_horizon", 0.0),),
+        preset="predictive-v3", overrides=(("trap_horizon", 0.0),),
         calibration_loop="any",
     ),
     "predictive-no-yield": Method(
         "predictive-no-yield", "Predictive, giving way counted toward deadlocks (before yield)",
-        preset="predictive", overrides=(("trap_horizon", 0.0), ("deadlock_yield", False)),
+        preset="predictive-v3", overrides=(("trap_horizon", 0.0), ("deadlock_yield", False)),
         calibration_loop="any",
     ),
     "predictive-v2": Method(

@@ -76,7 +76,7 @@ def test_methods_and_calibration_sets():
     assert METHODS["no-cp"].filter_kwargs() == {"config": "paper-v1", "inflate": False}
     # An ablation changes its preset's closed loop: it says so to use the preset's factors.
     assert METHODS["recommended-no-volume"].filter_kwargs() == {
-        "config": "recommended-v2", "volume_cbf": False, "calibration_loop": "any"}
+        "config": "recommended-v1", "volume_cbf": False, "calibration_loop": "any"}
     assert calibration_path("paper", "paper") == "paper"
     assert calibration_path("paper", "recommended-v1") == "paper-recommended-v1"
     assert calibration_path("paper", "recommended") == "paper-recommended-v2"  # the newest
