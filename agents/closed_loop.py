@@ -60,6 +60,11 @@ DEFAULT_GROUPS = GroupSpec(distance_edges=(0.0, 1.5, 2.5, 3.5, 5.0, 6.5), hit_ed
 NEAR_DISTANCE = DEFAULT_GROUPS.distance_edges[1]
 #: Episodes per calibration round and held-out set at least (the sets grow past ``n`` if needed).
 MIN_EPISODES = 150
+#: The held-out set goes on until it holds this many sightings within NEAR_DISTANCE, from at
+#: least this many episodes (or MAX_EPISODES episodes were drawn).
+NEAR_HOLDOUT = (500, 100)
+#: Most episodes of one set when the near target is not yet met.
+MAX_EPISODES = 2000
 #: Groups with fewer elements than this do not enter the stopping rule (their factor is noisy).
 STABLE_MIN_N = 200
 #: An obstacle counts for the jitter bound when its h is below this (its row can bind soon).
@@ -165,6 +170,7 @@ def rollout_elements(
     progress: Callable[[int], Any] | None = None,
     near_stride: int | None = None,
     min_episodes: int = 0,
+    near_target: tuple[int, int] | None = None,
 ) -> ClosedLoopSet:
     """Roll out the filtered go-to-goal law until ``n`` calibration elements are collected.
 
@@ -184,6 +190,10 @@ def rollout_elements(
             intervals of the held-out check account for).
         min_episodes: episodes at least, whatever ``n`` (dependent sightings within an
             episode: a set from few long episodes says little).
+        near_target: ``(sightings, episodes)``: go on (up to :data:`MAX_EPISODES` episodes)
+            until at least this many sightings within :data:`NEAR_DISTANCE`, from at least
+            this many episodes, are in the set (the near groups decide collisions; encounters
+            are oversampled so that their coverage is measured, not guessed).
         jitter_margin: eps used by the filter when ``calibration`` has none.
         progress: called with the number of new elements.
     """
@@ -215,8 +225,14 @@ def rollout_elements(
     jitter: list[float] = []
     outcomes = {"goal": 0, "collision": 0, "timeout": 0}
     episodes = 0
+    near_n, near_episodes = 0, set()
+
     def enough() -> bool:
-        return len(scores) >= n and episodes >= min_episodes
+        if len(scores) < n or episodes < min_episodes:
+            return False
+        if near_target is None or episodes >= MAX_EPISODES:
+            return True
+        return near_n >= near_target[0] and len(near_episodes) >= near_target[1]
 
     while not enough():
         seed = 2 * int(rng.integers(0, _SEED_RANGE)) + stream
@@ -265,6 +281,9 @@ def rollout_elements(
                     diff = pts - res.centers[j]
                     f = np.einsum("ni,ij,nj->n", diff, res.fitted_shapes[j], diff)
                     scores.append(max(1.0, float(f.max())))
+                    if d[j] < NEAR_DISTANCE:
+                        near_n += 1
+                        near_episodes.add(episodes)
                     dists.append(float(d[j]))
                     counts.append(int(res.counts[j]))
                     episode_of.append(episodes - 1)
@@ -366,7 +385,7 @@ def calibrate_closed_loop(
     fcfg = fcfg.replace(calibration=None, min_semi_axis=floor)
 
     def draw(cal: Calibration | None, count: int, gen: np.random.Generator, stream: int,
-             desc: str) -> ClosedLoopSet:
+             desc: str, near_target: tuple[int, int] | None = None) -> ClosedLoopSet:
         bar = None
         if progress:
             from tqdm import tqdm
@@ -375,7 +394,8 @@ def calibrate_closed_loop(
         try:
             return rollout_elements(cfg, fcfg, cal, count, gen, stream, stride,
                                     progress=None if bar is None else bar.update,
-                                    near_stride=near_stride, min_episodes=min_episodes)
+                                    near_stride=near_stride, min_episodes=min_episodes,
+                                    near_target=near_target)
         finally:
             if bar is not None:
                 bar.close()
@@ -432,7 +452,8 @@ def calibrate_closed_loop(
                                      f"elements) and the margin change by < {tol:g} (relative)")
     n_holdout = int(n) if n_holdout is None else int(n_holdout)
     if n_holdout > 0:
-        hold = draw(cal, n_holdout, np.random.default_rng(ss_hold), 1, "held-out")
+        hold = draw(cal, n_holdout, np.random.default_rng(ss_hold), 1, "held-out",
+                    near_target=NEAR_HOLDOUT)
         cov = group_coverage(hold.scores, hold.distances, hold.counts, cal)
         groups = group_spec.index(hold.distances, hold.counts)
         covered = hold.scores <= cal.delta_for(hold.distances, hold.counts)

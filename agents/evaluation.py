@@ -104,7 +104,8 @@ METHODS: dict[str, Method] = {
         calibration_loop="any",
     ),
     "recommended-no-robust": Method(
-        "recommended-no-robust", "Recommended v1 without jitter-robust rows", preset="recommended-v1",
+        "recommended-no-robust", "Recommended v1 without jitter-robust rows",
+        preset="recommended-v1",
         overrides=(("robust_rows", False),),
         calibration_loop="any",
     ),
