@@ -332,6 +332,7 @@ def calibrate_closed_loop(
     stride: int = 10,
     near_stride: int | None = 1,
     min_episodes: int = MIN_EPISODES,
+    near_holdout: tuple[int, int] | None = NEAR_HOLDOUT,
     max_rounds: int = 4,
     tol: float = 0.03,
     config_name: str | None = None,
@@ -350,6 +351,8 @@ def calibrate_closed_loop(
         stride: steps between recorded sightings.
         near_stride: steps between recorded sightings within :data:`NEAR_DISTANCE`.
         min_episodes: episodes per round and in the held-out set at least.
+        near_holdout: ``(sightings, episodes)`` within :data:`NEAR_DISTANCE` the held-out
+            set holds at least (None: no such target).
         max_rounds: calibration rounds after round 0 at most.
         tol: stop when every factor and the margin change by less than this (relative).
         config_name: recorded name of the env config.
@@ -453,7 +456,7 @@ def calibrate_closed_loop(
     n_holdout = int(n) if n_holdout is None else int(n_holdout)
     if n_holdout > 0:
         hold = draw(cal, n_holdout, np.random.default_rng(ss_hold), 1, "held-out",
-                    near_target=NEAR_HOLDOUT)
+                    near_target=near_holdout)
         cov = group_coverage(hold.scores, hold.distances, hold.counts, cal)
         groups = group_spec.index(hold.distances, hold.counts)
         covered = hold.scores <= cal.delta_for(hold.distances, hold.counts)

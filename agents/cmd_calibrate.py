@@ -67,6 +67,18 @@ def _parse_set(items: list[str] | None) -> dict[str, Any]:
     return out
 
 
+def _near_target(text: str) -> tuple[int, int] | None:
+    """``--near-holdout N,E`` as ``(N, E)``, None for ``0,0`` (ValueError naming the flag)."""
+    parts = str(text).split(",")
+    try:
+        n, e = (int(p) for p in parts)
+    except ValueError:
+        raise ValueError(f"--near-holdout expects N,E (two integers >= 0), got {text!r}") from None
+    if n < 0 or e < 0 or n > MAX_ELEMENTS or e > MAX_ELEMENTS:
+        raise ValueError(f"--near-holdout expects N,E in [0, {MAX_ELEMENTS}], got {text!r}")
+    return None if n == 0 and e == 0 else (n, e)
+
+
 def add_parser(
     subparsers: Any, name: str = "calibrate", help_text: str | None = None
 ) -> argparse.ArgumentParser:
@@ -93,6 +105,11 @@ def add_parser(
     p.add_argument("--near-stride", type=int, default=1,
                    help="steps between recorded sightings within 1.5 m of the robot (the near "
                         "groups, which decide collisions, get enough data)")
+    p.add_argument("--min-episodes", type=int, default=150,
+                   help="episodes per closed-loop round and held-out set at least")
+    p.add_argument("--near-holdout", default="500,100", metavar="N,E",
+                   help="the closed-loop held-out set goes on until it holds N sightings within "
+                        "1.5 m from E episodes (0,0: no such target)")
     p.add_argument("--n-holdout", type=int, default=None,
                    help="held-out elements (None: as many as --n; 0 skips the check)")
     p.add_argument("--alpha", type=float, default=0.05, help="miscoverage level")
@@ -156,6 +173,8 @@ def check_arguments(args: argparse.Namespace) -> tuple[tuple[str, ...], Any, str
     check_positive_int("--rounds", args.rounds)
     check_positive_int("--stride", args.stride)
     check_positive_int("--near-stride", args.near_stride)
+    check_positive_int("--min-episodes", args.min_episodes)
+    args.near_holdout = _near_target(args.near_holdout)
     if args.n_holdout is not None:
         check_non_negative_int("--n-holdout", args.n_holdout)
     check_fraction("--alpha", args.alpha)
@@ -286,7 +305,7 @@ def _run_closed_loop(args: argparse.Namespace, config: Any, name: str, path: Pat
     cal, history = calibrate_closed_loop(
         config, preset, n=args.n, alpha=args.alpha, seed=args.seed,
         n_holdout=args.n_holdout, stride=args.stride, near_stride=args.near_stride,
-        max_rounds=args.rounds,
+        min_episodes=args.min_episodes, near_holdout=args.near_holdout, max_rounds=args.rounds,
         config_name=name, progress=not args.no_progress,
     )
     elapsed = time.perf_counter() - start

@@ -543,16 +543,18 @@ def test_cli_recommended_small_n_writes_a_usable_calibration(tmp_path, capsys):
     cmd_calibrate.add_parser(sub, "calibrate", "help")
     args = parser.parse_args(["calibrate", "--n", "500", "--n-holdout", "300", "--rounds", "1",
                               "--seed", "2", "--out", str(tmp_path), "--no-progress",
-                              "--no-plot"])
+                              "--no-plot", "--min-episodes", "1", "--near-holdout", "0,0",
+                              "--preset", "recommended-v1"])
     assert cmd_calibrate.run(args) == 0
     text = capsys.readouterr().out
-    assert "[recommended]" in text and "jitter margin" in text
-    cal = load_calibration(tmp_path / "recommended.json")
+    assert "[recommended-v1]" in text and "jitter margin" in text
+    cal = load_calibration(tmp_path / "recommended-v1.json")
     assert cal.groups is not None and len(cal.group_deltas) == len(cal.group_n)
     assert cal.jitter_margin is not None and cal.jitter_margin >= 0.0
     assert cal.fit["ray_window"] == 2 and cal.sampling["pose_mode"] == "closed-loop"
-    assert load_calibration(tmp_path / "paper.json").variant == "marginal"
-    filt = CPVolumeCBFFilter(calibration=str(tmp_path / "recommended.json"))
+    assert cal.fingerprint["preset"] == "recommended-v1"
+    filt = CPVolumeCBFFilter(config="recommended-v1",
+                             calibration=str(tmp_path / "recommended-v1.json"))
     assert filt.jitter_margin == cal.jitter_margin
 
 

@@ -14,7 +14,9 @@ from safety_filter import CPVolumeCBFFilter, load_calibration
 
 
 def test_predictive_preset_loads_its_own_calibration():
-    filt = CPVolumeCBFFilter(config="predictive")
+    filt = CPVolumeCBFFilter(config="predictive")  # predictive-v4: label-free
+    assert filt.config.perception == "segments" and filt.calibration.fit["perception"] == "segments"
+    filt = CPVolumeCBFFilter(config="predictive-v3")
     assert filt.config.motion == "tracked" and filt.config.fusion_scans == 0
     assert filt.calibration.fit["motion"] == "tracked"
     assert filt.calibration.fit["track_window"] == filt.config.track_window == 25
@@ -38,8 +40,8 @@ def test_a_calibration_for_another_tracker_or_a_static_fit_is_refused():
         CPVolumeCBFFilter(config="paper", motion="tracked")
 
 
-@pytest.mark.parametrize("name", ["dynamic-predictive", "dynamic-predictive-v2",
-                                  "dynamic-predictive-v1"])
+@pytest.mark.parametrize("name", ["dynamic-predictive-v4", "dynamic-predictive-v3",
+                                  "dynamic-predictive-v2", "dynamic-predictive-v1"])
 def test_shipped_prediction_regions_cover_on_held_out_episodes(name):
     cal = load_calibration(name)
     h = cal.holdout
@@ -51,8 +53,9 @@ def test_shipped_prediction_regions_cover_on_held_out_episodes(name):
 def test_prediction_regions_calibrated_in_closed_loop_cover_fresh_episodes():
     from agents.closed_loop import calibrate_closed_loop
 
-    cal, _ = calibrate_closed_loop("dynamic", "predictive", n=400, alpha=0.1, seed=3,
-                                   n_holdout=400, max_rounds=1, progress=False)
+    cal, _ = calibrate_closed_loop("dynamic", "predictive-v3", n=400, alpha=0.1, seed=3,
+                                   n_holdout=400, max_rounds=1, progress=False,
+                                   min_episodes=1, near_holdout=None)
     h = cal.holdout
     assert cal.fit["motion"] == "tracked"
     # Sightings within an episode are dependent: the clustered standard error is the honest one.
