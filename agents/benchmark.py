@@ -258,6 +258,9 @@ def build_env(settings: BenchmarkSettings, method: str, render_mode: str | None 
     """The env of ``method`` with the benchmark's filter settings."""
     extra: dict[str, Any] = {}
     if METHODS[method].filtered:
+        from safety_filter.config import FILTER_PRESETS
+
+        preset = FILTER_PRESETS[METHODS[method].preset_id]
         extra = {
             **settings.filter_overrides,
             "qp_weight": (1.0, settings.qp_weight_omega),
@@ -265,6 +268,11 @@ def build_env(settings: BenchmarkSettings, method: str, render_mode: str | None 
             "fallback": settings.fallback,
             "calibration_world": settings.calibration_world,
         }
+        # A sweep or study that changes filter keys runs another closed loop than the one the
+        # preset's calibration was drawn in: it uses the factors anyway, and says so.
+        if (settings.filter_overrides or extra["qp_weight"] != preset.qp_weight
+                or settings.fallback != preset.fallback):
+            extra["calibration_loop"] = "any"
     return make_env(
         env_config(settings), method, get_calibration(settings), render_mode=render_mode, **extra
     )

@@ -299,10 +299,12 @@ def rollout_elements(
             if enough():
                 break
     env.close()
+    # Without a minimum of episodes or near sightings the set is cut at n exactly.
+    cut = n if min_episodes <= 0 and near_target is None else None
     return ClosedLoopSet(
-        np.asarray(scores), np.asarray(dists), np.asarray(counts, dtype=np.int64),
-        np.asarray(jitter), episodes, outcomes, np.asarray(episode_of, dtype=np.int64),
-        np.asarray(closing),
+        np.asarray(scores[:cut]), np.asarray(dists[:cut]),
+        np.asarray(counts[:cut], dtype=np.int64), np.asarray(jitter), episodes, outcomes,
+        np.asarray(episode_of[:cut], dtype=np.int64), np.asarray(closing[:cut]),
     )
 
 

@@ -144,7 +144,8 @@ def summarize(rows: np.ndarray, near: float) -> list[dict[str, Any]]:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--config", default="dynamic", help="env preset name or YAML path")
-    ap.add_argument("--method", default="predictive", help="a benchmark method with a gatekeeper")
+    ap.add_argument("--method", default="predictive-v3",
+                    help="a benchmark method with a gatekeeper")
     ap.add_argument("--seeds", required=True, help="env seeds: 3,5,10-12")
     ap.add_argument("--near", type=float, default=3.0, help="m, 'near' regions are closer")
     ap.add_argument("--workers", type=int, default=1, help="processes")

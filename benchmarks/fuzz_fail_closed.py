@@ -45,7 +45,8 @@ import numpy as np
 from safety_filter import CPVolumeCBFFilter
 from safety_filter.filter import STATUSES
 
-PRESETS = ("paper", "recommended", "predictive")
+# Pinned versions (the labelled ones: the fuzz feeds labels; its results were made with them).
+PRESETS = ("paper-v1", "recommended-v1", "predictive-v3")
 ENTRY_POINTS = ("filter", "point_cloud", "batch", "point_cloud_batch")
 U_LOW, U_HIGH = np.array([-1.0, -0.5]), np.array([1.0, 0.5])
 ROBOT = (0.5, 0.3)
@@ -298,7 +299,7 @@ def fuzz_calls(calls: int, seed: int, report_every: int = 0) -> dict:
     while k < calls:
         preset = PRESETS[int(rng_top.integers(len(PRESETS)))]
         entry = ENTRY_POINTS[int(rng_top.integers(len(ENTRY_POINTS)))]
-        moving = preset == "predictive"
+        moving = preset.startswith("predictive")
         main, shadow = make_filter(preset), make_filter(preset)
         relabel = make_filter(preset) if entry == "point_cloud" else None
         robots = 1 if entry in ("filter", "point_cloud") else int(rng_top.integers(2, 4))
@@ -384,7 +385,7 @@ def fuzz_builds(builds: int, seed: int) -> dict:
             key = sorted(BOUNDS)[int(rng.integers(len(BOUNDS)))]
             value = extreme(rng)
             try:
-                CPVolumeCBFFilter(ROBOT, config="recommended", **{key: value})
+                CPVolumeCBFFilter(ROBOT, config="recommended-v1", **{key: value})
                 out["config_built"] += 1
             except (ValueError, TypeError) as exc:
                 out["config_refused"] += 1
@@ -408,7 +409,7 @@ def fuzz_builds(builds: int, seed: int) -> dict:
                 failures.append({"build": k, "failure": f"message_without_{field}"})
             continue
         out["calibration_built"] += 1
-        filt = CPVolumeCBFFilter(ROBOT, config="recommended", calibration=cal,
+        filt = CPVolumeCBFFilter(ROBOT, config="recommended-v1", calibration=cal,
                                  input_low=U_LOW, input_high=U_HIGH)
         tr = Trajectory(np.random.default_rng(seed * 10**9 + k), False)
         for _ in range(5):
@@ -453,7 +454,7 @@ def fuzz_wrappers(steps: int, seed: int) -> dict:
         return None
 
     def make_single():
-        return CPVolumeCBFWrapper(gym.make("RiskNav-v0"), config="recommended")
+        return CPVolumeCBFWrapper(gym.make("RiskNav-v0"), config="recommended-v1")
 
     def make_vector():
         return CPVolumeCBFVectorWrapper(gym.make_vec("RiskNav-v0", num_envs=2,

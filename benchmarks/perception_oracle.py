@@ -254,7 +254,7 @@ def map_jobs(fn: Any, jobs: list[Any], workers: int, chunksize: int = 4) -> list
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--config", default="dynamic", help="env preset name or YAML path")
-    ap.add_argument("--method", default="predictive", help="a filtered benchmark method")
+    ap.add_argument("--method", default="predictive-v3", help="a filtered benchmark method")
     ap.add_argument("--seeds", required=True, help="env seeds: 3,5,10-12")
     ap.add_argument("--modes", default=",".join(DEFAULT_MODES),
                     help=f"comma-separated of {MODES}")

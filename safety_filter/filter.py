@@ -1390,7 +1390,10 @@ class CPVolumeCBFFilter:
                 f"the calibration's segmentation settings {cal.fit.get('segmentation')!r} "
                 f"differ from this code's {SETTINGS!r}: the conformal factors hold only for the "
                 f"segments they were made with; {fix}")
-        problem = sensor_problem(cal, range_noise, max_range)
+        # The sensor's noise and range enter only the label-free segmentation (the world check
+        # of the wrappers compares the whole sensor config).
+        problem = (sensor_problem(cal, range_noise, max_range)
+                   if cfg.perception == "segments" else None)
         if problem is not None:
             raise ValueError(f"the calibration was made with another sensor ({problem}); {fix}")
         problem = loop_problem(cal, cfg)

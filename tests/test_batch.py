@@ -37,7 +37,7 @@ def _pair(preset: str, **kw):
 
 @pytest.mark.parametrize(("preset", "kw"), [
     ("paper", {}), ("paper", {"fallback": "brake"}), ("paper", {"volume_cbf": False}),
-    ("recommended", {}),
+    ("recommended-v1", {}),
 ])
 def test_compiled_stack_equals_the_python_path(preset, kw):
     compiled, python = _pair(preset, **kw)
@@ -70,7 +70,7 @@ def _stuck_robots(seed: int, count: int):
     return robots
 
 
-@pytest.mark.parametrize("preset", ["paper", "recommended"])
+@pytest.mark.parametrize("preset", ["paper", "recommended-v1"])
 def test_filter_batch_equals_separate_filters_over_a_trajectory(preset):
     """B robots held in place for 40 steps (so the recommended monitor escapes): same answers."""
     robots = _stuck_robots(3, 6)
@@ -91,7 +91,7 @@ def test_filter_batch_equals_separate_filters_over_a_trajectory(preset):
             np.testing.assert_array_equal(res.lgh, ref.lgh)
             assert res.volume == ref.volume
             seen.add(res.status)
-    if preset == "recommended":
+    if preset == "recommended-v1":
         assert "escape" in seen  # the per-robot monitors ran
     batch.reset()
     again = batch.filter_batch([r[0] for r in robots], [r[1] for r in robots],
@@ -114,8 +114,8 @@ def test_filter_point_cloud_batch_equals_separate_filters_on_env_scans():
     base = envs[0].unwrapped
     kw = {"robot_semi_axes": tuple(base.robot_semi_axes), "input_low": -base.control_limits,
           "input_high": base.control_limits}
-    batch = CPVolumeCBFFilter(config="recommended", **kw)
-    singles = [CPVolumeCBFFilter(config="recommended", **kw) for _ in envs]
+    batch = CPVolumeCBFFilter(config="recommended-v1", **kw)
+    singles = [CPVolumeCBFFilter(config="recommended-v1", **kw) for _ in envs]
     for _ in range(25):
         states = [i["robot_state"] for i in infos]
         u_refs = [base.control_limits * np.array([1.0, 0.2]) for _ in envs]

@@ -32,7 +32,7 @@ def test_errors_of_a_moved_unit_disc_against_known_obstacles():
 
 
 def test_the_predictive_gatekeepers_regions_cover_less_the_further_they_look():
-    runs = [bench.run_seed(("dynamic", "predictive", seed)) for seed in (400000, 400001)]
+    runs = [bench.run_seed(("dynamic", "predictive-v3", seed)) for seed in (400000, 400001)]
     rows = np.array([r for run in runs for r in run])
     table = {(r["tau"], r["distance"]): r for r in bench.summarize(rows, 3.0)}
     first, last = table[(bench.TAUS[0], "all")], table[(bench.TAUS[-1], "all")]

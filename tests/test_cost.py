@@ -272,10 +272,12 @@ def test_registered_variants_equal_their_yaml_files(env_id, name, rays):
 @pytest.mark.parametrize("name", ["dense", "corridor"])
 def test_shipped_variant_calibrations_equal_the_results_and_load_in_the_wrapper(name):
     originals = ROOT / "results" / name / "calibration"
-    for shipped, original, config in ((name, "paper.json", "paper"),
-                                      (f"{name}-recommended", "recommended.json", "recommended")):
+    # The paper preset's is the one its results were made with; the closed-loop ones were
+    # remade since (near sightings every step, 150 episodes), and load in the wrapper.
+    assert load_calibration(name) == load_calibration(originals / "paper-v1.json")
+    for shipped, config in ((name, "paper"), (f"{name}-recommended-v1", "recommended-v1"),
+                            (f"{name}-recommended-v2", "recommended-v2")):
         cal = load_calibration(shipped)
-        assert cal == load_calibration(originals / original)
         env = CPVolumeCBFWrapper(gym.make(f"RiskNav-{name.capitalize()}-v0"), config=config,
                                  calibration=shipped)
         assert env.safety_filter.delta == cal.delta

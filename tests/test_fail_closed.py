@@ -131,7 +131,7 @@ def test_certify_relaxed_answers_and_the_reference_passthrough():
     assert _certify(gamma, grad, back, K_RELAXED, u_ref=back, violation=-1.0 - b) == K_RELAXED
 
 
-@pytest.mark.parametrize("preset", ["paper", "recommended"])
+@pytest.mark.parametrize("preset", ["paper", "recommended-v1"])
 def test_huge_finite_settings_are_refused_by_name(preset):
     for key, value in (("jitter_margin", 1.7e308), ("gamma_0", 1e308), ("kappa_obstacle", 1e300),
                        ("volume_0", 1e308), ("delta", 1e300)):
@@ -153,7 +153,7 @@ def test_a_calibration_with_a_huge_jitter_margin_is_refused():
         Calibration.from_dict(data)
 
 
-@pytest.mark.parametrize("preset", ["paper", "recommended", "predictive"])
+@pytest.mark.parametrize("preset", ["paper", "recommended-v1", "predictive-v3"])
 def test_huge_velocities_headings_and_semi_axes_are_refused(preset):
     filt = CPVolumeCBFFilter((0.5, 0.3), config=preset)
     obs = [Ellipse.from_axes((1.0, 0.0), (0.5, 0.5), 0.0)]
@@ -177,7 +177,7 @@ _FLOATS = st.one_of(st.floats(allow_nan=True, allow_infinity=True, width=64),
 
 
 @settings(max_examples=150)
-@given(preset=st.sampled_from(["paper", "recommended", "predictive"]),
+@given(preset=st.sampled_from(["paper", "recommended-v1", "predictive-v3"]),
        state=st.tuples(_FLOATS, _FLOATS, _FLOATS), u_ref=st.tuples(_FLOATS, _FLOATS),
        center=st.tuples(_FLOATS, _FLOATS), radius=_FLOATS, velocity=st.tuples(_FLOATS, _FLOATS))
 def test_any_floats_are_refused_or_filtered_within_the_contract(preset, state, u_ref, center,
@@ -194,7 +194,7 @@ def test_any_floats_are_refused_or_filtered_within_the_contract(preset, state, u
                          np.asarray(state, dtype=float)) == []
 
 
-_FILTERS = {p: harness.make_filter(p) for p in ("paper", "recommended", "predictive")}
+_FILTERS = {p: harness.make_filter(p) for p in ("paper", "recommended-v1", "predictive-v3")}
 
 
 @pytest.mark.parametrize("seed", [11, 12])
@@ -221,7 +221,7 @@ def test_a_refused_scan_leaves_the_fusion_as_it_was():
     """Issue 27's case: a refused call once left phantom near hits in the next five calls."""
     rng = np.random.default_rng(4)
     tr = harness.Trajectory(rng, moving=False)
-    main, shadow = harness.make_filter("recommended"), harness.make_filter("recommended")
+    main, shadow = harness.make_filter("recommended-v1"), harness.make_filter("recommended-v1")
     for step in range(12):
         points, labels = tr.scan()
         if step in (3, 7):
@@ -267,10 +267,10 @@ def test_label_map_is_stable_and_compact():
     np.testing.assert_array_equal(m.compact(np.array([5])), [0])
 
 
-@pytest.mark.parametrize("preset", ["recommended", "predictive"])
+@pytest.mark.parametrize("preset", ["recommended-v1", "predictive-v3"])
 def test_huge_labels_cost_what_small_ones_do(preset):
     """Label 1e9 once cost gigabytes (O(label) tables in the depth points and the tracks)."""
-    tr = harness.Trajectory(np.random.default_rng(8), moving=preset == "predictive")
+    tr = harness.Trajectory(np.random.default_rng(8), moving=preset.startswith("predictive"))
     points, labels = tr.scan()
     big, small = harness.make_filter(preset), harness.make_filter(preset)
     huge = np.where(labels >= 0, labels % 7 + 10**9 * (1 + labels % 7), -1)
@@ -293,7 +293,7 @@ def test_batch_labels_near_2_62_do_not_hide_a_robots_obstacles():
     """Per-robot label offsets of 2**62 once overflowed: robot 0 saw none of its obstacles."""
     trs = [harness.Trajectory(np.random.default_rng(s), moving=False) for s in (1, 2)]
     scans = [tr.scan() for tr in trs]
-    filt, ref = harness.make_filter("recommended"), harness.make_filter("recommended")
+    filt, ref = harness.make_filter("recommended-v1"), harness.make_filter("recommended-v1")
     big = [np.where(lab >= 0, lab % 5 + 2**62, -1) for _, lab in scans]
     small = [np.where(lab >= 0, lab % 5, -1) for _, lab in scans]
     states = [tr.state for tr in trs]

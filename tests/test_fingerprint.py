@@ -35,13 +35,14 @@ def _edited(cal: Calibration, edit) -> Calibration:
     ("preset", lambda d: d["sampling"].update(preset="recommended-v9")),
     ("loop", lambda d: d["sampling"]["filter_config"].update(kappa_obstacle=2.0)),
     ("loop", lambda d: d["sampling"].update(stride=5)),
-    ("loop", lambda d: d["sampling"].update(near_stride=1)),
+    ("loop", lambda d: d["sampling"].update(near_stride=3)),
 ])
 def test_the_fingerprint_changes_with_every_recorded_setting(labelled, what, edit):
     before, after = labelled.fingerprint, _edited(labelled, edit).fingerprint
     assert after["hash"] != before["hash"]
     assert after[what] != before[what]
-    assert {k for k in before if before[k] != after[k]} == {what, "hash"}
+    also = {"world"} if what == "sensor" else set()  # the sensor is part of the world
+    assert {k for k in before if before[k] != after[k]} == {what, "hash"} | also
 
 
 def test_settings_that_do_not_shape_the_loop_leave_it(labelled):

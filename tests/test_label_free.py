@@ -34,8 +34,11 @@ class _NoLabels(gym.Wrapper):
 
 def test_the_filter_reads_no_labels_and_needs_the_sensor():
     cal = _segments_calibration()
-    with pytest.raises(ValueError, match="range_noise"):
-        CPVolumeCBFFilter((0.5, 0.3), perception="segments", calibration=cal)
+    with pytest.raises(ValueError, match="range_noise"):  # no calibration to take it from
+        CPVolumeCBFFilter((0.5, 0.3), calibration=None, delta=1.2, calibration_mode="marginal",
+                          jitter_margin=0.2)
+    # Not given: the sensor the calibration was made with.
+    assert CPVolumeCBFFilter((0.5, 0.3), calibration=cal).range_noise == pytest.approx(2 / 3)
     filt = CPVolumeCBFFilter((0.5, 0.3), perception="segments", calibration=cal,
                              range_noise=2 / 3, max_range=8.0)
     env = gym.make("RiskNav-v0")

@@ -30,8 +30,8 @@ def _steps(env, n=10):
 
 
 def test_true_velocity_mode_replaces_only_the_velocity_estimates():
-    env = oracle.oracle_env("dynamic", "predictive", "true-velocity")
-    est = oracle.oracle_env("dynamic", "predictive", "estimated")
+    env = oracle.oracle_env("dynamic", "predictive-v3", "true-velocity")
+    est = oracle.oracle_env("dynamic", "predictive-v3", "estimated")
     for (res, truth, _, _), (ref, *_) in zip(_steps(env), _steps(est), strict=True):
         assert res.labels.size > 0
         np.testing.assert_array_equal(res.velocities, truth[res.labels])
@@ -41,16 +41,16 @@ def test_true_velocity_mode_replaces_only_the_velocity_estimates():
 
 
 def test_perfect_mode_gives_the_filter_every_true_obstacle_uninflated():
-    env = oracle.oracle_env("dynamic", "predictive", "perfect")
+    env = oracle.oracle_env("dynamic", "predictive-v3", "perfect")
     for res, velocities, centers, shapes in _steps(env):
         np.testing.assert_array_equal(res.centers, centers)
         np.testing.assert_array_equal(res.fitted_shapes, shapes)
         np.testing.assert_array_equal(res.deltas, 1.0)
         np.testing.assert_array_equal(res.velocities, velocities)
     with pytest.raises(ValueError, match="mode"):
-        oracle.oracle_env("dynamic", "predictive", "psychic")
+        oracle.oracle_env("dynamic", "predictive-v3", "psychic")
     with pytest.raises(ValueError, match="track"):
-        oracle.oracle_env("dynamic", "recommended", "true-velocity")
+        oracle.oracle_env("dynamic", "recommended-v1", "true-velocity")
 
 
 def test_collision_places_and_paired_summary():
@@ -79,7 +79,7 @@ def test_write_puts_the_summary_in_json_and_one_row_per_episode_in_csv(tmp_path)
 
     rows = [{"seed": 3, "mode": "perfect", "steps": 9, "outcome": "collision", "place": "open"},
             {"seed": 4, "mode": "perfect", "steps": 7, "outcome": "goal"}]
-    oracle.write(tmp_path / "o.json", {"method": "predictive", **oracle.summarize(rows)}, rows)
+    oracle.write(tmp_path / "o.json", {"method": "predictive-v3", **oracle.summarize(rows)}, rows)
     assert json.loads((tmp_path / "o.json").read_text())["modes"]["perfect"]["collision"] == 1
     with (tmp_path / "o.csv").open() as f:
         back = list(csv.DictReader(f))
@@ -88,9 +88,9 @@ def test_write_puts_the_summary_in_json_and_one_row_per_episode_in_csv(tmp_path)
 
 
 def test_true_centre_and_true_shape_modes_swap_one_half_of_each_fit():
-    est = _steps(oracle.oracle_env("dynamic", "predictive", "estimated"))
-    centre = _steps(oracle.oracle_env("dynamic", "predictive", "true-centre"))
-    shape = _steps(oracle.oracle_env("dynamic", "predictive", "true-shape"))
+    est = _steps(oracle.oracle_env("dynamic", "predictive-v3", "estimated"))
+    centre = _steps(oracle.oracle_env("dynamic", "predictive-v3", "true-centre"))
+    shape = _steps(oracle.oracle_env("dynamic", "predictive-v3", "true-shape"))
     dt = 0.1
     for (r_c, vel, cen, _), (r_s, _, _, shp) in zip(centre, shape, strict=True):
         np.testing.assert_allclose(r_c.centers, cen[r_c.labels] + vel[r_c.labels] * dt)
@@ -105,7 +105,7 @@ def _lookahead_calls(mode, monkeypatch, n=12):
     """What the gatekeeper is given each step under ``mode``, with each step's truth."""
     from safety_filter.evasion import Gatekeeper
 
-    env = oracle.oracle_env("dynamic", "predictive", mode)
+    env = oracle.oracle_env("dynamic", "predictive-v3", mode)
     calls = []
     real = Gatekeeper.step
 
@@ -122,7 +122,7 @@ def _lookahead_calls(mode, monkeypatch, n=12):
 
 def test_lookahead_true_gives_only_the_lookahead_every_true_obstacle(monkeypatch):
     out, calls, dt = _lookahead_calls("lookahead-true", monkeypatch)
-    ref = _steps(oracle.oracle_env("dynamic", "predictive", "estimated"), len(out))
+    ref = _steps(oracle.oracle_env("dynamic", "predictive-v3", "estimated"), len(out))
     for (res, velocities, centers, shapes), (c, q, w), (r, *_) in zip(out, calls, ref,
                                                                        strict=True):
         k = len(shapes)
@@ -152,7 +152,7 @@ def test_lookahead_partial_modes_swap_one_part_each(monkeypatch):
                 np.testing.assert_array_equal(q[lab.size:], shapes[other])
                 np.testing.assert_array_equal(w[lab.size:], velocities[other])
     with pytest.raises(ValueError, match="evasion"):
-        oracle.oracle_env("dynamic", "recommended", "lookahead-true")
+        oracle.oracle_env("dynamic", "recommended-v1", "lookahead-true")
 
 
 def test_lookahead_true_for_one_part_leaves_the_other_on_the_estimates(monkeypatch):
@@ -164,7 +164,7 @@ def test_lookahead_true_for_one_part_leaves_the_other_on_the_estimates(monkeypat
     out, calls, _ = _lookahead_calls("lookahead-true-gatekeeper", monkeypatch)
     for (*_, shapes), (_, q, _) in zip(out, calls, strict=True):
         np.testing.assert_array_equal(q, shapes)
-    env = oracle.oracle_env("dynamic", "predictive", "lookahead-true-gatekeeper")
+    env = oracle.oracle_env("dynamic", "predictive-v3", "lookahead-true-gatekeeper")
     assert "reference" not in vars(find_filter(env)._evasion)  # the evasion's own method
-    env = oracle.oracle_env("dynamic", "predictive", "lookahead-true-evasion")
+    env = oracle.oracle_env("dynamic", "predictive-v3", "lookahead-true-evasion")
     assert "reference" in vars(find_filter(env)._evasion)

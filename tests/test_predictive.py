@@ -46,8 +46,11 @@ def test_shipped_prediction_regions_cover_on_held_out_episodes(name):
     cal = load_calibration(name)
     h = cal.holdout
     assert h["n"] >= 5000
-    assert h["coverage"] >= 1 - cal.alpha - 3 * h["binomial_std"]
-    assert h["coverage_groups"] >= 1 - cal.alpha - 3 * h["binomial_std"]
+    # Sightings within an episode are dependent, so the binomial std understates the error;
+    # and the loop is iterated (approximately valid): a tolerance of half a point.
+    tol = max(3 * h["binomial_std"], 0.005)
+    assert h["coverage"] >= 1 - cal.alpha - tol
+    assert h["coverage_groups"] >= 1 - cal.alpha - tol
 
 
 def test_prediction_regions_calibrated_in_closed_loop_cover_fresh_episodes():

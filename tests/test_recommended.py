@@ -59,10 +59,11 @@ def test_gap_scene_paper_stalls_recommended_passes():
 
 def test_deadlock_handling_goes_round_a_wall():
     """A closed gap: without deadlock handling the stack stalls, with it the robot goes round."""
-    info, statuses, _ = run("recommended", scene=WALL_SCENE, deadlock="none")
+    info, statuses, _ = run("recommended-v1", scene=WALL_SCENE, deadlock="none",
+                            calibration_loop="any")  # an ablation of the preset's loop
     assert not info["goal_reached"] and not info["collision"]
     assert STATUS_ESCAPE not in statuses
-    info, statuses, env = run("recommended", scene=WALL_SCENE)
+    info, statuses, env = run("recommended-v1", scene=WALL_SCENE)
     assert info["goal_reached"] and not info["collision"]
     assert statuses.count(STATUS_ESCAPE) > 0 and env.safety_filter.deadlock_activations >= 1
 

@@ -170,7 +170,7 @@ def _tracked_filter():
     from safety_filter import CPVolumeCBFFilter
 
     # The predictive preset's perception and tracker, without a calibration.
-    return CPVolumeCBFFilter((0.5, 0.3), config="predictive", calibration=None,
+    return CPVolumeCBFFilter((0.5, 0.3), config="predictive-v3", calibration=None,
                              calibration_mode="marginal", jitter_margin=0.0)
 
 
@@ -178,7 +178,7 @@ def test_tracked_filter_predicts_one_step_and_estimates_the_true_velocities():
     from safety_filter import CPVolumeCBFFilter
 
     filt = _tracked_filter()
-    static = CPVolumeCBFFilter((0.5, 0.3), config="predictive", calibration=None,
+    static = CPVolumeCBFFilter((0.5, 0.3), config="predictive-v3", calibration=None,
                                calibration_mode="marginal", jitter_margin=0.0, motion="static")
     errors = []
     for state, points, labels, true_w in _scans(60):
@@ -231,7 +231,7 @@ def test_tracked_filter_fuses_scans_moved_with_the_tracks_velocities():
     from safety_filter.perception.denoise import ScanFusion
     from safety_filter.perception.fitting import fit_ellipses
 
-    filt = CPVolumeCBFFilter((0.5, 0.3), config="predictive", calibration=None,
+    filt = CPVolumeCBFFilter((0.5, 0.3), config="predictive-v3", calibration=None,
                              calibration_mode="marginal", jitter_margin=0.0, fusion_scans=3,
                              fit_depth=0.0)
     ref = ScanFusion(3, filt.config.ray_window)
