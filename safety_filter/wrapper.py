@@ -153,12 +153,22 @@ def protocol_filter(limits: np.ndarray, robot_semi_axes: Any, env_config: Any,
     for key, attr in (("range_noise", "range_noise_scale"), ("max_range", "lidar_max_range")):
         if hasattr(env_config, attr):
             overrides.setdefault(key, float(getattr(env_config, attr)))
-    filt = CPVolumeCBFFilter(config=config, **overrides)
-    problem = (None if filt.calibration is None
-               else calibration_world_problem(filt.calibration, env_config))
+    named = "calibration" in overrides
+    refused: ValueError | None = None
+    try:
+        filt = CPVolumeCBFFilter(config=config, **overrides)
+        problem = (None if filt.calibration is None
+                   else calibration_world_problem(filt.calibration, env_config))
+    except ValueError as exc:
+        # The preset's default calibration may be refused for this env's sensor before the
+        # world is compared: look for the one made for the env's world first.
+        if named or calibration_world != "match":
+            raise
+        refused, problem = exc, str(exc)
     if problem is not None and calibration_world == "match":
-        name = None if "calibration" in overrides else _shipped_for(env_config, config,
-                                                                      overrides)
+        name = None if named else _shipped_for(env_config, config, overrides)
+        if name is None and refused is not None:
+            raise refused
         if name is None:
             raise ValueError(
                 f"calibration {filt.config.calibration!r} was not made in the wrapped env's "
