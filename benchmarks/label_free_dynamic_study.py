@@ -32,6 +32,8 @@ from safety_filter.perception.conformal import Calibration, load_calibration
 CALIBRATIONS = {("RiskNav-v0", "recommended-v1"): "paper-recommended-v1",
                 ("RiskNav-Dynamic-v0", "predictive-v3"): "dynamic-predictive-v3"}
 SEEDS = range(7_200_000, 7_210_000)
+#: The commit that introduced segmentation version 2 (``--v1`` reads its parent's tracker).
+V2_COMMIT = "0a2af0c"
 
 
 def make(world: str, preset: str, label_free: bool) -> CPVolumeCBFWrapper:
@@ -211,19 +213,22 @@ def main() -> None:
     from safety_filter.perception.segmentation import SETTINGS
 
     if args.v1:
-        # The shipped version-1 tracker (git HEAD's), for the paired before/after counts.
-        import importlib.util
-        import pathlib
+        # The version-1 tracker, read from git (the commit before version 2), for the paired
+        # before/after counts; its settings as the filter recorded them.
+        import subprocess
+        import types
 
         import safety_filter.perception.segmentation as seg
 
-        path = pathlib.Path(__file__).with_name("_segmentation_v1.py")
-        spec = importlib.util.spec_from_file_location("_segmentation_v1", path)
-        old = importlib.util.module_from_spec(spec)
-        spec.loader.exec_module(old)
+        source = subprocess.run(["git", "show", f"{V2_COMMIT}^:safety_filter/perception/"
+                                 "segmentation.py"], capture_output=True, text=True,
+                                check=True).stdout
+        old = types.ModuleType("_segmentation_v1")
+        exec(compile(source, "segmentation_v1.py", "exec"), old.__dict__)  # noqa: S102
         seg.SegmentTracker = old.SegmentTracker
         SETTINGS.clear()
-        SETTINGS.update(old.SETTINGS)
+        SETTINGS.update({"version": 1, "incidence_deg": 10.0, "quantile": 0.99, "gate": 0.5,
+                         "max_misses": 10})
     for item in args.set:
         key, value = item.split("=", 1)
         if key not in SETTINGS:
