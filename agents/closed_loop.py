@@ -243,7 +243,9 @@ def rollout_elements(
         while True:
             action, _ = policy.predict(obs, deterministic=True)
             cloud_info = info
-            before = [o.center for o in env.unwrapped.obstacles] if label_free else None
+            # Where the obstacles are before the step (label-free prediction targets only).
+            before = ([o.center for o in env.unwrapped.obstacles] if label_free and ahead
+                      else None)
             obs, _, terminated, truncated, info = env.step(action)
             res = env.last_result
             assert res is not None

@@ -21,10 +21,12 @@ FINGERPRINT_VERSION = 1
 #: are applied (the calibration itself), and the solver backend (the same QP, solved natively
 #: or by another solver).
 LOOP_FREE_KEYS = frozenset({"calibration", "delta", "jitter_margin", "backend"})
-#: The sensor's settings in an env config (absent keys are off).
+#: The sensor-realism keys of an env config (absent in records made before them: off).
+REALISM_KEYS = ("lidar_dropout_probability", "lidar_spurious_probability",
+                "pose_noise_position", "pose_noise_heading")
+#: The sensor's settings in an env config.
 SENSOR_KEYS = ("lidar_num_rays", "lidar_fov_deg", "lidar_max_range", "range_noise_scale",
-               "lidar_dropout_probability", "lidar_spurious_probability",
-               "pose_noise_position", "pose_noise_heading")
+               *REALISM_KEYS)
 #: A calibration's fit record without a key: what the code did before the key existed.
 _FIT_DEFAULTS = {"ray_window": 0, "fusion_scans": 0, "fit_depth": 0.0, "fit_depth_along": "ray",
                  "motion": "static", "track_window": None, "track_shrinkage": 0.0,
@@ -64,8 +66,7 @@ def loop_record(sampling: Mapping[str, Any]) -> dict[str, Any] | None:
 
 def sensor_record(env_config: Mapping[str, Any]) -> dict[str, Any]:
     """The sensor settings of an env config (absent realism keys are off)."""
-    return {k: env_config.get(k, 0.0 if k.startswith(("lidar_d", "lidar_s", "pose")) else None)
-            for k in SENSOR_KEYS}
+    return {k: env_config.get(k, 0.0 if k in REALISM_KEYS else None) for k in SENSOR_KEYS}
 
 
 def _world_digest(env_config: Mapping[str, Any]) -> str | None:

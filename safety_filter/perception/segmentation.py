@@ -267,11 +267,9 @@ class SegmentTracker:
                     owner[mine] = group[np.argmin(exact, axis=1)]
                     free = np.setdiff1d(free, joined)
         # Update the matched tracks from all their hits; start tracks for the rest.
-        n_own = n_tr
-        new_seg = np.unique(seg[owner < 0])
-        # One group per matched track and per unmatched segment: their centres in one pass.
-        group = np.where(owner >= 0, owner, n_own + np.searchsorted(new_seg, seg))
-        centers = _group_means(pts, group, n_own + new_seg.size)
+        # The matched tracks' new centres in one pass (new tracks' below, after the restarts).
+        matched_hits = owner >= 0
+        centers = _group_means(pts[matched_hits], owner[matched_hits], n_tr)
         seen = np.zeros(n_tr, dtype=bool)
         dead = np.zeros(n_tr, dtype=bool)
         restart = self.restart_jump
