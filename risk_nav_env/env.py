@@ -20,6 +20,15 @@ from safety_filter.geometry import Ellipse, stack_ellipses
 
 _OPTION_KEYS = ("start", "goal", "obstacles")
 
+#: Every key of ``info`` (``obstacle_velocities`` only in a world with moving obstacles).
+INFO_KEYS = ("robot_state", "robot_state_true", "point_cloud", "point_labels", "true_points",
+             "cost", "cost_terms", "episode_cost", "collision", "goal_reached",
+             "obstacle_velocities")
+#: The per-ray arrays: all but 0.4 kB of a 15 kB pickled info with 360 rays.
+SCAN_INFO_KEYS = ("point_cloud", "point_labels", "true_points")
+#: ``info_keys="slim"``: every key but the per-ray arrays.
+SLIM_INFO_KEYS = tuple(k for k in INFO_KEYS if k not in SCAN_INFO_KEYS)
+
 
 class RiskNavEnv(gym.Env):
     """An elliptic unicycle robot with a noisy lidar drives to a goal among elliptic obstacles.
@@ -167,7 +176,19 @@ class RiskNavEnv(gym.Env):
     set is fixed per config), ``obstacle_velocities`` (``(max(num_obstacles_max, n), 2)``
     float64, m/s): row ``i`` is the true velocity of obstacle ``i`` (the label of its hits),
     zero rows pad the episode's ``n`` obstacles to a fixed shape. For evaluation only: a filter
-    or policy that reads it uses information the sensor does not give.
+    or policy that reads it uses information the sensor does not give. The scalars ``cost``,
+    ``episode_cost`` and the ``cost_terms`` values are ``numpy.float64`` (a ``float`` that also
+    has a ``dtype``, which torchrl's info reader needs); ``collision`` and ``goal_reached`` are
+    Python bools (a numpy bool would turn into an object array in Gymnasium's vector infos).
+
+    ``info_keys`` (a constructor argument, not part of the world) picks the keys: ``None`` (the
+    default) every key; ``"slim"`` every key but the per-ray arrays ``point_cloud``,
+    ``point_labels`` and ``true_points`` (with 360 rays a pickled info shrinks from 15.0 kB to
+    0.4 kB; a replay buffer of infos stores one per step); or a collection of key names. The
+    episodes are the same whichever keys are given. A safety filter needs the cloud:
+    ``env.unwrapped.request_info_keys(keys)`` adds keys to the info (every RiskNav wrapper asks
+    for the keys it reads) and returns those it added, which the wrapper then leaves out of the
+    info it passes on, so a slim env stays slim through the shield.
 
     ## Arguments
 
@@ -208,13 +229,18 @@ class RiskNavEnv(gym.Env):
       ``obstacle_motion``, ``RiskNav-Dynamic-v0``), ``v_min``, ``input_box`` and
       ``to_normalised``, all off by default; ``info["robot_state_true"]``; the sensor-realism
       keys (``lidar_dropout_probability``, ``lidar_spurious_probability``,
-      ``pose_noise_position``, ``pose_noise_heading``, ``RiskNav-Realistic-v0``), off by default.
+      ``pose_noise_position``, ``pose_noise_heading``, ``RiskNav-Realistic-v0``), off by default;
+      the ``info_keys`` argument (default: every key, as before) and ``numpy.float64`` cost
+      scalars (still ``float`` instances, the same values).
     """
 
     metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 10}
 
-    def __init__(self, config: Any = None, render_mode: str | None = None):
+    def __init__(self, config: Any = None, render_mode: str | None = None,
+                 info_keys: str | Sequence[str] | None = None):
         self.config: EnvConfig = load_env_config(config)
+        #: The keys each ``info`` holds (see Info); :meth:`request_info_keys` adds to them.
+        self.info_keys: frozenset[str] = _check_info_keys(info_keys)
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(
                 f"render_mode must be one of {self.metadata['render_modes']}, got {render_mode!r}"
@@ -354,6 +380,22 @@ class RiskNavEnv(gym.Env):
         if self.render_mode == "human":
             self.render()
         return obs, float(reward), bool(terminated), False, self._info()
+
+    def request_info_keys(self, keys: Sequence[str]) -> tuple[str, ...]:
+        """Add ``keys`` to every later ``info``; return those that were not in it already.
+
+        A wrapper that reads keys from the info (a safety filter reads ``robot_state`` and
+        ``point_cloud``) asks for them here, and leaves the returned ones out of the info it
+        passes on, so an env made with ``info_keys="slim"`` stays slim above the wrapper.
+
+        Raises:
+            ValueError: an unknown key (named).
+        """
+        keys = tuple(keys)
+        _check_info_keys(keys)
+        added = tuple(k for k in keys if k not in self.info_keys)
+        self.info_keys = self.info_keys | frozenset(added)
+        return added
 
     # ------------------------------------------------------------------------------------------
     def to_physical(self, action: Any) -> NDArray[np.float64]:
@@ -551,6 +593,32 @@ class RiskNavEnv(gym.Env):
         return est
 
     def _info(self) -> dict[str, Any]:
+        keys = self.info_keys
+        info: dict[str, Any] = {
+            "robot_state": self.estimated_state.copy(),
+            "robot_state_true": self.state.copy(),
+        }
+        if not keys.isdisjoint(SCAN_INFO_KEYS):
+            info.update(self._scan_info())
+        info.update({
+            "cost": np.float64(self._cost_terms["collision"] + self._cost_terms["proximity"]),
+            "cost_terms": {k: np.float64(v) for k, v in self._cost_terms.items()},
+            "episode_cost": np.float64(self._episode_cost),
+            "collision": self._collision,
+            "goal_reached": self._goal_reached,
+        })
+        if self.config.moving_obstacles:
+            # Zero rows pad to num_obstacles_max, so every episode's info has one shape.
+            n = self.obstacle_velocities.shape[0]
+            vel = np.zeros((max(n, self.config.num_obstacles_max), 2))
+            vel[:n] = self.obstacle_velocities
+            info["obstacle_velocities"] = vel
+        if len(keys) < len(INFO_KEYS):
+            info = {k: v for k, v in info.items() if k in keys}
+        return info
+
+    def _scan_info(self) -> dict[str, Any]:
+        """The per-ray arrays of ``info``: ``point_cloud``, ``point_labels``, ``true_points``."""
         s = self._last_scan
         assert s is not None
         # One row per ray, so every info array has a fixed shape and Gymnasium's vector envs (with
@@ -578,25 +646,23 @@ class RiskNavEnv(gym.Env):
             measured = np.where(s.returned, s.noisy_ranges, r)
             ang = est[2] + self.lidar.relative_angles
             cloud = est[:2] + measured[:, None] * np.stack([np.cos(ang), np.sin(ang)], axis=1)
-        info = {
-            "robot_state": self.estimated_state.copy(),
-            "robot_state_true": self.state.copy(),
-            "point_cloud": cloud,
-            "point_labels": labels,
-            "true_points": true_points,
-            "cost": self._cost_terms["collision"] + self._cost_terms["proximity"],
-            "cost_terms": dict(self._cost_terms),
-            "episode_cost": self._episode_cost,
-            "collision": self._collision,
-            "goal_reached": self._goal_reached,
-        }
-        if self.config.moving_obstacles:
-            # Zero rows pad to num_obstacles_max, so every episode's info has one shape.
-            n = self.obstacle_velocities.shape[0]
-            vel = np.zeros((max(n, self.config.num_obstacles_max), 2))
-            vel[:n] = self.obstacle_velocities
-            info["obstacle_velocities"] = vel
-        return info
+        return {"point_cloud": cloud, "point_labels": labels, "true_points": true_points}
+
+
+def _check_info_keys(info_keys: Any) -> frozenset[str]:
+    """``info_keys`` as the set of keys the info holds (None: all; ``"slim"``: no scan arrays)."""
+    if info_keys is None:
+        return frozenset(INFO_KEYS)
+    if isinstance(info_keys, str):
+        if info_keys != "slim":
+            raise ValueError(f"info_keys must be None, 'slim' or a collection of info keys, "
+                             f"got {info_keys!r}")
+        return frozenset(SLIM_INFO_KEYS)
+    keys = list(info_keys)
+    unknown = [k for k in keys if k not in INFO_KEYS]
+    if unknown:
+        raise ValueError(f"unknown info key(s) {unknown}; known: {list(INFO_KEYS)}")
+    return frozenset(keys)
 
 
 def _check_seed(seed: Any) -> None:
