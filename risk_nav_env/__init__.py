@@ -5,8 +5,10 @@ Importing this package registers (idempotently) ``RiskNav-v0`` (the paper world)
 ``RiskNav-Corridor-v0`` (``config="corridor"``: a 32 m x 14 m arena, a different lidar and noise),
 ``RiskNav-Dynamic-v0`` (``config="dynamic"``: the paper world with obstacles moving at
 0.1-0.4 m/s), ``RiskNav-NonStop-v0`` (``config="nonstop"``: the paper world with a robot that
-cannot stop, v in [0.2, 1] m/s) and ``RiskNav-Realistic-v0`` (``config="realistic"``: the paper
-world with lidar dropouts, spurious returns and a noisy pose estimate), so both
+cannot stop, v in [0.2, 1] m/s), ``RiskNav-Realistic-v0`` (``config="realistic"``: the paper
+world with lidar dropouts, spurious returns and a noisy pose estimate) and ``RiskNav-Crowd-v0``
+(``config="crowd"``: the paper world with a reactive crowd of 10-14 social-force pedestrians),
+so both
 ``import risk_nav_env; gym.make("RiskNav-v0")`` and ``gym.make("risk_nav_env:RiskNav-v0")`` work.
 :class:`SafetyGymnasiumAPI` and :class:`GymnasiumAPI` convert between Gymnasium's 5-tuple
 ``step`` (cost in ``info["cost"]``) and safety-gymnasium's 6-tuple.
@@ -31,6 +33,7 @@ ENV_IDS: dict[str, str | None] = {
     "RiskNav-Dynamic-v0": "dynamic",
     "RiskNav-NonStop-v0": "nonstop",
     "RiskNav-Realistic-v0": "realistic",
+    "RiskNav-Crowd-v0": "crowd",
 }
 
 for _env_id, _preset in ENV_IDS.items():

@@ -69,6 +69,23 @@ class EnvConfig:
     obstacle_speed_min: float = 0.0  # m/s, each obstacle's speed uniform in [min, max] at reset
     obstacle_speed_max: float = 0.0  # m/s, 0.0: static obstacles (no extra random draws)
     obstacle_motion: str = "constant_velocity"  # motion model of moving obstacles (see env)
+    # --- motion models (obstacle_motion; the env docstring, Moving Obstacles) -----------------
+    #: rad^2/s, random_walk: heading diffusion (each step's heading change is N(0, this * dt))
+    random_walk_heading_diffusion: float = 0.25
+    random_walk_speed_std: float = 0.1  # m/s, random_walk: stationary std of the speed
+    random_walk_speed_reversion: float = 0.5  # 1/s, random_walk: rate of return to mean speed
+    stop_and_go_move_min: float = 2.0  # s, stop_and_go: moving phases uniform in [min, max]
+    stop_and_go_move_max: float = 6.0  # s
+    stop_and_go_pause_min: float = 1.0  # s, stop_and_go: pauses uniform in [min, max]
+    stop_and_go_pause_max: float = 4.0  # s
+    social_force_tau: float = 0.5  # s, social_force: relaxation time to the desired velocity
+    social_force_strength: float = 2.0  # m/s^2, social_force: repulsion A at contact
+    social_force_range: float = 0.3  # m, social_force: decay length B of the repulsion
+    social_force_anisotropy: float = 0.5  # social_force: weight (0..1) of what is behind
+    social_force_speed_cap: float = 1.3  # social_force: largest speed / desired speed
+    social_force_goal_tolerance: float = 0.5  # m, social_force: a goal is reached this close
+    social_force_goal_margin: float = 1.0  # m, social_force: goals this far inside the walls
+    social_force_react_to_robot: bool = True  # social_force: the robot repels the agents
     # --- robot -------------------------------------------------------------------------------
     robot_semi_axes: tuple[float, float] = (0.5, 0.3)  # m, (along, across) the heading
     dt: float = 0.1  # s, control period
@@ -126,12 +143,19 @@ _FIELDS = {f.name: f for f in dataclasses.fields(EnvConfig)}
 #: Keys that :meth:`EnvConfig.to_dict` writes only when they differ from their defaults.
 _SPARSE_KEYS = frozenset({"cost_collision", "cost_proximity", "cost_proximity_distance",
                           "obstacle_speed_min", "obstacle_speed_max", "obstacle_motion",
+                          "random_walk_heading_diffusion", "random_walk_speed_std",
+                          "random_walk_speed_reversion", "stop_and_go_move_min",
+                          "stop_and_go_move_max", "stop_and_go_pause_min",
+                          "stop_and_go_pause_max", "social_force_tau", "social_force_strength",
+                          "social_force_range", "social_force_anisotropy",
+                          "social_force_speed_cap", "social_force_goal_tolerance",
+                          "social_force_goal_margin", "social_force_react_to_robot",
                           "v_min", "lidar_dropout_probability", "lidar_spurious_probability",
                           "pose_noise_position", "pose_noise_heading"})
 #: Variant worlds shipped as override files in ``risk_nav_env/presets`` (loaded at import).
-VARIANT_PRESETS = ("dense", "corridor", "dynamic", "nonstop", "realistic")
-#: Motion models of moving obstacles (``obstacle_motion``).
-OBSTACLE_MOTIONS = ("constant_velocity",)
+VARIANT_PRESETS = ("dense", "corridor", "dynamic", "nonstop", "realistic", "crowd")
+#: Motion models of moving obstacles (``obstacle_motion``; :mod:`risk_nav_env.motion`).
+OBSTACLE_MOTIONS = ("constant_velocity", "random_walk", "stop_and_go", "social_force")
 _TUPLE_LEN = {"start": 3, "goal": 2, "robot_semi_axes": 2}
 #: Largest ``placement_attempts`` (rejection-sampling draws per obstacle).
 MAX_PLACEMENT_ATTEMPTS = 100_000
@@ -275,6 +299,7 @@ def validate_env_config(cfg: EnvConfig) -> EnvConfig:
            cfg.obstacle_speed_max)
     _check(cfg.obstacle_motion in OBSTACLE_MOTIONS, "obstacle_motion",
            f"must be one of {OBSTACLE_MOTIONS}", cfg.obstacle_motion)
+    _check_motion(cfg)
     if cfg.v_min is not None:
         _check(-cfg.v_max <= cfg.v_min < cfg.v_max, "v_min", "must be in [-v_max, v_max)",
                cfg.v_min)
@@ -288,6 +313,47 @@ def validate_env_config(cfg: EnvConfig) -> EnvConfig:
         _check(0.0 <= getattr(cfg, key) <= limit, key, f"must be in [0, {limit:g}]",
                getattr(cfg, key))
     return cfg
+
+
+def _check_motion(cfg: EnvConfig) -> None:
+    """The motion-model keys: signs and ranges, and what each model needs of the world."""
+    if cfg.obstacle_motion != "constant_velocity":
+        _check(cfg.moving_obstacles, "obstacle_motion",
+               "other than 'constant_velocity' needs obstacle_speed_max > 0", cfg.obstacle_motion)
+    for key, low, high, low_open in (
+            ("random_walk_heading_diffusion", 0.0, 10.0, False),
+            ("random_walk_speed_std", 0.0, 10.0, False),
+            ("random_walk_speed_reversion", 0.0, 100.0, False),
+            ("stop_and_go_move_min", 0.0, 1e4, True),
+            ("stop_and_go_move_max", 0.0, 1e4, True),
+            ("stop_and_go_pause_min", 0.0, 1e4, True),
+            ("stop_and_go_pause_max", 0.0, 1e4, True),
+            ("social_force_tau", 0.0, 100.0, True),
+            ("social_force_strength", 0.0, 100.0, False),
+            ("social_force_range", 0.0, 10.0, True),
+            ("social_force_anisotropy", 0.0, 1.0, False),
+            ("social_force_speed_cap", 1.0, 10.0, False),
+            ("social_force_goal_tolerance", 0.0, 100.0, True),
+            ("social_force_goal_margin", 0.0, 1e4, False)):
+        value = getattr(cfg, key)
+        inside = (low < value if low_open else low <= value) and value <= high
+        _check(inside, key, f"must be in {'(' if low_open else '['}{low:g}, {high:g}]", value)
+    _check(cfg.stop_and_go_move_max >= cfg.stop_and_go_move_min, "stop_and_go_move_max",
+           "must be >= stop_and_go_move_min", cfg.stop_and_go_move_max)
+    _check(cfg.stop_and_go_pause_max >= cfg.stop_and_go_pause_min, "stop_and_go_pause_max",
+           "must be >= stop_and_go_pause_min", cfg.stop_and_go_pause_max)
+    if cfg.obstacle_motion == "social_force":  # checks against other keys only where it runs
+        # v += (v0 e - v) dt / tau overshoots the desired velocity when dt > tau.
+        _check(cfg.social_force_tau >= cfg.dt, "social_force_tau",
+               f"must be >= dt = {cfg.dt:g} s", cfg.social_force_tau)
+        _check(2.0 * cfg.social_force_goal_margin < min(cfg.arena_width, cfg.arena_height),
+               "social_force_goal_margin", "must be less than half the arena's smaller side",
+               cfg.social_force_goal_margin)
+        # The agents are discs: the hard no-overlap rule sweeps discs, which is the true
+        # geometry only for circles.
+        _check(cfg.circle_fraction == 1.0, "circle_fraction",
+               "must be 1 with obstacle_motion 'social_force' (the agents are discs)",
+               cfg.circle_fraction)
 
 
 def _from_mapping(overrides: Mapping[str, Any], source: str) -> EnvConfig:

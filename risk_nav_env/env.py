@@ -14,6 +14,7 @@ from numpy.typing import NDArray
 from risk_nav_env.collision import CollisionChecker
 from risk_nav_env.config import EnvConfig, load_env_config
 from risk_nav_env.dynamics import INTEGRATORS, wrap_angle
+from risk_nav_env.motion import make_motion
 from risk_nav_env.scene import Scene, generate_scene
 from risk_nav_env.sensor import Lidar, Scan
 from safety_filter.geometry import Ellipse, stack_ellipses
@@ -261,6 +262,7 @@ class RiskNavEnv(gym.Env):
         self._pose_noise = cfg.pose_noise_position > 0.0 or cfg.pose_noise_heading > 0.0
         self._integrate = INTEGRATORS[cfg.integrator]
         self._collides = CollisionChecker(self.robot_semi_axes)
+        self._motion = make_motion(cfg)  # obstacle_motion (risk_nav_env/motion.py)
         self._diag = math.hypot(cfg.arena_width, cfg.arena_height)
         n = cfg.lidar_num_rays
         low = np.concatenate([np.zeros(n), [-1.0, -1.0]]).astype(np.float32)
@@ -323,11 +325,8 @@ class RiskNavEnv(gym.Env):
         # scan with and without motion; static worlds draw nothing here.
         n_obs = len(self.obstacles)
         if self.config.moving_obstacles:
-            speed = self.np_random.uniform(
-                self.config.obstacle_speed_min, self.config.obstacle_speed_max, size=n_obs)
-            heading = self.np_random.uniform(0.0, 2.0 * math.pi, size=n_obs)
-            self.obstacle_velocities = speed[:, None] * np.stack(
-                [np.cos(heading), np.sin(heading)], axis=1)
+            self.obstacle_velocities = self._motion.reset(self._centers, self._shapes,
+                                                          self.np_random)
         else:
             self.obstacle_velocities = np.zeros((n_obs, 2))
         if self.render_mode == "human":
@@ -523,23 +522,15 @@ class RiskNavEnv(gym.Env):
         return Scene(start, goal, obstacles)
 
     def _move_obstacles(self, dt: float) -> None:
-        """Advance every obstacle by ``velocity * dt``, reflecting its centre off the border.
+        """Advance every obstacle over ``dt`` by the motion model (see Moving Obstacles).
 
-        The reflection is exact for any number of bounces in one step: the coordinate is folded
-        into ``[0, L]`` (mirrored at each wall it crosses) and the velocity component flips once
-        per crossing, so the speed is conserved and no centre leaves the arena.
+        The robot's true pose before its own move is passed to the model (the social-force
+        agents are repelled by it).
         """
         if not self.obstacles:
             return
-        size = np.array([self.config.arena_width, self.config.arena_height])
-        moved = self._centers + self.obstacle_velocities * dt
-        crossings = np.floor(moved / size)
-        folded = moved - crossings * size
-        odd = (crossings % 2.0) != 0.0
-        folded = np.clip(np.where(odd, size - folded, folded), 0.0, size)
-        self.obstacle_velocities = np.where(odd, -self.obstacle_velocities,
-                                            self.obstacle_velocities)
-        self._centers = np.ascontiguousarray(folded)
+        self._centers, self.obstacle_velocities = self._motion.step(
+            self._centers, self.obstacle_velocities, self.state, dt, self.np_random)
         self.obstacles = [Ellipse.from_trusted(c.copy(), o.shape)
                           for c, o in zip(self._centers, self.obstacles, strict=True)]
         self._collides.set_obstacles(self._centers, self._shapes)

@@ -28,6 +28,9 @@ SEED = 8_000_000
 
 
 def _feed(h: Any, value: Any) -> None:
+    """Hash ``value`` by what it holds (a numpy scalar as the Python number it equals)."""
+    if isinstance(value, np.generic):
+        value = value.item()
     if isinstance(value, dict):
         for k in sorted(value):
             h.update(str(k).encode())

@@ -1,0 +1,294 @@
+"""Motion models of the moving obstacles (the config key ``obstacle_motion``), one class each.
+
+The env holds one model, made by :func:`make_motion` from its config. ``reset`` draws each
+obstacle's initial velocity (and the model's own state) and ``step`` moves the centres over one
+control period; both take the env's ``np_random`` and draw from nothing else. Every model starts
+from the same draws, a speed uniform in ``[obstacle_speed_min, obstacle_speed_max]`` and a
+heading uniform in ``[0, 2 pi)`` per obstacle, so one seed gives the same scene and initial
+velocities under every model. What each model does is documented in the env's class docstring
+(Moving Obstacles) and ``docs/environment.md``.
+
+A step first sets each obstacle's velocity for the step (the model's law), then moves the
+centres by ``velocity * dt``; the velocities returned are those of the step, after any border
+reflection (what ``info["obstacle_velocities"]`` reports).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numpy.typing import NDArray
+
+from risk_nav_env.config import EnvConfig
+
+FloatArray = NDArray[np.float64]
+
+#: Gap (m) that the social-force agents' hard no-overlap rule keeps between two bodies: a move is
+#: stopped this far short of contact, so two discs never touch in floating point.
+CONTACT_GAP = 1e-6
+#: Largest exponent of the social-force repulsion ``exp((r - d) / B)`` (a centre on a wall or on
+#: the robot would otherwise overflow it; the speed cap bounds the velocity anyway).
+MAX_REPULSION_EXPONENT = 30.0
+
+
+def advance_reflecting(centers: FloatArray, velocities: FloatArray, dt: float,
+                       size: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """Move ``centers`` by ``velocities * dt``, reflecting them exactly off the arena border.
+
+    The reflection is exact for any number of bounces in one step: the coordinate is folded
+    into ``[0, L]`` (mirrored at each wall it crosses) and the velocity component flips once
+    per crossing, so the speed is conserved and no centre leaves the arena.
+
+    Returns:
+        ``(centres (n, 2), velocities (n, 2))`` after the step.
+    """
+    moved = centers + velocities * dt
+    crossings = np.floor(moved / size)
+    folded = moved - crossings * size
+    odd = (crossings % 2.0) != 0.0
+    folded = np.clip(np.where(odd, size - folded, folded), 0.0, size)
+    velocities = np.where(odd, -velocities, velocities)
+    return np.ascontiguousarray(folded), velocities
+
+
+def _initial(cfg: EnvConfig, n: int, rng: np.random.Generator) -> tuple[FloatArray, FloatArray]:
+    """Every model's first draws: speeds, then headings (the constant-velocity draws)."""
+    speed = rng.uniform(cfg.obstacle_speed_min, cfg.obstacle_speed_max, size=n)
+    heading = rng.uniform(0.0, 2.0 * math.pi, size=n)
+    return speed, heading
+
+
+def _polar(speed: FloatArray, heading: FloatArray) -> FloatArray:
+    return speed[:, None] * np.stack([np.cos(heading), np.sin(heading)], axis=1)
+
+
+class ConstantVelocity:
+    """Straight lines at the initial velocity, reflected off the border; no interaction.
+
+    Stateless: a step moves by the velocities it is given, so a velocity written into
+    ``env.obstacle_velocities`` is the one the obstacle moves with.
+    """
+
+    def __init__(self, cfg: EnvConfig):
+        self.cfg = cfg
+        self.size = np.array([cfg.arena_width, cfg.arena_height])
+
+    def reset(self, centers: FloatArray, shapes: FloatArray,
+              rng: np.random.Generator) -> FloatArray:
+        """Draw the initial velocities (n, 2) of the obstacles at ``centers``."""
+        speed, heading = _initial(self.cfg, centers.shape[0], rng)
+        return _polar(speed, heading)
+
+    def step(self, centers: FloatArray, velocities: FloatArray, robot: FloatArray, dt: float,
+             rng: np.random.Generator) -> tuple[FloatArray, FloatArray]:
+        """One step: ``(centres, velocities)`` after it."""
+        return advance_reflecting(centers, velocities, dt, self.size)
+
+
+class RandomWalk(ConstantVelocity):
+    """A heading random walk and a mean-reverting speed, reflected off the border.
+
+    Each step the heading of obstacle ``i`` moves by ``N(0, D dt)`` (``D =
+    random_walk_heading_diffusion``, rad^2/s) and its speed follows an Ornstein-Uhlenbeck
+    process around its own mean ``mu_i`` (the initial speed), sampled exactly:
+    ``s' = mu + (s - mu) e^(-k dt) + sigma sqrt(1 - e^(-2 k dt)) N(0, 1)`` (``k =
+    random_walk_speed_reversion``, ``sigma = random_walk_speed_std``, the stationary std),
+    clipped to ``[obstacle_speed_min, obstacle_speed_max]``. Draws per step: ``n`` heading
+    normals, then ``n`` speed normals.
+    """
+
+    def reset(self, centers: FloatArray, shapes: FloatArray,
+              rng: np.random.Generator) -> FloatArray:
+        """Draw the initial velocities; the speeds are also each obstacle's mean speed."""
+        speed, heading = _initial(self.cfg, centers.shape[0], rng)
+        self.mean_speed, self.speed, self.heading = speed, speed.copy(), heading
+        return _polar(speed, heading)
+
+    def step(self, centers: FloatArray, velocities: FloatArray, robot: FloatArray, dt: float,
+             rng: np.random.Generator) -> tuple[FloatArray, FloatArray]:
+        """One step of the walk (the given ``velocities`` are not read)."""
+        cfg, n = self.cfg, centers.shape[0]
+        self.heading = self.heading + math.sqrt(
+            cfg.random_walk_heading_diffusion * dt) * rng.standard_normal(n)
+        decay = math.exp(-cfg.random_walk_speed_reversion * dt)
+        noise = cfg.random_walk_speed_std * math.sqrt(1.0 - decay * decay)
+        speed = self.mean_speed + (self.speed - self.mean_speed) * decay \
+            + noise * rng.standard_normal(n)
+        self.speed = np.clip(speed, cfg.obstacle_speed_min, cfg.obstacle_speed_max)
+        centers, vel = advance_reflecting(centers, _polar(self.speed, self.heading), dt,
+                                          self.size)
+        flipped = np.any(vel != _polar(self.speed, self.heading), axis=1)
+        self.heading = np.where(flipped, np.arctan2(vel[:, 1], vel[:, 0]), self.heading)
+        return centers, vel
+
+
+class StopAndGo(ConstantVelocity):
+    """Constant velocity with pauses: each obstacle alternates moving and standing still.
+
+    Every obstacle starts moving with its initial velocity. A moving phase lasts a duration
+    uniform in ``[stop_and_go_move_min, stop_and_go_move_max]`` s and a pause one uniform in
+    ``[stop_and_go_pause_min, stop_and_go_pause_max]`` s, each rounded to whole steps (at least
+    one), drawn when the phase begins (in obstacle order). A mover resumes with the velocity it
+    had (heading and speed kept); while moving it reflects off the border.
+    """
+
+    def reset(self, centers: FloatArray, shapes: FloatArray,
+              rng: np.random.Generator) -> FloatArray:
+        """Draw the initial velocities, then the first moving phase's length of each."""
+        n = centers.shape[0]
+        speed, heading = _initial(self.cfg, n, rng)
+        self.velocity = _polar(speed, heading)  # the velocity of the moving phase
+        self.moving = np.ones(n, dtype=bool)
+        self.steps_left = np.array([self._phase(True, rng) for _ in range(n)], dtype=np.int64)
+        return self.velocity.copy()
+
+    def _phase(self, moving: bool, rng: np.random.Generator) -> int:
+        cfg = self.cfg
+        lo, hi = ((cfg.stop_and_go_move_min, cfg.stop_and_go_move_max) if moving
+                  else (cfg.stop_and_go_pause_min, cfg.stop_and_go_pause_max))
+        return max(1, round(float(rng.uniform(lo, hi)) / cfg.dt))
+
+    def step(self, centers: FloatArray, velocities: FloatArray, robot: FloatArray, dt: float,
+             rng: np.random.Generator) -> tuple[FloatArray, FloatArray]:
+        """Advance the phases (a new one draws its length), then move the movers."""
+        for i in np.flatnonzero(self.steps_left <= 0):
+            self.moving[i] = not self.moving[i]
+            self.steps_left[i] = self._phase(bool(self.moving[i]), rng)
+        self.steps_left -= 1
+        vel = np.where(self.moving[:, None], self.velocity, 0.0)
+        centers, vel = advance_reflecting(centers, vel, dt, self.size)
+        self.velocity = np.where(self.moving[:, None], vel, self.velocity)
+        return centers, vel
+
+
+class SocialForce(ConstantVelocity):
+    """Helbing-Molnar social force: agents with their own goals avoid each other, walls, robot.
+
+    Each agent is a disc (the config requires ``circle_fraction = 1``) of radius ``r_i`` with a
+    desired speed ``v0_i`` (its initial speed) and a goal uniform in the arena shrunk by
+    ``social_force_goal_margin`` on each side. Its acceleration is
+
+    ``(v0_i e_i - v_i) / tau + sum_j w_ij A exp((r_i + r_j - d_ij) / B) n_ij + walls + robot``,
+
+    ``e_i`` the unit vector to its goal, ``d_ij`` the centre distance, ``n_ij`` the unit vector
+    from ``j`` to ``i``, ``w_ij = lambda + (1 - lambda) (1 + cos phi_ij) / 2`` with ``phi_ij``
+    the angle between ``e_i`` and the direction to ``j`` (what is behind counts
+    ``lambda``). The robot is one of the ``j`` (a disc of radius ``max(robot_semi_axes)`` at
+    its centre) unless ``social_force_react_to_robot`` is off; each of the four walls pushes
+    with ``A exp((r_i - d_iW) / B)`` along its inward normal. Semi-implicit Euler: ``v += a dt``,
+    the speed capped at ``social_force_speed_cap * v0_i``, then the agents move one after the
+    other (in index order), each stopped short of the first contact with another agent's disc
+    along its move and its centre kept inside the arena, so agents never overlap; the velocity
+    is the move made over ``dt``. The robot does not block them (its contact with an agent is a
+    collision). An agent whose centre comes within ``social_force_goal_tolerance`` of its goal
+    draws a new one (two uniforms, in agent order, after the moves).
+    """
+
+    def reset(self, centers: FloatArray, shapes: FloatArray,
+              rng: np.random.Generator) -> FloatArray:
+        """Draw desired speeds and initial headings, then each agent's goal."""
+        n = centers.shape[0]
+        speed, heading = _initial(self.cfg, n, rng)
+        self.desired_speed = speed
+        # Circles: Q = I / r^2. The largest semi-axis would bound any ellipse's body.
+        self.radii = 1.0 / np.sqrt(np.linalg.eigvalsh(shapes)[:, 0]) if n else np.zeros(0)
+        self.goals = self._draw_goals(n, rng)
+        return _polar(speed, heading)
+
+    def _draw_goals(self, k: int, rng: np.random.Generator) -> FloatArray:
+        m = self.cfg.social_force_goal_margin
+        return rng.uniform((m, m), self.size - m, size=(k, 2))
+
+    def _repulsion(self, x: FloatArray, e: FloatArray, others: FloatArray, radii: FloatArray,
+                   other_radii: FloatArray, skip_self: bool) -> FloatArray:
+        """Sum over ``others`` of the anisotropic exponential repulsion on each agent (n, 2)."""
+        cfg = self.cfg
+        diff = x[:, None, :] - others[None, :, :]  # from j to i
+        dist = np.sqrt(np.einsum("ijk,ijk->ij", diff, diff))
+        safe = np.where(dist > 0.0, dist, 1.0)
+        unit = np.where(dist[..., None] > 0.0, diff / safe[..., None], 0.0)
+        reach = radii[:, None] + other_radii[None, :]
+        arg = np.minimum((reach - dist) / cfg.social_force_range, MAX_REPULSION_EXPONENT)
+        cos_phi = -np.einsum("ik,ijk->ij", e, unit)
+        lam = cfg.social_force_anisotropy
+        weight = lam + (1.0 - lam) * 0.5 * (1.0 + cos_phi)
+        mag = cfg.social_force_strength * np.exp(arg) * weight
+        if skip_self:
+            np.fill_diagonal(mag, 0.0)
+        return np.einsum("ij,ijk->ik", mag, unit)
+
+    def step(self, centers: FloatArray, velocities: FloatArray, robot: FloatArray, dt: float,
+             rng: np.random.Generator) -> tuple[FloatArray, FloatArray]:
+        """One step of the crowd (``robot``: the robot's true pose before its own move)."""
+        cfg, n = self.cfg, centers.shape[0]
+        x, r = centers, self.radii
+        to_goal = self.goals - x
+        gdist = np.linalg.norm(to_goal, axis=1)
+        e = np.where(gdist[:, None] > 0.0, to_goal / np.where(gdist > 0.0, gdist, 1.0)[:, None],
+                     0.0)
+        acc = (self.desired_speed[:, None] * e - velocities) / cfg.social_force_tau
+        acc += self._repulsion(x, e, x, r, r, skip_self=True)
+        if cfg.social_force_react_to_robot:
+            acc += self._repulsion(x, e, np.asarray(robot[:2], dtype=np.float64)[None, :], r,
+                                   np.array([max(cfg.robot_semi_axes)]), skip_self=False)
+        a, b = cfg.social_force_strength, cfg.social_force_range
+        walls = np.concatenate([x, self.size - x], axis=1)  # distances to x=0, y=0, x=W, y=H
+        push = a * np.exp(np.minimum((r[:, None] - walls) / b, MAX_REPULSION_EXPONENT))
+        acc += np.stack([push[:, 0] - push[:, 2], push[:, 1] - push[:, 3]], axis=1)
+        vel = velocities + acc * dt
+        speed = np.linalg.norm(vel, axis=1)
+        cap = cfg.social_force_speed_cap * self.desired_speed
+        vel *= np.where(speed > cap, cap / np.where(speed > 0.0, speed, 1.0), 1.0)[:, None]
+        new = x.copy()
+        for i in range(n):
+            target = np.clip(new[i] + vel[i] * dt, 0.0, self.size)
+            new[i] = new[i] + _free_fraction(new, r, i, target - new[i]) * (target - new[i])
+        vel = (new - x) / dt
+        arrived = np.flatnonzero(np.linalg.norm(self.goals - new, axis=1)
+                                 <= cfg.social_force_goal_tolerance)
+        if arrived.size:
+            self.goals[arrived] = self._draw_goals(arrived.size, rng)
+        return np.ascontiguousarray(new), vel
+
+
+def _free_fraction(x: FloatArray, r: FloatArray, i: int, move: FloatArray) -> float:
+    """The largest ``t`` in [0, 1] such that disc ``i`` moved by ``t * move`` meets no other.
+
+    Swept-disc test against every other disc at its current place, with a gap of
+    :data:`CONTACT_GAP`: a pair already closer than that may only move apart.
+    """
+    aa = float(move @ move)
+    if aa == 0.0:
+        return 1.0
+    q = x[i] - x
+    reach = r[i] + r + CONTACT_GAP
+    bb = 2.0 * (q @ move)
+    cc = np.einsum("ij,ij->i", q, q) - reach * reach
+    approaching = bb < 0.0
+    approaching[i] = False
+    t = np.ones(x.shape[0])
+    close = approaching & (cc <= 0.0)
+    t[close] = 0.0
+    disc = bb * bb - 4.0 * aa * cc
+    hit = approaching & (cc > 0.0) & (disc >= 0.0)
+    t[hit] = np.minimum((-bb[hit] - np.sqrt(disc[hit])) / (2.0 * aa), 1.0)
+    return float(max(t.min(), 0.0))
+
+
+#: The model of each ``obstacle_motion`` value.
+MOTION_MODELS: dict[str, type[ConstantVelocity]] = {
+    "constant_velocity": ConstantVelocity,
+    "random_walk": RandomWalk,
+    "stop_and_go": StopAndGo,
+    "social_force": SocialForce,
+}
+
+
+def make_motion(cfg: EnvConfig) -> ConstantVelocity:
+    """The motion model named by ``cfg.obstacle_motion``."""
+    return MOTION_MODELS[cfg.obstacle_motion](cfg)
+
+
+__all__ = ["CONTACT_GAP", "MOTION_MODELS", "ConstantVelocity", "RandomWalk", "SocialForce",
+           "StopAndGo", "advance_reflecting", "make_motion"]
