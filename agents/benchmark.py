@@ -63,7 +63,8 @@ class BenchmarkSettings:
         workers: processes (1: in this process).
         backend: filter backend (``native``, ``scs``, ``clarabel``).
         policy: ``go-to-goal``, ``ppo`` (shipped model) or a path to an SB3 ``.zip``.
-        fallback: filter fallback when the QP is infeasible (``relaxed`` or ``brake``).
+        fallback: filter fallback when the QP is infeasible (``relaxed``, ``brake`` or
+            ``hold``); None: each method's preset's.
         qp_weight_omega: ``w`` in the QP weight ``M = diag(1, w)``.
         calibration: calibration name or path (:func:`safety_filter.load_calibration`).
         delta: override the calibration's Delta (None: use the calibration).
@@ -97,7 +98,7 @@ class BenchmarkSettings:
     workers: int = 1
     backend: str = "native"
     policy: str = "go-to-goal"
-    fallback: str = "relaxed"
+    fallback: str | None = None
     qp_weight_omega: float = DEFAULT_QP_WEIGHT_OMEGA
     calibration: str = "paper"
     delta: float | None = None
@@ -265,13 +266,14 @@ def build_env(settings: BenchmarkSettings, method: str, render_mode: str | None 
             **settings.filter_overrides,
             "qp_weight": (1.0, settings.qp_weight_omega),
             "backend": settings.backend,
-            "fallback": settings.fallback,
             "calibration_world": settings.calibration_world,
         }
+        if settings.fallback is not None:
+            extra["fallback"] = settings.fallback
         # A sweep or study that changes filter keys runs another closed loop than the one the
         # preset's calibration was drawn in: it uses the factors anyway, and says so.
         if (settings.filter_overrides or extra["qp_weight"] != preset.qp_weight
-                or settings.fallback != preset.fallback):
+                or extra.get("fallback", preset.fallback) != preset.fallback):
             extra["calibration_loop"] = "any"
     return make_env(
         env_config(settings), method, get_calibration(settings), render_mode=render_mode, **extra
@@ -478,7 +480,7 @@ def format_markdown(results: dict[str, Any], command: str | None = None) -> str:
     out.append(
         f"config `{st['config']}`, {st['trials']} trials per method ({seeds}, paired), "
         f"policy `{st['policy']}`, backend "
-        f"`{st['backend']}`, fallback `{st['fallback']}`, QP weight M = diag(1, "
+        f"`{st['backend']}`, fallback `{st['fallback'] or 'of the preset'}`, QP weight M = diag(1, "
         f"{st['qp_weight_omega']}), Delta = {st['delta']:.4f} ({st['delta_source']}), "
         f"{st['workers']} worker(s){' on Ray' if st.get('engine') == 'ray' else ''}, "
         f"wall clock {results['wall_clock_s']:.0f} s."
@@ -537,9 +539,11 @@ def command_line(settings: BenchmarkSettings, out: str | os.PathLike) -> str:
         "--methods", ",".join(settings.methods), "--trials", str(settings.trials),
         "--seed", str(settings.seed), "--workers", str(settings.workers),
         "--backend", settings.backend, "--policy", str(settings.policy),
-        "--fallback", settings.fallback, "--qp-weight-omega", f"{settings.qp_weight_omega:g}",
+        "--qp-weight-omega", f"{settings.qp_weight_omega:g}",
         "--calibration", str(settings.calibration),
     ]
+    if settings.fallback is not None:
+        parts += ["--fallback", settings.fallback]
     if settings.engine != "local":
         parts += ["--engine", settings.engine]
     if settings.address is not None:

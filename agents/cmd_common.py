@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from safety_filter.backends import BACKENDS
+from safety_filter.config import FALLBACKS
 
 
 def check_positive_int(name: str, value: int) -> int:
@@ -393,9 +394,9 @@ def add_filter_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument(
         "--fallback",
-        choices=("relaxed", "brake"),
-        default="relaxed",
-        help="what the filter does when its QP is infeasible (default: relaxed)",
+        choices=FALLBACKS,
+        default=None,
+        help="what the filter does when its QP is infeasible (default: each method's preset's)",
     )
     p.add_argument(
         "--qp-weight-omega",

@@ -27,21 +27,51 @@ from safety_filter.wrapper import (
     INTERVENTION_RATE_TOL,
     check_actions,
     check_info,
+    check_not_filtered,
     check_symmetric_box,
+    double_filter_message,
+    info_keys,
     intervention_size,
     protocol_filter,
     scan_labels,
+    without_keys,
 )
 
 #: Scale of the h_min feature: h_min / H_SCALE, clipped to [0, 1] (h beyond it is "far").
 H_SCALE = 5.0
 
 
+def _check_not_filtered(venv: VecEnv) -> None:
+    """Refuse a ``VecEnv`` whose actions a safety filter already filters (every layer).
+
+    A ``ShieldedVecEnv`` under this one, or sub-envs with a ``safety_filter`` attribute (e.g.
+    ``CPVolumeCBFWrapper``), asked through ``has_wrapper_attr`` (a ``SubprocVecEnv`` worker
+    answers it without failing).
+    """
+    layer: Any = venv
+    while isinstance(layer, VecEnvWrapper):
+        if isinstance(layer, ShieldedVecEnv):
+            raise ValueError(double_filter_message("ShieldedVecEnv", type(layer).__name__))
+        layer = layer.venv
+    for env in getattr(layer, "envs", ()):  # DummyVecEnv: the sub-envs themselves
+        check_not_filtered(env, "ShieldedVecEnv")
+    filtered = [i for i, has in enumerate(venv.env_method("has_wrapper_attr", "safety_filter"))
+                if has]
+    if filtered:
+        raise ValueError(double_filter_message(
+            "ShieldedVecEnv", f"a wrapper of sub-env(s) {filtered} (a layer with a "
+                              "safety_filter, e.g. CPVolumeCBFWrapper)"))
+
+
 class ShieldedVecEnv(VecEnvWrapper):
     """Batched safety filter around an SB3 ``VecEnv`` of RiskNav-protocol envs.
 
     Args:
-        venv: the vector env (its sub-envs unfiltered).
+        venv: the vector env (its sub-envs unfiltered: a safety filter under it, a
+            ``ShieldedVecEnv`` or a ``CPVolumeCBFWrapper`` on a sub-env, is refused). Sub-envs
+            with ``request_info_keys`` (``RiskNavEnv``, e.g. ``info_keys="slim"``) are asked
+            for the keys the filter reads; the keys they add are left out of the infos passed
+            on.
         intervention_penalty: ``w``: the reward of each step loses ``w ||a_applied - a_agent||``
             (normalised actions; Krasowski et al. 2023's action-replacement penalty), so the agent
             learns to propose what the shield accepts. 0: the env's reward unchanged.
@@ -83,6 +113,7 @@ class ShieldedVecEnv(VecEnvWrapper):
                 np.concatenate([obs_space.low, [0.0, 0.0]]).astype(np.float32),
                 np.concatenate([obs_space.high, [1.0, 1.0]]).astype(np.float32),
                 dtype=np.float32)
+        _check_not_filtered(venv)
         super().__init__(venv, observation_space=obs_space)
         self.intervention_penalty = float(intervention_penalty)
         self.observe_filter = bool(observe_filter)
@@ -100,6 +131,12 @@ class ShieldedVecEnv(VecEnvWrapper):
         config = filter_kwargs.pop("config", None)
         self.safety_filter = protocol_filter(self.limits, venv.get_attr("robot_semi_axes")[0],
                                              venv.get_attr("config")[0], config, **filter_kwargs)
+        #: Info keys the sub-envs added at the filter's request: left out of the infos passed on.
+        self._requested_keys: tuple[str, ...] = ()
+        if all(venv.env_method("has_wrapper_attr", "request_info_keys")):
+            added = {k for keys in venv.env_method("request_info_keys",
+                                                   info_keys(self.safety_filter)) for k in keys}
+            self._requested_keys = tuple(sorted(added))
         self._infos: list[dict[str, Any]] | None = None
         self._report: dict[str, Any] | None = None
 
@@ -179,6 +216,8 @@ class ShieldedVecEnv(VecEnvWrapper):
                 for e in np.flatnonzero(cut):
                     infos[e]["terminal_observation"] = obs[e].copy()
                     infos[e]["safety_filter"]["learner_episode_end"] = True
+        if self._requested_keys:  # the next step's filter reads them from self._infos
+            infos = [without_keys(info, self._requested_keys) for info in infos]
         return obs, rewards, dones, infos
 
 

@@ -62,6 +62,7 @@ from agents.benchmark import (
 )
 from agents.engine import EngineSpec, check_engine, run_jobs
 from agents.evaluation import METHODS, EpisodeResult, episode_from_dict, summarize
+from safety_filter.config import FALLBACKS
 
 #: Top-level keys of a sweep file.
 SWEEP_KEYS = ("name", "config", "methods", "trials", "seed", "sweep", "env", "filter",
@@ -322,8 +323,8 @@ def check_points(sweep: Sweep, where: str = "sweep") -> None:
             check_float("k_p", st.k_p, above=0.0)
             if st.backend not in BACKENDS:
                 raise ValueError(f"backend must be one of {list(BACKENDS)}, got {st.backend!r}")
-            if st.fallback not in ("relaxed", "brake"):
-                raise ValueError(f"fallback must be relaxed or brake, got {st.fallback!r}")
+            if st.fallback is not None and st.fallback not in FALLBACKS:
+                raise ValueError(f"fallback must be one of {FALLBACKS}, got {st.fallback!r}")
             if st.calibration_world not in ("match", "any"):
                 raise ValueError(f"calibration_world must be match or any, got "
                                  f"{st.calibration_world!r}")

@@ -18,6 +18,7 @@ from __future__ import annotations
 from typing import Any, SupportsFloat
 
 import gymnasium as gym
+import numpy as np
 
 
 class SafetyGymnasiumAPI(gym.Wrapper, gym.utils.RecordConstructorArgs):
@@ -32,7 +33,13 @@ class SafetyGymnasiumAPI(gym.Wrapper, gym.utils.RecordConstructorArgs):
 
     Raises:
         ValueError: from ``step``, if the info has no ``cost``.
+
+    ``step_api = "safety-gymnasium"`` tells wrappers what ``step`` returns: a safety filter
+    refuses to wrap it (wrap the 5-tuple env under it instead, and apply this one last).
     """
+
+    #: What ``step`` returns: safety-gymnasium's 6-tuple (read by wrappers that need the 5-tuple).
+    step_api = "safety-gymnasium"
 
     def __init__(self, env: gym.Env) -> None:
         gym.utils.RecordConstructorArgs.__init__(self)
@@ -52,12 +59,15 @@ class GymnasiumAPI(gym.Wrapper, gym.utils.RecordConstructorArgs):
     """Turn a 6-tuple (safety-gymnasium) env back into a Gymnasium env, the cost in ``info``.
 
     ``step`` returns ``(obs, reward, terminated, truncated, info)`` with
-    ``info["cost"] = float(cost)`` (a copy of the env's info; an info that already holds a
+    ``info["cost"] = numpy.float64(cost)`` (a copy of the env's info; an info that already holds a
     different ``cost`` is overwritten with a warning). The inverse of :class:`SafetyGymnasiumAPI`.
 
     Args:
         env: an env whose ``step`` returns ``(obs, reward, cost, terminated, truncated, info)``.
     """
+
+    #: What ``step`` returns: Gymnasium's 5-tuple again.
+    step_api = "gymnasium"
 
     def __init__(self, env: gym.Env) -> None:
         gym.utils.RecordConstructorArgs.__init__(self)
@@ -71,7 +81,7 @@ class GymnasiumAPI(gym.Wrapper, gym.utils.RecordConstructorArgs):
                              f"cost, terminated, truncated, info), got {len(result)}")
         obs, reward, cost, terminated, truncated, info = result
         info = dict(info)
-        cost = float(cost)
+        cost = np.float64(cost)
         if "cost" in info and info["cost"] != cost:
             gym.logger.warn(f"GymnasiumAPI: info['cost'] = {info['cost']!r} is replaced by the "
                             f"step's cost {cost!r}")

@@ -47,7 +47,7 @@ import numpy as np
 from safety_filter.backends import BACKENDS
 
 #: QP fallbacks when the CBF rows and the input box leave no feasible input.
-FALLBACKS = ("relaxed", "brake")
+FALLBACKS = ("relaxed", "brake", "hold")
 #: How the conformal factor of an obstacle is chosen.
 CALIBRATION_MODES = ("marginal", "mondrian")
 #: Deadlock handling: none (the paper), or a circulation escape (boundary following).

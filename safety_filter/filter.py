@@ -18,7 +18,10 @@ Statuses (``FilterResult.status``); every one returns a finite input inside the 
 ``relaxed``         the paper's QP is infeasible (a discrete step pushed some h_i below zero so
                     the CBF rows and the box conflict): the input of the *relaxed* QP, which lets
                     every obstacle row be violated by one shared slack ``s`` at a cost of
-                    ``1e3 s^2`` (least worst-case violation, then closest to ``u_ref``).
+                    ``1e3 s^2`` (least worst-case violation, then closest to ``u_ref``). With
+                    ``fallback="hold"`` first the *held* QP: rows already violated may not get
+                    worse (dh_i/dt >= 0), the others keep their rows, no volume row; the
+                    relaxed QP only if that is infeasible too (an approaching obstacle).
 ``volume_failure``  the SDP did not converge on a non-empty polytope: the QP ran without the
                     volume row (so the step is the paper's "Compared method 2").
 ``overlap``         an inflated obstacle's centre lies inside the robot: the scaling factor is 0
@@ -51,6 +54,7 @@ from safety_filter.cbf.certify import ROW_TOLERANCE, certify_kernel, certify_ker
 from safety_filter.cbf.qp import QP_INFEASIBLE, QP_OPTIMAL, FilterQP
 from safety_filter.cbf.scaling import SCALING_CENTER_INSIDE, collision_cbf
 from safety_filter.cbf.stack_kernel import (
+    FALLBACK_CODES,
     K_BRAKE,
     K_OPTIMAL,
     K_RELAXED,
@@ -63,6 +67,8 @@ from safety_filter.cbf.stack_kernel import (
     O_VG2,
     O_VIOL,
     O_VOLUME,
+    held_rows,
+    row_violation,
     scaling_kernel_batch,
     stack_kernel,
     stack_kernel_batch,
@@ -943,7 +949,7 @@ class CPVolumeCBFFilter:
                 float(state[2]), rows_cbf.gamma, rows_cbf.grad, rows_cbf.hess, drift_rows,
                 h.shape[0],
                 u_ref, self.u_low, self.u_high, self.qp.g_inv, self._params,
-                self.use_volume_cbf, self.config.robust_rows, self.fallback == "brake", out,
+                self.use_volume_cbf, self.config.robust_rows, FALLBACK_CODES[self.fallback], out,
                 lgh_all,
             )
             volume, volume_grad = float(out[O_VOLUME]), out[O_VG0:O_VG2 + 1].copy()
@@ -1008,9 +1014,18 @@ class CPVolumeCBFFilter:
                 return result(sol.u, STATUS_ROBUST_DROPPED, sol.slack, sol.violation)
             b_obs = b_paper
         if sol is None or sol.status != QP_OPTIMAL:
-            if self.fallback == "brake" and (sol is None or sol.status == QP_INFEASIBLE):
+            infeasible = sol is None or sol.status == QP_INFEASIBLE
+            if self.fallback == "brake" and infeasible:
                 self.timings["qp"] += time.perf_counter() - t2
                 return result(np.zeros(2), STATUS_BRAKE)
+            if self.fallback == "hold" and infeasible:
+                gam = rows_cbf.gamma
+                b_hold = held_rows(gam, b_paper, self.gamma_0, self.kappa_obstacle)
+                sol_held = self.qp.solve(u_ref, a_obs, b_hold, None)
+                if sol_held.status == QP_OPTIMAL:
+                    self.timings["qp"] += time.perf_counter() - t2
+                    return result(sol_held.u, STATUS_RELAXED, 0.0, row_violation(
+                        a_obs, b_paper, float(sol_held.u[0]), float(sol_held.u[1])))
             sol_relaxed = self.qp.solve(u_ref, a_obs, b_obs, volume_row, relaxed=True)
             self.timings["qp"] += time.perf_counter() - t2
             if sol_relaxed.status != QP_OPTIMAL:
@@ -1290,7 +1305,7 @@ class CPVolumeCBFFilter:
                            run,
                            u_eff, self.u_low, self.u_high, self.qp.g_inv, self._params,
                            self.use_volume_cbf, self.config.robust_rows,
-                           self.fallback == "brake", outs, codes, lgh_rows)
+                           FALLBACK_CODES[self.fallback], outs, codes, lgh_rows)
         now = time.perf_counter()
         self.timings["sdp"] += now - t1
         u_all = np.clip(outs[:, :2], self.u_low, self.u_high)

@@ -22,7 +22,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from safety_filter.filter import _UNSET, FilterResult
+from safety_filter.filter import _UNSET, CPVolumeCBFFilter, FilterResult
 from safety_filter.wrapper import (
     INTERVENTION_RATE_TOL,
     _reset_report,
@@ -30,9 +30,12 @@ from safety_filter.wrapper import (
     check_actions,
     check_info,
     check_symmetric_box,
+    double_filter_message,
+    info_keys,
     intervention_size,
     protocol_filter,
     scan_labels,
+    without_keys,
 )
 
 
@@ -63,6 +66,68 @@ def _check_vector_action_path(env: gym.vector.VectorEnv) -> None:
                          f"got {space}: is an action wrapper applied to the sub-envs?")
     for sub in getattr(layer, "envs", ()):  # a SyncVectorEnv's sub-envs can be inspected
         check_action_path(sub, name)
+
+
+def _check_vector_not_filtered(env: gym.vector.VectorEnv) -> None:
+    """Refuse a vector env whose actions a safety filter already filters (every path).
+
+    A vector filter under this one, or sub-envs with a ``safety_filter`` attribute (e.g. made
+    with ``wrappers=[CPVolumeCBFWrapper]``), asked through ``has_wrapper_attr``, which an
+    async sub-env answers without failing.
+    """
+    name = "CPVolumeCBFVectorWrapper"
+    layer: Any = env
+    while isinstance(layer, gym.vector.VectorWrapper):
+        if isinstance(vars(layer).get("safety_filter"), CPVolumeCBFFilter):
+            raise ValueError(double_filter_message(name, type(layer).__name__))
+        layer = layer.env
+    base = env.unwrapped  # (vector wrappers need not forward call)
+    filtered = [i for i, has in enumerate(base.call("has_wrapper_attr", "safety_filter")) if has]
+    if filtered:
+        raise ValueError(double_filter_message(
+            name, f"a wrapper of sub-env(s) {filtered} (a layer with a safety_filter, e.g. "
+                  "CPVolumeCBFWrapper from make_vec(wrappers=...))"))
+
+
+def _requested_keys(env: gym.vector.VectorEnv, keys: tuple[str, ...]) -> tuple[str, ...]:
+    """Ask sub-envs with ``request_info_keys`` for the filter's keys; those any of them added."""
+    base = env.unwrapped
+    if not all(base.call("has_wrapper_attr", "request_info_keys")):
+        return ()
+    added = {k for keys_e in base.call("request_info_keys", keys) for k in keys_e}
+    return tuple(k for k in keys if k in added)
+
+
+def _mark_restarts(info: dict[str, Any], rows: np.ndarray, mode: gym.vector.AutoresetMode,
+                   add_info: Any) -> dict[str, Any]:
+    """Make the report of sub-envs that reset on this step what per-env wrappers report.
+
+    ``NextStep``: the sub-env ignored its action and reset, so its row is a reset's report
+    (status ``"reset"``, NaN actions). ``SameStep``: its row is the next episode's reset report
+    and the step's report moves to ``info["final_info"]["safety_filter"]``, built as a vector
+    env builds ``final_info`` from per-env infos (``add_info``: ``VectorEnv._add_info``).
+    """
+    report = info["safety_filter"]
+    if rows.any():
+        if mode == gym.vector.AutoresetMode.SAME_STEP:
+            final = dict(info.get("final_info", {}))
+            for e in np.flatnonzero(rows):
+                row = {k: _plain(v[e]) for k, v in report.items()}
+                final = add_info(final, {"safety_filter": row}, int(e))
+            info["final_info"] = final
+        for key, value in _reset_report(0).items():
+            report[key] = report[key].copy()
+            report[key][rows] = value
+    for key in list(report):  # the masks a vector env puts beside each per-env key
+        report[f"_{key}"] = np.ones(rows.shape[0], dtype=bool)
+    return info
+
+
+def _plain(value: Any) -> Any:
+    """A row of a batched report as one wrapper reports it (Python scalars, array rows copied)."""
+    if isinstance(value, np.generic):
+        return value.item()
+    return value.copy() if isinstance(value, np.ndarray) else value
 
 
 class CPVolumeCBFVectorWrapper(gym.vector.VectorWrapper, gym.utils.RecordConstructorArgs):
@@ -97,6 +162,7 @@ class CPVolumeCBFVectorWrapper(gym.vector.VectorWrapper, gym.utils.RecordConstru
         if not isinstance(env.single_action_space, gym.spaces.Box) or shape != (2,):
             raise TypeError(f"CPVolumeCBFVectorWrapper needs a Box action space of shape (2,) "
                             f"per sub-env, got {env.single_action_space}")
+        _check_vector_not_filtered(env)
         _check_vector_action_path(env)
         try:
             self.limits = np.asarray(_same_for_all(env, "control_limits"), dtype=np.float64)
@@ -111,6 +177,8 @@ class CPVolumeCBFVectorWrapper(gym.vector.VectorWrapper, gym.utils.RecordConstru
             overrides["calibration"] = calibration
         self.safety_filter = protocol_filter(self.limits, semi_axes, env_config, config,
                                              **overrides)
+        #: Info keys the sub-envs added at the filter's request: left out of the info passed on.
+        self._requested_keys = _requested_keys(env, info_keys(self.safety_filter))
         self._info: dict[str, Any] | None = None
         self._resets_next = np.zeros(self.num_envs, dtype=bool)
         self.last_results: list[FilterResult] | None = None
@@ -134,7 +202,9 @@ class CPVolumeCBFVectorWrapper(gym.vector.VectorWrapper, gym.utils.RecordConstru
                                                                   dtype=object)
                                  for k, v in neutral.items()}
         info["_safety_filter"] = np.ones(self.num_envs, dtype=bool)
-        return obs, info
+        info["safety_filter"].update({f"_{k}": np.ones(self.num_envs, dtype=bool)
+                                      for k in list(info["safety_filter"])})
+        return obs, self._pass_on(info)
 
     def step(self, actions: Any) -> tuple[Any, Any, Any, Any, dict[str, Any]]:
         """Filter every sub-env's normalised action in one batch, step with the safe ones."""
@@ -153,6 +223,7 @@ class CPVolumeCBFVectorWrapper(gym.vector.VectorWrapper, gym.utils.RecordConstru
             np.float32)
         obs, reward, terminated, truncated, info = self.env.step(applied)
         _check_vector_info(info, self.safety_filter)
+        inner = info  # the next step's filter input (the keys requested for the filter kept)
         done = np.logical_or(terminated, truncated)
         if self.autoreset_mode == gym.vector.AutoresetMode.NEXT_STEP:
             restarted, self._resets_next = self._resets_next, done.copy()
@@ -180,9 +251,18 @@ class CPVolumeCBFVectorWrapper(gym.vector.VectorWrapper, gym.utils.RecordConstru
             "intervention_rate": rate,
         }
         info["_safety_filter"] = np.ones(self.num_envs, dtype=bool)
-        self._info = info
+        info = _mark_restarts(info, restarted, self.autoreset_mode, self._add_info)
+        self._info = inner
         self.last_results = results
-        return obs, reward, terminated, truncated, info
+        return obs, reward, terminated, truncated, self._pass_on(info)
+
+    def _pass_on(self, info: dict[str, Any]) -> dict[str, Any]:
+        """``info`` (and its ``final_info``) without the keys requested only for the filter."""
+        keys = self._requested_keys
+        if keys and "final_info" in info:
+            info = dict(info)
+            info["final_info"] = without_keys(info["final_info"], keys)
+        return without_keys(info, keys)
 
 
 def _has_attr(env: gym.vector.VectorEnv, name: str) -> bool:

@@ -218,6 +218,86 @@ def check_info(info: dict[str, Any], sf: CPVolumeCBFFilter, name: str, when: str
                         f"not provide {missing}")
 
 
+#: Safety-gymnasium's own wrappers, known by class name: what their ``step`` returns.
+_KNOWN_STEP_APIS = {"Gymnasium2SafetyGymnasium": "safety-gymnasium",
+                    "SafetyGymnasium2Gymnasium": "gymnasium"}
+
+
+def check_step_api(env: gym.Env, name: str = "CPVolumeCBFWrapper") -> None:
+    """Refuse an env whose ``step`` returns safety-gymnasium's 6-tuple (the cost apart).
+
+    The outermost layer that tells decides: a class attribute ``step_api`` (``"gymnasium"``:
+    the 5-tuple, ``"safety-gymnasium"``: the 6-tuple; ``risk_nav_env.SafetyGymnasiumAPI`` and
+    ``GymnasiumAPI`` declare theirs), safety-gymnasium's own converters by name, or a base env
+    from the ``safety_gymnasium`` package (6-tuple). None that tells: Gymnasium's 5-tuple.
+
+    Raises:
+        TypeError: naming the layer and what to wrap instead.
+    """
+    layer: Any = env
+    while True:
+        api = getattr(type(layer), "step_api", None) or _KNOWN_STEP_APIS.get(type(layer).__name__)
+        if api is None and not isinstance(layer, gym.Wrapper):
+            api = ("safety-gymnasium" if type(layer).__module__.split(".")[0] ==
+                   "safety_gymnasium" else "gymnasium")
+        if api == "safety-gymnasium":
+            raise TypeError(
+                f"{name} needs Gymnasium's step() (obs, reward, terminated, truncated, info), but "
+                f"{type(layer).__name__} returns safety-gymnasium's 6-tuple (the cost apart): wrap "
+                f"the 5-tuple env under it instead and apply the 6-tuple conversion last, e.g. "
+                f"SafetyGymnasiumAPI({name}(env)), or convert back first with GymnasiumAPI(...)")
+        if api is not None or not isinstance(layer, gym.Wrapper):
+            return
+        layer = layer.env
+
+
+def _filter_of(layer: Any) -> CPVolumeCBFFilter | None:
+    """The safety filter a layer itself holds (its ``safety_filter`` attribute), or None."""
+    found = vars(layer).get("safety_filter") if hasattr(layer, "__dict__") else None
+    return found if isinstance(found, CPVolumeCBFFilter) else None
+
+
+def double_filter_message(name: str, inner: str) -> str:
+    """Why a safety filter over another one is refused (one wording for every path)."""
+    return (f"{name} would filter actions that {inner} already filters: a filter over a filter "
+            "certifies the inner filter's output again and reports an applied action the env "
+            "did not take. Wrap the unfiltered env once (one safety filter per env)")
+
+
+def check_not_filtered(env: gym.Env, name: str = "CPVolumeCBFWrapper") -> None:
+    """Refuse an env that a safety filter (any layer holding a ``safety_filter``) already wraps.
+
+    Raises:
+        ValueError: naming the filtering layer.
+    """
+    layer: Any = env
+    while True:
+        if _filter_of(layer) is not None:
+            raise ValueError(double_filter_message(name, type(layer).__name__))
+        if not isinstance(layer, gym.Wrapper):
+            return
+        layer = layer.env
+
+
+def request_info_keys(env: Any, keys: tuple[str, ...]) -> tuple[str, ...]:
+    """Ask ``env`` (unwrapped) for the info keys a filter reads; return those it added.
+
+    An env with ``request_info_keys`` (``RiskNavEnv``: see its ``info_keys``) adds the keys the
+    filter needs to every later info, and the wrapper leaves the added ones out of the info it
+    passes on; an env without it is read as it is (and refused if a key is missing).
+    """
+    request = getattr(env, "request_info_keys", None)
+    return () if request is None else tuple(request(keys))
+
+
+def without_keys(info: dict[str, Any], keys: tuple[str, ...]) -> dict[str, Any]:
+    """``info`` without ``keys`` and their vector masks ``_key`` (the same dict if none)."""
+    if not keys:
+        return info
+    drop = set(keys) | {f"_{k}" for k in keys}
+    return {k: v for k, v in info.items() if k not in drop}
+
+
 def check_action_path(env: gym.Env, name: str = "CPVolumeCBFWrapper") -> None:
     """Refuse wrappers between ``env`` and ``env.unwrapped`` that change the actions.
 
@@ -274,7 +354,12 @@ class CPVolumeCBFWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
 
     Args:
         env: the env to wrap (``RiskNav-v0`` or any env with the protocol). No action wrapper
-            may sit between it and ``env.unwrapped`` (see :func:`check_action_path`).
+            may sit between it and ``env.unwrapped`` (see :func:`check_action_path`), no other
+            safety filter (:func:`check_not_filtered`: one filter per env) and no layer with
+            safety-gymnasium's 6-tuple ``step`` (:func:`check_step_api`); each is refused here.
+            An env with ``request_info_keys`` (``RiskNavEnv``, e.g. made with
+            ``info_keys="slim"``) is asked for the keys the filter reads, and the keys it adds
+            for the filter are left out of the info passed on.
         config: the filter settings: a :class:`~safety_filter.config.FilterConfig`, a preset
             name (``"recommended"``, the default, or ``"paper"``), a YAML path or a dict.
         calibration: overrides the config's calibration: a
@@ -338,6 +423,8 @@ class CPVolumeCBFWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
             raise TypeError(
                 f"CPVolumeCBFWrapper needs a Box action space of shape (2,), got {env.action_space}"
             )
+        check_step_api(env)
+        check_not_filtered(env)
         check_action_path(env)
         try:
             weight = float(cost_intervention)
@@ -355,6 +442,8 @@ class CPVolumeCBFWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
                                              input_box=getattr(base, "input_box", None),
                                              **overrides)
         self.draw_overlays = draw_overlays
+        #: Info keys the env added at the filter's request: left out of the info passed on.
+        self._requested_keys = request_info_keys(base, info_keys(self.safety_filter))
         self._last_info: dict[str, Any] | None = None
         self.last_result: FilterResult | None = None
         self._steps = 0
@@ -383,14 +472,14 @@ class CPVolumeCBFWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         self._last_info = info
         self.last_result = None
         self._steps = self._interventions = 0
-        self._episode_cost = 0.0
-        info = dict(info)
+        self._episode_cost = np.float64(0.0)
+        info = dict(without_keys(info, self._requested_keys))
         info["safety_filter"] = _reset_report(self.safety_filter.deadlock_activations)
         cost_terms = dict(info.get("cost_terms", {}))
-        cost_terms["intervention"] = 0.0
+        cost_terms["intervention"] = np.float64(0.0)
         info["cost_terms"] = cost_terms
-        info["cost"] = float(info.get("cost", 0.0))
-        info["episode_cost"] = 0.0
+        info["cost"] = np.float64(info.get("cost", 0.0))
+        info["episode_cost"] = np.float64(0.0)
         return obs, info
 
     def step(self, action: Any) -> tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]:
@@ -410,7 +499,7 @@ class CPVolumeCBFWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         check_info(info, self.safety_filter, "CPVolumeCBFWrapper", "reset() and step()")
         self._last_info = info
         self.last_result = result
-        info = dict(info)
+        info = dict(without_keys(info, self._requested_keys))
         agent32 = agent_action.astype(np.float32)
         intervention = float(intervention_size(applied, agent32))
         self._steps += 1
@@ -428,11 +517,11 @@ class CPVolumeCBFWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
             "intervention": intervention,
             "intervention_rate": self._interventions / self._steps,
         }
-        intervention_cost = self.cost_intervention * intervention
+        intervention_cost = np.float64(self.cost_intervention * intervention)
         cost_terms = dict(info.get("cost_terms", {}))
         cost_terms["intervention"] = intervention_cost
         info["cost_terms"] = cost_terms
-        info["cost"] = float(info.get("cost", 0.0)) + intervention_cost
+        info["cost"] = np.float64(info.get("cost", 0.0)) + intervention_cost
         self._episode_cost += info["cost"]
         info["episode_cost"] = self._episode_cost
         return obs, reward, terminated, truncated, info

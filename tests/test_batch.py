@@ -178,8 +178,12 @@ def test_vector_wrapper_equals_one_wrapper_per_sub_env(mode):
                 rew_e, term_e, trunc_e = 0.0, False, False
             else:
                 obs_e, rew_e, term_e, trunc_e, info_e = w.step(actions[e])
-                assert info_v["safety_filter"]["status"][e] == info_e["safety_filter"]["status"]
-                np.testing.assert_array_equal(info_v["safety_filter"]["applied_action"][e],
+                sf_v = info_v["safety_filter"]
+                if mode == "SameStep" and (term_e or trunc_e):  # the step's report is final
+                    sf_v = info_v["final_info"]["safety_filter"]
+                    assert info_v["safety_filter"]["status"][e] == "reset"
+                assert sf_v["status"][e] == info_e["safety_filter"]["status"]
+                np.testing.assert_array_equal(sf_v["applied_action"][e],
                                               info_e["safety_filter"]["applied_action"])
                 if mode == "SameStep" and (term_e or trunc_e):
                     obs_e, _ = w.reset()

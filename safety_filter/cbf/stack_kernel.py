@@ -27,6 +27,12 @@ K_BRAKE = 3
 K_VOLUME_FAILURE = 4
 K_SOLVER_FAILURE = 5
 
+# The fallback when the QP is infeasible (``FilterConfig.fallback``), as the kernel's code.
+FALLBACK_RELAXED = 0
+FALLBACK_BRAKE = 1
+FALLBACK_HOLD = 2
+FALLBACK_CODES = {"relaxed": FALLBACK_RELAXED, "brake": FALLBACK_BRAKE, "hold": FALLBACK_HOLD}
+
 _SDP_OPTIMAL = 0
 _SDP_EMPTY = 1
 # The native SDP's settings, as max_inscribed_ellipsoid's defaults.
@@ -55,6 +61,37 @@ def _qp(u_low, u_high, g_inv4, u_ref, a, b, vol_c, vol_d, has_vol, relaxed, out9
 
 
 @nb.njit(cache=True)
+def held_rows(gamma: np.ndarray, b_paper: np.ndarray, gamma_0: float, kappa: float) -> np.ndarray:
+    """Right sides of the *held* QP (``fallback="hold"``), from the paper's rows ``a u <= b``.
+
+    A row whose ``h_i = gamma_i - gamma_0`` is already negative asks for ``dh_i/dt >= -kappa h_i
+    > 0``, a recovery the box may not allow; the relaxed QP then trades every row against one
+    shared slack, and its answer may drive into an obstacle whose row still held (traced: a
+    robot wedged between two label-free fits, pushed out of one into the other). The held QP
+    asks less of the violated rows and nothing less of the others: a violated row only may not
+    get worse, ``dh_i/dt >= 0`` (``b_i - kappa h_i``, the drift term kept); a row with
+    ``h_i >= 0`` keeps its paper form. With static obstacles ``u = 0`` satisfies every held row,
+    so the held QP is feasible whenever the box contains 0; an approaching obstacle can still
+    make it infeasible, and then the relaxed QP answers.
+    """
+    out = b_paper.copy()
+    for i in range(gamma.shape[0]):
+        h = gamma[i] - gamma_0
+        if h < 0.0:
+            out[i] = b_paper[i] - kappa * h
+    return out
+
+
+@nb.njit(cache=True)
+def row_violation(a: np.ndarray, b: np.ndarray, u0: float, u1: float) -> float:
+    """The worst violation ``max(0, max_i a_i u - b_i)`` of rows ``a u <= b`` at ``u``."""
+    worst = 0.0
+    for i in range(b.shape[0]):
+        worst = max(worst, a[i, 0] * u0 + a[i, 1] * u1 - b[i])
+    return worst
+
+
+@nb.njit(cache=True)
 def stack_kernel(
     theta: float,
     gamma: np.ndarray,
@@ -69,7 +106,7 @@ def stack_kernel(
     params: np.ndarray,
     use_volume: bool,
     robust: bool,
-    brake: bool,
+    fallback: int,
     out: np.ndarray,
     lgh: np.ndarray,
 ) -> int:
@@ -93,7 +130,8 @@ def stack_kernel(
         params: ``(gamma_0, kappa, kappa_v, volume_0, jitter_margin, dt)``.
         use_volume: add the volume-CBF row.
         robust: use the jitter-robust rows.
-        brake: ``fallback="brake"`` (u = 0 when infeasible) instead of the relaxed QP.
+        fallback: a ``FALLBACK_*`` code: the relaxed QP, the brake (u = 0 when infeasible),
+            or ``hold`` (the held QP, then the relaxed QP: :func:`held_rows`).
         out: (N_OUT,) u, slack, violation, volume, dV/dx, dV/dt.
         lgh: (N, 2) output, L_g h_i.
     """
@@ -195,8 +233,16 @@ def stack_kernel(
         for i in range(n):
             b[i] = b_paper[i]
     if qp != 0:
-        if brake and qp == 1:
+        if fallback == FALLBACK_BRAKE and qp == 1:
             return K_BRAKE
+        if fallback == FALLBACK_HOLD and qp == 1:
+            b_hold = held_rows(gamma, b_paper, gamma_0, kappa)
+            qp4 = _qp(u_low, u_high, g_inv4, u_ref, a, b_hold, vol_c, 0.0, False, False, out9,
+                      lam)
+            if qp4 == 0:
+                out[O_U0], out[O_U1] = out9[0], out9[1]
+                out[O_VIOL] = row_violation(a, b_paper, out9[0], out9[1])
+                return K_RELAXED
         qp3 = _qp(u_low, u_high, g_inv4, u_ref, a, b, vol_c, vol_d, has_vol, True, out9, lam)
         if qp3 != 0:
             return K_SOLVER_FAILURE
@@ -250,7 +296,7 @@ def stack_kernel_batch(
     params: np.ndarray,
     use_volume: bool,
     robust: bool,
-    brake: bool,
+    fallback: int,
     out: np.ndarray,
     codes: np.ndarray,
     lgh: np.ndarray,
@@ -266,4 +312,4 @@ def stack_kernel_batch(
         codes[e] = stack_kernel(thetas[e], gamma[lo:hi], grad[lo:hi], hess[lo:hi],
                                 drift[lo:hi], n_robust[e],
                                 u_refs[e], u_low, u_high, g_inv4, params, use_volume, robust,
-                                brake, out[e], lgh[lo:hi])
+                                fallback, out[e], lgh[lo:hi])
