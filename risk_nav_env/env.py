@@ -109,20 +109,58 @@ class RiskNavEnv(gym.Env):
     ## Moving Obstacles
 
     Off by default (``obstacle_speed_max = 0``: static obstacles, and no extra random draws, so
-    the episodes are those of a config without the keys). With ``obstacle_speed_max > 0`` and
-    ``obstacle_motion = "constant_velocity"`` (``RiskNav-Dynamic-v0``: 0.1-0.4 m/s), each
+    the episodes are those of a config without the keys). With ``obstacle_speed_max > 0`` each
     obstacle draws at reset, after every other draw of the reset (scene, first scan and pose
-    estimate), a speed
-    uniform in ``[obstacle_speed_min, obstacle_speed_max]`` and a heading uniform in
-    ``[0, 2 pi)``, then translates (no rotation) with constant velocity. Its centre reflects
-    exactly off the arena border (mirrored back inside, the normal velocity component flipped;
-    speed conserved, several bounces in one step allowed), so a centre never leaves the arena;
-    the ellipse itself may reach over the border, as a static one may. Obstacles do not interact:
-    they may pass through each other. In each ``step`` the obstacles move first by
-    ``velocity * dt``, then the robot over the same ``dt``; the collision test, the cost and the
-    lidar scan use the moved obstacles. A reset never starts in collision, but during an episode
-    an obstacle may drive into the robot (that is a collision, even if the robot stands still).
-    ``env.unwrapped.obstacle_velocities`` (n, 2) holds the true velocities (m/s).
+    estimate), a speed uniform in ``[obstacle_speed_min, obstacle_speed_max]`` and a heading
+    uniform in ``[0, 2 pi)``: the same draws, and so the same initial velocities, under every
+    motion model. Obstacles translate (no rotation). In each ``step`` the obstacles move first,
+    by the model's law over ``dt``, then the robot over the same ``dt``; the collision test, the
+    cost and the lidar scan use the moved obstacles. A reset never starts in collision, but
+    during an episode an obstacle may drive into the robot (that is a collision, even if the
+    robot stands still). ``env.unwrapped.obstacle_velocities`` (n, 2) holds the true
+    velocities (m/s) of the last step (at reset the initial ones), after any border reflection.
+    Every random draw of a model comes from ``np_random``. ``obstacle_motion`` picks the law
+    (``risk_nav_env.motion``):
+
+    * ``constant_velocity`` (the default; ``RiskNav-Dynamic-v0``: 0.1-0.4 m/s): straight lines
+      at the initial velocity. The centre reflects exactly off the arena border (mirrored back
+      inside, the normal velocity component flipped; speed conserved, several bounces in one
+      step allowed), so a centre never leaves the arena; the ellipse itself may reach over the
+      border, as a static one may. Obstacles do not interact: they may pass through each other.
+      No draw after the reset; a velocity written into ``obstacle_velocities`` is the one the
+      obstacle moves with.
+    * ``random_walk``: turns and speed changes. Each step the heading moves by a Gaussian
+      ``N(0, D dt)``, ``D = random_walk_heading_diffusion`` (0.25 rad^2/s: a step's turn has a
+      std of 0.16 rad at ``dt = 0.1`` s, the heading 0.5 rad after 1 s), and the speed follows
+      an Ornstein-Uhlenbeck process around the obstacle's initial speed, sampled exactly,
+      ``s' = mu + (s - mu) e^(-k dt) + sigma sqrt(1 - e^(-2 k dt)) N(0, 1)`` with ``k =
+      random_walk_speed_reversion`` (0.5 1/s) and stationary std ``sigma =
+      random_walk_speed_std`` (0.1 m/s), clipped to ``[obstacle_speed_min,
+      obstacle_speed_max]``; then the move, reflected off the border as above. No interaction.
+      Draws per step: ``n`` heading normals, then ``n`` speed normals.
+    * ``stop_and_go``: constant velocity with pauses. Every obstacle starts moving; a moving
+      phase lasts a duration uniform in ``[stop_and_go_move_min, stop_and_go_move_max]`` (2-6 s)
+      and a pause one uniform in ``[stop_and_go_pause_min, stop_and_go_pause_max]`` (1-4 s),
+      rounded to whole steps (at least one), drawn when the phase begins; a mover resumes with
+      the velocity it had. Reflected off the border, no interaction.
+    * ``social_force`` (``RiskNav-Crowd-v0``): a reactive crowd (Helbing & Molnar 1995). Each
+      agent is a disc (``circle_fraction`` must be 1) with a desired speed ``v0`` (its initial
+      speed) and a goal of its own, uniform in the arena shrunk by
+      ``social_force_goal_margin`` (1 m); on arrival (centre within
+      ``social_force_goal_tolerance``, 0.5 m) it draws a new one. Its acceleration is
+      ``(v0 e - v) / tau + sum_j w_j A exp((r_i + r_j - d_ij) / B) n_ij + walls``: ``e`` the
+      unit vector to its goal, ``tau = social_force_tau`` (0.5 s), ``A =
+      social_force_strength`` (2 m/s^2), ``B = social_force_range`` (0.3 m), ``d_ij`` the
+      distance between centres and ``n_ij`` the unit vector away from ``j``, ``w_j = lambda +
+      (1 - lambda) (1 + cos phi_j) / 2`` weighting what lies behind it (``phi_j`` the angle
+      between ``e`` and the direction to ``j``; ``lambda = social_force_anisotropy``, 0.5). The
+      robot counts as one of the ``j`` (a disc of radius ``max(robot_semi_axes)`` at its centre,
+      where it stands before its move) unless ``social_force_react_to_robot`` is false; each
+      arena wall pushes with ``A exp((r_i - d_wall) / B)``. Semi-implicit Euler: ``v += a dt``,
+      the speed capped at ``social_force_speed_cap * v0`` (1.3), then the agents move one after
+      the other, each stopped short of its first contact with another agent (a swept-disc test)
+      and its centre kept in the arena: agents never overlap, and the velocity is the move
+      made. The robot does not block them (an agent pushed into it is a collision).
 
     ## Sensor Realism
 
@@ -206,7 +244,7 @@ class RiskNavEnv(gym.Env):
     ```
 
     ``config`` takes a preset name (``"default"``, ``"paper"``, ``"dense"``, ``"corridor"``,
-    ``"dynamic"``), a
+    ``"dynamic"``, ``"crowd"``, ...), a
     YAML path, a dict of overrides (e.g. ``{"lidar_num_rays": 128}`` or ``{"base": "paper",
     "range_noise_scale": 0.3}``) or an :class:`~risk_nav_env.config.EnvConfig`; see
     :func:`~risk_nav_env.config.load_env_config`. ``render_mode`` is ``None``, ``"rgb_array"`` or
@@ -232,7 +270,10 @@ class RiskNavEnv(gym.Env):
       keys (``lidar_dropout_probability``, ``lidar_spurious_probability``,
       ``pose_noise_position``, ``pose_noise_heading``, ``RiskNav-Realistic-v0``), off by default;
       the ``info_keys`` argument (default: every key, as before) and ``numpy.float64`` cost
-      scalars (still ``float`` instances, the same values).
+      scalars (still ``float`` instances, the same values); the motion models
+      ``random_walk``, ``stop_and_go`` and ``social_force`` (``obstacle_motion`` and its keys,
+      ``RiskNav-Crowd-v0``), ``constant_velocity`` staying the default and bit for bit what it
+      was.
     """
 
     metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 10}
