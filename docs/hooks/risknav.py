@@ -228,7 +228,7 @@ def env_ids_table() -> str:
     from risk_nav_env.config import load_env_config
 
     rows = ["| id | config | steps | arena (m) | obstacles | rays, range (m) | noise mean (m) | "
-            "obstacle speed (m/s) | v (m/s) |", "|---|---|---|---|---|---|---|---|---|"]
+            "obstacle speed (m/s), motion | v (m/s) |", "|---|---|---|---|---|---|---|---|---|"]
     for env_id, spec in gym.registry.items():
         if not env_id.startswith("RiskNav"):
             continue
@@ -240,7 +240,9 @@ def env_ids_table() -> str:
             f"{c.arena_width:g} x {c.arena_height:g} | {c.num_obstacles_min}-{c.num_obstacles_max}"
             f" of {c.obstacle_semi_axis_min:g}-{c.obstacle_semi_axis_max:g} | "
             f"{c.lidar_num_rays}, {c.lidar_max_range:g} | {c.range_noise_scale:.3g} | "
-            f"{c.obstacle_speed_min:g}-{c.obstacle_speed_max:g} | [{v_low:g}, {c.v_max:g}] |")
+            f"{c.obstacle_speed_min:g}-{c.obstacle_speed_max:g}"
+            f"{f', `{c.obstacle_motion}`' if c.moving_obstacles else ''} | "
+            f"[{v_low:g}, {c.v_max:g}] |")
     return "\n".join(rows) + "\n"
 
 
