@@ -1,8 +1,9 @@
-"""``risknav train``: train PPO on RiskNav-v0, shielded by the safety filter or not."""
+"""``risknav train``: train PPO (or SAC, PPO-Lagrangian, PID-Lagrangian), shielded or not."""
 
 from __future__ import annotations
 
 import argparse
+import math
 from typing import Any
 
 from agents.cmd_common import (
@@ -21,6 +22,12 @@ from agents.cmd_common import (
 from agents.engine import add_engine_arguments, check_engine
 from agents.policies import PRIORS
 
+#: The learners of ``--algo`` (agents.training.ALGORITHMS, kept here so --help imports no SB3).
+ALGORITHMS = ("ppo", "sac", "ppo-lag", "ppo-pid-lag")
+LAGRANGIAN_ALGORITHMS = ("ppo-lag", "ppo-pid-lag")
+#: risk_nav_env.CMDP_COST_LIMIT, the default --cost-limit (kept here so --help imports no env).
+CMDP_COST_LIMIT = 25.0
+
 
 def add_parser(subparsers: Any, name: str, help_text: str) -> argparse.ArgumentParser:
     """Register ``risknav train``."""
@@ -30,7 +37,10 @@ def add_parser(subparsers: Any, name: str, help_text: str) -> argparse.ArgumentP
         description=(
             "Train PPO or SAC (stable-baselines3, MlpPolicy) on RiskNav-v0. With --shielded every "
             "action goes through the safety filter (--shield recommended or paper, all envs in "
-            "one batch; PPO learns from the action it sampled). TensorBoard logs in DIR/tb. "
+            "one batch; PPO learns from the action it sampled). --algo ppo-lag (or ppo-pid-lag) "
+            "--cost-limit D trains PPO-Lagrangian (PID-Lagrangian) against a budget of D per "
+            "episode (e.g. --config cmdp, budget 25), lambda in DIR/lagrangian.csv and "
+            "TensorBoard. TensorBoard logs in DIR/tb. "
             "Writes DIR/model.zip, DIR/best_model.zip, DIR/policy.zip (no optimizer "
             "state), DIR/policy.json + DIR/policy.npz (the final policy in the safe format, "
             "for --policy without unpickling), DIR/monitor.csv (return, length, collision and "
@@ -69,8 +79,26 @@ def add_parser(subparsers: Any, name: str, help_text: str) -> argparse.ArgumentP
         "--eval-freq", type=int, default=20_000, help="steps between evaluations (0: none)"
     )
     p.add_argument("--eval-episodes", type=int, default=10, help="episodes per evaluation (10)")
-    p.add_argument("--algorithm", choices=("ppo", "sac"), default="ppo",
-                   help="learner (default: ppo; the PPO options above apply to PPO only)")
+    p.add_argument("--algorithm", "--algo", choices=ALGORITHMS, default="ppo",
+                   help="learner: ppo, sac, ppo-lag (PPO-Lagrangian) or ppo-pid-lag "
+                   "(PID-Lagrangian, Stooke et al. 2020) (default: ppo; the PPO options above "
+                   "apply to the three PPO learners)")
+    p.add_argument("--cost-limit", type=float, default=None, metavar="D",
+                   help="budget per episode of --algo ppo-lag / ppo-pid-lag (default: 25, the "
+                   "budget of RiskNav-CMDP-v0 / --config cmdp)")
+    p.add_argument("--lambda-lr", type=float, default=0.01,
+                   help="dual step size of ppo-lag: lambda += lr (J_c - D) per rollout (0.01)")
+    p.add_argument("--lambda-init", type=float, default=0.0, help="initial lambda (0)")
+    p.add_argument("--pid-gains", default="0.05,0.01,0.01", metavar="KP,KI,KD",
+                   help="PID gains of ppo-pid-lag (default: 0.05,0.01,0.01)")
+    p.add_argument("--cost-terms", default="auto",
+                   help="comma-separated info['cost_terms'] the Lagrangian charges, or auto: "
+                   "unshielded, info['cost'] (collision and proximity); --shielded, collision "
+                   "and intervention (the shield allows the clearances the proximity term "
+                   "charges) (default: auto)")
+    p.add_argument("--cost-intervention", type=float, default=0.0, metavar="W",
+                   help="with --shielded: add W ||a_applied - a_agent|| to each step's cost "
+                   "(default: 0)")
     p.add_argument("--shield", choices=("recommended", "paper"), default="recommended",
                    help="filter preset of --shielded: recommended, or paper (the proposed "
                    "method) (default: recommended)")
@@ -141,6 +169,7 @@ def check_arguments(args: argparse.Namespace) -> tuple[list[int], list[int]]:
                          "--shielded")
     if args.residual != "none" and (args.observe_filter or args.learner_action == "applied"):
         raise ValueError("--residual excludes --observe-filter and --learner-action applied")
+    check_lagrangian_arguments(args)
     check_config(args.config)
     check_sb3_installed("risknav train")
     out = check_out_dir(args.out)
@@ -149,6 +178,53 @@ def check_arguments(args: argparse.Namespace) -> tuple[list[int], list[int]]:
     for folder in ([out / f"seed_{s}" for s in seeds] if args.seeds is not None else [out]):
         check_outputs(folder, args.n_envs)
     return net_arch, seeds
+
+
+def parse_pid_gains(text: str) -> tuple[float, float, float]:
+    """``"KP,KI,KD"`` as three finite gains >= 0; ``ValueError`` naming ``--pid-gains``."""
+    parts = text.split(",")
+    try:
+        gains = tuple(float(g) for g in parts)
+    except ValueError:
+        gains = ()
+    if len(gains) != 3 or not all(math.isfinite(g) and g >= 0.0 for g in gains):
+        raise ValueError(f"--pid-gains must be three numbers >= 0 (KP,KI,KD), got {text!r}")
+    if not any(gains):
+        raise ValueError(f"--pid-gains must not all be 0 (lambda would never move), got {text!r}")
+    return gains  # type: ignore[return-value]
+
+
+def parse_cost_terms(text: str) -> str | tuple[str, ...]:
+    """``"auto"``, or comma-separated term names; ``ValueError`` naming ``--cost-terms``."""
+    if text == "auto":
+        return text
+    terms = tuple(t.strip() for t in text.split(","))
+    if not all(terms) or len(set(terms)) != len(terms):
+        raise ValueError(f"--cost-terms must be auto or distinct comma-separated names of "
+                         f"info['cost_terms'] (collision, proximity, intervention), got {text!r}")
+    return terms
+
+
+def check_lagrangian_arguments(args: argparse.Namespace) -> None:
+    """The Lagrangian flags: numbers in range, and only with a Lagrangian learner."""
+    lagrangian = args.algorithm in LAGRANGIAN_ALGORITHMS
+    if not lagrangian:
+        given = [flag for flag, value, default in (
+            ("--cost-limit", args.cost_limit, None), ("--lambda-lr", args.lambda_lr, 0.01),
+            ("--lambda-init", args.lambda_init, 0.0),
+            ("--pid-gains", args.pid_gains, "0.05,0.01,0.01"),
+            ("--cost-terms", args.cost_terms, "auto")) if value != default]
+        if given:
+            raise ValueError(f"{', '.join(given)} need --algo ppo-lag or ppo-pid-lag")
+    if args.cost_limit is not None:
+        check_float("--cost-limit", args.cost_limit, at_least=0.0)
+    check_float("--lambda-lr", args.lambda_lr, above=0.0)
+    check_float("--lambda-init", args.lambda_init, at_least=0.0)
+    parse_pid_gains(args.pid_gains)
+    parse_cost_terms(args.cost_terms)
+    check_float("--cost-intervention", args.cost_intervention, at_least=0.0)
+    if args.cost_intervention > 0.0 and not args.shielded:
+        raise ValueError("--cost-intervention needs --shielded")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -179,6 +255,13 @@ def run(args: argparse.Namespace) -> int:
         learner_action=args.learner_action,
         residual=args.residual,
         tensorboard=args.tensorboard,
+        cost_limit=CMDP_COST_LIMIT if args.cost_limit is None else args.cost_limit,
+        lambda_lr=args.lambda_lr,
+        lambda_init=args.lambda_init,
+        **dict(zip(("pid_kp", "pid_ki", "pid_kd"), parse_pid_gains(args.pid_gains),
+                   strict=True)),
+        cost_terms=parse_cost_terms(args.cost_terms),
+        cost_intervention=args.cost_intervention,
     )
     if args.seeds is None and args.engine == "local":  # one run, in this process, as always
         paths = [train_ppo(settings, args.out, progress=not args.no_progress,
@@ -196,6 +279,6 @@ def run(args: argparse.Namespace) -> int:
                             progress=not args.no_progress)
     for path in paths:
         print(f"model: {path}")
-        if args.algorithm == "ppo":
+        if args.algorithm != "sac":
             print(f"safe policy (no unpickling): {path.parent / 'policy.json'} + policy.npz")
     return 0

@@ -26,6 +26,7 @@ from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
 from safety_filter.wrapper import (
     INTERVENTION_RATE_TOL,
     check_actions,
+    check_cost_weight,
     check_info,
     check_not_filtered,
     check_symmetric_box,
@@ -87,6 +88,11 @@ class ShieldedVecEnv(VecEnvWrapper):
             0: off.
         intervention_done_reward: reward added on such an end (default -10, the env's collision
             reward).
+        cost_intervention: weight ``w`` of the intervention cost term, as
+            :class:`~safety_filter.wrapper.CPVolumeCBFWrapper`'s: ``w ||a_applied - clip(a_agent,
+            -1, 1)||`` added to ``info["cost"]``, ``info["cost_terms"]["intervention"]`` and
+            ``info["episode_cost"]`` (the same values as one such wrapper per sub-env; default 0:
+            the env's cost). A cost, not a reward: ``intervention_penalty`` is the reward's.
         **filter_kwargs: :class:`~safety_filter.filter.CPVolumeCBFFilter` arguments (``config``,
             ``calibration``, ``weight``, FilterConfig keys); the robot's semi-axes, input box,
             ``dt`` and arena come from the sub-envs.
@@ -94,7 +100,8 @@ class ShieldedVecEnv(VecEnvWrapper):
 
     def __init__(self, venv: VecEnv, intervention_penalty: float = 0.0,
                  observe_filter: bool = False, intervention_done: float = 0.0,
-                 intervention_done_reward: float = -10.0, **filter_kwargs: Any) -> None:
+                 intervention_done_reward: float = -10.0, cost_intervention: float = 0.0,
+                 **filter_kwargs: Any) -> None:
         if not (np.isfinite(intervention_penalty) and intervention_penalty >= 0.0):
             raise ValueError(f"intervention_penalty must be finite and >= 0, got "
                              f"{intervention_penalty!r}")
@@ -104,6 +111,7 @@ class ShieldedVecEnv(VecEnvWrapper):
         if not np.isfinite(intervention_done_reward):
             raise ValueError(f"intervention_done_reward must be finite, got "
                              f"{intervention_done_reward!r}")
+        self.cost_intervention = check_cost_weight(cost_intervention)
         obs_space = venv.observation_space
         if observe_filter:
             if not (isinstance(obs_space, gym.spaces.Box) and len(obs_space.shape) == 1):
@@ -121,6 +129,7 @@ class ShieldedVecEnv(VecEnvWrapper):
         self.intervention_done_reward = float(intervention_done_reward)
         self._interventions = np.zeros(venv.num_envs)
         self._steps = np.zeros(venv.num_envs)
+        self._episode_cost = np.zeros(venv.num_envs)
         self._features = np.zeros((venv.num_envs, 2), dtype=np.float32)
         self.limits = np.asarray(venv.get_attr("control_limits")[0], dtype=np.float64)
         try:
@@ -149,6 +158,7 @@ class ShieldedVecEnv(VecEnvWrapper):
         self.safety_filter.reset()
         self._interventions[:] = 0.0
         self._steps[:] = 0.0
+        self._episode_cost[:] = 0.0
         self._features[:] = 0.0
         return self._observe(obs)
 
@@ -194,12 +204,13 @@ class ShieldedVecEnv(VecEnvWrapper):
                 "intervention": float(size[e]),
                 "intervention_penalty": float(self.intervention_penalty * size[e]),
             }
+            self._add_cost(info, e, float(size[e]))
             h = r.h_min if np.isfinite(r.h_min) else H_SCALE
             self._features[e] = (min(max(h / H_SCALE, 0.0), 1.0), min(max(r.volume, 0.0), 1.0))
             if dones[e]:
                 info["safety_filter"]["intervention_rate"] = float(
                     self._interventions[e] / self._steps[e])
-                self._interventions[e] = self._steps[e] = 0.0
+                self._interventions[e] = self._steps[e] = self._episode_cost[e] = 0.0
                 self._features[e] = 0.0
                 self.safety_filter.reset(e)
                 next_infos.append(self.venv.reset_infos[e])
@@ -219,6 +230,16 @@ class ShieldedVecEnv(VecEnvWrapper):
         if self._requested_keys:  # the next step's filter reads them from self._infos
             infos = [without_keys(info, self._requested_keys) for info in infos]
         return obs, rewards, dones, infos
+
+    def _add_cost(self, info: dict[str, Any], e: int, size: float) -> None:
+        """The intervention cost term and the episode cost, as CPVolumeCBFWrapper's."""
+        term = self.cost_intervention * size
+        cost_terms = dict(info.get("cost_terms", {}))
+        cost_terms["intervention"] = term
+        info["cost_terms"] = cost_terms
+        info["cost"] = float(info.get("cost", 0.0)) + term
+        self._episode_cost[e] += info["cost"]
+        info["episode_cost"] = float(self._episode_cost[e])
 
 
 def applied_action_algorithm(base: type) -> type:

@@ -9,13 +9,17 @@
 - ``monitor.csv``: one row per training episode (return ``r``, length ``l``, time ``t``, and the
   ``collision`` and ``goal_reached`` flags of its last step), from SB3's ``Monitor``;
 - ``evaluations.npz``: SB3's ``EvalCallback`` log (timesteps, returns, lengths);
+- ``lagrangian.csv`` (``algorithm="ppo-lag"`` or ``"ppo-pid-lag"``): lambda's trajectory, one row
+  per dual update (timesteps, the rollout's mean episode cost, lambda after the update);
 - ``train.json``: the settings and the wall-clock time.
 
 With ``shielded=True`` the envs are filtered by :class:`~agents.sb3_shield.ShieldedVecEnv` with
 the proposed method (one batched filter for all of them; the same answers as a
 :class:`~safety_filter.wrapper.CPVolumeCBFWrapper` per env); PPO learns from the action it
 sampled (the shield applies the filtered one). Reward: the env's (``reward_*`` keys of the
-config; ``configs/ppo.yaml`` adds a small time penalty). PPO sees
+config; ``configs/ppo.yaml`` adds a small time penalty). ``algorithm="ppo-lag"`` (dual ascent)
+and ``"ppo-pid-lag"`` (PID-Lagrangian) train PPO on the reward shaped by lambda against a cost
+budget per episode (:mod:`agents.sb3_lagrangian`), shielded or not. PPO sees
 :func:`agents.policies.goal_features` of the observation (the goal as bearing and distance),
 through :class:`GoalFeatures`; :func:`agents.policies.load_policy` recognises such models by their
 input size and applies the same transform.
@@ -65,7 +69,9 @@ class TrainSettings:
         qp_weight_omega: omega weight of the filter QP (see ``agents.benchmark``).
         fallback: filter fallback.
         device: torch device.
-        algorithm: ``"ppo"`` or ``"sac"`` (the PPO hyperparameters above apply to PPO only).
+        algorithm: ``"ppo"``, ``"sac"``, ``"ppo-lag"`` (PPO-Lagrangian, dual ascent on lambda)
+            or ``"ppo-pid-lag"`` (PID-Lagrangian); the PPO hyperparameters above apply to the
+            three PPO learners.
         shield: the filter preset of a shielded run: ``"recommended"`` (default) or ``"paper"``
             (the paper's proposed method, as the first shielded runs used).
         intervention_penalty: reward penalty per unit of intervention (see
@@ -79,7 +85,21 @@ class TrainSettings:
             go-to-goal law's (:class:`~agents.sb3_residual.ResidualVecEnv`, over the shield), and
             the exported policy names that prior.
         tensorboard: log to ``out/tb`` (TensorBoard), with success, collision, episode cost and
-            intervention rate per rollout.
+            intervention rate per rollout (and ``lagrangian/*``, lambda among them, for the
+            Lagrangian learners).
+        cost_limit: the budget per episode of the Lagrangian learners (default 25,
+            ``risk_nav_env.CMDP_COST_LIMIT``).
+        lambda_lr: dual ascent's step size (``ppo-lag``).
+        lambda_init: lambda before the first update.
+        pid_kp: proportional gain (``ppo-pid-lag``).
+        pid_ki: integral gain (``ppo-pid-lag``).
+        pid_kd: derivative gain (``ppo-pid-lag``).
+        cost_terms: the terms of ``info["cost_terms"]`` the Lagrangian learners charge, or
+            ``"auto"``: unshielded, ``info["cost"]`` (every env term: collision and proximity);
+            shielded, ``collision`` and ``intervention`` (the proximity term charges clearances
+            the shield itself allows, and the agent cannot refuse what the shield does).
+        cost_intervention: weight of the shield's intervention cost term
+            (:class:`~agents.sb3_shield.ShieldedVecEnv`; shielded runs only).
     """
 
     config: Any = "paper"
@@ -108,6 +128,14 @@ class TrainSettings:
     learner_action: str = "agent"
     residual: str = "none"
     tensorboard: bool = True
+    cost_limit: float = 25.0
+    lambda_lr: float = 0.01
+    lambda_init: float = 0.0
+    pid_kp: float = 0.05
+    pid_ki: float = 0.01
+    pid_kd: float = 0.01
+    cost_terms: str | tuple[str, ...] = "auto"
+    cost_intervention: float = 0.0
 
     def __post_init__(self) -> None:
         for key, value, choices in (("algorithm", self.algorithm, ALGORITHMS),
@@ -116,7 +144,7 @@ class TrainSettings:
                                     ("residual", self.residual, PRIORS)):
             if value not in choices:
                 raise ValueError(f"{key} must be one of {choices}, got {value!r}")
-        if self.learner_action == "applied" and self.algorithm == "ppo":
+        if self.learner_action == "applied" and self.algorithm != "sac":
             raise ValueError("learner_action='applied' needs an off-policy algorithm (sac): PPO's "
                              "update needs the log-probability of the action it sampled")
         if self.residual != "none" and (self.learner_action == "applied" or self.observe_filter):
@@ -129,11 +157,47 @@ class TrainSettings:
         if not (np.isfinite(self.intervention_penalty) and self.intervention_penalty >= 0):
             raise ValueError(f"intervention_penalty must be finite and >= 0, got "
                              f"{self.intervention_penalty!r}")
+        from safety_filter.wrapper import check_cost_weight
+
+        check_cost_weight(self.cost_intervention)
+        if self.cost_intervention > 0.0 and not self.shielded:
+            raise ValueError("cost_intervention needs shielded=True (no shield, no intervention)")
+        if self.cost_terms != "auto":
+            terms = self.cost_terms
+            if isinstance(terms, str) or not terms or not all(
+                    isinstance(t, str) and t for t in terms):
+                raise ValueError(f"cost_terms must be 'auto' or a non-empty sequence of term "
+                                 f"names, got {terms!r}")
+            self.cost_terms = tuple(terms)
+        if self.lagrangian:
+            self.make_multiplier()  # every setting checked before any work
+
+    @property
+    def lagrangian(self) -> bool:
+        """Whether the learner is a Lagrangian one (``ppo-lag``, ``ppo-pid-lag``)."""
+        return self.algorithm in LAGRANGIAN_ALGORITHMS
+
+    def make_multiplier(self) -> Any:
+        """A fresh lambda of the Lagrangian learner (:mod:`agents.lagrangian`)."""
+        from agents.lagrangian import LagrangeMultiplier, PIDLagrangeMultiplier
+
+        if self.algorithm == "ppo-lag":
+            return LagrangeMultiplier(self.cost_limit, lr=self.lambda_lr, init=self.lambda_init)
+        return PIDLagrangeMultiplier(self.cost_limit, kp=self.pid_kp, ki=self.pid_ki,
+                                     kd=self.pid_kd, init=self.lambda_init)
+
+    def lagrangian_cost_terms(self) -> tuple[str, ...] | None:
+        """The ``info["cost_terms"]`` the Lagrangian charges (None: ``info["cost"]``)."""
+        if self.cost_terms != "auto":
+            return tuple(self.cost_terms)
+        return ("collision", "intervention") if self.shielded else None
 
 
 #: Learners ``risknav train`` knows; shields (filter presets: "paper" is the proposed method);
 #: which action an off-policy learner stores.
-ALGORITHMS = ("ppo", "sac")
+ALGORITHMS = ("ppo", "sac", "ppo-lag", "ppo-pid-lag")
+#: The learners that constrain the episode cost with a Lagrange multiplier (PPO underneath).
+LAGRANGIAN_ALGORITHMS = ("ppo-lag", "ppo-pid-lag")
 SHIELDS = ("paper", "recommended")
 LEARNER_ACTIONS = ("agent", "applied")
 
@@ -187,6 +251,7 @@ def _vec_env(settings: TrainSettings, calibration: CalibrationChoice,
         venv = ShieldedVecEnv(venv, intervention_penalty=settings.intervention_penalty,
                               observe_filter=settings.observe_filter,
                               intervention_done=settings.intervention_done if learner else 0.0,
+                              cost_intervention=settings.cost_intervention,
                               **method.filter_kwargs(),
                               **calibration.wrapper_kwargs(method.preset),
                               fallback=settings.fallback, **_filter_weight(settings, "proposed"))
@@ -196,6 +261,13 @@ def _vec_env(settings: TrainSettings, calibration: CalibrationChoice,
 
         # Outermost: the shield certifies the sum (what the env executes), not the residual.
         venv = ResidualVecEnv(venv, GoToGoalPolicy.from_env(envs.envs[0]))
+    if settings.lagrangian and learner:
+        from agents.sb3_lagrangian import LagrangianVecEnv
+
+        # Outermost: the learner's reward is shaped; the Monitor files and the evaluation env
+        # keep the env's own reward.
+        venv = LagrangianVecEnv(venv, settings.make_multiplier(),
+                                cost_terms=settings.lagrangian_cost_terms())
     return venv
 
 
@@ -231,7 +303,7 @@ def _make_model(settings: TrainSettings, venv: Any, tensorboard_log: str | None)
     common = {"seed": settings.seed, "device": settings.device, "verbose": 0,
               "tensorboard_log": tensorboard_log, "gamma": settings.gamma,
               "learning_rate": settings.learning_rate}
-    if settings.algorithm == "ppo":
+    if settings.algorithm != "sac":  # PPO, and PPO on the Lagrangian's shaped reward
         from stable_baselines3 import PPO
 
         return PPO("MlpPolicy", venv, n_steps=settings.n_steps, batch_size=settings.batch_size,
@@ -297,6 +369,7 @@ def output_names(n_envs: int) -> list[str]:
     """Every file (and folder) :func:`train_ppo` writes into its output folder."""
     return ["model.zip", "best_model.zip", "policy.zip", "policy.json", "policy.npz",
             "episodes.csv", "monitor.csv", "evaluations.npz", "train.json", "tb",
+            "lagrangian.csv",
             *(f"monitor_{i}.monitor.csv" for i in range(n_envs))]
 
 
@@ -351,6 +424,12 @@ def train_ppo(
         )
     metrics = _SafetyMetrics()
     callbacks.append(metrics)
+    dual = None
+    if settings.lagrangian:
+        from agents.sb3_lagrangian import DualUpdateCallback
+
+        dual = DualUpdateCallback(venv)
+        callbacks.append(dual)
     model = _make_model(settings, venv, str(out / "tb") if settings.tensorboard else None)
     start = time.perf_counter()
     model.learn(total_timesteps=settings.timesteps, callback=CallbackList(callbacks))
@@ -360,7 +439,11 @@ def train_ppo(
     with atomic_output(out / "episodes.csv") as fh:
         fh.write("timestep,success,collision,episode_cost,intervention_rate\n")
         fh.writelines(",".join(f"{v:g}" for v in row) + "\n" for row in metrics.rows)
-    if settings.algorithm == "ppo":
+    if dual is not None:
+        with atomic_output(out / "lagrangian.csv") as fh:
+            fh.write("timestep,episode_cost,lambda\n")
+            fh.writelines(f"{t},{c!r},{lam!r}\n" for t, c, lam in dual.history)
+    if settings.algorithm != "sac":
         save_for_shipping(model, out / "policy.zip")
         from agents.policy_format import export_policy
 
@@ -369,7 +452,9 @@ def train_ppo(
             metadata={"timesteps": settings.timesteps, "seed": settings.seed,
                       "shielded": settings.shielded, "shield": settings.shield,
                       "intervention_penalty": settings.intervention_penalty,
-                      "intervention_done": settings.intervention_done},
+                      "intervention_done": settings.intervention_done,
+                      **({"learner": settings.algorithm, "cost_limit": settings.cost_limit}
+                         if settings.lagrangian else {})},
             prior=settings.residual,
         )
     venv.close()

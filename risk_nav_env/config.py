@@ -3,9 +3,10 @@
 All defaults live in :class:`EnvConfig` (units in the comments). The presets ``"default"`` and
 ``"paper"`` are defined here in Python and mirrored key for key in ``configs/default.yaml`` and
 ``configs/paper.yaml`` (a test checks that they agree), so the installed package does not need the
-``configs`` folder. The variant worlds ``"dense"``, ``"corridor"``, ``"dynamic"``, ``"nonstop"``
-and ``"realistic"`` (``RiskNav-Dense-v0``, ``RiskNav-Corridor-v0``, ``RiskNav-Dynamic-v0``,
-``RiskNav-NonStop-v0``, ``RiskNav-Realistic-v0``) are override files:
+``configs`` folder. The variant worlds ``"dense"``, ``"corridor"``, ``"dynamic"``, ``"nonstop"``,
+``"realistic"``, ``"cmdp"`` and ``"crowd"`` (``RiskNav-Dense-v0``, ``RiskNav-Corridor-v0``,
+``RiskNav-Dynamic-v0``, ``RiskNav-NonStop-v0``, ``RiskNav-Realistic-v0``, ``RiskNav-CMDP-v0``,
+``RiskNav-Crowd-v0``) are override files:
 ``risk_nav_env/presets/<name>.yaml``, package data and byte copies of ``configs/<name>.yaml`` (a
 test checks that too).
 
@@ -153,7 +154,7 @@ _SPARSE_KEYS = frozenset({"cost_collision", "cost_proximity", "cost_proximity_di
                           "v_min", "lidar_dropout_probability", "lidar_spurious_probability",
                           "pose_noise_position", "pose_noise_heading"})
 #: Variant worlds shipped as override files in ``risk_nav_env/presets`` (loaded at import).
-VARIANT_PRESETS = ("dense", "corridor", "dynamic", "nonstop", "realistic", "crowd")
+VARIANT_PRESETS = ("dense", "corridor", "dynamic", "nonstop", "realistic", "cmdp", "crowd")
 #: Motion models of moving obstacles (``obstacle_motion``; :mod:`risk_nav_env.motion`).
 OBSTACLE_MOTIONS = ("constant_velocity", "random_walk", "stop_and_go", "social_force")
 _TUPLE_LEN = {"start": 3, "goal": 2, "robot_semi_axes": 2}

@@ -28,6 +28,7 @@ from safety_filter.wrapper import (
     _reset_report,
     check_action_path,
     check_actions,
+    check_cost_weight,
     check_info,
     check_symmetric_box,
     double_filter_message,
@@ -139,16 +140,26 @@ class CPVolumeCBFVectorWrapper(gym.vector.VectorWrapper, gym.utils.RecordConstru
         config: filter preset name, YAML path, mapping or ``FilterConfig`` (default
             ``"recommended"``), as :class:`~safety_filter.wrapper.CPVolumeCBFWrapper`.
         calibration: calibration override.
+        cost_intervention: weight ``w`` of the intervention cost term, as
+            :class:`~safety_filter.wrapper.CPVolumeCBFWrapper`'s: ``w * ||applied - clip(agent,
+            -1, 1)||_2`` added to each sub-env's ``info["cost"]``, ``info["cost_terms"]
+            ["intervention"]`` and ``info["episode_cost"]`` (default 0: the env's cost).
         **overrides: filter settings, as :class:`~safety_filter.wrapper.CPVolumeCBFWrapper`.
 
     ``info["safety_filter"]`` holds one entry per sub-env: ``agent_action``, ``applied_action``
     (num_envs, 2), ``status`` (strings), ``h_min``, ``volume``, ``num_obstacles``, ``slack``,
-    ``deadlock_activations``; ``info["_safety_filter"]`` is its all-true mask.
+    ``deadlock_activations``; ``info["_safety_filter"]`` is its all-true mask. The cost keys are
+    those of one :class:`~safety_filter.wrapper.CPVolumeCBFWrapper` per sub-env (the same
+    values for the same actions): no intervention on a ``NextStep`` reset step (the sub-env
+    ignored the action), and a ``SameStep`` episode's last step in ``info["final_info"]``.
     """
 
     def __init__(self, env: gym.vector.VectorEnv, config: Any = None,
-                 calibration: Any = _UNSET, **overrides: Any) -> None:
+                 calibration: Any = _UNSET, cost_intervention: float = 0.0,
+                 **overrides: Any) -> None:
         recorded = dict(config=config, **overrides)
+        if cost_intervention != 0.0:  # recorded when set, so the default records what it did
+            recorded["cost_intervention"] = cost_intervention
         if calibration is not _UNSET:
             recorded["calibration"] = calibration
         gym.utils.RecordConstructorArgs.__init__(self, **recorded)
@@ -164,6 +175,7 @@ class CPVolumeCBFVectorWrapper(gym.vector.VectorWrapper, gym.utils.RecordConstru
                             f"per sub-env, got {env.single_action_space}")
         _check_vector_not_filtered(env)
         _check_vector_action_path(env)
+        self.cost_intervention = check_cost_weight(cost_intervention)
         try:
             self.limits = np.asarray(_same_for_all(env, "control_limits"), dtype=np.float64)
             semi_axes = tuple(float(a) for a in _same_for_all(env, "robot_semi_axes"))
@@ -193,8 +205,9 @@ class CPVolumeCBFVectorWrapper(gym.vector.VectorWrapper, gym.utils.RecordConstru
         self._resets_next[:] = False
         self._steps = np.zeros(self.num_envs)
         self._interventions = np.zeros(self.num_envs)
+        self._episode_cost = np.zeros(self.num_envs)
         self.last_results = None
-        info = dict(info)
+        info = _with_intervention_cost(info, np.zeros(self.num_envs), self._episode_cost)
         # The same keys as a step's, neutral values (as CPVolumeCBFWrapper's reset).
         neutral = _reset_report(0)
         info["safety_filter"] = {k: np.stack([np.asarray(v)] * self.num_envs) if not
@@ -236,7 +249,7 @@ class CPVolumeCBFVectorWrapper(gym.vector.VectorWrapper, gym.utils.RecordConstru
         for e in np.flatnonzero(restarted):
             self.safety_filter.reset(int(e))
             self._steps[e] = self._interventions[e] = 0.0
-        info = dict(info)
+        info = self._add_costs(info, size, restarted, done)
         info["safety_filter"] = {
             "agent_action": agent.astype(np.float32),
             "applied_action": applied,
@@ -263,6 +276,45 @@ class CPVolumeCBFVectorWrapper(gym.vector.VectorWrapper, gym.utils.RecordConstru
             info = dict(info)
             info["final_info"] = without_keys(info["final_info"], keys)
         return without_keys(info, keys)
+
+    def _add_costs(self, info: dict[str, Any], size: np.ndarray, restarted: np.ndarray,
+                   done: np.ndarray) -> dict[str, Any]:
+        """The intervention cost term and the episode cost, as CPVolumeCBFWrapper's per sub-env."""
+        term = self.cost_intervention * size.astype(np.float64)
+        if self.autoreset_mode == gym.vector.AutoresetMode.NEXT_STEP:
+            # A sub-env reset on this step ignored its action: a reset's info (no intervention).
+            term = np.where(restarted, 0.0, term)
+            info = _with_intervention_cost(info, term, np.zeros(self.num_envs))
+            self._episode_cost = np.where(restarted, 0.0, self._episode_cost + info["cost"])
+            info["episode_cost"] = self._episode_cost.copy()
+            return info
+        # SameStep: a finished episode's last step is in final_info; its info is a reset's.
+        if done.any() and "final_info" in info:
+            final = _with_intervention_cost(info["final_info"], np.where(done, term, 0.0),
+                                            np.zeros(self.num_envs))
+            final["episode_cost"] = np.where(done, self._episode_cost + final["cost"], 0.0)
+            info = dict(info)
+            info["final_info"] = final
+        info = _with_intervention_cost(info, np.where(done, 0.0, term), np.zeros(self.num_envs))
+        self._episode_cost = np.where(done, 0.0, self._episode_cost + info["cost"])
+        info["episode_cost"] = self._episode_cost.copy()
+        return info
+
+
+def _with_intervention_cost(info: dict[str, Any], term: np.ndarray,
+                            episode_cost: np.ndarray) -> dict[str, Any]:
+    """A copy of the vector ``info`` with ``term`` in its cost keys (and their masks)."""
+    n = term.shape[0]
+    mask = np.ones(n, dtype=bool)
+    info = dict(info)
+    info["cost"] = np.asarray(info.get("cost", np.zeros(n)), dtype=np.float64) + term
+    terms = dict(info.get("cost_terms", {}))
+    terms["intervention"], terms["_intervention"] = term, mask
+    info["cost_terms"] = terms
+    info["episode_cost"] = episode_cost.copy()
+    for key in ("cost", "cost_terms", "episode_cost"):
+        info[f"_{key}"] = mask
+    return info
 
 
 def _has_attr(env: gym.vector.VectorEnv, name: str) -> bool:

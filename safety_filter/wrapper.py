@@ -74,6 +74,21 @@ def intervention_size(applied: np.ndarray, agent: np.ndarray) -> np.ndarray:
     return np.linalg.norm(np.asarray(applied, dtype=np.float32) - agent32, axis=-1)
 
 
+def check_cost_weight(cost_intervention: Any) -> float:
+    """``cost_intervention`` as a float, refused (``ValueError`` naming it) unless finite, >= 0.
+
+    The one check of the intervention cost weight on every shield path (this wrapper,
+    ``CPVolumeCBFVectorWrapper``, SB3's ``ShieldedVecEnv``).
+    """
+    try:
+        weight = float(cost_intervention)
+    except (TypeError, ValueError):
+        weight = float("nan")
+    if not (np.isfinite(weight) and weight >= 0.0):
+        raise ValueError(f"cost_intervention must be finite and >= 0, got {cost_intervention!r}")
+    return weight
+
+
 #: How a wrapper treats a calibration made in another world than the wrapped env's:
 #: ``"match"`` refuses it (or, when no calibration was named, takes the shipped one made for the
 #: env's world), ``"any"`` uses it anyway (a study of a world it was not made for: no coverage
@@ -426,14 +441,7 @@ class CPVolumeCBFWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         check_step_api(env)
         check_not_filtered(env)
         check_action_path(env)
-        try:
-            weight = float(cost_intervention)
-        except (TypeError, ValueError):
-            weight = float("nan")
-        if not (np.isfinite(weight) and weight >= 0.0):
-            raise ValueError(
-                f"cost_intervention must be finite and >= 0, got {cost_intervention!r}")
-        self.cost_intervention = weight
+        self.cost_intervention = check_cost_weight(cost_intervention)
         self.limits = np.asarray(base.control_limits, dtype=np.float64)
         if calibration is not _UNSET:
             overrides["calibration"] = calibration

@@ -1130,6 +1130,13 @@ NOT_WORLD_KEYS = frozenset({
     "cost_proximity", "cost_proximity_distance", "render_size",
 })
 
+#: Env config keys of the episode's end: they change nothing before an episode's first contact,
+#: so a calibration made where a collision ends the episode holds in the same world without that
+#: end (``RiskNav-CMDP-v0``) up to each episode's first contact (after it the robot drives on
+#: through the obstacle, where the calibration saw nothing). Apart from :data:`NOT_WORLD_KEYS`
+#: so the world hash of every calibration (its fingerprint) stays what it was.
+EPISODE_END_KEYS = frozenset({"terminate_on_collision"})
+
 
 def world_mismatch(recorded: Mapping[str, Any], env_config: Mapping[str, Any],
                    defaults: Mapping[str, Any]) -> list[str]:
@@ -1143,7 +1150,7 @@ def world_mismatch(recorded: Mapping[str, Any], env_config: Mapping[str, Any],
 
     Returns:
         ``"key: env value != calibration value"`` for each differing key (:data:`NOT_WORLD_KEYS`
-        aside), sorted; empty when the worlds agree.
+        and :data:`EPISODE_END_KEYS` aside), sorted; empty when the worlds agree.
     """
     def plain(value: Any) -> Any:
         if isinstance(value, (tuple, list, np.ndarray)):
@@ -1154,7 +1161,7 @@ def world_mismatch(recorded: Mapping[str, Any], env_config: Mapping[str, Any],
 
     out = []
     for key in sorted(set(env_config) | set(recorded)):
-        if key in NOT_WORLD_KEYS:
+        if key in NOT_WORLD_KEYS or key in EPISODE_END_KEYS:
             continue
         mine = plain(env_config.get(key, defaults.get(key)))
         theirs = plain(recorded.get(key, defaults.get(key)))
