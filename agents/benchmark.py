@@ -447,7 +447,7 @@ def _pct(x: float) -> str:
 
 
 def format_table(results: dict[str, Any]) -> str:
-    """A Markdown table of the per-method summaries."""
+    """A Markdown table of the per-method summaries (and, in a moving world, the crowd table)."""
     head = (
         "| method | success [95% CI] | collision | timeout | fallback (trials / steps) "
         "| runtime/trial (s) | runtime/step (ms) | filter/step (ms) | mean steps |"
@@ -462,6 +462,38 @@ def format_table(results: dict[str, Any]) -> str:
             f"| {s['runtime_per_trial_s']:.2f} | {s['runtime_per_step_ms']:.2f} "
             f"| {s['filter_per_step_ms']:.2f} | {s['mean_steps']:.0f} |"
         )
+    crowd = format_crowd_table(results)
+    return "\n".join(lines) + ("" if crowd is None else "\n\n" + crowd)
+
+
+def _num(x: float | None, spec: str) -> str:
+    return "-" if x is None else format(x, spec)
+
+
+def format_crowd_table(results: dict[str, Any]) -> str | None:
+    """The crowd metrics per method, or None in a world without moving obstacles.
+
+    Time to goal and path length over the successful trials; minimum separation (true robot to
+    nearest obstacle surface, mean over trials of each one's minimum, and the smallest);
+    discomfort: share of steps ending within ``DISCOMFORT_DISTANCE`` of an obstacle, and share
+    of trials with such a step.
+    """
+    from agents.evaluation import DISCOMFORT_DISTANCE
+
+    rows = {m: s for m, s in results["methods"].items() if "discomfort_frequency" in s}
+    if not rows:
+        return None
+    d = f"{DISCOMFORT_DISTANCE:g}"
+    lines = [f"| method | success | collision | time to goal (s) | path length (m) | min "
+             f"separation mean / min (m) | discomfort steps (< {d} m) | trials with discomfort |",
+             "|" + "---|" * 8]
+    for m, s in rows.items():
+        lines.append(
+            f"| {m} | {_pct(s['success_rate'])} | {_pct(s['collision_rate'])} "
+            f"| {_num(s['time_to_goal_s_mean'], '.1f')} | {_num(s['path_length_m_mean'], '.1f')} "
+            f"| {_num(s['min_separation_m_mean'], '.3f')} / "
+            f"{_num(s['min_separation_m_min'], '.3f')} "
+            f"| {_pct(s['discomfort_frequency'])} | {_pct(s['discomfort_trial_fraction'])} |")
     return "\n".join(lines)
 
 
@@ -499,6 +531,13 @@ def format_markdown(results: dict[str, Any], command: str | None = None) -> str:
         "wall clock per trial and per step (policy + filter + env); filter/step is the filter "
         "alone."
     )
+    if format_crowd_table(results) is not None:
+        out += ["", "Crowd table (moving obstacles; the true geometry): time to goal and path "
+                "length over the successful trials; minimum separation, the true signed distance "
+                "from the robot ellipse to the nearest obstacle surface (negative in contact), "
+                "the mean over trials of each trial's minimum and the smallest; discomfort, the "
+                "share of all steps that end closer than 0.5 m to an obstacle, and the share of "
+                "trials with such a step."]
     out += ["", "Filter statuses (steps), and the share of fallback steps at which some collision "
             "CBF h_i was already negative:", ""]
     for m, s in results["methods"].items():
@@ -589,6 +628,7 @@ __all__ = [
     "build_env",
     "command_line",
     "env_config",
+    "format_crowd_table",
     "format_markdown",
     "format_table",
     "paired_comparison",

@@ -9,6 +9,12 @@ policy that has SB3's ``predict`` and returns an :class:`EpisodeResult`.
 Outcomes use the true obstacles only: ``collision`` is the env's exact test (the robot ellipse
 meets a true obstacle), ``success`` is reaching the goal without a collision, ``timeout`` is the
 ``TimeLimit`` truncation without either (e.g. a robot the filter holds still).
+
+Crowd metrics (CrowdNav's, from the true geometry): every episode records its path length and,
+on success, its time to the goal; in a world with moving obstacles also its minimum separation
+(the smallest true signed distance from the robot ellipse to the nearest obstacle surface over
+the episode's states, negative in contact; :meth:`risk_nav_env.RiskNavEnv.clearance`) and its
+discomfort steps (steps that end closer than :data:`DISCOMFORT_DISTANCE` to an obstacle).
 """
 
 from __future__ import annotations
@@ -34,6 +40,9 @@ from safety_filter.filter import SOLVED_AS_POSED
 PAPER_DELTA = 1.346
 #: The paper's preset id: its calibration in a shipped set is the set itself (``"paper"``).
 PAPER_PRESET = "paper-v1"
+#: m, a step that ends with the robot closer than this to a mover counts toward discomfort (the
+#: comfort distance of crowd-navigation benchmarks).
+DISCOMFORT_DISTANCE = 0.5
 
 
 @dataclass(frozen=True)
@@ -348,6 +357,13 @@ class EpisodeResult:
         volumes: (steps,) V(x) per step when recorded (from the filter, or the probe), else None.
         statuses: filter status per step when recorded, else None.
         collision_point: (3,) the state at the collision, else None.
+        path_length: length (m) of the robot's true path.
+        time_to_goal_s: ``steps * dt`` (s) when the episode is a success, else None.
+        min_separation: in a world with moving obstacles, the smallest true signed distance (m)
+            from the robot to the nearest obstacle surface over the reset and every step
+            (negative: in contact); None in a static world (or with no obstacle).
+        discomfort_steps: in a world with moving obstacles, the steps that end with the robot
+            closer than :data:`DISCOMFORT_DISTANCE` to an obstacle; None in a static world.
     """
 
     seed: int
@@ -367,6 +383,10 @@ class EpisodeResult:
     volumes: NDArray[np.float64] | None = None
     statuses: list[str] | None = None
     collision_point: NDArray[np.float64] | None = None
+    path_length: float = 0.0
+    time_to_goal_s: float | None = None
+    min_separation: float | None = None
+    discomfort_steps: int | None = None
 
     def to_dict(self) -> dict[str, Any]:
         """The scalar fields as JSON-friendly values (recorded arrays are left out)."""
@@ -384,6 +404,12 @@ class EpisodeResult:
             "deadlock_activations": self.deadlock_activations,
             "status_counts": dict(self.status_counts),
             "h_min": None if math.isinf(self.h_min) else round(self.h_min, 6),
+            "path_length_m": round(self.path_length, 6),
+            "time_to_goal_s": (None if self.time_to_goal_s is None
+                               else round(self.time_to_goal_s, 6)),
+            "min_separation_m": (None if self.min_separation is None
+                                 else round(self.min_separation, 6)),
+            "discomfort_steps": self.discomfort_steps,
         }
 
 
@@ -398,7 +424,15 @@ def episode_from_dict(row: dict[str, Any]) -> EpisodeResult:
         deadlock_activations=int(row.get("deadlock_activations", 0)),
         status_counts=dict(row.get("status_counts", {})),
         h_min=math.inf if row.get("h_min") is None else float(row["h_min"]),
+        path_length=float(row.get("path_length_m", 0.0)),
+        time_to_goal_s=_optional(row.get("time_to_goal_s"), float),
+        min_separation=_optional(row.get("min_separation_m"), float),
+        discomfort_steps=_optional(row.get("discomfort_steps"), int),
     )
+
+
+def _optional(value: Any, kind: type) -> Any:
+    return None if value is None else kind(value)
 
 
 def _true_state(info: dict[str, Any]) -> NDArray[np.float64]:
@@ -430,9 +464,16 @@ def run_episode(
     """
     sf = find_filter(env)
     filter_before = sf.timings["total"] if sf is not None else 0.0
+    world = env.unwrapped
+    cfg = getattr(world, "config", None)
+    crowd = bool(getattr(cfg, "moving_obstacles", False)) and hasattr(world, "clearance")
     start = time.perf_counter()
     obs, info = env.reset(seed=seed, options=options)
     traj = [_true_state(info)] if record else None
+    here = _true_state(info)
+    path = 0.0
+    separation = world.clearance() if crowd else math.inf
+    discomfort = 0
     volumes: list[float] | None = [] if record else None
     statuses: list[str] | None = [] if record else None
     counts: Counter[str] = Counter()
@@ -465,8 +506,15 @@ def run_episode(
                 statuses.append(report["status"])
             if volume_probe is None and volumes is not None:
                 volumes.append(float(report["volume"]))
+        now = _true_state(info)
+        path += math.hypot(now[0] - here[0], now[1] - here[1])
+        here = now
+        if crowd:
+            gap = world.clearance()
+            separation = min(separation, gap)
+            discomfort += gap < DISCOMFORT_DISTANCE
         if traj is not None:
-            traj.append(_true_state(info))
+            traj.append(now)
         if info["collision"] and not collision:
             collision = True
             collision_point = _true_state(info)
@@ -495,6 +543,10 @@ def run_episode(
         volumes=np.array(volumes) if volumes is not None else None,
         statuses=statuses,
         collision_point=collision_point,
+        path_length=path,
+        time_to_goal_s=steps * float(getattr(cfg, "dt", math.nan)) if success else None,
+        min_separation=separation if crowd and math.isfinite(separation) else None,
+        discomfort_steps=discomfort if crowd else None,
     )
 
 
@@ -509,7 +561,15 @@ def wilson_interval(successes: int, n: int, confidence: float = 0.95) -> tuple[f
 
 
 def summarize(episodes: list[EpisodeResult]) -> dict[str, Any]:
-    """Per-method statistics of a list of episodes (rates, intervals, runtimes, statuses)."""
+    """Per-method statistics of a list of episodes (rates, intervals, runtimes, statuses).
+
+    Crowd metrics: ``time_to_goal_s_mean`` and ``path_length_m_mean`` over the successful
+    episodes (None without one); in a world with moving obstacles also ``min_separation_m_mean``
+    (the mean over episodes of each one's minimum separation) and ``min_separation_m_min`` (the
+    smallest), ``discomfort_frequency`` (the share of all steps that end closer than
+    :data:`DISCOMFORT_DISTANCE` to an obstacle) and ``discomfort_trial_fraction`` (the share of
+    episodes with such a step).
+    """
     n = len(episodes)
     if n == 0:
         raise ValueError("no episodes to summarise")
@@ -527,6 +587,7 @@ def summarize(episodes: list[EpisodeResult]) -> dict[str, Any]:
     lo, hi = wilson_interval(succ, n)
     clo, chi = wilson_interval(coll, n)
     succ_steps = [e.steps for e in episodes if e.success]
+    crowd = _crowd_summary(episodes)
     return {
         "trials": n,
         "success_rate": succ / n,
@@ -547,10 +608,36 @@ def summarize(episodes: list[EpisodeResult]) -> dict[str, Any]:
         "runtime_per_trial_s": runtime / n,
         "runtime_per_step_ms": 1e3 * runtime / steps if steps else 0.0,
         "filter_per_step_ms": 1e3 * filt / steps if steps else 0.0,
+        **crowd,
     }
 
 
+def _crowd_summary(episodes: list[EpisodeResult]) -> dict[str, Any]:
+    """The crowd metrics of :func:`summarize` (see its docstring)."""
+    done = [e for e in episodes if e.success]
+    out: dict[str, Any] = {
+        "time_to_goal_s_mean": (float(np.mean([e.time_to_goal_s for e in done]))
+                                if done and all(e.time_to_goal_s is not None for e in done)
+                                else None),
+        "path_length_m_mean": float(np.mean([e.path_length for e in done])) if done else None,
+    }
+    moving = [e for e in episodes if e.discomfort_steps is not None]
+    if moving:
+        seps = [e.min_separation for e in moving if e.min_separation is not None]
+        steps = sum(e.steps for e in moving)
+        out.update({
+            "min_separation_m_mean": float(np.mean(seps)) if seps else None,
+            "min_separation_m_min": float(np.min(seps)) if seps else None,
+            "discomfort_frequency": (sum(int(e.discomfort_steps or 0) for e in moving) / steps
+                                     if steps else 0.0),
+            "discomfort_trial_fraction": sum(bool(e.discomfort_steps) for e in moving)
+            / len(moving),
+        })
+    return out
+
+
 __all__ = [
+    "DISCOMFORT_DISTANCE",
     "METHODS",
     "PAPER_DELTA",
     "CalibrationChoice",

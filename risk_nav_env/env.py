@@ -490,6 +490,16 @@ class RiskNavEnv(gym.Env):
         s = self.lidar.scan(pose, self._centers, self._shapes, self.np_random)
         return s.noisy_points, s.labels, s.true_points
 
+    def clearance(self, limit: float = math.inf) -> float:
+        """True signed distance (m) from the robot ellipse to the nearest obstacle's surface.
+
+        Positive: the Euclidean gap; negative: minus the penetration depth (in contact);
+        ``limit`` when no obstacle is nearer (or there is none). From the true pose and the
+        true obstacles, as the collision test and the proximity cost; for evaluation only (a
+        filter or policy that reads it uses information the sensor does not give).
+        """
+        return self._collides.clearance(self.state, limit)
+
     def set_overlay(self, key: str, ellipses: Sequence[Ellipse], color: Any = "tab:blue") -> None:
         """Register (or replace) a named group of ellipses that ``render()`` draws dashed."""
         self._overlays[str(key)] = (list(ellipses), color)

@@ -314,3 +314,80 @@ def test_social_force_agents_keep_away_from_a_robot_in_their_path(offset):
     # Head on it stops where the repulsion balances its drive, v0 / tau = A exp(-gap / B):
     # gap = 0.3 ln(2 / 1.2) = 0.15 m; off the line it walks around at about that distance.
     assert reactive > 0.1 and reactive > blind + 0.3
+
+
+# --- crowd metrics in the evaluation loop --------------------------------------------------------
+
+
+def test_clearance_is_the_true_gap_to_the_nearest_obstacle():
+    env = RiskNavEnv({"base": "dynamic", **FAST})
+    env.reset(seed=SEED + 90, options={"obstacles": [Ellipse.circle((5.0, 2.0), 0.5),
+                                                     Ellipse.circle((2.0, 9.0), 0.5)],
+                                       "start": (2.0, 2.0, 0.0)})
+    assert env.clearance() == pytest.approx(5.0 - 2.0 - 0.5 - 0.5, abs=1e-9)
+    assert env.clearance(limit=1.0) == 1.0
+
+
+def test_run_episode_records_time_path_separation_and_discomfort_from_the_true_world():
+    from agents.evaluation import DISCOMFORT_DISTANCE, episode_from_dict, run_episode, summarize
+    from agents.policies import GoToGoalPolicy
+    from risk_nav_env.collision import CollisionChecker
+    from safety_filter.geometry import stack_ellipses
+
+    env = gym.make("RiskNav-v0", config={"base": "crowd", **FAST})
+    policy = GoToGoalPolicy.from_env(env)
+    results = [run_episode(env, policy, SEED + 100 + k, record=True) for k in range(4)]
+    for k, res in enumerate(results):
+        # the same episode by hand: separations from a checker of the env's true obstacles
+        checker = CollisionChecker(env.unwrapped.robot_semi_axes)
+        obs, info = env.reset(seed=SEED + 100 + k)
+        gaps, states = [], [info["robot_state_true"]]
+
+        def gap(checker: CollisionChecker = checker) -> float:
+            checker.set_obstacles(*stack_ellipses(env.unwrapped.obstacles))
+            return checker.clearance(env.unwrapped.state)
+
+        gaps.append(gap())
+        done = False
+        while not done:
+            action, _ = policy.predict(obs, deterministic=True)
+            obs, _, term, trunc, info = env.step(action)
+            gaps.append(gap())
+            states.append(info["robot_state_true"])
+            done = term or trunc
+        assert res.steps == len(gaps) - 1
+        np.testing.assert_array_equal(res.trajectory, np.array(states))
+        assert res.path_length == pytest.approx(
+            np.linalg.norm(np.diff(np.array(states)[:, :2], axis=0), axis=1).sum(), rel=1e-12)
+        assert res.min_separation == pytest.approx(min(gaps), abs=1e-9)
+        assert res.discomfort_steps == sum(g < DISCOMFORT_DISTANCE for g in gaps[1:])
+        assert (res.min_separation <= 0.0) == res.collision
+        assert res.time_to_goal_s == (pytest.approx(0.1 * res.steps) if res.success else None)
+        row = res.to_dict()
+        again = episode_from_dict(row)
+        assert (again.min_separation, again.discomfort_steps) == (
+            row["min_separation_m"], row["discomfort_steps"])
+    summary = summarize(results)
+    assert summary["discomfort_frequency"] == pytest.approx(
+        sum(r.discomfort_steps for r in results) / sum(r.steps for r in results))
+    assert summary["min_separation_m_min"] == min(r.min_separation for r in results)
+
+
+def test_static_worlds_have_no_crowd_table_and_moving_ones_do():
+    from agents.benchmark import format_table
+    from agents.evaluation import run_episode, summarize
+    from agents.policies import GoToGoalPolicy
+
+    tables = {}
+    for name in ("paper", "dynamic"):
+        env = gym.make("RiskNav-v0", config={"base": name, **FAST})
+        res = run_episode(env, GoToGoalPolicy.from_env(env), SEED + 110)
+        assert (res.min_separation is None) == (name == "paper")
+        assert (res.discomfort_steps is None) == (name == "paper")
+        assert res.path_length > 0.0
+        summary = summarize([res])
+        assert ("discomfort_frequency" in summary) == (name == "dynamic")
+        tables[name] = format_table({"methods": {"unfiltered": summary}})
+    assert "discomfort" not in tables["paper"]
+    assert "| method | success [95% CI] |" in tables["paper"]
+    assert "discomfort steps (< 0.5 m)" in tables["dynamic"]
