@@ -32,6 +32,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "train": ("agents.cmd_train", "train PPO, with or without the safety filter"),
     "evaluate": ("agents.cmd_evaluate", "evaluate a policy, shielded or not"),
     "latency": ("agents.cmd_latency", "per-step latency of the filter, native vs CVXPY"),
+    "warm-up": ("agents.cmd_warm_up", "compile the numba kernels once, for every later process"),
     "export-policy": (
         "agents.cmd_export_policy", "convert an SB3 .zip to the safe policy format (.json + .npz)"
     ),

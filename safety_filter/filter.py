@@ -40,7 +40,9 @@ a new one; the wrapper calls it on every ``env.reset``. The paper preset keeps n
 
 from __future__ import annotations
 
+import logging
 import math
+import sys
 import time
 from collections.abc import Sequence
 from dataclasses import replace
@@ -674,6 +676,8 @@ class CPVolumeCBFFilter:
             ValueError: if ``state``, ``u_ref`` or ``velocities`` has the wrong shape or is not
                 finite.
         """
+        if not _ANNOUNCED:
+            _announce_compile()
         state = _check_state(state)
         u_ref = _as_vector(u_ref, 2, "u_ref")
         centers, shapes = _obstacle_arrays(obstacles, "obstacles")
@@ -756,6 +760,8 @@ class CPVolumeCBFFilter:
             u_ref: (2,) reference input.
             cluster_radius: linkage radius (metres) used when ``labels`` is None.
         """
+        if not _ANNOUNCED:
+            _announce_compile()
         from safety_filter.perception.clustering import euclidean_clusters
         from safety_filter.perception.fitting import fit_ellipses
 
@@ -1054,6 +1060,8 @@ class CPVolumeCBFFilter:
             velocities: None, or B entries, each None or robot e's (N_e, 2) obstacle velocities
                 (as :meth:`filter`'s ``velocities``).
         """
+        if not _ANNOUNCED:
+            _announce_compile()
         states, u_refs = self._check_batch(states, u_refs, len(obstacles), "obstacles")
         start = time.perf_counter()
         lists = [isinstance(o, (list, tuple)) and all(isinstance(ob, Ellipse) for ob in o)
@@ -1096,6 +1104,8 @@ class CPVolumeCBFFilter:
         The perception (ray filter, scan fusion, fits) runs per robot with each robot's own
         fused scans; the SOCPs, SDPs and QPs of all robots run in one compiled call each.
         """
+        if not _ANNOUNCED:
+            _announce_compile()
         from safety_filter.perception.fitting import FittedEllipses, fit_ellipses
 
         states, u_refs = self._check_batch(states, u_refs, len(points), "points")
@@ -1522,10 +1532,61 @@ def warm_up() -> None:
 
 _WARM = False
 
+#: The one line logged (logger ``safety_filter``, level WARNING) on the first filtered call of
+#: a process whose kernels numba's on-disk cache does not hold yet.
+COMPILE_MESSAGE = "compiling the filter kernels (once, about a minute)"
+_LOG = logging.getLogger("safety_filter")
+_ANNOUNCED = False
+
+
+def kernels_cached() -> bool:
+    """Whether numba's on-disk cache holds every compiled kernel this package has loaded.
+
+    Reads each kernel's cache index (a small file beside the source, or under
+    ``NUMBA_CACHE_DIR``; a stale one, of another source or numba version, counts as empty);
+    a kernel already compiled in this process counts as cached. Kernels of modules not
+    imported yet are not looked at. Any surprise in numba's internals answers True (say
+    nothing rather than fail).
+    """
+    try:
+        from numba.core.dispatcher import Dispatcher
+
+        seen: set[int] = set()
+        for name, module in list(sys.modules.items()):
+            if module is None or name.split(".")[0] != "safety_filter":
+                continue
+            for value in list(vars(module).values()):
+                if not isinstance(value, Dispatcher) or id(value) in seen:
+                    continue
+                seen.add(id(value))
+                cache_file = getattr(value._cache, "_cache_file", None)
+                if cache_file is None or value.signatures:
+                    continue  # not cached on disk, or compiled in this process already
+                if not cache_file._load_index():
+                    return False
+    except Exception:  # noqa: BLE001 - numba's private cache API moved: stay quiet
+        return True
+    return True
+
+
+def _announce_compile() -> None:
+    """Log :data:`COMPILE_MESSAGE` once per process if the kernels are not cached yet.
+
+    A log record, not ``print`` (diagnostics never print) and not ``warnings.warn`` (test
+    suites and users that turn warnings into errors would fail on a cold cache): Python's last-
+    resort handler shows it on stderr when logging is not configured.
+    """
+    global _ANNOUNCED
+    if _ANNOUNCED:
+        return
+    _ANNOUNCED = True
+    if not _WARM and not kernels_cached():
+        _LOG.warning(COMPILE_MESSAGE)
+
 
 __all__ = [
     "MAX_COORDINATE", "OBSTACLE_AXIS_FLOOR", "SOLVED_AS_POSED", "STATUSES", "STATUS_BRAKE",
     "STATUS_ESCAPE", "STATUS_OPTIMAL", "STATUS_OVERLAP", "STATUS_RELAXED", "STATUS_ROBUST_DROPPED",
-    "STATUS_SOLVER_FAILURE", "STATUS_VOLUME_FAILURE", "CPVolumeCBFFilter", "FilterResult",
-    "warm_up",
+    "STATUS_SOLVER_FAILURE", "STATUS_VOLUME_FAILURE", "COMPILE_MESSAGE", "CPVolumeCBFFilter",
+    "FilterResult", "kernels_cached", "warm_up",
 ]
