@@ -92,6 +92,10 @@ def _wrapped_and_batched() -> None:
         keep = info["point_labels"] >= 0
         filt.filter_point_cloud(info["robot_state"], info["point_cloud"][keep], None, [0.5, 0.0])
         env.close()
+    crowd = gym.make("RiskNav-Crowd-v0")  # the social-force kernels of the env
+    crowd.reset(seed=0)
+    crowd.step(np.zeros(2, dtype=np.float32))
+    crowd.close()
 
 
 def cache_dir() -> str:

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import math
 
+import numba as nb
 import numpy as np
 from numpy.typing import NDArray
 
@@ -200,80 +201,116 @@ class SocialForce(ConstantVelocity):
         m = self.cfg.social_force_goal_margin
         return rng.uniform((m, m), self.size - m, size=(k, 2))
 
-    def _repulsion(self, x: FloatArray, e: FloatArray, others: FloatArray, radii: FloatArray,
-                   other_radii: FloatArray, skip_self: bool) -> FloatArray:
-        """Sum over ``others`` of the anisotropic exponential repulsion on each agent (n, 2)."""
-        cfg = self.cfg
-        diff = x[:, None, :] - others[None, :, :]  # from j to i
-        dist = np.sqrt(np.einsum("ijk,ijk->ij", diff, diff))
-        safe = np.where(dist > 0.0, dist, 1.0)
-        unit = np.where(dist[..., None] > 0.0, diff / safe[..., None], 0.0)
-        reach = radii[:, None] + other_radii[None, :]
-        arg = np.minimum((reach - dist) / cfg.social_force_range, MAX_REPULSION_EXPONENT)
-        cos_phi = -np.einsum("ik,ijk->ij", e, unit)
-        lam = cfg.social_force_anisotropy
-        weight = lam + (1.0 - lam) * 0.5 * (1.0 + cos_phi)
-        mag = cfg.social_force_strength * np.exp(arg) * weight
-        if skip_self:
-            np.fill_diagonal(mag, 0.0)
-        return np.einsum("ij,ijk->ik", mag, unit)
-
     def step(self, centers: FloatArray, velocities: FloatArray, robot: FloatArray, dt: float,
              rng: np.random.Generator) -> tuple[FloatArray, FloatArray]:
         """One step of the crowd (``robot``: the robot's true pose before its own move)."""
-        cfg, n = self.cfg, centers.shape[0]
-        x, r = centers, self.radii
-        to_goal = self.goals - x
-        gdist = np.linalg.norm(to_goal, axis=1)
-        e = np.where(gdist[:, None] > 0.0, to_goal / np.where(gdist > 0.0, gdist, 1.0)[:, None],
-                     0.0)
-        acc = (self.desired_speed[:, None] * e - velocities) / cfg.social_force_tau
-        acc += self._repulsion(x, e, x, r, r, skip_self=True)
-        if cfg.social_force_react_to_robot:
-            acc += self._repulsion(x, e, np.asarray(robot[:2], dtype=np.float64)[None, :], r,
-                                   np.array([max(cfg.robot_semi_axes)]), skip_self=False)
-        a, b = cfg.social_force_strength, cfg.social_force_range
-        walls = np.concatenate([x, self.size - x], axis=1)  # distances to x=0, y=0, x=W, y=H
-        push = a * np.exp(np.minimum((r[:, None] - walls) / b, MAX_REPULSION_EXPONENT))
-        acc += np.stack([push[:, 0] - push[:, 2], push[:, 1] - push[:, 3]], axis=1)
-        vel = velocities + acc * dt
-        speed = np.linalg.norm(vel, axis=1)
-        cap = cfg.social_force_speed_cap * self.desired_speed
-        vel *= np.where(speed > cap, cap / np.where(speed > 0.0, speed, 1.0), 1.0)[:, None]
-        new = x.copy()
-        for i in range(n):
-            target = np.clip(new[i] + vel[i] * dt, 0.0, self.size)
-            new[i] = new[i] + _free_fraction(new, r, i, target - new[i]) * (target - new[i])
-        vel = (new - x) / dt
+        cfg = self.cfg
+        new, vel = _social_force_step(
+            np.ascontiguousarray(centers, dtype=np.float64),
+            np.ascontiguousarray(velocities, dtype=np.float64), self.goals, self.desired_speed,
+            self.radii, float(robot[0]), float(robot[1]), float(max(cfg.robot_semi_axes)),
+            bool(cfg.social_force_react_to_robot), cfg.social_force_tau,
+            cfg.social_force_strength, cfg.social_force_range, cfg.social_force_anisotropy,
+            cfg.social_force_speed_cap, float(self.size[0]), float(self.size[1]), float(dt))
         arrived = np.flatnonzero(np.linalg.norm(self.goals - new, axis=1)
                                  <= cfg.social_force_goal_tolerance)
         if arrived.size:
             self.goals[arrived] = self._draw_goals(arrived.size, rng)
-        return np.ascontiguousarray(new), vel
+        return new, vel
 
 
-def _free_fraction(x: FloatArray, r: FloatArray, i: int, move: FloatArray) -> float:
-    """The largest ``t`` in [0, 1] such that disc ``i`` moved by ``t * move`` meets no other.
+@nb.njit(cache=True)
+def _push(dx: float, dy: float, ex: float, ey: float, reach: float, strength: float,
+          length: float, lam: float) -> tuple[float, float]:
+    """The anisotropic exponential repulsion ``w A exp((reach - d) / B) n`` along ``(dx, dy)``."""
+    d = math.sqrt(dx * dx + dy * dy)
+    if d == 0.0:
+        return 0.0, 0.0
+    nx, ny = dx / d, dy / d
+    weight = lam + (1.0 - lam) * 0.5 * (1.0 - (ex * nx + ey * ny))
+    mag = strength * math.exp(min((reach - d) / length, MAX_REPULSION_EXPONENT)) * weight
+    return mag * nx, mag * ny
+
+
+@nb.njit(cache=True)
+def _social_force_step(x: np.ndarray, v: np.ndarray, goals: np.ndarray, v0: np.ndarray,
+                       r: np.ndarray, rx: float, ry: float, robot_radius: float, react: bool,
+                       tau: float, strength: float, length: float, lam: float, cap: float,
+                       width: float, height: float, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """The forces, the capped velocity update and the sequential non-overlapping moves."""
+    n = x.shape[0]
+    vel = np.empty((n, 2))
+    for i in range(n):
+        gx, gy = goals[i, 0] - x[i, 0], goals[i, 1] - x[i, 1]
+        gd = math.sqrt(gx * gx + gy * gy)
+        ex, ey = (gx / gd, gy / gd) if gd > 0.0 else (0.0, 0.0)
+        ax = (v0[i] * ex - v[i, 0]) / tau
+        ay = (v0[i] * ey - v[i, 1]) / tau
+        for j in range(n):
+            if j != i:
+                fx, fy = _push(x[i, 0] - x[j, 0], x[i, 1] - x[j, 1], ex, ey, r[i] + r[j],
+                               strength, length, lam)
+                ax += fx
+                ay += fy
+        if react:
+            fx, fy = _push(x[i, 0] - rx, x[i, 1] - ry, ex, ey, r[i] + robot_radius, strength,
+                           length, lam)
+            ax += fx
+            ay += fy
+        # the four walls, along their inward normals
+        ax += strength * (math.exp(min((r[i] - x[i, 0]) / length, MAX_REPULSION_EXPONENT))
+                          - math.exp(min((r[i] - (width - x[i, 0])) / length,
+                                         MAX_REPULSION_EXPONENT)))
+        ay += strength * (math.exp(min((r[i] - x[i, 1]) / length, MAX_REPULSION_EXPONENT))
+                          - math.exp(min((r[i] - (height - x[i, 1])) / length,
+                                         MAX_REPULSION_EXPONENT)))
+        wx, wy = v[i, 0] + ax * dt, v[i, 1] + ay * dt
+        speed = math.sqrt(wx * wx + wy * wy)
+        limit = cap * v0[i]
+        if speed > limit:
+            wx, wy = wx * (limit / speed), wy * (limit / speed)
+        vel[i, 0], vel[i, 1] = wx, wy
+    new = x.copy()
+    for i in range(n):  # one after the other: each move keeps every pair apart
+        tx = min(max(new[i, 0] + vel[i, 0] * dt, 0.0), width)
+        ty = min(max(new[i, 1] + vel[i, 1] * dt, 0.0), height)
+        mx, my = tx - new[i, 0], ty - new[i, 1]
+        t = _free_fraction(new, r, i, mx, my)
+        new[i, 0] += t * mx
+        new[i, 1] += t * my
+    out = np.empty((n, 2))
+    for i in range(n):
+        out[i, 0] = (new[i, 0] - x[i, 0]) / dt
+        out[i, 1] = (new[i, 1] - x[i, 1]) / dt
+    return new, out
+
+
+@nb.njit(cache=True)
+def _free_fraction(x: np.ndarray, r: np.ndarray, i: int, mx: float, my: float) -> float:
+    """The largest ``t`` in [0, 1] such that disc ``i`` moved by ``t * (mx, my)`` meets no other.
 
     Swept-disc test against every other disc at its current place, with a gap of
     :data:`CONTACT_GAP`: a pair already closer than that may only move apart.
     """
-    aa = float(move @ move)
+    aa = mx * mx + my * my
     if aa == 0.0:
         return 1.0
-    q = x[i] - x
-    reach = r[i] + r + CONTACT_GAP
-    bb = 2.0 * (q @ move)
-    cc = np.einsum("ij,ij->i", q, q) - reach * reach
-    approaching = bb < 0.0
-    approaching[i] = False
-    t = np.ones(x.shape[0])
-    close = approaching & (cc <= 0.0)
-    t[close] = 0.0
-    disc = bb * bb - 4.0 * aa * cc
-    hit = approaching & (cc > 0.0) & (disc >= 0.0)
-    t[hit] = np.minimum((-bb[hit] - np.sqrt(disc[hit])) / (2.0 * aa), 1.0)
-    return float(max(t.min(), 0.0))
+    best = 1.0
+    for j in range(x.shape[0]):
+        if j == i:
+            continue
+        qx, qy = x[i, 0] - x[j, 0], x[i, 1] - x[j, 1]
+        bb = 2.0 * (qx * mx + qy * my)
+        if bb >= 0.0:  # not approaching
+            continue
+        reach = r[i] + r[j] + CONTACT_GAP
+        cc = qx * qx + qy * qy - reach * reach
+        if cc <= 0.0:
+            return 0.0
+        disc = bb * bb - 4.0 * aa * cc
+        if disc >= 0.0:
+            best = min(best, (-bb - math.sqrt(disc)) / (2.0 * aa))
+    return max(best, 0.0)
 
 
 #: The model of each ``obstacle_motion`` value.
