@@ -42,7 +42,6 @@ from __future__ import annotations
 
 import logging
 import math
-import sys
 import time
 from collections.abc import Sequence
 from dataclasses import replace
@@ -1540,31 +1539,24 @@ _ANNOUNCED = False
 
 
 def kernels_cached() -> bool:
-    """Whether numba's on-disk cache holds every compiled kernel this package has loaded.
+    """Whether numba's on-disk cache holds the compiled stack every filtered step calls.
 
-    Reads each kernel's cache index (a small file beside the source, or under
-    ``NUMBA_CACHE_DIR``; a stale one, of another source or numba version, counts as empty);
-    a kernel already compiled in this process counts as cached. Kernels of modules not
-    imported yet are not looked at. Any surprise in numba's internals answers True (say
-    nothing rather than fail).
+    The kernels this module calls (the stack, the scaling and certificate kernels, single and
+    batched; they hold the minute of compiling): each one's cache index is read (a small file
+    beside the source, or under ``NUMBA_CACHE_DIR``; a stale one, of another source or numba
+    version, counts as empty), and one compiled in this process already counts as cached.
+    Any surprise in numba's internals answers True (say nothing rather than fail).
     """
     try:
         from numba.core.dispatcher import Dispatcher
 
-        seen: set[int] = set()
-        for name, module in list(sys.modules.items()):
-            if module is None or name.split(".")[0] != "safety_filter":
-                continue
-            for value in list(vars(module).values()):
-                if not isinstance(value, Dispatcher) or id(value) in seen:
-                    continue
-                seen.add(id(value))
-                cache_file = getattr(value._cache, "_cache_file", None)
-                if cache_file is None or value.signatures:
-                    continue  # not cached on disk, or compiled in this process already
-                if not cache_file._load_index():
-                    return False
-    except Exception:  # noqa: BLE001 - numba's private cache API moved: stay quiet
+        for value in list(globals().values()):
+            if not isinstance(value, Dispatcher) or value.signatures:
+                continue  # not a kernel, or compiled in this process already
+            cache_file = getattr(value._cache, "_cache_file", None)
+            if cache_file is not None and not cache_file._load_index():
+                return False
+    except Exception:  # numba's private cache API moved: stay quiet
         return True
     return True
 
