@@ -41,7 +41,10 @@ def _feed(h: hashlib._Hash, info: dict) -> None:
     for key in sorted(set(info) - set(_ADDED_INFO_KEYS)):
         value = info[key]
         h.update(key.encode())
+        if isinstance(value, np.generic):  # a numpy scalar as the Python number it equals
+            value = value.item()
         if isinstance(value, dict):
+            value = {k: v.item() if isinstance(v, np.generic) else v for k, v in value.items()}
             h.update(repr(sorted(value.items())).encode())
         elif isinstance(value, np.ndarray):
             h.update(value.dtype.str.encode())
