@@ -98,6 +98,8 @@ METHODS: dict[str, Method] = {
                           preset="recommended"),
     "recommended-v1": Method("recommended-v1", "Recommended v1 (the sensor's obstacle labels)",
                              preset="recommended-v1"),
+    "recommended-v2": Method("recommended-v2", "Recommended v2 (label-free, relaxed fallback)",
+                             preset="recommended-v2"),
     "proposed": Method("proposed", "Proposed (CP + volume CBF)"),
     "no-cp": Method("no-cp", "Compared 1 (no CP, Delta = 1)", overrides=(("inflate", False),)),
     "no-volume": Method(
