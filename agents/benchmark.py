@@ -47,7 +47,7 @@ PAPER_TABLE = {
 #: Default omega weight of the filter QP weight ``M = diag(1, w)``.
 DEFAULT_QP_WEIGHT_OMEGA = 0.1
 
-#: Largest ``results.json`` that ``--reuse`` reads (bytes).
+#: Largest ``results.json`` (and ``trials.csv.gz``, decompressed) that ``--reuse`` reads (bytes).
 MAX_RESULTS_BYTES = 512 * 2**20
 
 
@@ -139,6 +139,7 @@ def reusable_trials(settings: BenchmarkSettings) -> tuple[dict[str, list[Episode
     """
     from agents.evaluation import episode_from_dict
     from agents.provenance import provenance, reuse_problem
+    from agents.run_folder import read_trials
     from safety_filter.safe_io import load_json
 
     path = Path(str(settings.reuse)) / "results.json"
@@ -158,8 +159,13 @@ def reusable_trials(settings: BenchmarkSettings) -> tuple[dict[str, list[Episode
         raise ValueError(f"--reuse {settings.reuse}: settings differ in {clash}")
     taken = {}
     now = provenance(settings)
+    # The rows: DIR/trials.csv.gz, or in results.json itself (a folder written before the CSV).
+    try:
+        trials = read_trials(settings.reuse, old)
+    except ValueError as exc:
+        raise ValueError(f"--reuse {settings.reuse}: {exc}") from None
     for m in settings.methods:
-        rows = old.get("trials", {}).get(m, [])
+        rows = trials.get(m, [])
         if len(rows) >= settings.trials:
             problem = reuse_problem(old.get("provenance"), now, m)
             if problem is not None:
@@ -604,19 +610,35 @@ def command_line(settings: BenchmarkSettings, out: str | os.PathLike) -> str:
 def write_results(
     results: dict[str, Any], out: str | os.PathLike, command: str | None = None
 ) -> tuple[Path, Path]:
-    """Write ``results.json`` and ``results.md`` into ``out``; return both paths."""
+    """Write the run folder ``out``; return the paths of ``results.json`` and ``results.md``.
+
+    ``trials.csv.gz`` (the per-trial rows), ``results.json`` (everything else: settings,
+    summaries, paired tests, provenance), ``results.md`` and, last, ``manifest.json`` (what
+    made the run and the SHA-256 of the other files): :mod:`agents.run_folder`.
+    """
+    from agents.run_folder import (
+        TRIALS_FILE,
+        build_manifest,
+        write_manifest,
+        write_trials_csv,
+    )
     from safety_filter.safe_io import write_atomic
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     js, md = out / "results.json", out / "results.md"
-    payload = dict(results)
+    payload = {k: v for k, v in results.items() if k != "trials"}
+    if "trials" in results:
+        payload["trials_file"] = TRIALS_FILE
     if command:
         payload["command"] = command
     # Each written to a temporary file in ``out`` and renamed: a symlink planted at
     # OUT/results.md is replaced, never followed.
+    if "trials" in results:
+        write_trials_csv(out / TRIALS_FILE, results["trials"])
     write_atomic(js, json.dumps(payload, indent=1) + "\n", what=f"output {str(js)!r}")
     write_atomic(md, format_markdown(results, command), what=f"output {str(md)!r}")
+    write_manifest(build_manifest(payload, out, command), out)
     return js, md
 
 

@@ -34,7 +34,9 @@ def add_parser(subparsers: Any, name: str, help_text: str) -> argparse.ArgumentP
             "Methods: recommended (this package's stack, FilterConfig preset 'recommended'), "
             "proposed (the paper: conformal inflation + volume CBF), no-cp (Compared method 1, "
             "Delta = 1), no-volume (Compared method 2, no volume CBF), unfiltered. Writes "
-            "OUT/results.json and OUT/results.md and prints the table. --engine ray runs the "
+            "OUT/trials.csv.gz (one row per trial), OUT/results.json (summaries, settings, "
+            "provenance), OUT/results.md and OUT/manifest.json (what made the run) and prints "
+            "the table. --engine ray runs the "
             "trials as Ray tasks (same per-trial results; a dead worker's trials are re-run)."
         ),
     )
@@ -63,8 +65,9 @@ def add_parser(subparsers: Any, name: str, help_text: str) -> argparse.ArgumentP
     )
     p.add_argument(
         "--reuse", default=None, metavar="DIR",
-        help="take the trials of methods already in DIR/results.json (same settings and seeds) "
-        "instead of re-running them",
+        help="take the trials of methods already in the run folder DIR (same settings and "
+        "seeds; DIR/trials.csv.gz, or the rows of an older DIR/results.json) instead of "
+        "re-running them",
     )
     add_filter_arguments(p)
     add_engine_arguments(p)

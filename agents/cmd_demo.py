@@ -27,6 +27,7 @@ def add_parser(subparsers: Any, name: str, help_text: str) -> argparse.ArgumentP
             "unpickling or torch): a small benchmark of the paper's three methods "
             "(proposed, no-cp = Compared method 1, no-volume = Compared method 2) and the "
             "unfiltered law, its table printed, and in OUT: results.json, results.md, "
+            "trials.csv.gz, manifest.json, "
             "trajectories.png (the paper's Figure 2) and volume.png (Figure 3: V(x) over time "
             "for two cases)."
         ),
@@ -82,5 +83,6 @@ def run(args: argparse.Namespace) -> int:
     )
     print(format_table(results))
     print(f"\nscenes of the figures (env seeds): {results['cases']}")
-    print(f"wrote {args.out}/results.json, {args.out}/results.md, " + ", ".join(results["figures"]))
+    print(f"wrote {args.out}/results.json, results.md, trials.csv.gz, manifest.json, "
+          + ", ".join(results["figures"]))
     return 0

@@ -54,7 +54,8 @@ def add_parser(subparsers: Any, name: str, help_text: str) -> argparse.ArgumentP
         help="sample PPO actions (default: deterministic; refused for go-to-goal, a "
         "deterministic law)"
     )
-    p.add_argument("--out", default=None, help="also write OUT/results.json and OUT/results.md")
+    p.add_argument("--out", default=None, help="also write the run folder OUT (results.json, "
+                   "results.md, trials.csv.gz, manifest.json)")
     add_filter_arguments(p)
     p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     return p

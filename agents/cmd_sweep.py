@@ -19,9 +19,10 @@ def add_parser(subparsers: Any, name: str, help_text: str) -> argparse.ArgumentP
             "trials each, the same per-trial results as `risknav benchmark` with those "
             "settings. Writes OUT/trials.csv (one row per trial), OUT/cells.csv and "
             "OUT/cells.md (one row per cell: success and collision with 95% Wilson intervals, "
-            "timeouts), OUT/sweep.png and OUT/sweep.json. Finished cells are kept in "
-            "OUT/cells/: a re-run skips them. The file format is in agents/sweep.py and the "
-            "docs (docs/scale.md#sweeps); configs/sweeps/paper-noise.yaml is an example."
+            "timeouts), OUT/sweep.png, OUT/sweep.json and OUT/manifest.json (what made the "
+            "run). Finished cells are kept in OUT/cells/: a re-run skips them. The file "
+            "format is in agents/sweep.py and the docs (docs/scale.md#sweeps); "
+            "configs/sweeps/paper-noise.yaml is an example."
         ),
     )
     p.add_argument("sweep", metavar="SWEEP.yaml", help="the sweep file")
@@ -54,7 +55,11 @@ def run(args: argparse.Namespace) -> int:
     from agents.sweep import run_sweep
 
     spec = EngineSpec(args.engine, args.workers, args.address, args.chunk_size)
-    report = run_sweep(sweep, args.out, spec, progress=not args.no_progress)
+    import shlex
+
+    command = shlex.join(["risknav", "sweep", str(args.sweep), "--out", str(args.out),
+                          *(["--engine", args.engine] if args.engine != "local" else [])])
+    report = run_sweep(sweep, args.out, spec, progress=not args.no_progress, command=command)
     print(Path(report["cells_md"]).read_text())
     print(f"ran {report['ran_cells']} cell(s) ({report['trials_run']} trials), skipped "
           f"{report['skipped_cells']} finished cell(s) of {report['cells']}")

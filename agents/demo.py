@@ -113,7 +113,10 @@ def run_demo(
     progress: bool = True,
     **settings_kwargs: Any,
 ) -> dict[str, Any]:
-    """Run the demo; write ``results.json``, ``results.md``, ``trajectories.png``, ``volume.png``.
+    """Run the demo; write the run folder (:func:`agents.benchmark.write_results`) and figures.
+
+    ``trajectories.png`` and ``volume.png`` beside ``results.json``, ``results.md``,
+    ``trials.csv.gz`` and ``manifest.json``.
 
     Returns:
         The benchmark results dict, with ``figures`` (paths) and ``cases`` (seeds) added.
@@ -141,6 +144,8 @@ def run_demo(
             "label": "shipped PPO, shielded (recommended filter)",
         }
         results["trials"]["ppo+recommended"] = extra["trials"]["recommended"]
+        results["provenance"]["methods"]["ppo+recommended"] = (
+            extra["provenance"]["methods"]["recommended"])
         results["wall_clock_s"] += extra["wall_clock_s"]
     cases = pick_cases(results["trials"])
     scenes = [record_scene(settings, s, [*PAPER_METHODS, "recommended"]) for s in cases]

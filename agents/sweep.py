@@ -133,20 +133,22 @@ class Sweep:
                                  **bench)
 
 
-def cell_key(settings: BenchmarkSettings, code: dict[str, Any] | None = None) -> str:
+def cell_key(settings: BenchmarkSettings, code: dict[str, Any] | None = None,
+             filters: list[dict[str, Any]] | None = None) -> str:
     """A hash of everything that decides a cell's trials (not the engine or worker count).
 
     With the code (commit and any uncommitted change; ``code``: :func:`code_state`, read once
     per plan rather than once per cell) and the method's resolved filter config and calibration
     (:mod:`agents.provenance`): a stored cell is resumed only by the same code running the same
-    filter.
+    filter. ``filters``: the methods' :func:`~agents.provenance.method_provenance`, if known.
     """
     from agents.provenance import code_state, method_provenance
 
     st = asdict(settings)
     decisive = {k: st[k] for k in (*_REUSE_KEYS, "methods", "trials")}
     decisive["code"] = code_state() if code is None else code
-    decisive["filters"] = [method_provenance(settings, m) for m in settings.methods]
+    decisive["filters"] = (filters if filters is not None else
+                           [method_provenance(settings, m) for m in settings.methods])
     text = json.dumps(decisive, sort_keys=True, default=str)
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
@@ -356,23 +358,31 @@ class Cell:
     settings: BenchmarkSettings
     key: str
     episodes: list[EpisodeResult] | None = None
+    #: The method's :func:`~agents.provenance.method_provenance` at this point.
+    provenance: dict[str, Any] = field(default_factory=dict)
 
 
 def plan(sweep: Sweep) -> list[Cell]:
     """Every cell of the sweep, point-major (each point's methods together)."""
-    from agents.provenance import code_state
+    from agents.provenance import code_state, method_provenance
 
     code = code_state()  # two git calls for the whole plan
     cells = []
     for point in sweep.points():
         for m in sweep.methods:
             st = sweep.settings(point, m)
-            cells.append(Cell(point, m, st, cell_key(st, code)))
+            prov = method_provenance(st, m)
+            cells.append(Cell(point, m, st, cell_key(st, code, [prov]), provenance=prov))
     return cells
 
 
 def load_cell(out: Path, cell: Cell) -> list[EpisodeResult] | None:
-    """The stored trials of ``cell`` if ``out/cells/<key>.json`` has all of them, else None."""
+    """The stored trials of ``cell`` if ``out/cells/<key>.json`` has all of them, else None.
+
+    The rows are in ``out/cells/<key>.trials.csv.gz`` (:mod:`agents.run_folder`), or in the
+    JSON itself under ``trials`` (a cell stored before the CSV).
+    """
+    from agents.run_folder import read_trials_csv
     from safety_filter.safe_io import load_json
 
     path = out / "cells" / f"{cell.key}.json"
@@ -380,8 +390,14 @@ def load_cell(out: Path, cell: Cell) -> list[EpisodeResult] | None:
         return None
     try:
         data = load_json(path, allow_nan=True, max_bytes=MAX_CELL_BYTES)
-        rows = data["trials"]
-        if data.get("key") != cell.key or len(rows) != cell.settings.trials:
+        if data.get("key") != cell.key:
+            return None
+        if "trials" in data:
+            rows = data["trials"]
+        else:  # the file of this key, whatever name the JSON gives
+            rows = read_trials_csv(path.parent / f"{cell.key}.trials.csv.gz",
+                                   max_bytes=MAX_CELL_BYTES).get(cell.method, [])
+        if len(rows) != cell.settings.trials:
             return None
         return [episode_from_dict(r) for r in rows]
     except (OSError, ValueError, KeyError, TypeError):
@@ -396,25 +412,34 @@ def _write_json(path: Path, payload: Any) -> None:
 
 
 def store_cell(out: Path, cell: Cell, wall_s: float) -> Path:
-    """Write ``out/cells/<key>.json``: the cell's settings, point, method and trials."""
+    """Write the cell: its trials to ``out/cells/<key>.trials.csv.gz``, then ``<key>.json``.
+
+    The JSON (settings, point, method, the trials file's name) is written last: a cell whose
+    JSON exists is complete.
+    """
+    from agents.run_folder import write_trials_csv
+
     assert cell.episodes is not None
     path = out / "cells" / f"{cell.key}.json"
     path.parent.mkdir(parents=True, exist_ok=True)
+    trials = path.parent / f"{cell.key}.trials.csv.gz"
+    write_trials_csv(trials, {cell.method: [e.to_dict() for e in cell.episodes]})
     st = asdict(cell.settings)
     for k in ("workers", "engine", "address", "chunk_size", "reuse"):
         st.pop(k, None)
     _write_json(path, {"key": cell.key, "point": cell.point, "method": cell.method,
                        "settings": st, "git_commit": _git_commit(), "wall_clock_s": wall_s,
-                       "trials": [e.to_dict() for e in cell.episodes]})
+                       "trials_file": trials.name})
     return path
 
 
 def run_sweep(sweep: Sweep, out: str | os.PathLike, spec: EngineSpec | None = None,
-              progress: bool = True) -> dict[str, Any]:
+              progress: bool = True, command: str | None = None) -> dict[str, Any]:
     """Run the unfinished cells of ``sweep`` on ``spec`` and write every output into ``out``.
 
     Returns what this run did: ``cells``, ``ran_cells``, ``skipped_cells``, ``trials_run``,
-    ``wall_clock_s`` and the output paths.
+    ``wall_clock_s`` and the output paths. ``command``: the command line, for the manifest
+    (:func:`sweep_manifest`).
     """
     from tqdm.auto import tqdm
 
@@ -458,7 +483,59 @@ def run_sweep(sweep: Sweep, out: str | os.PathLike, spec: EngineSpec | None = No
               "trials_run": len(jobs), "wall_clock_s": wall, "engine": spec.name,
               "workers": spec.workers, **{k: str(v) for k, v in paths.items()}}
     _write_json(out / "sweep.json", {"sweep": asdict(sweep), "last_run": report})
+    from agents.run_folder import write_manifest
+
+    write_manifest(sweep_manifest(sweep, cells, out, report, command), out)
     return report
+
+
+def sweep_manifest(sweep: Sweep, cells: list[Cell], out: Path, report: dict[str, Any],
+                   command: str | None = None) -> dict[str, Any]:
+    """``OUT/manifest.json`` of a sweep: what made it (as a benchmark's, per cell).
+
+    The package version, the code, the command with relative paths, the base env (id and
+    resolved config), per cell its point, method, preset id and the hashes of its resolved
+    filter config and calibration, the seeds, the engine, the machine, the wall time of this
+    run and the SHA-256 of every output file.
+    """
+    import platform
+
+    from agents.provenance import code_state
+    from agents.run_folder import (
+        MANIFEST_FILE,
+        MANIFEST_VERSION,
+        env_id_of,
+        package_version,
+        relative_command,
+        sha256_file,
+    )
+    from risk_nav_env import load_env_config
+
+    keys = ("preset", "filter_config_sha256", "calibration", "calibration_sha256",
+            "calibration_fingerprint", "calibration_loop", "delta")
+    return {
+        "manifest_version": MANIFEST_VERSION,
+        "written_by": "risknav sweep",
+        "package": {"name": "risknav", "version": package_version()},
+        "code": code_state(),
+        "command": relative_command(command),
+        "env": {"config": sweep.config, "id": env_id_of(sweep.config),
+                "resolved": load_env_config(sweep.config).to_dict(full=True),
+                "overrides": sweep.env, "swept": [p for p in sweep.parameters
+                                                  if p.startswith("env.")]},
+        "sweep": asdict(sweep),
+        "cells": [{"key": c.key, "point": c.point, "method": c.method,
+                   **{k: c.provenance.get(k) for k in keys}} for c in cells],
+        "seeds": {"seed": sweep.seed, "trials": sweep.trials,
+                  "reset_seeds": f"{sweep.seed}..{sweep.seed + sweep.trials - 1} (trial i: "
+                                 "seed + i, every cell)"},
+        "engine": {"name": report["engine"], "workers": report["workers"]},
+        "machine": {"platform": platform.platform(), "python": platform.python_version(),
+                    "cpus": os.cpu_count()},
+        "wall_clock_s": report["wall_clock_s"],
+        "files": {p.name: sha256_file(p) for p in sorted(out.iterdir())
+                  if p.is_file() and not p.is_symlink() and p.name != MANIFEST_FILE},
+    }
 
 
 # --- tables and plot ------------------------------------------------------------------------
@@ -617,5 +694,6 @@ __all__ = [
     "plan",
     "plot_sweep",
     "run_sweep",
+    "sweep_manifest",
     "write_outputs",
 ]

@@ -140,7 +140,11 @@ def main() -> None:
                         "picks the seed")
     args = p.parse_args()
     methods = tuple(args.methods.split(","))[:3]
+    from agents.run_folder import read_trials
+
     results = json.loads((Path(args.results) / "results.json").read_text())
+    # The rows: results/<run>/trials.csv.gz, or inside an older results.json.
+    results["trials"] = read_trials(args.results, results)
     seed, why = pick_seed(results, methods)
     runs = {m: rollout(results["settings"]["config"], m, seed, results["settings"])
             for m in methods if m in results["trials"]}

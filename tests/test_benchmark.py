@@ -9,6 +9,7 @@ import pytest
 
 from agents.benchmark import BenchmarkSettings, _mcnemar_p, run_benchmark
 from agents.cli import main
+from agents.run_folder import read_trials
 
 
 @pytest.fixture(autouse=True)
@@ -25,13 +26,14 @@ def test_benchmark_cli_three_trials(tmp_path, capsys):
                  "--workers", "1", "--out", str(out), "--no-progress"])
     assert code == 0
     data = json.loads((out / "results.json").read_text())
+    trials = read_trials(out)  # the rows are in OUT/trials.csv.gz
     assert set(data["methods"]) == {"proposed", "no-cp", "no-volume", "unfiltered"}
     for m, s in data["methods"].items():
         for key in ("success_rate", "collision_rate", "fallback_rate", "timeout_rate",
                     "runtime_per_trial_s", "runtime_per_step_ms", "success_ci95", "mean_steps"):
             assert key in s, (m, key)
         assert s["success_rate"] + s["collision_rate"] + s["timeout_rate"] == pytest.approx(1.0)
-        assert [t["seed"] for t in data["trials"][m]] == [0, 1, 2]  # paired seeds
+        assert [t["seed"] for t in trials[m]] == [0, 1, 2]  # paired seeds
     assert data["methods"]["unfiltered"]["fallback_rate"] == 0.0
     assert "proposed_vs_no-cp" in data["paired"]
     assert data["command"].startswith("risknav benchmark")

@@ -209,7 +209,8 @@ def test_outputs_replace_a_planted_symlink(tmp_path, capsys):
     for name in ("results.md", "results.json"):
         assert (out / name).is_file() and not (out / name).is_symlink()
     assert json.loads((out / "results.json").read_text())["settings"]["trials"] == 1
-    assert sorted(p.name for p in out.iterdir()) == ["results.json", "results.md"]
+    assert sorted(p.name for p in out.iterdir()) == ["manifest.json", "results.json",
+                                                     "results.md", "trials.csv.gz"]
 
 
 def test_train_refuses_a_planted_symlink(tmp_path, capsys):

@@ -154,11 +154,15 @@ def test_ray_benchmark_cli_matches_the_local_engine(ray_cluster, local_results, 
                  "--trials", "2", "--seed", "5", "--engine", "ray", "--chunk-size", "1",
                  "--out", str(out)])
     assert code == 0
+    from agents.run_folder import read_trials
+
     data = json.loads((out / "results.json").read_text())
+    trials = read_trials(out)
     for m in st.methods:
-        assert outcomes(data["trials"][m]) == outcomes(local["trials"][m])
-    # The same results.json format as the local engine (engine fields added to the settings).
-    assert set(data) == set(local) | {"command"}
+        assert outcomes(trials[m]) == outcomes(local["trials"][m])
+    # The same results.json format as the local engine (engine fields added to the settings;
+    # the rows in trials.csv.gz).
+    assert set(data) == (set(local) - {"trials"}) | {"command", "trials_file"}
     assert data["settings"]["engine"] == "ray" and local["settings"]["engine"] == "local"
     assert "--engine ray --chunk-size 1" in data["command"]
     assert "4/4" in capsys.readouterr().err  # the progress bar counted every trial
