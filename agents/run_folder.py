@@ -337,12 +337,14 @@ def build_manifest(results: Mapping[str, Any], folder: str | os.PathLike,
         resolve: the run was made by this code, now: the env config, the env id, the package
             version and the input files are read from it. False (a run folder written before
             manifests): only what ``results.json`` recorded; anything else is None and listed
-            under ``not_recorded``.
+            under ``not_recorded``, and what was looked up elsewhere (the version at the
+            recorded commit, the env id of the config name) under ``inferred``.
     """
     st = dict(results.get("settings", {}))
     machine = dict(results.get("machine", {}))
     prov = results.get("provenance") or {}
     missing: list[str] = []
+    inferred: list[str] = []
     commit = prov.get("git_commit", machine.get("git_commit"))
     code = {"git_commit": commit, "git_dirty": prov.get("git_dirty"),
             "diff_sha256": prov.get("diff_sha256")}
@@ -368,12 +370,14 @@ def build_manifest(results: Mapping[str, Any], folder: str | os.PathLike,
         env.update(id=None if st.get("env_overrides") else _env_id_of_name(st.get("config")),
                    resolved=None, resolved_sha256=None)
         if env["id"] is not None:
-            missing.append("env.id is the one the config name maps to now (not checked "
-                           "against the world the run used)")
+            inferred.append("env.id: the id the config name maps to now (not checked against "
+                            "the world the run used)")
         missing.append("env.resolved (the resolved env config)")
         version = version_at_commit(commit)
         if version is not None:
-            missing.append("package.version is pyproject.toml's at the recorded commit")
+            inferred.append("package.version: pyproject.toml's at the recorded commit")
+        else:
+            missing.append("package.version")
     methods: dict[str, Any] = {}
     summaries = results.get("methods", {})
     pm = prov.get("methods", {})
@@ -385,6 +389,8 @@ def build_manifest(results: Mapping[str, Any], folder: str | os.PathLike,
             entry.update({k: p.get(k) for k in ("preset", "filter_config_sha256", "calibration",
                                                 "calibration_sha256", "calibration_fingerprint",
                                                 "calibration_loop", "delta")})
+        elif m == "unfiltered":
+            entry.update(preset=None)  # no filter: nothing to hash
         else:
             entry.update(preset=None, filter_config_sha256=None, calibration=None,
                          calibration_sha256=None)
@@ -418,6 +424,8 @@ def build_manifest(results: Mapping[str, Any], folder: str | os.PathLike,
         manifest["reused"] = results["reused"]
     if missing:
         manifest["not_recorded"] = missing
+    if inferred:
+        manifest["inferred"] = inferred
     return manifest
 
 
