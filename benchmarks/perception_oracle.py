@@ -40,7 +40,7 @@ quadrant of the start's nearest corner.
         --seeds 0-999 --workers 2 --out results/dynamic_oracles/oracles.json
 
 writes the summary (counts, places, paired tests, collision seeds) to ``oracles.json`` and one
-row per episode to ``oracles.csv``.
+row per episode to ``oracles.csv.gz``.
 """
 
 from __future__ import annotations
@@ -286,15 +286,22 @@ def main() -> None:
 
 
 def write(out: Path, summary: dict[str, Any], rows: list[dict[str, Any]]) -> None:
-    """The summary as JSON at ``out``, one row per episode beside it (``out`` as ``.csv``)."""
+    """The summary as JSON at ``out``, one row per episode beside it (``out`` as ``.csv.gz``).
+
+    The rows gzip-compressed, without a timestamp (the same rows give the same bytes).
+    """
     import csv
+    import gzip
+    import io
 
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(summary, indent=1))
-    with out.with_suffix(".csv").open("w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=["mode", "seed", "outcome", "steps", "place"])
-        w.writeheader()
-        w.writerows(rows)
+    text = io.StringIO(newline="")
+    w = csv.DictWriter(text, fieldnames=["mode", "seed", "outcome", "steps", "place"])
+    w.writeheader()
+    w.writerows(rows)
+    with gzip.GzipFile(out.with_suffix(".csv.gz"), "wb", compresslevel=9, mtime=0) as gz:
+        gz.write(text.getvalue().encode())
 
 
 if __name__ == "__main__":

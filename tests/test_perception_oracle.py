@@ -75,13 +75,14 @@ def test_collision_places_and_paired_summary():
 
 def test_write_puts_the_summary_in_json_and_one_row_per_episode_in_csv(tmp_path):
     import csv
+    import gzip
     import json
 
     rows = [{"seed": 3, "mode": "perfect", "steps": 9, "outcome": "collision", "place": "open"},
             {"seed": 4, "mode": "perfect", "steps": 7, "outcome": "goal"}]
     oracle.write(tmp_path / "o.json", {"method": "predictive-v3", **oracle.summarize(rows)}, rows)
     assert json.loads((tmp_path / "o.json").read_text())["modes"]["perfect"]["collision"] == 1
-    with (tmp_path / "o.csv").open() as f:
+    with gzip.open(tmp_path / "o.csv.gz", "rt", newline="") as f:
         back = list(csv.DictReader(f))
     assert [(r["seed"], r["outcome"], r["place"]) for r in back] == [("3", "collision", "open"),
                                                                      ("4", "goal", "")]

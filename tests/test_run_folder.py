@@ -212,3 +212,11 @@ def test_converted_folders_give_their_stored_summaries(name):
     manifest = json.loads((folder / MANIFEST_FILE).read_text())
     assert manifest["code"]["git_commit"] == results["machine"]["git_commit"]
     assert manifest["files"][TRIALS_FILE] == sha256_file(folder / TRIALS_FILE)
+
+
+def test_no_event_files_or_pickles_are_tracked_under_results():
+    out = subprocess.run(["git", "ls-files", "results"], capture_output=True, text=True,
+                         cwd=REPO)
+    bad = [p for p in out.stdout.split()
+           if "events.out.tfevents" in p or p.endswith((".zip", ".pkl", ".pickle"))]
+    assert bad == []
