@@ -10,7 +10,9 @@ world with lidar dropouts, spurious returns and a noisy pose estimate), ``RiskNa
 (``config="cmdp"``: the paper world as a constrained MDP, no termination at a collision, the
 proximity cost on, a budget of :data:`CMDP_COST_LIMIT` per episode) and
 ``RiskNav-Crowd-v0`` (``config="crowd"``: the paper world with a reactive crowd of 10-14
-social-force pedestrians), so both
+social-force pedestrians) and ``RiskNav-Trap-v0`` (``config="trap"``: the paper world with a
+U-shaped dead end facing the start on the start-goal line, where going straight for the goal
+gets stuck), so both
 ``import risk_nav_env; gym.make("RiskNav-v0")`` and ``gym.make("risk_nav_env:RiskNav-v0")`` work.
 :class:`SafetyGymnasiumAPI` and :class:`GymnasiumAPI` convert between Gymnasium's 5-tuple
 ``step`` (cost in ``info["cost"]``) and safety-gymnasium's 6-tuple.
@@ -41,6 +43,7 @@ ENV_IDS: dict[str, str | None] = {
     "RiskNav-Realistic-v0": "realistic",
     "RiskNav-CMDP-v0": "cmdp",
     "RiskNav-Crowd-v0": "crowd",
+    "RiskNav-Trap-v0": "trap",
 }
 
 for _env_id, _preset in ENV_IDS.items():

@@ -4,17 +4,17 @@ All defaults live in :class:`EnvConfig` (units in the comments). The presets ``"
 ``"paper"`` are defined here in Python and mirrored key for key in ``configs/default.yaml`` and
 ``configs/paper.yaml`` (a test checks that they agree), so the installed package does not need the
 ``configs`` folder. The variant worlds ``"dense"``, ``"corridor"``, ``"dynamic"``, ``"nonstop"``,
-``"realistic"``, ``"cmdp"`` and ``"crowd"`` (``RiskNav-Dense-v0``, ``RiskNav-Corridor-v0``,
-``RiskNav-Dynamic-v0``, ``RiskNav-NonStop-v0``, ``RiskNav-Realistic-v0``, ``RiskNav-CMDP-v0``,
-``RiskNav-Crowd-v0``) are override files:
+``"realistic"``, ``"cmdp"``, ``"crowd"`` and ``"trap"`` (``RiskNav-Dense-v0``,
+``RiskNav-Corridor-v0``, ``RiskNav-Dynamic-v0``, ``RiskNav-NonStop-v0``, ``RiskNav-Realistic-v0``,
+``RiskNav-CMDP-v0``, ``RiskNav-Crowd-v0``, ``RiskNav-Trap-v0``) are override files:
 ``risk_nav_env/presets/<name>.yaml``, package data and byte copies of ``configs/<name>.yaml`` (a
 test checks that too).
 
 The cost keys (``cost_*``), the moving-obstacle keys (``obstacle_speed_min``,
 ``obstacle_speed_max``, ``obstacle_motion``), ``v_min`` and the sensor-realism keys
 (``lidar_dropout_probability``, ``lidar_spurious_probability``, ``pose_noise_position``,
-``pose_noise_heading``), all added after the first release, are
-written by
+``pose_noise_heading``) and the pocket keys (``pocket_*``), all added after the first release,
+are written by
 :meth:`EnvConfig.to_dict` only where they differ from their defaults, so the dict of every
 config that leaves them alone, its YAML mirror and its hash (calibration records, a policy's
 ``env_config_sha256``) are what they were before the keys existed.
@@ -70,6 +70,19 @@ class EnvConfig:
     obstacle_speed_min: float = 0.0  # m/s, each obstacle's speed uniform in [min, max] at reset
     obstacle_speed_max: float = 0.0  # m/s, 0.0: static obstacles (no extra random draws)
     obstacle_motion: str = "constant_velocity"  # motion model of moving obstacles (see env)
+    # --- U-shaped pockets (dead ends facing the start; risk_nav_env.scene.pocket_pieces) ------
+    pocket_count: int = 0  # pockets per episode (0: none, and no random draw for them)
+    pocket_width_min: float = 3.0  # m, inner width of a pocket, uniform in [min, max]
+    pocket_width_max: float = 4.0  # m
+    pocket_depth_min: float = 5.0  # m, length of the arms, uniform in [min, max]
+    pocket_depth_max: float = 7.0  # m
+    pocket_wall: float = 0.4  # m, half-thickness of the walls (semi-minor axis of each piece)
+    pocket_gap: float = 0.25  # m, between neighbouring pieces' tips (below the robot's width)
+    pocket_piece_length: float = 3.0  # m, longest piece a wall is cut into
+    pocket_position_min: float = 0.55  # back wall along start -> goal, fraction of the distance
+    pocket_position_max: float = 0.7  # (uniform in [min, max])
+    pocket_offset: float = 2.0  # m, back wall's offset across the start-goal line, |.| <= this
+    pocket_angle_jitter: float = 0.26  # rad, the pocket's axis turns off the line by |.| <= this
     # --- motion models (obstacle_motion; the env docstring, Moving Obstacles) -----------------
     #: rad^2/s, random_walk: heading diffusion (each step's heading change is N(0, this * dt))
     random_walk_heading_diffusion: float = 0.25
@@ -152,9 +165,14 @@ _SPARSE_KEYS = frozenset({"cost_collision", "cost_proximity", "cost_proximity_di
                           "social_force_speed_cap", "social_force_goal_tolerance",
                           "social_force_goal_margin", "social_force_react_to_robot",
                           "v_min", "lidar_dropout_probability", "lidar_spurious_probability",
-                          "pose_noise_position", "pose_noise_heading"})
+                          "pose_noise_position", "pose_noise_heading", "pocket_count",
+                          "pocket_width_min", "pocket_width_max", "pocket_depth_min",
+                          "pocket_depth_max", "pocket_wall", "pocket_gap",
+                          "pocket_piece_length", "pocket_position_min", "pocket_position_max",
+                          "pocket_offset", "pocket_angle_jitter"})
 #: Variant worlds shipped as override files in ``risk_nav_env/presets`` (loaded at import).
-VARIANT_PRESETS = ("dense", "corridor", "dynamic", "nonstop", "realistic", "cmdp", "crowd")
+VARIANT_PRESETS = ("dense", "corridor", "dynamic", "nonstop", "realistic", "cmdp", "crowd",
+                   "trap")
 #: Motion models of moving obstacles (``obstacle_motion``; :mod:`risk_nav_env.motion`).
 OBSTACLE_MOTIONS = ("constant_velocity", "random_walk", "stop_and_go", "social_force")
 _TUPLE_LEN = {"start": 3, "goal": 2, "robot_semi_axes": 2}
@@ -301,6 +319,7 @@ def validate_env_config(cfg: EnvConfig) -> EnvConfig:
     _check(cfg.obstacle_motion in OBSTACLE_MOTIONS, "obstacle_motion",
            f"must be one of {OBSTACLE_MOTIONS}", cfg.obstacle_motion)
     _check_motion(cfg)
+    _check_pockets(cfg)
     if cfg.v_min is not None:
         _check(-cfg.v_max <= cfg.v_min < cfg.v_max, "v_min", "must be in [-v_max, v_max)",
                cfg.v_min)
@@ -355,6 +374,52 @@ def _check_motion(cfg: EnvConfig) -> None:
         _check(cfg.circle_fraction == 1.0, "circle_fraction",
                "must be 1 with obstacle_motion 'social_force' (the agents are discs)",
                cfg.circle_fraction)
+
+
+#: Largest ``pocket_count``.
+MAX_POCKETS = 10
+
+
+def _check_pockets(cfg: EnvConfig) -> None:
+    """The pocket keys: ranges, and what a pocket needs of the world (static, room for a robot)."""
+    _check(0 <= cfg.pocket_count <= MAX_POCKETS, "pocket_count", f"must be in [0, {MAX_POCKETS}]",
+           cfg.pocket_count)
+    for key, limit in (("pocket_width_min", 100.0), ("pocket_width_max", 100.0),
+                       ("pocket_depth_min", 100.0), ("pocket_depth_max", 100.0),
+                       ("pocket_wall", 10.0), ("pocket_piece_length", 100.0)):
+        _check(0.0 < getattr(cfg, key) <= limit, key, f"must be in (0, {limit:g}]",
+               getattr(cfg, key))
+    _check(cfg.pocket_width_max >= cfg.pocket_width_min, "pocket_width_max",
+           "must be >= pocket_width_min", cfg.pocket_width_max)
+    _check(cfg.pocket_depth_max >= cfg.pocket_depth_min, "pocket_depth_max",
+           "must be >= pocket_depth_min", cfg.pocket_depth_max)
+    _check(0.0 <= cfg.pocket_gap <= 10.0, "pocket_gap", "must be in [0, 10]", cfg.pocket_gap)
+    # A piece is at least its wall's thickness long: tips a gap apart stay tips.
+    _check(cfg.pocket_gap < cfg.pocket_piece_length, "pocket_gap",
+           "must be < pocket_piece_length", cfg.pocket_gap)
+    for key in ("pocket_position_min", "pocket_position_max"):
+        _check(0.0 <= getattr(cfg, key) <= 1.0, key, "must be in [0, 1]", getattr(cfg, key))
+    _check(cfg.pocket_position_max >= cfg.pocket_position_min, "pocket_position_max",
+           "must be >= pocket_position_min", cfg.pocket_position_max)
+    _check(0.0 <= cfg.pocket_offset <= 1e4, "pocket_offset", "must be in [0, 10000]",
+           cfg.pocket_offset)
+    _check(0.0 <= cfg.pocket_angle_jitter <= math.pi, "pocket_angle_jitter",
+           "must be in [0, pi]", cfg.pocket_angle_jitter)
+    if cfg.pocket_count > 0:
+        # The walls are obstacles that never move (a wall in motion would be no pocket).
+        _check(not cfg.moving_obstacles, "pocket_count",
+               "must be 0 with moving obstacles (obstacle_speed_max > 0)", cfg.pocket_count)
+        # The mouth lets the robot in (wider than the robot's length) or it is no trap.
+        _check(cfg.pocket_width_min > 2.0 * max(cfg.robot_semi_axes), "pocket_width_min",
+               "must exceed the robot's length (2 * max(robot_semi_axes))",
+               cfg.pocket_width_min)
+        pieces = cfg.pocket_count * (2 * math.ceil(
+            (0.5 * cfg.pocket_width_max + cfg.pocket_wall) / cfg.pocket_piece_length)
+            + 2 * math.ceil(cfg.pocket_depth_max / cfg.pocket_piece_length))
+        rays_x_obstacles = cfg.lidar_num_rays * (cfg.num_obstacles_max + pieces)
+        _check(rays_x_obstacles <= MAX_RAYS_X_OBSTACLES, "pocket_count",
+               f"pieces ({pieces}) plus num_obstacles_max, times lidar_num_rays, must be <= "
+               f"{MAX_RAYS_X_OBSTACLES} (work per scan)", cfg.pocket_count)
 
 
 def _from_mapping(overrides: Mapping[str, Any], source: str) -> EnvConfig:
@@ -435,7 +500,8 @@ for _name in VARIANT_PRESETS:
     PRESETS[_name] = _shipped_preset(_name)
 
 
-__all__ = ["MIN_DT", "MAX_LIDAR_PROBABILITY", "MAX_PLACEMENT_ATTEMPTS", "MAX_PLACEMENT_DRAWS",
+__all__ = ["MIN_DT", "MAX_LIDAR_PROBABILITY", "MAX_POCKETS", "MAX_PLACEMENT_ATTEMPTS",
+           "MAX_PLACEMENT_DRAWS",
            "MAX_POSE_NOISE_HEADING", "MAX_POSE_NOISE_POSITION", "MAX_RAYS_X_OBSTACLES",
            "MAX_RENDER_SIZE", "EnvConfig", "OBSTACLE_MOTIONS", "PRESETS", "VARIANT_PRESETS",
            "load_env_config", "read_yaml_config", "validate_env_config"]
