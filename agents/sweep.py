@@ -27,13 +27,15 @@ every filtered method's env and filter are built), so a bad key or value fails a
 
 A *cell* is one point x one method: ``trials`` trials, the same per-trial results as
 ``risknav benchmark`` with those settings. Each finished cell is stored as
-``OUT/cells/<key>.json``, ``key`` a hash of everything that decides its results (not the engine
-or the worker count), so a re-run skips finished cells and an interrupted sweep resumes where it
-stopped. The outputs, rebuilt at the end of every run from the cells: ``trials.csv`` (one row per
-trial), ``cells.csv`` and ``cells.md`` (one row per cell: success and collision rates with 95%
-Wilson intervals, timeouts), ``sweep.png`` (success and collision against the first parameter,
-one line per method with its interval as a band) and ``sweep.json`` (the sweep and what this run
-did).
+``OUT/cells/<key>.json`` (its rows in ``OUT/cells/<key>.trials.csv.gz``,
+:mod:`agents.run_folder`; a cell stored before that holds them in the JSON and is read too),
+``key`` a hash of everything that decides its results (not the engine or the worker count), so
+a re-run skips finished cells and an interrupted sweep resumes where it stopped. The outputs,
+rebuilt at the end of every run from the cells: ``trials.csv`` (one row per trial),
+``cells.csv`` and ``cells.md`` (one row per cell: success and collision rates with 95% Wilson
+intervals, timeouts), ``sweep.png`` (success and collision against the first parameter, one
+line per method with its interval as a band), ``sweep.json`` (the sweep and what this run did)
+and ``manifest.json`` (:func:`sweep_manifest`: what made the run).
 """
 
 from __future__ import annotations
