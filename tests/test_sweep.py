@@ -216,3 +216,18 @@ def test_bad_sweep_file_is_one_error_line_naming_the_field(text, expected, tmp_p
 def test_missing_sweep_file(tmp_path, capsys):
     assert main(["sweep", str(tmp_path / "none.yaml"), "--no-progress"]) == 2
     assert "cannot read it" in capsys.readouterr().err
+
+
+def test_the_sweep_writes_its_manifest_and_stores_cells_as_csv(finished):
+    out, _ = finished
+    m = json.loads((out / "manifest.json").read_text())
+    assert m["written_by"] == "risknav sweep" and m["env"]["id"] == "RiskNav-v0"
+    assert len(m["cells"]) == 4 and {c["method"] for c in m["cells"]} == {"no-cp", "unfiltered"}
+    no_cp = [c for c in m["cells"] if c["method"] == "no-cp"]
+    assert {c["preset"] for c in no_cp} == {"paper-v1"}
+    # the swept filter key moves the resolved filter config, so its hash
+    assert len({c["filter_config_sha256"] for c in no_cp}) == 2
+    assert set(m["files"]) >= {"trials.csv", "cells.csv", "cells.md", "sweep.png", "sweep.json"}
+    for c in m["cells"]:
+        assert (out / "cells" / f"{c['key']}.trials.csv.gz").is_file()
+        assert "trials" not in json.loads((out / "cells" / f"{c['key']}.json").read_text())
