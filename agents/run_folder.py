@@ -363,7 +363,12 @@ def build_manifest(results: Mapping[str, Any], folder: str | os.PathLike,
                    resolved_sha256=hashlib.sha256(
                        json.dumps(resolved, sort_keys=True).encode()).hexdigest())
         version = package_version()
-        for value in (st.get("config"), st.get("policy"),
+        policy = st.get("policy")
+        if policy == "ppo":  # the shipped policy: its spec and weights
+            from agents.policies import SHIPPED_PPO
+
+            policy = [str(SHIPPED_PPO), str(SHIPPED_PPO.with_suffix(".npz"))]
+        for value in (st.get("config"), *(policy if isinstance(policy, list) else [policy]),
                       *st.get("calibration_files", {}).values()):
             inputs.update(_file_input(value) or {})
     else:
