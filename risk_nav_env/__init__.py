@@ -15,7 +15,8 @@ U-shaped dead end facing the start on the start-goal line, where going straight 
 gets stuck), so both
 ``import risk_nav_env; gym.make("RiskNav-v0")`` and ``gym.make("risk_nav_env:RiskNav-v0")`` work.
 :class:`SafetyGymnasiumAPI` and :class:`GymnasiumAPI` convert between Gymnasium's 5-tuple
-``step`` (cost in ``info["cost"]``) and safety-gymnasium's 6-tuple.
+``step`` (cost in ``info["cost"]``) and safety-gymnasium's 6-tuple;
+:class:`SafetyGymnasiumVectorAPI` gives a vector env the 6-tuple (a cost array).
 """
 
 from __future__ import annotations
@@ -24,7 +25,7 @@ from gymnasium.envs.registration import register, registry
 
 from risk_nav_env.config import PRESETS, EnvConfig, load_env_config
 from risk_nav_env.env import RiskNavEnv
-from risk_nav_env.safety_api import GymnasiumAPI, SafetyGymnasiumAPI
+from risk_nav_env.safety_api import GymnasiumAPI, SafetyGymnasiumAPI, SafetyGymnasiumVectorAPI
 
 #: Steps per episode before truncation (60 s at the paper's dt = 0.1 s).
 MAX_EPISODE_STEPS = 600
@@ -64,5 +65,6 @@ __all__ = [
     "GymnasiumAPI",
     "RiskNavEnv",
     "SafetyGymnasiumAPI",
+    "SafetyGymnasiumVectorAPI",
     "load_env_config",
 ]

@@ -11,6 +11,18 @@ safety-gymnasium or OmniSafe::
 
 A 6-tuple env is no Gymnasium env to Gymnasium's tools: ``check_env``, ``gym.make_vec`` and
 SB3's vector envs take the 5-tuple; apply :class:`SafetyGymnasiumAPI` last.
+
+For a vector env (``gym.make_vec``, ``SyncVectorEnv``, ``AsyncVectorEnv``, a
+``CPVolumeCBFVectorWrapper`` around one), :class:`SafetyGymnasiumVectorAPI` does the same for
+every sub-env at once, safety-gymnasium's vector ``step``::
+
+    envs = SafetyGymnasiumVectorAPI(gym.make_vec("RiskNav-CMDP-v0", num_envs=8))
+    obs, info = envs.reset(seed=8_300_000)
+    obs, rewards, costs, terminated, truncated, info = envs.step(envs.action_space.sample())
+
+``costs`` is a ``(num_envs,)`` float64 array: on every step the cost of the step each sub-env
+took, the same number as its per-env :class:`SafetyGymnasiumAPI` returns for the same seeds and
+actions, in each of Gymnasium's autoreset modes (tested).
 """
 
 from __future__ import annotations
@@ -89,4 +101,79 @@ class GymnasiumAPI(gym.Wrapper, gym.utils.RecordConstructorArgs):
         return obs, reward, terminated, truncated, info
 
 
-__all__ = ["GymnasiumAPI", "SafetyGymnasiumAPI"]
+class SafetyGymnasiumVectorAPI(gym.vector.VectorWrapper, gym.utils.RecordConstructorArgs):
+    """Give a vector env whose sub-envs put ``cost`` in ``info`` safety-gymnasium's 6-tuple.
+
+    ``step`` returns ``(obs, rewards, costs, terminations, truncations, infos)`` with
+    ``costs[i]`` the cost of the step sub-env ``i`` took (float64), ``infos`` passed on unchanged
+    (the costs stay in them). ``reset`` is Gymnasium's. Per autoreset mode (the vector env's
+    ``metadata["autoreset_mode"]``):
+
+    * ``NextStep`` (Gymnasium's default): the step after an episode's last one resets that
+      sub-env and ignores its action; its reward is 0 and so is its cost (its info is the reset's,
+      whose ``cost`` describes the start state and is no step's cost);
+    * ``SameStep``: on an episode's last step the info is the next episode's reset info and the
+      step's own is in ``infos["final_info"]``; the cost is read there;
+    * ``Disabled``: ``infos["cost"]``.
+
+    So the costs are those of one :class:`SafetyGymnasiumAPI` per sub-env, stepped with the same
+    actions and reset where the vector env resets it, and ``sum(costs)`` over an episode's steps
+    is its ``episode_cost``.
+
+    Args:
+        env: a ``gym.vector.VectorEnv`` whose step infos hold ``cost`` (every RiskNav env's do,
+            through every RiskNav wrapper and ``CPVolumeCBFVectorWrapper``).
+
+    Raises:
+        ValueError: from ``step``, if the infos hold no ``cost`` for a sub-env that stepped.
+
+    ``step_api = "safety-gymnasium"``, as :class:`SafetyGymnasiumAPI`'s: apply it last.
+    """
+
+    #: What ``step`` returns: safety-gymnasium's 6-tuple (read by wrappers that need the 5-tuple).
+    step_api = "safety-gymnasium"
+
+    def __init__(self, env: gym.vector.VectorEnv) -> None:
+        gym.utils.RecordConstructorArgs.__init__(self)
+        gym.vector.VectorWrapper.__init__(self, env)
+        mode = env.metadata.get("autoreset_mode", gym.vector.AutoresetMode.NEXT_STEP)
+        self.autoreset_mode = gym.vector.AutoresetMode(mode)
+        self._resets_next = np.zeros(self.num_envs, dtype=bool)
+
+    def reset(self, *, seed: int | list[int | None] | None = None,
+              options: dict[str, Any] | None = None) -> tuple[Any, dict[str, Any]]:
+        """Reset every sub-env (Gymnasium's vector ``reset``)."""
+        obs, info = self.env.reset(seed=seed, options=options)
+        self._resets_next[:] = False
+        return obs, info
+
+    def step(  # type: ignore[override]
+        self, actions: Any
+    ) -> tuple[Any, Any, np.ndarray, Any, Any, dict[str, Any]]:
+        """Step every sub-env: ``(obs, rewards, costs, terminations, truncations, infos)``."""
+        obs, rewards, terminations, truncations, info = self.env.step(actions)
+        done = np.logical_or(terminations, truncations)
+        costs = np.zeros(self.num_envs, dtype=np.float64)
+        stepped = np.ones(self.num_envs, dtype=bool)
+        if self.autoreset_mode == gym.vector.AutoresetMode.NEXT_STEP:
+            # A sub-env that ended on the last step was reset on this one (cost 0, as reward).
+            stepped, self._resets_next = ~self._resets_next, done.copy()
+        elif self.autoreset_mode == gym.vector.AutoresetMode.SAME_STEP and done.any():
+            # The ended episodes' last steps are in final_info; their infos are resets'.
+            costs[done] = _vector_cost(info.get("final_info", {}), done,
+                                       "infos['final_info']")
+            stepped = ~done
+        if stepped.any():
+            costs[stepped] = _vector_cost(info, stepped, "infos")
+        return obs, rewards, costs, terminations, truncations, info
+
+
+def _vector_cost(info: dict[str, Any], rows: np.ndarray, where: str) -> np.ndarray:
+    """``info["cost"]`` of the sub-envs ``rows`` (float64), or a ValueError naming ``where``."""
+    if "cost" not in info or not np.all(np.asarray(info.get("_cost", rows))[rows]):
+        raise ValueError(f"SafetyGymnasiumVectorAPI needs {where}['cost'] for every sub-env that "
+                         f"stepped (the sub-envs' step info must hold 'cost')")
+    return np.asarray(info["cost"], dtype=np.float64)[rows]
+
+
+__all__ = ["GymnasiumAPI", "SafetyGymnasiumAPI", "SafetyGymnasiumVectorAPI"]

@@ -69,6 +69,28 @@ def _check_vector_action_path(env: gym.vector.VectorEnv) -> None:
         check_action_path(sub, name)
 
 
+def _check_vector_step_api(env: gym.vector.VectorEnv) -> None:
+    """Refuse a vector env whose ``step`` returns safety-gymnasium's 6-tuple (the costs apart).
+
+    The outermost vector layer with a ``step_api`` class attribute decides (as
+    :func:`~safety_filter.wrapper.check_step_api` for one env; ``"safety-gymnasium"``:
+    ``risk_nav_env.SafetyGymnasiumVectorAPI``).
+    """
+    layer: Any = env
+    while isinstance(layer, gym.vector.VectorWrapper):
+        api = getattr(type(layer), "step_api", None)
+        if api == "safety-gymnasium":
+            raise TypeError(
+                f"CPVolumeCBFVectorWrapper needs Gymnasium's vector step() (obs, rewards, "
+                f"terminations, truncations, infos), but {type(layer).__name__} returns "
+                "safety-gymnasium's 6-tuple (the costs apart): wrap the 5-tuple vector env "
+                "instead and apply the 6-tuple conversion last, e.g. "
+                "SafetyGymnasiumVectorAPI(CPVolumeCBFVectorWrapper(envs))")
+        if api is not None:
+            return
+        layer = layer.env
+
+
 def _check_vector_not_filtered(env: gym.vector.VectorEnv) -> None:
     """Refuse a vector env whose actions a safety filter already filters (every path).
 
@@ -173,6 +195,7 @@ class CPVolumeCBFVectorWrapper(gym.vector.VectorWrapper, gym.utils.RecordConstru
         if not isinstance(env.single_action_space, gym.spaces.Box) or shape != (2,):
             raise TypeError(f"CPVolumeCBFVectorWrapper needs a Box action space of shape (2,) "
                             f"per sub-env, got {env.single_action_space}")
+        _check_vector_step_api(env)
         _check_vector_not_filtered(env)
         _check_vector_action_path(env)
         self.cost_intervention = check_cost_weight(cost_intervention)
