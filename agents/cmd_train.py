@@ -47,7 +47,9 @@ def add_parser(subparsers: Any, name: str, help_text: str) -> argparse.ArgumentP
             "goal flag per training episode), DIR/evaluations.npz and DIR/train.json."
         ),
     )
-    p.add_argument("--config", default="paper", help="env preset or YAML path (default: paper)")
+    p.add_argument("--config", default="paper",
+                   help="env preset (e.g. ppo: the paper world with the time penalty PPO is "
+                   "trained with; any world's: trap, cmdp, ...) or YAML path (default: paper)")
     p.add_argument("--timesteps", type=int, default=200_000, help="env steps (default: 200000)")
     p.add_argument("--seed", type=int, default=None, help="seed of PPO and the envs (default: 0)")
     p.add_argument(

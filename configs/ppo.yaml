@@ -1,4 +1,5 @@
-# RiskNav-v0 for PPO training (agents/training.py, `risknav train --config configs/ppo.yaml`):
+# RiskNav-v0 for PPO training (agents/training.py, `risknav train --config ppo`, from any folder:
+# a shipped preset, risk_nav_env/presets/ppo.yaml, of which this file is a byte copy):
 # the paper world (configs/paper.yaml) with one reward change. Everything else is inherited.
 #
 # Why: with the paper reward (progress +1 per metre, +10 goal, -10 collision, 0 per step) a

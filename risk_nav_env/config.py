@@ -8,7 +8,9 @@ All defaults live in :class:`EnvConfig` (units in the comments). The presets ``"
 ``RiskNav-Corridor-v0``, ``RiskNav-Dynamic-v0``, ``RiskNav-NonStop-v0``, ``RiskNav-Realistic-v0``,
 ``RiskNav-CMDP-v0``, ``RiskNav-Crowd-v0``, ``RiskNav-Trap-v0``) are override files:
 ``risk_nav_env/presets/<name>.yaml``, package data and byte copies of ``configs/<name>.yaml`` (a
-test checks that too).
+test checks that too). So is the training config ``"ppo"`` (the paper world with a time
+penalty; :data:`TRAINING_PRESETS`), so ``risknav train --config ppo`` works from an installed
+wheel and any folder.
 
 The cost keys (``cost_*``), the moving-obstacle keys (``obstacle_speed_min``,
 ``obstacle_speed_max``, ``obstacle_motion``), ``v_min`` and the sensor-realism keys
@@ -173,6 +175,10 @@ _SPARSE_KEYS = frozenset({"cost_collision", "cost_proximity", "cost_proximity_di
 #: Variant worlds shipped as override files in ``risk_nav_env/presets`` (loaded at import).
 VARIANT_PRESETS = ("dense", "corridor", "dynamic", "nonstop", "realistic", "cmdp", "crowd",
                    "trap")
+#: Training configs shipped as override files in ``risk_nav_env/presets`` (loaded at import), as
+#: the variant worlds are, but no registered world of their own: ``"ppo"``, the paper world with
+#: the time penalty PPO is trained with (``risknav train --config ppo``, from any folder).
+TRAINING_PRESETS = ("ppo",)
 #: Motion models of moving obstacles (``obstacle_motion``; :mod:`risk_nav_env.motion`).
 OBSTACLE_MOTIONS = ("constant_velocity", "random_walk", "stop_and_go", "social_force")
 _TUPLE_LEN = {"start": 3, "goal": 2, "robot_semi_axes": 2}
@@ -496,12 +502,12 @@ def _shipped_preset(name: str) -> EnvConfig:
     return _from_mapping(parse_yaml(text, what=f"preset {name!r}"), f"preset {name!r}")
 
 
-for _name in VARIANT_PRESETS:
+for _name in (*VARIANT_PRESETS, *TRAINING_PRESETS):
     PRESETS[_name] = _shipped_preset(_name)
 
 
 __all__ = ["MIN_DT", "MAX_LIDAR_PROBABILITY", "MAX_POCKETS", "MAX_PLACEMENT_ATTEMPTS",
            "MAX_PLACEMENT_DRAWS",
            "MAX_POSE_NOISE_HEADING", "MAX_POSE_NOISE_POSITION", "MAX_RAYS_X_OBSTACLES",
-           "MAX_RENDER_SIZE", "EnvConfig", "OBSTACLE_MOTIONS", "PRESETS", "VARIANT_PRESETS",
-           "load_env_config", "read_yaml_config", "validate_env_config"]
+           "MAX_RENDER_SIZE", "EnvConfig", "OBSTACLE_MOTIONS", "PRESETS", "TRAINING_PRESETS",
+           "VARIANT_PRESETS", "load_env_config", "read_yaml_config", "validate_env_config"]

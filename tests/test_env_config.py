@@ -12,14 +12,21 @@ import pytest
 import yaml
 
 import risk_nav_env  # noqa: F401
-from risk_nav_env.config import PRESETS, VARIANT_PRESETS, EnvConfig, load_env_config
+from risk_nav_env.config import (
+    PRESETS,
+    TRAINING_PRESETS,
+    VARIANT_PRESETS,
+    EnvConfig,
+    load_env_config,
+)
 
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 
 
-# The variant presets are override files (base: paper + a few keys); tests/test_cost.py checks
-# that they equal configs/<name>.yaml.
-@pytest.mark.parametrize("name", sorted(set(PRESETS) - set(VARIANT_PRESETS)))
+# The variant and training presets are override files (base: paper + a few keys);
+# tests/test_cost.py and tests/test_shipped_configs.py check that they equal configs/<name>.yaml.
+@pytest.mark.parametrize("name",
+                         sorted(set(PRESETS) - set(VARIANT_PRESETS) - set(TRAINING_PRESETS)))
 def test_yaml_presets_equal_python_presets(name):
     data = yaml.safe_load((CONFIGS / f"{name}.yaml").read_text())
     assert data == PRESETS[name].to_dict()  # every key, same values, nothing extra
