@@ -106,6 +106,17 @@ class RiskNavEnv(gym.Env):
     start and the goal. So a reset never starts in collision. ``reset(options=...)`` may fix the
     scene: keys ``start`` (3,), ``goal`` (2,), ``obstacles`` (list of ``Ellipse``).
 
+    With ``pocket_count > 0`` (``RiskNav-Trap-v0``: one) the scene first gets U-shaped pockets,
+    dead ends whose mouth faces the start: a back wall across the start-goal line, 55-70% of the
+    way to the goal (its centre up to ``pocket_offset`` = 2 m off the line, the axis turned up to
+    ``pocket_angle_jitter`` = 0.26 rad), and two arms ``pocket_depth`` (5-7 m) long toward the
+    start, ``pocket_width`` (3-4 m) apart. The walls are elliptic obstacles: pieces of at most
+    ``pocket_piece_length`` (3 m), ``2 pocket_wall`` (0.8 m) thick, whose tips are
+    ``pocket_gap`` (0.25 m) apart, closed to the robot; they come first in ``obstacles``, and
+    the random obstacles keep clear of them and of the pocket's interior
+    (``risk_nav_env.scene.pocket_pieces``). Every draw is from ``np_random``; with
+    ``pocket_count = 0`` none is made.
+
     ## Moving Obstacles
 
     Off by default (``obstacle_speed_max = 0``: static obstacles, and no extra random draws, so
@@ -274,6 +285,8 @@ class RiskNavEnv(gym.Env):
       ``random_walk``, ``stop_and_go`` and ``social_force`` (``obstacle_motion`` and its keys,
       ``RiskNav-Crowd-v0``), ``constant_velocity`` staying the default and bit for bit what it
       was.
+      The U-shaped pockets (``pocket_count`` and the ``pocket_*`` keys, ``RiskNav-Trap-v0``), off
+      by default (no draw: every earlier world's scenes unchanged).
     """
 
     metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 10}
