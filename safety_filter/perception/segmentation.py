@@ -20,8 +20,9 @@ labelled pipeline (ray filter, scan fusion, depth points, fits, tracks) labels o
    sighting and a velocity (the mean of its scan-to-scan centre shifts, capped at
    ``max_speed``); its predicted hits are those moved by the velocity over its age. A segment's
    distance to a track is the median, over its hits, of the distance to the nearest predicted
-   hit, and segments are matched to tracks by an optimal assignment
-   (``scipy.optimize.linear_sum_assignment``) on its square, gated at ``gate`` metres plus the
+   hit, and segments are matched to tracks by an optimal assignment (the shortest augmenting
+   path of ``scipy.optimize.linear_sum_assignment``, compiled here line by line: the same
+   assignment, ties included) on its square, gated at ``gate`` metres plus the
    distance a track can move (``max_speed`` times its age). Version 1 matched the segments'
    centres, gated by both extents too: two obstacles side by side were within each other's
    gate, and a swap gave a track the history of another obstacle, whose centre jump the
@@ -34,13 +35,22 @@ labelled pipeline (ray filter, scan fusion, depth points, fits, tracks) labels o
    each hit to the nearest prediction, so each obstacle keeps its own hits, centre and velocity
    through the crossing. A track whose new centre lies more than ``restart_jump`` off its
    predicted centre (its hits are another composition now: a merge the split above could not
-   undo, a swap, the end of a merge) gives its hits a new track and is deleted: the velocity
+   undo, a swap, the end of a merge) gives its hits new tracks (one per segment they lie in;
+   the hits of that segment no kept track holds, with them) and is deleted: the velocity
    fit downstream (a slope over the last centres of an id) then restarts from a young track,
    whose shrunk velocity errs by at most the obstacle's speed, instead of reading the jump as
    motion (open loop on 40 tuning episodes, obstacles within 3 m: RMS velocity error 0.40 ->
    0.19 m/s, labelled 0.13; errors above 0.5 m/s in 13% of samples -> 1.4%, labelled 1.1%).
    Unmatched segments start tracks; a track not seen for ``max_misses``
    scans is deleted (it coasts until then). Track ids are never reused.
+
+Cost: each stage is one compiled pass per scan (numba, cached on disk like the filter's other
+kernels): :func:`segment_scan` is :func:`_segment_kernel`, :meth:`SegmentTracker.update` is
+:func:`_update_kernel` on tracks held in preallocated arrays. They replaced numpy code (a few
+hundred small-array calls per scan) with the same arithmetic in the same order, so the segment
+ids, the filtered points, the track ids and the tracks are the same bit for bit (checked against
+a frozen copy of that code, ``tests/segmentation_v2_reference.py``), and ``SETTINGS`` and the
+calibrations made with them still hold.
 
 What each stage assumes: a ray-ordered scan from one origin with a constant angular step (the
 env's); obstacles whose facing surfaces are closer than the breakpoint distance at an occlusion
@@ -55,13 +65,14 @@ from an occlusion showing another side, or a merge ends) gets a new, young track
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numba as nb
 import numpy as np
 from numpy.typing import NDArray
 
 from safety_filter.geometry import FloatArray
-from safety_filter.perception.denoise import min_filter_ranges
+from safety_filter.perception.denoise import _spatial_min, _write_points
 
 #: Every fixed setting of this front end, recorded in each calibration made with it (a
 #: calibration holds only for the segments and tracks it was made with: the filter compares).
@@ -84,6 +95,9 @@ def segment_scan(
 ) -> tuple[FloatArray, NDArray[np.int64]]:
     """Segment ids of the rays of one scan (and the filtered points they were found on).
 
+    One compiled pass (:func:`_segment_kernel`): the label-free minimum filter, the ray spacing,
+    the adaptive breakpoints and the seam join.
+
     Args:
         points: ``(K, 2)`` one row per ray in ray order (rows without a return are ignored).
         hit: ``(K,)`` whether each ray returned a hit.
@@ -96,57 +110,145 @@ def segment_scan(
     Returns:
         ``(filtered points (K, 2), segment ids (K,))``: ids ``0 .. S-1`` in ray order, -1
         where there is no return.
+
+    Raises:
+        ValueError: on bad shapes (naming ``points``, ``hit`` or ``origin``), a non-finite
+            origin, a hit whose point is not finite, or a window that is not a non-negative
+            integer.
     """
-    k = points.shape[0]
-    ids = np.full(k, -1, dtype=np.int64)
-    if not hit.any():
-        return points.copy(), ids
-    lab = np.where(hit, 0, -1).astype(np.int64)
-    filt = min_filter_ranges(points, lab, origin, window, cyclic) if window > 0 else points.copy()
-    if k == 1:
-        ids[hit] = 0
-        return filt, ids
-    rel = filt - origin
-    r = np.hypot(rel[:, 0], rel[:, 1])
-    dphi = _ray_spacing(points[hit], np.flatnonzero(hit), origin, k)
-    reach = math.sin(dphi) / math.sin(max(INCIDENCE - dphi, 1e-3))
+    x = np.ascontiguousarray(points, dtype=np.float64)
+    if x.ndim != 2 or x.shape[1] != 2:
+        if x.size:
+            raise ValueError(f"points must have shape (K, 2), got {x.shape}")
+        x = x.reshape(0, 2)
+    h = np.ascontiguousarray(hit, dtype=np.bool_)
+    if h.shape != (x.shape[0],):
+        raise ValueError(f"hit must have shape ({x.shape[0]},), got {h.shape}")
+    o = np.asarray(origin, dtype=np.float64)
+    if o.shape != (2,):
+        raise ValueError(f"origin must have shape (2,), got {o.shape}")
+    ox, oy = float(o[0]), float(o[1])
+    if not (math.isfinite(ox) and math.isfinite(oy)):
+        raise ValueError(f"origin must be finite, got {[ox, oy]}")
+    if isinstance(window, bool) or not isinstance(window, (int, np.integer)) or window < 0:
+        raise ValueError(f"window must be a non-negative integer, got {window!r}")
     q = breakpoint_noise(noise, window, quantile)
-    nxt = np.roll(np.arange(k), -1)
-    gap = np.hypot(*(filt[nxt] - filt).T)
-    joined = hit & hit[nxt] & (gap <= r * reach + q)
-    if not cyclic:
-        joined[-1] = False
-    # A new segment starts at every hit whose predecessor does not join it.
-    starts = hit & ~np.roll(joined, 1)
-    if cyclic and hit.all() and joined.all():
-        ids[:] = 0  # one closed contour around the robot
-        return filt, ids
-    seg = np.cumsum(starts) - 1
-    # Hits before the first start continue the last segment across the seam (cyclic scans:
-    # the last ray joins the first, so ray 0 starts nothing).
-    seg[seg < 0] = seg.max()
-    ids[hit] = seg[hit]
-    # Renumber 0 .. S-1 in ray order.
-    used = np.unique(ids[ids >= 0])
-    remap = np.full(int(used.max()) + 1, -1, dtype=np.int64)
-    remap[used] = np.arange(used.size)
-    ids[ids >= 0] = remap[ids[ids >= 0]]
+    ok, filt, ids = _segment_kernel(x, h, ox, oy, bool(cyclic), int(window), q, INCIDENCE)
+    if not ok:
+        raise ValueError("points must be finite (found NaN or inf) where hit is True")
     return filt, ids
 
 
-def _ray_spacing(hits: FloatArray, index: NDArray[np.int64], origin: FloatArray,
-                 k: int) -> float:
-    """The angular step between consecutive rays, from the hits' directions and ray indices."""
-    if index.size < 2:
-        return 2 * math.pi / k
-    d = hits - origin
-    a = np.arctan2(d[:, 1], d[:, 0])
-    step = np.abs(np.remainder(np.diff(a) + math.pi, 2 * math.pi) - math.pi) / np.diff(index)
-    return float(np.median(step)) or 2 * math.pi / k
+@nb.njit(cache=True)
+def _segment_kernel(points: FloatArray, hit: NDArray[np.bool_], ox: float, oy: float,
+                    cyclic: bool, window: int, q: float, incidence: float
+                    ) -> tuple[bool, FloatArray, NDArray[np.int64]]:
+    """(finite hits, filtered points, segment ids) of :func:`segment_scan`.
+
+    Steps: the minimum filter over neighbouring hits (:mod:`denoise`'s kernel, all hits one
+    label), the ray spacing (the median angular step between consecutive hits per ray index),
+    a break between consecutive hits farther apart than ``r sin(dphi) / sin(incidence - dphi)
+    + q``, and the hits before the first break joined to the last segment (cyclic scans).
+    """
+    k = points.shape[0]
+    ids = np.full(k, -1, dtype=np.int64)
+    n_hit = 0
+    for j in range(k):
+        if hit[j]:
+            if not (math.isfinite(points[j, 0]) and math.isfinite(points[j, 1])):
+                return False, points.copy(), ids
+            n_hit += 1
+    if n_hit == 0:
+        return True, points.copy(), ids
+    if window > 0:
+        labels = np.empty(k, dtype=np.int64)
+        for j in range(k):
+            labels[j] = 0 if hit[j] else -1
+        ranges = np.empty(k)
+        new_ranges = np.empty(k)
+        filt = np.empty((k, 2))
+        _spatial_min(points, labels, ox, oy, window, cyclic, ranges, new_ranges)
+        _write_points(points, labels, ox, oy, ranges, new_ranges, filt)
+    else:
+        filt = points.copy()
+    if k == 1:
+        ids[0] = 0
+        return True, filt, ids
+    # The angular step: the median over consecutive hits of |wrapped bearing change| / rays.
+    dphi = 2.0 * math.pi / k
+    if n_hit >= 2:
+        step = np.empty(n_hit - 1)
+        prev_j = -1
+        prev_a = 0.0
+        n = 0
+        for j in range(k):
+            if not hit[j]:
+                continue
+            a = math.atan2(points[j, 1] - oy, points[j, 0] - ox)
+            if prev_j >= 0:
+                # numpy's remainder: fmod, then the divisor's sign (a zero remainder is +0).
+                m = np.fmod(a - prev_a + math.pi, 2.0 * math.pi)
+                if m != 0.0:
+                    if m < 0.0:
+                        m += 2.0 * math.pi
+                else:
+                    m = 0.0
+                step[n] = abs(m - math.pi) / (j - prev_j)
+                n += 1
+            prev_j = j
+            prev_a = a
+        step.sort()
+        half = n // 2
+        med = step[half] if n % 2 else (step[half - 1] + step[half]) / 2.0
+        if med != 0.0:
+            dphi = med
+    reach = math.sin(dphi) / math.sin(max(incidence - dphi, 1e-3))
+    # joined[j]: ray j and the next ray are hits of one segment.
+    joined = np.zeros(k, dtype=np.bool_)
+    all_joined = True
+    for j in range(k):
+        nj = j + 1 if j + 1 < k else 0
+        if hit[j] and hit[nj]:
+            gx = filt[nj, 0] - filt[j, 0]
+            gy = filt[nj, 1] - filt[j, 1]
+            r = math.hypot(filt[j, 0] - ox, filt[j, 1] - oy)
+            joined[j] = math.hypot(gx, gy) <= r * reach + q
+        all_joined = all_joined and joined[j]
+    if not cyclic:
+        joined[k - 1] = False
+    elif all_joined:  # every ray a hit, each joined to the next: one closed contour
+        ids[:] = 0
+        return True, filt, ids
+    # A segment starts at every hit whose predecessor does not join it; hits before the first
+    # start continue the last segment across the seam (cyclic scans only: ray 0 of a
+    # non-cyclic scan starts one when it is a hit). Every id is some start's, so the ids are
+    # 0 .. S-1 in ray order already.
+    seg = -1
+    for j in range(k):
+        if hit[j]:
+            if not joined[j - 1 if j > 0 else k - 1]:
+                seg += 1
+            ids[j] = seg
+    for j in range(k):
+        if not hit[j]:
+            continue
+        if ids[j] >= 0:
+            break
+        ids[j] = seg
+    return True, filt, ids
+
+
+#: Status codes of :func:`_update_kernel`.
+_OK, _GROW, _NOT_FINITE = 0, 1, 2
 
 
 class SegmentTracker:
     """Persistent track ids for the segments of consecutive scans (see the module docstring).
+
+    A thin wrapper: :meth:`update` checks its inputs and runs one compiled kernel
+    (:func:`_update_kernel`: association, the leftover-segment join, the merge split, the
+    restarts, the velocities, births and deletions) on the tracks it keeps in preallocated
+    arrays (grown when a scan needs more room).
 
     Args:
         dt: seconds between scans.
@@ -182,168 +284,517 @@ class SegmentTracker:
         if not (math.isfinite(restart_jump) and restart_jump >= 0):
             raise ValueError(f"restart_jump must be finite and >= 0, got {restart_jump!r}")
         self.merge_support, self.restart_jump = merge_support, float(restart_jump)
+        self._allocate(32, 2048)
         self.reset()
+
+    def _allocate(self, tracks: int, hits: int) -> None:
+        """Room for ``tracks`` tracks holding ``hits`` last-sighting hits in all (state kept)."""
+        old = getattr(self, "_track_id", None)
+        n = self._count if old is not None else 0
+        used = int(self._first[n]) if old is not None else 0
+        track_id = np.zeros(tracks, dtype=np.int64)
+        misses = np.zeros(tracks, dtype=np.int64)
+        center = np.zeros((tracks, 2))
+        velocity = np.zeros((tracks, 2))
+        first = np.zeros(tracks + 1, dtype=np.int64)
+        hits_now = np.zeros((hits, 2))
+        if old is not None:
+            track_id[:n], misses[:n] = self._track_id[:n], self._misses[:n]
+            center[:n], velocity[:n] = self._center[:n], self._velocity[:n]
+            first[:n + 1] = self._first[:n + 1]
+            hits_now[:used] = self._hits[:used]
+        self._track_id, self._misses, self._center, self._velocity = (track_id, misses, center,
+                                                                      velocity)
+        # Each track's hits at its last sighting: self._hits[first[t]:first[t + 1]]; the
+        # kernel writes the next scan's into the spare pair, then the two pairs swap.
+        self._first, self._hits = first, hits_now
+        self._spare_first = np.zeros(tracks + 1, dtype=np.int64)
+        self._spare_hits = np.zeros((hits, 2))
 
     def reset(self) -> None:
         """Forget every track (a new trajectory)."""
-        self._ids: list[int] = []
-        self._centers = np.zeros((0, 2))
-        self._velocity = np.zeros((0, 2))
-        self._points: list[FloatArray] = []  # each track's hits at its last sighting
-        self._misses = np.zeros(0, dtype=np.int64)
+        self._count = 0
+        self._first[0] = 0
         self._next = 0
 
     @property
     def num_tracks(self) -> int:
         """Live tracks (seen within the last ``max_misses`` scans)."""
-        return len(self._ids)
+        return self._count
+
+    @property
+    def track_ids(self) -> NDArray[np.int64]:
+        """The live tracks' ids, oldest first (a copy)."""
+        return self._track_id[:self._count].copy()
+
+    @property
+    def _ids(self) -> list[int]:
+        """The live tracks' ids as a list (what study scripts read)."""
+        return self.track_ids.tolist()
+
+    def state(self) -> dict[str, Any]:
+        """A copy of every track's state, oldest first.
+
+        Returns:
+            ``ids (T,)``, ``centers (T, 2)`` (at the last sighting), ``velocities (T, 2)``,
+            ``hits`` (a list of ``(n_t, 2)`` arrays: each track's hits at its last sighting),
+            ``misses (T,)`` (scans since then) and ``next_id`` (the next track's id).
+        """
+        n = self._count
+        first = self._first
+        return {"ids": self._track_id[:n].copy(), "centers": self._center[:n].copy(),
+                "velocities": self._velocity[:n].copy(),
+                "hits": [self._hits[first[t]:first[t + 1]].copy() for t in range(n)],
+                "misses": self._misses[:n].copy(), "next_id": self._next}
 
     def update(self, points: FloatArray, segments: NDArray[np.int64]) -> NDArray[np.int64]:
-        """Track ids of one scan's rays (-1 where ``segments`` is -1); updates the tracks."""
-        from scipy.optimize import linear_sum_assignment
+        """Track ids of one scan's rays (-1 where ``segments`` is -1); updates the tracks.
 
-        out = np.full(segments.shape, -1, dtype=np.int64)
-        rays = np.flatnonzero(segments >= 0)
-        seg = np.ascontiguousarray(segments[rays])
-        pts = np.ascontiguousarray(points[rays], dtype=np.float64)
-        n_seg = int(seg.max()) + 1 if seg.size else 0
-        n_tr = len(self._ids)
-        age = (self._misses + 1) * self.dt
-        # Each hit's track (row index into the tracks); -1: a new track (set per segment below).
-        owner = np.full(rays.size, -1, dtype=np.int64)
-        track_of = np.full(n_seg, -1, dtype=np.int64)
-        if n_tr and n_seg:
-            sizes = np.array([q.shape[0] for q in self._points], dtype=np.int64)
-            starts = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
-            pred = np.concatenate(self._points) + np.repeat(self._velocity * age[:, None],
-                                                             sizes, axis=0)
-            # (hits, tracks): each hit's distance to the nearest predicted hit of each track;
-            # (segments, tracks): the median of it over the segment's hits.
-            allow = self.gate + self.max_speed * age
-            pred = np.ascontiguousarray(pred)
-            # Distances beyond 2 allow are left at inf (they decide nothing: a median with
-            # half its values beyond allow is beyond it, and only values within allow are
-            # used); the merge split below recomputes the few it compares exactly.
-            nn = _nearest_kernel(pts, pred, starts, 2.0 * allow, np.arange(n_tr))
-            score = _segment_median_kernel(nn, seg, n_seg, allow)
-            within = score <= allow[None, :]
-            cost = np.where(within, score**2, 1e12)
-            rows, cols = linear_sum_assignment(cost)
-            ok = cost[rows, cols] < 1e12
-            track_of[rows[ok]] = cols[ok]
-            # A segment left over at an assigned track's predicted hits is more of that
-            # obstacle (split by an occluder in front): one track, one fit over both parts.
-            assigned = track_of[track_of >= 0]
-            left = np.flatnonzero(track_of < 0)
-            if assigned.size and left.size:
-                sub = np.where(within[np.ix_(left, assigned)], score[np.ix_(left, assigned)],
-                               np.inf)
-                best = np.argmin(sub, axis=1)
-                hit = np.isfinite(sub[np.arange(left.size), best])
-                track_of[left[hit]] = assigned[best[hit]]
-            owner = track_of[seg]
-            # A segment that also covers enough predicted hits of a track matched to no segment
-            # is several obstacles seen as one (touching, or crossing): each hit goes to the
-            # nearest of their predictions, so that every track keeps its own hits (and its
-            # centre, so its velocity) through the crossing.
-            if self.merge_support > 0:
-                free = np.setdiff1d(np.arange(n_tr), track_of[track_of >= 0])
-                need_all = np.maximum(self.merge_support, 0.25 * sizes)
-                # Per segment and track: its hits within the track's gate.
-                support = _segment_counts(nn, seg, n_seg, allow)
-                enough = support >= need_all[None, :]
-                for s in np.flatnonzero(track_of >= 0):
-                    if free.size == 0:
-                        break
-                    if not enough[s, free].any():
-                        continue
-                    mine = seg == s
-                    joined = free[enough[s, free]]
-                    if joined.size == 0:
-                        continue
-                    group = np.concatenate([[track_of[s]], joined])
-                    exact = _nearest_kernel(pts[mine], pred, starts, np.full(n_tr, np.inf),
-                                            group)
-                    owner[mine] = group[np.argmin(exact, axis=1)]
-                    free = np.setdiff1d(free, joined)
-        # Update the matched tracks from all their hits; start tracks for the rest.
-        # The matched tracks' new centres in one pass (new tracks' below, after the restarts).
-        matched_hits = owner >= 0
-        centers = _group_means(pts[matched_hits], owner[matched_hits], n_tr)
-        seen = np.zeros(n_tr, dtype=bool)
-        dead = np.zeros(n_tr, dtype=bool)
-        restart = self.restart_jump
-        matched = np.unique(owner[owner >= 0])
-        if matched.size:
-            pred_c = self._centers[matched] + self._velocity[matched] * age[matched, None]
-            c = centers[matched]
-            jump = np.hypot(*(c - pred_c).T)
-            # The track's hits are no longer the obstacle it followed (a merge, a swap, a
-            # split): a new id, so no history of another composition enters its velocity; the
-            # old track is deleted (coasting, it took back its obstacle's hits and spread one
-            # obstacle over two ids).
-            gone = matched[jump > restart] if restart > 0 else matched[:0]
-            keep_m = matched if restart <= 0 else matched[jump <= restart]
-            dead[gone] = True
-            for t in gone:  # its hits start a track (one, whatever their segments)
-                owner[owner == t] = -1
-            v = (centers[keep_m] - self._centers[keep_m]) / age[keep_m, None]
-            # Speeds beyond max_speed are association errors, not motion: capped.
-            speed = np.hypot(*v.T)
-            fast = speed > self.max_speed
-            v[fast] *= (self.max_speed / speed[fast])[:, None]
-            self._velocity[keep_m] = 0.5 * self._velocity[keep_m] + 0.5 * v
-            self._centers[keep_m] = centers[keep_m]
-            kept = np.isin(owner, keep_m)
-            order = np.flatnonzero(kept)[np.argsort(owner[kept], kind="stable")]
-            ids = np.asarray(self._ids, dtype=np.int64)
-            out[rays[order]] = ids[owner[order]]
-            if keep_m.size:
-                parts = np.split(order, np.flatnonzero(np.diff(owner[order])) + 1)
-                for t, part in zip(keep_m, parts, strict=True):
-                    self._points[t] = pts[part]
-            self._misses[keep_m] = 0
-            seen[keep_m] = True
-        self._misses[~seen] += 1
-        keep = (self._misses <= self.max_misses) & ~dead
-        new_seg = np.unique(seg[owner < 0])
-        if new_seg.size:  # restarted tracks' hits too: their centres anew
-            index = np.searchsorted(new_seg, seg[owner < 0])
-            new_c = _group_means(pts[owner < 0], index, new_seg.size)
-        else:
-            new_c = np.zeros((0, 2))
-        new_ids = list(range(self._next, self._next + new_seg.size))
-        new_p: list[FloatArray] = []
-        if new_seg.size:
-            free = np.flatnonzero(owner < 0)
-            order = free[np.argsort(seg[free], kind="stable")]
-            out[rays[order]] = self._next + np.searchsorted(new_seg, seg[order])
-            new_p = np.split(pts[order], np.flatnonzero(np.diff(seg[order])) + 1)
-        self._next += new_seg.size
-        self._ids = [i for i, k in zip(self._ids, keep, strict=True) if k] + new_ids
-        self._centers = np.vstack([self._centers[keep], new_c])
-        self._velocity = np.vstack([self._velocity[keep], np.zeros((len(new_ids), 2))])
-        self._points = [q for q, k in zip(self._points, keep, strict=True) if k] + new_p
-        self._misses = np.concatenate([self._misses[keep],
-                                       np.zeros(len(new_ids), dtype=np.int64)])
+        Args:
+            points: ``(K, 2)`` the scan's (filtered) points in ray order.
+            segments: ``(K,)`` integer segment id of each ray (:func:`segment_scan`), negative
+                for no return.
+
+        Raises:
+            ValueError: on bad shapes, non-integer segment ids, or a ray with a segment whose
+                point is not finite (the tracks are then unchanged).
+        """
+        pts = np.ascontiguousarray(points, dtype=np.float64)
+        if pts.ndim != 2 or pts.shape[1] != 2:
+            if pts.size:
+                raise ValueError(f"points must have shape (K, 2), got {pts.shape}")
+            pts = pts.reshape(0, 2)
+        seg = np.asarray(segments)
+        if seg.shape != (pts.shape[0],):
+            raise ValueError(f"segments must have shape ({pts.shape[0]},), got {seg.shape}")
+        if seg.dtype != np.int64:
+            if seg.size and not np.issubdtype(seg.dtype, np.integer):
+                raise ValueError(f"segments must be integers, got dtype {seg.dtype}")
+            seg = seg.astype(np.int64)
+        seg = np.ascontiguousarray(seg)
+        out = np.empty(seg.shape[0], dtype=np.int64)
+        while True:
+            status, count, next_id = _update_kernel(
+                pts, seg, float(self.dt), float(self.gate), float(self.max_speed),
+                int(self.max_misses), int(self.merge_support), float(self.restart_jump),
+                self._count, self._next, self._track_id,
+                self._misses, self._center, self._velocity, self._first, self._hits,
+                self._spare_first, self._spare_hits, out)
+            if status != _GROW:
+                break
+            self._allocate(max(2 * self._track_id.shape[0], int(count)),
+                           max(2 * self._hits.shape[0], int(next_id)))
+        if status == _NOT_FINITE:
+            raise ValueError("points must be finite (found NaN or inf) where segments >= 0")
+        self._count, self._next = int(count), int(next_id)
+        self._first, self._spare_first = self._spare_first, self._first
+        self._hits, self._spare_hits = self._spare_hits, self._hits
         return out
 
 
 @nb.njit(cache=True)
-def _nearest_kernel(pts: FloatArray, pred: FloatArray, starts: NDArray[np.int64],
-                    cutoff: FloatArray, tracks: NDArray[np.int64]) -> FloatArray:
-    """``(hits, len(tracks))``: each hit's distance to the nearest predicted hit of each track.
+def _update_kernel(points: FloatArray, segments: NDArray[np.int64], dt: float, gate: float,
+                   max_speed: float, max_misses: int, merge_support: int, restart: float,
+                   n_tr: int, next_id: int, track_id: NDArray[np.int64],
+                   misses: NDArray[np.int64], center: FloatArray, velocity: FloatArray,
+                   first: NDArray[np.int64], hits: FloatArray, first_out: NDArray[np.int64],
+                   hits_out: FloatArray, out: NDArray[np.int64]) -> tuple[int, int, int]:
+    """One scan of :class:`SegmentTracker`: (status, live tracks, next id); ``out``: ray ids.
 
-    Track ``t`` owns ``pred[starts[t]:starts[t + 1]]``; a distance provably above
-    ``cutoff[t]`` (by the track's bounding circle) is left at inf.
+    The state (``track_id``, ``misses``, ``center``, ``velocity`` per track, and each track's
+    last hits ``hits[first[t]:first[t + 1]]``) is updated in place, the hits into
+    ``first_out``/``hits_out``. Nothing is changed on a status other than ``_OK``
+    (``_GROW``: the arrays are too small for this scan, which needs room for the two counts
+    returned: tracks and hits).
     """
-    n, m = pts.shape[0], tracks.shape[0]
-    out = np.full((n, m), np.inf)
-    for col in range(m):
-        t = tracks[col]
+    k = segments.shape[0]
+    n_hit = 0
+    n_seg = 0
+    for j in range(k):
+        s = segments[j]
+        if s >= 0:
+            if not (math.isfinite(points[j, 0]) and math.isfinite(points[j, 1])):
+                return _NOT_FINITE, n_tr, next_id
+            n_hit += 1
+            n_seg = max(n_seg, s + 1)
+    if n_tr + n_seg > track_id.shape[0] or first[n_tr] + n_hit > hits_out.shape[0]:
+        return _GROW, n_tr + n_seg, first[n_tr] + n_hit
+    rays = np.empty(n_hit, dtype=np.int64)
+    seg = np.empty(n_hit, dtype=np.int64)
+    pts = np.empty((n_hit, 2))
+    i = 0
+    for j in range(k):
+        out[j] = -1
+        if segments[j] >= 0:
+            rays[i] = j
+            seg[i] = segments[j]
+            pts[i, 0] = points[j, 0]
+            pts[i, 1] = points[j, 1]
+            i += 1
+    # The hits of segment s, in ray order: by_seg[seg_first[s]:seg_first[s + 1]].
+    by_seg, seg_first = _group_order(seg, n_seg)
+    age = np.empty(n_tr)
+    for t in range(n_tr):
+        age[t] = (misses[t] + 1) * dt
+    # Each hit's track (row index into the tracks); -1: a new track (set per segment below).
+    owner = np.full(n_hit, -1, dtype=np.int64)
+    if n_tr > 0 and n_seg > 0:
+        # Predicted hits: each track's last hits moved by its velocity over its age.
+        pred = np.empty((first[n_tr], 2))
+        allow = np.empty(n_tr)
+        for t in range(n_tr):
+            sx = velocity[t, 0] * age[t]
+            sy = velocity[t, 1] * age[t]
+            for j in range(first[t], first[t + 1]):
+                pred[j, 0] = hits[j, 0] + sx
+                pred[j, 1] = hits[j, 1] + sy
+            allow[t] = gate + max_speed * age[t]
+        # (hits, tracks): each hit's distance to the nearest predicted hit of each track;
+        # (segments, tracks): the median of it over the segment's hits, and how many of them
+        # lie within the track's gate.
+        nn = _nearest_kernel(pts, pred, first, allow, n_tr)
+        score, support = _segment_median_kernel(nn, by_seg, seg_first, allow)
+        cost = np.empty((n_seg, n_tr))
+        for s in range(n_seg):
+            for t in range(n_tr):
+                v = score[s, t]
+                cost[s, t] = v * v if v <= allow[t] else 1e12
+        track_of = _assignment_kernel(cost)
+        n_assigned = 0
+        for s in range(n_seg):
+            if track_of[s] >= 0 and not cost[s, track_of[s]] < 1e12:
+                track_of[s] = -1  # gated out: no match
+            if track_of[s] >= 0:
+                n_assigned += 1
+        # A segment left over at an assigned track's predicted hits is more of that obstacle
+        # (split by an occluder in front): one track, one fit over both parts. The nearest
+        # assigned track by score (on a tie, the one of the lowest segment).
+        if 0 < n_assigned < n_seg:
+            assigned = np.empty(n_assigned, dtype=np.int64)
+            n = 0
+            for s in range(n_seg):
+                if track_of[s] >= 0:
+                    assigned[n] = track_of[s]
+                    n += 1
+            for s in range(n_seg):
+                if track_of[s] >= 0:
+                    continue
+                best = np.inf
+                best_t = -1
+                for c in range(n_assigned):
+                    t = assigned[c]
+                    v = score[s, t] if score[s, t] <= allow[t] else np.inf
+                    if v < best:
+                        best = v
+                        best_t = t
+                if best_t >= 0:
+                    track_of[s] = best_t
+        for i in range(n_hit):
+            owner[i] = track_of[seg[i]]
+        # A segment that also covers enough predicted hits of a track matched to no segment is
+        # several obstacles seen as one (touching, or crossing): each hit goes to the nearest of
+        # their predictions, so that every track keeps its own hits (and its centre, so its
+        # velocity) through the crossing. Segments in order; each such track joins the first.
+        if merge_support > 0:
+            free = np.ones(n_tr, dtype=np.bool_)
+            n_free = n_tr
+            for s in range(n_seg):
+                t = track_of[s]
+                if t >= 0 and free[t]:
+                    free[t] = False
+                    n_free -= 1
+            group = np.empty(n_tr, dtype=np.int64)
+            for s in range(n_seg):
+                if track_of[s] < 0:
+                    continue
+                if n_free == 0:
+                    break
+                group[0] = track_of[s]
+                size = 1
+                for t in range(n_tr):
+                    need = max(float(merge_support), 0.25 * (first[t + 1] - first[t]))
+                    if free[t] and support[s, t] >= need:
+                        group[size] = t
+                        size += 1
+                if size == 1:
+                    continue
+                for m in range(seg_first[s], seg_first[s + 1]):
+                    i = by_seg[m]
+                    best = np.inf
+                    best_c = 0
+                    for c in range(size):
+                        t = group[c]
+                        d = _nearest(pts[i, 0], pts[i, 1], pred, first[t], first[t + 1])
+                        if d < best:
+                            best = d
+                            best_c = c
+                    owner[i] = group[best_c]
+                for c in range(1, size):
+                    free[group[c]] = False
+                    n_free -= 1
+    # The matched tracks' new centres: the mean of their hits (summed in ray order).
+    new_center = np.zeros((n_tr, 2))
+    n_own = np.zeros(n_tr)
+    for i in range(n_hit):
+        t = owner[i]
+        if t >= 0:
+            new_center[t, 0] += pts[i, 0]
+            new_center[t, 1] += pts[i, 1]
+            n_own[t] += 1.0
+    keep = np.zeros(n_tr, dtype=np.bool_)  # matched, and not restarted
+    dead = np.zeros(n_tr, dtype=np.bool_)
+    for t in range(n_tr):
+        if n_own[t] == 0.0:
+            continue
+        cx = new_center[t, 0] / n_own[t]
+        cy = new_center[t, 1] / n_own[t]
+        new_center[t, 0] = cx
+        new_center[t, 1] = cy
+        jump = math.hypot(cx - (center[t, 0] + velocity[t, 0] * age[t]),
+                          cy - (center[t, 1] + velocity[t, 1] * age[t]))
+        # The track's hits are no longer the obstacle it followed (a merge, a swap, a split):
+        # a new id, so no history of another composition enters its velocity; the old track
+        # is deleted (coasting, it took back its obstacle's hits and spread one obstacle over
+        # two ids).
+        if restart > 0 and jump > restart:
+            dead[t] = True
+        elif restart <= 0 or jump <= restart:
+            keep[t] = True
+    for i in range(n_hit):
+        if owner[i] >= 0 and dead[owner[i]]:
+            owner[i] = -1  # the restarted track's hits start tracks (below, per segment)
+    for t in range(n_tr):
+        if not keep[t]:
+            continue
+        vx = (new_center[t, 0] - center[t, 0]) / age[t]
+        vy = (new_center[t, 1] - center[t, 1]) / age[t]
+        # Speeds beyond max_speed are association errors, not motion: capped.
+        speed = math.hypot(vx, vy)
+        if speed > max_speed:
+            f = max_speed / speed
+            vx *= f
+            vy *= f
+        velocity[t, 0] = 0.5 * velocity[t, 0] + 0.5 * vx
+        velocity[t, 1] = 0.5 * velocity[t, 1] + 0.5 * vy
+        center[t, 0] = new_center[t, 0]
+        center[t, 1] = new_center[t, 1]
+    # The surviving tracks in order, each with its hits (this scan's when seen, in ray order;
+    # else its last ones), then a new track per segment with hits left (restarted tracks'
+    # hits too), in segment order.
+    by_owner, owner_first = _group_order(owner, n_tr)
+    w = 0
+    filled = 0
+    for t in range(n_tr):
+        if keep[t]:
+            misses[t] = 0
+        else:
+            misses[t] += 1
+            if misses[t] > max_misses or dead[t]:
+                continue
+        first_out[w] = filled
+        if keep[t]:
+            for m in range(owner_first[t], owner_first[t + 1]):
+                i = by_owner[m]
+                hits_out[filled, 0] = pts[i, 0]
+                hits_out[filled, 1] = pts[i, 1]
+                out[rays[i]] = track_id[t]
+                filled += 1
+        else:
+            for j in range(first[t], first[t + 1]):
+                hits_out[filled, 0] = hits[j, 0]
+                hits_out[filled, 1] = hits[j, 1]
+                filled += 1
+        track_id[w] = track_id[t]
+        misses[w] = misses[t]
+        center[w, 0] = center[t, 0]
+        center[w, 1] = center[t, 1]
+        velocity[w, 0] = velocity[t, 0]
+        velocity[w, 1] = velocity[t, 1]
+        w += 1
+    for s in range(n_seg):
+        cx = cy = 0.0
+        n = 0
+        for m in range(seg_first[s], seg_first[s + 1]):
+            i = by_seg[m]
+            if owner[i] >= 0:
+                continue
+            if n == 0:
+                first_out[w] = filled
+            cx += pts[i, 0]
+            cy += pts[i, 1]
+            hits_out[filled, 0] = pts[i, 0]
+            hits_out[filled, 1] = pts[i, 1]
+            out[rays[i]] = next_id
+            filled += 1
+            n += 1
+        if n == 0:
+            continue
+        track_id[w] = next_id
+        misses[w] = 0
+        center[w, 0] = cx / n
+        center[w, 1] = cy / n
+        velocity[w, 0] = 0.0
+        velocity[w, 1] = 0.0
+        next_id += 1
+        w += 1
+    first_out[w] = filled
+    return _OK, w, next_id
+
+
+@nb.njit(cache=True)
+def _assignment_kernel(cost: FloatArray) -> NDArray[np.int64]:
+    """The column of each row (-1: none) of a minimum-cost assignment, as scipy's.
+
+    A line-by-line port of ``scipy.optimize.linear_sum_assignment`` (scipy 1.17,
+    ``rectangular_lsap.cpp``: Crouse's shortest augmenting path, 2016), with its tie-breaking:
+    the same operations in the same order give the same assignment on every matrix, ties
+    included (the tests compare the two). The cost must be finite.
+    """
+    nr0, nc0 = cost.shape
+    col_of_row = np.full(nr0, -1, dtype=np.int64)
+    if nr0 == 0 or nc0 == 0:
+        return col_of_row
+    transpose = nc0 < nr0  # a tall matrix is solved transposed
+    c = np.ascontiguousarray(cost.T) if transpose else cost
+    nr, nc = c.shape
+    u = np.zeros(nr)
+    v = np.zeros(nc)
+    spc = np.empty(nc)  # shortest path costs
+    path = np.full(nc, -1, dtype=np.int64)
+    col4row = np.full(nr, -1, dtype=np.int64)
+    row4col = np.full(nc, -1, dtype=np.int64)
+    sr = np.zeros(nr, dtype=np.bool_)
+    sc = np.zeros(nc, dtype=np.bool_)
+    remaining = np.empty(nc, dtype=np.int64)
+    for cur in range(nr):
+        # The shortest augmenting path from row cur.
+        min_val = 0.0
+        num_remaining = nc
+        for it in range(nc):
+            remaining[it] = nc - it - 1  # reversed: a constant matrix gives the identity
+        sr[:] = False
+        sc[:] = False
+        spc[:] = np.inf
+        i = cur
+        sink = -1
+        while sink == -1:
+            index = -1
+            lowest = np.inf
+            sr[i] = True
+            for it in range(num_remaining):
+                j = remaining[it]
+                r = min_val + c[i, j] - u[i] - v[j]
+                if r < spc[j]:
+                    path[j] = i
+                    spc[j] = r
+                # On a tie, a column that gives a new sink.
+                if spc[j] < lowest or (spc[j] == lowest and row4col[j] == -1):
+                    lowest = spc[j]
+                    index = it
+            min_val = lowest
+            if min_val == np.inf:  # infeasible (an infinite cost): no row gets a column
+                col_of_row[:] = -1
+                return col_of_row
+            j = remaining[index]
+            if row4col[j] == -1:
+                sink = j
+            else:
+                i = row4col[j]
+            sc[j] = True
+            num_remaining -= 1
+            remaining[index] = remaining[num_remaining]
+        # The dual variables.
+        u[cur] += min_val
+        for i in range(nr):
+            if sr[i] and i != cur:
+                u[i] += min_val - spc[col4row[i]]
+        for j in range(nc):
+            if sc[j]:
+                v[j] -= min_val - spc[j]
+        # Augment the previous solution along the path.
+        j = sink
+        while True:
+            i = path[j]
+            row4col[j] = i
+            col4row[i], j = j, col4row[i]
+            if i == cur:
+                break
+    if transpose:
+        for i in range(nr):
+            col_of_row[col4row[i]] = i
+    else:
+        col_of_row[:] = col4row
+    return col_of_row
+
+
+@nb.njit(cache=True)
+def _group_order(key: NDArray[np.int64], n_keys: int
+                 ) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    """Indices grouped by ``key`` (``0 .. n_keys-1``; negative keys left out), in order within.
+
+    Returns ``(order, first)``: the indices with key ``g`` are ``order[first[g]:first[g + 1]]``.
+    """
+    first = np.zeros(n_keys + 1, dtype=np.int64)
+    for i in range(key.shape[0]):
+        if key[i] >= 0:
+            first[key[i] + 1] += 1
+    for g in range(n_keys):
+        first[g + 1] += first[g]
+    order = np.empty(first[n_keys], dtype=np.int64)
+    fill = first[:n_keys].copy()
+    for i in range(key.shape[0]):
+        g = key[i]
+        if g >= 0:
+            order[fill[g]] = i
+            fill[g] += 1
+    return order, first
+
+
+@nb.njit(cache=True)
+def _nearest(x: float, y: float, pred: FloatArray, a: int, b: int) -> float:
+    """``min_j hypot(x - pred[j, 0], y - pred[j, 1])`` over ``a <= j < b`` (inf if empty).
+
+    ``hypot`` is evaluated only where the squared distance lies within a relative 1e-9 of the
+    least one: ``hypot`` errs by an ulp at most, far below that margin, so the point it gives
+    the least value is among those, and the value is the one the full minimum gives.
+    """
+    least = np.inf
+    for j in range(a, b):
+        dx = x - pred[j, 0]
+        dy = y - pred[j, 1]
+        q = dx * dx + dy * dy
+        if q < least:
+            least = q
+    # Squares that may underflow or overflow: every hypot.
+    bound = least * (1.0 + 1e-9) if 1e-280 < least < 1e280 else np.inf
+    best = np.inf
+    for j in range(a, b):
+        dx = x - pred[j, 0]
+        dy = y - pred[j, 1]
+        if dx * dx + dy * dy <= bound:
+            d = math.hypot(dx, dy)
+            if d < best:
+                best = d
+    return best
+
+
+@nb.njit(cache=True)
+def _nearest_kernel(pts: FloatArray, pred: FloatArray, starts: NDArray[np.int64],
+                    allow: FloatArray, n_tr: int) -> FloatArray:
+    """``(hits, tracks)``: each hit's distance to the nearest predicted hit of each track.
+
+    Track ``t`` owns ``pred[starts[t]:starts[t + 1]]``. A distance provably above
+    ``2 allow[t]`` (by the track's bounding circle) is left at inf: it decides nothing (a
+    median with half its values beyond ``allow`` is beyond it, and only values within
+    ``allow`` are used).
+    """
+    n = pts.shape[0]
+    out = np.full((n, n_tr), np.inf)
+    for t in range(n_tr):
         a, b = starts[t], starts[t + 1]
         if b == a:
             continue
+        cutoff = 2.0 * allow[t]
         cx = cy = 0.0
         for j in range(a, b):
             cx += pred[j, 0]
@@ -353,76 +804,58 @@ def _nearest_kernel(pts: FloatArray, pred: FloatArray, starts: NDArray[np.int64]
         radius = 0.0
         for j in range(a, b):
             radius = max(radius, math.hypot(pred[j, 0] - cx, pred[j, 1] - cy))
+        # The test below, ``hypot(x - cx, y - cy) - radius > cutoff``, is decided by the squared
+        # distance when it lies a relative 1e-6 off (radius + cutoff)^2 (hypot and the
+        # subtraction err by an ulp or two), and evaluated as written otherwise.
+        reach2 = (radius + cutoff) ** 2
+        clear = 1e-280 < reach2 < 1e280
+        far, near = reach2 * (1.0 + 1e-6), reach2 * (1.0 - 1e-6)
         for i in range(n):
             x, y = pts[i, 0], pts[i, 1]
-            if math.hypot(x - cx, y - cy) - radius > cutoff[t]:
+            dx, dy = x - cx, y - cy
+            q = dx * dx + dy * dy
+            if clear and q > far:
                 continue  # every predicted hit is farther than the cutoff
-            best = np.inf
-            for j in range(a, b):
-                d = math.hypot(x - pred[j, 0], y - pred[j, 1])
-                if d < best:
-                    best = d
-            out[i, col] = best
+            if not (clear and 1e-280 < q < near) and math.hypot(dx, dy) - radius > cutoff:
+                continue
+            out[i, t] = _nearest(x, y, pred, a, b)
     return out
 
 
 @nb.njit(cache=True)
-def _segment_median_kernel(nn: FloatArray, seg: NDArray[np.int64], n_seg: int,
-                           allow: FloatArray) -> FloatArray:
-    """``(segments, tracks)``: the median of ``nn``'s column over each segment's hits.
+def _segment_median_kernel(nn: FloatArray, by_seg: NDArray[np.int64],
+                           seg_first: NDArray[np.int64], allow: FloatArray
+                           ) -> tuple[FloatArray, NDArray[np.int64]]:
+    """``(segments, tracks)``: the median of ``nn``'s column over each segment's hits, and more.
 
-    A median that is provably above ``allow[t]`` (too few values within it) is left at inf.
+    The second array counts each segment's hits within ``allow[t]`` of track ``t``. A median
+    that is provably above ``allow[t]`` (too few values within it) is left at inf.
     """
+    n_seg = seg_first.shape[0] - 1
     m = nn.shape[1]
     out = np.full((n_seg, m), np.inf)
-    order = np.argsort(seg, kind="mergesort")
-    first = np.searchsorted(seg[order], np.arange(n_seg + 1))
+    counts = np.zeros((n_seg, m), dtype=np.int64)
+    vals = np.empty(nn.shape[0])
     for s in range(n_seg):
-        rows = order[first[s]:first[s + 1]]
-        k = rows.size
+        a, b = seg_first[s], seg_first[s + 1]
+        k = b - a
         if k == 0:
             continue
         need = (k + 1) // 2 if k % 2 else k // 2
         for t in range(m):
             within = 0
-            for r in rows:
-                if nn[r, t] <= allow[t]:
+            for r in range(a, b):
+                if nn[by_seg[r], t] <= allow[t]:
                     within += 1
+            counts[s, t] = within
             if within < need:
                 continue
-            vals = np.sort(nn[rows, t])
-            out[s, t] = vals[k // 2] if k % 2 else 0.5 * (vals[k // 2 - 1] + vals[k // 2])
-    return out
-
-
-@nb.njit(cache=True)
-def _segment_counts(nn: FloatArray, seg: NDArray[np.int64], n_seg: int,
-                    allow: FloatArray) -> NDArray[np.int64]:
-    """``(segments, tracks)``: each segment's hits within ``allow[t]`` of track ``t``."""
-    out = np.zeros((n_seg, nn.shape[1]), dtype=np.int64)
-    for i in range(nn.shape[0]):
-        s = seg[i]
-        for t in range(nn.shape[1]):
-            if nn[i, t] <= allow[t]:
-                out[s, t] += 1
-    return out
-
-
-@nb.njit(cache=True)
-def _group_means(pts: FloatArray, group: NDArray[np.int64], n_groups: int) -> FloatArray:
-    """``(n_groups, 2)``: the mean of each group's points (zeros for an empty group)."""
-    total = np.zeros((n_groups, 2))
-    count = np.zeros(n_groups)
-    for i in range(pts.shape[0]):
-        g = group[i]
-        total[g, 0] += pts[i, 0]
-        total[g, 1] += pts[i, 1]
-        count[g] += 1.0
-    for g in range(n_groups):
-        if count[g] > 0:
-            total[g, 0] /= count[g]
-            total[g, 1] /= count[g]
-    return total
+            for r in range(a, b):
+                vals[r - a] = nn[by_seg[r], t]
+            v = vals[:k]
+            v.sort()
+            out[s, t] = v[k // 2] if k % 2 else 0.5 * (v[k // 2 - 1] + v[k // 2])
+    return out, counts
 
 
 __all__ = ["INCIDENCE", "SegmentTracker", "breakpoint_noise", "segment_scan"]
