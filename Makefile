@@ -22,7 +22,7 @@ test: $(VENV)/.installed
 	$(VENV)/bin/ruff check .
 	# Compile the numba kernels once (cached on disk) before the tests start worker processes,
 	# which would otherwise each compile them anew on a fresh checkout.
-	$(PY) benchmarks/warm_kernels.py
+	$(PY) tools/warm_kernels.py
 	# Two test processes (pytest-xdist): the suite is independent test by test, and a 2-core
 	# machine runs it in two thirds of the time.
 	$(PY) -m pytest -q -n 2

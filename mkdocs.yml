@@ -16,7 +16,7 @@ theme:
     - search.suggest
 
 # docs/hooks/risknav.py: tables generated from the code (config references, presets, bounds, env
-# ids) and links into the repository (results/, benchmarks/, configs/ ...). The hook is not a page.
+# ids) and links into the repository (results/, benchmarks/, studies/, configs/ ...). The hook is not a page.
 hooks:
   - docs/hooks/risknav.py
 exclude_docs: |

@@ -28,9 +28,12 @@ from typing import Any
 from agents.engine import EngineSpec, check_engine, in_worker, run_jobs
 from agents.evaluation import (
     METHODS,
+    NOISE_SEED_BASE,
     CalibrationChoice,
     EpisodeResult,
     make_env,
+    merge_env_overrides,
+    paired_comparison,
     parse_methods,
     resolve_calibration,
     run_episode,
@@ -158,7 +161,7 @@ def reusable_trials(settings: BenchmarkSettings) -> tuple[dict[str, list[Episode
     if clash:
         raise ValueError(f"--reuse {settings.reuse}: settings differ in {clash}")
     taken = {}
-    now = provenance(settings)
+    now = provenance(settings, build_env)
     # The rows: DIR/trials.csv.gz, or in results.json itself (a folder written before the CSV).
     try:
         trials = read_trials(settings.reuse, old)
@@ -174,10 +177,6 @@ def reusable_trials(settings: BenchmarkSettings) -> tuple[dict[str, list[Episode
     return taken, str(old.get("machine", {}).get("git_commit"))
 
 
-#: Noise seeds of the fixed-scene protocol start here (away from the scene seeds).
-NOISE_SEED_BASE = 1_000_000
-
-
 def env_config(settings: BenchmarkSettings) -> Any:
     """The env config of ``settings``: ``config`` itself, or with ``env_overrides`` applied.
 
@@ -187,21 +186,6 @@ def env_config(settings: BenchmarkSettings) -> Any:
     if not settings.env_overrides:
         return settings.config
     return merge_env_overrides(settings.config, settings.env_overrides)
-
-
-def merge_env_overrides(config: Any, overrides: dict[str, Any]) -> dict[str, Any]:
-    """``config`` (a preset name or a YAML path) as a mapping, with ``overrides`` on top."""
-    from risk_nav_env.config import PRESETS
-
-    if isinstance(config, str) and config in PRESETS:
-        return {"base": config, **overrides}
-    if isinstance(config, dict):
-        return {**config, **overrides}
-    from risk_nav_env import load_env_config
-    from risk_nav_env.config import read_yaml_config
-
-    load_env_config(config)  # a bad path or file fails with the loader's message
-    return {**read_yaml_config(config), **overrides}
 
 
 def scene_options(config: Any, scene_seed: int) -> dict[str, Any]:
@@ -288,7 +272,8 @@ def build_env(settings: BenchmarkSettings, method: str, render_mode: str | None 
 
 def get_policy(settings: BenchmarkSettings, env: Any) -> Any:
     """The settings' policy (cached per process, except the go-to-goal law which is stateless)."""
-    from agents.policies import GoToGoalConfig, GoToGoalPolicy, load_policy
+    from agents.policies import GoToGoalConfig, GoToGoalPolicy
+    from agents.policy_format import load_policy
 
     if settings.policy == "go-to-goal":
         return GoToGoalPolicy.from_env(env, GoToGoalConfig(settings.k_omega, settings.k_p))
@@ -329,7 +314,7 @@ def run_benchmark(
 
     parse_methods(settings.methods)  # validate names early
     get_calibration(settings)
-    from agents.cmd_common import check_trials
+    from agents.validation import check_trials
 
     check_trials(settings.trials, "trials")
     if settings.noise_seeds < 0:
@@ -358,46 +343,11 @@ def run_benchmark(
     results = assemble_results(settings, done, wall)
     from agents.provenance import provenance
 
-    results["provenance"] = provenance(settings)
+    results["provenance"] = provenance(settings, build_env)
     if reused:
         results["reused"] = {m: {"from": settings.reuse, "git_commit": reused_commit}
                              for m in reused}
     return results
-
-
-def _mcnemar_p(b: int, c: int) -> float:
-    """Exact two-sided McNemar p-value for ``b`` and ``c`` discordant pairs (scipy's binomtest)."""
-    from scipy.stats import binomtest
-
-    n = b + c
-    if n == 0:
-        return 1.0
-    return float(binomtest(min(b, c), n, 0.5).pvalue)
-
-
-def paired_comparison(a: list[EpisodeResult], b: list[EpisodeResult]) -> dict[str, Any]:
-    """Success of ``a`` against ``b`` on the same seeds: the four cells and McNemar's p.
-
-    Also the discordant collision pairs (``collision_only_first``: seeds where only ``a``
-    collided) and their McNemar p (``collision_mcnemar_p``).
-    """
-    cells: dict[str, Any] = {"both": 0, "only_first": 0, "only_second": 0, "neither": 0}
-    c_first = c_second = 0
-    for ea, eb in zip(a, b, strict=True):
-        key = (
-            "both" if ea.success and eb.success
-            else "only_first" if ea.success
-            else "only_second" if eb.success
-            else "neither"
-        )
-        cells[key] += 1
-        c_first += bool(ea.collision and not eb.collision)
-        c_second += bool(eb.collision and not ea.collision)
-    cells["mcnemar_p"] = _mcnemar_p(cells["only_first"], cells["only_second"])
-    cells["collision_only_first"] = c_first
-    cells["collision_only_second"] = c_second
-    cells["collision_mcnemar_p"] = _mcnemar_p(c_first, c_second)
-    return cells
 
 
 def assemble_results(
@@ -644,6 +594,7 @@ def write_results(
 
 __all__ = [
     "DEFAULT_QP_WEIGHT_OMEGA",
+    "NOISE_SEED_BASE",
     "PAPER_TABLE",
     "BenchmarkSettings",
     "assemble_results",
@@ -653,6 +604,7 @@ __all__ = [
     "format_crowd_table",
     "format_markdown",
     "format_table",
+    "merge_env_overrides",
     "paired_comparison",
     "run_benchmark",
     "run_trial",

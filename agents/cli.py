@@ -3,8 +3,9 @@
 Each command module exposes ``add_parser(subparsers, name, help_text)`` (returning its parser) and
 ``run(args) -> int``; modules are imported only when their command runs, so ``risknav --help``
 stays fast. Every command checks all its arguments before any work (the shared checks are in
-:mod:`agents.cmd_common`; an output folder is created and test-written first), so bad input fails
-at once, not in a worker or after a long run.
+:mod:`agents.validation`, re-exported with the shared options by :mod:`agents.cmd_common`; an
+output folder is created and test-written first), so bad input fails at once, not in a worker or
+after a long run.
 
 One error contract: every failure is one ``error: ...`` line on stderr and exit status 2, never a
 traceback. A ``ValueError`` from any command (bad input: the message names the flag), and any

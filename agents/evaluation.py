@@ -638,9 +638,64 @@ def _crowd_summary(episodes: list[EpisodeResult]) -> dict[str, Any]:
     return out
 
 
+def _mcnemar_p(b: int, c: int) -> float:
+    """Exact two-sided McNemar p-value for ``b`` and ``c`` discordant pairs (scipy's binomtest)."""
+    from scipy.stats import binomtest
+
+    n = b + c
+    if n == 0:
+        return 1.0
+    return float(binomtest(min(b, c), n, 0.5).pvalue)
+
+
+def paired_comparison(a: list[EpisodeResult], b: list[EpisodeResult]) -> dict[str, Any]:
+    """Success of ``a`` against ``b`` on the same seeds: the four cells and McNemar's p.
+
+    Also the discordant collision pairs (``collision_only_first``: seeds where only ``a``
+    collided) and their McNemar p (``collision_mcnemar_p``).
+    """
+    cells: dict[str, Any] = {"both": 0, "only_first": 0, "only_second": 0, "neither": 0}
+    c_first = c_second = 0
+    for ea, eb in zip(a, b, strict=True):
+        key = (
+            "both" if ea.success and eb.success
+            else "only_first" if ea.success
+            else "only_second" if eb.success
+            else "neither"
+        )
+        cells[key] += 1
+        c_first += bool(ea.collision and not eb.collision)
+        c_second += bool(eb.collision and not ea.collision)
+    cells["mcnemar_p"] = _mcnemar_p(cells["only_first"], cells["only_second"])
+    cells["collision_only_first"] = c_first
+    cells["collision_only_second"] = c_second
+    cells["collision_mcnemar_p"] = _mcnemar_p(c_first, c_second)
+    return cells
+
+
+#: Noise seeds of the fixed-scene protocol start here (away from the scene seeds).
+NOISE_SEED_BASE = 1_000_000
+
+
+def merge_env_overrides(config: Any, overrides: dict[str, Any]) -> dict[str, Any]:
+    """``config`` (a preset name or a YAML path) as a mapping, with ``overrides`` on top."""
+    from risk_nav_env.config import PRESETS
+
+    if isinstance(config, str) and config in PRESETS:
+        return {"base": config, **overrides}
+    if isinstance(config, dict):
+        return {**config, **overrides}
+    from risk_nav_env import load_env_config
+    from risk_nav_env.config import read_yaml_config
+
+    load_env_config(config)  # a bad path or file fails with the loader's message
+    return {**read_yaml_config(config), **overrides}
+
+
 __all__ = [
     "DISCOMFORT_DISTANCE",
     "METHODS",
+    "NOISE_SEED_BASE",
     "PAPER_DELTA",
     "CalibrationChoice",
     "EpisodeResult",
@@ -648,6 +703,8 @@ __all__ = [
     "episode_from_dict",
     "find_filter",
     "make_env",
+    "merge_env_overrides",
+    "paired_comparison",
     "parse_methods",
     "resolve_calibration",
     "run_episode",

@@ -11,12 +11,15 @@ robot frame divided by the arena diagonal (``risk_nav_env/env.py``, "Observation
 ``(g_x, g_y)`` that vector in metres, the heading error is ``e = theta - theta_r = -atan2(g_y,
 g_x)`` (already wrapped to ``(-pi, pi]``) and the distance is ``||g||``. So the law needs no
 privileged state and works on any observation batch, like a learned policy.
+
+Loading a policy by name or from a file (:func:`agents.policy_format.load_policy`) lives in
+:mod:`agents.policy_format`, which imports this module; this module imports no other module of
+``agents``, so the two never import each other.
 """
 
 from __future__ import annotations
 
 import math
-import os
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
@@ -257,56 +260,6 @@ class PPOPolicy:
         )
 
 
-def load_policy(spec: str | os.PathLike, env: Any, device: str = "cpu") -> Policy:
-    """Resolve a policy spec: ``"go-to-goal"``, ``"ppo"`` (the shipped model) or a file.
-
-    ``"ppo"`` and ``.json`` / ``.npz`` files are read in the safe format of
-    :mod:`agents.policy_format` (no unpickling; needs neither torch nor stable-baselines3). A
-    ``.zip`` is loaded by stable-baselines3's ``PPO.load``, which UNPICKLES it: a crafted file
-    runs arbitrary code, so load only ``.zip`` files you trust (a one-line warning says so on
-    stderr); ``risknav export-policy`` converts one to the safe format.
-
-    Args:
-        spec: the policy name or path.
-        env: the (possibly wrapped) env the policy will act in (for the go-to-goal scales).
-        device: torch device for an SB3 ``.zip``.
-
-    Raises:
-        ValueError: a missing file, a directory, an unknown file type, an invalid safe file
-            (see :func:`agents.policy_format.load_safe_policy`) or a policy whose observation
-            size does not fit the env.
-    """
-    if str(spec) == "go-to-goal":
-        return GoToGoalPolicy.from_env(env)
-    path = SHIPPED_PPO if str(spec) == "ppo" else Path(spec)
-    if path.is_dir():
-        raise ValueError(f"policy {str(spec)!r} is a directory, not a policy file")
-    suffix = path.suffix.lower()
-    if suffix in SAFE_POLICY_SUFFIXES:
-        from agents.policy_format import load_safe_policy
-
-        return load_safe_policy(path, env)
-    if suffix != ".zip":
-        raise ValueError(
-            f"policy {str(spec)!r}: expected one of {POLICY_NAMES}, a safe policy file "
-            f"({' or '.join(SAFE_POLICY_SUFFIXES)}) or a stable-baselines3 .zip (unpickled: "
-            "trusted files only)"
-        )
-    from agents.policy_format import load_sb3_zip
-
-    model = load_sb3_zip(path, device=device)
-    n_model = model.observation_space.shape[0]
-    n_env = env.observation_space.shape[0]
-    if n_model == n_env + EXTRA_FEATURES:  # trained by agents.training, on goal features
-        return PPOPolicy(model, arena_diagonal(env))
-    if n_model != n_env:
-        raise ValueError(
-            f"policy {str(path)!r} expects observations of size {n_model}; the env gives {n_env}"
-            f" (a different lidar_num_rays?)"
-        )
-    return model
-
-
 __all__ = [
     "POLICY_NAMES",
     "SAFE_POLICY_SUFFIXES",
@@ -324,6 +277,5 @@ __all__ = [
     "goal_entries_from_features",
     "goal_features",
     "go_to_goal_input",
-    "load_policy",
     "wrap_to_pi",
 ]

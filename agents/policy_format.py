@@ -70,9 +70,14 @@ from numpy.typing import NDArray
 from agents.policies import (
     EXTRA_FEATURES,
     GOAL_NEAR_SCALE,
+    POLICY_NAMES,
     PRIORS,
+    SAFE_POLICY_SUFFIXES,
+    SHIPPED_PPO,
     GoToGoalConfig,
     GoToGoalPolicy,
+    Policy,
+    PPOPolicy,
     ResidualPolicy,
     arena_diagonal,
     goal_features,
@@ -774,6 +779,53 @@ def load_safe_policy(
     return ResidualPolicy(policy, GoToGoalPolicy.from_env(env, spec["prior"]))
 
 
+
+def load_policy(spec: str | os.PathLike, env: Any, device: str = "cpu") -> Policy:
+    """Resolve a policy spec: ``"go-to-goal"``, ``"ppo"`` (the shipped model) or a file.
+
+    ``"ppo"`` and ``.json`` / ``.npz`` files are read in the safe format of this module
+    (:func:`load_safe_policy`: no unpickling; needs neither torch nor stable-baselines3). A
+    ``.zip`` is loaded by stable-baselines3's ``PPO.load``, which UNPICKLES it: a crafted file
+    runs arbitrary code, so load only ``.zip`` files you trust (a one-line warning says so on
+    stderr); ``risknav export-policy`` converts one to the safe format.
+
+    Args:
+        spec: the policy name or path.
+        env: the (possibly wrapped) env the policy will act in (for the go-to-goal scales).
+        device: torch device for an SB3 ``.zip``.
+
+    Raises:
+        ValueError: a missing file, a directory, an unknown file type, an invalid safe file
+            (see :func:`load_safe_policy`) or a policy whose observation
+            size does not fit the env.
+    """
+    if str(spec) == "go-to-goal":
+        return GoToGoalPolicy.from_env(env)
+    path = SHIPPED_PPO if str(spec) == "ppo" else Path(spec)
+    if path.is_dir():
+        raise ValueError(f"policy {str(spec)!r} is a directory, not a policy file")
+    suffix = path.suffix.lower()
+    if suffix in SAFE_POLICY_SUFFIXES:
+        return load_safe_policy(path, env)
+    if suffix != ".zip":
+        raise ValueError(
+            f"policy {str(spec)!r}: expected one of {POLICY_NAMES}, a safe policy file "
+            f"({' or '.join(SAFE_POLICY_SUFFIXES)}) or a stable-baselines3 .zip (unpickled: "
+            "trusted files only)"
+        )
+    model = load_sb3_zip(path, device=device)
+    n_model = model.observation_space.shape[0]
+    n_env = env.observation_space.shape[0]
+    if n_model == n_env + EXTRA_FEATURES:  # trained by agents.training, on goal features
+        return PPOPolicy(model, arena_diagonal(env))
+    if n_model != n_env:
+        raise ValueError(
+            f"policy {str(path)!r} expects observations of size {n_model}; the env gives {n_env}"
+            f" (a different lidar_num_rays?)"
+        )
+    return model
+
+
 __all__ = [
     "ACTIVATIONS",
     "DISTRIBUTIONS",
@@ -788,6 +840,7 @@ __all__ = [
     "SafePolicy",
     "env_config_sha256",
     "export_policy",
+    "load_policy",
     "load_safe_policy",
     "load_sb3_zip",
     "unpickle_warning",

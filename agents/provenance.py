@@ -3,7 +3,9 @@
 Trials are reused (``risknav benchmark --reuse``) and sweep cells resumed only when all of this
 is equal, so a reused trial can never hide a change of the code, of a method's resolved filter
 config or of its calibration file. :func:`code_state` reads git; :func:`method_provenance`
-builds the method's env once and hashes what its filter actually uses.
+builds the method's env once and hashes what its filter actually uses. The env is built by the
+caller's ``build_env`` (the harness's :func:`agents.benchmark.build_env`), passed in so that this
+module, which the harness imports, does not import the harness back.
 """
 
 from __future__ import annotations
@@ -11,6 +13,7 @@ from __future__ import annotations
 import hashlib
 import json
 import subprocess
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -45,12 +48,13 @@ def _sha(payload: Any) -> str:
     return hashlib.sha256(text.encode()).hexdigest()
 
 
-def method_provenance(settings: Any, method: str) -> dict[str, Any]:
+def method_provenance(settings: Any, method: str,
+                      build_env: Callable[[Any, str], Any]) -> dict[str, Any]:
     """The hashes of the resolved filter config and of the calibration ``method`` runs with.
 
-    An unfiltered method has neither (an empty dict).
+    An unfiltered method has neither (an empty dict). ``build_env(settings, method)`` builds
+    the method's env as its trials do (:func:`agents.benchmark.build_env`).
     """
-    from agents.benchmark import build_env
     from agents.evaluation import METHODS, calibration_path, find_filter
 
     if not METHODS[method].filtered:
@@ -71,10 +75,10 @@ def method_provenance(settings: Any, method: str) -> dict[str, Any]:
         env.close()
 
 
-def provenance(settings: Any) -> dict[str, Any]:
+def provenance(settings: Any, build_env: Callable[[Any, str], Any]) -> dict[str, Any]:
     """:func:`code_state` and every method's :func:`method_provenance` (``results.json``)."""
     return {**code_state(),
-            "methods": {m: method_provenance(settings, m) for m in settings.methods}}
+            "methods": {m: method_provenance(settings, m, build_env) for m in settings.methods}}
 
 
 def reuse_problem(old: dict[str, Any] | None, new: dict[str, Any], method: str) -> str | None:

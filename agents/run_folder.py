@@ -317,7 +317,7 @@ def _seeds(st: Mapping[str, Any]) -> dict[str, Any]:
     if not k:
         return {"seed": seed, "trials": n, "noise_seeds": 0,
                 "reset_seeds": f"{seed}..{seed + n - 1} (trial i: seed + i, every method)"}
-    from agents.benchmark import NOISE_SEED_BASE
+    from agents.evaluation import NOISE_SEED_BASE
 
     return {"seed": seed, "trials": n, "noise_seeds": k,
             "reset_seeds": (f"scene seeds {seed}..{seed + (n - 1) // k} ({k} trials each), "
@@ -353,7 +353,7 @@ def build_manifest(results: Mapping[str, Any], folder: str | os.PathLike,
     env: dict[str, Any] = {"config": st.get("config"), "overrides": st.get("env_overrides", {})}
     inputs: dict[str, str] = {}
     if resolve:
-        from agents.benchmark import merge_env_overrides
+        from agents.evaluation import merge_env_overrides
         from risk_nav_env import load_env_config
 
         cfg = (merge_env_overrides(st.get("config"), st["env_overrides"])
@@ -489,8 +489,7 @@ def summary_mismatches(results: Mapping[str, Any],
     up to that rounding. Keys that only one side has are not compared (a summary written
     before a key existed). Empty: they agree.
     """
-    from agents.benchmark import paired_comparison
-    from agents.evaluation import summarize
+    from agents.evaluation import paired_comparison, summarize
 
     bad = []
     for m, stored in results.get("methods", {}).items():

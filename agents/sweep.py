@@ -150,7 +150,7 @@ def cell_key(settings: BenchmarkSettings, code: dict[str, Any] | None = None,
     decisive = {k: st[k] for k in (*_REUSE_KEYS, "methods", "trials")}
     decisive["code"] = code_state() if code is None else code
     decisive["filters"] = (filters if filters is not None else
-                           [method_provenance(settings, m) for m in settings.methods])
+                           [method_provenance(settings, m, build_env) for m in settings.methods])
     text = json.dumps(decisive, sort_keys=True, default=str)
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
@@ -164,7 +164,7 @@ def load_sweep(path: str | os.PathLike) -> Sweep:
 
     Checks the file's structure and every point (see the module docstring); nothing runs.
     """
-    from agents.cmd_common import check_seed, check_trials
+    from agents.validation import check_seed, check_trials
     from safety_filter.safe_io import load_yaml
 
     where = f"sweep {str(path)!r}"
@@ -314,7 +314,7 @@ def check_points(sweep: Sweep, where: str = "sweep") -> None:
     What would otherwise fail in a worker after other cells ran (an out-of-range value, a
     calibration the changed perception settings no longer fit) fails here, naming the point.
     """
-    from agents.cmd_common import check_calibration, check_float, check_policy
+    from agents.validation import check_calibration, check_float, check_policy
     from risk_nav_env import load_env_config
     from safety_filter.backends import BACKENDS
 
@@ -373,7 +373,7 @@ def plan(sweep: Sweep) -> list[Cell]:
     for point in sweep.points():
         for m in sweep.methods:
             st = sweep.settings(point, m)
-            prov = method_provenance(st, m)
+            prov = method_provenance(st, m, build_env)
             cells.append(Cell(point, m, st, cell_key(st, code, [prov]), provenance=prov))
     return cells
 

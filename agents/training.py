@@ -21,8 +21,8 @@ config; ``configs/ppo.yaml`` adds a small time penalty). ``algorithm="ppo-lag"``
 and ``"ppo-pid-lag"`` (PID-Lagrangian) train PPO on the reward shaped by lambda against a cost
 budget per episode (:mod:`agents.sb3_lagrangian`), shielded or not. PPO sees
 :func:`agents.policies.goal_features` of the observation (the goal as bearing and distance),
-through :class:`GoalFeatures`; :func:`agents.policies.load_policy` recognises such models by their
-input size and applies the same transform.
+through :class:`GoalFeatures`; :func:`agents.policy_format.load_policy` recognises such models by
+their input size and applies the same transform.
 """
 
 from __future__ import annotations

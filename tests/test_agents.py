@@ -125,7 +125,8 @@ def test_summarize_rates():
 
 def test_ppo_trains_saves_reloads_and_predicts(tmp_path):
     pytest.importorskip("stable_baselines3")
-    from agents.policies import PPOPolicy, load_policy
+    from agents.policies import PPOPolicy
+    from agents.policy_format import load_policy
     from agents.training import TrainSettings, read_monitor, train_ppo
 
     settings = TrainSettings(

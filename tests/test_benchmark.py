@@ -7,8 +7,9 @@ import warnings
 
 import pytest
 
-from agents.benchmark import BenchmarkSettings, _mcnemar_p, run_benchmark
+from agents.benchmark import BenchmarkSettings, run_benchmark
 from agents.cli import main
+from agents.evaluation import _mcnemar_p
 from agents.run_folder import read_trials
 
 

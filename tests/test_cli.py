@@ -228,12 +228,12 @@ def test_read_only_out_fails_before_the_run(name, tmp_path, capsys):
                                   "calibrate"])
 def test_unwritable_out_fails_before_the_run(name, tmp_path, monkeypatch, capsys):
     # The same as a read-only folder for a user without root rights: the probe write fails.
-    import agents.cmd_common
+    import agents.validation
 
     def refuse(*args, **kwargs):
         raise PermissionError(13, "Permission denied")
 
-    monkeypatch.setattr(agents.cmd_common.tempfile, "mkstemp", refuse)
+    monkeypatch.setattr(agents.validation.tempfile, "mkstemp", refuse)
     code = main([name, "--out", str(tmp_path / "out"), "--no-progress"])
     _assert_clean_error(code, capsys.readouterr().err, "Permission denied")
 

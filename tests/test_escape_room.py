@@ -1,4 +1,4 @@
-"""benchmarks/escape_room.py: its fast rollouts are the env's own steps."""
+"""studies/escape_room.py: its fast rollouts are the env's own steps."""
 
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ import risk_nav_env  # noqa: F401
 from risk_nav_env import RiskNavEnv
 
 _SPEC = importlib.util.spec_from_file_location(
-    "escape_room", Path(__file__).parents[1] / "benchmarks" / "escape_room.py")
+    "escape_room", Path(__file__).parents[1] / "studies" / "escape_room.py")
 escape_room = importlib.util.module_from_spec(_SPEC)
 _SPEC.loader.exec_module(escape_room)
 

@@ -1,6 +1,6 @@
 """Fail closed: no input may turn the filter off, leave state behind or cost O(label) work.
 
-The long run is ``python benchmarks/fuzz_fail_closed.py --calls 1000000`` (every entry point,
+The long run is ``python studies/fuzz_fail_closed.py --calls 1000000`` (every entry point,
 preset and wrapper); these are its checks at CI scale, plus the regressions of issue 27.
 """
 
@@ -36,7 +36,7 @@ from safety_filter.perception.conformal import Calibration, load_calibration
 from safety_filter.perception.labels import LabelMap, check_labels
 
 _SPEC = importlib.util.spec_from_file_location(
-    "fuzz_fail_closed", Path(__file__).parents[1] / "benchmarks" / "fuzz_fail_closed.py")
+    "fuzz_fail_closed", Path(__file__).parents[1] / "studies" / "fuzz_fail_closed.py")
 harness = importlib.util.module_from_spec(_SPEC)
 _SPEC.loader.exec_module(harness)
 

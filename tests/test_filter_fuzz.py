@@ -1,6 +1,6 @@
 """Fuzzing the filter's contract: degenerate geometry is solved, bad input refused, no state kept.
 
-The long run is ``python benchmarks/fuzz_filter.py`` (1e5 native calls, 1e3 per CVXPY backend);
+The long run is ``python studies/fuzz_filter.py`` (1e5 native calls, 1e3 per CVXPY backend);
 these are its cases at Hypothesis' scale, every CI run.
 """
 

@@ -1,4 +1,4 @@
-"""benchmarks/perception_oracle.py: its oracles feed the filter the simulator's true state."""
+"""studies/perception_oracle.py: its oracles feed the filter the simulator's true state."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ import pytest
 from agents.evaluation import find_filter
 
 _SPEC = importlib.util.spec_from_file_location(
-    "perception_oracle", Path(__file__).parents[1] / "benchmarks" / "perception_oracle.py")
+    "perception_oracle", Path(__file__).parents[1] / "studies" / "perception_oracle.py")
 oracle = importlib.util.module_from_spec(_SPEC)
 _SPEC.loader.exec_module(oracle)
 

@@ -16,8 +16,8 @@ import pytest
 
 import risk_nav_env  # noqa: F401  (registers RiskNav-v0)
 from agents.cli import main
-from agents.policies import SHIPPED_PPO, SHIPPED_PPO_ZIP, PPOPolicy, arena_diagonal, load_policy
-from agents.policy_format import SafePolicy, load_safe_policy
+from agents.policies import SHIPPED_PPO, SHIPPED_PPO_ZIP, PPOPolicy, arena_diagonal
+from agents.policy_format import SafePolicy, load_policy, load_safe_policy
 
 
 @pytest.fixture(scope="module")
@@ -224,7 +224,7 @@ def test_loading_needs_no_torch():
         "import sys\n"
         "sys.modules['torch'] = None; sys.modules['stable_baselines3'] = None\n"
         "import gymnasium as gym, numpy as np, risk_nav_env\n"
-        "from agents.policies import load_policy\n"
+        "from agents.policy_format import load_policy\n"
         "env = gym.make('RiskNav-v0'); obs, _ = env.reset(seed=0)\n"
         "action, _ = load_policy('ppo', env).predict(obs, deterministic=True)\n"
         "assert action.shape == (2,) and np.all(np.isfinite(action))\n"

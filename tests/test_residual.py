@@ -80,8 +80,8 @@ def test_an_exported_residual_policy_adds_the_law_back(tmp_path):
     from stable_baselines3 import PPO
 
     import risk_nav_env  # noqa: F401
-    from agents.policies import GoToGoalPolicy, ResidualPolicy, load_policy
-    from agents.policy_format import export_policy
+    from agents.policies import GoToGoalPolicy, ResidualPolicy
+    from agents.policy_format import export_policy, load_policy
     from agents.training import GoalFeatures
 
     env = gym.make("RiskNav-v0", config="paper")

@@ -8,12 +8,12 @@ Two jobs, both at build time, so nothing generated is committed and nothing can 
   physical bounds (``safety_filter.config.BOUNDS``) and the registered env ids. An unknown name
   is an error, so a typo fails the build.
 * **Links into the repository.** The docs cite files outside ``docs/`` (``results/...``,
-  ``benchmarks/...``, ``configs/...``), written relative to the repository root as the README
-  wrote them (or relative to the page). A link whose target is not a docs page but exists in the
-  repository is rewritten: an image is copied into the site (under ``_repo/``) and shown; any
-  other file becomes a link to ``repo_url`` when ``mkdocs.yml`` sets one, else its path in code
-  font. A target found in neither place is left alone, so MkDocs reports it and
-  ``mkdocs build --strict`` fails.
+  ``benchmarks/...``, ``studies/...``, ``configs/...``), written relative to the repository root
+  as the README wrote them (or relative to the page). A link whose target is not a docs page
+  but exists in the repository is rewritten: an image is copied into the site (under
+  ``_repo/``) and shown; any other file becomes a link to ``repo_url`` when ``mkdocs.yml`` sets
+  one, else its path in code font. A target found in neither place is left alone, so MkDocs
+  reports it and ``mkdocs build --strict`` fails.
 
 The table functions are plain functions of the code (``tests/test_docs.py`` calls them without
 MkDocs).

@@ -6,7 +6,7 @@
 #
 # The predictive preset: predictive-v1 with fits whose depth points lie along the mean bearing
 # (their width across the line of sight 1.08x the obstacle's against 1.40x along the rays,
-# benchmarks/bench_fit_shape.py) and velocities shrunk toward 0 (a Gaussian prior: young tracks'
+# studies/fit_shape.py) and velocities shrunk toward 0 (a Gaussian prior: young tracks'
 # slopes were worse than no estimate, median error 0.55 m/s at 5 sightings against 0.24 shrunk by
 # 0.6 s^2, 0.10 / 0.09 at 16+; 40 episodes of seeds 410000+), so every track's velocity is used
 # from its 2nd sighting. On 1,000 episodes each, with its own closed-loop calibration: tuning

@@ -6,7 +6,7 @@ held-out episodes and outcomes, and per group with at least ``--min-n`` held-out
 coverage, the episode-clustered standard error, and whether the coverage is at least
 ``1 - alpha - 2 std`` (the issue's check); and the sightings within 1.5 m with their episodes.
 
-Usage: ``python benchmarks/calibration_table.py [--min-n 200]`` (markdown on stdout).
+Usage: ``python tools/calibration_table.py [--min-n 200]`` (markdown on stdout).
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""benchmarks/bench_fit_shape.py: a fit's width across the line of sight and its cover score."""
+"""studies/fit_shape.py: a fit's width across the line of sight and its cover score."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 _SPEC = importlib.util.spec_from_file_location(
-    "bench_fit_shape", Path(__file__).parents[1] / "benchmarks" / "bench_fit_shape.py")
+    "fit_shape", Path(__file__).parents[1] / "studies" / "fit_shape.py")
 bench = importlib.util.module_from_spec(_SPEC)
 _SPEC.loader.exec_module(bench)
 

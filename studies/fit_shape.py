@@ -12,7 +12,7 @@ the robot it records:
   (the conformal nonconformity score of its boundary, at least 1), what a conformal factor must
   make up.
 
-    python benchmarks/bench_fit_shape.py --config dynamic --episodes 150 --seed 900000 \\
+    python studies/fit_shape.py --config dynamic --episodes 150 --seed 900000 \\
         --out results/fit_shape/fit_shape.json
 """
 

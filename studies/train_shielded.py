@@ -1,6 +1,6 @@
 """Shielded learning study: PPO through the shield over seeds, unshielded PPO, one SAC run.
 
-Usage: ``python benchmarks/train_shielded.py [--timesteps 300000] [--seeds 0,1,2]
+Usage: ``python studies/train_shielded.py [--timesteps 300000] [--seeds 0,1,2]
 [--episodes 200] [--workers 2] [--no-extras] [--runs shielded,unshielded] [--eval-seed 0]
 [--out results/ppo_shielded]``.
 
@@ -97,7 +97,7 @@ def _evaluate(job: tuple[str, int, str, int, int]) -> tuple[str, int, dict[str, 
     import torch
 
     from agents.evaluation import make_env, resolve_calibration, run_episode
-    from agents.policies import load_policy
+    from agents.policy_format import load_policy
 
     torch.set_num_threads(1)
     cal = resolve_calibration()
@@ -198,7 +198,7 @@ def main(argv: list[str] | None = None) -> int:
     for n, s, metrics in evals:
         results.setdefault(n, {})[str(s)] = metrics
     _curves(args.out, runs, args.timesteps)
-    lines = [f"`python benchmarks/train_shielded.py --timesteps {args.timesteps} --seeds "
+    lines = [f"`python studies/train_shielded.py --timesteps {args.timesteps} --seeds "
              f"{args.seeds} --episodes {args.episodes} --runs {args.runs} --eval-seed "
              f"{args.eval_seed} --out {args.out}`", "",
              f"Deterministic evaluation on env seeds {args.eval_seed}.."

@@ -6,8 +6,8 @@ binomial standard deviation and the episode-clustered one (sightings of one epis
 dependent, so the binomial one is too small), and whether the group meets
 ``coverage >= 1 - alpha - 3 std`` with either.
 
-    python benchmarks/bench_coverage.py --calibration paper-recommended-v2 --config paper --n 20000
-    python benchmarks/bench_coverage.py --calibration dynamic-predictive-v4 --config dynamic \
+    python studies/heldout_coverage.py --calibration paper-recommended-v2 --config paper --n 20000
+    python studies/heldout_coverage.py --calibration dynamic-predictive-v4 --config dynamic \
         --preset predictive --set track_min_sightings=5 --n 20000
 
 ``--preset`` is the filter preset whose closed loop draws the sightings (``recommended``);

@@ -11,8 +11,8 @@ estimate of the track against the obstacle's true velocity.
 
 Usage::
 
-    python benchmarks/label_free_dynamic_study.py --episodes 300 --seed 7200000
-    python benchmarks/label_free_dynamic_study.py --diagnose 7200042
+    python studies/label_free_dynamic_study.py --episodes 300 --seed 7200000
+    python studies/label_free_dynamic_study.py --diagnose 7200042
 """
 
 from __future__ import annotations

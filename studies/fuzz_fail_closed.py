@@ -1,6 +1,6 @@
 """Fuzz every entry point of the filter for fail-closed behaviour (issue 27's harness).
 
-Usage: ``python benchmarks/fuzz_fail_closed.py [--calls 1000000] [--seed 1] [--out FILE]``
+Usage: ``python studies/fuzz_fail_closed.py [--calls 1000000] [--seed 1] [--out FILE]``
 (``--wrapper-steps`` for the env-level part: the per-env wrapper, the vector wrapper and the SB3
 shield; ``--builds`` for fuzzed configs and calibrations).
 

@@ -15,8 +15,8 @@ With ``--method``, the same count is taken along that method's own run of each s
 ``--every`` steps, from the robot's state then against the obstacles then: when the run was
 lost (no maneuver clear any more), and how much room it had before.
 
-    python benchmarks/escape_room.py --config dynamic --seeds 0-999 --out escape.json
-    python benchmarks/escape_room.py --seeds 100011,100043 --method predictive --every 10
+    python studies/escape_room.py --config dynamic --seeds 0-999 --out escape.json
+    python studies/escape_room.py --seeds 100011,100043 --method predictive --every 10
 """
 
 from __future__ import annotations
@@ -143,7 +143,7 @@ def main() -> None:
     ap.add_argument("--every", type=int, default=10, help="with --method: steps between counts")
     args = ap.parse_args()
     counts: dict[int, Any] = {}
-    from agents.cmd_common import parse_seed_ranges
+    from agents.validation import parse_seed_ranges
 
     seeds = parse_seed_ranges("--seeds", args.seeds)
     if args.method is not None:

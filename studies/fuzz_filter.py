@@ -1,6 +1,6 @@
 """Fuzz the safety filter: random well-posed and ill-posed calls, checked against its contract.
 
-Usage: ``python benchmarks/fuzz_filter.py [--native 100000] [--cvxpy 1000] [--seed 0]
+Usage: ``python studies/fuzz_filter.py [--native 100000] [--cvxpy 1000] [--seed 0]
 [--out results/fuzz/fuzz.json]``.
 
 Contract checked on every call (issue 9's targets):

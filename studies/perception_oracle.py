@@ -36,7 +36,7 @@ they read the simulator's state, which no deployable filter has. Each collision 
 within 1 m of the arena border or not (``env.unwrapped.config``'s arena), and whether in the
 quadrant of the start's nearest corner.
 
-    python benchmarks/perception_oracle.py --config dynamic --method predictive \\
+    python studies/perception_oracle.py --config dynamic --method predictive \\
         --seeds 0-999 --workers 2 --out results/dynamic_oracles/oracles.json
 
 writes the summary (counts, places, paired tests, collision seeds) to ``oracles.json`` and one
@@ -209,7 +209,7 @@ def run_seed(job: tuple[str, str, str, int]) -> dict[str, Any]:
 
 def summarize(rows: list[dict[str, Any]]) -> dict[str, Any]:
     """Counts per mode, collision places, and paired collision tests against ``estimated``."""
-    from agents.benchmark import _mcnemar_p
+    from agents.evaluation import _mcnemar_p
 
     by = {m: {r["seed"]: r for r in rows if r["mode"] == m} for m in MODES}
     by = {m: v for m, v in by.items() if v}
@@ -265,7 +265,7 @@ def main() -> None:
     for m in modes:
         if m not in MODES:
             ap.error(f"--modes: unknown mode {m!r} (choose from {', '.join(MODES)})")
-    from agents.cmd_common import parse_seed_ranges
+    from agents.validation import parse_seed_ranges
 
     seeds = parse_seed_ranges("--seeds", args.seeds)
     jobs = [(args.config, args.method, m, s) for m in modes for s in seeds]

@@ -9,9 +9,9 @@ the methods shown (the benchmark is deterministic per seed) and draws two panels
 each obstacle's true path (thin grey, its final position outlined) and the robot paths, and V(x)
 per step (0 where the feasible set is empty).
 
-    python benchmarks/figure_dynamic.py --results results/dynamic_1000 \
+    python studies/figure_dynamic.py --results results/dynamic_1000 \
         --out docs/figures/dynamic.png
-    python benchmarks/figure_dynamic.py --results results/nonstop_1000 \
+    python studies/figure_dynamic.py --results results/nonstop_1000 \
         --methods recommended,recommended-no-volume --out docs/figures/nonstop.png
 """
 

@@ -15,7 +15,7 @@ the method's own closed loop, for each region handed to the gatekeeper and each 
 Split by the robot -> region-centre distance (near: below ``--near`` m). Diagnostics: they read
 the simulator's truth (``env.unwrapped.obstacles``), which no deployable filter has.
 
-    python benchmarks/bench_lookahead_coverage.py --method predictive --seeds 400000-400059 \\
+    python studies/lookahead_coverage.py --method predictive --seeds 400000-400059 \\
         --workers 2 --out results/lookahead_coverage/predictive.json
 """
 
@@ -54,7 +54,7 @@ def moved_region_errors(center: np.ndarray, shape: np.ndarray, velocity: np.ndar
 
 
 def _oracle() -> Any:
-    """``benchmarks/perception_oracle.py`` (its env builder and label capture), loaded once."""
+    """``studies/perception_oracle.py`` (its env builder and label capture), loaded once."""
     if "perception_oracle" not in sys.modules:
         spec = importlib.util.spec_from_file_location(
             "perception_oracle", Path(__file__).with_name("perception_oracle.py"))
@@ -151,7 +151,7 @@ def main() -> None:
     ap.add_argument("--workers", type=int, default=1, help="processes")
     ap.add_argument("--out", type=Path, default=None, help="JSON file for the summary")
     args = ap.parse_args()
-    from agents.cmd_common import parse_seed_ranges
+    from agents.validation import parse_seed_ranges
 
     seeds = parse_seed_ranges("--seeds", args.seeds)
     jobs = [(args.config, args.method, s) for s in seeds]

@@ -1,4 +1,4 @@
-"""benchmarks/bench_lookahead_coverage.py: how far true obstacles stick out of moved regions."""
+"""studies/lookahead_coverage.py: how far true obstacles stick out of moved regions."""
 
 from __future__ import annotations
 
@@ -11,8 +11,8 @@ import pytest
 from safety_filter.geometry import Ellipse
 
 _SPEC = importlib.util.spec_from_file_location(
-    "bench_lookahead_coverage",
-    Path(__file__).parents[1] / "benchmarks" / "bench_lookahead_coverage.py")
+    "lookahead_coverage",
+    Path(__file__).parents[1] / "studies" / "lookahead_coverage.py")
 bench = importlib.util.module_from_spec(_SPEC)
 _SPEC.loader.exec_module(bench)
 

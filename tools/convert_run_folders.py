@@ -1,6 +1,6 @@
 """Convert run folders written before ``trials.csv.gz`` to the current layout (no episode runs).
 
-Usage: ``python benchmarks/convert_run_folders.py [FOLDER ...] [--rewrite-manifests]``
+Usage: ``python tools/convert_run_folders.py [FOLDER ...] [--rewrite-manifests]``
 (default: every folder with a ``results.json`` under ``results/``). Per folder whose
 ``results.json`` still holds the per-trial rows (``"trials"``):
 
@@ -33,7 +33,7 @@ from pathlib import Path
 from typing import Any
 
 REPO = Path(__file__).resolve().parents[1]
-WRITTEN_BY = ("benchmarks/convert_run_folders.py, from the run's results.json (no episode was "
+WRITTEN_BY = ("tools/convert_run_folders.py, from the run's results.json (no episode was "
               "re-run)")
 
 

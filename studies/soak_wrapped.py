@@ -1,6 +1,6 @@
 """Soak the wrapped env: many steps, memory after warm-up, the status of every collision.
 
-Usage: ``python benchmarks/soak_wrapped.py [--steps 1000000] [--env RiskNav-Dynamic-v0]
+Usage: ``python studies/soak_wrapped.py [--steps 1000000] [--env RiskNav-Dynamic-v0]
 [--config predictive] [--seed 4000000] [--out FILE]``.
 
 A mix of policies drives the wrapped env, episode by episode (seeds from ``--seed`` on): the

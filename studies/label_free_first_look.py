@@ -1,6 +1,6 @@
 """A first look at the label-free perception in closed loop, on tuning seeds (not a result).
 
-Usage: ``python benchmarks/label_free_first_look.py --world RiskNav-Dynamic-v0
+Usage: ``python studies/label_free_first_look.py --world RiskNav-Dynamic-v0
 --preset predictive-v3 [--episodes 200] [--seed 7000000]``.
 
 Written before any calibration was made with ``perception="segments"``: it relabels the world's

@@ -1,6 +1,6 @@
 """How well the label-free segmentation and association match the simulator's true labels.
 
-Usage: ``python benchmarks/bench_segmentation.py [--episodes 20] [--steps 60] [--seed 6000000]``.
+Usage: ``python studies/segmentation_quality.py [--episodes 20] [--steps 60] [--seed 6000000]``.
 
 For each world, episodes of random forward-biased actions; every scan is segmented without its
 labels (:func:`safety_filter.perception.segmentation.segment_scan`, window 2, the env's noise)

@@ -9,7 +9,7 @@ steps at which the paper's CBF rows and the input box had no common input (``rel
 and the relaxed QP ran) and at which only the jitter-robust rows were infeasible
 (``robust_dropped``).
 
-    python benchmarks/bench_jitter.py --episodes 100 --seed 500000 [--config paper]
+    python studies/jitter.py --episodes 100 --seed 500000 [--config paper]
 """
 
 from __future__ import annotations

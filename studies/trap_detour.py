@@ -9,7 +9,7 @@ calibration, ``calibration_world="any"``: no calibration exists for this world, 
 guarantee holds there) and unfiltered. It shows that a path exists in most scenes and that the
 shield does not make the world unsafe; what a learner would reach is another question.
 
-    nice .venv/bin/python benchmarks/trap_detour.py --trials 100 --seed 8300000
+    nice .venv/bin/python studies/trap_detour.py --trials 100 --seed 8300000
 
 Prints one row per mode: success, collision and timeout rates, mean steps of the successes.
 """
