@@ -90,8 +90,7 @@ def test_calibration_folder_per_preset(tmp_path):
 
 
 def test_statistics_hold_at_large_n():
-    from agents.benchmark import _mcnemar_p
-    from agents.evaluation import wilson_interval
+    from agents.evaluation import _mcnemar_p, wilson_interval
 
     assert _mcnemar_p(600, 600) == pytest.approx(1.0)  # overflowed with math.comb / 2**n
     assert _mcnemar_p(20000, 19000) < 1e-6
@@ -164,7 +163,7 @@ def test_closing_speeds_of_tracked_elements_and_their_coverage_table():
     assert a.closing.shape == (80,) and np.any(a.closing != 0.0)
     assert np.all(np.abs(a.closing) <= cfg.max_obstacle_speed + 1e-9)  # a velocity component
     spec = importlib.util.spec_from_file_location(
-        "bench_coverage", Path(__file__).parents[1] / "benchmarks" / "bench_coverage.py")
+        "heldout_coverage", Path(__file__).parents[1] / "studies" / "heldout_coverage.py")
     bench = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(bench)
     covered = np.array([True, False, True, True, True, False])
