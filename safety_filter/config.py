@@ -15,8 +15,10 @@ is an alias of its newest version (:data:`PRESET_ALIASES`), resolved once by
   (Mondrian) conformal factors calibrated on closed-loop rollouts of this very filter, rows
   tightened by a conformal bound on the scan-to-scan jitter of h, workspace rows and a
   circulation deadlock escape. ``recommended-v1`` reads the sensor's obstacle labels;
-  ``recommended-v2`` (the default of :class:`~safety_filter.filter.CPVolumeCBFFilter` and the
-  wrappers) reads none: it segments and tracks the scan itself (``perception="segments"``).
+  ``recommended-v2`` reads none: it segments and tracks the scan itself
+  (``perception="segments"``); ``recommended-v3`` (the default of
+  :class:`~safety_filter.filter.CPVolumeCBFFilter` and the wrappers) is ``-v2`` with the held
+  fallback (``fallback="hold"``).
 * ``predictive``: the recommended stack for moving obstacles (``RiskNav-Dynamic-v0``): tracks
   with velocity estimates, fits moved one control period ahead and inflated by factors
   calibrated on where the obstacles really were one step later, time-varying CBF rows, a
@@ -306,7 +308,7 @@ def _newest(ids: list[str]) -> dict[str, str]:
 #: never changes meaning: a changed preset is a new version (Gymnasium's rule for env ids).
 PRESETS: dict[str, FilterConfig] = {}
 #: Bare names, each an alias of its family's newest version (``"recommended"`` ->
-#: ``"recommended-v2"``), resolved once by :func:`resolve_preset` and recorded in results.
+#: ``"recommended-v3"``), resolved once by :func:`resolve_preset` and recorded in results.
 PRESET_ALIASES: dict[str, str] = {}
 
 

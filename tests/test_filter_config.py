@@ -26,7 +26,7 @@ def test_preset_files_list_every_key_and_round_trip(path):
 
 
 def test_bare_names_alias_the_newest_version():
-    assert config.PRESET_ALIASES == {"paper": "paper-v1", "recommended": "recommended-v2",
+    assert config.PRESET_ALIASES == {"paper": "paper-v1", "recommended": "recommended-v3",
                                      "predictive": "predictive-v4"}
     for alias, pid in config.PRESET_ALIASES.items():
         assert config.resolve_preset(alias) == pid
@@ -42,6 +42,12 @@ def test_label_free_versions_differ_only_in_perception():
         a, b = config.PRESETS[old].to_dict(), config.PRESETS[new].to_dict()
         assert {k for k in a if a[k] != b[k]} == {"perception", "calibration"}
         assert (a["perception"], b["perception"]) == ("oracle-labels", "segments")
+
+
+def test_recommended_v3_is_v2_with_the_held_fallback():
+    a, b = config.PRESETS["recommended-v2"].to_dict(), config.PRESETS["recommended-v3"].to_dict()
+    assert {k for k in a if a[k] != b[k]} == {"fallback", "calibration"}
+    assert (a["fallback"], b["fallback"]) == ("relaxed", "hold")
 
 
 def test_paper_preset_is_the_paper():
