@@ -67,7 +67,7 @@ class TrainSettings:
         eval_freq: environment steps between evaluations (0: none).
         eval_episodes: episodes per evaluation.
         qp_weight_omega: omega weight of the filter QP (see ``agents.benchmark``).
-        fallback: filter fallback.
+        fallback: filter fallback (None: the shield preset's).
         device: torch device.
         algorithm: ``"ppo"``, ``"sac"``, ``"ppo-lag"`` (PPO-Lagrangian, dual ascent on lambda)
             or ``"ppo-pid-lag"`` (PID-Lagrangian); the PPO hyperparameters above apply to the
@@ -118,7 +118,7 @@ class TrainSettings:
     eval_freq: int = 20_000
     eval_episodes: int = 10
     qp_weight_omega: float = 0.1
-    fallback: str = "relaxed"
+    fallback: str | None = None
     device: str = "cpu"
     algorithm: str = "ppo"
     shield: str = "recommended"
@@ -254,7 +254,9 @@ def _vec_env(settings: TrainSettings, calibration: CalibrationChoice,
                               cost_intervention=settings.cost_intervention,
                               **method.filter_kwargs(),
                               **calibration.wrapper_kwargs(method.preset),
-                              fallback=settings.fallback, **_filter_weight(settings, "proposed"))
+                              **({} if settings.fallback is None else
+                                 {"fallback": settings.fallback}),
+                              **_filter_weight(settings, "proposed"))
     if settings.residual == "go-to-goal":
         from agents.policies import GoToGoalPolicy
         from agents.sb3_residual import ResidualVecEnv
