@@ -40,7 +40,7 @@ def _fits_python_path_and_world() -> None:
     """The rest of the big ones: the fits, the uncompiled path and the env's kernels.
 
     The uncompiled path's QP and SOCPs (no SDP, which the other half compiles), the env's ray
-    casting and collision checks, the look-ahead.
+    casting, info rows, border reflection and collision checks, the look-ahead.
     """
     import gymnasium as gym
 
@@ -56,11 +56,17 @@ def _fits_python_path_and_world() -> None:
     filt._compiled = False
     for state in _STATES:
         filt.filter(state, obstacles, [1.0, 0.3])
-    for env_id in ("RiskNav-v0", "RiskNav-Dynamic-v0"):
-        env = gym.make(env_id)
+    # The env's kernels: the ray casting (into the observation, with and without info's rows,
+    # and into a float64 buffer for env.scan()), the rows after dropouts and spurious returns
+    # (the realistic world), the border reflection and the collision test.
+    for env_id, keys in (("RiskNav-v0", None), ("RiskNav-v0", "slim"),
+                         ("RiskNav-Dynamic-v0", None), ("RiskNav-Realistic-v0", None)):
+        env = gym.make(env_id, info_keys=keys)
         env.reset(seed=0)
         for _ in range(3):
             env.step(np.array([0.5, 0.0], dtype=np.float32))
+        env.unwrapped.scan()
+        env.unwrapped._collides(np.array([*env.unwrapped._centers[0], 0.0]))
         env.close()
     low, high, weight = np.array([-1.0, -0.5]), np.array([1.0, 0.5]), np.array([1.0, 0.1])
     centers, shapes = np.array([[2.0, 0.0]]), np.eye(2)[None] * 4.0

@@ -1,6 +1,7 @@
 """Env steps per second: paper config, random actions, single process (a benchmark, not a test).
 
-Usage: ``python benchmarks/bench_env.py [--steps N] [--repeats R]``. Prints a Markdown table with
+Usage: ``python benchmarks/bench_env.py [--steps N] [--repeats R] [--cases C]``. The first case is
+issue 32's target (8 obstacles, 360 rays, through ``gym.make``). Prints a Markdown table with
 the best and the median of R timed runs (the best is the least disturbed by other processes on a
 shared machine; CPU steal shows as a low median).
 """
@@ -44,10 +45,22 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--steps", type=int, default=20_000)
     parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--cases", type=int, default=None,
+                        help="only the first N cases (the first is the issue-32 target)")
     args = parser.parse_args()
+    eight = {"base": "paper", "num_obstacles_min": 8, "num_obstacles_max": 8}
     ten = {"base": "paper", "num_obstacles_min": 10, "num_obstacles_max": 10}
     ten64 = {**ten, "lidar_num_rays": 64}
     cases = [
+        ("8 obstacles, 360 rays (issue 32 target)", "gym.make",
+         lambda: gym.make("RiskNav-v0", config=eight)),
+        ("8 obstacles, 360 rays, slim info", "gym.make",
+         lambda: gym.make("RiskNav-v0", config=eight, info_keys="slim")),
+        ("dynamic (6-10 moving obstacles, 360 rays)", "gym.make",
+         lambda: gym.make("RiskNav-Dynamic-v0")),
+        ("realistic (dropouts, spurious, pose noise)", "gym.make",
+         lambda: gym.make("RiskNav-Realistic-v0")),
+        ("crowd (10-14 social-force agents)", "gym.make", lambda: gym.make("RiskNav-Crowd-v0")),
         ("paper (6-10 obstacles, 360 rays)", "unwrapped", lambda: RiskNavEnv("paper")),
         ("paper (6-10 obstacles, 360 rays)", "gym.make",
          lambda: gym.make("RiskNav-v0", config="paper")),
@@ -62,7 +75,7 @@ def main() -> None:
           f"{args.repeats} runs, random actions\n")
     print("| config | env | steps/s (best) | steps/s (median) | us/step (best) |")
     print("|---|---|---:|---:|---:|")
-    for name, kind, make in cases:
+    for name, kind, make in cases[:args.cases]:
         env = make()
         secs = sorted(run(env, args.steps, seed)[0] for seed in range(args.repeats))
         env.close()

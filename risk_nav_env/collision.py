@@ -16,7 +16,7 @@ import math
 import numba as nb
 import numpy as np
 
-from safety_filter.cbf.scaling import collision_cbf
+from safety_filter.cbf.scaling import collision_cbf, scaling_kernel
 from safety_filter.geometry import FloatArray
 
 
@@ -112,6 +112,21 @@ class CollisionChecker:
         else:
             self._radii = np.zeros(0)
         self._inv_shapes: FloatArray | None = None  # Q^-1 per obstacle, made on first clearance()
+        n = self._centers.shape[0]
+        # collision_cbf's outputs, kept for __call__ (gamma only: no derivatives are written)
+        self._out = (np.empty(n), np.empty((n, 2)), np.empty(n), np.zeros((n, 3)),
+                     np.zeros((n, 3, 3)), np.empty(n, dtype=np.int64))
+
+    def move_obstacles(self, centers: FloatArray) -> None:
+        """Move the obstacles to ``centers`` (N, 2), their shapes unchanged (translation only).
+
+        The same as :meth:`set_obstacles` with the shapes it was given, without recomputing
+        what depends on the shapes alone (the circumscribed radii, ``Q^-1``).
+        """
+        centers = np.ascontiguousarray(centers, dtype=np.float64)
+        if centers.shape != self._centers.shape:
+            raise ValueError(f"centers must have shape {self._centers.shape}, got {centers.shape}")
+        self._centers = centers
 
     def gamma(self, state: FloatArray) -> FloatArray:
         """Scaling factor of every obstacle at ``state`` (no prefilter)."""
@@ -123,7 +138,11 @@ class CollisionChecker:
         if not _any_circle_near(float(state[0]), float(state[1]), self._centers, self._radii,
                                 self._reach):
             return False
-        return bool(self.gamma(state).min() <= 1.0)
+        # gamma(state) without collision_cbf's conversions and allocations: the same kernel
+        gamma = self._out[0]
+        scaling_kernel(self._centers, self._shapes, np.ascontiguousarray(state, dtype=np.float64),
+                       self.robot_semi_axes[0], self.robot_semi_axes[1], False, *self._out)
+        return bool(gamma.min() <= 1.0)
 
     def clearance(self, state: FloatArray, limit: float = math.inf) -> float:
         """Signed distance (m) from the robot ellipse at ``state`` to the nearest obstacle.

@@ -16,7 +16,7 @@ from risk_nav_env.config import EnvConfig, load_env_config
 from risk_nav_env.dynamics import INTEGRATORS, wrap_angle
 from risk_nav_env.motion import make_motion
 from risk_nav_env.scene import Scene, generate_scene
-from risk_nav_env.sensor import Lidar, Scan
+from risk_nav_env.sensor import Lidar, Scan, scan_rows
 from safety_filter.geometry import Ellipse, stack_ellipses
 
 _OPTION_KEYS = ("start", "goal", "obstacles")
@@ -330,12 +330,14 @@ class RiskNavEnv(gym.Env):
         #: of the last scan (``state`` itself when the pose noise is off).
         self.estimated_state: NDArray[np.float64] = self.state
         self.goal: NDArray[np.float64] = np.array(cfg.goal, dtype=np.float64)
-        self.obstacles: list[Ellipse] = []
+        self.obstacles = []  # the property's setter: _obstacle_list and _obstacle_shapes
         self._centers, self._shapes = stack_ellipses([])
         #: True obstacle velocities (n_obstacles, 2), m/s; zeros when the obstacles are static.
         self.obstacle_velocities: NDArray[np.float64] = np.zeros((0, 2))
         self._dist = 0.0
         self._last_scan: Scan | None = None
+        self._last_rows: tuple[NDArray[np.float64], NDArray[np.int64], NDArray[np.float64]] | \
+            None = None  # the last scan's rows for info (Lidar.scan's ``rows``)
         self._collision = False
         self._contact = False  # the previous step ended in contact (reset: False)
         self._goal_reached = False
@@ -393,23 +395,16 @@ class RiskNavEnv(gym.Env):
         """Apply ``action`` (normalised ``(v, omega)``) for ``dt`` seconds."""
         if self._last_scan is None:
             raise gym.error.ResetNeeded("call reset() before step()")
-        try:
-            a = np.asarray(action)
-        except (TypeError, ValueError):  # a ragged or otherwise unconvertible sequence
-            raise ValueError(f"action must be a real array of shape (2,), got {action!r}"
-                             ) from None
-        if np.iscomplexobj(a):
-            raise ValueError(f"action must be real, got a complex array {action!r}")
-        if a.shape != (2,) or not (np.issubdtype(a.dtype, np.floating)
-                                   or np.issubdtype(a.dtype, np.integer)):
-            raise ValueError(f"action must be a real array of shape (2,), got {action!r}")
-        a0, a1 = float(a[0]), float(a[1])
+        if type(action) is np.ndarray and action.shape == (2,) and action.dtype.char in "fd":
+            a0, a1 = action.tolist()  # the common case, float32 or float64: checked below
+        else:
+            a0, a1 = _check_action(action)
         if not (math.isfinite(a0) and math.isfinite(a1)):
             raise ValueError(f"action must be finite, got {action!r}")
         cfg = self.config
         if cfg.moving_obstacles:  # the obstacles move first, then the robot, over the same dt
             self._move_obstacles(cfg.dt)
-        v, omega = self.to_physical(a).tolist()
+        v, omega = self._physical(a0, a1)
         px, py, th = self._integrate(
             float(self.state[0]), float(self.state[1]), float(self.state[2]), v, omega, cfg.dt
         )
@@ -434,6 +429,23 @@ class RiskNavEnv(gym.Env):
             self.render()
         return obs, float(reward), bool(terminated), False, self._info()
 
+    @property
+    def obstacles(self) -> list[Ellipse]:
+        """The true obstacles (``Ellipse``, index = label); in a moving world, where they are now.
+
+        Made on first read after a move (each centre a copy of its row of the moved centres,
+        the shapes those of the reset), so a step that nobody reads the list of does not make it.
+        """
+        if self._obstacle_list is None:
+            self._obstacle_list = [Ellipse.from_trusted(c.copy(), shape) for c, shape in
+                                   zip(self._centers, self._obstacle_shapes, strict=True)]
+        return self._obstacle_list
+
+    @obstacles.setter
+    def obstacles(self, obstacles: list[Ellipse]) -> None:
+        self._obstacle_list = obstacles
+        self._obstacle_shapes = [o.shape for o in obstacles]
+
     def request_info_keys(self, keys: Sequence[str]) -> tuple[str, ...]:
         """Add ``keys`` to every later ``info``; return those that were not in it already.
 
@@ -457,8 +469,9 @@ class RiskNavEnv(gym.Env):
         ``clip(action, -1, 1) * control_limits`` in float64 (m/s, rad/s); with ``v_min`` set,
         the speed maps affinely onto ``[v_min, v_max]`` instead:
         ``v = v_min + (clip(a_v, -1, 1) + 1) / 2 * (v_max - v_min)`` (``omega`` unchanged). The
-        one home of the mapping (``step`` calls it, and so does the safety filter's wrapper);
-        :meth:`to_normalised` is its inverse.
+        one home of the mapping (the safety filter's wrapper calls it; ``step`` applies its
+        scalar twin ``_physical``, the same numbers, tested equal); :meth:`to_normalised` is its
+        inverse.
         """
         a = np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0)
         v_min = self.config.v_min
@@ -467,6 +480,20 @@ class RiskNavEnv(gym.Env):
         u = a * self.control_limits
         u[..., 0] = v_min + 0.5 * (a[..., 0] + 1.0) * (self.config.v_max - v_min)
         return u
+
+    def _physical(self, a0: float, a1: float) -> tuple[float, float]:
+        """:meth:`to_physical` of one action in Python floats, its numbers (``step`` uses it).
+
+        The same operations in the same order on the same doubles: the clip to ``[-1, 1]``
+        (no bound is a zero, so no signed-zero tie), then the limits or the ``v_min`` map.
+        """
+        a0 = min(max(a0, -1.0), 1.0)
+        a1 = min(max(a1, -1.0), 1.0)
+        v_max, omega_max = self.control_limits.tolist()
+        v_min = self.config.v_min
+        if v_min is None:
+            return a0 * v_max, a1 * omega_max
+        return v_min + 0.5 * (a0 + 1.0) * (self.config.v_max - v_min), a1 * omega_max
 
     def to_normalised(self, u: Any) -> NDArray[np.float64]:
         """The inverse of :meth:`to_physical`: physical ``(..., 2)`` to actions in ``[-1, 1]``.
@@ -591,13 +618,12 @@ class RiskNavEnv(gym.Env):
         The robot's true pose before its own move is passed to the model (the social-force
         agents are repelled by it).
         """
-        if not self.obstacles:
+        if not self._obstacle_shapes:
             return
         self._centers, self.obstacle_velocities = self._motion.step(
             self._centers, self.obstacle_velocities, self.state, dt, self.np_random)
-        self.obstacles = [Ellipse.from_trusted(c.copy(), o.shape)
-                          for c, o in zip(self._centers, self.obstacles, strict=True)]
-        self._collides.set_obstacles(self._centers, self._shapes)
+        self._obstacle_list = None  # made from the moved centres when next read
+        self._collides.move_obstacles(self._centers)
 
     def _costs(self) -> dict[str, float]:
         """The cost terms of the current state (see the class docstring, Cost)."""
@@ -619,8 +645,12 @@ class RiskNavEnv(gym.Env):
         """
         n = self.lidar.num_rays
         obs = np.empty(n + 2, dtype=np.float32)
+        rows = None  # info's per-ray arrays, written by the lidar as it casts (_scan_info)
+        if not self.info_keys.isdisjoint(SCAN_INFO_KEYS):
+            rows = (np.empty((n, 2)), np.empty(n, dtype=np.int64), np.empty((n, 2)))
         self._last_scan = self.lidar.scan(self.state, self._centers, self._shapes,
-                                          self.np_random, normalised=obs[:n])
+                                          self.np_random, normalised=obs[:n], rows=rows)
+        self._last_rows = rows
         est = self.estimated_state = self._estimate_pose()
         dx = self.goal[0] - est[0]
         dy = self.goal[1] - est[1]
@@ -681,18 +711,9 @@ class RiskNavEnv(gym.Env):
         # of the ray at maximum range, like a laser scanner's "no echo" reading; so does a
         # dropped ray. A spurious return belongs to no obstacle: label -1, its true point the
         # ray's end (as for no return), its measured point in the cloud.
-        hit = s.hit
         r = self.lidar.max_range
-        dirs = np.stack([np.cos(s.angles), np.sin(s.angles)], axis=1)
-        ends = self.state[:2] + r * dirs
-        cloud, true_points = ends.copy(), ends
-        cloud[hit] = s.noisy_points
-        true_points[hit] = s.true_points
-        labels = np.full(hit.shape[0], -1, dtype=np.int64)
-        labels[hit] = s.labels
-        spurious = s.spurious
-        if spurious.any():
-            cloud[spurious] = self.state[:2] + s.noisy_ranges[spurious, None] * dirs[spurious]
+        rows = self._last_rows
+        cloud, labels, true_points = scan_rows(s, self.state, r) if rows is None else rows
         if self._pose_noise:
             # The lidar measures ranges in the robot frame; the cloud is those measurements
             # placed by the estimated pose (no-return rows at maximum range from it), so the
@@ -702,6 +723,20 @@ class RiskNavEnv(gym.Env):
             ang = est[2] + self.lidar.relative_angles
             cloud = est[:2] + measured[:, None] * np.stack([np.cos(ang), np.sin(ang)], axis=1)
         return {"point_cloud": cloud, "point_labels": labels, "true_points": true_points}
+
+
+def _check_action(action: Any) -> tuple[float, float]:
+    """Any other action: a real array of shape (2,) (float or integer dtype), as two floats."""
+    try:
+        a = np.asarray(action)
+    except (TypeError, ValueError):  # a ragged or otherwise unconvertible sequence
+        raise ValueError(f"action must be a real array of shape (2,), got {action!r}") from None
+    if np.iscomplexobj(a):
+        raise ValueError(f"action must be real, got a complex array {action!r}")
+    if a.shape != (2,) or not (np.issubdtype(a.dtype, np.floating)
+                               or np.issubdtype(a.dtype, np.integer)):
+        raise ValueError(f"action must be a real array of shape (2,), got {action!r}")
+    return float(a[0]), float(a[1])
 
 
 def _check_info_keys(info_keys: Any) -> frozenset[str]:

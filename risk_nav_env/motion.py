@@ -44,13 +44,41 @@ def advance_reflecting(centers: FloatArray, velocities: FloatArray, dt: float,
     Returns:
         ``(centres (n, 2), velocities (n, 2))`` after the step.
     """
-    moved = centers + velocities * dt
-    crossings = np.floor(moved / size)
-    folded = moved - crossings * size
-    odd = (crossings % 2.0) != 0.0
-    folded = np.clip(np.where(odd, size - folded, folded), 0.0, size)
-    velocities = np.where(odd, -velocities, velocities)
-    return np.ascontiguousarray(folded), velocities
+    folded = np.empty((centers.shape[0], 2))
+    reflected = np.empty((centers.shape[0], 2))
+    _reflect_kernel(np.asarray(centers, dtype=np.float64),
+                    np.asarray(velocities, dtype=np.float64), float(dt),
+                    np.asarray(size, dtype=np.float64), folded, reflected)
+    return folded, reflected
+
+
+@nb.njit(cache=True)
+def _reflect_kernel(centers: np.ndarray, velocities: np.ndarray, dt: float, size: np.ndarray,
+                    folded: np.ndarray, reflected: np.ndarray) -> None:
+    """:func:`advance_reflecting` per coordinate, the numbers of its numpy form.
+
+    That form was ``moved = c + v dt``, ``k = floor(moved / L)``, ``f = moved - k L``,
+    flipped to ``L - f`` (and ``v`` to ``-v``) where ``k % 2 != 0``, clipped to ``[0, L]``:
+    the same operations in the same order, one coordinate at a time.
+    """
+    for i in range(centers.shape[0]):
+        for d in range(2):
+            length = size[d]
+            moved = centers[i, d] + velocities[i, d] * dt
+            crossings = np.floor(moved / length)
+            f = moved - crossings * length
+            if crossings % 2.0 != 0.0:  # an odd number of walls crossed
+                f = length - f
+                reflected[i, d] = -velocities[i, d]
+            else:
+                reflected[i, d] = velocities[i, d]
+            # np.clip(f, 0, L): NaN kept, a bound where f is beyond it (f is never -0.0 here:
+            # moved - k L is +0.0 whenever it is zero)
+            if f < 0.0:
+                f = 0.0
+            elif f > length:
+                f = length
+            folded[i, d] = f
 
 
 def _initial(cfg: EnvConfig, n: int, rng: np.random.Generator) -> tuple[FloatArray, FloatArray]:

@@ -6,7 +6,10 @@ The first hit is the smaller root, clamped at 0 when the sensor itself is inside
 Two implementations of the same formula: :func:`ray_ellipse_ranges`, all rays against all obstacles
 as one set of ``(N, K)`` numpy operations (the readable reference, used by the tests), and the
 compiled :func:`_scan_kernel` that the env steps with (numpy's per-call overhead, not arithmetic,
-dominated the vectorised version: ~60 us per scan against ~3 us compiled).
+dominated the vectorised version: ~60 us per scan against ~3 us compiled). The kernel tests only
+the (ray, obstacle) pairs that can meet (each obstacle's circumscribed circle bounds its angular
+window and its nearest range, with a margin far above rounding), which changes no bit of a scan,
+and can write the env's per-ray ``info`` rows (:func:`scan_rows`) in the same pass.
 
 Noise model (paper: ``nu ~ exp(eta)``, ``eta = 2/3``): every hit's range gets an independent
 exponential draw of *scale* (mean) ``noise_scale`` metres added, so noisy points lie on the ray,
@@ -79,67 +82,174 @@ def ray_ellipse_ranges(
     return ranges, labels
 
 
+#: Relative margin of the culling bounds of :func:`_scan_kernel`: a circumscribed circle of
+#: radius ``R`` is grown to ``(1 + margin) R`` (and the maximum range likewise) before a ray or an
+#: obstacle is skipped. Rounding moves the tests of a ray that misses such a circle by about
+#: ``1e-16 (distance / smallest semi-axis)^2``, far below this; the skipped pairs are exactly
+#: those the full loop would reject, so culling changes no bit of a scan, only its cost.
+_CULL_MARGIN = 1e-5
+#: Largest eigenvalue ratio of an obstacle's shape matrix (semi-axis ratio 10^4) that is culled;
+#: a flatter one (whose circumscribed radius rounding could shrink) is tested against every ray.
+_CULL_MAX_CONDITION = 1e8
+
+
 @nb.njit(cache=True)
 def _scan_kernel(
-    px: float, py: float, theta: float, rel: np.ndarray, centers: np.ndarray, shapes: np.ndarray,
-    max_range: float, noise: np.ndarray, angles: np.ndarray, noisy_ranges: np.ndarray,
-    labels: np.ndarray, true_pts: np.ndarray, noisy_pts: np.ndarray, normalised: np.ndarray,
-    true_ranges: np.ndarray,
+    px: float, py: float, theta: float, rel: np.ndarray, ray0: float, ray_step: float,
+    cull: bool, centers: np.ndarray, shapes: np.ndarray, max_range: float, noise: np.ndarray,
+    angles: np.ndarray, noisy_ranges: np.ndarray, labels: np.ndarray, points: np.ndarray,
+    normalised: np.ndarray, true_ranges: np.ndarray, cs: np.ndarray, rows: bool,
+    cos_a: np.ndarray, sin_a: np.ndarray, cloud: np.ndarray, row_labels: np.ndarray,
+    row_true: np.ndarray,
 ) -> int:
     """Cast every ray, noise the hits, write the hits compacted to the front; return their count.
 
     ``noise`` has one draw per ray; only the hits use theirs. ``noisy_ranges`` is per ray
-    (``inf`` for no hit); ``labels``, ``true_pts`` and ``noisy_pts`` hold the hits in ray order.
-    ``normalised`` (per ray, any float dtype) gets ``min(noisy range / max_range, 1)``, 1 for none;
-    ``true_ranges`` (per ray) the noise-free range, ``inf`` for no hit.
+    (``inf`` for no hit); ``labels`` and ``points`` (``(2, num_rays, 2)``: the true hits, then
+    the noisy ones) hold the hits in ray order. ``normalised`` (per ray, any float dtype) gets
+    ``min(noisy range / max_range, 1)``, 1 for none; ``true_ranges`` (per ray) the noise-free
+    range, ``inf`` for no hit. ``cs`` is a ``(num_rays, 2)`` work buffer (cos, sin per ray).
+    ``angles`` (per ray, ``theta + rel``) is given. With ``rows``, the scan's rows of
+    :func:`scan_rows` are written too (``cos_a``, ``sin_a``: numpy's of ``angles``), as
+    :func:`_rows_kernel` writes them for a scan without spurious returns.
+
+    Each (ray, obstacle) pair is the quadratic of :func:`ray_ellipse_ranges`, evaluated in this
+    kernel's own order (as it always was here, which rounds differently from that reference),
+    and a ray keeps the first (lowest-index) obstacle of its smallest range. With ``cull`` (rays
+    evenly spaced, ``rel[j] = ray0 + j ray_step``), only the pairs that can meet are evaluated:
+    an obstacle whose circumscribed circle lies beyond ``max_range`` is skipped (it cannot give
+    a return), and otherwise only the rays within the circle's angular window (two rays of slack
+    each side) are tested against it, unless the sensor is inside the circle
+    (:data:`_CULL_MARGIN`). The obstacles are visited in index order and a ray's pairs with them
+    in that order, so every ray sees the comparisons of the full loop less the skipped ones. A
+    ray's cos and sin are taken once, when it is first tested (a ray no obstacle can reach
+    needs neither).
     """
     inv_range = 1.0 / max_range
-    n = centers.shape[0]
+    n = rel.shape[0]
+    for j in range(n):
+        true_ranges[j] = math.inf  # the nearest range so far
+        labels[j] = -1  # its obstacle, per ray until the compaction below
+        cs[j, 0] = math.nan  # not taken yet
+    two_pi = 2.0 * math.pi
+    grow = 1.0 + _CULL_MARGIN
+    w_lo = np.zeros(3, dtype=np.int64)  # the ray windows [w_lo, w_hi] of one obstacle
+    w_hi = np.zeros(3, dtype=np.int64)
+    for i in range(centers.shape[0]):
+        q00 = shapes[i, 0, 0]
+        q01 = shapes[i, 0, 1]
+        q11 = shapes[i, 1, 1]
+        ox = px - centers[i, 0]
+        oy = py - centers[i, 1]
+        g0 = q00 * ox + q01 * oy
+        g1 = q01 * ox + q11 * oy
+        c = ox * g0 + oy * g1 - 1.0
+        tq01 = 2.0 * q01
+        windows = 1  # by default one window: every ray
+        w_lo[0] = 0
+        w_hi[0] = n - 1
+        if cull:
+            dq = 0.5 * (q00 - q11)
+            lam_max = 0.5 * (q00 + q11) + math.sqrt(dq * dq + q01 * q01)
+            det = q00 * q11 - q01 * q01
+            dist = math.sqrt(ox * ox + oy * oy)
+            if det > 0.0 and lam_max < _CULL_MAX_CONDITION * (det / lam_max) and dist < math.inf:
+                radius = grow / math.sqrt(det / lam_max) + 1e-9
+                if dist - radius > grow * max_range + 1e-9:
+                    continue  # every range to it exceeds max_range: no return from it
+                if dist > radius:
+                    psi = math.atan2(-oy, -ox) - theta  # direction to the centre, robot frame
+                    psi -= two_pi * math.floor((psi + math.pi) / two_pi)
+                    alpha = math.asin(radius / dist)
+                    windows = 0
+                    for shift in (-two_pi, 0.0, two_pi):
+                        lo = math.floor((psi + shift - alpha - ray0) / ray_step) - 2.0
+                        hi = math.ceil((psi + shift + alpha - ray0) / ray_step) + 2.0
+                        if hi < 0.0 or lo > n - 1.0:
+                            continue
+                        w_lo[windows] = max(int(lo), 0)
+                        w_hi[windows] = min(int(hi), n - 1)
+                        windows += 1
+        for w in range(windows):
+            for j in range(w_lo[w], w_hi[w] + 1):
+                if cs[j, 0] != cs[j, 0]:
+                    cs[j, 0] = math.cos(angles[j])
+                    cs[j, 1] = math.sin(angles[j])
+                ca = cs[j, 0]
+                sa = cs[j, 1]
+                b = g0 * ca + g1 * sa
+                a = q00 * ca * ca + tq01 * ca * sa + q11 * sa * sa
+                disc = b * b - a * c
+                if disc < 0.0:
+                    continue
+                sq = math.sqrt(disc)
+                if sq - b < 0.0:  # both roots behind the sensor
+                    continue
+                t = max(-(b + sq) / a, 0.0)
+                if t < true_ranges[j]:
+                    true_ranges[j] = t
+                    labels[j] = i
     k = 0
-    for j in range(rel.shape[0]):
-        ang = theta + rel[j]
-        angles[j] = ang
-        ca = math.cos(ang)
-        sa = math.sin(ang)
-        best = math.inf
-        lab = -1
-        for i in range(n):
-            q00 = shapes[i, 0, 0]
-            q01 = shapes[i, 0, 1]
-            q11 = shapes[i, 1, 1]
-            ox = px - centers[i, 0]
-            oy = py - centers[i, 1]
-            g0 = q00 * ox + q01 * oy
-            g1 = q01 * ox + q11 * oy
-            c = ox * g0 + oy * g1 - 1.0
-            b = g0 * ca + g1 * sa
-            a = q00 * ca * ca + 2.0 * q01 * ca * sa + q11 * sa * sa
-            disc = b * b - a * c
-            if disc < 0.0:
-                continue
-            sq = math.sqrt(disc)
-            if sq - b < 0.0:  # both roots behind the sensor
-                continue
-            t = max(-(b + sq) / a, 0.0)
-            if t < best:
-                best = t
-                lab = i
+    for j in range(n):
+        best = true_ranges[j]
         if best <= max_range:
-            true_ranges[j] = best
+            ca = cs[j, 0]
+            sa = cs[j, 1]
             r = best + noise[j]
             noisy_ranges[j] = r
             normalised[j] = min(r * inv_range, 1.0)
-            labels[k] = lab
-            true_pts[k, 0] = px + best * ca
-            true_pts[k, 1] = py + best * sa
-            noisy_pts[k, 0] = px + r * ca
-            noisy_pts[k, 1] = py + r * sa
+            labels[k] = labels[j]
+            points[0, k, 0] = px + best * ca
+            points[0, k, 1] = py + best * sa
+            points[1, k, 0] = px + r * ca
+            points[1, k, 1] = py + r * sa
+            if rows:
+                cloud[j, 0] = points[1, k, 0]
+                cloud[j, 1] = points[1, k, 1]
+                row_true[j, 0] = points[0, k, 0]
+                row_true[j, 1] = points[0, k, 1]
+                row_labels[j] = labels[k]
             k += 1
         else:
             true_ranges[j] = math.inf
             noisy_ranges[j] = math.inf
             normalised[j] = 1.0
+            if rows:
+                row_true[j, 0] = cloud[j, 0] = px + max_range * cos_a[j]
+                row_true[j, 1] = cloud[j, 1] = py + max_range * sin_a[j]
+                row_labels[j] = -1
     return k
+
+
+@nb.njit(cache=True)
+def _rows_kernel(
+    px: float, py: float, max_range: float, cos_a: np.ndarray, sin_a: np.ndarray,
+    noisy_ranges: np.ndarray, spurious: np.ndarray, noisy_pts: np.ndarray, labels: np.ndarray,
+    true_pts: np.ndarray, cloud: np.ndarray, row_labels: np.ndarray, row_true: np.ndarray,
+) -> None:
+    """One row per ray (:func:`scan_rows`): the hits in ray order, else the ray's end."""
+    k = 0
+    for j in range(cos_a.shape[0]):
+        r = noisy_ranges[j]
+        if r < math.inf and not spurious[j]:  # an obstacle's return: the k-th hit
+            cloud[j, 0] = noisy_pts[k, 0]
+            cloud[j, 1] = noisy_pts[k, 1]
+            row_true[j, 0] = true_pts[k, 0]
+            row_true[j, 1] = true_pts[k, 1]
+            row_labels[j] = labels[k]
+            k += 1
+        else:
+            ex = px + max_range * cos_a[j]
+            ey = py + max_range * sin_a[j]
+            row_true[j, 0] = ex
+            row_true[j, 1] = ey
+            row_labels[j] = -1
+            if spurious[j]:
+                cloud[j, 0] = px + r * cos_a[j]
+                cloud[j, 1] = py + r * sin_a[j]
+            else:
+                cloud[j, 0] = ex
+                cloud[j, 1] = ey
 
 
 class Scan(NamedTuple):
@@ -214,39 +324,79 @@ class Lidar:
         self._zeros = np.zeros(self.num_rays)
         self._no_spurious = np.zeros(self.num_rays, dtype=bool)
         self._no_spurious.flags.writeable = False
+        self._cs = np.empty((self.num_rays, 2))  # scan scratch: each ray's cos and sin
+        self._true_ranges = np.empty(self.num_rays)  # scan scratch, read by _corrupt
+        self._culled_for: FloatArray | None = None  # the angles _cull_setup was computed for
+        self._cull = (0.0, 1.0, False)
+        self._no_rows = (np.empty(0), np.empty(0), np.empty((0, 2)), np.empty(0, dtype=np.int64),
+                         np.empty((0, 2)))  # the kernel's row arguments when no rows are made
+
+    def _cull_setup(self) -> tuple[float, float, bool]:
+        """``(ray0, ray_step, cull)`` of :func:`_scan_kernel` for :attr:`relative_angles`.
+
+        Culling needs rays evenly spaced within ``[-pi, pi]``, as every field of view gives;
+        otherwise (one ray, or angles set by hand) every pair is tested. Recomputed whenever
+        :attr:`relative_angles` is a new array.
+        """
+        rel = self.relative_angles
+        if rel is not self._culled_for:
+            n = rel.shape[0]
+            ray0, step, cull = 0.0, 1.0, False
+            if n >= 2 and np.all(np.isfinite(rel)):
+                ray0 = float(rel[0])
+                step = float(rel[-1] - rel[0]) / (n - 1)
+                even = np.abs(rel - (ray0 + step * np.arange(n))) <= 1e-3 * step
+                cull = bool(step > 0.0 and even.all() and np.all(np.abs(rel) <= math.pi + 1e-9))
+            self._cull = (ray0, step, cull)
+            self._culled_for = rel
+        return self._cull
 
     def scan(self, state: FloatArray, centers: FloatArray, shapes: FloatArray,
-             rng: np.random.Generator, normalised: NDArray[np.floating] | None = None) -> Scan:
+             rng: np.random.Generator, normalised: NDArray[np.floating] | None = None,
+             rows: tuple[FloatArray, IntArray, FloatArray] | None = None) -> Scan:
         """Sense the obstacles from ``state = (px, py, theta)``, drawing noise from ``rng``.
 
         One exponential draw is taken per ray on every scan (hits use theirs, misses discard
         theirs), so the noise of a ray does not depend on which other rays hit; then, only when
         they are on, the draws of the dropouts and the spurious returns (module docstring).
         ``normalised``, if given, is a (num_rays,) buffer (e.g. a float32 view into an
-        observation) that receives the normalised ranges.
+        observation) that receives the normalised ranges. ``rows``, if given, is a tuple of
+        buffers ``(cloud (num_rays, 2), labels (num_rays,) int64, true_points (num_rays, 2))``
+        that receives :func:`scan_rows` of the scan from ``state`` (in the same pass as the
+        ray casting when there are no dropouts or spurious returns).
         """
         n = self.num_rays
         if self.noise_scale > 0.0:
             noise = rng.exponential(self.noise_scale, size=n)
         else:
             noise = self._zeros
-        angles = np.empty(n)
+        px, py, theta = float(state[0]), float(state[1]), float(state[2])
+        angles = theta + self.relative_angles
         noisy_ranges = np.empty(n)
         labels = np.empty(n, dtype=np.int64)
-        true_pts = np.empty((n, 2))
-        noisy_pts = np.empty((n, 2))
-        true_ranges = np.empty(n)
+        points = np.empty((2, n, 2))  # the true hits, then the noisy ones
         if normalised is None:
             normalised = np.empty(n)
+        corrupt = self.dropout_probability > 0.0 or self.spurious_probability > 0.0
+        fused = rows is not None and not corrupt
+        if fused:
+            assert rows is not None
+            cos_a, sin_a = np.cos(angles), np.sin(angles)
+            cloud, row_labels, row_true = rows
+        else:
+            cos_a, sin_a, cloud, row_labels, row_true = self._no_rows
+        ray0, step, cull = self._cull_setup()
         k = _scan_kernel(
-            float(state[0]), float(state[1]), float(state[2]), self.relative_angles, centers,
-            shapes, self.max_range, noise, angles, noisy_ranges, labels, true_pts, noisy_pts,
-            normalised, true_ranges,
+            px, py, theta, self.relative_angles, ray0, step, cull, centers, shapes,
+            self.max_range, noise, angles, noisy_ranges, labels, points, normalised,
+            self._true_ranges, self._cs, fused, cos_a, sin_a, cloud, row_labels, row_true,
         )
-        scan = Scan(noisy_pts[:k], labels[:k], true_pts[:k], noisy_ranges, angles, normalised,
+        scan = Scan(points[1, :k], labels[:k], points[0, :k], noisy_ranges, angles, normalised,
                     self._no_spurious)
-        if self.dropout_probability > 0.0 or self.spurious_probability > 0.0:
-            scan = self._corrupt(scan, state, true_ranges, rng)
+        if corrupt:
+            scan = self._corrupt(scan, state, self._true_ranges, rng)
+            if rows is not None:
+                _fill_rows(scan, px, py, self.max_range, rows)
         return scan
 
     def _corrupt(self, scan: Scan, state: FloatArray, true_ranges: FloatArray,
@@ -275,3 +425,26 @@ class Lidar:
         keep = ~gone[hit]  # over the K rays that hit, in ray order
         return Scan(scan.noisy_points[keep], scan.labels[keep], scan.true_points[keep], ranges,
                     scan.angles, scan.normalised, spurious)
+
+
+def scan_rows(scan: Scan, origin: FloatArray, max_range: float
+              ) -> tuple[FloatArray, IntArray, FloatArray]:
+    """One row per ray of ``scan`` taken from ``origin``: ``(cloud, labels, true_points)``.
+
+    A ray that returned an obstacle's point holds its noisy hit, its label and its true hit; any
+    other ray holds label -1 and, as true point, the ray's end at ``max_range`` from ``origin``
+    (``(cos, sin)`` of :attr:`Scan.angles` by numpy); its cloud row is that end too, or the
+    spurious point at its measured range along the ray. (``info`` of the env, which has
+    :meth:`Lidar.scan` write them while it casts; one compiled pass, the hits in ray order.)
+    """
+    n = scan.angles.shape[0]
+    rows = (np.empty((n, 2)), np.empty(n, dtype=np.int64), np.empty((n, 2)))
+    _fill_rows(scan, float(origin[0]), float(origin[1]), float(max_range), rows)
+    return rows
+
+
+def _fill_rows(scan: Scan, px: float, py: float, max_range: float,
+               rows: tuple[FloatArray, IntArray, FloatArray]) -> None:
+    _rows_kernel(px, py, max_range, np.cos(scan.angles), np.sin(scan.angles),
+                 scan.noisy_ranges, scan.spurious, scan.noisy_points, scan.labels,
+                 scan.true_points, *rows)
