@@ -100,6 +100,12 @@ METHODS: dict[str, Method] = {
                              preset="recommended-v1"),
     "recommended-v2": Method("recommended-v2", "Recommended v2 (label-free, relaxed fallback)",
                              preset="recommended-v2"),
+    # A setting not in a preset yet, with the preset's calibration (calibration_loop "any":
+    # its factors were not drawn in this loop): rows of single returns beside the fits.
+    "recommended-return-rows": Method(
+        "recommended-return-rows", "Recommended v3 with return rows (no calibration of its own)",
+        preset="recommended-v3", overrides=(("return_rows", True),), calibration_loop="any",
+    ),
     "proposed": Method("proposed", "Proposed (CP + volume CBF)"),
     "no-cp": Method("no-cp", "Compared 1 (no CP, Delta = 1)", overrides=(("inflate", False),)),
     "no-volume": Method(

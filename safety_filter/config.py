@@ -98,6 +98,9 @@ class FilterConfig:
     robust_rows: bool = False  # also require h_i + dt L_g h_i u >= eps (eps: calibrated bound)
     jitter_margin: float | None = None  # eps; None: the calibration's conformal jitter bound
     workspace_rows: bool = False  # keep-in CBF rows for the workspace walls (the env's arena)
+    return_rows: bool = False  # also a CBF row per angular sector for its nearest raw return
+    return_margin: float = 0.1  # m, each return is moved this far toward the robot for its row
+    return_sectors: int = 16  # sectors around the robot, one return row each at most
     # --- deadlock handling -------------------------------------------------------------------
     deadlock: str = "none"  # "none" or "circulation"
     deadlock_window: float = 2.0  # s, no progress for this long (while filtered) is a deadlock
@@ -165,7 +168,7 @@ def _coerce(key: str, value: Any) -> Any:
         _check(isinstance(value, bool), key, "must be true or false", value)
         return value
     if isinstance(default, int) and key in ("ray_window", "fusion_scans", "track_window",
-                                            "track_min_sightings"):
+                                            "track_min_sightings", "return_sectors"):
         _check(isinstance(value, (int, np.integer)) and not isinstance(value, bool), key,
                "must be an integer", value)
         return int(value)
@@ -194,6 +197,8 @@ BOUNDS: dict[str, tuple[float, float, bool]] = {
     "ray_window": (0, 1000, False),  # rays
     "fusion_scans": (0, 100, False),  # scans kept in memory
     "fit_depth": (0.0, 100.0, False),  # m
+    "return_margin": (0.0, 10.0, False),  # m
+    "return_sectors": (1, 3600, False),  # sectors
     "jitter_margin": (0.0, 100.0, False),  # in h (shipped calibrations: 0.13-0.66)
     "deadlock_window": (0.0, 600.0, True),  # s
     "deadlock_distance": (0.0, 100.0, True),  # m

@@ -53,6 +53,7 @@ from numpy.typing import ArrayLike, NDArray
 from safety_filter.backends import get_backend
 from safety_filter.cbf.certify import ROW_TOLERANCE, certify_kernel, certify_kernel_batch
 from safety_filter.cbf.qp import QP_INFEASIBLE, QP_OPTIMAL, FilterQP
+from safety_filter.cbf.returns import return_cbf
 from safety_filter.cbf.scaling import SCALING_CENTER_INSIDE, collision_cbf
 from safety_filter.cbf.stack_kernel import (
     FALLBACK_CODES,
@@ -779,8 +780,10 @@ class CPVolumeCBFFilter:
             fit_labels = fits.labels
         else:
             points, raw = self._read_scan(state, points, labels, "points", "labels")
+            returns = points[raw >= 0]
             if self._segments is not None:  # the call is accepted: the scan is segmented
-                raw = ray_labels = self._segment(state, points, raw, self._segments)
+                raw, returns = self._segment(state, points, raw, self._segments)
+                ray_labels = raw
             ids = self._labels.compact(raw)
             points, ids, entry = self._perceive(state, points, ids, self._fusion, self._tracker)
             # Label -1 marks a ray with no return (the env's fixed-shape protocol): not a point.
@@ -793,7 +796,8 @@ class CPVolumeCBFFilter:
             fit_labels = self._labels.original(fits.labels)
         self.timings["fit"] += time.perf_counter() - start
         result = self._filter(state, centers, fits.shapes, u_ref, start, fit_labels,
-                              fits.counts, drift)
+                              fits.counts, drift,
+                              returns=returns if self.config.return_rows else None)
         return result if ray_labels is None else replace(result, ray_labels=ray_labels)
 
     def _read_scan(self, state: FloatArray, points: ArrayLike, labels: ArrayLike | None,
@@ -822,8 +826,12 @@ class CPVolumeCBFFilter:
         return _check_scan(pts, np.where(hit, 0, -1), points_name, labels_name)
 
     def _segment(self, state: FloatArray, points: FloatArray, hits: NDArray[np.int64],
-                 segments: Any) -> NDArray[np.int64]:
-        """Track ids of a checked scan's rays (-1: no return), from its own segments."""
+                 segments: Any) -> tuple[NDArray[np.int64], FloatArray]:
+        """Track ids of a checked scan's rays (-1: no return) and its minimum-filtered hits.
+
+        The ids come from the scan's own segments; the hits are those the return rows are made
+        of (``return_rows``).
+        """
         from safety_filter.perception.segmentation import segment_scan
 
         start = time.perf_counter()
@@ -834,7 +842,7 @@ class CPVolumeCBFFilter:
                                  float(self.range_noise), quantile=SEGMENTATION["quantile"])
         ids = segments.update(filt, seg)
         self.timings["segment"] += time.perf_counter() - start
-        return ids
+        return ids, filt[seg >= 0]
 
     def _predict(self, tracker: Any, centers: FloatArray, labels: NDArray[np.int64] | None
                  ) -> tuple[FloatArray, FloatArray | None]:
@@ -860,6 +868,7 @@ class CPVolumeCBFFilter:
         labels: NDArray[np.int64],
         counts: NDArray[np.int64] | None,
         drift: FloatArray | None = None,
+        returns: FloatArray | None = None,
     ) -> FilterResult:
         # The reference is projected onto the input box first (the QP's solution for any u_ref
         # inside it is unchanged), so no magnitude reaches the solver that could spoil it.
@@ -943,6 +952,15 @@ class CPVolumeCBFFilter:
             # that no input of the box can violate (|a| <= v_max < b) changes nothing: skipped.
             walls = _workspace_cbf(state, self.workspace, max(self.robot_semi_axes),
                                    self.gamma_0, self._v_abs / self.kappa_obstacle)
+        if returns is not None:
+            # Rows of single returns (safety_filter/cbf/returns.py): where a fit fails as a
+            # cover (a concave wall fitted around the robot), the hits still say where the
+            # surface is. They join the wall rows: exact-form rows, never jitter-robust.
+            cfg = self.config
+            near = return_cbf(state, self.robot_semi_axes, returns, self.gamma_0,
+                              cfg.return_margin, cfg.return_sectors, RETURN_REACH)
+            if near is not None:
+                walls = near if walls is None else _concat_cbf(walls, near)
         if walls is not None:
             rows_cbf = _concat_cbf(cbf, walls)
             drift_rows = np.zeros((rows_cbf.gamma.shape[0], 2))
@@ -1107,6 +1125,10 @@ class CPVolumeCBFFilter:
             _announce_compile()
         from safety_filter.perception.fitting import FittedEllipses, fit_ellipses
 
+        if self.config.return_rows:
+            raise ValueError("filter config key 'return_rows' is not supported by the batch path "
+                             "yet (filter_point_cloud_batch, the vector wrapper): use one filter "
+                             "call per robot")
         states, u_refs = self._check_batch(states, u_refs, len(points), "points")
         if len(labels) != len(points):
             raise ValueError(f"labels must hold one array per robot ({len(points)}), "
@@ -1120,7 +1142,7 @@ class CPVolumeCBFFilter:
         all_pts, all_lab, bases, entries, ray_labels = [], [], [0], [], []
         for e, (pts, raw) in enumerate(scans):
             if self._segments is not None:  # every scan is accepted: each is segmented
-                raw = self._segment(states[e], pts, raw, trajectories[e][6])
+                raw, _ = self._segment(states[e], pts, raw, trajectories[e][6])
             ray_labels.append(raw)
             label_map = trajectories[e][5]
             pts, ids, entry = self._perceive(states[e], pts, label_map.compact(raw),
@@ -1467,6 +1489,9 @@ def _after_step(monitor: Any, state: FloatArray, u: FloatArray, u_agent: FloatAr
     return status
 
 
+#: Return rows only for hits with h_p at most this (the QP's presolve drops the rows no input
+#: of the box can violate anyway; this bounds how many reach it).
+RETURN_REACH = 2.0
 _WALL_NORMALS = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
 
 

@@ -21,6 +21,10 @@ FINGERPRINT_VERSION = 1
 #: are applied (the calibration itself), and the solver backend (the same QP, solved natively
 #: or by another solver).
 LOOP_FREE_KEYS = frozenset({"calibration", "delta", "jitter_margin", "backend"})
+#: Filter keys added after fingerprints existed, each with the value that runs the loop as
+#: before it: at that value a key is left out of the loop record, so every fingerprint made
+#: before it stays what it was (and a calibration made with the key on records it).
+ADDED_LOOP_KEYS = {"return_rows": False, "return_margin": 0.1, "return_sectors": 16}
 #: The sensor-realism keys of an env config (absent in records made before them: off).
 REALISM_KEYS = ("lidar_dropout_probability", "lidar_spurious_probability",
                 "pose_noise_position", "pose_noise_heading")
@@ -52,7 +56,8 @@ def loop_config(filter_config: Mapping[str, Any]) -> dict[str, Any]:
     from safety_filter.config import FilterConfig
 
     full = {**FilterConfig().to_dict(), **dict(filter_config)}
-    return {k: v for k, v in sorted(full.items()) if k not in LOOP_FREE_KEYS}
+    return {k: v for k, v in sorted(full.items()) if k not in LOOP_FREE_KEYS
+            and not (k in ADDED_LOOP_KEYS and v == ADDED_LOOP_KEYS[k])}
 
 
 def loop_record(sampling: Mapping[str, Any]) -> dict[str, Any] | None:

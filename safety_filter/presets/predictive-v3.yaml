@@ -64,6 +64,9 @@ fit_depth_along: view  # behind along "ray" (their own rays) or "view" (mean bea
 robust_rows: true  # also require h_i + dt L_g h_i u >= eps (eps: calibrated bound)
 jitter_margin: null  # eps; None: the calibration's conformal jitter bound
 workspace_rows: true  # keep-in CBF rows for the workspace walls (the env's arena)
+return_rows: false  # also a CBF row per angular sector for its nearest raw return
+return_margin: 0.1  # m, each return is moved this far toward the robot for its row
+return_sectors: 16  # sectors around the robot, one return row each at most
 deadlock: circulation  # "none" or "circulation"
 deadlock_window: 2.0  # s, no progress for this long (while filtered) is a deadlock
 deadlock_distance: 0.15  # m, "no progress": net displacement over the window below this
