@@ -404,7 +404,11 @@ class RiskNavEnv(gym.Env):
         cfg = self.config
         if cfg.moving_obstacles:  # the obstacles move first, then the robot, over the same dt
             self._move_obstacles(cfg.dt)
-        v, omega = self._physical(a0, a1)
+        if "to_physical" in self.__dict__ or type(self).to_physical is not RiskNavEnv.to_physical:
+            # A subclass's (or an instance's) own action map is the env's: it is honoured.
+            v, omega = (float(x) for x in self.to_physical(np.array([a0, a1])))
+        else:
+            v, omega = self._physical(a0, a1)
         px, py, th = self._integrate(
             float(self.state[0]), float(self.state[1]), float(self.state[2]), v, omega, cfg.dt
         )
