@@ -102,7 +102,7 @@ def oracle_env(config: str, method: str, mode: str) -> Any:
         stack = sf._filter
 
         def _filter(state: Any, centers: Any, fitted: Any, u_agent: Any, start: float,
-                    labels: Any, counts: Any, drift: Any = None) -> Any:
+                    labels: Any, counts: Any, drift: Any = None, **kw: Any) -> Any:
             truth = [world.obstacles[k] for k in labels]
             if mode == "true-centre":
                 w = np.asarray(world.obstacle_velocities)[labels]
@@ -110,7 +110,7 @@ def oracle_env(config: str, method: str, mode: str) -> Any:
                 drift = w.copy()
             else:
                 fitted = np.array([o.shape for o in truth]).reshape(-1, 2, 2)
-            return stack(state, centers, fitted, u_agent, start, labels, counts, drift)
+            return stack(state, centers, fitted, u_agent, start, labels, counts, drift, **kw)
 
         sf._filter = _filter
     elif mode.startswith("lookahead-"):
