@@ -101,6 +101,10 @@ def add_parser(subparsers: Any, name: str, help_text: str) -> argparse.ArgumentP
     p.add_argument("--cost-intervention", type=float, default=0.0, metavar="W",
                    help="with --shielded: add W ||a_applied - a_agent|| to each step's cost "
                    "(default: 0)")
+    p.add_argument("--calibration-world", choices=("match", "any"), default="match",
+                   help="with --shielded: 'any' uses the paper world's calibration in a world "
+                   "without its own (no coverage guarantee there); 'match' refuses it "
+                   "(default: match)")
     p.add_argument("--shield", choices=("recommended", "paper"), default="recommended",
                    help="filter preset of --shielded: recommended, or paper (the proposed "
                    "method) (default: recommended)")
@@ -264,6 +268,7 @@ def run(args: argparse.Namespace) -> int:
                    strict=True)),
         cost_terms=parse_cost_terms(args.cost_terms),
         cost_intervention=args.cost_intervention,
+        calibration_world=args.calibration_world,
     )
     if args.seeds is None and args.engine == "local":  # one run, in this process, as always
         paths = [train_ppo(settings, args.out, progress=not args.no_progress,

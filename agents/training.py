@@ -100,6 +100,9 @@ class TrainSettings:
             the shield itself allows, and the agent cannot refuse what the shield does).
         cost_intervention: weight of the shield's intervention cost term
             (:class:`~agents.sb3_shield.ShieldedVecEnv`; shielded runs only).
+        calibration_world: ``"match"``: the shield refuses a calibration made in another world
+            (a world without its own calibration cannot be trained in shielded); ``"any"``: it
+            uses the named one anyway (no coverage guarantee there).
     """
 
     config: Any = "paper"
@@ -136,6 +139,7 @@ class TrainSettings:
     pid_kd: float = 0.01
     cost_terms: str | tuple[str, ...] = "auto"
     cost_intervention: float = 0.0
+    calibration_world: str = "match"
 
     def __post_init__(self) -> None:
         for key, value, choices in (("algorithm", self.algorithm, ALGORITHMS),
@@ -160,6 +164,9 @@ class TrainSettings:
         from safety_filter.wrapper import check_cost_weight
 
         check_cost_weight(self.cost_intervention)
+        if self.calibration_world not in ("match", "any"):
+            raise ValueError(f"calibration_world must be 'match' or 'any', got "
+                             f"{self.calibration_world!r}")
         if self.cost_intervention > 0.0 and not self.shielded:
             raise ValueError("cost_intervention needs shielded=True (no shield, no intervention)")
         if self.cost_terms != "auto":
@@ -252,6 +259,7 @@ def _vec_env(settings: TrainSettings, calibration: CalibrationChoice,
                               observe_filter=settings.observe_filter,
                               intervention_done=settings.intervention_done if learner else 0.0,
                               cost_intervention=settings.cost_intervention,
+                              calibration_world=settings.calibration_world,
                               **method.filter_kwargs(),
                               **calibration.wrapper_kwargs(method.preset),
                               **({} if settings.fallback is None else
