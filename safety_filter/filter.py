@@ -778,12 +778,15 @@ class CPVolumeCBFFilter:
                                 min_semi_axis=self.min_semi_axis)
             centers, drift = self._predict(self._tracker, fits.centers, None)
             fit_labels = fits.labels
+            returns = points if self.config.return_rows else None
         else:
             points, raw = self._read_scan(state, points, labels, "points", "labels")
-            returns = points[raw >= 0]
+            hit_points = points
             if self._segments is not None:  # the call is accepted: the scan is segmented
-                raw, returns = self._segment(state, points, raw, self._segments)
+                raw, hit_points = self._segment(state, points, raw, self._segments)
                 ray_labels = raw
+            # The hits the return rows are made of (only when they are on: the hot path).
+            returns = hit_points[raw >= 0] if self.config.return_rows else None
             ids = self._labels.compact(raw)
             points, ids, entry = self._perceive(state, points, ids, self._fusion, self._tracker)
             # Label -1 marks a ray with no return (the env's fixed-shape protocol): not a point.
@@ -796,8 +799,7 @@ class CPVolumeCBFFilter:
             fit_labels = self._labels.original(fits.labels)
         self.timings["fit"] += time.perf_counter() - start
         result = self._filter(state, centers, fits.shapes, u_ref, start, fit_labels,
-                              fits.counts, drift,
-                              returns=returns if self.config.return_rows else None)
+                              fits.counts, drift, returns=returns)
         return result if ray_labels is None else replace(result, ray_labels=ray_labels)
 
     def _read_scan(self, state: FloatArray, points: ArrayLike, labels: ArrayLike | None,
@@ -827,10 +829,10 @@ class CPVolumeCBFFilter:
 
     def _segment(self, state: FloatArray, points: FloatArray, hits: NDArray[np.int64],
                  segments: Any) -> tuple[NDArray[np.int64], FloatArray]:
-        """Track ids of a checked scan's rays (-1: no return) and its minimum-filtered hits.
+        """Track ids of a checked scan's rays (-1: no return) and its minimum-filtered points.
 
-        The ids come from the scan's own segments; the hits are those the return rows are made
-        of (``return_rows``).
+        The ids come from the scan's own segments; the points (one row per ray, those with id
+        -1 no return) are what the return rows are made of (``return_rows``).
         """
         from safety_filter.perception.segmentation import segment_scan
 
@@ -842,7 +844,7 @@ class CPVolumeCBFFilter:
                                  float(self.range_noise), quantile=SEGMENTATION["quantile"])
         ids = segments.update(filt, seg)
         self.timings["segment"] += time.perf_counter() - start
-        return ids, filt[seg >= 0]
+        return ids, filt
 
     def _predict(self, tracker: Any, centers: FloatArray, labels: NDArray[np.int64] | None
                  ) -> tuple[FloatArray, FloatArray | None]:
@@ -1042,8 +1044,7 @@ class CPVolumeCBFFilter:
                 self.timings["qp"] += time.perf_counter() - t2
                 return result(np.zeros(2), STATUS_BRAKE)
             if self.fallback == "hold" and infeasible:
-                gam = rows_cbf.gamma
-                b_hold = held_rows(gam, b_paper, self.gamma_0, self.kappa_obstacle)
+                b_hold = held_rows(rows_cbf.gamma, b_paper, self.gamma_0, self.kappa_obstacle)
                 sol_held = self.qp.solve(u_ref, a_obs, b_hold, None)
                 if sol_held.status == QP_OPTIMAL:
                     self.timings["qp"] += time.perf_counter() - t2

@@ -111,3 +111,13 @@ def test_a_calibration_made_without_return_rows_is_refused_with_them():
 def test_bad_settings_are_refused_by_name(key, value):
     with pytest.raises(ValueError, match=key):
         CPVolumeCBFFilter(AXES, "paper", calibration=None, **{key: value})
+
+
+def test_clustered_clouds_get_return_rows_too():
+    pts, u_ref = _dead_end(), np.array([1.0, 0.0])
+    kwargs = dict(calibration=None, fallback="hold")
+    plain = CPVolumeCBFFilter(AXES, "paper", **kwargs).filter_point_cloud(np.zeros(3), pts, None,
+                                                                           u_ref)
+    rows = CPVolumeCBFFilter(AXES, "paper", return_rows=True, **kwargs).filter_point_cloud(
+        np.zeros(3), pts, None, u_ref)
+    assert rows.u[0] < plain.u[0]  # the wall ahead binds only through its returns' rows
