@@ -55,7 +55,8 @@ class Method:
         filtered: whether the safety filter is in the loop.
         preset: the preset the filter starts from: a versioned id, or a bare name (its newest
             version, resolved by :attr:`preset_id` when the method runs and recorded).
-        overrides: :class:`~safety_filter.config.FilterConfig` keys changed from the preset.
+        overrides: :class:`~safety_filter.config.FilterConfig` keys changed from the preset,
+            as flat ``(key, value)`` pairs (the methods file writes them in their sections).
         calibration_loop: ``"match"``, or ``"any"`` for a method that changes the closed loop
             of the preset's calibration (an ablation: the same factors, no guarantee).
     """
@@ -92,111 +93,73 @@ class Method:
         return kwargs
 
 
-#: The methods of the paper's Table 1, this package's recommended stack, and no filter.
-METHODS: dict[str, Method] = {
-    "recommended": Method("recommended", "Recommended (this package; label-free)",
-                          preset="recommended"),
-    "recommended-v1": Method("recommended-v1", "Recommended v1 (the sensor's obstacle labels)",
-                             preset="recommended-v1"),
-    "recommended-v2": Method("recommended-v2", "Recommended v2 (label-free, relaxed fallback)",
-                             preset="recommended-v2"),
-    # A setting not in a preset yet, with the preset's calibration (calibration_loop "any":
-    # its factors were not drawn in this loop): rows of single returns beside the fits.
-    "recommended-return-rows": Method(
-        "recommended-return-rows", "Recommended v3 with return rows (no calibration of its own)",
-        preset="recommended-v3", overrides=(("return_rows", True),), calibration_loop="any",
-    ),
-    "proposed": Method("proposed", "Proposed (CP + volume CBF)"),
-    "no-cp": Method("no-cp", "Compared 1 (no CP, Delta = 1)", overrides=(("inflate", False),)),
-    "no-volume": Method(
-        "no-volume", "Compared 2 (no volume CBF)", overrides=(("volume_cbf", False),)
-    ),
-    "unfiltered": Method("unfiltered", "Unfiltered", filtered=False),
-    # Ablations of the recommended stack (one component off each; same calibration). Every
-    # method but the two bare names pins a versioned preset, so that a method name, like a
-    # preset id, keeps its meaning (these re-run the tables made with them).
-    "recommended-no-volume": Method(
-        "recommended-no-volume", "Recommended v1 without the volume CBF", preset="recommended-v1",
-        overrides=(("volume_cbf", False),),
-        calibration_loop="any",
-    ),
-    "recommended-no-robust": Method(
-        "recommended-no-robust", "Recommended v1 without jitter-robust rows",
-        preset="recommended-v1",
-        overrides=(("robust_rows", False),),
-        calibration_loop="any",
-    ),
-    "recommended-no-deadlock": Method(
-        "recommended-no-deadlock", "Recommended v1 without deadlock handling",
-        preset="recommended-v1", overrides=(("deadlock", "none"),),
-        calibration_loop="any",
-    ),
-    "recommended-marginal": Method(
-        "recommended-marginal", "Recommended v1 with one pooled Delta (no groups)",
-        preset="recommended-v1", overrides=(("calibration_mode", "marginal"),),
-        calibration_loop="any",
-    ),
-    # Moving obstacles: the recommended stack with tracks, one-step prediction regions,
-    # time-varying rows, the look-ahead evasion, the gatekeeper with its fit fallback and the
-    # planned escape (FilterConfig preset "predictive"); it without the volume CBF; it without
-    # the planned escape (before trap_horizon), and that with giving way to a moving obstacle
-    # counted toward deadlocks (before deadlock_yield); it with velocities over 15
-    # sightings, not 25 ("predictive-v2"), and that before the evasion's exact contact test
-    # ("predictive-scaled-evasion"); the preset before its view fits and shrunk velocities
-    # ("predictive-v1"), and that one before the fit fallback, before the gatekeeper (evasive
-    # reference only, every track's velocity used) and before the evasion. Every method that
-    # changes its preset's closed loop uses the preset's calibration with calibration_loop="any"
-    # (no guarantee for its factors there; each one is an ablation).
-    "predictive": Method("predictive",
-                         "Predictive (tracks + time-varying rows + evasion + gatekeeper + escape;"
-                         " label-free)", preset="predictive"),
-    "predictive-v3": Method("predictive-v3", "Predictive v3 (the sensor's obstacle labels)",
-                            preset="predictive-v3"),
-    "predictive-no-volume": Method(
-        "predictive-no-volume", "Predictive v3 without the volume CBF", preset="predictive-v3",
-        overrides=(("volume_cbf", False),),
-        calibration_loop="any",
-    ),
-    "predictive-no-trap": Method(
-        "predictive-no-trap", "Predictive without the planned escape (before trap_horizon)",
-        preset="predictive-v3", overrides=(("trap_horizon", 0.0),),
-        calibration_loop="any",
-    ),
-    "predictive-no-yield": Method(
-        "predictive-no-yield", "Predictive, giving way counted toward deadlocks (before yield)",
-        preset="predictive-v3", overrides=(("trap_horizon", 0.0), ("deadlock_yield", False)),
-        calibration_loop="any",
-    ),
-    "predictive-v2": Method(
-        "predictive-v2", "Predictive with velocities over 15 sightings (before 25)",
-        preset="predictive-v2",
-    ),
-    "predictive-scaled-evasion": Method(
-        "predictive-scaled-evasion", "Predictive, the evasion on scaled regions (before exact)",
-        preset="predictive-v2", overrides=(("evasion_exact_distance", False),),
-        calibration_loop="any",
-    ),
-    "predictive-v1": Method(
-        "predictive-v1", "Predictive before view fits and shrunk velocities",
-        preset="predictive-v1",
-    ),
-    "predictive-no-fit-fallback": Method(
-        "predictive-no-fit-fallback", "Predictive, backups certified on the regions only",
-        preset="predictive-v1", overrides=(("gatekeeper_fit_fallback", False),),
-        calibration_loop="any",
-    ),
-    "predictive-no-gatekeeper": Method(
-        "predictive-no-gatekeeper", "Predictive without the gatekeeper (evasive reference only)",
-        preset="predictive-v1", overrides=(("gatekeeper", False), ("track_min_sightings", 2)),
-        calibration_loop="any",
-    ),
-    "predictive-no-evasion": Method(
-        "predictive-no-evasion", "Predictive without the look-ahead evasion",
-        preset="predictive-v1", overrides=(("evasion_horizon", 0.0), ("gatekeeper", False),
-                                        ("track_min_sightings", 2)),
-        calibration_loop="any",
-    ),
-}
+#: The file of the benchmark's methods: each a preset id plus sectioned overrides (data).
+METHODS_FILE = Path(__file__).resolve().parent / "methods.yaml"
+#: The keys of one method in :data:`METHODS_FILE`.
+METHOD_KEYS = ("label", "preset", "overrides", "calibration_loop", "filtered")
+
+
+def load_methods(path: str | os.PathLike = METHODS_FILE) -> dict[str, Method]:
+    """The methods of ``path`` (a YAML mapping ``name -> {label, preset, overrides, ...}``).
+
+    A filtered method names its ``preset`` (an id or a bare name) and optionally its
+    ``overrides`` of it, in the sections of :class:`~safety_filter.config.FilterConfig`
+    (``{qp: {volume_cbf: false}}``; flat keys are refused), and ``calibration_loop``; an
+    unfiltered one is ``filtered: false`` and a label. Each method's config is resolved once
+    here, so a bad preset, key or value fails at load, naming the method.
+
+    Raises:
+        ValueError: a malformed file or method (named).
+    """
+    from safety_filter.config import flatten_sections, load_filter_config
+    from safety_filter.filter import CALIBRATION_LOOPS
+    from safety_filter.safe_io import load_yaml
+
+    data = load_yaml(path, what=f"methods file {str(path)!r}")
+    if not isinstance(data, dict) or not data:
+        raise ValueError(f"methods file {str(path)!r} must map method names to methods")
+    out: dict[str, Method] = {}
+    for name, spec in data.items():
+        where = f"method {name!r} ({str(path)!r})"
+        if not isinstance(name, str) or not name or "," in name or name != name.strip():
+            raise ValueError(f"{where}: a method name is a string without commas or spaces "
+                             "around it")
+        if not isinstance(spec, dict):
+            raise ValueError(f"{where} must be a mapping of {list(METHOD_KEYS)}")
+        unknown = sorted(set(spec) - set(METHOD_KEYS))
+        if unknown:
+            raise ValueError(f"{where}: unknown keys {unknown}; known: {list(METHOD_KEYS)}")
+        label, filtered = spec.get("label"), spec.get("filtered", True)
+        if not isinstance(label, str) or not label:
+            raise ValueError(f"{where}: 'label' must be a non-empty string")
+        if not isinstance(filtered, bool):
+            raise ValueError(f"{where}: 'filtered' must be true or false")
+        if not filtered:
+            extra = sorted(set(spec) - {"label", "filtered"})
+            if extra:
+                raise ValueError(f"{where}: an unfiltered method has no {extra}")
+            out[name] = Method(name, label, filtered=False)
+            continue
+        preset, loop = spec.get("preset"), spec.get("calibration_loop", "match")
+        if not isinstance(preset, str):
+            raise ValueError(f"{where}: 'preset' must name a filter preset")
+        if loop not in CALIBRATION_LOOPS:
+            raise ValueError(f"{where}: 'calibration_loop' must be one of {CALIBRATION_LOOPS}, "
+                             f"got {loop!r}")
+        try:
+            overrides = flatten_sections(spec.get("overrides") or {}, "overrides")
+            method = Method(name, label, preset=preset, overrides=tuple(overrides.items()),
+                            calibration_loop=loop)
+            load_filter_config(method.preset_id, **overrides)  # the preset and values check
+        except ValueError as exc:
+            raise ValueError(f"{where}: {exc}") from None
+        out[name] = method
+    return out
+
+
+#: The methods of the paper's Table 1, this package's recommended stack, its ablations, the
+#: moving-obstacle stack and its history, and no filter: :data:`METHODS_FILE`, in its order.
+METHODS: dict[str, Method] = load_methods()
 
 
 def parse_methods(text: str | list[str]) -> list[Method]:

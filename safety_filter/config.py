@@ -29,6 +29,14 @@ What is not here, on purpose: the robot's footprint, the input box and the contr
 to the robot and the env; the wrapper takes them from the env and the gym-free filter takes them
 as arguments (dynamics injected, as in safe-control-gym).
 
+The keys come in sections, one per stage (:data:`SECTIONS`: ``qp``, ``calibration``,
+``perception``, ``rows``, ``deadlock``, ``tracking``, ``evasion``, ``gatekeeper``, ``trap``),
+and YAML files and dicts nest each key under its section (``qp: {kappa_obstacle: 3.3}``). A
+key written flat at the top level still loads, with a :class:`DeprecationWarning` naming its
+section (until the next release). The config itself stays flat: ``cfg.kappa_obstacle``, and
+:meth:`FilterConfig.to_dict` (what results hash and calibrations record) is unchanged;
+:attr:`FilterConfig.sections` and :meth:`FilterConfig.to_sections` are views of it.
+
 :func:`load_filter_config` accepts a preset name, a YAML path, a dict of overrides (on top of
 ``"recommended"``, or of the preset named by the key ``base``) or a :class:`FilterConfig`.
 Unknown keys and out-of-range values raise :class:`ValueError` naming the key.
@@ -39,6 +47,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import os
+import warnings
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -71,37 +80,43 @@ class FilterConfig:
 
     The defaults are the ``"paper"`` preset; ``FILTER_PRESETS["recommended"]`` changes the
     perception, calibration, robust-row and deadlock settings.
+
+    The keys come in sections (:data:`SECTIONS`), one per stage of the filter: each ``# ---``
+    block below is one, in order. :attr:`sections` gives them as small frozen dataclasses
+    (``cfg.sections.deadlock.deadlock_window``), :meth:`to_sections` / :meth:`from_sections`
+    as the nested mapping the YAML files hold (``qp: {kappa_obstacle: 3.3, ...}``). A key
+    keeps its name in its section, and ``cfg.kappa_obstacle`` keeps working.
     """
 
-    # --- the paper's CBF-QP ------------------------------------------------------------------
+    # --- qp: the paper's CBF-QP, its fallback and its solver ----------------------------------
     kappa_obstacle: float = 3.3  # 1/s, class-K gain kappa_i of the collision CBFs
     kappa_volume: float = 1.1  # 1/s, class-K gain kappa_v of the volume CBF
     gamma_0: float = 1.2  # h_i = gamma_i - gamma_0 (gamma > 1: robot and obstacle disjoint)
     volume_0: float = 0.01  # (m/s)(rad/s), h_v = V - V_0
     qp_weight: tuple[float, float] = (1.0, 1.0)  # M = diag(w_v, w_omega) of ||u - u_ref||_M^2
     volume_cbf: bool = True  # the volume-CBF row; False is the paper's Compared method 2
-    inflate: bool = True  # conformal inflation; False is the paper's Compared method 1 (Delta = 1)
     fallback: str = "relaxed"  # when the QP is infeasible: least-violating input, or u = 0
     backend: str = "native"  # safety_filter.backends: "native", "osqp", "clarabel", "scs"
-    # --- conformal calibration ---------------------------------------------------------------
+    # --- calibration: the conformal factors ---------------------------------------------------
+    inflate: bool = True  # conformal inflation; False is the paper's Compared method 1 (Delta = 1)
     calibration: str | None = "paper"  # shipped name or JSON path; None: use `delta`
     delta: float | None = None  # explicit Delta (only without a calibration); None: 1
     calibration_mode: str = "marginal"  # one Delta, or one per group (distance x hits)
-    # --- perception (must match the calibration's; the filter checks) ------------------------
+    # --- perception: labels and fits (must match the calibration's; the filter checks) --------
     perception: str = "oracle-labels"  # the sensor's labels, or label-free "segments"
     min_semi_axis: float | None = None  # m, floor on fitted semi-axes; None: the calibration's
     ray_window: int = 0  # rays each side in the minimum filter of ranges (0: raw hits)
     fusion_scans: int = 0  # previous scans fused (moved with their tracks' velocities; 0: off)
     fit_depth: float = 0.0  # m, an obstacle's outermost hits add points this far behind them
     fit_depth_along: str = "ray"  # behind along "ray" (their own rays) or "view" (mean bearing)
-    # --- rows robust to scan-to-scan jitter of h ---------------------------------------------
+    # --- rows: rows robust to scan-to-scan jitter of h, wall rows, return rows ----------------
     robust_rows: bool = False  # also require h_i + dt L_g h_i u >= eps (eps: calibrated bound)
     jitter_margin: float | None = None  # eps; None: the calibration's conformal jitter bound
     workspace_rows: bool = False  # keep-in CBF rows for the workspace walls (the env's arena)
     return_rows: bool = False  # also a CBF row per angular sector for its nearest raw return
     return_margin: float = 0.1  # m, each return is moved this far toward the robot for its row
     return_sectors: int = 16  # sectors around the robot, one return row each at most
-    # --- deadlock handling -------------------------------------------------------------------
+    # --- deadlock: detection and the circulation escape ---------------------------------------
     deadlock: str = "none"  # "none" or "circulation"
     deadlock_window: float = 2.0  # s, no progress for this long (while filtered) is a deadlock
     deadlock_distance: float = 0.15  # m, "no progress": net displacement over the window below this
@@ -109,36 +124,259 @@ class FilterConfig:
     escape_speed: float = 0.5  # m/s, forward speed of the circulation reference
     escape_gain: float = 2.0  # 1/s, heading gain of the circulation reference
     deadlock_yield: bool = False  # steps spent giving way to a moving obstacle are no deadlock
-    # --- moving obstacles --------------------------------------------------------------------
+    # --- tracking: moving obstacles' tracks, velocities and predicted regions -----------------
     motion: str = "static"  # "static" (the paper) or "tracked": velocities, prediction, dh/dt
     track_window: int = 8  # scans in each track's velocity fit (motion "tracked")
     max_obstacle_speed: float = 2.0  # m/s, velocity estimates are capped at this speed
     track_min_sightings: int = 2  # a track's velocity is used once it was seen this often
     track_shrinkage: float = 0.0  # s^2, (centre noise / prior speed)^2: slopes pulled toward 0
     sweep_horizon: float = 0.0  # s, a moving obstacle's region also covers its path this far ahead
+    # --- evasion: the look-ahead evasive reference --------------------------------------------
     evasion_horizon: float = 0.0  # s, look-ahead of the evasive reference (0: off)
     evasion_exact_distance: bool = False  # the evasion's contact test: exact disc-ellipse distance
+    # --- gatekeeper: backup maneuvers that certify the filtered input -------------------------
     gatekeeper: bool = False  # apply the QP's input only if a backup maneuver after it stays clear
     gatekeeper_horizon: float = 0.0  # s, how long the backups must stay clear (0: evasion_horizon)
     gatekeeper_fit_fallback: bool = False  # no backup clear of the regions: certify on the fits
     gatekeeper_velocity_error: float = 0.0  # m/s, regions grow this fast over the look-ahead
+    # --- trap: the escape planned when the evasion keeps retreating ---------------------------
     trap_horizon: float = 0.0  # s, look-ahead of the escape planned when retreating (0: off)
     trap_window: float = 1.0  # s, the evasion retreats this long in a row before one is planned
     trap_min_clear: float = 6.0  # s, an escape is committed to only if it stays clear this long
     trap_replan: bool = True  # an escape that stops being clear is replanned at once (no window)
 
     def to_dict(self) -> dict[str, Any]:
-        """The config as a plain dict (tuples become lists), as written in the YAML files."""
+        """The config as a flat plain dict (tuples become lists): what results record and hash.
+
+        Flat and unchanged by the sections: ``filter_config_sha256`` in results, and a
+        calibration's record of the loop it was drawn in, are computed on this dict.
+        """
         return {
             k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(self).items()
         }
 
-    def replace(self, **changes: Any) -> FilterConfig:
-        """A validated copy with ``changes`` (keys checked like a YAML file's)."""
-        return _from_mapping({**self.to_dict(), **changes}, "overrides", base=None)
+    def to_sections(self) -> dict[str, dict[str, Any]]:
+        """The config as the sectioned mapping the YAML files hold (tuples become lists).
 
+        ``FilterConfig.from_sections(cfg.to_sections()) == cfg``.
+        """
+        flat = self.to_dict()
+        return {name: {k: flat[k] for k in keys} for name, keys in SECTIONS.items()}
+
+    @classmethod
+    def from_sections(cls, sections: Mapping[str, Any]) -> FilterConfig:
+        """A validated config from a sectioned mapping (absent keys: the defaults).
+
+        ``sections`` maps section names (:data:`SECTIONS`) to mappings of their keys, as
+        :meth:`to_sections` returns and the preset files hold. A flat key is refused here,
+        naming its section (:func:`load_filter_config` still loads flat keys, with a
+        :class:`DeprecationWarning`).
+
+        Raises:
+            ValueError: an unknown section or key, a flat key, or a bad value (named).
+        """
+        if not isinstance(sections, Mapping):
+            raise ValueError("FilterConfig.from_sections needs a mapping of sections, got "
+                             f"{type(sections).__name__}")
+        flat = _flatten(sections, "sections", flat="refuse")
+        if "base" in flat:
+            raise ValueError("FilterConfig.from_sections takes no 'base' (it starts from the "
+                             "defaults); use load_filter_config for overrides of a preset")
+        return _from_flat(flat, "sections", base=None)
+
+    @property
+    def sections(self) -> FilterSections:
+        """The config's sections, each a frozen dataclass of its keys (``.qp``, ``.trap``, ...)."""
+        return FilterSections(**{
+            name: SECTION_TYPES[name](**{k: getattr(self, k) for k in keys})
+            for name, keys in SECTIONS.items()
+        })
+
+    def section(self, name: str) -> Any:
+        """The section ``name`` (:data:`SECTIONS`) as a frozen dataclass of its keys.
+
+        Raises:
+            ValueError: ``name`` is no section.
+        """
+        if name not in SECTIONS:
+            raise ValueError(f"unknown filter config section {name!r}; sections: "
+                             f"{list(SECTIONS)}")
+        return getattr(self.sections, name)
+
+    def replace(self, **changes: Any) -> FilterConfig:
+        """A validated copy with ``changes`` (keys checked like a YAML file's).
+
+        Keys by their flat names (``inflate=False``), or a section as a mapping
+        (``deadlock={"deadlock_yield": True}``).
+        """
+        return _from_flat({**self.to_dict(), **_flatten(changes, "overrides", flat="allow")},
+                          "overrides", base=None)
+
+
+#: The sections of :class:`FilterConfig`, in order: each a stage of the filter and the keys it
+#: takes (every key in exactly one; each section's keys are one ``# ---`` block of the class, in
+#: its order: checked below). In a YAML file or a dict each key is written in its section
+#: (``deadlock: {deadlock: circulation, deadlock_window: 2.0}``), under its own name.
+SECTIONS: dict[str, tuple[str, ...]] = {
+    "qp": ("kappa_obstacle", "kappa_volume", "gamma_0", "volume_0", "qp_weight", "volume_cbf",
+           "fallback", "backend"),
+    "calibration": ("inflate", "calibration", "delta", "calibration_mode"),
+    "perception": ("perception", "min_semi_axis", "ray_window", "fusion_scans", "fit_depth",
+                   "fit_depth_along"),
+    "rows": ("robust_rows", "jitter_margin", "workspace_rows", "return_rows", "return_margin",
+             "return_sectors"),
+    "deadlock": ("deadlock", "deadlock_window", "deadlock_distance", "escape_duration",
+                 "escape_speed", "escape_gain", "deadlock_yield"),
+    "tracking": ("motion", "track_window", "max_obstacle_speed", "track_min_sightings",
+                 "track_shrinkage", "sweep_horizon"),
+    "evasion": ("evasion_horizon", "evasion_exact_distance"),
+    "gatekeeper": ("gatekeeper", "gatekeeper_horizon", "gatekeeper_fit_fallback",
+                   "gatekeeper_velocity_error"),
+    "trap": ("trap_horizon", "trap_window", "trap_min_clear", "trap_replan"),
+}
+#: The section of each key (``SECTION_OF["kappa_obstacle"] == "qp"``).
+SECTION_OF: dict[str, str] = {k: name for name, keys in SECTIONS.items() for k in keys}
 
 _FIELDS = {f.name: f for f in dataclasses.fields(FilterConfig)}
+
+if [k for keys in SECTIONS.values() for k in keys] != list(_FIELDS):  # pragma: no cover
+    # Every key in exactly one section, the sections in the class's order: a key added to the
+    # class without a section (or to a section without the class) fails at import.
+    raise RuntimeError("safety_filter.config.SECTIONS must list every FilterConfig field "
+                       "exactly once, in the class's order")
+
+
+def _section_type(name: str, cls_name: str) -> type:
+    """The frozen dataclass of section ``name``: its keys' fields of :class:`FilterConfig`."""
+    fields = [(k, _FIELDS[k].type, dataclasses.field(default=_FIELDS[k].default))
+              for k in SECTIONS[name]]
+    cls = dataclasses.make_dataclass(cls_name, fields, frozen=True)
+    cls.__module__ = __name__  # importable by name (pickle), like a class written here
+    cls.__doc__ = (f"The ``{name}`` section of :class:`FilterConfig` (read-only): "
+                   f"{', '.join(SECTIONS[name])}.")
+    return cls
+
+
+QPSection = _section_type("qp", "QPSection")
+CalibrationSection = _section_type("calibration", "CalibrationSection")
+PerceptionSection = _section_type("perception", "PerceptionSection")
+RowsSection = _section_type("rows", "RowsSection")
+DeadlockSection = _section_type("deadlock", "DeadlockSection")
+TrackingSection = _section_type("tracking", "TrackingSection")
+EvasionSection = _section_type("evasion", "EvasionSection")
+GatekeeperSection = _section_type("gatekeeper", "GatekeeperSection")
+TrapSection = _section_type("trap", "TrapSection")
+#: The dataclass of each section.
+SECTION_TYPES: dict[str, type] = {
+    "qp": QPSection, "calibration": CalibrationSection, "perception": PerceptionSection,
+    "rows": RowsSection, "deadlock": DeadlockSection, "tracking": TrackingSection,
+    "evasion": EvasionSection, "gatekeeper": GatekeeperSection, "trap": TrapSection,
+}
+
+
+@dataclass(frozen=True)
+class FilterSections:
+    """The sections of one :class:`FilterConfig` (:attr:`FilterConfig.sections`), read-only.
+
+    A view: built from the flat config, which stays the one thing stored, compared and hashed.
+    (Some sections share their name with a key, ``perception``, ``deadlock``, ``gatekeeper``,
+    ``calibration``; so the sections live here and ``cfg.perception`` stays the key.)
+    """
+
+    qp: QPSection
+    calibration: CalibrationSection
+    perception: PerceptionSection
+    rows: RowsSection
+    deadlock: DeadlockSection
+    tracking: TrackingSection
+    evasion: EvasionSection
+    gatekeeper: GatekeeperSection
+    trap: TrapSection
+
+
+def _stacklevel() -> int:
+    """The ``stacklevel`` that names the first caller outside this package.
+
+    A warning about a mapping then points at the user's code that passed it, not at the
+    filter or wrapper that forwarded it.
+    """
+    import sys
+
+    package = str(Path(__file__).resolve().parent)
+    level, frame = 1, sys._getframe(1)
+    while frame is not None and frame.f_code.co_filename.startswith(package):
+        frame = frame.f_back
+        level += 1
+    return level
+
+
+def _flatten(data: Mapping[str, Any], source: str, flat: str = "warn") -> dict[str, Any]:
+    """The flat keys of a sectioned mapping (``base`` is passed through).
+
+    A top-level key that is a section name with a mapping value is that section; one that is a
+    key's name with any other value is that key in the flat form: ``flat="warn"`` loads it with
+    a :class:`DeprecationWarning` naming its place in the sections, ``"allow"`` silently
+    (keyword overrides, which are flat by nature), ``"refuse"`` raises.
+
+    Raises:
+        ValueError: an unknown section or key, a key given twice, or (``"refuse"``) a flat key.
+    """
+    out: dict[str, Any] = {}
+    where: dict[str, str] = {}
+
+    def put(key: str, value: Any, spelled: str) -> None:
+        if key in out:
+            raise ValueError(f"filter config key {key!r} is given twice ({source}): as "
+                             f"{where[key]} and as {spelled}")
+        out[key], where[key] = value, spelled
+
+    for name, value in data.items():
+        if name == "base":
+            out["base"] = value
+        elif name in SECTIONS and (isinstance(value, Mapping) or name not in _FIELDS):
+            if not isinstance(value, Mapping):
+                raise ValueError(f"filter config section {name!r} must be a mapping of its keys "
+                                 f"{list(SECTIONS[name])} ({source}), got {value!r}")
+            for key, v in value.items():
+                if key not in SECTIONS[name]:
+                    home = SECTION_OF.get(key) if isinstance(key, str) else None
+                    hint = (f"; it belongs in section {home!r} ({home}.{key})" if home else
+                            f"; the keys of {name!r}: {list(SECTIONS[name])}")
+                    raise ValueError(f"unknown filter config key {key!r} in section {name!r} "
+                                     f"({source}){hint}")
+                put(key, v, f"{name}.{key}")
+        elif name in _FIELDS:
+            new = f"{SECTION_OF[name]}.{name}"
+            if flat == "refuse":
+                raise ValueError(f"filter config key {name!r} must be written in its section, "
+                                 f"as {new} ({source})")
+            if flat == "warn":
+                warnings.warn(f"filter config key {name!r} ({source}) is in the flat form, "
+                              f"which is deprecated: write it in its section, as {new} (flat "
+                              "keys load until the next release)", DeprecationWarning,
+                              stacklevel=_stacklevel())
+            put(name, value, f"the flat key {name!r}")
+        else:
+            raise ValueError(f"unknown filter config key {name!r} ({source}); sections: "
+                             f"{ {n: list(k) for n, k in SECTIONS.items()} }")
+    return out
+
+
+def flatten_sections(sections: Mapping[str, Any], source: str = "sections") -> dict[str, Any]:
+    """The flat keys of a sectioned mapping, unvalidated (e.g. a benchmark method's overrides).
+
+    ``sections`` is in :meth:`FilterConfig.to_sections`' form: no flat keys, no ``base``.
+
+    Raises:
+        ValueError: an unknown section or key, a flat key or a ``base``.
+    """
+    if not isinstance(sections, Mapping):
+        raise ValueError(f"{source}: filter config sections must be a mapping, got "
+                         f"{type(sections).__name__}")
+    out = _flatten(sections, source, flat="refuse")
+    if "base" in out:
+        raise ValueError(f"{source}: 'base' is no filter config section")
+    return out
 
 
 def _check(cond: bool, key: str, msg: str, value: Any) -> None:
@@ -292,12 +530,19 @@ def _load_preset(pid: str) -> FilterConfig:
 
     path = PRESET_DIR / f"{pid}.yaml"
     data = load_yaml(path, what=f"filter preset file {str(path)!r}")
-    missing = sorted(set(_FIELDS) - set(data))
-    if missing or "base" in data:
+    if not isinstance(data, Mapping):
+        raise RuntimeError(f"filter preset {pid!r} must hold a mapping of sections")
+    try:
+        # Sectioned only: a preset file is in the current form (flat keys are refused).
+        flat = _flatten(data, str(path), flat="refuse")
+    except ValueError as exc:
+        raise RuntimeError(f"filter preset {pid!r}: {exc}") from None
+    missing = [k for k in _FIELDS if k not in flat]
+    if missing or "base" in flat:
         # A preset is read on its own: no key may come from a default or another preset.
         raise RuntimeError(f"filter preset {pid!r} must list every key and no 'base' "
-                           f"(missing: {missing})")
-    return _from_mapping(data, str(path), base=None)
+                           f"(missing: {[f'{SECTION_OF[k]}.{k}' for k in missing]})")
+    return _from_flat(flat, str(path), base=None)
 
 
 def _newest(ids: list[str]) -> dict[str, str]:
@@ -351,9 +596,10 @@ class _PresetView(Mapping[str, FilterConfig]):
 FILTER_PRESETS: Mapping[str, FilterConfig] = _PresetView()
 
 
-def _from_mapping(
+def _from_flat(
     overrides: Mapping[str, Any], source: str, base: str | None = "recommended"
 ) -> FilterConfig:
+    """A validated config from flat keys (and an optional ``base``) on the preset ``base``."""
     overrides = dict(overrides)
     base_name = overrides.pop("base", base)
     if base_name is None:
@@ -375,6 +621,13 @@ def _from_mapping(
     return validate_filter_config(dataclasses.replace(start, **changes))
 
 
+def _from_mapping(
+    overrides: Mapping[str, Any], source: str, base: str | None = "recommended"
+) -> FilterConfig:
+    """A user's mapping (sectioned; flat keys with a :class:`DeprecationWarning`)."""
+    return _from_flat(_flatten(overrides, source, flat="warn"), source, base)
+
+
 PRESETS.update({pid: _load_preset(pid) for pid in _preset_ids()})
 PRESET_ALIASES.update(_newest(list(PRESETS)))
 
@@ -387,9 +640,13 @@ def load_filter_config(
 
     Args:
         config: ``None`` (``"recommended"``), a preset name (``"paper"``, ``"recommended"``), a
-            YAML path (a mapping; an optional ``base`` key names the preset it overrides, default
-            ``"recommended"``), a dict of overrides (same rules) or a :class:`FilterConfig`.
-        **overrides: keys applied last (e.g. ``inflate=False``).
+            YAML path (a mapping of sections, ``qp: {kappa_obstacle: 2.0}``; an optional
+            ``base`` key names the preset it overrides, default ``"recommended"``), a dict of
+            overrides (same rules) or a :class:`FilterConfig`. A key written flat at the top
+            level (``kappa_obstacle: 2.0``) still loads, with a :class:`DeprecationWarning`
+            naming its section (until the next release).
+        **overrides: keys applied last, by their flat names (``inflate=False``, no warning) or
+            as a section's mapping (``deadlock={"deadlock_yield": True}``).
 
     Raises:
         ValueError: unknown preset, unknown key, out-of-range value or conflicting keys.
@@ -424,10 +681,11 @@ def load_filter_config(
             f"{type(config).__name__}"
         )
     if overrides:
+        flat = _flatten(overrides, "overrides", flat="allow")
         # An explicit delta replaces the preset's calibration unless both are given explicitly.
-        if overrides.get("delta") is not None and "calibration" not in overrides:
-            overrides = {**overrides, "calibration": None}
-        cfg = cfg.replace(**overrides)
+        if flat.get("delta") is not None and "calibration" not in flat:
+            flat = {**flat, "calibration": None}
+        cfg = cfg.replace(**flat)
     return cfg
 
 
@@ -440,7 +698,21 @@ __all__ = [
     "PERCEPTION_MODES",
     "PRESETS",
     "PRESET_ALIASES",
+    "SECTIONS",
+    "SECTION_OF",
+    "SECTION_TYPES",
+    "CalibrationSection",
+    "DeadlockSection",
+    "EvasionSection",
     "FilterConfig",
+    "FilterSections",
+    "GatekeeperSection",
+    "PerceptionSection",
+    "QPSection",
+    "RowsSection",
+    "TrackingSection",
+    "TrapSection",
+    "flatten_sections",
     "load_filter_config",
     "resolve_preset",
     "validate_filter_config",

@@ -44,6 +44,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -119,6 +120,18 @@ class DeadlockMonitor:
         self._wall_radius = 0.0
         self._wall_reach = 0.0
         self.reset()
+
+    @classmethod
+    def from_section(cls, section: Any, dt: float) -> DeadlockMonitor:
+        """The monitor of a filter config's ``deadlock`` section at the control period ``dt``.
+
+        ``section``: ``cfg.sections.deadlock`` (:class:`~safety_filter.config.DeadlockSection`);
+        ``dt`` in s. Its durations (s) become steps: ``round(deadlock_window / dt)`` and
+        ``round(escape_duration / dt)``. (``deadlock`` says whether there is a monitor at all,
+        ``deadlock_yield`` how the filter feeds it: both the filter's.)
+        """
+        return cls(round(section.deadlock_window / dt), section.deadlock_distance,
+                   round(section.escape_duration / dt), section.escape_speed, section.escape_gain)
 
     def set_workspace(
         self, bounds: FloatArray | None, radius: float = 0.0, reach: float = math.inf

@@ -391,6 +391,16 @@ class Evasion:
             self._paths = plan_paths(self._plans, self.dt,
                                      max(int(round(self.horizon / self.dt)), 1))
 
+    @classmethod
+    def from_section(cls, section: Any, dt: float, radius: float, u_low: FloatArray,
+                     u_high: FloatArray, weight: FloatArray) -> Evasion:
+        """The evasion of a filter config's ``evasion`` section, for one robot.
+
+        ``section``: ``cfg.sections.evasion`` (:class:`~safety_filter.config.EvasionSection`).
+        """
+        return cls(section.evasion_horizon, dt, radius, u_low, u_high, weight,
+                   exact=section.evasion_exact_distance)
+
     def _as_plans(self, inputs: FloatArray) -> FloatArray:
         """Constant inputs ``(K, 2)`` as one-segment plans held over the horizon."""
         return np.column_stack([inputs, np.full(inputs.shape[0], self.horizon),
@@ -465,6 +475,18 @@ class Gatekeeper:
         self._paths = plan_paths(self.plans, self.dt, max(int(round(self.horizon / self.dt)), 1))
         self.weight = np.asarray(weight, dtype=np.float64)
         self.reset()
+
+    @classmethod
+    def from_section(cls, section: Any, evasion: Any, dt: float, radius: float,
+                     u_low: FloatArray, u_high: FloatArray, weight: FloatArray) -> Gatekeeper:
+        """The gatekeeper of a filter config's ``gatekeeper`` section, for one robot.
+
+        ``section``: ``cfg.sections.gatekeeper``
+        (:class:`~safety_filter.config.GatekeeperSection`); ``evasion``: the ``evasion``
+        section, whose horizon the backups are checked over when ``gatekeeper_horizon`` is 0.
+        """
+        return cls(section.gatekeeper_horizon or evasion.evasion_horizon, dt, radius, u_low,
+                   u_high, weight, section.gatekeeper_velocity_error)
 
     def reset(self) -> None:
         """Forget the committed plan (a new trajectory)."""

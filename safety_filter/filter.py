@@ -357,6 +357,9 @@ class CPVolumeCBFFilter:
         if cal_object is None and cfg.calibration is not None:
             cal_object = load_calibration(cfg.calibration)
         self.config: FilterConfig = cfg
+        #: The deadlock monitor, evasion, trap planner and gatekeeper are each built from
+        #: their section of the config (``from_section``).
+        sections = cfg.sections
         self.calibration = cal_object
         # Why there is no calibration, for the messages below (an explicit delta replaces it).
         why = " (an explicit 'delta' replaces the calibration)" if cfg.delta is not None else ""
@@ -534,10 +537,7 @@ class CPVolumeCBFFilter:
         if cfg.deadlock == "circulation":
             from safety_filter.deadlock import DeadlockMonitor
 
-            self._monitor = DeadlockMonitor(
-                round(cfg.deadlock_window / self.dt), cfg.deadlock_distance,
-                round(cfg.escape_duration / self.dt), cfg.escape_speed, cfg.escape_gain,
-            )
+            self._monitor = DeadlockMonitor.from_section(sections.deadlock, self.dt)
         self._evasion = None
         #: Steps whose reference the evasion replaced, and steps whose filtered input the
         #: gatekeeper replaced (since construction).
@@ -546,27 +546,25 @@ class CPVolumeCBFFilter:
         if cfg.evasion_horizon > 0:
             from safety_filter.evasion import Evasion
 
-            self._evasion = Evasion(cfg.evasion_horizon, self.dt, max(self.robot_semi_axes),
-                                    self.u_low, self.u_high, np.diag(w),
-                                    exact=cfg.evasion_exact_distance)
+            self._evasion = Evasion.from_section(sections.evasion, self.dt,
+                                                 max(self.robot_semi_axes), self.u_low,
+                                                 self.u_high, np.diag(w))
         self._trap = None
         #: Escapes the trap planner committed to (since construction, every trajectory).
         self.trap_escapes = 0
         if cfg.trap_horizon > 0:
             from safety_filter.trap import TrapEscape
 
-            self._trap = TrapEscape(cfg.trap_horizon, self.dt, max(self.robot_semi_axes),
-                                    self.u_low, self.u_high,
-                                    max(round(cfg.trap_window / self.dt), 1), cfg.trap_min_clear,
-                                    cfg.evasion_horizon, cfg.trap_replan)
+            self._trap = TrapEscape.from_section(sections.trap, sections.evasion, self.dt,
+                                                 max(self.robot_semi_axes), self.u_low,
+                                                 self.u_high)
         self._gatekeeper = None
         if cfg.gatekeeper:
             from safety_filter.evasion import Gatekeeper
 
-            self._gatekeeper = Gatekeeper(cfg.gatekeeper_horizon or cfg.evasion_horizon,
-                                          self.dt, max(self.robot_semi_axes), self.u_low,
-                                          self.u_high, np.diag(w),
-                                          cfg.gatekeeper_velocity_error)
+            self._gatekeeper = Gatekeeper.from_section(sections.gatekeeper, sections.evasion,
+                                                       self.dt, max(self.robot_semi_axes),
+                                                       self.u_low, self.u_high, np.diag(w))
         #: Cumulative wall-clock seconds per stage and the number of calls (never put in ``info``).
         #: ``fit`` is the whole perception; ``segment`` the part of it spent segmenting and
         #: associating a label-free scan (``perception="segments"``).

@@ -103,6 +103,20 @@ class TrapEscape:
         self.escapes = 0
         self.reset()
 
+    @classmethod
+    def from_section(cls, section: Any, evasion: Any, dt: float, radius: float,
+                     u_low: FloatArray, u_high: FloatArray) -> TrapEscape:
+        """The planner of a filter config's ``trap`` section, for one robot.
+
+        ``section``: ``cfg.sections.trap`` (:class:`~safety_filter.config.TrapSection`);
+        ``evasion``: the ``evasion`` section, whose horizon is how long a committed plan is
+        rechecked at least; ``trap_window`` (s) becomes ``max(round(trap_window / dt), 1)``
+        steps.
+        """
+        return cls(section.trap_horizon, dt, radius, u_low, u_high,
+                   max(round(section.trap_window / dt), 1), section.trap_min_clear,
+                   evasion.evasion_horizon, section.trap_replan)
+
     def reset(self) -> None:
         """Forget the retreat count and the committed plan (a new trajectory)."""
         self.retreats = 0

@@ -17,12 +17,13 @@ PRESET_FILES = sorted((Path(config.__file__).parent / "presets").glob("*.yaml"))
 
 @pytest.mark.parametrize("path", PRESET_FILES, ids=lambda p: p.stem)
 def test_preset_files_list_every_key_and_round_trip(path):
-    data = yaml.safe_load(path.read_text())
-    assert set(data) == {f.name for f in dataclasses.fields(FilterConfig)}  # all, nothing more
+    data = yaml.safe_load(path.read_text())  # sectioned: tests/test_filter_sections.py
+    keys = [k for section in data.values() for k in section]
+    assert sorted(keys) == sorted(f.name for f in dataclasses.fields(FilterConfig))  # all, once
     cfg = config.PRESETS[path.stem]
-    assert cfg.to_dict() == data
+    assert cfg.to_sections() == data
     assert load_filter_config(path) == cfg  # a copy of the file loads to the same preset
-    assert load_filter_config(cfg.to_dict() | {"base": "paper"}) == cfg  # and round-trips
+    assert load_filter_config(cfg.to_sections() | {"base": "paper"}) == cfg  # and round-trips
 
 
 def test_bare_names_alias_the_newest_version():
@@ -68,9 +69,9 @@ def test_default_is_recommended():
 def test_overrides_and_forms(tmp_path):
     cfg = load_filter_config("paper", inflate=False, qp_weight=[1, 0.1])
     assert cfg.inflate is False and cfg.qp_weight == (1.0, 0.1)
-    assert load_filter_config({"base": "paper", "volume_cbf": False}).volume_cbf is False
+    assert load_filter_config({"base": "paper", "qp": {"volume_cbf": False}}).volume_cbf is False
     path = tmp_path / "f.yaml"
-    path.write_text("base: paper\nkappa_obstacle: 2.0\n")
+    path.write_text("base: paper\nqp:\n  kappa_obstacle: 2.0\n")  # (flat: test_filter_sections)
     assert load_filter_config(path).kappa_obstacle == 2.0
     assert load_filter_config(dataclasses.replace(FilterConfig(), gamma_0=1.5)).gamma_0 == 1.5
 
