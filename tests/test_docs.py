@@ -52,11 +52,14 @@ def test_the_config_reference_states_every_bound():
     ("filter-config", "safety-filter/config.md", "safety_filter.config", "FilterConfig"),
 ])
 def test_each_config_reference_lists_every_key_with_its_comment(name, page, module, cls):
-    config = getattr(importlib.import_module(module), cls)
+    mod = importlib.import_module(module)
+    config = getattr(mod, cls)
     assert f"<!-- risknav: {name} -->" in (DOCS / page).read_text()
     table = _hook().TABLES[name]()
     keys = [line.split("|")[1].strip() for line in table.splitlines() if line.startswith("| `")]
-    assert keys == [f"`{k}`" for k in _leaf_fields(config)]
+    # A filter key is shown in its section (qp.kappa_obstacle), as the YAML files write it.
+    where = getattr(mod, "SECTION_OF", None)
+    assert keys == [f"`{where[k]}.{k}`" if where else f"`{k}`" for k in _leaf_fields(config)]
     described = [line for line in table.splitlines() if line.startswith("| `")
                  and line.rstrip(" |").split("|")[-1].strip()]
     assert len(described) >= 0.9 * len(keys)  # nearly every field has a comment in the source

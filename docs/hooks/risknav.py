@@ -4,7 +4,8 @@ Two jobs, both at build time, so nothing generated is committed and nothing can 
 
 * **Generated tables.** A page line ``<!-- risknav: NAME -->`` is replaced by the table ``NAME``
   of :data:`TABLES`: the ``EnvConfig`` and ``FilterConfig`` references (every dataclass field,
-  its type, its default and the comment beside it in the source), the filter presets' keys, the
+  its type, its default and the comment beside it in the source; a filter key in its section,
+  ``qp.kappa_obstacle``), the filter presets' keys, the
   physical bounds (``safety_filter.config.BOUNDS``) and the registered env ids. An unknown name
   is an error, so a typo fails the build.
 * **Links into the repository.** The docs cite files outside ``docs/`` (``results/...``,
@@ -136,8 +137,11 @@ def _default(f: dataclasses.Field) -> Any:
     return dataclasses.MISSING
 
 
-def dataclass_table(cls: type) -> str:
-    """A Markdown reference of dataclass ``cls``: key, type, default, the source comment."""
+def dataclass_table(cls: type, spell: Callable[[str], str] | None = None) -> str:
+    """A Markdown reference of dataclass ``cls``: key, type, default, the source comment.
+
+    ``spell`` writes a key as the table shows it (``FilterConfig``: ``qp.kappa_obstacle``).
+    """
     rows = ["| key | type | default | meaning |", "|---|---|---|---|"]
     comments: dict[type, tuple[dict[str, str], dict[str, str]]] = {}
     for key, f, owner in _flat_fields(cls):
@@ -148,7 +152,8 @@ def dataclass_table(cls: type) -> str:
             rows.append(f"| **{_cell(sections[f.name])}** | | | |")
         default = _default(f)
         shown = "required" if default is dataclasses.MISSING else f"`{_fmt(default)}`"
-        rows.append(f"| `{key}` | `{_cell(_type_name(f))}` | {_cell(shown)} | "
+        rows.append(f"| `{spell(key) if spell else key}` | `{_cell(_type_name(f))}` | "
+                    f"{_cell(shown)} | "
                     f"{_cell(text.get(f.name, ''))} |")
     return "\n".join(rows) + "\n"
 
@@ -174,10 +179,10 @@ def env_config_table() -> str:
 
 
 def filter_config_table() -> str:
-    """The reference of :class:`safety_filter.config.FilterConfig`."""
-    from safety_filter.config import FilterConfig
+    """The reference of :class:`safety_filter.config.FilterConfig`, each key in its section."""
+    from safety_filter.config import SECTION_OF, FilterConfig
 
-    return dataclass_table(FilterConfig)
+    return dataclass_table(FilterConfig, lambda key: f"{SECTION_OF[key]}.{key}")
 
 
 def filter_presets_table() -> str:
@@ -185,6 +190,7 @@ def filter_presets_table() -> str:
     from safety_filter import config as cfgmod
 
     defaults = _flat_values(cfgmod.FilterConfig())
+    where = cfgmod.SECTION_OF
     rows = ["| preset | keys that differ from the `FilterConfig` defaults |", "|---|---|"]
     for name in sorted(cfgmod.FILTER_PRESETS):
         preset = cfgmod.FILTER_PRESETS[name]
@@ -192,7 +198,7 @@ def filter_presets_table() -> str:
             rows.append(f"| `{name}` | alias of `{preset}` |")
             continue
         values = _flat_values(preset)
-        diff = [f"`{k}` {_fmt(v)}" for k, v in values.items() if defaults.get(k) != v]
+        diff = [f"`{where[k]}.{k}` {_fmt(v)}" for k, v in values.items() if defaults.get(k) != v]
         rows.append(f"| `{name}` | {_cell(', '.join(diff) or '(the defaults)')} |")
     return "\n".join(rows) + "\n"
 
