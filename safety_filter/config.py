@@ -215,8 +215,8 @@ class FilterConfig:
 
 #: The sections of :class:`FilterConfig`, in order: each a stage of the filter and the keys it
 #: takes (every key in exactly one; each section's keys are one ``# ---`` block of the class, in
-#: its order: checked below). In a YAML file or a dict each key is written in its section
-#: (``deadlock: {deadlock: circulation, deadlock_window: 2.0}``), under its own name.
+#: its order: checked below and in the tests). In a YAML file or a dict each key is written in
+#: its section (``deadlock: {deadlock: circulation, deadlock_window: 2.0}``), under its own name.
 SECTIONS: dict[str, tuple[str, ...]] = {
     "qp": ("kappa_obstacle", "kappa_volume", "gamma_0", "volume_0", "qp_weight", "volume_cbf",
            "fallback", "backend"),
@@ -302,7 +302,8 @@ def _stacklevel() -> int:
     """
     import sys
 
-    package = str(Path(__file__).resolve().parent)
+    here = Path(__file__).parent
+    package = (str(here) + os.sep, str(here.resolve()) + os.sep)  # as imported, and resolved
     level, frame = 1, sys._getframe(1)
     while frame is not None and frame.f_code.co_filename.startswith(package):
         frame = frame.f_back

@@ -199,6 +199,18 @@ def test_the_sections_partition_the_keys():
     assert [f.name for f in dataclasses.fields(config.FilterSections)] == list(SECTIONS)
 
 
+def test_the_class_blocks_are_the_sections():
+    """Each ``# --- name: ...`` block of FilterConfig (the docs' reference) is one section."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("hook", ROOT / "docs" / "hooks" / "risknav.py")
+    hook = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(hook)
+    _, blocks = hook.field_comments(FilterConfig)
+    assert {first: title.split(":")[0] for first, title in blocks.items()} == {
+        keys[0]: name for name, keys in SECTIONS.items()}
+
+
 def test_sections_are_read_only_views_and_flat_names_still_work():
     cfg = PRESETS["predictive-v4"]
     s = cfg.sections
