@@ -4,11 +4,12 @@ Install: ``pip install torch==2.13.0 && pip install -e ".[examples]"``. Run:
 ``python examples/tianshou_ppo_shielded.py --steps 2048 --log-dir runs/tianshou``. The env is
 ``RiskNav-CMDP-v0`` (a collision does not end the episode; ``info["cost"]`` is collision +
 proximity per step), each step filtered by ``CPVolumeCBFWrapper``. The collector stores every
-step's ``info`` in the buffer; :class:`CostCollectStats` sums ``info.cost`` over each finished
-episode and keeps the shield's ``intervention_rate`` at its last step (the share of the episode's
-steps the shield changed the action), beside the returns and lengths of each ``collect()``
-(``TensorboardLogger`` writes ``training/env_step/costs_stat/mean`` ...); :class:`EpisodeCostLog`,
-an episode hook, keeps them for the whole run.
+step's ``info`` in the buffer; :class:`CostCollectStats` keeps, at each finished episode's last
+step, its cost (``info.episode_cost``, the env's running sum of ``info["cost"]``) and the
+shield's ``intervention_rate`` (the share of the episode's steps the shield changed the action),
+beside the returns and lengths of each ``collect()`` (``TensorboardLogger`` writes
+``training/costs_stat/mean`` ...); :class:`EpisodeCostLog`, an episode hook of the
+collector, keeps them for the whole run.
 """
 
 from __future__ import annotations
@@ -40,9 +41,15 @@ def make_env(episode_steps: int, cost_intervention: float) -> gym.Env:
 
 
 def episode_cost(episode: Any) -> tuple[float, float]:
-    """A finished episode's cost (the sum of ``info.cost``) and its intervention rate."""
-    return (float(np.sum(episode.info.cost)),
-            float(episode.info.safety_filter.intervention_rate[-1]))
+    """A finished episode's cost and intervention rate, from the ``info`` of its last step.
+
+    The episode's batch holds only the steps still in the buffer (the on-policy trainer empties
+    it after each update), so its ``info.cost`` may sum a tail; ``info.episode_cost``, the env's
+    running sum of ``info["cost"]``, and ``intervention_rate`` at the last step are the
+    episode's.
+    """
+    last = episode.info[-1]
+    return float(last.episode_cost), float(last.safety_filter.intervention_rate)
 
 
 @dataclass(kw_only=True)
