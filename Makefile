@@ -12,7 +12,7 @@ $(VENV)/.installed: pyproject.toml
 	$(PIP) install --upgrade pip
 	# torch first, pinned: 2.13.0 is a CPU build available locally; anything else pulls CUDA.
 	$(PIP) install torch==2.13.0
-	$(PIP) install -e ".[rl,dev,ray,docs]"
+	$(PIP) install -e ".[rl,dev,ray,docs,examples]"
 	touch $@
 
 demo: $(VENV)/.installed
