@@ -380,10 +380,10 @@ def calibrate_closed_loop(
     if fcfg.fit_depth_along != "ray":  # (older calibrations hold no key: "ray")
         fit["fit_depth_along"] = fcfg.fit_depth_along
     if fcfg.perception != "oracle-labels":  # (older calibrations hold no key: the labels)
-        from safety_filter.perception.segmentation import SETTINGS
+        from safety_filter.perception.segmentation import segmentation_record
 
         fit["perception"] = fcfg.perception
-        fit["segmentation"] = dict(SETTINGS)
+        fit["segmentation"] = segmentation_record(fcfg.segment_gap_widths)
     if fcfg.motion == "tracked":  # the prediction region holds for this tracker only
         fit.update(motion="tracked", track_window=fcfg.track_window)
         if fcfg.track_shrinkage > 0:  # (older calibrations hold no key: 0, least squares)

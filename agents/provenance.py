@@ -65,7 +65,7 @@ def method_provenance(settings: Any, method: str,
         cal = sf.calibration
         return {"preset": METHODS[method].preset_id,  # a bare name resolved once, here
                 "filter_config": sf.config.to_dict(),
-                "filter_config_sha256": _sha(sf.config.to_dict()),
+                "filter_config_sha256": _sha(sf.config.hashed_dict()),
                 "calibration": calibration_path(settings.calibration, METHODS[method].preset),
                 "calibration_sha256": None if cal is None else _sha(cal.to_dict()),
                 "calibration_fingerprint": None if cal is None else cal.fingerprint["hash"],

@@ -59,6 +59,9 @@ from safety_filter.backends import BACKENDS
 
 #: QP fallbacks when the CBF rows and the input box leave no feasible input.
 FALLBACKS = ("relaxed", "brake", "hold")
+#: Keys added after results recorded config hashes, each with the value that runs the filter
+#: as before it (:meth:`FilterConfig.hashed_dict` leaves a key out at that value).
+ADDED_KEYS: dict[str, Any] = {"segment_gap_widths": 0.0}
 #: How the conformal factor of an obstacle is chosen.
 CALIBRATION_MODES = ("marginal", "mondrian")
 #: Deadlock handling: none (the paper), or a circulation escape (boundary following).
@@ -109,6 +112,7 @@ class FilterConfig:
     fusion_scans: int = 0  # previous scans fused (moved with their tracks' velocities; 0: off)
     fit_depth: float = 0.0  # m, an obstacle's outermost hits add points this far behind them
     fit_depth_along: str = "ray"  # behind along "ray" (their own rays) or "view" (mean bearing)
+    segment_gap_widths: float = 0.0  # label-free: hits this many robot widths apart always break
     # --- rows: rows robust to scan-to-scan jitter of h, wall rows, return rows ----------------
     robust_rows: bool = False  # also require h_i + dt L_g h_i u >= eps (eps: calibrated bound)
     jitter_margin: float | None = None  # eps; None: the calibration's conformal jitter bound
@@ -154,6 +158,14 @@ class FilterConfig:
         return {
             k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(self).items()
         }
+
+    def hashed_dict(self) -> dict[str, Any]:
+        """:meth:`to_dict` without the keys of :data:`ADDED_KEYS` at the value that runs the
+        filter as before they existed: what ``filter_config_sha256`` is computed on, so every
+        hash recorded before a key was added stays what it was (and a config with it on
+        records it)."""
+        return {k: v for k, v in self.to_dict().items()
+                if not (k in ADDED_KEYS and v == ADDED_KEYS[k])}
 
     def to_sections(self) -> dict[str, dict[str, Any]]:
         """The config as the sectioned mapping the YAML files hold (tuples become lists).
@@ -222,7 +234,7 @@ SECTIONS: dict[str, tuple[str, ...]] = {
            "fallback", "backend"),
     "calibration": ("inflate", "calibration", "delta", "calibration_mode"),
     "perception": ("perception", "min_semi_axis", "ray_window", "fusion_scans", "fit_depth",
-                   "fit_depth_along"),
+                   "fit_depth_along", "segment_gap_widths"),
     "rows": ("robust_rows", "jitter_margin", "workspace_rows", "return_rows", "return_margin",
              "return_sectors"),
     "deadlock": ("deadlock", "deadlock_window", "deadlock_distance", "escape_duration",
@@ -436,6 +448,7 @@ BOUNDS: dict[str, tuple[float, float, bool]] = {
     "ray_window": (0, 1000, False),  # rays
     "fusion_scans": (0, 100, False),  # scans kept in memory
     "fit_depth": (0.0, 100.0, False),  # m
+    "segment_gap_widths": (0.0, 100.0, False),  # robot widths (0: off)
     "return_margin": (0.0, 10.0, False),  # m
     "return_sectors": (1, 3600, False),  # sectors
     "jitter_margin": (0.0, 100.0, False),  # in h (shipped calibrations: 0.13-0.66)

@@ -531,6 +531,10 @@ class CPVolumeCBFFilter:
             self._segments = SegmentTracker(self.dt, gate=SEGMENTATION["gate"],
                                             max_speed=cfg.max_obstacle_speed,
                                             max_misses=SEGMENTATION["max_misses"])
+        #: Consecutive hits farther apart than this always break (m; ``segment_gap_widths``
+        #: robot widths): merging across a gap the robot fits through could close a passage.
+        self._segment_max_gap = (2.0 * min(self.robot_semi_axes) * cfg.segment_gap_widths
+                                 if cfg.segment_gap_widths > 0.0 else math.inf)
         #: Per-robot (fusion, monitor, tracker, gatekeeper, trap, label map, segment tracker) of
         #: the batch API.
         self._trajectories: list[tuple[Any, ...]] = []
@@ -839,7 +843,8 @@ class CPVolumeCBFFilter:
         if cyclic is None:
             cyclic = self._cyclic[points.shape[0]] = _rays_cyclic(points, state[:2])
         filt, seg = segment_scan(points, hits >= 0, state[:2], cyclic, self.config.ray_window,
-                                 float(self.range_noise), quantile=SEGMENTATION["quantile"])
+                                 float(self.range_noise), quantile=SEGMENTATION["quantile"],
+                                 max_gap=self._segment_max_gap)
         ids = segments.update(filt, seg)
         self.timings["segment"] += time.perf_counter() - start
         return ids, filt
@@ -1427,13 +1432,14 @@ class CPVolumeCBFFilter:
                         max_range: float | None) -> None:
         """Refuse a calibration made with another segmentation, sensor or closed loop."""
         from safety_filter.perception.fingerprint import loop_problem, sensor_problem
-        from safety_filter.perception.segmentation import SETTINGS
+        from safety_filter.perception.segmentation import segmentation_record
 
         fix = "make one for this filter with `risknav calibrate`"
-        if cfg.perception == "segments" and cal.fit.get("segmentation") != SETTINGS:
+        ours = segmentation_record(cfg.segment_gap_widths)
+        if cfg.perception == "segments" and cal.fit.get("segmentation") != ours:
             raise ValueError(
                 f"the calibration's segmentation settings {cal.fit.get('segmentation')!r} "
-                f"differ from this code's {SETTINGS!r}: the conformal factors hold only for the "
+                f"differ from this filter's {ours!r}: the conformal factors hold only for the "
                 f"segments they were made with; {fix}")
         # The sensor's noise and range enter only the label-free segmentation (the world check
         # of the wrappers compares the whole sensor config).

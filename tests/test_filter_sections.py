@@ -176,8 +176,9 @@ CALIBRATION_FINGERPRINTS = {
 
 
 def _sha(cfg: FilterConfig) -> str:
-    """How results hash a filter config (``agents.provenance._sha`` of the flat dict)."""
-    text = json.dumps(cfg.to_dict(), sort_keys=True, default=str, allow_nan=True)
+    """How results hash a filter config (``agents.provenance._sha`` of the flat dict without the
+    keys added since at their old values, :meth:`FilterConfig.hashed_dict`)."""
+    text = json.dumps(cfg.hashed_dict(), sort_keys=True, default=str, allow_nan=True)
     return hashlib.sha256(text.encode()).hexdigest()
 
 

@@ -15,6 +15,8 @@ import json
 from collections.abc import Mapping
 from typing import Any
 
+from safety_filter.config import ADDED_KEYS
+
 #: Layout of :func:`fingerprint`'s dict.
 FINGERPRINT_VERSION = 1
 #: Filter keys that do not change the closed loop a calibration was drawn in: which factors
@@ -24,7 +26,8 @@ LOOP_FREE_KEYS = frozenset({"calibration", "delta", "jitter_margin", "backend"})
 #: Filter keys added after fingerprints existed, each with the value that runs the loop as
 #: before it: at that value a key is left out of the loop record, so every fingerprint made
 #: before it stays what it was (and a calibration made with the key on records it).
-ADDED_LOOP_KEYS = {"return_rows": False, "return_margin": 0.1, "return_sectors": 16}
+ADDED_LOOP_KEYS = {"return_rows": False, "return_margin": 0.1, "return_sectors": 16,
+                   **ADDED_KEYS}
 #: The sensor-realism keys of an env config (absent in records made before them: off).
 REALISM_KEYS = ("lidar_dropout_probability", "lidar_spurious_probability",
                 "pose_noise_position", "pose_noise_heading")

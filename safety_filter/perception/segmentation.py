@@ -84,6 +84,13 @@ SETTINGS = {"version": 2, "incidence_deg": 10.0, "quantile": 0.99, "gate": 0.5,
 INCIDENCE = math.radians(SETTINGS["incidence_deg"])
 
 
+def segmentation_record(gap_widths: float) -> dict[str, Any]:
+    """The segmentation settings a calibration records (and a filter must match): ``SETTINGS``,
+    with ``max_gap_widths`` when the filter's ``segment_gap_widths`` is on (records made before
+    that key hold none: off)."""
+    return dict(SETTINGS) if gap_widths == 0.0 else {**SETTINGS, "max_gap_widths": gap_widths}
+
+
 def breakpoint_noise(noise: float, window: int, quantile: float = 0.99) -> float:
     """The ``quantile`` of a hit's filtered range noise: least of ``2 window + 1`` exponentials."""
     return -noise / (2 * window + 1) * math.log(1.0 - quantile)
@@ -91,7 +98,7 @@ def breakpoint_noise(noise: float, window: int, quantile: float = 0.99) -> float
 
 def segment_scan(
     points: FloatArray, hit: NDArray[np.bool_], origin: FloatArray, cyclic: bool, window: int,
-    noise: float, quantile: float = 0.99,
+    noise: float, quantile: float = 0.99, max_gap: float = math.inf,
 ) -> tuple[FloatArray, NDArray[np.int64]]:
     """Segment ids of the rays of one scan (and the filtered points they were found on).
 
@@ -133,7 +140,8 @@ def segment_scan(
     if isinstance(window, bool) or not isinstance(window, (int, np.integer)) or window < 0:
         raise ValueError(f"window must be a non-negative integer, got {window!r}")
     q = breakpoint_noise(noise, window, quantile)
-    ok, filt, ids = _segment_kernel(x, h, ox, oy, bool(cyclic), int(window), q, INCIDENCE)
+    ok, filt, ids = _segment_kernel(x, h, ox, oy, bool(cyclic), int(window), q, INCIDENCE,
+                                    float(max_gap))
     if not ok:
         raise ValueError("points must be finite (found NaN or inf) where hit is True")
     return filt, ids
@@ -141,7 +149,7 @@ def segment_scan(
 
 @nb.njit(cache=True)
 def _segment_kernel(points: FloatArray, hit: NDArray[np.bool_], ox: float, oy: float,
-                    cyclic: bool, window: int, q: float, incidence: float
+                    cyclic: bool, window: int, q: float, incidence: float, max_gap: float
                     ) -> tuple[bool, FloatArray, NDArray[np.int64]]:
     """(finite hits, filtered points, segment ids) of :func:`segment_scan`.
 
@@ -212,7 +220,7 @@ def _segment_kernel(points: FloatArray, hit: NDArray[np.bool_], ox: float, oy: f
             gx = filt[nj, 0] - filt[j, 0]
             gy = filt[nj, 1] - filt[j, 1]
             r = math.hypot(filt[j, 0] - ox, filt[j, 1] - oy)
-            joined[j] = math.hypot(gx, gy) <= r * reach + q
+            joined[j] = math.hypot(gx, gy) <= min(r * reach, max_gap) + q
         all_joined = all_joined and joined[j]
     if not cyclic:
         joined[k - 1] = False
