@@ -60,6 +60,7 @@ def load(script: str, monkeypatch):
 
 
 @pytest.mark.parametrize("script", sorted(SCRIPTS))
+@pytest.mark.filterwarnings("ignore:Creating .*WeightUpdater:DeprecationWarning")  # torchrl
 def test_example_logs_each_episodes_cost(script, monkeypatch):
     pytest.importorskip(SCRIPTS[script])
     module = load(script, monkeypatch)
