@@ -9,7 +9,7 @@
 #     calibration_loop: "any" for a method that changes the closed loop of the preset's
 #       calibration: an ablation, the same factors, no guarantee (optional; default "match")
 #
-# and an unfiltered one is `filtered: false` with a label. Read by agents/evaluation.py
+# and an unfiltered one is `filtered: false` with a label. Read by agents/evaluation/episodes.py
 # (`METHODS`, in this order); every key is checked when it loads. Every method but the bare
 # names `recommended` and `predictive` pins a versioned preset, so that a method name, like a
 # preset id, keeps its meaning (these re-run the tables made with them).

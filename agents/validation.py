@@ -3,10 +3,10 @@
 Each ``check_*`` / ``parse_*`` helper returns the value (or its parsed form) or raises a
 ``ValueError`` whose message names the flag or key (``"--trials must be a positive integer, got
 -1"``); the CLI prints it as one ``error: ...`` line with exit status 2 (:mod:`agents.cli`), and a
-sweep file (:mod:`agents.sweep`) or a benchmark run (:mod:`agents.benchmark`) reports it with the
-key. This module sits below the CLI: it imports no ``agents.cmd_*`` module, so library modules
-may import it. Heavy modules are imported only when a check needs them, so ``risknav --help``
-stays light.
+sweep file (:mod:`agents.experiments.sweep`) or a benchmark run
+(:mod:`agents.evaluation.benchmark`) reports it with the key. This module sits below the CLI: it
+imports no ``agents.cli`` module, so library modules may import it. Heavy modules are imported
+only when a check needs them, so ``risknav --help`` stays light.
 """
 
 from __future__ import annotations
@@ -302,7 +302,7 @@ def check_policy(spec: str, config: Any, name: str = "--policy") -> None:
         import gymnasium as gym
 
         import risk_nav_env  # noqa: F401  (registers RiskNav-v0)
-        from agents.policy_format import load_policy
+        from agents.policies.policy_format import load_policy
 
         env = gym.make("RiskNav-v0", config=config)
         try:
@@ -335,7 +335,7 @@ def check_calibration(spec: str, delta: float | None, presets: Iterable[str] = (
     With a ``--delta`` override the paper preset does not read the set (the recommended one
     still does), exactly as the run will.
     """
-    from agents.evaluation import resolve_calibration
+    from agents.evaluation.episodes import resolve_calibration
 
     try:
         cal = resolve_calibration(spec, delta)

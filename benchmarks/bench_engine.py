@@ -27,8 +27,8 @@ import time
 from dataclasses import asdict
 from pathlib import Path
 
-from agents.benchmark import BenchmarkSettings, _task, _worker_init
-from agents.engine import EngineSpec, auto_chunk_size, run_jobs
+from agents.evaluation.benchmark import BenchmarkSettings, _task, _worker_init
+from agents.evaluation.engine import EngineSpec, auto_chunk_size, run_jobs
 
 
 def cpu_timed_task(job: tuple) -> tuple:

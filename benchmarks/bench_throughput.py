@@ -5,7 +5,7 @@ Usage: ``python benchmarks/bench_throughput.py [--timesteps 20000] [--loop-steps
 
 - SB3 PPO with 4 envs (``DummyVecEnv``, ``configs/ppo.yaml``, the settings of ``risknav train``):
   environment steps per second of ``model.learn``, unshielded and shielded through
-  :class:`~agents.sb3_shield.ShieldedVecEnv` with the paper and the recommended preset (as
+  :class:`~agents.rl.sb3_shield.ShieldedVecEnv` with the paper and the recommended preset (as
   ``risknav train --shielded [--shield paper]`` trains).
 - A plain vector loop (random forward-biased actions, 4 sub-envs of ``gym.make_vec``): steps per
   second unshielded, with one ``CPVolumeCBFWrapper`` per sub-env, and with one
@@ -31,7 +31,7 @@ import numpy as np
 def sb3_steps_per_s(shield: str | None, timesteps: int, seed: int) -> float:
     """Steps/s of ``risknav train``'s PPO (4 envs, no evaluation, no TensorBoard log) for
     ``timesteps`` steps; ``shield``: None (unshielded), "paper" or "recommended"."""
-    from agents.training import TrainSettings, train_ppo
+    from agents.rl.training import TrainSettings, train_ppo
 
     settings = TrainSettings(config="configs/ppo.yaml", timesteps=timesteps, seed=seed,
                              shielded=shield is not None, shield=shield or "recommended",

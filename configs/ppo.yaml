@@ -1,4 +1,4 @@
-# RiskNav-v0 for PPO training (agents/training.py, `risknav train --config ppo`, from any folder:
+# RiskNav-v0 for PPO training (agents/rl/training.py, `risknav train --config ppo`, from any folder:
 # a shipped preset, risk_nav_env/presets/ppo.yaml, of which this file is a byte copy):
 # the paper world (configs/paper.yaml) with one reward change. Everything else is inherited.
 #

@@ -103,7 +103,7 @@ def room_along_run(config: str, seed: int, method: str, every: int, horizon: flo
     the counts are taken every ``every`` steps from the robot's state after that many steps,
     against the true obstacles after as many (their motion does not depend on the robot).
     """
-    from agents.benchmark import BenchmarkSettings, build_env, get_policy
+    from agents.evaluation.benchmark import BenchmarkSettings, build_env, get_policy
     from risk_nav_env import RiskNavEnv
 
     settings = BenchmarkSettings(config=config, calibration=config)

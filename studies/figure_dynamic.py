@@ -55,7 +55,7 @@ def pick_seed(results: dict[str, Any], methods: tuple[str, ...] = METHODS) -> tu
 
 def rollout(config: str, method: str, seed: int, settings: dict[str, Any]) -> dict[str, Any]:
     """One episode of the benchmark's trial ``seed`` with states, obstacle centres and V."""
-    from agents.benchmark import BenchmarkSettings, build_env, get_policy
+    from agents.evaluation.benchmark import BenchmarkSettings, build_env, get_policy
 
     st = BenchmarkSettings(**{k: settings[k] for k in (
         "config", "backend", "policy", "fallback", "qp_weight_omega", "calibration")})
@@ -140,7 +140,7 @@ def main() -> None:
                         "picks the seed")
     args = p.parse_args()
     methods = tuple(args.methods.split(","))[:3]
-    from agents.run_folder import read_trials
+    from agents.evaluation.run_folder import read_trials
 
     results = json.loads((Path(args.results) / "results.json").read_text())
     # The rows: results/<run>/trials.csv.gz, or inside an older results.json.

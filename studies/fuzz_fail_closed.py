@@ -464,7 +464,7 @@ def fuzz_wrappers(steps: int, seed: int) -> dict:
     try:
         from stable_baselines3.common.vec_env import DummyVecEnv
 
-        from agents.sb3_shield import ShieldedVecEnv
+        from agents.rl.sb3_shield import ShieldedVecEnv
 
         def make_shield():
             return ShieldedVecEnv(DummyVecEnv([lambda: gym.make("RiskNav-v0")] * 2))

@@ -24,7 +24,7 @@ import math
 
 import numpy as np
 
-from agents.closed_loop import clustered_coverage_std, rollout_elements
+from agents.calibration.closed_loop import clustered_coverage_std, rollout_elements
 from safety_filter.config import load_filter_config
 from safety_filter.perception.conformal import GroupSpec, load_calibration
 

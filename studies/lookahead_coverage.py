@@ -66,8 +66,8 @@ def _oracle() -> Any:
 
 def run_seed(job: tuple[str, str, int]) -> list[tuple[float, float, float, float]]:
     """One episode: ``(tau, robot -> region distance, whole error, front error)`` per region."""
-    from agents.benchmark import BenchmarkSettings, get_policy
     from agents.evaluation import find_filter, run_episode
+    from agents.evaluation.benchmark import BenchmarkSettings, get_policy
     from safety_filter.geometry import Ellipse
 
     config, method, seed = job

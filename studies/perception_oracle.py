@@ -63,8 +63,8 @@ BORDER = 1.0
 
 def oracle_env(config: str, method: str, mode: str) -> Any:
     """The benchmark's env of ``method`` with the perception of ``mode`` (see the module)."""
-    from agents.benchmark import BenchmarkSettings, build_env
     from agents.evaluation import find_filter
+    from agents.evaluation.benchmark import BenchmarkSettings, build_env
 
     if mode not in MODES:
         raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
@@ -188,8 +188,8 @@ def where(config: Any, start: np.ndarray, point: np.ndarray) -> str:
 
 def run_seed(job: tuple[str, str, str, int]) -> dict[str, Any]:
     """One episode: ``(config, method, mode, seed)`` -> outcome, steps, collision place."""
-    from agents.benchmark import BenchmarkSettings, get_policy
     from agents.evaluation import run_episode
+    from agents.evaluation.benchmark import BenchmarkSettings, get_policy
 
     config, method, mode, seed = job
     env = oracle_env(config, method, mode)
@@ -245,7 +245,7 @@ def map_jobs(fn: Any, jobs: list[Any], workers: int, chunksize: int = 4) -> list
         return [fn(j) for j in jobs]
     from multiprocessing import Pool
 
-    from agents.benchmark import _worker_init
+    from agents.evaluation.benchmark import _worker_init
 
     with Pool(workers, initializer=_worker_init) as pool:
         return pool.map(fn, jobs, chunksize=chunksize)

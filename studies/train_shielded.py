@@ -61,7 +61,7 @@ def _train(job: tuple[str, int, int, str]) -> tuple[str, int, str]:
     name, seed, timesteps, out = job
     import torch
 
-    from agents.training import TrainSettings, train_ppo
+    from agents.rl.training import TrainSettings, train_ppo
 
     torch.set_num_threads(1)
     run_dir = Path(out) / "runs" / f"{name}_s{seed}"
@@ -97,7 +97,7 @@ def _evaluate(job: tuple[str, int, str, int, int]) -> tuple[str, int, dict[str, 
     import torch
 
     from agents.evaluation import make_env, resolve_calibration, run_episode
-    from agents.policy_format import load_policy
+    from agents.policies.policy_format import load_policy
 
     torch.set_num_threads(1)
     cal = resolve_calibration()

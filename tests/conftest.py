@@ -14,7 +14,7 @@ settings.load_profile("risknav")
 def clean_tree(monkeypatch):
     """The code state of a clean checkout, changeable by the test (``--reuse`` refuses a dirty
     tree, and a test must not depend on the state of the tree it runs in)."""
-    import agents.provenance as prov
+    import agents.evaluation.provenance as prov
 
     state = {"git_commit": "a" * 40, "git_dirty": False, "diff_sha256": None}
     monkeypatch.setattr(prov, "code_state", lambda: dict(state))

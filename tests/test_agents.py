@@ -10,7 +10,6 @@ import numpy as np
 import pytest
 
 import risk_nav_env  # noqa: F401
-from agents.benchmark import BenchmarkSettings, build_env
 from agents.evaluation import (
     METHODS,
     make_env,
@@ -19,6 +18,7 @@ from agents.evaluation import (
     summarize,
     wilson_interval,
 )
+from agents.evaluation.benchmark import BenchmarkSettings, build_env
 from agents.policies import GoToGoalConfig, GoToGoalPolicy, go_to_goal_input, wrap_to_pi
 from safety_filter.geometry import Ellipse
 
@@ -126,8 +126,8 @@ def test_summarize_rates():
 def test_ppo_trains_saves_reloads_and_predicts(tmp_path):
     pytest.importorskip("stable_baselines3")
     from agents.policies import PPOPolicy
-    from agents.policy_format import load_policy
-    from agents.training import TrainSettings, read_monitor, train_ppo
+    from agents.policies.policy_format import load_policy
+    from agents.rl.training import TrainSettings, read_monitor, train_ppo
 
     settings = TrainSettings(
         config="paper", timesteps=256, seed=0, shielded=True, n_envs=1, n_steps=64,
@@ -168,7 +168,7 @@ def _figure_episode(rng, steps, outcome, recorded_volumes=True):
 
 def test_figures_write_pngs_from_a_tiny_results_dict(tmp_path):
     pytest.importorskip("matplotlib")
-    from agents.figures import plot_trajectories, plot_volumes, window_stats
+    from agents.evaluation.figures import plot_trajectories, plot_volumes, window_stats
 
     rng = np.random.default_rng(0)
     scenes = [

@@ -7,10 +7,10 @@ import warnings
 
 import pytest
 
-from agents.benchmark import BenchmarkSettings, run_benchmark
 from agents.cli import main
-from agents.evaluation import _mcnemar_p
-from agents.run_folder import read_trials
+from agents.evaluation.benchmark import BenchmarkSettings, run_benchmark
+from agents.evaluation.episodes import _mcnemar_p
+from agents.evaluation.run_folder import read_trials
 
 
 @pytest.fixture(autouse=True)

@@ -7,14 +7,14 @@ import dataclasses
 import numpy as np
 import pytest
 
-from agents.benchmark import (
+from agents.evaluation import METHODS, calibration_path, episode_from_dict, parse_methods
+from agents.evaluation.benchmark import (
     NOISE_SEED_BASE,
     BenchmarkSettings,
     run_benchmark,
     trial_seeds,
     write_results,
 )
-from agents.evaluation import METHODS, calibration_path, episode_from_dict, parse_methods
 
 
 def test_noise_protocol_fixes_the_scene_and_varies_the_noise():
@@ -122,7 +122,7 @@ def test_cli_bad_input_is_a_clean_error(argv, tmp_path, capsys):
 
 
 def test_clustered_std_reduces_to_binomial_and_grows_with_clusters():
-    from agents.closed_loop import clustered_coverage_std
+    from agents.calibration.closed_loop import clustered_coverage_std
 
     rng = np.random.default_rng(0)
     x = rng.random(4000) < 0.95
@@ -138,7 +138,7 @@ def test_clustered_std_reduces_to_binomial_and_grows_with_clusters():
 
 
 def test_closed_loop_elements_are_the_filters_own_fits():
-    from agents.closed_loop import rollout_elements
+    from agents.calibration.closed_loop import rollout_elements
     from safety_filter.config import load_filter_config
 
     cfg = load_filter_config("recommended").replace(calibration=None, min_semi_axis=0.2)
@@ -155,7 +155,7 @@ def test_closing_speeds_of_tracked_elements_and_their_coverage_table():
     import importlib.util
     from pathlib import Path
 
-    from agents.closed_loop import rollout_elements
+    from agents.calibration.closed_loop import rollout_elements
     from safety_filter.config import load_filter_config
 
     cfg = load_filter_config("predictive").replace(calibration=None, min_semi_axis=0.2)
@@ -177,7 +177,7 @@ def test_closing_speeds_of_tracked_elements_and_their_coverage_table():
 
 
 def test_a_sweep_cell_is_keyed_on_the_code_and_the_filter(clean_tree):
-    from agents.sweep import cell_key
+    from agents.experiments.sweep import cell_key
 
     st = BenchmarkSettings(config="paper", methods=["no-cp"], trials=2, seed=7)
     key = cell_key(st)

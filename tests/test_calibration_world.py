@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 import risk_nav_env  # noqa: F401 - registers the ids
-from agents.cmd_common import default_calibration
+from agents.cli.cmd_common import default_calibration
 from risk_nav_env import load_env_config
 from safety_filter import CPVolumeCBFWrapper
 from safety_filter.perception.conformal import load_calibration, world_mismatch

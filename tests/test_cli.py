@@ -247,7 +247,7 @@ def test_unparsable_value_is_an_argparse_error(capsys):
 
 
 def test_out_check_leaves_the_folder_empty(tmp_path):
-    from agents.cmd_common import check_out_dir, check_out_file
+    from agents.cli.cmd_common import check_out_dir, check_out_file
 
     out = check_out_dir(tmp_path / "a" / "b")
     assert out.is_dir() and list(out.iterdir()) == []
@@ -268,16 +268,16 @@ def test_help_has_no_doubled_percent(name, capsys):
 
 
 def test_evaluate_progress_bar_says_evaluate(monkeypatch, capsys):
-    import agents.benchmark
+    import agents.evaluation.benchmark
 
     labels = []
-    real = agents.benchmark.run_benchmark
+    real = agents.evaluation.benchmark.run_benchmark
 
     def spy(settings, progress=True, progress_label="benchmark"):
         labels.append(progress_label)
         return real(settings, progress=progress, progress_label=progress_label)
 
-    monkeypatch.setattr(agents.benchmark, "run_benchmark", spy)
+    monkeypatch.setattr(agents.evaluation.benchmark, "run_benchmark", spy)
     assert main(["evaluate", "--episodes", "1", "--no-shielded"]) == 0
     assert labels == ["evaluate"]
     assert "evaluate:" in capsys.readouterr().err

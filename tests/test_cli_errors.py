@@ -119,9 +119,9 @@ def test_bad_input_is_one_error_line(argv, expected, tmp_path, monkeypatch, caps
 
 
 def test_unreachable_ray_address_times_out(monkeypatch, capsys):
-    import agents.engine
+    import agents.evaluation.engine
 
-    monkeypatch.setattr(agents.engine, "RAY_CONNECT_TIMEOUT_S", 0.5)
+    monkeypatch.setattr(agents.evaluation.engine, "RAY_CONNECT_TIMEOUT_S", 0.5)
     start = time.perf_counter()
     # TEST-NET-1 (RFC 5737): never routed, so the connection attempt hangs until the timeout
     # (or fails at once where there is no route at all).
@@ -132,7 +132,7 @@ def test_unreachable_ray_address_times_out(monkeypatch, capsys):
 
 
 def test_workers_cap_can_be_raised_by_the_environment(monkeypatch):
-    from agents.cmd_common import check_workers, cpu_count, max_workers
+    from agents.cli.cmd_common import check_workers, cpu_count, max_workers
 
     monkeypatch.delenv("RISKNAV_MAX_WORKERS", raising=False)
     assert max_workers() == cpu_count() >= 1
@@ -152,12 +152,12 @@ def test_workers_cap_can_be_raised_by_the_environment(monkeypatch):
     json.JSONDecodeError("Expecting value", "x", 0),
 ])
 def test_escaping_errors_become_one_line(exc, monkeypatch, capsys):
-    import agents.cmd_latency
+    import agents.cli.cmd_latency
 
     def boom(args):
         raise exc
 
-    monkeypatch.setattr(agents.cmd_latency, "run", boom)
+    monkeypatch.setattr(agents.cli.cmd_latency, "run", boom)
     code, err = _run(["latency"], capsys)
     _assert_one_line(code, err, "")
 
@@ -165,23 +165,23 @@ def test_escaping_errors_become_one_line(exc, monkeypatch, capsys):
 def test_yaml_errors_become_one_line(monkeypatch, capsys):
     import yaml
 
-    import agents.cmd_latency
+    import agents.cli.cmd_latency
 
     def boom(args):
         yaml.safe_load("a: [1,")
 
-    monkeypatch.setattr(agents.cmd_latency, "run", boom)
+    monkeypatch.setattr(agents.cli.cmd_latency, "run", boom)
     code, err = _run(["latency"], capsys)
     _assert_one_line(code, err, "")
 
 
 def test_a_bug_still_shows_its_traceback(monkeypatch):
-    import agents.cmd_latency
+    import agents.cli.cmd_latency
 
     def boom(args):
         raise KeyError("a bug")
 
-    monkeypatch.setattr(agents.cmd_latency, "run", boom)
+    monkeypatch.setattr(agents.cli.cmd_latency, "run", boom)
     with pytest.raises(KeyError):
         main(["latency"])
 
@@ -223,7 +223,7 @@ def test_train_refuses_a_planted_symlink(tmp_path, capsys):
 
 
 def test_calibrate_writes_what_save_writes_and_never_through_a_link(tmp_path):
-    from agents.cmd_calibrate import _save
+    from agents.cli.cmd_calibrate import _save
     from safety_filter.perception.conformal import load_calibration
 
     cal = load_calibration("paper")

@@ -507,7 +507,7 @@ def test_version_1_calibration_file_loads():
 
 
 def test_cli_writes_artifact_and_histogram(tmp_path, capsys):
-    from agents import cmd_calibrate
+    from agents.cli import cmd_calibrate
 
     parser = argparse.ArgumentParser()
     sub = parser.add_subparsers(dest="command")
@@ -535,7 +535,7 @@ def test_cli_writes_artifact_and_histogram(tmp_path, capsys):
 
 def test_cli_recommended_small_n_writes_a_usable_calibration(tmp_path, capsys):
     """``risknav calibrate --n 500``: closed-loop, per-group factors and the jitter margin."""
-    from agents import cmd_calibrate
+    from agents.cli import cmd_calibrate
     from safety_filter import CPVolumeCBFFilter
 
     parser = argparse.ArgumentParser()

@@ -70,7 +70,7 @@ def test_shielded_vec_env_intervention_cost_equals_the_per_env_wrappers():
     pytest.importorskip("stable_baselines3")
     from stable_baselines3.common.vec_env import DummyVecEnv
 
-    from agents.sb3_shield import ShieldedVecEnv
+    from agents.rl.sb3_shield import ShieldedVecEnv
 
     n = 2
     batched = ShieldedVecEnv(DummyVecEnv([lambda: gym.make("RiskNav-v0", **KW)] * n),

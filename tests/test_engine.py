@@ -17,9 +17,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from agents.benchmark import BenchmarkSettings, run_benchmark, write_results
 from agents.cli import main
-from agents.engine import (
+from agents.evaluation.benchmark import BenchmarkSettings, run_benchmark, write_results
+from agents.evaluation.engine import (
     RAY_MISSING,
     EngineSpec,
     auto_chunk_size,
@@ -73,7 +73,7 @@ def local_results():
     (("ray", None, 0), "--chunk-size must be a positive integer, got 0"),
 ])
 def test_engine_arguments_are_checked(args, message, monkeypatch):
-    monkeypatch.setattr("agents.engine.ray_installed", lambda: True)
+    monkeypatch.setattr("agents.evaluation.engine.ray_installed", lambda: True)
     with pytest.raises(ValueError, match="^" + message.replace("[", r"\[").replace("]", r"\]")):
         check_engine(*args)
 
@@ -103,15 +103,16 @@ def test_bad_engine_flags_are_one_error_line(argv, expected, tmp_path, capsys):
 
 @pytest.mark.parametrize("command", ["benchmark", "train"])
 def test_ray_engine_without_ray_says_how_to_install_it(command, tmp_path, monkeypatch, capsys):
-    monkeypatch.setattr("agents.engine.ray_installed", lambda: False)
+    monkeypatch.setattr("agents.evaluation.engine.ray_installed", lambda: False)
     code = main([command, "--engine", "ray", "--out", str(tmp_path / "o"), "--no-progress"])
     err = capsys.readouterr().err.strip()
     assert code == 2 and err == f"error: {RAY_MISSING}"
 
 
 def test_core_modules_do_not_import_ray():
-    code = ("import sys, agents.cli, agents.benchmark, agents.sweep, agents.training, "
-            "agents.engine; agents.cli.build_parser(); print('ray' in sys.modules)")
+    code = ("import sys, agents.cli, agents.evaluation.benchmark, agents.experiments.sweep, "
+            "agents.rl.training, agents.evaluation.engine; agents.cli.build_parser(); "
+            "print('ray' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          check=True)
     assert out.stdout.strip() == "False"
@@ -154,7 +155,7 @@ def test_ray_benchmark_cli_matches_the_local_engine(ray_cluster, local_results, 
                  "--trials", "2", "--seed", "5", "--engine", "ray", "--chunk-size", "1",
                  "--out", str(out)])
     assert code == 0
-    from agents.run_folder import read_trials
+    from agents.evaluation.run_folder import read_trials
 
     data = json.loads((out / "results.json").read_text())
     trials = read_trials(out)
@@ -171,7 +172,7 @@ def test_ray_benchmark_cli_matches_the_local_engine(ray_cluster, local_results, 
 def _dies_once(item):
     """A benchmark job that kills its own worker the first time it reaches unfiltered trial 1."""
     job, folder = item
-    from agents.benchmark import _task
+    from agents.evaluation.benchmark import _task
 
     folder = Path(folder)
     with (folder / "attempts.log").open("a") as fh:
@@ -215,7 +216,7 @@ def _sqrt(x):
 
 
 def test_ray_sweep_matches_the_local_engine(ray_cluster, tmp_path):
-    from agents.sweep import load_sweep, run_sweep
+    from agents.experiments.sweep import load_sweep, run_sweep
 
     path = tmp_path / "s.yaml"
     path.write_text("name: t\nmethods: [no-cp, unfiltered]\ntrials: 1\nseed: 2\n"

@@ -50,7 +50,7 @@ def test_fast_rollouts_match_the_envs_steps():
 def test_seed_ranges_parse_and_refuse_bad_items():
     import pytest
 
-    from agents.cmd_common import parse_seed_ranges
+    from agents.cli.cmd_common import parse_seed_ranges
 
     assert parse_seed_ranges("--seeds", "3,5,10-12") == [3, 5, 10, 11, 12]
     for bad in ("", "x", "-1", "5-3", "1,1", "2-4,3"):
@@ -60,7 +60,7 @@ def test_seed_ranges_parse_and_refuse_bad_items():
 
 def test_room_along_a_run_is_counted_from_the_runs_own_states():
     """Step k's count is the room from where the run was after k steps, obstacles as then."""
-    from agents.benchmark import BenchmarkSettings, build_env, get_policy
+    from agents.evaluation.benchmark import BenchmarkSettings, build_env, get_policy
 
     rng = np.random.default_rng(1)
     plans = [escape_room.maneuvers()[i] for i in rng.choice(3125, 30, replace=False)]

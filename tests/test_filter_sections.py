@@ -32,8 +32,8 @@ ROOT = Path(__file__).resolve().parents[1]
 PRESET_FILES = sorted((ROOT / "safety_filter" / "presets").glob("*.yaml"))
 FIELDS = [f.name for f in dataclasses.fields(FilterConfig)]
 
-#: sha256 of each preset's flat ``to_dict()`` (json, sorted keys: ``agents.provenance``), the
-#: pre-sectioning values: computed with the code before the sections existed (commit 2d5adad).
+#: sha256 of each preset's flat ``to_dict()`` (json, sorted keys: ``agents.evaluation.provenance``),
+#: the pre-sectioning values: computed with the code before the sections existed (commit 2d5adad).
 PRESET_SHA256 = {
     "paper-v1": "c15b255512f423a8784d28241133b0d9bd4e692b5fa231255d78efe29c9c8d9e",
     "predictive-v1": "a69ea4617a5045f196158badccef521be215dd102d6f57b59913484f6906233e",
@@ -176,8 +176,8 @@ CALIBRATION_FINGERPRINTS = {
 
 
 def _sha(cfg: FilterConfig) -> str:
-    """How results hash a filter config (``agents.provenance._sha`` of the flat dict without the
-    keys added since at their old values, :meth:`FilterConfig.hashed_dict`)."""
+    """How results hash a filter config (``agents.evaluation.provenance._sha`` of the flat dict
+    without the keys added since at their old values, :meth:`FilterConfig.hashed_dict`)."""
     text = json.dumps(cfg.hashed_dict(), sort_keys=True, default=str, allow_nan=True)
     return hashlib.sha256(text.encode()).hexdigest()
 
@@ -424,8 +424,8 @@ def test_each_method_resolves_to_its_pre_sectioning_config(name):
 @pytest.mark.parametrize("name", sorted(BENCHMARK_SHA256))
 def test_each_method_records_what_it_recorded_before_the_sections(name):
     """``risknav benchmark``'s provenance of each method: the same filter, the same calibration."""
-    from agents.benchmark import BenchmarkSettings, build_env
-    from agents.provenance import method_provenance
+    from agents.evaluation.benchmark import BenchmarkSettings, build_env
+    from agents.evaluation.provenance import method_provenance
 
     world = "dynamic" if name.startswith("predictive") else "paper"
     settings = BenchmarkSettings(config=world, calibration=world, methods=[name])

@@ -12,6 +12,8 @@ from pathlib import Path
 
 import pytest
 
+from agents._moved import MOVED
+
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("risk_nav_env", "safety_filter", "agents")
 
@@ -21,9 +23,27 @@ PACKAGES = ("risk_nav_env", "safety_filter", "agents")
 ENV_MAY_IMPORT = frozenset({"safety_filter.geometry", "safety_filter.cbf.scaling",
                             "safety_filter.safe_io"})
 
+#: The layers of ``agents``, bottom first (docs/ARCHITECTURE.md, "Layering"). Each layer holds
+#: units (a unit: the modules under its prefixes); a module may import its own unit and the
+#: units of lower layers, never a peer unit of its own layer nor anything above. So the
+#: policies import nothing else of ``agents``, the CLI sits on top, and calibration, RL and the
+#: experiments are independent of each other. The checks of user input
+#: (``agents.validation``) are one unit with the evaluation: the benchmark and the sweeps call
+#: them, and they resolve calibrations with the evaluation's code.
+LAYERS: tuple[tuple[tuple[str, ...], ...], ...] = (
+    (("agents.policies",),),
+    (("agents.evaluation", "agents.validation"),),
+    (("agents.calibration",), ("agents.rl",), ("agents.experiments",)),
+    (("agents.cli",),),
+)
+
+#: The flat module paths of 0.2.0 (shims until 0.4.0) and the module that makes them aliases.
+SHIMS = dict(MOVED)
+SHIM_HELPER = "agents._moved"
+
 
 def module_name(path: Path, root: Path) -> str:
-    """``agents/cmd_common.py`` -> ``agents.cmd_common``; a package's ``__init__``: the package."""
+    """``agents/cli/cmd_common.py`` -> ``agents.cli.cmd_common``; a package's ``__init__``: it."""
     parts = list(path.relative_to(root).with_suffix("").parts)
     if parts[-1] == "__init__":
         parts.pop()
@@ -126,17 +146,84 @@ def test_the_graph_sees_deferred_and_relative_imports(tmp_path):
 
 
 def test_the_graph_covers_the_packages(graph):
-    assert {"agents.policies", "agents.policy_format", "safety_filter.filter",
+    assert {"agents.policies", "agents.policies.policy_format", "agents.evaluation.benchmark",
+            "agents.cli", "agents.cli.cmd_train", "safety_filter.filter",
             "risk_nav_env.env"} <= set(graph)
-    assert "agents.policies" in graph["agents.policy_format"]  # a known edge is found
+    # known edges are found
+    assert "agents.policies.go_to_goal" in graph["agents.policies.policy_format"]
+    assert "agents.evaluation.engine" in graph["agents.evaluation.benchmark"]
+
+
+def _unit(module: str) -> tuple[int, int] | None:
+    """``(layer, unit)`` of an ``agents`` module, None for a shim or the package's top."""
+    for i, layer in enumerate(LAYERS):
+        for j, prefixes in enumerate(layer):
+            if any(module == p or module.startswith(p + ".") for p in prefixes):
+                return i, j
+    return None
+
+
+def _agents(graph: dict[str, set[str]]) -> dict[str, set[str]]:
+    return {m: {t for t in ts if t.split(".")[0] == "agents"} for m, ts in graph.items()
+            if m.split(".")[0] == "agents"}
+
+
+def test_every_agents_module_has_a_layer(graph):
+    homeless = sorted(m for m in _agents(graph) if _unit(m) is None
+                      and m not in SHIMS and m not in ("agents", SHIM_HELPER))
+    assert not homeless, f"place these in LAYERS (or make them shims): {homeless}"
 
 
 def test_agents_has_no_import_cycle(graph):
-    agents = {m: {t for t in ts if t.startswith("agents")} for m, ts in graph.items()
-              if m.split(".")[0] == "agents"}
+    agents = _agents(graph)
     found = cycles(agents)
     assert not found, "import cycles in agents: " + " | ".join(
         _describe(agents, c) for c in found)
+
+
+def test_no_upward_or_sideways_import_in_agents(graph):
+    bad = []
+    for m, targets in _agents(graph).items():
+        here = _unit(m)
+        if here is None:
+            continue
+        for t in targets:
+            there = _unit(t)
+            if there is None or there == here or there[0] < here[0]:
+                continue
+            kind = "sideways" if there[0] == here[0] else "upward"
+            bad.append(f"{m} -> {t} ({kind})")
+    assert not bad, "; ".join(sorted(bad))
+
+
+def test_the_policies_are_the_bottom_and_the_cli_the_top(graph):
+    agents = _agents(graph)
+    assert not sorted(f"{m} -> {t}" for m, ts in agents.items() if _unit(m) == (0, 0)
+                      for t in ts if _unit(t) != (0, 0))
+    assert not sorted(f"{m} -> {t}" for m, ts in agents.items()
+                      if m not in SHIMS and not m.startswith("agents.cli")
+                      for t in ts if t.startswith("agents.cli"))
+
+
+def test_nothing_imports_a_shim():
+    """No code of this repository imports an old path; in ``agents`` only the shims the helper."""
+    folders = ("agents", "tests", "studies", "benchmarks", "tools", "risk_nav_env",
+               "safety_filter")
+    users = []
+    for folder in folders:
+        for path in sorted((ROOT / folder).rglob("*.py")):
+            name = module_name(path, ROOT)
+            if name in SHIMS:
+                continue
+            old = {t for t in imported_names(name, path)
+                   if t in SHIMS or (t == SHIM_HELPER and folder == "agents")}
+            users += [f"{path.relative_to(ROOT)} -> {t}" for t in sorted(old)]
+    assert not users, "import the new paths: " + "; ".join(users)
+
+
+def test_each_shim_imports_its_new_module_only(graph):
+    for old, new in SHIMS.items():
+        assert graph[old] == {new, SHIM_HELPER}, old
 
 
 def test_safety_filter_imports_neither_the_env_nor_agents(graph):
@@ -149,13 +236,4 @@ def test_the_env_imports_only_the_shared_geometry_of_the_filter(graph):
     upward = sorted(f"{m} -> {t}" for m, ts in graph.items() if m.split(".")[0] == "risk_nav_env"
                     for t in ts if t.split(".")[0] == "agents"
                     or (t.split(".")[0] == "safety_filter" and t not in ENV_MAY_IMPORT))
-    assert not upward
-
-
-def test_the_library_does_not_import_the_command_line(graph):
-    def cli(m: str) -> bool:
-        return m == "agents.cli" or m.startswith("agents.cmd_")
-
-    upward = sorted(f"{m} -> {t}" for m, ts in graph.items()
-                    if m.split(".")[0] == "agents" and not cli(m) for t in ts if cli(t))
     assert not upward

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 import risk_nav_env  # noqa: F401 - registers the ids
-from agents.lagrangian import (
+from agents.rl.lagrangian import (
     MULTIPLIERS,
     LagrangeMultiplier,
     PIDLagrangeMultiplier,
@@ -106,7 +106,7 @@ COSTLY = {"base": "cmdp", "cost_proximity_distance": 50.0, "lidar_num_rays": 16}
 def _lagrangian_env(multiplier, n=2, steps=16, **kwargs):
     from stable_baselines3.common.vec_env import DummyVecEnv
 
-    from agents.sb3_lagrangian import LagrangianVecEnv
+    from agents.rl.sb3_lagrangian import LagrangianVecEnv
 
     venv = DummyVecEnv([lambda: gym.make("RiskNav-v0", config=COSTLY,
                                          max_episode_steps=steps)] * n)
@@ -154,7 +154,7 @@ def test_smoke_ppo_lagrangian_lambda_rises_above_and_falls_below_the_budget(algo
     from stable_baselines3 import PPO
     from stable_baselines3.common.logger import configure
 
-    from agents.sb3_lagrangian import DualUpdateCallback
+    from agents.rl.sb3_lagrangian import DualUpdateCallback
 
     for limit, init, direction in ((2.0, 0.0, "up"), (60.0, 0.5, "down")):
         multiplier = MULTIPLIERS[algo](limit, init=init)
@@ -187,7 +187,7 @@ def test_smoke_ppo_lagrangian_lambda_rises_above_and_falls_below_the_budget(algo
 
 def test_dual_update_callback_needs_the_lagrangian_env():
     pytest.importorskip("stable_baselines3")
-    from agents.sb3_lagrangian import DualUpdateCallback, LagrangianVecEnv
+    from agents.rl.sb3_lagrangian import DualUpdateCallback, LagrangianVecEnv
 
     with pytest.raises(TypeError, match="LagrangianVecEnv"):
         DualUpdateCallback(object())

@@ -374,8 +374,8 @@ def test_run_episode_records_time_path_separation_and_discomfort_from_the_true_w
 
 
 def test_static_worlds_have_no_crowd_table_and_moving_ones_do():
-    from agents.benchmark import format_table
     from agents.evaluation import run_episode, summarize
+    from agents.evaluation.benchmark import format_table
     from agents.policies import GoToGoalPolicy
 
     tables = {}

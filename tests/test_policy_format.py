@@ -17,7 +17,7 @@ import pytest
 import risk_nav_env  # noqa: F401  (registers RiskNav-v0)
 from agents.cli import main
 from agents.policies import SHIPPED_PPO, SHIPPED_PPO_ZIP, PPOPolicy, arena_diagonal
-from agents.policy_format import SafePolicy, load_policy, load_safe_policy
+from agents.policies.policy_format import SafePolicy, load_policy, load_safe_policy
 
 
 @pytest.fixture(scope="module")
@@ -77,7 +77,7 @@ def test_shipped_safe_policy_matches_sb3(env, sb3_model):
 
 
 def test_export_round_trip_is_reproducible(tmp_path, env, sb3_model, capsys):
-    from agents.policy_format import export_policy
+    from agents.policies.policy_format import export_policy
 
     spec_path = export_policy(sb3_model, tmp_path / "copy.json", env_config="configs/ppo.yaml")
     assert spec_path == tmp_path / "copy.json" and (tmp_path / "copy.npz").is_file()
@@ -106,7 +106,7 @@ def test_sde_tanh_relu_raw_observation_model_exports_exactly(tmp_path, env):
     sb3 = pytest.importorskip("stable_baselines3")
     import torch
 
-    from agents.policy_format import export_policy
+    from agents.policies.policy_format import export_policy
 
     model = sb3.PPO(
         "MlpPolicy", env, n_steps=64, use_sde=True, seed=0, device="cpu",
@@ -224,7 +224,7 @@ def test_loading_needs_no_torch():
         "import sys\n"
         "sys.modules['torch'] = None; sys.modules['stable_baselines3'] = None\n"
         "import gymnasium as gym, numpy as np, risk_nav_env\n"
-        "from agents.policy_format import load_policy\n"
+        "from agents.policies.policy_format import load_policy\n"
         "env = gym.make('RiskNav-v0'); obs, _ = env.reset(seed=0)\n"
         "action, _ = load_policy('ppo', env).predict(obs, deterministic=True)\n"
         "assert action.shape == (2,) and np.all(np.isfinite(action))\n"

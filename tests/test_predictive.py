@@ -8,8 +8,8 @@ import math
 import numpy as np
 import pytest
 
-from agents.benchmark import paired_comparison
 from agents.evaluation import EpisodeResult
+from agents.evaluation.benchmark import paired_comparison
 from safety_filter import CPVolumeCBFFilter, load_calibration
 
 
@@ -54,7 +54,7 @@ def test_shipped_prediction_regions_cover_on_held_out_episodes(name):
 
 
 def test_prediction_regions_calibrated_in_closed_loop_cover_fresh_episodes():
-    from agents.closed_loop import calibrate_closed_loop
+    from agents.calibration.closed_loop import calibrate_closed_loop
 
     cal, _ = calibrate_closed_loop("dynamic", "predictive-v3", n=400, alpha=0.1, seed=3,
                                    n_holdout=400, max_rounds=1, progress=False,
@@ -71,7 +71,7 @@ def test_prediction_regions_calibrated_in_closed_loop_cover_fresh_episodes():
     ("configs/paper.yaml", "paper"),
 ])
 def test_cli_calibration_defaults_to_the_worlds_own_set(config, want):
-    from agents.cmd_common import default_calibration
+    from agents.cli.cmd_common import default_calibration
 
     assert default_calibration(config) == want
 

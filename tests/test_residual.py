@@ -31,9 +31,9 @@ def _residual_venv(shielded: bool):
 
     import risk_nav_env  # noqa: F401 - registers RiskNav-v0
     from agents.policies import GoToGoalPolicy
-    from agents.sb3_residual import ResidualVecEnv
-    from agents.sb3_shield import ShieldedVecEnv
-    from agents.training import GoalFeatures
+    from agents.rl.sb3_residual import ResidualVecEnv
+    from agents.rl.sb3_shield import ShieldedVecEnv
+    from agents.rl.training import GoalFeatures
 
     records: list[_Record] = []
 
@@ -81,8 +81,8 @@ def test_an_exported_residual_policy_adds_the_law_back(tmp_path):
 
     import risk_nav_env  # noqa: F401
     from agents.policies import GoToGoalPolicy, ResidualPolicy
-    from agents.policy_format import export_policy, load_policy
-    from agents.training import GoalFeatures
+    from agents.policies.policy_format import export_policy, load_policy
+    from agents.rl.training import GoalFeatures
 
     env = gym.make("RiskNav-v0", config="paper")
     with warnings.catch_warnings():
@@ -121,7 +121,7 @@ def test_a_bad_prior_in_the_spec_is_refused_by_name(tmp_path, prior, match):
     import shutil
 
     from agents.policies import SHIPPED_PPO
-    from agents.policy_format import load_safe_policy
+    from agents.policies.policy_format import load_safe_policy
 
     shipped = json.loads(SHIPPED_PPO.read_text())
     shipped["prior"] = prior
@@ -134,7 +134,7 @@ def test_a_bad_prior_in_the_spec_is_refused_by_name(tmp_path, prior, match):
 
 
 def test_residual_settings_are_checked():
-    from agents.training import TrainSettings
+    from agents.rl.training import TrainSettings
 
     with pytest.raises(ValueError, match="residual must be one of"):
         TrainSettings(residual="straight-line")
@@ -147,7 +147,7 @@ def test_residual_settings_are_checked():
 def test_residual_training_smoke_writes_a_policy_with_its_prior(tmp_path):
     import warnings
 
-    from agents.training import TrainSettings, train_ppo
+    from agents.rl.training import TrainSettings, train_ppo
 
     settings = TrainSettings(config="paper", timesteps=128, seed=0, shielded=True, n_envs=2,
                              n_steps=32, batch_size=32, n_epochs=1, net_arch=[8], eval_freq=64,

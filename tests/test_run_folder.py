@@ -12,10 +12,10 @@ from pathlib import Path
 
 import pytest
 
-from agents.benchmark import BenchmarkSettings, run_benchmark, write_results
 from agents.cli import main
 from agents.evaluation import EpisodeResult, episode_from_dict
-from agents.run_folder import (
+from agents.evaluation.benchmark import BenchmarkSettings, run_benchmark, write_results
+from agents.evaluation.run_folder import (
     MANIFEST_FILE,
     TRIALS_FILE,
     load_results,
@@ -155,7 +155,7 @@ def test_a_tiny_benchmark_writes_its_manifest(tmp_path, capsys):
 
 
 def test_relative_command_paths():
-    from agents.run_folder import relative_command
+    from agents.evaluation.run_folder import relative_command
 
     cmd = f"risknav benchmark --config {REPO / 'configs' / 'dense.yaml'} --out /elsewhere/x"
     assert relative_command(cmd, base="/") == \
@@ -163,7 +163,7 @@ def test_relative_command_paths():
 
 
 def test_sweep_cells_read_in_either_layout(tmp_path):
-    from agents.sweep import Cell, load_cell, store_cell
+    from agents.experiments.sweep import Cell, load_cell, store_cell
 
     st = BenchmarkSettings(methods=["no-cp"], trials=2)
     eps = [episode_from_dict(r) for r in ROWS["proposed"][:2]]

@@ -204,7 +204,7 @@ def test_env_config_loader_fails_closed(tmp_path, fifo, zero):
 
 
 def test_sweep_loader_fails_closed(tmp_path, fifo, zero):
-    from agents.sweep import load_sweep
+    from agents.experiments.sweep import load_sweep
 
     bomb = tmp_path / "bomb.yaml"
     bomb.write_text("sweep:\n  env.dt: [0.1]\n" + ALIAS_BOMB)
@@ -214,7 +214,7 @@ def test_sweep_loader_fails_closed(tmp_path, fifo, zero):
 
 
 def test_sweep_grid_is_capped_before_expanding(tmp_path):
-    from agents.sweep import load_sweep
+    from agents.experiments.sweep import load_sweep
 
     axis = "[" + ", ".join(str(0.05 + i * 1e-4) for i in range(100)) + "]"
     path = tmp_path / "huge.yaml"
@@ -233,7 +233,7 @@ def test_sweep_grid_is_capped_before_expanding(tmp_path):
 
 
 def test_calibrate_set_values_fail_closed():
-    from agents.cmd_calibrate import _parse_set
+    from agents.cli.cmd_calibrate import _parse_set
 
     assert _parse_set(["range_noise_scale=0.3"]) == {"range_noise_scale": 0.3}
     for item, message in (("dt=[1,", "--set dt is not valid YAML"),
@@ -246,7 +246,7 @@ def test_calibrate_set_values_fail_closed():
 
 
 def test_reuse_results_json_fails_closed(tmp_path):
-    from agents.benchmark import BenchmarkSettings, reusable_trials
+    from agents.evaluation.benchmark import BenchmarkSettings, reusable_trials
 
     os.mkfifo(tmp_path / "results.json")
     with _Quick(), pytest.raises(ValueError, match="--reuse: .*FIFO"):
@@ -308,7 +308,7 @@ def env():
 
 
 def test_npz_member_declaring_a_huge_shape_is_refused_before_allocation(tmp_path, env):
-    from agents.policy_format import load_safe_policy
+    from agents.policies.policy_format import load_safe_policy
 
     spec = _shipped(tmp_path)
     # A header declaring 1e9 x 364 float64 (2.9 TB), with a few bytes of data.
@@ -319,7 +319,7 @@ def test_npz_member_declaring_a_huge_shape_is_refused_before_allocation(tmp_path
 
 
 def test_npz_member_with_the_right_shape_but_short_data_is_refused(tmp_path, env):
-    from agents.policy_format import load_safe_policy
+    from agents.policies.policy_format import load_safe_policy
 
     spec = _shipped(tmp_path)
     shape = tuple(np.load(tmp_path / "p.npz")["weight_0"].shape)
@@ -330,7 +330,7 @@ def test_npz_member_with_the_right_shape_but_short_data_is_refused(tmp_path, env
 
 
 def test_npz_decompression_bomb_is_refused_from_the_zip_directory(tmp_path, env):
-    from agents.policy_format import load_safe_policy
+    from agents.policies.policy_format import load_safe_policy
 
     spec = _shipped(tmp_path)
     # A v2 header that declares 4e9 bytes of padding (numpy would read them before its own
@@ -347,7 +347,7 @@ def test_npz_decompression_bomb_is_refused_from_the_zip_directory(tmp_path, env)
 def test_npz_duplicate_member_is_refused(tmp_path, env):
     import warnings
 
-    from agents.policy_format import load_safe_policy
+    from agents.policies.policy_format import load_safe_policy
 
     spec = _shipped(tmp_path)
     npz = tmp_path / "p.npz"
@@ -361,7 +361,7 @@ def test_npz_duplicate_member_is_refused(tmp_path, env):
 
 
 def test_policy_files_that_are_fifos_or_devices_are_refused(tmp_path, env, zero):
-    from agents.policy_format import load_safe_policy
+    from agents.policies.policy_format import load_safe_policy
 
     spec = _shipped(tmp_path)
     os.unlink(tmp_path / "p.npz")
@@ -377,7 +377,7 @@ def test_policy_files_that_are_fifos_or_devices_are_refused(tmp_path, env, zero)
 
 
 def test_policy_spec_with_a_repeated_key_or_deep_nesting_is_refused(tmp_path, env):
-    from agents.policy_format import load_safe_policy
+    from agents.policies.policy_format import load_safe_policy
 
     spec = _shipped(tmp_path)
     path = _write_spec(tmp_path, spec, tmp_path / "p.npz")

@@ -14,7 +14,7 @@ def test_shielded_vec_env_equals_per_env_wrappers(preset):
     from stable_baselines3.common.vec_env import DummyVecEnv
 
     import risk_nav_env  # noqa: F401 - registers RiskNav-v0
-    from agents.sb3_shield import ShieldedVecEnv
+    from agents.rl.sb3_shield import ShieldedVecEnv
     from safety_filter import CPVolumeCBFWrapper
 
     kw = {"config": "paper", "max_episode_steps": 50}
@@ -68,7 +68,7 @@ def _paired_steps(a, b, steps=40):
 
 
 def test_intervention_penalty_and_filter_features_change_what_the_learner_gets():
-    from agents.sb3_shield import ShieldedVecEnv
+    from agents.rl.sb3_shield import ShieldedVecEnv
 
     plain = ShieldedVecEnv(_venv(), config="paper")
     shaped = ShieldedVecEnv(_venv(), config="paper", intervention_penalty=2.0,
@@ -94,7 +94,7 @@ def test_intervention_penalty_and_filter_features_change_what_the_learner_gets()
 def test_applied_action_sac_stores_the_filtered_action():
     from stable_baselines3 import SAC
 
-    from agents.sb3_shield import ShieldedVecEnv, applied_action_algorithm
+    from agents.rl.sb3_shield import ShieldedVecEnv, applied_action_algorithm
 
     def shield():
         # A filter box of 30% of the env's speed: the shield changes most random actions.
@@ -123,7 +123,7 @@ def test_applied_action_sac_stores_the_filtered_action():
 def test_training_smoke_per_option(tmp_path, options):
     import warnings
 
-    from agents.training import TrainSettings, train_ppo
+    from agents.rl.training import TrainSettings, train_ppo
 
     settings = TrainSettings(config="paper", timesteps=128, seed=0, shielded=True, n_envs=2,
                              n_steps=32, batch_size=32, n_epochs=1, net_arch=[8], eval_freq=0,
@@ -136,14 +136,14 @@ def test_training_smoke_per_option(tmp_path, options):
 
 
 def test_training_settings_refuse_applied_action_for_ppo():
-    from agents.training import TrainSettings
+    from agents.rl.training import TrainSettings
 
     with pytest.raises(ValueError, match="off-policy"):
         TrainSettings(algorithm="ppo", learner_action="applied")
 
 
 def test_intervention_done_ends_the_learners_episode_but_not_the_envs():
-    from agents.sb3_shield import ShieldedVecEnv
+    from agents.rl.sb3_shield import ShieldedVecEnv
 
     plain = ShieldedVecEnv(_venv(), config="paper")
     cut = ShieldedVecEnv(_venv(), config="paper", intervention_done=0.3,

@@ -416,7 +416,7 @@ def test_the_wrapper_refuses_another_worlds_calibration_and_runs_with_any():
 def test_the_vector_wrapper_and_the_sb3_shield_run_on_the_realistic_world():
     from stable_baselines3.common.vec_env import DummyVecEnv
 
-    from agents.sb3_shield import ShieldedVecEnv
+    from agents.rl.sb3_shield import ShieldedVecEnv
     from safety_filter.vector_wrapper import CPVolumeCBFVectorWrapper
 
     vec = CPVolumeCBFVectorWrapper(

@@ -12,11 +12,11 @@ from pathlib import Path
 
 import pytest
 
-import agents.benchmark
-from agents.benchmark import BenchmarkSettings, build_env, run_benchmark
+import agents.evaluation.benchmark
 from agents.cli import main
 from agents.evaluation import find_filter, wilson_interval
-from agents.sweep import load_sweep, run_sweep
+from agents.evaluation.benchmark import BenchmarkSettings, build_env, run_benchmark
+from agents.experiments.sweep import load_sweep, run_sweep
 
 SMALL = """\
 name: small
@@ -123,7 +123,7 @@ def test_env_overrides_reach_the_env(tmp_path):
 def test_rerun_skips_finished_cells_and_resumes_an_interrupted_one(small, tmp_path,
                                                                    monkeypatch):
     out = tmp_path / "out"
-    real = agents.benchmark.run_trial
+    real = agents.evaluation.benchmark.run_trial
     calls = []
 
     def interrupted(settings, method, trial):
@@ -132,25 +132,25 @@ def test_rerun_skips_finished_cells_and_resumes_an_interrupted_one(small, tmp_pa
             raise KeyboardInterrupt
         return real(settings, method, trial)
 
-    monkeypatch.setattr(agents.benchmark, "run_trial", interrupted)
+    monkeypatch.setattr(agents.evaluation.benchmark, "run_trial", interrupted)
     with pytest.raises(KeyboardInterrupt):
         run_sweep(small, out, progress=False)
     assert len(list((out / "cells").glob("*.json"))) == 2  # the finished cells were kept
 
-    monkeypatch.setattr(agents.benchmark, "run_trial", real)
+    monkeypatch.setattr(agents.evaluation.benchmark, "run_trial", real)
     second = run_sweep(small, out, progress=False)
     assert (second["ran_cells"], second["skipped_cells"], second["trials_run"]) == (2, 2, 4)
 
     def refuse(*args):
         raise AssertionError("a finished cell ran again")
 
-    monkeypatch.setattr(agents.benchmark, "run_trial", refuse)
+    monkeypatch.setattr(agents.evaluation.benchmark, "run_trial", refuse)
     third = run_sweep(small, out, progress=False)
     assert (third["ran_cells"], third["skipped_cells"], third["trials_run"]) == (0, 4, 0)
     assert len(read_csv(out / "trials.csv")) == 8
 
     # More trials change every cell's key: nothing is taken from the 2-trial cells.
-    monkeypatch.setattr(agents.benchmark, "run_trial", real)
+    monkeypatch.setattr(agents.evaluation.benchmark, "run_trial", real)
     small.trials = 3
     small.parameters = {"filter.kappa_obstacle": [1.5]}
     small.methods = ["unfiltered"]

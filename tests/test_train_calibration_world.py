@@ -6,14 +6,14 @@ import pytest
 
 
 def _settings(**kw):
-    from agents.training import TrainSettings
+    from agents.rl.training import TrainSettings
 
     return TrainSettings(config="trap", timesteps=64, seed=0, shielded=True, n_envs=1, n_steps=32,
                          batch_size=32, n_epochs=1, net_arch=[8], eval_freq=0, **kw)
 
 
 def test_shielded_training_in_the_trap_world_needs_calibration_world_any(tmp_path):
-    from agents.training import train_ppo
+    from agents.rl.training import train_ppo
 
     with pytest.raises(ValueError, match="calibration_world"):
         train_ppo(_settings(), tmp_path / "refused", progress=False)

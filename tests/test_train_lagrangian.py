@@ -18,7 +18,8 @@ TINY = ["--timesteps", "128", "--n-envs", "2", "--n-steps", "64", "--batch-size"
 
 def test_cli_constants_mirror_the_package():
     import risk_nav_env
-    from agents import cmd_train, training
+    from agents.cli import cmd_train
+    from agents.rl import training
 
     assert cmd_train.ALGORITHMS == training.ALGORITHMS
     assert cmd_train.LAGRANGIAN_ALGORITHMS == training.LAGRANGIAN_ALGORITHMS
@@ -62,8 +63,8 @@ def test_bad_lagrangian_arguments_are_one_error_line(argv, expected, tmp_path, c
 
 
 def test_settings_choose_the_cost_and_refuse_bad_values():
-    from agents.lagrangian import LagrangeMultiplier, PIDLagrangeMultiplier
-    from agents.training import TrainSettings
+    from agents.rl.lagrangian import LagrangeMultiplier, PIDLagrangeMultiplier
+    from agents.rl.training import TrainSettings
 
     plain = TrainSettings(algorithm="ppo-lag", shielded=False)
     shielded = TrainSettings(algorithm="ppo-pid-lag", shielded=True, cost_intervention=0.5)

@@ -58,11 +58,12 @@ def test_the_line_reaches_stderr_without_any_logging_setup():
 
 
 def test_warm_up_command_fills_the_cache_and_says_where(monkeypatch, capsys):
-    import agents.warm_up
+    import agents.experiments.warm_up
     from agents.cli import main
 
     calls = []
-    monkeypatch.setattr(agents.warm_up, "warm_kernels", lambda serial: calls.append(serial) or 1.5)
+    monkeypatch.setattr(agents.experiments.warm_up, "warm_kernels",
+                        lambda serial: calls.append(serial) or 1.5)
     assert main(["warm-up", "--serial"]) == 0
     out = capsys.readouterr().out
     assert calls == [True] and "in 1.5 s" in out and "(cache: " in out

@@ -77,7 +77,7 @@ def test_shielded_vec_env_refuses_filtered_sub_envs_and_itself():
     pytest.importorskip("stable_baselines3")
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
-    from agents.sb3_shield import ShieldedVecEnv
+    from agents.rl.sb3_shield import ShieldedVecEnv
 
     with pytest.raises(ValueError, match=DOUBLE):
         ShieldedVecEnv(DummyVecEnv([_filtered_sub_env] * 2), **FILTER)
@@ -286,7 +286,7 @@ def test_a_slim_vector_env_stays_slim_through_both_batched_shields():
     pytest.importorskip("stable_baselines3")
     from stable_baselines3.common.vec_env import DummyVecEnv
 
-    from agents.sb3_shield import ShieldedVecEnv
+    from agents.rl.sb3_shield import ShieldedVecEnv
 
     venv = ShieldedVecEnv(DummyVecEnv([lambda: _env(info_keys="slim")] * 2), **FILTER)
     venv.reset()

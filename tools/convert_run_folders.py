@@ -4,11 +4,11 @@ Usage: ``python tools/convert_run_folders.py [FOLDER ...] [--rewrite-manifests]`
 (default: every folder with a ``results.json`` under ``results/``). Per folder whose
 ``results.json`` still holds the per-trial rows (``"trials"``):
 
-1. writes them to ``trials.csv.gz`` (:mod:`agents.run_folder`) and reads the file back: the
-   rows must be exactly the ones in ``results.json``;
+1. writes them to ``trials.csv.gz`` (:mod:`agents.evaluation.run_folder`) and reads the file back:
+   the rows must be exactly the ones in ``results.json``;
 2. recomputes every method's summary and every paired test from the rows read back and
-   compares them with the stored ones (:func:`agents.run_folder.summary_mismatches`); a folder
-   whose summaries differ is left as it was and reported;
+   compares them with the stored ones (:func:`agents.evaluation.run_folder.summary_mismatches`); a
+   folder whose summaries differ is left as it was and reported;
 3. rewrites ``results.json`` without the rows (``"trials_file"`` in their place);
 4. writes ``manifest.json`` from what ``results.json`` recorded (``resolve=False``: nothing is
    taken from today's code; what the run did not record is None and listed under
@@ -47,7 +47,7 @@ def convert_folder(folder: Path, rewrite_manifest: bool = False) -> str:
     ``rewrite_manifest``: write the manifest of a converted folder again.
     """
     from agents.evaluation import episode_from_dict
-    from agents.run_folder import (
+    from agents.evaluation.run_folder import (
         MANIFEST_FILE,
         TRIALS_FILE,
         build_manifest,

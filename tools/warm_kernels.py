@@ -1,7 +1,7 @@
 """Compile every numba kernel once into numba's on-disk cache (``make test`` runs it first).
 
-The same as ``risknav warm-up`` (``agents/warm_up.py``); ``--serial``: the two halves one after
-the other (for timing).
+The same as ``risknav warm-up`` (``agents/experiments/warm_up.py``); ``--serial``: the two halves
+one after the other (for timing).
 """
 
 from __future__ import annotations
@@ -11,7 +11,7 @@ import sys
 
 def main() -> None:
     """Warm every kernel; print how long it took."""
-    from agents.warm_up import warm_kernels
+    from agents.experiments.warm_up import warm_kernels
 
     seconds = warm_kernels(serial="--serial" in sys.argv[1:])
     print(f"numba kernels compiled or loaded in {seconds:.1f} s")

@@ -1,7 +1,7 @@
 # risknav sweep configs/sweeps/paper-noise.yaml: how the paper world's lidar range noise affects
 # the proposed filter against Compared method 1 (no conformal inflation). Small on purpose
 # (3 points x 2 methods x 10 trials: about a minute on one core); raise `trials` for a study.
-# Format: see agents/sweep.py (or the README, "Running on Ray / sweeps").
+# Format: see agents/experiments/sweep.py (or the README, "Running on Ray / sweeps").
 name: paper-noise
 config: paper
 methods: [proposed, no-cp]

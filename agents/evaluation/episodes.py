@@ -94,7 +94,7 @@ class Method:
 
 
 #: The file of the benchmark's methods: each a preset id plus sectioned overrides (data).
-METHODS_FILE = Path(__file__).resolve().parent / "methods.yaml"
+METHODS_FILE = Path(__file__).resolve().parents[1] / "methods.yaml"
 #: The keys of one method in :data:`METHODS_FILE`.
 METHOD_KEYS = ("label", "preset", "overrides", "calibration_loop", "filtered")
 

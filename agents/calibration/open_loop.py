@@ -358,7 +358,7 @@ def plot_scores(
     ax.set_title(title)
     ax.legend(loc="upper right", fontsize=8)
     fig.tight_layout()
-    from agents.figures import save_figure
+    from agents.evaluation.figures import save_figure
 
     save_figure(fig, path, dpi=120)
     plt.close(fig)

@@ -1,9 +1,9 @@
-"""The ``risknav`` command line: one subcommand per module ``agents/cmd_<name>.py``.
+"""The ``risknav`` command line: one subcommand per module ``agents/cli/cmd_<name>.py``.
 
 Each command module exposes ``add_parser(subparsers, name, help_text)`` (returning its parser) and
 ``run(args) -> int``; modules are imported only when their command runs, so ``risknav --help``
 stays fast. Every command checks all its arguments before any work (the shared checks are in
-:mod:`agents.validation`, re-exported with the shared options by :mod:`agents.cmd_common`; an
+:mod:`agents.validation`, re-exported with the shared options by :mod:`agents.cli.cmd_common`; an
 output folder is created and test-written first), so bad input fails at once, not in a worker or
 after a long run.
 
@@ -26,16 +26,19 @@ from typing import NoReturn
 
 #: Subcommand name -> (module, one-line help).
 COMMANDS: dict[str, tuple[str, str]] = {
-    "demo": ("agents.cmd_demo", "the main job: a small paper benchmark, its table and figures"),
-    "benchmark": ("agents.cmd_benchmark", "trials x methods, success/collision/fallback rates"),
-    "sweep": ("agents.cmd_sweep", "a grid of env/filter settings x methods x seeds, resumable"),
-    "calibrate": ("agents.cmd_calibrate", "conformal calibration of the perception (Delta)"),
-    "train": ("agents.cmd_train", "train PPO, with or without the safety filter"),
-    "evaluate": ("agents.cmd_evaluate", "evaluate a policy, shielded or not"),
-    "latency": ("agents.cmd_latency", "per-step latency of the filter, native vs CVXPY"),
-    "warm-up": ("agents.cmd_warm_up", "compile the numba kernels once, for every later process"),
+    "demo": ("agents.cli.cmd_demo", "the main job: a small paper benchmark, its table and figures"),
+    "benchmark": ("agents.cli.cmd_benchmark", "trials x methods, success/collision/fallback rates"),
+    "sweep": ("agents.cli.cmd_sweep", "a grid of env/filter settings x methods x seeds, resumable"),
+    "calibrate": ("agents.cli.cmd_calibrate", "conformal calibration of the perception (Delta)"),
+    "train": ("agents.cli.cmd_train", "train PPO, with or without the safety filter"),
+    "evaluate": ("agents.cli.cmd_evaluate", "evaluate a policy, shielded or not"),
+    "latency": ("agents.cli.cmd_latency", "per-step latency of the filter, native vs CVXPY"),
+    "warm-up": (
+        "agents.cli.cmd_warm_up", "compile the numba kernels once, for every later process"
+    ),
     "export-policy": (
-        "agents.cmd_export_policy", "convert an SB3 .zip to the safe policy format (.json + .npz)"
+        "agents.cli.cmd_export_policy",
+        "convert an SB3 .zip to the safe policy format (.json + .npz)",
     ),
 }
 
@@ -113,6 +116,3 @@ def main(argv: Sequence[str] | None = None) -> int:
         _print_error(_describe(exc))
         return 2
 
-
-if __name__ == "__main__":
-    sys.exit(main())
