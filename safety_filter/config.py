@@ -61,7 +61,7 @@ from safety_filter.backends import BACKENDS
 FALLBACKS = ("relaxed", "brake", "hold")
 #: Keys added after results recorded config hashes, each with the value that runs the filter
 #: as before it (:meth:`FilterConfig.hashed_dict` leaves a key out at that value).
-ADDED_KEYS: dict[str, Any] = {"segment_gap_widths": 0.0}
+ADDED_KEYS: dict[str, Any] = {"segment_gap_widths": 0.0, "swallowed_returns": False}
 #: How the conformal factor of an obstacle is chosen.
 CALIBRATION_MODES = ("marginal", "mondrian")
 #: Deadlock handling: none (the paper), or a circulation escape (boundary following).
@@ -120,6 +120,7 @@ class FilterConfig:
     return_rows: bool = False  # also a CBF row per angular sector for its nearest raw return
     return_margin: float = 0.1  # m, each return is moved this far toward the robot for its row
     return_sectors: int = 16  # sectors around the robot, one return row each at most
+    swallowed_returns: bool = False  # rows of the returns of any fit whose region covers the robot
     # --- deadlock: detection and the circulation escape ---------------------------------------
     deadlock: str = "none"  # "none" or "circulation"
     deadlock_window: float = 2.0  # s, no progress for this long (while filtered) is a deadlock
@@ -236,7 +237,7 @@ SECTIONS: dict[str, tuple[str, ...]] = {
     "perception": ("perception", "min_semi_axis", "ray_window", "fusion_scans", "fit_depth",
                    "fit_depth_along", "segment_gap_widths"),
     "rows": ("robust_rows", "jitter_margin", "workspace_rows", "return_rows", "return_margin",
-             "return_sectors"),
+             "return_sectors", "swallowed_returns"),
     "deadlock": ("deadlock", "deadlock_window", "deadlock_distance", "escape_duration",
                  "escape_speed", "escape_gain", "deadlock_yield"),
     "tracking": ("motion", "track_window", "max_obstacle_speed", "track_min_sightings",

@@ -776,11 +776,12 @@ class CPVolumeCBFFilter:
             points, _ = _check_scan(points, None, "points", "labels")
             if not (math.isfinite(cluster_radius) and 0 < cluster_radius <= MAX_COORDINATE):
                 raise ValueError(f"cluster_radius must be finite and > 0, got {cluster_radius!r}")
-            fits = fit_ellipses(points, euclidean_clusters(points, cluster_radius),
-                                min_semi_axis=self.min_semi_axis)
+            clusters = euclidean_clusters(points, cluster_radius)
+            fits = fit_ellipses(points, clusters, min_semi_axis=self.min_semi_axis)
             centers, drift = self._predict(self._tracker, fits.centers, None)
             fit_labels = fits.labels
             returns = points if self.config.return_rows else None
+            swallow = (points, clusters) if self.config.swallowed_returns else None
         else:
             points, raw = self._read_scan(state, points, labels, "points", "labels")
             hit_points = points
@@ -789,6 +790,7 @@ class CPVolumeCBFFilter:
                 ray_labels = raw
             # The hits the return rows are made of (only when they are on: the hot path).
             returns = hit_points[raw >= 0] if self.config.return_rows else None
+            swallow = (hit_points, raw) if self.config.swallowed_returns else None
             ids = self._labels.compact(raw)
             points, ids, entry = self._perceive(state, points, ids, self._fusion, self._tracker)
             # Label -1 marks a ray with no return (the env's fixed-shape protocol): not a point.
@@ -801,7 +803,7 @@ class CPVolumeCBFFilter:
             fit_labels = self._labels.original(fits.labels)
         self.timings["fit"] += time.perf_counter() - start
         result = self._filter(state, centers, fits.shapes, u_ref, start, fit_labels,
-                              fits.counts, drift, returns=returns)
+                              fits.counts, drift, returns=returns, swallow=swallow)
         return result if ray_labels is None else replace(result, ray_labels=ray_labels)
 
     def _read_scan(self, state: FloatArray, points: ArrayLike, labels: ArrayLike | None,
@@ -874,6 +876,7 @@ class CPVolumeCBFFilter:
         counts: NDArray[np.int64] | None,
         drift: FloatArray | None = None,
         returns: FloatArray | None = None,
+        swallow: tuple[FloatArray, NDArray[np.int64]] | None = None,
     ) -> FilterResult:
         # The reference is projected onto the input box first (the QP's solution for any u_ref
         # inside it is unchanged), so no magnitude reaches the solver that could spoil it.
@@ -957,6 +960,16 @@ class CPVolumeCBFFilter:
             # that no input of the box can violate (|a| <= v_max < b) changes nothing: skipped.
             walls = _workspace_cbf(state, self.workspace, max(self.robot_semi_axes),
                                    self.gamma_0, self._v_abs / self.kappa_obstacle)
+        if swallow is not None and returns is None and (h < 0.0).any():
+            # A fit whose region covers the robot failed as a cover (the robot stands in free
+            # space): its row says nothing about where the surface is, and the held QP lets the
+            # robot go anywhere its h does not fall, into an obstacle inside the same fit
+            # (traced: dense world, two obstacles fitted as one far-centred ellipse, inflated
+            # by the far group's factor). Its hits still say where the surface is: return rows.
+            hits, ray_ids = swallow
+            mine = np.isin(ray_ids, labels[h < 0.0]) & (ray_ids >= 0)
+            if mine.any():
+                returns = hits[mine]
         if returns is not None:
             # Rows of single returns (safety_filter/cbf/returns.py): where a fit fails as a
             # cover (a concave wall fitted around the robot), the hits still say where the
@@ -1129,10 +1142,11 @@ class CPVolumeCBFFilter:
             _announce_compile()
         from safety_filter.perception.fitting import FittedEllipses, fit_ellipses
 
-        if self.config.return_rows:
-            raise ValueError("filter config key 'return_rows' is not supported by the batch path "
-                             "yet (filter_point_cloud_batch, the vector wrapper): use one filter "
-                             "call per robot")
+        for key in ("return_rows", "swallowed_returns"):
+            if getattr(self.config, key):
+                raise ValueError(f"filter config key {key!r} is not supported by the batch "
+                                 "path yet (filter_point_cloud_batch, the vector wrapper): use "
+                                 "one filter call per robot")
         states, u_refs = self._check_batch(states, u_refs, len(points), "points")
         if len(labels) != len(points):
             raise ValueError(f"labels must hold one array per robot ({len(points)}), "

@@ -72,6 +72,7 @@ rows:  # rows robust to scan-to-scan jitter of h, wall rows, return rows
   return_rows: false  # also a CBF row per angular sector for its nearest raw return
   return_margin: 0.1  # m, each return is moved this far toward the robot for its row
   return_sectors: 16  # sectors around the robot, one return row each at most
+  swallowed_returns: false  # rows of the returns of any fit whose region covers the robot
 deadlock:  # detection and the circulation escape
   deadlock: circulation  # "none" or "circulation"
   deadlock_window: 2.0  # s, no progress for this long (while filtered) is a deadlock
