@@ -36,6 +36,9 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "warm-up": (
         "agents.cli.cmd_warm_up", "compile the numba kernels once, for every later process"
     ),
+    "results-page": (
+        "agents.cli.cmd_results_page", "a run folder's table and provenance as Markdown"
+    ),
     "export-policy": (
         "agents.cli.cmd_export_policy",
         "convert an SB3 .zip to the safe policy format (.json + .npz)",

@@ -7,6 +7,7 @@
 - :mod:`agents.evaluation.engine`: where jobs run (this process, a process pool, Ray);
 - :mod:`agents.evaluation.run_folder` and :mod:`agents.evaluation.provenance`: the files of a
   run folder, its manifest and what a result was made with;
+- :mod:`agents.evaluation.results_page`: a run folder's table and provenance as Markdown;
 - :mod:`agents.evaluation.latency`: the filter's per-step latency;
 - :mod:`agents.evaluation.figures`: the figures (paths, V(x), training curves).
 
@@ -22,7 +23,7 @@ from typing import Any
 #: The package's modules (a ``from agents.evaluation.episodes import engine`` imports the
 #: submodule).
 SUBMODULES = ("benchmark", "engine", "episodes", "figures", "latency", "provenance",
-              "run_folder")
+              "results_page", "run_folder")
 
 
 def __getattr__(name: str) -> Any:
