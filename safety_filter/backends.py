@@ -3,7 +3,9 @@
 A filter backend is a triple (scaling SOCP, inscribed-ellipse SDP, filter QP). ``native`` is the
 compiled path (secular-equation SOCP, primal-dual SDP, exact dual active-set QP); ``osqp`` is the
 same with the QP in OSQP (the design card's QP solver, kept as a cross-check); ``clarabel`` and
-``scs`` solve every stage through CVXPY, the paper's way (references, about 50x slower).
+``scs`` solve every stage through CVXPY, the paper's way (references, about 50x slower). The
+native backend's solve stage is the compiled stack; the others run it step by step in Python
+(:attr:`Backend.stack`, :mod:`safety_filter.solve`).
 
 Every backend honours one failure contract: a solver that fails or raises returns a status
 (``solver_failure`` from the filter), never an exception on the hot path.
@@ -22,6 +24,15 @@ class Backend(NamedTuple):
     socp: str  # "native" or a CVXPY solver name
     sdp: str  # "native" or a CVXPY solver name
     qp: str  # one of safety_filter.cbf.qp.QP_BACKENDS
+
+    @property
+    def stack(self) -> str:
+        """The solve stage's backend (``safety_filter.solve.SOLVE_BACKENDS``).
+
+        ``"compiled"``: the native SDP and the exact QP run with the rows and the fallbacks in
+        one compiled call; ``"python"``: the reference path, one stage at a time in Python.
+        """
+        return "compiled" if self.qp == "exact" and self.sdp == "native" else "python"
 
 
 REGISTRY: dict[str, Backend] = {

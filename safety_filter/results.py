@@ -13,22 +13,30 @@ import numpy as np
 from numpy.typing import NDArray
 
 from safety_filter.geometry import Ellipse, FloatArray
-from safety_filter.status import FilterStatus, SolverStatus
 
-# The filter's statuses (safety_filter.status.FilterStatus; string values), by their old names.
-STATUS_OPTIMAL = FilterStatus.OPTIMAL
-STATUS_ESCAPE = FilterStatus.ESCAPE
-STATUS_ROBUST_DROPPED = FilterStatus.ROBUST_DROPPED
-STATUS_RELAXED = FilterStatus.RELAXED
-STATUS_VOLUME_FAILURE = FilterStatus.VOLUME_FAILURE
-STATUS_OVERLAP = FilterStatus.OVERLAP
-STATUS_SOLVER_FAILURE = FilterStatus.SOLVER_FAILURE
-STATUS_BRAKE = FilterStatus.BRAKE
-STATUS_EVADE = FilterStatus.EVADE
-#: Every status the filter can report.
-STATUSES = tuple(FilterStatus)
-#: Statuses at which the QP was solved as posed (no fallback).
-SOLVED_AS_POSED = (STATUS_OPTIMAL, STATUS_ESCAPE)
+# Every status and its code is defined in safety_filter.status; the old import paths
+# (``from safety_filter.results import STATUS_RELAXED``) keep working (``__all__``).
+from safety_filter.status import (
+    SOLVED_AS_POSED,
+    STATUS_BRAKE,
+    STATUS_ESCAPE,
+    STATUS_EVADE,
+    STATUS_OPTIMAL,
+    STATUS_OVERLAP,
+    STATUS_RELAXED,
+    STATUS_ROBUST_DROPPED,
+    STATUS_SOLVER_FAILURE,
+    STATUS_VOLUME_FAILURE,
+    STATUSES,
+    SolverStatus,
+)
+
+__all__ = [
+    "SOLVED_AS_POSED", "STATUSES", "STATUS_BRAKE", "STATUS_ESCAPE", "STATUS_EVADE",
+    "STATUS_OPTIMAL", "STATUS_OVERLAP", "STATUS_RELAXED", "STATUS_ROBUST_DROPPED",
+    "STATUS_SOLVER_FAILURE", "STATUS_VOLUME_FAILURE", "CollisionCBFBatch", "FilterResult",
+    "InscribedEllipsoid", "QPSolution", "ScalingResult", "VolumeCBF",
+]
 
 
 @dataclass(frozen=True)

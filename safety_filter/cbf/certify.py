@@ -29,16 +29,13 @@ import math
 import numba as nb
 import numpy as np
 
-from safety_filter.cbf.stack_kernel import (
+from safety_filter.cbf.stack_kernel import P_DT, P_GAMMA_0, P_JITTER, P_KAPPA
+from safety_filter.status import (
     K_OPTIMAL,
     K_RELAXED,
     K_ROBUST_DROPPED,
     K_SOLVER_FAILURE,
     K_VOLUME_FAILURE,
-    P_DT,
-    P_GAMMA_0,
-    P_JITTER,
-    P_KAPPA,
 )
 
 #: Relative tolerance of the row test per QP backend (of the row's largest entry): the exact

@@ -19,19 +19,18 @@ from safety_filter.cbf.inscribed_ellipse import sensitivities_kernel, volume_ker
 from safety_filter.cbf.qp_exact import GI_INFEASIBLE, GI_OPTIMAL, filter_qp_kernel
 from safety_filter.cbf.scaling import scaling_kernel
 
-# Status codes (the filter maps them to its status names).
-K_OPTIMAL = 0
-K_ROBUST_DROPPED = 1
-K_RELAXED = 2
-K_BRAKE = 3
-K_VOLUME_FAILURE = 4
-K_SOLVER_FAILURE = 5
-
-# The fallback when the QP is infeasible (``FilterConfig.fallback``), as the kernel's code.
-FALLBACK_RELAXED = 0
-FALLBACK_BRAKE = 1
-FALLBACK_HOLD = 2
-FALLBACK_CODES = {"relaxed": FALLBACK_RELAXED, "brake": FALLBACK_BRAKE, "hold": FALLBACK_HOLD}
+# The step codes (K_*) and the fallback codes live with the statuses they stand for
+# (safety_filter/status.py); imported, they are the kernels' compile-time constants.
+from safety_filter.status import (
+    FALLBACK_BRAKE,
+    FALLBACK_HOLD,
+    K_BRAKE,
+    K_OPTIMAL,
+    K_RELAXED,
+    K_ROBUST_DROPPED,
+    K_SOLVER_FAILURE,
+    K_VOLUME_FAILURE,
+)
 
 _SDP_OPTIMAL = 0
 _SDP_EMPTY = 1

@@ -453,6 +453,9 @@ class GroupSpec:
             )
         object.__setattr__(self, "distance_edges", d)
         object.__setattr__(self, "hit_edges", tuple(int(v) for v in raw))
+        # The edges as arrays, once (not fields: equality, hashing and to_dict see the tuples).
+        object.__setattr__(self, "_distance_array", np.asarray(d, dtype=np.float64))
+        object.__setattr__(self, "_hit_array", np.asarray(self.hit_edges, dtype=np.int64))
 
     @property
     def num_groups(self) -> int:
@@ -484,9 +487,20 @@ class GroupSpec:
             raise ValueError("distances must be finite and >= 0")
         if not np.all(np.isfinite(c)) or np.any(c < 1):
             raise ValueError("counts must be >= 1")
-        db = np.searchsorted(np.asarray(self.distance_edges), d, side="right") - 1
-        hb = np.searchsorted(np.asarray(self.hit_edges, dtype=np.float64), c, side="right") - 1
+        db, hb = self.bins(d, c)
         return (db * len(self.hit_edges) + hb).astype(np.int64)
+
+    def bins(self, distances: FloatArray, counts: ArrayLike | None = None
+             ) -> tuple[NDArray[np.intp], NDArray[np.intp] | None]:
+        """The distance bin and the hit bin of each obstacle: the one lookup of a group.
+
+        Unchecked, for the hot path (:class:`GroupTable`, every obstacle of every filter step);
+        :meth:`index` checks its inputs first. ``counts=None``: no hit bins (None).
+        """
+        db = np.searchsorted(self._distance_array, distances, side="right") - 1
+        if counts is None:
+            return db, None
+        return db, np.searchsorted(self._hit_array, counts, side="right") - 1
 
     def label(self, g: int) -> str:
         """Readable name of group ``g``, e.g. ``"d 2-3 m, hits 5+"``.
@@ -532,6 +546,37 @@ class GroupSpec:
                 raise ValueError(f"groups {key} must be a list, got {_show(value)}")
             edges[key] = tuple(value)
         return cls(**edges)
+
+
+class GroupTable:
+    """A calibration's group factors as a table (distance bin x hit bin): the filter's lookup.
+
+    Built once per filter (:meth:`Calibration.group_table`); :meth:`factors` runs for every
+    obstacle at every step, through the one group lookup (:meth:`GroupSpec.bins`).
+    """
+
+    def __init__(self, spec: GroupSpec, deltas: ArrayLike) -> None:
+        self.spec = spec
+        #: ``(distance bins, hit bins)`` factors.
+        self.table = np.asarray(deltas, dtype=np.float64).reshape(
+            len(spec.distance_edges), len(spec.hit_edges))
+
+    def factors(self, distances: FloatArray, counts: NDArray[np.int64] | None) -> FloatArray:
+        """The factor of each obstacle from its distance (m) and hit count.
+
+        ``counts`` None, or an entry below 1, means "unknown" (obstacles given directly): the
+        largest factor over the hit bins of the distance bin, a conservative choice.
+        """
+        table = self.table
+        if counts is None:
+            d_bin, _ = self.spec.bins(distances)
+            return table[d_bin].max(axis=1)
+        d_bin, h_bin = self.spec.bins(distances, np.maximum(counts, 1))
+        out = table[d_bin, h_bin]
+        unknown = counts < 1
+        if unknown.any():
+            out[unknown] = table[d_bin[unknown]].max(axis=1)
+        return out
 
 
 @dataclass(frozen=True, eq=False)
@@ -921,6 +966,13 @@ class Calibration:
     def group_spec(self) -> GroupSpec | None:
         """The :class:`GroupSpec` of :attr:`groups` (``None`` without groups)."""
         return None if self.groups is None else GroupSpec.from_dict(self.groups)
+
+    def group_table(self) -> GroupTable | None:
+        """The group factors as a :class:`GroupTable` (``None`` without groups)."""
+        spec = self.group_spec
+        if spec is None or self.group_deltas is None:
+            return None
+        return GroupTable(spec, self.group_deltas)
 
     def delta_for(
         self, distances: ArrayLike, counts: ArrayLike, mondrian: bool = True

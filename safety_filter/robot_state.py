@@ -1,0 +1,110 @@
+"""The memory of one robot's trajectory: every part of the filter that remembers earlier steps.
+
+A filter step is a function of its arguments and of one :class:`RobotState`: the scan fusion
+(recent scans), the obstacle tracker (velocity estimates), the deadlock monitor (recent
+positions), the segment tracker (label-free tracks), the label map (compact ids), the gatekeeper
+(its committed backup) and the trap planner (its committed escape). Everything else a filter
+holds (settings, solvers, the look-ahead's candidates) is shared by all robots and never changes
+during a trajectory.
+
+The single path (:meth:`~safety_filter.filter.CPVolumeCBFFilter.filter_point_cloud`) runs on the
+filter's own state; the batch path gives robot ``e`` its own copy (made from the single one on
+first use), and both hand it to the same stages (:mod:`safety_filter.pipeline`).
+"""
+
+from __future__ import annotations
+
+from copy import deepcopy
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+from safety_filter.perception.labels import LabelMap
+from safety_filter.perception.segmentation import SETTINGS as SEGMENTATION
+
+
+@dataclass
+class RobotState:
+    """One trajectory's memory (each part None when its stage is off)."""
+
+    #: Recent scans (``ray_window`` / ``fusion_scans``): ``ScanFusion``.
+    fusion: Any = None
+    #: Recent positions and the escape (``deadlock="circulation"``): ``DeadlockMonitor``.
+    monitor: Any = None
+    #: Velocity estimates (``motion="tracked"``): ``ObstacleTracker``.
+    tracker: Any = None
+    #: The committed backup maneuver (``gatekeeper``): ``Gatekeeper``.
+    gatekeeper: Any = None
+    #: The committed escape (``trap_horizon``): ``TrapEscape``.
+    trap: Any = None
+    #: Sensor labels made compact, stable over the trajectory.
+    labels: LabelMap = field(default_factory=LabelMap)
+    #: Label-free tracks of the scan's own segments (``perception="segments"``):
+    #: ``SegmentTracker``.
+    segments: Any = None
+
+    @classmethod
+    def from_config(cls, cfg: Any, dt: float, radius: float, u_low: Any, u_high: Any,
+                    weight: Any) -> RobotState:
+        """The parts ``cfg`` (a ``FilterConfig``) turns on, each built from its section.
+
+        ``radius``: the robot's largest semi-axis (m); ``weight``: the QP weight's diagonal.
+        """
+        sections = cfg.sections
+        state = cls()
+        if cfg.ray_window > 0 or cfg.fusion_scans > 0:
+            from safety_filter.perception.denoise import ScanFusion
+
+            state.fusion = ScanFusion(cfg.fusion_scans, cfg.ray_window)
+        if cfg.motion == "tracked":
+            from safety_filter.perception.tracking import ObstacleTracker
+
+            state.tracker = ObstacleTracker(dt, cfg.track_window,
+                                            max_speed=cfg.max_obstacle_speed,
+                                            min_sightings=cfg.track_min_sightings,
+                                            shrinkage=cfg.track_shrinkage)
+        if cfg.perception == "segments":
+            from safety_filter.perception.segmentation import SegmentTracker
+
+            state.segments = SegmentTracker(dt, gate=SEGMENTATION["gate"],
+                                            max_speed=cfg.max_obstacle_speed,
+                                            max_misses=SEGMENTATION["max_misses"])
+        if cfg.deadlock == "circulation":
+            from safety_filter.deadlock import DeadlockMonitor
+
+            state.monitor = DeadlockMonitor.from_section(sections.deadlock, dt)
+        if cfg.trap_horizon > 0:
+            from safety_filter.trap import TrapEscape
+
+            state.trap = TrapEscape.from_section(sections.trap, sections.evasion, dt, radius,
+                                                 u_low, u_high)
+        if cfg.gatekeeper:
+            from safety_filter.evasion import Gatekeeper
+
+            state.gatekeeper = Gatekeeper.from_section(sections.gatekeeper, sections.evasion,
+                                                       dt, radius, u_low, u_high, weight)
+        return state
+
+    def parts(self) -> tuple[Any, ...]:
+        """Every part, None for those that are off."""
+        return (self.fusion, self.monitor, self.tracker, self.gatekeeper, self.trap, self.labels,
+                self.segments)
+
+    def reset(self) -> None:
+        """Start a new trajectory: every part forgets its history."""
+        for part in self.parts():
+            if part is not None:
+                part.reset()
+
+    def fresh_copies(self, count: int) -> list[RobotState]:
+        """``count`` independent states for the batch path, each a reset copy of this one.
+
+        The parts of this state are reset first (all but the label map; the copies get new
+        maps): the batch's trajectories begin when they are made, and so does this one (as the
+        filter has always done).
+        """
+        template = replace(self, labels=LabelMap())
+        template.reset()
+        return [deepcopy(template) for _ in range(count)]
+
+
+__all__ = ["RobotState"]
