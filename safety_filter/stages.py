@@ -110,12 +110,12 @@ def segment(filt: Any, state: FloatArray, points: FloatArray, hits: NDArray[np.i
 
     start = time.perf_counter()
     cyclic = _cyclic(filt, points, state)
-    filt_points, seg = segment_scan(points, hits >= 0, state[:2], cyclic, filt.config.ray_window,
-                                    float(filt.range_noise), quantile=SEGMENTATION["quantile"],
-                                    max_gap=filt._segment_max_gap)
-    ids = segments.update(filt_points, seg)
+    filtered, seg = segment_scan(points, hits >= 0, state[:2], cyclic, filt.config.ray_window,
+                                 float(filt.range_noise), quantile=SEGMENTATION["quantile"],
+                                 max_gap=filt._segment_max_gap)
+    ids = segments.update(filtered, seg)
     filt.timings["segment"] += time.perf_counter() - start
-    return ids, filt_points
+    return ids, filtered
 
 
 # ------------------------------------------------------------------ perceive
