@@ -161,10 +161,12 @@ class FilterConfig:
         }
 
     def hashed_dict(self) -> dict[str, Any]:
-        """:meth:`to_dict` without the keys of :data:`ADDED_KEYS` at the value that runs the
-        filter as before they existed: what ``filter_config_sha256`` is computed on, so every
-        hash recorded before a key was added stays what it was (and a config with it on
-        records it)."""
+        """:meth:`to_dict` without the keys of :data:`ADDED_KEYS` at their old values.
+
+        What ``filter_config_sha256`` is computed on: at the value that runs the filter as
+        before it existed, a key is left out, so every hash recorded before a key was added
+        stays what it was (and a config with it on records it).
+        """
         return {k: v for k, v in self.to_dict().items()
                 if not (k in ADDED_KEYS and v == ADDED_KEYS[k])}
 

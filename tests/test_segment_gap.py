@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+
 from risk_nav_env.sensor import ray_ellipse_ranges
 from safety_filter.perception.segmentation import SETTINGS, segment_scan, segmentation_record
 

@@ -85,9 +85,11 @@ INCIDENCE = math.radians(SETTINGS["incidence_deg"])
 
 
 def segmentation_record(gap_widths: float) -> dict[str, Any]:
-    """The segmentation settings a calibration records (and a filter must match): ``SETTINGS``,
-    with ``max_gap_widths`` when the filter's ``segment_gap_widths`` is on (records made before
-    that key hold none: off)."""
+    """The segmentation settings a calibration records (and a filter must match).
+
+    ``SETTINGS``, with ``max_gap_widths`` when the filter's ``segment_gap_widths`` is on
+    (records made before that key hold none: off).
+    """
     return dict(SETTINGS) if gap_widths == 0.0 else {**SETTINGS, "max_gap_widths": gap_widths}
 
 
@@ -103,7 +105,7 @@ def segment_scan(
     """Segment ids of the rays of one scan (and the filtered points they were found on).
 
     One compiled pass (:func:`_segment_kernel`): the label-free minimum filter, the ray spacing,
-    the adaptive breakpoints and the seam join.
+    the adaptive breakpoints (capped at ``max_gap``) and the seam join.
 
     Args:
         points: ``(K, 2)`` one row per ray in ray order (rows without a return are ignored).
@@ -113,6 +115,8 @@ def segment_scan(
         window: half-width of the label-free minimum filter, in rays.
         noise: mean of the exponential range noise (m).
         quantile: of the filtered noise, added to the breakpoint distance.
+        max_gap: metres; consecutive hits farther apart than this (plus the noise allowance)
+            always break, whatever the adaptive distance (inf: no cap).
 
     Returns:
         ``(filtered points (K, 2), segment ids (K,))``: ids ``0 .. S-1`` in ray order, -1
@@ -155,8 +159,9 @@ def _segment_kernel(points: FloatArray, hit: NDArray[np.bool_], ox: float, oy: f
 
     Steps: the minimum filter over neighbouring hits (:mod:`denoise`'s kernel, all hits one
     label), the ray spacing (the median angular step between consecutive hits per ray index),
-    a break between consecutive hits farther apart than ``r sin(dphi) / sin(incidence - dphi)
-    + q``, and the hits before the first break joined to the last segment (cyclic scans).
+    a break between consecutive hits farther apart than ``min(r sin(dphi) / sin(incidence -
+    dphi), max_gap) + q``, and the hits before the first break joined to the last segment
+    (cyclic scans).
     """
     k = points.shape[0]
     ids = np.full(k, -1, dtype=np.int64)
