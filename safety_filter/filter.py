@@ -477,7 +477,7 @@ class CPVolumeCBFFilter:
         points: ArrayLike,
         labels: ArrayLike | None,
         u_ref: ArrayLike,
-        cluster_radius: float = 0.5,
+        cluster_radius: float = pipeline.CLUSTER_RADIUS,
     ) -> FilterResult:
         """Fit one ellipse per obstacle of a point cloud, then :meth:`filter`.
 
@@ -599,11 +599,6 @@ class CPVolumeCBFFilter:
         """
         if not _ANNOUNCED:
             _announce_compile()
-        for key in ("return_rows", "swallowed_returns"):
-            if getattr(self.config, key):
-                raise ValueError(f"filter config key {key!r} is not supported by the batch "
-                                 "path yet (filter_point_cloud_batch, the vector wrapper): use "
-                                 "one filter call per robot")
         states, u_refs = check_batch(states, u_refs, len(points), "points")
         if len(labels) != len(points):
             raise ValueError(f"labels must hold one array per robot ({len(points)}), "

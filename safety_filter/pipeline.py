@@ -56,6 +56,8 @@ from safety_filter.status import (
     STATUS_SOLVER_FAILURE,
 )
 
+#: Linkage radius (m) of the Euclidean clusters of a scan given without labels or segments.
+CLUSTER_RADIUS = 0.5
 #: The stages of one filter step, in the order they run, each with its job.
 STAGES: tuple[tuple[str, str], ...] = (
     ("read_scan", "check the scan (label-free: find the hits); no state changes before it"),
@@ -105,7 +107,7 @@ def scan_step(filt: Any, robot: RobotState, state: FloatArray, points: ArrayLike
         fit_labels = robot.labels.original(fits.labels)
     filt.timings["fit"] += time.perf_counter() - start
     result = filt._filter(state, centers, fits.shapes, u_ref, start, fit_labels, fits.counts,
-                          drift, returns=returns, swallow=swallow)
+                          drift, returns=returns, swallow=swallow, robot=robot)
     return result if ray_labels is None else replace(result, ray_labels=ray_labels)
 
 
@@ -222,6 +224,11 @@ def scan_batch(filt: Any, states: FloatArray, points: list[ArrayLike], labels: l
     scans = [read_scan(filt, states[e], pts, lab, f"points[{e}]", f"labels[{e}]")
              for e, (pts, lab) in enumerate(zip(points, labels, strict=True))]
     robots = filt._batch_trajectories(len(scans))
+    if filt.config.return_rows or filt.config.swallowed_returns:
+        # Return rows are not batched yet: each robot runs the single path with its own state
+        # (every scan was checked above, so a refused call changes no trajectory).
+        return [scan_step(filt, robots[e], states[e], points[e], labels[e], u_refs[e],
+                          CLUSTER_RADIUS) for e in range(len(scans))]
     perceived, entries, ray_labels = [], [], []
     for e, (pts, raw) in enumerate(scans):
         robot = robots[e]

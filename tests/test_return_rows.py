@@ -90,20 +90,29 @@ def test_compiled_and_reference_paths_agree_with_return_rows():
     np.testing.assert_allclose(ra.u, rb.u, atol=1e-6)
 
 
-def test_the_batch_path_refuses_return_rows_by_name():
-    filt = CPVolumeCBFFilter(AXES, "paper", calibration=None, return_rows=True)
+def test_the_batch_path_runs_each_robots_single_path_with_return_rows():
     pts = _dead_end()
-    with pytest.raises(ValueError, match="return_rows"):
-        filt.filter_point_cloud_batch([np.zeros(3)], [pts], [np.zeros(len(pts), int)],
-                                      [[1.0, 0.0]])
+    lab = np.zeros(len(pts), dtype=np.int64)
+    one = CPVolumeCBFFilter(AXES, "paper", calibration=None, return_rows=True
+                            ).filter_point_cloud(np.zeros(3), pts, lab, [1.0, 0.0])
+    filt = CPVolumeCBFFilter(AXES, "paper", calibration=None, return_rows=True)
+    batch = filt.filter_point_cloud_batch([np.zeros(3), np.zeros(3)], [pts, pts], [lab, lab],
+                                          [[1.0, 0.0], [1.0, 0.0]])
+    for res in batch:
+        assert res.status == one.status and np.array_equal(res.u, one.u)
+    # A bad scan of robot 1 is refused before robot 0's trajectory changes.
+    with pytest.raises(ValueError, match=r"points\[1\]"):
+        filt.filter_point_cloud_batch([np.zeros(3), np.zeros(3)], [pts, pts[:, :1]],
+                                      [lab, lab], [[1.0, 0.0], [1.0, 0.0]])
 
 
 def test_a_calibration_made_without_return_rows_is_refused_with_them():
     cal = load_calibration("paper-recommended-v3")
     with pytest.raises(ValueError, match="return_rows"):
-        CPVolumeCBFFilter(calibration=cal, return_rows=True, range_noise=2 / 3, max_range=8.0)
+        CPVolumeCBFFilter(config="recommended-v3", calibration=cal, return_rows=True,
+                          range_noise=2 / 3, max_range=8.0)
     # Off, the key is left out of the loop record: every earlier fingerprint still matches.
-    CPVolumeCBFFilter(calibration=cal, range_noise=2 / 3, max_range=8.0)
+    CPVolumeCBFFilter(config="recommended-v3", calibration=cal, range_noise=2 / 3, max_range=8.0)
 
 
 @pytest.mark.parametrize(("key", "value"), [("return_margin", -0.1), ("return_sectors", 0),

@@ -114,9 +114,16 @@ def loop_problem(cal: Any, config: Any) -> str | None:
     loop = loop_record(cal.sampling)
     if loop is None:
         return None
-    ours = loop_config(config.to_dict())
-    diffs = [f"{k}: {ours[k]!r} != {loop['filter'].get(k)!r}" for k in ours
-             if ours[k] != loop["filter"].get(k)]
+    ours, theirs = loop_config(config.to_dict()), loop["filter"]
+    # A key left out (an added key at its old value) is compared at that value, on both sides:
+    # a calibration made with a key on must refuse a filter with it off, and the reverse.
+    keys = list(ours) + [k for k in theirs if k not in ours]
+
+    def value(record: Mapping[str, Any], key: str) -> Any:
+        return record[key] if key in record else ADDED_LOOP_KEYS.get(key)
+
+    diffs = [f"{k}: {value(ours, k)!r} != {value(theirs, k)!r}" for k in keys
+             if value(ours, k) != value(theirs, k)]
     if not diffs:
         return None
     shown = "; ".join(diffs[:4]) + (f"; and {len(diffs) - 4} more" if len(diffs) > 4 else "")
