@@ -24,6 +24,9 @@ recommended-v1:
 recommended-v2:
   label: Recommended v2 (label-free, relaxed fallback)
   preset: recommended-v2
+recommended-v3:
+  label: Recommended v3 (label-free, held fallback)
+  preset: recommended-v3
 # A setting not in a preset yet, with the preset's calibration (calibration_loop "any": its
 # factors were not drawn in this loop): rows of single returns beside the fits.
 recommended-return-rows:

@@ -277,7 +277,8 @@ def test_shipped_variant_calibrations_equal_the_results_and_load_in_the_wrapper(
     assert load_calibration(name) == load_calibration(originals / "paper-v1.json")
     for shipped, config in ((name, "paper"), (f"{name}-recommended-v1", "recommended-v1"),
                             (f"{name}-recommended-v2", "recommended-v2"),
-                            (f"{name}-recommended-v3", "recommended-v3")):
+                            (f"{name}-recommended-v3", "recommended-v3"),
+                            (f"{name}-recommended-v4", "recommended-v4")):
         cal = load_calibration(shipped)
         env = CPVolumeCBFWrapper(gym.make(f"RiskNav-{name.capitalize()}-v0"), config=config,
                                  calibration=shipped)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
 
 from risk_nav_env.sensor import ray_ellipse_ranges
 from safety_filter.perception.segmentation import SETTINGS, segment_scan, segmentation_record
@@ -60,3 +61,26 @@ def test_without_the_cap_the_segments_are_those_of_before():
 def test_the_calibration_records_the_cap_only_when_it_is_on():
     assert segmentation_record(0.0) == SETTINGS
     assert segmentation_record(1.0) == {**SETTINGS, "max_gap_widths": 1.0}
+
+
+def test_the_filter_refuses_a_calibration_made_without_the_cap():
+    from safety_filter import CPVolumeCBFFilter
+    from safety_filter.config import load_filter_config
+
+    cfg = load_filter_config("recommended-v4")
+    assert cfg.segment_gap_widths == 1.0
+    assert load_filter_config("recommended-v3").segment_gap_widths == 0.0
+    with pytest.raises(ValueError, match="segmentation settings.*risknav calibrate"):
+        CPVolumeCBFFilter(config=cfg.replace(calibration="dense-recommended-v3"),
+                          range_noise=2 / 3, max_range=8.0)
+    CPVolumeCBFFilter(config="recommended-v4", range_noise=2 / 3, max_range=8.0)
+
+
+def test_the_cap_is_a_number_of_robot_widths():
+    from safety_filter import CPVolumeCBFFilter
+
+    with pytest.raises(ValueError, match="segment_gap_widths"):
+        CPVolumeCBFFilter(config="recommended-v4", segment_gap_widths=-1.0)
+    sf = CPVolumeCBFFilter(config="recommended-v4", range_noise=2 / 3, max_range=8.0,
+                           robot_semi_axes=(0.5, 0.25))
+    assert sf._segment_max_gap == pytest.approx(0.5)

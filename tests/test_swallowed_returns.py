@@ -75,9 +75,14 @@ def test_the_clustered_path_and_the_batch_path():
                              fallback="hold")
     res = filt.filter_point_cloud(np.zeros(3), pts, None, [1.0, 0.0], cluster_radius=3.0)
     assert res.h_min < 0 and res.u[0] < 0.7  # the U's hits hold the robot off the back wall
-    with pytest.raises(ValueError, match="swallowed_returns"):
-        filt.filter_point_cloud_batch([np.zeros(3)], [pts], [np.zeros(len(pts), int)],
-                                      [[1.0, 0.0]])
+    # The batch path runs each robot's single path (return rows are not batched yet).
+    lab = np.zeros(len(pts), dtype=np.int64)
+    one = CPVolumeCBFFilter(AXES, "paper", calibration=None, swallowed_returns=True,
+                            fallback="hold").filter_point_cloud(np.zeros(3), pts, lab, [1.0, 0.0])
+    batch = filt.filter_point_cloud_batch([np.zeros(3), np.zeros(3)], [pts, pts], [lab, lab],
+                                          [[1.0, 0.0], [1.0, 0.0]])
+    for res in batch:
+        assert res.status == one.status and np.array_equal(res.u, one.u)
 
 
 def test_a_calibration_made_without_the_key_is_refused_with_it():
@@ -85,6 +90,11 @@ def test_a_calibration_made_without_the_key_is_refused_with_it():
 
     cal = load_calibration("paper-recommended-v3")
     with pytest.raises(ValueError, match="swallowed_returns"):
-        CPVolumeCBFFilter(calibration=cal, swallowed_returns=True, range_noise=2 / 3,
-                          max_range=8.0)
-    CPVolumeCBFFilter(calibration=cal, range_noise=2 / 3, max_range=8.0)  # off: it matches
+        CPVolumeCBFFilter(config="recommended-v3", calibration=cal, swallowed_returns=True,
+                          range_noise=2 / 3, max_range=8.0)
+    # Off, the key is left out of the loop record: every earlier fingerprint still matches.
+    CPVolumeCBFFilter(config="recommended-v3", calibration=cal, range_noise=2 / 3, max_range=8.0)
+    # recommended-v4's own calibration, made with it on, refuses a filter with it off.
+    with pytest.raises(ValueError, match="swallowed_returns"):
+        CPVolumeCBFFilter(config="recommended-v4", calibration="paper-recommended-v4",
+                          swallowed_returns=False, range_noise=2 / 3, max_range=8.0)

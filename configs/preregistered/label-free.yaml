@@ -1,9 +1,13 @@
-# Pre-registered evaluation of the label-free perception (recommended-v3, predictive-v4).
+# Pre-registered evaluation of the label-free perception (recommended-v4, predictive-v4).
 #
-# Amended once, before any run on these seeds (the commit that ships recommended-v3): the
-# label-free static stack is now recommended-v3 (recommended-v2 with the held fallback), and
-# recommended-v2 runs beside it in every static table. Nothing else changed: the seeds, the
-# trials, the other methods and the decision rule are those first committed (e46cefc).
+# Amended twice, each time before any run on these seeds (no episode has run on them):
+# 1. the commit that shipped recommended-v3: recommended-v3 (recommended-v2 with the held
+#    fallback) judged, recommended-v2 beside it in every static table;
+# 2. the commit that ships recommended-v4 (recommended-v3 with breakpoints capped at the robot's
+#    width and return rows for the hits of a fit that covers the robot): recommended-v4 judged
+#    (the bare name `recommended`), recommended-v3 beside it in place of recommended-v2.
+# Nothing else changed: the seeds, the trials, the other methods and the decision rule are
+# those first committed (e46cefc).
 #
 # Committed before any episode ran on these seeds. Each table runs ONCE, at the final commit of
 # the label-free work, with the commands below, and is reported whatever it gives. No seed of
@@ -19,18 +23,18 @@ policy: go-to-goal
 trials: 1000
 tables:
   paper:
-    command: risknav benchmark --config paper --methods recommended,recommended-v2,recommended-v1,proposed,no-cp,no-volume --trials 1000 --seed 10000000 --workers 2 --out results/preregistered/paper
+    command: risknav benchmark --config paper --methods recommended,recommended-v3,recommended-v1,proposed,no-cp,no-volume --trials 1000 --seed 10000000 --workers 2 --out results/preregistered/paper
   dense:
-    command: risknav benchmark --config dense --methods recommended,recommended-v2,recommended-v1,proposed,no-cp --trials 1000 --seed 10000000 --workers 2 --out results/preregistered/dense
+    command: risknav benchmark --config dense --methods recommended,recommended-v3,recommended-v1,proposed,no-cp --trials 1000 --seed 10000000 --workers 2 --out results/preregistered/dense
   corridor:
-    command: risknav benchmark --config corridor --methods recommended,recommended-v2,recommended-v1,proposed,no-cp --trials 1000 --seed 10000000 --workers 2 --out results/preregistered/corridor
+    command: risknav benchmark --config corridor --methods recommended,recommended-v3,recommended-v1,proposed,no-cp --trials 1000 --seed 10000000 --workers 2 --out results/preregistered/corridor
   dynamic:
     command: risknav benchmark --config dynamic --methods predictive,predictive-v3,recommended,proposed --trials 1000 --seed 10000000 --workers 2 --out results/preregistered/dynamic
   realistic:  # dropped and spurious returns, pose noise (RiskNav-Realistic-v0)
-    command: risknav benchmark --config realistic --methods recommended,recommended-v2,recommended-v1,proposed,no-cp --trials 1000 --seed 10000000 --workers 2 --out results/preregistered/realistic
+    command: risknav benchmark --config realistic --methods recommended,recommended-v3,recommended-v1,proposed,no-cp --trials 1000 --seed 10000000 --workers 2 --out results/preregistered/realistic
   paper_protocol:
-    command: risknav benchmark --config paper --methods recommended,recommended-v2,recommended-v1,proposed,no-cp --trials 1000 --seed 10100000 --noise-seeds 200 --workers 2 --out results/preregistered/paper_protocol
-# How each table is judged (fixed now). "label-free" is recommended (recommended-v3) or, in the
+    command: risknav benchmark --config paper --methods recommended,recommended-v3,recommended-v1,proposed,no-cp --trials 1000 --seed 10100000 --noise-seeds 200 --workers 2 --out results/preregistered/paper_protocol
+# How each table is judged (fixed now). "label-free" is recommended (recommended-v4) or, in the
 # dynamic world, predictive (predictive-v4); "labelled" is recommended-v1 / predictive-v3.
 # Rates carry Wilson 95% intervals; label-free against labelled (and against no-cp) is paired:
 # the per-seed 2x2 table of collisions and of successes with its exact McNemar p.
