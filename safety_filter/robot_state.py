@@ -19,7 +19,6 @@ from dataclasses import dataclass, field, replace
 from typing import Any
 
 from safety_filter.perception.labels import LabelMap
-from safety_filter.perception.segmentation import SETTINGS as SEGMENTATION
 
 
 @dataclass
@@ -54,20 +53,15 @@ class RobotState:
         if cfg.ray_window > 0 or cfg.fusion_scans > 0:
             from safety_filter.perception.denoise import ScanFusion
 
-            state.fusion = ScanFusion(cfg.fusion_scans, cfg.ray_window)
+            state.fusion = ScanFusion.from_section(sections.perception)
         if cfg.motion == "tracked":
             from safety_filter.perception.tracking import ObstacleTracker
 
-            state.tracker = ObstacleTracker(dt, cfg.track_window,
-                                            max_speed=cfg.max_obstacle_speed,
-                                            min_sightings=cfg.track_min_sightings,
-                                            shrinkage=cfg.track_shrinkage)
+            state.tracker = ObstacleTracker.from_section(sections.tracking, dt)
         if cfg.perception == "segments":
             from safety_filter.perception.segmentation import SegmentTracker
 
-            state.segments = SegmentTracker(dt, gate=SEGMENTATION["gate"],
-                                            max_speed=cfg.max_obstacle_speed,
-                                            max_misses=SEGMENTATION["max_misses"])
+            state.segments = SegmentTracker.from_section(sections.tracking, dt)
         if cfg.deadlock == "circulation":
             from safety_filter.deadlock import DeadlockMonitor
 

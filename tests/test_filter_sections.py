@@ -15,6 +15,7 @@ import tomllib
 import warnings
 from pathlib import Path
 
+import numpy as np
 import pytest
 import yaml
 
@@ -473,3 +474,21 @@ def test_a_bad_methods_file_is_refused_naming_the_method(tmp_path):
     path.write_text("m:\n  label: M\n  preset: paper\n  overrides: {qp: {volume_cbf: false}}\n")
     method = load_methods(path)["m"]
     assert method.overrides == (("volume_cbf", False),) and not method.volume_cbf
+
+
+def test_the_perception_and_tracking_stages_are_built_from_their_sections():
+    from safety_filter.perception.denoise import ScanFusion
+    from safety_filter.perception.segmentation import SETTINGS, SegmentTracker
+    from safety_filter.perception.tracking import ObstacleTracker
+    from safety_filter.robot_state import RobotState
+
+    cfg = load_filter_config("predictive-v4").replace(track_window=11, max_obstacle_speed=1.5,
+                                                       fusion_scans=3, ray_window=1)
+    robot = RobotState.from_config(cfg, 0.1, 0.5, np.array([-1.0, -0.5]),
+                                   np.array([1.0, 0.5]), np.array([1.0, 0.1]))
+    assert isinstance(robot.fusion, ScanFusion)
+    assert (robot.fusion.horizon, robot.fusion.window) == (3, 1)
+    assert isinstance(robot.tracker, ObstacleTracker) and robot.tracker.window == 11
+    assert robot.tracker.max_speed == 1.5
+    assert isinstance(robot.segments, SegmentTracker) and robot.segments.max_speed == 1.5
+    assert robot.segments.gate == SETTINGS["gate"]

@@ -59,6 +59,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from typing import Any
 
 import numba as nb
 import numpy as np
@@ -375,6 +376,14 @@ class ScanFusion:
     Raises:
         ValueError: if ``horizon`` or ``window`` is not a non-negative integer.
     """
+
+    @classmethod
+    def from_section(cls, section: Any) -> ScanFusion:
+        """The fusion of a filter config's ``perception`` section (``cfg.sections.perception``).
+
+        ``fusion_scans`` stored scans, a ray minimum filter of ``ray_window`` rays each side.
+        """
+        return cls(section.fusion_scans, section.ray_window)
 
     def __init__(self, horizon: int, window: int = 0):
         self.horizon = _check_count("horizon", horizon)

@@ -276,6 +276,16 @@ class SegmentTracker:
             hits start a new track instead (0: off); None: ``SETTINGS``.
     """
 
+    @classmethod
+    def from_section(cls, section: Any, dt: float) -> SegmentTracker:
+        """The label-free tracker of a filter config's ``tracking`` section.
+
+        At the control period ``dt`` (s): tracks move at most ``max_obstacle_speed``; the fixed
+        ``SETTINGS`` (gate, misses) are this front end's, recorded in each calibration.
+        """
+        return cls(dt, gate=SETTINGS["gate"], max_speed=section.max_obstacle_speed,
+                   max_misses=SETTINGS["max_misses"])
+
     def __init__(self, dt: float, gate: float = 0.5, max_speed: float = 2.0,
                  max_misses: int = 10, merge_support: int | None = None,
                  restart_jump: float | None = None) -> None:

@@ -15,6 +15,7 @@ remains is covered by the conformal prediction region (``agents.calibration``), 
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numba as nb
 import numpy as np
@@ -92,6 +93,16 @@ class ObstacleTracker:
     The tracks live in fixed-width ring buffers (one row per track) so that one update of N
     fits is a few vectorised numpy calls, not N Python loops: the filter runs it every step.
     """
+
+    @classmethod
+    def from_section(cls, section: Any, dt: float) -> ObstacleTracker:
+        """The tracker of a filter config's ``tracking`` section (``cfg.sections.tracking``).
+
+        At the control period ``dt`` (s): ``track_window`` sightings per velocity fit, speeds
+        capped at ``max_obstacle_speed``, ``track_min_sightings`` and ``track_shrinkage``.
+        """
+        return cls(dt, section.track_window, max_speed=section.max_obstacle_speed,
+                   min_sightings=section.track_min_sightings, shrinkage=section.track_shrinkage)
 
     def __init__(self, dt: float, window: int = 8, gate: float = 1.0,
                  max_speed: float = 2.0, min_sightings: int = 2, shrinkage: float = 0.0) -> None:
