@@ -92,6 +92,7 @@ nav:
       - Moving obstacles, earlier versions: results/dynamic-history.md
       - Moving obstacles, perception oracles: results/dynamic-oracles.md
       - Label-free perception: results/label-free.md
+      - Pre-registered tables: results/preregistered.md
       - PPO, shielded and not: results/ppo.md
       - Latency and speed: results/latency.md
       - Training throughput: results/throughput.md
