@@ -61,7 +61,8 @@ from safety_filter.backends import BACKENDS
 FALLBACKS = ("relaxed", "brake", "hold")
 #: Keys added after results recorded config hashes, each with the value that runs the filter
 #: as before it (:meth:`FilterConfig.hashed_dict` leaves a key out at that value).
-ADDED_KEYS: dict[str, Any] = {"segment_gap_widths": 0.0, "swallowed_returns": False}
+ADDED_KEYS: dict[str, Any] = {"segment_gap_widths": 0.0, "swallowed_returns": False,
+                              "horizon_calibration": None}
 #: How the conformal factor of an obstacle is chosen.
 CALIBRATION_MODES = ("marginal", "mondrian")
 #: Deadlock handling: none (the paper), or a circulation escape (boundary following).
@@ -139,6 +140,7 @@ class FilterConfig:
     # --- evasion: the look-ahead evasive reference --------------------------------------------
     evasion_horizon: float = 0.0  # s, look-ahead of the evasive reference (0: off)
     evasion_exact_distance: bool = False  # the evasion's contact test: exact disc-ellipse distance
+    horizon_calibration: str | None = None  # multi-step regions of the look-ahead (None: off)
     # --- gatekeeper: backup maneuvers that certify the filtered input -------------------------
     gatekeeper: bool = False  # apply the QP's input only if a backup maneuver after it stays clear
     gatekeeper_horizon: float = 0.0  # s, how long the backups must stay clear (0: evasion_horizon)
@@ -244,7 +246,7 @@ SECTIONS: dict[str, tuple[str, ...]] = {
                  "escape_speed", "escape_gain", "deadlock_yield"),
     "tracking": ("motion", "track_window", "max_obstacle_speed", "track_min_sightings",
                  "track_shrinkage", "sweep_horizon"),
-    "evasion": ("evasion_horizon", "evasion_exact_distance"),
+    "evasion": ("evasion_horizon", "evasion_exact_distance", "horizon_calibration"),
     "gatekeeper": ("gatekeeper", "gatekeeper_horizon", "gatekeeper_fit_fallback",
                    "gatekeeper_velocity_error"),
     "trap": ("trap_horizon", "trap_window", "trap_min_clear", "trap_replan"),
@@ -413,9 +415,10 @@ def _coerce(key: str, value: Any) -> Any:
             ) from None
         _check(len(out) == 2, key, "must be 2 numbers (w_v, w_omega)", value)
         return out
-    if key in ("calibration", "delta", "min_semi_axis", "jitter_margin") and value is None:
+    if key in ("calibration", "delta", "min_semi_axis", "jitter_margin",
+               "horizon_calibration") and value is None:
         return None
-    if key == "calibration":
+    if key in ("calibration", "horizon_calibration"):
         _check(isinstance(value, (str, os.PathLike)), key, "must be a name, a path or null", value)
         return str(value)
     if isinstance(default, bool):
@@ -514,6 +517,11 @@ def validate_filter_config(cfg: FilterConfig) -> FilterConfig:
                              "escape is planned when the evasion keeps retreating)")
         _check(cfg.trap_min_clear <= cfg.trap_horizon, "trap_min_clear",
                f"must be <= trap_horizon ({cfg.trap_horizon!r} s)", cfg.trap_min_clear)
+    if cfg.horizon_calibration is not None and not (
+            cfg.evasion_horizon > 0 and cfg.evasion_exact_distance and cfg.motion == "tracked"):
+        # The regions grow the exact test's distances along tracked predictions.
+        raise ValueError("filter config key 'horizon_calibration' needs 'evasion_horizon' > 0, "
+                         "'evasion_exact_distance' true and 'motion' 'tracked'")
     if cfg.gatekeeper and cfg.evasion_horizon <= 0:
         raise ValueError("filter config key 'gatekeeper' needs 'evasion_horizon' > 0 (the "
                          "look-ahead its backup maneuvers are checked over)")

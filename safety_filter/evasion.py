@@ -32,6 +32,8 @@ from typing import Any
 import numba as nb
 import numpy as np
 
+from numpy.typing import NDArray
+
 from safety_filter.geometry import FloatArray
 
 #: Candidate inputs, as fractions of the box's extreme values: v x omega.
@@ -145,6 +147,8 @@ def ellipse_distance(d0: float, d1: float, l1: float, l2: float, cs: float, sn: 
 
 #: Clearances beyond this (m) count as "far" in a plan's margin (cheap to bound).
 MARGIN_CAP = 1.0
+#: The growth table of no multi-step regions: one group, zero at every look-ahead time.
+_NO_GROWTH = np.zeros((1, 1))
 
 
 @nb.njit(cache=True)
@@ -180,24 +184,28 @@ def plan_paths(plans: FloatArray, dt: float, steps: int) -> FloatArray:
 def _plan_kernel(x: float, y: float, th: float, t0: float, first: int, paths: FloatArray,
                  steps: int, dt: float, v_max: float, centers: FloatArray, eig: FloatArray,
                  velocities: FloatArray, radius: float, bounds: FloatArray, use_bounds: bool,
-                 growth: float, stop_at_cap: bool, times: FloatArray, margins: FloatArray
-                 ) -> None:
+                 growth: float, stop_at_cap: bool, times: FloatArray, margins: FloatArray,
+                 grow_table: FloatArray, groups: NDArray[np.int64]) -> None:
     """First contact time and clearance margin of each plan (into the outputs).
 
     The plans start at pose ``(x, y, th)`` at time ``t0`` and follow ``paths`` (from
     :func:`plan_paths`, steps ``first .. steps``). Obstacles move at their velocities and, with
     bounds, reflect off them as the env's do; contact: the disc of ``radius`` meets an obstacle
     (exact distance) or leaves the bounds; each obstacle's region grows by ``growth`` m per
-    second of look-ahead (velocity error). ``margins[k]``: the smallest clearance (m) over the
+    second of look-ahead (velocity error), and by ``grow_table[groups[i], c]`` m at look-ahead
+    time ``c dt`` (the multi-step conformal regions, :mod:`safety_filter.horizons`; the last
+    column for later times; a table of zeros changes nothing, bit for bit). ``margins[k]``: the
+    smallest clearance (m) over the
     plan, capped at :data:`MARGIN_CAP`. With ``stop_at_cap``, the plans after the first that
     stays clear by the cap are not rolled out (time -1, margin -inf): no later plan can beat it
     in "the clear plan with the largest margin, the first of ties".
     """
     n = centers.shape[0]
     reach = np.empty(n)
+    last = grow_table.shape[1] - 1
     for i in range(n):  # bounding circle of obstacle + disc + margin cap
         reach[i] = (1.0 / math.sqrt(min(eig[i, 0], eig[i, 1])) + radius + MARGIN_CAP
-                    + growth * (t0 + dt * steps))
+                    + growth * (t0 + dt * steps) + grow_table[groups[i]].max())
     # Obstacles that can come within reach at all: the robot stays within v_max x horizon of
     # here, an obstacle within |w| x horizon of its centre (reflection is 1-Lipschitz), so the
     # others never pass the per-step test below and are skipped outright (exact).
@@ -249,10 +257,11 @@ def _plan_kernel(x: float, y: float, th: float, t0: float, first: int, paths: Fl
                 p1, p2 = cs * d0 + sn * d1, -sn * d0 + cs * d1
                 lb = max(math.sqrt(d0 * d0 + d1 * d1) - 1.0 / math.sqrt(l2),
                          (math.sqrt(l1 * p1 * p1 + l2 * p2 * p2) - 1.0) / math.sqrt(l1))
-                if lb >= margin + radius + growth * t:
+                grow = growth * t + grow_table[groups[i], min(int(round(t / dt)), last)]
+                if lb >= margin + radius + grow:
                     continue
                 dist = ellipse_distance(d0, d1, l1, l2, cs, sn)
-                margin = min(margin, dist - radius - growth * t)
+                margin = min(margin, dist - radius - grow)
             if margin <= 0.0:
                 times[k] = t
                 break
@@ -327,7 +336,8 @@ def plan_contact_times(state: FloatArray, plans: FloatArray, centers: FloatArray
                        prefix: FloatArray | None = None,
                        paths: FloatArray | None = None,
                        growth: float = 0.0,
-                       stop_at_cap: bool = False) -> tuple[FloatArray, FloatArray]:
+                       stop_at_cap: bool = False,
+                       regions: Any = None) -> tuple[FloatArray, FloatArray]:
     """First predicted contact time and clearance margin (m, capped) of each plan, (K,) each.
 
     ``inf``: no contact within ``horizon``; margins are capped at :data:`MARGIN_CAP`.
@@ -338,6 +348,9 @@ def plan_contact_times(state: FloatArray, plans: FloatArray, centers: FloatArray
     :func:`plan_paths` of ``plans`` (computed here if not given). ``growth``: m/s by which
     every obstacle's region grows over the look-ahead (an error bound on its velocity).
     ``stop_at_cap``: stop at the first plan clear by :data:`MARGIN_CAP` (see ``_plan_kernel``).
+    ``regions``: multi-step conformal regions (:class:`~safety_filter.horizons.HorizonTable`):
+    each obstacle's region grows by its distance group's calibrated margin at each look-ahead
+    time (None: no growth beyond ``growth``).
     """
     steps = max(int(round(horizon / dt)), 1)
     x, y, th = float(state[0]), float(state[1]), float(state[2])
@@ -351,10 +364,15 @@ def plan_contact_times(state: FloatArray, plans: FloatArray, centers: FloatArray
     v_max = float(max(np.abs(plans[:, 0]).max(), np.abs(plans[:, 3]).max())) if plans.size else 0.0
     box = np.zeros(4) if bounds is None else np.asarray(bounds, dtype=np.float64)
     times, margins = np.empty(plans.shape[0]), np.empty(plans.shape[0])
-    _plan_kernel(x, y, th, t0, first, paths, steps, float(dt), v_max,
-                 np.ascontiguousarray(centers, dtype=np.float64), ellipse_eigen(shapes),
-                 np.ascontiguousarray(velocities, dtype=np.float64), float(radius), box,
-                 bounds is not None, float(growth), bool(stop_at_cap), times, margins)
+    centers = np.ascontiguousarray(centers, dtype=np.float64)
+    if regions is None:
+        table, groups = _NO_GROWTH, np.zeros(centers.shape[0], dtype=np.int64)
+    else:
+        table, groups = regions.table, regions.groups(state, centers)
+    _plan_kernel(x, y, th, t0, first, paths, steps, float(dt), v_max, centers,
+                 ellipse_eigen(shapes), np.ascontiguousarray(velocities, dtype=np.float64),
+                 float(radius), box, bounds is not None, float(growth), bool(stop_at_cap), times,
+                 margins, table, groups)
     return times, margins
 
 
@@ -385,6 +403,8 @@ class Evasion:
         grid = np.array([(v, w) for v in _V_LEVELS for w in _OMEGA_LEVELS]) * span
         self.candidates = np.unique(np.clip(grid, lo, hi), axis=0)
         self.weight = np.asarray(weight, dtype=np.float64)
+        #: Multi-step conformal regions (``horizon_calibration``; exact test only), or None.
+        self.regions: Any = None
         if self.exact:  # each candidate as a one-segment plan, its path computed once
             self._plans = self._as_plans(self.candidates)
             self._ref_plan = self._as_plans(np.zeros((1, 2)))  # the reference's, refilled
@@ -421,11 +441,11 @@ class Evasion:
             return float(first[0]), first[1:]
         args = (centers, shapes, velocities, self.radius, self.horizon, self.dt, bounds)
         self._ref_plan[0, :2] = u_ref
-        t_ref, _ = plan_contact_times(state, self._ref_plan, *args)
+        t_ref, _ = plan_contact_times(state, self._ref_plan, *args, regions=self.regions)
         if not np.isfinite(t_ref[0]):
             return float(t_ref[0]), None
         return float(t_ref[0]), plan_contact_times(state, self._plans, *args,
-                                                   paths=self._paths)[0]
+                                                   paths=self._paths, regions=self.regions)[0]
 
     def reference(self, state: FloatArray, u_ref: FloatArray, centers: FloatArray,
                   shapes: FloatArray, velocities: FloatArray,
@@ -474,6 +494,8 @@ class Gatekeeper:
         self.plans = backup_plans(u_low, u_high, self.horizon, self.dt)
         self._paths = plan_paths(self.plans, self.dt, max(int(round(self.horizon / self.dt)), 1))
         self.weight = np.asarray(weight, dtype=np.float64)
+        #: Multi-step conformal regions (``horizon_calibration``), or None.
+        self.regions: Any = None
         self.reset()
 
     @classmethod
@@ -505,7 +527,8 @@ class Gatekeeper:
         """:func:`plan_contact_times` of ``plans`` in ``scene`` (centres, velocities, bounds)."""
         centers, velocities, bounds = scene
         return plan_contact_times(state, plans, centers, shapes, velocities, self.radius,
-                                  self.horizon, self.dt, bounds, growth=self.growth, **kw)
+                                  self.horizon, self.dt, bounds, growth=self.growth,
+                                  regions=self.regions, **kw)
 
     def _after(self, state: FloatArray, u: FloatArray, shapes: FloatArray,
                scene: tuple[FloatArray, FloatArray, FloatArray | None]

@@ -319,6 +319,10 @@ class CPVolumeCBFFilter:
             self._evasion = Evasion.from_section(sections.evasion, self.dt,
                                                  max(self.robot_semi_axes), self.u_low,
                                                  self.u_high, np.diag(w))
+        #: The look-ahead's multi-step conformal regions (``horizon_calibration``), or None.
+        self.horizon_calibration = None
+        if cfg.horizon_calibration is not None:
+            self._use_horizon_regions(cfg, cal_object, calibration_loop)
         #: Escapes the trap planner committed to (since construction, every trajectory).
         self.trap_escapes = 0
         #: Cumulative wall-clock seconds per stage and the number of calls (never put in ``info``).
@@ -625,6 +629,29 @@ class CPVolumeCBFFilter:
         """The stages from ``inflate`` on for B robots (:func:`pipeline.obstacle_batch`)."""
         return pipeline.obstacle_batch(self, self._batch_trajectories(states.shape[0]), states,
                                        centers, fitted, u_refs, labels, counts, start, drifts)
+
+    def _use_horizon_regions(self, cfg: FilterConfig, base: Any, calibration_loop: str) -> None:
+        """Load ``horizon_calibration``, check it fits this filter, hand it to the look-ahead.
+
+        Refused (ValueError) unless it was made in this filter's closed loop on this one-step
+        calibration (:meth:`~safety_filter.horizons.HorizonCalibration.problem`; with
+        ``calibration_loop="any"`` only the study's mismatch is allowed, as for the one-step
+        calibration), or if a look-ahead horizon is beyond its last horizon.
+        """
+        from safety_filter.horizons import load_horizon_calibration
+
+        regions = load_horizon_calibration(cfg.horizon_calibration)
+        why = regions.problem(cfg, base)
+        if why is not None and calibration_loop == "match":
+            raise ValueError(f"filter config 'horizon_calibration' {cfg.horizon_calibration!r}: "
+                             f"{why}")
+        longest = max(cfg.evasion_horizon, cfg.gatekeeper_horizon, cfg.trap_horizon)
+        table = regions.table(self.dt, longest)
+        self.horizon_calibration = regions
+        self._evasion.regions = table
+        for part in (self._robot.gatekeeper, self._robot.trap):
+            if part is not None:  # the batch's trajectories are copies of these
+                part.regions = table
 
     def set_workspace(self, bounds: ArrayLike | None) -> None:
         """The rectangle ``(x_min, y_min, x_max, y_max)`` the robot must stay in (or None).

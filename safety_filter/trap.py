@@ -101,6 +101,8 @@ class TrapEscape:
         self._paths = plan_paths(self.plans, self.dt, max(int(round(self.horizon / self.dt)), 1))
         #: Escapes committed to since construction (every trajectory).
         self.escapes = 0
+        #: Multi-step conformal regions (``horizon_calibration``), or None.
+        self.regions: Any = None
         self.reset()
 
     @classmethod
@@ -142,7 +144,7 @@ class TrapEscape:
             rest = plan_remainder(self.committed, self.elapsed, self.horizon)[None, :]
             t, _ = plan_contact_times(state, rest, *scene,
                                       max(self.horizon - self.elapsed, self.recheck), self.dt,
-                                      bounds)
+                                      bounds, regions=self.regions)
             if np.isinf(t[0]):
                 return rest[0, :2].copy(), True
             self.committed = None  # no longer clear: back to the evasion
@@ -183,7 +185,7 @@ class TrapEscape:
         for lo in range(0, order.size, _CHUNK):
             idx = order[lo:lo + _CHUNK]
             t, _ = plan_contact_times(state, self.plans[idx], *scene, self.horizon, self.dt,
-                                      bounds, paths=self._paths[idx])
+                                      bounds, paths=self._paths[idx], regions=self.regions)
             times[lo:lo + idx.size] = t
             clear = np.flatnonzero(np.isinf(t))
             if clear.size:

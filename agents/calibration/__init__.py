@@ -4,7 +4,8 @@
   collision-free poses, or along unfiltered rollouts), one marginal Delta
   (:func:`~agents.calibration.open_loop.calibrate`) and its held-out coverage;
 - :mod:`agents.calibration.closed_loop`: elements from rollouts of the filtered controller
-  itself, iterated, group-conditional (the recommended and predictive presets).
+  itself, iterated, group-conditional (the recommended and predictive presets);
+- :mod:`agents.calibration.horizons`: the look-ahead's multi-step regions, one per horizon.
 
 The names of :mod:`agents.calibration.open_loop` (what ``agents.calibration`` held before the
 subpackages) are read from it on first use.
@@ -15,7 +16,7 @@ from __future__ import annotations
 from typing import Any
 
 #: The package's modules.
-SUBMODULES = ("closed_loop", "open_loop")
+SUBMODULES = ("closed_loop", "horizons", "open_loop")
 
 
 def __getattr__(name: str) -> Any:

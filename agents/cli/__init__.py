@@ -30,6 +30,9 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "benchmark": ("agents.cli.cmd_benchmark", "trials x methods, success/collision/fallback rates"),
     "sweep": ("agents.cli.cmd_sweep", "a grid of env/filter settings x methods x seeds, resumable"),
     "calibrate": ("agents.cli.cmd_calibrate", "conformal calibration of the perception (Delta)"),
+    "calibrate-horizons": (
+        "agents.cli.cmd_calibrate_horizons", "the look-ahead's multi-step conformal regions"
+    ),
     "train": ("agents.cli.cmd_train", "train PPO, with or without the safety filter"),
     "evaluate": ("agents.cli.cmd_evaluate", "evaluate a policy, shielded or not"),
     "latency": ("agents.cli.cmd_latency", "per-step latency of the filter, native vs CVXPY"),

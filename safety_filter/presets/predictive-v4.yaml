@@ -51,6 +51,7 @@ tracking:  # moving obstacles' tracks, velocities and predicted regions
 evasion:  # the look-ahead evasive reference
   evasion_horizon: 3.0  # s, look-ahead of the evasive reference (0: off)
   evasion_exact_distance: true  # the evasion's contact test: exact disc-ellipse distance
+  horizon_calibration: null  # multi-step regions of the look-ahead (None: off)
 gatekeeper:  # backup maneuvers that certify the filtered input
   gatekeeper: true  # apply the QP's input only if a backup maneuver after it stays clear
   gatekeeper_horizon: 0.0  # s, how long the backups must stay clear (0: evasion_horizon)
