@@ -62,7 +62,7 @@ FALLBACKS = ("relaxed", "brake", "hold")
 #: Keys added after results recorded config hashes, each with the value that runs the filter
 #: as before it (:meth:`FilterConfig.hashed_dict` leaves a key out at that value).
 ADDED_KEYS: dict[str, Any] = {"segment_gap_widths": 0.0, "swallowed_returns": False,
-                              "horizon_calibration": None}
+                              "horizon_calibration": None, "free_space_gate": 0.0}
 #: How the conformal factor of an obstacle is chosen.
 CALIBRATION_MODES = ("marginal", "mondrian")
 #: Deadlock handling: none (the paper), or a circulation escape (boundary following).
@@ -114,6 +114,7 @@ class FilterConfig:
     fit_depth: float = 0.0  # m, an obstacle's outermost hits add points this far behind them
     fit_depth_along: str = "ray"  # behind along "ray" (their own rays) or "view" (mean bearing)
     segment_gap_widths: float = 0.0  # label-free: hits this many robot widths apart always break
+    free_space_gate: float = 0.0  # m, label-free: drop new hits in the last scan's free space (0: off)
     # --- rows: rows robust to scan-to-scan jitter of h, wall rows, return rows ----------------
     robust_rows: bool = False  # also require h_i + dt L_g h_i u >= eps (eps: calibrated bound)
     jitter_margin: float | None = None  # eps; None: the calibration's conformal jitter bound
@@ -239,7 +240,7 @@ SECTIONS: dict[str, tuple[str, ...]] = {
            "fallback", "backend"),
     "calibration": ("inflate", "calibration", "delta", "calibration_mode"),
     "perception": ("perception", "min_semi_axis", "ray_window", "fusion_scans", "fit_depth",
-                   "fit_depth_along", "segment_gap_widths"),
+                   "fit_depth_along", "segment_gap_widths", "free_space_gate"),
     "rows": ("robust_rows", "jitter_margin", "workspace_rows", "return_rows", "return_margin",
              "return_sectors", "swallowed_returns"),
     "deadlock": ("deadlock", "deadlock_window", "deadlock_distance", "escape_duration",
@@ -455,6 +456,7 @@ BOUNDS: dict[str, tuple[float, float, bool]] = {
     "fusion_scans": (0, 100, False),  # scans kept in memory
     "fit_depth": (0.0, 100.0, False),  # m
     "segment_gap_widths": (0.0, 100.0, False),  # robot widths (0: off)
+    "free_space_gate": (0.0, 10.0, False),  # m (0: off)
     "return_margin": (0.0, 10.0, False),  # m
     "return_sectors": (1, 3600, False),  # sectors
     "jitter_margin": (0.0, 100.0, False),  # in h (shipped calibrations: 0.13-0.66)
@@ -507,6 +509,10 @@ def validate_filter_config(cfg: FilterConfig) -> FilterConfig:
            cfg.perception)
     _check(2 <= cfg.track_min_sightings <= cfg.track_window, "track_min_sightings",
            "must be in [2, track_window]", cfg.track_min_sightings)
+    if cfg.free_space_gate > 0 and cfg.perception != "segments":
+        # Sensor labels come with their own hits: a gate would drop what the labels describe.
+        raise ValueError("filter config key 'free_space_gate' needs perception 'segments' (it "
+                         "drops hits before the label-free segmentation)")
     if cfg.gatekeeper_fit_fallback and cfg.sweep_horizon > 0:
         # The swept regions have other centres than the fits: the fallback would mix the two.
         raise ValueError("filter config key 'gatekeeper_fit_fallback' cannot be combined with "

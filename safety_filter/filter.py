@@ -305,7 +305,8 @@ class CPVolumeCBFFilter:
         #: The single path's trajectory (fusion, tracker, monitor, segment tracker, label
         #: map, gatekeeper, trap), and the batch path's, one per robot (made on first use).
         self._robot = RobotState.from_config(cfg, self.dt, max(self.robot_semi_axes),
-                                             self.u_low, self.u_high, np.diag(w))
+                                             self.u_low, self.u_high, np.diag(w),
+                                             self.max_range)
         self._trajectories: list[RobotState] = []
         #: The look-ahead (stateless, shared by every robot).
         self._evasion = None

@@ -93,7 +93,8 @@ def scan_step(filt: Any, robot: RobotState, state: FloatArray, points: ArrayLike
     else:
         hit_points = points
         if robot.segments is not None:  # the call is accepted: the scan is segmented
-            raw, hit_points = segment(filt, state, points, raw, robot.segments)
+            raw, hit_points = segment(filt, state, points, raw, robot.segments,
+                                      robot.free_space)
             ray_labels = raw
         # The hits the return rows are made of (only when they are on: the hot path).
         returns = hit_points[raw >= 0] if filt.config.return_rows else None
@@ -233,7 +234,7 @@ def scan_batch(filt: Any, states: FloatArray, points: list[ArrayLike], labels: l
     for e, (pts, raw) in enumerate(scans):
         robot = robots[e]
         if robot.segments is not None:  # every scan is accepted: each is segmented
-            raw, _ = segment(filt, states[e], pts, raw, robot.segments)
+            raw, _ = segment(filt, states[e], pts, raw, robot.segments, robot.free_space)
         ray_labels.append(raw)
         pts, ids, entry = perceive(filt, states[e], pts, robot.labels.compact(raw),
                                    robot.fusion, robot.tracker)

@@ -3,7 +3,8 @@
 A filter step is a function of its arguments and of one :class:`RobotState`: the scan fusion
 (recent scans), the obstacle tracker (velocity estimates), the deadlock monitor (recent
 positions), the segment tracker (label-free tracks), the label map (compact ids), the gatekeeper
-(its committed backup) and the trap planner (its committed escape). Everything else a filter
+(its committed backup), the trap planner (its committed escape) and the free-space gate (the
+previous scan). Everything else a filter
 holds (settings, solvers, the look-ahead's candidates) is shared by all robots and never changes
 during a trajectory.
 
@@ -40,13 +41,17 @@ class RobotState:
     #: Label-free tracks of the scan's own segments (``perception="segments"``):
     #: ``SegmentTracker``.
     segments: Any = None
+    #: The previous scan, against which new hits are tested (``free_space_gate``):
+    #: ``FreeSpaceGate``.
+    free_space: Any = None
 
     @classmethod
     def from_config(cls, cfg: Any, dt: float, radius: float, u_low: Any, u_high: Any,
-                    weight: Any) -> RobotState:
+                    weight: Any, max_range: float | None = None) -> RobotState:
         """The parts ``cfg`` (a ``FilterConfig``) turns on, each built from its section.
 
-        ``radius``: the robot's largest semi-axis (m); ``weight``: the QP weight's diagonal.
+        ``radius``: the robot's largest semi-axis (m); ``weight``: the QP weight's diagonal;
+        ``max_range``: the sensor's (label-free perception only).
         """
         sections = cfg.sections
         state = cls()
@@ -62,6 +67,12 @@ class RobotState:
             from safety_filter.perception.segmentation import SegmentTracker
 
             state.segments = SegmentTracker.from_section(sections.tracking, dt)
+        if cfg.free_space_gate > 0:
+            from safety_filter.perception.free_space import FreeSpaceGate
+
+            # Pose and range errors between two scans, plus the farthest an obstacle moves.
+            margin = cfg.free_space_gate + cfg.max_obstacle_speed * dt
+            state.free_space = FreeSpaceGate(margin, cfg.ray_window, float(max_range))
         if cfg.deadlock == "circulation":
             from safety_filter.deadlock import DeadlockMonitor
 
@@ -81,7 +92,7 @@ class RobotState:
     def parts(self) -> tuple[Any, ...]:
         """Every part, None for those that are off."""
         return (self.fusion, self.monitor, self.tracker, self.gatekeeper, self.trap, self.labels,
-                self.segments)
+                self.segments, self.free_space)
 
     def reset(self) -> None:
         """Start a new trajectory: every part forgets its history."""

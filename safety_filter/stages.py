@@ -99,18 +99,25 @@ def _cyclic(filt: Any, points: FloatArray, state: FloatArray) -> bool:
 
 # ------------------------------------------------------------------ segment
 def segment(filt: Any, state: FloatArray, points: FloatArray, hits: NDArray[np.int64],
-            segments: Any) -> tuple[NDArray[np.int64], FloatArray]:
+            segments: Any, free_space: Any = None) -> tuple[NDArray[np.int64], FloatArray]:
     """Track ids of a checked scan's rays (-1: no return) and its minimum-filtered points.
 
     The ids come from the scan's own segments and the trajectory's segment tracker
     (``segments``, updated); the points (one row per ray, those with id -1 no return) are what
-    the return rows are made of (``return_rows``).
+    the return rows are made of (``return_rows``). With ``free_space`` (the trajectory's
+    ``FreeSpaceGate``, updated: it keeps this scan as received) the hits the previous scan
+    saw as free space are no returns first.
     """
     from safety_filter.perception.segmentation import segment_scan
 
     start = time.perf_counter()
     cyclic = _cyclic(filt, points, state)
-    filtered, seg = segment_scan(points, hits >= 0, state[:2], cyclic, filt.config.ray_window,
+    hit = hits >= 0
+    if free_space is not None:
+        kept = hit & ~free_space.dropped(points, hit, state[:2])
+        free_space.store(points, hit, state[:2], cyclic)
+        hit = kept
+    filtered, seg = segment_scan(points, hit, state[:2], cyclic, filt.config.ray_window,
                                  float(filt.range_noise), quantile=SEGMENTATION["quantile"],
                                  max_gap=filt._segment_max_gap)
     ids = segments.update(filtered, seg)

@@ -84,13 +84,18 @@ SETTINGS = {"version": 2, "incidence_deg": 10.0, "quantile": 0.99, "gate": 0.5,
 INCIDENCE = math.radians(SETTINGS["incidence_deg"])
 
 
-def segmentation_record(gap_widths: float) -> dict[str, Any]:
+def segmentation_record(gap_widths: float, free_space_gate: float = 0.0) -> dict[str, Any]:
     """The segmentation settings a calibration records (and a filter must match).
 
-    ``SETTINGS``, with ``max_gap_widths`` when the filter's ``segment_gap_widths`` is on
-    (records made before that key hold none: off).
+    ``SETTINGS``, with ``max_gap_widths`` when the filter's ``segment_gap_widths`` is on and
+    ``free_space_gate`` when that is on (records made before those keys hold none: off).
     """
-    return dict(SETTINGS) if gap_widths == 0.0 else {**SETTINGS, "max_gap_widths": gap_widths}
+    record = dict(SETTINGS)
+    if gap_widths != 0.0:
+        record["max_gap_widths"] = gap_widths
+    if free_space_gate != 0.0:
+        record["free_space_gate"] = free_space_gate
+    return record
 
 
 def breakpoint_noise(noise: float, window: int, quantile: float = 0.99) -> float:
