@@ -17,6 +17,29 @@ from risk_nav_env.dynamics import INTEGRATORS, wrap_angle
 from risk_nav_env.motion import make_motion
 from risk_nav_env.scene import Scene, generate_scene
 from risk_nav_env.sensor import Lidar, Scan, scan_rows
+from risk_nav_env.step_kernel import (
+    M_COLLIDE,
+    M_DROP,
+    M_NOISE,
+    M_NUMPY_TRIG,
+    M_POSE,
+    M_ROWS,
+    M_SPUR,
+    W_ANGLES,
+    W_DROP,
+    W_EST_COS,
+    W_EST_SIN,
+    W_FRAC,
+    W_NOISE,
+    W_NP_COS,
+    W_NP_SIN,
+    W_RANGES,
+    W_ROWS,
+    W_SPUR,
+    kernel_parameters,
+    numpy_trig_is_libm,
+    observe_kernel,
+)
 from safety_filter.geometry import Ellipse, stack_ellipses
 
 _OPTION_KEYS = ("start", "goal", "obstacles")
@@ -335,7 +358,22 @@ class RiskNavEnv(gym.Env):
         #: True obstacle velocities (n_obstacles, 2), m/s; zeros when the obstacles are static.
         self.obstacle_velocities: NDArray[np.float64] = np.zeros((0, 2))
         self._dist = 0.0
-        self._last_scan: Scan | None = None
+        #: Step through the reference path (``_step_reference``: the step as it was before its
+        #: one compiled call, ``risk_nav_env.step_kernel``); the same episodes, bit for bit.
+        self._reference = False
+        n = self.lidar.num_rays
+        # The compiled step's per-ray work buffers, reused every step (step_kernel docstring).
+        self._ws = np.zeros((W_ROWS, n))
+        self._w_labels = np.zeros(n, dtype=np.int64)
+        self._w_points = np.zeros((2, n, 2))
+        self._w_spurious = np.zeros(n, dtype=bool)
+        self._no_rows = (np.empty((0, 2)), np.empty(0, dtype=np.int64), np.empty((0, 2)))
+        self._numpy_trig = not numpy_trig_is_libm()
+        self._par_key: tuple[Any, Any] = (None, None)  # what self._par was made from
+        self._par = np.empty(0)
+        self._scan: Scan | None = None  # the last scan, made when read (_last_scan)
+        self._scan_hits = -1  # the compiled step's hit count (-1: no scan in its buffers)
+        self._scan_obs: NDArray[np.float32] | None = None  # the observation of that scan
         self._last_rows: tuple[NDArray[np.float64], NDArray[np.int64], NDArray[np.float64]] | \
             None = None  # the last scan's rows for info (Lidar.scan's ``rows``)
         self._collision = False
@@ -376,7 +414,7 @@ class RiskNavEnv(gym.Env):
         self._goal_reached = (not self._collision) and self._dist <= self.config.goal_tolerance
         self._cost_terms = self._costs()
         self._episode_cost = 0.0
-        obs = self._sense()
+        obs = self._sense_reference() if self._reference else self._sense_fast(False)
         # The velocities are the reset's last draws, so a seed gives the same scene and first
         # scan with and without motion; static worlds draw nothing here.
         n_obs = len(self.obstacles)
@@ -387,12 +425,63 @@ class RiskNavEnv(gym.Env):
             self.obstacle_velocities = np.zeros((n_obs, 2))
         if self.render_mode == "human":
             self.render()
-        return obs, self._info()
+        return obs, self._info_reference() if self._reference else self._info_fast()
 
     def step(
         self, action: Any
     ) -> tuple[NDArray[np.float32], float, bool, bool, dict[str, Any]]:
         """Apply ``action`` (normalised ``(v, omega)``) for ``dt`` seconds."""
+        if self._reference:
+            return self._step_reference(action)
+        if self._scan_hits < 0 and self._scan is None:
+            raise gym.error.ResetNeeded("call reset() before step()")
+        if type(action) is np.ndarray and action.shape == (2,) and action.dtype.char in "fd":
+            a0, a1 = action.tolist()  # the common case, float32 or float64: checked below
+        else:
+            a0, a1 = _check_action(action)
+        if not (math.isfinite(a0) and math.isfinite(a1)):
+            raise ValueError(f"action must be finite, got {action!r}")
+        cfg = self.config
+        if cfg.moving_obstacles:  # the obstacles move first, then the robot, over the same dt
+            self._move_obstacles(cfg.dt)
+        if "to_physical" in self.__dict__ or type(self).to_physical is not RiskNavEnv.to_physical:
+            # A subclass's (or an instance's) own action map is the env's: it is honoured.
+            v, omega = (float(x) for x in self.to_physical(np.array([a0, a1])))
+        else:
+            v, omega = self._physical(a0, a1)
+        state = self.state
+        x, y, t = state.tolist() if type(state) is np.ndarray and state.shape == (3,) else (
+            float(state[0]), float(state[1]), float(state[2]))
+        px, py, th = self._integrate(x, y, t, v, omega, cfg.dt)
+        # min(max(p, 0), L) as comparisons: the same for every p (-0.0 and NaN kept)
+        px = 0.0 if px < 0.0 else cfg.arena_width if px > cfg.arena_width else px
+        py = 0.0 if py < 0.0 else cfg.arena_height if py > cfg.arena_height else py
+        self.state = np.array([px, py, wrap_angle(th)])
+        goal = self.goal
+        dist = math.hypot(goal[0] - px, goal[1] - py)
+        # The contact, the scan and the observation in one compiled call (it draws the scan's
+        # random numbers first, as the reference does after the contact and the cost: those
+        # two draw nothing).
+        obs = self._sense_fast(True)
+        self._goal_reached = (not self._collision) and dist <= cfg.goal_tolerance
+        reward = cfg.reward_progress * (self._dist - dist) + cfg.reward_step
+        if self._goal_reached:
+            reward += cfg.reward_goal
+        if self._collision and not self._contact:  # only on the step the contact begins
+            reward += cfg.reward_collision
+        self._contact = self._collision
+        self._dist = dist
+        self._cost_terms = self._costs()
+        self._episode_cost += self._cost_terms["collision"] + self._cost_terms["proximity"]
+        terminated = self._goal_reached or (self._collision and cfg.terminate_on_collision)
+        if self.render_mode == "human":
+            self.render()
+        return obs, float(reward), bool(terminated), False, self._info_fast()
+
+    def _step_reference(
+        self, action: Any
+    ) -> tuple[NDArray[np.float32], float, bool, bool, dict[str, Any]]:
+        """:meth:`step` as it was before its one compiled call: the reference, tested equal."""
         if self._last_scan is None:
             raise gym.error.ResetNeeded("call reset() before step()")
         if type(action) is np.ndarray and action.shape == (2,) and action.dtype.char in "fd":
@@ -428,10 +517,10 @@ class RiskNavEnv(gym.Env):
         self._cost_terms = self._costs()
         self._episode_cost += self._cost_terms["collision"] + self._cost_terms["proximity"]
         terminated = self._goal_reached or (self._collision and cfg.terminate_on_collision)
-        obs = self._sense()
+        obs = self._sense_reference()
         if self.render_mode == "human":
             self.render()
-        return obs, float(reward), bool(terminated), False, self._info()
+        return obs, float(reward), bool(terminated), False, self._info_reference()
 
     @property
     def obstacles(self) -> list[Ellipse]:
@@ -491,8 +580,9 @@ class RiskNavEnv(gym.Env):
         The same operations in the same order on the same doubles: the clip to ``[-1, 1]``
         (no bound is a zero, so no signed-zero tie), then the limits or the ``v_min`` map.
         """
-        a0 = min(max(a0, -1.0), 1.0)
-        a1 = min(max(a1, -1.0), 1.0)
+        # min(max(a, -1), 1) as comparisons (the same result for every non-NaN a, and faster)
+        a0 = -1.0 if a0 < -1.0 else 1.0 if a0 > 1.0 else a0
+        a1 = -1.0 if a1 < -1.0 else 1.0 if a1 > 1.0 else a1
         v_max, omega_max = self.control_limits.tolist()
         v_min = self.config.v_min
         if v_min is None:
@@ -640,7 +730,129 @@ class RiskNavEnv(gym.Env):
         return {"collision": float(cfg.cost_collision) if self._collision else 0.0,
                 "proximity": float(proximity)}
 
-    def _sense(self) -> NDArray[np.float32]:
+    @property
+    def _last_scan(self) -> Scan | None:
+        """The last scan (None before the first reset); the compiled step's made when read.
+
+        Its per-ray arrays view the compiled step's work buffers, which the next step
+        overwrites: it describes the last scan only (the reference's were new arrays).
+        """
+        scan = self._scan
+        if scan is None and self._scan_hits >= 0:
+            k = self._scan_hits
+            ws, points = self._ws, self._w_points
+            obs = self._scan_obs
+            assert obs is not None
+            scan = self._scan = Scan(
+                points[1, :k], self._w_labels[:k], points[0, :k], ws[W_RANGES], ws[W_ANGLES],
+                obs[:self.lidar.num_rays],
+                self._w_spurious if self.lidar.spurious_probability > 0.0 else
+                self.lidar._no_spurious)
+        return scan
+
+    @_last_scan.setter
+    def _last_scan(self, scan: Scan | None) -> None:
+        self._scan = scan
+        self._scan_hits = -1
+
+    def _sense_fast(self, collide: bool) -> NDArray[np.float32]:
+        """:meth:`_sense_reference` (and, with ``collide``, the contact) in one compiled call.
+
+        Draws what the reference draws, in its order: the range noise, the dropouts, the
+        spurious returns, the pose estimate; then :func:`~risk_nav_env.step_kernel.\
+observe_kernel` computes from them. Sets ``_collision`` when ``collide``.
+        """
+        lidar = self.lidar
+        n = lidar.num_rays
+        rng = self.np_random
+        ws = self._ws
+        mode = M_COLLIDE if collide else 0
+        if lidar.noise_scale > 0.0:
+            rng.standard_exponential(out=ws[W_NOISE])  # x noise_scale: exponential's draws
+            mode |= M_NOISE
+        if lidar.dropout_probability > 0.0:
+            rng.random(out=ws[W_DROP])
+            mode |= M_DROP
+        if lidar.spurious_probability > 0.0:
+            rng.random(out=ws[W_SPUR])
+            rng.random(out=ws[W_FRAC])
+            mode |= M_SPUR
+        est = self.estimated_state = self._estimate_pose()
+        obs = np.empty(n + 2, dtype=np.float32)
+        if self.info_keys.isdisjoint(SCAN_INFO_KEYS):
+            rows = None
+            cloud, row_labels, row_true = self._no_rows
+        else:
+            mode |= M_ROWS
+            rows = cloud, row_labels, row_true = (
+                np.empty((n, 2)), np.empty(n, dtype=np.int64), np.empty((n, 2)))
+        if self._pose_noise:
+            mode |= M_POSE
+        rel = lidar.relative_angles
+        if self._numpy_trig:  # numpy's trig is not libm's here: the rows take numpy's
+            mode |= M_NUMPY_TRIG
+            angles = np.add(float(self.state[2]), rel, out=ws[W_ANGLES])
+            if rows is not None:
+                np.cos(angles, out=ws[W_NP_COS])
+                np.sin(angles, out=ws[W_NP_SIN])
+                if self._pose_noise:
+                    angles = est[2] + rel
+                    np.cos(angles, out=ws[W_EST_COS])
+                    np.sin(angles, out=ws[W_EST_SIN])
+        goal = self.goal
+        if type(goal) is not np.ndarray:
+            goal = np.asarray(goal, dtype=np.float64)
+        cull = lidar._cull_setup()
+        checker = self._collides
+        if cull is not self._par_key[0] or checker is not self._par_key[1]:
+            self._par = kernel_parameters(self._diag, checker.robot_semi_axes, checker._reach,
+                                          cull)
+            self._par_key = (cull, checker)
+        centers, shapes = self._centers, self._shapes
+        if collide and (checker._centers is not centers or checker._shapes is not shapes):
+            mode &= ~M_COLLIDE  # the checker was given other obstacles: it decides
+            self._collision = checker(self.state)
+            collide = False
+        collision, self._scan_hits = observe_kernel(
+            self.state, est, goal, centers, shapes, checker._radii, rel, self._par,
+            lidar.max_range, lidar.noise_scale, lidar.dropout_probability,
+            lidar.spurious_probability, mode, ws, self._w_labels, self._w_points,
+            self._w_spurious, obs, cloud, row_labels, row_true)
+        if collide:
+            self._collision = collision
+        self._scan = None
+        self._scan_obs = obs
+        self._last_rows = rows
+        return obs
+
+    def _info_fast(self) -> dict[str, Any]:
+        """:meth:`_info_reference` after a compiled scan, whose rows are final (``_last_rows``)."""
+        keys = self.info_keys
+        terms = self._cost_terms
+        info: dict[str, Any] = {
+            "robot_state": self.estimated_state.copy(),
+            "robot_state_true": self.state.copy(),
+        }
+        rows = self._last_rows
+        if rows is not None:
+            info["point_cloud"], info["point_labels"], info["true_points"] = rows
+        elif not keys.isdisjoint(SCAN_INFO_KEYS):  # asked for since the scan
+            info.update(self._scan_info())
+        info["cost"] = np.float64(terms["collision"] + terms["proximity"])
+        info["cost_terms"] = {k: np.float64(v) for k, v in terms.items()}
+        info["episode_cost"] = np.float64(self._episode_cost)
+        info["collision"] = self._collision
+        info["goal_reached"] = self._goal_reached
+        if self.config.moving_obstacles:
+            n = self.obstacle_velocities.shape[0]
+            vel = np.zeros((max(n, self.config.num_obstacles_max), 2))
+            vel[:n] = self.obstacle_velocities
+            info["obstacle_velocities"] = vel
+        if len(keys) < len(INFO_KEYS):
+            info = {k: v for k, v in info.items() if k in keys}
+        return info
+
+    def _sense_reference(self) -> NDArray[np.float32]:
         """Scan from the current state and build the observation (ranges written in place).
 
         The lidar scans from the true pose (its ranges are robot-frame measurements); then,
@@ -681,7 +893,7 @@ class RiskNavEnv(gym.Env):
                 self.np_random.normal(0.0, cfg.pose_noise_heading)))
         return est
 
-    def _info(self) -> dict[str, Any]:
+    def _info_reference(self) -> dict[str, Any]:
         keys = self.info_keys
         info: dict[str, Any] = {
             "robot_state": self.estimated_state.copy(),

@@ -56,14 +56,16 @@ def _fits_python_path_and_world() -> None:
     filt._compiled = False
     for state in _STATES:
         filt.filter(state, obstacles, [1.0, 0.3])
-    # The env's kernels: the ray casting (into the observation, with and without info's rows,
-    # and into a float64 buffer for env.scan()), the rows after dropouts and spurious returns
-    # (the realistic world), the border reflection and the collision test.
+    # The env's kernels: its compiled step (risk_nav_env/step_kernel.py), the reference step's
+    # ray casting (into the observation, with and without info's rows, and into a float64
+    # buffer for env.scan()), the rows after dropouts and spurious returns (the realistic
+    # world), the border reflection and the collision test.
     for env_id, keys in (("RiskNav-v0", None), ("RiskNav-v0", "slim"),
                          ("RiskNav-Dynamic-v0", None), ("RiskNav-Realistic-v0", None)):
         env = gym.make(env_id, info_keys=keys)
         env.reset(seed=0)
-        for _ in range(3):
+        for reference in (False, True):
+            env.unwrapped._reference = reference
             env.step(np.array([0.5, 0.0], dtype=np.float32))
         env.unwrapped.scan()
         env.unwrapped._collides(np.array([*env.unwrapped._centers[0], 0.0]))
