@@ -17,10 +17,11 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numba as nb
 import numpy as np
 
 from risk_nav_env.config import EnvConfig
-from safety_filter.cbf.scaling import collision_cbf
+from safety_filter.cbf.scaling import collision_cbf, scaling_kernel
 from safety_filter.geometry import Ellipse, FloatArray, stack_ellipses
 
 #: m, every piece of a pocket keeps its bounding box this far inside the arena (room to pass).
@@ -224,6 +225,48 @@ def generate_scene(cfg: EnvConfig, rng: np.random.Generator) -> Scene:
         obstacles = [p for pocket in pockets for p in pocket.pieces]
         keep_clear = keep_clear + interiors
     count = int(rng.integers(cfg.num_obstacles_min, cfg.num_obstacles_max + 1))
+    _place_obstacles(cfg, rng, count, keep_clear, obstacles)
+    return Scene(start, goal, obstacles, tuple(pockets))
+
+
+def _place_obstacles(cfg: EnvConfig, rng: np.random.Generator, count: int,
+                     keep_clear: list[Ellipse], obstacles: list[Ellipse]) -> None:
+    """Rejection-sample ``count`` random obstacles onto ``obstacles`` (see :func:`generate_scene`).
+
+    :func:`_place_obstacles_reference`'s draws and decisions: each candidate is tested against
+    ``keep_clear + obstacles`` by the scaling kernel that ``_disjoint`` calls, with the
+    obstacles stacked once per obstacle kept instead of once per candidate (most of a reset's
+    time went to stacking and converting).
+    """
+    lo, hi = cfg.obstacle_semi_axis_min, cfg.obstacle_semi_axis_max
+    placed = keep_clear + obstacles
+    m = len(placed)
+    centers = np.empty((m + count, 2))
+    shapes = np.empty((m + count, 2, 2))
+    if m:
+        centers[:m], shapes[:m] = stack_ellipses(placed)
+    work = (np.empty(m + count), np.empty((m + count, 2)), np.empty(m + count),
+            np.zeros((m + count, 3)), np.zeros((m + count, 3, 3)),
+            np.empty(m + count, dtype=np.int64))
+    for _ in range(count):
+        for _ in range(cfg.placement_attempts):
+            cx = rng.uniform(0.0, cfg.arena_width)
+            cy = rng.uniform(0.0, cfg.arena_height)
+            a = rng.uniform(lo, hi)
+            b = a if rng.random() < cfg.circle_fraction else rng.uniform(lo, hi)
+            angle = rng.uniform(0.0, math.pi)
+            if _misses_all(centers[:m], shapes[:m], np.array([cx, cy, angle]), float(a),
+                           float(b), *work):
+                obstacle = Ellipse.from_axes((cx, cy), (a, b), angle)
+                obstacles.append(obstacle)
+                centers[m], shapes[m] = obstacle.center, obstacle.shape
+                m += 1
+                break
+
+
+def _place_obstacles_reference(cfg: EnvConfig, rng: np.random.Generator, count: int,
+                               keep_clear: list[Ellipse], obstacles: list[Ellipse]) -> None:
+    """:func:`_place_obstacles` as it was, one ``_disjoint`` per candidate (tested equal)."""
     lo, hi = cfg.obstacle_semi_axis_min, cfg.obstacle_semi_axis_max
     for _ in range(count):
         for _ in range(cfg.placement_attempts):
@@ -236,4 +279,17 @@ def generate_scene(cfg: EnvConfig, rng: np.random.Generator) -> Scene:
             if _disjoint(pose, (a, b), keep_clear + obstacles):
                 obstacles.append(Ellipse.from_axes((cx, cy), (a, b), angle))
                 break
-    return Scene(start, goal, obstacles, tuple(pockets))
+
+
+@nb.njit(cache=True)
+def _misses_all(centers: np.ndarray, shapes: np.ndarray, state: np.ndarray, semi_a: float,
+                semi_b: float, gamma: np.ndarray, point: np.ndarray, lam: np.ndarray,
+                grad: np.ndarray, hess: np.ndarray, status: np.ndarray) -> bool:
+    """``_disjoint``: every scaling factor of the ellipse at ``state`` above 1 (NaN: not)."""
+    n = centers.shape[0]
+    scaling_kernel(centers, shapes, state, semi_a, semi_b, False, gamma[:n], point[:n],
+                   lam[:n], grad[:n], hess[:n], status[:n])
+    for i in range(n):
+        if not gamma[i] > 1.0:
+            return False
+    return True

@@ -189,6 +189,26 @@ def test_a_checker_given_other_obstacles_decides_the_contact():
     assert env._collision and env.step(np.zeros(2))[4]["collision"]
 
 
+@pytest.mark.parametrize("preset", ["paper", "dense", "corridor", "crowd", "trap"])
+def test_obstacles_are_placed_as_the_reference_places_them(preset):
+    """The reset's rejection sampling, stacked once per kept obstacle: the same scenes."""
+    from risk_nav_env.config import load_env_config
+    from risk_nav_env.scene import _place_obstacles, _place_obstacles_reference, generate_scene
+
+    cfg = load_env_config({"base": preset, "placement_attempts": 40})  # some give up
+    for seed in range(SEED, SEED + 40):
+        clear = generate_scene(cfg, np.random.default_rng(seed)).obstacles[:int(seed % 3)]
+        keep, got, want = clear[:1], list(clear[1:]), list(clear[1:])
+        rng_got, rng_want = np.random.default_rng(seed), np.random.default_rng(seed)
+        _place_obstacles(cfg, rng_got, 12, keep, got)
+        _place_obstacles_reference(cfg, rng_want, 12, keep, want)
+        assert rng_got.bit_generator.state == rng_want.bit_generator.state
+        assert len(got) == len(want)
+        for a, b in zip(got, want, strict=True):
+            assert a.center.tobytes() == b.center.tobytes()
+            assert a.shape.tobytes() == b.shape.tobytes()
+
+
 # --- rollouts of every registered id, against those recorded before the compiled step ---------
 
 
