@@ -62,7 +62,8 @@ FALLBACKS = ("relaxed", "brake", "hold")
 #: Keys added after results recorded config hashes, each with the value that runs the filter
 #: as before it (:meth:`FilterConfig.hashed_dict` leaves a key out at that value).
 ADDED_KEYS: dict[str, Any] = {"segment_gap_widths": 0.0, "swallowed_returns": False,
-                              "horizon_calibration": None, "free_space_gate": 0.0}
+                              "horizon_calibration": None, "free_space_gate": 0.0,
+                              "prediction": "reflect"}
 #: How the conformal factor of an obstacle is chosen.
 CALIBRATION_MODES = ("marginal", "mondrian")
 #: Deadlock handling: none (the paper), or a circulation escape (boundary following).
@@ -70,6 +71,11 @@ DEADLOCK_MODES = ("none", "circulation")
 #: How obstacles move: assumed static (the paper), or tracked across scans, their next-step
 #: position predicted and their velocity in the CBF rows (time-varying CBFs).
 MOTION_MODES = ("static", "tracked")
+#: How the look-ahead predicts a tracked obstacle: at constant velocity, reflected off the arena
+#: border as RiskNav's obstacles are ("reflect"), or from the tracks alone, with the arena walls
+#: as a known map: a constant velocity or a constant turn rate chosen per track from its
+#: centres (BIC), the centre stopping at the walls ("walls"; safety_filter/prediction.py).
+PREDICTIONS = ("reflect", "walls")
 #: Where the obstacle labels of a scan come from: the sensor's ("oracle-labels": a simulator's
 #: true point-to-obstacle labels) or the filter's own label-free segments and tracks
 #: ("segments": safety_filter/perception/segmentation.py; no label is read).
@@ -138,6 +144,7 @@ class FilterConfig:
     track_min_sightings: int = 2  # a track's velocity is used once it was seen this often
     track_shrinkage: float = 0.0  # s^2, (centre noise / prior speed)^2: slopes pulled toward 0
     sweep_horizon: float = 0.0  # s, a moving obstacle's region also covers its path this far ahead
+    prediction: str = "reflect"  # the look-ahead's: "reflect" off the border, or "walls" (see docs)
     # --- evasion: the look-ahead evasive reference --------------------------------------------
     evasion_horizon: float = 0.0  # s, look-ahead of the evasive reference (0: off)
     evasion_exact_distance: bool = False  # the evasion's contact test: exact disc-ellipse distance
@@ -246,7 +253,7 @@ SECTIONS: dict[str, tuple[str, ...]] = {
     "deadlock": ("deadlock", "deadlock_window", "deadlock_distance", "escape_duration",
                  "escape_speed", "escape_gain", "deadlock_yield"),
     "tracking": ("motion", "track_window", "max_obstacle_speed", "track_min_sightings",
-                 "track_shrinkage", "sweep_horizon"),
+                 "track_shrinkage", "sweep_horizon", "prediction"),
     "evasion": ("evasion_horizon", "evasion_exact_distance", "horizon_calibration"),
     "gatekeeper": ("gatekeeper", "gatekeeper_horizon", "gatekeeper_fit_fallback",
                    "gatekeeper_velocity_error"),
@@ -505,6 +512,13 @@ def validate_filter_config(cfg: FilterConfig) -> FilterConfig:
     _check(cfg.deadlock in DEADLOCK_MODES, "deadlock", f"must be one of {DEADLOCK_MODES}",
            cfg.deadlock)
     _check(cfg.motion in MOTION_MODES, "motion", f"must be one of {MOTION_MODES}", cfg.motion)
+    _check(cfg.prediction in PREDICTIONS, "prediction", f"must be one of {PREDICTIONS}",
+           cfg.prediction)
+    if cfg.prediction != "reflect" and (cfg.motion != "tracked" or (
+            cfg.evasion_horizon > 0 and not cfg.evasion_exact_distance)):
+        # The scaled contact test of the evasion knows no other prediction than the straight one.
+        raise ValueError("filter config key 'prediction' 'walls' needs 'motion' 'tracked' (and "
+                         "'evasion_exact_distance' true with a look-ahead)")
     _check(cfg.perception in PERCEPTION_MODES, "perception", f"must be one of {PERCEPTION_MODES}",
            cfg.perception)
     _check(2 <= cfg.track_min_sightings <= cfg.track_window, "track_min_sightings",

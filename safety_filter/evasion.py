@@ -185,7 +185,8 @@ def _plan_kernel(x: float, y: float, th: float, t0: float, first: int, paths: Fl
                  steps: int, dt: float, v_max: float, centers: FloatArray, eig: FloatArray,
                  velocities: FloatArray, radius: float, bounds: FloatArray, use_bounds: bool,
                  growth: float, stop_at_cap: bool, times: FloatArray, margins: FloatArray,
-                 grow_table: FloatArray, groups: NDArray[np.int64]) -> None:
+                 grow_table: FloatArray, groups: NDArray[np.int64], stop_at_walls: bool,
+                 turn: FloatArray) -> None:
     """First contact time and clearance margin of each plan (into the outputs).
 
     The plans start at pose ``(x, y, th)`` at time ``t0`` and follow ``paths`` (from
@@ -194,7 +195,11 @@ def _plan_kernel(x: float, y: float, th: float, t0: float, first: int, paths: Fl
     (exact distance) or leaves the bounds; each obstacle's region grows by ``growth`` m per
     second of look-ahead (velocity error), and by ``grow_table[groups[i], c]`` m at look-ahead
     time ``c dt`` (the multi-step conformal regions, :mod:`safety_filter.horizons`; the last
-    column for later times; a table of zeros changes nothing, bit for bit). ``margins[k]``: the
+    column for later times; a table of zeros changes nothing, bit for bit). With
+    ``stop_at_walls`` (the ``walls`` prediction) a centre is not reflected off the bounds but
+    stops at them (clamped: the walls as a known map, no law of what an obstacle does there),
+    and obstacle ``i`` turns at ``turn[i]`` rad/s (a constant turn rate; 0: constant velocity,
+    the straight path exactly). ``margins[k]``: the
     smallest clearance (m) over the
     plan, capped at :data:`MARGIN_CAP`. With ``stop_at_cap``, the plans after the first that
     stays clear by the cap are not rolled out (time -1, margin -inf): no later plan can beat it
@@ -215,7 +220,13 @@ def _plan_kernel(x: float, y: float, th: float, t0: float, first: int, paths: Fl
     for i in range(n):
         gap = math.hypot(x - centers[i, 0], y - centers[i, 1])
         speed = math.hypot(velocities[i, 0], velocities[i, 1])
-        if gap <= reach[i] + v_max * span + speed * (t0 + span) + 1e-9:
+        # A turning path is no longer than the straight one; a clamp into the bounds moves a
+        # point at most as far as it moves the start (0 for a start inside them) plus its path.
+        outside = 0.0
+        if stop_at_walls and use_bounds:
+            outside = math.hypot(max(bounds[0] - centers[i, 0], 0.0, centers[i, 0] - bounds[2]),
+                                 max(bounds[1] - centers[i, 1], 0.0, centers[i, 1] - bounds[3]))
+        if gap <= reach[i] + v_max * span + speed * (t0 + span) + outside + 1e-9:
             near[m] = i
             m += 1
     # An obstacle whose straight path stays inside the bounds over the horizon needs no fold.
@@ -242,9 +253,19 @@ def _plan_kernel(x: float, y: float, th: float, t0: float, first: int, paths: Fl
                              bounds[2] - radius - px, bounds[3] - radius - py)
             for q in range(m):
                 i = near[q]
-                cx = centers[i, 0] + t * velocities[i, 0]
-                cy = centers[i, 1] + t * velocities[i, 1]
-                if fold[i]:
+                if turn[i] == 0.0:
+                    cx = centers[i, 0] + t * velocities[i, 0]
+                    cy = centers[i, 1] + t * velocities[i, 1]
+                else:  # the velocity rotates at turn[i]: the integral of R(w s) v over [0, t]
+                    wt = turn[i] * t
+                    sw, cw = math.sin(wt) / turn[i], (1.0 - math.cos(wt)) / turn[i]
+                    cx = centers[i, 0] + sw * velocities[i, 0] - cw * velocities[i, 1]
+                    cy = centers[i, 1] + cw * velocities[i, 0] + sw * velocities[i, 1]
+                if stop_at_walls:
+                    if use_bounds:
+                        cx = min(max(cx, bounds[0]), bounds[2])
+                        cy = min(max(cy, bounds[1]), bounds[3])
+                elif fold[i]:
                     cx = _fold(cx, bounds[0], bounds[2])
                     cy = _fold(cy, bounds[1], bounds[3])
                 d0, d1 = px - cx, py - cy
@@ -337,7 +358,8 @@ def plan_contact_times(state: FloatArray, plans: FloatArray, centers: FloatArray
                        paths: FloatArray | None = None,
                        growth: float = 0.0,
                        stop_at_cap: bool = False,
-                       regions: Any = None) -> tuple[FloatArray, FloatArray]:
+                       regions: Any = None,
+                       prediction: Any = None) -> tuple[FloatArray, FloatArray]:
     """First predicted contact time and clearance margin (m, capped) of each plan, (K,) each.
 
     ``inf``: no contact within ``horizon``; margins are capped at :data:`MARGIN_CAP`.
@@ -350,7 +372,9 @@ def plan_contact_times(state: FloatArray, plans: FloatArray, centers: FloatArray
     ``stop_at_cap``: stop at the first plan clear by :data:`MARGIN_CAP` (see ``_plan_kernel``).
     ``regions``: multi-step conformal regions (:class:`~safety_filter.horizons.HorizonTable`):
     each obstacle's region grows by its distance group's calibrated margin at each look-ahead
-    time (None: no growth beyond ``growth``).
+    time (None: no growth beyond ``growth``). ``prediction``: None (centres reflect off the
+    bounds at constant velocities) or a :class:`~safety_filter.prediction.WallPrediction`
+    (centres stop at the bounds; its per-obstacle turn rates).
     """
     steps = max(int(round(horizon / dt)), 1)
     x, y, th = float(state[0]), float(state[1]), float(state[2])
@@ -369,10 +393,14 @@ def plan_contact_times(state: FloatArray, plans: FloatArray, centers: FloatArray
         table, groups = _NO_GROWTH, np.zeros(centers.shape[0], dtype=np.int64)
     else:
         table, groups = regions.table, regions.groups(state, centers)
+    if prediction is None:
+        stop, turn = False, np.zeros(centers.shape[0])
+    else:
+        stop, turn = True, prediction.turn_rates(centers.shape[0])
     _plan_kernel(x, y, th, t0, first, paths, steps, float(dt), v_max, centers,
                  ellipse_eigen(shapes), np.ascontiguousarray(velocities, dtype=np.float64),
                  float(radius), box, bounds is not None, float(growth), bool(stop_at_cap), times,
-                 margins, table, groups)
+                 margins, table, groups, stop, turn)
     return times, margins
 
 
@@ -405,6 +433,8 @@ class Evasion:
         self.weight = np.asarray(weight, dtype=np.float64)
         #: Multi-step conformal regions (``horizon_calibration``; exact test only), or None.
         self.regions: Any = None
+        #: The ``walls`` prediction (``prediction``; exact test only), or None: reflections.
+        self.prediction: Any = None
         if self.exact:  # each candidate as a one-segment plan, its path computed once
             self._plans = self._as_plans(self.candidates)
             self._ref_plan = self._as_plans(np.zeros((1, 2)))  # the reference's, refilled
@@ -441,11 +471,12 @@ class Evasion:
             return float(first[0]), first[1:]
         args = (centers, shapes, velocities, self.radius, self.horizon, self.dt, bounds)
         self._ref_plan[0, :2] = u_ref
-        t_ref, _ = plan_contact_times(state, self._ref_plan, *args, regions=self.regions)
+        look = {"regions": self.regions, "prediction": self.prediction}
+        t_ref, _ = plan_contact_times(state, self._ref_plan, *args, **look)
         if not np.isfinite(t_ref[0]):
             return float(t_ref[0]), None
         return float(t_ref[0]), plan_contact_times(state, self._plans, *args,
-                                                   paths=self._paths, regions=self.regions)[0]
+                                                   paths=self._paths, **look)[0]
 
     def reference(self, state: FloatArray, u_ref: FloatArray, centers: FloatArray,
                   shapes: FloatArray, velocities: FloatArray,
@@ -496,6 +527,8 @@ class Gatekeeper:
         self.weight = np.asarray(weight, dtype=np.float64)
         #: Multi-step conformal regions (``horizon_calibration``), or None.
         self.regions: Any = None
+        #: The ``walls`` prediction (``prediction``), or None: reflections.
+        self.prediction: Any = None
         self.reset()
 
     @classmethod
@@ -528,7 +561,7 @@ class Gatekeeper:
         centers, velocities, bounds = scene
         return plan_contact_times(state, plans, centers, shapes, velocities, self.radius,
                                   self.horizon, self.dt, bounds, growth=self.growth,
-                                  regions=self.regions, **kw)
+                                  regions=self.regions, prediction=self.prediction, **kw)
 
     def _after(self, state: FloatArray, u: FloatArray, shapes: FloatArray,
                scene: tuple[FloatArray, FloatArray, FloatArray | None]

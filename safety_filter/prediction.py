@@ -39,3 +39,52 @@ def predict_centers(center: ArrayLike, velocity: ArrayLike, taus: ArrayLike,
         b = np.asarray(bounds, dtype=np.float64)
         out = np.column_stack([fold(out[:, 0], b[0], b[2]), fold(out[:, 1], b[1], b[3])])
     return out
+
+
+def predict_centers_walls(center: ArrayLike, velocity: ArrayLike, turn: float, taus: ArrayLike,
+                          bounds: ArrayLike | None = None) -> FloatArray:
+    """``(H, 2)`` centres of the ``walls`` prediction at the look-ahead times ``taus`` (s).
+
+    The velocity turns at ``turn`` rad/s (0: constant velocity) and the centre stops at the
+    arena walls ``bounds`` (clamped into them) instead of reflecting: the kernel's
+    ``stop_at_walls`` (:func:`safety_filter.evasion.plan_contact_times`), the same numbers.
+    """
+    c = np.asarray(center, dtype=np.float64).reshape(2)
+    w = np.asarray(velocity, dtype=np.float64).reshape(2)
+    t = np.asarray(taus, dtype=np.float64).reshape(-1)
+    if turn == 0.0:
+        out = np.column_stack([c[0] + t * w[0], c[1] + t * w[1]])
+    else:
+        sw, cw = np.sin(turn * t) / turn, (1.0 - np.cos(turn * t)) / turn
+        out = np.column_stack([c[0] + sw * w[0] - cw * w[1], c[1] + cw * w[0] + sw * w[1]])
+    if bounds is not None:
+        b = np.asarray(bounds, dtype=np.float64)
+        out = np.column_stack([np.minimum(np.maximum(out[:, 0], b[0]), b[2]),
+                               np.minimum(np.maximum(out[:, 1], b[1]), b[3])])
+    return out
+
+
+class WallPrediction:
+    """The ``walls`` prediction of one trajectory: centres stop at the walls, turn rates by track.
+
+    ``tracker``: the trajectory's :class:`~safety_filter.perception.tracking.ObstacleTracker`
+    (made with turn rates on); its last update's turn rates are the look-ahead's, one per
+    obstacle in the order of that update's fits. Nothing else is read: not the env, its motion
+    model or its obstacles' velocities.
+    """
+
+    def __init__(self, tracker: object) -> None:
+        self.tracker = tracker
+
+    def turn_rates(self, n: int) -> FloatArray:
+        """The ``(n,)`` turn rates (rad/s) of the last update's ``n`` fits.
+
+        Raises:
+            ValueError: the last update had another number of fits (out of step).
+        """
+        rates = getattr(self.tracker, "last_turn_rates", None)
+        if rates is None or rates.shape != (n,):
+            raise ValueError(f"the walls prediction has turn rates of "
+                             f"{None if rates is None else rates.shape} fits, not of {n}: the "
+                             "tracker must be updated with the obstacles the look-ahead gets")
+        return rates

@@ -103,6 +103,8 @@ class TrapEscape:
         self.escapes = 0
         #: Multi-step conformal regions (``horizon_calibration``), or None.
         self.regions: Any = None
+        #: The ``walls`` prediction (``prediction``), or None: reflections.
+        self.prediction: Any = None
         self.reset()
 
     @classmethod
@@ -144,7 +146,8 @@ class TrapEscape:
             rest = plan_remainder(self.committed, self.elapsed, self.horizon)[None, :]
             t, _ = plan_contact_times(state, rest, *scene,
                                       max(self.horizon - self.elapsed, self.recheck), self.dt,
-                                      bounds, regions=self.regions)
+                                      bounds, regions=self.regions,
+                                      prediction=self.prediction)
             if np.isinf(t[0]):
                 return rest[0, :2].copy(), True
             self.committed = None  # no longer clear: back to the evasion
@@ -185,7 +188,8 @@ class TrapEscape:
         for lo in range(0, order.size, _CHUNK):
             idx = order[lo:lo + _CHUNK]
             t, _ = plan_contact_times(state, self.plans[idx], *scene, self.horizon, self.dt,
-                                      bounds, paths=self._paths[idx], regions=self.regions)
+                                      bounds, paths=self._paths[idx], regions=self.regions,
+                                      prediction=self.prediction)
             times[lo:lo + idx.size] = t
             clear = np.flatnonzero(np.isinf(t))
             if clear.size:

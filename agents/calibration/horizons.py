@@ -99,7 +99,7 @@ def rollout_scores(config: Any, filter_config: Any, calibration: Any, episodes: 
     from agents.calibration.closed_loop import seen_truth
     from agents.policies import GoToGoalPolicy
     from safety_filter import CPVolumeCBFWrapper
-    from safety_filter.prediction import predict_centers
+    from safety_filter.prediction import predict_centers, predict_centers_walls
 
     cfg = load_env_config(config)
     env = CPVolumeCBFWrapper(gym.make("RiskNav-v0", config=cfg), draw_overlays=False,
@@ -138,11 +138,18 @@ def rollout_scores(config: Any, filter_config: Any, calibration: Any, episodes: 
                 if keep.any():
                     true, owner = seen_truth(cloud_info, filt.config.ray_window, filt.max_range)
                     bounds = filt.workspace
+                    walls = filt.config.prediction == "walls"
+                    turn = filt._robot.tracker.last_turn_rates if walls else None
                     for j in np.flatnonzero(keep):
                         mine = (res.ray_labels == res.labels[j]) & (owner >= 0)
                         if not mine.any():
                             continue
-                        pred = predict_centers(res.centers[j], res.velocities[j], taus, bounds)
+                        if walls:  # the look-ahead's own prediction, whichever it is
+                            pred = predict_centers_walls(res.centers[j], res.velocities[j],
+                                                         float(turn[j]), taus, bounds)
+                        else:
+                            pred = predict_centers(res.centers[j], res.velocities[j], taus,
+                                                   bounds)
                         pending.append((step, true[mine], owner[mine], pred,
                                         res.shapes[j].copy(), float(d[j])))
             step += 1

@@ -70,6 +70,84 @@ def _slopes(times, points, count, rows, window, dt, max_speed, min_sightings, sh
         out[j, 0], out[j, 1] = wx, wy
 
 
+#: Turn rates (rad/s) are estimated from at least this many sightings, kept within this bound,
+#: and set to 0 for tracks slower than this (m/s; a slow track's heading is mostly noise).
+TURN_MIN_SIGHTINGS = 8
+MAX_TURN_RATE = 1.0
+TURN_MIN_SPEED = 0.05
+
+
+@nb.njit(cache=True)
+def _turn_rates(times, points, count, rows, window, dt, out):  # pragma: no cover - compiled
+    """Each track's turn rate, or 0 where constant velocity explains its centres as well.
+
+    Per track, least squares of its stored centres against time, a line (constant velocity,
+    4 parameters) and a parabola (6: a constant acceleration, which a constant turn rate is
+    to first order); the model with the smaller BIC, ``n ln(RSS / n) + p ln n`` over the
+    ``n = 2 k`` coordinates, is chosen (from the data: no assumption of the world's law). For
+    the parabola, the turn rate is ``(v x a) / |v|^2`` at the latest sighting.
+    """
+    for j in range(rows.size):
+        r = rows[j]
+        k = min(count[r], window)
+        out[j] = 0.0
+        if k < TURN_MIN_SIGHTINGS:
+            continue
+        t_bar = 0.0
+        t_last = -1e300
+        for i in range(k):
+            t_bar += times[r, i] * dt
+            t_last = max(t_last, times[r, i] * dt)
+        t_bar /= k
+        # Normal equations of [1, t, t^2] (t centred), solved by Cramer's rule per axis.
+        s0, s1, s2, s3, s4 = float(k), 0.0, 0.0, 0.0, 0.0
+        for i in range(k):
+            tc = times[r, i] * dt - t_bar
+            s1 += tc
+            s2 += tc * tc
+            s3 += tc * tc * tc
+            s4 += tc * tc * tc * tc
+        det_l = s0 * s2 - s1 * s1
+        det_q = s0 * (s2 * s4 - s3 * s3) - s1 * (s1 * s4 - s2 * s3) + s2 * (s1 * s3 - s2 * s2)
+        if det_l <= 1e-12 or abs(det_q) <= 1e-12:
+            continue
+        rss_l = rss_q = 0.0
+        vel = np.zeros(2)
+        acc = np.zeros(2)
+        for ax in range(2):
+            y0 = y1 = y2 = 0.0
+            for i in range(k):
+                tc = times[r, i] * dt - t_bar
+                y = points[r, i, ax]
+                y0 += y
+                y1 += tc * y
+                y2 += tc * tc * y
+            b_l = (s0 * y1 - s1 * y0) / det_l
+            a_l = (y0 - b_l * s1) / s0
+            a_q = (y0 * (s2 * s4 - s3 * s3) - s1 * (y1 * s4 - y2 * s3)
+                   + s2 * (y1 * s3 - y2 * s2)) / det_q
+            b_q = (s0 * (y1 * s4 - y2 * s3) - y0 * (s1 * s4 - s2 * s3)
+                   + s2 * (s1 * y2 - y1 * s2)) / det_q
+            c_q = (s0 * (s2 * y2 - s3 * y1) - s1 * (s1 * y2 - s2 * y1)
+                   + y0 * (s1 * s3 - s2 * s2)) / det_q
+            for i in range(k):
+                tc = times[r, i] * dt - t_bar
+                y = points[r, i, ax]
+                rss_l += (y - a_l - b_l * tc) ** 2
+                rss_q += (y - a_q - b_q * tc - c_q * tc * tc) ** 2
+            vel[ax] = b_q + 2.0 * c_q * (t_last - t_bar)
+            acc[ax] = 2.0 * c_q
+        n = 2.0 * k
+        floor = 1e-12 * n  # exact fits: no log of 0
+        bic_l = n * math.log(max(rss_l, floor) / n) + 4.0 * math.log(n)
+        bic_q = n * math.log(max(rss_q, floor) / n) + 6.0 * math.log(n)
+        speed2 = vel[0] * vel[0] + vel[1] * vel[1]
+        if bic_q >= bic_l or speed2 < TURN_MIN_SPEED * TURN_MIN_SPEED:
+            continue
+        w = (vel[0] * acc[1] - vel[1] * acc[0]) / speed2
+        out[j] = min(max(w, -MAX_TURN_RATE), MAX_TURN_RATE)
+
+
 class ObstacleTracker:
     """Tracks of fitted obstacle centres and a velocity per track.
 
@@ -102,10 +180,12 @@ class ObstacleTracker:
         capped at ``max_obstacle_speed``, ``track_min_sightings`` and ``track_shrinkage``.
         """
         return cls(dt, section.track_window, max_speed=section.max_obstacle_speed,
-                   min_sightings=section.track_min_sightings, shrinkage=section.track_shrinkage)
+                   min_sightings=section.track_min_sightings, shrinkage=section.track_shrinkage,
+                   turn_rates=getattr(section, "prediction", "reflect") == "walls")
 
     def __init__(self, dt: float, window: int = 8, gate: float = 1.0,
-                 max_speed: float = 2.0, min_sightings: int = 2, shrinkage: float = 0.0) -> None:
+                 max_speed: float = 2.0, min_sightings: int = 2, shrinkage: float = 0.0,
+                 turn_rates: bool = False) -> None:
         if not (math.isfinite(dt) and dt > 0):
             raise ValueError(f"dt must be finite and > 0, got {dt!r}")
         if isinstance(window, bool) or not isinstance(window, (int, np.integer)) or window < 2:
@@ -122,6 +202,8 @@ class ObstacleTracker:
             raise ValueError(f"shrinkage must be finite and >= 0, got {shrinkage!r}")
         self.min_sightings = int(min_sightings)
         self.shrinkage = float(shrinkage)
+        #: Whether each update also estimates the fits' turn rates (:attr:`last_turn_rates`).
+        self.turn_rates = bool(turn_rates)
         self.reset()
 
     def reset(self) -> None:
@@ -137,6 +219,8 @@ class ObstacleTracker:
         self._last = np.zeros(cap, dtype=np.int64)  # scan index of the latest sighting
         self._free = list(range(cap - 1, -1, -1))
         self._oldest = 0  # the oldest latest-sighting of a live track (skips most _forget scans)
+        #: ``(N,)`` turn rates (rad/s) of the last update's fits (``turn_rates``), else None.
+        self.last_turn_rates: FloatArray | None = None
 
     @property
     def num_tracks(self) -> int:
@@ -179,6 +263,10 @@ class ObstacleTracker:
         _record_and_slopes(self._times, self._points, self._count, self._last, rows, c, step,
                            self.window, self.dt, self.max_speed, self.min_sightings,
                            self.shrinkage, out)
+        if self.turn_rates:
+            self.last_turn_rates = np.empty(n)
+            _turn_rates(self._times, self._points, self._count, rows, self.window, self.dt,
+                        self.last_turn_rates)
         self._forget(step)
         return out
 

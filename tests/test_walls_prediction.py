@@ -1,0 +1,144 @@
+"""The look-ahead's ``walls`` prediction: tracks and the arena map only (issue 30, item 2)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from safety_filter.evasion import plan_contact_times
+from safety_filter.perception.tracking import ObstacleTracker
+from safety_filter.prediction import WallPrediction, predict_centers_walls
+
+
+def _track(turn: float, noise: float, rng: np.random.Generator, steps: int = 40):
+    tracker = ObstacleTracker(0.1, 25, shrinkage=0.6, turn_rates=True)
+    c, v = np.zeros(2), np.array([0.4, 0.0])
+    for _ in range(steps):
+        a = turn * 0.1
+        v = np.array([[math.cos(a), -math.sin(a)], [math.sin(a), math.cos(a)]]) @ v
+        c = c + 0.1 * v
+        tracker.update((c + rng.normal(0.0, noise, 2))[None], np.array([0]))
+    return float(tracker.last_turn_rates[0])
+
+
+def test_turn_rates_are_chosen_from_the_track():
+    rng = np.random.default_rng(0)
+    straight = [_track(0.0, 0.02, rng) for _ in range(20)]
+    # A straight track keeps the constant-velocity model nearly always (BIC).
+    assert np.mean(np.asarray(straight) == 0.0) >= 0.8
+    for turn in (0.4, -0.4):
+        est = [_track(turn, 0.02, rng) for _ in range(10)]
+        assert np.all(np.sign(est) == np.sign(turn))  # turning tracks: the turn, its sign
+        assert abs(np.median(est) - turn) < 0.25
+    # Off by default: the tracker estimates nothing it is not asked for.
+    assert ObstacleTracker(0.1, 25).last_turn_rates is None
+
+
+def test_the_centre_stops_at_the_wall_and_turns():
+    bounds = np.array([0.0, 0.0, 10.0, 10.0])
+    pred = predict_centers_walls([9.0, 5.0], [0.5, 0.0], 0.0, [1.0, 2.0, 4.0], bounds)
+    np.testing.assert_allclose(pred, [[9.5, 5.0], [10.0, 5.0], [10.0, 5.0]])
+    quarter = predict_centers_walls([5.0, 5.0], [0.5, 0.0], math.pi / 2, [1.0], None)
+    r = 0.5 / (math.pi / 2)  # a quarter circle of radius v / omega
+    np.testing.assert_allclose(quarter, [[5.0 + r, 5.0 + r]])
+
+
+class _Rates:
+    def __init__(self, rates: np.ndarray) -> None:
+        self.last_turn_rates = rates
+
+
+@pytest.mark.parametrize("turn", [0.0, 0.5])
+def test_the_kernel_predicts_what_the_calibration_scores(turn):
+    # One small obstacle on a path the kernel must predict: contact where the prediction of
+    # predict_centers_walls puts it within reach of the robot, at rest at the origin.
+    bounds = np.array([-5.0, -5.0, 5.0, 5.0])
+    center, vel = np.array([-3.0, 1.5]), np.array([0.6, 0.0])
+    shapes = np.eye(2)[None] / 0.1**2
+    plans = np.array([[0.0, 0.0, 8.0, 0.0, 0.0]])
+    walls = WallPrediction(_Rates(np.array([turn])))
+    t, _ = plan_contact_times(np.zeros(3), plans, center[None], shapes, vel[None], 0.5, 8.0,
+                              0.1, bounds, prediction=walls)
+    taus = np.arange(1, 81) * 0.1
+    path = predict_centers_walls(center, vel, turn, taus, bounds)
+    hit = np.flatnonzero(np.hypot(*path.T) - 0.1 <= 0.5)
+    expected = taus[hit[0]] if hit.size else np.inf
+    assert t[0] == pytest.approx(expected)
+
+
+def test_out_of_step_turn_rates_are_refused():
+    with pytest.raises(ValueError, match="turn rates"):
+        WallPrediction(_Rates(np.zeros(2))).turn_rates(3)
+
+
+def test_the_predictor_never_reads_the_true_velocities_or_the_motion_law():
+    """Velocities and the env's motion config changed behind its back change nothing."""
+    import dataclasses
+
+    import gymnasium as gym
+
+    from agents.policies import GoToGoalPolicy
+    from risk_nav_env import load_env_config
+    from safety_filter import CPVolumeCBFWrapper
+
+    class Poison(gym.Wrapper):
+        """Between two env steps (while the filter runs): wrong velocities and motion law."""
+
+        def __init__(self, env: gym.Env, on: bool) -> None:
+            super().__init__(env)
+            self.on, self.saved = on, None
+            self.rng = np.random.default_rng(1)
+
+        def _poison(self, info: dict) -> dict:
+            if not self.on:
+                return info
+            base = self.env.unwrapped
+            self.saved = (base.obstacle_velocities.copy(), base.config)
+            base.obstacle_velocities = self.rng.normal(size=base.obstacle_velocities.shape)
+            base.config = dataclasses.replace(base.config, obstacle_motion="stop_and_go",
+                                              obstacle_speed_max=0.9)
+            if "obstacle_velocities" in info:
+                info = {**info, "obstacle_velocities": self.rng.normal(
+                    size=info["obstacle_velocities"].shape)}
+            return info
+
+        def _restore(self) -> None:
+            if self.saved is not None:
+                base = self.env.unwrapped
+                base.obstacle_velocities, base.config = self.saved
+                self.saved = None
+
+        def reset(self, **kw):
+            self._restore()
+            obs, info = self.env.reset(**kw)
+            return obs, self._poison(info)
+
+        def step(self, action):
+            self._restore()
+            obs, r, te, tr, info = self.env.step(action)
+            return obs, r, te, tr, self._poison(info)
+
+    def rollout(on: bool) -> list[np.ndarray]:
+        env = CPVolumeCBFWrapper(
+            Poison(gym.make("RiskNav-v0", config=load_env_config("dynamic")), on),
+            draw_overlays=False, config="predictive-v4", prediction="walls",
+            calibration_loop="any")
+        policy = GoToGoalPolicy.from_env(env)
+        obs, _ = env.reset(seed=8500003)
+        out = []
+        for _ in range(60):
+            action, _ = policy.predict(obs, deterministic=True)
+            obs, _, te, tr, _ = env.step(action)
+            out.append(np.r_[env.last_result.u, env.safety_filter._robot.tracker.last_turn_rates
+                             if env.safety_filter._robot.tracker.last_turn_rates is not None
+                             else []])
+            if te or tr:
+                break
+        return out
+
+    clean, poisoned = rollout(False), rollout(True)
+    assert len(clean) == len(poisoned)
+    for a, b in zip(clean, poisoned, strict=True):
+        np.testing.assert_array_equal(a, b)
