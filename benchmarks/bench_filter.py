@@ -1,10 +1,11 @@
-"""Per-step latency of the whole safety filter, native vs CVXPY + SCS (a benchmark, not a test).
+"""Where a filter step's time goes, native against in-process CVXPY (a benchmark, not a test).
 
 Usage: ``python benchmarks/bench_filter.py [--obstacles 2,4,8,16] [--samples 200]
-[--cvxpy-samples 30] [--out DIR]``. The same code as ``risknav latency``
-(``agents/evaluation/latency.py``):
-one ``filter_point_cloud`` call (fits + SOCPs with derivatives + SDP + QP) on labelled lidar clouds
-of RiskNav scenes with N obstacles around the robot; prints median and p90 per backend.
+[--cvxpy-samples 30] [--presets paper,recommended] [--seed S] [--out results/latency]``. The
+same code and flags as ``risknav latency`` (``agents/evaluation/latency_report.py``): per input
+(a labelled scan, the scene's ellipses), preset and obstacle count, min / median / p99 of a
+step, its stages, the compiled time apart from the Python, and CVXPY + SCS and CVXPY + Clarabel
+on the same inputs; ``--out`` writes a run folder with a manifest.
 """
 
 from __future__ import annotations

@@ -759,8 +759,8 @@ class RiskNavEnv(gym.Env):
         """:meth:`_sense_reference` (and, with ``collide``, the contact) in one compiled call.
 
         Draws what the reference draws, in its order: the range noise, the dropouts, the
-        spurious returns, the pose estimate; then :func:`~risk_nav_env.step_kernel.\
-observe_kernel` computes from them. Sets ``_collision`` when ``collide``.
+        spurious returns, the pose estimate; then ``step_kernel.observe_kernel`` computes
+        from them. Sets ``_collision`` when ``collide``.
         """
         lidar = self.lidar
         n = lidar.num_rays

@@ -1,4 +1,10 @@
-"""``risknav latency``: per-step latency of the whole filter, native against CVXPY + SCS."""
+"""``risknav latency``: where a filter step's time goes, native against in-process CVXPY.
+
+By default the report of :mod:`agents.evaluation.latency_report` (per input, preset and
+obstacle count: min / median / p99, the stages, compiled against Python, the ratio to CVXPY +
+SCS and CVXPY + Clarabel measured in the same run); ``--out`` writes it as a run folder with a
+manifest. ``--backends`` gives the older one-table comparison of paper-preset backends instead.
+"""
 
 from __future__ import annotations
 
@@ -20,28 +26,44 @@ def add_parser(subparsers: Any, name: str, help_text: str) -> argparse.ArgumentP
         name,
         help=help_text,
         description=(
-            "Time one step of the whole safety filter (ellipse fits, one scaling SOCP per "
-            "obstacle with derivatives, the volume SDP and the QP) on labelled lidar clouds of "
-            "RiskNav scenes with N obstacles around the robot, for each backend on the same "
-            "inputs (native: compiled kernels + OSQP; scs / clarabel: every problem through "
-            "CVXPY, the paper's way). Prints median and p90 per step."
+            "Time one step of the whole safety filter on RiskNav scenes with N obstacles around "
+            "the robot: from a labelled 360-ray scan (the fits included) and from the scene's "
+            "ellipses, per filter preset with the native solvers, with min / median / p99, the "
+            "time per stage, the time inside compiled code apart from the Python around it, "
+            "and the same preset with every SOCP, SDP and QP through CVXPY + SCS and CVXPY + "
+            "Clarabel (DPP problems built once, warm starts off) on the same inputs, "
+            "interleaved. --backends: the older table of paper-preset backends instead."
         ),
     )
     p.add_argument(
         "--obstacles", default="2,4,8,16", help="obstacle counts, comma separated (2,4,8,16)"
     )
     p.add_argument(
-        "--backends", default="native,osqp,recommended,scs",
-        help="paper-preset backends (native, osqp, clarabel, scs) and filter presets with the "
-        "native solvers (an id such as recommended-v1, or a bare name: recommended, predictive), "
-        "comma separated (default: native,osqp,recommended,scs)"
+        "--presets", default="paper,recommended",
+        help="filter presets (ids or bare names), comma separated (paper,recommended)"
     )
-    p.add_argument("--samples", type=int, default=200, help="timed steps per count, native (200)")
     p.add_argument(
-        "--cvxpy-samples", type=int, default=30, help="timed steps per count, CVXPY backends (30)"
+        "--references", default="scs,clarabel",
+        help="CVXPY references run beside each preset (scs, clarabel), comma separated"
+    )
+    p.add_argument(
+        "--inputs", default="scan,ellipses",
+        help="scan (filter_point_cloud on a labelled scan) and/or ellipses (filter on the "
+        "scene's ellipses), comma separated (scan,ellipses)"
+    )
+    p.add_argument(
+        "--backends", default=None,
+        help="instead of the report, the older table: paper-preset backends (native, osqp, "
+        "clarabel, scs) and filter presets with the native solvers, comma separated"
+    )
+    p.add_argument("--samples", type=int, default=200, help="timed steps per row, native (200)")
+    p.add_argument(
+        "--cvxpy-samples", type=int, default=30, help="timed steps per row, CVXPY (30)"
     )
     p.add_argument("--seed", type=int, default=0, help="scene and noise seed (0)")
-    p.add_argument("--out", default=None, help="also write OUT/latency.json and OUT/latency.md")
+    p.add_argument("--out", default=None,
+                   help="also write a run folder: OUT/latency.json, OUT/latency.md and, for "
+                   "the report, OUT/manifest.json")
     p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     return p
 
@@ -50,7 +72,7 @@ def check_arguments(args: argparse.Namespace) -> tuple[tuple[int, ...], tuple[st
     """Check every argument before any work (``ValueError`` naming the flag).
 
     Returns:
-        The obstacle counts and the backends.
+        The obstacle counts and the backends (empty: the report).
     """
     import numpy as np
 
@@ -62,8 +84,16 @@ def check_arguments(args: argparse.Namespace) -> tuple[tuple[int, ...], tuple[st
         raise ValueError(f"--obstacles: a count is repeated in {args.obstacles!r}")
     from safety_filter.config import FILTER_PRESETS
 
-    backends = parse_name_list("--backends", args.backends,
-                               (*BACKENDS, *(p for p in FILTER_PRESETS if p != "paper")))
+    backends: tuple[str, ...] = ()
+    if args.backends is not None:
+        backends = parse_name_list("--backends", args.backends,
+                                   (*BACKENDS, *(p for p in FILTER_PRESETS if p != "paper")))
+    from agents.evaluation.latency_report import INPUTS
+    from safety_filter.backends import CVXPY_SOLVERS
+
+    args.presets = parse_name_list("--presets", args.presets, tuple(FILTER_PRESETS))
+    args.references = parse_name_list("--references", args.references, CVXPY_SOLVERS)
+    args.inputs = parse_name_list("--inputs", args.inputs, INPUTS)
     check_positive_int("--samples", args.samples)
     check_positive_int("--cvxpy-samples", args.cvxpy_samples)
     check_seed(args.seed)
@@ -79,14 +109,38 @@ def check_arguments(args: argparse.Namespace) -> tuple[tuple[int, ...], tuple[st
 
 
 def run(args: argparse.Namespace) -> int:
-    """Measure and print the table."""
+    """Measure and print the report (or, with ``--backends``, the older table)."""
     import json
+    import shlex
+    import sys
     from pathlib import Path
 
     from agents.evaluation.latency import format_latency_table, measure_latency
     from safety_filter.safe_io import write_atomic
 
     counts, backends = check_arguments(args)
+    if not backends:
+        from agents.evaluation.latency_report import (
+            measure_report,
+            report_tables,
+            write_run_folder,
+        )
+
+        report = measure_report(
+            presets=args.presets, references=args.references, inputs=args.inputs,
+            counts=counts, samples=args.samples, reference_samples=args.cvxpy_samples,
+            seed=args.seed, progress=not args.no_progress)
+        print(report_tables(report))
+        if args.out:
+            # As typed: the console script, or a script (benchmarks/bench_filter.py) run by
+            # python; the manifest makes its paths relative.
+            argv = sys.argv
+            command = (shlex.join(["risknav", *argv[1:]]) if argv[1:2] == ["latency"]
+                       else shlex.join(["python", *argv]))
+            manifest = write_run_folder(args.out, report, command)
+            print(f"\nwrote the run folder {Path(args.out)} ({manifest.name}, latency.json, "
+                  "latency.md)")
+        return 0
     data = measure_latency(
         counts=counts,
         backends=backends,

@@ -42,6 +42,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from agents.evaluation.latency_report import KIND as LATENCY_KIND
 from agents.evaluation.run_folder import (
     MANIFEST_FILE,
     RESULTS_FILE,
@@ -109,6 +110,8 @@ def load_run(folder: str | os.PathLike, root: str | os.PathLike | None = None) -
         raise ValueError(f"run folder {name!r}: no {MANIFEST_FILE}")
     manifest = load_json(manifest_path, what=f"manifest {name + '/' + MANIFEST_FILE!r}",
                          max_bytes=16 * 2**20, allow_nan=True)
+    if isinstance(manifest, dict) and manifest.get("kind") == LATENCY_KIND:
+        return _load_latency_run(name, path, manifest)
     if not isinstance(manifest, dict) or not isinstance(manifest.get("methods"), dict):
         raise ValueError(f"run folder {name!r}: {MANIFEST_FILE} has no methods")
     listed = manifest.get("files") or {}
@@ -131,6 +134,21 @@ def load_run(folder: str | os.PathLike, root: str | os.PathLike | None = None) -
         raise ValueError(f"run folder {name!r}: no trials of {', '.join(missing)}")
     summaries = {m: summarize(episodes[m]) for m in manifest["methods"]}
     return Run(folder=name, manifest=manifest, results=results, summaries=summaries)
+
+
+def _load_latency_run(name: str, path: Path, manifest: dict[str, Any]) -> Run:
+    """A ``risknav latency`` run folder: its data file checked against the manifest's hash."""
+    from agents.evaluation.latency_report import DATA_FILE
+    from safety_filter.safe_io import load_json
+
+    listed = manifest.get("files") or {}
+    if DATA_FILE not in listed or not (path / DATA_FILE).is_file():
+        raise ValueError(f"run folder {name!r}: {DATA_FILE} is missing or not listed")
+    if sha256_file(path / DATA_FILE) != listed[DATA_FILE]:
+        raise ValueError(f"run folder {name!r}: {DATA_FILE} is not the file its {MANIFEST_FILE} "
+                         f"lists (SHA-256 differs)")
+    data = load_json(path / DATA_FILE, what=f"{name}/{DATA_FILE}", max_bytes=16 * 2**20)
+    return Run(folder=name, manifest=manifest, results=data, summaries={})
 
 
 # --- rendering --------------------------------------------------------------------------------
@@ -164,7 +182,14 @@ def _or_dash(value: Any) -> str:
 
 
 def table(run: Run) -> str:
-    """The outcome table of a run: one row per method, in the manifest's order."""
+    """The outcome table of a run: one row per method, in the manifest's order.
+
+    A latency run folder's: its report's tables (``latency_report.report_tables``).
+    """
+    if run.manifest.get("kind") == LATENCY_KIND:
+        from agents.evaluation.latency_report import report_tables
+
+        return report_tables(run.results)
     lines = ["| method | trials | success [95% CI] | collision | timeout "
              "| fallback (trials / steps) |",
              "|---|---|---|---|---|---|"]
@@ -233,6 +258,8 @@ def provenance(run: Run, outcomes: bool = False) -> list[str]:
     tree = ("not recorded" if dirty is None else
             "clean" if not dirty else f"uncommitted changes, diff `{diff}`")
     pkg = mf.get("package") or {}
+    if mf.get("kind") == LATENCY_KIND:
+        return _latency_provenance(mf, commit, tree, pkg)
     env = mf.get("env") or {}
     overrides = env.get("overrides") or {}
     cal = mf.get("calibration") or {}
@@ -284,6 +311,33 @@ def provenance(run: Run, outcomes: bool = False) -> list[str]:
         if mf.get(key):
             lines += ["", f"{what}: " + "; ".join(_grouped(mf[key])) + "."]
     return lines
+
+
+def _latency_provenance(mf: Mapping[str, Any], commit: Any, tree: str,
+                        pkg: Mapping[str, Any]) -> list[str]:
+    """The provenance lines of a latency run folder (no env, policy or methods)."""
+    st = mf.get("settings") or {}
+    machine = mf.get("machine") or {}
+    load = machine.get("load_average_before")
+    after = machine.get("load_average_after")
+    machine_text = ", ".join(x for x in (
+        machine.get("platform"), machine.get("python") and f"Python {machine['python']}",
+        machine.get("cpus") and f"{machine['cpus']} CPUs") if x) or "not recorded"
+    if load:
+        machine_text += (f"; load average (1, 5, 15 min) {', '.join(f'{x:.2f}' for x in load)}"
+                         + (f" at the start, {', '.join(f'{x:.2f}' for x in after)} at the end"
+                            if after else ""))
+    return [
+        f"- **command**: `{mf.get('command')}`",
+        f"- **commit**: `{commit}` (working tree: {tree}); package "
+        f"{pkg.get('name', 'risknav')} {_or_dash(pkg.get('version'))}",
+        f"- **presets**: {', '.join(f'`{p}`' for p in st.get('presets', []))}; **references**: "
+        f"{', '.join(st.get('references', []))}; **calibration**: {_or_dash(st.get('calibration'))}"
+        f"; **seed**: {_or_dash(st.get('seed'))}",
+        f"- **machine**: {_cell(machine_text)}; **wall time**: {_wall(mf.get('wall_clock_s'))}",
+        f"- **manifest written by**: {_cell(mf.get('written_by'))}; **files**: " + ", ".join(
+            f"`{k}` {_hash(v)}" for k, v in (mf.get("files") or {}).items()),
+    ]
 
 
 def render(run: Run, parts: Iterable[str] = PARTS, admonition: bool = True) -> str:
