@@ -31,7 +31,6 @@ from typing import Any
 
 import numba as nb
 import numpy as np
-
 from numpy.typing import NDArray
 
 from safety_filter.geometry import FloatArray

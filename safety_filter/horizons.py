@@ -343,7 +343,10 @@ def clustered_std(covered: NDArray[np.bool_], episode: NDArray[np.int64]) -> flo
 
 
 def base_fingerprint(calibration: Any) -> str:
-    """The fingerprint hash of a one-step :class:`~safety_filter.perception.conformal.Calibration`."""
+    """The fingerprint hash of a one-step calibration, and of its factors.
+
+    ``calibration``: a :class:`~safety_filter.perception.conformal.Calibration`.
+    """
     from safety_filter.perception.fingerprint import digest, fingerprint
 
     # The factors themselves too: two calibrations of one loop grow different regions.

@@ -1,5 +1,6 @@
-"""Closed-loop calibration of the look-ahead's multi-step conformal regions (``risknav
-calibrate-horizons``; the regions: :mod:`safety_filter.horizons`).
+"""Closed-loop calibration of the look-ahead's multi-step conformal regions.
+
+``risknav calibrate-horizons``; the regions: :mod:`safety_filter.horizons`.
 
 1. Roll out the go-to-goal law through the wrapper with the filter config and its one-step
    calibration. Every ``stride``-th step (every ``near_stride``-th for regions nearer than
@@ -76,8 +77,11 @@ def surface_scores(points: FloatArray, displacements: FloatArray, predicted: Flo
 
 @dataclass
 class HorizonSet:
-    """Sightings of one set: ``scores (N, H)`` (NaN: past the episode), ``distances (N,)``,
-    ``episode (N,)``, the episodes run and their outcomes."""
+    """Sightings of one set.
+
+    ``scores (N, H)`` (NaN: past the episode), ``distances (N,)``, ``episode (N,)``, the
+    episodes run and their outcomes.
+    """
 
     scores: FloatArray
     distances: FloatArray
@@ -88,11 +92,13 @@ class HorizonSet:
 
 def rollout_scores(config: Any, filter_config: Any, calibration: Any, episodes: int,
                    rng: np.random.Generator, stream: int, horizons: list[float],
-                   stride: int = 5, near_stride: int = 1) -> HorizonSet:
+                   stride: int = 5, near_stride: int = 1,
+                   calibration_loop: str = "match") -> HorizonSet:
     """Roll out ``episodes`` episodes and score every recorded region at every horizon.
 
     ``filter_config``: the loop (with ``horizon_calibration`` set for the deployed loop);
-    ``calibration``: the one-step calibration.
+    ``calibration``: the one-step calibration; ``calibration_loop``: as the filter's
+    (``"any"``: a study of a loop the one-step calibration was not drawn in).
     """
     import gymnasium as gym
 
@@ -103,7 +109,8 @@ def rollout_scores(config: Any, filter_config: Any, calibration: Any, episodes: 
 
     cfg = load_env_config(config)
     env = CPVolumeCBFWrapper(gym.make("RiskNav-v0", config=cfg), draw_overlays=False,
-                             config=filter_config, calibration=calibration)
+                             config=filter_config, calibration=calibration,
+                             calibration_loop=calibration_loop)
     filt = env.safety_filter
     if filt.config.motion != "tracked" or filt.config.perception != "segments":
         raise ValueError("filter_config must track label-free segments (motion 'tracked', "
@@ -179,22 +186,26 @@ def calibrate_horizons(config: Any = "dynamic", filter_config: Any = "predictive
                        holdout_episodes: int = 150, alpha: float = 0.05, seed: int = 1,
                        horizon: float | None = None, step: float = 0.5, stride: int = 5,
                        near_stride: int = 1, previous: Any = None,
-                       config_name: str | None = None) -> Any:
+                       config_name: str | None = None, calibration_loop: str = "match") -> Any:
     """The multi-step regions of ``filter_config``'s look-ahead (see the module docstring).
 
     Args:
         config: env config.
         filter_config: the filter (a preset name or config) whose look-ahead is calibrated.
         calibration: its one-step calibration (None: the config's).
-        episodes, holdout_episodes: episodes of the calibration and the held-out set.
+        episodes: episodes of the calibration set.
+        holdout_episodes: episodes of the held-out set.
         alpha: per-horizon miscoverage.
         seed: master seed of the episode seeds.
         horizon: the last horizon (s; None: the longest look-ahead of the filter).
         step: spacing of the horizons (s).
-        stride, near_stride: steps between recorded sightings (far, near).
+        stride: steps between recorded sightings.
+        near_stride: steps between recorded sightings nearer than :data:`NEAR_DISTANCE`.
         previous: a horizon calibration whose regions run in the calibration loop (a second
             round; None: the loop without regions).
         config_name: recorded name of the env config.
+        calibration_loop: ``"any"``: the one-step calibration may come from another loop (a
+            study, recorded in the file's sampling; no guarantee for its factors there).
 
     Returns:
         The :class:`~safety_filter.horizons.HorizonCalibration`.
@@ -215,7 +226,10 @@ def calibrate_horizons(config: Any = "dynamic", filter_config: Any = "predictive
             raise ValueError(f"{name} must be >= 1, got {value!r}")
     if not 0 < step <= 10:
         raise ValueError(f"step must be in (0, 10] s, got {step!r}")
-    preset = resolve_preset(filter_config) if isinstance(filter_config, str) else None
+    from safety_filter.config import FILTER_PRESETS
+
+    preset = (resolve_preset(filter_config)
+              if isinstance(filter_config, str) and filter_config in FILTER_PRESETS else None)
     fcfg = load_filter_config(filter_config).replace(**{KEY: None})
     if calibration is None:
         calibration = fcfg.calibration
@@ -239,7 +253,8 @@ def calibrate_horizons(config: Any = "dynamic", filter_config: Any = "predictive
             previous.save(path)
             loop_cfg = fcfg.replace(**{KEY: str(path)})
         cal_set = rollout_scores(cfg, loop_cfg, base, episodes,
-                                 np.random.default_rng(ss_cal), 0, horizons, stride, near_stride)
+                                 np.random.default_rng(ss_cal), 0, horizons, stride, near_stride,
+                                 calibration_loop)
         sampling = {"pose_mode": "closed-loop", "policy": "go-to-goal", "stride": int(stride),
                     "near_stride": int(near_stride), "near_distance": NEAR_DISTANCE,
                     "preset": preset, "episodes": cal_set.episodes,
@@ -250,7 +265,7 @@ def calibrate_horizons(config: Any = "dynamic", filter_config: Any = "predictive
                     "episode_seeds": "even (held-out: odd)",
                     "element": "each region the look-ahead received, every stride-th step "
                                "(near_stride-th within near_distance)",
-                    "env_config_name": config_name}
+                    "env_config_name": config_name, "one_step_loop": calibration_loop}
         record = {k: v for k, v in loop_config(fcfg.to_dict()).items() if k != KEY}
         first = HorizonCalibration.from_scores(
             cal_set.scores, groups(cal_set.distances), alpha, horizons, loop=record,
@@ -258,7 +273,8 @@ def calibrate_horizons(config: Any = "dynamic", filter_config: Any = "predictive
         path = Path(tmp) / "regions.json"
         first.save(path)
         hold = rollout_scores(cfg, fcfg.replace(**{KEY: str(path)}), base, holdout_episodes,
-                              np.random.default_rng(ss_hold), 1, horizons, stride, near_stride)
+                              np.random.default_rng(ss_hold), 1, horizons, stride, near_stride,
+                              calibration_loop)
     sampling["holdout_episodes"] = hold.episodes
     sampling["holdout_outcomes"] = hold.outcomes
     return HorizonCalibration.from_scores(
@@ -266,3 +282,47 @@ def calibrate_horizons(config: Any = "dynamic", filter_config: Any = "predictive
         holdout_scores=hold.scores, holdout_groups=groups(hold.distances),
         holdout_episodes=hold.episode, loop=record, base=base_fingerprint(base),
         env_config=cfg.to_dict(), sampling=sampling)
+
+
+def coverage_in(regions: Any, config: Any, filter_config: Any, calibration: Any = None,
+                episodes: int = 150, seed: int = 2, stride: int = 5, near_stride: int = 1,
+                calibration_loop: str = "match") -> dict[str, Any]:
+    """The coverage of ``regions``' margins on fresh episodes of another world (``config``).
+
+    For a motion model the regions were not calibrated in (``obstacle_motion``): the filter
+    runs with the regions on, every region the look-ahead receives is scored as in the
+    calibration, and each cell's share of scores within its margin is reported with its
+    episode-clustered standard error (``coverage``, ``clustered_std``, ``n``; held-out seeds:
+    odd, from ``seed``).
+    """
+    from safety_filter.config import load_filter_config
+    from safety_filter.horizons import KEY, clustered_std
+    from safety_filter.perception.conformal import Calibration, load_calibration
+
+    fcfg = load_filter_config(filter_config)
+    if calibration is None:
+        calibration = fcfg.calibration
+    base = calibration if isinstance(calibration, Calibration) else load_calibration(calibration)
+    edges = np.asarray(regions.distance_edges)
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "regions.json"
+        regions.save(path)
+        hold = rollout_scores(load_env_config(config), fcfg.replace(**{KEY: str(path)}), base,
+                              episodes, np.random.default_rng(int(seed)), 1,
+                              list(regions.horizons), stride, near_stride, calibration_loop)
+    groups = np.searchsorted(edges, hold.distances, side="right") - 1
+    marg = np.asarray(regions.margins)
+    cov = np.full(marg.shape, np.nan)
+    std = np.full(marg.shape, np.nan)
+    n = np.zeros(marg.shape, dtype=np.int64)
+    for g in range(marg.shape[0]):
+        for h in range(marg.shape[1]):
+            m = (groups == g) & np.isfinite(hold.scores[:, h])
+            n[g, h] = int(m.sum())
+            if m.any():
+                covered = hold.scores[m, h] <= marg[g, h]
+                cov[g, h] = float(covered.mean())
+                std[g, h] = clustered_std(covered, hold.episode[m])
+    return {"coverage": cov.tolist(), "clustered_std": std.tolist(), "n": n.tolist(),
+            "episodes": hold.episodes, "outcomes": hold.outcomes, "horizons": regions.horizons,
+            "distance_edges": regions.distance_edges, "nominal": 1.0 - regions.alpha}

@@ -1,4 +1,4 @@
-"""``risknav calibrate-horizons``: the look-ahead's multi-step conformal regions.
+r"""``risknav calibrate-horizons``: the look-ahead's multi-step conformal regions.
 
 Rolls out the go-to-goal law with a predictive filter preset and its one-step calibration,
 scores every region the look-ahead receives at each horizon (every ``--step`` s up to the
@@ -42,6 +42,12 @@ def add_parser(subparsers: Any, name: str = "calibrate-horizons",
     p.add_argument("--near-stride", type=int, default=1,
                    help="steps between recorded sightings nearer than 3 m")
     p.add_argument("--seed", type=int, default=1, help="master seed of the episode seeds")
+    p.add_argument("--calibration-loop", choices=("match", "any"), default="match",
+                   help="any: the one-step calibration may come from another loop (a study)")
+    p.add_argument("--coverage-of", default=None, metavar="REGIONS.json",
+                   help="no calibration: measure these regions' coverage in --config's world on "
+                        "--holdout-episodes fresh episodes (a motion model they were not made "
+                        "for) and write it to --out")
     p.add_argument("--out", required=True, help="the JSON file to write")
     return p
 
@@ -70,10 +76,13 @@ def run(args: argparse.Namespace) -> int:
     if out.suffix != ".json":
         raise ValueError(f"--out must name a .json file, got {args.out!r}")
     check_out_file(out, "--out")
+    if args.coverage_of is not None:
+        return _coverage(args, out)
     cal = calibrate_horizons(args.config, args.preset, args.calibration, args.episodes,
                              args.holdout_episodes, args.alpha, args.seed, step=args.step,
                              stride=args.stride, near_stride=args.near_stride,
-                             config_name=str(args.config))
+                             config_name=str(args.config),
+                             calibration_loop=args.calibration_loop)
     cal.save(out)
     cov = cal.holdout.get("coverage")
     std = cal.holdout.get("clustered_std")
@@ -86,4 +95,23 @@ def run(args: argparse.Namespace) -> int:
             print(f">= {edge:g} m  {tau:4.1f}  {cal.n[g][h]:6d}  {cal.margins[g][h]:.3f}  "
                   f"{shown}  {cal.unknown[g][h]}")
     print(json.dumps({"wrote": str(out), "fingerprint": cal.fingerprint()}))
+    return 0
+
+
+def _coverage(args: argparse.Namespace, out: Path) -> int:
+    """``--coverage-of``: the regions' per-horizon coverage in another world, to ``--out``."""
+    from agents.calibration.horizons import coverage_in
+    from safety_filter.horizons import load_horizon_calibration
+
+    regions = load_horizon_calibration(args.coverage_of)
+    cov = coverage_in(regions, args.config, args.preset, args.calibration,
+                      args.holdout_episodes, args.seed, args.stride, args.near_stride,
+                      args.calibration_loop)
+    cov.update(regions=str(args.coverage_of), config=str(args.config), preset=str(args.preset))
+    out.write_text(json.dumps(cov, indent=1))
+    print("group  horizon (s)  n  margin (m)  coverage [clustered std]")
+    for g, edge in enumerate(regions.distance_edges):
+        for h, tau in enumerate(regions.horizons):
+            print(f">= {edge:g} m  {tau:4.1f}  {cov['n'][g][h]:6d}  {regions.margins[g][h]:.3f}  "
+                  f"{cov['coverage'][g][h]:.3f} [{cov['clustered_std'][g][h]:.3f}]")
     return 0
