@@ -232,7 +232,7 @@ def measure_report(
     calibration: str = "paper",
     progress: bool = True,
 ) -> dict[str, Any]:
-    """The report's data: ``{"rows": [...], "settings", "machine", "timer_cost_us"}``.
+    """The report's data: ``{"rows": [...], "code", "settings", "machine", "timer_cost_us"}``.
 
     One row per (input, preset, count): ``native`` (the call, its stages, the compiled/Python
     split), and per reference its call and stages and ``ratio`` (its median over native's).
@@ -241,8 +241,10 @@ def measure_report(
 
     from agents.evaluation.episodes import resolve_calibration
     from agents.evaluation.latency import make_inputs, make_scene
+    from agents.evaluation.provenance import code_state
     from safety_filter.filter import warm_up
 
+    code = code_state()  # the code that runs, before anything is written
     warm_up()
     cal = resolve_calibration(calibration)
     cost = timer_cost()
@@ -276,6 +278,7 @@ def measure_report(
     bar.close()
     return {
         "rows": rows,
+        "code": code,
         "settings": {"presets": list(presets), "references": list(references),
                      "inputs": list(inputs), "counts": list(counts), "samples": samples,
                      "reference_samples": reference_samples, "seed": seed,
@@ -367,7 +370,7 @@ def write_run_folder(folder: str | os.PathLike, data: Mapping[str, Any],
         "kind": KIND,
         "written_by": "risknav latency",
         "package": {"name": "risknav", "version": package_version()},
-        "code": code_state(),
+        "code": data.get("code") or code_state(),
         "command": relative_command(command),
         "settings": data["settings"],
         "machine": data["machine"],
