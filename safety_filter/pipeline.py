@@ -324,12 +324,16 @@ def obstacle_batch(filt: Any, robots: list[RobotState], states: FloatArray,
         if run[e]:
             status = KERNEL_STATUS[int(codes[e])]
             lgh = lgh_rows[row_off[e] : row_off[e] + n]
-            u, status = lookahead(filt, states[e], u, status, bool(evade_clear[e]),
-                                  np.clip(u_eff[e], filt.u_low, filt.u_high), centers[e],
-                                  shapes[sl], drifts[e], robot.gatekeeper, fitted[e])
+            if status != STATUS_SOLVER_FAILURE:  # as _finish: a failed solve is not looked
+                # ahead from (its input is the stop, which no backup may replace)
+                u, status = lookahead(filt, states[e], u, status, bool(evade_clear[e]),
+                                      np.clip(u_eff[e], filt.u_low, filt.u_high), centers[e],
+                                      shapes[sl], drifts[e], robot.gatekeeper, fitted[e])
         else:
             status = STATUS_OVERLAP
             lgh = grad[sl] @ input_matrix(float(states[e, 2]))
+        if not np.isfinite(u).all():  # as _finish: no path may let a non-finite input out
+            u, status = filt.u_stop.copy(), STATUS_SOLVER_FAILURE
         status = record(robot.monitor, states[e], u, u_agent[e], status, bool(escaping[e]),
                         bool(yielding[e]))
         results.append(FilterResult(
