@@ -230,3 +230,24 @@ def test_the_key_defaults_off_and_needs_the_exact_look_ahead():
                            evasion_exact_distance=False)
     with pytest.raises(ValueError, match="horizon_calibration"):
         load_filter_config("recommended-v4", horizon_calibration="x.json")
+
+
+@pytest.mark.parametrize("argv, flag", [
+    (["--step", "0"], "--step"),
+    (["--episodes", "0"], "--episodes"),
+    (["--alpha", "1.5"], "--alpha"),
+])
+def test_calibrate_horizons_refuses_bad_arguments_before_any_work(tmp_path, capsys, argv, flag):
+    from agents.cli import main
+
+    code = main(["calibrate-horizons", *argv, "--out", str(tmp_path / "r.json")])
+    assert code == 2
+    err = capsys.readouterr().err
+    assert flag in err and not (tmp_path / "r.json").exists()
+
+
+def test_calibrate_horizons_needs_a_json_out(tmp_path, capsys):
+    from agents.cli import main
+
+    assert main(["calibrate-horizons", "--out", str(tmp_path / "r.txt")]) == 2
+    assert "--out" in capsys.readouterr().err

@@ -93,12 +93,14 @@ class HorizonSet:
 def rollout_scores(config: Any, filter_config: Any, calibration: Any, episodes: int,
                    rng: np.random.Generator, stream: int, horizons: list[float],
                    stride: int = 5, near_stride: int = 1,
-                   calibration_loop: str = "match") -> HorizonSet:
+                   calibration_loop: str = "match", calibration_world: str = "match"
+                   ) -> HorizonSet:
     """Roll out ``episodes`` episodes and score every recorded region at every horizon.
 
     ``filter_config``: the loop (with ``horizon_calibration`` set for the deployed loop);
     ``calibration``: the one-step calibration; ``calibration_loop``: as the filter's
-    (``"any"``: a study of a loop the one-step calibration was not drawn in).
+    (``"any"``: a study of a loop the one-step calibration was not drawn in);
+    ``calibration_world``: as the wrapper's (``"any"``: another world, e.g. a motion model).
     """
     import gymnasium as gym
 
@@ -110,7 +112,8 @@ def rollout_scores(config: Any, filter_config: Any, calibration: Any, episodes: 
     cfg = load_env_config(config)
     env = CPVolumeCBFWrapper(gym.make("RiskNav-v0", config=cfg), draw_overlays=False,
                              config=filter_config, calibration=calibration,
-                             calibration_loop=calibration_loop)
+                             calibration_loop=calibration_loop,
+                             calibration_world=calibration_world)
     filt = env.safety_filter
     if filt.config.motion != "tracked" or filt.config.perception != "segments":
         raise ValueError("filter_config must track label-free segments (motion 'tracked', "
@@ -293,7 +296,8 @@ def coverage_in(regions: Any, config: Any, filter_config: Any, calibration: Any 
     runs with the regions on, every region the look-ahead receives is scored as in the
     calibration, and each cell's share of scores within its margin is reported with its
     episode-clustered standard error (``coverage``, ``clustered_std``, ``n``; held-out seeds:
-    odd, from ``seed``).
+    odd, from ``seed``). The one-step calibration is used in a world it was not made for
+    (``calibration_world="any"``): no guarantee holds there, which is what this measures.
     """
     from safety_filter.config import load_filter_config
     from safety_filter.horizons import KEY, clustered_std
@@ -309,7 +313,8 @@ def coverage_in(regions: Any, config: Any, filter_config: Any, calibration: Any 
         regions.save(path)
         hold = rollout_scores(load_env_config(config), fcfg.replace(**{KEY: str(path)}), base,
                               episodes, np.random.default_rng(int(seed)), 1,
-                              list(regions.horizons), stride, near_stride, calibration_loop)
+                              list(regions.horizons), stride, near_stride, calibration_loop,
+                              calibration_world="any")
     groups = np.searchsorted(edges, hold.distances, side="right") - 1
     marg = np.asarray(regions.margins)
     cov = np.full(marg.shape, np.nan)

@@ -1,0 +1,2 @@
+base: dynamic
+obstacle_motion: random_walk

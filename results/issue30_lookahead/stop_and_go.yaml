@@ -1,0 +1,2 @@
+base: dynamic
+obstacle_motion: stop_and_go

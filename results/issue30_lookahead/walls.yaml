@@ -1,0 +1,2 @@
+base: predictive-v4
+tracking: {prediction: walls}
