@@ -27,6 +27,9 @@ recommended-v2:
 recommended-v3:
   label: Recommended v3 (label-free, held fallback)
   preset: recommended-v3
+recommended-v4:
+  label: Recommended v4 (label-free, gap cap and swallowed returns)
+  preset: recommended-v4
 # A setting not in a preset yet, with the preset's calibration (calibration_loop "any": its
 # factors were not drawn in this loop): rows of single returns beside the fits.
 recommended-return-rows:
@@ -88,6 +91,9 @@ predictive:
 predictive-v3:
   label: Predictive v3 (the sensor's obstacle labels)
   preset: predictive-v3
+predictive-v4:
+  label: Predictive v4 (label-free segments and tracks)
+  preset: predictive-v4
 predictive-no-volume:
   label: Predictive v3 without the volume CBF
   preset: predictive-v3

@@ -54,6 +54,7 @@ METHOD_PRESET = {
     "recommended-v1": "recommended-v1",
     "recommended-v2": "recommended-v2",
     "recommended-v3": "recommended-v3",
+    "recommended-v4": "recommended-v4",
     "recommended-return-rows": "recommended-v3",
     "proposed": "paper-v1",
     "no-cp": "paper-v1",
@@ -64,6 +65,7 @@ METHOD_PRESET = {
     "recommended-marginal": "recommended-v1",
     "predictive": "predictive-v4",
     "predictive-v3": "predictive-v3",
+    "predictive-v4": "predictive-v4",
     "predictive-no-volume": "predictive-v3",
     "predictive-no-trap": "predictive-v3",
     "predictive-no-yield": "predictive-v3",
@@ -79,6 +81,7 @@ METHOD_SHA256 = {
     # is recommended-v4 now, recommended-v3 has the value recommended had before.
     "recommended": "393536b3b4bf31aed47a35904cbddca331ccf779c3f00523333ad6b2b7caf05e",
     "recommended-v3": "3bbbf0c85a2f4c0e39808cb5c15ded406b7613a0e58832e2f3f8fd0ef5599910",
+    "recommended-v4": "393536b3b4bf31aed47a35904cbddca331ccf779c3f00523333ad6b2b7caf05e",
     "recommended-v1": "f1583b2421993d65e084fd951862e3bdc55272101e9a0b07de63467bcf674432",
     "recommended-v2": "072016fcb526fbc3a037418e48eeb9141f4cc0dcea1fad0b3918ffe598ceb335",
     "recommended-return-rows": "14759e1f065c14eab3b7d1e4794d9f45bf40a02cf1cffcc433f2be9077aa6fed",
@@ -91,6 +94,7 @@ METHOD_SHA256 = {
     "recommended-marginal": "f6f37440f114e9d540c661094aaac213c457cbca251c375486092a85747abef3",
     "predictive": "304c33af056d10b48e694b512ec44b7601a55fbb3cd0eb928393fe1bc119eae0",
     "predictive-v3": "61ccf3b111b87eeafd69cca4fd31fee9679ff13fc5fa2d192ca4504c527a367f",
+    "predictive-v4": "304c33af056d10b48e694b512ec44b7601a55fbb3cd0eb928393fe1bc119eae0",
     "predictive-no-volume": "4e7b38c93d0631a07bfd167533d0f7202b03f80e703cf133911599195d3adcca",
     "predictive-no-trap": "43bda42a8f67539547f3e2981e09d1c323ed7bf0ae9e0c0f6a5a4b9bd5d135ca",
     "predictive-no-yield": "4ca9f0433553a1cbe56cb984f2388d1735cabb75df66f6fac5751dd0860b5142",
@@ -110,6 +114,7 @@ BENCHMARK_SHA256 = {
     # sections) were set after them.
     "recommended": "4c0cc56680f7c4f9ed88e2b10720c44df44f2ff3a69cc8010567256ed89c5a31",
     "recommended-v3": "f9b322f0a5e10e187cec08a56af7e67af88778d1450827371b1920a745048bee",
+    "recommended-v4": "4c0cc56680f7c4f9ed88e2b10720c44df44f2ff3a69cc8010567256ed89c5a31",
     "recommended-v1": "9b2a8532bbb3cdc89f16a20e65067f1f7905afac8437183a629f92c4ed478de7",
     "recommended-v2": "4184623a7d028929c31cebbcf3970beef760490b482092bc8da266e2c2a71216",
     "recommended-return-rows": "6d306feb2e54bcbe9df737b6fdd57443d4abd71312ff17dca7d51e3f4bdd46c2",
@@ -122,6 +127,7 @@ BENCHMARK_SHA256 = {
     "recommended-marginal": "1a646ffceff0f201c02c64b8c2d8dc402baf52fce2c3a3778f33a4a87329f4bc",
     "predictive": "2d0353930d6fb80861afefd1986127ad9e930ec21552b85bdaafebfe387022ae",
     "predictive-v3": "c9ad3ec36278e2a8dc3b51a9b1d9181415804786617a88a225bb35128c8f70b2",
+    "predictive-v4": "2d0353930d6fb80861afefd1986127ad9e930ec21552b85bdaafebfe387022ae",
     "predictive-no-volume": "be3575e1c77f960c643994540a15e38fc21e70d276dc043bbdc6ec319d592c44",
     "predictive-no-trap": "40bf47a6e843baa0b1c2114777089f6985c1c71a8821e43ffaf10606593fc834",
     "predictive-no-yield": "165c9db70534e550abb5b54ce9ef3a7e4ea9c91a6486c5add8afb37db17136e1",
@@ -135,6 +141,7 @@ BENCHMARK_SHA256 = {
 BENCHMARK_CALIBRATION = {
     "recommended": ("5dc3c2a35097b000", "match"),  # paper-recommended-v4 (added after them)
     "recommended-v3": ("4c7c2a99f01554ad", "match"),
+    "recommended-v4": ("5dc3c2a35097b000", "match"),
     "recommended-v1": ("25aa9b8cf4b4e33f", "match"),
     "recommended-v2": ("fdb8510cde50e47d", "match"),
     "recommended-return-rows": ("4c7c2a99f01554ad", "any"),
@@ -147,6 +154,7 @@ BENCHMARK_CALIBRATION = {
     "recommended-marginal": ("25aa9b8cf4b4e33f", "any"),
     "predictive": ("0a9f0097fd862649", "match"),
     "predictive-v3": ("38e803fb78ef661e", "match"),
+    "predictive-v4": ("0a9f0097fd862649", "match"),
     "predictive-no-volume": ("38e803fb78ef661e", "any"),
     "predictive-no-trap": ("38e803fb78ef661e", "any"),
     "predictive-no-yield": ("38e803fb78ef661e", "any"),
