@@ -245,9 +245,6 @@ def _place_obstacles(cfg: EnvConfig, rng: np.random.Generator, count: int,
     shapes = np.empty((m + count, 2, 2))
     if m:
         centers[:m], shapes[:m] = stack_ellipses(placed)
-    work = (np.empty(m + count), np.empty((m + count, 2)), np.empty(m + count),
-            np.zeros((m + count, 3)), np.zeros((m + count, 3, 3)),
-            np.empty(m + count, dtype=np.int64))
     for _ in range(count):
         for _ in range(cfg.placement_attempts):
             cx = rng.uniform(0.0, cfg.arena_width)
@@ -256,7 +253,7 @@ def _place_obstacles(cfg: EnvConfig, rng: np.random.Generator, count: int,
             b = a if rng.random() < cfg.circle_fraction else rng.uniform(lo, hi)
             angle = rng.uniform(0.0, math.pi)
             if _misses_all(centers[:m], shapes[:m], np.array([cx, cy, angle]), float(a),
-                           float(b), *work):
+                           float(b)):
                 obstacle = Ellipse.from_axes((cx, cy), (a, b), angle)
                 obstacles.append(obstacle)
                 centers[m], shapes[m] = obstacle.center, obstacle.shape
@@ -283,12 +280,17 @@ def _place_obstacles_reference(cfg: EnvConfig, rng: np.random.Generator, count: 
 
 @nb.njit(cache=True)
 def _misses_all(centers: np.ndarray, shapes: np.ndarray, state: np.ndarray, semi_a: float,
-                semi_b: float, gamma: np.ndarray, point: np.ndarray, lam: np.ndarray,
-                grad: np.ndarray, hess: np.ndarray, status: np.ndarray) -> bool:
-    """``_disjoint``: every scaling factor of the ellipse at ``state`` above 1 (NaN: not)."""
+                semi_b: float) -> bool:
+    """``_disjoint``: every scaling factor of the ellipse at ``state`` above 1 (NaN: not).
+
+    The work arrays are made here, contiguous: the scaling kernel is compiled for them once
+    (the collision test's signature), not again for strided views.
+    """
     n = centers.shape[0]
-    scaling_kernel(centers, shapes, state, semi_a, semi_b, False, gamma[:n], point[:n],
-                   lam[:n], grad[:n], hess[:n], status[:n])
+    gamma = np.empty(n)
+    scaling_kernel(centers, shapes, state, semi_a, semi_b, False, gamma, np.empty((n, 2)),
+                   np.empty(n), np.zeros((n, 3)), np.zeros((n, 3, 3)),
+                   np.empty(n, dtype=np.int64))
     for i in range(n):
         if not gamma[i] > 1.0:
             return False
