@@ -9,8 +9,9 @@ every motion model, every ``info_keys``) and compared after every step: observat
 flags, every ``info`` value with its type, dtype and key order, the scan, the pose estimate and
 the RNG state. Both trig sources of the rows are covered (libm's, the default where numpy's
 equals it, and numpy's handed in). The rollouts before and after the change, 20 seeds per
-registered id, are held in ``tests/data/env_step_kernel_digests.json`` (recorded with the code
-before it: ``python tests/test_env_step_kernel.py --record`` there). Seeds 8,500,000 and up.
+registered id and per motion model no id names, are held in
+``tests/data/env_step_kernel_digests.json`` (recorded with the code before it: ``python
+tests/test_env_step_kernel.py --record`` there). Seeds 8,500,000 and up.
 """
 
 from __future__ import annotations
@@ -212,25 +213,27 @@ def test_obstacles_are_placed_as_the_reference_places_them(preset):
 # --- rollouts of every registered id, against those recorded before the compiled step ---------
 
 
+#: Every registered id, then the motion models no id names (``tests/test_env_fast_path.py``'s
+#: cases of those names: the dynamic world with that ``obstacle_motion``).
+ROLLOUT_CASES = (*risk_nav_env.ENV_IDS, "random_walk", "stop_and_go")
+
+
 def _keys() -> list[str]:
-    return [f"{env_id}|{SEED + 1000 + k}" for env_id in risk_nav_env.ENV_IDS
-            for k in range(ROLLOUT_SEEDS)]
+    return [f"{name}|{SEED + 1000 + k}" for name in ROLLOUT_CASES for k in range(ROLLOUT_SEEDS)]
 
 
 def _digest(key: str) -> str:
     sys.path.insert(0, str(Path(__file__).parent))
-    from test_env_fast_path import CASES
     from test_env_fast_path import _digest as fast_path_digest
 
-    env_id, seed = key.split("|")
-    assert CASES[env_id] == (env_id, {})
-    return fast_path_digest(env_id, int(seed), steps=150)
+    name, seed = key.split("|")
+    return fast_path_digest(name, int(seed), steps=150)
 
 
-@pytest.mark.parametrize("env_id", list(risk_nav_env.ENV_IDS))
-def test_rollouts_are_those_recorded_before_the_compiled_step(env_id):
+@pytest.mark.parametrize("name", ROLLOUT_CASES)
+def test_rollouts_are_those_recorded_before_the_compiled_step(name):
     recorded = json.loads(DIGESTS.read_text())["digests"]
-    keys = [k for k in _keys() if k.startswith(f"{env_id}|")]
+    keys = [k for k in _keys() if k.startswith(f"{name}|")]
     assert len(keys) == ROLLOUT_SEEDS
     assert [_digest(k) for k in keys] == [recorded[k] for k in keys]
 
