@@ -8,9 +8,11 @@ accepts, chosen far beyond any arena and well inside float range.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from typing import Any
 
+import numba as nb
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
@@ -35,7 +37,8 @@ def as_vector(value: ArrayLike, size: int, name: str) -> FloatArray:
     arr = real_array(value, name)
     if arr.shape != (size,):
         raise ValueError(f"{name} must have shape ({size},), got {arr.shape}")
-    if not np.all(np.isfinite(arr)):
+    # Per entry as Python floats: for a 2- or 3-vector, a fifth of np.all(np.isfinite(...)).
+    if not all(map(math.isfinite, arr.tolist())):
         raise ValueError(f"{name} must be finite, got {arr.tolist()}")
     return arr
 
@@ -64,10 +67,11 @@ def real_array(value: ArrayLike, name: str) -> FloatArray:
 def check_state(state: ArrayLike) -> FloatArray:
     """A robot state ``(px, py, theta)``, finite and within :data:`MAX_COORDINATE`."""
     x = as_vector(state, 3, "state")
-    if max(abs(x[0]), abs(x[1])) > MAX_COORDINATE:
+    px, py, theta = x.tolist()  # Python floats: the tests below without numpy scalars
+    if max(abs(px), abs(py)) > MAX_COORDINATE:
         raise ValueError(f"state position must be within {MAX_COORDINATE:g} m of the origin, "
                          f"got {x[:2].tolist()}")
-    if abs(x[2]) > MAX_COORDINATE:
+    if abs(theta) > MAX_COORDINATE:
         raise ValueError(f"state heading must be within {MAX_COORDINATE:g} rad, got {x[2]!r}")
     return x
 
@@ -86,8 +90,37 @@ def obstacle_arrays(obstacles: Any, name: str) -> tuple[FloatArray, FloatArray]:
     return centers, shapes
 
 
+#: How far inside the semi-axis bound :func:`bounds_clear` passes a shape alone (relative).
+_BOUND_MARGIN = 1e-9
+
+
+@nb.njit(cache=True)
+def bounds_clear(centers: np.ndarray, shapes: np.ndarray, max_coordinate: float) -> bool:
+    """Whether every obstacle is clearly within the bounds :func:`check_ellipse_bounds` tests.
+
+    The same arithmetic, compiled (the numpy form took about 10 us a step for 8 obstacles),
+    with a margin on the semi-axes: a shape within ``_BOUND_MARGIN`` of the bound, or anything
+    not finite, is False and left to the numpy test, which decides exactly.
+    """
+    limit = max_coordinate ** -2.0 * (1.0 + _BOUND_MARGIN)
+    for i in range(centers.shape[0]):
+        if not max(abs(centers[i, 0]), abs(centers[i, 1])) <= max_coordinate:
+            return False
+        q = shapes[i]
+        top = max(abs(q[0, 0]), abs(q[0, 1]), abs(q[1, 0]), abs(q[1, 1]))
+        scale = top if top > 0 else 1.0
+        q00, q01, q11 = q[0, 0] / scale, q[0, 1] / scale, q[1, 1] / scale
+        lam_max = 0.5 * (q00 + q11) + math.hypot(0.5 * (q00 - q11), q01)
+        det = q00 * q11 - q01 ** 2
+        if not top * (det / lam_max) >= limit:
+            return False
+    return True
+
+
 def check_ellipse_bounds(centers: FloatArray, shapes: FloatArray) -> None:
     """The physical bounds of :func:`check_obstacle_arrays` on valid :class:`Ellipse` stacks."""
+    if centers.size and bounds_clear(centers, shapes, MAX_COORDINATE):
+        return  # the exact test below would pass too
     if centers.size and np.abs(centers).max() > MAX_COORDINATE:
         raise ValueError(f"obstacle centers must be within {MAX_COORDINATE:g} m of the origin")
     if centers.size:

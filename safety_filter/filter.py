@@ -60,11 +60,33 @@ from safety_filter.backends import get_backend
 from safety_filter.cbf.certify import ROW_TOLERANCE, certify_kernel, certify_kernel_batch
 from safety_filter.cbf.qp import FilterQP
 from safety_filter.cbf.stack_kernel import (
+    N_PARAMS,
     held_rows,
     row_violation,
     scaling_kernel_batch,
     stack_kernel,
     stack_kernel_batch,
+)
+from safety_filter.cbf.step_kernel import (
+    C_AXIS_A,
+    C_AXIS_B,
+    C_BOUNDS,
+    C_CAP,
+    C_FALLBACK,
+    C_GINV,
+    C_HIGH,
+    C_LOW,
+    C_PARAMS,
+    C_RADIUS,
+    C_REACH,
+    C_ROBUST,
+    C_TOL,
+    C_VOLUME,
+    C_WALLS,
+    N_CONSTS,
+    collide_kernel,
+    solve_kernel,
+    step_kernel,
 )
 from safety_filter.checks import (  # noqa: F401  (the bounds: re-exported, as before)
     DT_RANGE,
@@ -73,6 +95,7 @@ from safety_filter.checks import (  # noqa: F401  (the bounds: re-exported, as b
     MAX_SEMI_AXIS,
     MAX_SPEED,
     as_vector,
+    bounds_clear,
     check_batch,
     check_calibration,
     check_ellipse_bounds,
@@ -89,6 +112,7 @@ from safety_filter.robot_state import RobotState
 from safety_filter.stages import OBSTACLE_AXIS_FLOOR, RETURN_REACH  # noqa: F401  (re-exported)
 from safety_filter.stages import rays_cyclic as _rays_cyclic  # noqa: F401  (agents.closed_loop)
 from safety_filter.status import (  # noqa: F401  (re-exported: the old import paths)
+    FALLBACK_CODES,
     SOLVED_AS_POSED,
     STATUS_BRAKE,
     STATUS_ESCAPE,
@@ -109,7 +133,8 @@ CALIBRATION_LOOPS = ("match", "any")
 #: The compiled kernels a filtered step calls through the stages (single and batched): the
 #: ones whose on-disk cache :func:`kernels_cached` reads.
 _STEP_KERNELS = (certify_kernel, certify_kernel_batch, held_rows, row_violation,
-                 scaling_kernel_batch, stack_kernel, stack_kernel_batch)
+                 scaling_kernel_batch, stack_kernel, stack_kernel_batch, step_kernel,
+                 collide_kernel, solve_kernel, bounds_clear)
 
 
 class CPVolumeCBFFilter:
@@ -272,6 +297,9 @@ class CPVolumeCBFFilter:
         # SDP, QP and fallbacks in one compiled call (safety_filter.cbf.stack_kernel); the
         # reference backends the step-by-step Python path. False: the Python path.
         self._compiled = backend.stack == "compiled"
+        #: With the compiled stack, steps whose stages need no Python run as one compiled call
+        #: (safety_filter/fused.py); False: always the stages (the reference it is tested on).
+        self._fused = self._compiled
         self._row_tol = ROW_TOLERANCE[qp_backend]  # the post-solve check (cbf/certify.py)
         self._params = np.array([cfg.gamma_0, cfg.kappa_obstacle, cfg.kappa_volume,
                                  cfg.volume_0, self.jitter_margin, self.dt])
@@ -281,6 +309,7 @@ class CPVolumeCBFFilter:
             self._depth_points = depth_points
         self.workspace: FloatArray | None = None
         self._v_abs = float(max(abs(self.u_low[0]), abs(self.u_high[0])))
+        self._consts = self._step_consts()
         self._cyclic: dict[int, bool] = {}
         self.range_noise = self.max_range = None
         if cfg.perception == "segments":
@@ -681,10 +710,33 @@ class CPVolumeCBFFilter:
             raise ValueError(f"workspace must be within {MAX_COORDINATE:g} m of the origin, got "
                              f"{b.tolist()}")
         self.workspace = b
+        self._consts = self._step_consts()
         reach = self._v_abs / self.kappa_obstacle  # the wall rows' reach, as in workspace_cbf
         for robot in (self._robot, *self._trajectories):
             if robot.monitor is not None:
                 robot.monitor.set_workspace(b, max(self.robot_semi_axes), reach)
+
+    def _step_consts(self) -> FloatArray:
+        """The fused step's constants (``safety_filter.cbf.step_kernel``'s ``C_*`` layout).
+
+        Derived once from the settings (and again by :meth:`set_workspace`), not per step; each
+        value is the one the stages compute from the same attributes.
+        """
+        c = np.zeros(N_CONSTS)
+        c[C_LOW:C_LOW + 2], c[C_HIGH:C_HIGH + 2] = self.u_low, self.u_high
+        c[C_GINV:C_GINV + 16] = self.qp.g_inv.ravel()
+        c[C_PARAMS:C_PARAMS + N_PARAMS] = self._params
+        c[C_AXIS_A], c[C_AXIS_B] = self.robot_semi_axes
+        c[C_CAP] = OBSTACLE_AXIS_FLOOR ** -2  # floor_semi_axes' eigenvalue cap
+        c[C_TOL] = self._row_tol
+        c[C_VOLUME], c[C_ROBUST] = float(self.use_volume_cbf), float(self.config.robust_rows)
+        c[C_FALLBACK] = FALLBACK_CODES[self.fallback]
+        if self.workspace is not None:  # the wall rows, as stages.workspace_cbf builds them
+            c[C_WALLS] = 1.0
+            c[C_BOUNDS:C_BOUNDS + 4] = self.workspace
+            c[C_RADIUS] = max(self.robot_semi_axes)
+            c[C_REACH] = self._v_abs / self.kappa_obstacle
+        return c
 
     def reset_timings(self) -> None:
         """Zero the timing counters."""

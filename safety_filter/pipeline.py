@@ -27,8 +27,9 @@ from numpy.typing import ArrayLike, NDArray
 
 from safety_filter.cbf.stack_kernel import O_SLACK, O_VG0, O_VG2, O_VIOL, O_VOLUME
 from safety_filter.cbf.volume_cbf import input_matrix
+from safety_filter.fused import eligible, fused_step
 from safety_filter.geometry import FloatArray
-from safety_filter.results import CollisionCBFBatch, FilterResult
+from safety_filter.results import CollisionCBFBatch, FilterResult, filter_result
 from safety_filter.robot_state import RobotState
 from safety_filter.solve import SOLVE_BACKENDS, solve_batch
 from safety_filter.stages import (
@@ -150,8 +151,15 @@ def obstacle_step(filt: Any, robot: RobotState, state: FloatArray, centers: Floa
     """The stages from ``inflate`` on, for one robot's fitted (un-inflated) obstacles.
 
     ``returns``: the hits of the return rows; ``swallow``: the scan's hits and their ids for
-    ``swallowed_returns`` (both None: off).
+    ``swallowed_returns`` (both None: off). The native backend runs these stages as one
+    compiled call where none of them needs Python (:mod:`safety_filter.fused`; the same
+    answers, bit for bit); the rest of this function is that path's reference.
     """
+    if eligible(filt, drift, returns):
+        fused = fused_step(filt, robot, state, centers, fitted, u_agent, start, labels, counts,
+                           drift, swallow)
+        if fused is not None:
+            return fused
     # The reference is projected onto the input box first (the QP's solution for any u_ref
     # inside it is unchanged), so no magnitude reaches the solver that could spoil it.
     u_agent = np.clip(u_agent, filt.u_low, filt.u_high)
@@ -206,7 +214,7 @@ def _finish(filt: Any, robot: RobotState, step: _Step, u: FloatArray, status: st
                     step.yielding)
     filt.timings["total"] += time.perf_counter() - step.start
     filt.calls += 1
-    return FilterResult(
+    return filter_result(
         u, status, step.h, step.cbf.gamma, step.volume, step.volume_grad, slack, violation,
         step.centers, step.shapes, step.deltas, step.fitted, step.labels, step.counts,
         step.u_ref, step.lgh, step.velocities, step.dh_t,

@@ -35,7 +35,7 @@ __all__ = [
     "SOLVED_AS_POSED", "STATUSES", "STATUS_BRAKE", "STATUS_ESCAPE", "STATUS_EVADE",
     "STATUS_OPTIMAL", "STATUS_OVERLAP", "STATUS_RELAXED", "STATUS_ROBUST_DROPPED",
     "STATUS_SOLVER_FAILURE", "STATUS_VOLUME_FAILURE", "CollisionCBFBatch", "FilterResult",
-    "InscribedEllipsoid", "QPSolution", "ScalingResult", "VolumeCBF",
+    "InscribedEllipsoid", "QPSolution", "ScalingResult", "VolumeCBF", "filter_result",
 ]
 
 
@@ -238,3 +238,27 @@ class FilterResult:
         return [Ellipse(c, q) for c, q in zip(self.centers, self.fitted_shapes, strict=True)]
 
 
+
+
+def filter_result(
+    u: FloatArray, status: str, h: FloatArray, gamma: FloatArray, volume: float,
+    volume_grad: FloatArray, slack: float, violation: float, centers: FloatArray,
+    shapes: FloatArray, deltas: FloatArray, fitted_shapes: FloatArray,
+    labels: NDArray[np.int64], counts: NDArray[np.int64], u_ref: FloatArray, lgh: FloatArray,
+    velocities: FloatArray | None = None, dh_dt: FloatArray | None = None,
+    ray_labels: NDArray[np.int64] | None = None,
+) -> FilterResult:
+    """``FilterResult(...)`` (the same fields, in the same order), built for the hot path.
+
+    A frozen dataclass sets each of its 19 fields through ``object.__setattr__`` (about 9 us
+    a step under load, as much as the compiled SOCPs); this fills the instance's ``__dict__``
+    in one go. The result is the same object: equal, frozen, with the same repr
+    (``tests/test_step_kernel.py``).
+    """
+    result = object.__new__(FilterResult)
+    result.__dict__.update(
+        u=u, status=status, h=h, gamma=gamma, volume=volume, volume_grad=volume_grad,
+        slack=slack, violation=violation, centers=centers, shapes=shapes, deltas=deltas,
+        fitted_shapes=fitted_shapes, labels=labels, counts=counts, u_ref=u_ref, lgh=lgh,
+        velocities=velocities, dh_dt=dh_dt, ray_labels=ray_labels)
+    return result

@@ -3,8 +3,9 @@
 Each stage function the paths of :mod:`safety_filter.pipeline` call is wrapped to record its
 stage; the single path (labelled, clustered, label-free, obstacles given; compiled and Python
 solve backends) must run its stages in ``STAGES`` order, and the batch path must reach each
-stage in that order (its per-robot loops repeat a stage for each robot). The docs' table of the
-stages is the same list.
+stage in that order (its per-robot loops repeat a stage for each robot). The fused step (the
+stages from ``inflate`` on as one compiled call, ``safety_filter/fused.py``) stands in for
+those stages where it applies. The docs' table of the stages is the same list.
 """
 
 from __future__ import annotations
@@ -46,6 +47,7 @@ def trace(monkeypatch):
         monkeypatch.setattr(pipeline, attr, wrap(getattr(pipeline, attr), stage))
     for name, fn in list(pipeline.SOLVE_BACKENDS.items()):
         monkeypatch.setitem(pipeline.SOLVE_BACKENDS, name, wrap(fn, "solve"))
+    monkeypatch.setattr(pipeline, "fused_step", wrap(pipeline.fused_step, "fused"))
     original = CPVolumeCBFFilter._predict
     monkeypatch.setattr(CPVolumeCBFFilter, "_predict",
                         lambda self, *a: (seen.append("predict"), original(self, *a))[1])
@@ -97,6 +99,7 @@ CONFIGS = {
 def test_the_single_path_runs_the_stages_in_order(trace, config, compiled):
     filt = _filter(config, **CONFIGS[config])
     filt._compiled = compiled
+    filt._fused = False  # the stages themselves (the fused step's reference)
     label_free = filt.config.perception == "segments"
     state = np.array([0.0, 0.0, 0.0])
     for _ in range(3):
@@ -108,8 +111,21 @@ def test_the_single_path_runs_the_stages_in_order(trace, config, compiled):
     assert trace == [n for n in NAMES if label_free or n != "segment"]
 
 
+@pytest.mark.parametrize("config", ["recommended-v1", "recommended"])
+def test_the_fused_step_stands_in_for_the_stages_from_inflate_on(trace, config):
+    filt = _filter(config, **CONFIGS[config])
+    label_free = filt.config.perception == "segments"
+    state = np.array([0.0, 0.0, 0.0])
+    pts, lab = _scan(state)
+    filt.filter_point_cloud(state, pts, None if label_free else lab, [1.0, 0.0])
+    before = NAMES[:NAMES.index("inflate")]
+    # (The monitor's reference and record run inside it, in Python between its two halves.)
+    assert trace == [n for n in before if label_free or n != "segment"] + ["fused"]
+
+
 def test_the_clustered_and_given_paths_skip_stages_but_keep_the_order(trace):
     filt = CPVolumeCBFFilter((0.3, 0.2), config="paper")
+    filt._fused = False
     pts, _ = _scan(np.zeros(3))
     filt.filter_point_cloud([0.0, 0.0, 0.0], pts[np.abs(pts[:, 0] - 2.0) < 0.5], None,
                             [1.0, 0.0])
@@ -117,6 +133,10 @@ def test_the_clustered_and_given_paths_skip_stages_but_keep_the_order(trace):
     trace.clear()
     filt.filter([0.0, 0.0, 0.0], [Ellipse.from_axes((2.0, 0.0), (0.4, 0.3), 0.0)], [1.0, 0.0])
     assert _ordered(trace) and trace[0] == "inflate" and trace[-1] == "record"
+    trace.clear()
+    filt._fused = True  # the paper preset's given obstacles: one compiled call, no stage
+    filt.filter([0.0, 0.0, 0.0], [Ellipse.from_axes((2.0, 0.0), (0.4, 0.3), 0.0)], [1.0, 0.0])
+    assert trace == ["fused"]
 
 
 @pytest.mark.parametrize("config", ["predictive-v3", "predictive"])

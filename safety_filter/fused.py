@@ -1,0 +1,112 @@
+"""The stages from ``inflate`` to ``record`` as one compiled call: the native filter's hot path.
+
+:func:`~safety_filter.pipeline.obstacle_step` hands a step here when the stages between the
+SOCPs and the answer need no Python (:func:`eligible`): the native backend, no return rows, no
+swept regions and no look-ahead (moving obstacles with the evasion on). Then
+:func:`~safety_filter.cbf.step_kernel.step_kernel` runs inflation, SOCPs, rows, stack and check
+in one call; with the deadlock monitor or swallowed returns on, their Python runs between the
+kernel's two halves (:func:`~safety_filter.cbf.step_kernel.collide_kernel`, then
+:func:`~safety_filter.cbf.step_kernel.solve_kernel`). A step the kernel defers (a semi-axis at
+the floor, an overlap, a return row to add) returns None before any state changed, and the
+caller runs the stages in Python.
+
+The stage path is the reference: ``filt._fused = False`` runs it always, and
+``tests/test_step_kernel.py`` checks this path equal to it bit for bit. The stage timings:
+``socp`` the first half (0 when the step is one call), ``sdp`` the rest (all of it then).
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from safety_filter.cbf.stack_kernel import O_SLACK, O_VG0, O_VG2, O_VIOL, O_VOLUME
+from safety_filter.cbf.step_kernel import (
+    N_STEP_OUT,
+    O_UREF,
+    STEP_DEFER,
+    collide_kernel,
+    solve_kernel,
+    step_kernel,
+)
+from safety_filter.geometry import FloatArray
+from safety_filter.results import FilterResult, filter_result
+from safety_filter.robot_state import RobotState
+from safety_filter.stages import record, reference
+from safety_filter.status import KERNEL_STATUS
+
+
+def eligible(filt: Any, drift: FloatArray | None, returns: FloatArray | None) -> bool:
+    """Whether a step may take the fused path (its stages need no Python between kernels).
+
+    ``_compiled`` too: a test or study that switches a native filter to the Python solve path
+    (``filt._compiled = False``) gets the stages.
+    """
+    return filt._fused and filt._compiled and returns is None and (
+        drift is None or (filt._evasion is None and filt.config.sweep_horizon <= 0.0))
+
+
+def fused_step(filt: Any, robot: RobotState, state: FloatArray, centers: FloatArray,
+               fitted: FloatArray, u_agent: FloatArray, start: float,
+               labels: NDArray[np.int64], counts: NDArray[np.int64] | None,
+               drift: FloatArray | None,
+               swallow: tuple[FloatArray, NDArray[np.int64]] | None) -> FilterResult | None:
+    """:func:`~safety_filter.pipeline.obstacle_step` in compiled code; None: not this step.
+
+    Takes the same (checked) arguments. None (a deferred step) changes no state.
+    """
+    n = centers.shape[0]
+    centers = np.ascontiguousarray(centers)  # the kernels' one compiled layout
+    fitted = np.ascontiguousarray(fitted)
+    deltas = filt._deltas(state[:2], centers, counts)
+    shapes = np.empty((n, 2, 2))
+    per_obstacle = np.empty((3, n))  # gamma, h, dh/dt: contiguous rows of one allocation
+    gamma, h, dh_t = per_obstacle[0], per_obstacle[1], per_obstacle[2]
+    lgh = np.empty((n, 2))
+    out = np.empty(N_STEP_OUT)
+    velocities = np.zeros((n, 2)) if drift is None else np.ascontiguousarray(drift)
+    consts = filt._consts
+    monitor = robot.monitor
+    escaping = yielding = False
+    since = time.perf_counter()
+    if monitor is None and swallow is None:  # one call
+        code = step_kernel(state, u_agent, centers, fitted, deltas, velocities, consts, shapes,
+                           gamma, h, lgh, dh_t, out)
+        if code == STEP_DEFER:
+            return None
+        u_agent = out[O_UREF:O_UREF + 2].copy()
+        u_ref = u_agent
+    else:  # the monitor's reference (or the swallowed-return test) between the two halves
+        grad, hess = np.zeros((n, 3)), np.zeros((n, 3, 3))
+        if collide_kernel(state, u_agent, centers, fitted, deltas, consts, shapes, gamma,
+                          grad, hess, out) == STEP_DEFER:
+            return None
+        np.subtract(gamma, filt.gamma_0, out=h)
+        if swallow is not None and (h < 0.0).any():
+            return None  # return rows for a fit that covers the robot: the stage path's
+        u_agent = out[O_UREF:O_UREF + 2].copy()
+        mid = time.perf_counter()
+        filt.timings["socp"] += mid - since
+        u_ref, escaping, evade_clear, yielding = reference(
+            filt, robot, state, u_agent, grad[:, :2], h, centers, shapes, drift, escape=True,
+            evade=True)
+        since = time.perf_counter()
+        code = solve_kernel(state, u_ref, gamma, grad, hess, velocities, consts, h, lgh, dh_t,
+                            out)
+    now = time.perf_counter()
+    filt.timings["sdp"] += now - since
+    u = out[:2].copy()
+    status = record(monitor, state, u, u_agent, KERNEL_STATUS[code], escaping, yielding)
+    filt.timings["total"] += now - start
+    filt.calls += 1
+    return filter_result(
+        u, status, h, gamma, float(out[O_VOLUME]), out[O_VG0:O_VG2 + 1].copy(),
+        float(out[O_SLACK]), float(out[O_VIOL]), centers, shapes, deltas, fitted, labels,
+        np.zeros(n, dtype=np.int64) if counts is None else counts, u_ref, lgh, velocities,
+        dh_t)
+
+
+__all__ = ["eligible", "fused_step"]

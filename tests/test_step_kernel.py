@@ -1,0 +1,176 @@
+"""The fused step (one compiled call, safety_filter/fused.py) gives the stage path's answers.
+
+Every preset, on randomised scenes walked as trajectories (so the deadlock monitors see the
+same history) with walls, obstacles near and far, tiny ones (the semi-axis floor), ones over the
+robot (overlap), references outside the box and moving obstacles: the fused filter and its twin
+with ``_fused = False`` (the stages in Python, the reference) must return the same result, field
+for field and bit for bit, and take the fused path on most steps. The statuses these scenes
+reach are asserted, so the test cannot pass on the easy path alone.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from safety_filter import CPVolumeCBFFilter, Ellipse, fused
+from safety_filter.config import FILTER_PRESETS
+from safety_filter.results import FilterResult, filter_result
+
+LOW, HIGH = np.array([-1.0, -0.5]), np.array([1.0, 0.5])
+SEED = 8_712_000
+
+
+def _pair(preset: str, **kw) -> tuple[CPVolumeCBFFilter, CPVolumeCBFFilter]:
+    make = [CPVolumeCBFFilter((0.5, 0.3), config=preset, input_low=LOW, input_high=HIGH,
+                              range_noise=2.0 / 3.0, max_range=8.0, **kw) for _ in range(2)]
+    for f in make:
+        f.set_workspace((0.0, 0.0, 20.0, 20.0))
+    make[1]._fused = False
+    return make[0], make[1]
+
+
+def _obstacles(rng: np.random.Generator, state: np.ndarray) -> list[Ellipse]:
+    out = []
+    for _ in range(int(rng.integers(0, 9))):
+        kind = rng.random()
+        if kind < 0.05:  # over the robot: the overlap brake
+            centre, axes = state[:2] + rng.normal(0.0, 0.1, 2), rng.uniform(0.2, 0.6, 2)
+        elif kind < 0.1:  # a sliver: the semi-axis floor raises it
+            centre = state[:2] + rng.uniform(1.0, 3.0) * np.array([1.0, 0.0])
+            axes = np.array([rng.uniform(0.2, 1.0), rng.uniform(2e-4, 9e-4)])
+        else:
+            a = rng.uniform(-np.pi, np.pi)
+            centre = state[:2] + rng.uniform(0.5, 5.0) * np.array([np.cos(a), np.sin(a)])
+            axes = rng.uniform(0.1, 1.2, 2)
+        out.append(Ellipse.from_axes(centre, axes, rng.uniform(0.0, np.pi)))
+    return out
+
+
+def _walk(seed: int, steps: int, moving: bool):
+    """Consecutive states of a few slow walks (the monitors' history), with their scenes."""
+    rng = np.random.default_rng(seed)
+    for _ in range(steps // 10):
+        state = np.array([*rng.uniform(0.3, 19.7, 2), rng.uniform(-np.pi, np.pi)])
+        obstacles = _obstacles(rng, state)
+        for _ in range(10):
+            state = state + np.array([*rng.normal(0.0, 0.03, 2), rng.normal(0.0, 0.05)])
+            u_ref = rng.uniform(LOW, HIGH) * rng.choice([1.0, 3.0])
+            vel = (rng.normal(0.0, 0.5, (len(obstacles), 2))
+                   if moving and rng.random() < 0.5 else None)
+            yield state.copy(), obstacles, u_ref, vel
+
+
+def _same(a: FilterResult, b: FilterResult) -> None:
+    for f in dataclasses.fields(FilterResult):
+        x, y = getattr(a, f.name), getattr(b, f.name)
+        if isinstance(x, np.ndarray) or isinstance(y, np.ndarray):
+            assert np.asarray(x).shape == np.asarray(y).shape, f.name
+            assert np.array_equal(x, y, equal_nan=True), (f.name, x, y)
+        else:
+            assert x == y or (x != x and y != y), (f.name, x, y)
+
+
+def _run(fast: CPVolumeCBFFilter, ref: CPVolumeCBFFilter, seed: int, steps: int,
+         moving: bool = False) -> tuple[set[str], int]:
+    statuses, taken = set(), 0
+    for state, obstacles, u_ref, vel in _walk(seed, steps, moving):
+        calls = fast.timings["socp"], fast.timings["sdp"]
+        a = fast.filter(state, obstacles, u_ref, velocities=vel)
+        b = ref.filter(state, obstacles, u_ref, velocities=vel)
+        _same(a, b)
+        # The fused path leaves the stages' own timers alone (socp: only the split's half).
+        taken += fast.timings["sdp"] > calls[1] and a.status != "overlap"
+        statuses.add(str(a.status))
+    assert fast.calls == ref.calls
+    assert fast.deadlock_activations == ref.deadlock_activations
+    return statuses, taken
+
+
+@pytest.mark.parametrize("preset", sorted(FILTER_PRESETS))
+def test_the_fused_step_equals_the_stages_for_every_preset(preset):
+    fast, ref = _pair(preset)
+    statuses, taken = _run(fast, ref, SEED, 300, moving=True)
+    assert {"optimal", "overlap"} <= statuses and len(statuses) >= 3, statuses
+    assert taken >= 100, taken  # the fused path, not only the deferrals
+
+
+@pytest.mark.parametrize(("preset", "kw", "want"), [
+    ("paper", {"fallback": "brake"}, {"brake"}),
+    ("paper", {"fallback": "hold"}, {"relaxed"}),
+    ("paper", {"volume_cbf": False}, {"relaxed"}),
+    ("paper", {"inflate": False}, {"relaxed"}),
+    ("recommended", {}, {"robust_dropped", "relaxed"}),
+])
+def test_the_fused_step_equals_the_stages_on_every_fallback(preset, kw, want):
+    fast, ref = _pair(preset, **kw)
+    statuses, taken = _run(fast, ref, SEED + 1, 300)
+    assert want <= statuses, statuses
+    assert taken >= 100, taken
+
+
+@pytest.mark.parametrize("preset", ["paper", "recommended"])
+def test_an_answer_that_fails_its_check_brakes_on_both_paths(preset):
+    """A row tolerance below zero fails every solved answer's check (fail-closed): both paths."""
+    fast, ref = _pair(preset)
+    for f in (fast, ref):
+        f._row_tol = -1.0
+        f._consts = f._step_consts()
+    statuses, taken = _run(fast, ref, SEED + 2, 100)
+    assert "solver_failure" in statuses and taken >= 30, (statuses, taken)
+
+
+def test_a_step_the_kernel_defers_runs_the_stages(monkeypatch):
+    from safety_filter import pipeline
+
+    answers = []
+    step = pipeline.fused_step
+    monkeypatch.setattr(pipeline, "fused_step",
+                        lambda *a: (answers.append(r := step(*a)), r)[1])
+    fast, ref = _pair("paper")
+    state = np.array([5.0, 5.0, 0.0])
+    sliver = [Ellipse.from_axes((6.5, 5.0), (0.5, 5e-4), 0.3)]
+    over = [Ellipse.from_axes((5.05, 5.0), (0.4, 0.4), 0.0)]
+    clear = [Ellipse.from_axes((8.0, 5.0), (0.5, 0.4), 0.3)]
+    for obstacles in (sliver, over, clear):
+        _same(fast.filter(state, obstacles, [1.0, 0.0]), ref.filter(state, obstacles, [1.0, 0.0]))
+    assert [r is None for r in answers] == [True, True, False]
+    floored = fast.filter(state, sliver, [1.0, 0.0]).shapes[0]
+    assert np.linalg.eigvalsh(floored).max() <= 1e6 * (1 + 1e-9)  # floor_semi_axes ran
+
+
+def test_eligibility_follows_the_stages_that_need_python():
+    fast, _ = _pair("predictive")
+    assert fused.eligible(fast, None, None)
+    assert not fused.eligible(fast, np.zeros((1, 2)), None)  # the evasion's look-ahead
+    assert not fused.eligible(fast, None, np.zeros((3, 2)))  # return rows
+    paper, ref = _pair("paper")
+    assert fused.eligible(paper, np.zeros((1, 2)), None)  # drift rows are compiled too
+    assert not fused.eligible(ref, None, None)
+    paper._compiled = False  # the Python solve backend: the stages
+    assert not fused.eligible(paper, None, None)
+
+
+def test_filter_result_builds_the_dataclass_it_stands_for():
+    rng = np.random.default_rng(SEED)
+    values = [rng.normal(size=2), "relaxed", *(rng.normal(size=3) for _ in range(2)), 1.5,
+              rng.normal(size=3), 0.25, 0.5, *(rng.normal(size=(3, 2)) for _ in range(8)),
+              rng.integers(0, 4, 3), rng.normal(size=3)]
+    a, b = filter_result(*values[:18]), FilterResult(*values[:18])
+    assert a == b and repr(a) == repr(b) and vars(a).keys() == vars(b).keys()
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        a.u = np.zeros(2)
+    assert dataclasses.replace(a, ray_labels=np.zeros(3, dtype=np.int64)).ray_labels is not None
+
+
+def test_set_workspace_reaches_the_fused_step():
+    fast, ref = _pair("recommended-v1")
+    state = np.array([0.4, 10.0, np.pi])  # facing the wall x = 0
+    for bounds in ((0.0, 0.0, 20.0, 20.0), None, (-5.0, -5.0, 30.0, 30.0)):
+        fast.set_workspace(bounds)
+        ref.set_workspace(bounds)
+        _same(fast.filter(state, [], [1.0, 0.0]), ref.filter(state, [], [1.0, 0.0]))
+    fast.set_workspace((0.0, 0.0, 20.0, 20.0))
+    assert fast.filter(state, [], [1.0, 0.0]).u[0] < 1.0  # the wall row holds the robot
