@@ -172,6 +172,25 @@ def check_semi_axes(q: FloatArray) -> None:
         raise ValueError(f"obstacle semi-axes must be at most {MAX_COORDINATE:g} m")
 
 
+@nb.njit(cache=True)
+def scan_clear(points: np.ndarray, labels: np.ndarray, labelled: bool,
+               max_coordinate: float) -> bool:
+    """Whether every used row of a scan is finite and within ``max_coordinate`` (compiled).
+
+    The test of :func:`check_scan` in one pass, without the boolean-indexed copy (a row is
+    used unless ``labelled`` and its label is negative); False leaves the numpy test to raise.
+    """
+    for i in range(points.shape[0]):
+        if labelled and labels[i] < 0:
+            continue
+        if not (abs(points[i, 0]) <= max_coordinate and abs(points[i, 1]) <= max_coordinate):
+            return False  # NaN and inf fail here too
+    return True
+
+
+_NO_LABELS = np.zeros(0, dtype=np.int64)
+
+
 def check_scan(points: ArrayLike, labels: ArrayLike | None, points_name: str,
                 labels_name: str) -> tuple[FloatArray, NDArray[np.int64] | None]:
     """A scan as ``(points (K, 2), labels (K,) or None)``, checked in full before any use.
@@ -186,6 +205,9 @@ def check_scan(points: ArrayLike, labels: ArrayLike | None, points_name: str,
             raise ValueError(f"{points_name} must have shape (K, 2), got {pts.shape}")
         pts = pts.reshape(0, 2)
     lab = None if labels is None else check_labels(labels, pts.shape[0], labels_name)
+    if pts.flags.c_contiguous and scan_clear(pts, _NO_LABELS if lab is None else lab,
+                                             lab is not None, MAX_COORDINATE):
+        return pts, lab  # the tests below would pass
     used = pts if lab is None else pts[lab >= 0]
     if not np.isfinite(used).all():
         raise ValueError(f"{points_name} must be finite where {labels_name} >= 0 (found NaN "

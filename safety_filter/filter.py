@@ -104,6 +104,7 @@ from safety_filter.checks import (  # noqa: F401  (the bounds: re-exported, as b
     check_velocities,
     obstacle_arrays,
     real_array,
+    scan_clear,
 )
 from safety_filter.config import BOUNDS, FilterConfig, load_filter_config
 from safety_filter.geometry import Ellipse, FloatArray, stack_ellipses
@@ -134,7 +135,7 @@ CALIBRATION_LOOPS = ("match", "any")
 #: ones whose on-disk cache :func:`kernels_cached` reads.
 _STEP_KERNELS = (certify_kernel, certify_kernel_batch, held_rows, row_violation,
                  scaling_kernel_batch, stack_kernel, stack_kernel_batch, step_kernel,
-                 collide_kernel, solve_kernel, bounds_clear)
+                 collide_kernel, solve_kernel, bounds_clear, scan_clear)
 
 
 class CPVolumeCBFFilter:
