@@ -767,6 +767,7 @@ def warm_up() -> None:
             filt.filter(state, obstacles, [1.0, 0.3])
     points = rng.normal(size=(40, 2)) * 0.2 + [3.0, 0.0]
     fit_ellipses(points, np.zeros(40, dtype=np.int64), min_semi_axis=0.2)
+    check_scan(points, np.zeros(40, dtype=np.int64), "points", "labels")  # scan_clear
     from safety_filter.perception.tracking import ObstacleTracker
 
     tracker = ObstacleTracker(0.1)  # motion="tracked": the track kernels
