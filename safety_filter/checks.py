@@ -290,7 +290,8 @@ def check_calibration(cal: Any, cfg: Any, range_noise: float | None, max_range: 
             f"calibration's {got_shrink:g}: the prediction regions hold only for the "
             "velocity estimates they were made with")
     fix = "make one for this filter with `risknav calibrate`"
-    ours = segmentation_record(cfg.segment_gap_widths, cfg.free_space_gate)
+    ours = segmentation_record(cfg.segment_gap_widths, cfg.free_space_gate,
+                               cfg.restart_inherit)
     if cfg.perception == "segments" and cal.fit.get("segmentation") != ours:
         raise ValueError(
             f"the calibration's segmentation settings {cal.fit.get('segmentation')!r} "

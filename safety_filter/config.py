@@ -63,7 +63,7 @@ FALLBACKS = ("relaxed", "brake", "hold")
 #: as before it (:meth:`FilterConfig.hashed_dict` leaves a key out at that value).
 ADDED_KEYS: dict[str, Any] = {"segment_gap_widths": 0.0, "swallowed_returns": False,
                               "horizon_calibration": None, "free_space_gate": 0.0,
-                              "prediction": "reflect"}
+                              "prediction": "reflect", "restart_inherit": 0.0}
 #: How the conformal factor of an obstacle is chosen.
 CALIBRATION_MODES = ("marginal", "mondrian")
 #: Deadlock handling: none (the paper), or a circulation escape (boundary following).
@@ -145,6 +145,7 @@ class FilterConfig:
     track_shrinkage: float = 0.0  # s^2, (centre noise / prior speed)^2: slopes pulled toward 0
     sweep_horizon: float = 0.0  # s, a moving obstacle's region also covers its path this far ahead
     prediction: str = "reflect"  # the look-ahead's: "reflect" off the border, or "walls" (see docs)
+    restart_inherit: float = 0.0  # m, label-free: a restarted track hands on its velocity (0: off)
     # --- evasion: the look-ahead evasive reference --------------------------------------------
     evasion_horizon: float = 0.0  # s, look-ahead of the evasive reference (0: off)
     evasion_exact_distance: bool = False  # the evasion's contact test: exact disc-ellipse distance
@@ -253,7 +254,7 @@ SECTIONS: dict[str, tuple[str, ...]] = {
     "deadlock": ("deadlock", "deadlock_window", "deadlock_distance", "escape_duration",
                  "escape_speed", "escape_gain", "deadlock_yield"),
     "tracking": ("motion", "track_window", "max_obstacle_speed", "track_min_sightings",
-                 "track_shrinkage", "sweep_horizon", "prediction"),
+                 "track_shrinkage", "sweep_horizon", "prediction", "restart_inherit"),
     "evasion": ("evasion_horizon", "evasion_exact_distance", "horizon_calibration"),
     "gatekeeper": ("gatekeeper", "gatekeeper_horizon", "gatekeeper_fit_fallback",
                    "gatekeeper_velocity_error"),
@@ -476,6 +477,7 @@ BOUNDS: dict[str, tuple[float, float, bool]] = {
     "max_obstacle_speed": (0.0, 1e3, True),  # m/s
     "track_min_sightings": (2, 1000, False),  # scans (and <= track_window)
     "track_shrinkage": (0.0, 1e3, False),  # s^2
+    "restart_inherit": (0.0, 10.0, False),  # m (0: off)
     "sweep_horizon": (0.0, 60.0, False),  # s
     "evasion_horizon": (0.0, 60.0, False),  # s
     "gatekeeper_horizon": (0.0, 60.0, False),  # s
@@ -527,6 +529,10 @@ def validate_filter_config(cfg: FilterConfig) -> FilterConfig:
         # Sensor labels come with their own hits: a gate would drop what the labels describe.
         raise ValueError("filter config key 'free_space_gate' needs perception 'segments' (it "
                          "drops hits before the label-free segmentation)")
+    if cfg.restart_inherit > 0 and (cfg.perception != "segments" or cfg.motion != "tracked"):
+        # Only the label-free segment tracker restarts tracks; only tracks carry velocities.
+        raise ValueError("filter config key 'restart_inherit' needs perception 'segments' and "
+                         "motion 'tracked' (it hands a restarted segment track's velocity on)")
     if cfg.gatekeeper_fit_fallback and cfg.sweep_horizon > 0:
         # The swept regions have other centres than the fits: the fallback would mix the two.
         raise ValueError("filter config key 'gatekeeper_fit_fallback' cannot be combined with "

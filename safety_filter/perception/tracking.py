@@ -167,6 +167,16 @@ class ObstacleTracker:
             becomes ``sum (t - t_bar)(c - c_bar) / (sum (t - t_bar)^2 + shrinkage)``, its
             posterior mean. It pulls young tracks' slopes toward 0 (5 sightings span only
             0.1 s^2) and leaves long ones nearly unchanged. 0: the least-squares slope.
+        inherit: metres (0: off). A label seen for the first time whose centre lies this near
+            the predicted centre of a label that was seen in the previous scan but not in this
+            one takes over that label's sightings, moved by the offset between the two
+            centres: its velocity continues instead of starting from 0. For the label-free
+            segment tracker, which gives an obstacle a new id when its centre jumps off the
+            prediction (a merge or split of segments, a swap): the new id is the same obstacle
+            or part of it far more often than not, and a new id's velocity, 0 and then shrunk
+            toward 0 for about 2 s, is wrong by the obstacle's whole speed exactly when it is
+            near (traced: 7 of 16 collisions of the label-free predictive-v4 that the labelled
+            predictive-v3 avoided, on tuning seeds, had a restart in the last second).
 
     The tracks live in fixed-width ring buffers (one row per track) so that one update of N
     fits is a few vectorised numpy calls, not N Python loops: the filter runs it every step.
@@ -181,11 +191,12 @@ class ObstacleTracker:
         """
         return cls(dt, section.track_window, max_speed=section.max_obstacle_speed,
                    min_sightings=section.track_min_sightings, shrinkage=section.track_shrinkage,
-                   turn_rates=getattr(section, "prediction", "reflect") == "walls")
+                   turn_rates=getattr(section, "prediction", "reflect") == "walls",
+                   inherit=getattr(section, "restart_inherit", 0.0))
 
     def __init__(self, dt: float, window: int = 8, gate: float = 1.0,
                  max_speed: float = 2.0, min_sightings: int = 2, shrinkage: float = 0.0,
-                 turn_rates: bool = False) -> None:
+                 turn_rates: bool = False, inherit: float = 0.0) -> None:
         if not (math.isfinite(dt) and dt > 0):
             raise ValueError(f"dt must be finite and > 0, got {dt!r}")
         if isinstance(window, bool) or not isinstance(window, (int, np.integer)) or window < 2:
@@ -202,6 +213,9 @@ class ObstacleTracker:
             raise ValueError(f"shrinkage must be finite and >= 0, got {shrinkage!r}")
         self.min_sightings = int(min_sightings)
         self.shrinkage = float(shrinkage)
+        if not (math.isfinite(inherit) and inherit >= 0):
+            raise ValueError(f"inherit must be finite and >= 0, got {inherit!r}")
+        self.inherit = float(inherit)
         #: Whether each update also estimates the fits' turn rates (:attr:`last_turn_rates`).
         self.turn_rates = bool(turn_rates)
         self.reset()
@@ -250,11 +264,14 @@ class ObstacleTracker:
         step = self._step
         self._step += 1
         rows = np.empty(n, dtype=np.int64)
+        gone = self._just_gone(lab, step) if self.inherit > 0 else None
         for j, key in enumerate(lab.tolist()):
             if key >= 0:
                 row = self._labelled.get(key)
                 if row is None:
                     row = self._labelled[key] = self._new_row()
+                    if gone is not None:
+                        self._inherit(row, c[j], gone)
                 rows[j] = row
         free = np.flatnonzero(lab < 0)
         if free.size:
@@ -281,6 +298,33 @@ class ObstacleTracker:
         row = self._free.pop()
         self._count[row] = 0
         return row
+
+    def _just_gone(self, lab: NDArray[np.int64], step: int
+                   ) -> tuple[NDArray[np.int64], FloatArray] | None:
+        """Rows of labels seen in the previous scan and not in this one, and their predictions."""
+        seen = set(lab[lab >= 0].tolist())
+        rows = np.array([r for k, r in self._labelled.items()
+                         if k not in seen and self._last[r] == step - 1], dtype=np.int64)
+        if rows.size == 0:
+            return None
+        last = self._points[rows, (self._count[rows] - 1) % self.window]
+        return rows, last + self._velocities(rows) * self.dt
+
+    def _inherit(self, row: int, center: FloatArray,
+                 gone: tuple[NDArray[np.int64], FloatArray]) -> None:
+        """Give a new row the sightings of the nearest label just gone (within ``inherit``)."""
+        rows, pred = gone
+        d = np.hypot(pred[:, 0] - center[0], pred[:, 1] - center[1])
+        k = int(np.argmin(d))
+        if d[k] > self.inherit:
+            return
+        # Moved by the jump, the old centres keep their slope and end where the new id's first
+        # sighting continues them: the jump itself is not read as motion.
+        src = rows[k]
+        self._times[row] = self._times[src]
+        self._points[row] = self._points[src] + (center - pred[k])
+        self._count[row] = self._count[src]
+        self._last[row] = self._last[src]
 
     def label_velocities(self) -> FloatArray:
         """``(L, 2)`` current velocity estimate of each sensor label ``0 .. L - 1`` (m/s).

@@ -53,6 +53,7 @@ tracking:  # moving obstacles' tracks, velocities and predicted regions
   track_shrinkage: 0.0  # s^2, (centre noise / prior speed)^2: slopes pulled toward 0
   sweep_horizon: 0.0  # s, a moving obstacle's region also covers its path this far ahead
   prediction: reflect  # the look-ahead's: "reflect" off the border, or "walls" (see docs)
+  restart_inherit: 0.0  # m, label-free: a restarted track hands on its velocity (0: off)
 evasion:  # the look-ahead evasive reference
   evasion_horizon: 0.0  # s, look-ahead of the evasive reference (0: off)
   evasion_exact_distance: false  # the evasion's contact test: exact disc-ellipse distance
