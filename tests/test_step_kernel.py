@@ -174,3 +174,22 @@ def test_set_workspace_reaches_the_fused_step():
         _same(fast.filter(state, [], [1.0, 0.0]), ref.filter(state, [], [1.0, 0.0]))
     fast.set_workspace((0.0, 0.0, 20.0, 20.0))
     assert fast.filter(state, [], [1.0, 0.0]).u[0] < 1.0  # the wall row holds the robot
+
+
+@pytest.mark.parametrize("preset", ["paper", "recommended", "recommended-v1", "predictive-v3"])
+def test_the_fused_step_equals_the_stages_on_env_scans(preset):
+    """``filter_point_cloud`` on a walk of env scans (fusion, fits, tracks, monitor, returns)."""
+    from agents.evaluation.latency import make_inputs
+
+    fast, ref = _pair(preset)
+    segments = fast.config.perception == "segments"
+    statuses = set()
+    for state, points, labels, u_ref in make_inputs(8, 60, SEED + 3):
+        lab = None if segments else labels
+        a = fast.filter_point_cloud(state, points, lab, u_ref)
+        b = ref.filter_point_cloud(state, points, lab, u_ref)
+        _same(a, b)
+        statuses.add(str(a.status))
+    assert fast.calls == ref.calls == 60 and "optimal" in statuses, statuses
+    if preset == "paper":  # every step one compiled call: the SOCP timer never ran
+        assert fast.timings["socp"] == 0.0 < ref.timings["socp"]
