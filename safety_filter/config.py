@@ -120,7 +120,7 @@ class FilterConfig:
     fit_depth: float = 0.0  # m, an obstacle's outermost hits add points this far behind them
     fit_depth_along: str = "ray"  # behind along "ray" (their own rays) or "view" (mean bearing)
     segment_gap_widths: float = 0.0  # label-free: hits this many robot widths apart always break
-    free_space_gate: float = 0.0  # m, label-free: drop new hits in the last scan's free space (0: off)
+    free_space_gate: float = 0.0  # m, label-free: drop new hits in the last scan's free space
     # --- rows: rows robust to scan-to-scan jitter of h, wall rows, return rows ----------------
     robust_rows: bool = False  # also require h_i + dt L_g h_i u >= eps (eps: calibrated bound)
     jitter_margin: float | None = None  # eps; None: the calibration's conformal jitter bound
