@@ -28,7 +28,7 @@ def test_preset_files_list_every_key_and_round_trip(path):
 
 def test_bare_names_alias_the_newest_version():
     assert config.PRESET_ALIASES == {"paper": "paper-v1", "recommended": "recommended-v5",
-                                     "predictive": "predictive-v4"}
+                                     "predictive": "predictive-v5"}
     for alias, pid in config.PRESET_ALIASES.items():
         assert config.resolve_preset(alias) == pid
         assert FILTER_PRESETS[alias] is config.PRESETS[pid]
@@ -62,6 +62,12 @@ def test_recommended_v5_is_v4_with_the_free_space_gate():
     a, b = config.PRESETS["recommended-v4"].to_dict(), config.PRESETS["recommended-v5"].to_dict()
     assert {k for k in a if a[k] != b[k]} == {"free_space_gate", "calibration"}
     assert b["free_space_gate"] == 0.2
+
+
+def test_predictive_v5_is_v4_with_restarted_tracks_handing_on_their_velocity():
+    a, b = config.PRESETS["predictive-v4"].to_dict(), config.PRESETS["predictive-v5"].to_dict()
+    assert {k for k in a if a[k] != b[k]} == {"restart_inherit", "calibration"}
+    assert b["restart_inherit"] == 1.0
 
 
 def test_paper_preset_is_the_paper():

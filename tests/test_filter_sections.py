@@ -47,6 +47,7 @@ PRESET_SHA256 = {
     # Added after the sections (its own value, not a pre-sectioning one).
     "recommended-v4": "393536b3b4bf31aed47a35904cbddca331ccf779c3f00523333ad6b2b7caf05e",
     "recommended-v5": "efde55ab8ea3118162a20bc4ad6d2d9a6de80b143ad03bb0516709bb2e6452d4",
+    "predictive-v5": "ead75569f943e538549a7c6c39147228b4690942ec57712778a681efc582a964",
 }
 #: Each benchmark method's preset id and the sha256 of its resolved config (the preset and its
 #: overrides, nothing else), pre-sectioning values (commit 2d5adad).
@@ -64,7 +65,7 @@ METHOD_PRESET = {
     "recommended-no-robust": "recommended-v1",
     "recommended-no-deadlock": "recommended-v1",
     "recommended-marginal": "recommended-v1",
-    "predictive": "predictive-v4",
+    "predictive": "predictive-v5",
     "predictive-v3": "predictive-v3",
     "predictive-v4": "predictive-v4",
     "predictive-no-volume": "predictive-v3",
@@ -93,7 +94,7 @@ METHOD_SHA256 = {
     "recommended-no-robust": "207e9eebbbf413b02a9da513270d74e230c3aeade44be4ce9bd7c32ca558d78f",
     "recommended-no-deadlock": "d36862271dd44c19f19f1ae9aaf918c7344e03c6df0bc849ed109f659623b07f",
     "recommended-marginal": "f6f37440f114e9d540c661094aaac213c457cbca251c375486092a85747abef3",
-    "predictive": "304c33af056d10b48e694b512ec44b7601a55fbb3cd0eb928393fe1bc119eae0",
+    "predictive": "ead75569f943e538549a7c6c39147228b4690942ec57712778a681efc582a964",
     "predictive-v3": "61ccf3b111b87eeafd69cca4fd31fee9679ff13fc5fa2d192ca4504c527a367f",
     "predictive-v4": "304c33af056d10b48e694b512ec44b7601a55fbb3cd0eb928393fe1bc119eae0",
     "predictive-no-volume": "4e7b38c93d0631a07bfd167533d0f7202b03f80e703cf133911599195d3adcca",
@@ -126,7 +127,7 @@ BENCHMARK_SHA256 = {
     "recommended-no-robust": "f5b50098a5e9d62c7dc2cf7fdbd4a3bb14e404341d264b9fe3a441b6145585ab",
     "recommended-no-deadlock": "0bab5285988e99aa95e5eb906864a523a0c8b53dbc0f64993fa9081a6747cdf4",
     "recommended-marginal": "1a646ffceff0f201c02c64b8c2d8dc402baf52fce2c3a3778f33a4a87329f4bc",
-    "predictive": "2d0353930d6fb80861afefd1986127ad9e930ec21552b85bdaafebfe387022ae",
+    "predictive": "4993270c818e85a50a17d793a0865423aa67d7d5abc92e1c170ecf97b0607331",
     "predictive-v3": "c9ad3ec36278e2a8dc3b51a9b1d9181415804786617a88a225bb35128c8f70b2",
     "predictive-v4": "2d0353930d6fb80861afefd1986127ad9e930ec21552b85bdaafebfe387022ae",
     "predictive-no-volume": "be3575e1c77f960c643994540a15e38fc21e70d276dc043bbdc6ec319d592c44",
@@ -153,7 +154,7 @@ BENCHMARK_CALIBRATION = {
     "recommended-no-robust": ("25aa9b8cf4b4e33f", "any"),
     "recommended-no-deadlock": ("25aa9b8cf4b4e33f", "any"),
     "recommended-marginal": ("25aa9b8cf4b4e33f", "any"),
-    "predictive": ("0a9f0097fd862649", "match"),
+    "predictive": ("3df36e1cfb4faf48", "match"),  # dynamic-predictive-v5
     "predictive-v3": ("38e803fb78ef661e", "match"),
     "predictive-v4": ("0a9f0097fd862649", "match"),
     "predictive-no-volume": ("38e803fb78ef661e", "any"),
@@ -184,6 +185,7 @@ CALIBRATION_FINGERPRINTS = {
     "dynamic-predictive-v2": "b54f781f8f49f29c",
     "dynamic-predictive-v3": "38e803fb78ef661e",
     "dynamic-predictive-v4": "0a9f0097fd862649",
+    "dynamic-predictive-v5": "3df36e1cfb4faf48",
     "dynamic-recommended-v1": "a9ff177ebd4ef9fd",
     "dynamic-recommended-v2": "54697a8a47f7d33a",
     "dynamic-recommended-v3": "3ca4ae7c04e3dcd8",
@@ -288,7 +290,7 @@ def test_from_sections_starts_from_the_defaults_and_refuses_other_forms():
 
 def test_every_preset_is_pinned():
     assert set(PRESET_SHA256) == set(PRESETS)  # a new preset id: add its hash here
-    assert config.PRESET_ALIASES == {"paper": "paper-v1", "predictive": "predictive-v4",
+    assert config.PRESET_ALIASES == {"paper": "paper-v1", "predictive": "predictive-v5",
                                      "recommended": "recommended-v5"}
 
 

@@ -58,8 +58,11 @@ def test_bad_inherit_is_named():
             ObstacleTracker(DT, inherit=bad)
 
 
-def test_key_is_off_in_every_preset_and_needs_segments_and_tracks():
+def test_key_is_off_in_every_preset_but_predictive_v5_and_needs_segments_and_tracks():
     for name, cfg in FILTER_PRESETS.items():
+        if name in ("predictive", "predictive-v5"):  # (the bare name aliases -v5)
+            assert cfg.restart_inherit == 1.0
+            continue
         assert cfg.restart_inherit == 0.0, name
         assert "restart_inherit" not in cfg.hashed_dict(), name
     on = load_filter_config("predictive-v4").replace(tracking={"restart_inherit": 1.0})
@@ -82,4 +85,10 @@ def test_calibration_records_it_and_the_filter_refuses_a_mismatch():
     # predictive-v4's calibration was made without it: the key on is refused, naming it.
     with pytest.raises(ValueError, match="restart_inherit"):
         CPVolumeCBFWrapper(gym.make("RiskNav-Dynamic-v0"), config="predictive-v4",
+                           calibration="dynamic-predictive-v4",
                            tracking={"restart_inherit": 1.0})
+    # and predictive-v5's, made with it, is refused by the filter without it.
+    with pytest.raises(ValueError, match="restart_inherit"):
+        CPVolumeCBFWrapper(gym.make("RiskNav-Dynamic-v0"), config="predictive-v5",
+                           calibration="dynamic-predictive-v5",
+                           tracking={"restart_inherit": 0.0})
