@@ -167,6 +167,7 @@ def test_smoke_ppo_lagrangian_lambda_rises_above_and_falls_below_the_budget(algo
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             model.learn(total_timesteps=4 * 128, callback=callback)
+        model.logger.close()  # its CSV file: closed here, not left to the garbage collector
         lambdas = [h[2] for h in callback.history]
         costs = [h[1] for h in callback.history]
         assert len(callback.history) == 4  # one update per rollout: episodes end in each
