@@ -93,6 +93,7 @@ nav:
       - Moving obstacles, perception oracles: results/dynamic-oracles.md
       - Label-free perception: results/label-free.md
       - Pre-registered tables: results/preregistered.md
+      - Pre-registered tables (v5): results/preregistered-v5.md
       - PPO, shielded and not: results/ppo.md
       - Latency and speed: results/latency.md
       - Training throughput: results/throughput.md
