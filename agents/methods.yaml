@@ -30,12 +30,21 @@ recommended-v3:
 recommended-v4:
   label: Recommended v4 (label-free, gap cap and swallowed returns)
   preset: recommended-v4
+recommended-v5:
+  label: Recommended v5 (label-free, the free-space gate)
+  preset: recommended-v5
 # A setting not in a preset yet, with the preset's calibration (calibration_loop "any": its
 # factors were not drawn in this loop): rows of single returns beside the fits.
 recommended-return-rows:
   label: Recommended v3 with return rows (no calibration of its own)
   preset: recommended-v3
   overrides: {rows: {return_rows: true}}
+  calibration_loop: any
+# The tuning study of split_covering before recommended-v6 had calibrations of its own.
+recommended-v5-split:
+  label: Recommended v5 with covering fits cut (no calibration of its own)
+  preset: recommended-v5
+  overrides: {perception: {split_covering: 4}}
   calibration_loop: any
 proposed:
   label: Proposed (CP + volume CBF)

@@ -244,7 +244,8 @@ def check_calibration(cal: Any, cfg: Any, range_noise: float | None, max_range: 
     The perception it was made with (ray window, fusion, depth points, motion and tracker,
     perception mode and shrinkage) must be the config's; with ``perception="segments"`` also
     its segmentation and sensor; and a closed-loop calibration's loop must be this filter's
-    unless ``calibration_loop`` is ``"any"``. A ``ValueError`` names what differs.
+    unless ``calibration_loop`` is ``"any"`` (which also lets ``split_covering`` differ: a
+    study of the cut). A ``ValueError`` names what differs.
     """
     from safety_filter.perception.fingerprint import loop_problem, sensor_problem
     from safety_filter.perception.segmentation import segmentation_record
@@ -291,8 +292,14 @@ def check_calibration(cal: Any, cfg: Any, range_noise: float | None, max_range: 
             "velocity estimates they were made with")
     fix = "make one for this filter with `risknav calibrate`"
     ours = segmentation_record(cfg.segment_gap_widths, cfg.free_space_gate,
-                               cfg.restart_inherit)
-    if cfg.perception == "segments" and cal.fit.get("segmentation") != ours:
+                               cfg.restart_inherit, cfg.split_covering)
+    theirs = cal.fit.get("segmentation")
+    if calibration_loop == "any" and isinstance(theirs, dict):
+        # A study of the cut with a calibration made without it (no guarantee: the loop's
+        # fits are not the calibration's); every other segmentation setting must still match.
+        theirs = {k: v for k, v in theirs.items() if k != "split_covering"}
+        ours.pop("split_covering", None)
+    if cfg.perception == "segments" and theirs != ours:
         raise ValueError(
             f"the calibration's segmentation settings {cal.fit.get('segmentation')!r} "
             f"differ from this filter's {ours!r}: the conformal factors hold only for the "

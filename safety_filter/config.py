@@ -63,7 +63,8 @@ FALLBACKS = ("relaxed", "brake", "hold")
 #: as before it (:meth:`FilterConfig.hashed_dict` leaves a key out at that value).
 ADDED_KEYS: dict[str, Any] = {"segment_gap_widths": 0.0, "swallowed_returns": False,
                               "horizon_calibration": None, "free_space_gate": 0.0,
-                              "prediction": "reflect", "restart_inherit": 0.0}
+                              "prediction": "reflect", "restart_inherit": 0.0,
+                              "split_covering": 0}
 #: How the conformal factor of an obstacle is chosen.
 CALIBRATION_MODES = ("marginal", "mondrian")
 #: Deadlock handling: none (the paper), or a circulation escape (boundary following).
@@ -121,6 +122,7 @@ class FilterConfig:
     fit_depth_along: str = "ray"  # behind along "ray" (their own rays) or "view" (mean bearing)
     segment_gap_widths: float = 0.0  # label-free: hits this many robot widths apart always break
     free_space_gate: float = 0.0  # m, label-free: drop new hits in the last scan's free space
+    split_covering: int = 0  # label-free: cut a fit containing the robot, this deep (0: off)
     # --- rows: rows robust to scan-to-scan jitter of h, wall rows, return rows ----------------
     robust_rows: bool = False  # also require h_i + dt L_g h_i u >= eps (eps: calibrated bound)
     jitter_margin: float | None = None  # eps; None: the calibration's conformal jitter bound
@@ -248,7 +250,8 @@ SECTIONS: dict[str, tuple[str, ...]] = {
            "fallback", "backend"),
     "calibration": ("inflate", "calibration", "delta", "calibration_mode"),
     "perception": ("perception", "min_semi_axis", "ray_window", "fusion_scans", "fit_depth",
-                   "fit_depth_along", "segment_gap_widths", "free_space_gate"),
+                   "fit_depth_along", "segment_gap_widths", "free_space_gate",
+                   "split_covering"),
     "rows": ("robust_rows", "jitter_margin", "workspace_rows", "return_rows", "return_margin",
              "return_sectors", "swallowed_returns"),
     "deadlock": ("deadlock", "deadlock_window", "deadlock_distance", "escape_duration",
@@ -434,7 +437,8 @@ def _coerce(key: str, value: Any) -> Any:
         _check(isinstance(value, bool), key, "must be true or false", value)
         return value
     if isinstance(default, int) and key in ("ray_window", "fusion_scans", "track_window",
-                                            "track_min_sightings", "return_sectors"):
+                                            "track_min_sightings", "return_sectors",
+                                            "split_covering"):
         _check(isinstance(value, (int, np.integer)) and not isinstance(value, bool), key,
                "must be an integer", value)
         return int(value)
@@ -465,6 +469,7 @@ BOUNDS: dict[str, tuple[float, float, bool]] = {
     "fit_depth": (0.0, 100.0, False),  # m
     "segment_gap_widths": (0.0, 100.0, False),  # robot widths (0: off)
     "free_space_gate": (0.0, 10.0, False),  # m (0: off)
+    "split_covering": (0, 6, False),  # levels of cuts (0: off; 6: at most 64 parts)
     "return_margin": (0.0, 10.0, False),  # m
     "return_sectors": (1, 3600, False),  # sectors
     "jitter_margin": (0.0, 100.0, False),  # in h (shipped calibrations: 0.13-0.66)
@@ -529,6 +534,10 @@ def validate_filter_config(cfg: FilterConfig) -> FilterConfig:
         # Sensor labels come with their own hits: a gate would drop what the labels describe.
         raise ValueError("filter config key 'free_space_gate' needs perception 'segments' (it "
                          "drops hits before the label-free segmentation)")
+    if cfg.split_covering > 0 and cfg.perception != "segments":
+        # The sensor's labels never group two obstacles: their fits do not surround the robot.
+        raise ValueError("filter config key 'split_covering' needs perception 'segments' (it "
+                         "cuts the label-free fits that contain the robot)")
     if cfg.restart_inherit > 0 and (cfg.perception != "segments" or cfg.motion != "tracked"):
         # Only the label-free segment tracker restarts tracks; only tracks carry velocities.
         raise ValueError("filter config key 'restart_inherit' needs perception 'segments' and "

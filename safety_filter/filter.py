@@ -365,6 +365,8 @@ class CPVolumeCBFFilter:
                     part.prediction = walls
         #: Escapes the trap planner committed to (since construction, every trajectory).
         self.trap_escapes = 0
+        #: Steps on which a label-free fit contained the robot and was cut (``split_covering``).
+        self.cover_splits = 0
         #: Cumulative wall-clock seconds per stage and the number of calls (never put in ``info``).
         #: ``fit`` is the whole perception; ``segment`` the part of it spent segmenting and
         #: associating a label-free scan (``perception="segments"``).

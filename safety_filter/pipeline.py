@@ -49,6 +49,7 @@ from safety_filter.stages import (
     rows,
     rows_batch,
     segment,
+    split,
 )
 from safety_filter.status import (
     KERNEL_STATUS,
@@ -64,7 +65,8 @@ STAGES: tuple[tuple[str, str], ...] = (
     ("read_scan", "check the scan (label-free: find the hits); no state changes before it"),
     ("segment", "label-free: segment the scan, track the segments (their ids are the labels)"),
     ("perceive", "compact labels, ray minimum filter and scan fusion, depth points"),
-    ("fit", "one minimum-area ellipse per label (or per Euclidean cluster)"),
+    ("fit", "one minimum-area ellipse per label (or per Euclidean cluster); label-free: a fit "
+            "that contains the robot is cut apart"),
     ("predict", "tracked: each fit one step ahead, its velocity the rows' drift"),
     ("inflate", "the conformal factor of each fit (its group's), semi-axis floor, swept regions"),
     ("collision", "one scaling SOCP per obstacle: the collision CBFs and their derivatives"),
@@ -97,9 +99,6 @@ def scan_step(filt: Any, robot: RobotState, state: FloatArray, points: ArrayLike
             raw, hit_points = segment(filt, state, points, raw, robot.segments,
                                       robot.free_space)
             ray_labels = raw
-        # The hits the return rows are made of (only when they are on: the hot path).
-        returns = hit_points[raw >= 0] if filt.config.return_rows else None
-        swallow = (hit_points, raw) if filt.config.swallowed_returns else None
         ids = robot.labels.compact(raw)
         points, ids, entry = perceive(filt, state, points, ids, robot.fusion, robot.tracker)
         fits = fit(filt, points, ids, robot.labels)
@@ -107,6 +106,15 @@ def scan_step(filt: Any, robot: RobotState, state: FloatArray, points: ArrayLike
             robot.fusion.store(entry)
         centers, drift = filt._predict(robot.tracker, fits.centers, fits.labels)
         fit_labels = robot.labels.original(fits.labels)
+        if filt.config.split_covering > 0:  # (the tracker has seen the fits as they were)
+            fits, centers, drift, fit_labels, raw = split(filt, state, points, ids, fits,
+                                                          centers, drift, fit_labels,
+                                                          hit_points, raw)
+            if ray_labels is not None:
+                ray_labels = raw
+        # The hits the return rows are made of (only when they are on: the hot path).
+        returns = hit_points[raw >= 0] if filt.config.return_rows else None
+        swallow = (hit_points, raw) if filt.config.swallowed_returns else None
     filt.timings["fit"] += time.perf_counter() - start
     result = filt._filter(state, centers, fits.shapes, u_ref, start, fit_labels, fits.counts,
                           drift, returns=returns, swallow=swallow, robot=robot)

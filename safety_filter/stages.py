@@ -166,6 +166,29 @@ def fit(filt: Any, points: FloatArray, ids: NDArray[np.int64], label_map: LabelM
                     label_map)
 
 
+def split(filt: Any, state: FloatArray, points: FloatArray, ids: NDArray[np.int64], fits: Any,
+          centers: FloatArray, drift: FloatArray | None, fit_labels: NDArray[np.int64],
+          hits: FloatArray, ray_labels: NDArray[np.int64]
+          ) -> tuple[Any, FloatArray, FloatArray | None, NDArray[np.int64], NDArray[np.int64]]:
+    """``split_covering``: the label-free fits that contain the robot, cut apart.
+
+    Takes the fits and what the tracker made of them (``centers``, ``drift``: each part moves
+    with its parent) and returns ``(fits, centers, drift, fit_labels, ray_labels)`` with each
+    part a fit, a label and rays of its own (:mod:`safety_filter.perception.cover_split`);
+    everything unchanged (the same objects) when no fit contains the robot.
+    """
+    from safety_filter.perception.cover_split import split_covering
+
+    cut = split_covering(points, ids, fits, state[:2], filt.config.split_covering,
+                         filt.min_semi_axis)
+    if cut is None:
+        return fits, centers, drift, fit_labels, ray_labels
+    filt.cover_splits += 1
+    moved = (centers - fits.centers)[cut.parent]  # the prediction's step, the parent's
+    return (cut.fits, cut.fits.centers + moved, None if drift is None else drift[cut.parent],
+            cut.labels(fit_labels), cut.relabel_rays(hits, ray_labels, state[:2], fit_labels))
+
+
 def fit_clusters(filt: Any, points: FloatArray, cluster_radius: float
                  ) -> tuple[Any, NDArray[np.int64]]:
     """Without labels or segments: one ellipse per Euclidean cluster of ``points``.

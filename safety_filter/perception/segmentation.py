@@ -85,13 +85,15 @@ INCIDENCE = math.radians(SETTINGS["incidence_deg"])
 
 
 def segmentation_record(gap_widths: float, free_space_gate: float = 0.0,
-                        restart_inherit: float = 0.0) -> dict[str, Any]:
+                        restart_inherit: float = 0.0, split_covering: int = 0
+                        ) -> dict[str, Any]:
     """The segmentation settings a calibration records (and a filter must match).
 
     ``SETTINGS``, with ``max_gap_widths`` when the filter's ``segment_gap_widths`` is on,
     ``free_space_gate`` when that is on and ``restart_inherit`` (the velocity a restarted track
-    hands on, :class:`~safety_filter.perception.tracking.ObstacleTracker`) when that is on
-    (records made before those keys hold none: off).
+    hands on, :class:`~safety_filter.perception.tracking.ObstacleTracker`) and
+    ``split_covering`` (:mod:`~safety_filter.perception.cover_split`) when each is on (records
+    made before those keys hold none: off).
     """
     record = dict(SETTINGS)
     if gap_widths != 0.0:
@@ -100,6 +102,8 @@ def segmentation_record(gap_widths: float, free_space_gate: float = 0.0,
         record["free_space_gate"] = free_space_gate
     if restart_inherit != 0.0:
         record["restart_inherit"] = restart_inherit
+    if split_covering != 0:
+        record["split_covering"] = split_covering
     return record
 
 

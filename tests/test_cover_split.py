@@ -1,0 +1,141 @@
+"""Label-free fits that contain the robot are cut apart (``split_covering``)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from safety_filter import CPVolumeCBFFilter
+from safety_filter.config import load_filter_config
+from safety_filter.perception.cover_split import (
+    CHILD_STRIDE,
+    MIN_PART,
+    contains,
+    split_covering,
+)
+from safety_filter.perception.fitting import fit_ellipses
+from safety_filter.perception.segmentation import segmentation_record
+from tests.test_free_space import MAX_RANGE, scan
+
+ORIGIN = np.zeros(2)
+
+
+def arc(r, a0, a1, n, center=(0.0, 0.0)):
+    t = np.linspace(math.radians(a0), math.radians(a1), n)
+    return np.asarray(center) + r * np.stack([np.cos(t), np.sin(t)], axis=1)
+
+
+def test_a_pocket_around_the_robot_is_cut_until_no_part_contains_it():
+    rng = np.random.default_rng(8_900_001)
+    pocket = arc(1.0, -150, 150, 80) + rng.normal(0, 0.01, (80, 2))
+    other = arc(0.3, 0, 360, 12, center=(4.0, 4.0))
+    pts = np.concatenate([pocket, other])
+    ids = np.r_[np.zeros(80, dtype=np.int64), np.ones(12, dtype=np.int64)]
+    fits = fit_ellipses(pts, ids, min_semi_axis=0.2)
+    assert contains(fits.centers, fits.shapes, ORIGIN).tolist() == [True, False]
+    cut = split_covering(pts, ids, fits, ORIGIN, 4, 0.2)
+    assert cut is not None
+    assert not contains(cut.fits.centers, cut.fits.shapes, ORIGIN).any()
+    parts = cut.parent == 0
+    assert parts.sum() >= 2 and (cut.fits.counts[parts] >= MIN_PART).all()
+    assert cut.fits.counts[parts].sum() == 80  # every point in exactly one part
+    assert sorted(cut.rank[parts].tolist()) == list(range(int(parts.sum())))
+    # The fit that was not cut comes back bit for bit, with rank -1.
+    j = int(np.flatnonzero(cut.parent == 1)[0])
+    assert cut.rank[j] == -1
+    assert np.array_equal(cut.fits.centers[j], fits.centers[1])
+    assert np.array_equal(cut.fits.shapes[j], fits.shapes[1])
+    # Labels: one per part, the parent's plus (rank + 1) * stride; the other keeps its own.
+    labels = cut.labels(np.array([7, 9]))
+    assert len(set(labels.tolist())) == labels.size
+    assert labels[j] == 9
+    assert set(labels[parts].tolist()) == {7 + (r + 1) * CHILD_STRIDE for r in cut.rank[parts]}
+    # Each ray takes the label of the part its hit lies in: as many rays as that part's points.
+    rays = cut.relabel_rays(pts, np.r_[np.full(80, 7), np.full(12, 9)], ORIGIN, np.array([7, 9]))
+    for i in np.flatnonzero(parts):
+        assert (rays == labels[i]).sum() == cut.fits.counts[i]
+    assert (rays[80:] == 9).all()
+
+
+def test_two_obstacles_fitted_as_one_around_the_robot_are_cut_between_them():
+    left = arc(0.25, 0, 360, 20, center=(-0.9, 0.5))
+    right = arc(0.25, 0, 360, 20, center=(0.9, 0.5))
+    pts = np.concatenate([left, right])
+    ids = np.zeros(40, dtype=np.int64)
+    fits = fit_ellipses(pts, ids, min_semi_axis=0.2)
+    origin = np.array([0.0, 0.45])
+    assert contains(fits.centers, fits.shapes, origin)[0]
+    cut = split_covering(pts, ids, fits, origin, 3, 0.2)
+    assert cut is not None and len(cut.fits) == 2
+    assert not contains(cut.fits.centers, cut.fits.shapes, origin).any()
+    xs = sorted(float(c[0]) for c in cut.fits.centers)
+    assert xs[0] == pytest.approx(-0.9, abs=0.05) and xs[1] == pytest.approx(0.9, abs=0.05)
+
+
+def test_nothing_is_cut_when_no_fit_contains_the_robot_or_it_is_off():
+    pts = arc(0.3, 0, 360, 12, center=(2.0, 0.0))
+    ids = np.zeros(12, dtype=np.int64)
+    fits = fit_ellipses(pts, ids, min_semi_axis=0.2)
+    assert split_covering(pts, ids, fits, ORIGIN, 4, 0.2) is None
+    pocket = arc(1.0, -150, 150, 40)
+    fits = fit_ellipses(pocket, np.zeros(40, dtype=np.int64), min_semi_axis=0.2)
+    assert split_covering(pocket, np.zeros(40, dtype=np.int64), fits, ORIGIN, 0, 0.2) is None
+    few = pocket[::8]  # 5 points: too few for two parts of MIN_PART
+    fits = fit_ellipses(few, np.zeros(5, dtype=np.int64), min_semi_axis=0.2)
+    assert contains(fits.centers, fits.shapes, ORIGIN)[0]
+    assert split_covering(few, np.zeros(5, dtype=np.int64), fits, ORIGIN, 4, 0.2) is None
+
+
+def test_depth_bounds_the_number_of_parts():
+    pocket = arc(1.0, -170, 170, 200)
+    ids = np.zeros(200, dtype=np.int64)
+    fits = fit_ellipses(pocket, ids, min_semi_axis=0.2)
+    for depth in (1, 2, 3):
+        cut = split_covering(pocket, ids, fits, ORIGIN, depth, 0.2)
+        assert cut is not None and 2 <= len(cut.fits) <= 2 ** depth
+
+
+def test_config_needs_label_free_perception_is_bounded_and_recorded():
+    with pytest.raises(ValueError, match="split_covering"):
+        load_filter_config("recommended-v1").replace(perception={"split_covering": 3})
+    for bad in (-1, 7, 2.5, True):
+        with pytest.raises(ValueError, match="split_covering"):
+            load_filter_config("recommended-v5").replace(perception={"split_covering": bad})
+    assert segmentation_record(1.0, 0.2, 0.0, 4)["split_covering"] == 4
+    assert "split_covering" not in segmentation_record(1.0, 0.2)
+
+
+def test_a_calibration_made_without_the_cut_is_refused_unless_the_loop_is_any():
+    cfg = load_filter_config("recommended-v5").replace(perception={"split_covering": 4})
+    with pytest.raises(ValueError, match="segmentation settings"):
+        CPVolumeCBFFilter((0.3, 0.2), config=cfg)
+    CPVolumeCBFFilter((0.3, 0.2), config=cfg, calibration_loop="any")  # a study: accepted
+
+
+def _pocket_filter(depth):
+    cfg = load_filter_config("recommended-v5").replace(
+        perception={"split_covering": depth, "free_space_gate": 0.0},
+        rows={"jitter_margin": 0.0},
+        calibration={"calibration": None, "inflate": False, "calibration_mode": "marginal"})
+    return CPVolumeCBFFilter((0.3, 0.2), config=cfg, range_noise=2 / 3, max_range=MAX_RANGE)
+
+
+def test_through_the_filter_no_fit_of_a_pocket_contains_the_robot():
+    """A U-shaped pocket of touching discs around the robot: one segment, one fit around the
+    robot without the cut; with it, parts with labels and rays of their own, none around it."""
+    discs = [(math.cos(t), math.sin(t), 0.12) for t in np.radians(np.arange(-150, 151, 5))]
+    state = np.array([0.0, 0.0, 0.0])
+    pts, _ = scan(state[:2], discs)
+    off = _pocket_filter(0).filter_point_cloud(state, pts, None, [0.5, 0.0])
+    assert contains(off.centers, off.fitted_shapes, state[:2]).any()
+    filt = _pocket_filter(4)
+    res = filt.filter_point_cloud(state, pts, None, [0.5, 0.0])
+    assert not contains(res.centers, res.fitted_shapes, state[:2]).any()
+    assert len(res.labels) > len(off.labels)
+    assert len(set(res.labels.tolist())) == len(res.labels)
+    hit_labels = set(res.ray_labels[res.ray_labels >= 0].tolist())
+    assert set(res.labels.tolist()) <= hit_labels | set(off.labels.tolist())
+    assert filt.cover_splits == 1
+    assert (res.h > off.h.min()).all()  # every part's CBF is above the covering fit's
