@@ -114,7 +114,7 @@ def segment(filt: Any, state: FloatArray, points: FloatArray, hits: NDArray[np.i
     cyclic = _cyclic(filt, points, state)
     hit = hits >= 0
     if free_space is not None:
-        kept = hit & ~free_space.dropped(points, hit, state[:2])
+        kept = hit & ~free_space.dropped(points, hit)
         free_space.store(points, hit, state[:2], cyclic)
         hit = kept
     filtered, seg = segment_scan(points, hit, state[:2], cyclic, filt.config.ray_window,

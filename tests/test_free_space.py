@@ -43,14 +43,14 @@ def gate(margin=0.5, window=2):
 def test_first_scan_is_kept_whole_and_reset_forgets():
     g = gate()
     pts, hit = scan((0, 0), [(3, 0, 0.5)])
-    assert not g.dropped(pts, hit, np.zeros(2)).any()
+    assert not g.dropped(pts, hit).any()
     g.store(pts, hit, np.zeros(2), True)
     spur_pts, spur_hit = pts.copy(), hit.copy()
     spur_pts[90] = (0.0, 1.0)  # a return 1 m away where the last scan saw 8 m of free space
     spur_hit[90] = True
-    assert g.dropped(spur_pts, spur_hit, np.zeros(2))[90]
+    assert g.dropped(spur_pts, spur_hit)[90]
     g.reset()
-    assert not g.dropped(spur_pts, spur_hit, np.zeros(2)).any()
+    assert not g.dropped(spur_pts, spur_hit).any()
 
 
 def test_spurious_return_dropped_real_surfaces_kept_under_noise_and_motion():
@@ -67,7 +67,7 @@ def test_spurious_return_dropped_real_surfaces_kept_under_noise_and_motion():
     assert not hit1[k]
     pts1[k] = o1 + 1.5 * np.array([math.cos(math.radians(k)), math.sin(math.radians(k))])
     hit1[k] = True
-    dropped = g.dropped(pts1, hit1, o1)
+    dropped = g.dropped(pts1, hit1)
     assert dropped[k]
     assert not dropped[true_hits].any()  # no obstacle return is dropped
 
@@ -81,10 +81,10 @@ def test_a_return_is_dropped_for_at_most_one_scan():
     appeared = [(3, 0, 0.5), (0, 2, 0.3)]  # a new obstacle in seen free space
     pts1, hit1 = scan(o, appeared)
     new = hit1 & (pts1[:, 1] > 1.0)
-    assert g.dropped(pts1, hit1, o)[new].all()
+    assert g.dropped(pts1, hit1)[new].all()
     g.store(pts1, hit1, o, True)  # the scan as received, not the gated one
     pts2, hit2 = scan(o, appeared)
-    assert not g.dropped(pts2, hit2, o).any()
+    assert not g.dropped(pts2, hit2).any()
 
 
 def test_obstacle_moving_sideways_into_rays_is_kept():
@@ -94,7 +94,7 @@ def test_obstacle_moving_sideways_into_rays_is_kept():
     pts, hit = scan(o, [(2.0, 0.0, 0.4)])
     g.store(pts, hit, o, True)
     pts1, hit1 = scan(o, [(2.0, 0.2, 0.4)])  # moved 0.2 m sideways in one scan
-    assert not g.dropped(pts1, hit1, o).any()
+    assert not g.dropped(pts1, hit1).any()
 
 
 def test_outside_the_previous_field_of_view_is_kept():
@@ -107,7 +107,7 @@ def test_outside_the_previous_field_of_view_is_kept():
     pts[0] = (0.0, -1.0)  # bearing -90 deg: not seen by the previous scan
     hit = np.zeros(60, dtype=bool)
     hit[0] = True
-    assert not g.dropped(pts, hit, o).any()
+    assert not g.dropped(pts, hit).any()
 
 
 def test_gate_arguments_are_checked():

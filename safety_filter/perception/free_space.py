@@ -58,11 +58,12 @@ class FreeSpaceGate:
         """A new trajectory: no previous scan (its first scan is kept whole)."""
         self._prev = None
 
-    def dropped(self, points: FloatArray, hit: NDArray[np.bool_], origin: FloatArray
-                ) -> NDArray[np.bool_]:
+    def dropped(self, points: FloatArray, hit: NDArray[np.bool_]) -> NDArray[np.bool_]:
         """``(K,)`` the hits of a checked scan that the previous scan saw as free space.
 
-        Changes no state (:meth:`store` keeps the scan once the call is accepted).
+        The test is made from the previous scan's origin (what it saw), so the new scan's
+        origin does not enter. Changes no state (:meth:`store` keeps the scan once the call
+        is accepted).
         """
         if self._prev is None or not hit.any():
             return np.zeros(hit.shape[0], dtype=np.bool_)
