@@ -145,3 +145,8 @@ predictive-no-evasion:
   overrides: {evasion: {evasion_horizon: 0.0}, gatekeeper: {gatekeeper: false},
               tracking: {track_min_sightings: 2}}
   calibration_loop: any
+predictive-v5-split:
+  label: Predictive v5 with covering fits cut (no calibration of its own)
+  preset: predictive-v5
+  overrides: {perception: {split_covering: 4}}
+  calibration_loop: any

@@ -170,17 +170,17 @@ def split(filt: Any, state: FloatArray, points: FloatArray, ids: NDArray[np.int6
           centers: FloatArray, drift: FloatArray | None, fit_labels: NDArray[np.int64],
           hits: FloatArray, ray_labels: NDArray[np.int64]
           ) -> tuple[Any, FloatArray, FloatArray | None, NDArray[np.int64], NDArray[np.int64]]:
-    """``split_covering``: the label-free fits that contain the robot, cut apart.
+    """``split_covering``: the label-free fits that reach into the robot's body, cut apart.
 
     Takes the fits and what the tracker made of them (``centers``, ``drift``: each part moves
     with its parent) and returns ``(fits, centers, drift, fit_labels, ray_labels)`` with each
     part a fit, a label and rays of its own (:mod:`safety_filter.perception.cover_split`);
     everything unchanged (the same objects) when no fit contains the robot.
     """
-    from safety_filter.perception.cover_split import split_covering
+    from safety_filter.perception.cover_split import robot_body, split_covering
 
     cut = split_covering(points, ids, fits, state[:2], filt.config.split_covering,
-                         filt.min_semi_axis)
+                         filt.min_semi_axis, robot_body(state, filt.robot_semi_axes))
     if cut is None:
         return fits, centers, drift, fit_labels, ray_labels
     filt.cover_splits += 1

@@ -1,4 +1,4 @@
-"""Label-free fits that contain the robot are cut apart (``split_covering``)."""
+"""Label-free fits that reach into the robot are cut apart (``split_covering``)."""
 
 from __future__ import annotations
 
@@ -10,9 +10,11 @@ import pytest
 from safety_filter import CPVolumeCBFFilter
 from safety_filter.config import load_filter_config
 from safety_filter.perception.cover_split import (
+    BODY_POINTS,
     CHILD_STRIDE,
     MIN_PART,
     contains,
+    robot_body,
     split_covering,
 )
 from safety_filter.perception.fitting import fit_ellipses
@@ -139,3 +141,22 @@ def test_through_the_filter_no_fit_of_a_pocket_contains_the_robot():
     assert set(res.labels.tolist()) <= hit_labels | set(off.labels.tolist())
     assert filt.cover_splits == 1
     assert (res.h > off.h.min()).all()  # every part's CBF is above the covering fit's
+
+
+def test_a_fit_over_the_robots_body_but_not_its_centre_is_cut():
+    """The centre just outside a merged fit, its outline inside: cut with the body, not without."""
+    left = arc(0.25, 0, 360, 20, center=(-0.9, 0.0))
+    right = arc(0.25, 0, 360, 20, center=(0.9, 0.0))
+    pts = np.concatenate([left, right])
+    ids = np.zeros(40, dtype=np.int64)
+    fits = fit_ellipses(pts, ids, min_semi_axis=0.2)
+    semi = float(1.0 / np.sqrt(np.linalg.eigvalsh(fits.shapes[0]))[-1])  # the minor semi-axis
+    state = np.array([0.0, semi + 0.1, 0.0])  # centre 0.1 m outside, a 0.3 x 0.2 m robot
+    body = robot_body(state, (0.3, 0.2))
+    assert body.shape == (1 + BODY_POINTS, 2)
+    assert np.allclose(body[0], state[:2]) and np.allclose(body[1], state[:2] + [0.3, 0.0])
+    assert not contains(fits.centers, fits.shapes, state[:2])[0]
+    assert contains(fits.centers, fits.shapes, body)[0]
+    assert split_covering(pts, ids, fits, state[:2], 3, 0.2) is None  # the centre alone
+    cut = split_covering(pts, ids, fits, state[:2], 3, 0.2, body)
+    assert cut is not None and not contains(cut.fits.centers, cut.fits.shapes, body).any()

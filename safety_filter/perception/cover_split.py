@@ -1,22 +1,25 @@
-"""Label-free fits that contain the robot, cut apart until none does (``split_covering``).
+"""Label-free fits that overlap the robot, cut apart until none does (``split_covering``).
 
 The robot stands in free space: every ray from the sensor to a hit crossed free space, so no
-obstacle's surface wraps around the sensor. A fit whose ellipse contains the robot's centre
-has therefore failed as a cover: a segment that joined several obstacles (their facing
-surfaces within the breakpoint distance of each other), or one concave surface (a U-shaped
-pocket) seen as one segment. Its collision CBF sits far below 0 at every step and says nothing
-about where the surface is. Traced on tuning seeds of the dense world (7,730,106 and
-7,730,134, ``recommended-v5``): one segment held the hits of four to five obstacles for the last
-30 steps before contact, fitted as one 2.2 m x 0.5 m ellipse around the robot, h about -1.2,
-the QP relaxed at nearly every step; the labelled stack, whose fits never contain the robot,
-does not collide there.
+obstacle's surface wraps around the sensor, and the robot's own body holds no obstacle (until
+contact). A fit whose ellipse reaches into the robot's body (its centre or a point of its
+outline, :func:`robot_body`) has therefore failed as a cover: a segment that joined several
+obstacles (their facing surfaces within the breakpoint distance of each other), or one concave
+surface (a U-shaped pocket) seen as one segment. Its collision CBF sits far below 0 at every
+step and says nothing about where the surface is. Traced on tuning seeds of the dense world
+(7,730,106 and 7,730,134, ``recommended-v5``): one segment held the hits of three to five
+obstacles for the last 30 steps before contact, fitted as one 1.8-2.9 m x 0.3-0.6 m ellipse over
+the robot, h between -0.7 and -1.2, the QP relaxed at nearly every step; the labelled stack,
+whose fits never reach into the robot, does not collide there. (A first version cut only fits
+that contained the robot's centre; with a calibration of its own, one of those collisions
+stayed, with the robot's centre just outside the merged fit and its body inside.)
 
 The cut (:func:`split_covering`): the points of such a fit (this scan's hits, the fused earlier
 hits and the depth points) are ordered by bearing around the robot; the circle of bearings is
 opened at its widest gap (the side the surface does not wrap) and cut at the widest bearing gap
 of the middle half of the points, weighted toward the middle (balanced parts: a concave wall
 has no gap to find, and a cut near one end would leave the rest still around the robot). Each
-part is fitted again and cut again while its fit still contains the robot and it holds at
+part is fitted again and cut again while its fit still reaches into the robot and it holds at
 least ``2 MIN_PART`` points, at most ``depth`` levels deep (at most ``2^depth`` parts). A
 part that cannot be cut further keeps its fit (the swallowed returns still give its hits rows).
 
@@ -85,10 +88,28 @@ class CoverSplit:
         return out
 
 
-def contains(centers: FloatArray, shapes: FloatArray, point: FloatArray) -> NDArray[np.bool_]:
-    """Whether each ellipse ``(x - c)' Q (x - c) <= 1`` contains ``point``."""
-    d = point[None, :] - centers
-    return np.einsum("ni,nij,nj->n", d, shapes, d) <= 1.0
+#: Points on the robot's outline that are tested besides its centre.
+BODY_POINTS = 16
+
+
+def robot_body(state: FloatArray, semi_axes: tuple[float, float]) -> FloatArray:
+    """``(1 + BODY_POINTS, 2)``: the robot's centre and points of its elliptic outline."""
+    a, b = semi_axes
+    phi = np.arange(BODY_POINTS) * (2.0 * math.pi / BODY_POINTS)
+    c, s = math.cos(float(state[2])), math.sin(float(state[2]))
+    x, y = a * np.cos(phi), b * np.sin(phi)
+    outline = np.stack([c * x - s * y, s * x + c * y], axis=1) + state[:2]
+    return np.concatenate([np.asarray(state[:2], dtype=float)[None, :], outline])
+
+
+def contains(centers: FloatArray, shapes: FloatArray, points: FloatArray) -> NDArray[np.bool_]:
+    """Whether each ellipse ``(x - c)' Q (x - c) <= 1`` contains a point of ``points``.
+
+    ``points``: one ``(2,)`` point or ``(M, 2)`` (any row counts).
+    """
+    pts = np.atleast_2d(points)
+    d = pts[None, :, :] - centers[:, None, :]
+    return (np.einsum("nmi,nij,nmj->nm", d, shapes, d) <= 1.0).any(axis=1)
 
 
 def _opening(theta: FloatArray) -> float:
@@ -116,21 +137,25 @@ def _cut(rel: FloatArray) -> float | None:
     return 0.5 * float(rel[k - 1] + rel[k])
 
 
-def _fit_contains(pts: FloatArray, origin: FloatArray, min_semi_axis: float) -> bool:
+def _fit_contains(pts: FloatArray, body: FloatArray, min_semi_axis: float) -> bool:
     one = fit_ellipses(pts, np.zeros(pts.shape[0], dtype=np.int64), min_semi_axis=min_semi_axis)
-    return bool(contains(one.centers, one.shapes, origin)[0])
+    return bool(contains(one.centers, one.shapes, body)[0])
 
 
 def split_covering(points: FloatArray, ids: NDArray[np.int64], fits: FittedEllipses,
-                   origin: FloatArray, depth: int, min_semi_axis: float) -> CoverSplit | None:
-    """Cut every fit that contains ``origin`` (see the module docstring); None: none does.
+                   origin: FloatArray, depth: int, min_semi_axis: float,
+                   body: FloatArray | None = None) -> CoverSplit | None:
+    """Cut every fit that contains a point of ``body`` (None: no fit does).
 
+    ``body``: the robot's centre and outline (:func:`robot_body`; default: the sensor's
+    ``origin`` alone); bearings are taken around ``origin`` (see the module docstring).
     ``points`` and ``ids`` are what the fits were made of (compact ids, -1: no point);
     ``fits`` one fit per id present. The fits not cut are returned bit for bit.
     """
     if depth <= 0 or len(fits) == 0:
         return None
-    inside = contains(fits.centers, fits.shapes, origin)
+    body = np.atleast_2d(origin) if body is None else body
+    inside = contains(fits.centers, fits.shapes, body)
     if not inside.any():
         return None
     d_all = points - origin
@@ -156,7 +181,7 @@ def split_covering(points: FloatArray, ids: NDArray[np.int64], fits: FittedEllip
             if level < depth:
                 todo.extend((s, e, level + 1) for s, e in ((a, k), (k, b))
                             if e - s >= 2 * MIN_PART
-                            and _fit_contains(pts[s:e], origin, min_semi_axis))
+                            and _fit_contains(pts[s:e], body, min_semi_axis))
         if offsets:
             cuts[i] = (opening, np.sort(np.asarray(offsets)))
     if not cuts:
@@ -198,4 +223,5 @@ def split_covering(points: FloatArray, ids: NDArray[np.int64], fits: FittedEllip
     return CoverSplit(out, par, np.asarray(rank, dtype=np.int64), cuts)
 
 
-__all__ = ["CHILD_STRIDE", "MAX_DEPTH", "MIN_PART", "CoverSplit", "contains", "split_covering"]
+__all__ = ["BODY_POINTS", "CHILD_STRIDE", "MAX_DEPTH", "MIN_PART", "CoverSplit", "contains",
+           "robot_body", "split_covering"]
