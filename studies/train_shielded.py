@@ -118,36 +118,46 @@ def _evaluate(job: tuple[str, int, str, int, int]) -> tuple[str, int, dict[str, 
     }
 
 
+def seed_bands(rows: list[dict[str, np.ndarray]], key: str, timesteps: int, n_bins: int = 15
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Curves over seeds: per seed the mean of ``key`` in ``n_bins`` bins of training steps
+    (``rows[i]["timestep"]``: when each episode ended), then over seeds the mean, min and max.
+
+    Returns ``(centres, mean, lo, hi)`` (NaN where no seed has an episode in a bin).
+    """
+    bins = np.linspace(0, timesteps, n_bins + 1)
+    centres = 0.5 * (bins[1:] + bins[:-1])
+    per_seed = []
+    for r in rows:
+        idx = np.digitize(r["timestep"], bins) - 1
+        per_seed.append([np.nanmean(r[key][idx == b]) if np.any(idx == b) else np.nan
+                         for b in range(len(centres))])
+    vals = np.array(per_seed, dtype=float).reshape(len(rows), len(centres))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        return (centres, np.nanmean(vals, axis=0), np.nanmin(vals, axis=0),
+                np.nanmax(vals, axis=0))
+
+
 def _curves(out: Path, runs: dict[str, list[str]], timesteps: int) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    bins = np.linspace(0, timesteps, 16)
-    centres = 0.5 * (bins[1:] + bins[:-1])
     fig, axes = plt.subplots(1, 3, figsize=(13, 3.6), constrained_layout=True)
     colours = {"shielded": "tab:blue", "unshielded": "tab:red",
                "shielded-nopenalty": "tab:green", "sac": "tab:purple",
                "shielded-p0.5": "tab:orange", "shielded-sailr": "tab:cyan",
                "shielded-residual": "tab:olive", "unshielded-residual": "tab:brown"}
+    keys = ("success", "collision", "intervention_rate")
     for name, dirs in runs.items():
-        per_seed = {k: [] for k in ("success", "collision", "intervention_rate")}
-        for d in dirs:
-            rows = np.genfromtxt(Path(d) / "episodes.csv", delimiter=",", names=True)
-            rows = np.atleast_1d(rows)
-            idx = np.digitize(rows["timestep"], bins) - 1
-            for key in per_seed:
-                per_seed[key].append([np.nanmean(rows[key][idx == b]) if np.any(idx == b)
-                                      else np.nan for b in range(len(centres))])
-        for ax, key in zip(axes, per_seed, strict=True):
-            vals = np.array(per_seed[key], dtype=float)
-            if np.all(np.isnan(vals)):
+        rows = [np.atleast_1d(np.genfromtxt(Path(d) / "episodes.csv", delimiter=",", names=True))
+                for d in dirs]
+        for ax, key in zip(axes, keys, strict=True):
+            centres, mean, lo, hi = seed_bands(rows, key, timesteps)
+            if np.all(np.isnan(mean)):
                 continue
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore", RuntimeWarning)
-                mean = np.nanmean(vals, axis=0)
-                lo, hi = np.nanmin(vals, axis=0), np.nanmax(vals, axis=0)
             label = f"{name} ({len(dirs)} seed{'s' if len(dirs) > 1 else ''})"
             ax.plot(centres, mean, color=colours[name], lw=2, label=label)
             if len(dirs) > 1:

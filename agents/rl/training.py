@@ -400,10 +400,12 @@ def train_ppo(
     out: str | os.PathLike,
     progress: bool = True,
     calibration: CalibrationChoice | None = None,
+    extra_callbacks: list[Any] | None = None,
 ) -> Path:
     """Train ``settings.algorithm`` (PPO by default) and write the model and logs into ``out``.
 
-    Returns the model path.
+    ``extra_callbacks``: more SB3 callbacks, run after the built-in ones (e.g. a study's own
+    per-episode log); they see the outermost training env's ``infos``. Returns the model path.
     """
     import torch
     from stable_baselines3.common.callbacks import CallbackList, EvalCallback
@@ -441,6 +443,7 @@ def train_ppo(
 
         dual = DualUpdateCallback(venv)
         callbacks.append(dual)
+    callbacks.extend(extra_callbacks or [])
     model = _make_model(settings, venv, str(out / "tb") if settings.tensorboard else None)
     start = time.perf_counter()
     model.learn(total_timesteps=settings.timesteps, callback=CallbackList(callbacks))
