@@ -69,6 +69,8 @@ from typing import Any
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:  # this checkout's code, not another installed copy's
+    sys.path.insert(0, str(ROOT))
 DEFAULT_SPEC = ROOT / "configs" / "preregistered" / "safe-rl-comparison.yaml"
 #: Env seeds no run of this study may touch (tuned on, or other pre-registered tables').
 FORBIDDEN_SEEDS = ((0, 999), (10_000_000, 10_599_999))
@@ -356,16 +358,30 @@ def run(spec: dict[str, Any], out: Path, workers: int, worlds: list[str] | None,
                                   for w, name, s in finished]
     if workers <= 1:
         for job in jobs:
-            done.append(run_one(job))
+            done.append(_run_or_report(job))
             print(json.dumps(done[-1]), flush=True)
         return done
     import multiprocessing as mp
 
     with mp.get_context("spawn").Pool(workers) as pool:
-        for res in pool.imap_unordered(run_one, jobs, chunksize=1):
+        for res in pool.imap_unordered(_run_or_report, jobs, chunksize=1):
             done.append(res)
             print(json.dumps(res), flush=True)
     return done
+
+
+def _run_or_report(job: tuple[dict[str, Any], str, str, str, int | None, list[str]]
+                   ) -> dict[str, Any]:
+    """:func:`run_one`; a run that fails is reported (its ``.partial`` kept for a look) and the
+    study goes on with the next run (the failed one runs again at the next ``run``)."""
+    try:
+        return run_one(job)
+    except Exception as exc:  # noqa: BLE001 - one failed run must not stop a long study
+        import traceback
+
+        traceback.print_exc()
+        return {"world": job[2], "learner": job[3], "seed": job[4], "skipped": False,
+                "error": f"{type(exc).__name__}: {exc}"}
 
 
 # ---------------------------------------------------------------- aggregate
@@ -706,9 +722,9 @@ def main(argv: list[str] | None = None) -> int:
         seeds = None if args.seeds is None else [int(s) for s in args.seeds.split(",")]
         if seeds and set(seeds) - {int(s) for s in spec["algorithm_seeds"]}:
             parser.error("--seeds: only the spec's algorithm seeds")
-        run(spec, args.out, args.workers, split(args.worlds), split(args.learners), seeds,
-            args.max_runs, full_argv)
-        return 0
+        done = run(spec, args.out, args.workers, split(args.worlds), split(args.learners),
+                   seeds, args.max_runs, full_argv)
+        return 1 if any("error" in r for r in done) else 0
     result = aggregate(spec, args.out, full_argv)
     print((args.out / "table.md").read_text())
     return 0 if result["runs_finished"] else 1
