@@ -66,7 +66,7 @@ STAGES: tuple[tuple[str, str], ...] = (
     ("segment", "label-free: segment the scan, track the segments (their ids are the labels)"),
     ("perceive", "compact labels, ray minimum filter and scan fusion, depth points"),
     ("fit", "one minimum-area ellipse per label (or per Euclidean cluster); label-free: a fit "
-            "that contains the robot is cut apart"),
+            "that reaches into the robot is cut apart"),
     ("predict", "tracked: each fit one step ahead, its velocity the rows' drift"),
     ("inflate", "the conformal factor of each fit (its group's), semi-axis floor, swept regions"),
     ("collision", "one scaling SOCP per obstacle: the collision CBFs and their derivatives"),

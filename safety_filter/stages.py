@@ -175,7 +175,7 @@ def split(filt: Any, state: FloatArray, points: FloatArray, ids: NDArray[np.int6
     Takes the fits and what the tracker made of them (``centers``, ``drift``: each part moves
     with its parent) and returns ``(fits, centers, drift, fit_labels, ray_labels)`` with each
     part a fit, a label and rays of its own (:mod:`safety_filter.perception.cover_split`);
-    everything unchanged (the same objects) when no fit contains the robot.
+    everything unchanged (the same objects) when no fit reaches into the robot.
     """
     from safety_filter.perception.cover_split import robot_body, split_covering
 
