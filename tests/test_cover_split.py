@@ -61,12 +61,16 @@ def test_a_pocket_around_the_robot_is_cut_until_no_part_contains_it():
     assert (rays[80:] == 9).all()
 
 
-def test_two_obstacles_fitted_as_one_around_the_robot_are_cut_between_them():
-    left = arc(0.25, 0, 360, 20, center=(-0.9, 0.5))
-    right = arc(0.25, 0, 360, 20, center=(0.9, 0.5))
-    pts = np.concatenate([left, right])
+def merged_discs(y):
+    """Two discs 1.8 m apart at height ``y``, as one segment: points, ids and their one fit."""
+    pts = np.concatenate([arc(0.25, 0, 360, 20, center=(-0.9, y)),
+                          arc(0.25, 0, 360, 20, center=(0.9, y))])
     ids = np.zeros(40, dtype=np.int64)
-    fits = fit_ellipses(pts, ids, min_semi_axis=0.2)
+    return pts, ids, fit_ellipses(pts, ids, min_semi_axis=0.2)
+
+
+def test_two_obstacles_fitted_as_one_around_the_robot_are_cut_between_them():
+    pts, ids, fits = merged_discs(0.5)
     origin = np.array([0.0, 0.45])
     assert contains(fits.centers, fits.shapes, origin)[0]
     cut = split_covering(pts, ids, fits, origin, 3, 0.2)
@@ -145,11 +149,7 @@ def test_through_the_filter_no_fit_of_a_pocket_contains_the_robot():
 
 def test_a_fit_over_the_robots_body_but_not_its_centre_is_cut():
     """The centre just outside a merged fit, its outline inside: cut with the body, not without."""
-    left = arc(0.25, 0, 360, 20, center=(-0.9, 0.0))
-    right = arc(0.25, 0, 360, 20, center=(0.9, 0.0))
-    pts = np.concatenate([left, right])
-    ids = np.zeros(40, dtype=np.int64)
-    fits = fit_ellipses(pts, ids, min_semi_axis=0.2)
+    pts, ids, fits = merged_discs(0.0)
     semi = float(1.0 / np.sqrt(np.linalg.eigvalsh(fits.shapes[0]))[-1])  # the minor semi-axis
     state = np.array([0.0, semi + 0.1, 0.0])  # centre 0.1 m outside, a 0.3 x 0.2 m robot
     body = robot_body(state, (0.3, 0.2))
