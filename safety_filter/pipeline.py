@@ -241,8 +241,9 @@ def scan_batch(filt: Any, states: FloatArray, points: list[ArrayLike], labels: l
     scans = [read_scan(filt, states[e], pts, lab, f"points[{e}]", f"labels[{e}]")
              for e, (pts, lab) in enumerate(zip(points, labels, strict=True))]
     robots = filt._batch_trajectories(len(scans))
-    if filt.config.return_rows or filt.config.swallowed_returns:
-        # Return rows are not batched yet: each robot runs the single path with its own state
+    if filt.config.return_rows or filt.config.swallowed_returns or filt.config.split_covering:
+        # Return rows and the cut of covering fits are not batched yet: each robot runs the
+        # single path with its own state
         # (every scan was checked above, so a refused call changes no trajectory).
         return [scan_step(filt, robots[e], states[e], points[e], labels[e], u_refs[e],
                           CLUSTER_RADIUS) for e in range(len(scans))]

@@ -160,3 +160,23 @@ def test_a_fit_over_the_robots_body_but_not_its_centre_is_cut():
     assert split_covering(pts, ids, fits, state[:2], 3, 0.2) is None  # the centre alone
     cut = split_covering(pts, ids, fits, state[:2], 3, 0.2, body)
     assert cut is not None and not contains(cut.fits.centers, cut.fits.shapes, body).any()
+
+
+def test_the_batch_path_cuts_as_the_single_path_does():
+    """Without swallowed returns too, a batch of robots gets the cut of the single path."""
+    discs = [(math.cos(t), math.sin(t), 0.12) for t in np.radians(np.arange(-150, 151, 5))]
+    state = np.array([0.0, 0.0, 0.0])
+    pts, _ = scan(state[:2], discs)
+
+    def make():
+        cfg = _pocket_filter(4).config.replace(rows={"swallowed_returns": False})
+        return CPVolumeCBFFilter((0.3, 0.2), config=cfg, range_noise=2 / 3, max_range=MAX_RANGE)
+
+    one = make().filter_point_cloud(state, pts, None, [0.5, 0.0])
+    batch = make().filter_point_cloud_batch(np.stack([state, state]), [pts, pts], [None, None],
+                                            np.array([[0.5, 0.0], [0.5, 0.0]]))
+    for res in batch:
+        assert np.array_equal(res.labels, one.labels)
+        assert np.array_equal(res.fitted_shapes, one.fitted_shapes)
+        assert np.array_equal(res.u, one.u)
+    assert len(one.labels) > 1
