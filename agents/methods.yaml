@@ -33,6 +33,9 @@ recommended-v4:
 recommended-v5:
   label: Recommended v5 (label-free, the free-space gate)
   preset: recommended-v5
+recommended-v6:
+  label: Recommended v6 (label-free, fits over the robot cut apart)
+  preset: recommended-v6
 # A setting not in a preset yet, with the preset's calibration (calibration_loop "any": its
 # factors were not drawn in this loop): rows of single returns beside the fits.
 recommended-return-rows:
