@@ -104,7 +104,10 @@ def load_spec(path: str | os.PathLike) -> dict[str, Any]:
     text = Path(path).read_text()
     spec = yaml.safe_load(text)
     spec["_sha256"] = hashlib.sha256(text.encode()).hexdigest()
-    spec["_path"] = str(path)
+    # Recorded relative to the repository when it lies in it, so a results file names no machine.
+    resolved = Path(path).resolve()
+    spec["_path"] = (str(resolved.relative_to(ROOT)) if resolved.is_relative_to(ROOT)
+                     else str(path))
     for key in ("timesteps", "algorithm_seeds", "evaluation", "worlds", "learners",
                 "steps_to_success"):
         if key not in spec:
