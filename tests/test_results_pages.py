@@ -27,14 +27,27 @@ from agents.evaluation.run_folder import sha256_file, write_trials_csv
 
 ROOT = Path(__file__).resolve().parents[1]
 PAGES = sorted((ROOT / "docs" / "results").glob("*.md"))
+# The folders risknav wrote (benchmark, evaluate, demo, latency: their manifests say so), whose
+# blocks a page renders; a study's own folder (e.g. the safe-RL comparison) has its own table.
 RUN_FOLDERS = sorted(p.parent.relative_to(ROOT).as_posix()
-                     for p in (ROOT / "results").rglob("manifest.json"))
+                     for p in (ROOT / "results").rglob("manifest.json")
+                     if "written_by" in json.loads(p.read_text()))
 
 
 def test_the_committed_results_pages_are_up_to_date_with_the_manifests():
     stale = stale_pages(PAGES, root=ROOT)
     assert not stale, ("generated blocks differ from their run folders; run "
                        f"`python tools/results_pages.py`: {[p.name for p in stale]}")
+
+
+def test_the_safe_rl_comparison_page_holds_the_aggregated_table():
+    """Every row of the study's aggregated table (``studies/safe_rl_comparison.py aggregate``)
+    stands on its results page as written."""
+    table = (ROOT / "results" / "safe_rl_comparison" / "table.md").read_text(encoding="utf-8")
+    page = (ROOT / "docs" / "results" / "ppo.md").read_text(encoding="utf-8")
+    rows = [line for line in table.splitlines() if line.startswith("| ")]
+    assert len(rows) == 2 * (1 + 6)  # two worlds: a header row and six learners each
+    assert [r for r in rows if r not in page] == []
 
 
 def test_every_run_folder_a_results_page_names_has_its_block_there():
