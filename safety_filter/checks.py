@@ -117,6 +117,31 @@ def bounds_clear(centers: np.ndarray, shapes: np.ndarray, max_coordinate: float)
     return True
 
 
+@nb.njit(cache=True)
+def pair_clear(centers: np.ndarray, shapes: np.ndarray, max_coordinate: float) -> bool:
+    """Whether a ``(centers, shapes)`` pair clearly passes :func:`check_obstacle_arrays`.
+
+    Compiled (the numpy tests took about 60 us for 8 obstacles): finite, symmetric,
+    positive definite with margin, and :func:`bounds_clear`; anything near a threshold is
+    False and left to the numpy tests, which decide exactly.
+    """
+    for i in range(centers.shape[0]):
+        if not (math.isfinite(centers[i, 0]) and math.isfinite(centers[i, 1])):
+            return False  # (bounds_clear's max() would not see a NaN)
+        q = shapes[i]
+        q00, q01, q10, q11 = q[0, 0], q[0, 1], q[1, 0], q[1, 1]
+        if not (math.isfinite(q00) and math.isfinite(q01) and math.isfinite(q10)
+                and math.isfinite(q11)):
+            return False
+        top = max(abs(q00), abs(q01), abs(q10), abs(q11))
+        if not (q00 > 0.0 and abs(q01 - q10) <= 0.5e-9 * top):
+            return False
+        # Scaled by the largest entry as the numpy test; a margin for its rounding.
+        if not (q00 / top) * (q11 / top) - (q01 / top) * (q10 / top) > 1e-12:
+            return False
+    return bounds_clear(centers, shapes, max_coordinate)
+
+
 def check_ellipse_bounds(centers: FloatArray, shapes: FloatArray) -> None:
     """The physical bounds of :func:`check_obstacle_arrays` on valid :class:`Ellipse` stacks."""
     if centers.size and bounds_clear(centers, shapes, MAX_COORDINATE):
@@ -140,6 +165,9 @@ def check_obstacle_arrays(centers: ArrayLike, shapes: ArrayLike) -> tuple[FloatA
     if q.shape != (c.shape[0], 2, 2):
         raise ValueError(f"obstacle shapes must have shape ({c.shape[0]}, 2, 2) to match the "
                          f"centers, got {q.shape}")
+    c, q = np.ascontiguousarray(c), np.ascontiguousarray(q)
+    if c.shape[0] and pair_clear(c, q, MAX_COORDINATE):
+        return c, q  # every test below would pass too
     if not (np.isfinite(c).all() and np.isfinite(q).all()):
         raise ValueError("obstacle centers and shapes must be finite")
     if c.size and np.abs(c).max() > MAX_COORDINATE:
@@ -153,7 +181,7 @@ def check_obstacle_arrays(centers: ArrayLike, shapes: ArrayLike) -> tuple[FloatA
         if not (sym.all() and np.all(q[:, 0, 0] > 0) and np.all(det > 0)):
             raise ValueError("obstacle shapes must be symmetric positive definite")
         check_semi_axes(q)
-    return np.ascontiguousarray(c), np.ascontiguousarray(q)
+    return c, q
 
 
 def check_semi_axes(q: FloatArray) -> None:

@@ -96,6 +96,7 @@ from safety_filter.checks import (  # noqa: F401  (the bounds: re-exported, as b
     MAX_SPEED,
     as_vector,
     bounds_clear,
+    pair_clear,
     check_batch,
     check_calibration,
     check_ellipse_bounds,
@@ -135,7 +136,7 @@ CALIBRATION_LOOPS = ("match", "any")
 #: ones whose on-disk cache :func:`kernels_cached` reads.
 _STEP_KERNELS = (certify_kernel, certify_kernel_batch, held_rows, row_violation,
                  scaling_kernel_batch, stack_kernel, stack_kernel_batch, step_kernel,
-                 collide_kernel, solve_kernel, bounds_clear, scan_clear)
+                 collide_kernel, solve_kernel, bounds_clear, pair_clear, scan_clear)
 
 
 class CPVolumeCBFFilter:
@@ -767,6 +768,7 @@ def warm_up() -> None:
         filt.set_workspace((-5.0, -5.0, 10.0, 10.0))
         for state in ([0.0, 0.0, 0.0], [1.6, -0.6, 0.0]):  # clear, then inside: relaxed path
             filt.filter(state, obstacles, [1.0, 0.3])
+    filt.filter([0.0, 0.0, 0.0], stack_ellipses(obstacles), [1.0, 0.3])  # pair_clear
     points = rng.normal(size=(40, 2)) * 0.2 + [3.0, 0.0]
     fit_ellipses(points, np.zeros(40, dtype=np.int64), min_semi_axis=0.2)
     check_scan(points, np.zeros(40, dtype=np.int64), "points", "labels")  # scan_clear

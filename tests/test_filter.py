@@ -254,3 +254,44 @@ def test_obstacle_arrays_are_validated(obstacles, match):
 def test_absurd_positions_are_refused():
     with pytest.raises(ValueError, match="state position"):
         paper_filter().filter([1e308, 1e308, 0.8], [], [1.0, 0.0])
+
+
+def test_compiled_pair_check_agrees_with_the_numpy_checks(monkeypatch):
+    """``pair_clear`` (the compiled fast pass) never passes a pair the numpy tests refuse."""
+    from safety_filter import checks
+
+    fast_pass = checks.pair_clear
+    monkeypatch.setattr(checks, "pair_clear", lambda *a: False)  # the numpy tests alone
+
+    rng = np.random.default_rng(8_900_100)
+    tiny, big = checks.MAX_COORDINATE ** -2, 1e300
+    specials = [np.nan, np.inf, -np.inf, 0.0, -1.0, tiny, tiny * (1 + 1e-12), big, 1e-300]
+    passed = refused = fast_count = 0
+    for _ in range(3000):
+        n = int(rng.integers(1, 4))
+        c = rng.normal(0.0, 5.0, (n, 2))
+        a = rng.normal(size=(n, 2, 2))
+        q = a @ a.transpose(0, 2, 1) + 1e-3 * np.eye(2)
+        kind = rng.integers(0, 5)
+        i, r, k = int(rng.integers(n)), int(rng.integers(2)), int(rng.integers(2))
+        if kind == 0:  # a special value in a shape entry
+            q[i, r, k] = rng.choice(specials)
+        elif kind == 1:  # in a centre
+            c[i, k] = rng.choice([np.nan, np.inf, 1e9, 1e9 * (1 + 1e-15), 2e9])
+        elif kind == 2:  # asymmetric by about the tolerance
+            q[i, 0, 1] += rng.choice([0.4e-9, 1e-9, 2e-9]) * np.abs(q[i]).max()
+        elif kind == 3:  # near singular
+            q[i] = np.outer(a[i, 0], a[i, 0]) + rng.choice([0.0, 1e-18, 1e-12]) * np.eye(2)
+        fast = bool(fast_pass(np.ascontiguousarray(c), np.ascontiguousarray(q),
+                                      checks.MAX_COORDINATE))
+        try:
+            checks.check_obstacle_arrays(c, q)
+            passed += 1
+        except ValueError:
+            refused += 1
+            assert not fast, (c, q)
+        else:
+            fast_count += fast
+        if kind == 4:  # a plain well-conditioned pair: the fast pass takes it
+            assert fast
+    assert passed > 500 and refused > 300 and fast_count > 500

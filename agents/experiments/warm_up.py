@@ -34,6 +34,8 @@ def _compiled_stack() -> None:
     filt.set_workspace((-5.0, -5.0, 10.0, 10.0))
     for state in _STATES:
         filt.filter(state, obstacles, [1.0, 0.3])
+    filt.filter(_STATES[0], (np.array([o.center for o in obstacles]),
+                             np.array([o.shape for o in obstacles])), [1.0, 0.3])  # pair_clear
 
 
 def _fits_python_path_and_world() -> None:
