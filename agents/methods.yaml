@@ -106,6 +106,12 @@ predictive-v3:
 predictive-v4:
   label: Predictive v4 (label-free segments and tracks)
   preset: predictive-v4
+predictive-v5:
+  label: Predictive v5 (label-free, restarted tracks keep their velocity)
+  preset: predictive-v5
+predictive-v6:
+  label: Predictive v6 (label-free, the least deep backup when all are in contact)
+  preset: predictive-v6
 predictive-no-volume:
   label: Predictive v3 without the volume CBF
   preset: predictive-v3

@@ -64,7 +64,7 @@ FALLBACKS = ("relaxed", "brake", "hold")
 ADDED_KEYS: dict[str, Any] = {"segment_gap_widths": 0.0, "swallowed_returns": False,
                               "horizon_calibration": None, "free_space_gate": 0.0,
                               "prediction": "reflect", "restart_inherit": 0.0,
-                              "split_covering": 0}
+                              "split_covering": 0, "gatekeeper_least_violation": False}
 #: How the conformal factor of an obstacle is chosen.
 CALIBRATION_MODES = ("marginal", "mondrian")
 #: Deadlock handling: none (the paper), or a circulation escape (boundary following).
@@ -157,6 +157,7 @@ class FilterConfig:
     gatekeeper_horizon: float = 0.0  # s, how long the backups must stay clear (0: evasion_horizon)
     gatekeeper_fit_fallback: bool = False  # no backup clear of the regions: certify on the fits
     gatekeeper_velocity_error: float = 0.0  # m/s, regions grow this fast over the look-ahead
+    gatekeeper_least_violation: bool = False  # every backup in contact: the one reaching least deep
     # --- trap: the escape planned when the evasion keeps retreating ---------------------------
     trap_horizon: float = 0.0  # s, look-ahead of the escape planned when retreating (0: off)
     trap_window: float = 1.0  # s, the evasion retreats this long in a row before one is planned
@@ -260,7 +261,7 @@ SECTIONS: dict[str, tuple[str, ...]] = {
                  "track_shrinkage", "sweep_horizon", "prediction", "restart_inherit"),
     "evasion": ("evasion_horizon", "evasion_exact_distance", "horizon_calibration"),
     "gatekeeper": ("gatekeeper", "gatekeeper_horizon", "gatekeeper_fit_fallback",
-                   "gatekeeper_velocity_error"),
+                   "gatekeeper_velocity_error", "gatekeeper_least_violation"),
     "trap": ("trap_horizon", "trap_window", "trap_min_clear", "trap_replan"),
 }
 #: The section of each key (``SECTION_OF["kappa_obstacle"] == "qp"``).
@@ -546,6 +547,9 @@ def validate_filter_config(cfg: FilterConfig) -> FilterConfig:
         # The swept regions have other centres than the fits: the fallback would mix the two.
         raise ValueError("filter config key 'gatekeeper_fit_fallback' cannot be combined with "
                          "'sweep_horizon' > 0 (the swept regions are centred elsewhere)")
+    if cfg.gatekeeper_least_violation and not cfg.gatekeeper:
+        raise ValueError("filter config key 'gatekeeper_least_violation' needs 'gatekeeper' true "
+                         "(it chooses among the gatekeeper's backup plans)")
     if cfg.trap_horizon > 0:
         if cfg.evasion_horizon <= 0:
             raise ValueError("filter config key 'trap_horizon' needs 'evasion_horizon' > 0 (the "

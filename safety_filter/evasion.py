@@ -146,6 +146,9 @@ def ellipse_distance(d0: float, d1: float, l1: float, l2: float, cs: float, sn: 
 
 #: Clearances beyond this (m) count as "far" in a plan's margin (cheap to bound).
 MARGIN_CAP = 1.0
+#: ``least_violation``: a plan replaces the input only if it reaches less deep by more than
+#: this (m); a tie keeps the QP's input.
+DEPTH_TOLERANCE = 1e-3
 #: The growth table of no multi-step regions: one group, zero at every look-ahead time.
 _NO_GROWTH = np.zeros((1, 1))
 
@@ -185,7 +188,7 @@ def _plan_kernel(x: float, y: float, th: float, t0: float, first: int, paths: Fl
                  velocities: FloatArray, radius: float, bounds: FloatArray, use_bounds: bool,
                  growth: float, stop_at_cap: bool, times: FloatArray, margins: FloatArray,
                  grow_table: FloatArray, groups: NDArray[np.int64], stop_at_walls: bool,
-                 turn: FloatArray) -> None:
+                 turn: FloatArray, full: bool) -> None:
     """First contact time and clearance margin of each plan (into the outputs).
 
     The plans start at pose ``(x, y, th)`` at time ``t0`` and follow ``paths`` (from
@@ -200,7 +203,9 @@ def _plan_kernel(x: float, y: float, th: float, t0: float, first: int, paths: Fl
     and obstacle ``i`` turns at ``turn[i]`` rad/s (a constant turn rate; 0: constant velocity,
     the straight path exactly). ``margins[k]``: the
     smallest clearance (m) over the
-    plan, capped at :data:`MARGIN_CAP`. With ``stop_at_cap``, the plans after the first that
+    plan, capped at :data:`MARGIN_CAP`; up to the first contact, or with ``full`` over the
+    whole horizon (then negative: the deepest the disc reaches into a region, at most
+    ``radius`` plus the growth while its centre stays outside). With ``stop_at_cap``, the plans after the first that
     stays clear by the cap are not rolled out (time -1, margin -inf): no later plan can beat it
     in "the clear plan with the largest margin, the first of ties".
     """
@@ -282,9 +287,10 @@ def _plan_kernel(x: float, y: float, th: float, t0: float, first: int, paths: Fl
                     continue
                 dist = ellipse_distance(d0, d1, l1, l2, cs, sn)
                 margin = min(margin, dist - radius - grow)
-            if margin <= 0.0:
+            if margin <= 0.0 and times[k] == np.inf:
                 times[k] = t
-                break
+                if not full:
+                    break
         margins[k] = margin
         if stop_at_cap and times[k] == np.inf and margin >= MARGIN_CAP:
             for r in range(k + 1, paths.shape[0]):
@@ -358,7 +364,8 @@ def plan_contact_times(state: FloatArray, plans: FloatArray, centers: FloatArray
                        growth: float = 0.0,
                        stop_at_cap: bool = False,
                        regions: Any = None,
-                       prediction: Any = None) -> tuple[FloatArray, FloatArray]:
+                       prediction: Any = None,
+                       full: bool = False) -> tuple[FloatArray, FloatArray]:
     """First predicted contact time and clearance margin (m, capped) of each plan, (K,) each.
 
     ``inf``: no contact within ``horizon``; margins are capped at :data:`MARGIN_CAP`.
@@ -373,8 +380,11 @@ def plan_contact_times(state: FloatArray, plans: FloatArray, centers: FloatArray
     each obstacle's region grows by its distance group's calibrated margin at each look-ahead
     time (None: no growth beyond ``growth``). ``prediction``: None (centres reflect off the
     bounds at constant velocities) or a :class:`~safety_filter.prediction.WallPrediction`
-    (centres stop at the bounds; its per-obstacle turn rates).
+    (centres stop at the bounds; its per-obstacle turn rates). ``full``: each margin over the
+    whole horizon, past the first contact (not with ``stop_at_cap``).
     """
+    if full and stop_at_cap:
+        raise ValueError("full and stop_at_cap cannot be combined")
     steps = max(int(round(horizon / dt)), 1)
     x, y, th = float(state[0]), float(state[1]), float(state[2])
     t0, first = 0.0, 1
@@ -399,7 +409,7 @@ def plan_contact_times(state: FloatArray, plans: FloatArray, centers: FloatArray
     _plan_kernel(x, y, th, t0, first, paths, steps, float(dt), v_max, centers,
                  ellipse_eigen(shapes), np.ascontiguousarray(velocities, dtype=np.float64),
                  float(radius), box, bounds is not None, float(growth), bool(stop_at_cap), times,
-                 margins, table, groups, stop, turn)
+                 margins, table, groups, stop, turn, bool(full))
     return times, margins
 
 
@@ -515,12 +525,20 @@ class Gatekeeper:
         weight: (2,) diagonal QP weight (ties between plans go to the input nearest ``u``).
         velocity_error: m/s; every predicted obstacle's region grows this fast over the
             look-ahead (its velocity estimate may be off by this much).
+        least_violation: when every plan is in contact from now (the robot already reaches
+            into a region, as when an obstacle closes in from the side), follow the plan that
+            reaches least deep into any region over the whole horizon, if it reaches less deep
+            than ``u`` followed by the best plan (otherwise ``u`` stays: no plan does better).
+            Off: ``u`` stays, and a relaxed QP's one-step least violation can alternate between
+            driving ahead and back while the obstacle arrives.
     """
 
     def __init__(self, horizon: float, dt: float, radius: float, u_low: FloatArray,
-                 u_high: FloatArray, weight: FloatArray, velocity_error: float = 0.0) -> None:
+                 u_high: FloatArray, weight: FloatArray, velocity_error: float = 0.0,
+                 least_violation: bool = False) -> None:
         self.horizon, self.dt, self.radius = float(horizon), float(dt), float(radius)
         self.growth = float(velocity_error)
+        self.least_violation = bool(least_violation)
         self.plans = backup_plans(u_low, u_high, self.horizon, self.dt)
         self._paths = plan_paths(self.plans, self.dt, max(int(round(self.horizon / self.dt)), 1))
         self.weight = np.asarray(weight, dtype=np.float64)
@@ -540,7 +558,8 @@ class Gatekeeper:
         section, whose horizon the backups are checked over when ``gatekeeper_horizon`` is 0.
         """
         return cls(section.gatekeeper_horizon or evasion.evasion_horizon, dt, radius, u_low,
-                   u_high, weight, section.gatekeeper_velocity_error)
+                   u_high, weight, section.gatekeeper_velocity_error,
+                   section.gatekeeper_least_violation)
 
     def reset(self) -> None:
         """Forget the committed plan (a new trajectory)."""
@@ -582,6 +601,30 @@ class Gatekeeper:
             now, margin = np.r_[t_rest, now], np.r_[m_rest, margin]
         return plans, now, margin
 
+    def _least_deep(self, state: FloatArray, u: FloatArray, shapes: FloatArray,
+                    scene: tuple[FloatArray, FloatArray, FloatArray | None]
+                    ) -> tuple[FloatArray, int] | None:
+        """The plans from now and the index of the one reaching least deep, or None.
+
+        Depth: the least clearance over the whole horizon (:func:`plan_contact_times` with
+        ``full``). None when holding ``u`` for a step and then the best plan reaches as little
+        deep, within :data:`DEPTH_TOLERANCE`: then ``u`` stays.
+        """
+        _, after = self._rollout(state, self.plans, shapes, scene, prefix=u, paths=self._paths,
+                                 full=True)
+        _, depth = self._rollout(state, self.plans, shapes, scene, paths=self._paths, full=True)
+        plans, rest = self.plans, self._remainder()
+        if rest is not None:
+            plans = np.vstack([rest[None, :], self.plans])
+            depth = np.r_[self._rollout(state, rest[None, :], shapes, scene, full=True)[1],
+                          depth]
+        best = depth.max()
+        if best <= after.max() + DEPTH_TOLERANCE:
+            return None
+        tied = np.flatnonzero(depth >= best)
+        cost = ((plans[tied, :2] - u) ** 2 * self.weight).sum(axis=1)
+        return plans, int(tied[int(np.argmin(cost))])
+
     def _commit_clear(self, after: FloatArray, margin: FloatArray) -> bool:
         """Commit to the clearest plan that stays clear after the input; False if none does."""
         clear = np.isinf(after)
@@ -622,6 +665,9 @@ class Gatekeeper:
             longest = np.flatnonzero(now >= now.max())
             cost = ((plans[longest, :2] - u) ** 2 * self.weight).sum(axis=1)
             k = int(longest[int(np.argmin(cost))])
+        elif self.least_violation and (pick := self._least_deep(state, u, shapes,
+                                                                 scene)) is not None:
+            plans, k = pick
         else:
             return u, False
         self.committed, self.elapsed = plans[k].copy(), self.dt

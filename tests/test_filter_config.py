@@ -28,7 +28,7 @@ def test_preset_files_list_every_key_and_round_trip(path):
 
 def test_bare_names_alias_the_newest_version():
     assert config.PRESET_ALIASES == {"paper": "paper-v1", "recommended": "recommended-v6",
-                                     "predictive": "predictive-v5"}
+                                     "predictive": "predictive-v6"}
     for alias, pid in config.PRESET_ALIASES.items():
         assert config.resolve_preset(alias) == pid
         assert FILTER_PRESETS[alias] is config.PRESETS[pid]
@@ -68,6 +68,12 @@ def test_recommended_v5_is_v4_with_the_free_space_gate():
     a, b = config.PRESETS["recommended-v4"].to_dict(), config.PRESETS["recommended-v5"].to_dict()
     assert {k for k in a if a[k] != b[k]} == {"free_space_gate", "calibration"}
     assert b["free_space_gate"] == 0.2
+
+
+def test_predictive_v6_is_v5_with_the_least_deep_backup():
+    a, b = config.PRESETS["predictive-v5"].to_dict(), config.PRESETS["predictive-v6"].to_dict()
+    assert {k for k in a if a[k] != b[k]} == {"gatekeeper_least_violation", "calibration"}
+    assert b["gatekeeper_least_violation"] is True
 
 
 def test_predictive_v5_is_v4_with_restarted_tracks_handing_on_their_velocity():

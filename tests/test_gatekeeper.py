@@ -16,6 +16,7 @@ import pytest
 
 from risk_nav_env.dynamics import unicycle_exact
 from safety_filter import CPVolumeCBFFilter, Ellipse, FilterConfig
+from safety_filter.config import load_filter_config
 from safety_filter.evasion import (
     Gatekeeper,
     backup_plans,
@@ -287,3 +288,58 @@ def test_stopping_at_the_margin_cap_keeps_the_gatekeepers_choice():
             np.testing.assert_array_equal(t_full, t_stop)
         stopped += int((t_stop == -1.0).any())
     assert 20 <= stopped < 200  # the early stop happened, and not everywhere
+
+
+def _abeam_scene():
+    """An obstacle region already reaching the robot's disc from its right, closing in."""
+    state = np.array([5.0, 5.0, 0.0])
+    centers = np.array([[5.0, 3.9]])  # 1.1 m to the right of the robot, heading +x
+    shapes = Ellipse.from_axes(centers[0], (0.7, 0.7), 0.0).shape[None]
+    velocities = np.array([[0.0, 0.3]])  # toward the robot, sideways
+    return state, centers, shapes, velocities
+
+
+def test_full_margins_go_on_past_the_first_contact():
+    state, centers, shapes, velocities = _abeam_scene()
+    plans = backup_plans(LOW, HIGH, 3.0, 0.1)
+    t0, m0 = plan_contact_times(state, plans, centers, shapes, velocities, 0.5, 3.0, 0.1)
+    t1, m1 = plan_contact_times(state, plans, centers, shapes, velocities, 0.5, 3.0, 0.1,
+                                full=True)
+    np.testing.assert_array_equal(t0, t1)  # the same first contacts
+    assert np.all(m1 <= m0) and np.all(m1[np.isinf(t0)] == m0[np.isinf(t0)])
+    standing = int(np.argmin(np.abs(plans[:, :2]).sum(axis=1) + np.abs(plans[:, 3:]).sum(axis=1)))
+    assert m1[standing] < m0[standing] - 0.2  # standing still: the region keeps coming
+    with pytest.raises(ValueError, match="full"):
+        plan_contact_times(state, plans, centers, shapes, velocities, 0.5, 3.0, 0.1, full=True,
+                           stop_at_cap=True)
+
+
+@pytest.mark.parametrize("u_first", [[1.0, 0.0], [-1.0, 0.0]])
+def test_least_violation_drives_out_of_a_side_approach_and_keeps_to_it(u_first):
+    """Every backup starts in contact: off, the QP's input stays (alternating ahead and back
+    leaves the robot in place); on, the plan reaching least deep is followed, in one direction."""
+    state, centers, shapes, velocities = _abeam_scene()
+    plans = backup_plans(LOW, HIGH, 3.0, 0.1)
+    times, _ = plan_contact_times(state, plans, centers, shapes, velocities, 0.5, 3.0, 0.1)
+    assert np.all(times <= 0.1 + 1e-9)  # the case: nothing is clear, nothing outlasts
+    off = Gatekeeper(3.0, 0.1, 0.5, LOW, HIGH, WEIGHT)
+    on = Gatekeeper(3.0, 0.1, 0.5, LOW, HIGH, WEIGHT, least_violation=True)
+    u, replaced = off.step(state, np.array(u_first), centers, shapes, velocities)
+    assert not replaced
+    x, c = state.copy(), centers.copy()
+    signs = []
+    for k in range(10):
+        chatter = np.array(u_first) * (-1) ** k  # what a relaxed QP did on the traced seeds
+        u, replaced = on.step(x, chatter, c, shapes, velocities)
+        if replaced:
+            signs.append(np.sign(u[0]))
+        x = np.array(unicycle_exact(*x, *u, 0.1))
+        c = c + 0.1 * velocities
+        shapes = Ellipse.from_axes(c[0], (0.7, 0.7), 0.0).shape[None]
+    assert signs and len(set(signs)) == 1 and signs[0] != 0  # one direction, held
+    assert abs(x[0] - state[0]) > 0.5  # it left the obstacle's path
+
+
+def test_least_violation_needs_the_gatekeeper():
+    with pytest.raises(ValueError, match="gatekeeper_least_violation"):
+        load_filter_config("paper", gatekeeper_least_violation=True)

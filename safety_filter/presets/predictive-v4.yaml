@@ -61,6 +61,7 @@ gatekeeper:  # backup maneuvers that certify the filtered input
   gatekeeper_horizon: 0.0  # s, how long the backups must stay clear (0: evasion_horizon)
   gatekeeper_fit_fallback: true  # no backup clear of the regions: certify on the fits
   gatekeeper_velocity_error: 0.0  # m/s, regions grow this fast over the look-ahead
+  gatekeeper_least_violation: false  # every backup in contact: follow the one reaching least deep
 trap:  # the escape planned when the evasion keeps retreating
   trap_horizon: 8.0  # s, look-ahead of the escape planned when retreating (0: off)
   trap_window: 1.0  # s, the evasion retreats this long in a row before one is planned
