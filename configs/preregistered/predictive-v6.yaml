@@ -21,8 +21,9 @@
 # The three motion-model worlds have no calibration of their own: every method uses the dynamic
 # world's (--calibration dynamic --calibration-world any), so no coverage guarantee holds there;
 # they test whether the stack stays safe when obstacles do not move as its predictor assumes.
-# The crowd world runs 300 trials, not 1,000: the label-free stacks take about 3.5 s a trial
-# there (first look on tuning seeds), and 1,000 x 2 methods would not fit the session.
+# Amended once, before any run on these seeds: the crowd table first had 300 trials and no
+# `proposed`, from a runtime of 3.5 s a trial read off an old run on a loaded machine; 60 tuning
+# trials (seeds 8,607,000..8,607,059) took 0.43 s each, so it has 1,000 like the others.
 seeds:
   tables: [10700000, 10700999]  # env seeds (trial i: seed 10700000 + i)
 policy: go-to-goal
@@ -37,8 +38,8 @@ tables:
     trials: 1000
     command: risknav benchmark --config configs/dynamic-stop-and-go.yaml --methods predictive,predictive-v5,proposed --trials 1000 --seed 10700000 --workers 2 --calibration dynamic --calibration-world any --out results/preregistered-predictive-v6/stop_and_go
   crowd:
-    trials: 300
-    command: risknav benchmark --config crowd --methods predictive,predictive-v5 --trials 300 --seed 10700000 --workers 2 --calibration dynamic --calibration-world any --out results/preregistered-predictive-v6/crowd
+    trials: 1000
+    command: risknav benchmark --config crowd --methods predictive,predictive-v5,proposed --trials 1000 --seed 10700000 --workers 2 --calibration dynamic --calibration-world any --out results/preregistered-predictive-v6/crowd
 # How each table is judged (fixed now). "label-free" is `predictive`. Rates carry Wilson 95%
 # intervals; against predictive-v5 and against the labelled predictive-v3 the comparison is
 # paired: per seed, the 2x2 table of collisions and of successes with its exact McNemar p.
@@ -46,7 +47,7 @@ decision_rule:
   dynamic: label-free collisions <= 1% with the upper end of its 95% interval <= 1.5%, success >= 0.95
   random_walk: label-free collisions <= 1%, success >= 0.93, discomfort reported
   stop_and_go: label-free collisions <= 1%, success >= 0.93, discomfort reported
-  crowd: label-free collisions <= 1%, success >= 0.93, discomfort reported (300 trials)
+  crowd: label-free collisions <= 1%, success >= 0.93, discomfort reported
   against_v5: reported in every table (paired, both counts); the change is judged to help if
     label-free collisions are fewer than predictive-v5's summed over the four tables with an
     exact McNemar p < 0.05 on the pooled discordant seeds, and success is not lower by more
