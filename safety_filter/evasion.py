@@ -201,13 +201,12 @@ def _plan_kernel(x: float, y: float, th: float, t0: float, first: int, paths: Fl
     ``stop_at_walls`` (the ``walls`` prediction) a centre is not reflected off the bounds but
     stops at them (clamped: the walls as a known map, no law of what an obstacle does there),
     and obstacle ``i`` turns at ``turn[i]`` rad/s (a constant turn rate; 0: constant velocity,
-    the straight path exactly). ``margins[k]``: the
-    smallest clearance (m) over the
-    plan, capped at :data:`MARGIN_CAP`; up to the first contact, or with ``full`` over the
-    whole horizon (then negative: the deepest the disc reaches into a region, at most
-    ``radius`` plus the growth while its centre stays outside). With ``stop_at_cap``, the plans after the first that
-    stays clear by the cap are not rolled out (time -1, margin -inf): no later plan can beat it
-    in "the clear plan with the largest margin, the first of ties".
+    the straight path exactly). ``margins[k]``: the smallest clearance (m) over the plan,
+    capped at :data:`MARGIN_CAP`; up to the first contact, or with ``full`` over the whole
+    horizon (then negative: the deepest the disc reaches into a region, at most ``radius``
+    plus the growth while its centre stays outside). With ``stop_at_cap``, the plans after the
+    first that stays clear by the cap are not rolled out (time -1, margin -inf): no later plan
+    can beat it in "the clear plan with the largest margin, the first of ties".
     """
     n = centers.shape[0]
     reach = np.empty(n)

@@ -96,7 +96,6 @@ from safety_filter.checks import (  # noqa: F401  (the bounds: re-exported, as b
     MAX_SPEED,
     as_vector,
     bounds_clear,
-    pair_clear,
     check_batch,
     check_calibration,
     check_ellipse_bounds,
@@ -104,6 +103,7 @@ from safety_filter.checks import (  # noqa: F401  (the bounds: re-exported, as b
     check_state,
     check_velocities,
     obstacle_arrays,
+    pair_clear,
     real_array,
     scan_clear,
 )
