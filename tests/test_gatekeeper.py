@@ -125,7 +125,8 @@ def _filters(**kw):
     return make
 
 
-@pytest.mark.parametrize("kw", [{}, {"delta": 2.5, "gatekeeper_fit_fallback": True}])
+@pytest.mark.parametrize("kw", [{}, {"delta": 2.5, "gatekeeper_fit_fallback": True},
+                                {"delta": 2.5, "gatekeeper_least_violation": True}])
 def test_the_filter_applies_the_gatekeeper_on_every_path(kw):
     """Scenes of three obstacles closing in fast: single, step-by-step and batched agree."""
     rng = np.random.default_rng(0)
