@@ -581,22 +581,25 @@ class Gatekeeper:
                                   regions=self.regions, prediction=self.prediction, **kw)
 
     def _after(self, state: FloatArray, u: FloatArray, shapes: FloatArray,
-               scene: tuple[FloatArray, FloatArray, FloatArray | None]
+               scene: tuple[FloatArray, FloatArray, FloatArray | None], full: bool = False
                ) -> tuple[FloatArray, FloatArray]:
-        """Contact times and margins of the plans after holding ``u`` for one step."""
+        """Contact times and margins of the plans after holding ``u`` for one step.
+
+        ``full``: the margins over the whole horizon (:func:`plan_contact_times`).
+        """
         return self._rollout(state, self.plans, shapes, scene, prefix=u, paths=self._paths,
-                             stop_at_cap=True)
+                             stop_at_cap=not full, full=full)
 
     def _from_now(self, state: FloatArray, shapes: FloatArray,
-                  scene: tuple[FloatArray, FloatArray, FloatArray | None]
+                  scene: tuple[FloatArray, FloatArray, FloatArray | None], full: bool = False
                   ) -> tuple[FloatArray, FloatArray, FloatArray]:
         """The plans from now (the committed remainder first), their contact times, margins."""
         now, margin = self._rollout(state, self.plans, shapes, scene, paths=self._paths,
-                                    stop_at_cap=True)
+                                    stop_at_cap=not full, full=full)
         plans, rest = self.plans, self._remainder()
         if rest is not None:
             plans = np.vstack([rest[None, :], self.plans])
-            t_rest, m_rest = self._rollout(state, rest[None, :], shapes, scene)
+            t_rest, m_rest = self._rollout(state, rest[None, :], shapes, scene, full=full)
             now, margin = np.r_[t_rest, now], np.r_[m_rest, margin]
         return plans, now, margin
 
@@ -605,18 +608,12 @@ class Gatekeeper:
                     ) -> tuple[FloatArray, int] | None:
         """The plans from now and the index of the one reaching least deep, or None.
 
-        Depth: the least clearance over the whole horizon (:func:`plan_contact_times` with
-        ``full``). None when holding ``u`` for a step and then the best plan reaches as little
-        deep, within :data:`DEPTH_TOLERANCE`: then ``u`` stays.
+        Depth: the least clearance over the whole horizon (``full`` rollouts). None when
+        holding ``u`` for a step and then the best plan reaches as little deep, within
+        :data:`DEPTH_TOLERANCE`: then ``u`` stays.
         """
-        _, after = self._rollout(state, self.plans, shapes, scene, prefix=u, paths=self._paths,
-                                 full=True)
-        _, depth = self._rollout(state, self.plans, shapes, scene, paths=self._paths, full=True)
-        plans, rest = self.plans, self._remainder()
-        if rest is not None:
-            plans = np.vstack([rest[None, :], self.plans])
-            depth = np.r_[self._rollout(state, rest[None, :], shapes, scene, full=True)[1],
-                          depth]
+        _, after = self._after(state, u, shapes, scene, full=True)
+        plans, _, depth = self._from_now(state, shapes, scene, full=True)
         best = depth.max()
         if best <= after.max() + DEPTH_TOLERANCE:
             return None
