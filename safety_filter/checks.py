@@ -201,6 +201,21 @@ def check_semi_axes(q: FloatArray) -> None:
 
 
 @nb.njit(cache=True)
+def scan_returns(points: np.ndarray, ox: float, oy: float, max_range: float,
+                 out: np.ndarray) -> None:
+    """Label-free: whether each ray has a return, into ``out`` (0: a return, -1: none).
+
+    A ray has no return when its row is not finite or lies exactly at ``max_range`` from the
+    sensor at ``(ox, oy)`` (the env's mark; a noisy hit may lie beyond it).
+    """
+    tol = 1e-9 * max_range
+    for i in range(points.shape[0]):
+        px, py = points[i, 0], points[i, 1]
+        finite = math.isfinite(px) and math.isfinite(py)
+        out[i] = 0 if finite and abs(math.hypot(px - ox, py - oy) - max_range) > tol else -1
+
+
+@nb.njit(cache=True)
 def scan_clear(points: np.ndarray, labels: np.ndarray, labelled: bool,
                max_coordinate: float) -> bool:
     """Whether every used row of a scan is finite and within ``max_coordinate`` (compiled).

@@ -441,8 +441,6 @@ class Evasion:
         self.weight = np.asarray(weight, dtype=np.float64)
         #: Multi-step conformal regions (``horizon_calibration``; exact test only), or None.
         self.regions: Any = None
-        #: The ``walls`` prediction (``prediction``; exact test only), or None: reflections.
-        self.prediction: Any = None
         if self.exact:  # each candidate as a one-segment plan, its path computed once
             self._plans = self._as_plans(self.candidates)
             self._ref_plan = self._as_plans(np.zeros((1, 2)))  # the reference's, refilled
@@ -465,7 +463,7 @@ class Evasion:
                                 np.zeros((inputs.shape[0], 2))])
 
     def _contact_times(self, state: FloatArray, u_ref: FloatArray, scene: tuple[
-            FloatArray, FloatArray, FloatArray, FloatArray | None]
+            FloatArray, FloatArray, FloatArray, FloatArray | None], prediction: Any = None
             ) -> tuple[float, FloatArray | None]:
         """First contact of ``u_ref``, and of each candidate (None when ``u_ref`` stays clear).
 
@@ -479,7 +477,7 @@ class Evasion:
             return float(first[0]), first[1:]
         args = (centers, shapes, velocities, self.radius, self.horizon, self.dt, bounds)
         self._ref_plan[0, :2] = u_ref
-        look = {"regions": self.regions, "prediction": self.prediction}
+        look = {"regions": self.regions, "prediction": prediction}
         t_ref, _ = plan_contact_times(state, self._ref_plan, *args, **look)
         if not np.isfinite(t_ref[0]):
             return float(t_ref[0]), None
@@ -488,13 +486,18 @@ class Evasion:
 
     def reference(self, state: FloatArray, u_ref: FloatArray, centers: FloatArray,
                   shapes: FloatArray, velocities: FloatArray,
-                  bounds: FloatArray | None = None) -> tuple[FloatArray, bool] | None:
+                  bounds: FloatArray | None = None,
+                  prediction: Any = None) -> tuple[FloatArray, bool] | None:
         """The evasive reference and whether it stays clear over the whole horizon.
 
         None when ``u_ref`` stays clear (or nothing stays clear longer). ``bounds``: the
         arena ``(x_min, y_min, x_max, y_max)`` (leaving it counts as contact).
+        ``prediction``: the trajectory's ``walls`` prediction (the exact test only; the
+        evasion is shared by every robot, the turn rates are one trajectory's), or None:
+        reflections.
         """
-        t_ref, t_cand = self._contact_times(state, u_ref, (centers, shapes, velocities, bounds))
+        t_ref, t_cand = self._contact_times(state, u_ref, (centers, shapes, velocities, bounds),
+                                            prediction)
         if t_cand is None or not np.isfinite(t_ref):
             return None
         best = t_cand.max()

@@ -355,15 +355,6 @@ class CPVolumeCBFFilter:
         self.horizon_calibration = None
         if cfg.horizon_calibration is not None:
             self._use_horizon_regions(cfg, cal_object, calibration_loop)
-        if cfg.prediction == "walls" and self._evasion is not None:
-            from safety_filter.prediction import WallPrediction
-
-            # The single path's tracker; the batch's trajectories are refused (the evasion is
-            # shared by every robot, the turn rates are one trajectory's).
-            walls = WallPrediction(self._robot.tracker)
-            for part in (self._evasion, self._robot.gatekeeper, self._robot.trap):
-                if part is not None:
-                    part.prediction = walls
         #: Escapes the trap planner committed to (since construction, every trajectory).
         self.trap_escapes = 0
         #: Steps on which a label-free fit contained the robot and was cut (``split_covering``).
@@ -654,9 +645,6 @@ class CPVolumeCBFFilter:
 
     def _batch_trajectories(self, count: int) -> list[RobotState]:
         """The batch's per-robot states, made lazily (:meth:`RobotState.fresh_copies`)."""
-        if self.config.prediction == "walls" and self._evasion is not None:
-            raise ValueError("filter config key 'prediction' 'walls' runs on the single path "
-                             "only (filter_point_cloud): its turn rates are one trajectory's")
         if len(self._trajectories) != count:
             self._trajectories = self._robot.fresh_copies(count)
         return self._trajectories

@@ -44,6 +44,9 @@ class RobotState:
     #: The previous scan, against which new hits are tested (``free_space_gate``):
     #: ``FreeSpaceGate``.
     free_space: Any = None
+    #: The look-ahead's ``walls`` prediction, which reads this trajectory's tracker (its turn
+    #: rates): ``WallPrediction``; None: reflections. Keeps no history of its own.
+    prediction: Any = None
 
     @classmethod
     def from_config(cls, cfg: Any, dt: float, radius: float, u_low: Any, u_high: Any,
@@ -87,6 +90,15 @@ class RobotState:
 
             state.gatekeeper = Gatekeeper.from_section(sections.gatekeeper, sections.evasion,
                                                        dt, radius, u_low, u_high, weight)
+        if cfg.prediction == "walls" and cfg.evasion_horizon > 0:
+            from safety_filter.prediction import WallPrediction
+
+            # Every part that looks ahead reads this trajectory's turn rates (a copy for the
+            # batch path keeps the links: deepcopy copies the tracker once, for all three).
+            state.prediction = WallPrediction(state.tracker)
+            for part in (state.gatekeeper, state.trap):
+                if part is not None:
+                    part.prediction = state.prediction
         return state
 
     def parts(self) -> tuple[Any, ...]:

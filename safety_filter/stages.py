@@ -26,7 +26,7 @@ from safety_filter.cbf.certify import certify_kernel, certify_kernel_batch
 from safety_filter.cbf.returns import return_cbf
 from safety_filter.cbf.scaling import SCALING_CENTER_INSIDE, collision_cbf
 from safety_filter.cbf.stack_kernel import scaling_kernel_batch
-from safety_filter.checks import MAX_COORDINATE, check_scan, real_array
+from safety_filter.checks import MAX_COORDINATE, check_scan, real_array, scan_returns
 from safety_filter.deadlock import INTERVENTION_TOL
 from safety_filter.geometry import FloatArray, floor_semi_axes, sweep_ellipses
 from safety_filter.perception.labels import LabelMap
@@ -71,11 +71,10 @@ def read_scan(filt: Any, state: FloatArray, points: ArrayLike, labels: ArrayLike
         if pts.size:
             raise ValueError(f"{points_name} must have shape (K, 2), got {pts.shape}")
         pts = pts.reshape(0, 2)
-    with np.errstate(all="ignore"):
-        rng = np.hypot(pts[:, 0] - state[0], pts[:, 1] - state[1])
-        hit = np.isfinite(pts).all(axis=1) & (
-            np.abs(rng - filt.max_range) > 1e-9 * filt.max_range)
-    return check_scan(pts, np.where(hit, 0, -1), points_name, labels_name)
+    pts = np.ascontiguousarray(pts)
+    hits = np.empty(pts.shape[0], dtype=np.int64)
+    scan_returns(pts, float(state[0]), float(state[1]), float(filt.max_range), hits)
+    return check_scan(pts, hits, points_name, labels_name)
 
 
 def rays_cyclic(points: FloatArray, origin: FloatArray) -> bool:
@@ -177,8 +176,10 @@ def split(filt: Any, state: FloatArray, points: FloatArray, ids: NDArray[np.int6
     part a fit, a label and rays of its own (:mod:`safety_filter.perception.cover_split`);
     everything unchanged (the same objects) when no fit reaches into the robot.
     """
-    from safety_filter.perception.cover_split import robot_body, split_covering
+    from safety_filter.perception.cover_split import may_reach_body, robot_body, split_covering
 
+    if not may_reach_body(fits.centers, fits.shapes, state, filt.robot_semi_axes):
+        return fits, centers, drift, fit_labels, ray_labels  # (split_covering's answer too)
     cut = split_covering(points, ids, fits, state[:2], filt.config.split_covering,
                          filt.min_semi_axis, robot_body(state, filt.robot_semi_axes))
     if cut is None:
@@ -325,7 +326,8 @@ def reference(filt: Any, robot: Any, state: FloatArray, u_ref: FloatArray, grad_
         if circ is not None:
             u_ref, escaping = circ, True
     if filt._evasion is not None and drift is not None and evade:
-        out = filt._evasion.reference(state, u_ref, centers, shapes, drift, filt.workspace)
+        out = filt._evasion.reference(state, u_ref, centers, shapes, drift, filt.workspace,
+                                      robot.prediction)
         out = trap_reference(filt, robot.trap, state, u_ref, out, centers, shapes, drift)
         if out is not None:
             u_ref, evade_clear = out

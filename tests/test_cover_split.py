@@ -14,6 +14,7 @@ from safety_filter.perception.cover_split import (
     CHILD_STRIDE,
     MIN_PART,
     contains,
+    may_reach_body,
     robot_body,
     split_covering,
 )
@@ -180,3 +181,34 @@ def test_the_batch_path_cuts_as_the_single_path_does():
         assert np.array_equal(res.fitted_shapes, one.fitted_shapes)
         assert np.array_equal(res.u, one.u)
     assert len(one.labels) > 1
+
+
+def test_the_compiled_pretest_never_misses_a_fit_over_the_body():
+    """``may_reach_body`` False must mean ``contains`` finds no point of the body inside a fit.
+
+    Random fits, some placed so that a body point lies on (or within 1e-12 of) a boundary.
+    """
+    rng = np.random.default_rng(21)
+    semi = (0.3, 0.2)
+    for trial in range(3000):
+        state = np.array([*rng.uniform(-3, 3, 2), rng.uniform(-math.pi, math.pi)])
+        n = int(rng.integers(1, 6))
+        axes = rng.uniform(0.05, 2.0, (n, 2))
+        ang = rng.uniform(0, math.pi, n)
+        rot = np.stack([np.stack([np.cos(ang), -np.sin(ang)], -1),
+                        np.stack([np.sin(ang), np.cos(ang)], -1)], -2)
+        shapes = rot @ (np.eye(2) / axes[:, None, :] ** 2) @ np.swapaxes(rot, 1, 2)
+        centers = state[:2] + rng.uniform(-2.5, 2.5, (n, 2))
+        body = robot_body(state, semi)
+        if trial % 3 == 0:  # a body point exactly on the first fit's boundary
+            p = body[int(rng.integers(0, body.shape[0]))]
+            d = rng.normal(size=2)
+            d /= math.sqrt(float(d @ shapes[0] @ d))
+            centers[0] = p - d * (1.0 + rng.choice([0.0, 1e-12, -1e-12]))
+        want = bool(contains(centers, shapes, body).any())
+        got = may_reach_body(centers, shapes, state, semi)
+        assert got or not want, trial
+        if not want:  # a maybe only near a boundary
+            q = np.einsum("nmi,nij,nmj->nm", body[None] - centers[:, None], shapes,
+                          body[None] - centers[:, None])
+            assert not got or np.abs(q - 1.0).min() <= 1e-8, trial

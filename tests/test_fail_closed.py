@@ -267,6 +267,30 @@ def test_label_map_is_stable_and_compact():
     np.testing.assert_array_equal(m.compact(np.array([5])), [0])
 
 
+def test_label_map_equals_a_dictionary_on_random_scans():
+    """The compiled lookup (known labels) and the assignment (new ones) against a dict."""
+    rng = np.random.default_rng(3)
+    m = LabelMap()
+    for _trajectory in range(30):
+        m.reset()
+        ref: dict[int, int] = {}
+        pool = rng.choice(np.array([-7, -1, 0, 1, 2, 5, 9, 40, 2**40 + 3, 3 * 2**40, 2**62]),
+                          size=int(rng.integers(1, 8)), replace=False)
+        for _ in range(12):
+            labels = rng.choice(pool, size=int(rng.integers(0, 30)))
+            for v in sorted({int(x) for x in labels if x >= 0} - set(ref)):
+                ref[v] = len(ref)  # new labels in sorted order, after every earlier one
+            want = np.array([ref.get(int(x), -1) if x >= 0 else -1 for x in labels],
+                            dtype=np.int64)
+            got = m.compact(labels.astype(np.int64))
+            np.testing.assert_array_equal(got, want)
+            np.testing.assert_array_equal(m.original(got), np.where(labels >= 0, labels, -1))
+            if rng.random() < 0.3:
+                pool = np.append(pool, rng.integers(0, 2**62))
+    with pytest.raises(ValueError, match="ids"):
+        m.original(np.array([len(ref) + 5]))
+
+
 @pytest.mark.parametrize("preset", ["recommended-v1", "predictive-v3"])
 def test_huge_labels_cost_what_small_ones_do(preset):
     """Label 1e9 once cost gigabytes (O(label) tables in the depth points and the tracks)."""

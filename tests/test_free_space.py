@@ -146,3 +146,38 @@ def test_filter_drops_a_spurious_return_from_its_segments():
     assert (res.ray_labels[[0, 1, 359]] >= 0).all()
     res = filt.filter_point_cloud(state, spur, None, [0.5, 0.0])  # seen twice: kept
     assert res.ray_labels[90] >= 0
+
+
+def _store_reference(points, hit, origin, max_range, w, cyclic):
+    """The evidence :meth:`FreeSpaceGate.store` kept before its compiled kernel (numpy)."""
+    ox, oy = float(origin[0]), float(origin[1])
+    with np.errstate(invalid="ignore"):
+        ranges = np.where(hit, np.hypot(points[:, 0] - ox, points[:, 1] - oy), max_range)
+    k = ranges.shape[0]
+    idx = np.arange(k)[:, None] + np.arange(-w, w + 1)[None, :]
+    idx = idx % k if cyclic else np.clip(idx, 0, k - 1)
+    least = ranges[idx].min(axis=1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        scale = least[hit] / ranges[hit]
+    return least, origin + (points[hit] - origin) * scale[:, None]
+
+
+@pytest.mark.parametrize("cyclic", [True, False])
+@pytest.mark.parametrize("window", [0, 2, 5])
+def test_stored_evidence_equals_the_numpy_reference_bit_for_bit(cyclic, window):
+    rng = np.random.default_rng(11)
+    for trial in range(40):
+        rays = int(rng.integers(2, 400))
+        origin = rng.uniform(-5, 5, 2)
+        discs = [(*rng.uniform(-6, 6, 2), rng.uniform(0.2, 1.5)) for _ in range(6)]
+        pts, hit = scan(origin, discs, rays=rays, noise=rng.exponential(0.3, rays))
+        if trial % 5 == 0:  # rows of no return that are not finite, as a user's sensor may give
+            pts[~hit] = np.nan
+        g = gate(window=window)
+        g.store(pts, hit, origin, cyclic)
+        if g._prev is None:
+            continue
+        least, seen = g._prev[5], g._prev[6]
+        ref_least, ref_seen = _store_reference(pts, hit, origin, MAX_RANGE, window + 1, cyclic)
+        assert least.tobytes() == ref_least.tobytes()
+        assert seen.tobytes() == np.ascontiguousarray(ref_seen).tobytes()

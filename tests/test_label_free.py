@@ -117,3 +117,27 @@ def test_the_vector_wrapper_gives_the_per_env_answers():
                                           inf["safety_filter"]["applied_action"])
         if term.any() or trunc.any():
             break
+
+
+def test_the_compiled_return_test_equals_numpys():
+    """``scan_returns``: a return unless the row is not finite or lies exactly at max range."""
+    from safety_filter.checks import scan_returns
+
+    rng = np.random.default_rng(5)
+    max_range = 8.0
+    for _ in range(200):
+        k = int(rng.integers(0, 80))
+        o = rng.uniform(-10, 10, 2)
+        ang = rng.uniform(-np.pi, np.pi, k)
+        r = np.where(rng.random(k) < 0.4, max_range, rng.uniform(0.0, 9.0, k))
+        r = np.where(rng.random(k) < 0.05, max_range * (1 + rng.choice([1e-10, -1e-10, 2e-9],
+                                                                      k)), r)
+        pts = o + r[:, None] * np.stack([np.cos(ang), np.sin(ang)], axis=1)
+        pts[rng.random(k) < 0.05] = np.nan
+        pts[rng.random(k) < 0.03, int(rng.integers(0, 2))] = np.inf
+        with np.errstate(all="ignore"):
+            rr = np.hypot(pts[:, 0] - o[0], pts[:, 1] - o[1])
+            want = np.isfinite(pts).all(axis=1) & (np.abs(rr - max_range) > 1e-9 * max_range)
+        out = np.empty(k, dtype=np.int64)
+        scan_returns(np.ascontiguousarray(pts), float(o[0]), float(o[1]), max_range, out)
+        np.testing.assert_array_equal(out, np.where(want, 0, -1))

@@ -142,3 +142,44 @@ def test_the_predictor_never_reads_the_true_velocities_or_the_motion_law():
     assert len(clean) == len(poisoned)
     for a, b in zip(clean, poisoned, strict=True):
         np.testing.assert_array_equal(a, b)
+
+
+def test_the_batch_path_predicts_each_robot_from_its_own_tracks():
+    """``filter_point_cloud_batch`` with ``walls``: robot e as a filter of its own (e's turn
+    rates, not another robot's), on label-free scans of the moving-obstacle world."""
+    import gymnasium as gym
+
+    import risk_nav_env  # noqa: F401 - registers the ids
+    from risk_nav_env import load_env_config
+    from safety_filter import CPVolumeCBFFilter
+    from safety_filter.perception.conformal import load_calibration
+
+    envs = [gym.make("RiskNav-v0", config=load_env_config("dynamic")) for _ in range(3)]
+    infos = [env.reset(seed=8500010 + s)[1] for s, env in enumerate(envs)]
+    base = envs[0].unwrapped
+    kw = {"robot_semi_axes": tuple(base.robot_semi_axes), "input_low": -base.control_limits,
+          "input_high": base.control_limits, "config": "predictive-v6", "prediction": "walls",
+          "calibration": load_calibration("dynamic-predictive-v6"), "calibration_loop": "any"}
+    batch = CPVolumeCBFFilter(**kw)
+    singles = [CPVolumeCBFFilter(**kw) for _ in envs]
+    for f in (batch, *singles):
+        f.set_workspace((0.0, 0.0, 20.0, 20.0))
+    turned = 0
+    for _ in range(60):
+        states = [i["robot_state"] for i in infos]
+        u_refs = [base.control_limits * np.array([1.0, 0.2]) for _ in envs]
+        got = batch.filter_point_cloud_batch(states, [i["point_cloud"] for i in infos],
+                                             [None] * len(envs), u_refs)
+        for e, (res, single) in enumerate(zip(got, singles, strict=True)):
+            ref = single.filter_point_cloud(states[e], infos[e]["point_cloud"], None, u_refs[e])
+            assert res.status == ref.status
+            np.testing.assert_array_equal(res.u, ref.u)
+            rates = batch._trajectories[e].tracker.last_turn_rates
+            np.testing.assert_array_equal(rates, single._robot.tracker.last_turn_rates)
+            assert batch._trajectories[e].prediction.tracker is batch._trajectories[e].tracker
+            turned += int(np.count_nonzero(rates))
+            infos[e] = envs[e].step(np.clip(ref.u / base.control_limits, -1, 1)
+                                    .astype(np.float32))[4]
+    assert turned > 0  # some track was predicted to turn: the rates were exercised
+    for env in envs:
+        env.close()

@@ -36,6 +36,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numba as nb
 import numpy as np
 from numpy.typing import NDArray
 
@@ -90,16 +91,55 @@ class CoverSplit:
 
 #: Points on the robot's outline that are tested besides its centre.
 BODY_POINTS = 16
+#: The unit outline of :func:`robot_body` (numpy's cos and sin, computed once).
+_UNIT_COS = np.cos(np.arange(BODY_POINTS) * (2.0 * math.pi / BODY_POINTS))
+_UNIT_SIN = np.sin(np.arange(BODY_POINTS) * (2.0 * math.pi / BODY_POINTS))
+#: Relative band around an ellipse's boundary in which :func:`may_reach_body` says maybe.
+_BOUNDARY_BAND = 1e-9
 
 
 def robot_body(state: FloatArray, semi_axes: tuple[float, float]) -> FloatArray:
     """``(1 + BODY_POINTS, 2)``: the robot's centre and points of its elliptic outline."""
     a, b = semi_axes
-    phi = np.arange(BODY_POINTS) * (2.0 * math.pi / BODY_POINTS)
     c, s = math.cos(float(state[2])), math.sin(float(state[2]))
-    x, y = a * np.cos(phi), b * np.sin(phi)
+    x, y = a * _UNIT_COS, b * _UNIT_SIN
     outline = np.stack([c * x - s * y, s * x + c * y], axis=1) + state[:2]
     return np.concatenate([np.asarray(state[:2], dtype=float)[None, :], outline])
+
+
+def may_reach_body(centers: FloatArray, shapes: FloatArray, state: FloatArray,
+                   semi_axes: tuple[float, float]) -> bool:
+    """Whether a fit may contain a point of :func:`robot_body` (False: certainly none does).
+
+    One compiled pass over the body's points (most steps: no fit reaches into the robot);
+    a point within ``_BOUNDARY_BAND`` of a boundary counts as a maybe, so that :func:`contains`
+    (numpy, another summation order) alone decides near a boundary.
+    """
+    if centers.shape[0] == 0:
+        return False
+    return _reach_kernel(np.ascontiguousarray(centers, dtype=np.float64),
+                         np.ascontiguousarray(shapes, dtype=np.float64), float(state[0]),
+                         float(state[1]), math.cos(float(state[2])), math.sin(float(state[2])),
+                         float(semi_axes[0]), float(semi_axes[1]), _UNIT_COS, _UNIT_SIN)
+
+
+@nb.njit(cache=True)
+def _reach_kernel(centers: FloatArray, shapes: FloatArray, px: float, py: float, c: float,
+                  s: float, a: float, b: float, ucos: FloatArray, usin: FloatArray) -> bool:
+    """:func:`may_reach_body`: the body's points as :func:`robot_body` places them."""
+    for k in range(ucos.shape[0] + 1):
+        if k == 0:
+            x, y = px, py
+        else:
+            xo, yo = a * ucos[k - 1], b * usin[k - 1]
+            x, y = (c * xo - s * yo) + px, (s * xo + c * yo) + py
+        for i in range(centers.shape[0]):
+            dx, dy = x - centers[i, 0], y - centers[i, 1]
+            q = (dx * (shapes[i, 0, 0] * dx + shapes[i, 0, 1] * dy)
+                 + dy * (shapes[i, 1, 0] * dx + shapes[i, 1, 1] * dy))
+            if q <= 1.0 + _BOUNDARY_BAND:
+                return True
+    return False
 
 
 def contains(centers: FloatArray, shapes: FloatArray, points: FloatArray) -> NDArray[np.bool_]:
@@ -224,4 +264,4 @@ def split_covering(points: FloatArray, ids: NDArray[np.int64], fits: FittedEllip
 
 
 __all__ = ["BODY_POINTS", "CHILD_STRIDE", "MAX_DEPTH", "MIN_PART", "CoverSplit", "contains",
-           "robot_body", "split_covering"]
+           "may_reach_body", "robot_body", "split_covering"]

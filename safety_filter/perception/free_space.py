@@ -85,25 +85,51 @@ class FreeSpaceGate:
         if not (math.isfinite(step) and step != 0.0):
             self._prev = None
             return
-        with np.errstate(invalid="ignore"):
-            ranges = np.where(hit, np.hypot(points[:, 0] - ox, points[:, 1] - oy),
-                              self.max_range)
-        least = _window_min(ranges, self.window + 1, cyclic)
-        # Each return at its ray's least range (the range noise only lengthens ranges): where
-        # the surface was, not where its noisy point fell behind it.
-        with np.errstate(invalid="ignore", divide="ignore"):
-            scale = least[hit] / ranges[hit]
-        seen = np.ascontiguousarray(origin + (points[hit] - origin) * scale[:, None],
-                                    dtype=np.float64)
+        least, seen = _store_kernel(np.ascontiguousarray(points, dtype=np.float64),
+                                    np.ascontiguousarray(hit), ox, oy, self.max_range,
+                                    self.window + 1, bool(cyclic))
         self._prev = (ox, oy, theta0, step, bool(cyclic), least, seen)
 
 
-def _window_min(ranges: FloatArray, w: int, cyclic: bool) -> FloatArray:
-    """Each ray's least range over ``w`` rays each side (wrapped when ``cyclic``)."""
-    k = ranges.shape[0]
-    idx = np.arange(k)[:, None] + np.arange(-w, w + 1)[None, :]
-    idx = idx % k if cyclic else np.clip(idx, 0, k - 1)
-    return np.ascontiguousarray(ranges[idx].min(axis=1))
+@nb.njit(cache=True, error_model="numpy")  # 0/0 (a hit at the origin) is NaN, as numpy's
+def _store_kernel(points: FloatArray, hit: NDArray[np.bool_], ox: float, oy: float,
+                  max_range: float, w: int, cyclic: bool) -> tuple[FloatArray, FloatArray]:
+    """:meth:`FreeSpaceGate.store`'s arithmetic: each ray's least range, the hits moved there.
+
+    ``least[k]``: the least range over ``w`` rays each side of ray ``k`` (wrapped when
+    ``cyclic``, clipped at the ends otherwise; a ray without return counts ``max_range``).
+    ``seen``: each return at its ray's least range (the range noise only lengthens ranges:
+    where the surface was, not where its noisy point fell behind it), in ray order.
+    """
+    k = points.shape[0]
+    ranges = np.empty(k)
+    n_hit = 0
+    for i in range(k):
+        if hit[i]:
+            ranges[i] = math.hypot(points[i, 0] - ox, points[i, 1] - oy)
+            n_hit += 1
+        else:
+            ranges[i] = max_range
+    least = np.empty(k)
+    for i in range(k):
+        m = math.inf
+        for j in range(i - w, i + w + 1):
+            if cyclic:
+                jj = j % k
+            else:
+                jj = min(max(j, 0), k - 1)
+            if ranges[jj] < m:
+                m = ranges[jj]
+        least[i] = m
+    seen = np.empty((n_hit, 2))
+    s = 0
+    for i in range(k):
+        if hit[i]:
+            scale = least[i] / ranges[i]
+            seen[s, 0] = ox + (points[i, 0] - ox) * scale
+            seen[s, 1] = oy + (points[i, 1] - oy) * scale
+            s += 1
+    return least, seen
 
 
 @nb.njit(cache=True)

@@ -12,6 +12,7 @@ tracks key on) is kept while the tables stay as small as the number of obstacles
 
 from __future__ import annotations
 
+import numba as nb
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
@@ -48,48 +49,94 @@ class LabelMap:
     """
 
     def __init__(self) -> None:
-        self._ids: dict[int, int] = {}
-        self._labels: list[int] = []
-        self._table = np.zeros(0, dtype=np.int64)
+        self.reset()
 
     def reset(self) -> None:
         """Forget every label (a new trajectory)."""
-        self._ids.clear()
-        self._labels.clear()
-        self._table = np.zeros(0, dtype=np.int64)
+        self._table = np.zeros(0, dtype=np.int64)  # id -> label
+        # The labels seen, sorted, and their ids: each ray's id is one compiled binary search.
+        self._sorted = np.zeros(0, dtype=np.int64)
+        self._sorted_ids = np.zeros(0, dtype=np.int64)
 
     def compact(self, labels: NDArray[np.int64]) -> NDArray[np.int64]:
         """The compact ids of checked ``labels`` (:func:`check_labels`), -1 for no return.
+
+        Labels not seen before get the next ids, in increasing order of label.
 
         Raises:
             ValueError: the trajectory would hold more than :data:`MAX_LABELS` labels (nothing
                 is assigned then).
         """
-        hit = labels >= 0
-        if not hit.any():
-            return np.full(labels.shape, -1, dtype=np.int64)
-        uniq, inverse = np.unique(labels[hit], return_inverse=True)
-        new = [int(v) for v in uniq.tolist() if int(v) not in self._ids]
-        if len(self._labels) + len(new) > MAX_LABELS:
+        labels = np.ascontiguousarray(labels, dtype=np.int64)
+        out = np.empty(labels.shape, dtype=np.int64)
+        if _lookup_kernel(labels, self._sorted, self._sorted_ids, out) == 0:
+            return out  # every label known (most scans)
+        new = np.unique(labels[out == _UNKNOWN])
+        if self._table.size + new.size > MAX_LABELS:
             raise ValueError(f"labels: more than {MAX_LABELS} distinct labels in one trajectory; "
                              "call reset() when a new trajectory starts")
-        for value in new:
-            self._ids[value] = len(self._labels)
-            self._labels.append(value)
-        if new:
-            self._table = np.asarray(self._labels, dtype=np.int64)
-        ids = np.fromiter((self._ids[int(v)] for v in uniq.tolist()), dtype=np.int64,
-                          count=uniq.size)
-        out = np.full(labels.shape, -1, dtype=np.int64)
-        out[hit] = ids[inverse]
+        self._table = np.concatenate([self._table, new])
+        order = np.argsort(self._table, kind="stable")
+        self._sorted, self._sorted_ids = self._table[order], order.astype(np.int64)
+        _lookup_kernel(labels, self._sorted, self._sorted_ids, out)
         return out
 
     def original(self, ids: NDArray[np.int64]) -> NDArray[np.int64]:
         """The sensor labels of compact ``ids`` (-1 stays -1)."""
-        out = np.full(ids.shape, -1, dtype=np.int64)
-        known = ids >= 0
-        out[known] = self._table[ids[known]]
+        ids = np.ascontiguousarray(ids, dtype=np.int64)
+        out = np.empty(ids.shape, dtype=np.int64)
+        if not _original_kernel(ids, self._table, out):
+            raise ValueError(f"ids must be -1 or ids this map assigned (0 .. "
+                             f"{self._table.size - 1}), got {ids.tolist()!r}")
         return out
+
+
+#: :func:`_lookup_kernel`'s id of a label not seen before.
+_UNKNOWN = -2
+
+
+@nb.njit(cache=True)
+def _lookup_kernel(labels: NDArray[np.int64], keys: NDArray[np.int64], ids: NDArray[np.int64],
+                   out: NDArray[np.int64]) -> int:
+    """Each label's id by binary search in the sorted ``keys`` (-1 for a negative label).
+
+    A label >= 0 that is not among ``keys`` gets :data:`_UNKNOWN`; returns how many did.
+    """
+    n = keys.shape[0]
+    unknown = 0
+    for i in range(labels.shape[0]):
+        v = labels[i]
+        if v < 0:
+            out[i] = -1
+            continue
+        lo, hi = 0, n
+        while lo < hi:
+            mid = (lo + hi) >> 1
+            if keys[mid] < v:
+                lo = mid + 1
+            else:
+                hi = mid
+        if lo == n or keys[lo] != v:
+            out[i] = _UNKNOWN
+            unknown += 1
+        else:
+            out[i] = ids[lo]
+    return unknown
+
+
+@nb.njit(cache=True)
+def _original_kernel(ids: NDArray[np.int64], table: NDArray[np.int64],
+                     out: NDArray[np.int64]) -> bool:
+    """Each id's label in ``table`` (-1 for a negative id); False for an id past the table."""
+    for i in range(ids.shape[0]):
+        j = ids[i]
+        if j < 0:
+            out[i] = -1
+        elif j < table.shape[0]:
+            out[i] = table[j]
+        else:
+            return False
+    return True
 
 
 __all__ = ["MAX_LABELS", "LabelMap", "check_labels"]
