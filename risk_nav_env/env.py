@@ -566,7 +566,9 @@ class RiskNavEnv(gym.Env):
         scalar twin ``_physical``, the same numbers, tested equal); :meth:`to_normalised` is its
         inverse.
         """
-        a = np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0)
+        # np.clip's minimum(maximum(a, -1), 1) as its two ufuncs (the same numbers, NaN kept:
+        # no bound is a zero, so no signed-zero tie), without np.clip's Python-level overhead.
+        a = np.minimum(np.maximum(np.asarray(action, dtype=np.float64), -1.0), 1.0)
         v_min = self.config.v_min
         if v_min is None:
             return a * self.control_limits
@@ -599,10 +601,10 @@ class RiskNavEnv(gym.Env):
         u = np.asarray(u, dtype=np.float64)
         v_min = self.config.v_min
         if v_min is None:
-            return np.clip(u / self.control_limits, -1.0, 1.0)
+            return np.minimum(np.maximum(u / self.control_limits, -1.0), 1.0)  # np.clip's
         a = u / self.control_limits
         a[..., 0] = 2.0 * (u[..., 0] - v_min) / (self.config.v_max - v_min) - 1.0
-        return np.clip(a, -1.0, 1.0)
+        return np.minimum(np.maximum(a, -1.0), 1.0)
 
     def __getstate__(self) -> dict[str, Any]:
         """Pickle without the renderer (a matplotlib canvas or window; remade on the next frame)."""

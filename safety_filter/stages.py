@@ -29,7 +29,7 @@ from safety_filter.cbf.stack_kernel import scaling_kernel_batch
 from safety_filter.checks import MAX_COORDINATE, check_scan, real_array, scan_returns
 from safety_filter.deadlock import INTERVENTION_TOL
 from safety_filter.geometry import FloatArray, floor_semi_axes, sweep_ellipses
-from safety_filter.perception.labels import LabelMap
+from safety_filter.perception.labels import LabelMap, non_decreasing
 from safety_filter.perception.segmentation import SETTINGS as SEGMENTATION
 from safety_filter.results import CollisionCBFBatch
 from safety_filter.status import (
@@ -233,9 +233,10 @@ def fit_batch(filt: Any, points: list[FloatArray], ids: list[NDArray[np.int64]],
 
 def by_label(fits: Any, label_map: LabelMap) -> Any:
     """The fits in the order of their sensor labels (as before labels were made compact)."""
-    order = np.argsort(label_map.original(fits.labels), kind="stable")
-    if np.array_equal(order, np.arange(order.size)):
+    original = label_map.original(fits.labels)
+    if non_decreasing(original):  # the stable order is the identity (most steps)
         return fits
+    order = np.argsort(original, kind="stable")
     return type(fits)(fits.labels[order], fits.centers[order], fits.shapes[order],
                       fits.counts[order])
 

@@ -16,6 +16,7 @@ The agent's own action stays what the agent (and PPO) sees; the applied action i
 from __future__ import annotations
 
 import dataclasses
+import math
 from typing import Any, SupportsFloat
 
 import gymnasium as gym
@@ -49,6 +50,12 @@ def check_actions(actions: Any, shape: tuple[int, ...], name: str = "action") ->
     imaginary part with only a warning); a wrong shape or a non-finite entry ``ValueError``.
     Finite values beyond float32's range are saturated at it.
     """
+    if (type(actions) is np.ndarray and actions.shape == shape == (2,)
+            and actions.dtype.char in "fd"):
+        a0, a1 = actions.tolist()  # one agent's action (every step): Python floats, exactly
+        if (math.isfinite(a0) and math.isfinite(a1) and abs(a0) <= _F32_MAX
+                and abs(a1) <= _F32_MAX):
+            return np.array([a0, a1])  # what the checks and the saturation below return
     arr = np.asarray(actions)
     if arr.dtype.kind not in "iuf":
         raise TypeError(f"{name} must hold real numbers, got dtype {arr.dtype}")
@@ -70,8 +77,18 @@ def intervention_size(applied: np.ndarray, agent: np.ndarray) -> np.ndarray:
 
     The one definition the wrappers, the intervention cost and SB3's ``ShieldedVecEnv`` use.
     """
-    agent32 = np.clip(np.asarray(agent, dtype=np.float32), -1.0, 1.0)
-    return np.linalg.norm(np.asarray(applied, dtype=np.float32) - agent32, axis=-1)
+    if (type(applied) is np.ndarray and type(agent) is np.ndarray and applied.shape == (2,)
+            and agent.shape == (2,) and applied.dtype == np.float32 and agent.dtype == np.float32):
+        # One action (every shielded step): the same float32 operations on numpy scalars.
+        a0, a1 = (np.float32(-1.0) if a < -1.0 else np.float32(1.0) if a > 1.0 else a
+                  for a in (agent[0], agent[1]))
+        d0, d1 = applied[0] - a0, applied[1] - a1
+        return np.sqrt(d0 * d0 + d1 * d1)
+    # np.clip and np.linalg.norm(..., axis=-1) as the ufuncs they run (the same float32
+    # numbers), without their Python-level overhead.
+    agent32 = np.minimum(np.maximum(np.asarray(agent, dtype=np.float32), -1.0), 1.0)
+    d = np.asarray(applied, dtype=np.float32) - agent32
+    return np.sqrt(np.add.reduce(d * d, axis=-1))
 
 
 def check_cost_weight(cost_intervention: Any) -> float:

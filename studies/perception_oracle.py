@@ -161,9 +161,9 @@ def _lookahead_oracle(sf: Any, world: Any, mode: str) -> None:
                 np.vstack([velocities, w[other]]), more)
 
     def _reference(state: Any, u_ref: Any, centers: Any, shapes: Any, velocities: Any,
-                   bounds: Any = None) -> Any:
+                   bounds: Any = None, prediction: Any = None) -> Any:
         c, q, w, _ = swap(centers, shapes, velocities, None)
-        return type(evasion).reference(evasion, state, u_ref, c, q, w, bounds)
+        return type(evasion).reference(evasion, state, u_ref, c, q, w, bounds, prediction)
 
     def _step(state: Any, u: Any, centers: Any, shapes: Any, velocities: Any,
               bounds: Any = None, fallback_shapes: Any = None) -> Any:

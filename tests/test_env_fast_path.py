@@ -195,6 +195,28 @@ def test_the_scalar_action_map_is_to_physical(config):
         assert got.tobytes() == want.tobytes()
 
 
+@pytest.mark.parametrize("config", [None, {"base": "paper", "v_min": -0.3}])
+def test_the_action_maps_are_their_np_clip_forms(config):
+    """``to_physical`` and ``to_normalised`` (clip as its two ufuncs) against ``np.clip``."""
+    env = risk_nav_env.RiskNavEnv(config)
+    lim, v_min, v_max = env.control_limits, env.config.v_min, env.config.v_max
+    rng = np.random.default_rng(SEED)
+    edges = np.array([-2.0, -1.0, -0.0, 0.0, 1.0, np.nextafter(1.0, 2.0), np.nan, np.inf])
+    batch = np.concatenate([rng.uniform(-3, 3, (300, 2)),
+                            np.stack(np.meshgrid(edges, edges), -1).reshape(-1, 2)])
+    with np.errstate(invalid="ignore"):
+        a = np.clip(batch, -1.0, 1.0)
+        want = a * lim
+        if v_min is not None:
+            want[:, 0] = v_min + 0.5 * (a[:, 0] + 1.0) * (v_max - v_min)
+            back = batch / lim
+            back[:, 0] = 2.0 * (batch[:, 0] - v_min) / (v_max - v_min) - 1.0
+        else:
+            back = batch / lim
+        assert env.to_physical(batch).tobytes() == want.tobytes()
+        assert env.to_normalised(batch).tobytes() == np.clip(back, -1.0, 1.0).tobytes()
+
+
 def test_the_compiled_reflection_is_its_numpy_form():
     from risk_nav_env.motion import advance_reflecting
 

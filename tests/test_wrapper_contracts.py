@@ -323,3 +323,33 @@ def test_sb3_subproc_vec_env_of_wrapped_envs_runs():
         assert vec.get_attr("safety_filter")[1].qp._solver is not None
     finally:
         vec.close()
+
+
+def test_the_action_check_and_the_intervention_size_equal_their_numpy_definitions():
+    """The fast paths (one action; clip and norm as their ufuncs) give numpy's numbers."""
+    from safety_filter.perception.labels import non_decreasing
+    from safety_filter.wrapper import _F32_MAX, check_actions, intervention_size
+
+    rng = np.random.default_rng(7)
+    special = np.array([0.0, -0.0, 1.0, -1.0, 1.5, -3.0, 1e30, -1e300, _F32_MAX, 2 * _F32_MAX])
+    for trial in range(3000):
+        shape = (2,) if trial % 3 else (int(rng.integers(1, 5)), 2)
+        a = rng.choice(special, shape) if trial % 4 == 0 else rng.normal(0, 2, shape)
+        a = a.astype(np.float32 if trial % 2 else np.float64)
+        with np.errstate(over="ignore"):
+            want = np.clip(a.astype(np.float64), -_F32_MAX, _F32_MAX)
+        got = check_actions(a, shape)
+        assert got.dtype == np.float64 and got.tobytes() == want.tobytes()
+        applied = rng.uniform(-1, 1, shape).astype(np.float32)
+        agent = got.astype(np.float32)
+        ref = np.linalg.norm(applied - np.clip(agent, -1.0, 1.0), axis=-1)
+        size = intervention_size(applied, agent)
+        assert np.asarray(size).dtype == np.float32 and np.array_equal(size, ref)
+        assert type(size) is type(ref)
+    for bad in (np.array([np.nan, 0.0]), np.array([0.0, np.inf], dtype=np.float32)):
+        with pytest.raises(ValueError, match="finite"):
+            check_actions(bad, (2,))
+    for v in (np.array([], dtype=np.int64), np.array([3]), np.array([1, 1, 2]),
+              np.array([2, 1]), np.array([0, 5, 4])):
+        order = np.argsort(v, kind="stable")
+        assert non_decreasing(v) == np.array_equal(order, np.arange(v.size))

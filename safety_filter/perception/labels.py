@@ -139,4 +139,13 @@ def _original_kernel(ids: NDArray[np.int64], table: NDArray[np.int64],
     return True
 
 
-__all__ = ["MAX_LABELS", "LabelMap", "check_labels"]
+@nb.njit(cache=True)
+def non_decreasing(values: NDArray[np.int64]) -> bool:
+    """Whether ``values`` never decrease (a stable argsort of them is then the identity)."""
+    for i in range(1, values.shape[0]):
+        if values[i] < values[i - 1]:
+            return False
+    return True
+
+
+__all__ = ["MAX_LABELS", "LabelMap", "check_labels", "non_decreasing"]
