@@ -121,6 +121,11 @@ def scan_step(filt: Any, robot: RobotState, state: FloatArray, points: ArrayLike
     return result if ray_labels is None else replace(result, ray_labels=ray_labels)
 
 
+#: With the deadlock monitor (its Python runs between the two halves of every robot's fused
+#: step), batches of at least this many robots take the batched stages instead.
+FUSED_BATCH_BELOW = 16
+
+
 @dataclass
 class _Step:
     """What one robot's step has so far, from ``inflate`` on (for :func:`_finish`)."""
@@ -278,6 +283,19 @@ def scan_batch(filt: Any, states: FloatArray, points: list[ArrayLike], labels: l
     return [replace(r, ray_labels=lab) for r, lab in zip(results, ray_labels, strict=True)]
 
 
+def fused_batch(filt: Any, robots: list[RobotState], drifts: list[FloatArray | None]) -> bool:
+    """Whether a batch runs each robot's fused step rather than the batched stages.
+
+    Each robot's fused step (one compiled call, or two around the deadlock monitor) costs
+    less than the stages batched (their per-stage arrays and per-robot results cost more
+    Python than the shared calls save): measured at 4, 16 and 64 robots without a monitor,
+    and below :data:`FUSED_BATCH_BELOW` with one (docs/results/latency.md#batch). The same
+    answers either way: the batch equals separate filters (``tests/test_batch.py``).
+    """
+    return (robots[0].monitor is None or len(robots) < FUSED_BATCH_BELOW) and all(
+        eligible(filt, d, None) for d in drifts)
+
+
 def obstacle_batch(filt: Any, robots: list[RobotState], states: FloatArray,
                    centers: list[FloatArray], fitted: list[FloatArray], u_refs: FloatArray,
                    labels: list[NDArray[np.int64]], counts: list[NDArray[np.int64] | None],
@@ -290,6 +308,13 @@ def obstacle_batch(filt: Any, robots: list[RobotState], states: FloatArray,
     if not filt._compiled:  # the reference backends: one robot at a time
         return [filt._filter(states[e], centers[e], fitted[e], u_refs[e], start, labels[e],
                              counts[e], drifts[e], robot=robots[e]) for e in range(n_env)]
+    if fused_batch(filt, robots, drifts):
+        out = []
+        for e in range(n_env):
+            out.append(obstacle_step(filt, robots[e], states[e], centers[e], fitted[e],
+                                     u_refs[e], start if e == 0 else time.perf_counter(),
+                                     labels[e], counts[e], drifts[e]))
+        return out
     u_agent = np.clip(u_refs, filt.u_low, filt.u_high)
     sizes = np.array([c.shape[0] for c in centers], dtype=np.int64)
     offsets = np.zeros(n_env + 1, dtype=np.int64)
@@ -366,4 +391,5 @@ def obstacle_batch(filt: Any, robots: list[RobotState], states: FloatArray,
     return results
 
 
-__all__ = ["STAGES", "obstacle_batch", "obstacle_step", "scan_batch", "scan_step"]
+__all__ = ["FUSED_BATCH_BELOW", "STAGES", "fused_batch", "obstacle_batch", "obstacle_step",
+           "scan_batch", "scan_step"]

@@ -70,9 +70,17 @@ def _stuck_robots(seed: int, count: int):
     return robots
 
 
+@pytest.mark.parametrize("stages", [False, True])
 @pytest.mark.parametrize("preset", ["paper", "recommended-v1"])
-def test_filter_batch_equals_separate_filters_over_a_trajectory(preset):
-    """B robots held in place for 40 steps (so the recommended monitor escapes): same answers."""
+def test_filter_batch_equals_separate_filters_over_a_trajectory(preset, stages, monkeypatch):
+    """B robots held in place for 40 steps (so the recommended monitor escapes): same answers.
+
+    Both ways a batch runs: each robot's fused step, and (``stages``) the batched stages.
+    """
+    import safety_filter.pipeline as pipeline
+
+    if stages:
+        monkeypatch.setattr(pipeline, "fused_batch", lambda *a: False)
     robots = _stuck_robots(3, 6)
     batch = CPVolumeCBFFilter((0.5, 0.3), config=preset, input_low=LOW, input_high=HIGH)
     singles = [CPVolumeCBFFilter((0.5, 0.3), config=preset, input_low=LOW, input_high=HIGH)

@@ -330,20 +330,23 @@ def test_batch_labels_near_2_62_do_not_hide_a_robots_obstacles():
 
 
 def _batch_scene():
+    """Two robots whose obstacle moves: the batched stages with the look-ahead run (a batch
+    whose every robot can take the fused step runs that instead, as separate calls do)."""
     filt = CPVolumeCBFFilter((0.3, 0.2), config="predictive-v3")
     filt.set_workspace((-5.0, -5.0, 10.0, 10.0))
     states = np.array([[0.0, 0.0, 0.0], [0.5, 0.2, 0.1]])
     obstacles = [[Ellipse.from_axes((2.0, 0.0), (0.4, 0.3), 0.0)]] * 2
-    return filt, states, obstacles, np.array([[0.8, 0.0], [0.8, 0.1]])
+    velocities = [np.array([[-0.1, 0.0]])] * 2
+    return filt, states, obstacles, np.array([[0.8, 0.0], [0.8, 0.1]]), velocities
 
 
 def test_batch_path_lets_no_non_finite_input_out(monkeypatch):
     """The batch path's last guard, as the single path's: a NaN from any stage is the stop."""
     import safety_filter.pipeline as pipeline
 
-    filt, states, obstacles, u_refs = _batch_scene()
+    filt, states, obstacles, u_refs, velocities = _batch_scene()
     monkeypatch.setattr(pipeline, "lookahead", lambda *a, **k: (np.full(2, np.nan), a[4]))
-    for res in filt.filter_batch(states, obstacles, u_refs):
+    for res in filt.filter_batch(states, obstacles, u_refs, velocities):
         assert np.array_equal(res.u, filt.u_stop)
         assert res.status == "solver_failure"
 
@@ -353,7 +356,7 @@ def test_batch_path_looks_ahead_from_no_failed_solve(monkeypatch):
     import safety_filter.pipeline as pipeline
     from safety_filter.status import K_SOLVER_FAILURE as CODE
 
-    filt, states, obstacles, u_refs = _batch_scene()
+    filt, states, obstacles, u_refs, velocities = _batch_scene()
     real_solve = pipeline.solve_batch
 
     def failing(*args, **kwargs):
@@ -364,7 +367,7 @@ def test_batch_path_looks_ahead_from_no_failed_solve(monkeypatch):
     called = []
     monkeypatch.setattr(pipeline, "solve_batch", failing)
     monkeypatch.setattr(pipeline, "lookahead", lambda *a, **k: called.append(1) or (a[3], a[4]))
-    for res in filt.filter_batch(states, obstacles, u_refs):
+    for res in filt.filter_batch(states, obstacles, u_refs, velocities):
         assert res.status == "solver_failure"
         assert np.array_equal(res.u, filt.u_stop)
     assert not called
