@@ -579,7 +579,10 @@ class CPVolumeCBFFilter:
         u_refs: ArrayLike,
         velocities: Sequence[ArrayLike | None] | None = None,
     ) -> list[FilterResult]:
-        """:meth:`filter` for B robots at once: one compiled call per stage for all of them.
+        """:meth:`filter` for B robots at once (the fused steps or the batched stages).
+
+        Each robot's fused step, or one compiled call per stage for all of them, whichever
+        costs less (:func:`~safety_filter.pipeline.fused_batch`).
 
         Each robot ``e`` is its own trajectory (its own deadlock monitor; :meth:`reset` starts
         all of them again); results equal B separate filters' (tested).

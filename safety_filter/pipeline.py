@@ -292,7 +292,7 @@ def fused_batch(filt: Any, robots: list[RobotState], drifts: list[FloatArray | N
     and below :data:`FUSED_BATCH_BELOW` with one (docs/results/latency.md#batch). The same
     answers either way: the batch equals separate filters (``tests/test_batch.py``).
     """
-    return (robots[0].monitor is None or len(robots) < FUSED_BATCH_BELOW) and all(
+    return (not robots or robots[0].monitor is None or len(robots) < FUSED_BATCH_BELOW) and all(
         eligible(filt, d, None) for d in drifts)
 
 
