@@ -36,6 +36,9 @@ recommended-v5:
 recommended-v6:
   label: Recommended v6 (label-free, fits over the robot cut apart)
   preset: recommended-v6
+recommended-v7:
+  label: Recommended v7 (label-free, the cut parts calibrated apart)
+  preset: recommended-v7
 # A setting not in a preset yet, with the preset's calibration (calibration_loop "any": its
 # factors were not drawn in this loop): rows of single returns beside the fits.
 recommended-return-rows:

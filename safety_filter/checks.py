@@ -334,6 +334,14 @@ def check_calibration(cal: Any, cfg: Any, range_noise: float | None, max_range: 
             f"calibration's {got_shrink:g}: the prediction regions hold only for the "
             "velocity estimates they were made with")
     fix = "make one for this filter with `risknav calibrate`"
+    spec = cal.group_spec
+    has_parts = spec is not None and spec.parts
+    if cfg.calibration_mode == "mondrian" and cfg.inflate and has_parts != cfg.part_group:
+        # Either way the parts would take factors made for other fits.
+        raise ValueError(
+            f"filter config 'part_group' = {cfg.part_group} but the calibration "
+            f"{'has a' if has_parts else 'has no'} group of cut parts: the conformal factors "
+            f"hold only for the groups they were made for; {fix}")
     ours = segmentation_record(cfg.segment_gap_widths, cfg.free_space_gate,
                                cfg.restart_inherit, cfg.split_covering)
     theirs = cal.fit.get("segmentation")

@@ -64,7 +64,8 @@ FALLBACKS = ("relaxed", "brake", "hold")
 ADDED_KEYS: dict[str, Any] = {"segment_gap_widths": 0.0, "swallowed_returns": False,
                               "horizon_calibration": None, "free_space_gate": 0.0,
                               "prediction": "reflect", "restart_inherit": 0.0,
-                              "split_covering": 0, "gatekeeper_least_violation": False}
+                              "split_covering": 0, "gatekeeper_least_violation": False,
+                              "part_group": False}
 #: How the conformal factor of an obstacle is chosen.
 CALIBRATION_MODES = ("marginal", "mondrian")
 #: Deadlock handling: none (the paper), or a circulation escape (boundary following).
@@ -113,6 +114,7 @@ class FilterConfig:
     calibration: str | None = "paper"  # shipped name or JSON path; None: use `delta`
     delta: float | None = None  # explicit Delta (only without a calibration); None: 1
     calibration_mode: str = "marginal"  # one Delta, or one per group (distance x hits)
+    part_group: bool = False  # mondrian: the cut parts (split_covering) get a group of their own
     # --- perception: labels and fits (must match the calibration's; the filter checks) --------
     perception: str = "oracle-labels"  # the sensor's labels, or label-free "segments"
     min_semi_axis: float | None = None  # m, floor on fitted semi-axes; None: the calibration's
@@ -249,7 +251,7 @@ class FilterConfig:
 SECTIONS: dict[str, tuple[str, ...]] = {
     "qp": ("kappa_obstacle", "kappa_volume", "gamma_0", "volume_0", "qp_weight", "volume_cbf",
            "fallback", "backend"),
-    "calibration": ("inflate", "calibration", "delta", "calibration_mode"),
+    "calibration": ("inflate", "calibration", "delta", "calibration_mode", "part_group"),
     "perception": ("perception", "min_semi_axis", "ray_window", "fusion_scans", "fit_depth",
                    "fit_depth_along", "segment_gap_widths", "free_space_gate",
                    "split_covering"),
@@ -539,6 +541,10 @@ def validate_filter_config(cfg: FilterConfig) -> FilterConfig:
         # The sensor's labels never group two obstacles: their fits do not surround the robot.
         raise ValueError("filter config key 'split_covering' needs perception 'segments' (it "
                          "cuts the label-free fits that contain the robot)")
+    if cfg.part_group and cfg.split_covering <= 0:
+        # Without cuts the group stays empty (with calibration_mode 'marginal' it is unused).
+        raise ValueError("filter config key 'part_group' needs 'split_covering' > 0 (it gives "
+                         "the cut parts a calibration group of their own)")
     if cfg.restart_inherit > 0 and (cfg.perception != "segments" or cfg.motion != "tracked"):
         # Only the label-free segment tracker restarts tracks; only tracks carry velocities.
         raise ValueError("filter config key 'restart_inherit' needs perception 'segments' and "

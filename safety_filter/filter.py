@@ -109,6 +109,7 @@ from safety_filter.checks import (  # noqa: F401  (the bounds: re-exported, as b
 )
 from safety_filter.config import BOUNDS, FilterConfig, load_filter_config
 from safety_filter.geometry import Ellipse, FloatArray, stack_ellipses
+from safety_filter.perception.cover_split import is_part
 from safety_filter.results import FilterResult
 from safety_filter.robot_state import RobotState
 from safety_filter.stages import OBSTACLE_AXIS_FLOOR, RETURN_REACH  # noqa: F401  (re-exported)
@@ -432,7 +433,8 @@ class CPVolumeCBFFilter:
                          for t in self._trajectories], dtype=np.int64)
 
     def obstacle_deltas(self, state: FloatArray, centers: FloatArray,
-                        counts: NDArray[np.int64] | None) -> FloatArray:
+                        counts: NDArray[np.int64] | None,
+                        labels: NDArray[np.int64] | None = None) -> FloatArray:
         """The conformal factor of each fitted obstacle (its group's, or the pooled Delta).
 
         Args:
@@ -440,11 +442,14 @@ class CPVolumeCBFFilter:
             centers: (N, 2) fitted centres.
             counts: (N,) hits behind each fit, or None when unknown (obstacles given directly:
                 the largest factor over the hit bins of the distance bin, a conservative choice).
+            labels: (N,) the fits' labels (``FilterResult.labels``): with ``part_group`` a cut
+                part's label gives it the part group's factor; None: no fit is a part.
         """
-        return self._deltas(np.asarray(state)[:2], centers, counts)
+        return self._deltas(np.asarray(state)[:2], centers, counts, labels)
 
     def _deltas(self, positions: FloatArray, centers: FloatArray,
-                counts: NDArray[np.int64] | None) -> FloatArray:
+                counts: NDArray[np.int64] | None,
+                labels: NDArray[np.int64] | None = None) -> FloatArray:
         """:meth:`obstacle_deltas` with one robot position per obstacle (or one for all).
 
         ``counts`` entries below 1 mean "unknown" (as ``counts=None`` for those obstacles).
@@ -457,7 +462,8 @@ class CPVolumeCBFFilter:
         rel = centers - positions
         # The calibration's group lookup (GroupTable.factors), with its table built once: it
         # runs for every obstacle at every step.
-        return self._groups.factors(np.hypot(rel[:, 0], rel[:, 1]), counts)
+        parts = (is_part(labels) if labels is not None and self.config.part_group else None)
+        return self._groups.factors(np.hypot(rel[:, 0], rel[:, 1]), counts, parts)
 
     # ------------------------------------------------------------------ entry points
     def filter(

@@ -61,7 +61,7 @@ def fused_step(filt: Any, robot: RobotState, state: FloatArray, centers: FloatAr
     n = centers.shape[0]
     centers = np.ascontiguousarray(centers)  # the kernels' one compiled layout
     fitted = np.ascontiguousarray(fitted)
-    deltas = filt._deltas(state[:2], centers, counts)
+    deltas = filt._deltas(state[:2], centers, counts, labels)
     shapes = np.empty((n, 2, 2))
     per_obstacle = np.empty((3, n))  # gamma, h, dh/dt: contiguous rows of one allocation
     gamma, h, dh_t = per_obstacle[0], per_obstacle[1], per_obstacle[2]

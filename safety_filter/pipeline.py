@@ -176,7 +176,7 @@ def obstacle_step(filt: Any, robot: RobotState, state: FloatArray, centers: Floa
     # The reference is projected onto the input box first (the QP's solution for any u_ref
     # inside it is unchanged), so no magnitude reaches the solver that could spoil it.
     u_agent = np.clip(u_agent, filt.u_low, filt.u_high)
-    deltas, centers, shapes = inflate(filt, state[:2], centers, fitted, counts, drift)
+    deltas, centers, shapes = inflate(filt, state[:2], centers, fitted, counts, drift, labels)
     cbf = collision(filt, state, centers, shapes)
     since = time.perf_counter()
     h = cbf.gamma - filt.gamma_0
@@ -332,8 +332,9 @@ def obstacle_batch(filt: Any, robots: list[RobotState], states: FloatArray,
     if filt.config.sweep_horizon > 0 and any(d is not None for d in drifts):
         moved = np.concatenate([np.zeros((k, 2)) if d is None else d
                                 for d, k in zip(drifts, sizes, strict=True)])
+    all_labels = (np.concatenate(labels) if total and filt.config.part_group else None)
     all_deltas, all_centers, shapes = inflate(filt, states[env_of, :2], all_centers,
-                                              all_fitted, all_counts, moved)
+                                              all_fitted, all_counts, moved, all_labels)
     if moved is not None:
         centers = [all_centers[offsets[e]:offsets[e + 1]] for e in range(n_env)]
     cbf = collision_batch(filt, states, all_centers, shapes, offsets)

@@ -258,7 +258,8 @@ def predict(filt: Any, tracker: Any, centers: FloatArray, labels: NDArray[np.int
 
 # ------------------------------------------------------------------ inflate
 def inflate(filt: Any, positions: FloatArray, centers: FloatArray, fitted: FloatArray,
-            counts: NDArray[np.int64] | None, drift: FloatArray | None
+            counts: NDArray[np.int64] | None, drift: FloatArray | None,
+            labels: NDArray[np.int64] | None = None
             ) -> tuple[FloatArray, FloatArray, FloatArray]:
     """Conformal inflation: ``(deltas, centers, shapes)`` of the obstacles the CBFs see.
 
@@ -267,9 +268,10 @@ def inflate(filt: Any, positions: FloatArray, centers: FloatArray, fitted: Float
     floored ellipse contains the given one): a 1e-6 m obstacle would give h ~ 1e6 and CBF rows
     too badly scaled for any QP solver, for no safety gain. With ``drift`` and
     ``sweep_horizon`` each region is swept along its velocity (0: unchanged, bit for bit).
-    ``positions``: the robot position, or one per obstacle (the batch's).
+    ``positions``: the robot position, or one per obstacle (the batch's); ``labels`` the fits'
+    (a cut part's picks the part group's factor with ``part_group``).
     """
-    deltas = filt._deltas(positions, centers, counts)
+    deltas = filt._deltas(positions, centers, counts, labels)
     shapes = floor_semi_axes(fitted / deltas[:, None, None], OBSTACLE_AXIS_FLOOR)
     horizon = filt.config.sweep_horizon
     if drift is not None and horizon > 0:

@@ -27,7 +27,7 @@ def test_preset_files_list_every_key_and_round_trip(path):
 
 
 def test_bare_names_alias_the_newest_version():
-    assert config.PRESET_ALIASES == {"paper": "paper-v1", "recommended": "recommended-v6",
+    assert config.PRESET_ALIASES == {"paper": "paper-v1", "recommended": "recommended-v7",
                                      "predictive": "predictive-v6"}
     for alias, pid in config.PRESET_ALIASES.items():
         assert config.resolve_preset(alias) == pid
@@ -56,6 +56,12 @@ def test_recommended_v4_is_v3_with_capped_breakpoints_and_swallowed_returns():
     assert {k for k in a if a[k] != b[k]} == {"segment_gap_widths", "swallowed_returns",
                                               "calibration"}
     assert (b["segment_gap_widths"], b["swallowed_returns"]) == (1.0, True)
+
+
+def test_recommended_v7_is_v6_with_the_cut_parts_calibrated_apart():
+    a, b = config.PRESETS["recommended-v6"].to_dict(), config.PRESETS["recommended-v7"].to_dict()
+    assert {k for k in a if a[k] != b[k]} == {"part_group", "calibration"}
+    assert (a["part_group"], b["part_group"]) == (False, True)
 
 
 def test_recommended_v6_is_v5_with_covering_fits_cut():

@@ -89,6 +89,7 @@ class ClosedLoopSet:
         closing: ``(N,)`` the obstacle's estimated speed toward the robot (m/s, the component
             of its track's velocity along the centre -> robot direction; 0 when static), to
             read the coverage by how fast an obstacle closes in.
+        parts: ``(N,)`` True for an element that is a cut part (``split_covering``).
     """
 
     scores: NDArray[np.float64]
@@ -99,6 +100,7 @@ class ClosedLoopSet:
     outcomes: dict[str, int]
     episode: NDArray[np.int64] | None = None
     closing: NDArray[np.float64] | None = None
+    parts: NDArray[np.bool_] | None = None
 
     def __len__(self) -> int:
         return int(self.scores.shape[0])
@@ -202,6 +204,7 @@ def rollout_elements(
     from agents.policies import GoToGoalPolicy
     from safety_filter import CPVolumeCBFWrapper
     from safety_filter.perception.conformal import center_distances
+    from safety_filter.perception.cover_split import is_part
 
     cfg = load_env_config(config)
     kwargs: dict[str, Any] = {"config": filter_config}
@@ -222,6 +225,7 @@ def rollout_elements(
     counts: list[int] = []
     episode_of: list[int] = []
     closing: list[float] = []
+    parts: list[bool] = []
     jitter: list[float] = []
     outcomes = {"goal": 0, "collision": 0, "timeout": 0}
     episodes = 0
@@ -271,6 +275,7 @@ def rollout_elements(
                     seen = seen_truth(cloud_info, filt.config.ray_window, filt.max_range)
                     moved = (np.asarray([o.center for o in env.unwrapped.obstacles])
                              - np.asarray(before)) if ahead else None
+                cut_part = is_part(labels)
                 for j, lab in enumerate(labels):
                     if step % stride and d[j] >= NEAR_DISTANCE:
                         continue  # a near-only step: far sightings keep the sparse stride
@@ -290,6 +295,7 @@ def rollout_elements(
                     counts.append(int(res.counts[j]))
                     episode_of.append(episodes - 1)
                     closing.append(float(speed[j]))
+                    parts.append(bool(cut_part[j]))
                 if progress is not None:
                     progress(int(labels.size))
             step += 1
@@ -307,6 +313,7 @@ def rollout_elements(
         np.asarray(scores[:cut]), np.asarray(dists[:cut]),
         np.asarray(counts[:cut], dtype=np.int64), np.asarray(jitter), episodes, outcomes,
         np.asarray(episode_of[:cut], dtype=np.int64), np.asarray(closing[:cut]),
+        np.asarray(parts[:cut], dtype=bool),
     )
 
 
@@ -351,7 +358,8 @@ def calibrate_closed_loop(
         alpha: miscoverage level (of the factors and of the jitter bound).
         seed: master seed.
         n_holdout: held-out elements (default ``n``; 0 skips).
-        group_spec: the Mondrian grouping.
+        group_spec: the Mondrian grouping (with the filter config's ``part_group``, the cut
+            parts get a group of their own, whatever this spec says).
         stride: steps between recorded sightings.
         near_stride: steps between recorded sightings within :data:`NEAR_DISTANCE`.
         min_episodes: episodes per round and in the held-out set at least.
@@ -371,6 +379,8 @@ def calibrate_closed_loop(
     preset = resolve_preset(filter_config) if isinstance(filter_config, str) else None
     fcfg = load_filter_config(filter_config)
     cfg = load_env_config(config)
+    group_spec = GroupSpec(group_spec.distance_edges, group_spec.hit_edges,
+                           parts=fcfg.part_group)
     ss_cal, ss_hold = np.random.SeedSequence(int(seed)).spawn(2)
     rng = np.random.default_rng(ss_cal)
     floor = DEFAULT_MIN_SEMI_AXIS if fcfg.min_semi_axis is None else fcfg.min_semi_axis
@@ -413,6 +423,7 @@ def calibrate_closed_loop(
     def make(cl: ClosedLoopSet, rounds: int) -> Calibration:
         cal = Calibration.from_scores(
             cl.scores, alpha, group_spec=group_spec, distances=cl.distances, counts=cl.counts,
+            parts=cl.parts,
             seed=int(seed), env_config=cfg.to_dict(),
             env_config_name=config_name or (config if isinstance(config, str) else None),
             fit=fit,
@@ -464,9 +475,9 @@ def calibrate_closed_loop(
     if n_holdout > 0:
         hold = draw(cal, n_holdout, np.random.default_rng(ss_hold), 1, "held-out",
                     near_target=near_holdout)
-        cov = group_coverage(hold.scores, hold.distances, hold.counts, cal)
-        groups = group_spec.index(hold.distances, hold.counts)
-        covered = hold.scores <= cal.delta_for(hold.distances, hold.counts)
+        cov = group_coverage(hold.scores, hold.distances, hold.counts, cal, hold.parts)
+        groups = group_spec.index(hold.distances, hold.counts, hold.parts)
+        covered = hold.scores <= cal.delta_for(hold.distances, hold.counts, parts=hold.parts)
         cov["episodes_by_group"] = [int(np.unique(hold.episode[groups == g]).size)
                                     for g in range(group_spec.num_groups)]
         cov["clustered_std_by_group"] = [

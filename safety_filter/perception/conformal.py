@@ -400,20 +400,31 @@ class GroupSpec:
     """A Mondrian grouping of fitted obstacles: distance bins, optionally crossed with hit bins.
 
     Bin ``b`` of an edge list holds ``edges[b] <= value < edges[b + 1]``; the last bin is open.
-    Group ``g = distance_bin * len(hit_edges) + hit_bin``. The grouping uses only what the filter
-    knows at run time (the fit), so it can be fixed before any outcome is seen.
+    Group ``g = distance_bin * len(hit_edges) + hit_bin``. With ``parts``, one more group, the
+    last, holds every cut part (a label-free fit that reached into the robot, cut apart:
+    ``split_covering``), whatever its distance and hits: a part is scored against the surface
+    behind its own rays, and a cover that failed is not exchangeable with one that did not
+    (measured: parts within 1.5 m score far higher than the whole fits beside them), so pooling
+    them would give the whole fits a factor made for the parts, and the parts one made mostly for
+    whole fits. The grouping uses only what the filter knows at run time (the fit, and whether
+    it is a cut part), so it can be fixed before any outcome is seen.
 
     Attributes:
         distance_edges: ascending lower edges (metres) of the bins of the distance from the robot
             centre to the fitted obstacle centre, starting at ``0.0``, e.g. ``(0.0, 2.0, 3.0)``.
         hit_edges: ascending integer lower edges of hit-count bins, starting at ``1``; the
             default ``(1,)`` does not split by hits.
+        parts: one group of its own for the cut parts (the last, ``num_groups - 1``).
     """
 
     distance_edges: tuple[float, ...] = (0.0,)
     hit_edges: tuple[int, ...] = (1,)
+    parts: bool = False
 
     def __post_init__(self) -> None:
+        if not isinstance(self.parts, (bool, np.bool_)):
+            raise ValueError(f"parts must be true or false, got {self.parts!r}")
+        object.__setattr__(self, "parts", bool(self.parts))
         for name in ("distance_edges", "hit_edges"):
             values = getattr(self, name)
             try:
@@ -459,23 +470,31 @@ class GroupSpec:
 
     @property
     def num_groups(self) -> int:
-        """Number of groups, ``len(distance_edges) * len(hit_edges)``."""
+        """Number of groups, ``len(distance_edges) * len(hit_edges)`` (+ 1 with ``parts``)."""
+        return self.whole_groups + int(self.parts)
+
+    @property
+    def whole_groups(self) -> int:
+        """Groups of the fits that were not cut, ``len(distance_edges) * len(hit_edges)``."""
         return len(self.distance_edges) * len(self.hit_edges)
 
-    def index(self, distances: ArrayLike, counts: ArrayLike) -> NDArray[np.int64]:
+    def index(self, distances: ArrayLike, counts: ArrayLike,
+              parts: ArrayLike | None = None) -> NDArray[np.int64]:
         """Group of each fitted obstacle.
 
         Args:
             distances: ``(N,)`` robot-centre to fitted-centre distances (metres, ``>= 0``; see
                 :func:`center_distances`).
             counts: ``(N,)`` hits of each fitted obstacle (``>= 1``; ``FittedEllipses.counts``).
+            parts: ``(N,)`` True for a cut part (:func:`~safety_filter.perception.cover_split.
+                is_part` of the fit labels); None: none is. Ignored without :attr:`parts`.
 
         Returns:
             ``(N,)`` group indices in ``0..num_groups - 1``.
 
         Raises:
-            ValueError: if the lengths differ, a distance is negative or not finite, or a count is
-                below 1.
+            ValueError: if the lengths differ, a distance is negative or not finite, a count is
+                below 1, or ``parts`` is not booleans.
         """
         d = np.asarray(distances, dtype=np.float64).reshape(-1)
         c = np.asarray(counts, dtype=np.float64).reshape(-1)
@@ -488,7 +507,14 @@ class GroupSpec:
         if not np.all(np.isfinite(c)) or np.any(c < 1):
             raise ValueError("counts must be >= 1")
         db, hb = self.bins(d, c)
-        return (db * len(self.hit_edges) + hb).astype(np.int64)
+        g = (db * len(self.hit_edges) + hb).astype(np.int64)
+        if parts is not None:
+            p = np.asarray(parts).reshape(-1)
+            if p.dtype != np.bool_ or p.shape != d.shape:
+                raise ValueError(f"parts must be {d.size} booleans, got {p.dtype} {p.shape}")
+            if self.parts:
+                g[p] = self.whole_groups
+        return g
 
     def bins(self, distances: FloatArray, counts: ArrayLike | None = None
              ) -> tuple[NDArray[np.intp], NDArray[np.intp] | None]:
@@ -511,6 +537,8 @@ class GroupSpec:
         g = int(g)
         if not 0 <= g < self.num_groups:
             raise ValueError(f"group index must be in 0..{self.num_groups - 1}, got {g}")
+        if g == self.whole_groups:
+            return "cut parts"
         db, hb = divmod(g, len(self.hit_edges))
         parts = []
         if len(self.distance_edges) > 1:
@@ -523,19 +551,24 @@ class GroupSpec:
         """:meth:`label` of every group, in group order."""
         return [self.label(g) for g in range(self.num_groups)]
 
-    def to_dict(self) -> dict[str, list[float] | list[int]]:
-        """A JSON-ready dict (lists)."""
-        return {"distance_edges": list(self.distance_edges), "hit_edges": list(self.hit_edges)}
+    def to_dict(self) -> dict[str, list[float] | list[int] | bool]:
+        """A JSON-ready dict (lists; ``parts`` only when on, as files made before it hold)."""
+        out: dict[str, list[float] | list[int] | bool] = {
+            "distance_edges": list(self.distance_edges), "hit_edges": list(self.hit_edges)}
+        if self.parts:
+            out["parts"] = True
+        return out
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> GroupSpec:
         """Build from :meth:`to_dict` output; unknown keys raise an error naming them."""
         if not isinstance(data, dict):
             raise ValueError(f"groups must be a dict, got {type(data).__name__}")
-        unknown = set(data) - {"distance_edges", "hit_edges"}
+        unknown = set(data) - {"distance_edges", "hit_edges", "parts"}
         if unknown:
             raise ValueError(
-                f"unknown groups key(s) {sorted(unknown)}; known: ['distance_edges', 'hit_edges']"
+                f"unknown groups key(s) {sorted(unknown)}; known: ['distance_edges', "
+                "'hit_edges', 'parts']"
             )
         edges = {}
         for key, default in (("distance_edges", (0.0,)), ("hit_edges", (1,))):
@@ -545,7 +578,10 @@ class GroupSpec:
             if not isinstance(value, (list, tuple)):
                 raise ValueError(f"groups {key} must be a list, got {_show(value)}")
             edges[key] = tuple(value)
-        return cls(**edges)
+        parts = data.get("parts", False)
+        if not isinstance(parts, bool):
+            raise ValueError(f"groups parts must be true or false, got {_show(parts)}")
+        return cls(**edges, parts=parts)
 
 
 class GroupTable:
@@ -557,16 +593,28 @@ class GroupTable:
 
     def __init__(self, spec: GroupSpec, deltas: ArrayLike) -> None:
         self.spec = spec
-        #: ``(distance bins, hit bins)`` factors.
-        self.table = np.asarray(deltas, dtype=np.float64).reshape(
+        values = np.asarray(deltas, dtype=np.float64).reshape(-1)
+        #: ``(distance bins, hit bins)`` factors of the fits that were not cut.
+        self.table = values[:spec.whole_groups].reshape(
             len(spec.distance_edges), len(spec.hit_edges))
+        #: The cut parts' factor (None: the spec has no part group).
+        self.part_factor = float(values[spec.whole_groups]) if spec.parts else None
 
-    def factors(self, distances: FloatArray, counts: NDArray[np.int64] | None) -> FloatArray:
-        """The factor of each obstacle from its distance (m) and hit count.
+    def factors(self, distances: FloatArray, counts: NDArray[np.int64] | None,
+                parts: NDArray[np.bool_] | None = None) -> FloatArray:
+        """The factor of each obstacle from its distance (m), hit count and part flag.
 
         ``counts`` None, or an entry below 1, means "unknown" (obstacles given directly): the
-        largest factor over the hit bins of the distance bin, a conservative choice.
+        largest factor over the hit bins of the distance bin, a conservative choice. ``parts``
+        (True: a cut part) None means no obstacle is one (obstacles given directly are never
+        cut); without a part group the parts take the groups of whole fits.
         """
+        out = self._whole(distances, counts)
+        if parts is not None and self.part_factor is not None:
+            out[parts] = self.part_factor
+        return out
+
+    def _whole(self, distances: FloatArray, counts: NDArray[np.int64] | None) -> FloatArray:
         table = self.table
         if counts is None:
             d_bin, _ = self.spec.bins(distances)
@@ -598,10 +646,14 @@ class GroupDeltas:
 
 
 def _check_group_inputs(
-    scores: ArrayLike, distances: ArrayLike, counts: ArrayLike, spec: GroupSpec
+    scores: ArrayLike, distances: ArrayLike, counts: ArrayLike, spec: GroupSpec,
+    parts: ArrayLike | None = None,
 ) -> tuple[FloatArray, NDArray[np.int64]]:
     if not isinstance(spec, GroupSpec):
         raise ValueError(f"spec must be a GroupSpec, got {type(spec).__name__}")
+    if spec.parts and parts is None:  # the part group would be empty: a silent fallback
+        raise ValueError("a grouping with a part group needs parts (which elements are cut "
+                         "parts)")
     s = _check_scores(scores)
     d = np.asarray(distances, dtype=np.float64).reshape(-1)
     c = np.asarray(counts).reshape(-1)
@@ -610,7 +662,7 @@ def _check_group_inputs(
             f"scores, distances and counts must have the same length, got {s.size}, {d.size} "
             f"and {c.size}"
         )
-    return s, spec.index(d, c)
+    return s, spec.index(d, c, parts)
 
 
 def mondrian_calibration(
@@ -621,6 +673,8 @@ def mondrian_calibration(
     alpha: float,
     variant: str = "marginal",
     confidence_delta: float | None = None,
+    *,
+    parts: ArrayLike | None = None,
 ) -> GroupDeltas:
     """Group-conditional (Mondrian) conformal factors, one per group of ``spec``.
 
@@ -644,6 +698,8 @@ def mondrian_calibration(
         alpha: miscoverage level.
         variant: as in :func:`conformal_quantile`.
         confidence_delta: as in :func:`conformal_quantile`.
+        parts: ``(n,)`` True for an element that is a cut part (required by a spec with
+            ``parts``; see :meth:`GroupSpec.index`).
 
     Returns:
         The :class:`GroupDeltas`.
@@ -652,7 +708,7 @@ def mondrian_calibration(
         ValueError: bad arguments, or too few scores in all for ``alpha`` (the pooled quantile
             is undefined; the message says how many are needed).
     """
-    s, gi = _check_group_inputs(scores, distances, counts, spec)
+    s, gi = _check_group_inputs(scores, distances, counts, spec, parts)
     try:
         pooled = conformal_quantile(s, alpha, variant, confidence_delta)
     except ValueError as exc:
@@ -682,7 +738,8 @@ def mondrian_calibration(
 
 
 def group_coverage(
-    scores: ArrayLike, distances: ArrayLike, counts: ArrayLike, cal: Calibration
+    scores: ArrayLike, distances: ArrayLike, counts: ArrayLike, cal: Calibration,
+    parts: ArrayLike | None = None,
 ) -> dict[str, Any]:
     """Held-out coverage per group of a grouped calibration (fills ``Calibration.holdout``).
 
@@ -691,6 +748,7 @@ def group_coverage(
         distances: ``(n,)`` their robot-centre to fitted-centre distances.
         counts: ``(n,)`` their hits.
         cal: a calibration with groups.
+        parts: ``(n,)`` cut-part flags (required when its groups have ``parts``).
 
     Returns:
         A JSON-ready dict: ``n``; ``coverage`` (the single ``delta``); ``coverage_groups`` (each
@@ -706,7 +764,7 @@ def group_coverage(
     spec = cal.group_spec
     if spec is None or cal.group_deltas is None:
         raise ValueError("group_coverage needs a calibration with groups")
-    s, gi = _check_group_inputs(scores, distances, counts, spec)
+    s, gi = _check_group_inputs(scores, distances, counts, spec, parts)
     per = np.asarray(cal.group_deltas, dtype=np.float64)[gi]
     a = cal.alpha
     by_group, single, sizes, stds = [], [], [], []
@@ -914,6 +972,7 @@ class Calibration:
         group_spec: GroupSpec | None = None,
         distances: ArrayLike | None = None,
         counts: ArrayLike | None = None,
+        parts: ArrayLike | None = None,
         **metadata: Any,
     ) -> Calibration:
         """Calibrate from scores: ``delta = conformal_quantile(scores, alpha, ...)``.
@@ -927,6 +986,7 @@ class Calibration:
                 and the group fields come from :func:`mondrian_calibration`.
             distances: ``(n,)`` robot-centre to fitted-centre distances (with ``group_spec``).
             counts: ``(n,)`` hits per element (with ``group_spec``).
+            parts: ``(n,)`` cut-part flags (with a ``group_spec`` that has ``parts``).
             **metadata: further fields (``seed``, ``env_config``, ``fit``, ...).
 
         Returns:
@@ -939,7 +999,7 @@ class Calibration:
             if distances is None or counts is None:
                 raise ValueError("group_spec needs distances and counts")
             gd = mondrian_calibration(
-                s, distances, counts, group_spec, alpha, variant, confidence_delta
+                s, distances, counts, group_spec, alpha, variant, confidence_delta, parts=parts
             )
             metadata.update(
                 groups=group_spec.to_dict(), group_deltas=gd.deltas.tolist(),
@@ -975,7 +1035,8 @@ class Calibration:
         return GroupTable(spec, self.group_deltas)
 
     def delta_for(
-        self, distances: ArrayLike, counts: ArrayLike, mondrian: bool = True
+        self, distances: ArrayLike, counts: ArrayLike, mondrian: bool = True,
+        parts: ArrayLike | None = None,
     ) -> FloatArray:
         """Inflation factor of each fitted obstacle.
 
@@ -984,6 +1045,7 @@ class Calibration:
             counts: ``(N,)`` hits of each fitted obstacle (``FittedEllipses.counts``, ``>= 1``).
             mondrian: use the group factors when the calibration has them; otherwise (or if
                 False) every obstacle gets the pooled ``delta``.
+            parts: ``(N,)`` True for a cut part (None: none is; see :meth:`GroupSpec.index`).
 
         Returns:
             ``(N,)`` factors; divide each fitted shape by its factor.
@@ -1000,7 +1062,7 @@ class Calibration:
                     f"distances and counts must have the same length, got {d.size} and {c.size}"
                 )
             return np.full(d.shape, self.delta)
-        return np.asarray(self.group_deltas, dtype=np.float64)[spec.index(d, c)]
+        return np.asarray(self.group_deltas, dtype=np.float64)[spec.index(d, c, parts)]
 
     def inflate(self, ellipse: Ellipse) -> Ellipse:
         """The inflated obstacle ``{p : F_hat(p) <= delta}``."""

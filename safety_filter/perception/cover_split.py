@@ -52,6 +52,11 @@ MAX_DEPTH = 6
 _TWO_PI = 2.0 * math.pi
 
 
+def is_part(labels: NDArray[np.int64]) -> NDArray[np.bool_]:
+    """Which fit labels are cut parts' (:meth:`CoverSplit.labels`: a track id plus a stride)."""
+    return np.asarray(labels) >= CHILD_STRIDE
+
+
 @dataclass(frozen=True)
 class CoverSplit:
     """The fits after the cut, and how they map to the fits before it.
@@ -264,4 +269,4 @@ def split_covering(points: FloatArray, ids: NDArray[np.int64], fits: FittedEllip
 
 
 __all__ = ["BODY_POINTS", "CHILD_STRIDE", "MAX_DEPTH", "MIN_PART", "CoverSplit", "contains",
-           "may_reach_body", "robot_body", "split_covering"]
+           "is_part", "may_reach_body", "robot_body", "split_covering"]
