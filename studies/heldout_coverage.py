@@ -54,8 +54,8 @@ def main() -> None:
     hold = rollout_elements(args.config, fcfg, cal, args.n, np.random.default_rng(args.seed), 1,
                             int(cal.sampling.get("stride", 10)))
     spec = GroupSpec.from_dict(cal.groups)
-    groups = spec.index(hold.distances, hold.counts)
-    covered = hold.scores <= cal.delta_for(hold.distances, hold.counts)
+    groups = spec.index(hold.distances, hold.counts, hold.parts)
+    covered = hold.scores <= cal.delta_for(hold.distances, hold.counts, parts=hold.parts)
     a = cal.alpha
     rows = []
     print(f"{args.calibration} on {args.config}: {len(hold)} sightings from {hold.episodes} "

@@ -48,6 +48,7 @@ import numpy as np
 import risk_nav_env  # noqa: F401 - registers the ids
 from agents.policies import GoToGoalPolicy
 from safety_filter import CPVolumeCBFWrapper
+from safety_filter.perception.cover_split import is_part
 
 SEEDS = range(8_600_000, 8_700_000)
 WORLD = "RiskNav-Dynamic-v0"
@@ -83,7 +84,7 @@ def _step_record(env: CPVolumeCBFWrapper, prev: dict, step: int, born: dict[int,
     cal = sf.calibration
     if cal is not None and res.labels.size and cal.groups is not None:
         d = np.hypot(*(res.centers - rec["pos"]).T)
-        rec["groups"] = cal.group_spec.index(d, np.maximum(res.counts, 1))
+        rec["groups"] = cal.group_spec.index(d, np.maximum(res.counts, 1), is_part(res.labels))
     else:
         rec["groups"] = np.zeros(res.labels.size, dtype=np.int64)
     for t in res.labels.tolist():

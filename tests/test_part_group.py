@@ -164,3 +164,18 @@ def test_the_batch_gives_the_parts_the_factor_of_the_single_path(monkeypatch, pa
         np.testing.assert_array_equal(res.labels, one.labels)
         np.testing.assert_array_equal(res.deltas, one.deltas)
         np.testing.assert_allclose(res.u, one.u, atol=1e-9)
+
+
+def test_the_calibration_table_reads_files_with_a_part_group():
+    """``tools/calibration_table.py`` (the docs' coverage table) takes the part group in its
+    stride: it is no distance bin (it once indexed past the distance edges)."""
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "tools" / "calibration_table.py"
+    spec = importlib.util.spec_from_file_location("calibration_table", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    rows = module.rows(200)
+    assert any(row.startswith("| `dense-recommended-v7` |") for row in rows)
+    assert any(row.startswith("| `dense-recommended-v6` |") for row in rows)

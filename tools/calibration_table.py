@@ -26,8 +26,9 @@ def rows(min_n: int) -> list[str]:
         if cal.sampling.get("pose_mode") != "closed-loop" or "coverage_by_group" not in h:
             continue
         spec = GroupSpec.from_dict(cal.groups)
-        near = [g for g in range(spec.num_groups) if spec.distance_edges[g // len(spec.hit_edges)]
-                == 0.0]
+        # The groups of whole fits within the first distance bin (a part group, last, aside).
+        near = [g for g in range(spec.whole_groups)
+                if spec.distance_edges[g // len(spec.hit_edges)] == 0.0]
         near_n = sum(h["n_by_group"][g] for g in near)
         eps = h.get("episodes_by_group")
         near_eps = "-" if eps is None else f"{max(eps[g] for g in near)}+"
