@@ -46,9 +46,9 @@ decision_rule:
   corridor: label-free collisions <= 0.1% and success within 0.03 of labelled
   realistic: label-free collisions <= 0.5%, success >= 0.93
   paper_protocol: label-free success at or above no-cp's in every one of the 5 scenes
-  against_v6: reported in every table (paired, both counts); no rule. On tuning seeds
+  against_v6: "reported in every table (paired, both counts); no rule. On tuning seeds
     (8,623,000+400 dense, 8,626,000+150 paper, realistic, corridor) no difference was measured:
     successes only -v7 / only -v6 23 / 23, 1 / 0, 3 / 6 and 2 / 7, no collision in either; the
-    change is the cut parts' coverage (their own group), not a success gain
+    change is the cut parts' coverage (their own group), not a success gain"
   reporting: every target is reported as met or missed, with its figure; a missed target is not
     re-run, re-tuned on these seeds or replaced by another table
