@@ -459,11 +459,10 @@ class CPVolumeCBFFilter:
             return np.ones(n)
         if self.config.calibration_mode != "mondrian" or self.calibration is None or n == 0:
             return np.full(n, self.delta)
-        rel = centers - positions
-        # The calibration's group lookup (GroupTable.factors), with its table built once: it
-        # runs for every obstacle at every step.
+        # The calibration's group lookup (GroupTable.factors_at, compiled), with its table built
+        # once: it runs for every obstacle at every step.
         parts = (is_part(labels) if labels is not None and self.config.part_group else None)
-        return self._groups.factors(np.hypot(rel[:, 0], rel[:, 1]), counts, parts)
+        return self._groups.factors_at(positions, centers, counts, parts)
 
     # ------------------------------------------------------------------ entry points
     def filter(

@@ -179,3 +179,32 @@ def test_the_calibration_table_reads_files_with_a_part_group():
     rows = module.rows(200)
     assert any(row.startswith("| `dense-recommended-v7` |") for row in rows)
     assert any(row.startswith("| `dense-recommended-v6` |") for row in rows)
+
+
+@pytest.mark.parametrize("spec", [SPEC, GroupSpec((0.0, 1.5, 2.5, 3.5, 5.0, 6.5), (1, 10)),
+                                  GroupSpec((0.0,), (1,)), GroupSpec((0.0, 2.0), (1, 5, 20))])
+def test_the_compiled_lookup_gives_the_numpy_lookups_factors_bit_for_bit(spec):
+    """``GroupTable.factors_at`` (the filter's per-step lookup) against ``factors`` of numpy's
+    distances: random scenes with centres placed on the bin edges, counts of 0 (unknown) and on
+    the hit edges, per-obstacle positions (the batch's), with and without parts."""
+    rng = np.random.default_rng(8_950_006)
+    table = GroupTable(spec, rng.uniform(1.0, 20.0, spec.num_groups))
+    for trial in range(300):
+        n = int(rng.integers(0, 12))
+        robot = rng.uniform(-10, 10, 2)
+        angle = rng.uniform(-np.pi, np.pi, n)
+        dist = rng.uniform(0.0, 9.0, n)
+        on_edge = rng.random(n) < 0.3
+        dist[on_edge] = rng.choice(spec.distance_edges, int(on_edge.sum()))
+        centers = robot + dist[:, None] * np.stack([np.cos(angle), np.sin(angle)], axis=1)
+        counts = rng.choice(np.r_[0, 1, 2, np.asarray(spec.hit_edges), 9, 10, 11, 40], n)
+        parts = rng.random(n) < 0.2
+        per_robot = trial % 2 == 1
+        positions = (robot + rng.normal(0, 1e-3, (n, 2))) if per_robot else robot
+        rel = centers - positions
+        d = np.hypot(rel[:, 0], rel[:, 1])
+        for c in (counts, None):
+            for p in (parts, None):
+                want = table.factors(d, c, p)
+                got = table.factors_at(positions, centers, c, p)
+                np.testing.assert_array_equal(got, want)

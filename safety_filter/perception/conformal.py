@@ -53,6 +53,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Any, NoReturn
 
+import numba as nb
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
@@ -599,6 +600,35 @@ class GroupTable:
             len(spec.distance_edges), len(spec.hit_edges))
         #: The cut parts' factor (None: the spec has no part group).
         self.part_factor = float(values[spec.whole_groups]) if spec.parts else None
+        # The lookup's arrays in the compiled kernel's layout (:meth:`factors_at`), once.
+        self._edges = (np.ascontiguousarray(spec.distance_edges, dtype=np.float64),
+                       np.ascontiguousarray(spec.hit_edges, dtype=np.int64),
+                       np.ascontiguousarray(self.table), np.ascontiguousarray(self.table.max(1)))
+
+    def factors_at(self, positions: FloatArray, centers: FloatArray,
+                   counts: NDArray[np.int64] | None, parts: NDArray[np.bool_] | None = None
+                   ) -> FloatArray:
+        """:meth:`factors` from the robot position(s) and the fitted centres, compiled.
+
+        The filter's per-step lookup: the same numbers as :meth:`factors` of ``np.hypot`` of
+        ``centers - positions``, bit for bit (tested), in one compiled pass.
+
+        ``positions``: ``(2,)`` (one robot) or ``(N, 2)`` (one per obstacle, the batch's).
+        Unchecked: the filter's checked inputs only.
+        """
+        n = centers.shape[0]
+        out = np.empty(n)
+        pos = np.ascontiguousarray(positions, dtype=np.float64).reshape(-1, 2)
+        no_counts = counts is None
+        with_parts = parts is not None and self.part_factor is not None
+        d_edges, h_edges, table, row_max = self._edges
+        _factors_kernel(pos, np.ascontiguousarray(centers, dtype=np.float64),
+                        _EMPTY_COUNTS if no_counts else np.ascontiguousarray(counts,
+                                                                             dtype=np.int64),
+                        no_counts, parts if with_parts else _EMPTY_PARTS, with_parts,
+                        0.0 if self.part_factor is None else self.part_factor,
+                        d_edges, h_edges, table, row_max, out)
+        return out
 
     def factors(self, distances: FloatArray, counts: NDArray[np.int64] | None,
                 parts: NDArray[np.bool_] | None = None) -> FloatArray:
@@ -625,6 +655,44 @@ class GroupTable:
         if unknown.any():
             out[unknown] = table[d_bin[unknown]].max(axis=1)
         return out
+
+
+_EMPTY_COUNTS = np.zeros(0, dtype=np.int64)
+_EMPTY_PARTS = np.zeros(0, dtype=np.bool_)
+
+
+@nb.njit(cache=True)
+def _factors_kernel(positions: np.ndarray, centers: np.ndarray, counts: np.ndarray,
+                    no_counts: bool, parts: np.ndarray, with_parts: bool, part_factor: float,
+                    d_edges: np.ndarray, h_edges: np.ndarray, table: np.ndarray,
+                    row_max: np.ndarray, out: np.ndarray) -> None:
+    """:meth:`GroupTable.factors_at`, per obstacle.
+
+    Its distance bin (``searchsorted`` right, minus one; NaN in the last bin, as numpy sorts
+    it), its hit bin (a count below 1, or none: the largest factor of the distance bin), or the
+    part factor.
+    """
+    one = positions.shape[0] == 1
+    nd, nh = d_edges.shape[0], h_edges.shape[0]
+    for i in range(centers.shape[0]):
+        if with_parts and parts[i]:
+            out[i] = part_factor
+            continue
+        r = 0 if one else i
+        d = np.hypot(centers[i, 0] - positions[r, 0], centers[i, 1] - positions[r, 1])
+        db = nd - 1
+        if d == d:  # not NaN
+            db = 0
+            while db + 1 < nd and d_edges[db + 1] <= d:
+                db += 1
+        c = 0 if no_counts else counts[i]
+        if c < 1:
+            out[i] = row_max[db]
+            continue
+        hb = 0
+        while hb + 1 < nh and h_edges[hb + 1] <= c:
+            hb += 1
+        out[i] = table[db, hb]
 
 
 @dataclass(frozen=True, eq=False)
