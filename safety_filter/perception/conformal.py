@@ -588,8 +588,9 @@ class GroupSpec:
 class GroupTable:
     """A calibration's group factors as a table (distance bin x hit bin): the filter's lookup.
 
-    Built once per filter (:meth:`Calibration.group_table`); :meth:`factors` runs for every
-    obstacle at every step, through the one group lookup (:meth:`GroupSpec.bins`).
+    Built once per filter (:meth:`Calibration.group_table`); :meth:`factors_at` runs for every
+    obstacle at every step (compiled); :meth:`factors`, through the one group lookup
+    (:meth:`GroupSpec.bins`), is its numpy reference.
     """
 
     def __init__(self, spec: GroupSpec, deltas: ArrayLike) -> None:
@@ -639,21 +640,18 @@ class GroupTable:
         (True: a cut part) None means no obstacle is one (obstacles given directly are never
         cut); without a part group the parts take the groups of whole fits.
         """
-        out = self._whole(distances, counts)
-        if parts is not None and self.part_factor is not None:
-            out[parts] = self.part_factor
-        return out
-
-    def _whole(self, distances: FloatArray, counts: NDArray[np.int64] | None) -> FloatArray:
         table = self.table
         if counts is None:
             d_bin, _ = self.spec.bins(distances)
-            return table[d_bin].max(axis=1)
-        d_bin, h_bin = self.spec.bins(distances, np.maximum(counts, 1))
-        out = table[d_bin, h_bin]
-        unknown = counts < 1
-        if unknown.any():
-            out[unknown] = table[d_bin[unknown]].max(axis=1)
+            out = table[d_bin].max(axis=1)
+        else:
+            d_bin, h_bin = self.spec.bins(distances, np.maximum(counts, 1))
+            out = table[d_bin, h_bin]
+            unknown = counts < 1
+            if unknown.any():
+                out[unknown] = table[d_bin[unknown]].max(axis=1)
+        if parts is not None and self.part_factor is not None:
+            out[parts] = self.part_factor
         return out
 
 
