@@ -6,9 +6,10 @@ swept regions and no look-ahead (moving obstacles with the evasion on). Then
 :func:`~safety_filter.cbf.step_kernel.step_kernel` runs inflation, SOCPs, rows, stack and check
 in one call; with the deadlock monitor or swallowed returns on, their Python runs between the
 kernel's two halves (:func:`~safety_filter.cbf.step_kernel.collide_kernel`, then
-:func:`~safety_filter.cbf.step_kernel.solve_kernel`). A step the kernel defers (a semi-axis at
-the floor, an overlap, a return row to add) returns None before any state changed, and the
-caller runs the stages in Python.
+:func:`~safety_filter.cbf.step_kernel.solve_kernel`; the swallowed returns' rows are compiled
+too, :func:`~safety_filter.cbf.returns.return_rows_kernel`). A step the kernel defers (a
+semi-axis at the floor, an overlap) returns None before any state changed, and the caller runs
+the stages in Python.
 
 The stage path is the reference: ``filt._fused = False`` runs it always, and
 ``tests/test_step_kernel.py`` checks this path equal to it bit for bit. The stage timings:
@@ -23,6 +24,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from safety_filter.cbf.returns import empty_rows, return_rows_kernel, swallowed_hits
 from safety_filter.cbf.stack_kernel import O_SLACK, O_VG0, O_VG2, O_VIOL, O_VOLUME
 from safety_filter.cbf.step_kernel import (
     N_STEP_OUT,
@@ -35,7 +37,7 @@ from safety_filter.cbf.step_kernel import (
 from safety_filter.geometry import FloatArray
 from safety_filter.results import FilterResult, filter_result
 from safety_filter.robot_state import RobotState
-from safety_filter.stages import record, reference
+from safety_filter.stages import RETURN_REACH, record, reference
 from safety_filter.status import KERNEL_STATUS
 
 
@@ -85,8 +87,7 @@ def fused_step(filt: Any, robot: RobotState, state: FloatArray, centers: FloatAr
                           grad, hess, out) == STEP_DEFER:
             return None
         np.subtract(gamma, filt.gamma_0, out=h)
-        if swallow is not None and (h < 0.0).any():
-            return None  # return rows for a fit that covers the robot: the stage path's
+        x_rows = _swallowed_rows(filt, state, swallow, labels, h)
         u_agent = out[O_UREF:O_UREF + 2].copy()
         mid = time.perf_counter()
         filt.timings["socp"] += mid - since
@@ -94,8 +95,8 @@ def fused_step(filt: Any, robot: RobotState, state: FloatArray, centers: FloatAr
             filt, robot, state, u_agent, grad[:, :2], h, centers, shapes, drift, escape=True,
             evade=True)
         since = time.perf_counter()
-        code = solve_kernel(state, u_ref, gamma, grad, hess, velocities, consts, h, lgh, dh_t,
-                            out)
+        code = solve_kernel(state, u_ref, gamma, grad, hess, velocities, consts, *x_rows, h,
+                            lgh, dh_t, out)
     now = time.perf_counter()
     filt.timings["sdp"] += now - since
     u = out[:2].copy()
@@ -107,6 +108,30 @@ def fused_step(filt: Any, robot: RobotState, state: FloatArray, centers: FloatAr
         float(out[O_SLACK]), float(out[O_VIOL]), centers, shapes, deltas, fitted, labels,
         np.zeros(n, dtype=np.int64) if counts is None else counts, u_ref, lgh, velocities,
         dh_t)
+
+
+_NO_ROWS = (np.empty(0), np.empty((0, 3)), np.empty((0, 3, 3)))
+
+
+def _swallowed_rows(filt: Any, state: FloatArray,
+                    swallow: tuple[FloatArray, NDArray[np.int64]] | None,
+                    labels: NDArray[np.int64], h: FloatArray
+                    ) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """``swallowed_returns``' rows (gamma, grad, hess), as :func:`~safety_filter.stages.rows`.
+
+    The return rows of the hits of every fit whose region covers the robot (``h < 0``); none
+    without ``swallow`` or such a fit.
+    """
+    if swallow is None or not (h < 0.0).any():
+        return _NO_ROWS
+    hits, ray_ids = swallow
+    cfg = filt.config
+    gamma, point, grad, hess = empty_rows(cfg.return_sectors)
+    k = return_rows_kernel(state, float(filt.robot_semi_axes[0]), float(filt.robot_semi_axes[1]),
+                           hits, swallowed_hits(ray_ids, labels, h), float(filt.gamma_0),
+                           float(cfg.return_margin), int(cfg.return_sectors), RETURN_REACH,
+                           gamma, point, grad, hess)
+    return gamma[:k], grad[:k], hess[:k]
 
 
 __all__ = ["eligible", "fused_step"]

@@ -23,7 +23,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from safety_filter.cbf.certify import certify_kernel, certify_kernel_batch
-from safety_filter.cbf.returns import return_cbf
+from safety_filter.cbf.returns import return_cbf, swallowed_hits
 from safety_filter.cbf.scaling import SCALING_CENTER_INSIDE, collision_cbf
 from safety_filter.cbf.stack_kernel import scaling_kernel_batch
 from safety_filter.checks import MAX_COORDINATE, check_scan, real_array, scan_returns
@@ -380,7 +380,7 @@ def rows(filt: Any, state: FloatArray, cbf: CollisionCBFBatch, velocities: Float
         # (traced: dense world, two obstacles fitted as one far-centred ellipse, inflated
         # by the far group's factor). Its hits still say where the surface is: return rows.
         hits, ray_ids = swallow
-        mine = np.isin(ray_ids, labels[h < 0.0]) & (ray_ids >= 0)
+        mine = swallowed_hits(ray_ids, labels, h)
         if mine.any():
             returns = hits[mine]
     if returns is not None:

@@ -130,3 +130,15 @@ def test_clustered_clouds_get_return_rows_too():
     rows = CPVolumeCBFFilter(AXES, "paper", return_rows=True, **kwargs).filter_point_cloud(
         np.zeros(3), pts, None, u_ref)
     assert rows.u[0] < plain.u[0]  # the wall ahead binds only through its returns' rows
+
+
+def test_swallowed_hits_are_the_rays_of_the_fits_that_cover_the_robot():
+    from safety_filter.cbf.returns import swallowed_hits
+
+    rng = np.random.default_rng(11_100_600)
+    for _ in range(50):
+        ray_ids = rng.integers(-1, 6, int(rng.integers(0, 40)))
+        labels = rng.permutation(8)[:int(rng.integers(0, 6))].astype(np.int64)
+        h = rng.normal(size=labels.size)
+        want = np.isin(ray_ids, labels[h < 0.0]) & (ray_ids >= 0)
+        assert np.array_equal(swallowed_hits(ray_ids, labels, h), want)

@@ -193,3 +193,35 @@ def test_the_fused_step_equals_the_stages_on_env_scans(preset):
     assert fast.calls == ref.calls == 60 and "optimal" in statuses, statuses
     if preset == "paper":  # every step one compiled call: the SOCP timer never ran
         assert fast.timings["socp"] == 0.0 < ref.timings["socp"]
+
+
+@pytest.mark.parametrize("preset", ["paper", "recommended"])
+def test_the_fused_step_takes_the_swallowed_returns_and_equals_the_stages(preset, monkeypatch):
+    """A fit around the robot (a U of hits, one segment): its hits' return rows are compiled
+    too, so the fused step answers these steps (it once deferred them all) as the stages do."""
+    from safety_filter import pipeline
+
+    answers = []
+    step = pipeline.fused_step
+    monkeypatch.setattr(pipeline, "fused_step",
+                        lambda *a: (answers.append(r := step(*a)), r)[1])
+    kw = {} if preset == "recommended" else dict(swallowed_returns=True, calibration=None,
+                                                 fallback="hold")
+    fast, ref = _pair(preset, **kw)
+    assert fast.config.swallowed_returns
+    rng = np.random.default_rng(SEED + 5)
+    ys, xs = np.linspace(-1.5, 1.5, 61), np.linspace(-2.0, 0.75, 56)
+    u = np.vstack([np.c_[np.full_like(ys, 0.75), ys], np.c_[xs, np.full_like(xs, 1.5)],
+                   np.c_[xs, np.full_like(xs, -1.5)]])
+    swallowed = answered = 0
+    for k in range(40):
+        state = np.array([10.0 + 0.02 * k, 10.0, 0.0]) + rng.normal(0.0, 0.02, 3)
+        pts = u + [10.0, 10.0] + rng.exponential(0.01, u.shape)
+        lab = None if fast.config.perception == "segments" else np.zeros(len(u), dtype=np.int64)
+        a = fast.filter_point_cloud(state, pts, lab, [1.0, 0.2])
+        _same(a, ref.filter_point_cloud(state, pts, lab, [1.0, 0.2]))
+        # Only the overlap brake (a cut part centred inside the robot) is left to the stages.
+        assert answers[-1] is not None or a.status == "overlap", a.status
+        swallowed += bool(a.h_min < 0.0)
+        answered += bool(a.h_min < 0.0 and answers[-1] is not None)
+    assert swallowed >= 30 and answered >= 5, (swallowed, answered)

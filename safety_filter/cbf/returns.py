@@ -29,12 +29,12 @@ from __future__ import annotations
 
 import math
 
+import numba as nb
 import numpy as np
+from numpy.typing import NDArray
 
 from safety_filter.cbf.scaling import CollisionCBFBatch
 from safety_filter.geometry import FloatArray
-
-_J = np.array([[0.0, 1.0], [-1.0, 0.0]])
 
 
 def return_gamma(state: FloatArray, semi_axes: tuple[float, float], points: FloatArray
@@ -61,45 +61,98 @@ def return_cbf(state: FloatArray, semi_axes: tuple[float, float], points: FloatA
         sectors: equal angular sectors around the robot; at most one row each.
         reach: only hits with h_p <= reach (rows an input of the box could bind).
     """
-    if points.shape[0] == 0:
+    pts = np.ascontiguousarray(points, dtype=np.float64)
+    rows = empty_rows(sectors)
+    k = return_rows_kernel(np.ascontiguousarray(state, dtype=np.float64), float(semi_axes[0]),
+                           float(semi_axes[1]), pts, np.ones(pts.shape[0], dtype=np.bool_),
+                           float(gamma_0), float(margin), int(sectors), float(reach), *rows)
+    if k == 0:
         return None
-    d = points - state[:2]
-    r = np.hypot(d[:, 0], d[:, 1])
-    # A hit this close to the centre is inside the robot whatever the margin: kept as a point
-    # at 1 mm (its row asks the robot to move away; u = 0 never worsens it).
-    scale = np.maximum(r - margin, 1e-3) / np.maximum(r, 1e-12)
-    near_pts = state[:2] + d * scale[:, None]
-    gam = return_gamma(state, semi_axes, near_pts)
-    near = gam - gamma_0 <= reach
-    if not near.any():
-        return None
-    ang = np.arctan2(d[:, 1], d[:, 0])
-    sector = np.minimum(((ang + math.pi) * (sectors / (2.0 * math.pi))).astype(np.int64),
-                        sectors - 1)
-    idx = np.flatnonzero(near)
-    # Per sector, the hit of least gamma (ties: the first in ray order).
-    order = idx[np.lexsort((gam[idx], sector[idx]))]
-    first = np.concatenate([[True], sector[order][1:] != sector[order][:-1]])
-    chosen = order[first]
-    k = chosen.size
-    c, s = math.cos(float(state[2])), math.sin(float(state[2]))
-    rot = np.array([[c, -s], [s, c]])
-    dd = np.diag([1.0 / semi_axes[0] ** 2, 1.0 / semi_axes[1] ** 2])
-    grad = np.zeros((k, 3))
-    hess = np.zeros((k, 3, 3))
-    hess_cc = 2.0 * rot @ dd @ rot.T
-    for j, i in enumerate(chosen):
-        z = rot.T @ (near_pts[i] - state[:2])
-        dz = dd @ z
-        jz = _J @ z
-        grad[j, :2] = -2.0 * rot @ dz
-        grad[j, 2] = 2.0 * z @ dd @ jz
-        hess[j, :2, :2] = hess_cc
-        cross = -2.0 * rot @ (_J.T @ dz + dd @ jz)
-        hess[j, :2, 2] = cross
-        hess[j, 2, :2] = cross
-        hess[j, 2, 2] = 2.0 * jz @ dd @ jz - 2.0 * z @ dz
-    return CollisionCBFBatch(
-        gamma=gam[chosen], point=near_pts[chosen], multiplier=np.zeros(k), grad=grad, hess=hess,
-        center_inside=np.zeros(k, dtype=bool),
-    )
+    gamma, point, grad, hess = (a[:k] for a in rows)
+    return CollisionCBFBatch(gamma=gamma, point=point, multiplier=np.zeros(k), grad=grad,
+                             hess=hess, center_inside=np.zeros(k, dtype=bool))
+
+
+def empty_rows(sectors: int) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+    """Room for :func:`return_rows_kernel`'s rows: gamma, point, grad, hess (one per sector)."""
+    return (np.empty(sectors), np.empty((sectors, 2)), np.empty((sectors, 3)),
+            np.zeros((sectors, 3, 3)))
+
+
+@nb.njit(cache=True)
+def return_rows_kernel(state: FloatArray, a: float, b: float, points: FloatArray,
+                       use: NDArray[np.bool_], gamma_0: float, margin: float, sectors: int,
+                       reach: float, gamma: FloatArray, point: FloatArray, grad: FloatArray,
+                       hess: FloatArray) -> int:
+    """:func:`return_cbf` of the points with ``use`` set; the row count, rows written first.
+
+    Per sector (in increasing order), the used hit of least ``gamma_p`` (ties: the first in ray
+    order) among those with ``h_p <= reach``; every entry of a written row is set. One
+    compiled pass: the stage path and the fused step both build their return rows here.
+    """
+    px, py = state[0], state[1]
+    c, s = math.cos(state[2]), math.sin(state[2])
+    ia, ib = 1.0 / (a * a), 1.0 / (b * b)
+    best = np.full(sectors, np.inf)
+    pick = np.full(sectors, -1, dtype=np.int64)
+    moved = np.empty((points.shape[0], 2))
+    for i in range(points.shape[0]):
+        if not use[i]:
+            continue
+        dx, dy = points[i, 0] - px, points[i, 1] - py
+        r = math.hypot(dx, dy)
+        # A hit this close to the centre is inside the robot whatever the margin: kept as a
+        # point at 1 mm (its row asks the robot to move away; u = 0 never worsens it).
+        scale = max(r - margin, 1e-3) / max(r, 1e-12)
+        mx, my = px + dx * scale, py + dy * scale
+        moved[i, 0], moved[i, 1] = mx, my
+        ex, ey = mx - px, my - py
+        zx = c * ex + s * ey
+        zy = -s * ex + c * ey
+        g = zx * zx / (a * a) + zy * zy / (b * b)
+        if not g - gamma_0 <= reach:
+            continue
+        sector = min(int((math.atan2(dy, dx) + math.pi) * (sectors / (2.0 * math.pi))),
+                     sectors - 1)
+        if g < best[sector]:
+            best[sector] = g
+            pick[sector] = i
+    k = 0
+    for sector in range(sectors):
+        i = pick[sector]
+        if i < 0:
+            continue
+        ex, ey = moved[i, 0] - px, moved[i, 1] - py
+        z0 = c * ex + s * ey  # z = R^T (p - c)
+        z1 = -s * ex + c * ey
+        d0, d1 = ia * z0, ib * z1  # D z
+        j0, j1 = z1, -z0  # J z
+        gamma[k] = best[sector]
+        point[k, 0], point[k, 1] = moved[i, 0], moved[i, 1]
+        grad[k, 0] = -2.0 * (c * d0 - s * d1)  # -2 R D z
+        grad[k, 1] = -2.0 * (s * d0 + c * d1)
+        grad[k, 2] = 2.0 * (z0 * ia * j0 + z1 * ib * j1)  # 2 z^T D J z
+        hess[k, 0, 0] = 2.0 * (c * ia * c + s * ib * s)  # 2 R D R^T
+        hess[k, 0, 1] = hess[k, 1, 0] = 2.0 * (c * ia * s - s * ib * c)
+        hess[k, 1, 1] = 2.0 * (s * ia * s + c * ib * c)
+        v0, v1 = -d1 + ia * j0, d0 + ib * j1  # J^T D z + D J z
+        hess[k, 0, 2] = hess[k, 2, 0] = -2.0 * (c * v0 - s * v1)
+        hess[k, 1, 2] = hess[k, 2, 1] = -2.0 * (s * v0 + c * v1)
+        hess[k, 2, 2] = 2.0 * (j0 * ia * j0 + j1 * ib * j1) - 2.0 * (z0 * d0 + z1 * d1)
+        k += 1
+    return k
+
+
+@nb.njit(cache=True)
+def swallowed_hits(ray_ids: NDArray[np.int64], labels: NDArray[np.int64], h: FloatArray
+                   ) -> NDArray[np.bool_]:
+    """The rays whose id is that of a fit with ``h < 0`` (``labels``: the fits' ids)."""
+    out = np.zeros(ray_ids.shape[0], dtype=np.bool_)
+    for j in range(ray_ids.shape[0]):
+        if ray_ids[j] < 0:
+            continue
+        for i in range(labels.shape[0]):
+            if h[i] < 0.0 and labels[i] == ray_ids[j]:
+                out[j] = True
+                break
+    return out

@@ -19,7 +19,8 @@ caller reads): a semi-axis the floor would raise, an obstacle centre inside the 
 ``overlap`` brake) and a non-finite scaling factor; the caller then runs the stages in Python,
 which name those cases as before. The split (:func:`collide_kernel`, then Python, then
 :func:`solve_kernel`) serves filters whose reference or rows need Python between the two
-halves (the deadlock monitor, the swallowed returns).
+halves (the deadlock monitor, the swallowed returns: their rows are
+:mod:`~safety_filter.cbf.returns`' kernel's, passed to :func:`solve_kernel` after the walls').
 
 The stage path stays the reference (``tests/test_step_kernel.py`` checks this one equal to
 it bit for bit, every status included).
@@ -125,6 +126,9 @@ def solve_kernel(
     hess: np.ndarray,
     drift: np.ndarray,
     consts: np.ndarray,
+    x_gamma: np.ndarray,
+    x_grad: np.ndarray,
+    x_hess: np.ndarray,
     h: np.ndarray,
     lgh: np.ndarray,
     dh_t: np.ndarray,
@@ -140,6 +144,9 @@ def solve_kernel(
         hess: (N, 3, 3) Hessians.
         drift: (N, 2) the obstacles' velocities (zeros: static).
         consts: the filter's constants (the ``C_*`` layout).
+        x_gamma: (X,) rows after the walls' (the swallowed returns', :mod:`returns`; static).
+        x_grad: (X, 3) their gradients.
+        x_hess: (X, 3, 3) their Hessians.
         h: (N,) output, ``gamma - gamma_0``.
         lgh: (N, 2) output, ``L_g h`` of the obstacle rows.
         dh_t: (N,) output, the rows' drift terms ``-grad_p gamma . w``.
@@ -168,7 +175,8 @@ def solve_kernel(
         for j in range(4):
             if h_wall[j] <= reach:
                 n_walls += 1
-    m = n + n_walls
+    n_x = x_gamma.shape[0]
+    m = n + n_walls + n_x
     r_gamma = np.empty(m)
     r_grad = np.empty((m, 3))
     r_hess = np.zeros((m, 3, 3))
@@ -188,6 +196,13 @@ def solve_kernel(
                 for k in range(3):
                     r_grad[r, k] = _WALL_NORMALS[j, k]
                 r += 1
+    for i in range(n_x):  # the extra rows last (stages.rows: walls, then returns)
+        r = n + n_walls + i
+        r_gamma[r] = x_gamma[i]
+        for k in range(3):
+            r_grad[r, k] = x_grad[i, k]
+            for j in range(3):
+                r_hess[r, k, j] = x_hess[i, k, j]
     stack_out = np.empty(N_OUT)
     lgh_all = np.empty((m, 2))
     robust = consts[C_ROBUST] != 0.0
@@ -243,7 +258,8 @@ def step_kernel(
     if code != 0:
         return code
     u_ref = out[O_UREF:O_UREF + 2].copy()
-    return solve_kernel(state, u_ref, gamma, grad, hess, drift, consts, h, lgh, dh_t, out)
+    return solve_kernel(state, u_ref, gamma, grad, hess, drift, consts, np.empty(0),
+                        np.empty((0, 3)), np.empty((0, 3, 3)), h, lgh, dh_t, out)
 
 
 __all__ = ["N_CONSTS", "N_STEP_OUT", "O_UREF", "STEP_DEFER", "collide_kernel", "solve_kernel",
