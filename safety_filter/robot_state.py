@@ -69,7 +69,10 @@ class RobotState:
         if cfg.perception == "segments":
             from safety_filter.perception.segmentation import SegmentTracker
 
-            state.segments = SegmentTracker.from_section(sections.tracking, dt)
+            # An id is reused only once nothing downstream holds the old track's: the fusion's
+            # scans and the velocity fit's window (dropped after that many scans unseen).
+            state.segments = SegmentTracker.from_section(
+                sections.tracking, dt, reuse_after=max(cfg.fusion_scans, cfg.track_window) + 1)
         if cfg.free_space_gate > 0:
             from safety_filter.perception.free_space import FreeSpaceGate
 

@@ -223,3 +223,53 @@ def test_new_settings_are_checked_by_name():
                          ({"restart_jump": math.nan}, "restart_jump")):
         with pytest.raises(ValueError, match=name):
             SegmentTracker(0.1, **kwargs)
+
+
+def _clutter_scan(rng, k=RAYS):
+    """A ray-ordered scan of short returns at random ranges: new segments on every scan."""
+    ang = np.linspace(-math.pi, math.pi, k, endpoint=False)
+    r = np.full(k, 8.0)
+    for b in range(0, k, 12):
+        if rng.random() < 0.5:
+            r[b:b + 3] = rng.uniform(3.0, 7.0)
+    hit = r < 8.0
+    return r[:, None] * np.c_[np.cos(ang), np.sin(ang)], hit
+
+
+def test_track_ids_stay_below_the_cap_and_are_reused_only_after_the_wait():
+    from safety_filter.perception import segmentation
+
+    rng = np.random.default_rng(11_100_800)
+    trk = SegmentTracker(0.1, max_misses=3, reuse_after=7)
+    deleted_at: dict[int, int] = {}
+    live_before: set[int] = set()
+    for scan in range(1500):
+        points, hit = _clutter_scan(rng)
+        _, seg = segment_scan(points, hit, np.zeros(2), True, 0, 0.0)
+        ids = trk.update(points, seg)
+        live = set(trk.track_ids.tolist())
+        assert len(live) == trk.num_tracks  # no two live tracks share an id
+        for i in live_before - live:
+            deleted_at[i] = scan
+        for i in set(ids[ids >= 0].tolist()) - live_before:  # born in this scan
+            if i in deleted_at:
+                assert scan - deleted_at.pop(i) >= 7, i
+        live_before = live
+    assert trk._next == segmentation.ID_CAP and ids.max() < segmentation.ID_CAP
+
+
+def test_a_filter_that_never_resets_keeps_a_bounded_label_map(monkeypatch):
+    """Label-free, the map's labels are track ids: bounded with them (the map once refused its
+    65,537th label after about 18,000 scans of clutter)."""
+    from safety_filter import CPVolumeCBFFilter
+    from safety_filter.perception import segmentation
+
+    monkeypatch.setattr(segmentation, "ID_CAP", 512)  # read when a tracker is made
+    filt = CPVolumeCBFFilter((0.5, 0.3), config="recommended", range_noise=2 / 3, max_range=8.0)
+    rng = np.random.default_rng(11_100_801)
+    state = np.array([0.0, 0.0, 0.0])
+    for _ in range(300):
+        points, _ = _clutter_scan(rng)
+        filt.filter_point_cloud(state, points, None, [0.3, 0.0])
+    assert filt._robot.segments._next == 512
+    assert filt._robot.labels._table.size <= 512

@@ -42,7 +42,12 @@ labelled pipeline (ray filter, scan fusion, depth points, fits, tracks) labels o
    motion (open loop on 40 tuning episodes, obstacles within 3 m: RMS velocity error 0.40 ->
    0.19 m/s, labelled 0.13; errors above 0.5 m/s in 13% of samples -> 1.4%, labelled 1.1%).
    Unmatched segments start tracks; a track not seen for ``max_misses``
-   scans is deleted (it coasts until then). Track ids are never reused.
+   scans is deleted (it coasts until then). Track ids are not reused below :data:`ID_CAP`
+   (no episode of the shipped worlds comes near it: 69 ids in 600 paper-world steps); past it,
+   a new track takes the lowest id deleted at least ``reuse_after`` scans before (longer than
+   anything downstream keeps per id: the fusion's scans and the velocity fit's window), so a
+   robot that never resets holds a bounded set of ids (they once grew without end, and the
+   label map refused its 65,537th after about 18,000 scans of clutter).
 
 Cost: each stage is one compiled pass per scan (numba, cached on disk like the filter's other
 kernels): :func:`segment_scan` is :func:`_segment_kernel`, :meth:`SegmentTracker.update` is
@@ -265,6 +270,9 @@ def _segment_kernel(points: FloatArray, hit: NDArray[np.bool_], ox: float, oy: f
     return True, filt, ids
 
 
+#: Track ids below this are given once each; past it, ids deleted long enough ago are reused.
+ID_CAP = 1 << 12
+
 #: Status codes of :func:`_update_kernel`.
 _OK, _GROW, _NOT_FINITE = 0, 1, 2
 
@@ -288,21 +296,24 @@ class SegmentTracker:
             several tracks, its hits then split among them (0: off); None: ``SETTINGS``.
         restart_jump: metres a track's new centre may lie off its predicted centre before its
             hits start a new track instead (0: off); None: ``SETTINGS``.
+        reuse_after: scans a deleted track's id waits before a new track may take it (only
+            once :data:`ID_CAP` ids have been given); at least anything downstream keeps per
+            id.
     """
 
     @classmethod
-    def from_section(cls, section: Any, dt: float) -> SegmentTracker:
+    def from_section(cls, section: Any, dt: float, reuse_after: int = 1) -> SegmentTracker:
         """The label-free tracker of a filter config's ``tracking`` section.
 
         At the control period ``dt`` (s): tracks move at most ``max_obstacle_speed``; the fixed
         ``SETTINGS`` (gate, misses) are this front end's, recorded in each calibration.
         """
         return cls(dt, gate=SETTINGS["gate"], max_speed=section.max_obstacle_speed,
-                   max_misses=SETTINGS["max_misses"])
+                   max_misses=SETTINGS["max_misses"], reuse_after=reuse_after)
 
     def __init__(self, dt: float, gate: float = 0.5, max_speed: float = 2.0,
                  max_misses: int = 10, merge_support: int | None = None,
-                 restart_jump: float | None = None) -> None:
+                 restart_jump: float | None = None, reuse_after: int = 1) -> None:
         if not (math.isfinite(dt) and dt > 0):
             raise ValueError(f"dt must be finite and > 0, got {dt!r}")
         for name, value in (("gate", gate), ("max_speed", max_speed)):
@@ -321,6 +332,11 @@ class SegmentTracker:
         if not (math.isfinite(restart_jump) and restart_jump >= 0):
             raise ValueError(f"restart_jump must be finite and >= 0, got {restart_jump!r}")
         self.merge_support, self.restart_jump = merge_support, float(restart_jump)
+        if isinstance(reuse_after, bool) or not isinstance(reuse_after, int) or reuse_after < 1:
+            raise ValueError(f"reuse_after must be an integer >= 1, got {reuse_after!r}")
+        self.reuse_after = reuse_after
+        #: The scan at which each id below ID_CAP was deleted (-1: live, or not given yet).
+        self._retired = np.full(ID_CAP, -1, dtype=np.int64)
         self._allocate(32, 2048)
         self.reset()
 
@@ -353,6 +369,8 @@ class SegmentTracker:
         self._count = 0
         self._first[0] = 0
         self._next = 0
+        self._scan = 0
+        self._retired[:] = -1
 
     @property
     def num_tracks(self) -> int:
@@ -414,6 +432,7 @@ class SegmentTracker:
             status, count, next_id = _update_kernel(
                 pts, seg, float(self.dt), float(self.gate), float(self.max_speed),
                 int(self.max_misses), int(self.merge_support), float(self.restart_jump),
+                self._scan, int(self.reuse_after), self._retired,
                 self._count, self._next, self._track_id,
                 self._misses, self._center, self._velocity, self._first, self._hits,
                 self._spare_first, self._spare_hits, out)
@@ -424,6 +443,7 @@ class SegmentTracker:
         if status == _NOT_FINITE:
             raise ValueError("points must be finite (found NaN or inf) where segments >= 0")
         self._count, self._next = int(count), int(next_id)
+        self._scan += 1
         self._first, self._spare_first = self._spare_first, self._first
         self._hits, self._spare_hits = self._spare_hits, self._hits
         return out
@@ -432,6 +452,7 @@ class SegmentTracker:
 @nb.njit(cache=True)
 def _update_kernel(points: FloatArray, segments: NDArray[np.int64], dt: float, gate: float,
                    max_speed: float, max_misses: int, merge_support: int, restart: float,
+                   scan: int, reuse_after: int, retired: NDArray[np.int64],
                    n_tr: int, next_id: int, track_id: NDArray[np.int64],
                    misses: NDArray[np.int64], center: FloatArray, velocity: FloatArray,
                    first: NDArray[np.int64], hits: FloatArray, first_out: NDArray[np.int64],
@@ -627,6 +648,8 @@ def _update_kernel(points: FloatArray, segments: NDArray[np.int64], dt: float, g
         else:
             misses[t] += 1
             if misses[t] > max_misses or dead[t]:
+                if track_id[t] < retired.shape[0]:
+                    retired[track_id[t]] = scan
                 continue
         first_out[w] = filled
         if keep[t]:
@@ -657,25 +680,41 @@ def _update_kernel(points: FloatArray, segments: NDArray[np.int64], dt: float, g
                 continue
             if n == 0:
                 first_out[w] = filled
+                new_id = _new_id(retired, next_id, scan, reuse_after)
             cx += pts[i, 0]
             cy += pts[i, 1]
             hits_out[filled, 0] = pts[i, 0]
             hits_out[filled, 1] = pts[i, 1]
-            out[rays[i]] = next_id
+            out[rays[i]] = new_id
             filled += 1
             n += 1
         if n == 0:
             continue
-        track_id[w] = next_id
+        track_id[w] = new_id
+        if new_id < retired.shape[0]:
+            retired[new_id] = -1
         misses[w] = 0
         center[w, 0] = cx / n
         center[w, 1] = cy / n
         velocity[w, 0] = 0.0
         velocity[w, 1] = 0.0
-        next_id += 1
+        if new_id == next_id:
+            next_id += 1
         w += 1
     first_out[w] = filled
     return _OK, w, next_id
+
+
+@nb.njit(cache=True)
+def _new_id(retired: NDArray[np.int64], next_id: int, scan: int, reuse_after: int) -> int:
+    """A new track's id: the next never given below the cap; past it, the lowest id deleted
+    ``reuse_after`` scans ago or more, else the next never given (the cap then passed)."""
+    if next_id < retired.shape[0]:
+        return next_id
+    for i in range(retired.shape[0]):
+        if retired[i] >= 0 and scan - retired[i] >= reuse_after:
+            return i
+    return next_id
 
 
 @nb.njit(cache=True)
