@@ -707,8 +707,11 @@ def _update_kernel(points: FloatArray, segments: NDArray[np.int64], dt: float, g
 
 @nb.njit(cache=True)
 def _new_id(retired: NDArray[np.int64], next_id: int, scan: int, reuse_after: int) -> int:
-    """A new track's id: the next never given below the cap; past it, the lowest id deleted
-    ``reuse_after`` scans ago or more, else the next never given (the cap then passed)."""
+    """A new track's id (see :data:`ID_CAP`).
+
+    The next id never given, below the cap; past it, the lowest id deleted ``reuse_after``
+    scans ago or more, else the next never given (the cap then passed).
+    """
     if next_id < retired.shape[0]:
         return next_id
     for i in range(retired.shape[0]):
