@@ -148,7 +148,10 @@ class RandomWalk(ConstantVelocity):
         centers, vel = advance_reflecting(centers, _polar(self.speed, self.heading), dt,
                                           self.size)
         flipped = np.any(vel != _polar(self.speed, self.heading), axis=1)
-        self.heading = np.where(flipped, np.arctan2(vel[:, 1], vel[:, 0]), self.heading)
+        # libm's atan2, not numpy's: numpy's SIMD arctan2 (AVX-512) differs from it in the last
+        # bit on some inputs, and the same seed must give the same run on every machine.
+        for i in np.flatnonzero(flipped):
+            self.heading[i] = math.atan2(vel[i, 1], vel[i, 0])
         return centers, vel
 
 

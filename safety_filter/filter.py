@@ -768,6 +768,17 @@ def warm_up() -> None:
     points = rng.normal(size=(40, 2)) * 0.2 + [3.0, 0.0]
     fit_ellipses(points, np.zeros(40, dtype=np.int64), min_semi_axis=0.2)
     check_scan(points, np.zeros(40, dtype=np.int64), "points", "labels")  # scan_clear
+    # Label-free, from a scan: the segmentation, tracks, free-space gate and fusion kernels.
+    ang = np.linspace(-np.pi, np.pi, 360, endpoint=False)
+    ranges = np.where(np.abs(ang) < 0.6, 2.0, 8.0)
+    scan_filt = CPVolumeCBFFilter((0.3, 0.2), config="recommended")  # its calibration's sensor
+    for origin in ((0.0, 0.0), (1.9, 0.0)):
+        scan = np.asarray(origin) + ranges[:, None] * np.c_[np.cos(ang), np.sin(ang)]
+        scan_filt.filter_point_cloud([*origin, 0.0], scan, None, [1.0, 0.3])
+    from safety_filter.cbf.returns import return_cbf, swallowed_hits
+
+    return_cbf(np.zeros(3), (0.3, 0.2), points, 1.0, 0.1, 4, 2.0)  # the swallowed returns'
+    swallowed_hits(np.zeros(40, dtype=np.int64), np.zeros(1, dtype=np.int64), -np.ones(1))
     from safety_filter.perception.tracking import ObstacleTracker
 
     tracker = ObstacleTracker(0.1)  # motion="tracked": the track kernels

@@ -19,7 +19,7 @@ in that order (what each does: :mod:`safety_filter.stages`; the solve stage's tw
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -29,7 +29,7 @@ from safety_filter.cbf.stack_kernel import O_SLACK, O_VG0, O_VG2, O_VIOL, O_VOLU
 from safety_filter.cbf.volume_cbf import input_matrix
 from safety_filter.fused import eligible, fused_step
 from safety_filter.geometry import FloatArray
-from safety_filter.results import CollisionCBFBatch, FilterResult, filter_result
+from safety_filter.results import CollisionCBFBatch, FilterResult, filter_result, with_ray_labels
 from safety_filter.robot_state import RobotState
 from safety_filter.solve import SOLVE_BACKENDS, solve_batch
 from safety_filter.stages import (
@@ -118,7 +118,7 @@ def scan_step(filt: Any, robot: RobotState, state: FloatArray, points: ArrayLike
     filt.timings["fit"] += time.perf_counter() - start
     result = filt._filter(state, centers, fits.shapes, u_ref, start, fit_labels, fits.counts,
                           drift, returns=returns, swallow=swallow, robot=robot)
-    return result if ray_labels is None else replace(result, ray_labels=ray_labels)
+    return result if ray_labels is None else with_ray_labels(result, ray_labels)
 
 
 #: With the deadlock monitor (its Python runs between the two halves of every robot's fused
@@ -280,7 +280,7 @@ def scan_batch(filt: Any, states: FloatArray, points: list[ArrayLike], labels: l
                                  drifts)
     if filt.config.perception != "segments":
         return results
-    return [replace(r, ray_labels=lab) for r, lab in zip(results, ray_labels, strict=True)]
+    return [with_ray_labels(r, lab) for r, lab in zip(results, ray_labels, strict=True)]
 
 
 def fused_batch(filt: Any, robots: list[RobotState], drifts: list[FloatArray | None]) -> bool:

@@ -36,6 +36,7 @@ __all__ = [
     "STATUS_OPTIMAL", "STATUS_OVERLAP", "STATUS_RELAXED", "STATUS_ROBUST_DROPPED",
     "STATUS_SOLVER_FAILURE", "STATUS_VOLUME_FAILURE", "CollisionCBFBatch", "FilterResult",
     "InscribedEllipsoid", "QPSolution", "ScalingResult", "VolumeCBF", "filter_result",
+    "with_ray_labels",
 ]
 
 
@@ -262,3 +263,14 @@ def filter_result(
         fitted_shapes=fitted_shapes, labels=labels, counts=counts, u_ref=u_ref, lgh=lgh,
         velocities=velocities, dh_dt=dh_dt, ray_labels=ray_labels)
     return result
+
+
+def with_ray_labels(result: FilterResult, ray_labels: NDArray[np.int64]) -> FilterResult:
+    """``dataclasses.replace(result, ray_labels=ray_labels)``, built as :func:`filter_result`.
+
+    The label-free step's last one (``replace`` re-runs the frozen ``__init__``: about 6 us).
+    """
+    new = object.__new__(FilterResult)
+    new.__dict__.update(result.__dict__)
+    new.__dict__["ray_labels"] = ray_labels
+    return new

@@ -17,7 +17,7 @@ import pytest
 
 from safety_filter import CPVolumeCBFFilter, Ellipse, fused
 from safety_filter.config import FILTER_PRESETS
-from safety_filter.results import FilterResult, filter_result
+from safety_filter.results import FilterResult, filter_result, with_ray_labels
 
 LOW, HIGH = np.array([-1.0, -0.5]), np.array([1.0, 0.5])
 SEED = 8_712_000
@@ -163,6 +163,13 @@ def test_filter_result_builds_the_dataclass_it_stands_for():
     with pytest.raises(dataclasses.FrozenInstanceError):
         a.u = np.zeros(2)
     assert dataclasses.replace(a, ray_labels=np.zeros(3, dtype=np.int64)).ray_labels is not None
+    rays = np.arange(3, dtype=np.int64)
+    c = with_ray_labels(a, rays)
+    assert c == dataclasses.replace(a, ray_labels=rays) and repr(c) == repr(
+        dataclasses.replace(a, ray_labels=rays))
+    assert a.ray_labels is None and c.ray_labels is rays  # the original is left as it was
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        c.ray_labels = None
 
 
 def test_set_workspace_reaches_the_fused_step():
