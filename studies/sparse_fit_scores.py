@@ -7,6 +7,8 @@ the closed-loop calibration scores it (the true points behind the fit's own rays
 above ``--high`` against the rest the median number of this scan's rays behind the fit, its hits
 (fused scans included), the median of (true range - measured range) along its rays (the range
 noise only lengthens a return), and the share lying behind both neighbouring rays' returns.
+With ``--show N``, the rays around the first N high-scoring fits (measured and true range, the
+true obstacle, the track of each ray).
 
 Usage::
 
@@ -59,6 +61,9 @@ def _sightings(args: argparse.Namespace) -> np.ndarray:
                     k = rays.size
                     near = ranges[[(idx.min() - 1) % k, (idx.max() + 1) % k]]
                     behind = bool(np.all(np.isfinite(near)) and ranges[idx].min() > near.max())
+                    if score > args.high and args.show > 0:
+                        args.show -= 1
+                        _show(seed, step, res, j, d, score, rays, ranges, true_ranges, scan)
                     rows.append((score, rays.sum(), res.counts[j],
                                  np.nanmedian(true_ranges[idx] - ranges[idx]), behind))
             step += 1
@@ -68,6 +73,20 @@ def _sightings(args: argparse.Namespace) -> np.ndarray:
     return np.asarray(rows, dtype=np.float64)
 
 
+def _show(seed: int, step: int, res, j: int, d: float, score: float, rays: np.ndarray,
+          ranges: np.ndarray, true_ranges: np.ndarray, scan: dict) -> None:
+    """Print the rays around one high-scoring fit (its own marked)."""
+    truth = np.asarray(scan["point_labels"])
+    idx = np.flatnonzero(rays)
+    k = rays.size
+    print(f"seed {seed} step {step}: fit of {res.counts[j]} hits at {d:.2f} m, score "
+          f"{score:.1f}, factor {res.deltas[j]:.2f}")
+    for r in range(idx.min() - 4, idx.max() + 5):
+        r %= k
+        print(f"  ray {r:3d}: range {ranges[r]:5.2f} true {true_ranges[r]:5.2f} obstacle "
+              f"{truth[r]:2d} track {res.ray_labels[r]:3d}{'  <- the fit' if rays[r] else ''}")
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--world", default="RiskNav-v0")
@@ -75,6 +94,7 @@ def main() -> None:
     p.add_argument("--seed", type=int, required=True)
     p.add_argument("--episodes", type=int, default=30)
     p.add_argument("--high", type=float, default=6.0, help="a score above this is 'high'")
+    p.add_argument("--show", type=int, default=0, help="print the rays of this many high fits")
     args = p.parse_args()
     rows = _sightings(args)
     q = np.quantile(rows[:, 0], [0.5, 0.9, 0.95])
