@@ -97,7 +97,7 @@ def _run_pieces(a: FloatArray, b: FloatArray, wall: float, gap: float, piece_max
     ends, so neighbouring tips lie ``gap`` apart on a straight wall.
     """
     d = b - a
-    length = math.hypot(d[0], d[1])
+    length = float(np.hypot(d[0], d[1]))
     k = max(1, math.ceil(length / piece_max - 1e-9))
     angle = math.atan2(d[1], d[0])
     semi_major = 0.5 * length / k - 0.5 * gap
@@ -157,7 +157,7 @@ def _draw_pockets(cfg: EnvConfig, rng: np.random.Generator, start: FloatArray,
     ``placement_attempts`` attempts is skipped.
     """
     line = goal - start[:2]
-    dist = math.hypot(line[0], line[1])
+    dist = float(np.hypot(line[0], line[1]))
     along = line / dist
     across = np.array([-along[1], along[0]])
     pockets: list[Pocket] = []

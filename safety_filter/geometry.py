@@ -7,6 +7,7 @@ inflations are all :class:`Ellipse` objects, so there is one definition of "insi
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -87,7 +88,7 @@ class Ellipse:
         """Angle of the major axis in (-pi/2, pi/2]."""
         _, vecs = np.linalg.eigh(self.shape)
         major = vecs[:, 0]  # smallest eigenvalue of Q is the largest axis
-        ang = float(np.arctan2(major[1], major[0]))
+        ang = math.atan2(float(major[1]), float(major[0]))  # libm (safety_filter.libm)
         if ang <= -np.pi / 2:
             ang += np.pi
         elif ang > np.pi / 2:

@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from safety_filter import libm
 from safety_filter.cbf.certify import certify_kernel, certify_kernel_batch
 from safety_filter.cbf.returns import return_cbf, swallowed_hits
 from safety_filter.cbf.scaling import SCALING_CENTER_INSIDE, collision_cbf
@@ -82,7 +83,7 @@ def rays_cyclic(points: FloatArray, origin: FloatArray) -> bool:
     if points.shape[0] < 3:
         return False
     d = points[[0, 1, -1]] - origin
-    ang = np.arctan2(d[:, 1], d[:, 0])
+    ang = libm.arctan2(d[:, 1], d[:, 0])
     step = (ang[1] - ang[0] + math.pi) % (2 * math.pi) - math.pi
     gap = (ang[0] - ang[2] + math.pi) % (2 * math.pi) - math.pi
     return abs(gap - step) <= 1e-6 + 1e-3 * abs(step)

@@ -24,6 +24,8 @@ from typing import Any, Protocol
 import numpy as np
 from numpy.typing import NDArray
 
+from safety_filter import libm
+
 
 class Policy(Protocol):
     """What the evaluation loop needs from a policy (SB3's ``predict``)."""
@@ -121,7 +123,7 @@ class GoToGoalPolicy:
         obs = np.asarray(observation, dtype=np.float64)
         goal = obs[..., -2:] * self.arena_diagonal  # goal in the robot frame, metres
         dist = np.hypot(goal[..., 0], goal[..., 1])
-        err = wrap_to_pi(-np.arctan2(goal[..., 1], goal[..., 0]))  # theta - theta_r
+        err = wrap_to_pi(-libm.arctan2(goal[..., 1], goal[..., 0]))  # theta - theta_r
         omega = -self.config.k_omega * err
         v = self.config.k_p * dist * np.cos(err)
         return np.stack([v, omega], axis=-1)

@@ -23,6 +23,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from agents.policies.go_to_goal import GoToGoalPolicy
+from safety_filter import libm
 
 #: The shipped shielded PPO policy (trained by ``risknav train --shielded``, see agents/models/),
 #: in the safe format of :mod:`agents.policies.policy_format`: this spec plus ``ppo_shielded.npz``.
@@ -59,7 +60,7 @@ def goal_features(
     obs = np.asarray(observation, dtype=np.float32)
     goal = obs[..., -2:].astype(np.float64) * arena_diagonal
     dist = np.hypot(goal[..., 0], goal[..., 1])
-    bearing = np.arctan2(goal[..., 1], goal[..., 0])
+    bearing = libm.arctan2(goal[..., 1], goal[..., 0])
     extra = np.stack(
         [np.cos(bearing), np.sin(bearing), np.minimum(dist / near_scale, 1.0),
          dist / arena_diagonal],

@@ -40,6 +40,7 @@ import numba as nb
 import numpy as np
 from numpy.typing import NDArray
 
+from safety_filter import libm
 from safety_filter.geometry import FloatArray
 from safety_filter.perception.fitting import FittedEllipses, fit_ellipses
 
@@ -88,7 +89,7 @@ class CoverSplit:
             if not mine.any():
                 continue
             d = hits[mine] - origin
-            rel = np.mod(np.arctan2(d[:, 1], d[:, 0]) - opening, _TWO_PI)
+            rel = np.mod(libm.arctan2(d[:, 1], d[:, 0]) - opening, _TWO_PI)
             out[mine] = originals[i] + (np.searchsorted(offsets, rel, side="right") + 1
                                         ) * CHILD_STRIDE
         return out
@@ -204,7 +205,7 @@ def split_covering(points: FloatArray, ids: NDArray[np.int64], fits: FittedEllip
     if not inside.any():
         return None
     d_all = points - origin
-    theta_all = np.arctan2(d_all[:, 1], d_all[:, 0])
+    theta_all = libm.arctan2(d_all[:, 1], d_all[:, 0])
     cuts: dict[int, tuple[float, FloatArray]] = {}
     for i in np.flatnonzero(inside).tolist():
         mine = ids == fits.labels[i]
