@@ -100,3 +100,24 @@ def test_paired_comparison_counts_discordant_collisions():
                              [_ep(i, False, True) for i in range(30)])
     assert many["collision_only_second"] == 30 and many["collision_mcnemar_p"] < 1e-6
     assert np.isclose(many["mcnemar_p"], many["collision_mcnemar_p"])
+
+
+def test_the_closed_loop_calibration_takes_the_conditional_variant():
+    """``--variant conditional`` reaches every factor of a closed-loop calibration (it was once
+    ignored there): on the same round-0 rollouts each factor is at least the marginal one."""
+    from agents.calibration.closed_loop import calibrate_closed_loop
+
+    kw = dict(n=300, alpha=0.1, seed=11_100_950, n_holdout=0, max_rounds=0, progress=False,
+              min_episodes=1, near_holdout=None)
+    marginal, _ = calibrate_closed_loop("paper", "recommended-v1", **kw)
+    conditional, _ = calibrate_closed_loop("paper", "recommended-v1", variant="conditional",
+                                           confidence_delta=0.1, **kw)
+    assert (marginal.variant, conditional.variant) == ("marginal", "conditional")
+    assert conditional.confidence_delta == 0.1 and conditional.rank > marginal.rank
+    assert conditional.group_n == marginal.group_n  # the same sightings
+    assert all(c >= m for c, m in zip(conditional.group_deltas, marginal.group_deltas,
+                                      strict=True))
+    assert sum(c > m for c, m in zip(conditional.group_deltas, marginal.group_deltas,
+                                     strict=True)) >= 2
+    assert conditional.delta > marginal.delta
+    assert conditional.jitter_margin >= marginal.jitter_margin

@@ -348,6 +348,8 @@ def calibrate_closed_loop(
     tol: float = 0.03,
     config_name: str | None = None,
     progress: bool = True,
+    variant: str = "marginal",
+    confidence_delta: float | None = None,
 ) -> tuple[Calibration, list[dict[str, Any]]]:
     """Iterated closed-loop calibration of the factors per group and of the jitter margin.
 
@@ -369,6 +371,11 @@ def calibrate_closed_loop(
         tol: stop when every factor and the margin change by less than this (relative).
         config_name: recorded name of the env config.
         progress: tqdm bars.
+        variant: ``"marginal"`` (the split-conformal quantile: coverage ``>= 1 - alpha`` on
+            average over calibration draws) or ``"conditional"`` (the Beta bound: ``>= 1 -
+            alpha`` with probability ``1 - confidence_delta`` over them), for every group's
+            factor, the pooled one and the jitter bound (:func:`conformal_quantile`).
+        confidence_delta: the conditional variant's failure probability.
 
     Returns:
         ``(calibration, history)``: one dict per round (factors, margin, outcomes).
@@ -422,7 +429,8 @@ def calibrate_closed_loop(
 
     def make(cl: ClosedLoopSet, rounds: int) -> Calibration:
         cal = Calibration.from_scores(
-            cl.scores, alpha, group_spec=group_spec, distances=cl.distances, counts=cl.counts,
+            cl.scores, alpha, variant, confidence_delta, group_spec=group_spec,
+            distances=cl.distances, counts=cl.counts,
             parts=cl.parts,
             seed=int(seed), env_config=cfg.to_dict(),
             env_config_name=config_name or (config if isinstance(config, str) else None),
@@ -439,8 +447,8 @@ def calibrate_closed_loop(
         )
         jit = np.maximum(cl.jitter, 0.0)
         if jit.size:
-            cal.jitter_margin = conformal_quantile(jit, alpha) if jit.size >= 1 / alpha else (
-                float(jit.max()))
+            cal.jitter_margin = (conformal_quantile(jit, alpha, variant, confidence_delta)
+                                 if jit.size >= 1 / alpha else float(jit.max()))
             cal.jitter = {"n": int(jit.size), "level": 1.0 - alpha, "near_h": JITTER_NEAR_H,
                           "median_drop": float(np.median(cl.jitter)),
                           "p90_abs_change": float(np.quantile(np.abs(cl.jitter), 0.9))}

@@ -307,7 +307,8 @@ def _run_closed_loop(args: argparse.Namespace, config: Any, name: str, path: Pat
         config, preset, n=args.n, alpha=args.alpha, seed=args.seed,
         n_holdout=args.n_holdout, stride=args.stride, near_stride=args.near_stride,
         min_episodes=args.min_episodes, near_holdout=args.near_holdout, max_rounds=args.rounds,
-        config_name=name, progress=not args.no_progress,
+        config_name=name, progress=not args.no_progress, variant=args.variant,
+        confidence_delta=args.confidence_delta if args.variant == "conditional" else None,
     )
     elapsed = time.perf_counter() - start
     written = _save(cal, path)
