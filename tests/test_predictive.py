@@ -121,3 +121,20 @@ def test_the_closed_loop_calibration_takes_the_conditional_variant():
                                      strict=True)) >= 2
     assert conditional.delta > marginal.delta
     assert conditional.jitter_margin >= marginal.jitter_margin
+
+
+def test_a_calibration_records_what_made_it_outside_its_fingerprint():
+    import copy
+
+    from agents.calibration.closed_loop import calibrate_closed_loop
+    from safety_filter.perception.conformal import Calibration
+
+    cal, _ = calibrate_closed_loop("paper", "recommended-v1", n=150, alpha=0.1, seed=11_100_960,
+                                   n_holdout=0, max_rounds=0, progress=False, min_episodes=1,
+                                   near_holdout=None)
+    made = cal.sampling["made_with"]
+    assert {"risknav", "git_commit", "numpy", "numba", "python", "numpy_simd"} <= set(made)
+    bare = copy.deepcopy(cal)
+    del bare.sampling["made_with"]
+    assert bare.fingerprint["hash"] == cal.fingerprint["hash"]  # for the record only
+    assert Calibration.from_dict(cal.to_dict()).sampling["made_with"] == made

@@ -44,6 +44,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from agents.evaluation.provenance import made_with
 from risk_nav_env import load_env_config
 from safety_filter.perception.conformal import (
     Calibration,
@@ -410,6 +411,7 @@ def calibrate_closed_loop(
             fit["track_shrinkage"] = fcfg.track_shrinkage
     # Only the perception keys, the filter's own settings: the rollouts must see what it sees.
     fcfg = fcfg.replace(calibration=None, min_semi_axis=floor)
+    made = made_with()
 
     def draw(cal: Calibration | None, count: int, gen: np.random.Generator, stream: int,
              desc: str, near_target: tuple[int, int] | None = None) -> ClosedLoopSet:
@@ -442,7 +444,7 @@ def calibrate_closed_loop(
                 "min_episodes": int(min_episodes),
                 "rounds": rounds, "episodes": cl.episodes, "filter_config": fcfg.to_dict(),
                 "element": "each obstacle the filter fitted, every stride-th step",
-                "episode_seeds": "even (held-out: odd)",
+                "episode_seeds": "even (held-out: odd)", "made_with": made,
             },
         )
         jit = np.maximum(cl.jitter, 0.0)

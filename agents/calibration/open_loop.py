@@ -31,6 +31,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from agents.evaluation.provenance import made_with
 from risk_nav_env import RiskNavEnv, load_env_config
 from risk_nav_env.collision import CollisionChecker
 from risk_nav_env.config import EnvConfig
@@ -303,6 +304,7 @@ def calibrate(
             "element": "each obstacle hit by one scan", "scene_seeds": "even (held-out: odd)",
             "mean_hits_per_element": float(cal_set.counts.mean()),
             "fraction_single_hit": float(np.mean(cal_set.counts == 1)),
+            "made_with": made_with(),
         },
     )
     if group_spec is not None:

@@ -43,6 +43,38 @@ def code_state() -> dict[str, Any]:
             "diff_sha256": hashlib.sha256(diff.encode()).hexdigest() if diff else None}
 
 
+#: The CPU features numpy's SIMD dispatch may take (AVX-512 changes its ``arctan2``, ``exp``).
+_SIMD_FEATURES = ("AVX2", "FMA3", "AVX512F", "AVX512_SKX")
+
+
+def made_with() -> dict[str, Any]:
+    """The code and numerics a calibration file is made with (``sampling.made_with``).
+
+    The package version and the git state (:func:`code_state`), Python, numpy, numba and the
+    platform, and which of numpy's SIMD features this CPU has: a remade file can differ in its
+    last bits on other numerics (docs/results/calibration.md#reproducibility), and this says
+    which. For the record only: not part of the fingerprint, never checked.
+    """
+    import importlib.metadata
+    import platform
+
+    import numba
+    import numpy as np
+
+    try:
+        from numpy._core._multiarray_umath import __cpu_features__ as features
+        simd = {f: bool(features.get(f, False)) for f in _SIMD_FEATURES}
+    except Exception:  # numpy's private table moved: leave it out rather than fail
+        simd = None
+    try:
+        version = importlib.metadata.version("risknav")
+    except importlib.metadata.PackageNotFoundError:
+        version = None
+    return {"risknav": version, **code_state(), "python": platform.python_version(),
+            "numpy": np.__version__, "numba": numba.__version__,
+            "platform": platform.platform(), "numpy_simd": simd}
+
+
 def _sha(payload: Any) -> str:
     text = json.dumps(payload, sort_keys=True, default=str, allow_nan=True)
     return hashlib.sha256(text.encode()).hexdigest()
