@@ -42,7 +42,9 @@ def _python(code: str, **env: str) -> subprocess.CompletedProcess:
 
 
 def test_kernels_cached_reads_numbas_on_disk_cache(tmp_path):
-    _one_call()
+    from agents.experiments.warm_up import warm_kernels
+
+    warm_kernels()  # every step kernel, the batched ones too (alone, a fresh checkout has none)
     assert kernels_cached()  # compiled or loaded here
     # an empty cache folder: nothing compiled yet (importing compiles nothing)
     out = _python("import safety_filter.filter as f; print(f.kernels_cached())",

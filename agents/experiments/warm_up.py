@@ -102,6 +102,16 @@ def _wrapped_and_batched() -> None:
         keep = info["point_labels"] >= 0
         filt.filter_point_cloud(info["robot_state"], info["point_cloud"][keep], None, [0.5, 0.0])
         env.close()
+    # The batched stages (robots with a deadlock monitor, at least FUSED_BATCH_BELOW of them):
+    # their kernels are among those kernels_cached() reads, and the batches above take each
+    # robot's fused step instead.
+    from safety_filter import Ellipse
+    from safety_filter.pipeline import FUSED_BATCH_BELOW
+
+    many = CPVolumeCBFFilter(config="recommended-v1")
+    n = FUSED_BATCH_BELOW
+    many.filter_batch(np.zeros((n, 3)), [[Ellipse.from_axes((2.0, 0.3), (0.5, 0.4), 0.2)]] * n,
+                      np.tile([0.5, 0.0], (n, 1)))
     crowd = gym.make("RiskNav-Crowd-v0")  # the social-force kernels of the env
     crowd.reset(seed=0)
     crowd.step(np.zeros(2, dtype=np.float32))
