@@ -35,6 +35,14 @@ CASES = [
     (["train", "--workers", "100000"], "--workers must be at most"),
     (["sweep", "FIFO", "--workers", "100000"], "--workers must be at most"),
     (["calibrate", "--n", "100000000000"], "--n must be at most"),
+    # a flag no chosen preset reads is refused, not ignored
+    (["calibrate", "--preset", "recommended", "--pose-mode", "rollout"],
+     "--pose-mode applies to the paper preset's open-loop calibration only"),
+    (["calibrate", "--preset", "recommended-v7", "--min-semi-axis", "0.3"],
+     "--min-semi-axis applies to the paper preset"),
+    (["calibrate", "--preset", "paper", "--rounds", "2"],
+     "--rounds applies to the closed-loop calibrations"),
+    (["calibrate", "--preset", "paper", "--near-holdout", "0,0"], "--near-holdout applies"),
     (["benchmark", "--engine", "ray", "--address", "127.0.0.1:1"], "--address"),
     (["benchmark", "--engine", "ray", "--address", "nohost"], "--address must be auto"),
     (["benchmark", "--config", "HUGE_ATTEMPTS"], "placement_attempts"),
@@ -234,3 +242,15 @@ def test_calibrate_writes_what_save_writes_and_never_through_a_link(tmp_path):
     _save(cal, tmp_path / "b.json")
     assert (tmp_path / "b.json").read_bytes() == (tmp_path / "a.json").read_bytes()
     assert not (tmp_path / "b.json").is_symlink() and outside.read_text() == "keep\n"
+
+
+def test_a_flag_of_either_kind_passes_the_checks_with_preset_all(tmp_path):
+    import argparse
+
+    from agents.cli.cmd_calibrate import add_parser, check_arguments
+
+    parser = add_parser(argparse.ArgumentParser().add_subparsers())
+    args = parser.parse_args(["--preset", "all", "--stride", "5", "--pose-mode", "rollout",
+                              "--out", str(tmp_path / "out")])
+    presets, *_ = check_arguments(args)
+    assert "paper-v1" in presets and len(presets) == 3

@@ -135,6 +135,31 @@ def add_parser(
     return p
 
 
+#: Flags that only one kind of calibration reads: the paper preset's (open loop, sampled scenes)
+#: or every other preset's (closed loop, the filter's own rollouts).
+_PAPER_ONLY = ("--pose-mode", "--poses-per-scene", "--no-groups", "--min-semi-axis", "--plot")
+_LOOP_ONLY = ("--rounds", "--stride", "--near-stride", "--min-episodes", "--near-holdout")
+
+
+def _unused_flags(args: argparse.Namespace, presets: tuple[str, ...]) -> None:
+    """Refuse a flag set away from its default that none of the chosen presets reads.
+
+    (``--variant`` once reached only the paper preset's calibration, and a closed-loop file was
+    made with the marginal quantile whatever was asked.)
+    """
+    defaults = add_parser(argparse.ArgumentParser().add_subparsers())
+    paper = PAPER_PRESET in presets
+    loop = any(p != PAPER_PRESET for p in presets)
+    for flags, used, kind in ((_PAPER_ONLY, paper, "the paper preset's open-loop calibration"),
+                              (_LOOP_ONLY, loop, "the closed-loop calibrations (every preset "
+                                                 "but paper)")):
+        for flag in flags:
+            dest = flag.lstrip("-").replace("-", "_")
+            if not used and getattr(args, dest) != defaults.get_default(dest):
+                raise ValueError(f"{flag} applies to {kind} only; --preset "
+                                 f"{', '.join(presets)} does not read it")
+
+
 def check_arguments(args: argparse.Namespace) -> tuple[tuple[str, ...], Any, str, Path]:
     """Check every argument before any work (``ValueError`` naming the flag).
 
@@ -157,6 +182,7 @@ def check_arguments(args: argparse.Namespace) -> tuple[tuple[str, ...], Any, str
     overrides = _parse_set(args.set)
     presets = tuple(resolve_preset(p) for p in
                     (ALL_PRESETS if args.preset == "all" else (args.preset,)))
+    _unused_flags(args, presets)
     out = Path(args.out)
     if out.suffix == ".json" and len(presets) > 1:
         raise ValueError(f"--out FILE.json needs one --preset ({', '.join(PRESETS)}); give a "
