@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from safety_filter.cbf.returns import empty_rows, return_rows_kernel, swallowed_hits
+from safety_filter.cbf.returns import return_rows, swallowed_hits
 from safety_filter.cbf.stack_kernel import O_SLACK, O_VG0, O_VG2, O_VIOL, O_VOLUME
 from safety_filter.cbf.step_kernel import (
     N_STEP_OUT,
@@ -126,12 +126,10 @@ def _swallowed_rows(filt: Any, state: FloatArray,
         return _NO_ROWS
     hits, ray_ids = swallow
     cfg = filt.config
-    gamma, point, grad, hess = empty_rows(cfg.return_sectors)
-    k = return_rows_kernel(state, float(filt.robot_semi_axes[0]), float(filt.robot_semi_axes[1]),
-                           hits, swallowed_hits(ray_ids, labels, h), float(filt.gamma_0),
-                           float(cfg.return_margin), int(cfg.return_sectors), RETURN_REACH,
-                           gamma, point, grad, hess)
-    return gamma[:k], grad[:k], hess[:k]
+    gamma, _, grad, hess = return_rows(state, filt.robot_semi_axes, hits,
+                                       swallowed_hits(ray_ids, labels, h), filt.gamma_0,
+                                       cfg.return_margin, cfg.return_sectors, RETURN_REACH)
+    return gamma, grad, hess
 
 
 __all__ = ["eligible", "fused_step"]

@@ -62,21 +62,30 @@ def return_cbf(state: FloatArray, semi_axes: tuple[float, float], points: FloatA
         reach: only hits with h_p <= reach (rows an input of the box could bind).
     """
     pts = np.ascontiguousarray(points, dtype=np.float64)
-    rows = empty_rows(sectors)
-    k = return_rows_kernel(np.ascontiguousarray(state, dtype=np.float64), float(semi_axes[0]),
-                           float(semi_axes[1]), pts, np.ones(pts.shape[0], dtype=np.bool_),
-                           float(gamma_0), float(margin), int(sectors), float(reach), *rows)
+    gamma, point, grad, hess = return_rows(state, semi_axes, pts,
+                                           np.ones(pts.shape[0], dtype=np.bool_), gamma_0,
+                                           margin, sectors, reach)
+    k = gamma.shape[0]
     if k == 0:
         return None
-    gamma, point, grad, hess = (a[:k] for a in rows)
     return CollisionCBFBatch(gamma=gamma, point=point, multiplier=np.zeros(k), grad=grad,
                              hess=hess, center_inside=np.zeros(k, dtype=bool))
 
 
-def empty_rows(sectors: int) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
-    """Room for :func:`return_rows_kernel`'s rows: gamma, point, grad, hess (one per sector)."""
-    return (np.empty(sectors), np.empty((sectors, 2)), np.empty((sectors, 3)),
+def return_rows(state: FloatArray, semi_axes: tuple[float, float], points: FloatArray,
+                use: NDArray[np.bool_], gamma_0: float, margin: float, sectors: int,
+                reach: float) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+    """:func:`return_rows_kernel`'s rows of the ``use``d points: gamma, point, grad, hess.
+
+    The one call of the kernel: :func:`return_cbf` (every point) and the fused step (the hits
+    of the fits that cover the robot, ``safety_filter.fused``) both take their rows here.
+    """
+    rows = (np.empty(sectors), np.empty((sectors, 2)), np.empty((sectors, 3)),
             np.zeros((sectors, 3, 3)))
+    k = return_rows_kernel(np.ascontiguousarray(state, dtype=np.float64), float(semi_axes[0]),
+                           float(semi_axes[1]), points, use, float(gamma_0), float(margin),
+                           int(sectors), float(reach), *rows)
+    return rows[0][:k], rows[1][:k], rows[2][:k], rows[3][:k]
 
 
 @nb.njit(cache=True)
