@@ -39,6 +39,9 @@ recommended-v6:
 recommended-v7:
   label: Recommended v7 (label-free, the cut parts calibrated apart)
   preset: recommended-v7
+recommended-v8:
+  label: Recommended v8 (label-free, the conditional quantile)
+  preset: recommended-v8
 # A setting not in a preset yet, with the preset's calibration (calibration_loop "any": its
 # factors were not drawn in this loop): rows of single returns beside the fits.
 recommended-return-rows:

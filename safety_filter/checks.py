@@ -342,6 +342,17 @@ def check_calibration(cal: Any, cfg: Any, range_noise: float | None, max_range: 
             f"filter config 'part_group' = {cfg.part_group} but the calibration "
             f"{'has a' if has_parts else 'has no'} group of cut parts: the conformal factors "
             f"hold only for the groups they were made for; {fix}")
+    made = (str(cal.variant), None if cal.variant == "marginal" else float(cal.confidence_delta))
+    if cfg.inflate and made != (cfg.conformal_variant, cfg.confidence_delta):
+        # A preset names the quantile its factors take (recommended-v8: the conditional one):
+        # another file would give it another guarantee under the same name.
+        def quantile(variant: str, delta: float | None) -> str:
+            return variant if delta is None else f"{variant} (confidence_delta {delta:g})"
+
+        wanted = quantile(cfg.conformal_variant, cfg.confidence_delta)
+        raise ValueError(
+            f"filter config 'conformal_variant' is {wanted} but the calibration was made with "
+            f"the {quantile(*made)} quantile; {fix} (it takes the preset's quantile)")
     ours = segmentation_record(cfg.segment_gap_widths, cfg.free_space_gate,
                                cfg.restart_inherit, cfg.split_covering)
     theirs = cal.fit.get("segmentation")

@@ -65,9 +65,14 @@ ADDED_KEYS: dict[str, Any] = {"segment_gap_widths": 0.0, "swallowed_returns": Fa
                               "horizon_calibration": None, "free_space_gate": 0.0,
                               "prediction": "reflect", "restart_inherit": 0.0,
                               "split_covering": 0, "gatekeeper_least_violation": False,
-                              "part_group": False}
+                              "part_group": False, "conformal_variant": "marginal",
+                              "confidence_delta": None}
 #: How the conformal factor of an obstacle is chosen.
 CALIBRATION_MODES = ("marginal", "mondrian")
+#: Which conformal quantile the calibration takes (safety_filter.perception.conformal): the
+#: split-conformal one (coverage >= 1 - alpha on average over calibration draws, the paper's)
+#: or the dataset-conditional one (>= 1 - alpha with probability 1 - confidence_delta).
+CONFORMAL_VARIANTS = ("marginal", "conditional")
 #: Deadlock handling: none (the paper), or a circulation escape (boundary following).
 DEADLOCK_MODES = ("none", "circulation")
 #: How obstacles move: assumed static (the paper), or tracked across scans, their next-step
@@ -115,6 +120,8 @@ class FilterConfig:
     delta: float | None = None  # explicit Delta (only without a calibration); None: 1
     calibration_mode: str = "marginal"  # one Delta, or one per group (distance x hits)
     part_group: bool = False  # mondrian: the cut parts (split_covering) get a group of their own
+    conformal_variant: str = "marginal"  # the calibration's quantile: "marginal" or "conditional"
+    confidence_delta: float | None = None  # conditional: P(coverage < 1 - alpha) over draws
     # --- perception: labels and fits (must match the calibration's; the filter checks) --------
     perception: str = "oracle-labels"  # the sensor's labels, or label-free "segments"
     min_semi_axis: float | None = None  # m, floor on fitted semi-axes; None: the calibration's
@@ -251,7 +258,8 @@ class FilterConfig:
 SECTIONS: dict[str, tuple[str, ...]] = {
     "qp": ("kappa_obstacle", "kappa_volume", "gamma_0", "volume_0", "qp_weight", "volume_cbf",
            "fallback", "backend"),
-    "calibration": ("inflate", "calibration", "delta", "calibration_mode", "part_group"),
+    "calibration": ("inflate", "calibration", "delta", "calibration_mode", "part_group",
+                    "conformal_variant", "confidence_delta"),
     "perception": ("perception", "min_semi_axis", "ray_window", "fusion_scans", "fit_depth",
                    "fit_depth_along", "segment_gap_widths", "free_space_gate",
                    "split_covering"),
@@ -431,7 +439,7 @@ def _coerce(key: str, value: Any) -> Any:
         _check(len(out) == 2, key, "must be 2 numbers (w_v, w_omega)", value)
         return out
     if key in ("calibration", "delta", "min_semi_axis", "jitter_margin",
-               "horizon_calibration") and value is None:
+               "horizon_calibration", "confidence_delta") and value is None:
         return None
     if key in ("calibration", "horizon_calibration"):
         _check(isinstance(value, (str, os.PathLike)), key, "must be a name, a path or null", value)
@@ -466,6 +474,7 @@ BOUNDS: dict[str, tuple[float, float, bool]] = {
     "volume_0": (0.0, 1e3, True),  # (m/s)(rad/s)
     "qp_weight": (1e-6, 1e6, False),  # each of (w_v, w_omega)
     "delta": (1.0, 1e6, False),  # a conformal score is >= 1 (MAX_DELTA above)
+    "confidence_delta": (0.0, 0.5, True),  # a probability; 0.5 and above promise nothing
     "min_semi_axis": (0.0, 100.0, True),  # m
     "ray_window": (0, 1000, False),  # rays
     "fusion_scans": (0, 100, False),  # scans kept in memory
@@ -519,6 +528,13 @@ def validate_filter_config(cfg: FilterConfig) -> FilterConfig:
     _check(cfg.backend in BACKENDS, "backend", f"must be one of {BACKENDS}", cfg.backend)
     _check(cfg.calibration_mode in CALIBRATION_MODES, "calibration_mode",
            f"must be one of {CALIBRATION_MODES}", cfg.calibration_mode)
+    _check(cfg.conformal_variant in CONFORMAL_VARIANTS, "conformal_variant",
+           f"must be one of {CONFORMAL_VARIANTS}", cfg.conformal_variant)
+    if (cfg.conformal_variant == "conditional") != (cfg.confidence_delta is not None):
+        # The conditional quantile is defined by its failure probability; the marginal has none.
+        raise ValueError("filter config key 'confidence_delta' must be set (in (0, 0.5]) with "
+                         "conformal_variant 'conditional' and null with 'marginal'; got "
+                         f"{cfg.conformal_variant!r} with {cfg.confidence_delta!r}")
     _check(cfg.deadlock in DEADLOCK_MODES, "deadlock", f"must be one of {DEADLOCK_MODES}",
            cfg.deadlock)
     _check(cfg.motion in MOTION_MODES, "motion", f"must be one of {MOTION_MODES}", cfg.motion)

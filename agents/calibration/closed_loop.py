@@ -349,7 +349,7 @@ def calibrate_closed_loop(
     tol: float = 0.03,
     config_name: str | None = None,
     progress: bool = True,
-    variant: str = "marginal",
+    variant: str | None = None,
     confidence_delta: float | None = None,
 ) -> tuple[Calibration, list[dict[str, Any]]]:
     """Iterated closed-loop calibration of the factors per group and of the jitter margin.
@@ -375,8 +375,12 @@ def calibrate_closed_loop(
         variant: ``"marginal"`` (the split-conformal quantile: coverage ``>= 1 - alpha`` on
             average over calibration draws) or ``"conditional"`` (the Beta bound: ``>= 1 -
             alpha`` with probability ``1 - confidence_delta`` over them), for every group's
-            factor, the pooled one and the jitter bound (:func:`conformal_quantile`).
-        confidence_delta: the conditional variant's failure probability.
+            factor, the pooled one and the jitter bound (:func:`conformal_quantile`). None:
+            the filter config's ``conformal_variant`` (a preset names the quantile its factors
+            take, and its filter refuses a file made with another); set, it replaces the
+            config's (with ``confidence_delta``), and the file is for that filter.
+        confidence_delta: the conditional variant's failure probability (None with
+            ``variant`` None: the config's).
 
     Returns:
         ``(calibration, history)``: one dict per round (factors, margin, outcomes).
@@ -386,6 +390,9 @@ def calibrate_closed_loop(
 
     preset = resolve_preset(filter_config) if isinstance(filter_config, str) else None
     fcfg = load_filter_config(filter_config)
+    if variant is not None:  # (validated as a config: a conditional quantile needs its delta)
+        fcfg = fcfg.replace(conformal_variant=variant, confidence_delta=confidence_delta)
+    variant, confidence_delta = fcfg.conformal_variant, fcfg.confidence_delta
     cfg = load_env_config(config)
     group_spec = GroupSpec(group_spec.distance_edges, group_spec.hit_edges,
                            parts=fcfg.part_group)

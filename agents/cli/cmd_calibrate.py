@@ -115,10 +115,13 @@ def add_parser(
                    help="held-out elements (None: as many as --n; 0 skips the check)")
     p.add_argument("--alpha", type=float, default=0.05, help="miscoverage level")
     p.add_argument("--seed", type=int, default=0, help="master seed")
-    p.add_argument("--variant", choices=("marginal", "conditional"), default="marginal",
-                   help="split-conformal quantile, or the dataset-conditional (Beta) bound")
-    p.add_argument("--confidence-delta", type=float, default=0.05,
-                   help="failure probability of the conditional variant")
+    p.add_argument("--variant", choices=("marginal", "conditional"), default=None,
+                   help="split-conformal quantile, or the dataset-conditional (Beta) bound "
+                        "(default: the preset's calibration.conformal_variant; another makes "
+                        "a file the preset's filter refuses)")
+    p.add_argument("--confidence-delta", type=float, default=None,
+                   help="failure probability of the conditional variant (default: the "
+                        f"preset's, else {DEFAULT_CONFIDENCE_DELTA})")
     p.add_argument("--min-semi-axis", type=float, default=DEFAULT_MIN_SEMI_AXIS,
                    help="floor on fitted semi-axes, metres (the filter must use the same)")
     p.add_argument("--pose-mode", choices=("uniform", "rollout"), default="uniform",
@@ -139,6 +142,32 @@ def add_parser(
 #: or every other preset's (closed loop, the filter's own rollouts).
 _PAPER_ONLY = ("--pose-mode", "--poses-per-scene", "--no-groups", "--min-semi-axis", "--plot")
 _LOOP_ONLY = ("--rounds", "--stride", "--near-stride", "--min-episodes", "--near-holdout")
+
+
+#: ``--confidence-delta`` of a conditional quantile asked of a preset whose own is marginal.
+DEFAULT_CONFIDENCE_DELTA = 0.05
+
+
+def quantile_of(args: argparse.Namespace, preset: str) -> tuple[str, float | None]:
+    """The ``(variant, confidence_delta)`` a calibration of ``preset`` takes.
+
+    The preset's own (``calibration.conformal_variant``: its filter refuses a file made with
+    another) unless ``--variant`` or ``--confidence-delta`` says otherwise.
+    """
+    from safety_filter.config import load_filter_config
+
+    cfg = load_filter_config(preset)
+    variant = args.variant or cfg.conformal_variant
+    if variant == "marginal":
+        if args.confidence_delta is not None:
+            raise ValueError("--confidence-delta applies to the conditional quantile only; "
+                             f"--preset {preset} takes the marginal one (add --variant "
+                             "conditional)")
+        return variant, None
+    if args.confidence_delta is not None:
+        return variant, float(args.confidence_delta)
+    return variant, (cfg.confidence_delta if cfg.conformal_variant == "conditional"
+                     else DEFAULT_CONFIDENCE_DELTA)
 
 
 def _unused_flags(args: argparse.Namespace, presets: tuple[str, ...]) -> None:
@@ -206,14 +235,19 @@ def check_arguments(args: argparse.Namespace) -> tuple[tuple[str, ...], Any, str
         check_non_negative_int("--n-holdout", args.n_holdout)
     check_fraction("--alpha", args.alpha)
     check_seed(args.seed)
-    check_fraction("--confidence-delta", args.confidence_delta)
+    if args.confidence_delta is not None:
+        check_fraction("--confidence-delta", args.confidence_delta)
+        if args.confidence_delta > 0.5:  # (the filter config's bound: it promises nothing)
+            raise ValueError("--confidence-delta must be at most 0.5, got "
+                             f"{args.confidence_delta!r}")
+    for preset in presets:  # (a marginal preset given only --confidence-delta: say so now)
+        quantile_of(args, preset)
     check_float("--min-semi-axis", args.min_semi_axis, above=0.0)
     check_positive_int("--poses-per-scene", args.poses_per_scene)
     if PAPER_PRESET in presets:  # too few elements for --alpha: say so now, not after sampling them
         from safety_filter.perception.conformal import conformal_rank
 
-        conformal_rank(args.n, args.alpha, args.variant,
-                       args.confidence_delta if args.variant == "conditional" else None)
+        conformal_rank(args.n, args.alpha, *quantile_of(args, PAPER_PRESET))
     if args.plot and not args.no_plot and PAPER_PRESET in presets:
         check_out_file(args.plot, "--plot")
     if out.suffix == ".json":
@@ -288,11 +322,11 @@ def _run_paper(args: argparse.Namespace, config: Any, name: str, path: Path) -> 
     from agents.calibration.closed_loop import DEFAULT_GROUPS
     from agents.calibration.open_loop import calibrate, plot_scores
 
+    variant, confidence_delta = quantile_of(args, PAPER_PRESET)
     start = time.perf_counter()
     cal, cal_set, hold_set = calibrate(
         config, n=args.n, alpha=args.alpha, seed=args.seed, n_holdout=args.n_holdout,
-        variant=args.variant,
-        confidence_delta=args.confidence_delta if args.variant == "conditional" else None,
+        variant=variant, confidence_delta=confidence_delta,
         min_semi_axis=args.min_semi_axis, poses_per_scene=args.poses_per_scene,
         pose_mode=args.pose_mode, group_spec=None if args.no_groups else DEFAULT_GROUPS,
         config_name=name, progress=not args.no_progress,
@@ -328,13 +362,14 @@ def _run_closed_loop(args: argparse.Namespace, config: Any, name: str, path: Pat
                      preset: str) -> int:
     from agents.calibration.closed_loop import calibrate_closed_loop
 
+    variant, confidence_delta = quantile_of(args, preset)
     start = time.perf_counter()
     cal, history = calibrate_closed_loop(
         config, preset, n=args.n, alpha=args.alpha, seed=args.seed,
         n_holdout=args.n_holdout, stride=args.stride, near_stride=args.near_stride,
         min_episodes=args.min_episodes, near_holdout=args.near_holdout, max_rounds=args.rounds,
-        config_name=name, progress=not args.no_progress, variant=args.variant,
-        confidence_delta=args.confidence_delta if args.variant == "conditional" else None,
+        config_name=name, progress=not args.no_progress, variant=variant,
+        confidence_delta=confidence_delta,
     )
     elapsed = time.perf_counter() - start
     written = _save(cal, path)

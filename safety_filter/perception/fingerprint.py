@@ -20,11 +20,11 @@ from safety_filter.config import ADDED_KEYS
 #: Layout of :func:`fingerprint`'s dict.
 FINGERPRINT_VERSION = 1
 #: Filter keys that do not change the closed loop a calibration was drawn in: which factors
-#: are applied (the calibration itself, and the look-ahead's multi-step regions, calibrated in
-#: turn on this one: safety_filter.horizons), and the solver backend (the same QP, solved
-#: natively or by another solver).
+#: are applied (the calibration itself, the quantile it takes, and the look-ahead's multi-step
+#: regions, calibrated in turn on this one: safety_filter.horizons), and the solver backend
+#: (the same QP, solved natively or by another solver).
 LOOP_FREE_KEYS = frozenset({"calibration", "delta", "jitter_margin", "backend",
-                            "horizon_calibration"})
+                            "horizon_calibration", "conformal_variant", "confidence_delta"})
 #: Filter keys added after fingerprints existed, each with the value that runs the loop as
 #: before it: at that value a key is left out of the loop record, so every fingerprint made
 #: before it stays what it was (and a calibration made with the key on records it).

@@ -35,6 +35,8 @@ calibration:  # the conformal factors
   delta: null  # explicit Delta (only without a calibration); None: 1
   calibration_mode: mondrian  # one Delta, or one per group (distance x hits)
   part_group: false  # mondrian: the cut parts (split_covering) get a group of their own
+  conformal_variant: marginal  # the calibration's quantile: "marginal" or "conditional"
+  confidence_delta: null  # conditional: P(coverage < 1 - alpha) over draws
 perception:  # labels and fits (must match the calibration's; the filter checks)
   perception: oracle-labels  # the sensor's labels, or label-free "segments"
   min_semi_axis: 0.2  # m, floor on fitted semi-axes; None: the calibration's
