@@ -43,6 +43,11 @@ CASES = [
     (["calibrate", "--preset", "paper", "--rounds", "2"],
      "--rounds applies to the closed-loop calibrations"),
     (["calibrate", "--preset", "paper", "--near-holdout", "0,0"], "--near-holdout applies"),
+    # the quantile: a preset's own, or one asked for in full
+    (["calibrate", "--preset", "recommended-v7", "--confidence-delta", "0.1"],
+     "--confidence-delta applies to the conditional quantile only"),
+    (["calibrate", "--preset", "recommended-v8", "--confidence-delta", "0.7"],
+     "--confidence-delta must be at most 0.5"),
     (["benchmark", "--engine", "ray", "--address", "127.0.0.1:1"], "--address"),
     (["benchmark", "--engine", "ray", "--address", "nohost"], "--address must be auto"),
     (["benchmark", "--config", "HUGE_ATTEMPTS"], "placement_attempts"),
@@ -254,3 +259,22 @@ def test_a_flag_of_either_kind_passes_the_checks_with_preset_all(tmp_path):
                               "--out", str(tmp_path / "out")])
     presets, *_ = check_arguments(args)
     assert "paper-v1" in presets and len(presets) == 3
+
+
+@pytest.mark.parametrize(("flags", "preset", "want"), [
+    ([], "recommended-v8", ("conditional", 0.1)),  # the preset's own
+    ([], "recommended-v7", ("marginal", None)),
+    ([], "paper-v1", ("marginal", None)),
+    (["--confidence-delta", "0.05"], "recommended-v8", ("conditional", 0.05)),
+    (["--variant", "marginal"], "recommended-v8", ("marginal", None)),
+    (["--variant", "conditional"], "recommended-v7", ("conditional", 0.05)),  # the flag's default
+    (["--variant", "conditional", "--confidence-delta", "0.2"], "recommended-v7",
+     ("conditional", 0.2)),
+])
+def test_a_calibration_takes_its_presets_quantile_unless_told(flags, preset, want):
+    import argparse
+
+    from agents.cli.cmd_calibrate import add_parser, quantile_of
+
+    args = add_parser(argparse.ArgumentParser().add_subparsers()).parse_args(flags)
+    assert quantile_of(args, preset) == want

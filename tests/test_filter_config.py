@@ -27,7 +27,7 @@ def test_preset_files_list_every_key_and_round_trip(path):
 
 
 def test_bare_names_alias_the_newest_version():
-    assert config.PRESET_ALIASES == {"paper": "paper-v1", "recommended": "recommended-v7",
+    assert config.PRESET_ALIASES == {"paper": "paper-v1", "recommended": "recommended-v8",
                                      "predictive": "predictive-v6"}
     for alias, pid in config.PRESET_ALIASES.items():
         assert config.resolve_preset(alias) == pid
@@ -56,6 +56,43 @@ def test_recommended_v4_is_v3_with_capped_breakpoints_and_swallowed_returns():
     assert {k for k in a if a[k] != b[k]} == {"segment_gap_widths", "swallowed_returns",
                                               "calibration"}
     assert (b["segment_gap_widths"], b["swallowed_returns"]) == (1.0, True)
+
+
+def test_recommended_v8_is_v7_with_the_conditional_quantile():
+    a, b = config.PRESETS["recommended-v7"].to_dict(), config.PRESETS["recommended-v8"].to_dict()
+    assert {k for k in a if a[k] != b[k]} == {"conformal_variant", "confidence_delta",
+                                              "calibration"}
+    assert (a["conformal_variant"], a["confidence_delta"]) == ("marginal", None)
+    assert (b["conformal_variant"], b["confidence_delta"]) == ("conditional", 0.1)
+
+
+@pytest.mark.parametrize(("section", "match"), [
+    ({"conformal_variant": "conditional"}, "confidence_delta.*must be set"),
+    ({"confidence_delta": 0.1}, "confidence_delta.*null with 'marginal'"),
+    ({"conformal_variant": "beta", "confidence_delta": 0.1}, "conformal_variant.*one of"),
+    ({"conformal_variant": "conditional", "confidence_delta": 0.7}, "confidence_delta.*0.5"),
+    ({"conformal_variant": "conditional", "confidence_delta": 0.0}, "confidence_delta"),
+    ({"conformal_variant": "conditional", "confidence_delta": "0.1"}, "confidence_delta"),
+])
+def test_the_quantile_keys_are_checked_together(section, match):
+    with pytest.raises(ValueError, match=match):
+        load_filter_config("recommended-v7").replace(calibration=section)
+
+
+def test_a_filter_refuses_a_file_made_with_another_quantile():
+    with pytest.raises(ValueError, match=r"'conformal_variant' is marginal but the calibration "
+                                         r"was made with the conditional \(confidence_delta "
+                                         r"0.1\) quantile.*risknav calibrate"):
+        CPVolumeCBFFilter(config="recommended-v7", calibration="paper-recommended-v8")
+    with pytest.raises(ValueError, match="is conditional .confidence_delta 0.1. but.*marginal"):
+        CPVolumeCBFFilter(config="recommended-v8", calibration="paper-recommended-v7")
+    other = load_filter_config("recommended-v8").replace(calibration={"confidence_delta": 0.05})
+    with pytest.raises(ValueError, match="confidence_delta 0.05"):
+        CPVolumeCBFFilter(config=other, calibration="paper-recommended-v8")
+    # Without inflation no factor is read: any file goes (the paper's no-CP ablation).
+    CPVolumeCBFFilter(config=load_filter_config("recommended-v7").replace(
+        calibration={"inflate": False}), calibration="paper-recommended-v8",
+        calibration_loop="any")
 
 
 def test_recommended_v7_is_v6_with_the_cut_parts_calibrated_apart():

@@ -121,6 +121,20 @@ def test_the_closed_loop_calibration_takes_the_conditional_variant():
                                      strict=True)) >= 2
     assert conditional.delta > marginal.delta
     assert conditional.jitter_margin >= marginal.jitter_margin
+    # The file says how it was made, and only a filter that takes that quantile reads it.
+    from safety_filter.config import load_filter_config
+
+    made = conditional.sampling["filter_config"]
+    assert (made["conformal_variant"], made["confidence_delta"]) == ("conditional", 0.1)
+    with pytest.raises(ValueError, match="conformal_variant.*conditional.*risknav calibrate"):
+        CPVolumeCBFFilter(config="recommended-v1", calibration=conditional)
+    cfg = load_filter_config("recommended-v1").replace(
+        calibration={"conformal_variant": "conditional", "confidence_delta": 0.1})
+    CPVolumeCBFFilter(config=cfg, calibration=conditional)  # (the same loop: no other check)
+    # Without a variant the filter config's is taken.
+    again, _ = calibrate_closed_loop("paper", cfg, **kw)
+    assert (again.variant, again.confidence_delta, again.delta) == (
+        "conditional", 0.1, conditional.delta)
 
 
 def test_a_calibration_records_what_made_it_outside_its_fingerprint():
