@@ -192,3 +192,21 @@ def test_bad_inputs_raise_and_leave_the_tracks_alone(rollouts):
         compiled.segment_scan(points, hit, [np.inf, 0.0], cyclic, WINDOW, noise)
     with pytest.raises(ValueError, match="window"):
         compiled.segment_scan(points, hit, origin, cyclic, -1, noise)
+
+
+def test_an_even_segment_half_within_the_gate_is_scored_on_its_exact_median():
+    """Two hits, one 0.3 m and one 1.0 m from a track's predicted hits (gate 0.7 m): their
+    median 0.65 m matches the track (a median of an even count, half of it beyond the gate)."""
+    first = np.array([[2.0, 0.0], [2.0, 0.1], [2.0, 0.2]])
+    second = np.array([[2.3, 0.1], [3.0, 0.1]])
+    for far, same in ((3.0, True), (3.2, False)):  # median 0.65 (matched) or 0.75 (not)
+        second[1, 0] = far
+        ids = []
+        # (No restarts: the new centre lies 0.45-0.55 m off the predicted one.)
+        for trk in (reference.SegmentTracker(**PARAMS, restart_jump=0.0),
+                    compiled.SegmentTracker(**PARAMS, restart_jump=0.0)):
+            a = np.asarray(trk.update(first, np.zeros(3, dtype=np.int64)))
+            b = np.asarray(trk.update(second, np.zeros(2, dtype=np.int64)))
+            ids.append((a.tolist(), b.tolist()))
+        assert ids[0] == ids[1]
+        assert (ids[1][1][0] == ids[1][0][0]) is same
