@@ -42,6 +42,9 @@ recommended-v7:
 recommended-v8:
   label: Recommended v8 (label-free, the conditional quantile)
   preset: recommended-v8
+recommended-v9:
+  label: Recommended v9 (label-free, segments across a dropped return)
+  preset: recommended-v9
 # A setting not in a preset yet, with the preset's calibration (calibration_loop "any": its
 # factors were not drawn in this loop): rows of single returns beside the fits.
 recommended-return-rows:

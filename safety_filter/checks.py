@@ -354,7 +354,7 @@ def check_calibration(cal: Any, cfg: Any, range_noise: float | None, max_range: 
             f"filter config 'conformal_variant' is {wanted} but the calibration was made with "
             f"the {quantile(*made)} quantile; {fix} (it takes the preset's quantile)")
     ours = segmentation_record(cfg.segment_gap_widths, cfg.free_space_gate,
-                               cfg.restart_inherit, cfg.split_covering)
+                               cfg.restart_inherit, cfg.split_covering, cfg.segment_bridge)
     theirs = cal.fit.get("segmentation")
     if calibration_loop == "any" and isinstance(theirs, dict):
         # A study of the cut with a calibration made without it (no guarantee: the loop's

@@ -66,7 +66,7 @@ ADDED_KEYS: dict[str, Any] = {"segment_gap_widths": 0.0, "swallowed_returns": Fa
                               "prediction": "reflect", "restart_inherit": 0.0,
                               "split_covering": 0, "gatekeeper_least_violation": False,
                               "part_group": False, "conformal_variant": "marginal",
-                              "confidence_delta": None}
+                              "confidence_delta": None, "segment_bridge": 0}
 #: How the conformal factor of an obstacle is chosen.
 CALIBRATION_MODES = ("marginal", "mondrian")
 #: Which conformal quantile the calibration takes (safety_filter.perception.conformal): the
@@ -132,6 +132,7 @@ class FilterConfig:
     segment_gap_widths: float = 0.0  # label-free: hits this many robot widths apart always break
     free_space_gate: float = 0.0  # m, label-free: drop new hits in the last scan's free space
     split_covering: int = 0  # label-free: cut a fit containing the robot, this deep (0: off)
+    segment_bridge: int = 0  # label-free: rays without return a segment may span (0: off)
     # --- rows: rows robust to scan-to-scan jitter of h, wall rows, return rows ----------------
     robust_rows: bool = False  # also require h_i + dt L_g h_i u >= eps (eps: calibrated bound)
     jitter_margin: float | None = None  # eps; None: the calibration's conformal jitter bound
@@ -262,7 +263,7 @@ SECTIONS: dict[str, tuple[str, ...]] = {
                     "conformal_variant", "confidence_delta"),
     "perception": ("perception", "min_semi_axis", "ray_window", "fusion_scans", "fit_depth",
                    "fit_depth_along", "segment_gap_widths", "free_space_gate",
-                   "split_covering"),
+                   "split_covering", "segment_bridge"),
     "rows": ("robust_rows", "jitter_margin", "workspace_rows", "return_rows", "return_margin",
              "return_sectors", "swallowed_returns"),
     "deadlock": ("deadlock", "deadlock_window", "deadlock_distance", "escape_duration",
@@ -449,7 +450,7 @@ def _coerce(key: str, value: Any) -> Any:
         return value
     if isinstance(default, int) and key in ("ray_window", "fusion_scans", "track_window",
                                             "track_min_sightings", "return_sectors",
-                                            "split_covering"):
+                                            "split_covering", "segment_bridge"):
         _check(isinstance(value, (int, np.integer)) and not isinstance(value, bool), key,
                "must be an integer", value)
         return int(value)
@@ -482,6 +483,7 @@ BOUNDS: dict[str, tuple[float, float, bool]] = {
     "segment_gap_widths": (0.0, 100.0, False),  # robot widths (0: off)
     "free_space_gate": (0.0, 10.0, False),  # m (0: off)
     "split_covering": (0, 6, False),  # levels of cuts (0: off; 6: at most 64 parts)
+    "segment_bridge": (0, 3, False),  # rays without return between two hits (0: off)
     "return_margin": (0.0, 10.0, False),  # m
     "return_sectors": (1, 3600, False),  # sectors
     "jitter_margin": (0.0, 100.0, False),  # in h (shipped calibrations: 0.13-0.66)
@@ -557,6 +559,10 @@ def validate_filter_config(cfg: FilterConfig) -> FilterConfig:
         # The sensor's labels never group two obstacles: their fits do not surround the robot.
         raise ValueError("filter config key 'split_covering' needs perception 'segments' (it "
                          "cuts the label-free fits that contain the robot)")
+    if cfg.segment_bridge > 0 and cfg.perception != "segments":
+        # The sensor's labels say which hits are one obstacle's: nothing to bridge.
+        raise ValueError("filter config key 'segment_bridge' needs perception 'segments' (it "
+                         "joins label-free segments across rays without return)")
     if cfg.part_group and cfg.split_covering <= 0:
         # Without cuts the group stays empty (with calibration_mode 'marginal' it is unused).
         raise ValueError("filter config key 'part_group' needs 'split_covering' > 0 (it gives "

@@ -119,7 +119,8 @@ def segment(filt: Any, state: FloatArray, points: FloatArray, hits: NDArray[np.i
         hit = kept
     filtered, seg = segment_scan(points, hit, state[:2], cyclic, filt.config.ray_window,
                                  float(filt.range_noise), quantile=SEGMENTATION["quantile"],
-                                 max_gap=filt._segment_max_gap)
+                                 max_gap=filt._segment_max_gap,
+                                 bridge=filt.config.segment_bridge)
     ids = segments.update(filtered, seg)
     filt.timings["segment"] += time.perf_counter() - start
     return ids, filtered

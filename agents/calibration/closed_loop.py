@@ -411,7 +411,8 @@ def calibrate_closed_loop(
         fit["segmentation"] = segmentation_record(fcfg.segment_gap_widths,
                                                      fcfg.free_space_gate,
                                                      fcfg.restart_inherit,
-                                                     fcfg.split_covering)
+                                                     fcfg.split_covering,
+                                                     fcfg.segment_bridge)
     if fcfg.motion == "tracked":  # the prediction region holds for this tracker only
         fit.update(motion="tracked", track_window=fcfg.track_window)
         if fcfg.track_shrinkage > 0:  # (older calibrations hold no key: 0, least squares)

@@ -90,15 +90,16 @@ INCIDENCE = math.radians(SETTINGS["incidence_deg"])
 
 
 def segmentation_record(gap_widths: float, free_space_gate: float = 0.0,
-                        restart_inherit: float = 0.0, split_covering: int = 0
-                        ) -> dict[str, Any]:
+                        restart_inherit: float = 0.0, split_covering: int = 0,
+                        bridge: int = 0) -> dict[str, Any]:
     """The segmentation settings a calibration records (and a filter must match).
 
     ``SETTINGS``, with ``max_gap_widths`` when the filter's ``segment_gap_widths`` is on,
     ``free_space_gate`` when that is on and ``restart_inherit`` (the velocity a restarted track
     hands on, :class:`~safety_filter.perception.tracking.ObstacleTracker`) and
-    ``split_covering`` (:mod:`~safety_filter.perception.cover_split`) when each is on (records
-    made before those keys hold none: off).
+    ``split_covering`` (:mod:`~safety_filter.perception.cover_split`) and ``bridge`` (the rays
+    without return a segment may span, :func:`segment_scan`) when each is on (records made
+    before those keys hold none: off).
     """
     record = dict(SETTINGS)
     if gap_widths != 0.0:
@@ -109,6 +110,8 @@ def segmentation_record(gap_widths: float, free_space_gate: float = 0.0,
         record["restart_inherit"] = restart_inherit
     if split_covering != 0:
         record["split_covering"] = split_covering
+    if bridge != 0:
+        record["bridge"] = bridge
     return record
 
 
@@ -119,7 +122,7 @@ def breakpoint_noise(noise: float, window: int, quantile: float = 0.99) -> float
 
 def segment_scan(
     points: FloatArray, hit: NDArray[np.bool_], origin: FloatArray, cyclic: bool, window: int,
-    noise: float, quantile: float = 0.99, max_gap: float = math.inf,
+    noise: float, quantile: float = 0.99, max_gap: float = math.inf, bridge: int = 0,
 ) -> tuple[FloatArray, NDArray[np.int64]]:
     """Segment ids of the rays of one scan (and the filtered points they were found on).
 
@@ -136,6 +139,10 @@ def segment_scan(
         quantile: of the filtered noise, added to the breakpoint distance.
         max_gap: metres; consecutive hits farther apart than this (plus the noise allowance)
             always break, whatever the adaptive distance (inf: no cap).
+        bridge: rays without return (at most this many in a row) that two hits of one segment
+            may have between them: they join when their gap is within the breakpoint distance
+            for that many more ray steps (a dropped return inside a surface no longer cuts it
+            in two; 0: only neighbouring rays join).
 
     Returns:
         ``(filtered points (K, 2), segment ids (K,))``: ids ``0 .. S-1`` in ray order, -1
@@ -162,9 +169,11 @@ def segment_scan(
         raise ValueError(f"origin must be finite, got {[ox, oy]}")
     if isinstance(window, bool) or not isinstance(window, (int, np.integer)) or window < 0:
         raise ValueError(f"window must be a non-negative integer, got {window!r}")
+    if isinstance(bridge, bool) or not isinstance(bridge, (int, np.integer)) or bridge < 0:
+        raise ValueError(f"bridge must be a non-negative integer, got {bridge!r}")
     q = breakpoint_noise(noise, window, quantile)
     ok, filt, ids = _segment_kernel(x, h, ox, oy, bool(cyclic), int(window), q, INCIDENCE,
-                                    float(max_gap))
+                                    float(max_gap), int(bridge))
     if not ok:
         raise ValueError("points must be finite (found NaN or inf) where hit is True")
     return filt, ids
@@ -172,15 +181,17 @@ def segment_scan(
 
 @nb.njit(cache=True)
 def _segment_kernel(points: FloatArray, hit: NDArray[np.bool_], ox: float, oy: float,
-                    cyclic: bool, window: int, q: float, incidence: float, max_gap: float
-                    ) -> tuple[bool, FloatArray, NDArray[np.int64]]:
+                    cyclic: bool, window: int, q: float, incidence: float, max_gap: float,
+                    bridge: int = 0) -> tuple[bool, FloatArray, NDArray[np.int64]]:
     """(finite hits, filtered points, segment ids) of :func:`segment_scan`.
 
     Steps: the minimum filter over neighbouring hits (:mod:`denoise`'s kernel, all hits one
     label), the ray spacing (the median angular step between consecutive hits per ray index),
     a break between consecutive hits farther apart than ``min(r sin(dphi) / sin(incidence -
     dphi), max_gap) + q``, and the hits before the first break joined to the last segment
-    (cyclic scans).
+    (cyclic scans). With ``bridge``, a hit and the next hit ``m + 1`` rays on (``m <= bridge``
+    rays without return between them) join when they are within ``min(r sin((m + 1) dphi) /
+    sin(incidence - (m + 1) dphi), max_gap) + q``.
     """
     k = points.shape[0]
     ids = np.full(k, -1, dtype=np.int64)
@@ -251,16 +262,56 @@ def _segment_kernel(points: FloatArray, hit: NDArray[np.bool_], ox: float, oy: f
     elif all_joined:  # every ray a hit, each joined to the next: one closed contour
         ids[:] = 0
         return True, filt, ids
+    # bridged[j]: hit j joins the next hit across the rays without return after it.
+    bridged = np.zeros(k, dtype=np.bool_)
+    for j in range(k if bridge > 0 else 0):
+        if not hit[j]:
+            continue
+        for m in range(1, bridge + 1):
+            nj = j + m + 1
+            if nj >= k:
+                if not cyclic:
+                    break
+                nj -= k
+            gap_ray = j + m if j + m < k else j + m - k
+            if hit[gap_ray]:
+                break  # a hit between: the next hit is nearer (joined[] decides)
+            if not hit[nj]:
+                continue
+            steps = m + 1
+            far = math.sin(steps * dphi) / math.sin(max(incidence - steps * dphi, 1e-3))
+            gx = filt[nj, 0] - filt[j, 0]
+            gy = filt[nj, 1] - filt[j, 1]
+            r = math.hypot(filt[j, 0] - ox, filt[j, 1] - oy)
+            bridged[j] = math.hypot(gx, gy) <= min(r * far, max_gap) + q
+            break
     # A segment starts at every hit whose predecessor does not join it; hits before the first
     # start continue the last segment across the seam (cyclic scans only: ray 0 of a
     # non-cyclic scan starts one when it is a hit). Every id is some start's, so the ids are
     # 0 .. S-1 in ray order already.
+    # (prev_hit: the hit before j, and whether it bridges to j.)
     seg = -1
+    prev_hit = -1
+    if cyclic and bridge > 0:
+        for j in range(k - 1, -1, -1):
+            if hit[j]:
+                prev_hit = j
+                break
     for j in range(k):
         if hit[j]:
-            if not joined[j - 1 if j > 0 else k - 1]:
+            before = j - 1 if j > 0 else k - 1
+            joins = joined[before] or (
+                prev_hit >= 0 and prev_hit != before and bridged[prev_hit]
+                and (cyclic or prev_hit < j))
+            if not joins:
                 seg += 1
             ids[j] = seg
+            prev_hit = j
+    if seg < 0:  # (bridged all the way round: one closed contour)
+        for j in range(k):
+            if hit[j]:
+                ids[j] = 0
+        return True, filt, ids
     for j in range(k):
         if not hit[j]:
             continue

@@ -35,6 +35,7 @@ perception:  # labels and fits (must match the calibration's; the filter checks)
   segment_gap_widths: 0.0  # label-free: hits this many robot widths apart always break (0: off)
   free_space_gate: 0.0  # m, label-free: drop new hits in the last scan's free space (0: off)
   split_covering: 0  # label-free: cut fits that contain the robot, this deep (0: off)
+  segment_bridge: 0  # label-free: rays without return a segment may span (0: off)
 rows:  # rows robust to scan-to-scan jitter of h, wall rows, return rows
   robust_rows: true  # also require h_i + dt L_g h_i u >= eps (eps: calibrated bound)
   jitter_margin: null  # eps; None: the calibration's conformal jitter bound
