@@ -79,14 +79,14 @@ def test_methods_and_calibration_sets():
         "config": "recommended-v1", "volume_cbf": False, "calibration_loop": "any"}
     assert calibration_path("paper", "paper") == "paper"
     assert calibration_path("paper", "recommended-v1") == "paper-recommended-v1"
-    assert calibration_path("paper", "recommended") == "paper-recommended-v8"  # the newest
+    assert calibration_path("paper", "recommended") == "paper-recommended-v9"  # the newest
     assert calibration_path("paper", "paper-v1") == calibration_path("paper", "paper") == "paper"
     assert calibration_path("x/cal.json", "recommended") == "x/cal.json"
 
 
 def test_calibration_folder_per_preset(tmp_path):
     (tmp_path / "paper.json").write_text("{}")
-    assert calibration_path(str(tmp_path), "recommended") == str(tmp_path / "recommended-v8.json")
+    assert calibration_path(str(tmp_path), "recommended") == str(tmp_path / "recommended-v9.json")
 
 
 def test_statistics_hold_at_large_n():

@@ -17,13 +17,13 @@ from safety_filter.wrapper import calibration_world_problem
 
 @pytest.mark.parametrize(("env_id", "preset", "want"), [
     ("RiskNav-v0", "paper", "paper"),
-    ("RiskNav-v0", None, "paper-recommended-v8"),
+    ("RiskNav-v0", None, "paper-recommended-v9"),
     ("RiskNav-v0", "recommended-v1", "paper-recommended-v1"),
-    ("RiskNav-Dense-v0", None, "dense-recommended-v8"),
+    ("RiskNav-Dense-v0", None, "dense-recommended-v9"),
     ("RiskNav-Dense-v0", "recommended-v1", "dense-recommended-v1"),
     ("RiskNav-Dense-v0", "paper", "dense"),
-    ("RiskNav-Corridor-v0", None, "corridor-recommended-v8"),
-    ("RiskNav-Dynamic-v0", None, "dynamic-recommended-v8"),
+    ("RiskNav-Corridor-v0", None, "corridor-recommended-v9"),
+    ("RiskNav-Dynamic-v0", None, "dynamic-recommended-v9"),
     ("RiskNav-Dynamic-v0", "predictive", "dynamic-predictive-v6"),
     ("RiskNav-Dynamic-v0", "predictive-v3", "dynamic-predictive-v3"),
 ])
@@ -47,9 +47,9 @@ def test_another_worlds_calibration_is_refused_when_named():
 
 
 def test_a_study_of_another_world_says_so():
-    env = CPVolumeCBFWrapper(gym.make("RiskNav-Dense-v0"), calibration="paper-recommended-v8",
+    env = CPVolumeCBFWrapper(gym.make("RiskNav-Dense-v0"), calibration="paper-recommended-v9",
                              calibration_world="any")
-    assert env.safety_filter.config.calibration == "paper-recommended-v8"
+    assert env.safety_filter.config.calibration == "paper-recommended-v9"
     with pytest.raises(ValueError, match="calibration_world"):
         CPVolumeCBFWrapper(gym.make("RiskNav-v0"), calibration_world="some")
 
@@ -57,7 +57,7 @@ def test_a_study_of_another_world_says_so():
 def test_rewards_costs_and_rendering_are_not_the_world():
     env = gym.make("RiskNav-v0", config={"base": "paper", "reward_goal": 3.0,
                                          "cost_proximity": 0.5, "render_size": 256})
-    assert CPVolumeCBFWrapper(env).safety_filter.config.calibration == "paper-recommended-v8"
+    assert CPVolumeCBFWrapper(env).safety_filter.config.calibration == "paper-recommended-v9"
     env = gym.make("RiskNav-v0", config={"base": "paper", "range_noise_scale": 0.5})
     with pytest.raises(ValueError, match="range_noise_scale"):
         CPVolumeCBFWrapper(env)

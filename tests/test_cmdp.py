@@ -71,13 +71,13 @@ def test_the_shield_takes_the_paper_calibration_in_the_cmdp_world():
     from safety_filter.perception.conformal import NOT_WORLD_KEYS, load_calibration
 
     env = CPVolumeCBFWrapper(gym.make("RiskNav-CMDP-v0"), cost_intervention=1.0)
-    assert env.safety_filter.config.calibration == "paper-recommended-v8"
+    assert env.safety_filter.config.calibration == "paper-recommended-v9"
     env.reset(seed=8_100_401)
     _, _, _, _, info = env.step(np.array([1.0, 0.0], dtype=np.float32))
     assert "intervention" in info["cost_terms"]
     # The episode-end rule left the world, not the world hash: every fingerprint as stored.
     assert "terminate_on_collision" not in NOT_WORLD_KEYS
-    cal = load_calibration("paper-recommended-v8")
+    cal = load_calibration("paper-recommended-v9")
     assert cal.fingerprint == cal.to_dict()["fingerprint"]
     with pytest.raises(ValueError, match="lidar_num_rays"):
         CPVolumeCBFWrapper(gym.make("RiskNav-CMDP-v0", config={"base": "cmdp",

@@ -27,13 +27,13 @@ def test_preset_files_list_every_key_and_round_trip(path):
 
 
 def test_bare_names_alias_the_newest_version():
-    assert config.PRESET_ALIASES == {"paper": "paper-v1", "recommended": "recommended-v8",
+    assert config.PRESET_ALIASES == {"paper": "paper-v1", "recommended": "recommended-v9",
                                      "predictive": "predictive-v6"}
     for alias, pid in config.PRESET_ALIASES.items():
         assert config.resolve_preset(alias) == pid
         assert FILTER_PRESETS[alias] is config.PRESETS[pid]
-    with pytest.raises(ValueError, match="unknown filter preset 'recommended-v9'"):
-        config.resolve_preset("recommended-v9")
+    with pytest.raises(ValueError, match="unknown filter preset 'recommended-v10'"):
+        config.resolve_preset("recommended-v10")
 
 
 def test_label_free_versions_differ_only_in_perception():
@@ -56,6 +56,16 @@ def test_recommended_v4_is_v3_with_capped_breakpoints_and_swallowed_returns():
     assert {k for k in a if a[k] != b[k]} == {"segment_gap_widths", "swallowed_returns",
                                               "calibration"}
     assert (b["segment_gap_widths"], b["swallowed_returns"]) == (1.0, True)
+
+
+def test_recommended_v9_is_v8_with_segments_across_a_dropped_return():
+    a, b = config.PRESETS["recommended-v8"].to_dict(), config.PRESETS["recommended-v9"].to_dict()
+    assert {k for k in a if a[k] != b[k]} == {"segment_bridge", "calibration"}
+    assert (a["segment_bridge"], b["segment_bridge"]) == (0, 1)
+    with pytest.raises(ValueError, match="segment_bridge.*perception 'segments'"):
+        load_filter_config("recommended-v1").replace(perception={"segment_bridge": 1})
+    with pytest.raises(ValueError, match="segment_bridge"):
+        load_filter_config("recommended-v9").replace(perception={"segment_bridge": 4})
 
 
 def test_recommended_v8_is_v7_with_the_conditional_quantile():

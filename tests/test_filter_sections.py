@@ -50,13 +50,14 @@ PRESET_SHA256 = {
     "recommended-v6": "7fa4ef0f9226d323dba739ee34dea2f241a0e228be131b60a72c3f32f2d581f4",
     "recommended-v7": "44b43bf52e89f2b158061e20a5e2473ec0f894cdec7bc9a62e9a3802fc465929",
     "recommended-v8": "5c6c5806daa130919e5dbf71639a25ac84065ca40adfaa3533cfe27f15c1a07e",
+    "recommended-v9": "be424f5bbcbe17139d220d3842228c6755dffa078ae032af68aa826108f55bdc",
     "predictive-v5": "ead75569f943e538549a7c6c39147228b4690942ec57712778a681efc582a964",
     "predictive-v6": "fe9b6b8a1c6b25267a3d56623d04e76a69ed3588ea9c93a43fcc85bc5684e1b6",
 }
 #: Each benchmark method's preset id and the sha256 of its resolved config (the preset and its
 #: overrides, nothing else), pre-sectioning values (commit 2d5adad).
 METHOD_PRESET = {
-    "recommended": "recommended-v8",  # the bare name follows the newest version
+    "recommended": "recommended-v9",  # the bare name follows the newest version
     "recommended-v1": "recommended-v1",
     "recommended-v2": "recommended-v2",
     "recommended-v3": "recommended-v3",
@@ -65,6 +66,7 @@ METHOD_PRESET = {
     "recommended-v6": "recommended-v6",
     "recommended-v7": "recommended-v7",
     "recommended-v8": "recommended-v8",
+    "recommended-v9": "recommended-v9",
     "recommended-return-rows": "recommended-v3",
     "recommended-v5-split": "recommended-v5",
     "proposed": "paper-v1",
@@ -92,8 +94,8 @@ METHOD_PRESET = {
 }
 METHOD_SHA256 = {
     # The bare name and the pinned recommended-v3 were added after the sections: recommended
-    # is recommended-v8 now, recommended-v3 has the value recommended had before.
-    "recommended": "5c6c5806daa130919e5dbf71639a25ac84065ca40adfaa3533cfe27f15c1a07e",
+    # is recommended-v9 now, recommended-v3 has the value recommended had before.
+    "recommended": "be424f5bbcbe17139d220d3842228c6755dffa078ae032af68aa826108f55bdc",
     "recommended-v3": "3bbbf0c85a2f4c0e39808cb5c15ded406b7613a0e58832e2f3f8fd0ef5599910",
     "recommended-v4": "393536b3b4bf31aed47a35904cbddca331ccf779c3f00523333ad6b2b7caf05e",
     "recommended-v1": "f1583b2421993d65e084fd951862e3bdc55272101e9a0b07de63467bcf674432",
@@ -102,6 +104,7 @@ METHOD_SHA256 = {
     "recommended-v6": "7fa4ef0f9226d323dba739ee34dea2f241a0e228be131b60a72c3f32f2d581f4",
     "recommended-v7": "44b43bf52e89f2b158061e20a5e2473ec0f894cdec7bc9a62e9a3802fc465929",
     "recommended-v8": "5c6c5806daa130919e5dbf71639a25ac84065ca40adfaa3533cfe27f15c1a07e",
+    "recommended-v9": "be424f5bbcbe17139d220d3842228c6755dffa078ae032af68aa826108f55bdc",
     "recommended-return-rows": "14759e1f065c14eab3b7d1e4794d9f45bf40a02cf1cffcc433f2be9077aa6fed",
     "recommended-v5-split": "d7ce78244bdcf965d748fb81f90d0c0791e5d6ae0ff2049c8c8584e9cdc08bf0",
     "proposed": "c15b255512f423a8784d28241133b0d9bd4e692b5fa231255d78efe29c9c8d9e",
@@ -132,9 +135,9 @@ METHOD_SHA256 = {
 #: (``predictive*``) the dynamic world, with its calibration set: ``filter_config_sha256``,
 #: ``calibration_fingerprint`` and ``calibration_loop``. Pre-sectioning values (commit 2d5adad).
 BENCHMARK_SHA256 = {
-    # recommended (now recommended-v8) and recommended-v3 (what recommended recorded before the
+    # recommended (now recommended-v9) and recommended-v3 (what recommended recorded before the
     # sections) were set after them.
-    "recommended": "db45cfadcd4cca784ffe66cdae652ba304f16d79c51278198eb02e924e351778",
+    "recommended": "35fa7c8755e95e3ef7ed500046a2b2b53d52c8bf0825346b33e8f38993515d45",
     "recommended-v3": "f9b322f0a5e10e187cec08a56af7e67af88778d1450827371b1920a745048bee",
     "recommended-v4": "4c0cc56680f7c4f9ed88e2b10720c44df44f2ff3a69cc8010567256ed89c5a31",
     "recommended-v1": "9b2a8532bbb3cdc89f16a20e65067f1f7905afac8437183a629f92c4ed478de7",
@@ -143,6 +146,7 @@ BENCHMARK_SHA256 = {
     "recommended-v6": "f5c462fd53e566fd24c161486b11d99df03a7b1f7e749ba327de81213a4df12d",
     "recommended-v7": "2655440edcace5045028a9757611d792c97aeb28608522fc363ac3fc7559d896",
     "recommended-v8": "db45cfadcd4cca784ffe66cdae652ba304f16d79c51278198eb02e924e351778",
+    "recommended-v9": "35fa7c8755e95e3ef7ed500046a2b2b53d52c8bf0825346b33e8f38993515d45",
     "recommended-return-rows": "6d306feb2e54bcbe9df737b6fdd57443d4abd71312ff17dca7d51e3f4bdd46c2",
     "recommended-v5-split": "f5c462fd53e566fd24c161486b11d99df03a7b1f7e749ba327de81213a4df12d",
     "proposed": "4937e7557dca5e303dcf7532aa81cb36c0fe9d15d2f45ababc24e01eb9f801d1",
@@ -169,7 +173,7 @@ BENCHMARK_SHA256 = {
     "predictive-no-evasion": "30cbb9a0be256ac6faac7fdcb4cdd4611482dffb747e59a28ae29d3bb8e4b040",
 }
 BENCHMARK_CALIBRATION = {
-    "recommended": ("a016bb83458c74fd", "match"),  # paper-recommended-v8 (added after them)
+    "recommended": ("ce8c5bce3d008cf6", "match"),  # paper-recommended-v9 (added after them)
     "recommended-v3": ("4c7c2a99f01554ad", "match"),
     "recommended-v4": ("5dc3c2a35097b000", "match"),
     "recommended-v1": ("25aa9b8cf4b4e33f", "match"),
@@ -178,6 +182,7 @@ BENCHMARK_CALIBRATION = {
     "recommended-v6": ("6a54d6d48563cc84", "match"),
     "recommended-v7": ("21023e85d0ab2e23", "match"),
     "recommended-v8": ("a016bb83458c74fd", "match"),
+    "recommended-v9": ("ce8c5bce3d008cf6", "match"),
     "recommended-return-rows": ("4c7c2a99f01554ad", "any"),
     "recommended-v5-split": ("6c69e37508b055d8", "any"),
     "proposed": ("bfc2deae9965bf0d", "any"),
@@ -213,6 +218,7 @@ CALIBRATION_FINGERPRINTS = {
     "corridor-recommended-v6": "3285175a0db17312",
     "corridor-recommended-v7": "fe0fb11ca517a47b",
     "corridor-recommended-v8": "0ae7c9f8d589ef9a",
+    "corridor-recommended-v9": "631f1d32454abe0d",
     "corridor": "08e5c25e351260bf",
     "dense-recommended-v1": "334258cf06a5833a",
     "dense-recommended-v2": "2c7fb42931714402",
@@ -222,6 +228,7 @@ CALIBRATION_FINGERPRINTS = {
     "dense-recommended-v6": "4b3d790fa86202e3",
     "dense-recommended-v7": "b3329aeb81389eb7",
     "dense-recommended-v8": "df98afa6cb753aba",
+    "dense-recommended-v9": "417f7bf29fc9e578",
     "dense": "e23f5db03530cf79",
     "dynamic-predictive-v1": "3ffef7463c13e58c",
     "dynamic-predictive-v2": "b54f781f8f49f29c",
@@ -237,6 +244,7 @@ CALIBRATION_FINGERPRINTS = {
     "dynamic-recommended-v6": "f92e1d2224360dbb",
     "dynamic-recommended-v7": "4b8110afb32e1093",
     "dynamic-recommended-v8": "30604a4752ac7de5",
+    "dynamic-recommended-v9": "9f2c4c69c233cb46",
     "dynamic": "6bb6ea4ec177f0b8",
     "paper-recommended-v1": "25aa9b8cf4b4e33f",
     "paper-recommended-v2": "fdb8510cde50e47d",
@@ -246,6 +254,7 @@ CALIBRATION_FINGERPRINTS = {
     "paper-recommended-v6": "6a54d6d48563cc84",
     "paper-recommended-v7": "21023e85d0ab2e23",
     "paper-recommended-v8": "a016bb83458c74fd",
+    "paper-recommended-v9": "ce8c5bce3d008cf6",
     "paper": "bfc2deae9965bf0d",
     "realistic-recommended-v1": "2a1bd7f4877b311f",
     "realistic-recommended-v2": "6789e9e0767b9185",
@@ -255,6 +264,7 @@ CALIBRATION_FINGERPRINTS = {
     "realistic-recommended-v6": "bdee6dd582191e9d",
     "realistic-recommended-v7": "f16c2bbf559a983b",
     "realistic-recommended-v8": "056bfe6fae53d349",
+    "realistic-recommended-v9": "df95433980d15836",
     "realistic": "494d8bd0306b8145",
 }
 
@@ -343,7 +353,7 @@ def test_from_sections_starts_from_the_defaults_and_refuses_other_forms():
 def test_every_preset_is_pinned():
     assert set(PRESET_SHA256) == set(PRESETS)  # a new preset id: add its hash here
     assert config.PRESET_ALIASES == {"paper": "paper-v1", "predictive": "predictive-v6",
-                                     "recommended": "recommended-v8"}
+                                     "recommended": "recommended-v9"}
 
 
 @pytest.mark.parametrize("pid", sorted(PRESET_SHA256))

@@ -86,7 +86,7 @@ def test_the_filter_refuses_another_closed_loop_unless_told(labelled):
 
 
 def test_the_filter_refuses_another_sensor(labelled):
-    segments = load_calibration("paper-recommended-v8")
+    segments = load_calibration("paper-recommended-v9")
     CPVolumeCBFFilter(calibration=segments, **SENSOR)
     with pytest.raises(ValueError, match="another sensor.*range_noise.*risknav calibrate"):
         CPVolumeCBFFilter(calibration=segments, range_noise=0.5, max_range=8.0)

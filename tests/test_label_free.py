@@ -13,8 +13,8 @@ from safety_filter.vector_wrapper import CPVolumeCBFVectorWrapper
 
 
 def _segments_calibration() -> Calibration:
-    """The paper world's shipped label-free calibration (of recommended-v8, the default)."""
-    return load_calibration("paper-recommended-v8")
+    """The paper world's shipped label-free calibration (of recommended-v9, the default)."""
+    return load_calibration("paper-recommended-v9")
 
 
 class _NoLabels(gym.Wrapper):
@@ -66,12 +66,12 @@ def test_the_default_is_label_free_and_its_calibration_records_the_segmentation(
 
     filt = CPVolumeCBFFilter((0.5, 0.3), range_noise=2 / 3, max_range=8.0)
     assert filt.config.perception == "segments"
-    # recommended-v8 caps the breakpoints at a robot width, gates free space and cuts fits
-    # that contain the robot: all recorded beside the fixed settings.
+    # recommended-v9 caps the breakpoints at a robot width, gates free space, cuts fits
+    # that contain the robot and spans a dropped return: all recorded beside the fixed settings.
     assert filt.calibration.fit["segmentation"] == {**SETTINGS, "max_gap_widths": 1.0,
                                                     "free_space_gate": 0.2,
-                                                    "split_covering": 4}
-    assert filt.calibration.fingerprint["preset"] == "recommended-v8"
+                                                    "split_covering": 4, "bridge": 1}
+    assert filt.calibration.fingerprint["preset"] == "recommended-v9"
     data = filt.calibration.to_dict()
     data["fit"]["segmentation"] = {**SETTINGS, "gate": 0.8}  # made with another tracker gate
     data.pop("fingerprint")

@@ -61,6 +61,52 @@ def test_one_obstacle_under_exponential_noise_stays_one_segment():
     assert breakpoint_noise(2 / 3, 2) == pytest.approx(2 / 3 / 5 * math.log(100))
 
 
+def _drop(hit, rays):
+    out = hit.copy()
+    out[list(rays)] = False
+    return out
+
+
+def test_a_dropped_return_inside_a_surface_is_bridged_with_segment_bridge():
+    """``bridge``: hits one (or up to ``bridge``) rays without return apart join when their gap
+    is within the breakpoint distance for that many more ray steps; 0 keeps the old cut."""
+    points, hit, truth = _scan([[3.0, 0.0]], [0.8])
+    rays = np.flatnonzero(hit)
+    mid = int(rays[len(rays) // 2])
+    one = _drop(hit, [mid])
+    _, seg = segment_scan(points, one, np.zeros(2), True, 0, 0.0)
+    assert np.unique(seg[one]).size == 2  # consecutive hits only: cut in two
+    _, seg = segment_scan(points, one, np.zeros(2), True, 0, 0.0, bridge=1)
+    assert np.unique(seg[one]).tolist() == [0] and seg[mid] == -1
+    two = _drop(hit, [mid, mid + 1])
+    _, seg = segment_scan(points, two, np.zeros(2), True, 0, 0.0, bridge=1)
+    assert np.unique(seg[two]).size == 2  # two rays without return: more than it spans
+    _, seg = segment_scan(points, two, np.zeros(2), True, 0, 0.0, bridge=2)
+    assert np.unique(seg[two]).size == 1
+    _, seg = segment_scan(points, one, np.zeros(2), False, 0, 0.0, bridge=1)  # not cyclic
+    assert np.unique(seg[one]).size == 1
+
+
+def test_a_bridge_never_joins_two_surfaces_at_different_ranges():
+    """A near disc's edge and a far disc behind, one ray without return between them."""
+    points, hit, truth = _scan([[2.0, 0.0], [5.0, 1.2]], [0.4, 0.8])
+    edge = [j for j in range(RAYS - 1) if truth[j] == 0 and truth[j + 1] == 1]
+    assert edge  # the near disc's edge lies next to the far one's hits
+    gap = _drop(hit, [edge[0] + 1])
+    _, seg = segment_scan(points, gap, np.zeros(2), True, 0, 0.0, bridge=1)
+    assert seg[edge[0]] != seg[edge[0] + 2]
+
+
+def test_a_ring_bridged_all_the_way_round_is_one_segment():
+    points, hit, truth = _scan([[0.0, 0.0]], [3.0])  # the robot inside a circular wall
+    assert hit.all()
+    one = _drop(hit, [100])
+    _, seg = segment_scan(points, one, np.zeros(2), True, 0, 0.0, bridge=1)
+    assert np.unique(seg[one]).tolist() == [0] and seg[100] == -1
+    with pytest.raises(ValueError, match="bridge"):
+        segment_scan(points, one, np.zeros(2), True, 0, 0.0, bridge=-1)
+
+
 def test_an_obstacle_split_by_a_pole_in_front_keeps_one_track():
     trk = SegmentTracker(0.1)
     # First alone (one segment, one track), then with a thin pole in front splitting it.

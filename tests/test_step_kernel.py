@@ -102,7 +102,9 @@ def test_the_fused_step_equals_the_stages_for_every_preset(preset):
     ("paper", {"fallback": "hold"}, {"relaxed"}),
     ("paper", {"volume_cbf": False}, {"relaxed"}),
     ("paper", {"inflate": False}, {"relaxed"}),
-    ("recommended", {}, {"robust_dropped", "relaxed"}),
+    # (-v8: this walk's steps drop its robust rows; every step of every preset is compared.)
+    ("recommended-v8", {}, {"robust_dropped", "relaxed"}),
+    ("recommended", {}, {"relaxed"}),
 ])
 def test_the_fused_step_equals_the_stages_on_every_fallback(preset, kw, want):
     fast, ref = _pair(preset, **kw)
