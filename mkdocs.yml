@@ -95,6 +95,7 @@ nav:
       - Pre-registered tables: results/preregistered.md
       - Pre-registered tables (v5): results/preregistered-v5.md
       - Pre-registered tables (v6): results/preregistered-v6.md
+      - Pre-registered tables (v9): results/preregistered-v9.md
       - Pre-registered tables (v8): results/preregistered-v8.md
       - Pre-registered tables (v7): results/preregistered-v7.md
       - Pre-registered tables (predictive-v6): results/preregistered-predictive-v6.md
