@@ -13,9 +13,11 @@ labelled pipeline (ray filter, scan fusion, depth points, fits, tracks) labels o
    ranges ``r_k`` belong to one segment unless ``|p_{k+1} - p_k| > r_k sin(dphi) /
    sin(lambda - dphi) + q``, with ``lambda`` the most grazing incidence still accepted (10 deg)
    and ``q`` the ``quantile`` of the filtered range noise (exponential of mean
-   ``noise / (2 window + 1)``: the least of ``2 window + 1`` draws). A ray with no return always
-   breaks. In a 360-degree scan the first and last segments are joined across the seam when no
-   break lies between them.
+   ``noise / (2 window + 1)``: the least of ``2 window + 1`` draws). A ray with no return
+   breaks, unless ``bridge`` allows it: a hit and the next one ``m + 1 <= bridge + 1`` rays on
+   join when within the same distance for ``(m + 1) dphi`` (a dropped return inside a surface,
+   which otherwise cuts it in two segments that may be tracked apart). In a 360-degree scan
+   the first and last segments are joined across the seam when no break lies between them.
 3. **Association** (:class:`SegmentTracker`, version 2): each track keeps the hits of its last
    sighting and a velocity (the mean of its scan-to-scan centre shifts, capped at
    ``max_speed``); its predicted hits are those moved by the velocity over its age. A segment's
