@@ -16,6 +16,7 @@ The agent's own action stays what the agent (and PPO) sees; the applied action i
 from __future__ import annotations
 
 import dataclasses
+import logging
 import math
 from typing import Any, SupportsFloat
 
@@ -213,7 +214,29 @@ def protocol_filter(limits: np.ndarray, robot_semi_axes: Any, env_config: Any,
         # The arena is a wall the robot cannot cross (the env clamps its position there).
         filt.set_workspace(
             (0.0, 0.0, float(env_config.arena_width), float(env_config.arena_height)))
+    if getattr(env_config, "moving_obstacles", False) and filt.config.motion == "static":
+        note_static_in_moving_world()
     return filt
+
+
+#: Logged once per process when a static-obstacle preset wraps an env whose obstacles move.
+STATIC_IN_MOVING_WORLD = (
+    "safety filter: this env's obstacles move, and the filter preset treats them as static "
+    "(its factors were calibrated in this world, but its CBF rows ignore the obstacles' "
+    "motion); config='predictive' tracks and predicts them")
+_STATIC_NOTED = False
+
+
+def note_static_in_moving_world() -> None:
+    """Log :data:`STATIC_IN_MOVING_WORLD` once per process.
+
+    A log record, as the compile message is: a benchmark that compares the static stack in a
+    moving world builds many such filters.
+    """
+    global _STATIC_NOTED
+    if not _STATIC_NOTED:
+        _STATIC_NOTED = True
+        logging.getLogger("safety_filter").warning(STATIC_IN_MOVING_WORLD)
 
 
 def check_symmetric_box(input_box: Any, limits: np.ndarray, name: str) -> None:

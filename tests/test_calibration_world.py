@@ -85,3 +85,21 @@ def test_world_mismatch_compares_missing_keys_with_their_defaults():
 ])
 def test_the_cli_default_calibration_is_found_by_world(config, want):
     assert default_calibration(config) == want
+
+
+def test_a_static_preset_in_a_moving_world_says_so_once(caplog, monkeypatch):
+    import safety_filter.wrapper as wrapper
+
+    monkeypatch.setattr(wrapper, "_STATIC_NOTED", False)
+    with caplog.at_level("WARNING", logger="safety_filter"):
+        CPVolumeCBFWrapper(gym.make("RiskNav-Dynamic-v0"))  # recommended: static obstacles
+        CPVolumeCBFWrapper(gym.make("RiskNav-Dynamic-v0"))
+        CPVolumeCBFWrapper(gym.make("RiskNav-v0"))
+    said = [r for r in caplog.records if r.getMessage() == wrapper.STATIC_IN_MOVING_WORLD]
+    assert len(said) == 1 and "config='predictive'" in said[0].getMessage()
+    monkeypatch.setattr(wrapper, "_STATIC_NOTED", False)
+    caplog.clear()
+    with caplog.at_level("WARNING", logger="safety_filter"):
+        CPVolumeCBFWrapper(gym.make("RiskNav-Dynamic-v0"), config="predictive")
+        CPVolumeCBFWrapper(gym.make("RiskNav-v0"))
+    assert not [r for r in caplog.records if r.getMessage() == wrapper.STATIC_IN_MOVING_WORLD]
