@@ -267,17 +267,14 @@ def _segment_kernel(points: FloatArray, hit: NDArray[np.bool_], ox: float, oy: f
     # bridged[j]: hit j joins the next hit across the rays without return after it.
     bridged = np.zeros(k, dtype=np.bool_)
     for j in range(k if bridge > 0 else 0):
-        if not hit[j]:
-            continue
+        if not hit[j] or hit[j + 1 if j + 1 < k else 0]:
+            continue  # no hit, or the next ray's hit is its neighbour (joined[] decides)
         for m in range(1, bridge + 1):
             nj = j + m + 1
             if nj >= k:
                 if not cyclic:
                     break
                 nj -= k
-            gap_ray = j + m if j + m < k else j + m - k
-            if hit[gap_ray]:
-                break  # a hit between: the next hit is nearer (joined[] decides)
             if not hit[nj]:
                 continue
             steps = m + 1
