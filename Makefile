@@ -5,7 +5,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 PIP := $(PY) -m pip --quiet --disable-pip-version-check
 
-.PHONY: demo test docs lint bench clean
+.PHONY: demo test docs lint bench clean clean-kernels
 
 $(VENV)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -37,3 +37,8 @@ bench: $(VENV)/.installed
 
 clean:
 	rm -rf $(VENV) build site *.egg-info
+
+# numba's on-disk cache of the kernels: a cached kernel is not recompiled when a kernel it calls
+# (in another file) changes, so clear it after editing one (docs/cli.md#warm-up).
+clean-kernels:
+	find safety_filter risk_nav_env agents -name '*.nbi' -delete -o -name '*.nbc' -delete

@@ -141,6 +141,34 @@ def test_box_closed_form():
     assert res.iterations <= 15
 
 
+def test_box_closed_form_equals_the_interior_point_solution():
+    # A box alone is solved in closed form (no iterations); the same box turned by 1e-9 rad takes
+    # the interior-point path. Rows in any order, scaled, with a zero padding row: the same answer.
+    rng = np.random.default_rng(12)
+    for _ in range(40):
+        w = rng.uniform(0.05, 3.0, 2)
+        c = rng.uniform(-2.0, 2.0, 2)
+        A = BOX_A.copy()
+        b = np.array([c[0] + w[0], w[0] - c[0], c[1] + w[1], w[1] - c[1]])
+        order = rng.permutation(4)
+        scale = rng.uniform(0.2, 5.0, 4)
+        A, b = A[order] * scale[:, None], b[order] * scale
+        A, b = np.vstack([A, np.zeros((1, 2))]), np.append(b, 1.0)
+        closed = max_inscribed_ellipsoid(A, b)
+        assert closed.status == STATUS_OPTIMAL and closed.iterations == 0
+        t = 1e-9
+        turn = np.array([[math.cos(t), -math.sin(t)], [math.sin(t), math.cos(t)]])
+        ipm = max_inscribed_ellipsoid(A @ turn, b)
+        assert ipm.status == STATUS_OPTIMAL and ipm.iterations > 0
+        np.testing.assert_allclose(closed.center, c, atol=1e-12)
+        np.testing.assert_allclose(closed.center, ipm.center, atol=1e-7)
+        np.testing.assert_allclose(closed.shape, ipm.shape, atol=1e-7)
+        np.testing.assert_allclose(closed.multipliers, ipm.multipliers, rtol=1e-6, atol=1e-9)
+        assert closed.value == pytest.approx(ipm.value, abs=1e-8)
+        assert closed.volume == pytest.approx(math.pi * w[0] * w[1], rel=1e-14)
+        assert closed.chebyshev_radius == pytest.approx(w.min(), rel=1e-14)
+
+
 def test_triangle_is_steiner_inellipse():
     # the largest ellipse in a triangle is its Steiner inellipse: centroid, pi/(3 sqrt 3) * area
     rng = np.random.default_rng(3)

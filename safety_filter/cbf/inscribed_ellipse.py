@@ -9,7 +9,10 @@ Native backend (the control loop's path), one compiled call without per-iteratio
 1. Rows are normalised (``||a_j|| = 1``). All-zero rows are padding: inactive when ``b_j >= 0``,
    an empty set when ``b_j < 0``. The rows bound the set iff no direction ``d != 0`` has
    ``a_j^T d <= 0`` for all rows; that cone's boundary rays are perpendicular to some row, so
-   testing ``+-a_k^perp`` for every ``k`` decides it exactly.
+   testing ``+-a_k^perp`` for every ``k`` decides it exactly. Four rows that are exactly
+   ``+-e1, +-e2`` (the filter's input box with no obstacle row cutting it, most steps) are
+   solved in closed form: ``c`` the box centre, ``H = diag(w1, w2)`` its half-widths,
+   ``lambda = 1 / (2 w_i)`` (no iterations).
 2. Chebyshev disc ``max r s.t. a_j^T x + r <= b_j``, exactly: the LP dual
    ``min b^T y s.t. sum_j y_j a_j = 0, sum_j y_j = 1, y >= 0`` is optimal at a vertex supported on
    three rows (or an antiparallel pair), with weights that are ratios of 2D cross products; the
@@ -89,6 +92,45 @@ _PARALLEL_TOL = 1e-12  # ||a_i + a_j|| below this: an antiparallel pair
 _TAU = 0.995  # fraction to the boundary, far from the solution
 _H0 = 0.9  # starting shape H = 0.9 I in the rescaled problem
 _N_REFINE = 1  # iterative-refinement steps per Newton direction
+
+
+@nb.njit(cache=True, error_model="numpy")
+def _box_half_widths(an: np.ndarray, bn: np.ndarray, nrm: np.ndarray, idx: np.ndarray,
+                     radius_tol: float, center: np.ndarray, shape: np.ndarray,
+                     lam_out: np.ndarray, cheb: np.ndarray) -> bool:
+    """Solve the SDP of an axis-aligned rectangle in closed form; False: not one (nothing set).
+
+    The four unit rows must be exactly ``+e1, -e1, +e2, -e2`` in some order (the filter's box
+    rows) with half-widths above ``radius_tol`` (a thinner box is left to the general path,
+    which calls it empty). The optimum maps the square's inscribed disc by the affine map of
+    the square onto the box: ``H = diag(w1, w2)``, ``c`` the box centre, and from the KKT
+    conditions ``lambda = 1 / (2 w_i)`` on both rows of axis ``i`` (in unit rows; divided by
+    the row norm for the given rows, as the general path's back-scaling).
+    """
+    slot = np.full(4, -1, dtype=np.int64)  # the row of +e1, -e1, +e2, -e2
+    for q in range(4):
+        a1, a2 = an[q, 0], an[q, 1]
+        if a2 == 0.0 and (a1 == 1.0 or a1 == -1.0):
+            s = 0 if a1 == 1.0 else 1
+        elif a1 == 0.0 and (a2 == 1.0 or a2 == -1.0):
+            s = 2 if a2 == 1.0 else 3
+        else:
+            return False
+        if slot[s] != -1:
+            return False
+        slot[s] = q
+    w1 = 0.5 * (bn[slot[0]] + bn[slot[1]])
+    w2 = 0.5 * (bn[slot[2]] + bn[slot[3]])
+    if not (w1 > radius_tol and w2 > radius_tol):
+        return False
+    center[0] = 0.5 * (bn[slot[0]] - bn[slot[1]])
+    center[1] = 0.5 * (bn[slot[2]] - bn[slot[3]])
+    cheb[0], cheb[1] = center[0], center[1]
+    shape[0, 0], shape[1, 1] = w1, w2
+    for s in range(4):
+        q = slot[s]
+        lam_out[idx[q]] = 0.5 / ((w1 if s < 2 else w2) * nrm[q])
+    return True
 
 
 @nb.njit(cache=True, error_model="numpy")
@@ -606,6 +648,13 @@ def volume_kernel(A: np.ndarray, b: np.ndarray, radius_tol: float, tol: float,
         k += 1
     if empty_row:
         return _EMPTY, center, shape, math.inf, lam_out, 0.0, cheb, -math.inf, 0
+    if k == 4 and _box_half_widths(an, bn, nrm, idx, radius_tol, center, shape, lam_out, cheb):
+        # The input box alone (no obstacle row cuts it: most of a filter's steps): its largest
+        # ellipse is the axis-aligned one through the four side midpoints, in closed form.
+        r = min(shape[0, 0], shape[1, 1])
+        value = -math.log(shape[0, 0] * shape[1, 1])
+        return _OPTIMAL, center, shape, value, lam_out, math.pi * shape[0, 0] * shape[1, 1], \
+            cheb, r, 0
     cr = np.empty((k, k))
     if _is_unbounded(an, k):
         # still say "empty" when the (unbounded-direction) set has no interior
