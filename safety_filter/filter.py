@@ -87,6 +87,7 @@ from safety_filter.cbf.step_kernel import (
     collide_kernel,
     solve_kernel,
     step_kernel,
+    step_kernel_batch,
 )
 from safety_filter.checks import (  # noqa: F401  (the bounds: re-exported, as before)
     DT_RANGE,
@@ -137,7 +138,8 @@ CALIBRATION_LOOPS = ("match", "any")
 #: ones whose on-disk cache :func:`kernels_cached` reads.
 _STEP_KERNELS = (certify_kernel, certify_kernel_batch, held_rows, row_violation,
                  scaling_kernel_batch, stack_kernel, stack_kernel_batch, step_kernel,
-                 collide_kernel, solve_kernel, bounds_clear, pair_clear, scan_clear)
+                 step_kernel_batch, collide_kernel, solve_kernel, bounds_clear, pair_clear,
+                 scan_clear)
 
 
 class CPVolumeCBFFilter:
@@ -765,6 +767,8 @@ def warm_up() -> None:
         for state in ([0.0, 0.0, 0.0], [1.6, -0.6, 0.0]):  # clear, then inside: relaxed path
             filt.filter(state, obstacles, [1.0, 0.3])
     filt.filter([0.0, 0.0, 0.0], stack_ellipses(obstacles), [1.0, 0.3])  # pair_clear
+    paper = CPVolumeCBFFilter((0.3, 0.2), config="paper")  # the batch's one compiled call
+    paper.filter_batch([[0.0, 0.0, 0.0]] * 2, [obstacles] * 2, [[1.0, 0.3]] * 2)
     points = rng.normal(size=(40, 2)) * 0.2 + [3.0, 0.0]
     fit_ellipses(points, np.zeros(40, dtype=np.int64), min_semi_axis=0.2)
     check_scan(points, np.zeros(40, dtype=np.int64), "points", "labels")  # scan_clear

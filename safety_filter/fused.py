@@ -33,6 +33,7 @@ from safety_filter.cbf.step_kernel import (
     collide_kernel,
     solve_kernel,
     step_kernel,
+    step_kernel_batch,
 )
 from safety_filter.geometry import FloatArray
 from safety_filter.results import FilterResult, filter_result
@@ -110,6 +111,63 @@ def fused_step(filt: Any, robot: RobotState, state: FloatArray, centers: FloatAr
         dh_t)
 
 
+def fused_steps(filt: Any, states: FloatArray, centers: list[FloatArray],
+                fitted: list[FloatArray], u_agents: FloatArray,
+                labels: list[NDArray[np.int64]], counts: list[NDArray[np.int64] | None]
+                ) -> list[FilterResult | None]:
+    """:func:`fused_step` for B robots with no monitor, static obstacles: one compiled call.
+
+    Robot ``e``'s result is what its own :func:`fused_step` gives (the same kernel on the same
+    arguments; ``tests/test_batch.py``), or None where that step defers (nothing of it is
+    read; the caller runs that robot's stages). The batch's one timing goes to ``sdp``, and
+    each answered robot counts as a call.
+    """
+    start = time.perf_counter()
+    n_env = states.shape[0]
+    sizes = [c.shape[0] for c in centers]
+    offsets = np.zeros(n_env + 1, dtype=np.int64)
+    np.cumsum(sizes, out=offsets[1:])
+    total = int(offsets[-1])
+    all_centers = np.ascontiguousarray(np.concatenate(centers)) if total else np.zeros((0, 2))
+    all_fitted = np.ascontiguousarray(np.concatenate(fitted)) if total else np.zeros((0, 2, 2))
+    all_counts = (None if all(c is None for c in counts) else np.concatenate(
+        [np.zeros(k, dtype=np.int64) if c is None else c
+         for c, k in zip(counts, sizes, strict=True)]))
+    all_labels = np.concatenate(labels) if total else np.zeros(0, dtype=np.int64)
+    # One position per obstacle (its robot's) for the factors' distance groups.
+    positions = np.repeat(states[:, :2], sizes, axis=0)
+    deltas = filt._deltas(positions, all_centers, all_counts, all_labels)
+    shapes = np.empty((total, 2, 2))
+    per_obstacle = np.empty((3, total))  # gamma, h, dh/dt
+    gamma, h, dh_t = per_obstacle[0], per_obstacle[1], per_obstacle[2]
+    lgh = np.empty((total, 2))
+    velocities = np.zeros((total, 2))
+    out = np.empty((n_env, N_STEP_OUT))
+    codes = np.empty(n_env, dtype=np.int64)
+    since = time.perf_counter()
+    step_kernel_batch(states, np.ascontiguousarray(u_agents), offsets, all_centers, all_fitted,
+                      deltas, velocities, filt._consts, shapes, gamma, h, lgh, dh_t, out, codes)
+    now = time.perf_counter()
+    filt.timings["sdp"] += now - since
+    results: list[FilterResult | None] = []
+    for e in range(n_env):
+        code = int(codes[e])
+        if code == STEP_DEFER:
+            results.append(None)
+            continue
+        a, b = offsets[e], offsets[e + 1]
+        row = out[e]
+        results.append(filter_result(
+            row[:2].copy(), KERNEL_STATUS[code], h[a:b], gamma[a:b], float(row[O_VOLUME]),
+            row[O_VG0:O_VG2 + 1].copy(), float(row[O_SLACK]), float(row[O_VIOL]),
+            all_centers[a:b], shapes[a:b], deltas[a:b], all_fitted[a:b], labels[e],
+            np.zeros(b - a, dtype=np.int64) if counts[e] is None else counts[e],
+            row[O_UREF:O_UREF + 2].copy(), lgh[a:b], velocities[a:b], dh_t[a:b]))
+        filt.calls += 1
+    filt.timings["total"] += time.perf_counter() - start
+    return results
+
+
 _NO_ROWS = (np.empty(0), np.empty((0, 3)), np.empty((0, 3, 3)))
 
 
@@ -132,4 +190,4 @@ def _swallowed_rows(filt: Any, state: FloatArray,
     return gamma, grad, hess
 
 
-__all__ = ["eligible", "fused_step"]
+__all__ = ["eligible", "fused_step", "fused_steps"]

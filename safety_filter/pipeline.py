@@ -27,7 +27,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from safety_filter.cbf.stack_kernel import O_SLACK, O_VG0, O_VG2, O_VIOL, O_VOLUME
 from safety_filter.cbf.volume_cbf import input_matrix
-from safety_filter.fused import eligible, fused_step
+from safety_filter.fused import eligible, fused_step, fused_steps
 from safety_filter.geometry import FloatArray
 from safety_filter.results import CollisionCBFBatch, FilterResult, filter_result, with_ray_labels
 from safety_filter.robot_state import RobotState
@@ -309,6 +309,14 @@ def obstacle_batch(filt: Any, robots: list[RobotState], states: FloatArray,
         return [filt._filter(states[e], centers[e], fitted[e], u_refs[e], start, labels[e],
                              counts[e], drifts[e], robot=robots[e]) for e in range(n_env)]
     if fused_batch(filt, robots, drifts):
+        if robots and robots[0].monitor is None and all(d is None for d in drifts):
+            # No Python between the kernel's halves: every robot in one compiled call; a
+            # deferred robot (None) takes its stages, as its own filter would.
+            answered = fused_steps(filt, states, centers, fitted, u_refs, labels, counts)
+            return [res if res is not None else obstacle_step(
+                filt, robots[e], states[e], centers[e], fitted[e], u_refs[e],
+                time.perf_counter(), labels[e], counts[e], drifts[e])
+                for e, res in enumerate(answered)]
         out = []
         for e in range(n_env):
             out.append(obstacle_step(filt, robots[e], states[e], centers[e], fitted[e],

@@ -112,6 +112,48 @@ def test_filter_batch_equals_separate_filters_over_a_trajectory(preset, stages, 
         np.testing.assert_array_equal(res.u, f.filter(state, obstacles, u_ref).u)
 
 
+@pytest.mark.parametrize(("preset", "kw"), [
+    ("paper", {}),
+    # A calibration's groups (the factors looked up per obstacle); the loop is not its own.
+    ("recommended-v1", {"deadlock": "none", "calibration_loop": "any"}),
+])
+def test_one_compiled_batch_call_equals_separate_filters_field_by_field(preset, kw, monkeypatch):
+    """Without a monitor a batch is one compiled call for all robots (``fused_steps``).
+
+    Every field of every robot's result equals its own filter's, the robots whose step the
+    kernel hands to the stages (an obstacle centre inside the robot, a semi-axis at the floor)
+    included.
+    """
+    import dataclasses
+
+    import safety_filter.pipeline as pipeline
+    from safety_filter.filter import FilterResult
+
+    calls = []
+    real = pipeline.fused_steps
+    monkeypatch.setattr(pipeline, "fused_steps", lambda *a: calls.append(1) or real(*a))
+    scenes = _scenes(21, 48)
+    batch = CPVolumeCBFFilter((0.5, 0.3), config=preset, input_low=LOW, input_high=HIGH, **kw)
+    batch.set_workspace((0.0, 0.0, 20.0, 20.0))
+    got = batch.filter_batch([s[0] for s in scenes], [s[1] for s in scenes],
+                             [s[2] for s in scenes])
+    assert calls == [1]
+    statuses = set()
+    for res, (state, obstacles, u_ref) in zip(got, scenes, strict=True):
+        single = CPVolumeCBFFilter((0.5, 0.3), config=preset, input_low=LOW, input_high=HIGH,
+                                   **kw)
+        single.set_workspace((0.0, 0.0, 20.0, 20.0))
+        ref = single.filter(state, obstacles, u_ref)
+        for field in dataclasses.fields(FilterResult):
+            mine, theirs = getattr(res, field.name), getattr(ref, field.name)
+            if isinstance(theirs, np.ndarray):
+                np.testing.assert_array_equal(mine, theirs, err_msg=field.name)
+            else:
+                assert mine == theirs or (mine != mine and theirs != theirs), field.name
+        statuses.add(res.status)
+    assert "overlap" in statuses and "optimal" in statuses, statuses
+
+
 def test_filter_point_cloud_batch_equals_separate_filters_on_env_scans():
     import gymnasium as gym
 

@@ -262,5 +262,50 @@ def step_kernel(
                         np.empty((0, 3)), np.empty((0, 3, 3)), h, lgh, dh_t, out)
 
 
+@nb.njit(cache=True)
+def step_kernel_batch(
+    states: np.ndarray,
+    u_in: np.ndarray,
+    offsets: np.ndarray,
+    centers: np.ndarray,
+    fitted: np.ndarray,
+    deltas: np.ndarray,
+    drift: np.ndarray,
+    consts: np.ndarray,
+    shapes: np.ndarray,
+    gamma: np.ndarray,
+    h: np.ndarray,
+    lgh: np.ndarray,
+    dh_t: np.ndarray,
+    out: np.ndarray,
+    codes: np.ndarray,
+) -> None:
+    """:func:`step_kernel` for B robots in one call; robot ``e`` owns rows ``offsets[e]:[e+1]``.
+
+    Args:
+        states: (B, 3) robot states.
+        u_in: (B, 2) their agents' references.
+        offsets: (B + 1,) each robot's first obstacle row in the stacked arrays.
+        centers: (M, 2) the robots' obstacle centres, stacked.
+        fitted: (M, 2, 2) their fitted (un-inflated) shapes.
+        deltas: (M,) their conformal factors.
+        drift: (M, 2) their velocities (zeros: static).
+        consts: the filter's constants (the ``C_*`` layout), shared.
+        shapes: (M, 2, 2) output, inflated shapes.
+        gamma: (M,) output, scaling factors.
+        h: (M,) output, ``gamma - gamma_0``.
+        lgh: (M, 2) output, ``L_g h``.
+        dh_t: (M,) output, the drift terms.
+        out: (B, N_STEP_OUT) output, one row per robot.
+        codes: (B,) output, each robot's ``K_*`` status or :data:`STEP_DEFER` (that robot's
+            outputs are then not to be read; the others' are).
+    """
+    for e in range(states.shape[0]):
+        a, b = offsets[e], offsets[e + 1]
+        codes[e] = step_kernel(states[e], u_in[e], centers[a:b], fitted[a:b], deltas[a:b],
+                               drift[a:b], consts, shapes[a:b], gamma[a:b], h[a:b], lgh[a:b],
+                               dh_t[a:b], out[e])
+
+
 __all__ = ["N_CONSTS", "N_STEP_OUT", "O_UREF", "STEP_DEFER", "collide_kernel", "solve_kernel",
-           "step_kernel"]
+           "step_kernel", "step_kernel_batch"]
