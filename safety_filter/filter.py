@@ -605,14 +605,11 @@ class CPVolumeCBFFilter:
             _announce_compile()
         states, u_refs = check_batch(states, u_refs, len(obstacles), "obstacles")
         start = time.perf_counter()
-        lists = [isinstance(o, (list, tuple)) and all(isinstance(ob, Ellipse) for ob in o)
-                 and not (isinstance(o, tuple) and len(o) == 2 and not isinstance(o[0], Ellipse))
-                 for o in obstacles]
-        if all(lists):  # lists of Ellipse: stacked in one go, then split per robot
+        if all(map(_ellipse_list, obstacles)):  # stacked in one go, then split per robot
             flat = [ob for obs in obstacles for ob in obs]
             all_c, all_q = stack_ellipses(flat)
             check_ellipse_bounds(all_c, all_q)
-            cut = np.cumsum([0, *(len(obs) for obs in obstacles)])
+            cut = np.cumsum([0, *(len(obs) for obs in obstacles)]).tolist()
             centers = [all_c[cut[e]:cut[e + 1]] for e in range(len(obstacles))]
             fitted = [all_q[cut[e]:cut[e + 1]] for e in range(len(obstacles))]
         else:
@@ -621,7 +618,9 @@ class CPVolumeCBFFilter:
                 c, q = obstacle_arrays(obs, f"obstacles[{e}]")
                 centers.append(c)
                 fitted.append(q)
-        labels = [np.full(c.shape[0], -1, dtype=np.int64) for c in centers]
+        cut = np.cumsum([0, *(c.shape[0] for c in centers)]).tolist()
+        unlabelled = np.full(cut[-1], -1, dtype=np.int64)  # one allocation, a view per robot
+        labels = [unlabelled[cut[e]:cut[e + 1]] for e in range(len(centers))]
         if velocities is None:
             drifts = None
         elif len(velocities) != len(centers):
@@ -745,6 +744,20 @@ class CPVolumeCBFFilter:
         for key in self.timings:
             self.timings[key] = 0.0
         self.calls = 0
+
+
+def _ellipse_list(obstacles: Any) -> bool:
+    """Whether one robot's obstacles are a list (or tuple) of :class:`Ellipse`, not arrays.
+
+    (A ``(centers, shapes)`` pair is a 2-tuple whose first item is no ellipse.) The types are
+    collected first: a batch asks this of every obstacle of every robot.
+    """
+    if not isinstance(obstacles, (list, tuple)):
+        return False
+    if isinstance(obstacles, tuple) and len(obstacles) == 2 and not isinstance(obstacles[0],
+                                                                               Ellipse):
+        return False
+    return all(issubclass(t, Ellipse) for t in set(map(type, obstacles)))
 
 
 def warm_up() -> None:

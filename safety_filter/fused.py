@@ -149,20 +149,25 @@ def fused_steps(filt: Any, states: FloatArray, centers: list[FloatArray],
                       deltas, velocities, filt._consts, shapes, gamma, h, lgh, dh_t, out, codes)
     now = time.perf_counter()
     filt.timings["sdp"] += now - since
+    # Each robot's arrays are views of the batch's (rows of one allocation per field), read
+    # out with Python ints and lists: the per-robot Python was most of a batch's time.
+    u = out[:, :2].copy()
+    volume_grad = out[:, O_VG0:O_VG2 + 1].copy()
+    u_ref = out[:, O_UREF:O_UREF + 2].copy()
+    volume, slack, violation = (out[:, k].tolist() for k in (O_VOLUME, O_SLACK, O_VIOL))
+    unknown = np.zeros(total, dtype=np.int64)  # counts of obstacles given directly
+    off = offsets.tolist()
     results: list[FilterResult | None] = []
-    for e in range(n_env):
-        code = int(codes[e])
+    for e, code in enumerate(codes.tolist()):
         if code == STEP_DEFER:
             results.append(None)
             continue
-        a, b = offsets[e], offsets[e + 1]
-        row = out[e]
+        a, b = off[e], off[e + 1]
         results.append(filter_result(
-            row[:2].copy(), KERNEL_STATUS[code], h[a:b], gamma[a:b], float(row[O_VOLUME]),
-            row[O_VG0:O_VG2 + 1].copy(), float(row[O_SLACK]), float(row[O_VIOL]),
-            all_centers[a:b], shapes[a:b], deltas[a:b], all_fitted[a:b], labels[e],
-            np.zeros(b - a, dtype=np.int64) if counts[e] is None else counts[e],
-            row[O_UREF:O_UREF + 2].copy(), lgh[a:b], velocities[a:b], dh_t[a:b]))
+            u[e], KERNEL_STATUS[code], h[a:b], gamma[a:b], volume[e], volume_grad[e],
+            slack[e], violation[e], all_centers[a:b], shapes[a:b], deltas[a:b],
+            all_fitted[a:b], labels[e], unknown[a:b] if counts[e] is None else counts[e],
+            u_ref[e], lgh[a:b], velocities[a:b], dh_t[a:b]))
         filt.calls += 1
     filt.timings["total"] += time.perf_counter() - start
     return results

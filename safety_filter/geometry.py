@@ -141,13 +141,21 @@ def robot_ellipse(state: ArrayLike, semi_axes: Sequence[float]) -> Ellipse:
 
 
 def stack_ellipses(ellipses: Sequence[Ellipse]) -> tuple[FloatArray, FloatArray]:
-    """Return ``(centers (N, 2), shapes (N, 2, 2))`` for batched kernels."""
-    if len(ellipses) == 0:
+    """Return ``(centers (N, 2), shapes (N, 2, 2))`` for batched kernels.
+
+    The ellipses' float64 arrays (the class's invariant) are joined as bytes: numpy's
+    conversion of a list of small arrays cost about 0.5 us per ellipse, 4x this.
+    """
+    n = len(ellipses)
+    if n == 0:
         return np.zeros((0, 2)), np.zeros((0, 2, 2))
-    return (
-        np.ascontiguousarray([e.center for e in ellipses]),
-        np.ascontiguousarray([e.shape for e in ellipses]),
-    )
+    centers = b"".join([e.center.tobytes() for e in ellipses])
+    shapes = b"".join([e.shape.tobytes() for e in ellipses])
+    if len(centers) != 16 * n or len(shapes) != 32 * n:  # not (2,) and (2, 2) float64 each
+        return (np.ascontiguousarray([e.center for e in ellipses], dtype=np.float64),
+                np.ascontiguousarray([e.shape for e in ellipses], dtype=np.float64))
+    return (np.frombuffer(centers, dtype=np.float64).reshape(n, 2).copy(),
+            np.frombuffer(shapes, dtype=np.float64).reshape(n, 2, 2).copy())
 
 
 def floor_semi_axes(shapes: FloatArray, min_semi_axis: float) -> FloatArray:

@@ -266,3 +266,20 @@ def test_vector_wrapper_reset_info_has_the_step_keys():
     assert np.all((info_step["safety_filter"]["intervention_rate"] >= 0)
                   & (info_step["safety_filter"]["intervention_rate"] <= 1))
     vec.close()
+
+
+def test_stack_ellipses_equals_numpy_conversion():
+    """The byte-joined stack gives numpy's conversion of the lists, bit for bit."""
+    from safety_filter.geometry import stack_ellipses
+
+    rng = np.random.default_rng(4)
+    ellipses = [Ellipse.from_axes(rng.uniform(-1e3, 1e3, 2), rng.uniform(1e-3, 5.0, 2),
+                                  rng.uniform(-4.0, 4.0)) for _ in range(50)]
+    # A non-contiguous view as shape (from_trusted keeps what it is given): still read in order.
+    q = np.array([[2.0, 0.3], [0.3, 1.0]])
+    ellipses.append(Ellipse.from_trusted(np.array([1.0, 2.0]), np.asfortranarray(q)))
+    centers, shapes = stack_ellipses(ellipses)
+    np.testing.assert_array_equal(centers, np.array([e.center for e in ellipses]))
+    np.testing.assert_array_equal(shapes, np.array([e.shape for e in ellipses]))
+    assert centers.flags.c_contiguous and centers.flags.writeable and shapes.flags.writeable
+    assert stack_ellipses([])[0].shape == (0, 2)
