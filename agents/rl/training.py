@@ -248,9 +248,10 @@ def _vec_env(settings: TrainSettings, calibration: CalibrationChoice,
 
     Only the learner's env ends episodes at large interventions (``intervention_done``).
     """
-    from stable_baselines3.common.vec_env import DummyVecEnv
+    from agents.rl.sb3_vec_env import FreshInfoDummyVecEnv
 
-    venv = envs = DummyVecEnv([_env_factory(settings, calibration, p) for p in monitor_paths])
+    venv = envs = FreshInfoDummyVecEnv([_env_factory(settings, calibration, p)
+                                        for p in monitor_paths])
     if settings.shielded:
         from agents.evaluation.episodes import METHODS
         from agents.rl.sb3_shield import ShieldedVecEnv
