@@ -144,7 +144,8 @@ def stack_ellipses(ellipses: Sequence[Ellipse]) -> tuple[FloatArray, FloatArray]
     """Return ``(centers (N, 2), shapes (N, 2, 2))`` for batched kernels.
 
     The ellipses' float64 arrays (the class's invariant) are joined as bytes: numpy's
-    conversion of a list of small arrays cost about 0.5 us per ellipse, 4x this.
+    conversion of a list of small arrays took about twice as long (0.27 against 0.14 us per
+    ellipse, 512 of them).
     """
     n = len(ellipses)
     if n == 0:

@@ -1,13 +1,13 @@
 """SB3's ``DummyVecEnv`` without its deep copy of every step's infos.
 
 ``DummyVecEnv.step_wait`` returns ``deepcopy(self.buf_infos)``: with RiskNav's infos (the point
-cloud, the true points, the labels, the cost terms, about 26 entries per env) that copy took about
-100 us per env step, more than the env step itself, and as much again as the whole shield of the
-``paper`` preset (measured through ``ShieldedVecEnv``, 4 envs). The copy guards against an env
-that hands back the same info dict, or the same arrays, on every step; RiskNav's env builds new
-ones on each step (and each wrapper of it adds new entries), so the dicts themselves are
-returned, in a new list, and the observations are copied as arrays. Everything else is
-``DummyVecEnv``'s, and the values returned are the same (``tests/test_sb3_vec_env.py``).
+cloud, the true points, the labels, the cost terms) that copy was about a third of an unshielded
+env step (43 -> 28 us per env step without it, 4 envs; docs/results/throughput.md). The copy
+guards against an env that hands back the same info dict, or the same arrays, on every step;
+RiskNav's env builds new ones on each step (and each wrapper of it adds new entries), so the
+dicts themselves are returned, in a new list, and the observations are copied as arrays.
+Everything else is ``DummyVecEnv``'s, and the values returned are the same
+(``tests/test_sb3_vec_env.py``).
 """
 
 from __future__ import annotations
