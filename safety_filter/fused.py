@@ -11,6 +11,10 @@ too, :func:`~safety_filter.cbf.returns.return_rows_kernel`). A step the kernel d
 semi-axis at the floor, an overlap) returns None before any state changed, and the caller runs
 the stages in Python.
 
+A batch without a deadlock monitor and with static obstacles runs every robot's step in one
+call (:func:`fused_steps`, :func:`~safety_filter.cbf.step_kernel.step_kernel_batch`); a
+deferred robot takes its stages alone.
+
 The stage path is the reference: ``filt._fused = False`` runs it always, and
 ``tests/test_step_kernel.py`` checks this path equal to it bit for bit. The stage timings:
 ``socp`` the first half (0 when the step is one call), ``sdp`` the rest (all of it then).

@@ -286,7 +286,8 @@ def scan_batch(filt: Any, states: FloatArray, points: list[ArrayLike], labels: l
 def fused_batch(filt: Any, robots: list[RobotState], drifts: list[FloatArray | None]) -> bool:
     """Whether a batch runs each robot's fused step rather than the batched stages.
 
-    Each robot's fused step (one compiled call, or two around the deadlock monitor) costs
+    Each robot's fused step (two compiled calls around the deadlock monitor; without a
+    monitor, all robots' steps in one call: :func:`~safety_filter.fused.fused_steps`) costs
     less than the stages batched (their per-stage arrays and per-robot results cost more
     Python than the shared calls save): measured at 4, 16 and 64 robots without a monitor,
     and below :data:`FUSED_BATCH_BELOW` with one (docs/results/latency.md#batch). The same
