@@ -42,7 +42,7 @@ from safety_filter.cbf.step_kernel import (
 from safety_filter.geometry import FloatArray
 from safety_filter.results import FilterResult, filter_result
 from safety_filter.robot_state import RobotState
-from safety_filter.stages import RETURN_REACH, record, reference
+from safety_filter.stages import RETURN_REACH, record, reference, stack_obstacles
 from safety_filter.status import KERNEL_STATUS
 
 
@@ -128,19 +128,12 @@ def fused_steps(filt: Any, states: FloatArray, centers: list[FloatArray],
     """
     start = time.perf_counter()
     n_env = states.shape[0]
-    sizes = [c.shape[0] for c in centers]
-    offsets = np.zeros(n_env + 1, dtype=np.int64)
-    np.cumsum(sizes, out=offsets[1:])
+    stacked = stack_obstacles(filt, centers, fitted, counts, labels)
+    offsets, all_centers, all_fitted = stacked.offsets, stacked.centers, stacked.fitted
     total = int(offsets[-1])
-    all_centers = np.ascontiguousarray(np.concatenate(centers)) if total else np.zeros((0, 2))
-    all_fitted = np.ascontiguousarray(np.concatenate(fitted)) if total else np.zeros((0, 2, 2))
-    all_counts = (None if all(c is None for c in counts) else np.concatenate(
-        [np.zeros(k, dtype=np.int64) if c is None else c
-         for c, k in zip(counts, sizes, strict=True)]))
-    all_labels = np.concatenate(labels) if total else np.zeros(0, dtype=np.int64)
     # One position per obstacle (its robot's) for the factors' distance groups.
-    positions = np.repeat(states[:, :2], sizes, axis=0)
-    deltas = filt._deltas(positions, all_centers, all_counts, all_labels)
+    positions = np.repeat(states[:, :2], stacked.sizes, axis=0)
+    deltas = filt._deltas(positions, all_centers, stacked.counts, stacked.labels)
     shapes = np.empty((total, 2, 2))
     per_obstacle = np.empty((3, total))  # gamma, h, dh/dt
     gamma, h, dh_t = per_obstacle[0], per_obstacle[1], per_obstacle[2]

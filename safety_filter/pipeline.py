@@ -50,6 +50,7 @@ from safety_filter.stages import (
     rows_batch,
     segment,
     split,
+    stack_obstacles,
 )
 from safety_filter.status import (
     KERNEL_STATUS,
@@ -325,25 +326,16 @@ def obstacle_batch(filt: Any, robots: list[RobotState], states: FloatArray,
                                      labels[e], counts[e], drifts[e]))
         return out
     u_agent = np.clip(u_refs, filt.u_low, filt.u_high)
-    sizes = np.array([c.shape[0] for c in centers], dtype=np.int64)
-    offsets = np.zeros(n_env + 1, dtype=np.int64)
-    np.cumsum(sizes, out=offsets[1:])
-    total = int(offsets[-1])
+    stacked = stack_obstacles(filt, centers, fitted, counts, labels)
+    sizes, offsets = np.array(stacked.sizes, dtype=np.int64), stacked.offsets
     env_of = np.repeat(np.arange(n_env), sizes)  # the robot of each obstacle
-    all_centers = np.concatenate(centers) if total else np.zeros((0, 2))
-    all_fitted = np.concatenate(fitted) if total else np.zeros((0, 2, 2))
-    if all(c is None for c in counts):
-        all_counts = None
-    else:  # 0: unknown (obstacles given directly), as counts=None in filter()
-        all_counts = np.concatenate([np.zeros(k, dtype=np.int64) if c is None else c
-                                     for c, k in zip(counts, sizes, strict=True)])
+    all_centers, all_fitted = stacked.centers, stacked.fitted
     moved = None
     if filt.config.sweep_horizon > 0 and any(d is not None for d in drifts):
         moved = np.concatenate([np.zeros((k, 2)) if d is None else d
                                 for d, k in zip(drifts, sizes, strict=True)])
-    all_labels = (np.concatenate(labels) if total and filt.config.part_group else None)
     all_deltas, all_centers, shapes = inflate(filt, states[env_of, :2], all_centers,
-                                              all_fitted, all_counts, moved, all_labels)
+                                              all_fitted, stacked.counts, moved, stacked.labels)
     if moved is not None:
         centers = [all_centers[offsets[e]:offsets[e + 1]] for e in range(n_env)]
     cbf = collision_batch(filt, states, all_centers, shapes, offsets)

@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import math
 import time
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -259,6 +259,35 @@ def predict(filt: Any, tracker: Any, centers: FloatArray, labels: NDArray[np.int
 
 
 # ------------------------------------------------------------------ inflate
+class StackedObstacles(NamedTuple):
+    """B robots' obstacles as one set of arrays: robot ``e`` owns rows ``offsets[e]:[e + 1]``."""
+
+    sizes: list[int]
+    offsets: NDArray[np.int64]
+    centers: FloatArray
+    fitted: FloatArray
+    counts: NDArray[np.int64] | None  # None: every robot's unknown
+    labels: NDArray[np.int64] | None  # only with ``part_group`` (the factors read them)
+
+
+def stack_obstacles(filt: Any, centers: list[FloatArray], fitted: list[FloatArray],
+                    counts: list[NDArray[np.int64] | None], labels: list[NDArray[np.int64]]
+                    ) -> StackedObstacles:
+    """The batch paths' one stacking of their robots' obstacles (counts 0: unknown)."""
+    sizes = [c.shape[0] for c in centers]
+    offsets = np.zeros(len(sizes) + 1, dtype=np.int64)
+    np.cumsum(sizes, out=offsets[1:])
+    total = int(offsets[-1])
+    all_counts = None
+    if any(c is not None for c in counts):  # 0: unknown (obstacles given directly)
+        all_counts = np.concatenate([np.zeros(k, dtype=np.int64) if c is None else c
+                                     for c, k in zip(counts, sizes, strict=True)])
+    return StackedObstacles(
+        sizes, offsets, np.concatenate(centers) if total else np.zeros((0, 2)),
+        np.concatenate(fitted) if total else np.zeros((0, 2, 2)), all_counts,
+        np.concatenate(labels) if total and filt.config.part_group else None)
+
+
 def inflate(filt: Any, positions: FloatArray, centers: FloatArray, fitted: FloatArray,
             counts: NDArray[np.int64] | None, drift: FloatArray | None,
             labels: NDArray[np.int64] | None = None
@@ -552,9 +581,9 @@ def record(monitor: Any, state: FloatArray, u: FloatArray, u_agent: FloatArray,
 
 
 __all__ = [
-    "OBSTACLE_AXIS_FLOOR", "RETURN_REACH", "by_label", "certify", "certify_batch", "collision",
-    "collision_batch",
+    "OBSTACLE_AXIS_FLOOR", "RETURN_REACH", "StackedObstacles", "by_label", "certify",
+    "certify_batch", "collision", "collision_batch",
     "concat_cbf", "fit", "fit_batch", "fit_clusters", "inflate", "lookahead", "perceive",
     "predict", "rays_cyclic", "read_scan", "record", "reference", "rows", "rows_batch",
-    "segment", "trap_reference", "workspace_cbf",
+    "segment", "stack_obstacles", "trap_reference", "workspace_cbf",
 ]
