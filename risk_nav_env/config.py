@@ -126,6 +126,8 @@ class EnvConfig:
     pose_noise_heading: float = 0.0  # rad, std of the Gaussian heading error (in [0, 0.5]; 0: off)
     # --- reward and termination --------------------------------------------------------------
     reward_progress: float = 1.0  # reward per metre of decrease in distance to goal
+    reward_progress_metric: str = "euclidean"  # progress along: euclidean, geodesic (static)
+    geodesic_cell: float = 0.1  # m, node spacing of the geodesic distance's grid (in (0, 1])
     reward_goal: float = 10.0  # bonus on the step the goal is reached
     reward_collision: float = -10.0  # added on the step a contact begins (<= 0)
     reward_step: float = 0.0  # added every step (<= 0, a time penalty)
@@ -171,7 +173,8 @@ _SPARSE_KEYS = frozenset({"cost_collision", "cost_proximity", "cost_proximity_di
                           "pocket_width_min", "pocket_width_max", "pocket_depth_min",
                           "pocket_depth_max", "pocket_wall", "pocket_gap",
                           "pocket_piece_length", "pocket_position_min", "pocket_position_max",
-                          "pocket_offset", "pocket_angle_jitter"})
+                          "pocket_offset", "pocket_angle_jitter", "reward_progress_metric",
+                          "geodesic_cell"})
 #: Variant worlds shipped as override files in ``risk_nav_env/presets`` (loaded at import).
 VARIANT_PRESETS = ("dense", "corridor", "dynamic", "nonstop", "realistic", "cmdp", "crowd",
                    "trap")
@@ -179,6 +182,8 @@ VARIANT_PRESETS = ("dense", "corridor", "dynamic", "nonstop", "realistic", "cmdp
 #: the variant worlds are, but no registered world of their own: ``"ppo"``, the paper world with
 #: the time penalty PPO is trained with (``risknav train --config ppo``, from any folder).
 TRAINING_PRESETS = ("ppo",)
+#: Distances of the reward's progress term (``reward_progress_metric``).
+PROGRESS_METRICS = ("euclidean", "geodesic")
 #: Motion models of moving obstacles (``obstacle_motion``; :mod:`risk_nav_env.motion`).
 OBSTACLE_MOTIONS = ("constant_velocity", "random_walk", "stop_and_go", "social_force")
 _TUPLE_LEN = {"start": 3, "goal": 2, "robot_semi_axes": 2}
@@ -326,6 +331,7 @@ def validate_env_config(cfg: EnvConfig) -> EnvConfig:
            f"must be one of {OBSTACLE_MOTIONS}", cfg.obstacle_motion)
     _check_motion(cfg)
     _check_pockets(cfg)
+    _check_progress_metric(cfg)
     if cfg.v_min is not None:
         _check(-cfg.v_max <= cfg.v_min < cfg.v_max, "v_min", "must be in [-v_max, v_max)",
                cfg.v_min)
@@ -339,6 +345,25 @@ def validate_env_config(cfg: EnvConfig) -> EnvConfig:
         _check(0.0 <= getattr(cfg, key) <= limit, key, f"must be in [0, {limit:g}]",
                getattr(cfg, key))
     return cfg
+
+
+def _check_progress_metric(cfg: EnvConfig) -> None:
+    """``reward_progress_metric`` and its grid: a known metric, a static world, bounded work."""
+    from risk_nav_env.geodesic import MAX_NODES, node_count
+
+    _check(cfg.reward_progress_metric in PROGRESS_METRICS, "reward_progress_metric",
+           f"must be one of {PROGRESS_METRICS}", cfg.reward_progress_metric)
+    _check(0.0 < cfg.geodesic_cell <= 1.0, "geodesic_cell", "must be in (0, 1]",
+           cfg.geodesic_cell)
+    if cfg.reward_progress_metric == "geodesic":
+        # The distance is made once per reset from the obstacles then: movers would stale it.
+        _check(not cfg.moving_obstacles, "reward_progress_metric",
+               "'geodesic' needs static obstacles (obstacle_speed_max = 0)",
+               cfg.reward_progress_metric)
+        nodes = node_count(cfg.arena_width, cfg.arena_height, cfg.geodesic_cell)
+        _check(nodes <= MAX_NODES, "geodesic_cell",
+               f"gives {nodes} grid nodes over the arena; at most {MAX_NODES} (work per reset)",
+               cfg.geodesic_cell)
 
 
 def _check_motion(cfg: EnvConfig) -> None:

@@ -14,6 +14,7 @@ from numpy.typing import NDArray
 from risk_nav_env.collision import CollisionChecker
 from risk_nav_env.config import EnvConfig, load_env_config
 from risk_nav_env.dynamics import INTEGRATORS, wrap_angle
+from risk_nav_env.geodesic import GeodesicDistance
 from risk_nav_env.motion import make_motion
 from risk_nav_env.scene import Scene, generate_scene
 from risk_nav_env.sensor import Lidar, Scan, scan_rows
@@ -104,6 +105,13 @@ class RiskNavEnv(gym.Env):
     first step of an episode counts as a new contact); with ``terminate_on_collision=False`` a
     contact held over several steps is penalised once, on its first step. The reward depends only
     on true quantities, never on the noisy sensor.
+
+    With ``reward_progress_metric="geodesic"`` (static worlds only) ``d`` in the progress term is
+    instead the length of the shortest path to the goal around the obstacles, each grown by the
+    robot's smaller semi-axis, on a grid of nodes ``geodesic_cell`` (0.1 m) apart, 8-connected
+    (up to 8.2% above the straight line in open space), made once per reset
+    (:mod:`risk_nav_env.geodesic`): walking out of a dead end then earns reward instead of
+    costing it. The goal test and everything in ``info`` keep the straight-line distance.
 
     ## Cost
 
@@ -358,6 +366,8 @@ class RiskNavEnv(gym.Env):
         #: True obstacle velocities (n_obstacles, 2), m/s; zeros when the obstacles are static.
         self.obstacle_velocities: NDArray[np.float64] = np.zeros((0, 2))
         self._dist = 0.0
+        self._geodesic: GeodesicDistance | None = None  # reward_progress_metric "geodesic"
+        self._progress_dist = 0.0  # the progress term's distance at the last step
         #: Step through the reference path (``_step_reference``: the step as it was before its
         #: one compiled call, ``risk_nav_env.step_kernel``); the same episodes, bit for bit.
         self._reference = False
@@ -409,6 +419,13 @@ class RiskNavEnv(gym.Env):
         self._centers, self._shapes = stack_ellipses(self.obstacles)
         self._collides.set_obstacles(self._centers, self._shapes)
         self._dist = math.hypot(self.goal[0] - self.state[0], self.goal[1] - self.state[1])
+        self._geodesic = None
+        if self.config.reward_progress_metric == "geodesic":  # made once per scene
+            cfg = self.config
+            self._geodesic = GeodesicDistance(self._centers, self._shapes, self.goal,
+                                              cfg.arena_width, cfg.arena_height,
+                                              cfg.geodesic_cell, min(cfg.robot_semi_axes))
+        self._progress_dist = self._progress_distance(self._dist)
         self._collision = self._collides(self.state)
         self._contact = False
         self._goal_reached = (not self._collision) and self._dist <= self.config.goal_tolerance
@@ -464,7 +481,9 @@ class RiskNavEnv(gym.Env):
         # two draw nothing).
         obs = self._sense_fast(True)
         self._goal_reached = (not self._collision) and dist <= cfg.goal_tolerance
-        reward = cfg.reward_progress * (self._dist - dist) + cfg.reward_step
+        progress = self._progress_distance(dist)
+        reward = cfg.reward_progress * (self._progress_dist - progress) + cfg.reward_step
+        self._progress_dist = progress
         if self._goal_reached:
             reward += cfg.reward_goal
         if self._collision and not self._contact:  # only on the step the contact begins
@@ -507,7 +526,9 @@ class RiskNavEnv(gym.Env):
         dist = math.hypot(self.goal[0] - px, self.goal[1] - py)
         self._collision = self._collides(self.state)
         self._goal_reached = (not self._collision) and dist <= cfg.goal_tolerance
-        reward = cfg.reward_progress * (self._dist - dist) + cfg.reward_step
+        progress = self._progress_distance(dist)
+        reward = cfg.reward_progress * (self._progress_dist - progress) + cfg.reward_step
+        self._progress_dist = progress
         if self._goal_reached:
             reward += cfg.reward_goal
         if self._collision and not self._contact:  # only on the step the contact begins
@@ -521,6 +542,12 @@ class RiskNavEnv(gym.Env):
         if self.render_mode == "human":
             self.render()
         return obs, float(reward), bool(terminated), False, self._info_reference()
+
+    def _progress_distance(self, dist: float) -> float:
+        """The distance of the reward's progress term: ``dist`` (straight line) or geodesic."""
+        if self._geodesic is None:
+            return dist
+        return self._geodesic(float(self.state[0]), float(self.state[1]))
 
     @property
     def obstacles(self) -> list[Ellipse]:
