@@ -1,0 +1,2 @@
+base: trap
+reward_step: -0.01
