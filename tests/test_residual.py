@@ -142,6 +142,9 @@ def test_residual_settings_are_checked():
         TrainSettings(residual="go-to-goal", observe_filter=True)
     with pytest.raises(ValueError, match="residual needs"):
         TrainSettings(residual="go-to-goal", algorithm="sac", learner_action="applied")
+    for gamma in (0.0, 1.0, float("nan"), "0.9"):
+        with pytest.raises(ValueError, match="gamma must be a number in"):
+            TrainSettings(gamma=gamma)
 
 
 def test_residual_training_smoke_writes_a_policy_with_its_prior(tmp_path):
@@ -151,10 +154,14 @@ def test_residual_training_smoke_writes_a_policy_with_its_prior(tmp_path):
 
     settings = TrainSettings(config="paper", timesteps=128, seed=0, shielded=True, n_envs=2,
                              n_steps=32, batch_size=32, n_epochs=1, net_arch=[8], eval_freq=64,
-                             eval_episodes=1, residual="go-to-goal", tensorboard=False)
+                             eval_episodes=1, residual="go-to-goal", tensorboard=False,
+                             gamma=0.995)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         train_ppo(settings, tmp_path, progress=False)
+    from stable_baselines3 import PPO
+
+    assert PPO.load(tmp_path / "model.zip", device="cpu").gamma == 0.995  # the learner's own
     assert json.loads((tmp_path / "policy.json").read_text())["prior"]["law"] == "go-to-goal"
     assert json.loads((tmp_path / "train.json").read_text())["settings"]["residual"] == \
         "go-to-goal"

@@ -76,6 +76,8 @@ def add_parser(subparsers: Any, name: str, help_text: str) -> argparse.ArgumentP
         "--log-std-init", type=float, default=-1.0, help="initial log std of the policy (-1)"
     )
     p.add_argument("--ent-coef", type=float, default=0.0, help="entropy bonus (0)")
+    p.add_argument("--gamma", type=float, default=0.99,
+                   help="discount per step, in (0, 1) (0.99: a horizon of about 100 steps)")
     p.add_argument("--learning-rate", type=float, default=3e-4, help="Adam step size (3e-4)")
     p.add_argument(
         "--eval-freq", type=int, default=20_000, help="steps between evaluations (0: none)"
@@ -160,6 +162,9 @@ def check_arguments(args: argparse.Namespace) -> tuple[list[int], list[int]]:
     net_arch = parse_net_arch(args.net_arch)
     check_float("--log-std-init", args.log_std_init)
     check_float("--ent-coef", args.ent_coef, at_least=0.0)
+    check_float("--gamma", args.gamma, above=0.0)
+    if not args.gamma < 1.0:
+        raise ValueError(f"--gamma must be < 1, got {args.gamma!r}")
     check_float("--learning-rate", args.learning_rate, above=0.0)
     check_non_negative_int("--eval-freq", args.eval_freq)
     check_positive_int("--eval-episodes", args.eval_episodes)
@@ -250,6 +255,7 @@ def run(args: argparse.Namespace) -> int:
         net_arch=net_arch,
         log_std_init=args.log_std_init,
         ent_coef=args.ent_coef,
+        gamma=args.gamma,
         learning_rate=args.learning_rate,
         eval_freq=args.eval_freq,
         eval_episodes=args.eval_episodes,

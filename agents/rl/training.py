@@ -156,6 +156,8 @@ class TrainSettings:
             raise ValueError("residual needs learner_action='agent' and observe_filter=False (the "
                              "law reads the goal from the last observation entries; a stored "
                              "applied action would include the law)")
+        if not (isinstance(self.gamma, (int, float)) and 0.0 < self.gamma < 1.0):
+            raise ValueError(f"gamma must be a number in (0, 1), got {self.gamma!r}")
         if not (np.isfinite(self.intervention_done) and self.intervention_done >= 0):
             raise ValueError(f"intervention_done must be finite and >= 0, got "
                              f"{self.intervention_done!r}")
