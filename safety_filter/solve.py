@@ -89,6 +89,23 @@ def solve_compiled(filt: Any, state: FloatArray, rows: CollisionCBFBatch, drift_
                   volume, volume_grad, lgh_all[: h.shape[0]])
 
 
+def held_by_vertices(qp: Any, u_ref: FloatArray, a: FloatArray, b_hold: FloatArray
+                     ) -> FloatArray | None:
+    """The held QP by :func:`~safety_filter.cbf.qp_exact.input_qp_by_vertices` (None: none).
+
+    Where a backend reports the held QP infeasible: its rows often cross in a thin wedge at
+    ``u = 0`` that a solver's tolerances miss (traced: a contact in training, the relaxed QP
+    answering in its place at full speed).
+    """
+    from safety_filter.cbf.qp_exact import input_qp_by_vertices
+
+    out = np.empty(2)
+    found = input_qp_by_vertices(np.ascontiguousarray(qp.g_inv[:2, :2]),
+                                 np.asarray(u_ref, dtype=np.float64), np.ascontiguousarray(a),
+                                 np.ascontiguousarray(b_hold), qp.u_low, qp.u_high, out)
+    return out if found else None
+
+
 def solve_python(filt: Any, state: FloatArray, rows: CollisionCBFBatch, drift_rows: FloatArray,
                  extra: CollisionCBFBatch | None, h: FloatArray, lgh: FloatArray,
                  dh_t: FloatArray, drift: FloatArray | None, u_ref: FloatArray,
@@ -163,9 +180,11 @@ def solve_python(filt: Any, state: FloatArray, rows: CollisionCBFBatch, drift_ro
         if filt.fallback == "hold" and infeasible:
             b_hold = held_rows(rows.gamma, b_paper, filt.gamma_0, filt.kappa_obstacle)
             sol_held = qp.solve(u_ref, a_obs, b_hold, None)
-            if sol_held.status == QP_OPTIMAL:
-                return solved(sol_held.u, STATUS_RELAXED, 0.0, row_violation(
-                    a_obs, b_paper, float(sol_held.u[0]), float(sol_held.u[1])))
+            u_held = sol_held.u if sol_held.status == QP_OPTIMAL else held_by_vertices(
+                qp, u_ref, a_obs, b_hold)
+            if u_held is not None:
+                return solved(u_held, STATUS_RELAXED, 0.0, row_violation(
+                    a_obs, b_paper, float(u_held[0]), float(u_held[1])))
         sol_relaxed = qp.solve(u_ref, a_obs, b_obs, volume_row, relaxed=True)
         if sol_relaxed.status != QP_OPTIMAL:
             return solved(np.zeros(2), STATUS_SOLVER_FAILURE)

@@ -399,3 +399,90 @@ def filter_qp_kernel(
     for r in range(n_keep):
         row_lam[keep[r]] = lam[k_obs + r]
     return status
+
+
+#: Relative slack of a row in :func:`input_qp_by_vertices` (of ``|b| + |a_0 u_0| + |a_1 u_1|``):
+#: rounding of a vertex two rows cross at, never a real violation.
+VERTEX_TOL = 1e-12
+
+
+@nb.njit(cache=True)
+def input_qp_by_vertices(m_inv: np.ndarray, u_ref: np.ndarray, a: np.ndarray, b: np.ndarray,
+                         u_low: np.ndarray, u_high: np.ndarray, out: np.ndarray) -> bool:
+    """``min (u - u_ref)^T G (u - u_ref)  s.t.  a u <= b, u_low <= u <= u_high`` in 2-D, exactly.
+
+    ``m_inv`` is ``G^{-1}`` (2 x 2, positive definite). The optimum of a strictly convex QP
+    over a polygon is ``u_ref`` itself, the projection of ``u_ref`` onto one row's line, or a
+    vertex where two rows' lines cross: every such point is tried and the feasible one
+    nearest ``u_ref`` kept, in O(m^3) for m rows (m is a few dozen at most here). The filter
+    uses it where the dual active-set solver (:func:`gi_solve`) reports a QP infeasible that
+    has a feasible point it knows of: many rows through one point (several obstacle rows with
+    ``b = 0`` at ``u = 0`` in the held QP) and nearly parallel rows make a thin wedge whose
+    vertex the active-set steps miss by more than their tolerance. Writes ``out[:2]``; False:
+    no feasible point (the rows are infeasible up to :data:`VERTEX_TOL`).
+    """
+    n = b.shape[0]
+    m = n + 4
+    ra = np.empty((m, 2))
+    rb = np.empty(m)
+    for i in range(n):
+        ra[i, 0], ra[i, 1], rb[i] = a[i, 0], a[i, 1], b[i]
+    # The box as rows: u_0 <= hi_0, -u_0 <= -lo_0, u_1 <= hi_1, -u_1 <= -lo_1.
+    ra[n, 0], ra[n, 1], rb[n] = 1.0, 0.0, u_high[0]
+    ra[n + 1, 0], ra[n + 1, 1], rb[n + 1] = -1.0, 0.0, -u_low[0]
+    ra[n + 2, 0], ra[n + 2, 1], rb[n + 2] = 0.0, 1.0, u_high[1]
+    ra[n + 3, 0], ra[n + 3, 1], rb[n + 3] = 0.0, -1.0, -u_low[1]
+    det_m = m_inv[0, 0] * m_inv[1, 1] - m_inv[0, 1] * m_inv[1, 0]
+    g00, g01, g11 = m_inv[1, 1] / det_m, -m_inv[0, 1] / det_m, m_inv[0, 0] / det_m
+    best = np.inf
+    found = False
+    cand = np.empty(2)
+    # Candidates: 0 = u_ref, 1..m = projections, then the pairs' crossings.
+    for c in range(1 + m + m * (m - 1) // 2):
+        if c == 0:
+            cand[0], cand[1] = u_ref[0], u_ref[1]
+        elif c <= m:
+            i = c - 1
+            # u_ref moved along G^{-1} a_i onto the line a_i u = b_i.
+            w0 = m_inv[0, 0] * ra[i, 0] + m_inv[0, 1] * ra[i, 1]
+            w1 = m_inv[1, 0] * ra[i, 0] + m_inv[1, 1] * ra[i, 1]
+            den = ra[i, 0] * w0 + ra[i, 1] * w1
+            if not den > 0.0:
+                continue
+            t = (ra[i, 0] * u_ref[0] + ra[i, 1] * u_ref[1] - rb[i]) / den
+            cand[0], cand[1] = u_ref[0] - t * w0, u_ref[1] - t * w1
+        else:
+            # The pair (i, j), i < j, of index c - 1 - m in row-major order.
+            k = c - 1 - m
+            i = 0
+            while k >= m - 1 - i:
+                k -= m - 1 - i
+                i += 1
+            j = i + 1 + k
+            det = ra[i, 0] * ra[j, 1] - ra[i, 1] * ra[j, 0]
+            if det == 0.0:
+                continue
+            cand[0] = (rb[i] * ra[j, 1] - ra[i, 1] * rb[j]) / det
+            cand[1] = (ra[i, 0] * rb[j] - rb[i] * ra[j, 0]) / det
+        if not (np.isfinite(cand[0]) and np.isfinite(cand[1])):
+            continue
+        ok = True
+        for r in range(m):
+            lhs = ra[r, 0] * cand[0] + ra[r, 1] * cand[1]
+            tol = VERTEX_TOL * (abs(rb[r]) + abs(ra[r, 0] * cand[0]) + abs(ra[r, 1] * cand[1]))
+            if lhs - rb[r] > tol:
+                ok = False
+                break
+        if not ok:
+            continue
+        d0, d1 = cand[0] - u_ref[0], cand[1] - u_ref[1]
+        cost = g00 * d0 * d0 + 2.0 * g01 * d0 * d1 + g11 * d1 * d1
+        if cost < best:
+            best = cost
+            out[0], out[1] = cand[0], cand[1]
+            found = True
+    # The box's own rows, applied exactly (a vertex on a box edge may sit an ulp outside).
+    if found:
+        for k in range(2):
+            out[k] = min(max(out[k], u_low[k]), u_high[k])
+    return found

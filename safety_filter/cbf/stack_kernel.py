@@ -16,7 +16,12 @@ import numba as nb
 import numpy as np
 
 from safety_filter.cbf.inscribed_ellipse import sensitivities_kernel, volume_kernel
-from safety_filter.cbf.qp_exact import GI_INFEASIBLE, GI_OPTIMAL, filter_qp_kernel
+from safety_filter.cbf.qp_exact import (
+    GI_INFEASIBLE,
+    GI_OPTIMAL,
+    filter_qp_kernel,
+    input_qp_by_vertices,
+)
 from safety_filter.cbf.scaling import scaling_kernel
 
 # The step codes (K_*) and the fallback codes live with the statuses they stand for
@@ -238,6 +243,9 @@ def stack_kernel(
             b_hold = held_rows(gamma, b_paper, gamma_0, kappa)
             qp4 = _qp(u_low, u_high, g_inv4, u_ref, a, b_hold, vol_c, 0.0, False, False, out9,
                       lam)
+            if qp4 != 0 and input_qp_by_vertices(g_inv4[:2, :2].copy(), u_ref, a, b_hold,
+                                                 u_low, u_high, out9):
+                qp4 = 0  # the active-set steps missed a thin wedge's vertex (see there)
             if qp4 == 0:
                 out[O_U0], out[O_U1] = out9[0], out9[1]
                 out[O_VIOL] = row_violation(a, b_paper, out9[0], out9[1])
