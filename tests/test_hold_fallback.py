@@ -216,3 +216,41 @@ def test_every_backend_path_takes_the_vertex_answer_where_its_solver_gives_up():
     assert u is not None and np.array_equal(u, u_kernel)
     # Rows no input satisfies (a violated row asking for a recovery the box forbids): None.
     assert held_by_vertices(qp, WEDGE_UREF, np.array([[1.0, 0.0]]), np.array([-2.0])) is None
+
+
+def test_with_static_rows_the_held_answer_never_breaks_a_row_that_held():
+    """Random static scenes through the stack kernel: the held QP always has u = 0, so no
+    answer may trade a row with h >= 0 (the relaxed QP's failure mode)."""
+    from safety_filter.cbf.qp import FilterQP
+    from safety_filter.cbf.stack_kernel import K_RELAXED, N_OUT, stack_kernel
+    from safety_filter.status import FALLBACK_HOLD
+
+    rng = np.random.default_rng(8_970_960)
+    qp = FilterQP(np.array([-1.0, -0.5]), np.array([1.0, 0.5]), weight=np.diag([1.0, 0.1]))
+    gamma_0, kappa = 1.2, 3.3
+    params = np.array([gamma_0, kappa, 1.0, 0.0, 0.0, 0.1])
+    relaxed = 0
+    for _ in range(300):
+        n = int(rng.integers(2, 12))
+        h = rng.uniform(-1.5, 1.0, size=n)
+        h[rng.random(n) < 0.3] = rng.uniform(0.0, 0.05)  # rows that barely hold
+        a = rng.normal(size=(n, 2)) * 10.0 ** rng.uniform(-3, 1, size=(n, 1))
+        if rng.random() < 0.5:  # a nearly antiparallel pair among the violated rows
+            h[:2] = -rng.uniform(0.5, 1.5, size=2)
+            a[1] = -a[0] * rng.uniform(0.1, 10.0) + rng.normal(size=2) * 1e-5
+        grad = np.zeros((n, 3))
+        grad[:, 0], grad[:, 2] = -a[:, 0], -a[:, 1]
+        u_ref = rng.uniform([-1.0, -0.5], [1.0, 0.5])
+        out, lgh = np.empty(N_OUT), np.empty((n, 2))
+        code = stack_kernel(0.0, h + gamma_0, grad, np.zeros((n, 3, 3)), np.zeros((n, 2)), n,
+                            u_ref, qp.u_low, qp.u_high, qp.g_inv, params, False, False,
+                            FALLBACK_HOLD, out, lgh)
+        u = out[:2]
+        held = h >= 0
+        # Within the post-solve check's relative tolerance (1e-7, native): the active-set
+        # answers of these degenerate rows (many through u = 0) carry ~1e-9 of rounding.
+        scale = np.abs(a) @ np.abs(u) + np.abs(kappa * h) + 1e-12
+        assert np.all(a[held] @ u <= kappa * h[held] + 1e-7 * scale[held])
+        assert np.all(a[~held] @ u <= 1e-7 * scale[~held])  # violated rows get no worse
+        relaxed += code == K_RELAXED
+    assert relaxed >= 30  # the fallback itself was exercised
