@@ -414,7 +414,9 @@ def input_qp_by_vertices(m_inv: np.ndarray, u_ref: np.ndarray, a: np.ndarray, b:
     ``m_inv`` is ``G^{-1}`` (2 x 2, positive definite). The optimum of a strictly convex QP
     over a polygon is ``u_ref`` itself, the projection of ``u_ref`` onto one row's line, or a
     vertex where two rows' lines cross: every such point is tried and the feasible one
-    nearest ``u_ref`` kept, in O(m^3) for m rows (m is a few dozen at most here). The filter
+    nearest ``u_ref`` kept, in O(m^3) for m rows, most candidates failing at their first rows
+    (typically under 30 rows, one per fit, wall and swallowed return: about 13 us; 200 rows:
+    about 2 ms; only on a fallback step). The filter
     uses it where the dual active-set solver (:func:`gi_solve`) reports a QP infeasible that
     has a feasible point it knows of: many rows through one point (several obstacle rows with
     ``b = 0`` at ``u = 0`` in the held QP) and nearly parallel rows make a thin wedge whose
