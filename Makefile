@@ -39,6 +39,7 @@ clean:
 	rm -rf $(VENV) build site *.egg-info
 
 # numba's on-disk cache of the kernels: a cached kernel is not recompiled when a kernel it calls
-# (in another file) changes, so clear it after editing one (docs/cli.md#warm-up).
+# (in another file) changes. `import safety_filter` clears it when a source changed
+# (safety_filter/kernel_cache.py); this target does it by hand (docs/cli.md#warm-up).
 clean-kernels:
 	find safety_filter risk_nav_env agents -name '*.nbi' -delete -o -name '*.nbc' -delete

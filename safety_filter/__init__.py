@@ -10,6 +10,11 @@ from __future__ import annotations
 import importlib
 from typing import TYPE_CHECKING, Any
 
+from safety_filter.kernel_cache import drop_stale_kernel_caches
+
+# Before any kernel loads from numba's cache: a cache older than an edited source is deleted.
+drop_stale_kernel_caches()
+
 _EXPORTS = {
     "Ellipse": "safety_filter.geometry",
     "robot_ellipse": "safety_filter.geometry",
