@@ -416,12 +416,12 @@ def input_qp_by_vertices(m_inv: np.ndarray, u_ref: np.ndarray, a: np.ndarray, b:
     vertex where two rows' lines cross: every such point is tried and the feasible one
     nearest ``u_ref`` kept, in O(m^3) for m rows, most candidates failing at their first rows
     (typically under 30 rows, one per fit, wall and swallowed return: about 13 us; 200 rows:
-    about 2 ms; only on a fallback step). The filter
-    uses it where the dual active-set solver (:func:`gi_solve`) reports a QP infeasible that
-    has a feasible point it knows of: many rows through one point (several obstacle rows with
-    ``b = 0`` at ``u = 0`` in the held QP) and nearly parallel rows make a thin wedge whose
-    vertex the active-set steps miss by more than their tolerance. Writes ``out[:2]``; False:
-    no feasible point (the rows are infeasible up to :data:`VERTEX_TOL`).
+    about 2 ms; only on a fallback step). The filter uses it where the dual active-set solver
+    (:func:`gi_solve`) reports the held QP infeasible, which always has u = 0 with static
+    obstacles: many rows through one point (the violated rows, ``b = 0`` at ``u = 0``) and
+    nearly antiparallel rows make a thin wedge whose vertex the active-set steps miss by more
+    than their tolerance. Writes ``out[:2]``; False: no feasible point (the rows are infeasible
+    up to :data:`VERTEX_TOL`).
     """
     n = b.shape[0]
     m = n + 4
