@@ -284,3 +284,35 @@ def test_evaluate_progress_bar_says_evaluate(monkeypatch, capsys):
     assert main(["evaluate", "--episodes", "1", "--no-shielded"]) == 0
     assert labels == ["evaluate"]
     assert "evaluate:" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("argv", [
+    ["evaluate", "--policy", "ppo", "--shielded", "--shield", "recommended", "--episodes", "3",
+     "--seed", "8970990", "--config", "trap", "--calibration-world", "any", "--stochastic",
+     "--workers", "1", "--out", "OUT"],
+    ["evaluate", "--policy", "go-to-goal", "--no-shielded", "--episodes", "2", "--config",
+     "dense", "--qp-weight-omega", "0.5", "--out", "OUT"],
+])
+def test_the_recorded_evaluate_command_reproduces_its_arguments(argv):
+    """The manifest's command, parsed again, is the run: no flag that changes it is lost."""
+    import shlex
+
+    from agents.cli.cmd_evaluate import check_arguments, command_line
+
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    check_arguments(args)
+    again = parser.parse_args(shlex.split(command_line(args))[1:])
+    check_arguments(again)
+    assert vars(again) == vars(args)
+
+
+def test_the_recorded_benchmark_command_keeps_the_calibration_world():
+    import shlex
+
+    from agents.evaluation.benchmark import BenchmarkSettings, command_line
+
+    settings = BenchmarkSettings(config="trap", methods=["recommended"], trials=3, seed=8970990,
+                                 calibration="paper", calibration_world="any")
+    args = build_parser().parse_args(shlex.split(command_line(settings, "OUT"))[1:])
+    assert args.calibration_world == "any" and args.calibration == "paper"

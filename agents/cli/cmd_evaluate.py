@@ -91,6 +91,35 @@ def check_arguments(args: argparse.Namespace) -> None:
         check_out_dir(args.out)  # written after the run: fail now, not then
 
 
+def command_line(args: argparse.Namespace) -> str:
+    """The ``risknav evaluate`` command that reproduces ``args`` (written into the run folder).
+
+    Every option that changes the episodes is written, defaults included where the reader
+    would have to know them (workers, backend, QP weight).
+    """
+    import shlex
+
+    parts = ["risknav", "evaluate", "--policy", str(args.policy),
+             "--shielded" if args.shielded else "--no-shielded"]
+    if args.shielded:
+        parts += ["--shield", args.shield]
+    parts += ["--episodes", str(args.episodes), "--seed", str(args.seed),
+              "--config", str(args.config), "--workers", str(args.workers),
+              "--backend", args.backend, "--qp-weight-omega", f"{args.qp_weight_omega:g}"]
+    if args.fallback is not None:
+        parts += ["--fallback", args.fallback]
+    if args.calibration is not None:
+        parts += ["--calibration", str(args.calibration)]
+    if args.delta is not None:
+        parts += ["--delta", f"{args.delta:g}"]
+    if args.calibration_world != "match":
+        parts += ["--calibration-world", args.calibration_world]
+    if args.stochastic:
+        parts.append("--stochastic")
+    parts += ["--out", str(args.out)]
+    return " ".join(shlex.quote(p) for p in parts)
+
+
 def run(args: argparse.Namespace) -> int:
     """Evaluate and print the summary."""
     check_arguments(args)
@@ -121,12 +150,6 @@ def run(args: argparse.Namespace) -> int:
     print(f"policy {args.policy}, {shield}, {args.episodes} episodes from seed {args.seed}\n")
     print(format_table(results))
     if args.out:
-        command = (
-            f"risknav evaluate --policy {args.policy} --{'' if args.shielded else 'no-'}shielded "
-            f"{'--shield ' + args.shield + ' ' if args.shielded else ''}"
-            f"--episodes {args.episodes} --seed {args.seed} --config {args.config} "
-            f"--out {args.out}"
-        )
-        js, md = write_results(results, args.out, command)
+        js, md = write_results(results, args.out, command_line(args))
         print(f"\nwrote {js} and {md}")
     return 0

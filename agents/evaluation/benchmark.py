@@ -540,6 +540,8 @@ def command_line(settings: BenchmarkSettings, out: str | os.PathLike) -> str:
     ]
     if settings.fallback is not None:
         parts += ["--fallback", settings.fallback]
+    if settings.calibration_world != "match":
+        parts += ["--calibration-world", settings.calibration_world]
     if settings.engine != "local":
         parts += ["--engine", settings.engine]
     if settings.address is not None:
