@@ -10,10 +10,12 @@ loaded, :func:`drop_stale_kernel_caches` compares a fingerprint of every Python 
 three packages (path, size and modification time) with the one recorded beside the cache at the
 last check; when they differ (or none is recorded but cache files exist) it deletes the
 packages' cache files (``*.nbi``, ``*.nbc`` in their ``__pycache__`` folders), so every kernel
-compiles again once, and records the new fingerprint. An unchanged tree costs a directory walk
-(about a millisecond). What it does not cover: caches kept elsewhere (``NUMBA_CACHE_DIR`` set:
-clear that folder after editing a kernel) and read-only installs (nothing is written there, and
-an installed package's sources do not change).
+compiles again once, and records the new fingerprint. Every source counts, not only the
+kernels' files: numba also freezes the module-level constants a kernel reads (status codes,
+limits imported from other modules) into its machine code. An unchanged tree costs a
+directory walk (about 3 ms). What it does not cover: caches kept elsewhere (``NUMBA_CACHE_DIR``
+set: clear that folder after editing a kernel) and read-only installs (nothing is written
+there, and an installed package's sources do not change).
 """
 
 from __future__ import annotations
