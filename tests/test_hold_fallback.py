@@ -173,7 +173,9 @@ def _random_qp(rng, wedge):
                           rng.normal(size=2)]) * 10.0 ** rng.uniform(-3, 0, size=(3, 1))
         a, b = np.vstack([a, extra]), np.concatenate([np.abs(b), np.zeros(3)])
     u_ref = rng.uniform(-1.5, 1.5, size=2)
-    weight = np.diag(rng.uniform(0.05, 2.0, size=2))
+    # A weight with coupling (any symmetric positive-definite M, not only diagonal ones).
+    root = rng.normal(size=(2, 2))
+    weight = root @ root.T + np.diag(rng.uniform(0.05, 2.0, size=2))
     return a, b, u_ref, weight
 
 
