@@ -71,9 +71,10 @@ def drop_stale_kernel_caches(dirs: list[Path] | None = None, stamp: Path | None 
     """
     global _CHECKED
     default = dirs is None and stamp is None
-    if default and (_CHECKED or os.environ.get("NUMBA_CACHE_DIR")):
-        return False
-    _CHECKED = _CHECKED or default
+    if default:
+        if _CHECKED or os.environ.get("NUMBA_CACHE_DIR"):
+            return False
+        _CHECKED = True
     stamp = STAMP if stamp is None else stamp
     try:
         now = sources_fingerprint(dirs)
