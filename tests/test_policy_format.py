@@ -181,6 +181,38 @@ def test_stochastic_predict_is_seeded_and_bounded(env):
     assert not np.array_equal(sa, a.predict(obs, deterministic=True)[0])
 
 
+def test_reseed_restarts_the_sampled_actions(env):
+    policy = load_safe_policy(SHIPPED_PPO, env)
+    obs = _observations(env, 5)
+    policy.reseed(np.random.SeedSequence([7, 1]))
+    first = policy.predict(obs)[0]
+    policy.predict(obs)  # more draws in between
+    policy.reseed(np.random.SeedSequence([7, 1]))
+    np.testing.assert_array_equal(policy.predict(obs)[0], first)
+    policy.reseed(np.random.SeedSequence([8, 1]))
+    assert not np.array_equal(policy.predict(obs)[0], first)
+
+
+def test_sampled_episodes_do_not_depend_on_what_ran_before(env):
+    """A cached policy's stochastic episode is a function of its seed alone (any worker, order)."""
+    from agents.evaluation.episodes import run_episode
+
+    def episode(seed: int) -> tuple[int, float]:
+        e = gym.make("RiskNav-v0", max_episode_steps=40)
+        try:
+            r = run_episode(e, policy, seed, deterministic=False)
+        finally:
+            e.close()
+        return r.steps, r.episode_return
+
+    policy = load_safe_policy(SHIPPED_PPO, env)
+    alone = episode(11)
+    episode(12)
+    assert episode(11) == alone  # after another episode's draws
+    policy = load_safe_policy(SHIPPED_PPO, env, seed=99)
+    assert episode(11) == alone  # a policy seeded otherwise
+
+
 def test_predict_rejects_bad_observation_shape(env):
     policy = load_policy("ppo", env)
     with pytest.raises(ValueError, match=r"takes \(362,\)"):

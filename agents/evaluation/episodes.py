@@ -411,6 +411,23 @@ def _true_state(info: dict[str, Any]) -> NDArray[np.float64]:
     return np.array(info.get("robot_state_true", info["robot_state"]), dtype=np.float64)
 
 
+#: Tag of the sampled actions' stream (SeedSequence entropy ``[seed, tag]``): apart from the env's
+#: own draws, which ``reset(seed=seed)`` keys by the bare seed.
+SAMPLING_STREAM = 0x5A3D
+
+
+def reseed_sampling(policy: Any, seed: int) -> None:
+    """Key ``policy``'s sampled actions to episode ``seed`` (policies with ``reseed``).
+
+    Without it a cached policy's draws depended on the episodes run before in the same process,
+    so a stochastic evaluation changed with the number of workers. A policy without
+    ``reseed`` (a user's own) is left as it is.
+    """
+    reseed = getattr(policy, "reseed", None)
+    if reseed is not None:
+        reseed(np.random.SeedSequence([int(seed), SAMPLING_STREAM]))
+
+
 def run_episode(
     env: gym.Env,
     policy: Any,
@@ -427,12 +444,16 @@ def run_episode(
         policy: anything with SB3's ``predict``.
         seed: env seed (scene and sensor noise).
         options: reset options (``start``, ``goal``, ``obstacles``).
-        deterministic: passed to ``predict``.
+        deterministic: passed to ``predict``. Sampled actions (False) are drawn from a stream
+            of their own keyed by ``seed`` (:func:`reseed_sampling`), so an episode is the same
+            whichever worker or order runs it.
         record: keep the trajectory, the statuses and V(x) per step.
         volume_probe: a :class:`~safety_filter.filter.CPVolumeCBFFilter` with ``volume_cbf=True``
             run beside the loop (it never acts) to record V(x) for methods whose own filter does
             not compute it (the paper's Figure 3 shows V for every method).
     """
+    if not deterministic:
+        reseed_sampling(policy, seed)
     sf = find_filter(env)
     filter_before = sf.timings["total"] if sf is not None else 0.0
     world = env.unwrapped
@@ -666,6 +687,7 @@ __all__ = [
     "METHODS",
     "NOISE_SEED_BASE",
     "PAPER_DELTA",
+    "SAMPLING_STREAM",
     "CalibrationChoice",
     "EpisodeResult",
     "Method",
@@ -675,6 +697,7 @@ __all__ = [
     "merge_env_overrides",
     "paired_comparison",
     "parse_methods",
+    "reseed_sampling",
     "resolve_calibration",
     "run_episode",
     "summarize",

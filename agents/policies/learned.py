@@ -101,6 +101,12 @@ class ResidualPolicy:
         self.base = base
         self.prior = prior
 
+    def reseed(self, seed: Any) -> None:
+        """Restart the base's sampled actions from ``seed`` (when it can be reseeded)."""
+        reseed = getattr(self.base, "reseed", None)
+        if reseed is not None:
+            reseed(seed)
+
     def predict(
         self,
         observation: Any,
@@ -131,6 +137,11 @@ class PPOPolicy:
     def __init__(self, model: Any, arena_diagonal: float) -> None:
         self.model = model
         self.arena_diagonal = float(arena_diagonal)
+
+    def reseed(self, seed: Any) -> None:
+        """Restart SB3's sampling (torch's global generator) from ``seed``."""
+        seq = seed if isinstance(seed, np.random.SeedSequence) else np.random.SeedSequence(seed)
+        self.model.set_random_seed(int(seq.generate_state(1, dtype=np.uint32)[0]))
 
     def predict(
         self,

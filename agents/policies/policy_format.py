@@ -666,6 +666,10 @@ class SafePolicy:
         self._activation = _ACTIVATION_FNS[spec["activation"]]
         self._rng = np.random.default_rng(seed)
 
+    def reseed(self, seed: Any) -> None:
+        """Restart the sampling of ``predict(..., deterministic=False)`` from ``seed``."""
+        self._rng = np.random.default_rng(seed)
+
     @property
     def observation_size(self) -> int:
         """Entries of the env observation the policy takes."""
