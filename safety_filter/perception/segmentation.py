@@ -884,26 +884,24 @@ def _nearest(x: float, y: float, pred: FloatArray, a: int, b: int) -> float:
     """``min_j hypot(x - pred[j, 0], y - pred[j, 1])`` over ``a <= j < b`` (inf if empty).
 
     ``hypot`` is evaluated only where the squared distance lies within a relative 1e-9 of the
-    least one so far: ``hypot`` errs by an ulp at most, far below that margin, so the point it
-    gives the least value is among those, and the value is the one the full minimum gives (a
-    point let through by a larger running least has a ``hypot`` above that one's). One pass;
-    where the least squared distance may underflow, every ``hypot``.
+    least one: ``hypot`` errs by an ulp at most, far below that margin, so the point it gives
+    the least value is among those, and the value is the one the full minimum gives.
     """
     least = np.inf
-    best = np.inf
     for j in range(a, b):
         dx = x - pred[j, 0]
         dy = y - pred[j, 1]
         q = dx * dx + dy * dy
         if q < least:
             least = q
-        if q <= least * (1.0 + 1e-9):
+    # Squares that may underflow or overflow: every hypot.
+    bound = least * (1.0 + 1e-9) if 1e-280 < least < 1e280 else np.inf
+    best = np.inf
+    for j in range(a, b):
+        dx = x - pred[j, 0]
+        dy = y - pred[j, 1]
+        if dx * dx + dy * dy <= bound:
             d = math.hypot(dx, dy)
-            if d < best:
-                best = d
-    if not 1e-280 < least:  # squares that may underflow: every hypot
-        for j in range(a, b):
-            d = math.hypot(x - pred[j, 0], y - pred[j, 1])
             if d < best:
                 best = d
     return best
