@@ -7,7 +7,9 @@ shield; ``--builds`` for fuzzed configs and calibrations).
 Each call is a physical scene (a robot, nearby obstacles, a lidar scan in ray order, moving
 obstacles for ``predictive``) on one of the entry points ``filter``, ``filter_point_cloud``,
 ``filter_batch`` and ``filter_point_cloud_batch``, for the presets ``paper``, ``recommended`` and
-``predictive``, in trajectories of consecutive calls (so fusion, tracks and monitors carry state).
+``predictive`` (the labelled versions the harness was first run with, fed the scan's labels, and
+the label-free defaults, fed the scan alone with their calibrations' sensor), in trajectories of
+consecutive calls (so fusion, tracks, segments and monitors carry state).
 One call in four has one value replaced by something from the whole float range (``+-1e-320`` to
 ``+-1.8e308``, NaN, inf), a huge, negative, unsigned, float, bool or object label, a wrong shape
 or a wrong type. Checked on every call:
@@ -45,8 +47,14 @@ import numpy as np
 from safety_filter import CPVolumeCBFFilter
 from safety_filter.filter import STATUSES
 
-# Pinned versions (the labelled ones: the fuzz feeds labels; its results were made with them).
-PRESETS = ("paper-v1", "recommended-v1", "predictive-v3")
+# Pinned versions: the labelled ones the harness was first run with (it feeds them the scan's
+# labels), and the label-free defaults (``perception: segments``: the scan alone, labels None).
+PRESETS = ("paper-v1", "recommended-v1", "predictive-v3", "recommended-v9", "predictive-v6")
+#: The scan's range noise: exponential with this mean (m), as in :meth:`Trajectory.scan`.
+RANGE_NOISE = 2 / 3 * 0.05
+#: The label-free presets' sensor (noise mean, range): their calibrations' (the filter refuses
+#: a calibration made with another sensor), the paper world's lidar.
+LABEL_FREE_SENSOR = (2 / 3, 8.0)
 ENTRY_POINTS = ("filter", "point_cloud", "batch", "point_cloud_batch")
 U_LOW, U_HIGH = np.array([-1.0, -0.5]), np.array([1.0, 0.5])
 ROBOT = (0.5, 0.3)
@@ -58,9 +66,21 @@ MAX_RANGE = 5.0
 ROW_TOL = 1e-6
 
 
+def label_free(preset: str) -> bool:
+    """Whether ``preset`` segments the scan itself (it is called with labels None)."""
+    from safety_filter.config import FILTER_PRESETS
+
+    return FILTER_PRESETS[preset].perception == "segments"
+
+
 def make_filter(preset: str) -> CPVolumeCBFFilter:
-    """The filter under test: the preset with its shipped calibration, the paper's box."""
-    filt = CPVolumeCBFFilter(ROBOT, config=preset, input_low=U_LOW, input_high=U_HIGH, dt=DT)
+    """The filter under test: the preset with its shipped calibration, the paper's box (and,
+    label-free, the harness's sensor: its range noise, and ``MAX_RANGE`` marking no return)."""
+    sensor = {}
+    if label_free(preset):
+        sensor = dict(zip(("range_noise", "max_range"), LABEL_FREE_SENSOR, strict=True))
+    filt = CPVolumeCBFFilter(ROBOT, config=preset, input_low=U_LOW, input_high=U_HIGH, dt=DT,
+                             **sensor)
     filt.set_workspace(ARENA)
     return filt
 
@@ -116,8 +136,10 @@ class Trajectory:
         shapes = np.array([np.eye(2) / r**2 for r in self.radii])
         return self.centers.copy(), shapes
 
-    def scan(self) -> tuple[np.ndarray, np.ndarray]:
-        """A ray-ordered noisy scan from the robot centre: points (RAYS, 2), labels (RAYS,)."""
+    def scan(self, noise: float = RANGE_NOISE, max_range: float = MAX_RANGE
+             ) -> tuple[np.ndarray, np.ndarray]:
+        """A ray-ordered noisy scan from the robot centre: points (RAYS, 2), labels (RAYS,)
+        (a ray without return: its point at ``max_range``, label -1)."""
         angles = self.state[2] + np.arange(RAYS) * (2 * np.pi / RAYS)
         d = np.c_[np.cos(angles), np.sin(angles)]
         rel = self.centers - self.state[:2]  # (n, 2)
@@ -127,8 +149,8 @@ class Trajectory:
         t = np.where(t > 0, t, np.inf)
         first = np.argmin(t, axis=1)
         rng_ = t[np.arange(RAYS), first]
-        hit = rng_ <= MAX_RANGE
-        noisy = np.where(hit, rng_ + self.rng.exponential(2 / 3 * 0.05, RAYS), MAX_RANGE)
+        hit = rng_ <= max_range
+        noisy = np.where(hit, rng_ + self.rng.exponential(noise, RAYS), max_range)
         points = self.state[:2] + noisy[:, None] * d
         labels = np.where(hit, self.labels[first], -1).astype(np.int64)
         return points, labels
@@ -179,8 +201,9 @@ def corrupt(rng: np.random.Generator, args: dict) -> str:
     flat = value.reshape(-1).astype(np.float64)
     if key == "labels" or flat.size == 0:
         return "none"
-    if key == "points" and "labels" in args:
-        hits = np.flatnonzero(np.asarray(args["labels"]) >= 0)
+    if key == "points" and (args.get("labels") is not None or "hits" in args):
+        truth = args["labels"] if args.get("labels") is not None else args["hits"]
+        hits = np.flatnonzero(np.asarray(truth) >= 0)
         index = int(rng.choice(hits)) * 2 if hits.size else 0
     else:
         index = int(rng.integers(flat.size))
@@ -204,21 +227,25 @@ def _call(filt: CPVolumeCBFFilter, entry: str, args: dict) -> list:
                                          args["u_refs"])
 
 
-def _scene_args(tr: Trajectory, given: bool, moving: bool) -> dict:
-    """One robot's call: its obstacles given (``filter``) or its scan (``point_cloud``)."""
+def _scene_args(tr: Trajectory, given: bool, moving: bool, free: bool = False) -> dict:
+    """One robot's call: its obstacles given (``filter``) or its scan (``point_cloud``);
+    ``free``: a label-free preset's scan, labels None (the true ones kept apart as ``hits``,
+    which only choose the ray a corruption hits)."""
     args = {"state": tr.state.copy(), "u_ref": tr.u.copy()}
     if given:
         args["centers"], args["shapes"] = tr.obstacles()
         args["velocities"] = tr.velocities.copy() if moving else None
     else:
-        args["points"], args["labels"] = tr.scan()
+        args["points"], args["labels"] = tr.scan(*LABEL_FREE_SENSOR) if free else tr.scan()
+        if free:
+            args["hits"], args["labels"] = args["labels"], None
     return args
 
 
 def _batch_args(rng: np.random.Generator, trajs: list[Trajectory], entry: str,
-                moving: bool) -> tuple[dict, str]:
+                moving: bool, free: bool = False) -> tuple[dict, str]:
     """Arguments of a batch call over several trajectories (one robot each), maybe corrupted."""
-    parts = [_scene_args(tr, entry == "batch", moving) for tr in trajs]
+    parts = [_scene_args(tr, entry == "batch", moving, free) for tr in trajs]
     what = "ok"
     if rng.uniform() < 0.25:
         what = corrupt(rng, parts[int(rng.integers(len(parts)))])
@@ -300,8 +327,10 @@ def fuzz_calls(calls: int, seed: int, report_every: int = 0) -> dict:
         preset = PRESETS[int(rng_top.integers(len(PRESETS)))]
         entry = ENTRY_POINTS[int(rng_top.integers(len(ENTRY_POINTS)))]
         moving = preset.startswith("predictive")
+        free = label_free(preset)
         main, shadow = make_filter(preset), make_filter(preset)
-        relabel = make_filter(preset) if entry == "point_cloud" else None
+        # (A label-free preset reads no labels: nothing to rename.)
+        relabel = make_filter(preset) if entry == "point_cloud" and not free else None
         robots = 1 if entry in ("filter", "point_cloud") else int(rng_top.integers(2, 4))
         ep_rng = np.random.default_rng(seed * 10**9 + k)
         trajs = [Trajectory(ep_rng, moving) for _ in range(robots)]
@@ -310,10 +339,10 @@ def fuzz_calls(calls: int, seed: int, report_every: int = 0) -> dict:
                 break
             rng = np.random.default_rng(seed * 10**9 + k)
             if robots == 1:
-                args = _scene_args(trajs[0], entry == "filter", moving)
+                args = _scene_args(trajs[0], entry == "filter", moving, free)
                 what = corrupt(rng, args) if rng.uniform() < 0.25 else "ok"
             else:
-                args, what = _batch_args(rng, trajs, entry, moving)
+                args, what = _batch_args(rng, trajs, entry, moving, free)
             counts[f"{preset}/{entry}/{'refused?' if what != 'ok' else 'clean'}"] += 1
             try:
                 got = _call(main, entry, args)
@@ -453,8 +482,8 @@ def fuzz_wrappers(steps: int, seed: int) -> dict:
             return a.astype(object)
         return None
 
-    def make_single():
-        return CPVolumeCBFWrapper(gym.make("RiskNav-v0"), config="recommended-v1")
+    def make_single(preset: str = "recommended-v1"):
+        return CPVolumeCBFWrapper(gym.make("RiskNav-v0"), config=preset)
 
     def make_vector():
         return CPVolumeCBFVectorWrapper(gym.make_vec("RiskNav-v0", num_envs=2,
@@ -471,13 +500,15 @@ def fuzz_wrappers(steps: int, seed: int) -> dict:
         shield_pair = (make_shield(), make_shield())
     except ImportError:  # SB3 is an extra
         pass
+    # (The vector wrapper and the shield take the default preset: the label-free one.)
     pairs = {"wrapper": (make_single(), make_single()),
+             "wrapper_label_free": (make_single("recommended-v9"), make_single("recommended-v9")),
              "vector": (make_vector(), make_vector())}
     if shield_pair is not None:
         pairs["sb3_shield"] = shield_pair
     for name, (main, shadow) in pairs.items():
         is_sb3 = name == "sb3_shield"
-        shape = (2,) if name == "wrapper" else (2, 2)
+        shape = (2,) if name.startswith("wrapper") else (2, 2)
         if is_sb3:
             main.seed(seed)
             shadow.seed(seed)
@@ -515,7 +546,7 @@ def fuzz_wrappers(steps: int, seed: int) -> dict:
                 obs2, _, term2, trunc2, info2 = shadow.step(action)
                 applied = np.asarray(info["safety_filter"]["applied_action"])
                 applied2 = np.asarray(info2["safety_filter"]["applied_action"])
-                if name == "wrapper" and (term or trunc):
+                if name.startswith("wrapper") and (term or trunc):
                     main.reset(seed=seed + counts[f"{name}:resets"] + 1)
                     shadow.reset(seed=seed + counts[f"{name}:resets"] + 1)
                     counts[f"{name}:resets"] += 1
