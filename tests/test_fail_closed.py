@@ -19,7 +19,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from safety_filter import CPVolumeCBFFilter, Ellipse
-from safety_filter.cbf.certify import certify_kernel
+from safety_filter.cbf.certify import ANSWER_PRECISION, certify_kernel
 from safety_filter.cbf.stack_kernel import (
     K_OPTIMAL,
     K_RELAXED,
@@ -82,7 +82,12 @@ def test_certify_agrees_with_exact_arithmetic_over_the_float_range(exp0, exp1, u
     # The kernel works in units of the row's largest entry m, where products below the
     # smallest subnormal (5e-324) round to 0: that much absolute slack per term, times m.
     m = max(abs(Fraction(g0)), abs(Fraction(g2)), abs(Fraction(b_float)))
-    tolerance = Fraction(1e-7) * (scale + abs(Fraction(b_float)))
+    # The relative tolerance, and the answer's own rounding (ANSWER_PRECISION of each input's
+    # box span, times its coefficient).
+    spans = [1 + abs(Fraction(lo)) + abs(Fraction(hi)) for lo, hi in zip(LOW, HIGH, strict=True)]
+    rounding = Fraction(ANSWER_PRECISION) * (abs(Fraction(g0)) * spans[0]
+                                             + abs(Fraction(g2)) * spans[1])
+    tolerance = Fraction(1e-7) * (scale + abs(Fraction(b_float))) + rounding
     satisfied = au <= Fraction(b_float) + tolerance + Fraction(1e-322) * m
     got = _certify([gamma], [[g0, 0.0, g2]], [u0, u1], code)
     if scale + abs(Fraction(b_float)) < Fraction(1e-290) * m:
@@ -92,6 +97,26 @@ def test_certify_agrees_with_exact_arithmetic_over_the_float_range(exp0, exp1, u
             assert got == K_SOLVER_FAILURE
         return
     assert got == (code if satisfied else K_SOLVER_FAILURE)
+
+
+def test_certify_accepts_an_answer_on_a_row_with_no_scale_of_its_own():
+    """Traced in the label-free soak (studies/soak_wrapped.py, RiskNav-v0, recommended, seed
+    4,100,000, step 150,073): the robot at the arena's wall (h = 8e-13), the QP's answer on that
+    row (v = 5e-12) to a rounding of 1e-18 of it, which the relative tolerance alone (1e-7 of
+    terms of 1e-11) refused: the correct answer braked as ``solver_failure``."""
+    theta = -2.1181309983333323
+    gamma, grad = np.array([1.2000000000007987]), np.array([[1.0, 0.0, 0.0]])
+    u = np.array([5.064615393735039e-12, 0.06581396609544754])
+    u_ref = np.array([0.8887212872505188, 0.06581396609544754])
+    params = _params(jitter=0.4753323122113584)
+
+    def verdict(answer):
+        return certify_kernel(theta, gamma, grad, np.zeros((1, 2)), 0, answer, u_ref, LOW, HIGH,
+                              params, True, K_ROBUST_DROPPED, 0.0, 1e-7)
+
+    assert verdict(u) == K_ROBUST_DROPPED
+    # A violation beyond rounding still brakes: 1e-9 m/s into the wall.
+    assert verdict(u + [1e-9, 0.0]) == K_SOLVER_FAILURE
 
 
 @pytest.mark.parametrize("bad", [math.inf, -math.inf, math.nan])

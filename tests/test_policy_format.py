@@ -193,6 +193,16 @@ def test_reseed_restarts_the_sampled_actions(env):
     assert not np.array_equal(policy.predict(obs)[0], first)
 
 
+def test_reseed_restarts_sb3_sampling(env, sb3_model):
+    policy = PPOPolicy(sb3_model, arena_diagonal(env))
+    obs = _observations(env, 5)
+    policy.reseed(np.random.SeedSequence([7, 1]))
+    first = policy.predict(obs, deterministic=False)[0]
+    policy.predict(obs, deterministic=False)
+    policy.reseed(np.random.SeedSequence([7, 1]))
+    np.testing.assert_array_equal(policy.predict(obs, deterministic=False)[0], first)
+
+
 def test_sampled_episodes_do_not_depend_on_what_ran_before(env):
     """A cached policy's stochastic episode is a function of its seed alone (any worker, order)."""
     from agents.evaluation.episodes import run_episode
