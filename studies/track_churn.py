@@ -1,7 +1,10 @@
 """How stable are the label-free tracks? Lifetimes, identity switches and extra ids per scan.
 
 Usage: ``python studies/track_churn.py [--world paper] [--episodes 10] [--seed 8994000]
-[--preset recommended]``.
+[--preset recommended] [--set KEY=VALUE ...]`` (``--set``: env config keys changed from the
+world's, e.g. one of the realistic sensor's perturbations on the paper world; the wrapper then
+runs the world's calibration outside its world, ``calibration_world="any"``: no coverage claim,
+and none is needed for this diagnostic).
 
 Runs the go-to-goal law through ``CPVolumeCBFWrapper`` (the label-free preset) and compares, on
 every step, the filter's own ray ids (``FilterResult.ray_labels``: its segment tracks) with the
@@ -37,13 +40,18 @@ SHORT = 2
 NEAR = 1.5
 
 
-def churn(world: str, episodes: int, seed: int, preset: str) -> dict:
+def churn(world: str, episodes: int, seed: int, preset: str,
+          overrides: dict[str, float] | None = None) -> dict:
     """The statistics of ``episodes`` episodes (env seeds ``seed`` on)."""
+    config = {"base": world, **overrides} if overrides else None
+    match = "any" if overrides else "match"
     tracks: list[tuple[int, float, float, float]] = []  # lifetime, least range, hits, purity
     steps = switches = obstacle_steps = 0
     extra: list[int] = []
     for ep in range(episodes):
-        env = CPVolumeCBFWrapper(gym.make(WORLDS[world]), config=preset)
+        env = CPVolumeCBFWrapper(gym.make(WORLDS[world], **({"config": config} if config
+                                                            else {})),
+                                 config=preset, calibration_world=match)
         law = GoToGoalPolicy.from_env(env)
         obs, _ = env.reset(seed=seed + ep)
         seen: dict[int, dict] = defaultdict(lambda: {"scans": 0, "near": np.inf, "hits": 0,
@@ -84,7 +92,8 @@ def churn(world: str, episodes: int, seed: int, preset: str) -> dict:
                            entry["labels"].most_common(1)[0][1] / total))
     t = np.array(tracks)
     short, near = t[:, 0] <= SHORT, t[:, 1] < NEAR
-    return {"world": world, "preset": preset, "episodes": episodes, "seed": seed, "steps": steps,
+    return {"world": world, "overrides": overrides or {}, "preset": preset,
+            "episodes": episodes, "seed": seed, "steps": steps,
             "tracks": len(t), "new_tracks_per_step": len(t) / steps,
             "lifetime_median": float(np.median(t[:, 0])),
             "short_lived_share": float(short.mean()),
@@ -102,8 +111,16 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=10)
     parser.add_argument("--seed", type=int, default=8_994_000)
     parser.add_argument("--preset", default="recommended")
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                        help="an env config key changed from the world's (repeatable)")
     args = parser.parse_args()
-    out = churn(args.world, args.episodes, args.seed, args.preset)
+    overrides = {}
+    for item in args.set:
+        key, sep, value = item.partition("=")
+        if not sep:
+            parser.error(f"--set takes KEY=VALUE, got {item!r}")
+        overrides[key] = float(value)
+    out = churn(args.world, args.episodes, args.seed, args.preset, overrides)
     for key, value in out.items():
         print(f"{key}: {value:.3f}" if isinstance(value, float) else f"{key}: {value}")
 
