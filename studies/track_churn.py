@@ -41,7 +41,7 @@ NEAR = 1.5
 
 
 def churn(world: str, episodes: int, seed: int, preset: str,
-          overrides: dict[str, float] | None = None) -> dict:
+          overrides: dict[str, object] | None = None) -> dict:
     """The statistics of ``episodes`` episodes (env seeds ``seed`` on)."""
     config = {"base": world, **overrides} if overrides else None
     match = "any" if overrides else "match"
@@ -114,12 +114,12 @@ def main() -> None:
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                         help="an env config key changed from the world's (repeatable)")
     args = parser.parse_args()
-    overrides = {}
-    for item in args.set:
-        key, sep, value = item.partition("=")
-        if not sep:
-            parser.error(f"--set takes KEY=VALUE, got {item!r}")
-        overrides[key] = float(value)
+    from agents.cli.cmd_calibrate import _parse_set  # risknav calibrate's --set, read as YAML
+
+    try:
+        overrides = _parse_set(args.set)
+    except ValueError as exc:
+        parser.error(str(exc))
     out = churn(args.world, args.episodes, args.seed, args.preset, overrides)
     for key, value in out.items():
         print(f"{key}: {value:.3f}" if isinstance(value, float) else f"{key}: {value}")
