@@ -82,11 +82,9 @@ def test_certify_agrees_with_exact_arithmetic_over_the_float_range(exp0, exp1, u
     # The kernel works in units of the row's largest entry m, where products below the
     # smallest subnormal (5e-324) round to 0: that much absolute slack per term, times m.
     m = max(abs(Fraction(g0)), abs(Fraction(g2)), abs(Fraction(b_float)))
-    # The relative tolerance, and the answer's own rounding (ANSWER_PRECISION of each input's
-    # box span, times its coefficient).
-    spans = [1 + abs(Fraction(lo)) + abs(Fraction(hi)) for lo, hi in zip(LOW, HIGH, strict=True)]
-    rounding = Fraction(ANSWER_PRECISION) * (abs(Fraction(g0)) * spans[0]
-                                             + abs(Fraction(g2)) * spans[1])
+    # The relative tolerance, and the answer's own rounding (ANSWER_PRECISION in input units,
+    # times each input's coefficient).
+    rounding = Fraction(ANSWER_PRECISION) * (abs(Fraction(g0)) + abs(Fraction(g2)))
     tolerance = Fraction(1e-7) * (scale + abs(Fraction(b_float))) + rounding
     satisfied = au <= Fraction(b_float) + tolerance + Fraction(1e-322) * m
     got = _certify([gamma], [[g0, 0.0, g2]], [u0, u1], code)
@@ -117,6 +115,17 @@ def test_certify_accepts_an_answer_on_a_row_with_no_scale_of_its_own():
     assert verdict(u) == K_ROBUST_DROPPED
     # A violation beyond rounding still brakes: 1e-9 m/s into the wall.
     assert verdict(u + [1e-9, 0.0]) == K_SOLVER_FAILURE
+
+
+def test_a_huge_box_does_not_widen_the_rounding_allowance():
+    """The allowance is absolute: with a box of +-1e9 a violation of 1e-6 m/s still brakes."""
+    low, high = np.array([-1e9, -1e9]), np.array([1e9, 1e9])
+    gamma, grad = np.array([GAMMA_0]), np.array([[1.0, 0.0, 0.0]])  # h = 0, the wall ahead
+    u = np.array([-1e-6, 0.0])  # theta = 0: a = (-1, 0), b = 0; -(-1e-6) > 0 violates
+    assert certify_kernel(0.0, gamma, grad, np.zeros((1, 2)), 0, u, u + 0.5, low, high,
+                          _params(), False, K_OPTIMAL, 0.0, 1e-7) == K_SOLVER_FAILURE
+    assert certify_kernel(0.0, gamma, grad, np.zeros((1, 2)), 0, -u, -u + 0.5, low, high,
+                          _params(), False, K_OPTIMAL, 0.0, 1e-7) == K_OPTIMAL
 
 
 @pytest.mark.parametrize("bad", [math.inf, -math.inf, math.nan])

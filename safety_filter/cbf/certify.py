@@ -43,11 +43,12 @@ from safety_filter.status import (
 #: active-set solver is exact up to rounding (1e-11 on normalised rows); OSQP and Clarabel run at
 #: 1e-9 to 1e-10; SCS at its defaults (the paper's solver) is accurate to about 1e-4.
 ROW_TOLERANCE = {"exact": 1e-7, "osqp": 1e-6, "clarabel": 1e-6, "scs": 1e-3}
-#: How far (relative to each input's box span) an answer may lie from a point that satisfies a
-#: row: the solvers' rounding of ``u`` itself. The relative tolerance alone has no scale on an
-#: active row whose every term is tiny (h ~ 1e-12 at a wall and v ~ 1e-12 on it: a rounding of
-#: 1e-18 braked a correct answer, traced in a 300,000-step soak); 1e-12 m/s moves h by about
-#: 1e-13 m in a step.
+#: How far (m/s and rad/s) an answer may lie from a point that satisfies a row: the solvers'
+#: rounding of ``u`` itself. The relative tolerance alone has no scale on an active row whose
+#: every term is tiny (h ~ 1e-12 at a wall and v ~ 1e-12 on it: a rounding of 1e-18 braked a
+#: correct answer, traced in a 300,000-step soak); 1e-12 m/s moves h by about 1e-13 m in a step.
+#: Absolute, not relative to the box: a huge box must not widen it (such a box's rounding then
+#: brakes, failing closed).
 ANSWER_PRECISION = 1e-12
 
 
@@ -85,17 +86,15 @@ def certify_kernel(
         code: the solver path's ``K_*`` status.
         violation: the relaxed QP's shared violation ``s`` (0 otherwise).
         tol: relative row tolerance (:data:`ROW_TOLERANCE`); each row also allows the
-            answer's own rounding (:data:`ANSWER_PRECISION` of the box).
+            answer's own rounding (:data:`ANSWER_PRECISION`, absolute).
     """
     if code != K_OPTIMAL and code != K_VOLUME_FAILURE and code != K_ROBUST_DROPPED and (
             code != K_RELAXED):
         return code  # brake and solver failure return the brake: nothing to certify
     if not (math.isfinite(theta) and math.isfinite(u[0]) and math.isfinite(u[1])):
         return K_SOLVER_FAILURE
-    span0 = 1.0 + abs(u_low[0]) + abs(u_high[0])
-    span1 = 1.0 + abs(u_low[1]) + abs(u_high[1])
     for k in range(2):
-        span = span0 if k == 0 else span1
+        span = 1.0 + abs(u_low[k]) + abs(u_high[k])
         if u[k] < u_low[k] - tol * span or u[k] > u_high[k] + tol * span:
             return K_SOLVER_FAILURE
     relaxed = code == K_RELAXED
@@ -129,7 +128,7 @@ def certify_kernel(
         a0m, a1m, bm, sm = a0 / m, a1 / m, b / m, s / m
         t0, t1 = a0m * u[0], a1m * u[1]
         scale = abs(t0) + abs(t1) + abs(bm) + sm
-        rounding = ANSWER_PRECISION * (abs(a0m) * span0 + abs(a1m) * span1)
+        rounding = ANSWER_PRECISION * (abs(a0m) + abs(a1m))
         if t0 + t1 - bm - sm > tol * scale + rounding:
             return K_SOLVER_FAILURE
         if passthrough:
