@@ -71,13 +71,13 @@ class LabelMap:
         out = np.empty(labels.shape, dtype=np.int64)
         if _lookup_kernel(labels, self._sorted, self._sorted_ids, out) == 0:
             return out  # every label known (most scans)
-        # New labels (every new track's id, without sensor labels: about one scan in two).
-        new = _new_labels_kernel(labels, out)
+        new = np.unique(labels[out == _UNKNOWN])
         if self._table.size + new.size > MAX_LABELS:
             raise ValueError(f"labels: more than {MAX_LABELS} distinct labels in one trajectory; "
                              "call reset() when a new trajectory starts")
-        self._table, self._sorted, self._sorted_ids = _extend_kernel(
-            self._table, self._sorted, self._sorted_ids, new)
+        self._table = np.concatenate([self._table, new])
+        order = np.argsort(self._table, kind="stable")
+        self._sorted, self._sorted_ids = self._table[order], order.astype(np.int64)
         _lookup_kernel(labels, self._sorted, self._sorted_ids, out)
         return out
 
@@ -122,53 +122,6 @@ def _lookup_kernel(labels: NDArray[np.int64], keys: NDArray[np.int64], ids: NDAr
         else:
             out[i] = ids[lo]
     return unknown
-
-
-@nb.njit(cache=True)
-def _new_labels_kernel(labels: NDArray[np.int64], out: NDArray[np.int64]) -> NDArray[np.int64]:
-    """The distinct labels whose ``out`` is :data:`_UNKNOWN`, in increasing order."""
-    n = 0
-    for i in range(labels.shape[0]):
-        if out[i] == _UNKNOWN:
-            n += 1
-    new = np.empty(n, dtype=np.int64)
-    n = 0
-    for i in range(labels.shape[0]):
-        if out[i] == _UNKNOWN:
-            new[n] = labels[i]
-            n += 1
-    new.sort()
-    m = 0
-    for i in range(n):
-        if i == 0 or new[i] != new[m - 1]:
-            new[m] = new[i]
-            m += 1
-    return new[:m].copy()
-
-
-@nb.njit(cache=True)
-def _extend_kernel(table: NDArray[np.int64], keys: NDArray[np.int64], ids: NDArray[np.int64],
-                   new: NDArray[np.int64]
-                   ) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int64]]:
-    """``table`` with the sorted, distinct, unseen labels ``new`` appended (the next ids, in
-    increasing order), and its sorted keys and their ids: the two sorted lists merged."""
-    n, m = table.shape[0], new.shape[0]
-    out_table = np.empty(n + m, dtype=np.int64)
-    out_table[:n] = table
-    out_table[n:] = new
-    out_keys = np.empty(n + m, dtype=np.int64)
-    out_ids = np.empty(n + m, dtype=np.int64)
-    i = j = 0
-    for w in range(n + m):
-        if j == m or (i < n and keys[i] < new[j]):
-            out_keys[w] = keys[i]
-            out_ids[w] = ids[i]
-            i += 1
-        else:
-            out_keys[w] = new[j]
-            out_ids[w] = n + j
-            j += 1
-    return out_table, out_keys, out_ids
 
 
 @nb.njit(cache=True)
