@@ -81,8 +81,10 @@ MOTION_MODES = ("static", "tracked")
 #: How the look-ahead predicts a tracked obstacle: at constant velocity, reflected off the arena
 #: border as RiskNav's obstacles are ("reflect"), or from the tracks alone, with the arena walls
 #: as a known map: a constant velocity or a constant turn rate chosen per track from its
-#: centres (BIC), the centre stopping at the walls ("walls"; safety_filter/prediction.py).
-PREDICTIONS = ("reflect", "walls")
+#: centres (BIC), the centre stopping at the walls ("walls"; safety_filter/prediction.py); or as
+#: "walls" up to a predicted wall contact and, from it on, anywhere the obstacle can reach from the
+#: contact point at its speed (what an obstacle does at a wall is not known: "walls-reach").
+PREDICTIONS = ("reflect", "walls", "walls-reach")
 #: Where the obstacle labels of a scan come from: the sensor's ("oracle-labels": a simulator's
 #: true point-to-obstacle labels) or the filter's own label-free segments and tracks
 #: ("segments": safety_filter/perception/segmentation.py; no label is read).
@@ -545,8 +547,14 @@ def validate_filter_config(cfg: FilterConfig) -> FilterConfig:
     if cfg.prediction != "reflect" and (cfg.motion != "tracked" or (
             cfg.evasion_horizon > 0 and not cfg.evasion_exact_distance)):
         # The scaled contact test of the evasion knows no other prediction than the straight one.
-        raise ValueError("filter config key 'prediction' 'walls' needs 'motion' 'tracked' (and "
-                         "'evasion_exact_distance' true with a look-ahead)")
+        raise ValueError(f"filter config key 'prediction' {cfg.prediction!r} needs 'motion' "
+                         "'tracked' (and 'evasion_exact_distance' true with a look-ahead)")
+    if cfg.prediction == "walls-reach" and cfg.horizon_calibration is not None:
+        # The multi-step regions score predicted centres; this prediction's growth after a wall
+        # contact is not a centre, and no calibration of it exists.
+        raise ValueError("filter config key 'prediction' 'walls-reach' cannot be combined with "
+                         "'horizon_calibration' (the regions are calibrated for 'reflect' or "
+                         "'walls' centres)")
     _check(cfg.perception in PERCEPTION_MODES, "perception", f"must be one of {PERCEPTION_MODES}",
            cfg.perception)
     _check(2 <= cfg.track_min_sightings <= cfg.track_window, "track_min_sightings",

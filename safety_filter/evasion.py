@@ -183,12 +183,24 @@ def plan_paths(plans: FloatArray, dt: float, steps: int) -> FloatArray:
 
 
 @nb.njit(cache=True)
+def _turned_center(cx: float, cy: float, vx: float, vy: float, turn: float, t: float
+                   ) -> tuple[float, float]:
+    """A centre ``t`` s ahead, its velocity rotating at ``turn`` rad/s (0: a straight line)."""
+    if turn == 0.0:
+        return cx + t * vx, cy + t * vy
+    # The integral of R(w s) v over [0, t].
+    wt = turn * t
+    sw, cw = math.sin(wt) / turn, (1.0 - math.cos(wt)) / turn
+    return cx + sw * vx - cw * vy, cy + cw * vx + sw * vy
+
+
+@nb.njit(cache=True)
 def _plan_kernel(x: float, y: float, th: float, t0: float, first: int, paths: FloatArray,
                  steps: int, dt: float, v_max: float, centers: FloatArray, eig: FloatArray,
                  velocities: FloatArray, radius: float, bounds: FloatArray, use_bounds: bool,
                  growth: float, stop_at_cap: bool, times: FloatArray, margins: FloatArray,
                  grow_table: FloatArray, groups: NDArray[np.int64], stop_at_walls: bool,
-                 turn: FloatArray, full: bool) -> None:
+                 turn: FloatArray, full: bool, reach_after_contact: bool = False) -> None:
     """First contact time and clearance margin of each plan (into the outputs).
 
     The plans start at pose ``(x, y, th)`` at time ``t0`` and follow ``paths`` (from
@@ -201,7 +213,11 @@ def _plan_kernel(x: float, y: float, th: float, t0: float, first: int, paths: Fl
     ``stop_at_walls`` (the ``walls`` prediction) a centre is not reflected off the bounds but
     stops at them (clamped: the walls as a known map, no law of what an obstacle does there),
     and obstacle ``i`` turns at ``turn[i]`` rad/s (a constant turn rate; 0: constant velocity,
-    the straight path exactly). ``margins[k]``: the smallest clearance (m) over the plan,
+    the straight path exactly). With ``reach_after_contact`` too, from the first step ``t_c`` at
+    which obstacle ``i``'s centre path leaves the bounds its region stays at that step's clamped
+    centre and grows by ``|v_i| (t - t_c + 2 dt)``: wherever the obstacle goes after its contact
+    (between two steps, within ``|v_i| dt`` of that centre) at up to its speed, it stays inside.
+    ``margins[k]``: the smallest clearance (m) over the plan,
     capped at :data:`MARGIN_CAP`; up to the first contact, or with ``full`` over the whole
     horizon (then negative: the deepest the disc reaches into a region, at most ``radius``
     plus the growth while its centre stays outside). With ``stop_at_cap``, the plans after the
@@ -211,9 +227,29 @@ def _plan_kernel(x: float, y: float, th: float, t0: float, first: int, paths: Fl
     n = centers.shape[0]
     reach = np.empty(n)
     last = grow_table.shape[1] - 1
+    # The walls-reach prediction: each obstacle's first step outside the bounds (inf: none) and
+    # its clamped centre there, where its region stays and grows from.
+    contact = np.full(n, np.inf)
+    anchor = np.zeros((n, 2))
+    speeds = np.zeros(n)
+    after = stop_at_walls and use_bounds and reach_after_contact
+    if after:
+        for i in range(n):
+            speeds[i] = math.hypot(velocities[i, 0], velocities[i, 1])
+            for j in range(first, steps + 1):
+                t = t0 + dt * j
+                cx, cy = _turned_center(centers[i, 0], centers[i, 1], velocities[i, 0],
+                                        velocities[i, 1], turn[i], t)
+                if cx < bounds[0] or cx > bounds[2] or cy < bounds[1] or cy > bounds[3]:
+                    contact[i] = t
+                    anchor[i, 0] = min(max(cx, bounds[0]), bounds[2])
+                    anchor[i, 1] = min(max(cy, bounds[1]), bounds[3])
+                    break
     for i in range(n):  # bounding circle of obstacle + disc + margin cap
         reach[i] = (1.0 / math.sqrt(min(eig[i, 0], eig[i, 1])) + radius + MARGIN_CAP
                     + growth * (t0 + dt * steps) + grow_table[groups[i]].max())
+        if contact[i] < np.inf:  # its region's growth after the contact, at most
+            reach[i] += speeds[i] * (t0 + dt * steps - contact[i] + 2.0 * dt)
     # Obstacles that can come within reach at all: the robot stays within v_max x horizon of
     # here, an obstacle within |w| x horizon of its centre (reflection is 1-Lipschitz), so the
     # others never pass the per-step test below and are skipped outright (exact).
@@ -256,15 +292,13 @@ def _plan_kernel(x: float, y: float, th: float, t0: float, first: int, paths: Fl
                              bounds[2] - radius - px, bounds[3] - radius - py)
             for q in range(m):
                 i = near[q]
-                if turn[i] == 0.0:
-                    cx = centers[i, 0] + t * velocities[i, 0]
-                    cy = centers[i, 1] + t * velocities[i, 1]
-                else:  # the velocity rotates at turn[i]: the integral of R(w s) v over [0, t]
-                    wt = turn[i] * t
-                    sw, cw = math.sin(wt) / turn[i], (1.0 - math.cos(wt)) / turn[i]
-                    cx = centers[i, 0] + sw * velocities[i, 0] - cw * velocities[i, 1]
-                    cy = centers[i, 1] + cw * velocities[i, 0] + sw * velocities[i, 1]
-                if stop_at_walls:
+                cx, cy = _turned_center(centers[i, 0], centers[i, 1], velocities[i, 0],
+                                        velocities[i, 1], turn[i], t)
+                extra = 0.0
+                if t >= contact[i]:  # walls-reach, after the contact: its reachable disc
+                    cx, cy = anchor[i, 0], anchor[i, 1]
+                    extra = speeds[i] * (t - contact[i] + 2.0 * dt)
+                elif stop_at_walls:
                     if use_bounds:
                         cx = min(max(cx, bounds[0]), bounds[2])
                         cy = min(max(cy, bounds[1]), bounds[3])
@@ -281,7 +315,7 @@ def _plan_kernel(x: float, y: float, th: float, t0: float, first: int, paths: Fl
                 p1, p2 = cs * d0 + sn * d1, -sn * d0 + cs * d1
                 lb = max(math.sqrt(d0 * d0 + d1 * d1) - 1.0 / math.sqrt(l2),
                          (math.sqrt(l1 * p1 * p1 + l2 * p2 * p2) - 1.0) / math.sqrt(l1))
-                grow = growth * t + grow_table[groups[i], min(int(round(t / dt)), last)]
+                grow = growth * t + grow_table[groups[i], min(int(round(t / dt)), last)] + extra
                 if lb >= margin + radius + grow:
                     continue
                 dist = ellipse_distance(d0, d1, l1, l2, cs, sn)
@@ -379,7 +413,8 @@ def plan_contact_times(state: FloatArray, plans: FloatArray, centers: FloatArray
     each obstacle's region grows by its distance group's calibrated margin at each look-ahead
     time (None: no growth beyond ``growth``). ``prediction``: None (centres reflect off the
     bounds at constant velocities) or a :class:`~safety_filter.prediction.WallPrediction`
-    (centres stop at the bounds; its per-obstacle turn rates). ``full``: each margin over the
+    (centres stop at the bounds; its per-obstacle turn rates; with its ``reach``, the region is
+    what the obstacle can reach from its first wall contact on). ``full``: each margin over the
     whole horizon, past the first contact (not with ``stop_at_cap``).
     """
     if full and stop_at_cap:
@@ -402,13 +437,14 @@ def plan_contact_times(state: FloatArray, plans: FloatArray, centers: FloatArray
     else:
         table, groups = regions.table, regions.groups(state, centers)
     if prediction is None:
-        stop, turn = False, np.zeros(centers.shape[0])
+        stop, turn, reach = False, np.zeros(centers.shape[0]), False
     else:
         stop, turn = True, prediction.turn_rates(centers.shape[0])
+        reach = bool(getattr(prediction, "reach", False))
     _plan_kernel(x, y, th, t0, first, paths, steps, float(dt), v_max, centers,
                  ellipse_eigen(shapes), np.ascontiguousarray(velocities, dtype=np.float64),
                  float(radius), box, bounds is not None, float(growth), bool(stop_at_cap), times,
-                 margins, table, groups, stop, turn, bool(full))
+                 margins, table, groups, stop, turn, bool(full), reach)
     return times, margins
 
 

@@ -71,10 +71,17 @@ class WallPrediction:
     (made with turn rates on); its last update's turn rates are the look-ahead's, one per
     obstacle in the order of that update's fits. Nothing else is read: not the env, its motion
     model or its obstacles' velocities.
+
+    ``reach`` (the ``walls-reach`` prediction): from the first look-ahead step at which a
+    centre's path leaves the walls, the region stays at that step's contact point and grows by
+    the obstacle's speed times the time since then (plus two steps: the contact lies between
+    two of them), which holds wherever the obstacle goes at up to that speed: back the way it
+    came, reflected, along the wall or nowhere (:func:`safety_filter.evasion.plan_contact_times`).
     """
 
-    def __init__(self, tracker: object) -> None:
+    def __init__(self, tracker: object, reach: bool = False) -> None:
         self.tracker = tracker
+        self.reach = bool(reach)
 
     def turn_rates(self, n: int) -> FloatArray:
         """The ``(n,)`` turn rates (rad/s) of the last update's ``n`` fits.

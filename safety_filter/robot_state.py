@@ -93,12 +93,13 @@ class RobotState:
 
             state.gatekeeper = Gatekeeper.from_section(sections.gatekeeper, sections.evasion,
                                                        dt, radius, u_low, u_high, weight)
-        if cfg.prediction == "walls" and cfg.evasion_horizon > 0:
+        if cfg.prediction != "reflect" and cfg.evasion_horizon > 0:
             from safety_filter.prediction import WallPrediction
 
             # Every part that looks ahead reads this trajectory's turn rates (a copy for the
             # batch path keeps the links: deepcopy copies the tracker once, for all three).
-            state.prediction = WallPrediction(state.tracker)
+            state.prediction = WallPrediction(state.tracker,
+                                              reach=cfg.prediction == "walls-reach")
             for part in (state.gatekeeper, state.trap):
                 if part is not None:
                     part.prediction = state.prediction

@@ -183,3 +183,59 @@ def test_the_batch_path_predicts_each_robot_from_its_own_tracks():
     assert turned > 0  # some track was predicted to turn: the rates were exercised
     for env in envs:
         env.close()
+
+
+def _margins(prediction, state, center, vel, bounds, horizon=6.0):
+    """The full-horizon margin of standing still at ``state`` against one small disc."""
+    shapes = np.eye(2)[None] / 0.1**2
+    plans = np.array([[0.0, 0.0, horizon, 0.0, 0.0]])
+    t, m = plan_contact_times(np.asarray(state, dtype=float), plans, center[None], shapes,
+                              vel[None], 0.3, horizon, 0.1, bounds, prediction=prediction,
+                              full=True)
+    return float(t[0]), float(m[0])
+
+
+def test_walls_reach_covers_whatever_the_obstacle_does_at_the_wall():
+    """A disc runs diagonally into the right wall (at (10, 4), 2 s ahead); the robot waits
+    where a reflection brings it back. ``walls`` (it slides up the wall) sees no contact;
+    ``walls-reach`` (anything within its speed from the contact on) and the exact reflection
+    both do, and ``walls-reach`` no later."""
+    bounds = np.array([0.0, 0.0, 10.0, 10.0])
+    center, vel = np.array([9.0, 3.0]), np.array([0.5, 0.5])
+    robot = [9.0, 5.0, 0.0]  # 1.4 m off the way in; the reflected disc passes here at 4 s
+    rates = _Rates(np.array([0.0]))
+    t_walls, _ = _margins(WallPrediction(rates), robot, center, vel, bounds)
+    t_reach, _ = _margins(WallPrediction(rates, reach=True), robot, center, vel, bounds)
+    t_reflect, _ = _margins(None, robot, center, vel, bounds)
+    assert t_walls == np.inf  # sliding up x = 10, it passes 1 m from the robot
+    assert t_reflect == pytest.approx(3.5)  # within 0.3 + 0.1 m from 3.43 s on
+    # The first step outside is 2.1 s (the centre at (10, 4.05) once clamped); from there the
+    # region grows by |v| (t - 2.1 + 0.2), |v| = 0.707, and meets the robot 1.379 - 0.4 m
+    # away at 3.285 s: the 0.1 s step 3.3.
+    assert t_reach == pytest.approx(3.3)
+    assert t_reach <= t_reflect
+
+
+def test_walls_reach_is_walls_until_a_contact():
+    """No wall within the horizon: ``walls-reach`` is ``walls``, bit for bit."""
+    bounds = np.array([-20.0, -20.0, 20.0, 20.0])
+    rng = np.random.default_rng(5)
+    for _ in range(20):
+        center, vel = rng.uniform(-3, 3, 2), rng.uniform(-0.5, 0.5, 2)
+        robot = [*rng.uniform(-2, 2, 2), rng.uniform(-3, 3)]
+        rates = _Rates(np.array([rng.choice([0.0, 0.3])]))
+        a = _margins(WallPrediction(rates), robot, center, vel, bounds)
+        b = _margins(WallPrediction(rates, reach=True), robot, center, vel, bounds)
+        assert a == b
+
+
+def test_walls_reach_is_a_config_choice_refused_with_horizon_regions():
+    from safety_filter.config import load_filter_config
+
+    cfg = load_filter_config("predictive", prediction="walls-reach")
+    assert cfg.prediction == "walls-reach"
+    with pytest.raises(ValueError, match="walls-reach"):
+        load_filter_config("predictive", prediction="walls-reach",
+                           horizon_calibration="regions.json")
+    with pytest.raises(ValueError, match="motion"):
+        load_filter_config("recommended", prediction="walls-reach")

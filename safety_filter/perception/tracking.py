@@ -191,7 +191,7 @@ class ObstacleTracker:
         """
         return cls(dt, section.track_window, max_speed=section.max_obstacle_speed,
                    min_sightings=section.track_min_sightings, shrinkage=section.track_shrinkage,
-                   turn_rates=getattr(section, "prediction", "reflect") == "walls",
+                   turn_rates=getattr(section, "prediction", "reflect") != "reflect",
                    inherit=getattr(section, "restart_inherit", 0.0))
 
     def __init__(self, dt: float, window: int = 8, gate: float = 1.0,
