@@ -121,6 +121,9 @@ predictive-v5:
 predictive-v6:
   label: Predictive v6 (label-free, the least deep backup when all are in contact)
   preset: predictive-v6
+predictive-v8:
+  label: Predictive v8 (label-free, a look-ahead not told the env's law)
+  preset: predictive-v8
 predictive-no-volume:
   label: Predictive v3 without the volume CBF
   preset: predictive-v3

@@ -158,7 +158,7 @@ class FilterConfig:
     track_min_sightings: int = 2  # a track's velocity is used once it was seen this often
     track_shrinkage: float = 0.0  # s^2, (centre noise / prior speed)^2: slopes pulled toward 0
     sweep_horizon: float = 0.0  # s, a moving obstacle's region also covers its path this far ahead
-    prediction: str = "reflect"  # the look-ahead's: "reflect" off the border, or "walls" (see docs)
+    prediction: str = "reflect"  # the look-ahead's: "reflect", "walls" or "walls-reach" (docs)
     restart_inherit: float = 0.0  # m, label-free: a restarted track hands on its velocity (0: off)
     # --- evasion: the look-ahead evasive reference --------------------------------------------
     evasion_horizon: float = 0.0  # s, look-ahead of the evasive reference (0: off)

@@ -24,7 +24,8 @@ from safety_filter.wrapper import calibration_world_problem
     ("RiskNav-Dense-v0", "paper", "dense"),
     ("RiskNav-Corridor-v0", None, "corridor-recommended-v9"),
     ("RiskNav-Dynamic-v0", None, "dynamic-recommended-v9"),
-    ("RiskNav-Dynamic-v0", "predictive", "dynamic-predictive-v6"),
+    ("RiskNav-Dynamic-v0", "predictive", "dynamic-predictive-v8"),
+    ("RiskNav-Dynamic-v0", "predictive-v6", "dynamic-predictive-v6"),
     ("RiskNav-Dynamic-v0", "predictive-v3", "dynamic-predictive-v3"),
 ])
 def test_the_wrapper_takes_the_calibration_made_in_the_envs_world(env_id, preset, want):

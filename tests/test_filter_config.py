@@ -28,7 +28,7 @@ def test_preset_files_list_every_key_and_round_trip(path):
 
 def test_bare_names_alias_the_newest_version():
     assert config.PRESET_ALIASES == {"paper": "paper-v1", "recommended": "recommended-v9",
-                                     "predictive": "predictive-v6"}
+                                     "predictive": "predictive-v8"}
     for alias, pid in config.PRESET_ALIASES.items():
         assert config.resolve_preset(alias) == pid
         assert FILTER_PRESETS[alias] is config.PRESETS[pid]
@@ -127,6 +127,12 @@ def test_predictive_v6_is_v5_with_the_least_deep_backup():
     a, b = config.PRESETS["predictive-v5"].to_dict(), config.PRESETS["predictive-v6"].to_dict()
     assert {k for k in a if a[k] != b[k]} == {"gatekeeper_least_violation", "calibration"}
     assert b["gatekeeper_least_violation"] is True
+
+
+def test_predictive_v8_is_v6_with_a_look_ahead_not_told_the_law():
+    a, b = config.PRESETS["predictive-v6"].to_dict(), config.PRESETS["predictive-v8"].to_dict()
+    assert {k for k in a if a[k] != b[k]} == {"prediction", "calibration"}
+    assert (a["prediction"], b["prediction"]) == ("reflect", "walls-reach")
 
 
 def test_predictive_v5_is_v4_with_restarted_tracks_handing_on_their_velocity():

@@ -53,6 +53,7 @@ PRESET_SHA256 = {
     "recommended-v9": "be424f5bbcbe17139d220d3842228c6755dffa078ae032af68aa826108f55bdc",
     "predictive-v5": "ead75569f943e538549a7c6c39147228b4690942ec57712778a681efc582a964",
     "predictive-v6": "fe9b6b8a1c6b25267a3d56623d04e76a69ed3588ea9c93a43fcc85bc5684e1b6",
+    "predictive-v8": "1c52f02a63abf63785dd274fed097ec9f53d5e45e4662e49403af01049a68578",
 }
 #: Each benchmark method's preset id and the sha256 of its resolved config (the preset and its
 #: overrides, nothing else), pre-sectioning values (commit 2d5adad).
@@ -76,11 +77,12 @@ METHOD_PRESET = {
     "recommended-no-robust": "recommended-v1",
     "recommended-no-deadlock": "recommended-v1",
     "recommended-marginal": "recommended-v1",
-    "predictive": "predictive-v6",
+    "predictive": "predictive-v8",  # the bare name follows the newest version
     "predictive-v3": "predictive-v3",
     "predictive-v4": "predictive-v4",
     "predictive-v5": "predictive-v5",
     "predictive-v6": "predictive-v6",
+    "predictive-v8": "predictive-v8",
     "predictive-v5-split": "predictive-v5",
     "predictive-no-volume": "predictive-v3",
     "predictive-no-trap": "predictive-v3",
@@ -114,11 +116,12 @@ METHOD_SHA256 = {
     "recommended-no-robust": "207e9eebbbf413b02a9da513270d74e230c3aeade44be4ce9bd7c32ca558d78f",
     "recommended-no-deadlock": "d36862271dd44c19f19f1ae9aaf918c7344e03c6df0bc849ed109f659623b07f",
     "recommended-marginal": "f6f37440f114e9d540c661094aaac213c457cbca251c375486092a85747abef3",
-    "predictive": "fe9b6b8a1c6b25267a3d56623d04e76a69ed3588ea9c93a43fcc85bc5684e1b6",
+    "predictive": "1c52f02a63abf63785dd274fed097ec9f53d5e45e4662e49403af01049a68578",
     "predictive-v3": "61ccf3b111b87eeafd69cca4fd31fee9679ff13fc5fa2d192ca4504c527a367f",
     "predictive-v4": "304c33af056d10b48e694b512ec44b7601a55fbb3cd0eb928393fe1bc119eae0",
     "predictive-v5": "ead75569f943e538549a7c6c39147228b4690942ec57712778a681efc582a964",
     "predictive-v6": "fe9b6b8a1c6b25267a3d56623d04e76a69ed3588ea9c93a43fcc85bc5684e1b6",
+    "predictive-v8": "1c52f02a63abf63785dd274fed097ec9f53d5e45e4662e49403af01049a68578",
     "predictive-v5-split": "3e10a278d03fd93fe6c8102965dd0e621fa037f6887022c0d63f51524ff3437f",
     "predictive-no-volume": "4e7b38c93d0631a07bfd167533d0f7202b03f80e703cf133911599195d3adcca",
     "predictive-no-trap": "43bda42a8f67539547f3e2981e09d1c323ed7bf0ae9e0c0f6a5a4b9bd5d135ca",
@@ -156,11 +159,12 @@ BENCHMARK_SHA256 = {
     "recommended-no-robust": "f5b50098a5e9d62c7dc2cf7fdbd4a3bb14e404341d264b9fe3a441b6145585ab",
     "recommended-no-deadlock": "0bab5285988e99aa95e5eb906864a523a0c8b53dbc0f64993fa9081a6747cdf4",
     "recommended-marginal": "1a646ffceff0f201c02c64b8c2d8dc402baf52fce2c3a3778f33a4a87329f4bc",
-    "predictive": "ee144b8e479be68ececc058340db1008c8ba2cb7c0729e43f8bbfd2ea4bfe6f7",
+    "predictive": "e5f5422b11e39cea7304aa8c5476792a2ed1fbf653c9e221d5c6aa132130482b",
     "predictive-v3": "c9ad3ec36278e2a8dc3b51a9b1d9181415804786617a88a225bb35128c8f70b2",
     "predictive-v4": "2d0353930d6fb80861afefd1986127ad9e930ec21552b85bdaafebfe387022ae",
     "predictive-v5": "4993270c818e85a50a17d793a0865423aa67d7d5abc92e1c170ecf97b0607331",
     "predictive-v6": "ee144b8e479be68ececc058340db1008c8ba2cb7c0729e43f8bbfd2ea4bfe6f7",
+    "predictive-v8": "e5f5422b11e39cea7304aa8c5476792a2ed1fbf653c9e221d5c6aa132130482b",
     "predictive-v5-split": "e9450bf0de84eeaf9ec8bc1c98f958e8136aae70011b7f0201df7112da342398",
     "predictive-no-volume": "be3575e1c77f960c643994540a15e38fc21e70d276dc043bbdc6ec319d592c44",
     "predictive-no-trap": "40bf47a6e843baa0b1c2114777089f6985c1c71a8821e43ffaf10606593fc834",
@@ -192,11 +196,12 @@ BENCHMARK_CALIBRATION = {
     "recommended-no-robust": ("25aa9b8cf4b4e33f", "any"),
     "recommended-no-deadlock": ("25aa9b8cf4b4e33f", "any"),
     "recommended-marginal": ("25aa9b8cf4b4e33f", "any"),
-    "predictive": ("744656c52559684d", "match"),  # dynamic-predictive-v6
+    "predictive": ("55848acc56617ac2", "match"),  # dynamic-predictive-v8
     "predictive-v3": ("38e803fb78ef661e", "match"),
     "predictive-v4": ("0a9f0097fd862649", "match"),
     "predictive-v5": ("3df36e1cfb4faf48", "match"),
     "predictive-v6": ("744656c52559684d", "match"),
+    "predictive-v8": ("55848acc56617ac2", "match"),
     "predictive-v5-split": ("3df36e1cfb4faf48", "any"),
     "predictive-no-volume": ("38e803fb78ef661e", "any"),
     "predictive-no-trap": ("38e803fb78ef661e", "any"),
@@ -236,6 +241,7 @@ CALIBRATION_FINGERPRINTS = {
     "dynamic-predictive-v4": "0a9f0097fd862649",
     "dynamic-predictive-v5": "3df36e1cfb4faf48",
     "dynamic-predictive-v6": "744656c52559684d",
+    "dynamic-predictive-v8": "55848acc56617ac2",
     "dynamic-recommended-v1": "a9ff177ebd4ef9fd",
     "dynamic-recommended-v2": "54697a8a47f7d33a",
     "dynamic-recommended-v3": "3ca4ae7c04e3dcd8",
@@ -352,7 +358,7 @@ def test_from_sections_starts_from_the_defaults_and_refuses_other_forms():
 
 def test_every_preset_is_pinned():
     assert set(PRESET_SHA256) == set(PRESETS)  # a new preset id: add its hash here
-    assert config.PRESET_ALIASES == {"paper": "paper-v1", "predictive": "predictive-v6",
+    assert config.PRESET_ALIASES == {"paper": "paper-v1", "predictive": "predictive-v8",
                                      "recommended": "recommended-v9"}
 
 

@@ -14,7 +14,7 @@ from safety_filter import CPVolumeCBFFilter, load_calibration
 
 
 def test_predictive_preset_loads_its_own_calibration():
-    filt = CPVolumeCBFFilter(config="predictive")  # predictive-v6: label-free
+    filt = CPVolumeCBFFilter(config="predictive")  # predictive-v8: label-free
     assert filt.config.perception == "segments" and filt.calibration.fit["perception"] == "segments"
     filt = CPVolumeCBFFilter(config="predictive-v3")
     assert filt.config.motion == "tracked" and filt.config.fusion_scans == 0
@@ -40,7 +40,8 @@ def test_a_calibration_for_another_tracker_or_a_static_fit_is_refused():
         CPVolumeCBFFilter(config="paper", motion="tracked")
 
 
-@pytest.mark.parametrize("name", ["dynamic-predictive-v6", "dynamic-predictive-v5",
+@pytest.mark.parametrize("name", ["dynamic-predictive-v8", "dynamic-predictive-v6",
+                                  "dynamic-predictive-v5",
                                   "dynamic-predictive-v4",
                                   "dynamic-predictive-v3",
                                   "dynamic-predictive-v2", "dynamic-predictive-v1"])

@@ -60,7 +60,7 @@ def test_bad_inherit_is_named():
 
 def test_key_is_off_in_every_preset_but_predictive_v5_and_on_and_needs_segments_and_tracks():
     for name, cfg in FILTER_PRESETS.items():
-        if name in ("predictive", "predictive-v5", "predictive-v6"):  # (and its successor)
+        if name in ("predictive", "predictive-v5", "predictive-v6", "predictive-v8"):
             assert cfg.restart_inherit == 1.0
             continue
         assert cfg.restart_inherit == 0.0, name
