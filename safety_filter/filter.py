@@ -496,6 +496,7 @@ class CPVolumeCBFFilter:
         centers, shapes = obstacle_arrays(obstacles, "obstacles")
         n = centers.shape[0]
         drift = check_velocities(velocities, n, "velocities")
+        self._robot.given_obstacles()
         return self._filter(state, centers, shapes, u_ref, time.perf_counter(),
                             np.full(n, -1, dtype=np.int64), None, drift)
 
@@ -629,6 +630,8 @@ class CPVolumeCBFFilter:
         else:
             drifts = [check_velocities(v, c.shape[0], f"velocities[{e}]")
                       for e, (v, c) in enumerate(zip(velocities, centers, strict=True))]
+        for robot in self._batch_trajectories(len(centers)):
+            robot.given_obstacles()
         return self._filter_batch(states, centers, fitted, u_refs, labels,
                                   [None] * len(centers), start, drifts)
 

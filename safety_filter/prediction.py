@@ -86,11 +86,17 @@ class WallPrediction:
     def turn_rates(self, n: int) -> FloatArray:
         """The ``(n,)`` turn rates (rad/s) of the last update's ``n`` fits.
 
+        Zeros (straight paths) when the tracker has none: a step on obstacles the caller gave
+        (``filter``, ``filter_batch``: :meth:`~safety_filter.robot_state.RobotState.given_obstacles`),
+        or before its first update.
+
         Raises:
             ValueError: the last update had another number of fits (out of step).
         """
         rates = getattr(self.tracker, "last_turn_rates", None)
-        if rates is None or rates.shape != (n,):
+        if rates is None:
+            return np.zeros(n)
+        if rates.shape != (n,):
             raise ValueError(f"the walls prediction has turn rates of "
                              f"{None if rates is None else rates.shape} fits, not of {n}: the "
                              "tracker must be updated with the obstacles the look-ahead gets")

@@ -105,6 +105,13 @@ class RobotState:
                     part.prediction = state.prediction
         return state
 
+    def given_obstacles(self) -> None:
+        """The next step is on obstacles the caller gives (``filter``, ``filter_batch``), not
+        on this trajectory's tracks: the ``walls`` predictions then have no turn rates of
+        their own (each obstacle goes straight at the velocity given), not the tracks' last."""
+        if self.prediction is not None and self.tracker is not None:
+            self.tracker.last_turn_rates = None
+
     def parts(self) -> tuple[Any, ...]:
         """Every part, None for those that are off."""
         return (self.fusion, self.monitor, self.tracker, self.gatekeeper, self.trap, self.labels,

@@ -239,3 +239,23 @@ def test_walls_reach_is_a_config_choice_refused_with_horizon_regions():
                            horizon_calibration="regions.json")
     with pytest.raises(ValueError, match="motion"):
         load_filter_config("recommended", prediction="walls-reach")
+
+
+def test_given_obstacles_go_straight_whatever_the_tracks_held():
+    """``filter`` on given ellipses has no tracks: the walls predictions use no turn rate (the
+    caller's velocities, straight), not the rates of the last scan's fits (another count)."""
+    from safety_filter import CPVolumeCBFFilter
+
+    filt = CPVolumeCBFFilter(config="predictive", range_noise=2.0 / 3.0, max_range=8.0)
+    filt.set_workspace((0.0, 0.0, 20.0, 20.0))
+    assert filt._robot.prediction is not None and filt._robot.prediction.reach
+    filt._robot.tracker.last_turn_rates = np.array([0.3, -0.2, 0.1])  # a scan's three fits
+    state, u_ref = np.array([10.0, 10.0, 0.0]), np.array([0.5, 0.0])
+    obstacles = (np.array([[12.0, 10.0], [10.0, 12.5]]), np.stack([np.eye(2) / 0.5**2] * 2))
+    res = filt.filter(state, obstacles, u_ref, velocities=np.array([[-0.3, 0.0], [0.0, -0.2]]))
+    assert np.isfinite(res.u).all()
+    assert filt._robot.tracker.last_turn_rates is None
+    np.testing.assert_array_equal(filt._robot.prediction.turn_rates(2), np.zeros(2))
+    out = filt.filter_batch(np.stack([state] * 2), [obstacles] * 2, np.stack([u_ref] * 2),
+                            velocities=[np.zeros((2, 2))] * 2)
+    assert all(np.isfinite(r.u).all() for r in out)
