@@ -87,8 +87,9 @@ class WallPrediction:
         """The ``(n,)`` turn rates (rad/s) of the last update's ``n`` fits.
 
         Zeros (straight paths) when the tracker has none: a step on obstacles the caller gave
-        (``filter``, ``filter_batch``: :meth:`~safety_filter.robot_state.RobotState.given_obstacles`),
-        or before its first update.
+        (``filter``, ``filter_batch``:
+        :meth:`~safety_filter.robot_state.RobotState.given_obstacles`), or before its first
+        update.
 
         Raises:
             ValueError: the last update had another number of fits (out of step).

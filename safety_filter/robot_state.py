@@ -106,9 +106,12 @@ class RobotState:
         return state
 
     def given_obstacles(self) -> None:
-        """The next step is on obstacles the caller gives (``filter``, ``filter_batch``), not
-        on this trajectory's tracks: the ``walls`` predictions then have no turn rates of
-        their own (each obstacle goes straight at the velocity given), not the tracks' last."""
+        """The next step is on obstacles the caller gives, not on this trajectory's tracks.
+
+        ``filter`` and ``filter_batch`` take ellipses: the ``walls`` predictions then have no
+        turn rates of their own (each obstacle goes straight at the velocity given), not the
+        tracks' last.
+        """
         if self.prediction is not None and self.tracker is not None:
             self.tracker.last_turn_rates = None
 
