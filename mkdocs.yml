@@ -99,6 +99,7 @@ nav:
       - Pre-registered tables (v8): results/preregistered-v8.md
       - Pre-registered tables (v7): results/preregistered-v7.md
       - Pre-registered tables (predictive-v6): results/preregistered-predictive-v6.md
+      - Pre-registered tables (predictive-v8): results/preregistered-predictive-v8.md
       - PPO, shielded and not: results/ppo.md
       - Latency and speed: results/latency.md
       - Training throughput: results/throughput.md
