@@ -49,7 +49,8 @@ from safety_filter.filter import STATUSES
 
 # Pinned versions: the labelled ones the harness was first run with (it feeds them the scan's
 # labels), and the label-free defaults (``perception: segments``: the scan alone, labels None).
-PRESETS = ("paper-v1", "recommended-v1", "predictive-v3", "recommended-v9", "predictive-v6")
+PRESETS = ("paper-v1", "recommended-v1", "predictive-v3", "recommended-v9", "predictive-v6",
+           "predictive-v8")
 #: The scan's range noise: exponential with this mean (m), as in :meth:`Trajectory.scan`.
 RANGE_NOISE = 2 / 3 * 0.05
 #: The label-free presets' sensor (noise mean, range): their calibrations' (the filter refuses
