@@ -440,7 +440,7 @@ def plan_contact_times(state: FloatArray, plans: FloatArray, centers: FloatArray
         stop, turn, reach = False, np.zeros(centers.shape[0]), False
     else:
         stop, turn = True, prediction.turn_rates(centers.shape[0])
-        reach = bool(getattr(prediction, "reach", False))
+        reach = prediction.reach
     _plan_kernel(x, y, th, t0, first, paths, steps, float(dt), v_max, centers,
                  ellipse_eigen(shapes), np.ascontiguousarray(velocities, dtype=np.float64),
                  float(radius), box, bounds is not None, float(growth), bool(stop_at_cap), times,
